@@ -1,0 +1,1 @@
+"""Batch dynamics models of the tasks (pure numpy, no ROS)."""

@@ -1,0 +1,40 @@
+# Statistics of one finished EM iteration (published on `stats` by the learner).
+
+# stamp: time the update finished.
+std_msgs/Header header
+
+# iteration: the iteration that was just completed (0-based).
+uint32 iteration
+
+# episodes: number of fresh episodes used in the update.
+uint32 episodes
+
+# reused: number of older episodes reused by importance sampling.
+uint32 reused
+
+# dropped: episodes dropped during the iteration (incomplete or malformed).
+uint32 dropped
+
+# mean_return: mean undiscounted sum of learning rewards of the fresh episodes.
+float64 mean_return
+
+# mean_discounted_return: mean of sum_t gamma^t r_t of the fresh episodes.
+float64 mean_discounted_return
+
+# ess: effective sample size (sum w)^2 / sum w^2 of the importance weights (= episodes without reuse).
+float64 ess
+
+# theta_old: parameters the iteration's episodes were sampled with.
+float64[] theta_old
+
+# theta: parameters after the update (eq 23).
+float64[] theta
+
+# sigma: exploration standard deviation used for the next iteration.
+float64[] sigma
+
+# updated: false when the update kept theta (degenerate batch); reason says why.
+bool updated
+
+# reason: empty on a normal update, otherwise why theta was kept.
+string reason

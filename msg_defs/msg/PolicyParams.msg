@@ -1,0 +1,31 @@
+# An episode assignment from the learner to one controller (published on `policy`,
+# reliable + transient_local so a late-joining controller gets the latest).
+
+# stamp: time of publication.
+std_msgs/Header header
+
+# iteration: EM iteration the parameters belong to.
+uint32 iteration
+
+# episode_id: the episode the controller must run next with these parameters.
+uint64 episode_id
+
+# horizon: sampled horizon T: run steps t = 0..T (T + 1 commands) unless terminal first.
+uint32 horizon
+
+# run_seed: seed of the run; the controller derives the episode's exploration stream
+# from (run_seed, episode_id), so runs are reproducible.
+uint64 run_seed
+
+# theta: controller parameters, concatenation of the output blocks theta_j (eq 17).
+float64[] theta
+
+# sigma: exploration standard deviation per parameter (same length as theta), >= 0.
+# All zero means the deterministic policy (evaluation).
+float64[] sigma
+
+# block_sizes: number of parameters of each output block, in output order; sums to len(theta).
+uint32[] block_sizes
+
+# algorithm: "mcem" or "power" (informational).
+string algorithm

@@ -1,0 +1,1 @@
+"""ROS 2 simulator nodes that stand in for robot drivers."""

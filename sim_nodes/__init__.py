@@ -1,1 +1,2 @@
-"""ROS 2 simulator nodes that stand in for robot drivers."""
+"""Simulator nodes: each wraps a batch model of :mod:`mcem_ros.models` behind the ROS 2 contract
+(`state` out, `command` in, `reset` service), so a real robot driver can take its place."""

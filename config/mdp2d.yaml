@@ -1,0 +1,37 @@
+# The paper's 2-D MDP (section 5). Nodes read their section with
+#   ros2 run mcem_ros <node> --ros-args --params-file config/mdp2d.yaml
+# `mcem run config/mdp2d.yaml` starts all of them (settings of the run itself: mcem_run).
+/**:
+  ros__parameters:
+    task: mdp2d
+learner:
+  ros__parameters:
+    algorithm: mcem          # mcem | power
+    gamma: 0.95
+    delta: 0.99              # MCEM: T ~ (1 - delta) delta^T
+    horizon: 80              # PoWER: fixed H
+    max_horizon: 0           # no cap on T
+    sigma: [0.5]             # sigma_eps
+    episodes_per_iteration: 50
+    theta0: [5.0, -1.0]
+    run_seed: 1
+    reuse_iterations: 0
+controller:
+  ros__parameters:
+    mode: lockstep           # lockstep (sim time) | realtime (wall timer at rate_hz)
+    rate_hz: 100.0
+    state_timeout: 2.0
+mdp2d_sim:
+  ros__parameters:
+    mode: lockstep
+    goal_terminates: false
+    sigma_kappa: 0.02
+recorder:
+  ros__parameters:
+    chunk_kib: 256
+mcem_run:
+  ros__parameters:
+    iterations: 15
+    # value of each deterministic theta: 500 runs of 300 steps, gamma 0.95 (paper section 5)
+    evaluation: {runs: 500, horizon: 300, gamma: 0.95}
+    model_params: [goal_terminates, sigma_kappa]

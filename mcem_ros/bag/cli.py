@@ -1,0 +1,93 @@
+"""`mcem offline` and `mcem bag info` sub-commands (registered by :func:`add_commands`)."""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+from typing import Any, List, Optional
+
+import yaml
+
+
+def add_commands(subparsers: "argparse._SubParsersAction[Any]") -> None:
+    """Register `offline` and `bag info`; each sets ``func(args) -> int`` as its default."""
+    off = subparsers.add_parser(
+        "offline", help="importance-weighted updates (eq 16, 23) from recorded episodes only",
+        description="Rebuild the episodes of BAG... and run EM updates on them alone; print ESS "
+                    "and weight spread per iteration; write theta as a parameter YAML.")
+    off.add_argument("bags", nargs="+", metavar="BAG", help="bag folders or .mcap files")
+    off.add_argument("--config", required=True, help="task config YAML (learner parameters)")
+    off.add_argument("--theta", help="start theta: parameter YAML (theta) or a YAML list; "
+                                     "default: the config's theta0")
+    off.add_argument("--iterations", type=int, default=1, help="number of updates (>= 1)")
+    off.add_argument("--out", required=True, help="output parameter YAML")
+    off.add_argument("--force", action="store_true", help="overwrite --out if it exists")
+    off.set_defaults(func=run_offline)
+
+    bag = subparsers.add_parser("bag", help="inspect recorded bags")
+    bag_sub = bag.add_subparsers(dest="bag_command", metavar="{info}")
+    bag_sub.required = True
+    info = bag_sub.add_parser("info", help="episodes, steps, topics, theta per iteration, returns")
+    info.add_argument("bags", nargs="+", metavar="BAG", help="bag folders or .mcap files")
+    info.add_argument("--json", action="store_true", help="print the summary as JSON")
+    info.set_defaults(func=run_bag_info)
+
+
+def run_bag_info(args: argparse.Namespace) -> int:
+    """`mcem bag info BAG...`."""
+    from .info import bag_info, format_bag_info
+
+    try:
+        info = bag_info(args.bags)
+    except ValueError as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 2
+    print(json.dumps(info, indent=2) if args.json else format_bag_info(info))
+    return 0
+
+
+def run_offline(args: argparse.Namespace) -> int:
+    """`mcem offline BAG... --config FILE [--theta FILE] [--iterations N] --out FILE [--force]`."""
+    from .offline import load_theta, offline_updates, settings_from_config, write_theta
+    from .reconstruct import reconstruct
+
+    out = Path(args.out)
+    if out.exists() and not args.force:
+        print(f"error: --out {out} exists; pass --force to overwrite", file=sys.stderr)
+        return 2
+    try:
+        if args.iterations < 1:
+            raise ValueError(f"--iterations must be >= 1, got {args.iterations}")
+        config = yaml.safe_load(Path(args.config).read_text("utf8"))
+        theta = load_theta(args.theta) if args.theta else None
+        rec = reconstruct(args.bags)
+        skipped = ", ".join(f"{k}: {v}" for k, v in sorted(rec.skipped_counts.items())) or "none"
+        print(f"episodes: {len(rec.episodes)} complete; skipped: {skipped}")
+        if not rec.episodes:
+            raise ValueError("no complete episodes in the bags")
+        settings = settings_from_config(config, rec.episodes[0].x.shape[1], theta)
+        its = offline_updates(rec.episodes, settings, args.iterations)
+    except (ValueError, OSError) as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 2
+    for it in its:
+        note = "" if it.updated else f"  (kept theta: {it.reason})"
+        print(f"iteration {it.iteration}: ESS {it.ess:.2f} of {it.episodes}, weights "
+              f"[{it.w_min:.3g}, {it.w_max:.3g}] (mean 1), log-ratio range {it.log_w_range:.3g}, "
+              f"theta {[round(float(v), 6) for v in it.theta]}{note}")
+    write_theta(out, its[-1].theta, force=args.force)
+    print(f"wrote {out}")
+    return 0
+
+
+def main(argv: Optional[List[str]] = None) -> int:
+    """Stand-alone entry (`python -m mcem_ros.bag.cli ...`) for when the mcem CLI is absent."""
+    parser = argparse.ArgumentParser(prog="mcem")
+    add_commands(parser.add_subparsers(dest="command", required=True))
+    args = parser.parse_args(argv)
+    return int(args.func(args))
+
+
+if __name__ == "__main__":
+    sys.exit(main())

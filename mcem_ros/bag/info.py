@@ -1,0 +1,140 @@
+"""Summary of bags: topics and counts, episodes and steps, theta per iteration, mean returns."""
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any, Dict, List, Sequence
+
+import numpy as np
+import yaml
+
+from .reader import Bag, check_schemas, decode, open_bag, split_topic
+from .reconstruct import EPISODE_TOPICS, reason_category, reconstruct_bag
+from .types import TOPIC_TYPES
+
+
+def metadata_counts(path: Path | str) -> Dict[str, int]:
+    """Per-topic message counts claimed by a bag folder's metadata.yaml ({} when absent)."""
+    meta = Path(path) / "metadata.yaml"
+    if not meta.is_file():
+        return {}
+    info = (yaml.safe_load(meta.read_text("utf8")) or {}).get("rosbag2_bagfile_information", {})
+    return {t["topic_metadata"]["name"]: int(t["message_count"])
+            for t in info.get("topics_with_message_count", [])}
+
+
+def _bag_entry(bag: Bag) -> Dict[str, Any]:
+    topics = bag.topics
+    meta = metadata_counts(bag.path) if bag.path.is_dir() else {}
+    return {
+        "path": str(bag.path),
+        "files": [str(f.path) for f in bag.files],
+        "truncated": bag.truncated,
+        "metadata_yaml": bool(meta),
+        "metadata_counts_match": (None if not meta
+                                  else meta == {t: i.count for t, i in topics.items()}),
+    }
+
+
+def bag_info(paths: Sequence[Path | str] | Path | str) -> Dict[str, Any]:
+    """Everything `mcem bag info` prints, as a dict (JSON-serializable)."""
+    if isinstance(paths, (str, Path)):
+        paths = [paths]
+    if not paths:
+        raise ValueError("paths: at least one bag is required")
+    bags = [open_bag(p) for p in paths]
+    topics: Dict[str, Dict[str, Any]] = {}
+    for bag in bags:
+        check_schemas(bag, TOPIC_TYPES)
+        for name, info in bag.topics.items():
+            entry = topics.setdefault(name, {"type": info.msgtype, "count": 0})
+            entry["count"] += info.count
+    episodes, skipped = [], []
+    can_rebuild = all(any(split_topic(t)[1] == n for b in bags for t in b.topics)
+                      for n in EPISODE_TOPICS)
+    if can_rebuild:
+        for bag in bags:
+            part = reconstruct_bag(bag)
+            episodes.extend(part.episodes)
+            skipped.extend(part.skipped)
+    per_it: Dict[int, Dict[str, Any]] = {}
+    for ep in episodes:
+        it = per_it.setdefault(ep.iteration, {"iteration": ep.iteration, "episodes": 0, "steps": 0,
+                                              "theta": ep.theta.tolist(),
+                                              "sigma": ep.sigma.tolist(), "_ret": []})
+        it["episodes"] += 1
+        it["steps"] += ep.length
+        it["_ret"].append(float(np.sum(ep.r)))
+    iterations: List[Dict[str, Any]] = []
+    for k in sorted(per_it):
+        it = per_it[k]
+        rets = it.pop("_ret")
+        it["mean_return"] = float(np.mean(rets))
+        it["mean_length"] = it["steps"] / it["episodes"]
+        iterations.append(it)
+    stats = []
+    for bag in bags:
+        stat_topics = [t for t in bag.topics if split_topic(t)[1] == "stats"]
+        for m in bag.messages(stat_topics):
+            s = decode(m)
+            stats.append({"iteration": int(s.iteration), "episodes": int(s.episodes),
+                          "reused": int(s.reused), "ess": float(s.ess),
+                          "mean_return": float(s.mean_return), "theta": list(s.theta),
+                          "updated": bool(s.updated), "reason": s.reason})
+    counts: Dict[str, int] = {}
+    for s in skipped:
+        counts[reason_category(s.reason)] = counts.get(reason_category(s.reason), 0) + 1
+    return {
+        "bags": [_bag_entry(b) for b in bags],
+        "messages": sum(t["count"] for t in topics.values()),
+        "topics": dict(sorted(topics.items())),
+        "workers": sorted({e.worker for e in episodes}),
+        "episodes": len(episodes),
+        "steps": int(sum(e.length for e in episodes)),
+        "terminal": int(sum(e.terminal for e in episodes)),
+        "skipped": counts,
+        "iterations": iterations,
+        "stats": stats,
+        "episodes_rebuilt": can_rebuild,
+    }
+
+
+def _vec(v: Sequence[float], n: int = 8) -> str:
+    s = ", ".join(f"{x:.6g}" for x in v[:n])
+    return f"[{s}{', ...' if len(v) > n else ''}]"
+
+
+def format_bag_info(info: Dict[str, Any]) -> str:
+    """Human-readable text of :func:`bag_info`."""
+    lines: List[str] = []
+    for b in info["bags"]:
+        state = "TRUNCATED (no footer; complete chunks read)" if b["truncated"] else "complete"
+        meta = {None: "no metadata.yaml", True: "metadata.yaml counts match",
+                False: "metadata.yaml counts DIFFER"}[b["metadata_counts_match"]]
+        lines.append(f"bag {b['path']}: {state}, {meta}")
+    lines.append(f"messages: {info['messages']}")
+    lines.append("topics:")
+    width = max((len(t) for t in info["topics"]), default=0)
+    for name, t in info["topics"].items():
+        lines.append(f"  {name:<{width}}  {t['count']:>8}  {t['type']}")
+    if not info["episodes_rebuilt"]:
+        lines.append("episodes: not rebuilt (steps/reward/episode/policy topics not all present)")
+        return "\n".join(lines)
+    skipped = ", ".join(f"{k}: {v}" for k, v in sorted(info["skipped"].items())) or "none"
+    lines.append(f"episodes: {info['episodes']} complete ({info['terminal']} terminal), "
+                 f"{info['steps']} steps; skipped: {skipped}")
+    if info["workers"]:
+        lines.append(f"workers: {', '.join(info['workers'])}")
+    if info["iterations"]:
+        lines.append("iterations (from the episodes):")
+        for it in info["iterations"]:
+            lines.append(f"  {it['iteration']:>4}: {it['episodes']:>5} episodes, mean length "
+                         f"{it['mean_length']:.1f}, mean return {it['mean_return']:.6g}, "
+                         f"theta {_vec(it['theta'])}")
+    if info["stats"]:
+        lines.append("updates (from stats):")
+        for s in info["stats"]:
+            note = "" if s["updated"] else f" (kept: {s['reason']})"
+            lines.append(f"  {s['iteration']:>4}: ess {s['ess']:.1f} of {s['episodes']}+"
+                         f"{s['reused']}, mean return {s['mean_return']:.6g}, theta "
+                         f"{_vec(s['theta'])}{note}")
+    return "\n".join(lines)

@@ -1,0 +1,185 @@
+"""Offline EM updates from recorded episodes only: importance weights (eq 16) + M-step (eq 23)."""
+from __future__ import annotations
+
+import dataclasses
+import os
+import tempfile
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Dict, List, Mapping, Optional, Sequence
+
+import numpy as np
+import yaml
+
+from ..episode import Episode, EpisodeBatch
+from ..importance import importance_weights, self_normalize
+from ..mstep import mstep
+from ..policy import LinearGaussianPolicy
+from ..rewards import make_transform
+from ..schedules import FixedSchedule, GeometricSchedule
+
+
+@dataclass
+class OfflineSettings:
+    """What an offline update needs besides the episodes."""
+
+    policy: LinearGaussianPolicy
+    schedule: Any  #: GeometricSchedule (MCEM) or FixedSchedule (PoWER)
+    theta0: np.ndarray
+    sigma: np.ndarray
+    reward_transform: Any = None
+    per_decision: bool = False
+
+
+@dataclass
+class OfflineIteration:
+    """One offline update: theta before/after, ESS and the spread of the weights."""
+
+    iteration: int
+    theta_old: np.ndarray
+    theta: np.ndarray
+    episodes: int
+    ess: float
+    w_max: float  #: largest self-normalized weight (mean 1)
+    w_min: float
+    log_w_range: float  #: max - min of the trajectory log ratios
+    updated: bool
+    reason: str
+
+
+def node_params(doc: Any, *nodes: str) -> Dict[str, Any]:
+    """ros__parameters of the first of ``nodes`` found (also '/**'); {} for a plain dict."""
+    if not isinstance(doc, dict):
+        raise ValueError(f"parameter file must be a YAML mapping, got {type(doc).__name__}")
+    for name in (*nodes, "/**"):
+        for key in (name, f"/{name}"):
+            if isinstance(doc.get(key), dict) and "ros__parameters" in doc[key]:
+                return dict(doc[key]["ros__parameters"] or {})
+    if any(isinstance(v, dict) and "ros__parameters" in v for v in doc.values()):
+        return {}
+    return dict(doc)
+
+
+def _vector(name: str, value: Any, n: int) -> np.ndarray:
+    v = np.atleast_1d(np.asarray(value, dtype=float))
+    if v.size == 1:
+        v = np.full(n, float(v[0]))
+    if v.shape != (n,) or not np.all(np.isfinite(v)):
+        raise ValueError(f"{name}: expected {n} finite values (or one), got {value!r}")
+    return v
+
+
+def settings_from_config(config: Mapping[str, Any], obs_dim: int,
+                         theta: Optional[Sequence[float]] = None) -> OfflineSettings:
+    """Settings from a config YAML document (learner parameters) and the episodes' obs_dim.
+
+    Keys (learner ros__parameters): task, features (list of "i j const" strings), theta0,
+    sigma, gamma, algorithm ('mcem' | 'power'), delta, horizon (PoWER H), max_horizon,
+    reward_transform (+ reward_shift, reward_scale), per_decision. Missing ones come from the task.
+    """
+    from ..tasks import get_task, make_policy, parse_blocks
+
+    p = node_params(config, "learner", "mcem")
+    task = get_task(str(p["task"])) if "task" in p else None
+    if "features" in p:
+        blocks = parse_blocks(list(p["features"]))
+    elif task is not None:
+        blocks = task.blocks
+    else:
+        raise ValueError("config: learner parameter 'features' (or 'task') is required")
+    policy = make_policy(blocks, obs_dim)
+    n = policy.n_theta
+    t0 = theta if theta is not None else p.get("theta0", p.get("theta", task.theta0 if task else None))
+    if t0 is None:
+        raise ValueError("config: learner parameter 'theta0' (or --theta) is required")
+    sigma = _vector("sigma", p.get("sigma", task.sigma if task else None), n)
+    if np.any(sigma <= 0):
+        raise ValueError(f"sigma must be > 0 for importance weights, got {sigma.tolist()}")
+    gamma = float(p.get("gamma", task.gamma if task else 0.95))
+    algo = str(p.get("algorithm", "mcem")).lower()
+    if algo == "mcem":
+        mh = p.get("max_horizon")
+        schedule: Any = GeometricSchedule(gamma, float(p.get("delta", 0.99)),
+                                          None if mh in (None, 0) else int(mh))
+    elif algo == "power":
+        schedule = FixedSchedule(int(p.get("horizon", p.get("H", 80))))
+    else:
+        raise ValueError(f"config: algorithm must be 'mcem' or 'power', got {algo!r}")
+    rt = p.get("reward_transform")
+    if isinstance(rt, str):
+        rt = {"name": rt, "shift": float(p.get("reward_shift", 0.0)),
+              "scale": float(p.get("reward_scale", 1.0))}
+    return OfflineSettings(policy=policy, schedule=schedule, theta0=_vector("theta", t0, n),
+                           sigma=sigma, reward_transform=make_transform(rt),
+                           per_decision=bool(p.get("per_decision", False)))
+
+
+def load_theta(path: Path | str) -> List[float]:
+    """theta from a parameter YAML (learner/controller ``theta`` or ``theta0``) or a plain list."""
+    doc = yaml.safe_load(Path(path).read_text("utf8"))
+    if isinstance(doc, list):
+        return [float(v) for v in doc]
+    for node in ("learner", "controller"):
+        p = node_params(doc, node)
+        for key in ("theta", "theta0"):
+            if key in p:
+                return [float(v) for v in p[key]]
+    raise ValueError(f"--theta {path}: no 'theta' list found (expected learner: ros__parameters: "
+                     f"theta: [...])")
+
+
+def offline_updates(episodes: Sequence[Episode], settings: OfflineSettings,
+                    iterations: int = 1) -> List[OfflineIteration]:
+    """``iterations`` importance-weighted M-steps from theta0, all on the same recorded episodes."""
+    if iterations < 1:
+        raise ValueError(f"iterations must be >= 1, got {iterations}")
+    usable = sorted((e for e in episodes if not e.aborted), key=lambda e: e.episode_id)
+    if not usable:
+        raise ValueError("offline update: no complete episodes in the bags")
+    n = settings.policy.n_theta
+    bad = [e.episode_id for e in usable if len(e.theta) != n]
+    if bad:
+        raise ValueError(f"episode {bad[0]}: theta has {len(usable[0].theta)} entries, the "
+                         f"configured features give n_theta = {n}")
+    tr = settings.reward_transform
+    usable = [dataclasses.replace(e, r=tr.apply(e.r, e.episode_id)) for e in usable]
+    batch = EpisodeBatch.from_episodes(usable)
+    theta = settings.theta0.copy()
+    out: List[OfflineIteration] = []
+    for k in range(iterations):
+        iw = importance_weights(batch, settings.policy, theta, settings.sigma,
+                                per_decision=settings.per_decision)
+        res = mstep(batch, theta, settings.schedule, settings.policy,
+                    episode_weights=iw.episode, reward_weights=iw.reward)  # eq 23 with eq 16 weights
+        w = self_normalize(iw.log_w)  # trajectory weights, mean 1
+        lw = iw.log_w[np.isfinite(iw.log_w)]
+        out.append(OfflineIteration(
+            iteration=k, theta_old=theta.copy(), theta=res.theta.copy(), episodes=len(usable),
+            ess=float(iw.ess), w_max=float(w.max()), w_min=float(w.min()),
+            log_w_range=float(lw.max() - lw.min()) if lw.size else float("nan"),
+            updated=res.updated, reason=res.reason))
+        theta = res.theta
+        if not res.updated:
+            break
+    return out
+
+
+def theta_yaml(theta: Sequence[float]) -> str:
+    """Parameter YAML setting theta on the learner and the controller."""
+    vals = [float(v) for v in theta]
+    doc = {"learner": {"ros__parameters": {"theta0": vals}},
+           "controller": {"ros__parameters": {"theta": vals}}}
+    return yaml.safe_dump(doc, default_flow_style=None, sort_keys=False)
+
+
+def write_theta(path: Path | str, theta: Sequence[float], force: bool = False) -> Path:
+    """Write :func:`theta_yaml` atomically; FileExistsError unless ``force``."""
+    path = Path(path)
+    if path.exists() and not force:
+        raise FileExistsError(f"--out {path} exists; pass --force to overwrite")
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    with os.fdopen(fd, "w", encoding="utf8") as f:
+        f.write(theta_yaml(theta))
+    os.replace(tmp, path)
+    return path

@@ -1,0 +1,93 @@
+"""Runs one episode of the linear-Gaussian controller, step by step (no ROS)."""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Optional
+
+import numpy as np
+
+from .seeding import episode_streams
+
+
+@dataclass(frozen=True)
+class Assignment:
+    """An episode handed to a controller: which one, under which policy, for how long."""
+
+    episode_id: int
+    iteration: int
+    horizon: int  #: run t = 0..horizon unless terminal first
+    run_seed: int
+    theta: np.ndarray
+    sigma: np.ndarray
+
+
+@dataclass(frozen=True)
+class StepOut:
+    """What the controller did at step t."""
+
+    t: int
+    phi: np.ndarray
+    eps: np.ndarray
+    u_raw: np.ndarray
+    u_applied: np.ndarray
+    last: bool  #: t == horizon: no command follows this step
+
+
+def check_assignment(a: Assignment, n_theta: int) -> Optional[str]:
+    """Why an assignment must be rejected, or None when it is usable."""
+    if a.theta.shape != (n_theta,):
+        return f"theta has {a.theta.size} values, the controller's features need {n_theta}"
+    if a.sigma.shape != (n_theta,):
+        return f"sigma has {a.sigma.size} values, expected {n_theta}"
+    if not np.all(np.isfinite(a.theta)):
+        return "theta is not finite"
+    if not np.all(np.isfinite(a.sigma)) or np.any(a.sigma < 0):
+        return "sigma must be finite and >= 0"
+    return None
+
+
+class EpisodeRunner:
+    """u_t = (theta + eps_t)^T phi(x_t) per output block (eq 17), saturated to [u_low, u_high].
+
+    eps_t is drawn from the episode's own policy stream, so the same (run_seed, episode_id)
+    gives the same exploration wherever the episode runs.
+    """
+
+    def __init__(self, policy, u_low: np.ndarray, u_high: np.ndarray) -> None:
+        self.policy = policy
+        self.u_low = np.asarray(u_low, dtype=float)
+        self.u_high = np.asarray(u_high, dtype=float)
+        if self.u_low.shape != (policy.action_dim,) or self.u_high.shape != (policy.action_dim,):
+            raise ValueError(f"u_low/u_high must have {policy.action_dim} values, got "
+                             f"{self.u_low.size}/{self.u_high.size}")
+        if np.any(self.u_low > self.u_high):
+            raise ValueError(f"u_low {self.u_low.tolist()} must be <= u_high {self.u_high.tolist()}")
+        self.assignment: Optional[Assignment] = None
+        self.t = 0
+        self._rng = None
+
+    def start(self, a: Assignment) -> None:
+        """Begin episode ``a`` at t = 0."""
+        problem = check_assignment(a, self.policy.n_theta)
+        if problem:
+            raise ValueError(f"episode {a.episode_id}: {problem}")
+        self.assignment, self.t = a, 0
+        self._rng = episode_streams(a.run_seed, a.episode_id).policy
+
+    def step(self, x: np.ndarray) -> StepOut:
+        """Act on observation x_t and advance t."""
+        a = self.assignment
+        if a is None:
+            raise RuntimeError("no episode started")
+        x = np.asarray(x, dtype=float).reshape(1, -1)
+        eps = self._rng.standard_normal(self.policy.n_theta) * a.sigma
+        phi = self.policy.features(x)
+        u_raw = self.policy.action(a.theta, eps[None, :], phi)[0]
+        u = np.clip(u_raw, self.u_low, self.u_high)
+        out = StepOut(self.t, phi[0], eps, u_raw, u, self.t >= a.horizon)
+        self.t += 1
+        return out
+
+    def stop(self) -> None:
+        """End the episode."""
+        self.assignment = None

@@ -1,0 +1,94 @@
+"""One executed episode as arrays, and a padded batch of them for the vectorized M-step."""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Optional, Sequence
+
+import numpy as np
+
+
+@dataclass
+class Episode:
+    """Steps t = 0..L-1 of one episode (L = |xi| + 1), and the policy it was sampled under.
+
+    ``r[t]`` is the reward of state ``x[t]``; ``u_raw`` is ``(theta + eps)^T phi`` per output
+    before saturation, ``u_applied`` what was sent.
+    """
+
+    episode_id: int
+    iteration: int
+    theta: np.ndarray  #: (n_theta,) parameters the episode was sampled under
+    sigma: np.ndarray  #: (n_theta,) exploration std per parameter
+    horizon: int  #: sampled T; the episode runs t = 0..T unless terminal first
+    x: np.ndarray  #: (L, obs_dim)
+    phi: np.ndarray  #: (L, n_theta)
+    eps: np.ndarray  #: (L, n_theta)
+    u_raw: np.ndarray  #: (L, action_dim)
+    u_applied: np.ndarray  #: (L, action_dim)
+    r: np.ndarray  #: (L,) rewards, >= 0 after any configured transform
+    terminal: bool = False  #: ended on a terminal state before T
+    aborted: bool = False  #: stopped by safety (watchdog / estop); never used for updates
+    reason: str = ""
+    worker: str = ""
+    r_native: Optional[np.ndarray] = None  #: (L,) task's own reward, when it differs from r
+
+    def __post_init__(self) -> None:
+        n = len(self.r)
+        for name in ("x", "phi", "eps", "u_raw", "u_applied"):
+            arr = getattr(self, name)
+            if arr.ndim != 2 or arr.shape[0] != n:
+                raise ValueError(f"Episode.{name}: expected shape ({n}, k), got {arr.shape}")
+        if self.phi.shape != self.eps.shape or self.phi.shape[1] != len(self.theta):
+            raise ValueError(
+                f"Episode.phi/eps/theta: lengths disagree ({self.phi.shape}, {self.eps.shape}, "
+                f"{len(self.theta)})"
+            )
+
+    @property
+    def length(self) -> int:
+        """Number of executed steps L = |xi| + 1."""
+        return len(self.r)
+
+
+@dataclass
+class EpisodeBatch:
+    """Episodes padded to a common length; ``mask[i, t]`` marks real steps."""
+
+    phi: np.ndarray  #: (N, L, n_theta)
+    eps: np.ndarray  #: (N, L, n_theta)
+    u_raw: np.ndarray  #: (N, L, action_dim)
+    r: np.ndarray  #: (N, L), zero where padded
+    mask: np.ndarray  #: (N, L) bool
+    theta: np.ndarray  #: (N, n_theta)
+    sigma: np.ndarray  #: (N, n_theta)
+    lengths: np.ndarray  #: (N,) L_i
+    episode_ids: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
+
+    @classmethod
+    def from_episodes(cls, episodes: Sequence[Episode]) -> "EpisodeBatch":
+        """Pad ``episodes`` (in the given order) into one batch."""
+        if not episodes:
+            raise ValueError("EpisodeBatch: no episodes")
+        n, lmax = len(episodes), max(e.length for e in episodes)
+        k, a = episodes[0].phi.shape[1], episodes[0].u_raw.shape[1]
+        phi = np.zeros((n, lmax, k))
+        eps = np.zeros((n, lmax, k))
+        u_raw = np.zeros((n, lmax, a))
+        r = np.zeros((n, lmax))
+        mask = np.zeros((n, lmax), dtype=bool)
+        for i, e in enumerate(episodes):
+            m = e.length
+            phi[i, :m], eps[i, :m], u_raw[i, :m], r[i, :m] = e.phi, e.eps, e.u_raw, e.r
+            mask[i, :m] = True
+        return cls(
+            phi=phi, eps=eps, u_raw=u_raw, r=r, mask=mask,
+            theta=np.stack([e.theta for e in episodes]),
+            sigma=np.stack([e.sigma for e in episodes]),
+            lengths=np.array([e.length for e in episodes]),
+            episode_ids=np.array([e.episode_id for e in episodes], dtype=np.int64),
+        )
+
+
+def discounted_return(r: np.ndarray, gamma: float) -> float:
+    """sum_t gamma^t r_t of one reward sequence."""
+    return float(np.sum(r * gamma ** np.arange(len(r))))

@@ -1,0 +1,259 @@
+"""Robba: a planar two-wheeled inverted pendulum driven by two DC motors (NXTway-GS model).
+
+Internal state s (N, 4) in SI: [theta wheel angle (rad), psi body pitch (rad), theta-dot, psi-dot];
+psi > 0 leans forward (the direction of theta > 0). Both motors get the same voltage u (V).
+The controller's state x (observe) is [tilt (deg), tilt rate (deg/s), linear velocity (m/s),
+position (m)]: degrees so that eq 32's exp(-x1^2) separates 1 deg from 3 deg (in radians it
+would be ~1 for any tilt short of falling), metres per second so that exp(-x3^2) halves near
+0.83 m/s, about the speed the start kick produces.
+"""
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+from typing import Any, Mapping, Optional, Tuple
+
+import numpy as np
+
+DEG = 180.0 / np.pi
+
+
+@dataclass(frozen=True)
+class RobbaParams:
+    """Physical and episode parameters (see config/robba_model.yaml for sources)."""
+
+    wheel_radius: float = 0.06  #: R (m)
+    wheel_mass: float = 0.1  #: m, each wheel (kg)
+    wheel_inertia: Optional[float] = None  #: Jw (kg m^2); None = m R^2 / 2
+    body_mass: float = 1.8  #: M (kg)
+    body_com_height: float = 0.09  #: L, axle to centre of mass (m)
+    body_inertia: Optional[float] = None  #: J_psi about the axle-parallel axis; None = M L^2 / 3
+    motor_inertia: float = 1e-3  #: n^2 Jm reflected to the wheel shaft (kg m^2)
+    torque_constant: float = 0.75  #: n Kt at the shaft (N m / A)
+    back_emf_constant: float = 0.75  #: n Kb at the shaft (V s / rad)
+    motor_resistance: float = 9.0  #: Rm (ohm)
+    motor_friction: float = 0.0  #: fm, body-motor viscous friction (N m s / rad)
+    wheel_friction: float = 0.0  #: fw, wheel-floor viscous friction (N m s / rad)
+    gravity: float = 9.81
+    max_voltage: float = 12.0  #: |u| limit (V)
+    dt: float = 0.02  #: control period (s)
+    substeps: int = 4  #: RK4 substeps per control step
+    fall_angle_deg: float = 45.0  #: |tilt| beyond this is fallen (terminal)
+    tilt_noise_deg: float = 1.0  #: std of the start tilt (deg)
+    rate_noise_deg: float = 2.0  #: std of the start tilt rate (deg/s)
+    kick_voltage: float = 12.0  #: equal voltage on both motors at the start (V)
+    kick_duration: float = 0.1  #: how long the kick is held (s)
+    voltage_noise_std: float = 0.05  #: process noise on the applied voltage (V)
+    max_steps: int = 0  #: episode limit in steps; 0 = none
+
+    def __post_init__(self) -> None:
+        positive = ("wheel_radius", "wheel_mass", "body_mass", "body_com_height",
+                    "torque_constant", "back_emf_constant", "motor_resistance", "gravity",
+                    "max_voltage", "dt")
+        for f in positive:
+            v = getattr(self, f)
+            if not (np.isfinite(v) and v > 0):
+                raise ValueError(f"{f} must be finite and > 0, got {v}")
+        for f in ("motor_inertia", "motor_friction", "wheel_friction", "tilt_noise_deg",
+                  "rate_noise_deg", "kick_duration", "voltage_noise_std"):
+            v = getattr(self, f)
+            if not (np.isfinite(v) and v >= 0):
+                raise ValueError(f"{f} must be finite and >= 0, got {v}")
+        for f in ("wheel_inertia", "body_inertia"):
+            v = getattr(self, f)
+            if v is not None and not (np.isfinite(v) and v >= 0):
+                raise ValueError(f"{f} must be finite and >= 0 or null, got {v}")
+        if not np.isfinite(self.kick_voltage):
+            raise ValueError(f"kick_voltage must be finite, got {self.kick_voltage}")
+        if not (0 < self.fall_angle_deg < 90):
+            raise ValueError(f"fall_angle_deg must be in (0, 90), got {self.fall_angle_deg}")
+        if int(self.substeps) != self.substeps or not 1 <= self.substeps <= 1000:
+            raise ValueError(f"substeps must be an integer in [1, 1000], got {self.substeps}")
+        if int(self.max_steps) != self.max_steps or self.max_steps < 0:
+            raise ValueError(f"max_steps must be an integer >= 0, got {self.max_steps}")
+
+    @property
+    def Jw(self) -> float:
+        return (self.wheel_inertia if self.wheel_inertia is not None
+                else self.wheel_mass * self.wheel_radius ** 2 / 2)
+
+    @property
+    def Jpsi(self) -> float:
+        return (self.body_inertia if self.body_inertia is not None
+                else self.body_mass * self.body_com_height ** 2 / 3)
+
+    @classmethod
+    def from_dict(cls, d: Mapping[str, Any]) -> "RobbaParams":
+        """From a flat mapping; unknown keys are a ValueError naming them."""
+        names = {f.name for f in dataclasses.fields(cls)}
+        unknown = sorted(set(d) - names)
+        if unknown:
+            raise ValueError(f"unknown Robba parameter(s) {unknown}; allowed: {sorted(names)}")
+        return cls(**dict(d))
+
+    @classmethod
+    def from_yaml(cls, path: str) -> "RobbaParams":
+        """From a YAML file: a flat mapping, or one under a 'robba' key."""
+        import yaml
+        with open(path) as fh:
+            d = yaml.safe_load(fh) or {}
+        if "robba" in d and isinstance(d["robba"], Mapping):
+            d = d["robba"]
+        return cls.from_dict(d)
+
+
+def _check(name: str, a: np.ndarray, width: int) -> np.ndarray:
+    a = np.asarray(a, dtype=np.float64)
+    if a.ndim != 2 or a.shape[1] != width:
+        raise ValueError(f"{name} must have shape (N, {width}), got {a.shape}")
+    return a
+
+
+class Robba:
+    """Batch model of the balancing robot; the start kick is applied inside reset()."""
+
+    name = "robba"
+    obs_dim = 4
+    action_dim = 1
+    noise_dim = 1  #: voltage disturbance
+    reset_noise_dim = 2  #: start tilt, start tilt rate
+    state_dim = 4
+
+    def __init__(self, params: Optional[RobbaParams] = None) -> None:
+        self.params = params if params is not None else RobbaParams()
+        p = self.params
+        self.dt = float(p.dt)
+        self.max_steps = int(p.max_steps)
+        self.u_low = np.array([-p.max_voltage])
+        self.u_high = np.array([p.max_voltage])
+        self.alpha = p.torque_constant / p.motor_resistance  # n Kt / Rm
+        self.beta = p.torque_constant * p.back_emf_constant / p.motor_resistance + p.motor_friction
+        M, m, R, L = p.body_mass, p.wheel_mass, p.wheel_radius, p.body_com_height
+        self._e11 = (2 * m + M) * R * R + 2 * p.Jw + 2 * p.motor_inertia
+        self._mlr = M * L * R
+        self._jm2 = 2 * p.motor_inertia
+        self._e22 = M * L * L + p.Jpsi + 2 * p.motor_inertia
+        self._mgl = M * p.gravity * L
+
+    # -- dynamics ------------------------------------------------------------------------------
+    def accelerations(self, th_d, psi, psi_d, v):
+        """(theta-ddot, psi-ddot) of the two NXTway-GS equations for equal voltages v (arrays)."""
+        a, b, fw = self.alpha, self.beta, self.params.wheel_friction
+        c, sn = np.cos(psi), np.sin(psi)
+        e12 = self._mlr * c - self._jm2
+        r1 = 2 * a * v - 2 * (b + fw) * th_d + 2 * b * psi_d + self._mlr * psi_d * psi_d * sn
+        r2 = -2 * a * v + 2 * b * th_d - 2 * b * psi_d + self._mgl * sn
+        det = self._e11 * self._e22 - e12 * e12
+        return (self._e22 * r1 - e12 * r2) / det, (self._e11 * r2 - e12 * r1) / det
+
+    def _integrate(self, th, psi, th_d, psi_d, v, duration: float, n_sub: int):
+        """RK4 with the voltage held; returns the state and whether |psi| passed the fall angle."""
+        h = duration / n_sub
+        lim = self.params.fall_angle_deg / DEG
+        fell = np.zeros(np.shape(th), dtype=bool)
+        for _ in range(n_sub):
+            k1a, k1b = self.accelerations(th_d, psi, psi_d, v)
+            k2a, k2b = self.accelerations(th_d + 0.5 * h * k1a, psi + 0.5 * h * psi_d,
+                                          psi_d + 0.5 * h * k1b, v)
+            k3a, k3b = self.accelerations(th_d + 0.5 * h * k2a,
+                                          psi + 0.5 * h * (psi_d + 0.5 * h * k1b),
+                                          psi_d + 0.5 * h * k2b, v)
+            k4a, k4b = self.accelerations(th_d + h * k3a, psi + h * (psi_d + 0.5 * h * k2b),
+                                          psi_d + h * k3b, v)
+            th = th + h * (th_d + h / 6 * (k1a + k2a + k3a))
+            psi = psi + h * (psi_d + h / 6 * (k1b + k2b + k3b))
+            th_d = th_d + h / 6 * (k1a + 2 * k2a + 2 * k3a + k4a)
+            psi_d = psi_d + h / 6 * (k1b + 2 * k2b + 2 * k3b + k4b)
+            fell |= np.abs(psi) > lim
+        return th, psi, th_d, psi_d, fell
+
+    def reset(self, w0: np.ndarray) -> np.ndarray:
+        """Upright plus noise, then the kick: kick_voltage on both motors for kick_duration."""
+        w0 = _check("w0", w0, self.reset_noise_dim)
+        p = self.params
+        n = w0.shape[0]
+        th = np.zeros(n)
+        psi = p.tilt_noise_deg / DEG * np.ascontiguousarray(w0[:, 0])
+        th_d = np.zeros(n)
+        psi_d = p.rate_noise_deg / DEG * np.ascontiguousarray(w0[:, 1])
+        if p.kick_duration > 0:
+            n_sub = max(1, int(round(p.kick_duration / p.dt * p.substeps)))
+            th, psi, th_d, psi_d, _ = self._integrate(th, psi, th_d, psi_d, p.kick_voltage,
+                                                      p.kick_duration, n_sub)
+        return np.stack([th, psi, th_d, psi_d], axis=1)
+
+    def step(self, s: np.ndarray, u: np.ndarray, w: np.ndarray) -> Tuple[np.ndarray, np.ndarray]:
+        """Hold voltage u (+ noise) for dt; terminal when |tilt| > fall_angle_deg."""
+        s = _check("s", s, 4)
+        u = _check("u", u, 1)
+        w = _check("w", w, 1)
+        if not (u.shape[0] == w.shape[0] == s.shape[0]):
+            raise ValueError(f"s, u, w must share N, got {s.shape[0]}, {u.shape[0]}, {w.shape[0]}")
+        p = self.params
+        v = np.clip(u[:, 0], -p.max_voltage, p.max_voltage) + p.voltage_noise_std * w[:, 0]
+        cols = [np.ascontiguousarray(s[:, j]) for j in range(4)]
+        th, psi, th_d, psi_d, fell = self._integrate(*cols, v, p.dt, int(p.substeps))
+        return np.stack([th, psi, th_d, psi_d], axis=1), fell
+
+    def observe(self, s: np.ndarray) -> np.ndarray:
+        """x = [tilt (deg), tilt rate (deg/s), linear velocity R theta-dot (m/s), position R theta (m)]."""
+        s = _check("s", s, 4)
+        R = self.params.wheel_radius
+        return np.stack([s[:, 1] * DEG, s[:, 3] * DEG, R * s[:, 2], R * s[:, 0]], axis=1)
+
+    def reward(self, x: np.ndarray) -> np.ndarray:
+        """eq 32: r = exp(-x1^2)/2 + exp(-x3^2)/2 with x1 in deg, x3 in m/s."""
+        x = _check("x", x, 4)
+        return 0.5 * np.exp(-(x[:, 0] * x[:, 0])) + 0.5 * np.exp(-(x[:, 2] * x[:, 2]))
+
+    # -- linear design -------------------------------------------------------------------------
+    def linearize(self) -> Tuple[np.ndarray, np.ndarray]:
+        """Continuous (A, B) about upright rest in observation units: x' = A x + B u."""
+        a, b, fw = self.alpha, self.beta, self.params.wheel_friction
+        e12 = self._mlr - self._jm2
+        det = self._e11 * self._e22 - e12 * e12
+        # rows of E^-1 applied to [r1, r2]; r1, r2 linear in (th_d, psi, psi_d, v)
+        r1 = np.array([-2 * (b + fw), 0.0, 2 * b, 2 * a])  # coefficients of th_d, psi, psi_d, v
+        r2 = np.array([2 * b, self._mgl, -2 * b, -2 * a])
+        tdd = (self._e22 * r1 - e12 * r2) / det
+        pdd = (self._e11 * r2 - e12 * r1) / det
+        R = self.params.wheel_radius
+        # x = [DEG psi, DEG psi_d, R th_d, R th]
+        A = np.zeros((4, 4))
+        B = np.zeros((4, 1))
+        A[0, 1] = 1.0
+        A[1, :] = [pdd[1], pdd[2], DEG * pdd[0] / R, 0.0]
+        A[2, :] = [R * tdd[1] / DEG, R * tdd[2] / DEG, tdd[0], 0.0]
+        A[3, 2] = 1.0
+        B[1, 0] = DEG * pdd[3]
+        B[2, 0] = R * tdd[3]
+        return A, B
+
+    def discretize(self) -> Tuple[np.ndarray, np.ndarray]:
+        """Zero-order-hold (Ad, Bd) at dt."""
+        from scipy.linalg import expm
+        A, B = self.linearize()
+        big = np.zeros((5, 5))
+        big[:4, :4] = A * self.dt
+        big[:4, 4:] = B * self.dt
+        e = expm(big)
+        return e[:4, :4], e[:4, 4:]
+
+    def lqr_gain(self, q: Tuple[float, float, float, float] = (1.0, 0.0, 4.0, 1.0),
+                 r: float = 0.05) -> np.ndarray:
+        """theta (4,) with u = theta . x: discrete LQR on the ZOH model, cost sum x'Qx + r u^2.
+
+        Default weights in observation units: Q = diag(1/deg^2, 0, 4/(m/s)^2, 1/m^2), r = 0.05/V^2.
+        """
+        from scipy.linalg import solve_discrete_are
+        Ad, Bd = self.discretize()
+        Q = np.diag(np.asarray(q, dtype=float))
+        Rm = np.array([[float(r)]])
+        P = solve_discrete_are(Ad, Bd, Q, Rm)
+        K = np.linalg.solve(Rm + Bd.T @ P @ Bd, Bd.T @ P @ Ad)
+        return -K[0]
+
+
+#: a hand-tuned start gain u = theta . x (V per deg, V per deg/s, V per m/s, V per m): balances
+#: near upright but recovers poorly from the start kick (the learning start point)
+HAND_TUNED_THETA = np.array([0.6, 0.03, 2.0, 0.5])

@@ -1,0 +1,158 @@
+"""The M-step of eq 23 (eq 22 in 1-D), vectorized over episodes and steps, per output block.
+
+PoWER is not a separate update: it is this function with a FixedSchedule (section 4), which
+makes b(t) = 1/(1+H) and every episode length H+1.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import List, Optional, Tuple
+
+import numpy as np
+
+from .episode import EpisodeBatch
+from .policy import LinearGaussianPolicy
+from .schedules import Schedule
+
+
+@dataclass
+class MStepResult:
+    """New theta, or the old one with ``updated=False`` and the reason."""
+
+    theta: np.ndarray
+    updated: bool
+    reason: str = ""
+    q_sum: float = 0.0  #: sum_i c_i L_i^-1 sum_t Q_it (the total weight of the batch)
+    block_cond: Tuple[float, ...] = field(default_factory=tuple)  #: condition number per block
+
+
+@dataclass
+class BlockStats:
+    """Per block j: A_j = sum_i c_i/L_i sum_t Q_it W_it, g_j = sum_i c_i/L_i sum_t Q_it W_it eps~_it."""
+
+    A: List[np.ndarray]
+    g: List[np.ndarray]
+    q_sum: float
+
+
+def q_values(batch: EpisodeBatch, schedule: Schedule,
+             reward_weights: Optional[np.ndarray] = None) -> np.ndarray:
+    """Q_it = sum_{tau >= t} b(tau) rho_itau r_itau (eq 21), zero on padding (N, L).
+
+    ``reward_weights`` rho (N, L) are optional per-step importance weights (per-decision).
+    """
+    n, L = batch.r.shape
+    w = batch.r * schedule.b(np.arange(L))[None, :]
+    if reward_weights is not None:
+        rw = np.asarray(reward_weights, dtype=float)
+        if rw.shape != (n, L):
+            raise ValueError(f"reward_weights must have shape {(n, L)}, got {rw.shape}")
+        if not np.all(np.isfinite(rw)) or np.any(rw < 0):
+            raise ValueError("reward_weights must be finite and >= 0")
+        w = w * rw
+    w = np.where(batch.mask, w, 0.0)
+    return np.cumsum(w[:, ::-1], axis=1)[:, ::-1] * batch.mask  # eq 21 via reversed cumsum
+
+
+def recentered_eps(batch: EpisodeBatch, theta_old: np.ndarray) -> np.ndarray:
+    """eps~_it = theta_i + eps_it - theta_old: exploration relative to theta_old (N, L, n)."""
+    et = batch.theta[:, None, :] + batch.eps - np.asarray(theta_old, dtype=float)[None, None, :]
+    return et * batch.mask[:, :, None]
+
+
+def block_stats(batch: EpisodeBatch, theta_old: np.ndarray, schedule: Schedule,
+                policy: LinearGaussianPolicy, episode_weights: Optional[np.ndarray] = None,
+                reward_weights: Optional[np.ndarray] = None) -> BlockStats:
+    """The two sums of eq 23 for every block, and the total weight."""
+    theta_old = np.asarray(theta_old, dtype=float)
+    n, L, k = batch.phi.shape
+    if k != policy.n_theta or theta_old.shape != (policy.n_theta,):
+        raise ValueError(
+            f"mstep: phi has {k} columns and theta_old shape {theta_old.shape}; policy has n_theta={policy.n_theta}"
+        )
+    c = 1.0 / batch.lengths.astype(float)  # per-episode 1/(1+|xi_i|)
+    if episode_weights is not None:
+        ew = np.asarray(episode_weights, dtype=float)
+        if ew.shape != (n,):
+            raise ValueError(f"episode_weights must have shape ({n},), got {ew.shape}")
+        if not np.all(np.isfinite(ew)) or np.any(ew < 0):
+            raise ValueError("episode_weights must be finite and >= 0")
+        c = c * ew
+    G = q_values(batch, schedule, reward_weights) * c[:, None]  # (N, L)
+    q_sum = float(G.sum())
+    et = recentered_eps(batch, theta_old)
+    A: List[np.ndarray] = []
+    g: List[np.ndarray] = []
+    for sl in policy.block_slices:
+        ph = batch.phi[:, :, sl]
+        nrm = np.einsum("nlk,nlk->nl", ph, ph)
+        Gj = np.divide(G, nrm, out=np.zeros_like(G), where=nrm > 0.0)  # W = phi phi^T / phi^T phi
+        proj = np.einsum("nlk,nlk->nl", ph, et[:, :, sl])  # phi^T eps~
+        m = sl.stop - sl.start
+        P = ph.reshape(-1, m)
+        PG = P * Gj.reshape(-1, 1)
+        A.append(PG.T @ P)
+        g.append(PG.T @ proj.reshape(-1))
+    return BlockStats(A=A, g=g, q_sum=q_sum)
+
+
+def mstep(batch: EpisodeBatch, theta_old: np.ndarray, schedule: Schedule,
+          policy: LinearGaussianPolicy, episode_weights: Optional[np.ndarray] = None,
+          reward_weights: Optional[np.ndarray] = None, rcond: float = 1e-10) -> MStepResult:
+    """theta* = theta_old + [sum_i L_i^-1 sum_t Q W]^-1 [sum_i L_i^-1 sum_t Q W eps~] per block (eq 23).
+
+    ``episode_weights`` (N,) multiply each episode (trajectory importance weights, eq 16);
+    ``reward_weights`` (N, L) multiply b(t) r_t (per-decision weights). A batch with no weight
+    (all Q = 0) or a singular block keeps theta_old with ``updated=False``; never NaN.
+    """
+    if not (np.isfinite(rcond) and 0.0 <= rcond < 1.0):
+        raise ValueError(f"mstep.rcond must be in [0, 1), got {rcond}")
+    theta_old = np.asarray(theta_old, dtype=float)
+    st = block_stats(batch, theta_old, schedule, policy, episode_weights, reward_weights)
+    keep = theta_old.copy()
+    if not (np.isfinite(st.q_sum) and st.q_sum > 0.0):
+        return MStepResult(keep, False, "all Q = 0: no reward in the batch", st.q_sum)
+    theta = theta_old.copy()
+    conds = []
+    for j, (sl, A, g) in enumerate(zip(policy.block_slices, st.A, st.g)):
+        # rescale by the total weight so the thresholds below do not depend on reward units
+        A, g = A / st.q_sum, g / st.q_sum
+        ev = np.linalg.eigvalsh(0.5 * (A + A.T))
+        top = float(ev[-1])
+        if not (np.isfinite(top) and top > 0.0):
+            return MStepResult(keep, False, f"block {j}: no weighted features (all phi = 0 where Q > 0)",
+                               st.q_sum, tuple(conds))
+        cond = top / ev[0] if ev[0] > 0 else np.inf
+        conds.append(float(cond))
+        if not ev[0] > rcond * top:
+            return MStepResult(keep, False, f"block {j}: singular sum of Q W (condition {cond:.3g})",
+                               st.q_sum, tuple(conds))
+        delta = np.linalg.solve(A, g)
+        if not np.all(np.isfinite(delta)):
+            return MStepResult(keep, False, f"block {j}: non-finite update", st.q_sum, tuple(conds))
+        theta[sl] = theta_old[sl] + delta
+    return MStepResult(theta, True, "", st.q_sum, tuple(conds))
+
+
+def exploration_update(batch: EpisodeBatch, theta_old: np.ndarray, schedule: Schedule,
+                       sigma_old: np.ndarray, episode_weights: Optional[np.ndarray] = None,
+                       reward_weights: Optional[np.ndarray] = None,
+                       sigma_min: float = 1e-6) -> np.ndarray:
+    """sigma_k^2 = sum_i L_i^-1 sum_t Q eps~_k^2 / sum_i L_i^-1 sum_t Q (PoWER's variance update).
+
+    Keeps ``sigma_old`` when the batch carries no weight; floors at ``sigma_min``.
+    """
+    c = 1.0 / batch.lengths.astype(float)
+    if episode_weights is not None:
+        c = c * np.asarray(episode_weights, dtype=float)
+    G = q_values(batch, schedule, reward_weights) * c[:, None]
+    tot = float(G.sum())
+    sigma_old = np.asarray(sigma_old, dtype=float)
+    if not (np.isfinite(tot) and tot > 0.0):
+        return sigma_old.copy()
+    et = recentered_eps(batch, theta_old)
+    var = np.einsum("nl,nlk->k", G, et * et) / tot
+    out = np.sqrt(var)
+    if not np.all(np.isfinite(out)):
+        return sigma_old.copy()
+    return np.maximum(out, sigma_min)

@@ -1,0 +1,167 @@
+"""Plumbing shared by the nodes: QoS profiles, parameter declaration with ranges, main()."""
+from __future__ import annotations
+
+import argparse
+import math
+import sys
+from typing import Any, Callable, Iterable, List, Optional, Sequence
+
+import rclpy
+from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.node import Node
+from rclpy.qos import (QoSDurabilityPolicy, QoSHistoryPolicy, QoSProfile,
+                       QoSReliabilityPolicy, qos_profile_sensor_data)
+
+#: commands, rewards, events: reliable, modest depth
+QOS_RELIABLE = QoSProfile(depth=50, reliability=QoSReliabilityPolicy.RELIABLE,
+                          history=QoSHistoryPolicy.KEEP_LAST)
+#: steps must never be lost while the learner is busy with an update
+QOS_STEPS = QoSProfile(depth=5000, reliability=QoSReliabilityPolicy.RELIABLE,
+                       history=QoSHistoryPolicy.KEEP_LAST)
+#: policy and estop: the latest value reaches late joiners
+QOS_LATCHED = QoSProfile(depth=1, reliability=QoSReliabilityPolicy.RELIABLE,
+                         durability=QoSDurabilityPolicy.TRANSIENT_LOCAL,
+                         history=QoSHistoryPolicy.KEEP_LAST)
+#: stats: every iteration reaches late joiners too
+QOS_HISTORY = QoSProfile(depth=1000, reliability=QoSReliabilityPolicy.RELIABLE,
+                         durability=QoSDurabilityPolicy.TRANSIENT_LOCAL,
+                         history=QoSHistoryPolicy.KEEP_LAST)
+#: state: reliable by default (lockstep needs every state)
+QOS_STATE = QoSProfile(depth=10, reliability=QoSReliabilityPolicy.RELIABLE,
+                       history=QoSHistoryPolicy.KEEP_LAST)
+
+
+def state_qos(kind: str) -> QoSProfile:
+    """QoS of a `state` subscription: 'reliable' or 'sensor_data' (best effort, any publisher)."""
+    if kind == "reliable":
+        return QOS_STATE
+    if kind == "sensor_data":
+        return qos_profile_sensor_data
+    raise ValueError(f"parameter 'state_qos' = {kind!r}, allowed: 'reliable', 'sensor_data'")
+
+
+class ParameterError(ValueError):
+    """A parameter outside its allowed range; the message names both."""
+
+
+def declare(node: Node, name: str, default: Any, description: str, *, lo: Optional[float] = None,
+            hi: Optional[float] = None, choices: Optional[Sequence[str]] = None,
+            read_only: bool = False) -> Any:
+    """Declare a parameter with a descriptor (and range), validate it, return its value."""
+    desc = ParameterDescriptor(description=description, read_only=read_only)
+    if choices:
+        desc.additional_constraints = "one of: " + ", ".join(choices)
+    if isinstance(default, bool) or lo is None and hi is None:
+        pass
+    elif isinstance(default, int):
+        desc.integer_range = [IntegerRange(from_value=int(lo if lo is not None else -2**62),
+                                           to_value=int(hi if hi is not None else 2**62), step=0)]
+    elif isinstance(default, float):
+        desc.floating_point_range = [FloatingPointRange(
+            from_value=float(lo if lo is not None else -math.inf),
+            to_value=float(hi if hi is not None else math.inf), step=0.0)]
+    try:
+        value = node.declare_parameter(name, default, desc).value
+    except Exception as exc:  # rclpy raises several types for bad overrides
+        raise ParameterError(f"{node.get_name()}: parameter '{name}': {exc}"
+                             f"{_range_text(lo, hi, choices)}") from exc
+    check(node.get_name(), name, value, lo=lo, hi=hi, choices=choices)
+    return value
+
+
+def _range_text(lo, hi, choices) -> str:
+    if choices:
+        return f" (allowed: {', '.join(choices)})"
+    if lo is not None or hi is not None:
+        return f" (allowed range [{lo if lo is not None else '-inf'}, {hi if hi is not None else 'inf'}])"
+    return ""
+
+
+def check(node_name: str, name: str, value: Any, *, lo=None, hi=None, choices=None) -> None:
+    """Raise :class:`ParameterError` naming the parameter when ``value`` is out of range."""
+    values = value if isinstance(value, (list, tuple)) or hasattr(value, "tolist") else [value]
+    if choices and value not in choices:
+        raise ParameterError(f"{node_name}: parameter '{name}' = {value!r}{_range_text(lo, hi, choices)}")
+    for v in values:
+        if isinstance(v, (int, float)) and not isinstance(v, bool):
+            if (lo is not None and v < lo) or (hi is not None and v > hi) or v != v:
+                raise ParameterError(
+                    f"{node_name}: parameter '{name}' = {value!r} is outside the allowed range"
+                    f"{_range_text(lo, hi, None)}")
+
+
+def make_executor(kind: str = "events", context=None):
+    """The fastest executor that works here: the events executor, else single-threaded."""
+    if kind == "events":
+        try:
+            from rclpy.experimental import EventsExecutor
+            return EventsExecutor(context=context)
+        except ImportError:  # pragma: no cover - older rclpy
+            pass
+    if kind not in ("events", "single"):
+        raise ValueError(f"executor {kind!r}: allowed 'events', 'single'")
+    return SingleThreadedExecutor(context=context)
+
+
+def spin_nodes(nodes: Iterable[Node], until: Callable[[], bool] = lambda: False,
+               executor_kind: str = "events", context=None) -> None:
+    """Spin ``nodes`` on one executor until ``until()`` is true or the context shuts down."""
+    executor = make_executor(executor_kind, context)
+    nodes = list(nodes)
+    for n in nodes:
+        executor.add_node(n)
+    ctx = context or nodes[0].context
+    try:
+        while ctx.ok() and not until():
+            executor.spin_once(timeout_sec=0.1)
+    finally:
+        for n in nodes:
+            executor.remove_node(n)
+        executor.shutdown()
+
+
+def run_node(factory: Callable[[], Node], prog: str, description: str,
+             argv: Optional[List[str]] = None) -> int:
+    """main() of a node: parse --help, init, spin until done or Ctrl-C, shut down cleanly."""
+    argv = list(sys.argv if argv is None else argv)
+    from rclpy.utilities import remove_ros_args
+    parser = argparse.ArgumentParser(
+        prog=prog, description=description,
+        epilog="ROS arguments follow --ros-args, e.g. --ros-args --params-file config/mdp2d.yaml "
+               "-r __ns:=/robot1")
+    parser.parse_args(remove_ros_args(argv)[1:])
+    rclpy.init(args=argv)
+    node = None
+    code = 0
+    try:
+        node = factory()
+        spin_nodes([node], until=lambda: getattr(node, "done", False))
+    except ParameterError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        code = 2
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        if node is not None:
+            close = getattr(node, "close", None)
+            if close is not None:
+                close()
+            node.destroy_node()
+        rclpy.try_shutdown()
+    return code
+
+
+def stamp_ns(stamp) -> int:
+    """builtin_interfaces/Time -> integer nanoseconds."""
+    return int(stamp.sec) * 1_000_000_000 + int(stamp.nanosec)
+
+
+def set_stamp(header, ns: int) -> None:
+    """Write integer nanoseconds into a header's stamp."""
+    header.stamp.sec, header.stamp.nanosec = divmod(int(ns), 1_000_000_000)
+
+
+def finite(values) -> bool:
+    """True when every value is a finite float."""
+    return all(math.isfinite(v) for v in values)

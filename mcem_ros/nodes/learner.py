@@ -1,0 +1,234 @@
+"""learner: hands out episodes, assembles them from topics, runs the MCEM / PoWER update.
+
+Per worker namespace ``w`` (parameter ``workers``; '' = this node's namespace) it publishes
+``w/policy`` (assignments, latched) and subscribes ``w/steps``, ``w/reward``, ``w/episode``.
+After every iteration it publishes ``stats`` and writes the checkpoint; on start it resumes
+from the checkpoint when one exists.
+"""
+from __future__ import annotations
+
+import os
+import time
+from dataclasses import dataclass
+from typing import Dict, List, Optional
+
+import numpy as np
+from rclpy.node import Node
+
+from mcem_msgs.msg import EpisodeEvent, IterationStats, PolicyParams, Reward, Step
+from mcem_ros.assembly import EpisodeAssembler, EpisodeInfo, StepRecord
+from mcem_ros.nodes.common import (QOS_HISTORY, QOS_LATCHED, QOS_RELIABLE, QOS_STEPS, ParameterError, declare,
+                                   stamp_ns)
+from mcem_ros.tasks import TASKS, as_vector, format_blocks, get_task, make_policy, parse_blocks
+
+
+@dataclass
+class _Worker:
+    name: str
+    pub: object
+    spec: object = None  #: the assignment in flight
+    started: bool = False  #: its START event was seen
+
+
+def build_learner(get, policy, task):
+    """The core learner from parameter values (``get(name)``); shared with `mcem offline`."""
+    from mcem_ros.learner import Learner
+    from mcem_ros.schedules import FixedSchedule, GeometricSchedule
+
+    algorithm = get("algorithm")
+    max_h = get("max_horizon")
+    if algorithm == "mcem":
+        if not get("gamma") < get("delta"):
+            raise ParameterError(f"learner: parameters 'gamma' = {get('gamma')} and 'delta' = "
+                                 f"{get('delta')}: MCEM needs gamma < delta < 1")
+        schedule = GeometricSchedule(get("gamma"), get("delta"), max_h if max_h > 0 else None)
+    else:
+        schedule = FixedSchedule(get("horizon"))
+    theta0 = get("theta0") or list(task.theta0)
+    n = policy.n_theta
+    try:
+        theta0 = as_vector("theta0", theta0, n)
+        sigma = as_vector("sigma", get("sigma"), n)
+    except ValueError as exc:
+        raise ParameterError(f"learner: {exc}") from exc
+    return Learner(
+        policy=policy, schedule=schedule, theta0=theta0, sigma=sigma,
+        episodes_per_iteration=get("episodes_per_iteration"), run_seed=get("run_seed"),
+        gamma=get("gamma"), reuse_iterations=get("reuse_iterations"),
+        per_decision=get("per_decision"), best_n=get("best_n"),
+        adapt_sigma=get("adapt_sigma"),
+        reward_transform=None if get("reward_transform") == "none" else get("reward_transform"),
+    )
+
+
+def declare_learning_parameters(node: Node, task) -> None:
+    """The learner's algorithm parameters, with ranges."""
+    declare(node, "algorithm", "mcem", "mcem (geometric horizon) or power (fixed horizon H)",
+            choices=("mcem", "power"))
+    declare(node, "gamma", float(task.gamma), "discount factor", lo=0.0, hi=0.999999)
+    declare(node, "delta", 0.99, "MCEM horizon parameter: T ~ (1-delta) delta^T; gamma < delta < 1",
+            lo=1e-9, hi=0.999999)
+    declare(node, "horizon", 80, "PoWER horizon H (steps t = 0..H)", lo=0, hi=10**7)
+    declare(node, "max_horizon", 0, "cap on a sampled MCEM horizon (0 = none)", lo=0, hi=10**7)
+    declare(node, "sigma", [float(task.sigma)], "exploration std per parameter (one value = all)",
+            lo=0.0, hi=1e6)
+    declare(node, "episodes_per_iteration", 50, "episodes per EM iteration", lo=1, hi=10**6)
+    declare(node, "theta0", [0.0] * 0 or [float(v) for v in task.theta0], "initial theta")
+    declare(node, "run_seed", 0, "seed of the run (episode streams derive from it)", lo=0, hi=2**62)
+    declare(node, "reuse_iterations", 0, "reuse episodes of this many past iterations by "
+            "importance sampling (eq 16)", lo=0, hi=1000)
+    declare(node, "per_decision", False, "per-decision importance ratios")
+    declare(node, "best_n", 0, "use only the best N episodes (Kober's variant; 0 = all)", lo=0, hi=10**6)
+    declare(node, "adapt_sigma", False, "adapt sigma from the weighted eps (off = paper)")
+    declare(node, "reward_transform", "none", "transform for rewards < 0",
+            choices=("none", "exp", "shift"))
+
+
+class LearnerNode(Node):
+    """Thin wiring around :class:`mcem_ros.learner.Learner` and the episode assembler."""
+
+    def __init__(self, **kwargs) -> None:
+        super().__init__("learner", **kwargs)
+        task = get_task(declare(self, "task", "mdp2d", "task whose defaults apply", choices=TASKS))
+        model = task.make_model()
+        obs_dim = declare(self, "obs_dim", int(model.obs_dim), "length of state.x", lo=1, hi=10000)
+        blocks = parse_blocks(declare(self, "features", format_blocks(task.blocks),
+                                      "feature blocks, as on the controller"))
+        self.policy = make_policy(blocks, obs_dim)
+        declare_learning_parameters(self, task)
+        self.iterations = declare(self, "iterations", 0, "stop after this many iterations (0 = run on)",
+                                  lo=0, hi=10**7)
+        self.checkpoint = declare(self, "checkpoint", "", "checkpoint file, written after every "
+                                  "iteration ('' = none)")
+        resume = declare(self, "resume", True, "resume from the checkpoint when it exists")
+        workers = declare(self, "workers", [""], "worker namespaces ('' = this node's)")
+        reward_timeout = declare(self, "reward_timeout", 5.0, "wait this long after an episode "
+                                 "ends for its last rewards [s]", lo=0.01, hi=3600.0)
+        reuse_bags = declare(self, "reuse_bags", [""], "bags whose episodes seed the reuse buffer")
+        get = lambda n: self.get_parameter(n).value  # noqa: E731
+        from mcem_ros.learner import Learner
+        if resume and self.checkpoint and os.path.exists(self.checkpoint):
+            self.core = Learner.load_checkpoint(self.checkpoint, policy=self.policy)
+            self.get_logger().info(f"resumed from {self.checkpoint} at iteration {self.core.iteration}")
+        else:
+            self.core = build_learner(get, self.policy, task)
+        bags = [b for b in reuse_bags if b]
+        if bags:
+            from mcem_ros.bag.reconstruct import episodes_from_bags
+            old = episodes_from_bags(bags).episodes
+            self.core.add_reuse(old)
+            self.get_logger().info(f"reuse buffer seeded with {len(old)} episodes from {bags}")
+        self.algorithm = get("algorithm")
+        self.assembler = EpisodeAssembler(reward_timeout)
+        self.stats_pub = self.create_publisher(IterationStats, "stats", QOS_HISTORY)
+        self.workers: Dict[str, _Worker] = {}
+        for ns in (workers or [""]):
+            pre = f"{ns.rstrip('/')}/" if ns else ""
+            w = _Worker(ns, self.create_publisher(PolicyParams, pre + "policy", QOS_LATCHED))
+            self.workers[ns] = w
+            self.create_subscription(Step, pre + "steps", lambda m, n=ns: self.on_step(n, m), QOS_STEPS)
+            self.create_subscription(Reward, pre + "reward", lambda m, n=ns: self.on_reward(n, m),
+                                     QOS_RELIABLE)
+            self.create_subscription(EpisodeEvent, pre + "episode", lambda m, n=ns: self.on_event(n, m),
+                                     QOS_RELIABLE)
+        self.results: List = []
+        self.done = self.iterations and self.core.iteration >= self.iterations
+        self.create_timer(0.2, self.on_timer)
+        self.assign_idle()
+
+    # -- inputs -----------------------------------------------------------------------------
+    def on_step(self, worker: str, m: Step) -> None:
+        self.assembler.add_step(worker, m.episode_id, StepRecord(
+            m.t, stamp_ns(m.header.stamp), np.asarray(m.x), np.asarray(m.phi), np.asarray(m.eps),
+            np.asarray(m.u_raw), np.asarray(m.u_applied)))
+
+    def on_reward(self, worker: str, m: Reward) -> None:
+        self.assembler.add_reward(worker, stamp_ns(m.header.stamp), m.reward, m.native)
+
+    def on_event(self, worker: str, m: EpisodeEvent) -> None:
+        w = self.workers[worker]
+        if w.spec is None or m.episode_id != w.spec.episode_id:
+            return  # from before a restart, or a superseded run
+        if m.event == EpisodeEvent.START:
+            self.assembler.forget(worker, m.episode_id)
+            self.assembler.add_info(worker, EpisodeInfo(
+                w.spec.episode_id, w.spec.iteration, np.asarray(w.spec.theta),
+                np.asarray(w.spec.sigma), int(w.spec.horizon)))
+            w.started = True
+            return
+        if not w.started:
+            return  # end of the run this assignment superseded
+        aborted = m.event == EpisodeEvent.ABORT
+        self.assembler.end(worker, m.episode_id, m.steps, m.terminal, aborted, m.reason,
+                           time.monotonic())
+        w.spec, w.started = None, False
+        if aborted:
+            self.get_logger().warn(f"{worker or '/'} episode {m.episode_id} aborted: {m.reason}")
+        self.collect()
+        self.assign_idle()
+
+    def on_timer(self) -> None:
+        self.collect()
+        self.assign_idle()
+
+    # -- learning ---------------------------------------------------------------------------
+    def collect(self) -> None:
+        for worker, ep in self.assembler.poll(time.monotonic()):
+            self.core.tell(ep)
+        for d in self.assembler.dropped:
+            self.get_logger().warn(f"{d.worker or '/'} episode {d.episode_id} dropped: {d.reason}")
+            self.core.drop(d.episode_id, d.reason)
+        self.assembler.dropped.clear()
+        if self.core.ready and not self.done:
+            res = self.core.update()
+            self.results.append(res)
+            self.publish_stats(res)
+            if self.checkpoint:
+                self.core.save_checkpoint(self.checkpoint)
+            self.get_logger().info(
+                f"iteration {res.iteration}: mean return {res.mean_return:.4g}, discounted "
+                f"{res.mean_discounted_return:.4g}, ESS {res.ess:.1f}, theta "
+                f"{np.array2string(np.asarray(res.theta), precision=4)}"
+                + ("" if res.updated else f" (kept: {res.reason})"))
+            if self.iterations and self.core.iteration >= self.iterations:
+                self.done = True
+
+    def assign_idle(self) -> None:
+        if self.done:
+            return
+        for w in self.workers.values():
+            if w.spec is not None:
+                continue
+            spec = self.core.ask()
+            if spec is None:
+                return
+            w.spec, w.started = spec, False
+            msg = PolicyParams(iteration=spec.iteration, episode_id=spec.episode_id,
+                               horizon=int(spec.horizon), run_seed=int(spec.run_seed),
+                               theta=np.asarray(spec.theta, float).tolist(),
+                               sigma=np.asarray(spec.sigma, float).tolist(),
+                               block_sizes=[int(b) for b in self.policy.block_sizes],
+                               algorithm=self.algorithm)
+            msg.header.stamp = self.get_clock().now().to_msg()
+            w.pub.publish(msg)
+
+    def publish_stats(self, res) -> None:
+        m = IterationStats(iteration=int(res.iteration), episodes=int(res.episodes),
+                           reused=int(res.reused), dropped=int(res.dropped),
+                           mean_return=float(res.mean_return),
+                           mean_discounted_return=float(res.mean_discounted_return),
+                           ess=float(res.ess), theta_old=np.asarray(res.theta_old, float).tolist(),
+                           theta=np.asarray(res.theta, float).tolist(),
+                           sigma=np.asarray(res.sigma, float).tolist(), updated=bool(res.updated),
+                           reason=res.reason)
+        m.header.stamp = self.get_clock().now().to_msg()
+        self.stats_pub.publish(m)
+
+
+def main(args=None) -> int:
+    from mcem_ros.nodes.common import run_node
+    return run_node(lambda: LearnerNode(), "learner", __doc__, args)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,150 @@
+"""recorder: subscribes to the contract topics (serialized, no decoding) and writes an MCAP bag.
+
+Parameters:
+  topics      (string[]) relative topic names; default: state command steps reward episode
+              policy stats imu joint_states. An entry "name:pkg/msg/Type" records another type.
+  namespaces  (string[]) worker namespaces for fleets, e.g. [/w0, /w1]; each topic is recorded
+              under each namespace. Empty: the node's own namespace.
+  bag_dir     (string) new bag folder; default bags/<YYYYmmdd-HHMMSS>. Never overwritten.
+  chunk_kib   (int, 4..1024) MCAP chunk size; a crash loses at most one chunk.
+  flush_period (double, 0.05..60 s) a non-empty chunk older than this is written.
+Log times are wall-clock receive times (ns); episode joins use the header stamps.
+"""
+from __future__ import annotations
+
+import time
+from pathlib import Path
+from typing import Dict, List, Optional, Tuple
+
+from rcl_interfaces.msg import ParameterDescriptor, ParameterType
+from rclpy.node import Node
+from rclpy.qos import (QoSDurabilityPolicy, QoSHistoryPolicy, QoSProfile,
+                       QoSReliabilityPolicy)
+
+from ..bag.types import TOPIC_TYPES, python_class
+from ..bag.writer import BagWriter
+from .common import ParameterError, declare, run_node
+
+DEFAULT_TOPICS = ("state", "command", "steps", "reward", "episode", "policy", "stats", "imu",
+                  "joint_states")
+#: best effort subscriptions match both best-effort (sensor data) and reliable publishers
+_BEST_EFFORT = {"state", "imu", "joint_states"}
+#: transient_local: the latest policy of a publisher that started earlier is recorded too
+_LATCHED = {"policy"}
+
+
+def topic_qos(name: str) -> QoSProfile:
+    """QoS the recorder subscribes ``name`` with (compatible with the contract publishers)."""
+    if name in _LATCHED:
+        return QoSProfile(depth=100, reliability=QoSReliabilityPolicy.RELIABLE,
+                          durability=QoSDurabilityPolicy.TRANSIENT_LOCAL,
+                          history=QoSHistoryPolicy.KEEP_LAST)
+    if name in _BEST_EFFORT:
+        return QoSProfile(depth=200, reliability=QoSReliabilityPolicy.BEST_EFFORT,
+                          history=QoSHistoryPolicy.KEEP_LAST)
+    return QoSProfile(depth=5000, reliability=QoSReliabilityPolicy.RELIABLE,
+                      history=QoSHistoryPolicy.KEEP_LAST)
+
+
+def parse_topic(entry: str) -> Tuple[str, str]:
+    """'steps' -> ('steps', 'mcem_msgs/msg/Step'); 'x:pkg/msg/T' -> ('x', 'pkg/msg/T')."""
+    name, sep, msgtype = entry.partition(":")
+    name = name.strip()
+    if not name:
+        raise ParameterError(f"recorder: parameter 'topics' has an empty entry {entry!r}")
+    if not sep:
+        if name.rsplit("/", 1)[-1] not in TOPIC_TYPES:
+            raise ParameterError(
+                f"recorder: parameter 'topics' entry {entry!r} has no known type; allowed names "
+                f"{', '.join(TOPIC_TYPES)} or 'name:pkg/msg/Type'")
+        msgtype = TOPIC_TYPES[name.rsplit("/", 1)[-1]]
+    return name, msgtype.strip()
+
+
+def default_bag_dir(root: Path = Path("bags")) -> Path:
+    """bags/<YYYYmmdd-HHMMSS>, with a suffix if that folder exists."""
+    base = root / time.strftime("%Y%m%d-%H%M%S")
+    path, k = base, 1
+    while path.exists():
+        path, k = Path(f"{base}_{k}"), k + 1
+    return path
+
+
+def _join(ns: str, name: str) -> str:
+    if name.startswith("/"):
+        return name
+    ns = "/" + ns.strip("/") if ns.strip("/") else ""
+    return f"{ns}/{name}"
+
+
+class Recorder(Node):
+    """Records serialized messages of the configured topics into one MCAP bag."""
+
+    def __init__(self, **kw) -> None:
+        super().__init__("recorder", **kw)
+        arr = ParameterDescriptor(type=ParameterType.PARAMETER_STRING_ARRAY,
+                                  description="relative topic names (or name:pkg/msg/Type)")
+        topics = self.declare_parameter("topics", list(DEFAULT_TOPICS), arr).value
+        nsd = ParameterDescriptor(type=ParameterType.PARAMETER_STRING_ARRAY,
+                                  description="worker namespaces; empty: this node's namespace")
+        namespaces = self.declare_parameter("namespaces", [""], nsd).value or [""]
+        bag_dir = declare(self, "bag_dir", "", "new bag folder; empty: bags/<timestamp>")
+        chunk_kib = declare(self, "chunk_kib", 128, "MCAP chunk size in KiB", lo=4, hi=1024)
+        period = declare(self, "flush_period", 1.0, "seconds before a pending chunk is written",
+                         lo=0.05, hi=60.0)
+        entries = [parse_topic(t) for t in topics]
+        for _, msgtype in entries:
+            try:
+                python_class(msgtype)
+            except ValueError as err:
+                raise ParameterError(f"recorder: parameter 'topics': {err}") from None
+        own = self.get_namespace()
+        path = Path(bag_dir) if bag_dir else default_bag_dir()
+        self.writer = BagWriter(path, chunk_bytes=int(chunk_kib) * 1024,
+                                flush_period_s=float(period),
+                                custom_data={"recorder_namespace": own})
+        self.bag_dir = path
+        self.done = False
+        self._subs = []
+        self.topics: Dict[str, str] = {}
+        for ns in namespaces:
+            for name, msgtype in entries:
+                full = _join(ns if ns else own, name)
+                if full in self.topics:
+                    continue
+                self.topics[full] = msgtype
+                self.writer.add_topic(full, msgtype)
+                self._subs.append(self.create_subscription(
+                    python_class(msgtype), full, self._callback(full, msgtype),
+                    topic_qos(name.rsplit("/", 1)[-1]), raw=True))
+        self._timer = self.create_timer(min(float(period), 0.5), self.writer.flush_if_due)
+        self.get_logger().info(f"recording {len(self.topics)} topics to {path}")
+
+    def _callback(self, topic: str, msgtype: str):
+        writer = self.writer
+
+        def cb(data: bytes) -> None:
+            if not writer.closed:
+                writer.write(topic, msgtype, data, time.time_ns())
+        return cb
+
+    @property
+    def counts(self) -> Dict[str, int]:
+        """Messages recorded per topic."""
+        return self.writer.counts
+
+    def close(self) -> None:
+        """Write the last chunk, the summary and metadata.yaml (idempotent)."""
+        if not self.writer.closed:
+            self.writer.close()
+            self.get_logger().info(
+                f"closed {self.bag_dir}: {sum(self.writer.counts.values())} messages")
+
+
+def main(argv: Optional[List[str]] = None) -> int:
+    """Spin the recorder until Ctrl-C / shutdown, then close the bag cleanly."""
+    return run_node(Recorder, "recorder", "record the mcem_ros topics to a rosbag2 MCAP bag", argv)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

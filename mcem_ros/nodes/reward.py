@@ -1,0 +1,46 @@
+"""reward: publishes the task's reward for every `state`, for drivers that do not publish one.
+
+The reward function is the one the simulators use (``model.reward``), so learning on a robot
+and in simulation optimize the same thing. The reward carries the state's stamp.
+"""
+from __future__ import annotations
+
+import numpy as np
+from rclpy.node import Node
+
+from mcem_msgs.msg import Reward, StateVector
+from mcem_ros.nodes.common import QOS_RELIABLE, declare, finite, run_node, state_qos
+from mcem_ros.tasks import TASKS, get_task
+
+
+class RewardNode(Node):
+    """`state` in, `reward` out (same header)."""
+
+    def __init__(self, **kwargs) -> None:
+        super().__init__("reward", **kwargs)
+        self.model = get_task(declare(self, "task", "mdp2d", "task whose reward applies",
+                                      choices=TASKS)).make_model()
+        qos = declare(self, "state_qos", "reliable", "QoS of the state subscription",
+                      choices=("reliable", "sensor_data"))
+        self.pub = self.create_publisher(Reward, "reward", QOS_RELIABLE)
+        self.create_subscription(StateVector, "state", self.on_state, state_qos(qos))
+        self.published = 0
+
+    def on_state(self, msg: StateVector) -> None:
+        if len(msg.x) != self.model.obs_dim or not finite(msg.x):
+            self.get_logger().error(f"state rejected: expected {self.model.obs_dim} finite values, "
+                                    f"got {list(msg.x)}", throttle_duration_sec=1.0)
+            return
+        r = Reward(reward=float(self.model.reward(np.asarray(msg.x, float)[None, :])[0]),
+                   native=float("nan"))
+        r.header = msg.header
+        self.pub.publish(r)
+        self.published += 1
+
+
+def main(args=None) -> int:
+    return run_node(lambda: RewardNode(), "reward", __doc__, args)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

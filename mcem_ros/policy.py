@@ -1,0 +1,173 @@
+"""Linear-Gaussian controller with state-dependent exploration (eq 17), one block per output.
+
+Output j uses its own features phi_j(x) (observation entries, optionally a constant 1) and
+weights theta_j: u_j = (theta_j + eps_j)^T phi_j(x), eps ~ N(0, diag(sigma^2)) fresh each step.
+All operations are elementwise per row (no BLAS), so a batch of one equals a row of a batch.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any, Dict, List, Sequence, Tuple
+
+import numpy as np
+
+_LOG_2PI = float(np.log(2.0 * np.pi))
+
+
+@dataclass(frozen=True)
+class FeatureBlock:
+    """phi_j(x) = [x[indices[0]], ..., x[indices[-1]]] (+ [1] if constant)."""
+
+    indices: Tuple[int, ...]
+    constant: bool = False
+
+    def __post_init__(self) -> None:
+        idx = tuple(int(i) for i in self.indices)
+        object.__setattr__(self, "indices", idx)
+        if any(i < 0 for i in idx):
+            raise ValueError(f"FeatureBlock.indices must be >= 0, got {idx}")
+        if len(set(idx)) != len(idx):
+            raise ValueError(f"FeatureBlock.indices must be distinct, got {idx}")
+        if not idx and not self.constant:
+            raise ValueError("FeatureBlock: needs at least one index or constant=True")
+
+    @property
+    def size(self) -> int:
+        return len(self.indices) + int(self.constant)
+
+
+class LinearGaussianPolicy:
+    """u_j = (theta_j + eps_j)^T phi_j(x) for blocks j = 0..action_dim-1 (eq 17)."""
+
+    def __init__(self, blocks: Sequence[FeatureBlock], obs_dim: int) -> None:
+        if int(obs_dim) != obs_dim or obs_dim < 1:
+            raise ValueError(f"LinearGaussianPolicy.obs_dim must be an integer >= 1, got {obs_dim}")
+        blocks = tuple(blocks)
+        if not blocks:
+            raise ValueError("LinearGaussianPolicy.blocks: need at least one FeatureBlock")
+        for j, blk in enumerate(blocks):
+            if not isinstance(blk, FeatureBlock):
+                raise ValueError(f"LinearGaussianPolicy.blocks[{j}]: expected FeatureBlock, got {blk!r}")
+            if any(i >= obs_dim for i in blk.indices):
+                raise ValueError(
+                    f"LinearGaussianPolicy.blocks[{j}].indices must be in [0, {obs_dim - 1}], got {blk.indices}"
+                )
+        self.blocks: Tuple[FeatureBlock, ...] = blocks
+        self.obs_dim = int(obs_dim)
+        self.block_sizes: Tuple[int, ...] = tuple(b.size for b in blocks)
+        starts = np.concatenate([[0], np.cumsum(self.block_sizes)]).astype(int)
+        self.block_slices: Tuple[slice, ...] = tuple(
+            slice(int(a), int(b)) for a, b in zip(starts[:-1], starts[1:])
+        )
+        self.n_theta = int(starts[-1])
+        self.action_dim = len(blocks)
+        # column j of phi is x[:, _src[j]], or 1 where _src[j] < 0
+        src: List[int] = []
+        for blk in blocks:
+            src.extend(blk.indices)
+            if blk.constant:
+                src.append(-1)
+        self._src = np.array(src, dtype=int)
+        self._const = self._src < 0
+
+    # -- construction ------------------------------------------------------------------------
+    @classmethod
+    def from_spec(cls, spec: Dict[str, Any]) -> "LinearGaussianPolicy":
+        """{'obs_dim': n, 'blocks': [{'indices': [...], 'constant': bool}, ...]}.
+
+        Without 'blocks', one block over all observation entries and no constant.
+        """
+        if not isinstance(spec, dict) or "obs_dim" not in spec:
+            raise ValueError(f"policy spec must be a dict with 'obs_dim', got {spec!r}")
+        obs_dim = spec["obs_dim"]
+        raw = spec.get("blocks")
+        if raw is None:
+            return cls([FeatureBlock(tuple(range(int(obs_dim))))], obs_dim)
+        if not isinstance(raw, (list, tuple)):
+            raise ValueError(f"policy spec 'blocks' must be a list, got {raw!r}")
+        blocks = []
+        for j, b in enumerate(raw):
+            if not isinstance(b, dict) or "indices" not in b:
+                raise ValueError(f"policy spec blocks[{j}] must be a dict with 'indices', got {b!r}")
+            unknown = set(b) - {"indices", "constant"}
+            if unknown:
+                raise ValueError(f"policy spec blocks[{j}]: unknown keys {sorted(unknown)}")
+            blocks.append(FeatureBlock(tuple(b["indices"]), bool(b.get("constant", False))))
+        return cls(blocks, obs_dim)
+
+    def to_spec(self) -> Dict[str, Any]:
+        return {"obs_dim": self.obs_dim,
+                "blocks": [{"indices": list(b.indices), "constant": b.constant} for b in self.blocks]}
+
+    # -- sampling and evaluation -------------------------------------------------------------
+    def features(self, x: np.ndarray) -> np.ndarray:
+        """phi (N, n_theta) of observations x (N, obs_dim)."""
+        x = np.asarray(x, dtype=float)
+        if x.ndim != 2 or x.shape[1] != self.obs_dim:
+            raise ValueError(f"features: x must have shape (N, {self.obs_dim}), got {x.shape}")
+        phi = x[:, np.where(self._const, 0, self._src)]
+        phi[:, self._const] = 1.0
+        return phi
+
+    def sample_eps(self, rng: np.random.Generator, sigma: np.ndarray) -> np.ndarray:
+        """One step of exploration eps (n_theta,) = N(0, 1) * sigma from ``rng``."""
+        return rng.standard_normal(self.n_theta) * np.asarray(sigma, dtype=float)
+
+    def _block_dot(self, w: np.ndarray, phi: np.ndarray) -> np.ndarray:
+        """Per block sum_k w_k phi_k, summed left to right (N, action_dim)."""
+        prod = w * phi
+        out = np.empty((prod.shape[0], self.action_dim))
+        for j, sl in enumerate(self.block_slices):
+            acc = prod[:, sl.start].copy()
+            for k in range(sl.start + 1, sl.stop):
+                acc += prod[:, k]
+            out[:, j] = acc
+        return out
+
+    def action(self, theta: np.ndarray, eps: np.ndarray, phi: np.ndarray) -> np.ndarray:
+        """u_raw (N, action_dim): u_j = sum_k (theta + eps)_k phi_k over block j (eq 17)."""
+        phi = self._check_phi(phi)
+        w = np.asarray(theta, dtype=float) + np.asarray(eps, dtype=float)
+        if w.shape[-1] != self.n_theta:
+            raise ValueError(f"action: theta + eps must have length {self.n_theta}, got {w.shape}")
+        return self._block_dot(np.broadcast_to(w, phi.shape), phi)
+
+    def mean_action(self, theta: np.ndarray, phi: np.ndarray) -> np.ndarray:
+        """theta_j^T phi_j per block (N, action_dim)."""
+        return self.action(theta, 0.0, phi)
+
+    def action_variance(self, sigma: np.ndarray, phi: np.ndarray) -> np.ndarray:
+        """Var(u_j | x) = sum_k sigma_k^2 phi_k^2 over block j (N, action_dim)."""
+        phi = self._check_phi(phi)
+        s2 = np.asarray(sigma, dtype=float) ** 2
+        return self._block_dot(np.broadcast_to(s2, phi.shape), phi * phi)
+
+    def log_prob(self, theta: np.ndarray, sigma: np.ndarray, phi: np.ndarray,
+                 u_raw: np.ndarray) -> np.ndarray:
+        """log pi_theta(u_raw | x) (N,), u_j ~ N(theta_j^T phi_j, sum_k sigma_k^2 phi_k^2).
+
+        A block with zero variance (phi_j = 0 or sigma_j = 0) is a point mass: it contributes 0
+        when u_j equals its mean (to 1e-12 relative) and -inf otherwise.
+        """
+        phi = self._check_phi(phi)
+        u_raw = np.asarray(u_raw, dtype=float)
+        if u_raw.shape != (phi.shape[0], self.action_dim):
+            raise ValueError(f"log_prob: u_raw must have shape ({phi.shape[0]}, {self.action_dim}), got {u_raw.shape}")
+        mean = self.mean_action(theta, phi)
+        var = self.action_variance(sigma, phi)
+        resid = u_raw - mean
+        pos = var > 0.0
+        safe = np.where(pos, var, 1.0)
+        lp = np.where(pos, -0.5 * (_LOG_2PI + np.log(safe) + resid * resid / safe), 0.0)
+        tol = 1e-12 * np.maximum(1.0, np.abs(u_raw))
+        lp = np.where(~pos & (np.abs(resid) > tol), -np.inf, lp)
+        return lp.sum(axis=1)
+
+    def _check_phi(self, phi: np.ndarray) -> np.ndarray:
+        phi = np.asarray(phi, dtype=float)
+        if phi.ndim != 2 or phi.shape[1] != self.n_theta:
+            raise ValueError(f"phi must have shape (N, {self.n_theta}), got {phi.shape}")
+        return phi
+
+    def __repr__(self) -> str:
+        return f"LinearGaussianPolicy(blocks={list(self.blocks)}, obs_dim={self.obs_dim})"

@@ -1,0 +1,165 @@
+"""Batch execution of episodes on a BatchModel, in exactly the step order of one episode.
+
+Each spec gets its own streams from ``episode_streams(run_seed, episode_id)``, so an episode is
+bit-identical whether it runs alone, in a batch here, or on the ROS controller and simulator.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Callable, List, Optional, Sequence
+
+import numpy as np
+
+from .episode import Episode
+from .learner import EpisodeSpec, IterationResult, Learner
+from .models.base import BatchModel
+from .policy import LinearGaussianPolicy
+from .seeding import episode_streams
+
+
+def rollout(model: BatchModel, policy: LinearGaussianPolicy, specs: Sequence[EpisodeSpec],
+            worker: str = "batch") -> List[Episode]:
+    """Run every spec for t = 0..horizon (or until terminal) and return the episodes in order."""
+    specs = list(specs)
+    if not specs:
+        return []
+    if policy.obs_dim != model.obs_dim or policy.action_dim != model.action_dim:
+        raise ValueError(
+            f"rollout: policy (obs_dim={policy.obs_dim}, action_dim={policy.action_dim}) does not fit "
+            f"model {model.name} (obs_dim={model.obs_dim}, action_dim={model.action_dim})"
+        )
+    N, n, A = len(specs), policy.n_theta, policy.action_dim
+    for s in specs:
+        if s.horizon < 0:
+            raise ValueError(f"rollout: episode {s.episode_id} horizon must be >= 0, got {s.horizon}")
+    streams = [episode_streams(s.run_seed, s.episode_id) for s in specs]
+    theta = np.stack([np.asarray(s.theta, dtype=float) for s in specs])
+    sigma = np.stack([np.asarray(s.sigma, dtype=float) for s in specs])
+    T = np.array([int(s.horizon) for s in specs])
+    Lmax = int(T.max()) + 1
+    X = np.zeros((N, Lmax, model.obs_dim))
+    PHI = np.zeros((N, Lmax, n))
+    EPS = np.zeros((N, Lmax, n))
+    UR = np.zeros((N, Lmax, A))
+    UA = np.zeros((N, Lmax, A))
+    R = np.zeros((N, Lmax))
+    length = np.zeros(N, dtype=int)
+    ended_terminal = np.zeros(N, dtype=bool)
+
+    w0 = np.concatenate([st.dynamics.standard_normal((1, model.reset_noise_dim)) for st in streams])
+    s = model.reset(w0)
+    terminal = np.zeros(N, dtype=bool)
+    active = np.arange(N)
+    t = 0
+    while active.size:
+        sa = s[active]
+        x = model.observe(sa)
+        r = model.reward(x)
+        eps = np.stack([streams[i].policy.standard_normal(n) for i in active]) * sigma[active]
+        phi = policy.features(x)
+        u_raw = policy.action(theta[active], eps, phi)
+        u = np.clip(u_raw, model.u_low, model.u_high)
+        X[active, t], PHI[active, t], EPS[active, t] = x, phi, eps
+        UR[active, t], UA[active, t], R[active, t] = u_raw, u, r
+        length[active] = t + 1
+        done = terminal[active] | (T[active] == t)
+        ended_terminal[active[done]] = terminal[active[done]]
+        active = active[~done]
+        if not active.size:
+            break
+        w = np.concatenate([streams[i].dynamics.standard_normal((1, model.noise_dim)) for i in active])
+        s_new, term = model.step(s[active], u[~done], w)
+        s[active] = s_new
+        terminal[active] = np.asarray(term, dtype=bool)
+        t += 1
+
+    out = []
+    for i, sp in enumerate(specs):
+        L = int(length[i])
+        out.append(Episode(
+            episode_id=int(sp.episode_id), iteration=int(sp.iteration), theta=theta[i].copy(),
+            sigma=sigma[i].copy(), horizon=int(sp.horizon), x=X[i, :L].copy(), phi=PHI[i, :L].copy(),
+            eps=EPS[i, :L].copy(), u_raw=UR[i, :L].copy(), u_applied=UA[i, :L].copy(),
+            r=R[i, :L].copy(), terminal=bool(ended_terminal[i]), worker=worker,
+        ))
+    return out
+
+
+@dataclass
+class Evaluation:
+    """Returns of deterministic (eps = 0) runs."""
+
+    discounted_returns: np.ndarray  #: (n_runs,) sum_t gamma^t r_t
+    returns: np.ndarray  #: (n_runs,) sum_t r_t
+    lengths: np.ndarray  #: (n_runs,) executed steps
+
+    @property
+    def mean_discounted_return(self) -> float:
+        return float(np.mean(self.discounted_returns))
+
+    @property
+    def mean_return(self) -> float:
+        return float(np.mean(self.returns))
+
+
+def evaluate(model: BatchModel, policy: LinearGaussianPolicy, theta: np.ndarray, n_runs: int,
+             horizon: int, gamma: float, seed: int = 0,
+             reward_fn: Optional[Callable[[np.ndarray], np.ndarray]] = None) -> Evaluation:
+    """Run the mean controller (eps = 0) n_runs times for t = 0..horizon with one shared rng."""
+    if int(n_runs) != n_runs or n_runs < 1:
+        raise ValueError(f"evaluate.n_runs must be an integer >= 1, got {n_runs}")
+    if int(horizon) != horizon or horizon < 0:
+        raise ValueError(f"evaluate.horizon must be an integer >= 0, got {horizon}")
+    if not (np.isfinite(gamma) and 0.0 <= gamma <= 1.0):
+        raise ValueError(f"evaluate.gamma must be in [0, 1], got {gamma}")
+    theta = np.asarray(theta, dtype=float)
+    if theta.shape != (policy.n_theta,):
+        raise ValueError(f"evaluate.theta must have shape ({policy.n_theta},), got {theta.shape}")
+    reward_fn = reward_fn or model.reward
+    rng = np.random.default_rng(seed)
+    n = int(n_runs)
+    s = model.reset(rng.standard_normal((n, model.reset_noise_dim)))
+    disc, ret = np.zeros(n), np.zeros(n)
+    length = np.zeros(n, dtype=int)
+    alive = np.ones(n, dtype=bool)
+    terminal = np.zeros(n, dtype=bool)
+    for t in range(int(horizon) + 1):
+        x = model.observe(s)
+        r = reward_fn(x)
+        disc[alive] += gamma ** t * r[alive]
+        ret[alive] += r[alive]
+        length[alive] += 1
+        alive &= ~terminal  # the terminal state's reward counts, then the run stops
+        if t == horizon or not alive.any():
+            break
+        u = np.clip(policy.mean_action(theta, policy.features(x)), model.u_low, model.u_high)
+        w = rng.standard_normal((n, model.noise_dim))  # drawn for all runs: fixed consumption
+        idx = np.flatnonzero(alive)
+        s_new, term = model.step(s[idx], u[idx], w[idx])
+        s = s.copy()
+        s[idx] = s_new
+        terminal[idx] = np.asarray(term, dtype=bool)
+    return Evaluation(disc, ret, length)
+
+
+def train(model: BatchModel, policy: LinearGaussianPolicy, learner: Learner, iterations: int,
+          callback: Optional[Callable[[IterationResult], None]] = None) -> List[IterationResult]:
+    """Pure batch loop: ask every spec, roll out, tell, update; ``iterations`` times."""
+    if int(iterations) != iterations or iterations < 0:
+        raise ValueError(f"train.iterations must be an integer >= 0, got {iterations}")
+    results = []
+    for _ in range(int(iterations)):
+        while not learner.ready:
+            specs = []
+            while (spec := learner.ask()) is not None:
+                specs.append(spec)
+            if not specs:
+                raise RuntimeError("train: learner is not ready and hands out no specs")
+            for ep in rollout(model, policy, specs):
+                learner.tell(ep)
+        res = learner.update()
+        results.append(res)
+        if callback is not None:
+            callback(res)
+    return results
+

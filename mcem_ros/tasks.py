@@ -1,0 +1,111 @@
+"""The tasks this package ships: model, controller features and learning defaults (no ROS)."""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any, Callable, Dict, List, Sequence, Tuple
+
+import numpy as np
+
+#: a feature block: (observation indices, whether a constant 1 feature is appended)
+BlockSpec = Tuple[Tuple[int, ...], bool]
+
+
+@dataclass(frozen=True)
+class Task:
+    """Everything task-specific that the nodes and tools need."""
+
+    name: str
+    sim: str  #: executable of the sim node
+    make_model: Callable[..., Any]  #: keyword arguments -> BatchModel
+    blocks: Tuple[BlockSpec, ...]  #: one per output
+    theta0: Tuple[float, ...]
+    sigma: float
+    gamma: float
+    model_kwargs: Dict[str, Any] = field(default_factory=dict)
+
+
+def _mdp2d(**kw):
+    from .models.mdp2d import MDP2D
+    return MDP2D(**kw)
+
+
+def _helicopter(**kw):
+    from .models.helicopter import Helicopter
+    return Helicopter(**kw)
+
+
+def _robba(**kw):
+    from .models.robba import Robba, RobbaParams
+    return Robba(RobbaParams.from_yaml(kw.pop("params_file")) if "params_file" in kw else RobbaParams(), **kw)
+
+
+def _helicopter_blocks() -> Tuple[BlockSpec, ...]:
+    from .models import helicopter
+    return tuple((tuple(int(i) for i in idx), bool(c)) for idx, c in helicopter.HELI_BLOCKS)
+
+
+def _helicopter_theta0() -> Tuple[float, ...]:
+    from .models import helicopter
+    return tuple(float(v) for v in helicopter.competition_theta())
+
+
+def get_task(name: str) -> Task:
+    """The task called ``name`` (mdp2d, helicopter, robba)."""
+    if name == "mdp2d":
+        return Task("mdp2d", "mdp2d_sim", _mdp2d, (((0, 1), False),), (5.0, -1.0), 0.5, 0.95)
+    if name == "helicopter":
+        return Task("helicopter", "helicopter_sim", _helicopter, _helicopter_blocks(),
+                    _helicopter_theta0(), 0.01, 0.95)
+    if name == "robba":
+        from .models import robba
+        return Task("robba", "robba_sim", _robba, (((0, 1, 2, 3), False),),
+                    tuple(float(v) for v in robba.start_gain()), 0.1, 0.99)
+    raise ValueError(f"task {name!r}: allowed 'mdp2d', 'helicopter', 'robba'")
+
+
+TASKS = ("mdp2d", "helicopter", "robba")
+
+
+def parse_blocks(specs: Sequence[str]) -> Tuple[BlockSpec, ...]:
+    """Feature blocks from strings like "0 1" or "4 1 9 const" (one string per output)."""
+    blocks: List[BlockSpec] = []
+    for j, spec in enumerate(specs):
+        words = spec.replace(",", " ").split()
+        const = "const" in words
+        try:
+            idx = tuple(int(w) for w in words if w != "const")
+        except ValueError:
+            raise ValueError(f"features[{j}] = {spec!r}: expected observation indices and "
+                             f"optionally 'const', e.g. '0 1 const'") from None
+        if not idx and not const:
+            raise ValueError(f"features[{j}] is empty")
+        if any(i < 0 for i in idx):
+            raise ValueError(f"features[{j}] = {spec!r}: indices must be >= 0")
+        blocks.append((idx, const))
+    if not blocks:
+        raise ValueError("features: at least one output block is required")
+    return tuple(blocks)
+
+
+def format_blocks(blocks: Sequence[BlockSpec]) -> List[str]:
+    """Inverse of :func:`parse_blocks`."""
+    return [" ".join([str(i) for i in idx] + (["const"] if c else [])) for idx, c in blocks]
+
+
+def make_policy(blocks: Sequence[BlockSpec], obs_dim: int):
+    """The linear-Gaussian controller for these feature blocks."""
+    from .policy import FeatureBlock, LinearGaussianPolicy
+    for j, (idx, _) in enumerate(blocks):
+        if idx and max(idx) >= obs_dim:
+            raise ValueError(f"features[{j}] uses observation index {max(idx)}, the state has {obs_dim}")
+    return LinearGaussianPolicy([FeatureBlock(tuple(idx), c) for idx, c in blocks], obs_dim)
+
+
+def as_vector(name: str, values, n: int) -> np.ndarray:
+    """A length-n float vector from a scalar or list parameter, or a ValueError naming it."""
+    v = np.atleast_1d(np.asarray(values, dtype=float))
+    if v.size == 1:
+        v = np.full(n, float(v[0]))
+    if v.shape != (n,):
+        raise ValueError(f"{name}: expected {n} values (or one), got {v.size}")
+    return v

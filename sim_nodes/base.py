@@ -1,0 +1,143 @@
+"""SimNode: one simulated system behind `state` / `reward` / `command` / `reset`.
+
+lockstep: the system advances one control step per `command` and publishes `/clock`
+(sim time advances dt per step); realtime: it advances on a wall timer at ``rate_hz`` with the
+latest command held (zero-order hold).
+"""
+from __future__ import annotations
+
+import math
+from typing import Optional
+
+import numpy as np
+from rclpy.node import Node
+from rclpy.qos import QoSProfile
+from rosgraph_msgs.msg import Clock
+
+from mcem_msgs.msg import CommandVector, Reward, StateVector
+from mcem_msgs.srv import ResetEpisode
+from mcem_ros.models.base import BatchModel
+from mcem_ros.nodes.common import QOS_RELIABLE, QOS_STATE, declare, set_stamp
+from mcem_ros.seeding import episode_streams
+
+
+class SimNode(Node):
+    """Base class; subclasses build ``self.model`` from their declared parameters."""
+
+    def __init__(self, node_name: str, **kwargs) -> None:
+        super().__init__(node_name, **kwargs)
+        self.model: BatchModel = self.make_model()
+        self.mode = declare(self, "mode", "lockstep", "lockstep: one step per command, /clock "
+                            "published; realtime: steps on a wall timer", choices=("lockstep", "realtime"))
+        self.rate_hz = declare(self, "rate_hz", float(1.0 / self.model.dt),
+                               "realtime step rate [Hz]", lo=0.1, hi=2000.0)
+        self.publish_reward = declare(self, "publish_reward", True,
+                                      "publish the task reward of each state on `reward`")
+        self.publish_state = declare(self, "publish_state", True,
+                                     "publish the observation on `state` (false when an estimator "
+                                     "builds it from sensor topics)")
+        self.max_steps = declare(self, "max_steps", int(self.model.max_steps),
+                                 "terminal after this many steps (0 = none)", lo=0, hi=10**9)
+        self.dt_ns = int(round(self.model.dt * 1e9))
+        self.now_ns = 1_000_000_000  # sim time starts at 1 s
+        self.s: Optional[np.ndarray] = None
+        self.t = 0
+        self.terminal = False
+        self.reason = ""
+        self.u = np.zeros(self.model.action_dim)
+        self._dyn = None
+        self.state_pub = self.create_publisher(StateVector, "state", QOS_STATE)
+        self.reward_pub = self.create_publisher(Reward, "reward", QOS_RELIABLE)
+        self.clock_pub = (self.create_publisher(Clock, "/clock", QoSProfile(depth=10))
+                          if self.mode == "lockstep" else None)
+        self.create_subscription(CommandVector, "command", self.on_command, QOS_RELIABLE)
+        self.create_service(ResetEpisode, "reset", self.on_reset)
+        self.rejected = 0
+        if self.mode == "realtime":
+            self.create_timer(1.0 / self.rate_hz, self.on_timer)
+
+    # -- hooks for subclasses ---------------------------------------------------------------
+    def make_model(self) -> BatchModel:
+        raise NotImplementedError
+
+    def native_reward(self, s: np.ndarray, x: np.ndarray, terminal: bool) -> float:
+        """Task's own reward of this state, when it differs from the learning reward."""
+        return math.nan
+
+    def publish_extra(self, s: np.ndarray) -> None:
+        """Sensor topics beside `state` (e.g. imu, joint_states)."""
+
+    # -- ROS callbacks ----------------------------------------------------------------------
+    def on_reset(self, req: ResetEpisode.Request, resp: ResetEpisode.Response):
+        streams = episode_streams(req.run_seed, req.episode_id)
+        self._dyn = streams.dynamics
+        self.s = self.model.reset(self._dyn.standard_normal((1, self.model.reset_noise_dim)))
+        self.t, self.terminal, self.reason = 0, False, ""
+        self.u = np.zeros(self.model.action_dim)
+        self._tick_clock()
+        resp.state = self.publish()
+        resp.success = True
+        resp.message = f"episode {req.episode_id} started"
+        return resp
+
+    def on_command(self, msg: CommandVector) -> None:
+        u = np.asarray(msg.u, dtype=float)
+        if u.shape != (self.model.action_dim,) or not np.all(np.isfinite(u)):
+            self.rejected += 1
+            self.get_logger().error(
+                f"command rejected: u must be {self.model.action_dim} finite values, got {list(msg.u)}")
+            return
+        u = np.clip(u, self.model.u_low, self.model.u_high)
+        if self.mode == "lockstep":
+            self.advance(u)
+        else:
+            self.u = u
+
+    def on_timer(self) -> None:
+        self._tick_clock()
+        if self.s is not None and not self.terminal:
+            self.advance(self.u, tick=False)
+        elif self.s is not None:
+            self.publish()
+
+    # -- simulation -------------------------------------------------------------------------
+    def advance(self, u: np.ndarray, tick: bool = True) -> None:
+        """One control step with saturated action u."""
+        if self.s is None or self.terminal:
+            self.get_logger().warn("command ignored: no episode running (call reset)", throttle_duration_sec=5.0)
+            return
+        w = self._dyn.standard_normal((1, self.model.noise_dim))
+        self.s, term = self.model.step(self.s, u[None, :], w)
+        self.t += 1
+        if term[0]:
+            self.terminal, self.reason = True, getattr(self.model, "terminal_reason", "terminal")
+        elif self.max_steps and self.t >= self.max_steps:
+            self.terminal, self.reason = True, "time limit"
+        if tick:
+            self._tick_clock()
+        self.publish()
+
+    def _tick_clock(self) -> None:
+        if self.mode == "lockstep":
+            self.now_ns += self.dt_ns
+            clock = Clock()
+            clock.clock.sec, clock.clock.nanosec = divmod(self.now_ns, 1_000_000_000)
+            self.clock_pub.publish(clock)
+        else:
+            self.now_ns = self.get_clock().now().nanoseconds
+
+    def publish(self) -> StateVector:
+        """Publish state (and reward, sensors) of the current system; returns the state message."""
+        x = self.model.observe(self.s)
+        msg = StateVector(x=x[0].tolist(), terminal=self.terminal, reason=self.reason)
+        set_stamp(msg.header, self.now_ns)
+        msg.header.frame_id = self.get_namespace().strip("/") or "base_link"
+        if self.publish_state:
+            self.state_pub.publish(msg)
+        if self.publish_reward:
+            r = Reward(reward=float(self.model.reward(x)[0]),
+                       native=self.native_reward(self.s, x, self.terminal))
+            r.header = msg.header
+            self.reward_pub.publish(r)
+        self.publish_extra(self.s)
+        return msg

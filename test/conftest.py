@@ -1,0 +1,98 @@
+"""Shared fixtures: discovery stays on this machine, and node processes are ended by pid."""
+from __future__ import annotations
+
+import os
+import random
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+from typing import Iterator, List
+
+import pytest
+
+REPO = Path(__file__).resolve().parents[1]
+
+# Every test session talks DDS on loopback only, on a domain of its own.
+os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
+os.environ.setdefault("ROS_DOMAIN_ID", str(random.SystemRandom().randint(1, 100)))
+
+
+class Processes:
+    """Starts child processes in their own process groups and ends them (and their children)."""
+
+    def __init__(self) -> None:
+        self.procs: List[subprocess.Popen] = []
+
+    def start(self, args: List[str], **kw) -> subprocess.Popen:
+        env = dict(os.environ, PYTHONUNBUFFERED="1")
+        env.update(kw.pop("env", {}))
+        proc = subprocess.Popen(
+            args, env=env, cwd=kw.pop("cwd", REPO), start_new_session=True,
+            stdout=kw.pop("stdout", subprocess.PIPE), stderr=kw.pop("stderr", subprocess.STDOUT),
+            text=True, **kw,
+        )
+        self.procs.append(proc)
+        return proc
+
+    def python(self, *args: str, **kw) -> subprocess.Popen:
+        return self.start([sys.executable, *args], **kw)
+
+    def stop(self, proc: subprocess.Popen, sig: int = signal.SIGINT, timeout: float = 10.0) -> int:
+        """Send ``sig`` to the process group of ``proc``; escalate to SIGKILL after ``timeout``."""
+        if proc.poll() is None:
+            try:
+                os.killpg(proc.pid, sig)
+            except ProcessLookupError:
+                pass
+            try:
+                proc.wait(timeout)
+            except subprocess.TimeoutExpired:
+                os.killpg(proc.pid, signal.SIGKILL)
+                proc.wait(5)
+        return proc.returncode
+
+    def stop_all(self) -> None:
+        for proc in reversed(self.procs):
+            self.stop(proc)
+            # children left behind in the group (e.g. after the leader exited)
+            try:
+                os.killpg(proc.pid, signal.SIGKILL)
+            except (ProcessLookupError, PermissionError):
+                pass
+
+
+@pytest.fixture
+def processes() -> Iterator[Processes]:
+    procs = Processes()
+    try:
+        yield procs
+    finally:
+        procs.stop_all()
+
+
+@pytest.fixture
+def rclpy_context():
+    """An initialized rclpy context of this test process, shut down afterwards."""
+    import rclpy
+    from rclpy.context import Context
+
+    ctx = Context()
+    rclpy.init(context=ctx)
+    try:
+        yield ctx
+    finally:
+        ctx.try_shutdown()
+
+
+def wait_for(predicate, timeout: float, what: str, spin=None) -> None:
+    """Wait until ``predicate()`` is true (spinning ``spin()`` meanwhile), else fail naming ``what``."""
+    deadline = time.monotonic() + timeout
+    while not predicate():
+        if time.monotonic() > deadline:
+            pytest.fail(f"timed out after {timeout:.0f} s waiting for {what}")
+        if spin is not None:
+            spin()
+        else:
+            time.sleep(0.02)

@@ -80,7 +80,7 @@ class Learner:
         if theta0.shape != (n,) or not np.all(np.isfinite(theta0)):
             raise ValueError(f"Learner.theta0 must be {n} finite numbers, got shape {theta0.shape}")
         sig = np.broadcast_to(np.asarray(sigma, dtype=float), (n,)).copy() if np.ndim(sigma) == 0 \
-            else np.asarray(sigma, dtype=float)
+            else np.array(sigma, dtype=float)
         if sig.shape != (n,) or not np.all(np.isfinite(sig)) or np.any(sig < 0):
             raise ValueError(f"Learner.sigma must be a number or {n} numbers, finite and >= 0, got {sigma!r}")
         if isinstance(episodes_per_iteration, bool) or int(episodes_per_iteration) != episodes_per_iteration \
@@ -176,6 +176,19 @@ class Learner:
             return "buffered"
         self._dropped += 1
         return "dropped"
+
+    def seed_buffer(self, episodes: Sequence[Episode]) -> int:
+        """Put recorded episodes (e.g. from bags of earlier runs) into the reuse buffer (eq 16)."""
+        if self.reuse_iterations == 0 and self.best_n == 0:
+            raise ValueError("seed_buffer: set reuse_iterations (or best_n) > 0 to reuse episodes")
+        added = 0
+        for e in episodes:
+            if e.aborted:
+                continue
+            self._buffer.append(self._checked(e, int(e.horizon)))
+            added += 1
+        self._trim_buffer()
+        return added
 
     def drop(self, episode_id: int, reason: str = "") -> bool:
         """Give up on a handed-out episode (lost worker, invalid data); the current iteration

@@ -22,7 +22,7 @@ class MStepResult:
     theta: np.ndarray
     updated: bool
     reason: str = ""
-    q_sum: float = 0.0  #: sum_i c_i L_i^-1 sum_t Q_it (the total weight of the batch)
+    q_sum: float = 0.0  #: sum_i w_i L_i^-1 sum_t Q_it, w_i the episode weight (total weight)
     block_cond: Tuple[float, ...] = field(default_factory=tuple)  #: condition number per block
 
 
@@ -51,13 +51,20 @@ def q_values(batch: EpisodeBatch, schedule: Schedule,
             raise ValueError("reward_weights must be finite and >= 0")
         w = w * rw
     w = np.where(batch.mask, w, 0.0)
-    return np.cumsum(w[:, ::-1], axis=1)[:, ::-1] * batch.mask  # eq 21 via reversed cumsum
+    return np.cumsum(w[:, ::-1], axis=1)[:, ::-1]  # eq 21 via reversed cumsum; 0 after the end
 
 
 def recentered_eps(batch: EpisodeBatch, theta_old: np.ndarray) -> np.ndarray:
     """eps~_it = theta_i + eps_it - theta_old: exploration relative to theta_old (N, L, n)."""
     et = batch.theta[:, None, :] + batch.eps - np.asarray(theta_old, dtype=float)[None, None, :]
     return et * batch.mask[:, :, None]
+
+
+def _block_indicator(policy: LinearGaussianPolicy) -> np.ndarray:
+    B = np.zeros((policy.n_theta, policy.action_dim))
+    for j, sl in enumerate(policy.block_slices):
+        B[sl, j] = 1.0
+    return B
 
 
 def block_stats(batch: EpisodeBatch, theta_old: np.ndarray, schedule: Schedule,
@@ -78,21 +85,23 @@ def block_stats(batch: EpisodeBatch, theta_old: np.ndarray, schedule: Schedule,
         if not np.all(np.isfinite(ew)) or np.any(ew < 0):
             raise ValueError("episode_weights must be finite and >= 0")
         c = c * ew
-    G = q_values(batch, schedule, reward_weights) * c[:, None]  # (N, L)
+    G = (q_values(batch, schedule, reward_weights) * c[:, None]).reshape(-1)  # (N L,)
     q_sum = float(G.sum())
-    et = recentered_eps(batch, theta_old)
-    A: List[np.ndarray] = []
-    g: List[np.ndarray] = []
-    for sl in policy.block_slices:
-        ph = batch.phi[:, :, sl]
-        nrm = np.einsum("nlk,nlk->nl", ph, ph)
-        Gj = np.divide(G, nrm, out=np.zeros_like(G), where=nrm > 0.0)  # W = phi phi^T / phi^T phi
-        proj = np.einsum("nlk,nlk->nl", ph, et[:, :, sl])  # phi^T eps~
-        m = sl.stop - sl.start
-        P = ph.reshape(-1, m)
-        PG = P * Gj.reshape(-1, 1)
-        A.append(PG.T @ P)
-        g.append(PG.T @ proj.reshape(-1))
+    # padded steps have phi = 0, so they drop out of every product below
+    phi = batch.phi.reshape(-1, k)
+    B = _block_indicator(policy)  # (n, A): column j marks block j
+    nrm = (phi * phi) @ B  # phi_j^T phi_j per step and block
+    # phi_j^T eps~_j with eps~ = theta_i + eps - theta_old, split so fresh episodes skip a pass
+    proj = (phi * batch.eps.reshape(-1, k)) @ B
+    D = batch.theta - theta_old[None, :]
+    if np.any(D != 0.0):
+        proj += np.matmul(batch.phi, D[:, :, None] * B[None, :, :]).reshape(-1, B.shape[1])
+    H = np.divide(G[:, None], nrm, out=np.zeros_like(nrm), where=nrm > 0.0)  # Q / phi_j^T phi_j
+    M = phi.T @ (phi * (H @ B.T))  # (n, n); block j's diagonal tile is sum Q W = A_j
+    R = phi.T @ (H * proj)  # (n, A); R[k, j(k)] = sum Q phi_k (phi^T eps~) / phi^T phi
+    gfull = np.sum(R * B, axis=1)
+    A = [M[sl, sl].copy() for sl in policy.block_slices]
+    g = [gfull[sl].copy() for sl in policy.block_slices]
     return BlockStats(A=A, g=g, q_sum=q_sum)
 
 

@@ -80,6 +80,8 @@ class LinearGaussianPolicy:
         if not isinstance(spec, dict) or "obs_dim" not in spec:
             raise ValueError(f"policy spec must be a dict with 'obs_dim', got {spec!r}")
         obs_dim = spec["obs_dim"]
+        if isinstance(obs_dim, bool) or not isinstance(obs_dim, (int, np.integer)) or obs_dim < 1:
+            raise ValueError(f"policy spec obs_dim must be an integer >= 1, got {obs_dim!r}")
         raw = spec.get("blocks")
         if raw is None:
             return cls([FeatureBlock(tuple(range(int(obs_dim))))], obs_dim)

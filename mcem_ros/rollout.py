@@ -112,6 +112,9 @@ def evaluate(model: BatchModel, policy: LinearGaussianPolicy, theta: np.ndarray,
         raise ValueError(f"evaluate.horizon must be an integer >= 0, got {horizon}")
     if not (np.isfinite(gamma) and 0.0 <= gamma <= 1.0):
         raise ValueError(f"evaluate.gamma must be in [0, 1], got {gamma}")
+    if policy.obs_dim != model.obs_dim or policy.action_dim != model.action_dim:
+        raise ValueError(f"evaluate: policy (obs_dim={policy.obs_dim}, action_dim={policy.action_dim}) "
+                         f"does not fit model {model.name}")
     theta = np.asarray(theta, dtype=float)
     if theta.shape != (policy.n_theta,):
         raise ValueError(f"evaluate.theta must have shape ({policy.n_theta},), got {theta.shape}")

@@ -96,7 +96,8 @@ class RunOptions:
         sim_name = self.run.get("sim", task.sim)
         learner = dict(common, **node_params(self.cfg, "learner"))
         learner.update(iterations=self.iterations, workers=self.workers,
-                       checkpoint=str(self.out / "checkpoint.npz"))
+                       checkpoint=str(self.out / "checkpoint.npz"),
+                       policy_subscribers=2 if self.record else 1)
         nodes = [NodePlan("learner", "", learner)]
         for ns in self.workers:
             sim = node_params(self.cfg, sim_name)

@@ -59,7 +59,7 @@ def get_task(name: str) -> Task:
     if name == "robba":
         from .models import robba
         return Task("robba", "robba_sim", _robba, (((0, 1, 2, 3), False),),
-                    tuple(float(v) for v in robba.start_gain()), 0.1, 0.99)
+                    tuple(float(v) for v in robba.HAND_TUNED_THETA), 0.1, 0.99)
     raise ValueError(f"task {name!r}: allowed 'mdp2d', 'helicopter', 'robba'")
 
 

@@ -17,7 +17,7 @@ from rosgraph_msgs.msg import Clock
 from mcem_msgs.msg import CommandVector, Reward, StateVector
 from mcem_msgs.srv import ResetEpisode
 from mcem_ros.models.base import BatchModel
-from mcem_ros.nodes.common import QOS_RELIABLE, QOS_STATE, declare, set_stamp
+from mcem_ros.nodes.common import QOS_RELIABLE, QOS_STEPS, QOS_STATE, declare, set_stamp
 from mcem_ros.seeding import episode_streams
 
 
@@ -47,7 +47,7 @@ class SimNode(Node):
         self.u = np.zeros(self.model.action_dim)
         self._dyn = None
         self.state_pub = self.create_publisher(StateVector, "state", QOS_STATE)
-        self.reward_pub = self.create_publisher(Reward, "reward", QOS_RELIABLE)
+        self.reward_pub = self.create_publisher(Reward, "reward", QOS_STEPS)
         self.clock_pub = (self.create_publisher(Clock, "/clock", QoSProfile(depth=10))
                           if self.mode == "lockstep" else None)
         self.create_subscription(CommandVector, "command", self.on_command, QOS_RELIABLE)
@@ -104,7 +104,7 @@ class SimNode(Node):
     def advance(self, u: np.ndarray, tick: bool = True) -> None:
         """One control step with saturated action u."""
         if self.s is None or self.terminal:
-            self.get_logger().warn("command ignored: no episode running (call reset)", throttle_duration_sec=5.0)
+            self.get_logger().warning("command ignored: no episode running (call reset)", throttle_duration_sec=5.0)
             return
         w = self._dyn.standard_normal((1, self.model.noise_dim))
         self.s, term = self.model.step(self.s, u[None, :], w)

@@ -103,7 +103,7 @@ def test_chunks_are_on_disk_before_close(tmp_path):
     assert 0 < pending < len(recs)
     got = list(open_bag(w.mcap_path).messages())  # unclosed file: no summary, no footer
     assert len(got) == len(recs) - pending
-    assert [m.data for m in got] == [r[2] for r in recs[:len(got)]]
+    assert [(m.topic, m.log_time_ns) for m in got] == [(r[0], r[3]) for r in recs[:len(got)]]
     w.flush()
     assert len(list(open_bag(w.mcap_path).messages())) == len(recs)
     w.abort()

@@ -182,3 +182,12 @@ def test_bad_input():
         Helicopter(wind=(1.0,))
     with pytest.raises(ValueError, match="u must have shape"):
         Helicopter().step(np.zeros((1, 19)), np.zeros((1, 3)), np.zeros((1, 6)))
+
+
+def test_linear_gaussian_policy_blocks():
+    policy_mod = pytest.importorskip("mcem_ros.policy")
+    from mcem_ros.models.helicopter import competition_feature_blocks
+    pol = policy_mod.LinearGaussianPolicy(competition_feature_blocks(), 12)
+    o = np.random.default_rng(0).standard_normal((5, 12))
+    u = pol.action(competition_theta(), np.zeros(12), pol.features(o))
+    np.testing.assert_allclose(u, competition_action(o), rtol=1e-14, atol=1e-15)

@@ -7,7 +7,6 @@ import sys
 from pathlib import Path
 from typing import Any, List, Optional
 
-import yaml
 
 
 def add_commands(subparsers: "argparse._SubParsersAction[Any]") -> None:
@@ -59,14 +58,13 @@ def run_offline(args: argparse.Namespace) -> int:
     try:
         if args.iterations < 1:
             raise ValueError(f"--iterations must be >= 1, got {args.iterations}")
-        config = yaml.safe_load(Path(args.config).read_text("utf8"))
         theta = load_theta(args.theta) if args.theta else None
         rec = reconstruct(args.bags)
         skipped = ", ".join(f"{k}: {v}" for k, v in sorted(rec.skipped_counts.items())) or "none"
         print(f"episodes: {len(rec.episodes)} complete; skipped: {skipped}")
         if not rec.episodes:
             raise ValueError("no complete episodes in the bags")
-        settings = settings_from_config(config, rec.episodes[0].x.shape[1], theta)
+        settings = settings_from_config(args.config, rec.episodes[0].x.shape[1], theta)
         its = offline_updates(rec.episodes, settings, args.iterations)
     except (ValueError, OSError) as err:
         print(f"error: {err}", file=sys.stderr)

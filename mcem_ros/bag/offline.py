@@ -47,17 +47,15 @@ class OfflineIteration:
     reason: str
 
 
-def node_params(doc: Any, *nodes: str) -> Dict[str, Any]:
-    """ros__parameters of the first of ``nodes`` found (also '/**'); {} for a plain dict."""
+def _section(doc: Any, node: str) -> Dict[str, Any]:
+    """ros__parameters of ``node`` in a parameter-file document (or {})."""
     if not isinstance(doc, dict):
-        raise ValueError(f"parameter file must be a YAML mapping, got {type(doc).__name__}")
-    for name in (*nodes, "/**"):
-        for key in (name, f"/{name}"):
-            if isinstance(doc.get(key), dict) and "ros__parameters" in doc[key]:
-                return dict(doc[key]["ros__parameters"] or {})
-    if any(isinstance(v, dict) and "ros__parameters" in v for v in doc.values()):
         return {}
-    return dict(doc)
+    for key in (node, f"/{node}"):
+        sec = doc.get(key)
+        if isinstance(sec, dict) and isinstance(sec.get("ros__parameters"), dict):
+            return dict(sec["ros__parameters"])
+    return {}
 
 
 def _vector(name: str, value: Any, n: int) -> np.ndarray:
@@ -69,48 +67,38 @@ def _vector(name: str, value: Any, n: int) -> np.ndarray:
     return v
 
 
-def settings_from_config(config: Mapping[str, Any], obs_dim: int,
+def settings_from_config(config: Path | str | Mapping[str, Any], obs_dim: int,
                          theta: Optional[Sequence[float]] = None) -> OfflineSettings:
-    """Settings from a config YAML document (learner parameters) and the episodes' obs_dim.
+    """Settings from a task config (path, or the dict of :func:`mcem_ros.config.load_config`).
 
-    Keys (learner ros__parameters): task, features (list of "i j const" strings), theta0,
-    sigma, gamma, algorithm ('mcem' | 'power'), delta, horizon (PoWER H), max_horizon,
-    reward_transform (+ reward_shift, reward_scale), per_decision. Missing ones come from the task.
+    Reads the learner's parameters as the learner node does (the `/**` section merged in):
+    task, features, theta0, sigma, gamma, algorithm, delta, horizon, max_horizon (0 = none),
+    per_decision, reward_transform. ``theta`` overrides theta0.
     """
-    from ..tasks import get_task, make_policy, parse_blocks
+    from ..config import load_config, node_params
+    from ..tasks import format_blocks, get_task, make_policy, parse_blocks
 
-    p = node_params(config, "learner", "mcem")
-    task = get_task(str(p["task"])) if "task" in p else None
-    if "features" in p:
-        blocks = parse_blocks(list(p["features"]))
-    elif task is not None:
-        blocks = task.blocks
-    else:
-        raise ValueError("config: learner parameter 'features' (or 'task') is required")
-    policy = make_policy(blocks, obs_dim)
+    cfg = load_config(config) if isinstance(config, (str, Path)) else dict(config)
+    p = node_params(cfg, "learner")
+    task = get_task(str(p.get("task", "mdp2d")))
+    policy = make_policy(parse_blocks(p.get("features", format_blocks(task.blocks))), obs_dim)
     n = policy.n_theta
-    t0 = theta if theta is not None else p.get("theta0", p.get("theta", task.theta0 if task else None))
-    if t0 is None:
-        raise ValueError("config: learner parameter 'theta0' (or --theta) is required")
-    sigma = _vector("sigma", p.get("sigma", task.sigma if task else None), n)
+    t0 = theta if theta is not None else (p.get("theta0") or list(task.theta0))
+    sigma = _vector("sigma", p.get("sigma", task.sigma), n)
     if np.any(sigma <= 0):
         raise ValueError(f"sigma must be > 0 for importance weights, got {sigma.tolist()}")
-    gamma = float(p.get("gamma", task.gamma if task else 0.95))
+    gamma = float(p.get("gamma", task.gamma))
     algo = str(p.get("algorithm", "mcem")).lower()
     if algo == "mcem":
-        mh = p.get("max_horizon")
-        schedule: Any = GeometricSchedule(gamma, float(p.get("delta", 0.99)),
-                                          None if mh in (None, 0) else int(mh))
+        mh = int(p.get("max_horizon", 0) or 0)
+        schedule: Any = GeometricSchedule(gamma, float(p.get("delta", 0.99)), mh if mh > 0 else None)
     elif algo == "power":
-        schedule = FixedSchedule(int(p.get("horizon", p.get("H", 80))))
+        schedule = FixedSchedule(int(p.get("horizon", 80)))
     else:
-        raise ValueError(f"config: algorithm must be 'mcem' or 'power', got {algo!r}")
-    rt = p.get("reward_transform")
-    if isinstance(rt, str):
-        rt = {"name": rt, "shift": float(p.get("reward_shift", 0.0)),
-              "scale": float(p.get("reward_scale", 1.0))}
+        raise ValueError(f"config: learner parameter 'algorithm' = {algo!r}, allowed 'mcem', 'power'")
+    rt = p.get("reward_transform", "none")
     return OfflineSettings(policy=policy, schedule=schedule, theta0=_vector("theta", t0, n),
-                           sigma=sigma, reward_transform=make_transform(rt),
+                           sigma=sigma, reward_transform=make_transform(None if rt == "none" else rt),
                            per_decision=bool(p.get("per_decision", False)))
 
 
@@ -119,8 +107,8 @@ def load_theta(path: Path | str) -> List[float]:
     doc = yaml.safe_load(Path(path).read_text("utf8"))
     if isinstance(doc, list):
         return [float(v) for v in doc]
-    for node in ("learner", "controller"):
-        p = node_params(doc, node)
+    for node in ("learner", "controller", "/**"):
+        p = _section(doc, node)
         for key in ("theta", "theta0"):
             if key in p:
                 return [float(v) for v in p[key]]
@@ -165,10 +153,10 @@ def offline_updates(episodes: Sequence[Episode], settings: OfflineSettings,
 
 
 def theta_yaml(theta: Sequence[float]) -> str:
-    """Parameter YAML setting theta on the learner and the controller."""
+    """Parameter YAML: the learner's theta0 and the controller's theta (no YAML anchors)."""
     vals = [float(v) for v in theta]
-    doc = {"learner": {"ros__parameters": {"theta0": vals}},
-           "controller": {"ros__parameters": {"theta": vals}}}
+    doc = {"learner": {"ros__parameters": {"theta0": list(vals)}},
+           "controller": {"ros__parameters": {"theta": list(vals)}}}
     return yaml.safe_dump(doc, default_flow_style=None, sort_keys=False)
 
 

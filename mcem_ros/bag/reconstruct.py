@@ -1,6 +1,6 @@
 """Rebuild the learner's episodes from recorded `steps`, `reward`, `episode` and `policy` topics.
 
-Messages are fed, in log-time order, to the same :class:`mcem_ros.assembly.EpisodeAssembler` the
+Messages are fed to the same :class:`mcem_ros.assembly.EpisodeAssembler` the
 learner node uses live, so a bag yields exactly the episodes the learner saw. Topics may carry a
 namespace (``/w0/steps``): each namespace is one worker, and rewards join steps on the header
 stamp within it. Each bag is assembled on its own (episode ids restart with every run); an
@@ -11,12 +11,13 @@ from __future__ import annotations
 from collections import Counter
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Dict, Iterable, List, Optional, Sequence, Set, Tuple
+from typing import Dict, Iterable, List, Optional, Sequence, Tuple
 
 import numpy as np
 
-from ..assembly import Dropped, EpisodeAssembler, EpisodeInfo, StepRecord
+from ..assembly import EpisodeAssembler, EpisodeInfo, StepRecord
 from ..episode import Episode
+from .cdr import StepFields, decode_reward, decode_step
 from .reader import Bag, BagMessage, check_schemas, decode, open_bag, require_topics, split_topic
 from .types import TOPIC_TYPES
 
@@ -74,82 +75,96 @@ def _arr(values: Iterable[float]) -> np.ndarray:
     return np.array(values, dtype=float)
 
 
-def reconstruct_bag(bag: Bag, reward_timeout: float = 5.0) -> Reconstruction:
-    """Episodes of one opened bag; see :func:`reconstruct` for the checks."""
+def _step(m: BagMessage) -> Tuple[int, StepRecord]:
+    """(episode_id, StepRecord) of a `steps` message (fast CDR path, rclpy fallback)."""
+    f = decode_step(m.data)
+    if f is None:
+        msg = decode(m)
+        st = msg.header.stamp
+        f = StepFields(int(st.sec) * 1_000_000_000 + int(st.nanosec), int(msg.episode_id),
+                       int(msg.iteration), int(msg.t), _arr(msg.x), _arr(msg.phi), _arr(msg.eps),
+                       _arr(msg.u_raw), _arr(msg.u_applied))
+    return f.episode_id, StepRecord(t=f.t, stamp_ns=f.stamp_ns, x=f.x, phi=f.phi, eps=f.eps,
+                                    u_raw=f.u_raw, u_applied=f.u_applied)
+
+
+def _reward(m: BagMessage) -> Tuple[int, float, float]:
+    """(stamp_ns, reward, native) of a `reward` message."""
+    f = decode_reward(m.data)
+    if f is None:
+        msg = decode(m)
+        st = msg.header.stamp
+        return int(st.sec) * 1_000_000_000 + int(st.nanosec), float(msg.reward), float(msg.native)
+    return f
+
+
+def reconstruct_bag(bag: Bag) -> Reconstruction:
+    """Episodes of one opened bag; see :func:`reconstruct` for the checks.
+
+    All messages are decoded first, then each episode's policy, steps, rewards (joined on the
+    step stamps within the worker) and end event go through the assembler: the arrival order in
+    the bag does not matter.
+    """
     check_schemas(bag, TOPIC_TYPES)
     require_topics([bag], EPISODE_TOPICS)
     wanted = [t for t in bag.topics if split_topic(t)[1] in EPISODE_TOPICS]
     msgs: List[BagMessage] = sorted(bag.messages(wanted), key=lambda m: m.log_time_ns)
-    asm = EpisodeAssembler(reward_timeout=reward_timeout)
-    out = Reconstruction()
     policies: Dict[int, List[Tuple[str, EpisodeInfo, int]]] = {}
-    seen: Set[Tuple[str, int]] = set()
-    informed: Set[Tuple[str, int]] = set()
-    finished: Set[Tuple[str, int]] = set()
-
-    def inform(worker: str, eid: int) -> None:
-        if (worker, eid) in informed or eid not in policies:
-            return
-        cands = policies[eid]
-        own = [c for c in cands if c[0] == worker] or cands  # same namespace first, then any
-        _, info, seed = own[-1]
-        asm.add_info(worker, info)
-        out.run_seeds[(worker, eid)] = seed
-        informed.add((worker, eid))
-
-    def poll(now_s: float, flush: bool = False) -> None:
-        for worker, ep in asm.poll(now_s, flush=flush):
-            out.episodes.append(ep)
-            finished.add((worker, ep.episode_id))
-
-    for i, m in enumerate(msgs):
+    steps: List[Tuple[str, int, StepRecord]] = []
+    rewards: List[Tuple[str, int, float, float]] = []
+    ends: Dict[Tuple[str, int], Tuple[int, bool, bool, str, float]] = {}
+    for m in msgs:
         worker, name = worker_of(m.topic), split_topic(m.topic)[1]
-        now = m.log_time_ns * 1e-9
-        msg = decode(m)
+        if name in ("policy", "episode"):
+            msg = decode(m)
         if name == "policy":
             eid = int(msg.episode_id)
             info = EpisodeInfo(episode_id=eid, iteration=int(msg.iteration), theta=_arr(msg.theta),
                                sigma=_arr(msg.sigma), horizon=int(msg.horizon))
             policies.setdefault(eid, []).append((worker, info, int(msg.run_seed)))
-            for w, e in list(seen):
-                if e == eid:
-                    informed.discard((w, e))
-                    inform(w, e)
         elif name == "steps":
-            eid = int(msg.episode_id)
-            seen.add((worker, eid))
-            inform(worker, eid)
-            st = msg.header.stamp
-            asm.add_step(worker, eid, StepRecord(
-                t=int(msg.t), stamp_ns=int(st.sec) * 1_000_000_000 + int(st.nanosec),
-                x=_arr(msg.x), phi=_arr(msg.phi), eps=_arr(msg.eps), u_raw=_arr(msg.u_raw),
-                u_applied=_arr(msg.u_applied)))
+            steps.append((worker, *_step(m)))
         elif name == "reward":
-            st = msg.header.stamp
-            asm.add_reward(worker, int(st.sec) * 1_000_000_000 + int(st.nanosec),
-                           float(msg.reward), float(msg.native))
+            rewards.append((worker, *_reward(m)))
         elif name == "episode" and msg.event in (_END, _ABORT):
-            eid = int(msg.episode_id)
-            seen.add((worker, eid))
-            inform(worker, eid)
-            asm.end(worker, eid, int(msg.steps), bool(msg.terminal), msg.event == _ABORT,
-                    msg.reason, now)
-            poll(now)
-        if i % 2000 == 1999:
-            poll(now)
-    poll(float("inf"), flush=True)
-    dropped: List[Dropped] = list(asm.dropped)
-    out.skipped = [Skipped(str(bag.path), d.worker, d.episode_id, d.reason) for d in dropped]
-    gone = finished | {(d.worker, d.episode_id) for d in dropped}
-    for worker, eid in sorted(seen - gone, key=lambda k: (k[1], k[0])):
-        out.skipped.append(Skipped(str(bag.path), worker, eid,
-                                   "no END/ABORT event (recording stopped mid-episode)"))
+            ends[(worker, int(msg.episode_id))] = (int(msg.steps), bool(msg.terminal),
+                                                   msg.event == _ABORT, msg.reason,
+                                                   m.log_time_ns * 1e-9)
+    out = Reconstruction()
+    by_episode: Dict[Tuple[str, int], List[StepRecord]] = {}
+    for worker, eid, rec in steps:
+        by_episode.setdefault((worker, eid), []).append(rec)
+    reward_at: Dict[Tuple[str, int], Tuple[float, float]] = {
+        (w, stamp): (r, native) for w, stamp, r, native in rewards}  # a later copy wins, as live
+    asm = EpisodeAssembler()
+    for worker, eid in sorted(set(by_episode) | set(ends), key=lambda k: (k[1], k[0])):
+        if (worker, eid) not in ends:
+            out.skipped.append(Skipped(str(bag.path), worker, eid,
+                                       "no END/ABORT event (recording stopped mid-episode)"))
+            continue
+        # one episode at a time through the live assembler: same checks, linear cost
+        cands = policies.get(eid, [])
+        own = [c for c in cands if c[0] == worker] or cands  # same namespace first, then any
+        if own:
+            asm.add_info(worker, own[-1][1])
+            out.run_seeds[(worker, eid)] = own[-1][2]
+        for rec in by_episode.get((worker, eid), []):
+            asm.add_step(worker, eid, rec)
+            got = reward_at.get((worker, rec.stamp_ns))
+            if got is not None:
+                asm.add_reward(worker, rec.stamp_ns, got[0], got[1])
+        n, terminal, aborted, reason, now = ends[(worker, eid)]
+        asm.end(worker, eid, n, terminal, aborted, reason, now)
+        out.episodes.extend(ep for _, ep in asm.poll(float("inf"), flush=True))
+        out.skipped.extend(Skipped(str(bag.path), d.worker, d.episode_id, d.reason)
+                           for d in asm.dropped)
+        asm.dropped.clear()
     out.episodes.sort(key=lambda e: (e.episode_id, e.worker))
+    out.skipped.sort(key=lambda s: (s.episode_id, s.worker))
     return out
 
 
-def reconstruct(paths: Sequence[Path | str] | Path | str,
-                reward_timeout: float = 5.0) -> Reconstruction:
+def reconstruct(paths: Sequence[Path | str] | Path | str) -> Reconstruction:
     """Rebuild episodes from one or more bags (folders or .mcap files).
 
     Raises EmptyBagError, ForeignSchemaError or MissingTopicError (all ValueError) naming the
@@ -162,7 +177,7 @@ def reconstruct(paths: Sequence[Path | str] | Path | str,
     total = Reconstruction()
     keep: Dict[Tuple[int, int], str] = {}
     for p in paths:
-        part = reconstruct_bag(open_bag(p), reward_timeout=reward_timeout)
+        part = reconstruct_bag(open_bag(p))
         total.skipped.extend(part.skipped)
         for ep in part.episodes:
             seed = part.run_seeds.get((ep.worker, ep.episode_id), -1)
@@ -177,7 +192,10 @@ def reconstruct(paths: Sequence[Path | str] | Path | str,
     return total
 
 
-def episodes_from_bags(paths: Sequence[Path | str], iteration: Optional[int] = None) -> List[Episode]:
-    """Only the complete episodes (optionally of one iteration), e.g. for a reuse buffer."""
-    eps = reconstruct(paths).episodes
-    return [e for e in eps if iteration is None or e.iteration == iteration]
+def episodes_from_bags(paths: Sequence[Path | str],
+                       iteration: Optional[int] = None) -> Reconstruction:
+    """:func:`reconstruct`, optionally keeping only the episodes of one iteration (reuse buffer)."""
+    rec = reconstruct(paths)
+    if iteration is not None:
+        rec.episodes = [e for e in rec.episodes if e.iteration == iteration]
+    return rec

@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import re
+import sys
 from functools import lru_cache
 from importlib import import_module
 from pathlib import Path
@@ -37,8 +38,11 @@ def msg_dir() -> Path:
         share = Path(get_package_share_directory(PACKAGE)) / "msg"
         if share.is_dir():
             return share
-    except Exception:  # package index not set up: fall back to the source tree
+    except Exception:  # package index not set up: try this interpreter's prefix
         pass
+    prefixed = Path(sys.prefix) / "share" / PACKAGE / "msg"
+    if prefixed.is_dir():
+        return prefixed
     src = Path(__file__).resolve().parents[2] / "msg_defs" / "msg"
     if not src.is_dir():
         raise ValueError(f"mcem_msgs .msg files not found (tried share/{PACKAGE}/msg and {src})")

@@ -18,6 +18,7 @@ from typing import Dict, Optional, Sequence, Tuple, Type
 from rosbags.interfaces import Connection, Qos
 from rosbags.rosbag2 import StoragePlugin, Writer
 from rosbags.rosbag2.errors import WriterError
+from rosbags.typesys.base import TypesysError
 
 from .errors import BagError, BagExistsError
 from .types import typestore
@@ -100,7 +101,7 @@ class BagWriter:
         try:
             conn = self._writer.add_connection(
                 topic, msgtype, typestore=typestore(), offered_qos_profiles=list(qos))
-        except KeyError as err:
+        except (KeyError, TypesysError) as err:
             raise ValueError(f"msgtype {msgtype!r} of topic {topic!r} is not a known type") from err
         self._connections[topic] = (msgtype, conn)
         self._counts[topic] = 0

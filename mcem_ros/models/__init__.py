@@ -1,1 +1,6 @@
 """Batch dynamics models of the tasks (pure numpy, no ROS)."""
+from mcem_ros.models.helicopter import Helicopter
+from mcem_ros.models.mdp2d import MDP2D
+from mcem_ros.models.robba import Robba, RobbaParams
+
+__all__ = ["MDP2D", "Helicopter", "Robba", "RobbaParams"]

@@ -1,7 +1,10 @@
 """Robba: a planar two-wheeled inverted pendulum driven by two DC motors (NXTway-GS model).
 
-Internal state s (N, 4) in SI: [theta wheel angle (rad), psi body pitch (rad), theta-dot, psi-dot];
-psi > 0 leans forward (the direction of theta > 0). Both motors get the same voltage u (V).
+Internal state s (N, 5) in SI: [theta wheel angle (rad), psi body pitch (rad), theta-dot, psi-dot,
+kick time left (s)]; psi > 0 leans forward (the direction of theta > 0). Both motors get the same
+voltage u (V). reset() starts upright plus noise and arms the start kick: for the first
+kick_duration seconds step() applies kick_voltage instead of u (as the real robot's start
+routine does), so sensors and estimators see the kick as it happens.
 The controller's state x (observe) is [tilt (deg), tilt rate (deg/s), linear velocity (m/s),
 position (m)]: degrees so that eq 32's exp(-x1^2) separates 1 deg from 3 deg (in radians it
 would be ~1 for any tilt short of falling), metres per second so that exp(-x3^2) halves near
@@ -42,7 +45,7 @@ class RobbaParams:
     tilt_noise_deg: float = 1.0  #: std of the start tilt (deg)
     rate_noise_deg: float = 2.0  #: std of the start tilt rate (deg/s)
     kick_voltage: float = 12.0  #: equal voltage on both motors at the start (V)
-    kick_duration: float = 0.1  #: how long the kick is held (s)
+    kick_duration: float = 0.06  #: how long the kick is held (s)
     voltage_noise_std: float = 0.05  #: process noise on the applied voltage (V)
     max_steps: int = 0  #: episode limit in steps; 0 = none
 
@@ -110,14 +113,14 @@ def _check(name: str, a: np.ndarray, width: int) -> np.ndarray:
 
 
 class Robba:
-    """Batch model of the balancing robot; the start kick is applied inside reset()."""
+    """Batch model of the balancing robot; reset() arms the start kick, step() applies it."""
 
     name = "robba"
     obs_dim = 4
     action_dim = 1
     noise_dim = 1  #: voltage disturbance
     reset_noise_dim = 2  #: start tilt, start tilt rate
-    state_dim = 4
+    state_dim = 5
 
     def __init__(self, params: Optional[RobbaParams] = None) -> None:
         self.params = params if params is not None else RobbaParams()
@@ -146,12 +149,21 @@ class Robba:
         det = self._e11 * self._e22 - e12 * e12
         return (self._e22 * r1 - e12 * r2) / det, (self._e11 * r2 - e12 * r1) / det
 
-    def _integrate(self, th, psi, th_d, psi_d, v, duration: float, n_sub: int):
-        """RK4 with the voltage held; returns the state and whether |psi| passed the fall angle."""
+    def applied_voltage(self, s: np.ndarray, u: np.ndarray) -> np.ndarray:
+        """Voltage (N,) the motors get now: kick_voltage while the kick lasts, else clipped u."""
+        p = self.params
+        v = np.clip(np.asarray(u, dtype=np.float64)[:, 0], -p.max_voltage, p.max_voltage)
+        return np.where(s[:, 4] > 1e-12, p.kick_voltage, v)
+
+    def _integrate(self, th, psi, th_d, psi_d, kick, v, duration: float, n_sub: int):
+        """RK4, voltage held per substep (kick_voltage while kick > 0); also whether it fell."""
         h = duration / n_sub
         lim = self.params.fall_angle_deg / DEG
         fell = np.zeros(np.shape(th), dtype=bool)
+        v_free = v
         for _ in range(n_sub):
+            v = np.where(kick > 1e-12, self.params.kick_voltage, v_free)
+            kick = np.maximum(kick - h, 0.0)
             k1a, k1b = self.accelerations(th_d, psi, psi_d, v)
             k2a, k2b = self.accelerations(th_d + 0.5 * h * k1a, psi + 0.5 * h * psi_d,
                                           psi_d + 0.5 * h * k1b, v)
@@ -165,39 +177,34 @@ class Robba:
             th_d = th_d + h / 6 * (k1a + 2 * k2a + 2 * k3a + k4a)
             psi_d = psi_d + h / 6 * (k1b + 2 * k2b + 2 * k3b + k4b)
             fell |= np.abs(psi) > lim
-        return th, psi, th_d, psi_d, fell
+        return th, psi, th_d, psi_d, kick, fell
 
     def reset(self, w0: np.ndarray) -> np.ndarray:
-        """Upright plus noise, then the kick: kick_voltage on both motors for kick_duration."""
+        """Upright plus noise, kick armed: kick_voltage on both motors for kick_duration."""
         w0 = _check("w0", w0, self.reset_noise_dim)
         p = self.params
-        n = w0.shape[0]
-        th = np.zeros(n)
-        psi = p.tilt_noise_deg / DEG * np.ascontiguousarray(w0[:, 0])
-        th_d = np.zeros(n)
-        psi_d = p.rate_noise_deg / DEG * np.ascontiguousarray(w0[:, 1])
-        if p.kick_duration > 0:
-            n_sub = max(1, int(round(p.kick_duration / p.dt * p.substeps)))
-            th, psi, th_d, psi_d, _ = self._integrate(th, psi, th_d, psi_d, p.kick_voltage,
-                                                      p.kick_duration, n_sub)
-        return np.stack([th, psi, th_d, psi_d], axis=1)
+        s = np.zeros((w0.shape[0], 5))
+        s[:, 1] = p.tilt_noise_deg / DEG * w0[:, 0]
+        s[:, 3] = p.rate_noise_deg / DEG * w0[:, 1]
+        s[:, 4] = p.kick_duration
+        return s
 
     def step(self, s: np.ndarray, u: np.ndarray, w: np.ndarray) -> Tuple[np.ndarray, np.ndarray]:
         """Hold voltage u (+ noise) for dt; terminal when |tilt| > fall_angle_deg."""
-        s = _check("s", s, 4)
+        s = _check("s", s, 5)
         u = _check("u", u, 1)
         w = _check("w", w, 1)
         if not (u.shape[0] == w.shape[0] == s.shape[0]):
             raise ValueError(f"s, u, w must share N, got {s.shape[0]}, {u.shape[0]}, {w.shape[0]}")
         p = self.params
         v = np.clip(u[:, 0], -p.max_voltage, p.max_voltage) + p.voltage_noise_std * w[:, 0]
-        cols = [np.ascontiguousarray(s[:, j]) for j in range(4)]
-        th, psi, th_d, psi_d, fell = self._integrate(*cols, v, p.dt, int(p.substeps))
-        return np.stack([th, psi, th_d, psi_d], axis=1), fell
+        cols = [np.ascontiguousarray(s[:, j]) for j in range(5)]
+        out = self._integrate(*cols, v, p.dt, int(p.substeps))
+        return np.stack(out[:5], axis=1), out[5]
 
     def observe(self, s: np.ndarray) -> np.ndarray:
         """x = [tilt (deg), tilt rate (deg/s), linear velocity R theta-dot (m/s), position R theta (m)]."""
-        s = _check("s", s, 4)
+        s = _check("s", s, 5)
         R = self.params.wheel_radius
         return np.stack([s[:, 1] * DEG, s[:, 3] * DEG, R * s[:, 2], R * s[:, 0]], axis=1)
 
@@ -256,4 +263,4 @@ class Robba:
 
 #: a hand-tuned start gain u = theta . x (V per deg, V per deg/s, V per m/s, V per m): balances
 #: near upright but recovers poorly from the start kick (the learning start point)
-HAND_TUNED_THETA = np.array([0.6, 0.03, 2.0, 0.5])
+HAND_TUNED_THETA = np.array([1.0, 0.1, 16.0, 2.0])

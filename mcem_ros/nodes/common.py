@@ -27,8 +27,9 @@ QOS_LATCHED = QoSProfile(depth=1, reliability=QoSReliabilityPolicy.RELIABLE,
 QOS_HISTORY = QoSProfile(depth=1000, reliability=QoSReliabilityPolicy.RELIABLE,
                          durability=QoSDurabilityPolicy.TRANSIENT_LOCAL,
                          history=QoSHistoryPolicy.KEEP_LAST)
-#: state: reliable by default (lockstep needs every state)
-QOS_STATE = QoSProfile(depth=10, reliability=QoSReliabilityPolicy.RELIABLE,
+#: state: reliable by default (lockstep needs every state; the reward node and the recorder
+#: are off the control loop's critical path and must not lose states when they lag)
+QOS_STATE = QoSProfile(depth=1000, reliability=QoSReliabilityPolicy.RELIABLE,
                        history=QoSHistoryPolicy.KEEP_LAST)
 
 

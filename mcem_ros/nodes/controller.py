@@ -63,7 +63,7 @@ class Controller(Node):
 
         self.cmd_pub = self.create_publisher(CommandVector, "command", QOS_RELIABLE)
         self.step_pub = self.create_publisher(Step, "steps", QOS_STEPS)
-        self.event_pub = self.create_publisher(EpisodeEvent, "episode", QOS_RELIABLE)
+        self.event_pub = self.create_publisher(EpisodeEvent, "episode", QOS_STEPS)
         self.create_subscription(PolicyParams, "policy", self.on_policy, QOS_LATCHED)
         self.create_subscription(StateVector, "state", self.on_state, state_qos(qos))
         self.create_subscription(Bool, "estop", self.on_estop, QOS_LATCHED)
@@ -120,7 +120,7 @@ class Controller(Node):
     def on_estop(self, msg: Bool) -> None:
         was, self.estop = self.estop, bool(msg.data)
         if self.estop and not was:
-            self.get_logger().warn("estop: holding the safe command")
+            self.get_logger().warning("estop: holding the safe command")
             self.publish_safe()
             if self.phase != IDLE:
                 self.abort("estop")
@@ -217,7 +217,7 @@ class Controller(Node):
         self.end_episode()
 
     def abort(self, reason: str) -> None:
-        self.get_logger().warn(f"episode {self.current.episode_id if self.current else '-'} "
+        self.get_logger().warning(f"episode {self.current.episode_id if self.current else '-'} "
                                f"aborted: {reason}")
         if self.current is not None:
             self.event(EpisodeEvent.ABORT, self.runner.t if self.phase == RUNNING else 0, False, reason)

@@ -17,7 +17,7 @@ from rclpy.node import Node
 
 from mcem_msgs.msg import EpisodeEvent, IterationStats, PolicyParams, Reward, Step
 from mcem_ros.assembly import EpisodeAssembler, EpisodeInfo, StepRecord
-from mcem_ros.nodes.common import (QOS_HISTORY, QOS_LATCHED, QOS_RELIABLE, QOS_STEPS, ParameterError, declare,
+from mcem_ros.nodes.common import (QOS_HISTORY, QOS_LATCHED, QOS_STEPS, ParameterError, declare,
                                    stamp_ns)
 from mcem_ros.tasks import TASKS, as_vector, format_blocks, get_task, make_policy, parse_blocks
 
@@ -26,6 +26,7 @@ from mcem_ros.tasks import TASKS, as_vector, format_blocks, get_task, make_polic
 class _Worker:
     name: str
     pub: object
+    subs: list = None  #: steps, reward, episode subscriptions
     spec: object = None  #: the assignment in flight
     started: bool = False  #: its START event was seen
 
@@ -104,6 +105,9 @@ class LearnerNode(Node):
         workers = declare(self, "workers", [""], "worker namespaces ('' = this node's)")
         reward_timeout = declare(self, "reward_timeout", 5.0, "wait this long after an episode "
                                  "ends for its last rewards [s]", lo=0.01, hi=3600.0)
+        self.policy_subscribers = declare(
+            self, "policy_subscribers", 1, "hand out episodes to a worker only when this many "
+            "nodes subscribe its policy (e.g. 2 = controller + recorder)", lo=0, hi=1000)
         reuse_bags = declare(self, "reuse_bags", [""], "bags whose episodes seed the reuse buffer")
         get = lambda n: self.get_parameter(n).value  # noqa: E731
         from mcem_ros.learner import Learner
@@ -115,9 +119,11 @@ class LearnerNode(Node):
         bags = [b for b in reuse_bags if b]
         if bags:
             from mcem_ros.bag.reconstruct import episodes_from_bags
-            old = episodes_from_bags(bags).episodes
-            self.core.add_reuse(old)
-            self.get_logger().info(f"reuse buffer seeded with {len(old)} episodes from {bags}")
+            try:
+                added = self.core.seed_buffer(episodes_from_bags(bags).episodes)
+            except ValueError as exc:
+                raise ParameterError(f"learner: parameter 'reuse_bags': {exc}") from exc
+            self.get_logger().info(f"reuse buffer seeded with {added} episodes from {bags}")
         self.algorithm = get("algorithm")
         self.assembler = EpisodeAssembler(reward_timeout)
         self.stats_pub = self.create_publisher(IterationStats, "stats", QOS_HISTORY)
@@ -126,11 +132,13 @@ class LearnerNode(Node):
             pre = f"{ns.rstrip('/')}/" if ns else ""
             w = _Worker(ns, self.create_publisher(PolicyParams, pre + "policy", QOS_LATCHED))
             self.workers[ns] = w
-            self.create_subscription(Step, pre + "steps", lambda m, n=ns: self.on_step(n, m), QOS_STEPS)
-            self.create_subscription(Reward, pre + "reward", lambda m, n=ns: self.on_reward(n, m),
-                                     QOS_RELIABLE)
-            self.create_subscription(EpisodeEvent, pre + "episode", lambda m, n=ns: self.on_event(n, m),
-                                     QOS_RELIABLE)
+            w.subs = [
+                self.create_subscription(Step, pre + "steps", lambda m, n=ns: self.on_step(n, m),
+                                         QOS_STEPS),
+                self.create_subscription(Reward, pre + "reward", lambda m, n=ns: self.on_reward(n, m),
+                                         QOS_STEPS),
+                self.create_subscription(EpisodeEvent, pre + "episode",
+                                         lambda m, n=ns: self.on_event(n, m), QOS_STEPS)]
         self.results: List = []
         self.done = self.iterations and self.core.iteration >= self.iterations
         self.create_timer(0.2, self.on_timer)
@@ -163,7 +171,7 @@ class LearnerNode(Node):
                            time.monotonic())
         w.spec, w.started = None, False
         if aborted:
-            self.get_logger().warn(f"{worker or '/'} episode {m.episode_id} aborted: {m.reason}")
+            self.get_logger().warning(f"{worker or '/'} episode {m.episode_id} aborted: {m.reason}")
         self.collect()
         self.assign_idle()
 
@@ -174,9 +182,13 @@ class LearnerNode(Node):
     # -- learning ---------------------------------------------------------------------------
     def collect(self) -> None:
         for worker, ep in self.assembler.poll(time.monotonic()):
-            self.core.tell(ep)
+            try:
+                self.core.tell(ep)
+            except ValueError as exc:  # invalid data: logged, replaced by a fresh episode
+                self.get_logger().error(f"{worker or '/'} episode {ep.episode_id} rejected: {exc}")
+                self.core.drop(ep.episode_id, str(exc))
         for d in self.assembler.dropped:
-            self.get_logger().warn(f"{d.worker or '/'} episode {d.episode_id} dropped: {d.reason}")
+            self.get_logger().warning(f"{d.worker or '/'} episode {d.episode_id} dropped: {d.reason}")
             self.core.drop(d.episode_id, d.reason)
         self.assembler.dropped.clear()
         if self.core.ready and not self.done:
@@ -198,6 +210,12 @@ class LearnerNode(Node):
             return
         for w in self.workers.values():
             if w.spec is not None:
+                continue
+            if any(s.get_publisher_count() == 0 for s in w.subs) or \
+                    w.pub.get_subscription_count() < self.policy_subscribers:
+                # hand out nothing until steps, rewards and events of this worker can reach us
+                self.get_logger().info(f"waiting for the nodes of worker {w.name or '/'}",
+                                       throttle_duration_sec=5.0)
                 continue
             spec = self.core.ask()
             if spec is None:

@@ -22,6 +22,7 @@ from rclpy.qos import (QoSDurabilityPolicy, QoSHistoryPolicy, QoSProfile,
                        QoSReliabilityPolicy)
 
 from ..bag.types import TOPIC_TYPES, python_class
+from ..bag.errors import BagExistsError
 from ..bag.writer import BagWriter
 from .common import ParameterError, declare, run_node
 
@@ -100,9 +101,12 @@ class Recorder(Node):
                 raise ParameterError(f"recorder: parameter 'topics': {err}") from None
         own = self.get_namespace()
         path = Path(bag_dir) if bag_dir else default_bag_dir()
-        self.writer = BagWriter(path, chunk_bytes=int(chunk_kib) * 1024,
-                                flush_period_s=float(period),
-                                custom_data={"recorder_namespace": own})
+        try:
+            self.writer = BagWriter(path, chunk_bytes=int(chunk_kib) * 1024,
+                                    flush_period_s=float(period),
+                                    custom_data={"recorder_namespace": own})
+        except BagExistsError as err:
+            raise ParameterError(f"recorder: parameter 'bag_dir' = {str(path)!r}: {err}") from None
         self.bag_dir = path
         self.done = False
         self._subs = []
@@ -135,7 +139,7 @@ class Recorder(Node):
 
     def close(self) -> None:
         """Write the last chunk, the summary and metadata.yaml (idempotent)."""
-        if not self.writer.closed:
+        if hasattr(self, "writer") and not self.writer.closed:
             self.writer.close()
             self.get_logger().info(
                 f"closed {self.bag_dir}: {sum(self.writer.counts.values())} messages")

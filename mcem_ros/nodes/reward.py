@@ -9,7 +9,7 @@ import numpy as np
 from rclpy.node import Node
 
 from mcem_msgs.msg import Reward, StateVector
-from mcem_ros.nodes.common import QOS_RELIABLE, declare, finite, run_node, state_qos
+from mcem_ros.nodes.common import QOS_RELIABLE, QOS_STEPS, declare, finite, run_node, state_qos
 from mcem_ros.tasks import TASKS, get_task
 
 
@@ -22,7 +22,7 @@ class RewardNode(Node):
                                       choices=TASKS)).make_model()
         qos = declare(self, "state_qos", "reliable", "QoS of the state subscription",
                       choices=("reliable", "sensor_data"))
-        self.pub = self.create_publisher(Reward, "reward", QOS_RELIABLE)
+        self.pub = self.create_publisher(Reward, "reward", QOS_STEPS)
         self.create_subscription(StateVector, "state", self.on_state, state_qos(qos))
         self.published = 0
 

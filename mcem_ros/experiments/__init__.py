@@ -1,0 +1,24 @@
+"""Reproductions of the paper's experiments (Fig. 1, 2, 4) and baselines, as batch sweeps.
+
+``get_experiment(name, **settings)`` returns the experiment; ``common.sweep`` runs it over
+seeds; ``cli`` registers ``mcem experiment``.
+"""
+from __future__ import annotations
+
+from typing import Any
+
+EXPERIMENTS = ("mdp2d", "helicopter", "robba")
+
+
+def get_experiment(name: str, **settings: Any):
+    """The experiment ``name`` (mdp2d, helicopter, robba) with settings overriding its defaults."""
+    if name == "mdp2d":
+        from .mdp2d import MDP2DExperiment
+        return MDP2DExperiment(**settings)
+    if name == "helicopter":
+        from .helicopter import HelicopterExperiment
+        return HelicopterExperiment(**settings)
+    if name == "robba":
+        from .robba import RobbaExperiment
+        return RobbaExperiment(**settings)
+    raise ValueError(f"experiment {name!r}: allowed {', '.join(EXPERIMENTS)}")

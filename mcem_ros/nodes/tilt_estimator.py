@@ -1,0 +1,170 @@
+"""tilt_estimator: Robba's 4-D state from sensor_msgs/Imu + sensor_msgs/JointState (Kalman filter).
+
+Subscribes `imu` and `joint_states` (sensor-data QoS by default, as a robot driver publishes
+them), publishes `state` = [tilt deg, tilt rate deg/s, linear velocity m/s, position m] with the
+stamp of each imu message, one state per imu message; terminal ("fallen") when |tilt| exceeds
+``fall_angle``. An imu sample is paired with the joint_states of the same stamp (waiting up to
+``joint_wait`` s for it), else with the newest ones. The filter restarts at every episode START
+on `episode` and whenever imu time runs backwards.
+"""
+from __future__ import annotations
+
+import time
+from collections import deque
+from typing import Deque, Dict, Optional, Tuple
+
+import numpy as np
+from rclpy.node import Node
+from rclpy.qos import qos_profile_sensor_data
+from sensor_msgs.msg import Imu, JointState
+
+from mcem_msgs.msg import EpisodeEvent, StateVector
+from mcem_ros.models.estimation import TiltEstimator
+from mcem_ros.nodes.common import QOS_RELIABLE, QOS_STATE, ParameterError, declare, run_node, stamp_ns
+
+
+class TiltEstimatorNode(Node):
+    """Thin wiring around :class:`mcem_ros.models.estimation.TiltEstimator`."""
+
+    def __init__(self, **kwargs) -> None:
+        super().__init__("tilt_estimator", **kwargs)
+        self.wheel_joints = list(declare(self, "wheel_joints", ["left_wheel_joint", "right_wheel_joint"],
+                                         "JointState names of the wheels (their mean is used)"))
+        if not self.wheel_joints or not all(self.wheel_joints):
+            raise ParameterError(f"tilt_estimator: parameter 'wheel_joints' = {self.wheel_joints}: "
+                                 f"expected one or more non-empty names")
+        self.fall_angle = declare(self, "fall_angle", 40.0, "|tilt| beyond this [deg] is terminal "
+                                  "('fallen')", lo=1.0, hi=90.0)
+        self.dt = declare(self, "dt", 0.02, "nominal imu period [s] (used when stamps do not give "
+                          "a plausible one)", lo=1e-5, hi=1.0)
+        self.joint_wait = declare(self, "joint_wait", 0.05, "hold an imu sample this long [s] for "
+                                  "the joint_states of its stamp (0 = use the newest at once)",
+                                  lo=0.0, hi=10.0)
+        qos_kind = declare(self, "sensor_qos", "sensor_data", "QoS of the imu / joint_states "
+                           "subscriptions", choices=("sensor_data", "reliable"))
+        self.reset_on_start = declare(self, "reset_on_episode_start", True,
+                                      "restart the filter at each START event on `episode`")
+        self.frame_id = declare(self, "frame_id", "", "frame_id of the state ('' = the namespace, "
+                                "else base_link)")
+        kf = dict(
+            q_angle=declare(self, "q_angle", 0.001, "Kalman process noise of the angle [deg^2/s]",
+                            lo=1e-12, hi=1e6),
+            q_bias=declare(self, "q_bias", 0.003, "Kalman process noise of the gyro bias "
+                           "[(deg/s)^2/s]", lo=1e-12, hi=1e6),
+            r_angle=declare(self, "r_angle", 0.03, "variance of the accelerometer angle [deg^2]",
+                            lo=1e-12, hi=1e6),
+            wheel_radius=declare(self, "wheel_radius", 0.06, "wheel radius [m]", lo=1e-4, hi=10.0),
+            encoder_ppr=declare(self, "encoder_ppr", 64, "encoder pulses per revolution",
+                                lo=1, hi=1_000_000),
+            q_wheel_accel=declare(self, "q_wheel_accel", 400.0, "wheel acceleration noise density "
+                                  "[rad^2/s^3]", lo=1e-9, hi=1e9),
+        )
+        try:
+            self.estimator = TiltEstimator(dt=self.dt, **kf)
+        except ValueError as exc:
+            raise ParameterError(f"tilt_estimator: {exc}") from exc
+        qos = qos_profile_sensor_data if qos_kind == "sensor_data" else QOS_STATE
+        self.state_pub = self.create_publisher(StateVector, "state", QOS_STATE)
+        self.create_subscription(Imu, "imu", self.on_imu, qos)
+        self.create_subscription(JointState, "joint_states", self.on_joints, qos)
+        self.create_subscription(EpisodeEvent, "episode", self.on_episode, QOS_RELIABLE)
+        self.joints: Deque[Tuple[int, np.ndarray]] = deque(maxlen=50)  #: (stamp, wheel positions)
+        self.pending: Deque[Tuple[Imu, float]] = deque()  #: imu samples waiting for their joints
+        self.last_stamp: Optional[int] = None
+        self.published = 0
+        self.rejected = 0
+        self._index: Optional[Dict[str, int]] = None
+        self._names: Tuple[str, ...] = ()
+        if self.joint_wait > 0:
+            self.create_timer(min(self.joint_wait, 0.01), self.flush)
+
+    # -- inputs -------------------------------------------------------------------------------
+    def on_joints(self, msg: JointState) -> None:
+        names = tuple(msg.name)
+        if names != self._names:
+            missing = [j for j in self.wheel_joints if j not in names]
+            if missing:
+                self.get_logger().error(f"joint_states without wheel joint(s) {missing} "
+                                        f"(parameter 'wheel_joints')", throttle_duration_sec=5.0)
+                return
+            self._names, self._index = names, {n: i for i, n in enumerate(names)}
+        try:
+            pos = np.array([msg.position[self._index[j]] for j in self.wheel_joints], dtype=float)
+        except IndexError:
+            self.get_logger().error("joint_states: fewer positions than names", throttle_duration_sec=5.0)
+            return
+        self.joints.append((stamp_ns(msg.header.stamp), pos))
+        self.flush()
+
+    def on_imu(self, msg: Imu) -> None:
+        self.pending.append((msg, time.monotonic()))
+        self.flush()
+
+    def on_episode(self, msg: EpisodeEvent) -> None:
+        if self.reset_on_start and msg.event == EpisodeEvent.START:
+            self.restart(f"episode {msg.episode_id} starts")
+
+    def restart(self, why: str) -> None:
+        """Forget the filter state; the next imu sample initialises it."""
+        self.estimator.reset()
+        self.last_stamp = None
+        self.get_logger().info(f"filter restarted: {why}")
+
+    # -- estimation ---------------------------------------------------------------------------
+    def _joints_for(self, stamp: int, waited: float) -> Optional[np.ndarray]:
+        """Wheel positions of this stamp; the newest ones once waiting is over; None = keep waiting."""
+        if not self.joints:
+            return None if waited < self.joint_wait else np.zeros(0)
+        best = None
+        for s, pos in self.joints:
+            if s <= stamp:
+                best = pos
+        newest_stamp, newest = self.joints[-1]
+        if newest_stamp >= stamp:
+            return best if best is not None else newest
+        return None if waited < self.joint_wait else newest
+
+    def flush(self) -> None:
+        now = time.monotonic()
+        while self.pending:
+            msg, arrived = self.pending[0]
+            pos = self._joints_for(stamp_ns(msg.header.stamp), now - arrived)
+            if pos is None:
+                return
+            self.pending.popleft()
+            if pos.size == 0:
+                self.get_logger().warning("imu sample without any joint_states yet: skipped",
+                                       throttle_duration_sec=5.0)
+                continue
+            self.estimate(msg, pos)
+
+    def estimate(self, msg: Imu, wheel_positions: np.ndarray) -> None:
+        stamp = stamp_ns(msg.header.stamp)
+        if self.last_stamp is not None and stamp < self.last_stamp:
+            self.restart("imu time ran backwards")
+        dt = None
+        if self.last_stamp is not None:
+            h = (stamp - self.last_stamp) * 1e-9
+            dt = h if 0.0 < h <= 10.0 * self.dt else None
+        a, w = msg.linear_acceleration, msg.angular_velocity
+        try:
+            x = self.estimator.update((a.x, a.y, a.z), (w.x, w.y, w.z), wheel_positions, dt=dt)
+        except ValueError as exc:
+            self.rejected += 1
+            self.get_logger().error(f"sensor sample rejected: {exc}", throttle_duration_sec=1.0)
+            return
+        self.last_stamp = stamp
+        fallen = bool(abs(x[0]) > self.fall_angle)
+        out = StateVector(x=x.tolist(), terminal=fallen, reason="fallen" if fallen else "")
+        out.header.stamp = msg.header.stamp
+        out.header.frame_id = self.frame_id or self.get_namespace().strip("/") or "base_link"
+        self.state_pub.publish(out)
+        self.published += 1
+
+
+def main(args=None) -> int:
+    return run_node(lambda: TiltEstimatorNode(), "tilt_estimator", __doc__, args)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,39 @@
+"""RL-Competition helicopter hover as a ROS 2 node (`ros2 run mcem_ros helicopter_sim`)."""
+from __future__ import annotations
+
+import numpy as np
+
+from mcem_ros.models.helicopter import Helicopter
+from mcem_ros.nodes.common import declare, run_node
+from sim_nodes.base import SimNode
+
+#: largest wind component accepted [m/s]
+MAX_WIND = 10.0
+
+
+class HelicopterSim(SimNode):
+    """Helicopter hover: 12 observations on `state`, eq-31 reward, competition reward as `native`."""
+
+    def __init__(self, **kwargs) -> None:
+        super().__init__("helicopter_sim", **kwargs)
+
+    def make_model(self) -> Helicopter:
+        noise = declare(self, "noise", True, "AR(1) process noise on forces and rates")
+        wind_n = declare(self, "wind_n", 0.0, "wind towards north [m/s]", lo=-MAX_WIND, hi=MAX_WIND)
+        wind_e = declare(self, "wind_e", 0.0, "wind towards east [m/s]", lo=-MAX_WIND, hi=MAX_WIND)
+        model = Helicopter(noise=noise, wind=(wind_n, wind_e))
+        model.terminal_reason = "crash"  # the reason SimNode reports when step() says terminal
+        return model
+
+    def native_reward(self, s: np.ndarray, x: np.ndarray, terminal: bool) -> float:
+        """The competition's per-step reward of this state, the crash penalty on a crash."""
+        crashed = bool(terminal and self.reason == "crash")
+        return float(Helicopter.native_reward(s, np.array([crashed]), self.t)[0])
+
+
+def main(args=None) -> int:
+    return run_node(lambda: HelicopterSim(), "helicopter_sim", HelicopterSim.__doc__, args)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

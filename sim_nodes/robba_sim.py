@@ -1,0 +1,166 @@
+"""Robba, the two-wheeled balancing robot, as a ROS 2 node (`ros2 run mcem_ros robba_sim`).
+
+Besides the true state on `state` (``publish_state``) it publishes what the real robot's driver
+does: sensor_msgs/Imu on `imu` and the wheel encoders as sensor_msgs/JointState on
+`joint_states`, so `tilt_estimator` can stand in for the true state.
+"""
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Optional
+
+import numpy as np
+from sensor_msgs.msg import Imu, JointState
+
+from mcem_ros.models.robba import Robba, RobbaParams
+from mcem_ros.models.robba_sensors import RobbaSensors
+from mcem_ros.nodes.common import QOS_STATE, ParameterError, declare, run_node, set_stamp
+from sim_nodes.base import SimNode
+
+#: a fallen robot comes to rest lying at this tilt (body on the floor) [deg]
+FLOOR_TILT_DEG = 80.0
+
+#: spawn key of the sensor-noise stream beside the three episode streams (horizon, policy, dynamics)
+SENSOR_STREAM_KEY = 3
+
+
+def default_params_file() -> str:
+    """config/robba_model.yaml of the installed package, else of this source tree ('' if none)."""
+    candidates = []
+    try:
+        from ament_index_python.packages import get_package_share_directory
+        candidates.append(Path(get_package_share_directory("mcem_ros")) / "config" / "robba_model.yaml")
+    except Exception:  # not installed through ament (e.g. a plain pip install)
+        pass
+    candidates.append(Path(__file__).resolve().parents[1] / "config" / "robba_model.yaml")
+    for c in candidates:
+        if c.is_file():
+            return str(c)
+    return ""
+
+
+def sensor_stream(run_seed: int, episode_id: int) -> np.random.Generator:
+    """The episode's sensor-noise generator, independent of its dynamics stream."""
+    seq = np.random.SeedSequence([int(run_seed), int(episode_id)], spawn_key=(SENSOR_STREAM_KEY,))
+    return np.random.default_rng(seq)
+
+
+def fallen_step(model: Robba, s: np.ndarray, u: np.ndarray, w: np.ndarray) -> np.ndarray:
+    """One step after the fall: it keeps falling until it lies at FLOOR_TILT_DEG, then rests."""
+    floor = np.deg2rad(FLOOR_TILT_DEG)
+    out = s.copy()
+    moving = np.abs(s[:, 1]) < floor
+    if np.any(moving):
+        nxt, _ = model.step(s, u, w)
+        out[moving] = nxt[moving]
+    landed = np.abs(out[:, 1]) >= floor
+    out[landed, 1] = np.sign(out[landed, 1]) * floor
+    out[landed, 2:4] = 0.0  # wheel and tilt rates stop on the floor
+    return out
+
+
+class RobbaSim(SimNode):
+    """Robba: state [tilt deg, tilt rate deg/s, velocity m/s, position m], u = motor voltage (V)."""
+
+    def __init__(self, **kwargs) -> None:
+        self._sensor_rng: Optional[np.random.Generator] = None
+        self._z: Optional[np.ndarray] = None  #: sensor state (gyro bias, previous counts)
+        self._u_now = np.zeros(1)  #: voltage command held right now
+        super().__init__("robba_sim", **kwargs)
+        self.publish_sensors = declare(self, "publish_sensors", True,
+                                       "publish sensor_msgs/Imu on `imu` and the wheel encoders "
+                                       "as sensor_msgs/JointState on `joint_states`")
+        self.wheel_joints = declare(self, "wheel_joints", ["left_wheel_joint", "right_wheel_joint"],
+                                    "JointState names of the left and right wheel")
+        if len(self.wheel_joints) != 2 or not all(self.wheel_joints):
+            raise ParameterError(f"robba_sim: parameter 'wheel_joints' = {list(self.wheel_joints)}: "
+                                 f"expected two non-empty names (left, right)")
+        self.imu_frame = declare(self, "imu_frame", "imu_link", "frame_id of the Imu messages")
+        sp = dict(
+            accel_height=declare(self, "accel_height", 0.05, "IMU height above the axle [m]",
+                                 lo=0.0, hi=1.0),
+            accel_noise_std=declare(self, "accel_noise_std", 0.05,
+                                    "accelerometer noise per sample [m/s^2]", lo=0.0, hi=10.0),
+            gyro_noise_density_deg=declare(self, "gyro_noise_density_deg", 0.1,
+                                           "gyro white noise [deg/s/sqrt(Hz)]", lo=0.0, hi=100.0),
+            gyro_bias_std_deg=declare(self, "gyro_bias_std_deg", 1.0,
+                                      "std of the initial gyro bias [deg/s]", lo=0.0, hi=100.0),
+            gyro_bias_walk_deg=declare(self, "gyro_bias_walk_deg", 0.02,
+                                       "gyro bias random walk [deg/s/sqrt(s)]", lo=0.0, hi=100.0),
+            encoder_ppr=declare(self, "encoder_ppr", 64, "encoder pulses per wheel revolution",
+                                lo=1, hi=1_000_000),
+        )
+        self.sensors = RobbaSensors(self.model, **sp)
+        qos = QOS_STATE  # reliable: matches reliable and best-effort (sensor data) subscribers
+        self.imu_pub = self.create_publisher(Imu, "imu", qos)
+        self.joint_pub = self.create_publisher(JointState, "joint_states", qos)
+        self._acc_var = self.sensors.accel_noise_std ** 2
+        self._gyro_var = float(self.sensors.gyro_noise_std) ** 2
+
+    def make_model(self) -> Robba:
+        path = declare(self, "params_file", default_params_file(),
+                       "YAML file of the physical parameters (RobbaParams); '' = built-in values")
+        try:
+            params = RobbaParams.from_yaml(path) if path else RobbaParams()
+        except (OSError, ValueError, TypeError) as exc:
+            raise ParameterError(f"robba_sim: parameter 'params_file' = {path!r}: {exc}") from exc
+        model = Robba(params)
+        model.terminal_reason = "fallen"  # the reason SimNode reports when step() says terminal
+        return model
+
+    # -- episode ------------------------------------------------------------------------------
+    def on_reset(self, req, resp):
+        self._sensor_rng = sensor_stream(req.run_seed, req.episode_id)
+        self._z = None
+        self._u_now = np.zeros(1)
+        return super().on_reset(req, resp)
+
+    def advance(self, u: np.ndarray, tick: bool = True) -> None:
+        self._u_now = np.asarray(u, dtype=float).reshape(1)
+        if self.s is not None and self.terminal and not self.publish_state:
+            # fallen: the robot falls on to the floor and its sensors keep reporting, as a real
+            # robot's do, until the estimator (fed by them) declares the fall
+            self.s = fallen_step(self.model, self.s, self._u_now[None, :],
+                                 self._sensor_rng.standard_normal((1, self.model.noise_dim)))
+            self.t += 1
+            if tick:
+                self._tick_clock()
+            self.publish()
+            return
+        super().advance(u, tick)
+
+    # -- sensors ------------------------------------------------------------------------------
+    def publish_extra(self, s: np.ndarray) -> None:
+        if not getattr(self, "publish_sensors", False) or self._sensor_rng is None:
+            return
+        rng = self._sensor_rng
+        if self._z is None:
+            self._z = self.sensors.reset(s, rng.standard_normal((1, self.sensors.reset_noise_dim)))
+        reading, self._z = self.sensors.measure(
+            s, self._u_now[None, :], self._z, rng.standard_normal((1, self.sensors.noise_dim)))
+        js = JointState(name=list(self.wheel_joints),
+                        position=reading.wheel_position[0].tolist(),
+                        velocity=reading.wheel_velocity[0].tolist())
+        set_stamp(js.header, self.now_ns)
+        js.header.frame_id = "base_link"
+        imu = Imu()
+        set_stamp(imu.header, self.now_ns)
+        imu.header.frame_id = self.imu_frame
+        imu.orientation_covariance[0] = -1.0  # REP 145: orientation not provided
+        w, a = reading.angular_velocity[0], reading.linear_acceleration[0]
+        imu.angular_velocity.x, imu.angular_velocity.y, imu.angular_velocity.z = map(float, w)
+        imu.linear_acceleration.x, imu.linear_acceleration.y, imu.linear_acceleration.z = map(float, a)
+        imu.angular_velocity_covariance[4] = self._gyro_var
+        imu.linear_acceleration_covariance[0] = imu.linear_acceleration_covariance[4] = \
+            imu.linear_acceleration_covariance[8] = self._acc_var
+        # joint states first: the estimator pairs each imu sample with the encoders of its stamp
+        self.joint_pub.publish(js)
+        self.imu_pub.publish(imu)
+
+
+def main(args=None) -> int:
+    return run_node(lambda: RobbaSim(), "robba_sim", RobbaSim.__doc__, args)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,160 @@
+"""Reader: crashed (truncated) files, foreign schemas, missing topics, empty folders."""
+from __future__ import annotations
+
+import shutil
+
+import pytest
+from mcap.reader import make_reader
+from rclpy.serialization import serialize_message
+from rosbags.rosbag2 import StoragePlugin, Writer
+from rosbags.typesys import Stores, get_typestore
+
+from mcem_msgs.msg import Step
+from mcem_ros.bag.errors import BagError, EmptyBagError, ForeignSchemaError, MissingTopicError
+from mcem_ros.bag.export import records_for, write_episodes
+from mcem_ros.bag.reader import decode, open_bag, split_topic
+from mcem_ros.bag.reconstruct import reconstruct
+from mcem_ros.bag.writer import BagWriter
+
+from bag_helpers import assert_episodes_equal, synthetic_episodes
+
+
+@pytest.fixture
+def closed_bag(tmp_path):
+    eps = synthetic_episodes(30, seed=3)
+    recs = list(records_for(eps))
+    path = write_episodes(tmp_path / "full", eps, chunk_bytes=4096)
+    return path, eps, recs
+
+
+def _cut_copy(src_bag, dst, nbytes):
+    dst.mkdir()
+    src = next(src_bag.glob("*.mcap"))
+    (dst / src.name).write_bytes(src.read_bytes()[:nbytes])  # no metadata.yaml: crashed run
+    return dst
+
+
+def test_truncated_mid_chunk_yields_every_complete_message(closed_bag, tmp_path):
+    path, eps, recs = closed_bag
+    src = next(path.glob("*.mcap"))
+    with open(src, "rb") as f:
+        chunks = make_reader(f).get_summary().chunk_indexes
+    assert len(chunks) >= 4
+    last = 0
+    for k, c in enumerate(chunks[1:-1], start=1):
+        for frac in (0.3, 0.97):
+            cut = c.chunk_start_offset + int(c.chunk_length * frac)
+            bag = open_bag(_cut_copy(path, tmp_path / f"cut{k}_{frac}", cut))
+            got = list(bag.messages())
+            assert bag.truncated
+            before = sum(_count(x, recs) for x in chunks[:k])
+            # all messages of the complete chunks, plus the complete ones of the cut chunk
+            assert len(got) > before if frac > 0.5 else len(got) >= before
+            assert len(got) < len(recs) and len(got) >= last
+            assert [(m.topic, m.log_time_ns) for m in got] == [(r[0], r[3]) for r in recs[:len(got)]]
+            assert [repr(decode(m)) for m in got[-3:]] == [repr(_decode(r)) for r in recs[len(got) - 3:len(got)]]
+            last = len(got)
+
+
+def _decode(rec):
+    """rclpy leaves CDR padding bytes uninitialized: compare decoded messages, not bytes."""
+    from mcem_ros.bag.reader import BagMessage
+    return decode(BagMessage(rec[0], rec[1], rec[3], rec[2]))
+
+
+def _count(chunk, recs):
+    """Messages of a chunk (log times are unique and increasing in these bags)."""
+    return sum(1 for r in recs if chunk.message_start_time <= r[3] <= chunk.message_end_time)
+
+
+def test_truncated_bag_reconstructs_complete_episodes(closed_bag, tmp_path):
+    path, eps, recs = closed_bag
+    src = next(path.glob("*.mcap"))
+    with open(src, "rb") as f:
+        chunks = make_reader(f).get_summary().chunk_indexes
+    c = chunks[len(chunks) * 3 // 5]
+    cut = c.chunk_start_offset + c.chunk_length // 2  # a crash in the middle of a chunk write
+    bag_dir = _cut_copy(path, tmp_path / "cut", cut)
+    got = list(open_bag(bag_dir).messages())
+    running = decode(next(m for m in reversed(got) if m.topic == "/steps")).episode_id
+    rec = reconstruct(bag_dir)
+    n = len(rec.episodes)
+    assert 0 < n < len(eps)
+    assert_episodes_equal(rec.episodes, eps[:n])
+    ended = {decode(m).episode_id for m in got if m.topic == "/episode" and decode(m).event == 1}
+    assert n == len(ended)
+    if running not in ended:  # the episode running at the cut is reported, not rebuilt
+        assert [(s.episode_id, "END/ABORT" in s.reason) for s in rec.skipped] == [(running, True)]
+
+
+def test_foreign_type_on_contract_topic(tmp_path):
+    store = get_typestore(Stores.ROS2_KILTED)
+    with Writer(tmp_path / "b", version=9, storage_plugin=StoragePlugin.MCAP) as w:
+        conn = w.add_connection("/w0/steps", "std_msgs/msg/String", typestore=store)
+        w.write(conn, 1, store.serialize_cdr(store.types["std_msgs/msg/String"](data="x"),
+                                             "std_msgs/msg/String"))
+    with pytest.raises(ForeignSchemaError, match=r"/w0/steps.*std_msgs/msg/String"):
+        reconstruct(tmp_path / "b")
+
+
+def test_foreign_definition_of_own_type(tmp_path):
+    with Writer(tmp_path / "b", version=9, storage_plugin=StoragePlugin.MCAP) as w:
+        conn = w.add_connection("/steps", "mcem_msgs/msg/Step", msgdef="float64 x\nint32 t\n",
+                                rihs01="RIHS01_" + "0" * 64)
+        w.write(conn, 1, b"\x00\x01\x00\x00" + b"\x00" * 12)
+    with pytest.raises(ForeignSchemaError, match=r"mcem_msgs/msg/Step.*differs"):
+        reconstruct(tmp_path / "b")
+
+
+def test_missing_topic_is_named(tmp_path):
+    recs = [r for r in records_for(synthetic_episodes(2)) if split_topic(r[0])[1] != "reward"]
+    with BagWriter(tmp_path / "b") as w:
+        for r in recs:
+            w.write(*r)
+    with pytest.raises(MissingTopicError, match="reward"):
+        reconstruct(tmp_path / "b")
+
+
+def test_empty_folder_and_empty_files(tmp_path):
+    (tmp_path / "empty").mkdir()
+    with pytest.raises(EmptyBagError, match="no .mcap file"):
+        open_bag(tmp_path / "empty")
+    with pytest.raises(BagError, match="does not exist"):
+        open_bag(tmp_path / "nope")
+    w = BagWriter(tmp_path / "crashed_at_start")
+    w.write("/steps", "mcem_msgs/msg/Step", serialize_message(Step(x=[1.0])), 5)
+    w.abort()  # only the header reached the disk
+    with pytest.raises(EmptyBagError, match="no complete message"):
+        open_bag(tmp_path / "crashed_at_start")
+    (tmp_path / "zero").mkdir()
+    (tmp_path / "zero" / "zero.mcap").write_bytes(b"")
+    with pytest.raises(EmptyBagError, match="empty"):
+        open_bag(tmp_path / "zero")
+    (tmp_path / "junk").mkdir()
+    (tmp_path / "junk" / "junk.mcap").write_bytes(b"not an mcap file")
+    with pytest.raises(BagError, match="not an MCAP"):
+        open_bag(tmp_path / "junk")
+
+
+def test_single_mcap_file_and_empty_sequences(tmp_path):
+    """rclpy pads empty float sequences; decoding goes through rclpy, so they read back."""
+    with BagWriter(tmp_path / "b") as w:
+        w.write("/steps", "mcem_msgs/msg/Step", serialize_message(Step(t=4, x=[])), 7)
+        w.write("/steps", "mcem_msgs/msg/Step", serialize_message(Step(t=5, phi=[2.0])), 8)
+    mcap_file = next((tmp_path / "b").glob("*.mcap"))
+    msgs = list(open_bag(mcap_file).messages())
+    out = [decode(m) for m in msgs]
+    assert [m.t for m in out] == [4, 5] and list(out[0].x) == [] and list(out[1].phi) == [2.0]
+    assert [m.log_time_ns for m in msgs] == [7, 8]
+
+
+def test_damaged_summary_falls_back_to_scan(closed_bag, tmp_path):
+    path, eps, recs = closed_bag
+    dst = tmp_path / "damaged"
+    shutil.copytree(path, dst)
+    f = next(dst.glob("*.mcap"))
+    data = bytearray(f.read_bytes())
+    data[-30:-22] = b"\xff" * 8  # summary offset in the footer points nowhere
+    f.write_bytes(bytes(data))
+    bag = open_bag(dst)
+    assert len(list(bag.messages())) == len(recs) and not bag.truncated

@@ -1,0 +1,142 @@
+"""Controller safety over DDS: watchdog, estop, non-finite θ, saturation."""
+from __future__ import annotations
+
+import math
+import time
+
+import numpy as np
+import pytest
+import rclpy
+from rclpy.parameter import Parameter
+from std_msgs.msg import Bool
+
+from conftest import wait_for
+from mcem_msgs.msg import CommandVector, EpisodeEvent, PolicyParams, Step
+from mcem_ros.nodes.common import QOS_LATCHED, QOS_RELIABLE, QOS_STEPS, make_executor
+from mcem_ros.nodes.controller import Controller
+from sim_nodes.mdp2d_sim import MDP2DSim
+
+
+class Rig:
+    """A sim and a controller in this process, plus probes on their topics."""
+
+    def __init__(self, ctx, mode: str, ctrl_params=(), rate: float = 50.0) -> None:
+        p = [Parameter("mode", value=mode), Parameter("rate_hz", value=rate)]
+        self.sim = MDP2DSim(context=ctx, parameter_overrides=p)
+        self.ctrl = Controller(context=ctx, parameter_overrides=p + [
+            Parameter("state_timeout", value=0.3), *ctrl_params])
+        self.probe = rclpy.create_node("probe", context=ctx)
+        self.policy_pub = self.probe.create_publisher(PolicyParams, "policy", QOS_LATCHED)
+        self.estop_pub = self.probe.create_publisher(Bool, "estop", QOS_LATCHED)
+        self.commands, self.events, self.steps = [], [], []
+        self.probe.create_subscription(CommandVector, "command",
+                                       lambda m: self.commands.append((time.monotonic(), m)), QOS_RELIABLE)
+        self.probe.create_subscription(EpisodeEvent, "episode",
+                                       lambda m: self.events.append((time.monotonic(), m)), QOS_STEPS)
+        self.probe.create_subscription(Step, "steps", lambda m: self.steps.append(m), QOS_STEPS)
+        self.ex = make_executor("events", ctx)
+        for n in (self.sim, self.ctrl, self.probe):
+            self.ex.add_node(n)
+        self.next_id = 0
+
+    def spin(self, seconds: float = 0.0) -> None:
+        end = time.monotonic() + seconds
+        self.ex.spin_once(timeout_sec=0.01)
+        while time.monotonic() < end:
+            self.ex.spin_once(timeout_sec=0.01)
+
+    def assign(self, theta, horizon: int = 100000) -> int:
+        eid, self.next_id = self.next_id, self.next_id + 1
+        m = PolicyParams(iteration=0, episode_id=eid, horizon=horizon, run_seed=3,
+                         theta=[float(v) for v in theta], sigma=[0.5, 0.5], block_sizes=[2],
+                         algorithm="mcem")
+        m.header.stamp = self.probe.get_clock().now().to_msg()
+        self.policy_pub.publish(m)
+        return eid
+
+    def events_of(self, kind: int):
+        return [(t, m) for t, m in self.events if m.event == kind]
+
+    def close(self) -> None:
+        self.ex.shutdown()
+        for n in (self.sim, self.ctrl, self.probe):
+            n.destroy_node()
+
+
+@pytest.fixture
+def rig_factory(rclpy_context):
+    rigs = []
+
+    def make(*a, **kw):
+        rigs.append(Rig(rclpy_context, *a, **kw))
+        return rigs[-1]
+    yield make
+    for r in rigs:
+        r.close()
+
+
+def test_stale_state_gives_safe_command_and_abort(rig_factory):
+    rig = rig_factory("lockstep")
+    rig.assign([5.0, -1.0])
+    wait_for(lambda: len(rig.steps) > 20, 20, "steps to flow", rig.spin)
+    rig.ex.remove_node(rig.sim)  # the system goes silent
+    silent = time.monotonic()
+    wait_for(lambda: rig.events_of(EpisodeEvent.ABORT), 5, "an abort event", rig.spin)
+    t_abort, ev = rig.events_of(EpisodeEvent.ABORT)[0]
+    assert "stale state" in ev.reason
+    assert t_abort - silent <= 0.3 + 0.2
+    safe = [t for t, m in rig.commands if m.safe and t >= silent]
+    assert safe and safe[0] - silent <= 0.3 + 0.2
+    assert list(dict(rig.commands)[safe[0]].u) == [0.0]
+
+
+def test_estop_holds_safe_command_and_stops_the_episode(rig_factory):
+    rig = rig_factory("realtime", rate=50.0)
+    rig.sim.destroy_node()
+    rig.ex.remove_node(rig.sim)
+    rig.sim = MDP2DSim(context=rig.ctrl.context, parameter_overrides=[
+        Parameter("mode", value="realtime"), Parameter("rate_hz", value=50.0)])
+    rig.ex.add_node(rig.sim)
+    rig.assign([5.0, -1.0])
+    wait_for(lambda: len(rig.steps) > 10, 20, "steps to flow", rig.spin)
+    rig.estop_pub.publish(Bool(data=True))
+    t_stop = time.monotonic()
+    wait_for(lambda: any(m.safe and t >= t_stop for t, m in rig.commands), 2, "a safe command", rig.spin)
+    first_safe = min(t for t, m in rig.commands if m.safe and t >= t_stop)
+    assert first_safe - t_stop <= 1.0 / 50.0 + 0.05
+    rig.spin(0.1)
+    n_steps = len(rig.steps)
+    rig.spin(0.5)
+    assert len(rig.steps) == n_steps  # no episode progress
+    assert all(m.safe for t, m in rig.commands if t > first_safe + 0.05)
+    assert any("estop" in m.reason for _, m in rig.events_of(EpisodeEvent.ABORT))
+    # cleared: a new assignment runs again
+    rig.estop_pub.publish(Bool(data=False))
+    rig.assign([5.0, -1.0])
+    wait_for(lambda: len(rig.steps) > n_steps + 5, 10, "steps after estop cleared", rig.spin)
+
+
+def test_nan_theta_rejected_keeps_last_good(rig_factory):
+    rig = rig_factory("lockstep")
+    good = rig.assign([5.0, -1.0])
+    wait_for(lambda: len(rig.steps) > 5, 20, "steps to flow", rig.spin)
+    rig.assign([math.nan, -1.0])
+    wait_for(lambda: rig.ctrl.rejected_policies == 1, 5, "the NaN policy to be rejected", rig.spin)
+    before = len(rig.steps)
+    rig.spin(0.3)
+    assert len(rig.steps) > before  # the good episode goes on
+    assert {m.episode_id for m in rig.steps} == {good}
+    assert rig.ctrl.last_theta.tolist() == [5.0, -1.0]
+    assert not rig.events_of(EpisodeEvent.ABORT)
+
+
+def test_commands_never_exceed_limits(rig_factory):
+    rig = rig_factory("lockstep", ctrl_params=[Parameter("u_low", value=[-0.3]),
+                                               Parameter("u_high", value=[0.3])])
+    rig.assign([40.0, -8.0], horizon=300)
+    wait_for(lambda: rig.events_of(EpisodeEvent.END), 30, "the episode to end", rig.spin)
+    u = np.array([m.u[0] for _, m in rig.commands])
+    raw = np.array([m.u_raw[0] for m in rig.steps])
+    assert len(u) == 300 and np.all(np.abs(u) <= 0.3)
+    assert np.max(np.abs(raw)) > 0.3  # saturation was needed
+    assert np.array_equal(np.array([m.u_applied[0] for m in rig.steps]), np.clip(raw, -0.3, 0.3))

@@ -1,0 +1,80 @@
+"""recorder node over DDS: latched policy, best-effort state, clean close on Ctrl-C."""
+from __future__ import annotations
+
+import signal
+
+import pytest
+import rclpy
+from rclpy.duration import Duration
+from rclpy.qos import (QoSDurabilityPolicy, QoSProfile, QoSReliabilityPolicy,
+                       qos_profile_sensor_data)
+from rclpy.serialization import deserialize_message
+
+from mcem_msgs.msg import StateVector
+from mcem_ros.bag.export import records_for
+from mcem_ros.bag.reader import open_bag
+from mcem_ros.bag.reconstruct import reconstruct
+from mcem_ros.bag.types import python_class
+from mcem_ros.nodes.recorder import parse_topic, topic_qos
+
+from bag_helpers import assert_episodes_equal, synthetic_episodes
+from conftest import wait_for
+
+
+def test_records_fleet_topics_and_closes_on_sigint(processes, rclpy_context, tmp_path):
+    eps = synthetic_episodes(5, seed=11, worker="/w0")
+    recs = list(records_for(eps, namespace="/w0"))
+    node = rclpy.create_node("bag_test_publisher", context=rclpy_context)
+    reliable = QoSProfile(depth=1000, reliability=QoSReliabilityPolicy.RELIABLE)
+    latched = QoSProfile(depth=100, reliability=QoSReliabilityPolicy.RELIABLE,
+                         durability=QoSDurabilityPolicy.TRANSIENT_LOCAL)
+    pubs = {}
+    for topic, msgtype, _, _ in recs:
+        if topic not in pubs:
+            qos = latched if topic.endswith("/policy") else reliable
+            pubs[topic] = node.create_publisher(python_class(msgtype), topic, qos)
+    state_pub = node.create_publisher(StateVector, "/w0/state", qos_profile_sensor_data)
+    # every policy is published before the recorder exists: it must get them as a late joiner
+    for topic, msgtype, data, _ in recs:
+        if topic.endswith("/policy"):
+            pubs[topic].publish(deserialize_message(data, python_class(msgtype)))
+
+    bag = tmp_path / "run_bag"
+    proc = processes.python("-m", "mcem_ros.nodes.recorder", "--ros-args",
+                            "-p", f"bag_dir:={bag}", "-p", "namespaces:=[/w0]")
+    wait_for(lambda: all(p.get_subscription_count() > 0 for p in pubs.values())
+             and state_pub.get_subscription_count() > 0, 30, "recorder subscriptions")
+    for topic, msgtype, data, _ in recs:
+        if not topic.endswith("/policy"):
+            pubs[topic].publish(deserialize_message(data, python_class(msgtype)))
+    state_pub.publish(StateVector(x=[1.0, 2.0]))
+    for p in pubs.values():
+        assert p.wait_for_all_acked(Duration(seconds=10))
+    assert processes.stop(proc, signal.SIGINT) == 0, proc.stdout.read()
+    out = proc.stdout.read()
+    assert "closed" in out, out
+    assert (bag / "metadata.yaml").is_file()
+    b = open_bag(bag)
+    assert not b.truncated and "/w0/state" in b.topics and "/w0/joint_states" in b.topics
+    rec = reconstruct(bag)
+    assert rec.skipped == []
+    assert_episodes_equal(rec.episodes, eps)
+
+
+def test_topic_parameters_and_qos():
+    assert parse_topic("steps") == ("steps", "mcem_msgs/msg/Step")
+    assert parse_topic("clock:rosgraph_msgs/msg/Clock") == ("clock", "rosgraph_msgs/msg/Clock")
+    with pytest.raises(ValueError, match="topics"):
+        parse_topic("nonsense")
+    assert topic_qos("policy").durability == QoSDurabilityPolicy.TRANSIENT_LOCAL
+    assert topic_qos("state").reliability == QoSReliabilityPolicy.BEST_EFFORT
+    assert topic_qos("steps").reliability == QoSReliabilityPolicy.RELIABLE
+
+
+def test_existing_bag_dir_is_refused(processes, tmp_path):
+    (tmp_path / "taken").mkdir()
+    proc = processes.python("-m", "mcem_ros.nodes.recorder", "--ros-args",
+                            "-p", f"bag_dir:={tmp_path / 'taken'}")
+    proc.wait(30)
+    out = proc.stdout.read()
+    assert proc.returncode != 0 and "exists" in out, out

@@ -1,0 +1,120 @@
+"""`mcem run` end to end over DDS on the 2-D MDP: learning, reproducibility, fleets, restarts."""
+from __future__ import annotations
+
+import argparse
+import json
+import signal
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from conftest import REPO, wait_for
+from mcem_ros.learner import Learner
+from mcem_ros.rollout import evaluate, train
+from mcem_ros.run import RunOptions, params_file, run_stack
+from mcem_ros.schedules import FixedSchedule, GeometricSchedule
+from mcem_ros.tasks import get_task, make_policy
+
+CONFIG = REPO / "config" / "mdp2d.yaml"
+
+
+def _args(out: Path, **kw) -> argparse.Namespace:
+    base = dict(config=str(CONFIG), iterations=15, workers=1, processes=False, out=str(out),
+                algorithm=None, horizon=None, seed=None, set=[], no_bag=True, executor="events",
+                quiet=True)
+    base.update(kw)
+    return argparse.Namespace(**base)
+
+
+def _run(out: Path, **kw):
+    assert run_stack(RunOptions.from_args(_args(out, **kw))) == 0
+    return json.loads((out / "stats.json").read_text())
+
+
+def _batch_thetas(schedule, iterations: int, seed: int = 1, n: int = 50):
+    """The same learner without ROS: the θ sequence a run must reproduce exactly."""
+    task = get_task("mdp2d")
+    model, policy = task.make_model(), make_policy(task.blocks, 2)
+    learner = Learner(policy, schedule, np.array([5.0, -1.0]), 0.5, n, run_seed=seed, gamma=0.95)
+    return [r.theta.tolist() for r in train(model, policy, learner, iterations)]
+
+
+def _value(theta) -> float:
+    task = get_task("mdp2d")
+    return evaluate(task.make_model(), make_policy(task.blocks, 2), np.asarray(theta), 500, 300,
+                    0.95, seed=12345).mean_discounted_return
+
+
+@pytest.fixture(scope="module")
+def mcem_single(tmp_path_factory):
+    return _run(tmp_path_factory.mktemp("single") / "run")
+
+
+def test_composed_mcem_learns_and_reproduces_batch(mcem_single):
+    rows = mcem_single["iterations"]
+    assert len(rows) == 15 and all(r["episodes"] == 50 for r in rows)
+    v0, v15 = _value([5.0, -1.0]), _value(rows[-1]["theta"])
+    assert mcem_single["value_theta0"] == pytest.approx(v0)
+    assert v15 >= 1.15 * v0, (v0, v15)
+    # same seeds, same answer: the ROS run is the batch learner, bit for bit
+    assert [r["theta"] for r in rows] == _batch_thetas(GeometricSchedule(0.95, 0.99), 15)
+
+
+def test_processes_give_the_same_run(tmp_path, mcem_single):
+    stats = _run(tmp_path / "run", processes=True, no_bag=False)
+    assert [r["theta"] for r in stats["iterations"]] == [r["theta"] for r in mcem_single["iterations"]]
+    assert (tmp_path / "run" / "bag" / "metadata.yaml").exists()
+    for f in ("stats.csv", "curve.png", "theta.yaml", "checkpoint.npz"):
+        assert (tmp_path / "run" / f).stat().st_size > 0
+
+
+def test_power_runs_through_the_stack(tmp_path):
+    stats = _run(tmp_path / "run", algorithm="power", horizon=80)
+    thetas = [r["theta"] for r in stats["iterations"]]
+    assert thetas == _batch_thetas(FixedSchedule(80), 15)
+
+
+def test_fleet_of_three_matches_one_worker(tmp_path, mcem_single):
+    stats = _run(tmp_path / "run", workers=3)
+    assert stats["workers"] == ["/w0", "/w1", "/w2"]
+    # every episode's streams depend on (run seed, episode id) only, so the fleet collects the
+    # same episodes as a single worker and reaches the same theta
+    assert [r["theta"] for r in stats["iterations"]] == [r["theta"] for r in mcem_single["iterations"]]
+
+
+def test_learner_killed_mid_iteration_resumes(tmp_path, processes, rclpy_context):
+    import rclpy
+    from mcem_msgs.msg import Step
+    from mcem_ros.nodes.common import QOS_STEPS
+
+    opts = RunOptions.from_args(_args(tmp_path / "run", iterations=3, set=[
+        "learner.episodes_per_iteration=20"]))
+    opts.out.mkdir(parents=True)
+    plans = opts.plan()
+    pfile = params_file(plans, opts.out / "params.yaml")
+    modules = {"learner": "mcem_ros.nodes.learner", "mdp2d_sim": "sim_nodes.mdp2d_sim",
+               "controller": "mcem_ros.nodes.controller"}
+    start = lambda name: processes.python("-m", modules[name], "--ros-args", "--params-file", str(pfile))  # noqa: E731
+    sim, ctrl, learner = start("mdp2d_sim"), start("controller"), start("learner")
+    node = rclpy.create_node("kill_probe", context=rclpy_context)
+    seen = []
+    node.create_subscription(Step, "steps", lambda m: seen.append((m.iteration, m.episode_id)), QOS_STEPS)
+    ex = rclpy.executors.SingleThreadedExecutor(context=rclpy_context)
+    ex.add_node(node)
+    spin = lambda: ex.spin_once(timeout_sec=0.05)  # noqa: E731
+    # kill -9 once iteration 1 is under way (iteration 0 is checkpointed)
+    wait_for(lambda: any(it == 1 for it, _ in seen), 60, "steps of iteration 1", spin)
+    learner.send_signal(signal.SIGKILL)
+    learner.wait(10)
+    assert Learner.load_checkpoint(opts.out / "checkpoint.npz").iteration == 1
+    learner2 = start("learner")
+    wait_for(lambda: learner2.poll() is not None, 120, "the restarted learner to finish", spin)
+    assert learner2.returncode == 0, learner2.stdout.read()
+    final = Learner.load_checkpoint(opts.out / "checkpoint.npz")
+    assert final.iteration == 3
+    # no episode counted twice: the result is the uninterrupted batch run's
+    assert final.theta.tolist() == _batch_thetas(GeometricSchedule(0.95, 0.99), 3, n=20)[-1]
+    for p in (sim, ctrl):
+        assert p.poll() is None
+    node.destroy_node()

@@ -30,7 +30,10 @@ controller:
 robba_sim:
   ros__parameters:
     mode: lockstep
-    publish_state: false     # the estimator publishes `state`
+    # true: the sim publishes the true state (learning in simulation). With the estimator in
+    # the loop, as on the robot: --set robba_sim.publish_state=false
+    #   --set 'mcem_run.extra_nodes=[tilt_estimator]'
+    publish_state: true
     publish_sensors: true
     wheel_joints: [left_wheel_joint, right_wheel_joint]
 tilt_estimator:
@@ -52,7 +55,7 @@ recorder:
 mcem_run:
   ros__parameters:
     iterations: 15
-    extra_nodes: [tilt_estimator]
+    extra_nodes: []          # [tilt_estimator] when robba_sim.publish_state is false
     # value of each deterministic theta: 5 runs of 200 steps, gamma 0.99 (paper); on the
     # batch model with the true state (no estimator)
     evaluation: {runs: 5, horizon: 200, gamma: 0.99}

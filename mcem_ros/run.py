@@ -159,6 +159,10 @@ def run_composed(opts: RunOptions, progress) -> str:
             seen += 1
         if not learner.done:
             status = "interrupted"
+        # let the last events and steps in flight reach the recorder before it closes
+        quiet_until = time.monotonic() + 0.5
+        while ctx.ok() and time.monotonic() < quiet_until:
+            executor.spin_once(timeout_sec=0.05)
         executor.shutdown()
     finally:
         for n in reversed(nodes):

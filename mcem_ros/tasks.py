@@ -4,6 +4,8 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import Any, Callable, Dict, List, Sequence, Tuple
 
+from pathlib import Path
+
 import numpy as np
 
 #: a feature block: (observation indices, whether a constant 1 feature is appended)
@@ -36,7 +38,25 @@ def _helicopter(**kw):
 
 def _robba(**kw):
     from .models.robba import Robba, RobbaParams
-    return Robba(RobbaParams.from_yaml(kw.pop("params_file")) if "params_file" in kw else RobbaParams(), **kw)
+    path = kw.pop("params_file", None)
+    if path is None:
+        path = default_params_file()
+    return Robba(RobbaParams.from_yaml(path) if path else RobbaParams(), **kw)
+
+
+def default_params_file() -> str:
+    """config/robba_model.yaml of the installed package, else of this source tree ('' if none)."""
+    candidates = []
+    try:
+        from ament_index_python.packages import get_package_share_directory
+        candidates.append(Path(get_package_share_directory("mcem_ros")) / "config" / "robba_model.yaml")
+    except Exception:  # not installed through ament (e.g. a plain pip install)
+        pass
+    candidates.append(Path(__file__).resolve().parents[1] / "config" / "robba_model.yaml")
+    for c in candidates:
+        if c.is_file():
+            return str(c)
+    return ""
 
 
 def _helicopter_blocks() -> Tuple[BlockSpec, ...]:

@@ -14,6 +14,7 @@ from sensor_msgs.msg import Imu, JointState
 
 from mcem_ros.models.robba import Robba, RobbaParams
 from mcem_ros.models.robba_sensors import RobbaSensors
+from mcem_ros.tasks import default_params_file
 from mcem_ros.nodes.common import QOS_STATE, ParameterError, declare, run_node, set_stamp
 from sim_nodes.base import SimNode
 
@@ -24,19 +25,6 @@ FLOOR_TILT_DEG = 80.0
 SENSOR_STREAM_KEY = 3
 
 
-def default_params_file() -> str:
-    """config/robba_model.yaml of the installed package, else of this source tree ('' if none)."""
-    candidates = []
-    try:
-        from ament_index_python.packages import get_package_share_directory
-        candidates.append(Path(get_package_share_directory("mcem_ros")) / "config" / "robba_model.yaml")
-    except Exception:  # not installed through ament (e.g. a plain pip install)
-        pass
-    candidates.append(Path(__file__).resolve().parents[1] / "config" / "robba_model.yaml")
-    for c in candidates:
-        if c.is_file():
-            return str(c)
-    return ""
 
 
 def sensor_stream(run_seed: int, episode_id: int) -> np.random.Generator:
@@ -129,6 +117,13 @@ class RobbaSim(SimNode):
             return
         super().advance(u, tick)
 
+    def on_timer(self) -> None:
+        if self.s is not None and self.terminal and not self.publish_state:
+            self._tick_clock()
+            self.advance(self.u, tick=False)  # falls on to the floor in real time too
+            return
+        super().on_timer()
+
     # -- sensors ------------------------------------------------------------------------------
     def publish_extra(self, s: np.ndarray) -> None:
         if not getattr(self, "publish_sensors", False) or self._sensor_rng is None:
@@ -136,8 +131,14 @@ class RobbaSim(SimNode):
         rng = self._sensor_rng
         if self._z is None:
             self._z = self.sensors.reset(s, rng.standard_normal((1, self.sensors.reset_noise_dim)))
-        reading, self._z = self.sensors.measure(
-            s, self._u_now[None, :], self._z, rng.standard_normal((1, self.sensors.noise_dim)))
+        w = rng.standard_normal((1, self.sensors.noise_dim))
+        reading, self._z = self.sensors.measure(s, self._u_now[None, :], self._z, w)
+        acc = reading.linear_acceleration[0]
+        if self.terminal and abs(s[0, 1]) >= np.deg2rad(FLOOR_TILT_DEG) - 1e-12:
+            # lying on the floor: the accelerometer feels gravity only
+            g, psi = self.model.params.gravity, s[0, 1]
+            acc = (np.array([-g * np.sin(psi), 0.0, g * np.cos(psi)])
+                   + self.sensors.accel_noise_std * w[0, :3])
         js = JointState(name=list(self.wheel_joints),
                         position=reading.wheel_position[0].tolist(),
                         velocity=reading.wheel_velocity[0].tolist())
@@ -147,9 +148,9 @@ class RobbaSim(SimNode):
         set_stamp(imu.header, self.now_ns)
         imu.header.frame_id = self.imu_frame
         imu.orientation_covariance[0] = -1.0  # REP 145: orientation not provided
-        w, a = reading.angular_velocity[0], reading.linear_acceleration[0]
-        imu.angular_velocity.x, imu.angular_velocity.y, imu.angular_velocity.z = map(float, w)
-        imu.linear_acceleration.x, imu.linear_acceleration.y, imu.linear_acceleration.z = map(float, a)
+        gyro = reading.angular_velocity[0]
+        imu.angular_velocity.x, imu.angular_velocity.y, imu.angular_velocity.z = map(float, gyro)
+        imu.linear_acceleration.x, imu.linear_acceleration.y, imu.linear_acceleration.z = map(float, acc)
         imu.angular_velocity_covariance[4] = self._gyro_var
         imu.linear_acceleration_covariance[0] = imu.linear_acceleration_covariance[4] = \
             imu.linear_acceleration_covariance[8] = self._acc_var

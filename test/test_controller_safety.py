@@ -140,3 +140,11 @@ def test_commands_never_exceed_limits(rig_factory):
     assert len(u) == 300 and np.all(np.abs(u) <= 0.3)
     assert np.max(np.abs(raw)) > 0.3  # saturation was needed
     assert np.array_equal(np.array([m.u_applied[0] for m in rig.steps]), np.clip(raw, -0.3, 0.3))
+
+
+def test_deploys_a_fixed_theta_without_learner(rig_factory):
+    rig = rig_factory("lockstep", ctrl_params=[Parameter("deploy", value=True), Parameter("theta", value=[10.0, -3.0]),
+                                               Parameter("deploy_horizon", value=50)])
+    wait_for(lambda: len(rig.events_of(EpisodeEvent.END)) >= 2, 20, "two deployment episodes", rig.spin)
+    assert all(list(m.eps) == [0.0, 0.0] for m in rig.steps)
+    assert rig.events_of(EpisodeEvent.END)[0][1].steps == 51

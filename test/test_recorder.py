@@ -56,6 +56,7 @@ def test_records_fleet_topics_and_closes_on_sigint(processes, rclpy_context, tmp
     assert (bag / "metadata.yaml").is_file()
     b = open_bag(bag)
     assert not b.truncated and "/w0/state" in b.topics and "/w0/joint_states" in b.topics
+    assert "/stats" in b.topics and "/w0/stats" not in b.topics  # the learner's, unprefixed
     rec = reconstruct(bag)
     assert rec.skipped == []
     assert_episodes_equal(rec.episodes, eps)

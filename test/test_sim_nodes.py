@@ -240,3 +240,44 @@ def test_robba_bad_params_file_fails_at_start(processes, tmp_path):
     out, _ = proc.communicate(timeout=30)
     assert proc.returncode != 0
     assert "params_file" in out and "body_mass" in out, out
+
+
+def test_robba_sensors_only_keep_reporting_after_the_fall(processes, ros):
+    """With publish_state false (an estimator in the loop) every command still yields one imu and
+    one joint_states sample, also after the fall: the robot falls on to the floor and lies there."""
+    from sensor_msgs.msg import Imu, JointState
+
+    from mcem_ros.models.estimation import accel_tilt_deg
+    from mcem_ros.seeding import episode_streams
+    from sim_nodes.robba_sim import FLOOR_TILT_DEG
+    node, spin = ros
+    _start(processes, "robba_sim", "publish_state:=false")
+    peer = Peer(node, NS["robba_sim"])
+    peer.listen("imu", Imu)
+    peer.listen("joint_states", JointState)
+    model = _model("robba_sim")
+    dyn = episode_streams(RUN_SEED, EPISODE).dynamics
+    s = model.reset(dyn.standard_normal((1, model.reset_noise_dim)))
+    fell_at = None
+    for k in range(200):  # the batch model says when it falls with u = 0
+        s, term = model.step(s, np.zeros((1, 1)), dyn.standard_normal((1, 1)))
+        if term[0]:
+            fell_at = k + 1
+            break
+    assert fell_at is not None
+    assert _call_reset(peer, spin).success
+    wait_for(lambda: peer.cmd.get_subscription_count() > 0, 10, "command subscriber", spin)
+    imus = peer.extra["imu"]
+    wait_for(lambda: len(imus) == 1, 10, "imu at reset", spin)
+    t0 = stamp_ns(imus[0].header.stamp)
+    dt_ns = int(round(model.dt * 1e9))
+    n = fell_at + 40
+    for k in range(1, n + 1):
+        peer.send([0.0])
+        wait_for(lambda: len(imus) == k + 1, 10, f"imu after command {k}", spin)
+    assert [stamp_ns(m.header.stamp) for m in imus] == [t0 + k * dt_ns for k in range(n + 1)]
+    wait_for(lambda: len(peer.extra["joint_states"]) == n + 1, 10, "all joint_states", spin)
+    a = imus[-1].linear_acceleration
+    assert abs(accel_tilt_deg((a.x, a.y, a.z))) == pytest.approx(FLOOR_TILT_DEG, abs=3.0)
+    assert abs(imus[-1].angular_velocity.y) < 0.2  # at rest: gyro bias and noise only
+    assert peer.states == []  # the true state stays private

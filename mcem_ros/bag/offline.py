@@ -156,7 +156,7 @@ def theta_yaml(theta: Sequence[float]) -> str:
     """Parameter YAML: the learner's theta0 and the controller's theta (no YAML anchors)."""
     vals = [float(v) for v in theta]
     doc = {"learner": {"ros__parameters": {"theta0": list(vals)}},
-           "controller": {"ros__parameters": {"theta": list(vals)}}}
+           "controller": {"ros__parameters": {"deploy": True, "theta": list(vals)}}}
     return yaml.safe_dump(doc, default_flow_style=None, sort_keys=False)
 
 

@@ -188,6 +188,19 @@ class Experiment:
         """Extra summary after all runs (e.g. a long evaluation of the final thetas)."""
         return {}
 
+    #: the column of the main learning curve and of the final-value table
+    primary_metric = "value"
+    #: further columns summarised in summary.json
+    summary_metrics: Tuple[str, ...] = ()
+
+    def plots(self) -> List[Tuple[str, str, str, str]]:
+        """(column, file name, title, y label) of each PNG."""
+        return [(self.primary_metric, f"{self.name}.png", self.name, self.primary_metric)]
+
+    def claims(self, results: List[RunResult]) -> Dict[str, Any]:
+        """Figures the paper's claims are checked against (added to summary.json)."""
+        return {}
+
     # -- shared --------------------------------------------------------------------------------
     @property
     def model(self):
@@ -285,7 +298,8 @@ def sweep(exp: Experiment, seeds: Sequence[int], iterations: int, methods: Optio
                 bar.update(1)
     else:
         import multiprocessing as mp
-        with mp.get_context("spawn").Pool(min(workers, len(jobs))) as pool:
+        ctx = mp.get_context("fork" if "fork" in mp.get_all_start_methods() else "spawn")
+        with ctx.Pool(min(workers, len(jobs))) as pool:
             for res in pool.imap_unordered(_run_job, jobs):
                 results.append(res)
                 if bar is not None:

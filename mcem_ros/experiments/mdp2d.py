@@ -19,7 +19,7 @@ class MDP2DExperiment(Experiment):
     name = "mdp2d"
     task = "mdp2d"
     default_seeds = 10
-    default_iterations = 60
+    default_iterations = 50
 
     def defaults(self) -> Dict[str, Any]:
         return {"gamma": 0.95, "delta": 0.99, "sigma": 0.5, "episodes_per_iteration": 50,
@@ -60,3 +60,7 @@ class MDP2DExperiment(Experiment):
         c = self.config
         pop = int(c["cma_popsize"])
         return pop, int(c["episodes_per_iteration"]) // pop, int(c["cma_horizon"])
+
+    def plots(self):
+        return [("value", "mdp2d.png", "2-D MDP: value of theta_k (500 runs)",
+                 "discounted value (γ = 0.95)")]

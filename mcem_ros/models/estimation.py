@@ -35,7 +35,8 @@ class TiltEstimator:
 
     def __init__(self, dt: float = 0.02, q_angle: float = 0.001, q_bias: float = 0.003,
                  r_angle: float = 0.03, wheel_radius: float = 0.06, encoder_ppr: int = 64,
-                 q_wheel_accel: float = 400.0, pitch_axis: str = "y") -> None:
+                 q_wheel_accel: float = 400.0, pitch_axis: str = "y",
+                 accel_gate: float = 1.0) -> None:
         for f, v in (("dt", dt), ("q_angle", q_angle), ("q_bias", q_bias), ("r_angle", r_angle),
                      ("wheel_radius", wheel_radius), ("q_wheel_accel", q_wheel_accel)):
             if not (np.isfinite(v) and v > 0):
@@ -50,6 +51,11 @@ class TiltEstimator:
         self.quantum = 2 * np.pi / int(encoder_ppr)
         self.q_wheel_accel = float(q_wheel_accel)  #: white wheel-acceleration density (rad^2/s^3)
         self.pitch_axis = pitch_axis
+        if not (np.isfinite(accel_gate) and accel_gate > 0):
+            raise ValueError(f"accel_gate must be finite and > 0 m/s^2, got {accel_gate}")
+        #: the accelerometer angle is used only while | |a| - g | <= accel_gate (m/s^2): during
+        #: a kick or a hard stop the robot's own acceleration would dominate it
+        self.accel_gate = float(accel_gate)
         self.reset()
 
     def reset(self) -> None:
@@ -86,15 +92,18 @@ class TiltEstimator:
         angle_meas = accel_tilt_deg(acc, "y")
         rate = gyr[_AXES[self.pitch_axis]] * DEG
         kf = self.tilt
+        trusted = abs(float(np.linalg.norm(acc)) - 9.81) <= self.accel_gate
         if not self._started:
-            kf.x = np.array([[angle_meas], [0.0]])
+            # start upright (0 deg) when the first accelerometer sample is not gravity alone
+            kf.x = np.array([[angle_meas if trusted else 0.0], [0.0]])
         else:
             kf.F = np.array([[1.0, -h], [0.0, 1.0]])
             kf.B = np.array([[h], [0.0]])
             kf.Q = np.diag([self.q_angle, self.q_bias]) * h
             # angle += dt (gyro - bias), the gyro averaged over the interval (trapezoid)
             kf.predict(u=np.array([[0.5 * (rate + self._last_rate)]]))
-            kf.update(np.array([[angle_meas]]))
+            if trusted:
+                kf.update(np.array([[angle_meas]]))
         self._last_rate = rate
         tilt_deg = float(kf.x[0, 0])
         tilt_rate = rate - float(kf.x[1, 0])

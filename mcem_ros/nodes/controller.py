@@ -60,6 +60,11 @@ class Controller(Node):
         qos = declare(self, "state_qos", "reliable", "QoS of the state subscription",
                       choices=("reliable", "sensor_data"))
         self.worker = self.get_namespace()
+        self.deploy = declare(self, "deploy", False, "run the fixed `theta` (sigma 0) without a "
+                              "learner; false = wait for `policy` assignments")
+        deploy = declare(self, "theta", [0.0] * self.policy.n_theta, "theta for deploy mode")
+        self.deploy_horizon = declare(self, "deploy_horizon", 2**31 - 1, "horizon of each "
+                                      "deployment episode (steps)", lo=0, hi=2**31 - 1)
 
         self.cmd_pub = self.create_publisher(CommandVector, "command", QOS_RELIABLE)
         self.step_pub = self.create_publisher(Step, "steps", QOS_STEPS)
@@ -83,8 +88,18 @@ class Controller(Node):
         self.used_stamp = -1
         self.steps_done = 0
         self.rejected_policies = 0
+        self.deploy_theta = None
+        if self.deploy:
+            theta = np.asarray(deploy, dtype=float)
+            if check_assignment(Assignment(0, 0, 0, 0, theta, np.zeros_like(theta)), self.policy.n_theta):
+                raise ParameterError(f"controller: parameter 'theta' must be {self.policy.n_theta} "
+                                     f"finite values, got {list(deploy)}")
+            self.deploy_theta = theta
+            self.deploy_next = 0
         period = 1.0 / self.rate_hz if self.mode == "realtime" else min(0.05, self.state_timeout / 4)
         self.create_timer(period, self.on_timer)
+        if self.deploy_theta is not None:
+            self.try_start()
 
     # -- inputs -----------------------------------------------------------------------------
     def on_policy(self, msg: PolicyParams) -> None:
@@ -146,6 +161,11 @@ class Controller(Node):
 
     # -- episode life cycle -----------------------------------------------------------------
     def try_start(self) -> None:
+        if self.pending is None and self.deploy_theta is not None and self.phase == IDLE:
+            a = Assignment(self.deploy_next, 0, self.deploy_horizon, 0, self.deploy_theta,
+                           np.zeros_like(self.deploy_theta))
+            self.deploy_next += 1
+            self.pending, self.pending_key = a, ("deploy", a.episode_id)
         if self.phase != IDLE or self.estop or self.pending is None:
             return
         if not self.reset_client.service_is_ready():

@@ -4,7 +4,8 @@ Parameters:
   topics      (string[]) relative topic names; default: state command steps reward episode
               policy stats imu joint_states. An entry "name:pkg/msg/Type" records another type.
   namespaces  (string[]) worker namespaces for fleets, e.g. [/w0, /w1]; each topic is recorded
-              under each namespace. Empty: the node's own namespace.
+              under each namespace, except the learner's `stats` (recorded in the node's own
+              namespace). Empty: the node's own namespace.
   bag_dir     (string) new bag folder; default bags/<YYYYmmdd-HHMMSS>. Never overwritten.
   chunk_kib   (int, 4..1024) MCAP chunk size; a crash loses at most one chunk.
   flush_period (double, 0.05..60 s) a non-empty chunk older than this is written.
@@ -32,6 +33,8 @@ DEFAULT_TOPICS = ("state", "command", "steps", "reward", "episode", "policy", "s
 _BEST_EFFORT = {"state", "imu", "joint_states"}
 #: transient_local: the latest policy of a publisher that started earlier is recorded too
 _LATCHED = {"policy"}
+#: published by the learner in its own namespace, not per worker: recorded once, unprefixed
+LEARNER_TOPICS = {"stats"}
 
 
 def topic_qos(name: str) -> QoSProfile:
@@ -113,7 +116,7 @@ class Recorder(Node):
         self.topics: Dict[str, str] = {}
         for ns in namespaces:
             for name, msgtype in entries:
-                full = _join(ns if ns else own, name)
+                full = _join(own if not ns or name in LEARNER_TOPICS else ns, name)
                 if full in self.topics:
                     continue
                 self.topics[full] = msgtype

@@ -5,8 +5,8 @@
 # naming the system, e.g. "robba". A reward for this state carries the same stamp.
 std_msgs/Header header
 
-# x: the state vector in the task's units (SI, REP 103), length fixed per task
-# (2-D MDP: [x1, x2]; helicopter: 12 observations; Robba: [tilt rad, tilt rate rad/s,
+# x: the state vector in the task's units (SI, REP 103, except Robba's angles), length fixed per task
+# (2-D MDP: [x1, x2]; helicopter: 12 observations; Robba: [tilt deg, tilt rate deg/s,
 # linear velocity m/s, position m]).
 float64[] x
 

@@ -1,0 +1,184 @@
+"""Lockstep throughput of the ROS 2 stack vs a raw rclpy ping-pong, and realtime timing.
+
+Prints: steps/s through the stack (composed, multi-process), round trips/s of a raw rclpy
+ping-pong with the same message sizes (same process / two processes) measured in this run,
+their ratios, and for a 100 Hz realtime controller: achieved rate, p50/p99 period error,
+missed periods. BENCH_REALTIME_S (default 60) sets the realtime duration.
+"""
+from __future__ import annotations
+
+import argparse
+import os
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
+os.environ.setdefault("ROS_DOMAIN_ID", str(90 + os.getpid() % 10))
+REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO))
+
+import rclpy  # noqa: E402
+from rclpy.context import Context  # noqa: E402
+
+from mcem_msgs.msg import CommandVector, StateVector  # noqa: E402
+from mcem_ros.learner import Learner  # noqa: E402
+from mcem_ros.nodes.common import QOS_RELIABLE, QOS_STATE, make_executor  # noqa: E402
+from mcem_ros.rollout import train  # noqa: E402
+from mcem_ros.run import RunOptions, run_stack  # noqa: E402
+from mcem_ros.schedules import GeometricSchedule  # noqa: E402
+from mcem_ros.tasks import get_task, make_policy  # noqa: E402
+
+ITER, EPISODES = 3, 50
+
+
+def stack_steps() -> int:
+    """Steps the stack executes: the same episodes as the batch learner (same seeds)."""
+    task = get_task("mdp2d")
+    model, policy = task.make_model(), make_policy(task.blocks, 2)
+    learner = Learner(policy, GeometricSchedule(0.95, 0.99), np.array([5.0, -1.0]), 0.5, EPISODES,
+                      run_seed=1, gamma=0.95)
+    n = [0]
+    import mcem_ros.rollout as ro
+    orig = ro.rollout
+
+    def counting(*a, **kw):
+        eps = orig(*a, **kw)
+        n[0] += sum(e.length for e in eps)
+        return eps
+    ro.rollout = counting
+    try:
+        train(model, policy, learner, ITER)
+    finally:
+        ro.rollout = orig
+    return n[0]
+
+
+def stack_rate(processes: bool, steps: int) -> float:
+    with tempfile.TemporaryDirectory() as d:
+        args = argparse.Namespace(config=str(REPO / "config/mdp2d.yaml"), iterations=ITER, workers=1,
+                                  processes=processes, out=f"{d}/run", algorithm=None, horizon=None,
+                                  seed=None, set=[], no_bag=True, executor="events", quiet=True)
+        opts = RunOptions.from_args(args)
+        opts.run["evaluation"] = {"runs": 0}
+        t0 = time.perf_counter()
+        assert run_stack(opts) == 0
+        return steps / (time.perf_counter() - t0)
+
+
+PONG = r"""
+import rclpy, sys
+from rclpy.executors import ExternalShutdownException
+sys.path.insert(0, sys.argv[1])
+from mcem_msgs.msg import CommandVector, StateVector
+from mcem_ros.nodes.common import QOS_RELIABLE, QOS_STATE, make_executor
+rclpy.init()
+n = rclpy.create_node("pong")
+pub = n.create_publisher(StateVector, "bench_state", QOS_STATE)
+n.create_subscription(CommandVector, "bench_cmd", lambda m: pub.publish(StateVector(x=[m.u[0], 0.0])), QOS_RELIABLE)
+ex = make_executor("events"); ex.add_node(n)
+try:
+    ex.spin()
+except (KeyboardInterrupt, ExternalShutdownException):
+    pass
+"""
+
+
+def pingpong(ctx, n: int, separate: bool) -> float:
+    """Round trips/s: command (1 float) out, state (2 floats) back."""
+    ping = rclpy.create_node("ping", context=ctx)
+    ex = make_executor("events", ctx)
+    ex.add_node(ping)
+    proc = None
+    if separate:
+        proc = subprocess.Popen([sys.executable, "-c", PONG, str(REPO)], start_new_session=True)
+    else:
+        pong = rclpy.create_node("pong", context=ctx)
+        pub = pong.create_publisher(StateVector, "bench_state", QOS_STATE)
+        pong.create_subscription(CommandVector, "bench_cmd",
+                                 lambda m: pub.publish(StateVector(x=[m.u[0], 0.0])), QOS_RELIABLE)
+        ex.add_node(pong)
+    cmd = ping.create_publisher(CommandVector, "bench_cmd", QOS_RELIABLE)
+    got = [0]
+    ping.create_subscription(StateVector, "bench_state", lambda m: got.__setitem__(0, got[0] + 1) or
+                             (got[0] < n and cmd.publish(CommandVector(u=[1.0]))), QOS_STATE)
+    while cmd.get_subscription_count() == 0:
+        ex.spin_once(timeout_sec=0.05)
+    probe = rclpy.create_node("probe", context=ctx)
+    time.sleep(0.5)  # let the reverse direction match too
+    t0 = time.perf_counter()
+    cmd.publish(CommandVector(u=[1.0]))
+    while got[0] < n:
+        ex.spin_once(timeout_sec=1.0)
+    rate = n / (time.perf_counter() - t0)
+    ex.shutdown()
+    probe.destroy_node()
+    ping.destroy_node()
+    if proc is not None:
+        proc.send_signal(2)
+        proc.wait(10)
+    return rate
+
+
+def realtime(seconds: float) -> dict:
+    """Controller + sim in realtime mode at 100 Hz: command publication periods."""
+    from rclpy.parameter import Parameter
+    from mcem_msgs.msg import PolicyParams
+    from mcem_ros.nodes.common import QOS_LATCHED
+    from mcem_ros.nodes.controller import Controller
+    from sim_nodes.mdp2d_sim import MDP2DSim
+
+    ctx = Context()
+    rclpy.init(context=ctx)
+    p = [Parameter("mode", value="realtime"), Parameter("rate_hz", value=100.0)]
+    sim, ctrl = MDP2DSim(context=ctx, parameter_overrides=p), Controller(context=ctx, parameter_overrides=p)
+    probe = rclpy.create_node("rt_probe", context=ctx)
+    stamps = []
+    probe.create_subscription(CommandVector, "command", lambda m: stamps.append(time.perf_counter()), QOS_RELIABLE)
+    pol = probe.create_publisher(PolicyParams, "policy", QOS_LATCHED)
+    m = PolicyParams(episode_id=0, horizon=2**31 - 1, run_seed=1, theta=[5.0, -1.0], sigma=[0.5, 0.5],
+                     block_sizes=[2], algorithm="mcem")
+    m.header.stamp = probe.get_clock().now().to_msg()
+    pol.publish(m)
+    ex = make_executor("events", ctx)
+    for node in (sim, ctrl, probe):
+        ex.add_node(node)
+    end = time.perf_counter() + seconds
+    while time.perf_counter() < end:
+        ex.spin_once(timeout_sec=0.05)
+    ex.shutdown()
+    for node in (sim, ctrl, probe):
+        node.destroy_node()
+    ctx.try_shutdown()
+    per = np.diff(np.array(stamps[10:]))
+    err = np.abs(per - 0.01) * 1e3
+    return dict(rate=len(per) / (stamps[-1] - stamps[10]), p50=float(np.percentile(err, 50)),
+                p99=float(np.percentile(err, 99)), missed=int(np.sum(per > 0.015)), n=len(per))
+
+
+def main() -> None:
+    steps = stack_steps()
+    composed = stack_rate(False, steps)
+    multi = stack_rate(True, steps)
+    ctx = Context()
+    rclpy.init(context=ctx)
+    pp_one = pingpong(ctx, 20000, separate=False)
+    pp_two = pingpong(ctx, 5000, separate=True)
+    ctx.try_shutdown()
+    print(f"lockstep stack, {steps} steps ({ITER} iterations x {EPISODES} episodes, 2-D MDP):")
+    print(f"  composed      {composed:9.0f} steps/s   raw ping-pong one process {pp_one:9.0f} /s   "
+          f"ratio {composed / pp_one:.2f} (target >= 0.5)")
+    print(f"  multi-process {multi:9.0f} steps/s   raw ping-pong two processes {pp_two:7.0f} /s   "
+          f"ratio {multi / pp_two:.2f}")
+    secs = float(os.environ.get("BENCH_REALTIME_S", "60"))
+    rt = realtime(secs)
+    print(f"realtime controller at 100 Hz for {secs:.0f} s: {rt['rate']:.2f} Hz achieved, period error "
+          f"p50 {rt['p50']:.2f} ms p99 {rt['p99']:.2f} ms, missed periods (> 15 ms) {rt['missed']} of {rt['n']}")
+
+
+if __name__ == "__main__":
+    main()

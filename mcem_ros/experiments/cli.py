@@ -1,0 +1,102 @@
+"""`mcem experiment {mdp2d,helicopter,robba}`: run a sweep, write CSV/JSON results and PNG plots."""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import time
+from typing import Any, Dict, List
+
+from . import EXPERIMENTS, get_experiment
+
+
+def add_commands(subparsers: "argparse._SubParsersAction[Any]") -> None:
+    """Register `experiment`; it sets ``func(args) -> int``."""
+    p = subparsers.add_parser(
+        "experiment", help="reproduce a figure of the paper (batch sweeps over seeds, no ROS)",
+        description="Run every method over seeds; write results.csv, summary.json and PNG plots.")
+    p.add_argument("name", choices=EXPERIMENTS)
+    p.add_argument("--seeds", type=int, default=None, help="number of seeds 0..N-1 (default: per experiment)")
+    p.add_argument("--iterations", type=int, default=None, help="EM iterations per run (default: per experiment)")
+    p.add_argument("--out", default=None, help="output folder (default docs/results/<name>)")
+    p.add_argument("--workers", type=int, default=1, help="processes over runs (default 1)")
+    p.add_argument("--methods", default=None, help="comma-separated method keys (default: all)")
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                   help="override an experiment setting (YAML value), e.g. eval_horizon=300")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.set_defaults(func=run_experiment)
+
+
+def _settings(pairs: List[str]) -> Dict[str, Any]:
+    import yaml
+    out: Dict[str, Any] = {}
+    for item in pairs:
+        if "=" not in item:
+            raise ValueError(f"--set {item!r}: expected KEY=VALUE")
+        k, v = item.split("=", 1)
+        out[k.strip()] = yaml.safe_load(v)
+    return out
+
+
+def run_experiment(args: argparse.Namespace) -> int:
+    """The `experiment` command."""
+    try:
+        exp = get_experiment(args.name, **_settings(args.set))
+        seeds = exp.default_seeds if args.seeds is None else args.seeds
+        iterations = exp.default_iterations if args.iterations is None else args.iterations
+        if int(seeds) != seeds or seeds < 1:
+            raise ValueError(f"--seeds must be an integer >= 1, got {seeds}")
+        if int(iterations) != iterations or iterations < 1:
+            raise ValueError(f"--iterations must be an integer >= 1, got {iterations}")
+        if args.workers < 1:
+            raise ValueError(f"--workers must be an integer >= 1, got {args.workers}")
+        methods = [m.strip() for m in args.methods.split(",")] if args.methods else None
+        if methods:
+            for m in methods:
+                exp.method(m)
+    except ValueError as exc:
+        print(f"mcem experiment: error: {exc}", file=sys.stderr)
+        return 2
+    out = args.out or os.path.join("docs", "results", args.name)
+    t0 = time.perf_counter()
+    summary = run_and_write(exp, list(range(seeds)), iterations, out, methods, args.workers,
+                            progress=not args.quiet)
+    summary_line = {k: v["final"]["mean"] for k, v in summary["final"].items()}
+    print(f"{args.name}: {seeds} seeds x {iterations} iterations in {time.perf_counter() - t0:.1f} s "
+          f"-> {out}")
+    print(f"final {summary['primary']} (mean over seeds): " + json.dumps(
+        {k: round(v, 4) for k, v in summary_line.items()}))
+    return 0
+
+
+def run_and_write(exp, seeds: List[int], iterations: int, out: str, methods=None, workers: int = 1,
+                  progress: bool = True) -> Dict[str, Any]:
+    """Sweep, finalize, write results.csv, summary.json and the plots; return the summary."""
+    from .common import final_table, sweep, timing_table, write_results
+    from .plots import plot_curves
+
+    t0 = time.perf_counter()
+    results = sweep(exp, seeds, iterations, methods, workers, progress)
+    wall = time.perf_counter() - t0
+    extra = exp.finalize(results)
+    ref = "mcem" if any(r.method == "mcem" for r in results) else None
+    primary = exp.primary_metric
+    summary: Dict[str, Any] = {
+        "seeds": list(seeds), "iterations": iterations, "workers": workers,
+        "wall_seconds": wall, "primary": primary,
+        "final": final_table(results, primary, ref),
+        "final_by_metric": {c: final_table(results, c, ref) for c in exp.summary_metrics},
+        "timing": timing_table(results), **extra}
+    summary.update(exp.claims(results))
+    labels = {m.key: m.label for m in exp.methods()}
+    os.makedirs(out, exist_ok=True)
+    plots = []
+    for column, fname, title, ylabel in exp.plots():
+        path = plot_curves(results, column, os.path.join(out, fname), labels,
+                           f"{title} ({len(seeds)} seeds, mean ± 1 sd)", ylabel)
+        if path:
+            plots.append(path)
+    summary["plots"] = plots
+    write_results(out, exp, results, summary)
+    return summary

@@ -1,0 +1,38 @@
+"""Learning curves: mean over seeds with a shaded +-1 standard deviation band (matplotlib Agg)."""
+from __future__ import annotations
+
+from typing import Dict, Optional, Sequence
+
+import numpy as np
+
+from .common import RunResult, curves
+
+
+def plot_curves(results: Sequence[RunResult], column: str, path: str, labels: Dict[str, str],
+                title: str, ylabel: str, methods: Optional[Sequence[str]] = None,
+                xlabel: str = "EM iteration", dpi: int = 80) -> Optional[str]:
+    """Write one PNG of ``column`` vs iteration per method; None if no method has the column."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    cur = curves(results, column)
+    keys = [k for k in (methods or list(cur)) if k in cur]
+    if not keys:
+        return None
+    fig, ax = plt.subplots(figsize=(6.4, 4.0))
+    for key in keys:
+        its, vals = cur[key]
+        mean = vals.mean(axis=0)
+        sd = vals.std(axis=0, ddof=1) if vals.shape[0] > 1 else np.zeros_like(mean)
+        line, = ax.plot(its, mean, label=f"{labels.get(key, key)} (n={vals.shape[0]})", lw=1.6)
+        ax.fill_between(its, mean - sd, mean + sd, color=line.get_color(), alpha=0.15, lw=0)
+    ax.set_xlabel(xlabel)
+    ax.set_ylabel(ylabel)
+    ax.set_title(title, fontsize=10)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=dpi)
+    plt.close(fig)
+    return path

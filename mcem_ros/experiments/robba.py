@@ -1,0 +1,81 @@
+"""Fig. 4: Robba, MCEM with importance sampling (eq 16), gamma = 0.99, delta = 0.992, 20 episodes
+per iteration; each theta_k is evaluated deterministically (eps = 0), 5 runs x 200 steps.
+
+Methods: MCEM without reuse, MCEM reusing the episodes of ``reuse_iterations`` past iterations,
+CMA-ES. ``start_scale`` multiplies the hand-tuned start gain (1 = the paper's manual tuning;
+< 1 gives a start that falls after the kick, for the "reaches balance" comparison).
+"""
+from __future__ import annotations
+
+from typing import Any, Dict, List, Optional, Sequence, Tuple
+
+import numpy as np
+
+from .baselines import cma_method
+from .common import Experiment, Method, RunResult, deterministic_episodes, stats
+
+
+class RobbaExperiment(Experiment):
+    name = "robba"
+    task = "robba"
+    default_seeds = 10
+    default_iterations = 30
+    primary_metric = "value"
+    summary_metrics = ("falls",)
+
+    def defaults(self) -> Dict[str, Any]:
+        from ..tasks import get_task
+        return {"gamma": 0.99, "delta": 0.992, "sigma": float(get_task("robba").sigma),
+                "episodes_per_iteration": 20, "reuse_iterations": 3, "per_decision": False,
+                "max_horizon": None, "eval_runs": 5, "eval_horizon": 200, "start_scale": 1.0,
+                "cma_popsize": 4, "cma_horizon": 125}  # cma_horizon = 1/(1-delta)
+
+    def methods(self) -> List[Method]:
+        c = self.config
+        sched = {"type": "mcem", "gamma": c["gamma"], "delta": c["delta"], "max_horizon": c["max_horizon"]}
+        R = int(c["reuse_iterations"])
+        return [Method("mcem", "MCEM, no reuse", "em", sched),
+                Method("mcem_is", f"MCEM + importance sampling ({R} past its)", "em", sched,
+                       reuse_iterations=R, per_decision=bool(c["per_decision"])),
+                cma_method()]
+
+    def theta0(self, seed: int) -> np.ndarray:
+        from ..tasks import get_task
+        return np.asarray(get_task("robba").theta0, dtype=float) * float(self.config["start_scale"])
+
+    def evaluate_theta(self, theta: np.ndarray, seed: int, iteration: int) -> Dict[str, float]:
+        c = self.config
+        runs = int(c["eval_runs"])
+        rng = np.random.default_rng([int(seed), 32, int(iteration)])
+        s = deterministic_episodes(self.model, self.policy, np.repeat(theta[None, :], runs, axis=0),
+                                   int(c["eval_horizon"]), c["gamma"], rng, {"r": self.model.reward})
+        falls = int(np.sum(s["terminal"]))
+        return {"value": float(np.mean(s["r_disc"])), "falls": falls, "balanced": int(falls == 0)}
+
+    def cma_setup(self) -> Tuple[int, int, int]:
+        c = self.config
+        pop = int(c["cma_popsize"])
+        return pop, int(c["episodes_per_iteration"]) // pop, int(c["cma_horizon"])
+
+    def plots(self):
+        return [("value", "robba.png", "Robba: deterministic value of theta_k (5 x 200 steps)",
+                 "discounted value (γ = 0.99)"),
+                ("falls", "robba_falls.png", "Robba: falls in the 5 evaluation runs", "falls of 5")]
+
+    @staticmethod
+    def iterations_to_balance(run: RunResult) -> Optional[int]:
+        """First k whose theta_k has no fall in the evaluation runs (None: never)."""
+        for row in run.rows:
+            if row.get("balanced") == 1:
+                return int(row["iteration"])
+        return None
+
+    def claims(self, results: Sequence[RunResult]) -> Dict[str, Any]:
+        out: Dict[str, Any] = {}
+        for key in dict.fromkeys(r.method for r in results):
+            runs = [r for r in results if r.method == key]
+            its = [self.iterations_to_balance(r) for r in runs]
+            K = len(runs[0].rows)  # never = censored at K (one past the last theta)
+            out[key] = {"iterations_to_balance": its, "reached": int(sum(i is not None for i in its)),
+                        "censored_mean": stats([K if i is None else i for i in its])}
+        return {"balance": out}

@@ -1,0 +1,100 @@
+"""Reduced runs of the paper's experiments: the shape of each claim, not its numbers."""
+from __future__ import annotations
+
+import csv
+import json
+
+import numpy as np
+import pytest
+
+from mcem_ros.experiments import get_experiment
+from mcem_ros.experiments.common import deterministic_episodes, final_table, stats, sweep
+
+
+def test_mdp2d_mcem_value_not_below_power_h80():
+    """Fig. 1: after the run, MCEM's mean value over seeds is >= PoWER H = 80's (same theta0,
+    same evaluation noise per seed and iteration)."""
+    exp = get_experiment("mdp2d")
+    res = sweep(exp, seeds=range(4), iterations=15, methods=["mcem", "power_h80"], progress=False)
+    table = final_table(res, "value", reference="mcem")
+    assert table["mcem"]["start"]["mean"] == pytest.approx(table["power_h80"]["start"]["mean"])
+    assert table["mcem"]["final"]["mean"] >= table["power_h80"]["final"]["mean"]
+
+
+def test_helicopter_no_crash_and_reward_not_below_start():
+    """Fig. 2: learning from the competition controller never crashes and the eq-31 reward per
+    step of the learned controller is not below the start controller's (same noise for both)."""
+    exp = get_experiment("helicopter", eval_every=100)
+    res = sweep(exp, seeds=[0], iterations=4, methods=["mcem"], progress=False)[0]
+    assert all(row["learn_crashes"] == 0 for row in res.rows[:-1])
+    thetas = np.array([exp.theta0(0), res.theta_final])
+    per_step = []
+    for th in thetas:  # common random numbers: the same dynamics noise for both controllers
+        s = deterministic_episodes(exp.model, exp.policy, np.repeat(th[None], 4, axis=0), 300, 0.95,
+                                   np.random.default_rng(5), exp.learning_rewards())
+        assert not s["terminal"].any()
+        per_step.append(np.mean(s["r_sum"] / s["length"]))
+    assert per_step[1] >= per_step[0]
+
+
+def test_robba_reuse_reaches_balance_sooner():
+    """Fig. 4: from a start gain that falls after the kick, MCEM with importance-sampled reuse
+    reaches balance (5 deterministic 200-step runs, no fall) in no more iterations than without
+    reuse (never = one past the run, averaged over seeds) and gains at least as much value.
+
+    With the hand-tuned start gain (start_scale 1) the robot never falls, so the balance claim
+    is only testable from a weaker start (start_scale 0.5 falls in every evaluation run).
+    """
+    exp = get_experiment("robba", start_scale=0.5)
+    res = sweep(exp, seeds=range(3), iterations=20, methods=["mcem", "mcem_is"], progress=False)
+    assert all(r.rows[0]["falls"] == 5 for r in res)
+    claims = exp.claims(res)["balance"]
+    assert claims["mcem_is"]["censored_mean"]["mean"] <= claims["mcem"]["censored_mean"]["mean"]
+    table = final_table(res, "value", reference="mcem")
+    assert table["mcem_is"]["final"]["mean"] - table["mcem_is"]["start"]["mean"] >= \
+        table["mcem"]["final"]["mean"] - table["mcem"]["start"]["mean"]
+
+
+def test_cli_writes_csv_json_and_plot(tmp_path):
+    from mcem_ros.cli import main
+    out = tmp_path / "mdp2d"
+    rc = main(["experiment", "mdp2d", "--seeds", "2", "--iterations", "2", "--out", str(out),
+               "--methods", "mcem,power_h80,cma,power_best10_h80", "--set", "eval_runs=50",
+               "--quiet"])
+    assert rc == 0
+    rows = list(csv.DictReader(open(out / "results.csv")))
+    assert len(rows) == 4 * 2 * 3  # methods x seeds x (iterations + 1)
+    summary = json.load(open(out / "summary.json"))
+    assert set(summary["final"]) == {"mcem", "power_h80", "cma", "power_best10_h80"}
+    assert (out / "mdp2d.png").stat().st_size > 0
+    assert {"simulation", "update", "evaluation"} <= set(summary["timing"]["all"])
+
+
+def test_cma_uses_the_same_episode_budget():
+    exp = get_experiment("mdp2d", eval_runs=10)
+    pop, m, _ = exp.cma_setup()
+    assert pop * m == exp.config["episodes_per_iteration"]
+    res = sweep(exp, seeds=[0], iterations=2, methods=["cma"], progress=False)[0]
+    assert res.rows[1]["episodes"] == exp.config["episodes_per_iteration"]
+
+
+def test_bad_inputs_are_value_errors():
+    with pytest.raises(ValueError, match="experiment"):
+        get_experiment("cartpole")
+    with pytest.raises(ValueError, match="unknown setting"):
+        get_experiment("mdp2d", no_such_setting=1)
+    with pytest.raises(ValueError, match="unknown method"):
+        get_experiment("mdp2d").method("sarsa")
+    with pytest.raises(ValueError, match="iterations"):
+        sweep(get_experiment("mdp2d"), [0], 0)
+    from mcem_ros.cli import main
+    assert main(["experiment", "mdp2d", "--seeds", "0", "--quiet"]) == 2
+
+
+def test_stats_and_deterministic_episodes_shapes():
+    s = stats([1.0, 2.0, 3.0])
+    assert s["mean"] == 2.0 and s["n"] == 3 and s["std"] == pytest.approx(1.0)
+    exp = get_experiment("mdp2d")
+    out = deterministic_episodes(exp.model, exp.policy, np.array([[5.0, -1.0], [10.0, -3.0]]), 30,
+                                 0.95, np.random.default_rng(0), {"r": exp.model.reward})
+    assert out["r_sum"].shape == (2,) and np.all(out["length"] == 31)

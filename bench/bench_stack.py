@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import signal
 import subprocess
 import sys
 import tempfile
@@ -104,23 +105,34 @@ def pingpong(ctx, n: int, separate: bool) -> float:
         ex.add_node(pong)
     cmd = ping.create_publisher(CommandVector, "bench_cmd", QOS_RELIABLE)
     got = [0]
-    ping.create_subscription(StateVector, "bench_state", lambda m: got.__setitem__(0, got[0] + 1) or
-                             (got[0] < n and cmd.publish(CommandVector(u=[1.0]))), QOS_STATE)
-    while cmd.get_subscription_count() == 0:
+    sub = ping.create_subscription(StateVector, "bench_state", lambda m: got.__setitem__(0, got[0] + 1) or
+                                   (got[0] < n and cmd.publish(CommandVector(u=[1.0]))), QOS_STATE)
+    deadline = time.monotonic() + 30
+    while cmd.get_subscription_count() == 0 or sub.get_publisher_count() == 0:
+        if time.monotonic() > deadline:
+            raise RuntimeError("ping-pong peers did not match within 30 s")
         ex.spin_once(timeout_sec=0.05)
-    probe = rclpy.create_node("probe", context=ctx)
-    time.sleep(0.5)  # let the reverse direction match too
+    time.sleep(0.5)  # the remote side's matching completes shortly after ours
     t0 = time.perf_counter()
     cmd.publish(CommandVector(u=[1.0]))
+    last, last_t = 0, time.perf_counter()
     while got[0] < n:
-        ex.spin_once(timeout_sec=1.0)
+        ex.spin_once(timeout_sec=0.5)
+        if got[0] == last and time.perf_counter() - last_t > 5.0:
+            cmd.publish(CommandVector(u=[1.0]))  # the first command went out before matching
+            last_t = time.perf_counter()
+        elif got[0] != last:
+            last, last_t = got[0], time.perf_counter()
     rate = n / (time.perf_counter() - t0)
     ex.shutdown()
-    probe.destroy_node()
     ping.destroy_node()
     if proc is not None:
-        proc.send_signal(2)
-        proc.wait(10)
+        os.killpg(proc.pid, signal.SIGINT)
+        try:
+            proc.wait(5)
+        except subprocess.TimeoutExpired:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait(5)
     return rate
 
 

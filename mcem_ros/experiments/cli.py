@@ -92,11 +92,50 @@ def run_and_write(exp, seeds: List[int], iterations: int, out: str, methods=None
     labels = {m.key: m.label for m in exp.methods()}
     os.makedirs(out, exist_ok=True)
     plots = []
-    for column, fname, title, ylabel in exp.plots():
+    for column, fname, title, ylabel, *opt in exp.plots():
+        kw = dict(opt[0]) if opt else {}
+        what = "mean ± 1 se" if kw.get("band") == "se" else "mean ± 1 sd"
         path = plot_curves(results, column, os.path.join(out, fname), labels,
-                           f"{title} ({len(seeds)} seeds, mean ± 1 sd)", ylabel)
+                           f"{title} ({len(seeds)} seeds, {what})", ylabel, **kw)
         if path:
             plots.append(path)
     summary["plots"] = plots
     write_results(out, exp, results, summary)
     return summary
+
+
+def replot(name: str, out: str) -> List[str]:
+    """Redraw the plots of a finished run from its results.csv (no re-run)."""
+    import csv
+    from .common import RunResult, Timing
+    from .plots import plot_curves
+
+    exp = get_experiment(name)
+    runs: Dict[Any, RunResult] = {}
+    with open(os.path.join(out, "results.csv")) as fh:
+        for row in csv.DictReader(fh):
+            conv = {k: _num(v) for k, v in row.items()}
+            key = (conv["method"], conv["seed"])
+            runs.setdefault(key, RunResult(conv["method"], conv["seed"], [], [], Timing())).rows.append(conv)
+    results = list(runs.values())
+    seeds = sorted({r.seed for r in results})
+    labels = {m.key: m.label for m in exp.methods()}
+    paths = []
+    for column, fname, title, ylabel, *opt in exp.plots():
+        kw = dict(opt[0]) if opt else {}
+        what = "mean ± 1 se" if kw.get("band") == "se" else "mean ± 1 sd"
+        p = plot_curves(results, column, os.path.join(out, fname), labels,
+                        f"{title} ({len(seeds)} seeds, {what})", ylabel, **kw)
+        if p:
+            paths.append(p)
+    return paths
+
+
+def _num(v: str) -> Any:
+    if v == "":
+        return float("nan")
+    try:
+        f = float(v)
+    except ValueError:
+        return v
+    return int(f) if f.is_integer() and "." not in v and "e" not in v else f

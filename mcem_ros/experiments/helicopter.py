@@ -35,7 +35,7 @@ class HelicopterExperiment(Experiment):
     name = "helicopter"
     task = "helicopter"
     default_seeds = 6
-    default_iterations = 40
+    default_iterations = 30
 
     def defaults(self) -> Dict[str, Any]:
         from ..tasks import get_task

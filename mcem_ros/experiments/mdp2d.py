@@ -63,4 +63,10 @@ class MDP2DExperiment(Experiment):
 
     def plots(self):
         return [("value", "mdp2d.png", "2-D MDP: value of theta_k (500 runs)",
-                 "discounted value (γ = 0.95)")]
+                 "discounted value (γ = 0.95)"),
+                ("value", "mdp2d_gain.png", "2-D MDP: value gain over theta0 (paired)",
+                 "value(theta_k) - value(theta0)", {"gain": True, "band": "se"}),
+                ("value", "mdp2d_gain_em.png", "2-D MDP: value gain, EM methods only",
+                 "value(theta_k) - value(theta0)",
+                 {"gain": True, "band": "se",
+                  "methods": [m.key for m in self.methods() if m.kind == "em"]})]

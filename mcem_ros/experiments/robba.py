@@ -18,7 +18,7 @@ from .common import Experiment, Method, RunResult, deterministic_episodes, stats
 class RobbaExperiment(Experiment):
     name = "robba"
     task = "robba"
-    default_seeds = 10
+    default_seeds = 8
     default_iterations = 30
     primary_metric = "value"
     summary_metrics = ("falls",)

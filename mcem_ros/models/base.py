@@ -37,3 +37,11 @@ class BatchModel(Protocol):
 
     def reward(self, x: np.ndarray) -> np.ndarray:
         """Learning reward r(x) >= 0 of observations x (N, obs_dim): (N,)."""
+
+
+def check_batch(name: str, a: np.ndarray, width: int) -> np.ndarray:
+    """``a`` as float64 (N, width), or a ValueError naming ``name`` and the expected shape."""
+    a = np.asarray(a, dtype=np.float64)
+    if a.ndim != 2 or a.shape[1] != width:
+        raise ValueError(f"{name} must have shape (N, {width}), got {a.shape}")
+    return a

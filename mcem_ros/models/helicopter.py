@@ -12,6 +12,8 @@ from typing import List, Sequence, Tuple
 
 import numpy as np
 
+from .base import check_batch
+
 DT = 0.1  #: seconds per control step
 SUBSTEPS = 10  #: Euler substeps per control step
 MAX_STEPS = 6000
@@ -112,13 +114,6 @@ def _axis_angle_quat(ax, ay, az):
     return hx, hy, hz, hw
 
 
-def _check(name: str, a: np.ndarray, width: int) -> np.ndarray:
-    a = np.asarray(a, dtype=np.float64)
-    if a.ndim != 2 or a.shape[1] != width:
-        raise ValueError(f"{name} must have shape (N, {width}), got {a.shape}")
-    return a
-
-
 class Helicopter:
     """The hover task: 10 Euler substeps of 0.01 s per 0.1 s control step, noise held per step.
 
@@ -145,16 +140,16 @@ class Helicopter:
 
     def reset(self, w0: np.ndarray) -> np.ndarray:
         """Zero velocity, position, rates and noise; identity attitude q = (0, 0, 0, 1)."""
-        w0 = _check("w0", w0, 0)
+        w0 = check_batch("w0", w0, 0)
         s = np.zeros((w0.shape[0], self.state_dim))
         s[:, 12] = 1.0
         return s
 
     def step(self, s: np.ndarray, u: np.ndarray, w: np.ndarray) -> Tuple[np.ndarray, np.ndarray]:
         """One control step; terminal (N,) marks a crash at any substep."""
-        s = _check("s", s, self.state_dim)
-        u = _check("u", u, 4)
-        w = _check("w", w, 6)
+        s = check_batch("s", s, self.state_dim)
+        u = check_batch("u", u, 4)
+        w = check_batch("w", w, 6)
         if not (u.shape[0] == w.shape[0] == s.shape[0]):
             raise ValueError(f"s, u, w must share N, got {s.shape[0]}, {u.shape[0]}, {w.shape[0]}")
         a = np.clip(u, -1.0, 1.0)
@@ -206,7 +201,7 @@ class Helicopter:
 
     def observe(self, s: np.ndarray) -> np.ndarray:
         """The 12 clipped observations (target = origin, so the position error is the position)."""
-        s = _check("s", s, self.state_dim)
+        s = check_batch("s", s, self.state_dim)
         c = [np.ascontiguousarray(s[:, j]) for j in range(13)]
         qx, qy, qz, qw = c[9:13]
         o = np.empty((s.shape[0], 12))
@@ -221,7 +216,7 @@ class Helicopter:
 
     def reward(self, x: np.ndarray) -> np.ndarray:
         """eq 31: sum of exp(-e^2) over the nine error components REWARD_INDICES; in [0, 9]."""
-        x = _check("x", x, 12)
+        x = check_batch("x", x, 12)
         r = np.zeros(x.shape[0])
         for j in REWARD_INDICES:
             e = x[:, j]
@@ -231,7 +226,7 @@ class Helicopter:
     @staticmethod
     def native_reward(s: np.ndarray, crashed: np.ndarray, t) -> np.ndarray:
         """The competition's (negative) reward of step t; on a crash the worst cost times (6000 - t)."""
-        s = _check("s", s, Helicopter.state_dim)
+        s = check_batch("s", s, Helicopter.state_dim)
         crashed = np.asarray(crashed, dtype=bool)
         t = np.asarray(t, dtype=np.float64)
         cost = np.zeros(s.shape[0])

@@ -5,12 +5,7 @@ from typing import Tuple
 
 import numpy as np
 
-
-def _check_batch(name: str, a: np.ndarray, width: int) -> np.ndarray:
-    a = np.asarray(a, dtype=np.float64)
-    if a.ndim != 2 or a.shape[1] != width:
-        raise ValueError(f"{name} must have shape (N, {width}), got {a.shape}")
-    return a
+from .base import check_batch
 
 
 class MDP2D:
@@ -48,16 +43,16 @@ class MDP2D:
 
     def reset(self, w0: np.ndarray) -> np.ndarray:
         """x1 = x1_start + N(0, sigma_start^2), x2 = 0."""
-        w0 = _check_batch("w0", w0, self.reset_noise_dim)
+        w0 = check_batch("w0", w0, self.reset_noise_dim)
         s = np.zeros((w0.shape[0], 2))
         s[:, 0] = self.x1_start + self.sigma_start * w0[:, 0]
         return s
 
     def step(self, s: np.ndarray, u: np.ndarray, w: np.ndarray) -> Tuple[np.ndarray, np.ndarray]:
         """One transition; terminal only if goal_terminates and the new state is in the goal."""
-        s = _check_batch("s", s, 2)
-        u = _check_batch("u", u, 1)
-        w = _check_batch("w", w, 2)
+        s = check_batch("s", s, 2)
+        u = check_batch("u", u, 1)
+        w = check_batch("w", w, 2)
         if not (u.shape[0] == w.shape[0] == s.shape[0]):
             raise ValueError(f"s, u, w must share N, got {s.shape[0]}, {u.shape[0]}, {w.shape[0]}")
         x1, x2 = s[:, 0], s[:, 1]
@@ -76,12 +71,12 @@ class MDP2D:
 
     def observe(self, s: np.ndarray) -> np.ndarray:
         """The controller sees the full state."""
-        return _check_batch("s", s, 2).copy()
+        return check_batch("s", s, 2).copy()
 
     def _in_goal(self, x: np.ndarray) -> np.ndarray:
         return np.sqrt(x[:, 0] * x[:, 0] + x[:, 1] * x[:, 1]) <= self.goal_radius
 
     def reward(self, x: np.ndarray) -> np.ndarray:
         """r = 1 if ||x|| <= 0.1 else 0."""
-        x = _check_batch("x", x, 2)
+        x = check_batch("x", x, 2)
         return self._in_goal(x).astype(np.float64)

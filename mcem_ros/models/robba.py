@@ -18,6 +18,8 @@ from typing import Any, Mapping, Optional, Tuple
 
 import numpy as np
 
+from .base import check_batch
+
 DEG = 180.0 / np.pi
 
 
@@ -105,13 +107,6 @@ class RobbaParams:
         return cls.from_dict(d)
 
 
-def _check(name: str, a: np.ndarray, width: int) -> np.ndarray:
-    a = np.asarray(a, dtype=np.float64)
-    if a.ndim != 2 or a.shape[1] != width:
-        raise ValueError(f"{name} must have shape (N, {width}), got {a.shape}")
-    return a
-
-
 class Robba:
     """Batch model of the balancing robot; reset() arms the start kick, step() applies it."""
 
@@ -181,7 +176,7 @@ class Robba:
 
     def reset(self, w0: np.ndarray) -> np.ndarray:
         """Upright plus noise, kick armed: kick_voltage on both motors for kick_duration."""
-        w0 = _check("w0", w0, self.reset_noise_dim)
+        w0 = check_batch("w0", w0, self.reset_noise_dim)
         p = self.params
         s = np.zeros((w0.shape[0], 5))
         s[:, 1] = p.tilt_noise_deg / DEG * w0[:, 0]
@@ -191,9 +186,9 @@ class Robba:
 
     def step(self, s: np.ndarray, u: np.ndarray, w: np.ndarray) -> Tuple[np.ndarray, np.ndarray]:
         """Hold voltage u (+ noise) for dt; terminal when |tilt| > fall_angle_deg."""
-        s = _check("s", s, 5)
-        u = _check("u", u, 1)
-        w = _check("w", w, 1)
+        s = check_batch("s", s, 5)
+        u = check_batch("u", u, 1)
+        w = check_batch("w", w, 1)
         if not (u.shape[0] == w.shape[0] == s.shape[0]):
             raise ValueError(f"s, u, w must share N, got {s.shape[0]}, {u.shape[0]}, {w.shape[0]}")
         p = self.params
@@ -204,13 +199,13 @@ class Robba:
 
     def observe(self, s: np.ndarray) -> np.ndarray:
         """x = [tilt (deg), tilt rate (deg/s), linear velocity R theta-dot (m/s), position R theta (m)]."""
-        s = _check("s", s, 5)
+        s = check_batch("s", s, 5)
         R = self.params.wheel_radius
         return np.stack([s[:, 1] * DEG, s[:, 3] * DEG, R * s[:, 2], R * s[:, 0]], axis=1)
 
     def reward(self, x: np.ndarray) -> np.ndarray:
         """eq 32: r = exp(-x1^2)/2 + exp(-x3^2)/2 with x1 in deg, x3 in m/s."""
-        x = _check("x", x, 4)
+        x = check_batch("x", x, 4)
         return 0.5 * np.exp(-(x[:, 0] * x[:, 0])) + 0.5 * np.exp(-(x[:, 2] * x[:, 2]))
 
     # -- linear design -------------------------------------------------------------------------

@@ -42,7 +42,7 @@ def main() -> None:
     print(f"evaluation = {c['eval_runs']} runs x {c['eval_horizon']} steps per theta_k, "
           f"{n_runs * (a.iterations + 1)} thetas")
     full = wall / (a.seeds * a.iterations) * 10 * 50 / (2 if a.workers == 1 else 1)
-    print(f"extrapolated full sweep (10 seeds x 50 iterations, 2 workers): ~{full:.0f} s")
+    print(f"extrapolated full sweep (10 seeds x 50 iterations, 2 workers, ideal 2x): ~{full:.0f} s")
 
 
 if __name__ == "__main__":

@@ -83,7 +83,8 @@ pub = n.create_publisher(StateVector, "bench_state", QOS_STATE)
 n.create_subscription(CommandVector, "bench_cmd", lambda m: pub.publish(StateVector(x=[m.u[0], 0.0])), QOS_RELIABLE)
 ex = make_executor("events"); ex.add_node(n)
 try:
-    ex.spin()
+    while rclpy.ok():
+        ex.spin_once(timeout_sec=0.1)
 except (KeyboardInterrupt, ExternalShutdownException):
     pass
 """

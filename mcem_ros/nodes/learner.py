@@ -28,6 +28,7 @@ class _Worker:
     pub: object
     subs: list = None  #: steps, reward, episode subscriptions
     spec: object = None  #: the assignment in flight
+    ready_since: float = -1.0  #: when all of the worker's publishers were first matched
     started: bool = False  #: its START event was seen
 
 
@@ -108,6 +109,9 @@ class LearnerNode(Node):
         self.policy_subscribers = declare(
             self, "policy_subscribers", 1, "hand out episodes to a worker only when this many "
             "nodes subscribe its policy (e.g. 2 = controller + recorder)", lo=0, hi=1000)
+        self.startup_grace = declare(
+            self, "startup_grace", 1.0, "wait this long after a worker's publishers are matched "
+            "before its first episode, so that no early reward is lost [s]", lo=0.0, hi=60.0)
         reuse_bags = declare(self, "reuse_bags", [""], "bags whose episodes seed the reuse buffer")
         get = lambda n: self.get_parameter(n).value  # noqa: E731
         from mcem_ros.learner import Learner
@@ -216,7 +220,13 @@ class LearnerNode(Node):
                 # hand out nothing until steps, rewards and events of this worker can reach us
                 self.get_logger().info(f"waiting for the nodes of worker {w.name or '/'}",
                                        throttle_duration_sec=5.0)
+                w.ready_since = -1.0
                 continue
+            now = time.monotonic()
+            if w.ready_since < 0:
+                w.ready_since = now
+            if now - w.ready_since < self.startup_grace:
+                continue  # the publishers' side of the match completes a moment later
             spec = self.core.ask()
             if spec is None:
                 return

@@ -135,8 +135,11 @@ def run_composed(opts: RunOptions, progress) -> str:
     from rclpy.context import Context
     from .nodes.common import make_executor
 
+    from rclpy.signals import SignalHandlerOptions
+
     ctx = Context()
-    rclpy.init(context=ctx, args=[])
+    # Ctrl-C is handled here (between spin slices), so the run folder is always written
+    rclpy.init(context=ctx, args=[], signal_handler_options=SignalHandlerOptions.NO)
     nodes = []
     status = "finished"
     try:
@@ -145,18 +148,23 @@ def run_composed(opts: RunOptions, progress) -> str:
         executor = make_executor(opts.executor, ctx)
         for n in nodes:
             executor.add_node(n)
-        seen = 0
+        learner.on_result = lambda res: progress(_result_row(res))
+        stop = []
+
+        def on_signal(*_):
+            stop.append(True)
+            if not learner.finished.done():
+                learner.finished.set_result(False)  # a busy executor returns only then
+        previous = {sig: signal.signal(sig, on_signal) for sig in (signal.SIGINT, signal.SIGTERM)}
         try:
-            while ctx.ok() and not learner.done:
-                executor.spin_once(timeout_sec=0.1)
-                while seen < len(learner.results):
-                    progress(_result_row(learner.results[seen]))
-                    seen += 1
+            # short slices, so that Ctrl-C is seen between them
+            while ctx.ok() and not learner.done and not stop:
+                executor.spin_until_future_complete(learner.finished, timeout_sec=0.25)
         except KeyboardInterrupt:
             status = "interrupted"
-        while seen < len(learner.results):
-            progress(_result_row(learner.results[seen]))
-            seen += 1
+        finally:
+            for sig, handler in previous.items():
+                signal.signal(sig, handler)
         if not learner.done:
             status = "interrupted"
         # let the last events and steps in flight reach the recorder before it closes

@@ -14,7 +14,7 @@ from mcem_ros.learner import Learner
 from mcem_ros.rollout import evaluate, train
 from mcem_ros.run import RunOptions, params_file, run_stack
 from mcem_ros.schedules import FixedSchedule, GeometricSchedule
-from mcem_ros.tasks import get_task, make_policy
+from mcem_ros.tasks import as_vector, get_task, make_policy
 
 CONFIG = REPO / "config" / "mdp2d.yaml"
 
@@ -118,3 +118,45 @@ def test_learner_killed_mid_iteration_resumes(tmp_path, processes, rclpy_context
     for p in (sim, ctrl):
         assert p.poll() is None
     node.destroy_node()
+
+
+@pytest.mark.parametrize("task", ["helicopter", "robba"])
+def test_other_tasks_run_through_the_stack_like_the_batch_learner(tmp_path, task):
+    from mcem_ros.config import load_config
+    cfg = load_config(REPO / "config" / f"{task}.yaml")["learner"]
+    out = tmp_path / "run"
+    args = _args(out, config=str(REPO / "config" / f"{task}.yaml"), iterations=2, set=[
+        "learner.episodes_per_iteration=3", "learner.max_horizon=40",
+        "mcem_run.evaluation={runs: 0}"])
+    assert run_stack(RunOptions.from_args(args)) == 0
+    rows = json.loads((out / "stats.json").read_text())["iterations"]
+    t = get_task(task)
+    model, policy = t.make_model(), make_policy(t.blocks, t.make_model().obs_dim)
+    learner = Learner(policy, GeometricSchedule(cfg["gamma"], cfg["delta"], 40),
+                      np.asarray(cfg["theta0"], float), as_vector("sigma", cfg["sigma"], policy.n_theta), 3,
+                      run_seed=cfg["run_seed"], gamma=cfg["gamma"],
+                      reuse_iterations=cfg.get("reuse_iterations", 0))
+    assert [r["theta"] for r in rows] == [r.theta.tolist() for r in train(model, policy, learner, 2)]
+
+
+def test_ctrl_c_writes_the_run_folder_and_loses_nothing(tmp_path, processes):
+    import time
+    from mcem_ros.bag.reconstruct import reconstruct
+
+    out = tmp_path / "run"
+    proc = processes.python("-m", "mcem_ros.cli", "run", str(CONFIG), "--iterations", "15",
+                            "--out", str(out), "--quiet")
+    wait_for(lambda: (out / "checkpoint.npz").exists() or proc.poll() is not None, 60,
+             "the first iteration")
+    time.sleep(0.5)  # interrupt in the middle of the next iteration
+    assert processes.stop(proc, signal.SIGINT, timeout=20) == 0, proc.stdout.read()
+    stats = json.loads((out / "stats.json").read_text())
+    done = len(stats["iterations"])
+    assert 1 <= done < 15
+    assert (out / "bag" / "metadata.yaml").exists()
+    rec = reconstruct([out / "bag"])
+    per_iteration = {}
+    for e in rec.episodes:
+        per_iteration[e.iteration] = per_iteration.get(e.iteration, 0) + 1
+    # every episode of every finished iteration is in the bag
+    assert all(per_iteration.get(i, 0) == 50 for i in range(done)), per_iteration

@@ -144,6 +144,9 @@ class LearnerNode(Node):
                 self.create_subscription(EpisodeEvent, pre + "episode",
                                          lambda m, n=ns: self.on_event(n, m), QOS_STEPS)]
         self.results: List = []
+        from rclpy.task import Future
+        self.finished = Future()  #: done once `iterations` are complete
+        self.on_result = None  #: optional callback(IterationResult), e.g. progress display
         self.done = self.iterations and self.core.iteration >= self.iterations
         self.create_timer(0.2, self.on_timer)
         self.assign_idle()
@@ -199,6 +202,8 @@ class LearnerNode(Node):
             res = self.core.update()
             self.results.append(res)
             self.publish_stats(res)
+            if self.on_result is not None:
+                self.on_result(res)
             if self.checkpoint:
                 self.core.save_checkpoint(self.checkpoint)
             self.get_logger().info(
@@ -208,6 +213,8 @@ class LearnerNode(Node):
                 + ("" if res.updated else f" (kept: {res.reason})"))
             if self.iterations and self.core.iteration >= self.iterations:
                 self.done = True
+                if not self.finished.done():
+                    self.finished.set_result(True)
 
     def assign_idle(self) -> None:
         if self.done:

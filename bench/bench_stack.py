@@ -30,45 +30,48 @@ from mcem_msgs.msg import CommandVector, StateVector  # noqa: E402
 from mcem_ros.learner import Learner  # noqa: E402
 from mcem_ros.nodes.common import QOS_RELIABLE, QOS_STATE, make_executor  # noqa: E402
 from mcem_ros.rollout import train  # noqa: E402
-from mcem_ros.run import RunOptions, run_stack  # noqa: E402
+from mcem_ros.run import RunOptions  # noqa: E402
 from mcem_ros.schedules import GeometricSchedule  # noqa: E402
 from mcem_ros.tasks import get_task, make_policy  # noqa: E402
 
-ITER, EPISODES = 3, 50
+ITER, EPISODES = 4, 50
 
 
-def stack_steps() -> int:
-    """Steps the stack executes: the same episodes as the batch learner (same seeds)."""
+def steps_per_iteration() -> list:
+    """Steps of each iteration: the same episodes as the batch learner runs (same seeds)."""
     task = get_task("mdp2d")
     model, policy = task.make_model(), make_policy(task.blocks, 2)
     learner = Learner(policy, GeometricSchedule(0.95, 0.99), np.array([5.0, -1.0]), 0.5, EPISODES,
                       run_seed=1, gamma=0.95)
-    n = [0]
     import mcem_ros.rollout as ro
-    orig = ro.rollout
+    orig, counts = ro.rollout, []
 
     def counting(*a, **kw):
         eps = orig(*a, **kw)
-        n[0] += sum(e.length for e in eps)
+        counts.append(sum(e.length for e in eps))
         return eps
     ro.rollout = counting
     try:
         train(model, policy, learner, ITER)
     finally:
         ro.rollout = orig
-    return n[0]
+    return counts
 
 
-def stack_rate(processes: bool, steps: int) -> float:
+def stack_rate(processes: bool, counts: list) -> float:
+    """Steady-state steps/s: the steps of iterations 1.. over the time between their updates
+    (start-up, discovery and shutdown excluded)."""
+    from mcem_ros.run import run_composed, run_processes
     with tempfile.TemporaryDirectory() as d:
         args = argparse.Namespace(config=str(REPO / "config/mdp2d.yaml"), iterations=ITER, workers=1,
                                   processes=processes, out=f"{d}/run", algorithm=None, horizon=None,
                                   seed=None, set=[], no_bag=True, executor="events", quiet=True)
         opts = RunOptions.from_args(args)
-        opts.run["evaluation"] = {"runs": 0}
-        t0 = time.perf_counter()
-        assert run_stack(opts) == 0
-        return steps / (time.perf_counter() - t0)
+        opts.out.mkdir(parents=True)
+        stamps = []
+        (run_processes if processes else run_composed)(opts, lambda row: stamps.append(time.perf_counter()))
+        assert len(stamps) == ITER, stamps
+        return sum(counts[1:]) / (stamps[-1] - stamps[0])
 
 
 PONG = r"""
@@ -174,15 +177,16 @@ def realtime(seconds: float) -> dict:
 
 
 def main() -> None:
-    steps = stack_steps()
-    composed = stack_rate(False, steps)
-    multi = stack_rate(True, steps)
+    counts = steps_per_iteration()
+    composed = stack_rate(False, counts)
+    multi = stack_rate(True, counts)
     ctx = Context()
     rclpy.init(context=ctx)
     pp_one = pingpong(ctx, 20000, separate=False)
     pp_two = pingpong(ctx, 5000, separate=True)
     ctx.try_shutdown()
-    print(f"lockstep stack, {steps} steps ({ITER} iterations x {EPISODES} episodes, 2-D MDP):")
+    print(f"lockstep stack, steady state over {sum(counts[1:])} steps (iterations 1..{ITER - 1} of "
+          f"{EPISODES} episodes, 2-D MDP, no recorder):")
     print(f"  composed      {composed:9.0f} steps/s   raw ping-pong one process {pp_one:9.0f} /s   "
           f"ratio {composed / pp_one:.2f} (target >= 0.5)")
     print(f"  multi-process {multi:9.0f} steps/s   raw ping-pong two processes {pp_two:7.0f} /s   "

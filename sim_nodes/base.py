@@ -122,7 +122,8 @@ class SimNode(Node):
             self.now_ns += self.dt_ns
             clock = Clock()
             clock.clock.sec, clock.clock.nanosec = divmod(self.now_ns, 1_000_000_000)
-            self.clock_pub.publish(clock)
+            if self.clock_pub.get_subscription_count():
+                self.clock_pub.publish(clock)
         else:
             self.now_ns = self.get_clock().now().nanoseconds
 

@@ -86,6 +86,22 @@ def rclpy_context():
         ctx.try_shutdown()
 
 
+@pytest.fixture
+def ros(rclpy_context):
+    """A peer node of the test with its own executor; yields (node, spin)."""
+    import rclpy
+    from rclpy.executors import SingleThreadedExecutor
+    node = rclpy.create_node("test_peer", context=rclpy_context)
+    ex = SingleThreadedExecutor(context=rclpy_context)
+    ex.add_node(node)
+    try:
+        yield node, lambda: ex.spin_once(timeout_sec=0.02)
+    finally:
+        ex.remove_node(node)
+        ex.shutdown()
+        node.destroy_node()
+
+
 def wait_for(predicate, timeout: float, what: str, spin=None) -> None:
     """Wait until ``predicate()`` is true (spinning ``spin()`` meanwhile), else fail naming ``what``."""
     deadline = time.monotonic() + timeout

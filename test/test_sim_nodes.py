@@ -86,20 +86,6 @@ class Peer:
         self.cmd.publish(CommandVector(u=[float(v) for v in u]))
 
 
-@pytest.fixture
-def ros(rclpy_context):
-    """A test node with an executor; yields (node, spin)."""
-    import rclpy
-    from rclpy.executors import SingleThreadedExecutor
-    node = rclpy.create_node("sim_test_peer", context=rclpy_context)
-    ex = SingleThreadedExecutor(context=rclpy_context)
-    ex.add_node(node)
-    try:
-        yield node, lambda: ex.spin_once(timeout_sec=0.02)
-    finally:
-        ex.remove_node(node)
-        ex.shutdown()
-        node.destroy_node()
 
 
 def _call_reset(peer: Peer, spin):

@@ -111,19 +111,6 @@ class Feeder:
         self.episode.publish(EpisodeEvent(event=EpisodeEvent.START, episode_id=1))
 
 
-@pytest.fixture
-def ros(rclpy_context):
-    import rclpy
-    from rclpy.executors import SingleThreadedExecutor
-    node = rclpy.create_node("tilt_test_peer", context=rclpy_context)
-    ex = SingleThreadedExecutor(context=rclpy_context)
-    ex.add_node(node)
-    try:
-        yield node, lambda: ex.spin_once(timeout_sec=0.02)
-    finally:
-        ex.remove_node(node)
-        ex.shutdown()
-        node.destroy_node()
 
 
 def _start(processes, ns: str, *params: str):

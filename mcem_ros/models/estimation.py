@@ -36,7 +36,7 @@ class TiltEstimator:
     def __init__(self, dt: float = 0.02, q_angle: float = 0.001, q_bias: float = 0.003,
                  r_angle: float = 0.03, wheel_radius: float = 0.06, encoder_ppr: int = 64,
                  q_wheel_accel: float = 400.0, pitch_axis: str = "y",
-                 accel_gate: float = 1.0) -> None:
+                 accel_gate: float = 0.5) -> None:
         for f, v in (("dt", dt), ("q_angle", q_angle), ("q_bias", q_bias), ("r_angle", r_angle),
                      ("wheel_radius", wheel_radius), ("q_wheel_accel", q_wheel_accel)):
             if not (np.isfinite(v) and v > 0):
@@ -94,8 +94,11 @@ class TiltEstimator:
         kf = self.tilt
         trusted = abs(float(np.linalg.norm(acc)) - 9.81) <= self.accel_gate
         if not self._started:
-            # start upright (0 deg) when the first accelerometer sample is not gravity alone
+            # start upright (0 deg, about 1 deg uncertain) when the first accelerometer sample
+            # is not gravity alone (e.g. taken during the start kick)
             kf.x = np.array([[angle_meas if trusted else 0.0], [0.0]])
+            if not trusted:
+                kf.P = np.diag([1.0, 0.01])
         else:
             kf.F = np.array([[1.0, -h], [0.0, 1.0]])
             kf.B = np.array([[h], [0.0]])

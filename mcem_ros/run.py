@@ -149,6 +149,8 @@ def run_composed(opts: RunOptions, progress) -> str:
         for n in nodes:
             executor.add_node(n)
         learner.on_result = lambda res: progress(_result_row(res))
+        from rclpy.logging import LoggingSeverity
+        learner.get_logger().set_level(LoggingSeverity.WARN)  # the progress display says it all
         stop = []
 
         def on_signal(*_):

@@ -185,8 +185,12 @@ class Learner:
         for e in episodes:
             if e.aborted:
                 continue
-            self._buffer.append(self._checked(e, int(e.horizon)))
+            e = self._checked(e, int(e.horizon))
+            # recorded episodes get ids < 0 and iteration -1: they never collide with this
+            # run's episodes, are eligible for reuse at every iteration, and are the first
+            # to go when the buffer is full
             added += 1
+            self._buffer.append(dataclasses.replace(e, episode_id=-added, iteration=-1))
         self._trim_buffer()
         return added
 
@@ -273,7 +277,8 @@ class Learner:
             chosen = sorted(pool[: self.best_n], key=lambda e: e.episode_id)
             self._buffer = list(chosen)
         else:
-            old = [e for e in self._buffer if e.iteration >= k - self.reuse_iterations and e.iteration < k]
+            old = [e for e in self._buffer
+                   if k - self.reuse_iterations <= e.iteration < k or e.iteration < 0]
             chosen = sorted(fresh + old, key=lambda e: e.episode_id)
         reused = sum(1 for e in chosen if e.episode_id not in fresh_ids)
         theta_new, sigma_new, updated = theta_old.copy(), sigma_old.copy(), False
@@ -315,7 +320,8 @@ class Learner:
         if self.best_n == 0:
             if self.reuse_iterations > 0:
                 keep_from = self.iteration - self.reuse_iterations
-                self._buffer = [e for e in self._buffer + fresh if e.iteration >= keep_from]
+                self._buffer = [e for e in self._buffer + fresh
+                                if e.iteration >= keep_from or e.iteration < 0]
                 self._trim_buffer()
             else:
                 self._buffer = []

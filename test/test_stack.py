@@ -160,3 +160,15 @@ def test_ctrl_c_writes_the_run_folder_and_loses_nothing(tmp_path, processes):
         per_iteration[e.iteration] = per_iteration.get(e.iteration, 0) + 1
     # every episode of every finished iteration is in the bag
     assert all(per_iteration.get(i, 0) == 50 for i in range(done)), per_iteration
+
+
+def test_learner_warm_starts_its_reuse_buffer_from_a_bag(tmp_path):
+    first = _run(tmp_path / "first", iterations=1, no_bag=False, set=["learner.episodes_per_iteration=10"])
+    assert first["iterations"][0]["episodes"] == 10
+    bag = tmp_path / "first" / "bag"
+    second = _run(tmp_path / "second", iterations=1, seed=7, set=[
+        "learner.episodes_per_iteration=10", "learner.reuse_iterations=1",
+        f"learner.reuse_bags=['{bag}']"])
+    row = second["iterations"][0]
+    assert row["episodes"] == 10 and row["reused"] == 10
+    assert 1.0 <= row["ess"] <= 20.0

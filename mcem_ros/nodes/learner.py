@@ -14,9 +14,12 @@ from typing import Dict, List, Optional
 
 import numpy as np
 from rclpy.node import Node
+from rclpy.serialization import deserialize_message
 
 from mcem_msgs.msg import EpisodeEvent, IterationStats, PolicyParams, Reward, Step
+
 from mcem_ros.assembly import EpisodeAssembler, EpisodeInfo, StepRecord
+from mcem_ros.bag.cdr import RewardFields, StepFields, decode_reward, decode_step
 from mcem_ros.nodes.common import (QOS_HISTORY, QOS_LATCHED, QOS_STEPS, ParameterError, declare,
                                    stamp_ns)
 from mcem_ros.tasks import TASKS, as_vector, format_blocks, get_task, make_policy, parse_blocks
@@ -137,10 +140,11 @@ class LearnerNode(Node):
             w = _Worker(ns, self.create_publisher(PolicyParams, pre + "policy", QOS_LATCHED))
             self.workers[ns] = w
             w.subs = [
+                # the two bulk topics arrive serialized and are decoded straight into arrays
                 self.create_subscription(Step, pre + "steps", lambda m, n=ns: self.on_step(n, m),
-                                         QOS_STEPS),
+                                         QOS_STEPS, raw=True),
                 self.create_subscription(Reward, pre + "reward", lambda m, n=ns: self.on_reward(n, m),
-                                         QOS_STEPS),
+                                         QOS_STEPS, raw=True),
                 self.create_subscription(EpisodeEvent, pre + "episode",
                                          lambda m, n=ns: self.on_event(n, m), QOS_STEPS)]
         self.results: List = []
@@ -152,13 +156,21 @@ class LearnerNode(Node):
         self.assign_idle()
 
     # -- inputs -----------------------------------------------------------------------------
-    def on_step(self, worker: str, m: Step) -> None:
-        self.assembler.add_step(worker, m.episode_id, StepRecord(
-            m.t, stamp_ns(m.header.stamp), np.asarray(m.x), np.asarray(m.phi), np.asarray(m.eps),
-            np.asarray(m.u_raw), np.asarray(m.u_applied)))
+    def on_step(self, worker: str, data: bytes) -> None:
+        f = decode_step(data)
+        if f is None:  # not plain little-endian CDR: the general deserializer
+            m = deserialize_message(data, Step)
+            f = StepFields(stamp_ns(m.header.stamp), m.episode_id, m.iteration, m.t,
+                           *(np.asarray(v, float) for v in (m.x, m.phi, m.eps, m.u_raw, m.u_applied)))
+        self.assembler.add_step(worker, f.episode_id, StepRecord(
+            f.t, f.stamp_ns, f.x, f.phi, f.eps, f.u_raw, f.u_applied))
 
-    def on_reward(self, worker: str, m: Reward) -> None:
-        self.assembler.add_reward(worker, stamp_ns(m.header.stamp), m.reward, m.native)
+    def on_reward(self, worker: str, data: bytes) -> None:
+        f = decode_reward(data)
+        if f is None:
+            m = deserialize_message(data, Reward)
+            f = RewardFields(stamp_ns(m.header.stamp), m.reward, m.native)
+        self.assembler.add_reward(worker, f.stamp_ns, f.reward, f.native)
 
     def on_event(self, worker: str, m: EpisodeEvent) -> None:
         w = self.workers[worker]

@@ -87,21 +87,26 @@ def block_stats(batch: EpisodeBatch, theta_old: np.ndarray, schedule: Schedule,
         c = c * ew
     G = (q_values(batch, schedule, reward_weights) * c[:, None]).reshape(-1)  # (N L,)
     q_sum = float(G.sum())
-    # padded steps have phi = 0, so they drop out of every product below
-    phi = batch.phi.reshape(-1, k)
-    B = _block_indicator(policy)  # (n, A): column j marks block j
-    nrm = (phi * phi) @ B  # phi_j^T phi_j per step and block
-    # phi_j^T eps~_j with eps~ = theta_i + eps - theta_old, split so fresh episodes skip a pass
-    proj = (phi * batch.eps.reshape(-1, k)) @ B
-    D = batch.theta - theta_old[None, :]
-    if np.any(D != 0.0):
-        proj += np.matmul(batch.phi, D[:, :, None] * B[None, :, :]).reshape(-1, B.shape[1])
-    H = np.divide(G[:, None], nrm, out=np.zeros_like(nrm), where=nrm > 0.0)  # Q / phi_j^T phi_j
-    M = phi.T @ (phi * (H @ B.T))  # (n, n); block j's diagonal tile is sum Q W = A_j
-    R = phi.T @ (H * proj)  # (n, A); R[k, j(k)] = sum Q phi_k (phi^T eps~) / phi^T phi
-    gfull = np.sum(R * B, axis=1)
-    A = [M[sl, sl].copy() for sl in policy.block_slices]
-    g = [gfull[sl].copy() for sl in policy.block_slices]
+    live = G > 0.0  # steps with Q = 0 (and the padding) add nothing to either sum
+    if not live.all():
+        G = G[live]
+    phi_all = batch.phi.reshape(-1, k)
+    eps_all = batch.eps.reshape(-1, k)
+    phi = phi_all if live.all() else phi_all[live]
+    eps = eps_all if live.all() else eps_all[live]
+    D = batch.theta - theta_old[None, :]  # eps~ = theta_i + eps - theta_old
+    shifted = bool(np.any(D != 0.0))
+    if shifted:
+        d_rows = np.repeat(D, L, axis=0)
+        eps = eps + (d_rows if live.all() else d_rows[live])
+    A, g = [], []
+    for sl in policy.block_slices:  # the sums decompose per output block
+        p = phi[:, sl]
+        nrm = np.einsum("rk,rk->r", p, p)  # phi_j^T phi_j
+        h = np.divide(G, nrm, out=np.zeros_like(G), where=nrm > 0.0)  # Q / phi_j^T phi_j
+        ph = p * h[:, None]
+        A.append(ph.T @ p)  # sum Q W
+        g.append(ph.T @ np.einsum("rk,rk->r", p, eps[:, sl]))  # sum Q W eps~
     return BlockStats(A=A, g=g, q_sum=q_sum)
 
 

@@ -204,7 +204,7 @@ def params_file(plans: List[NodePlan], path: Path) -> Path:
     return path
 
 
-def run_processes(opts: RunOptions, progress) -> Tuple[str, List[Dict[str, Any]]]:
+def run_processes(opts: RunOptions, progress) -> str:
     import rclpy
     from rclpy.context import Context
     from mcem_msgs.msg import IterationStats
@@ -262,7 +262,7 @@ def run_processes(opts: RunOptions, progress) -> Tuple[str, List[Dict[str, Any]]
         executor.shutdown()
         node.destroy_node()
         ctx.try_shutdown()
-    return status, rows
+    return status
 
 
 def _stop(proc: subprocess.Popen, timeout: float = 10.0) -> None:
@@ -372,7 +372,7 @@ def run_stack(opts: RunOptions) -> int:
 
     try:
         if opts.processes:
-            status, _ = run_processes(opts, progress)
+            status = run_processes(opts, progress)
         else:
             status = run_composed(opts, progress)
     finally:

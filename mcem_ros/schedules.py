@@ -102,6 +102,17 @@ class FixedSchedule:
         return f"FixedSchedule(H={self.H})"
 
 
+def make_schedule(algorithm: str, gamma: float, delta: float, horizon: int,
+                  max_horizon: int = 0) -> Union[GeometricSchedule, FixedSchedule]:
+    """The schedule of the learner parameters: 'mcem' (gamma, delta, max_horizon; 0 = no cap)
+    or 'power' (horizon H)."""
+    if algorithm == "mcem":
+        return GeometricSchedule(gamma, delta, int(max_horizon) if max_horizon else None)
+    if algorithm == "power":
+        return FixedSchedule(horizon)
+    raise ValueError(f"algorithm = {algorithm!r}: allowed 'mcem', 'power'")
+
+
 def schedule_from_spec(spec: Dict[str, Any]) -> Union[GeometricSchedule, FixedSchedule]:
     """{'type': 'mcem', 'gamma', 'delta', 'max_horizon'?} or {'type': 'power', 'H'}."""
     if not isinstance(spec, dict) or "type" not in spec:

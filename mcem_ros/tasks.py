@@ -122,10 +122,10 @@ def make_policy(blocks: Sequence[BlockSpec], obs_dim: int):
 
 
 def as_vector(name: str, values, n: int) -> np.ndarray:
-    """A length-n float vector from a scalar or list parameter, or a ValueError naming it."""
+    """A length-n finite float vector from a scalar or list parameter, or a ValueError naming it."""
     v = np.atleast_1d(np.asarray(values, dtype=float))
     if v.size == 1:
         v = np.full(n, float(v[0]))
-    if v.shape != (n,):
-        raise ValueError(f"{name}: expected {n} values (or one), got {v.size}")
+    if v.shape != (n,) or not np.all(np.isfinite(v)):
+        raise ValueError(f"{name}: expected {n} finite values (or one), got {values!r}")
     return v

@@ -16,7 +16,7 @@ from ..importance import importance_weights, self_normalize
 from ..mstep import mstep
 from ..policy import LinearGaussianPolicy
 from ..rewards import make_transform
-from ..schedules import FixedSchedule, GeometricSchedule
+from ..schedules import make_schedule
 
 
 @dataclass
@@ -58,15 +58,6 @@ def _section(doc: Any, node: str) -> Dict[str, Any]:
     return {}
 
 
-def _vector(name: str, value: Any, n: int) -> np.ndarray:
-    v = np.atleast_1d(np.asarray(value, dtype=float))
-    if v.size == 1:
-        v = np.full(n, float(v[0]))
-    if v.shape != (n,) or not np.all(np.isfinite(v)):
-        raise ValueError(f"{name}: expected {n} finite values (or one), got {value!r}")
-    return v
-
-
 def settings_from_config(config: Path | str | Mapping[str, Any], obs_dim: int,
                          theta: Optional[Sequence[float]] = None) -> OfflineSettings:
     """Settings from a task config (path, or the dict of :func:`mcem_ros.config.load_config`).
@@ -76,7 +67,7 @@ def settings_from_config(config: Path | str | Mapping[str, Any], obs_dim: int,
     per_decision, reward_transform. ``theta`` overrides theta0.
     """
     from ..config import load_config, node_params
-    from ..tasks import format_blocks, get_task, make_policy, parse_blocks
+    from ..tasks import as_vector, format_blocks, get_task, make_policy, parse_blocks
 
     cfg = load_config(config) if isinstance(config, (str, Path)) else dict(config)
     p = node_params(cfg, "learner")
@@ -84,20 +75,18 @@ def settings_from_config(config: Path | str | Mapping[str, Any], obs_dim: int,
     policy = make_policy(parse_blocks(p.get("features", format_blocks(task.blocks))), obs_dim)
     n = policy.n_theta
     t0 = theta if theta is not None else (p.get("theta0") or list(task.theta0))
-    sigma = _vector("sigma", p.get("sigma", task.sigma), n)
+    sigma = as_vector("sigma", p.get("sigma", task.sigma), n)
     if np.any(sigma <= 0):
         raise ValueError(f"sigma must be > 0 for importance weights, got {sigma.tolist()}")
     gamma = float(p.get("gamma", task.gamma))
     algo = str(p.get("algorithm", "mcem")).lower()
-    if algo == "mcem":
-        mh = int(p.get("max_horizon", 0) or 0)
-        schedule: Any = GeometricSchedule(gamma, float(p.get("delta", 0.99)), mh if mh > 0 else None)
-    elif algo == "power":
-        schedule = FixedSchedule(int(p.get("horizon", 80)))
-    else:
-        raise ValueError(f"config: learner parameter 'algorithm' = {algo!r}, allowed 'mcem', 'power'")
+    try:
+        schedule = make_schedule(algo, gamma, float(p.get("delta", 0.99)), int(p.get("horizon", 80)),
+                                 int(p.get("max_horizon", 0) or 0))
+    except ValueError as exc:
+        raise ValueError(f"config: learner parameter {exc}") from None
     rt = p.get("reward_transform", "none")
-    return OfflineSettings(policy=policy, schedule=schedule, theta0=_vector("theta", t0, n),
+    return OfflineSettings(policy=policy, schedule=schedule, theta0=as_vector("theta", t0, n),
                            sigma=sigma, reward_transform=make_transform(None if rt == "none" else rt),
                            per_decision=bool(p.get("per_decision", False)))
 

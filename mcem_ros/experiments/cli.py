@@ -74,7 +74,6 @@ def run_and_write(exp, seeds: List[int], iterations: int, out: str, methods=None
                   progress: bool = True) -> Dict[str, Any]:
     """Sweep, finalize, write results.csv, summary.json and the plots; return the summary."""
     from .common import final_table, sweep, timing_table, write_results
-    from .plots import plot_curves
 
     t0 = time.perf_counter()
     results = sweep(exp, seeds, iterations, methods, workers, progress)
@@ -89,26 +88,32 @@ def run_and_write(exp, seeds: List[int], iterations: int, out: str, methods=None
         "final_by_metric": {c: final_table(results, c, ref) for c in exp.summary_metrics},
         "timing": timing_table(results), **extra}
     summary.update(exp.claims(results))
-    labels = {m.key: m.label for m in exp.methods()}
     os.makedirs(out, exist_ok=True)
-    plots = []
+    summary["plots"] = draw_plots(exp, results, out, len(seeds))
+    write_results(out, exp, results, summary)
+    return summary
+
+
+def draw_plots(exp, results, out: str, n_seeds: int) -> List[str]:
+    """Every plot the experiment declares, into ``out``; the paths written."""
+    from .plots import plot_curves
+
+    labels = {m.key: m.label for m in exp.methods()}
+    paths = []
     for column, fname, title, ylabel, *opt in exp.plots():
         kw = dict(opt[0]) if opt else {}
         what = "mean ± 1 se" if kw.get("band") == "se" else "mean ± 1 sd"
         path = plot_curves(results, column, os.path.join(out, fname), labels,
-                           f"{title} ({len(seeds)} seeds, {what})", ylabel, **kw)
+                           f"{title} ({n_seeds} seeds, {what})", ylabel, **kw)
         if path:
-            plots.append(path)
-    summary["plots"] = plots
-    write_results(out, exp, results, summary)
-    return summary
+            paths.append(path)
+    return paths
 
 
 def replot(name: str, out: str) -> List[str]:
     """Redraw the plots of a finished run from its results.csv (no re-run)."""
     import csv
     from .common import RunResult, Timing
-    from .plots import plot_curves
 
     exp = get_experiment(name)
     runs: Dict[Any, RunResult] = {}
@@ -118,17 +123,7 @@ def replot(name: str, out: str) -> List[str]:
             key = (conv["method"], conv["seed"])
             runs.setdefault(key, RunResult(conv["method"], conv["seed"], [], [], Timing())).rows.append(conv)
     results = list(runs.values())
-    seeds = sorted({r.seed for r in results})
-    labels = {m.key: m.label for m in exp.methods()}
-    paths = []
-    for column, fname, title, ylabel, *opt in exp.plots():
-        kw = dict(opt[0]) if opt else {}
-        what = "mean ± 1 se" if kw.get("band") == "se" else "mean ± 1 sd"
-        p = plot_curves(results, column, os.path.join(out, fname), labels,
-                        f"{title} ({len(seeds)} seeds, {what})", ylabel, **kw)
-        if p:
-            paths.append(p)
-    return paths
+    return draw_plots(exp, results, out, len({r.seed for r in results}))
 
 
 def _num(v: str) -> Any:

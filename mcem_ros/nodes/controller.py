@@ -60,9 +60,9 @@ class Controller(Node):
         qos = declare(self, "state_qos", "reliable", "QoS of the state subscription",
                       choices=("reliable", "sensor_data"))
         self.worker = self.get_namespace()
-        self.deploy = declare(self, "deploy", False, "run the fixed `theta` (sigma 0) without a "
-                              "learner; false = wait for `policy` assignments")
-        deploy = declare(self, "theta", [0.0] * self.policy.n_theta, "theta for deploy mode")
+        deploy = declare(self, "deploy", False, "run the fixed `theta` (sigma 0) without a "
+                         "learner; false = wait for `policy` assignments")
+        theta = declare(self, "theta", [0.0] * self.policy.n_theta, "theta for deploy mode")
         self.deploy_horizon = declare(self, "deploy_horizon", 2**31 - 1, "horizon of each "
                                       "deployment episode (steps)", lo=0, hi=2**31 - 1)
 
@@ -77,8 +77,9 @@ class Controller(Node):
         self.phase = IDLE
         self.estop = False
         self.pending: Optional[Assignment] = None
-        self.pending_key = self.current_key = None
-        self.finished: set = set()
+        #: (episode id, assignment stamp) of the pending, running and last ended assignment; the
+        #: latched `policy` topic can deliver only its latest message again
+        self.pending_key = self.current_key = self.ended_key = None
         self.current: Optional[Assignment] = None
         self.last_theta: Optional[np.ndarray] = None  #: θ of the last accepted assignment
         self.latest: Optional[StateVector] = None
@@ -86,16 +87,15 @@ class Controller(Node):
         self.reset_stamp = 0
         self.reset_sent = 0.0
         self.used_stamp = -1
-        self.steps_done = 0
         self.rejected_policies = 0
-        self.deploy_theta = None
-        if self.deploy:
-            theta = np.asarray(deploy, dtype=float)
-            if check_assignment(Assignment(0, 0, 0, 0, theta, np.zeros_like(theta)), self.policy.n_theta):
+        self.deploy_theta: Optional[np.ndarray] = None  #: set in deploy mode
+        self.deploy_next = 0
+        if deploy:
+            t = np.asarray(theta, dtype=float)
+            if check_assignment(Assignment(0, 0, 0, 0, t, np.zeros_like(t)), self.policy.n_theta):
                 raise ParameterError(f"controller: parameter 'theta' must be {self.policy.n_theta} "
-                                     f"finite values, got {list(deploy)}")
-            self.deploy_theta = theta
-            self.deploy_next = 0
+                                     f"finite values, got {list(theta)}")
+            self.deploy_theta = t
         period = 1.0 / self.rate_hz if self.mode == "realtime" else min(0.05, self.state_timeout / 4)
         self.create_timer(period, self.on_timer)
         if self.deploy_theta is not None:
@@ -112,7 +112,7 @@ class Controller(Node):
             self.get_logger().error(f"policy for episode {a.episode_id} rejected ({problem}); "
                                     f"keeping the last good theta")
             return
-        if key in self.finished or key == self.current_key or key == self.pending_key:
+        if key in (self.ended_key, self.current_key, self.pending_key):
             return  # the same assignment delivered again
         self.pending, self.pending_key = a, key
         if self.phase == RUNNING:
@@ -224,7 +224,6 @@ class Controller(Node):
                     u_raw=out.u_raw.tolist(), u_applied=out.u_applied.tolist())
         step.header = msg.header
         self.step_pub.publish(step)
-        self.steps_done += 1
         if msg.terminal or out.last:
             self.finish(msg.terminal, msg.reason if msg.terminal else "")
             return
@@ -246,7 +245,7 @@ class Controller(Node):
 
     def end_episode(self) -> None:
         if self.current is not None:
-            self.finished.add(self.current_key)
+            self.ended_key = self.current_key
         self.runner.stop()
         self.phase, self.current = IDLE, None
         self.try_start()

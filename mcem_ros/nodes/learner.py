@@ -38,17 +38,14 @@ class _Worker:
 def build_learner(get, policy, task):
     """The core learner from parameter values (``get(name)``); shared with `mcem offline`."""
     from mcem_ros.learner import Learner
-    from mcem_ros.schedules import FixedSchedule, GeometricSchedule
+    from mcem_ros.schedules import make_schedule
 
     algorithm = get("algorithm")
-    max_h = get("max_horizon")
-    if algorithm == "mcem":
-        if not get("gamma") < get("delta"):
-            raise ParameterError(f"learner: parameters 'gamma' = {get('gamma')} and 'delta' = "
-                                 f"{get('delta')}: MCEM needs gamma < delta < 1")
-        schedule = GeometricSchedule(get("gamma"), get("delta"), max_h if max_h > 0 else None)
-    else:
-        schedule = FixedSchedule(get("horizon"))
+    if algorithm == "mcem" and not get("gamma") < get("delta"):
+        raise ParameterError(f"learner: parameters 'gamma' = {get('gamma')} and 'delta' = "
+                             f"{get('delta')}: MCEM needs gamma < delta < 1")
+    schedule = make_schedule(algorithm, get("gamma"), get("delta"), get("horizon"),
+                             get("max_horizon"))
     theta0 = get("theta0") or list(task.theta0)
     n = policy.n_theta
     try:
@@ -78,7 +75,7 @@ def declare_learning_parameters(node: Node, task) -> None:
     declare(node, "sigma", [float(task.sigma)], "exploration std per parameter (one value = all)",
             lo=0.0, hi=1e6)
     declare(node, "episodes_per_iteration", 50, "episodes per EM iteration", lo=1, hi=10**6)
-    declare(node, "theta0", [0.0] * 0 or [float(v) for v in task.theta0], "initial theta")
+    declare(node, "theta0", [float(v) for v in task.theta0], "initial theta")
     declare(node, "run_seed", 0, "seed of the run (episode streams derive from it)", lo=0, hi=2**62)
     declare(node, "reuse_iterations", 0, "reuse episodes of this many past iterations by "
             "importance sampling (eq 16)", lo=0, hi=1000)

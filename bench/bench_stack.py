@@ -74,23 +74,37 @@ def stack_rate(processes: bool, counts: list) -> float:
         return sum(counts[1:]) / (stamps[-1] - stamps[0])
 
 
-PONG = r"""
-import rclpy, sys
-from rclpy.executors import ExternalShutdownException
-sys.path.insert(0, sys.argv[1])
-from mcem_msgs.msg import CommandVector, StateVector
-from mcem_ros.nodes.common import QOS_RELIABLE, QOS_STATE, make_executor
-rclpy.init()
-n = rclpy.create_node("pong")
-pub = n.create_publisher(StateVector, "bench_state", QOS_STATE)
-n.create_subscription(CommandVector, "bench_cmd", lambda m: pub.publish(StateVector(x=[m.u[0], 0.0])), QOS_RELIABLE)
-ex = make_executor("events"); ex.add_node(n)
-try:
-    while rclpy.ok():
-        ex.spin_once(timeout_sec=0.1)
-except (KeyboardInterrupt, ExternalShutdownException):
-    pass
-"""
+READY = -1.0  #: x[0] of the pong's "my publisher is matched" announcements
+
+
+def add_pong(node) -> None:
+    """Answer each command with a state; announce READY until the first command arrives."""
+    pub = node.create_publisher(StateVector, "bench_state", QOS_STATE)
+    started = []
+
+    def on_cmd(m):
+        started.append(True)
+        pub.publish(StateVector(x=[m.u[0], 0.0]))
+
+    def announce():
+        if not started and pub.get_subscription_count():
+            pub.publish(StateVector(x=[READY, 0.0]))
+    node.create_subscription(CommandVector, "bench_cmd", on_cmd, QOS_RELIABLE)
+    node.create_timer(0.05, announce)
+
+
+def pong_main() -> None:
+    """The ping-pong peer as its own process (``bench_stack.py --pong``)."""
+    rclpy.init()
+    node = rclpy.create_node("pong")
+    add_pong(node)
+    ex = make_executor("events")
+    ex.add_node(node)
+    try:
+        while rclpy.ok():
+            ex.spin_once(timeout_sec=0.1)
+    except KeyboardInterrupt:
+        pass
 
 
 def pingpong(ctx, n: int, separate: bool) -> float:
@@ -100,33 +114,32 @@ def pingpong(ctx, n: int, separate: bool) -> float:
     ex.add_node(ping)
     proc = None
     if separate:
-        proc = subprocess.Popen([sys.executable, "-c", PONG, str(REPO)], start_new_session=True)
+        proc = subprocess.Popen([sys.executable, __file__, "--pong"], start_new_session=True)
     else:
         pong = rclpy.create_node("pong", context=ctx)
-        pub = pong.create_publisher(StateVector, "bench_state", QOS_STATE)
-        pong.create_subscription(CommandVector, "bench_cmd",
-                                 lambda m: pub.publish(StateVector(x=[m.u[0], 0.0])), QOS_RELIABLE)
+        add_pong(pong)
         ex.add_node(pong)
     cmd = ping.create_publisher(CommandVector, "bench_cmd", QOS_RELIABLE)
-    got = [0]
-    sub = ping.create_subscription(StateVector, "bench_state", lambda m: got.__setitem__(0, got[0] + 1) or
-                                   (got[0] < n and cmd.publish(CommandVector(u=[1.0]))), QOS_STATE)
+    got, ready = [0], []
+
+    def on_state(m):
+        if m.x[0] == READY:
+            ready.append(True)
+            return
+        got[0] += 1
+        if got[0] < n:
+            cmd.publish(CommandVector(u=[1.0]))
+    ping.create_subscription(StateVector, "bench_state", on_state, QOS_STATE)
     deadline = time.monotonic() + 30
-    while cmd.get_subscription_count() == 0 or sub.get_publisher_count() == 0:
+    # both directions matched: the pong's publisher reaches us, ours reaches it
+    while not ready or cmd.get_subscription_count() == 0:
         if time.monotonic() > deadline:
             raise RuntimeError("ping-pong peers did not match within 30 s")
         ex.spin_once(timeout_sec=0.05)
-    time.sleep(0.5)  # the remote side's matching completes shortly after ours
     t0 = time.perf_counter()
     cmd.publish(CommandVector(u=[1.0]))
-    last, last_t = 0, time.perf_counter()
     while got[0] < n:
         ex.spin_once(timeout_sec=0.5)
-        if got[0] == last and time.perf_counter() - last_t > 5.0:
-            cmd.publish(CommandVector(u=[1.0]))  # the first command went out before matching
-            last_t = time.perf_counter()
-        elif got[0] != last:
-            last, last_t = got[0], time.perf_counter()
     rate = n / (time.perf_counter() - t0)
     ex.shutdown()
     ping.destroy_node()
@@ -198,4 +211,4 @@ def main() -> None:
 
 
 if __name__ == "__main__":
-    main()
+    pong_main() if sys.argv[1:] == ["--pong"] else main()

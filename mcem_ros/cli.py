@@ -2,8 +2,15 @@
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 from typing import List, Optional
+
+import yaml
+
+#: errors that are the user's (bad config, arguments or files): one line and exit code 2
+#: (MCEM_DEBUG=1 shows the traceback instead)
+USER_ERRORS = (ValueError, OSError, KeyError, yaml.YAMLError)
 
 
 def main(argv: Optional[List[str]] = None) -> int:
@@ -13,12 +20,21 @@ def main(argv: Optional[List[str]] = None) -> int:
 
     run = sub.add_parser("run", help="learn a controller over ROS 2 topics (sim in the loop)",
                          description="Start learner, controller(s), sim(s), recorder for a task; "
-                                     "show progress; write a run folder.")
-    run.add_argument("config", help="config/<task>.yaml")
-    run.add_argument("--iterations", type=int, default=None, help="EM iterations (default: config)")
-    run.add_argument("--workers", type=int, default=1, help="controller+sim pairs (namespaces /w0..)")
+                                     "show progress; keep a run folder current after every "
+                                     "iteration. `--resume RUN` continues a run.")
+    run.add_argument("config", nargs="?", default=None, help="config/<task>.yaml")
+    run.add_argument("--resume", default=None, metavar="RUN",
+                     help="continue the run in folder RUN (its own settings; appends to its stats "
+                          "and records a new bag segment)")
+    run.add_argument("--iterations", type=int, default=None,
+                     help="EM iterations in total (default: config)")
+    run.add_argument("--workers", type=int, default=None,
+                     help="controller+sim pairs (namespaces /w0..); default 1")
     run.add_argument("--processes", action="store_true", help="each node its own OS process (DDS)")
     run.add_argument("--out", default=None, help="run folder (default runs/<task>-<time>)")
+    run.add_argument("--bags", default=None, metavar="DIR",
+                     help="where bags are recorded: DIR/<run folder name>_<run id>/000, 001, ... "
+                          "(default bags/)")
     run.add_argument("--algorithm", choices=("mcem", "power"), default=None)
     run.add_argument("--horizon", type=int, default=None, help="PoWER horizon H")
     run.add_argument("--seed", type=int, default=None, help="run seed")
@@ -38,17 +54,20 @@ def main(argv: Optional[List[str]] = None) -> int:
         pass
 
     args = parser.parse_args(argv)
-    return int(args.func(args) or 0)
+    try:
+        return int(args.func(args) or 0)
+    except USER_ERRORS as exc:
+        if os.environ.get("MCEM_DEBUG"):
+            raise
+        print(f"mcem {args.command}: error: {' '.join(str(exc).split())}", file=sys.stderr)
+        return 2
 
 
 def _run(args: argparse.Namespace) -> int:
     from mcem_ros.run import RunOptions, run_stack
-    try:
-        opts = RunOptions.from_args(args)
-    except (ValueError, FileNotFoundError) as exc:
-        print(f"mcem run: error: {exc}", file=sys.stderr)
-        return 2
-    return run_stack(opts)
+    if args.workers is None and not args.resume:
+        args.workers = 1
+    return run_stack(RunOptions.from_args(args))
 
 
 if __name__ == "__main__":

@@ -1,13 +1,47 @@
-"""Task config files (`config/<task>.yaml`, ROS 2 parameter-file format), read without ROS."""
+"""Task config files (`config/<task>.yaml`, ROS 2 parameter-file format), read without ROS.
+
+Sections name nodes (``learner:``, ``controller:``, a simulator, ...), ``/**`` holds parameters
+of every node, and ``mcem_run:`` the settings of `mcem run` itself. A section or key that nothing
+reads is an error (with a "did you mean"), never silently ignored; the nodes reject unknown
+parameters of their own sections when they start.
+"""
 from __future__ import annotations
 
+import difflib
 from pathlib import Path
-from typing import Any, Dict
+from typing import Any, Dict, Iterable, Optional
 
 import yaml
 
 #: settings of `mcem run` itself live under this pseudo node, ignored by the nodes
 RUN_SECTION = "mcem_run"
+
+#: every node `mcem run` can start (the sections a config may have besides /** and mcem_run)
+NODE_NAMES = ("learner", "controller", "reward", "recorder", "tilt_estimator", "mdp2d_sim",
+              "helicopter_sim", "robba_sim")
+
+#: keys of the mcem_run section, and of its evaluation entry
+RUN_KEYS = ("iterations", "evaluation", "model_params", "reward_node", "sim", "extra_nodes")
+EVALUATION_KEYS = ("runs", "horizon", "gamma")
+
+
+class ConfigError(ValueError):
+    """A config file (or --set) that cannot be used; the message names the file, section and key."""
+
+
+def did_you_mean(name: str, choices: Iterable[str]) -> str:
+    """'; did you mean 'x'?' when a choice is close to ``name``, else ''."""
+    close = difflib.get_close_matches(str(name), list(choices), n=1)
+    return f"; did you mean '{close[0]}'?" if close else ""
+
+
+def check_keys(where: str, keys: Iterable[str], allowed: Iterable[str]) -> None:
+    """ConfigError naming the first key of ``keys`` not in ``allowed``."""
+    allowed = list(allowed)
+    for k in keys:
+        if k not in allowed:
+            raise ConfigError(f"{where}: unknown key '{k}'{did_you_mean(k, allowed)} "
+                              f"(allowed: {', '.join(allowed)})")
 
 
 def load_config(path: str | Path) -> Dict[str, Dict[str, Any]]:
@@ -15,26 +49,78 @@ def load_config(path: str | Path) -> Dict[str, Dict[str, Any]]:
     path = Path(path)
     if not path.is_file():
         raise FileNotFoundError(f"config {path}: no such file")
-    doc = yaml.safe_load(path.read_text()) or {}
+    try:
+        doc = yaml.safe_load(path.read_text())
+    except yaml.YAMLError as exc:
+        raise ConfigError(f"config {path}: not valid YAML: {' '.join(str(exc).split())}") from None
+    if doc is None:
+        raise ConfigError(f"config {path}: the file is empty (expected sections such as "
+                          f"'learner: ros__parameters: ...')")
     if not isinstance(doc, dict):
-        raise ValueError(f"config {path}: expected a mapping of node names")
-    common = (doc.get("/**") or {}).get("ros__parameters", {}) or {}
+        raise ConfigError(f"config {path}: expected a mapping of node names")
+    sections = ("/**",) + NODE_NAMES + (RUN_SECTION,)
     out: Dict[str, Dict[str, Any]] = {}
     for name, section in doc.items():
-        if name == "/**":
-            continue
+        key = str(name).strip("/") if name != "/**" else "/**"
+        if key not in sections:
+            raise ConfigError(f"config {path}: unknown section '{name}'{did_you_mean(key, sections)} "
+                              f"(allowed: {', '.join(sections)})")
         if not isinstance(section, dict) or "ros__parameters" not in section:
-            raise ValueError(f"config {path}: section {name!r} has no 'ros__parameters'")
-        params = dict(common)
-        params.update(section["ros__parameters"] or {})
-        out[name.strip("/")] = params
-    out.setdefault("_common", dict(common))
-    return out
+            raise ConfigError(f"config {path}: section '{name}' has no 'ros__parameters'")
+        check_keys(f"config {path}: section '{name}'", section, ("ros__parameters",))
+        params = section["ros__parameters"] or {}
+        if not isinstance(params, dict):
+            raise ConfigError(f"config {path}: section '{name}': ros__parameters must be a mapping")
+        out[key] = dict(params)
+    common = out.pop("/**", {})
+    merged = {name: dict(common, **params) for name, params in out.items()}
+    merged["_common"] = dict(common)
+    if RUN_SECTION in out:
+        check_run_section(f"config {path}: section '{RUN_SECTION}'", out[RUN_SECTION])
+    return merged
+
+
+def check_run_section(where: str, run: Dict[str, Any]) -> None:
+    """The mcem_run section's keys and values."""
+    check_keys(where, [k for k in run if k != "task"], RUN_KEYS)
+    ev = run.get("evaluation")
+    if ev is not None:
+        if not isinstance(ev, dict):
+            raise ConfigError(f"{where}: 'evaluation' must be a mapping, e.g. {{runs: 500, horizon: 300}}")
+        check_keys(f"{where}: 'evaluation'", ev, EVALUATION_KEYS)
+    extra = run.get("extra_nodes") or []
+    if not isinstance(extra, list):
+        raise ConfigError(f"{where}: 'extra_nodes' must be a list of node names")
+    for n in extra:
+        if n not in NODE_NAMES:
+            raise ConfigError(f"{where}: 'extra_nodes' entry '{n}' is not a node"
+                              f"{did_you_mean(n, NODE_NAMES)} (allowed: {', '.join(NODE_NAMES)})")
+    sim = run.get("sim")
+    if sim is not None and sim not in NODE_NAMES:
+        raise ConfigError(f"{where}: 'sim' = '{sim}' is not a node{did_you_mean(sim, NODE_NAMES)}")
 
 
 def node_params(cfg: Dict[str, Dict[str, Any]], node: str) -> Dict[str, Any]:
     """Parameters of ``node`` (with the common ones), or just the common ones."""
     return dict(cfg.get(node, cfg.get("_common", {})))
+
+
+def set_param(cfg: Dict[str, Dict[str, Any]], item: str) -> None:
+    """Apply one ``--set NODE.PARAM=VALUE`` to ``cfg``."""
+    key, sep, value = item.partition("=")
+    node, dot, param = key.partition(".")
+    if not sep or not dot or not param:
+        raise ConfigError(f"--set {item!r}: expected NODE.PARAM=VALUE")
+    sections = NODE_NAMES + (RUN_SECTION,)
+    if node not in sections:
+        raise ConfigError(f"--set {item!r}: unknown node '{node}'{did_you_mean(node, sections)}")
+    try:
+        parsed: Optional[Any] = yaml.safe_load(value)
+    except yaml.YAMLError as exc:
+        raise ConfigError(f"--set {item!r}: value is not valid YAML ({' '.join(str(exc).split())})") from None
+    cfg.setdefault(node, dict(cfg.get("_common", {})))[param] = parsed
+    if node == RUN_SECTION:
+        check_run_section(f"--set {item!r}", cfg[node])
 
 
 def coerce(params: Dict[str, Any]) -> Dict[str, Any]:

@@ -114,6 +114,7 @@ class Learner:
         self.buffer_capacity = (int(buffer_capacity) if buffer_capacity is not None
                                 else self.reuse_iterations * self.episodes_per_iteration)
         self.rcond = float(rcond)
+        self.run_id = ""  #: identity of the run (set by the caller; kept in the checkpoint)
         self.theta, self.sigma = theta0.copy(), sig
         self.iteration = 0
         self._next_id = 0
@@ -193,6 +194,18 @@ class Learner:
             self._buffer.append(dataclasses.replace(e, episode_id=-added, iteration=-1))
         self._trim_buffer()
         return added
+
+    def retry(self, episode_id: int) -> bool:
+        """Ask a handed-out episode again under the same id (its data was lost in transport, or
+        its worker died): the same horizon, exploration and simulated noise, so the run's result
+        does not depend on the loss. False if it was already told or dropped."""
+        eid = int(episode_id)
+        if eid not in self._outstanding or self._outstanding[eid][0] != self.iteration:
+            return False  # an episode of a past iteration cannot be run again under its theta
+        if eid not in self._reissue:
+            self._reissue.append(eid)
+            self._reissue.sort()
+        return True
 
     def drop(self, episode_id: int, reason: str = "") -> bool:
         """Give up on a handed-out episode (lost worker, invalid data); the current iteration
@@ -347,7 +360,7 @@ class Learner:
             "version": CHECKPOINT_VERSION, "config": self.config(), "iteration": self.iteration,
             "next_id": self._next_id, "quota": self._quota, "issued": self._issued,
             "outstanding": [[i, it, T] for i, (it, T) in sorted(self._outstanding.items())],
-            "dropped": self._dropped, "aborted": self._aborted,
+            "dropped": self._dropped, "aborted": self._aborted, "run_id": self.run_id,
         }
         arrays = {"theta": self.theta.copy(), "sigma": self.sigma.copy()}
         cur = sorted(self._current.values(), key=lambda e: e.episode_id)
@@ -370,6 +383,7 @@ class Learner:
         self._quota, self._issued = int(meta["quota"]), int(meta["issued"])
         self._outstanding = {int(i): (int(it), int(T)) for i, it, T in meta["outstanding"]}
         self._dropped, self._aborted = int(meta["dropped"]), int(meta["aborted"])
+        self.run_id = str(meta.get("run_id", ""))
         self._current = {e.episode_id: e for e in _unpack(arrays, meta, "current")}
         self._buffer = _unpack(arrays, meta, "buffer")
         self._reissue = sorted(i for i, (it, _) in self._outstanding.items() if it == self.iteration)

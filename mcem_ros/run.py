@@ -1,35 +1,31 @@
-"""`mcem run`: the whole learning stack for a task, composed in one process or one per node."""
+"""`mcem run`: the plan of a run (which nodes, with which parameters) and its life cycle.
+
+The launch (composed or one process per node) is :mod:`mcem_ros.launch`; the run folder's files
+are :mod:`mcem_ros.runfolder`. Everything a user can get wrong is checked before anything is
+created, and a start that fails leaves no run folder behind.
+"""
 from __future__ import annotations
 
-import csv
-import json
 import os
-import signal
-import subprocess
+import shutil
 import sys
-import tempfile
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Dict, List, Optional, Tuple
+from typing import Any, Dict, List, Optional
 
 import numpy as np
-import yaml
 
-from .config import RUN_SECTION, coerce, load_config, node_params
-from .tasks import get_task, make_policy, parse_blocks, format_blocks
+from . import runfolder
+from .config import RUN_SECTION, ConfigError, coerce, load_config, node_params, set_param
+from .launch import StartError, Stopper, params_file, run_composed, run_processes  # noqa: F401
+from .runscope import new_run_id
+from .tasks import format_blocks, get_task, make_policy, parse_blocks
 
-#: node name -> (python module, class) of every node `mcem run` can start
-NODE_CLASSES = {
-    "learner": ("mcem_ros.nodes.learner", "LearnerNode"),
-    "controller": ("mcem_ros.nodes.controller", "Controller"),
-    "reward": ("mcem_ros.nodes.reward", "RewardNode"),
-    "recorder": ("mcem_ros.nodes.recorder", "Recorder"),
-    "tilt_estimator": ("mcem_ros.nodes.tilt_estimator", "TiltEstimatorNode"),
-    "mdp2d_sim": ("sim_nodes.mdp2d_sim", "MDP2DSim"),
-    "helicopter_sim": ("sim_nodes.helicopter_sim", "HelicopterSim"),
-    "robba_sim": ("sim_nodes.robba_sim", "RobbaSim"),
-}
+#: what a resumed run may change; everything else is the run's own
+RESUME_FLAGS = ("iterations", "workers", "processes", "executor", "quiet", "no_bag", "bags")
+#: exit codes of an interrupted run: 128 + the signal
+EXIT_SIGNAL = {2: 130, 15: 143}
 
 
 @dataclass
@@ -56,17 +52,25 @@ class RunOptions:
     executor: str = "events"
     quiet: bool = False
     run: Dict[str, Any] = field(default_factory=dict)
+    run_id: str = ""
+    bags: Path = Path("bags")
+    resume: bool = False
+    sets: List[str] = field(default_factory=list)
+    done_before: int = 0  #: iterations already in the run folder
+    segment: Optional[Path] = None  #: the bag segment this start records into
 
     @classmethod
-    def from_args(cls, args) -> "RunOptions":
+    def from_args(cls, args: Any) -> "RunOptions":
+        resume = getattr(args, "resume", None)
+        bags = Path(getattr(args, "bags", None) or "bags")
+        if resume:
+            return cls._resumed(args, Path(resume), bags)
+        if not args.config:
+            raise ConfigError("a config file is required (or --resume RUN)")
         cfg = load_config(args.config)
         learner = cfg.setdefault("learner", dict(cfg.get("_common", {})))
         for item in args.set:
-            key, sep, value = item.partition("=")
-            node, dot, param = key.partition(".")
-            if not sep or not dot:
-                raise ValueError(f"--set {item!r}: expected NODE.PARAM=VALUE")
-            cfg.setdefault(node, dict(cfg.get("_common", {})))[param] = yaml.safe_load(value)
+            set_param(cfg, item)
         if args.algorithm:
             learner["algorithm"] = args.algorithm
         if args.horizon is not None:
@@ -77,307 +81,217 @@ class RunOptions:
         get_task(task)
         run = node_params(cfg, RUN_SECTION)
         iterations = args.iterations if args.iterations is not None else int(run.get("iterations", 15))
-        if iterations < 1:
-            raise ValueError(f"--iterations must be >= 1, got {iterations}")
-        if not 1 <= args.workers <= 64:
-            raise ValueError(f"--workers must be in 1..64, got {args.workers}")
-        workers = [""] if args.workers == 1 else [f"/w{i}" for i in range(args.workers)]
         out = Path(args.out) if args.out else Path("runs") / f"{task}-{time.strftime('%Y%m%d-%H%M%S')}"
-        if out.exists() and any(out.iterdir()) and not (out / "checkpoint.npz").exists():
-            raise ValueError(f"--out {out} exists and is not a run folder to resume")
-        return cls(Path(args.config), task, iterations, workers, args.processes, out, cfg,
-                   record=not args.no_bag, executor=args.executor, quiet=args.quiet, run=run)
+        if out.exists() and not out.is_dir():
+            raise ConfigError(f"--out {out} is a file, not a run folder")
+        if out.exists() and runfolder.is_run_folder(out):
+            raise ConfigError(f"--out {out} holds a run already; continue it with "
+                              f"`mcem run --resume {out}`, or choose another --out")
+        if out.exists() and any(out.iterdir()):
+            raise ConfigError(f"--out {out} exists and is not empty")
+        opts = cls(Path(args.config), task, iterations, _workers(args.workers), args.processes, out,
+                   cfg, record=not args.no_bag, executor=args.executor, quiet=args.quiet, run=run,
+                   run_id=new_run_id(), bags=bags, sets=list(args.set))
+        opts.check()
+        return opts
+
+    @classmethod
+    def _resumed(cls, args: Any, out: Path, bags: Path) -> "RunOptions":
+        changed = [f"--{k}" for k in ("algorithm", "horizon", "seed") if getattr(args, k, None) is not None]
+        if args.set:
+            changed.append("--set")
+        if args.config:
+            changed.append("CONFIG")
+        if getattr(args, "out", None):
+            changed.append("--out")
+        if changed:
+            raise ConfigError(f"--resume {out}: {', '.join(changed)} cannot change a run; it "
+                              f"continues with its own settings (allowed: --iterations, --workers, "
+                              f"--processes, --executor, --bags, --no-bag, --quiet)")
+        doc = runfolder.read_run(out)
+        cfg = doc["cfg"]
+        run = node_params(cfg, RUN_SECTION)
+        done = len(runfolder.read_rows(out))
+        iterations = args.iterations if args.iterations is not None else int(doc["iterations"])
+        if iterations <= done:
+            raise ConfigError(f"--resume {out}: the run has {done} iteration(s) already; pass "
+                              f"--iterations N with N > {done} (the total to reach)")
+        workers = _workers(args.workers) if args.workers is not None else list(doc["workers"])
+        opts = cls(Path(doc["config"]), doc["task"], iterations, workers, args.processes, out, cfg,
+                   record=not args.no_bag, executor=args.executor, quiet=args.quiet, run=run,
+                   run_id=doc["run_id"], bags=Path(doc.get("bags", bags)) if not getattr(args, "bags", None)
+                   else bags, resume=True, sets=list(doc.get("sets", [])), done_before=done)
+        opts.check()
+        return opts
+
+    def check(self) -> None:
+        """Values the nodes would only see later."""
+        if self.iterations < 1:
+            raise ConfigError(f"--iterations must be >= 1, got {self.iterations}")
+        if self.bags.exists() and not self.bags.is_dir():
+            raise ConfigError(f"--bags {self.bags} is a file, not a folder")
+
+    @property
+    def bag_root(self) -> Path:
+        return runfolder.bag_root(self.bags, self.out, self.run_id)
 
     def plan(self) -> List[NodePlan]:
         """The nodes of this run with their final parameters."""
         task = get_task(self.task)
-        common = {"task": self.task}
+        common = {"task": self.task, "run_id": self.run_id}
         use_reward_node = bool(self.run.get("reward_node", False))
         sim_name = self.run.get("sim", task.sim)
-        learner = dict(common, **node_params(self.cfg, "learner"))
+        learner = dict(node_params(self.cfg, "learner"), **common)
         learner.update(iterations=self.iterations, workers=self.workers,
                        checkpoint=str(self.out / "checkpoint.npz"),
                        policy_subscribers=2 if self.record else 1)
         nodes = [NodePlan("learner", "", learner)]
         for ns in self.workers:
-            sim = node_params(self.cfg, sim_name)
-            sim.pop("task", None)
+            sim = dict(node_params(self.cfg, sim_name), **common)
             if use_reward_node:
                 sim["publish_reward"] = False
             nodes.append(NodePlan(sim_name, ns, sim))
             for extra in self.run.get("extra_nodes", []) or []:
-                nodes.append(NodePlan(extra, ns, dict(common, **node_params(self.cfg, extra))))
-            nodes.append(NodePlan("controller", ns, dict(common, **node_params(self.cfg, "controller"))))
+                nodes.append(NodePlan(extra, ns, dict(node_params(self.cfg, extra), **common)))
+            nodes.append(NodePlan("controller", ns, dict(node_params(self.cfg, "controller"), **common)))
             if use_reward_node:
-                nodes.append(NodePlan("reward", ns, dict(common, **node_params(self.cfg, "reward"))))
+                nodes.append(NodePlan("reward", ns, dict(node_params(self.cfg, "reward"), **common)))
         if self.record:
-            rec = node_params(self.cfg, "recorder")
-            rec.pop("task", None)
-            rec.update(bag_dir=str(self.out / "bag"), namespaces=[w for w in self.workers if w] or [""])
+            rec = dict(node_params(self.cfg, "recorder"), **common)
+            segment = self.segment or runfolder.next_segment(self.bag_root)
+            rec.update(bag_dir=str(segment), namespaces=[w for w in self.workers if w] or [""])
             nodes.append(NodePlan("recorder", "", rec))
         for n in nodes:
             n.params = coerce(n.params)
         return nodes
 
 
-# -- composed: every node on one executor in this process --------------------------------------
-def _make_node(plan: NodePlan, context):
-    import importlib
-    from rclpy.parameter import Parameter
-    module, cls = NODE_CLASSES[plan.name]
-    klass = getattr(importlib.import_module(module), cls)
-    overrides = [Parameter(k, value=v) for k, v in plan.params.items()]
-    return klass(namespace=plan.namespace or "/", parameter_overrides=overrides, context=context)
+def _workers(k: int) -> List[str]:
+    if not 1 <= k <= 64:
+        raise ConfigError(f"--workers must be in 1..64, got {k}")
+    return [""] if k == 1 else [f"/w{i}" for i in range(k)]
 
 
-def run_composed(opts: RunOptions, progress) -> str:
-    import rclpy
-    from rclpy.context import Context
-    from .nodes.common import make_executor
-
-    from rclpy.signals import SignalHandlerOptions
-
-    ctx = Context()
-    # Ctrl-C is handled here (between spin slices), so the run folder is always written
-    rclpy.init(context=ctx, args=[], signal_handler_options=SignalHandlerOptions.NO)
-    nodes = []
-    status = "finished"
-    try:
-        nodes = [_make_node(p, ctx) for p in opts.plan()]
-        learner = nodes[0]
-        executor = make_executor(opts.executor, ctx)
-        for n in nodes:
-            executor.add_node(n)
-        learner.on_result = lambda res: progress(_result_row(res))
-        from rclpy.logging import LoggingSeverity
-        learner.get_logger().set_level(LoggingSeverity.WARN)  # the progress display says it all
-        stop = []
-
-        def on_signal(*_):
-            stop.append(True)
-            if not learner.finished.done():
-                learner.finished.set_result(False)  # a busy executor returns only then
-        previous = {sig: signal.signal(sig, on_signal) for sig in (signal.SIGINT, signal.SIGTERM)}
-        try:
-            # short slices, so that Ctrl-C is seen between them
-            while ctx.ok() and not learner.done and not stop:
-                executor.spin_until_future_complete(learner.finished, timeout_sec=0.25)
-        except KeyboardInterrupt:
-            status = "interrupted"
-        finally:
-            for sig, handler in previous.items():
-                signal.signal(sig, handler)
-        if not learner.done:
-            status = "interrupted"
-        # let the last events and steps in flight reach the recorder before it closes
-        quiet_until = time.monotonic() + 0.5
-        while ctx.ok() and time.monotonic() < quiet_until:
-            executor.spin_once(timeout_sec=0.05)
-        executor.shutdown()
-    finally:
-        for n in reversed(nodes):
-            close = getattr(n, "close", None)
-            if close:
-                close()
-            n.destroy_node()
-        ctx.try_shutdown()
-    return status
-
-
-def _result_row(res) -> Dict[str, Any]:
-    return dict(iteration=int(res.iteration), episodes=int(res.episodes), reused=int(res.reused),
-                dropped=int(res.dropped), mean_return=float(res.mean_return),
-                mean_discounted_return=float(res.mean_discounted_return), ess=float(res.ess),
-                updated=bool(res.updated), reason=res.reason,
-                theta_old=[float(v) for v in res.theta_old], theta=[float(v) for v in res.theta],
-                sigma=[float(v) for v in res.sigma])
-
-
-# -- one OS process per node ---------------------------------------------------------------------
-def params_file(plans: List[NodePlan], path: Path) -> Path:
-    """A ROS 2 parameter file with each node under its fully qualified name."""
-    doc = {}
-    for p in plans:
-        fq = f"{p.namespace.rstrip('/')}/{p.name}" if p.namespace else f"/{p.name}"
-        doc[fq] = {"ros__parameters": p.params}
-    path.write_text(yaml.safe_dump(doc, sort_keys=False))
-    return path
-
-
-def run_processes(opts: RunOptions, progress) -> str:
-    import rclpy
-    from rclpy.context import Context
-    from mcem_msgs.msg import IterationStats
-    from .nodes.common import QOS_HISTORY, make_executor
-
-    plans = opts.plan()
-    pfile = params_file(plans, opts.out / "params.yaml")
-    procs: List[Tuple[NodePlan, subprocess.Popen]] = []
-    logs = opts.out / "logs"
-    logs.mkdir(exist_ok=True)
-    ctx = Context()
-    rclpy.init(context=ctx, args=[])
-    node = rclpy.create_node("mcem_run_monitor", context=ctx)
-    rows: List[Dict[str, Any]] = []
-
-    def on_stats(m):
-        rows.append(dict(iteration=int(m.iteration), episodes=int(m.episodes), reused=int(m.reused),
-                         dropped=int(m.dropped), mean_return=m.mean_return,
-                         mean_discounted_return=m.mean_discounted_return, ess=m.ess,
-                         updated=m.updated, reason=m.reason, theta_old=list(m.theta_old),
-                         theta=list(m.theta), sigma=list(m.sigma)))
-        progress(rows[-1])
-
-    node.create_subscription(IterationStats, "stats", on_stats, QOS_HISTORY)
-    executor = make_executor(opts.executor, ctx)
-    executor.add_node(node)
-    status = "finished"
-    try:
-        for p in plans:
-            module = NODE_CLASSES[p.name][0]
-            args = [sys.executable, "-m", module, "--ros-args", "--params-file", str(pfile)]
-            if p.namespace:
-                args += ["-r", f"__ns:={p.namespace}"]
-            tag = (p.namespace.strip("/") + "_" if p.namespace else "") + p.name
-            log = open(logs / f"{tag}.log", "w")
-            procs.append((p, subprocess.Popen(args, stdout=log, stderr=subprocess.STDOUT,
-                                              start_new_session=True)))
-        learner = procs[0][1]
-        try:
-            while learner.poll() is None:
-                executor.spin_once(timeout_sec=0.1)
-                dead = [p.name for p, pr in procs[1:] if pr.poll() is not None]
-                if dead:
-                    raise RuntimeError(f"node process(es) exited early: {dead}; see {logs}")
-            end = time.monotonic() + 2.0
-            while time.monotonic() < end and len(rows) < opts.iterations:
-                executor.spin_once(timeout_sec=0.1)
-            if learner.returncode != 0:
-                status = f"learner exited with code {learner.returncode}; see {logs}/learner.log"
-        except KeyboardInterrupt:
-            status = "interrupted"
-    finally:
-        for p, pr in reversed(procs):
-            _stop(pr)
-        executor.shutdown()
-        node.destroy_node()
-        ctx.try_shutdown()
-    return status
-
-
-def _stop(proc: subprocess.Popen, timeout: float = 10.0) -> None:
-    """SIGINT the process group (clean shutdown), SIGKILL if it does not exit in time."""
-    if proc.poll() is None:
-        try:
-            os.killpg(proc.pid, signal.SIGINT)
-            proc.wait(timeout)
-        except subprocess.TimeoutExpired:
-            os.killpg(proc.pid, signal.SIGKILL)
-            proc.wait(5)
-        except ProcessLookupError:
-            pass
-
-
-# -- the run folder -------------------------------------------------------------------------------
 class Evaluator:
     """Value of each deterministic theta on the batch model (the config's `mcem_run.evaluation`)."""
 
     def __init__(self, opts: RunOptions) -> None:
         from .rollout import evaluate
+        from .tasks import as_vector
         task = get_task(opts.task)
         lp = node_params(opts.cfg, "learner")
-        blocks = parse_blocks(lp.get("features", format_blocks(task.blocks)))
         sim = node_params(opts.cfg, opts.run.get("sim", task.sim))
         kw = {k: sim[k] for k in opts.run.get("model_params", []) if k in sim}
         self.model = task.make_model(**kw)
+        blocks = parse_blocks(lp.get("features", format_blocks(task.blocks)))
         self.policy = make_policy(blocks, self.model.obs_dim)
+        n = self.policy.n_theta
+        self.theta0 = as_vector("learner.theta0", lp.get("theta0") or list(task.theta0), n)
+        if len(np.atleast_1d(lp.get("theta0") or task.theta0)) != n:
+            raise ConfigError(f"learner.theta0 has {len(np.atleast_1d(lp['theta0']))} values, the "
+                              f"features {format_blocks(blocks)} need {n}")
         ev = opts.run.get("evaluation", {}) or {}
         self.runs = int(ev.get("runs", 0))
         self.horizon = int(ev.get("horizon", 300))
         self.gamma = float(ev.get("gamma", lp.get("gamma", task.gamma)))
         self._evaluate = evaluate
 
-    def __call__(self, theta) -> Optional[float]:
+    def __call__(self, theta: Any) -> Optional[float]:
         if self.runs <= 0:
             return None
         res = self._evaluate(self.model, self.policy, np.asarray(theta, float), self.runs,
                              self.horizon, self.gamma, seed=12345)
-        return res.mean_discounted_return
+        return float(res.mean_discounted_return)
 
 
-def write_outputs(opts: RunOptions, rows: List[Dict[str, Any]], theta0_value: Optional[float]) -> None:
-    """stats.csv, stats.json, curve.png and theta.yaml in the run folder."""
-    out = opts.out
-    (out / "stats.json").write_text(json.dumps({"task": opts.task, "config": str(opts.config),
-                                                "workers": opts.workers, "value_theta0": theta0_value,
-                                                "iterations": rows}, indent=1))
-    with open(out / "stats.csv", "w", newline="") as f:
-        cols = ["iteration", "episodes", "reused", "dropped", "mean_return",
-                "mean_discounted_return", "ess", "value", "updated", "reason", "theta"]
-        w = csv.writer(f)
-        w.writerow(cols)
-        for r in rows:
-            w.writerow([r.get(c) if c != "theta" else " ".join(f"{v:.6g}" for v in r["theta"])
-                        for c in cols])
-    if rows:
-        from .bag.offline import theta_yaml
-        (out / "theta.yaml").write_text(theta_yaml(rows[-1]["theta"]))
-        _plot(out / "curve.png", rows, theta0_value, opts.task)
+class _Progress:
+    """Per iteration: the value of theta, one line of output, and the run folder rewritten."""
 
+    def __init__(self, opts: RunOptions, evaluator: Evaluator, rows: List[Dict[str, Any]],
+                 meta: Dict[str, Any], bar: Any) -> None:
+        self.opts, self.evaluator, self.rows, self.meta, self.bar = opts, evaluator, rows, meta, bar
 
-def _plot(path: Path, rows, theta0_value, task: str) -> None:
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-    it = [r["iteration"] + 1 for r in rows]
-    fig, ax = plt.subplots(figsize=(6, 4))
-    ax.plot(it, [r["mean_discounted_return"] for r in rows], "o-", label="mean discounted return (episodes)")
-    if rows[0].get("value") is not None:
-        ax.plot([0] + it, [theta0_value] + [r["value"] for r in rows], "s-",
-                label="value of deterministic theta")
-    ax.set_xlabel("iteration")
-    ax.set_ylabel("value")
-    ax.set_title(f"mcem run: {task}")
-    ax.legend()
-    fig.tight_layout()
-    fig.savefig(path, dpi=100)
-    plt.close(fig)
+    def __call__(self, row: Dict[str, Any]) -> None:
+        row["value"] = self.evaluator(row["theta"])
+        self.rows.append(row)
+        runfolder.write_stats(self.opts.out, self.meta, self.rows)
+        runfolder.write_theta(self.opts.out, self.rows)
+        runfolder.plot_curve(self.opts.out / "curve.png", self.rows, self.meta["value_theta0"],
+                             self.opts.task)
+        if self.bar is not None:
+            self.bar.update(1)
+            val = f" value {row['value']:.4f}" if row["value"] is not None else ""
+            self.bar.write(f"iteration {row['iteration']}: return {row['mean_return']:.4g} discounted "
+                           f"{row['mean_discounted_return']:.4g} ESS {row['ess']:.1f}{val} theta "
+                           f"{np.round(row['theta'], 4).tolist()}")
 
 
 def run_stack(opts: RunOptions) -> int:
-    """Run, show progress, write the run folder; returns the exit code."""
+    """Run, show progress, keep the run folder current; returns the exit code.
+
+    StartError (a node refused its parameters) propagates after the folder this start created
+    is removed again.
+    """
+    evaluator = Evaluator(opts)  # bad features / theta0 are found before anything is created
+    created = [p for p in (opts.out, opts.bag_root) if not p.exists()]
     opts.out.mkdir(parents=True, exist_ok=True)
     os.environ.setdefault("RCUTILS_COLORIZED_OUTPUT", "0")
-    evaluator = Evaluator(opts)
-    lp = node_params(opts.cfg, "learner")
-    theta0 = lp.get("theta0") or list(get_task(opts.task).theta0)
-    v0 = evaluator(theta0)
-    rows: List[Dict[str, Any]] = []
+    rows = runfolder.read_rows(opts.out)
+    meta: Dict[str, Any] = {"task": opts.task, "config": str(opts.config), "run_id": opts.run_id,
+                            "workers": opts.workers}
+    if opts.resume:
+        import json
+        old = json.loads((opts.out / "stats.json").read_text()) if (opts.out / "stats.json").is_file() else {}
+        meta["value_theta0"] = old.get("value_theta0")
+    else:
+        meta["value_theta0"] = evaluator(evaluator.theta0)
+    segs = runfolder.segments(opts.bag_root) if opts.record or opts.resume else []
+    if opts.record:
+        opts.segment = runfolder.next_segment(opts.bag_root)
+        segs.append(opts.segment)
+    runfolder.write_run(opts.out, {
+        "run_id": opts.run_id, "task": opts.task, "config": str(opts.config), "cfg": opts.cfg,
+        "sets": opts.sets, "iterations": opts.iterations, "workers": opts.workers,
+        "bags": str(opts.bags), "bag_folder": str(opts.bag_root),
+        "segments": [str(s) for s in segs]})
+    if opts.record:
+        opts.bag_root.mkdir(parents=True, exist_ok=True)
+        runfolder.link_bags(opts.out, opts.bag_root)
     bar = None
     if not opts.quiet:
         from tqdm import tqdm
-        bar = tqdm(total=opts.iterations, desc=f"mcem {opts.task}", unit="it", file=sys.stderr)
-        if v0 is not None:
-            bar.write(f"value of theta0 {np.round(theta0, 4).tolist()}: {v0:.4f}")
-
-    def progress(row):
-        row["value"] = evaluator(row["theta"])
-        rows.append(row)
-        if bar is not None:
-            bar.update(1)
-            val = f" value {row['value']:.4f}" if row["value"] is not None else ""
-            bar.write(f"iteration {row['iteration']}: return {row['mean_return']:.4g} discounted "
-                      f"{row['mean_discounted_return']:.4g} ESS {row['ess']:.1f}{val} theta "
-                      f"{np.round(row['theta'], 4).tolist()}")
-
+        bar = tqdm(total=opts.iterations, initial=len(rows), desc=f"mcem {opts.task}", unit="it",
+                   file=sys.stderr)
+        what = "resumed" if opts.resume else "started"
+        bar.write(f"run {opts.run_id} {what}: {opts.out}" +
+                  (f", bag {opts.segment}" if opts.segment else ", no bag"))
+        if meta["value_theta0"] is not None and not opts.resume:
+            bar.write(f"value of theta0 {np.round(evaluator.theta0, 4).tolist()}: "
+                      f"{meta['value_theta0']:.4f}")
+    progress = _Progress(opts, evaluator, rows, meta, bar)
+    n_before = len(rows)
     try:
-        if opts.processes:
-            status = run_processes(opts, progress)
-        else:
-            status = run_composed(opts, progress)
+        with Stopper() as stopper:
+            launch = run_processes if opts.processes else run_composed
+            status = launch(opts, progress, stopper)
+            signum = stopper.signum
+    except BaseException as exc:
+        # a start that failed before anything was learned or recorded leaves nothing behind (a
+        # node that refuses its parameters stops the start before any message is recorded)
+        recorded = opts.segment is not None and any(opts.segment.glob("*.mcap"))
+        if len(rows) == n_before and not opts.resume and (isinstance(exc, StartError) or not recorded):
+            for p in created:
+                shutil.rmtree(p, ignore_errors=True)
+        raise
     finally:
         if bar is not None:
             bar.close()
-        write_outputs(opts, rows, v0)
-    print(f"{status}: {len(rows)} iteration(s); run folder {opts.out}", file=sys.stderr)
-    return 0 if status in ("finished", "interrupted") else 1
+    runfolder.write_stats(opts.out, meta, rows)
+    print(f"{status}: {len(rows)} iteration(s) ({len(rows) - n_before} in this start); run folder "
+          f"{opts.out}" + (f"; continue with `mcem run --resume {opts.out}`"
+                           if status == "interrupted" else ""), file=sys.stderr)
+    if status == "finished":
+        return 0
+    if status == "interrupted":
+        return EXIT_SIGNAL.get(int(signum or 2), 130)
+    return 1

@@ -17,15 +17,30 @@ from rosgraph_msgs.msg import Clock
 from mcem_msgs.msg import CommandVector, Reward, StateVector
 from mcem_msgs.srv import ResetEpisode
 from mcem_ros.models.base import BatchModel
-from mcem_ros.nodes.common import QOS_RELIABLE, QOS_STEPS, QOS_STATE, declare, set_stamp
+from mcem_ros.msgs import reward_to_msg, set_stamp
+from mcem_ros.nodes.common import QOS_RELIABLE, QOS_STEPS, QOS_STATE, ParameterError, declare, warn_once
+from mcem_ros.runscope import RunScope
 from mcem_ros.seeding import episode_streams
 
 
 class SimNode(Node):
     """Base class; subclasses build ``self.model`` from their declared parameters."""
 
+    #: the task this simulator implements (the `task` parameter must name it)
+    TASK = ""
+
     def __init__(self, node_name: str, **kwargs) -> None:
         super().__init__(node_name, **kwargs)
+        task = declare(self, "task", self.TASK, "task of the run; must be this simulator's",
+                       choices=(self.TASK,))
+        run_id = declare(self, "run_id", "", "serve only this run's resets and commands ('' = "
+                         "any run: whoever resets the system owns it)")
+        try:
+            self.scope = RunScope(run_id, warn=warn_once(self))
+        except ValueError as exc:
+            raise ParameterError(f"{node_name}: parameter {exc}") from exc
+        self.serving = run_id  #: run of the current episode
+        del task
         self.model: BatchModel = self.make_model()
         self.mode = declare(self, "mode", "lockstep", "lockstep: one step per command, /clock "
                             "published; realtime: steps on a wall timer", choices=("lockstep", "realtime"))
@@ -69,6 +84,12 @@ class SimNode(Node):
 
     # -- ROS callbacks ----------------------------------------------------------------------
     def on_reset(self, req: ResetEpisode.Request, resp: ResetEpisode.Response):
+        resp.run_id = self.scope.own
+        if not self.scope.accepts(req.run_id, "reset"):
+            resp.success = False
+            resp.message = f"this system serves run '{self.scope.own}', not '{req.run_id}'"
+            return resp
+        self.serving = req.run_id
         streams = episode_streams(req.run_seed, req.episode_id)
         self._dyn = streams.dynamics
         self.s = self.model.reset(self._dyn.standard_normal((1, self.model.reset_noise_dim)))
@@ -81,6 +102,9 @@ class SimNode(Node):
         return resp
 
     def on_command(self, msg: CommandVector) -> None:
+        if not self.scope.accepts(msg.run_id, "command") or (msg.run_id and self.serving
+                                                             and msg.run_id != self.serving):
+            return
         u = np.asarray(msg.u, dtype=float)
         if u.shape != (self.model.action_dim,) or not np.all(np.isfinite(u)):
             self.rejected += 1
@@ -130,15 +154,15 @@ class SimNode(Node):
     def publish(self) -> StateVector:
         """Publish state (and reward, sensors) of the current system; returns the state message."""
         x = self.model.observe(self.s)
-        msg = StateVector(x=x[0].tolist(), terminal=self.terminal, reason=self.reason)
+        msg = StateVector(run_id=self.serving, x=x[0].tolist(), terminal=self.terminal,
+                          reason=self.reason)
         set_stamp(msg.header, self.now_ns)
         msg.header.frame_id = self.get_namespace().strip("/") or "base_link"
         if self.publish_state:
             self.state_pub.publish(msg)
         if self.publish_reward:
-            r = Reward(reward=float(self.model.reward(x)[0]),
-                       native=self.native_reward(self.s, x, self.terminal))
-            r.header = msg.header
-            self.reward_pub.publish(r)
+            self.reward_pub.publish(reward_to_msg(
+                run_id=self.serving, reward=float(self.model.reward(x)[0]),
+                native=self.native_reward(self.s, x, self.terminal), header=msg.header))
         self.publish_extra(self.s)
         return msg

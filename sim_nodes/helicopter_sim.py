@@ -14,6 +14,8 @@ MAX_WIND = 10.0
 class HelicopterSim(SimNode):
     """Helicopter hover: 12 observations on `state`, eq-31 reward, competition reward as `native`."""
 
+    TASK = "helicopter"
+
     def __init__(self, **kwargs) -> None:
         super().__init__("helicopter_sim", **kwargs)
 

@@ -9,6 +9,8 @@ from sim_nodes.base import SimNode
 class MDP2DSim(SimNode):
     """2-D MDP: x2' = x2 + sigmoid(u) - 0.5 + kappa, x1' = x1 - 0.1 x2' + kappa (eqs 25-26)."""
 
+    TASK = "mdp2d"
+
     def __init__(self, **kwargs) -> None:
         super().__init__("mdp2d_sim", **kwargs)
 

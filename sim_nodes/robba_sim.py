@@ -15,7 +15,8 @@ from sensor_msgs.msg import Imu, JointState
 from mcem_ros.models.robba import Robba, RobbaParams
 from mcem_ros.models.robba_sensors import RobbaSensors
 from mcem_ros.tasks import default_params_file
-from mcem_ros.nodes.common import QOS_STATE, ParameterError, declare, run_node, set_stamp
+from mcem_ros.msgs import set_stamp
+from mcem_ros.nodes.common import QOS_STATE, ParameterError, declare, run_node
 from sim_nodes.base import SimNode
 
 #: a fallen robot comes to rest lying at this tilt (body on the floor) [deg]
@@ -49,6 +50,8 @@ def fallen_step(model: Robba, s: np.ndarray, u: np.ndarray, w: np.ndarray) -> np
 
 class RobbaSim(SimNode):
     """Robba: state [tilt deg, tilt rate deg/s, velocity m/s, position m], u = motor voltage (V)."""
+
+    TASK = "robba"
 
     def __init__(self, **kwargs) -> None:
         self._sensor_rng: Optional[np.random.Generator] = None

@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from conftest import wait_for
-from mcem_ros.nodes.common import stamp_ns
+from mcem_ros.msgs import stamp_ns
 
 #: (executable module, namespace used in the test, action length, batch model factory)
 SIMS = {

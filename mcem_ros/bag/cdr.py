@@ -23,6 +23,7 @@ class StepFields(NamedTuple):
     """The fields of mcem_msgs/msg/Step the episode rebuild needs."""
 
     stamp_ns: int
+    run_id: str
     episode_id: int
     iteration: int
     t: int
@@ -37,16 +38,36 @@ class RewardFields(NamedTuple):
     """The fields of mcem_msgs/msg/Reward."""
 
     stamp_ns: int
+    run_id: str
     reward: float
     native: float
 
 
-def _header(body: memoryview) -> tuple[int, int]:
-    """(stamp_ns, position after std_msgs/Header)."""
+def _header(body: memoryview) -> tuple[int, str, int]:
+    """(stamp_ns, run_id, position after std_msgs/Header and the run_id string).
+
+    Every mcem_msgs message starts with a header and the run_id string.
+    """
     sec, nsec, n = _HEAD.unpack_from(body, 0)
     if nsec < 0 or 12 + n > len(body):
         raise ValueError("bad header")
-    return sec * 1_000_000_000 + nsec, 12 + n
+    pos = (12 + n + 3) & ~3
+    (k,) = _U32.unpack_from(body, pos)
+    pos += 4
+    if k < 1 or pos + k > len(body):
+        raise ValueError("bad run_id")
+    run_id = bytes(body[pos:pos + k - 1]).decode("utf-8")
+    return sec * 1_000_000_000 + nsec, run_id, pos + k
+
+
+def peek_run_id(data: bytes) -> Optional[str]:
+    """run_id of any serialized mcem_msgs message, or None when it cannot be read."""
+    if data[:2] not in _LE:
+        return None
+    try:
+        return _header(memoryview(data)[4:])[1]
+    except (struct.error, ValueError, UnicodeDecodeError):
+        return None
 
 
 def decode_step(data: bytes) -> Optional[StepFields]:
@@ -55,7 +76,7 @@ def decode_step(data: bytes) -> Optional[StepFields]:
         return None
     body = memoryview(data)[4:]
     try:
-        stamp, pos = _header(body)
+        stamp, run_id, pos = _header(body)
         pos = (pos + 7) & ~7
         eid, it, t = _IDS.unpack_from(body, pos)
         pos += 16
@@ -72,9 +93,9 @@ def decode_step(data: bytes) -> Optional[StepFields]:
                 pos += 8 * n
             else:
                 arrays.append(np.zeros(0))
-    except (struct.error, ValueError):
+    except (struct.error, ValueError, UnicodeDecodeError):
         return None
-    return StepFields(stamp, eid, it, t, *arrays)
+    return StepFields(stamp, run_id, eid, it, t, *arrays)
 
 
 def decode_reward(data: bytes) -> Optional[RewardFields]:
@@ -83,9 +104,9 @@ def decode_reward(data: bytes) -> Optional[RewardFields]:
         return None
     body = memoryview(data)[4:]
     try:
-        stamp, pos = _header(body)
+        stamp, run_id, pos = _header(body)
         pos = (pos + 7) & ~7
         r, native = _F64x2.unpack_from(body, pos)
-    except (struct.error, ValueError):
+    except (struct.error, ValueError, UnicodeDecodeError):
         return None
-    return RewardFields(stamp, r, native)
+    return RewardFields(stamp, run_id, r, native)

@@ -7,6 +7,12 @@ import sys
 from pathlib import Path
 from typing import Any, List, Optional
 
+import yaml
+
+
+def one_line(err: BaseException) -> str:
+    """An error's message on one line (YAML errors span several)."""
+    return " ".join(str(err).split())
 
 
 def add_commands(subparsers: "argparse._SubParsersAction[Any]") -> None:
@@ -22,6 +28,7 @@ def add_commands(subparsers: "argparse._SubParsersAction[Any]") -> None:
     off.add_argument("--iterations", type=int, default=1, help="number of updates (>= 1)")
     off.add_argument("--out", required=True, help="output parameter YAML")
     off.add_argument("--force", action="store_true", help="overwrite --out if it exists")
+    off.add_argument("--run", default=None, help="learning run id to use when the bags hold several")
     off.set_defaults(func=run_offline)
 
     bag = subparsers.add_parser("bag", help="inspect recorded bags")
@@ -30,6 +37,7 @@ def add_commands(subparsers: "argparse._SubParsersAction[Any]") -> None:
     info = bag_sub.add_parser("info", help="episodes, steps, topics, theta per iteration, returns")
     info.add_argument("bags", nargs="+", metavar="BAG", help="bag folders or .mcap files")
     info.add_argument("--json", action="store_true", help="print the summary as JSON")
+    info.add_argument("--run", default=None, help="learning run id whose episodes to summarize")
     info.set_defaults(func=run_bag_info)
 
 
@@ -38,7 +46,7 @@ def run_bag_info(args: argparse.Namespace) -> int:
     from .info import bag_info, format_bag_info
 
     try:
-        info = bag_info(args.bags)
+        info = bag_info(args.bags, args.run)
     except ValueError as err:
         print(f"error: {err}", file=sys.stderr)
         return 2
@@ -59,15 +67,16 @@ def run_offline(args: argparse.Namespace) -> int:
         if args.iterations < 1:
             raise ValueError(f"--iterations must be >= 1, got {args.iterations}")
         theta = load_theta(args.theta) if args.theta else None
-        rec = reconstruct(args.bags)
+        rec = reconstruct(args.bags, args.run)
         skipped = ", ".join(f"{k}: {v}" for k, v in sorted(rec.skipped_counts.items())) or "none"
-        print(f"episodes: {len(rec.episodes)} complete; skipped: {skipped}")
+        run = f" of run {rec.run_id}" if rec.run_id else ""
+        print(f"episodes{run}: {len(rec.episodes)} complete; skipped: {skipped}")
         if not rec.episodes:
             raise ValueError("no complete episodes in the bags")
         settings = settings_from_config(args.config, rec.episodes[0].x.shape[1], theta)
         its = offline_updates(rec.episodes, settings, args.iterations)
-    except (ValueError, OSError) as err:
-        print(f"error: {err}", file=sys.stderr)
+    except (ValueError, OSError, yaml.YAMLError) as err:
+        print(f"error: {one_line(err)}", file=sys.stderr)
         return 2
     for it in its:
         note = "" if it.updated else f"  (kept theta: {it.reason})"

@@ -20,3 +20,7 @@ class ForeignSchemaError(BagError):
 
 class MissingTopicError(BagError):
     """A topic needed to rebuild episodes is not in the bag."""
+
+
+class MixedRunsError(BagError):
+    """The bags hold episodes of several learning runs and no run was chosen."""

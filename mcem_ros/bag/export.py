@@ -10,18 +10,16 @@ from pathlib import Path
 from typing import Iterable, Iterator, List, Optional, Sequence, Tuple
 
 import numpy as np
-from mcem_msgs.msg import EpisodeEvent, PolicyParams, Reward, Step
+from mcem_msgs.msg import EpisodeEvent
 from rclpy.serialization import serialize_message
 
 from ..episode import Episode
+from ..learner import EpisodeSpec
+from ..msgs import event_to_msg, policy_to_msg, reward_to_msg, step_to_msg
 from .writer import BagWriter
 
 #: (topic, msgtype, CDR bytes, log time ns)
 Record = Tuple[str, str, bytes, int]
-
-
-def _stamp(header: object, ns: int) -> None:
-    header.stamp.sec, header.stamp.nanosec = divmod(int(ns), 1_000_000_000)  # type: ignore[attr-defined]
 
 
 def _topic(ns: str, name: str) -> str:
@@ -31,64 +29,59 @@ def _topic(ns: str, name: str) -> str:
 
 def episode_records(ep: Episode, *, t0_ns: int, dt_ns: int = 10_000_000, run_seed: int = 0,
                     namespace: str = "", block_sizes: Optional[Sequence[int]] = None,
-                    algorithm: str = "mcem") -> List[Record]:
+                    algorithm: str = "mcem", run_id: str = "") -> List[Record]:
     """Messages of one episode: policy, START, per step `steps` + `reward`, END (or ABORT)."""
     if dt_ns <= 0:
         raise ValueError(f"dt_ns must be > 0, got {dt_ns}")
     worker = ep.worker or (namespace.rstrip("/") or "/")
+    spec = EpisodeSpec(episode_id=ep.episode_id, iteration=ep.iteration, theta=ep.theta,
+                       sigma=ep.sigma, horizon=ep.horizon, run_seed=run_seed)
     out: List[Record] = []
-    p = PolicyParams(iteration=ep.iteration, episode_id=ep.episode_id, horizon=ep.horizon,
-                     run_seed=run_seed, theta=[float(v) for v in ep.theta],
-                     sigma=[float(v) for v in ep.sigma],
-                     block_sizes=list(block_sizes) if block_sizes else [len(ep.theta)],
-                     algorithm=algorithm)
-    _stamp(p.header, t0_ns)
+    p = policy_to_msg(spec, run_id=run_id, block_sizes=block_sizes or [len(ep.theta)],
+                      algorithm=algorithm, stamp=t0_ns)
     out.append((_topic(namespace, "policy"), "mcem_msgs/msg/PolicyParams", serialize_message(p),
                 t0_ns))
-    ev = EpisodeEvent(event=EpisodeEvent.START, episode_id=ep.episode_id, iteration=ep.iteration,
-                      horizon=ep.horizon, steps=0, worker=worker)
-    _stamp(ev.header, t0_ns + 1)
+    ev = event_to_msg(EpisodeEvent.START, spec, run_id=run_id, steps=0, terminal=False,
+                      worker=worker, reason="", stamp=t0_ns + 1)
     out.append((_topic(namespace, "episode"), "mcem_msgs/msg/EpisodeEvent",
                 serialize_message(ev), t0_ns + 1))
     native = ep.r_native if ep.r_native is not None else np.full(ep.length, math.nan)
     for t in range(ep.length):
         st = t0_ns + (t + 1) * dt_ns
-        s = Step(episode_id=ep.episode_id, iteration=ep.iteration, t=t,
-                 x=ep.x[t].tolist(), phi=ep.phi[t].tolist(), eps=ep.eps[t].tolist(),
-                 u_raw=ep.u_raw[t].tolist(), u_applied=ep.u_applied[t].tolist())
-        _stamp(s.header, st)
-        r = Reward(reward=float(ep.r[t]), native=float(native[t]))
-        _stamp(r.header, st)
+        s = step_to_msg(run_id=run_id, episode_id=ep.episode_id, iteration=ep.iteration, t=t,
+                        x=ep.x[t], phi=ep.phi[t], eps=ep.eps[t], u_raw=ep.u_raw[t],
+                        u_applied=ep.u_applied[t], stamp=st)
+        r = reward_to_msg(run_id=run_id, reward=float(ep.r[t]), native=float(native[t]), stamp=st)
         out.append((_topic(namespace, "reward"), "mcem_msgs/msg/Reward", serialize_message(r),
                     st + 1))
         out.append((_topic(namespace, "steps"), "mcem_msgs/msg/Step", serialize_message(s),
                     st + 2))
     end_ns = t0_ns + (ep.length + 1) * dt_ns
-    ev = EpisodeEvent(event=EpisodeEvent.ABORT if ep.aborted else EpisodeEvent.END,
-                      episode_id=ep.episode_id, iteration=ep.iteration, horizon=ep.horizon,
+    ev = event_to_msg(EpisodeEvent.ABORT if ep.aborted else EpisodeEvent.END, spec, run_id=run_id,
                       steps=ep.length, terminal=bool(ep.terminal), worker=worker,
-                      reason=ep.reason or ("" if ep.aborted else "horizon"))
-    _stamp(ev.header, end_ns)
+                      reason=ep.reason or ("" if ep.aborted else "horizon"), stamp=end_ns)
     out.append((_topic(namespace, "episode"), "mcem_msgs/msg/EpisodeEvent",
                 serialize_message(ev), end_ns))
     return out
 
 
 def records_for(episodes: Iterable[Episode], *, start_ns: int = 1_700_000_000_000_000_000,
-                dt_ns: int = 10_000_000, run_seed: int = 0, namespace: str = "") -> Iterator[Record]:
+                dt_ns: int = 10_000_000, run_seed: int = 0, namespace: str = "",
+                run_id: str = "") -> Iterator[Record]:
     """Records of consecutive episodes, one after the other in time."""
     t0 = start_ns
     for ep in episodes:
-        recs = episode_records(ep, t0_ns=t0, dt_ns=dt_ns, run_seed=run_seed, namespace=namespace)
+        recs = episode_records(ep, t0_ns=t0, dt_ns=dt_ns, run_seed=run_seed, namespace=namespace,
+                               run_id=run_id)
         yield from recs
         t0 = recs[-1][3] + dt_ns
 
 
 def write_episodes(path: Path | str, episodes: Iterable[Episode], *, run_seed: int = 0,
-                   namespace: str = "", **writer_kw: object) -> Path:
+                   namespace: str = "", run_id: str = "", **writer_kw: object) -> Path:
     """Write ``episodes`` as a new bag at ``path``; returns the bag folder."""
     with BagWriter(path, **writer_kw) as w:  # type: ignore[arg-type]
         for topic, msgtype, data, stamp in records_for(episodes, run_seed=run_seed,
-                                                       namespace=namespace):
+                                                       namespace=namespace, run_id=run_id):
             w.write(topic, msgtype, data, stamp)
     return Path(path)

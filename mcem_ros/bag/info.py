@@ -2,13 +2,13 @@
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Any, Dict, List, Sequence
+from typing import Any, Dict, List, Optional, Sequence
 
 import numpy as np
 import yaml
 
 from .reader import Bag, check_schemas, decode, open_bag, split_topic
-from .reconstruct import EPISODE_TOPICS, reason_category, reconstruct_bag
+from .reconstruct import EPISODE_TOPICS, choose_run, expand_bags, reason_category, reconstruct_bag, runs_in_bag
 from .types import TOPIC_TYPES
 
 
@@ -35,13 +35,17 @@ def _bag_entry(bag: Bag) -> Dict[str, Any]:
     }
 
 
-def bag_info(paths: Sequence[Path | str] | Path | str) -> Dict[str, Any]:
-    """Everything `mcem bag info` prints, as a dict (JSON-serializable)."""
+def bag_info(paths: Sequence[Path | str] | Path | str, run: Optional[str] = None) -> Dict[str, Any]:
+    """Everything `mcem bag info` prints, as a dict (JSON-serializable).
+
+    Episodes and updates are those of run ``run`` (None: the bags' only run; with several runs
+    and none chosen only the list of runs and the topics are given).
+    """
     if isinstance(paths, (str, Path)):
         paths = [paths]
     if not paths:
         raise ValueError("paths: at least one bag is required")
-    bags = [open_bag(p) for p in paths]
+    bags = [open_bag(p) for p in expand_bags(paths)]
     topics: Dict[str, Dict[str, Any]] = {}
     for bag in bags:
         check_schemas(bag, TOPIC_TYPES)
@@ -51,9 +55,18 @@ def bag_info(paths: Sequence[Path | str] | Path | str) -> Dict[str, Any]:
     episodes, skipped = [], []
     can_rebuild = all(any(split_topic(t)[1] == n for b in bags for t in b.topics)
                       for n in EPISODE_TOPICS)
+    runs: Dict[str, int] = {}
+    for bag in bags:
+        for r, c in (runs_in_bag(bag) if can_rebuild else {}).items():
+            runs[r] = runs.get(r, 0) + c
+    chosen = run
+    if can_rebuild and (run is not None or len([r for r in runs if r]) <= 1):
+        chosen = choose_run(bags, run)
+    else:
+        can_rebuild = False
     if can_rebuild:
         for bag in bags:
-            part = reconstruct_bag(bag)
+            part = reconstruct_bag(bag, chosen)
             episodes.extend(part.episodes)
             skipped.extend(part.skipped)
     per_it: Dict[int, Dict[str, Any]] = {}
@@ -76,6 +89,8 @@ def bag_info(paths: Sequence[Path | str] | Path | str) -> Dict[str, Any]:
         stat_topics = [t for t in bag.topics if split_topic(t)[1] == "stats"]
         for m in bag.messages(stat_topics):
             s = decode(m)
+            if getattr(s, "run_id", "") and chosen is not None and s.run_id != chosen:
+                continue
             stats.append({"iteration": int(s.iteration), "episodes": int(s.episodes),
                           "reused": int(s.reused), "ess": float(s.ess),
                           "mean_return": float(s.mean_return), "theta": list(s.theta),
@@ -95,6 +110,8 @@ def bag_info(paths: Sequence[Path | str] | Path | str) -> Dict[str, Any]:
         "iterations": iterations,
         "stats": stats,
         "episodes_rebuilt": can_rebuild,
+        "runs": dict(sorted(runs.items())),
+        "run": chosen,
     }
 
 
@@ -116,8 +133,13 @@ def format_bag_info(info: Dict[str, Any]) -> str:
     width = max((len(t) for t in info["topics"]), default=0)
     for name, t in info["topics"].items():
         lines.append(f"  {name:<{width}}  {t['count']:>8}  {t['type']}")
+    named = {r: c for r, c in info.get("runs", {}).items() if r}
+    if named:
+        lines.append("runs: " + ", ".join(f"{r} ({c} episodes)" for r, c in named.items()))
     if not info["episodes_rebuilt"]:
-        lines.append("episodes: not rebuilt (steps/reward/episode/policy topics not all present)")
+        why = ("several runs: choose one with --run" if len(named) > 1
+               else "steps/reward/episode/policy topics not all present")
+        lines.append(f"episodes: not rebuilt ({why})")
         return "\n".join(lines)
     skipped = ", ".join(f"{k}: {v}" for k, v in sorted(info["skipped"].items())) or "none"
     lines.append(f"episodes: {info['episodes']} complete ({info['terminal']} terminal), "

@@ -91,17 +91,31 @@ def settings_from_config(config: Path | str | Mapping[str, Any], obs_dim: int,
                            per_decision=bool(p.get("per_decision", False)))
 
 
-def load_theta(path: Path | str) -> List[float]:
-    """theta from a parameter YAML (learner/controller ``theta`` or ``theta0``) or a plain list."""
-    doc = yaml.safe_load(Path(path).read_text("utf8"))
+def load_theta(source: Path | str) -> List[float]:
+    """theta from a parameter YAML file (learner/controller ``theta`` or ``theta0``), a file
+    holding a plain list, or a YAML list given inline ("[1.5, -2]")."""
+    path = Path(source)
+    if path.is_file():
+        text = path.read_text("utf8")
+    elif str(source).lstrip().startswith("["):
+        text = str(source)
+    else:
+        raise ValueError(f"--theta {source}: no such file (and not a YAML list such as '[1, 2]')")
+    try:
+        doc = yaml.safe_load(text)
+    except yaml.YAMLError as exc:
+        raise ValueError(f"--theta {source}: not valid YAML ({' '.join(str(exc).split())})") from None
     if isinstance(doc, list):
-        return [float(v) for v in doc]
+        try:
+            return [float(v) for v in doc]
+        except (TypeError, ValueError):
+            raise ValueError(f"--theta {source}: expected a list of numbers, got {doc!r}") from None
     for node in ("learner", "controller", "/**"):
         p = _section(doc, node)
         for key in ("theta", "theta0"):
             if key in p:
                 return [float(v) for v in p[key]]
-    raise ValueError(f"--theta {path}: no 'theta' list found (expected learner: ros__parameters: "
+    raise ValueError(f"--theta {source}: no 'theta' list found (expected learner: ros__parameters: "
                      f"theta: [...])")
 
 

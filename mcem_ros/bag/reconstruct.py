@@ -4,7 +4,9 @@ Messages are fed to the same :class:`mcem_ros.assembly.EpisodeAssembler` the
 learner node uses live, so a bag yields exactly the episodes the learner saw. Topics may carry a
 namespace (``/w0/steps``): each namespace is one worker, and rewards join steps on the header
 stamp within it. Each bag is assembled on its own (episode ids restart with every run); an
-episode found in several bags (same run seed and id) is kept once.
+episode found in several bags (same run and id) is kept once. Every message carries the
+run id of its learning run: messages of other runs are never joined with the chosen run's, and
+bags holding several runs need the run named (:class:`MixedRunsError` lists them).
 """
 from __future__ import annotations
 
@@ -17,7 +19,9 @@ import numpy as np
 
 from ..assembly import EpisodeAssembler, EpisodeInfo, StepRecord
 from ..episode import Episode
-from .cdr import StepFields, decode_reward, decode_step
+from ..msgs import reward_from_bytes, step_from_bytes
+from .cdr import peek_run_id
+from .errors import MixedRunsError
 from .reader import Bag, BagMessage, check_schemas, decode, open_bag, require_topics, split_topic
 from .types import TOPIC_TYPES
 
@@ -43,6 +47,7 @@ class Reconstruction:
     episodes: List[Episode] = field(default_factory=list)
     skipped: List[Skipped] = field(default_factory=list)
     run_seeds: Dict[Tuple[str, int], int] = field(default_factory=dict)  #: (worker, id) -> seed
+    run_id: str = ""  #: the learning run the episodes belong to ('' = unscoped recordings)
 
     @property
     def skipped_counts(self) -> Dict[str, int]:
@@ -75,31 +80,55 @@ def _arr(values: Iterable[float]) -> np.ndarray:
     return np.array(values, dtype=float)
 
 
-def _step(m: BagMessage) -> Tuple[int, StepRecord]:
-    """(episode_id, StepRecord) of a `steps` message (fast CDR path, rclpy fallback)."""
-    f = decode_step(m.data)
-    if f is None:
-        msg = decode(m)
-        st = msg.header.stamp
-        f = StepFields(int(st.sec) * 1_000_000_000 + int(st.nanosec), int(msg.episode_id),
-                       int(msg.iteration), int(msg.t), _arr(msg.x), _arr(msg.phi), _arr(msg.eps),
-                       _arr(msg.u_raw), _arr(msg.u_applied))
-    return f.episode_id, StepRecord(t=f.t, stamp_ns=f.stamp_ns, x=f.x, phi=f.phi, eps=f.eps,
-                                    u_raw=f.u_raw, u_applied=f.u_applied)
+def _run_of(m: BagMessage) -> str:
+    """Run id of a recorded mcem_msgs message ('' when it has none)."""
+    rid = peek_run_id(m.data)
+    if rid is None:
+        rid = getattr(decode(m), "run_id", "")
+    return rid
 
 
-def _reward(m: BagMessage) -> Tuple[int, float, float]:
-    """(stamp_ns, reward, native) of a `reward` message."""
-    f = decode_reward(m.data)
-    if f is None:
-        msg = decode(m)
-        st = msg.header.stamp
-        return int(st.sec) * 1_000_000_000 + int(st.nanosec), float(msg.reward), float(msg.native)
-    return f
+def runs_in_bag(bag: Bag) -> Dict[str, int]:
+    """{run id: number of episode assignments} of one bag ('' = assignments without a run id)."""
+    counts: Counter = Counter()
+    for m in bag.messages([t for t in bag.topics if split_topic(t)[1] == "policy"]):
+        counts[_run_of(m)] += 1
+    return dict(counts)
 
 
-def reconstruct_bag(bag: Bag) -> Reconstruction:
-    """Episodes of one opened bag; see :func:`reconstruct` for the checks.
+def expand_bags(paths: Sequence[Path | str]) -> List[Path]:
+    """Bag paths with each run bag folder of `mcem run` (segments 000, 001, ...) expanded."""
+    out: List[Path] = []
+    for p in map(Path, paths):
+        if p.is_dir() and not (p / "metadata.yaml").exists() and not any(p.glob("*.mcap")):
+            segs = sorted(s for s in p.iterdir() if s.is_dir() and s.name.isdigit())
+            if segs:
+                out.extend(segs)
+                continue
+        out.append(p)
+    return out
+
+
+def choose_run(bags: Sequence[Bag], run: Optional[str]) -> str:
+    """The run to rebuild: ``run``, or the only one in ``bags``; MixedRunsError lists them."""
+    counts: Counter = Counter()
+    for b in bags:
+        counts.update(runs_in_bag(b))
+    ids = sorted(r for r in counts if r)
+    if run is not None:
+        if run and run not in counts:
+            raise MixedRunsError(f"run '{run}' is not in the bags (runs: "
+                                 f"{', '.join(ids) or 'none'})")
+        return run
+    if len(ids) > 1:
+        listing = ", ".join(f"{r} ({counts[r]} episodes)" for r in ids)
+        raise MixedRunsError(f"the bags hold {len(ids)} learning runs: {listing}; choose one "
+                             f"with --run")
+    return ids[0] if ids else ""
+
+
+def reconstruct_bag(bag: Bag, run: Optional[str] = None) -> Reconstruction:
+    """Episodes of one opened bag (of run ``run``; None = its only run); see :func:`reconstruct`.
 
     All messages are decoded first, then each episode's policy, steps, rewards (joined on the
     step stamps within the worker) and end event go through the assembler: the arrival order in
@@ -107,6 +136,7 @@ def reconstruct_bag(bag: Bag) -> Reconstruction:
     """
     check_schemas(bag, TOPIC_TYPES)
     require_topics([bag], EPISODE_TOPICS)
+    run = choose_run([bag], run)
     wanted = [t for t in bag.topics if split_topic(t)[1] in EPISODE_TOPICS]
     msgs: List[BagMessage] = sorted(bag.messages(wanted), key=lambda m: m.log_time_ns)
     policies: Dict[int, List[Tuple[str, EpisodeInfo, int]]] = {}
@@ -115,6 +145,9 @@ def reconstruct_bag(bag: Bag) -> Reconstruction:
     ends: Dict[Tuple[str, int], Tuple[int, bool, bool, str, float]] = {}
     for m in msgs:
         worker, name = worker_of(m.topic), split_topic(m.topic)[1]
+        rid = _run_of(m)
+        if rid and rid != run:
+            continue  # another learning run on the same topics
         if name in ("policy", "episode"):
             msg = decode(m)
         if name == "policy":
@@ -123,14 +156,18 @@ def reconstruct_bag(bag: Bag) -> Reconstruction:
                                sigma=_arr(msg.sigma), horizon=int(msg.horizon))
             policies.setdefault(eid, []).append((worker, info, int(msg.run_seed)))
         elif name == "steps":
-            steps.append((worker, *_step(m)))
+            f = step_from_bytes(m.data)
+            steps.append((worker, f.episode_id, StepRecord(
+                t=f.t, stamp_ns=f.stamp_ns, x=f.x, phi=f.phi, eps=f.eps, u_raw=f.u_raw,
+                u_applied=f.u_applied)))
         elif name == "reward":
-            rewards.append((worker, *_reward(m)))
+            f = reward_from_bytes(m.data)
+            rewards.append((worker, f.stamp_ns, f.reward, f.native))
         elif name == "episode" and msg.event in (_END, _ABORT):
             ends[(worker, int(msg.episode_id))] = (int(msg.steps), bool(msg.terminal),
                                                    msg.event == _ABORT, msg.reason,
                                                    m.log_time_ns * 1e-9)
-    out = Reconstruction()
+    out = Reconstruction(run_id=run)
     by_episode: Dict[Tuple[str, int], List[StepRecord]] = {}
     for worker, eid, rec in steps:
         by_episode.setdefault((worker, eid), []).append(rec)
@@ -164,20 +201,24 @@ def reconstruct_bag(bag: Bag) -> Reconstruction:
     return out
 
 
-def reconstruct(paths: Sequence[Path | str] | Path | str) -> Reconstruction:
-    """Rebuild episodes from one or more bags (folders or .mcap files).
+def reconstruct(paths: Sequence[Path | str] | Path | str, run: Optional[str] = None) -> Reconstruction:
+    """Rebuild the episodes of learning run ``run`` (None: the bags' only run) from one or more
+    bags (folders or .mcap files; e.g. the segments of a resumed run).
 
-    Raises EmptyBagError, ForeignSchemaError or MissingTopicError (all ValueError) naming the
-    bag, topic or schema at fault.
+    Raises EmptyBagError, ForeignSchemaError, MissingTopicError or MixedRunsError (all
+    ValueError) naming the bag, topic, schema or runs at fault.
     """
     if isinstance(paths, (str, Path)):
         paths = [paths]
     if not paths:
         raise ValueError("paths: at least one bag is required")
-    total = Reconstruction()
+    paths = expand_bags(paths)
+    bags = [open_bag(p) for p in paths]
+    run = choose_run(bags, run)
+    total = Reconstruction(run_id=run)
     keep: Dict[Tuple[int, int], str] = {}
-    for p in paths:
-        part = reconstruct_bag(open_bag(p))
+    for p, bag in zip(paths, bags):
+        part = reconstruct_bag(bag, run)
         total.skipped.extend(part.skipped)
         for ep in part.episodes:
             seed = part.run_seeds.get((ep.worker, ep.episode_id), -1)
@@ -192,10 +233,6 @@ def reconstruct(paths: Sequence[Path | str] | Path | str) -> Reconstruction:
     return total
 
 
-def episodes_from_bags(paths: Sequence[Path | str],
-                       iteration: Optional[int] = None) -> Reconstruction:
-    """:func:`reconstruct`, optionally keeping only the episodes of one iteration (reuse buffer)."""
-    rec = reconstruct(paths)
-    if iteration is not None:
-        rec.episodes = [e for e in rec.episodes if e.iteration == iteration]
-    return rec
+def episodes_from_bags(paths: Sequence[Path | str], run: Optional[str] = None) -> Reconstruction:
+    """:func:`reconstruct` for the learner's reuse buffer."""
+    return reconstruct(paths, run)

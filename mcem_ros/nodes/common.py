@@ -2,7 +2,9 @@
 from __future__ import annotations
 
 import argparse
+import difflib
 import math
+import signal
 import sys
 from typing import Any, Callable, Iterable, List, Optional, Sequence
 
@@ -10,6 +12,7 @@ import rclpy
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
+from rclpy.parameter import Parameter
 from rclpy.qos import (QoSDurabilityPolicy, QoSHistoryPolicy, QoSProfile,
                        QoSReliabilityPolicy, qos_profile_sensor_data)
 
@@ -23,6 +26,12 @@ QOS_STEPS = QoSProfile(depth=5000, reliability=QoSReliabilityPolicy.RELIABLE,
 QOS_LATCHED = QoSProfile(depth=1, reliability=QoSReliabilityPolicy.RELIABLE,
                          durability=QoSDurabilityPolicy.TRANSIENT_LOCAL,
                          history=QoSHistoryPolicy.KEEP_LAST)
+#: the controller's `policy` subscription: transient_local like the publisher, but deep enough
+#: that an assignment is not overwritten by another publisher's on the same topic before it is
+#: taken (history is per topic, not per publisher)
+QOS_ASSIGNMENTS = QoSProfile(depth=20, reliability=QoSReliabilityPolicy.RELIABLE,
+                             durability=QoSDurabilityPolicy.TRANSIENT_LOCAL,
+                             history=QoSHistoryPolicy.KEEP_LAST)
 #: stats: every iteration reaches late joiners too
 QOS_HISTORY = QoSProfile(depth=1000, reliability=QoSReliabilityPolicy.RELIABLE,
                          durability=QoSDurabilityPolicy.TRANSIENT_LOCAL,
@@ -62,6 +71,7 @@ def declare(node: Node, name: str, default: Any, description: str, *, lo: Option
         desc.floating_point_range = [FloatingPointRange(
             from_value=float(lo if lo is not None else -math.inf),
             to_value=float(hi if hi is not None else math.inf), step=0.0)]
+    _widen_override(node, name, default)
     try:
         value = node.declare_parameter(name, default, desc).value
     except Exception as exc:  # rclpy raises several types for bad overrides
@@ -69,6 +79,34 @@ def declare(node: Node, name: str, default: Any, description: str, *, lo: Option
                              f"{_range_text(lo, hi, choices)}") from exc
     check(node.get_name(), name, value, lo=lo, hi=hi, choices=choices)
     return value
+
+
+def _widen_override(node: Node, name: str, default: Any) -> None:
+    """An integer (array) given where a double (array) is declared is taken as that double."""
+    over = node._parameter_overrides.get(name)
+    if over is None or isinstance(default, bool):
+        return
+    if isinstance(default, float) and over.type_ == Parameter.Type.INTEGER:
+        node._parameter_overrides[name] = Parameter(name, value=float(over.value))
+    elif (isinstance(default, list) and default and isinstance(default[0], float)
+          and over.type_ == Parameter.Type.INTEGER_ARRAY):
+        node._parameter_overrides[name] = Parameter(name, value=[float(v) for v in over.value])
+
+
+#: declared by rclpy itself, or meaningful to every node
+_BUILTIN_PARAMETERS = {"use_sim_time", "start_type_description_service"}
+
+
+def check_overrides(node: Node) -> None:
+    """Reject parameters given to ``node`` (file or command line) that it does not declare."""
+    declared = set(node._parameters)
+    unknown = sorted(set(node._parameter_overrides) - declared - _BUILTIN_PARAMETERS)
+    if unknown:
+        name = unknown[0]
+        close = difflib.get_close_matches(name, sorted(declared), n=1)
+        hint = f"; did you mean '{close[0]}'?" if close else ""
+        more = f" (and {len(unknown) - 1} more: {', '.join(unknown[1:])})" if len(unknown) > 1 else ""
+        raise ParameterError(f"{node.get_name()}: unknown parameter '{name}'{hint}{more}")
 
 
 def _range_text(lo, hi, choices) -> str:
@@ -132,18 +170,28 @@ def run_node(factory: Callable[[], Node], prog: str, description: str,
         epilog="ROS arguments follow --ros-args, e.g. --ros-args --params-file config/mdp2d.yaml "
                "-r __ns:=/robot1")
     parser.parse_args(remove_ros_args(argv)[1:])
-    rclpy.init(args=argv)
+    from rclpy.signals import SignalHandlerOptions
+    # SIGINT and SIGTERM both end the node cleanly (close() runs, e.g. the recorder drains);
+    # installed explicitly, so that a node started with SIGINT ignored (a background job of a
+    # script) still stops on it
+    rclpy.init(args=argv, signal_handler_options=SignalHandlerOptions.NO)
+    stop: List[int] = []
+    previous = {s: signal.signal(s, lambda signum, _f: stop.append(signum))
+                for s in (signal.SIGINT, signal.SIGTERM)}
     node = None
     code = 0
     try:
         node = factory()
-        spin_nodes([node], until=lambda: getattr(node, "done", False))
-    except ParameterError as exc:
+        check_overrides(node)
+        spin_nodes([node], until=lambda: bool(stop) or getattr(node, "done", False))
+    except (ParameterError, ValueError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         code = 2
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
+        for s, h in previous.items():
+            signal.signal(s, h)
         if node is not None:
             close = getattr(node, "close", None)
             if close is not None:
@@ -153,14 +201,9 @@ def run_node(factory: Callable[[], Node], prog: str, description: str,
     return code
 
 
-def stamp_ns(stamp) -> int:
-    """builtin_interfaces/Time -> integer nanoseconds."""
-    return int(stamp.sec) * 1_000_000_000 + int(stamp.nanosec)
-
-
-def set_stamp(header, ns: int) -> None:
-    """Write integer nanoseconds into a header's stamp."""
-    header.stamp.sec, header.stamp.nanosec = divmod(int(ns), 1_000_000_000)
+def warn_once(node: Node) -> Callable[[str], None]:
+    """A warning sink for :class:`mcem_ros.runscope.RunScope` (it calls it once per foreign run)."""
+    return lambda text: node.get_logger().warning(text)
 
 
 def finite(values) -> bool:

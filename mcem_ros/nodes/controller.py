@@ -17,8 +17,10 @@ from std_msgs.msg import Bool
 from mcem_msgs.msg import CommandVector, EpisodeEvent, PolicyParams, StateVector, Step
 from mcem_msgs.srv import ResetEpisode
 from mcem_ros.control import Assignment, EpisodeRunner, check_assignment
-from mcem_ros.nodes.common import (QOS_LATCHED, QOS_RELIABLE, QOS_STEPS, ParameterError, declare,
-                                   finite, set_stamp, stamp_ns, state_qos)
+from mcem_ros.msgs import (event_to_msg, policy_from_msg, set_stamp, stamp_ns, step_to_msg)
+from mcem_ros.nodes.common import (QOS_ASSIGNMENTS, QOS_LATCHED, QOS_RELIABLE, QOS_STEPS, ParameterError, declare,
+                                   finite, state_qos, warn_once)
+from mcem_ros.runscope import RunScope
 from mcem_ros.tasks import TASKS, as_vector, format_blocks, get_task, make_policy, parse_blocks
 
 IDLE, RESETTING, RUNNING = "idle", "resetting", "running"
@@ -60,6 +62,12 @@ class Controller(Node):
         qos = declare(self, "state_qos", "reliable", "QoS of the state subscription",
                       choices=("reliable", "sensor_data"))
         self.worker = self.get_namespace()
+        run_id = declare(self, "run_id", "", "act only on this run's policy and states ('' = "
+                         "follow the first learner heard)")
+        try:
+            self.scope = RunScope(run_id, adopt=True, warn=warn_once(self))
+        except ValueError as exc:
+            raise ParameterError(f"controller: parameter {exc}") from exc
         deploy = declare(self, "deploy", False, "run the fixed `theta` (sigma 0) without a "
                          "learner; false = wait for `policy` assignments")
         theta = declare(self, "theta", [0.0] * self.policy.n_theta, "theta for deploy mode")
@@ -69,7 +77,7 @@ class Controller(Node):
         self.cmd_pub = self.create_publisher(CommandVector, "command", QOS_RELIABLE)
         self.step_pub = self.create_publisher(Step, "steps", QOS_STEPS)
         self.event_pub = self.create_publisher(EpisodeEvent, "episode", QOS_STEPS)
-        self.create_subscription(PolicyParams, "policy", self.on_policy, QOS_LATCHED)
+        self.create_subscription(PolicyParams, "policy", self.on_policy, QOS_ASSIGNMENTS)
         self.create_subscription(StateVector, "state", self.on_state, state_qos(qos))
         self.create_subscription(Bool, "estop", self.on_estop, QOS_LATCHED)
         self.reset_client = self.create_client(ResetEpisode, "reset")
@@ -103,10 +111,15 @@ class Controller(Node):
 
     # -- inputs -----------------------------------------------------------------------------
     def on_policy(self, msg: PolicyParams) -> None:
+        if not self.scope.accepts(msg.run_id, "policy"):
+            return
         key = (int(msg.episode_id), stamp_ns(msg.header.stamp))
-        a = Assignment(int(msg.episode_id), int(msg.iteration), int(msg.horizon), int(msg.run_seed),
-                       np.asarray(msg.theta, dtype=float), np.asarray(msg.sigma, dtype=float))
+        a = policy_from_msg(msg)
         problem = check_assignment(a, self.policy.n_theta)
+        if problem is None and len(msg.block_sizes) and \
+                tuple(int(b) for b in msg.block_sizes) != tuple(self.policy.block_sizes):
+            problem = (f"block_sizes {list(msg.block_sizes)} differ from this controller's "
+                       f"features {list(self.policy.block_sizes)}")
         if problem:
             self.rejected_policies += 1
             self.get_logger().error(f"policy for episode {a.episode_id} rejected ({problem}); "
@@ -120,6 +133,8 @@ class Controller(Node):
         self.try_start()
 
     def on_state(self, msg: StateVector) -> None:
+        if not self.scope.accepts(msg.run_id, "state"):
+            return
         if not finite(msg.x):
             self.get_logger().error(f"state rejected: non-finite x {list(msg.x)}",
                                     throttle_duration_sec=1.0)
@@ -175,9 +190,14 @@ class Controller(Node):
         self.current, self.pending = self.pending, None
         self.current_key, self.pending_key = self.pending_key, None
         self.phase, self.reset_sent, self.reset_stamp = RESETTING, time.monotonic(), 0
-        req = ResetEpisode.Request(episode_id=self.current.episode_id, run_seed=self.current.run_seed)
-        eid = self.current.episode_id
         self.event(EpisodeEvent.START, 0, False, "")
+        self.send_reset()
+
+    def send_reset(self) -> None:
+        """Ask the system for the current episode's start state."""
+        c = self.current
+        req = ResetEpisode.Request(episode_id=c.episode_id, run_seed=c.run_seed, run_id=self.scope.own)
+        eid = c.episode_id
         self.reset_client.call_async(req).add_done_callback(lambda f: self.on_reset_done(f, eid))
 
     def create_timer_once(self, period: float, fn) -> None:
@@ -189,10 +209,21 @@ class Controller(Node):
             fn()
         holder["t"] = self.create_timer(period, fire)
 
+    def retry_reset(self, eid: int):
+        def again() -> None:
+            if self.phase == RESETTING and self.current is not None and self.current.episode_id == eid:
+                self.send_reset()
+        return again
+
     def on_reset_done(self, fut, eid: int) -> None:
         if self.phase != RESETTING or self.current is None or self.current.episode_id != eid:
             return
         resp = fut.result()
+        if resp is not None and not resp.success and resp.run_id and resp.run_id != self.scope.own:
+            # a system of another run on the same service name answered first: ask again
+            # (resetting an episode twice gives the same start state)
+            self.create_timer_once(0.01, self.retry_reset(eid))
+            return
         if resp is None or not resp.success:
             self.abort(f"reset failed: {getattr(resp, 'message', 'no response')}")
             return
@@ -219,15 +250,14 @@ class Controller(Node):
             return
         self.used_stamp = stamp
         out = self.runner.step(np.asarray(msg.x, dtype=float))
-        step = Step(episode_id=self.current.episode_id, iteration=self.current.iteration, t=out.t,
-                    x=list(msg.x), phi=out.phi.tolist(), eps=out.eps.tolist(),
-                    u_raw=out.u_raw.tolist(), u_applied=out.u_applied.tolist())
-        step.header = msg.header
-        self.step_pub.publish(step)
+        self.step_pub.publish(step_to_msg(
+            run_id=self.scope.own, episode_id=self.current.episode_id,
+            iteration=self.current.iteration, t=out.t, x=msg.x, phi=out.phi, eps=out.eps,
+            u_raw=out.u_raw, u_applied=out.u_applied, header=msg.header))
         if msg.terminal or out.last:
             self.finish(msg.terminal, msg.reason if msg.terminal else "")
             return
-        cmd = CommandVector(u=out.u_applied.tolist(), safe=False)
+        cmd = CommandVector(run_id=self.scope.own, u=out.u_applied.tolist(), safe=False)
         set_stamp(cmd.header, stamp)
         self.cmd_pub.publish(cmd)
 
@@ -251,15 +281,12 @@ class Controller(Node):
         self.try_start()
 
     def event(self, kind: int, steps: int, terminal: bool, reason: str) -> None:
-        c = self.current
-        ev = EpisodeEvent(event=kind, episode_id=c.episode_id, iteration=c.iteration,
-                          horizon=c.horizon, steps=steps, terminal=terminal,
-                          worker=self.worker, reason=reason)
-        ev.header.stamp = self.get_clock().now().to_msg()
-        self.event_pub.publish(ev)
+        self.event_pub.publish(event_to_msg(
+            kind, self.current, run_id=self.scope.own, steps=steps, terminal=terminal,
+            worker=self.worker, reason=reason, stamp=self.get_clock().now().nanoseconds))
 
     def publish_safe(self) -> None:
-        cmd = CommandVector(u=self.safe_u.tolist(), safe=True)
+        cmd = CommandVector(run_id=self.scope.own, u=self.safe_u.tolist(), safe=True)
         cmd.header.stamp = self.get_clock().now().to_msg()
         self.cmd_pub.publish(cmd)
 

@@ -14,14 +14,20 @@ from typing import Dict, List, Optional
 
 import numpy as np
 from rclpy.node import Node
-from rclpy.serialization import deserialize_message
 
 from mcem_msgs.msg import EpisodeEvent, IterationStats, PolicyParams, Reward, Step
 
 from mcem_ros.assembly import EpisodeAssembler, EpisodeInfo, StepRecord
-from mcem_ros.bag.cdr import RewardFields, StepFields, decode_reward, decode_step
+from mcem_ros.msgs import policy_to_msg, reward_from_bytes, stats_to_msg, step_from_bytes
 from mcem_ros.nodes.common import (QOS_HISTORY, QOS_LATCHED, QOS_STEPS, ParameterError, declare,
-                                   stamp_ns)
+                                   warn_once)
+from mcem_ros.runscope import RunScope, check_run_id, new_run_id
+
+#: abort reasons that say nothing about the episode's policy: the episode is run again under the
+#: same id (same exploration and noise), so such losses do not change what the run learns
+RETRY_REASONS = ("stale state", "reset", "superseded", "shutdown", "missing", "no policy")
+#: times one episode id is run again before it is given up for a fresh one
+MAX_RETRIES = 3
 from mcem_ros.tasks import TASKS, as_vector, format_blocks, get_task, make_policy, parse_blocks
 
 
@@ -33,6 +39,9 @@ class _Worker:
     spec: object = None  #: the assignment in flight
     ready_since: float = -1.0  #: when all of the worker's publishers were first matched
     started: bool = False  #: its START event was seen
+    avoid_until: float = 0.0  #: after a failed episode, others get the work first until then
+    msg: object = None  #: the assignment message in flight
+    sent: float = 0.0  #: when it was (last) published
 
 
 def build_learner(get, policy, task):
@@ -113,13 +122,30 @@ class LearnerNode(Node):
             self, "startup_grace", 1.0, "wait this long after a worker's publishers are matched "
             "before its first episode, so that no early reward is lost [s]", lo=0.0, hi=60.0)
         reuse_bags = declare(self, "reuse_bags", [""], "bags whose episodes seed the reuse buffer")
+        self.assignment_resend = declare(
+            self, "assignment_resend", 2.0, "publish an assignment again when its episode has not "
+            "started after this long [s]", lo=0.1, hi=3600.0)
+        run_id = declare(self, "run_id", "", "identity of the run on every message ('' = the "
+                         "checkpoint's, else a new random one)")
         get = lambda n: self.get_parameter(n).value  # noqa: E731
         from mcem_ros.learner import Learner
+        try:
+            check_run_id(run_id)
+        except ValueError as exc:
+            raise ParameterError(f"learner: parameter {exc}") from exc
         if resume and self.checkpoint and os.path.exists(self.checkpoint):
             self.core = Learner.load_checkpoint(self.checkpoint, policy=self.policy)
-            self.get_logger().info(f"resumed from {self.checkpoint} at iteration {self.core.iteration}")
+            if run_id and self.core.run_id and run_id != self.core.run_id:
+                raise ParameterError(f"learner: parameter 'run_id' = '{run_id}' differs from the "
+                                     f"run '{self.core.run_id}' of checkpoint {self.checkpoint}")
+            self.get_logger().info(f"resumed run '{self.core.run_id}' from {self.checkpoint} at "
+                                   f"iteration {self.core.iteration}")
         else:
             self.core = build_learner(get, self.policy, task)
+        self.core.run_id = self.core.run_id or run_id or new_run_id()
+        self.run_id = self.core.run_id
+        self.scope = RunScope(self.run_id, warn=warn_once(self))
+        self.retries: Dict[int, int] = {}
         bags = [b for b in reuse_bags if b]
         if bags:
             from mcem_ros.bag.reconstruct import episodes_from_bags
@@ -154,22 +180,21 @@ class LearnerNode(Node):
 
     # -- inputs -----------------------------------------------------------------------------
     def on_step(self, worker: str, data: bytes) -> None:
-        f = decode_step(data)
-        if f is None:  # not plain little-endian CDR: the general deserializer
-            m = deserialize_message(data, Step)
-            f = StepFields(stamp_ns(m.header.stamp), m.episode_id, m.iteration, m.t,
-                           *(np.asarray(v, float) for v in (m.x, m.phi, m.eps, m.u_raw, m.u_applied)))
+        f = step_from_bytes(data)
+        if not self.scope.accepts(f.run_id, "steps"):
+            return
         self.assembler.add_step(worker, f.episode_id, StepRecord(
             f.t, f.stamp_ns, f.x, f.phi, f.eps, f.u_raw, f.u_applied))
 
     def on_reward(self, worker: str, data: bytes) -> None:
-        f = decode_reward(data)
-        if f is None:
-            m = deserialize_message(data, Reward)
-            f = RewardFields(stamp_ns(m.header.stamp), m.reward, m.native)
+        f = reward_from_bytes(data)
+        if not self.scope.accepts(f.run_id, "reward"):
+            return
         self.assembler.add_reward(worker, f.stamp_ns, f.reward, f.native)
 
     def on_event(self, worker: str, m: EpisodeEvent) -> None:
+        if not self.scope.accepts(m.run_id, "episode event"):
+            return
         w = self.workers[worker]
         if w.spec is None or m.episode_id != w.spec.episode_id:
             return  # from before a restart, or a superseded run
@@ -188,12 +213,52 @@ class LearnerNode(Node):
         w.spec, w.started = None, False
         if aborted:
             self.get_logger().warning(f"{worker or '/'} episode {m.episode_id} aborted: {m.reason}")
+            if len(self.workers) > 1:
+                w.avoid_until = time.monotonic() + 10.0
         self.collect()
         self.assign_idle()
 
     def on_timer(self) -> None:
+        self.check_workers()
         self.collect()
         self.assign_idle()
+
+    def check_workers(self) -> None:
+        """A worker whose publishers are gone mid-episode is lost: its episode goes to the others.
+
+        An assignment not started within ``assignment_resend`` s is published again (the same
+        message: a controller that has it already ignores the copy).
+        """
+        now = time.monotonic()
+        for w in self.workers.values():
+            if w.spec is None:
+                continue
+            if not w.started and now - w.sent > self.assignment_resend:
+                w.pub.publish(w.msg)
+                w.sent = now
+            gone = [s.topic_name for s in w.subs if s.get_publisher_count() == 0]
+            if not gone:
+                continue
+            eid = w.spec.episode_id
+            self.get_logger().error(f"worker {w.name or '/'} lost (no publisher on {', '.join(gone)}); "
+                                    f"episode {eid} goes to the other workers")
+            self.assembler.forget(w.name, eid)
+            w.spec, w.started, w.ready_since = None, False, -1.0
+            self.give_back(eid, "worker lost")
+
+    def give_back(self, eid: int, reason: str) -> None:
+        """Run episode ``eid`` again under its id, or (retried too often, or an abort that may
+        depend on the policy) replace it by a fresh episode."""
+        n = self.retries.get(eid, 0)
+        if reason.startswith(("aborted", "worker")):
+            cause = reason.partition(": ")[2] if reason.startswith("aborted") else "worker lost"
+            retry = cause.startswith(RETRY_REASONS) or cause == "worker lost"
+        else:
+            retry = True
+        if retry and n < MAX_RETRIES and self.core.retry(eid):
+            self.retries[eid] = n + 1
+            return
+        self.core.drop(eid, reason)
 
     # -- learning ---------------------------------------------------------------------------
     def collect(self) -> None:
@@ -204,11 +269,12 @@ class LearnerNode(Node):
                 self.get_logger().error(f"{worker or '/'} episode {ep.episode_id} rejected: {exc}")
                 self.core.drop(ep.episode_id, str(exc))
         for d in self.assembler.dropped:
-            self.get_logger().warning(f"{d.worker or '/'} episode {d.episode_id} dropped: {d.reason}")
-            self.core.drop(d.episode_id, d.reason)
+            self.get_logger().warning(f"{d.worker or '/'} episode {d.episode_id} not usable: {d.reason}")
+            self.give_back(d.episode_id, d.reason)
         self.assembler.dropped.clear()
         if self.core.ready and not self.done:
             res = self.core.update()
+            self.retries.clear()
             self.results.append(res)
             self.publish_stats(res)
             if self.on_result is not None:
@@ -228,8 +294,15 @@ class LearnerNode(Node):
     def assign_idle(self) -> None:
         if self.done:
             return
-        for w in self.workers.values():
+        now = time.monotonic()
+        workers = list(self.workers.values())
+        # a worker that just failed an episode gets work only when nobody else is free
+        workers.sort(key=lambda w: w.avoid_until > now)
+        free_others = any(w.spec is None and w.avoid_until <= now for w in workers)
+        for w in workers:
             if w.spec is not None:
+                continue
+            if w.avoid_until > now and free_others:
                 continue
             if any(s.get_publisher_count() == 0 for s in w.subs) or \
                     w.pub.get_subscription_count() < self.policy_subscribers:
@@ -247,26 +320,14 @@ class LearnerNode(Node):
             if spec is None:
                 return
             w.spec, w.started = spec, False
-            msg = PolicyParams(iteration=spec.iteration, episode_id=spec.episode_id,
-                               horizon=int(spec.horizon), run_seed=int(spec.run_seed),
-                               theta=np.asarray(spec.theta, float).tolist(),
-                               sigma=np.asarray(spec.sigma, float).tolist(),
-                               block_sizes=[int(b) for b in self.policy.block_sizes],
-                               algorithm=self.algorithm)
-            msg.header.stamp = self.get_clock().now().to_msg()
-            w.pub.publish(msg)
+            w.msg = policy_to_msg(spec, run_id=self.run_id, block_sizes=self.policy.block_sizes,
+                                  algorithm=self.algorithm, stamp=self.get_clock().now().nanoseconds)
+            w.pub.publish(w.msg)
+            w.sent = time.monotonic()
 
     def publish_stats(self, res) -> None:
-        m = IterationStats(iteration=int(res.iteration), episodes=int(res.episodes),
-                           reused=int(res.reused), dropped=int(res.dropped),
-                           mean_return=float(res.mean_return),
-                           mean_discounted_return=float(res.mean_discounted_return),
-                           ess=float(res.ess), theta_old=np.asarray(res.theta_old, float).tolist(),
-                           theta=np.asarray(res.theta, float).tolist(),
-                           sigma=np.asarray(res.sigma, float).tolist(), updated=bool(res.updated),
-                           reason=res.reason)
-        m.header.stamp = self.get_clock().now().to_msg()
-        self.stats_pub.publish(m)
+        self.stats_pub.publish(stats_to_msg(res, run_id=self.run_id,
+                                            stamp=self.get_clock().now().nanoseconds))
 
 
 def main(args=None) -> int:

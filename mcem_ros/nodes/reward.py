@@ -9,7 +9,10 @@ import numpy as np
 from rclpy.node import Node
 
 from mcem_msgs.msg import Reward, StateVector
-from mcem_ros.nodes.common import QOS_RELIABLE, QOS_STEPS, declare, finite, run_node, state_qos
+from mcem_ros.msgs import reward_to_msg
+from mcem_ros.nodes.common import (QOS_STEPS, ParameterError, declare, finite, run_node, state_qos,
+                                   warn_once)
+from mcem_ros.runscope import RunScope
 from mcem_ros.tasks import TASKS, get_task
 
 
@@ -22,19 +25,25 @@ class RewardNode(Node):
                                       choices=TASKS)).make_model()
         qos = declare(self, "state_qos", "reliable", "QoS of the state subscription",
                       choices=("reliable", "sensor_data"))
+        run_id = declare(self, "run_id", "", "reward only this run's states ('' = every state)")
+        try:
+            self.scope = RunScope(run_id, warn=warn_once(self))
+        except ValueError as exc:
+            raise ParameterError(f"reward: parameter {exc}") from exc
         self.pub = self.create_publisher(Reward, "reward", QOS_STEPS)
         self.create_subscription(StateVector, "state", self.on_state, state_qos(qos))
         self.published = 0
 
     def on_state(self, msg: StateVector) -> None:
+        if not self.scope.accepts(msg.run_id, "state"):
+            return
         if len(msg.x) != self.model.obs_dim or not finite(msg.x):
             self.get_logger().error(f"state rejected: expected {self.model.obs_dim} finite values, "
                                     f"got {list(msg.x)}", throttle_duration_sec=1.0)
             return
-        r = Reward(reward=float(self.model.reward(np.asarray(msg.x, float)[None, :])[0]),
-                   native=float("nan"))
-        r.header = msg.header
-        self.pub.publish(r)
+        self.pub.publish(reward_to_msg(
+            run_id=msg.run_id, reward=float(self.model.reward(np.asarray(msg.x, float)[None, :])[0]),
+            native=float("nan"), header=msg.header))
         self.published += 1
 
 

@@ -20,7 +20,10 @@ from sensor_msgs.msg import Imu, JointState
 
 from mcem_msgs.msg import EpisodeEvent, StateVector
 from mcem_ros.models.estimation import TiltEstimator
-from mcem_ros.nodes.common import QOS_RELIABLE, QOS_STATE, ParameterError, declare, run_node, stamp_ns
+from mcem_ros.msgs import stamp_ns
+from mcem_ros.nodes.common import (QOS_RELIABLE, QOS_STATE, ParameterError, declare, run_node,
+                                   warn_once)
+from mcem_ros.runscope import RunScope
 
 
 class TiltEstimatorNode(Node):
@@ -44,6 +47,12 @@ class TiltEstimatorNode(Node):
                            "subscriptions", choices=("sensor_data", "reliable"))
         self.reset_on_start = declare(self, "reset_on_episode_start", True,
                                       "restart the filter at each START event on `episode`")
+        run_id = declare(self, "run_id", "", "follow only this run's episode events ('' = the "
+                         "first run heard); the state carries the run id of the current episode")
+        try:
+            self.scope = RunScope(run_id, adopt=True, warn=warn_once(self))
+        except ValueError as exc:
+            raise ParameterError(f"tilt_estimator: parameter {exc}") from exc
         self.frame_id = declare(self, "frame_id", "", "frame_id of the state ('' = the namespace, "
                                 "else base_link)")
         kf = dict(
@@ -101,6 +110,8 @@ class TiltEstimatorNode(Node):
         self.flush()
 
     def on_episode(self, msg: EpisodeEvent) -> None:
+        if not self.scope.accepts(msg.run_id, "episode event"):
+            return
         if self.reset_on_start and msg.event == EpisodeEvent.START:
             self.restart(f"episode {msg.episode_id} starts")
 
@@ -155,7 +166,8 @@ class TiltEstimatorNode(Node):
             return
         self.last_stamp = stamp
         fallen = bool(abs(x[0]) > self.fall_angle)
-        out = StateVector(x=x.tolist(), terminal=fallen, reason="fallen" if fallen else "")
+        out = StateVector(run_id=self.scope.own, x=x.tolist(), terminal=fallen,
+                          reason="fallen" if fallen else "")
         out.header.stamp = msg.header.stamp
         out.header.frame_id = self.frame_id or self.get_namespace().strip("/") or "base_link"
         self.state_pub.publish(out)

@@ -7,6 +7,11 @@ uint8 ABORT=2
 # stamp: time of the event.
 std_msgs/Header header
 
+# run_id: identity of the learning run this message belongs to (created by the learner, kept
+# in its checkpoint). Nodes act only on their own run's messages; empty = not scoped to a run
+# (e.g. a robot driver that does not know about runs).
+string run_id
+
 # event: one of START, END, ABORT.
 uint8 event
 

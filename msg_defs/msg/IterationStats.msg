@@ -3,6 +3,11 @@
 # stamp: time the update finished.
 std_msgs/Header header
 
+# run_id: identity of the learning run this message belongs to (created by the learner, kept
+# in its checkpoint). Nodes act only on their own run's messages; empty = not scoped to a run
+# (e.g. a robot driver that does not know about runs).
+string run_id
+
 # iteration: the iteration that was just completed (0-based).
 uint32 iteration
 

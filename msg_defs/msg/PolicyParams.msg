@@ -4,6 +4,11 @@
 # stamp: time of publication.
 std_msgs/Header header
 
+# run_id: identity of the learning run this message belongs to (created by the learner, kept
+# in its checkpoint). Nodes act only on their own run's messages; empty = not scoped to a run
+# (e.g. a robot driver that does not know about runs).
+string run_id
+
 # iteration: EM iteration the parameters belong to.
 uint32 iteration
 
@@ -29,3 +34,7 @@ uint32[] block_sizes
 
 # algorithm: "mcem" or "power" (informational).
 string algorithm
+
+# exploration: how the controller draws eps: "step" (fresh every step, eq 17) or "episode"
+# (drawn once at the episode start and held; parameter-space exploration).
+string exploration

@@ -3,6 +3,11 @@
 # stamp: stamp of the state x_t the step used (joins with `reward`).
 std_msgs/Header header
 
+# run_id: identity of the learning run this message belongs to (created by the learner, kept
+# in its checkpoint). Nodes act only on their own run's messages; empty = not scoped to a run
+# (e.g. a robot driver that does not know about runs).
+string run_id
+
 # episode_id: id of the episode (assigned by the learner, unique over a run).
 uint64 episode_id
 

@@ -1,0 +1,275 @@
+"""Starting the nodes of a run: composed on one executor in this process, or one OS process each.
+
+Both stop on SIGINT and SIGTERM alike (the nodes close cleanly: the recorder writes everything it
+received). Node processes die with this process on every signal, SIGKILL included: each child
+asks the kernel for SIGTERM when its parent dies (PR_SET_PDEATHSIG).
+"""
+from __future__ import annotations
+
+import ctypes
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+from typing import Any, Callable, Dict, List, Optional, Tuple
+
+import yaml
+
+from .msgs import result_row
+
+#: node name -> (python module, class) of every node `mcem run` can start
+NODE_CLASSES = {
+    "learner": ("mcem_ros.nodes.learner", "LearnerNode"),
+    "controller": ("mcem_ros.nodes.controller", "Controller"),
+    "reward": ("mcem_ros.nodes.reward", "RewardNode"),
+    "recorder": ("mcem_ros.nodes.recorder", "Recorder"),
+    "tilt_estimator": ("mcem_ros.nodes.tilt_estimator", "TiltEstimatorNode"),
+    "mdp2d_sim": ("sim_nodes.mdp2d_sim", "MDP2DSim"),
+    "helicopter_sim": ("sim_nodes.helicopter_sim", "HelicopterSim"),
+    "robba_sim": ("sim_nodes.robba_sim", "RobbaSim"),
+}
+
+Progress = Callable[[Dict[str, Any]], None]
+
+
+class StartError(ValueError):
+    """A node refused its parameters at start; the message is the node's one line."""
+
+
+class Stopper:
+    """SIGINT / SIGTERM handlers that record the signal instead of raising (restored on exit)."""
+
+    def __init__(self) -> None:
+        self.signum: Optional[int] = None
+        self.on_stop: Optional[Callable[[], None]] = None
+        self._previous: Dict[int, Any] = {}
+
+    def __enter__(self) -> "Stopper":
+        for s in (signal.SIGINT, signal.SIGTERM):
+            self._previous[s] = signal.signal(s, self._handle)
+        return self
+
+    def _handle(self, signum: int, _frame: Any) -> None:
+        if self.signum is None:
+            self.signum = signum
+        if self.on_stop is not None:
+            self.on_stop()
+
+    def __exit__(self, *exc: Any) -> None:
+        for s, h in self._previous.items():
+            signal.signal(s, h)
+
+    @property
+    def stopped(self) -> bool:
+        return self.signum is not None
+
+
+# -- composed: every node on one executor in this process --------------------------------------
+def _make_node(plan: Any, context: Any) -> Any:
+    import importlib
+    from rclpy.parameter import Parameter
+    from .nodes.common import ParameterError, check_overrides
+    module, cls = NODE_CLASSES[plan.name]
+    klass = getattr(importlib.import_module(module), cls)
+    overrides = [Parameter(k, value=v) for k, v in plan.params.items()]
+    try:
+        node = klass(namespace=plan.namespace or "/", parameter_overrides=overrides, context=context)
+    except (ParameterError, ValueError) as exc:
+        raise StartError(str(exc)) from None
+    try:
+        check_overrides(node)
+    except ParameterError as exc:
+        node.destroy_node()
+        raise StartError(str(exc)) from None
+    return node
+
+
+def run_composed(opts: Any, progress: Progress, stopper: Stopper) -> str:
+    """All nodes on one executor; returns 'finished' or 'interrupted'."""
+    import rclpy
+    from rclpy.context import Context
+    from rclpy.logging import LoggingSeverity
+    from rclpy.signals import SignalHandlerOptions
+    from .nodes.common import make_executor
+
+    ctx = Context()
+    # signals are handled here (between spin slices), so the run folder is always written
+    rclpy.init(context=ctx, args=[], signal_handler_options=SignalHandlerOptions.NO)
+    nodes: List[Any] = []
+    status = "finished"
+    try:
+        for p in opts.plan():
+            nodes.append(_make_node(p, ctx))
+        learner = nodes[0]
+        executor = make_executor(opts.executor, ctx)
+        for n in nodes:
+            executor.add_node(n)
+        learner.on_result = lambda res: progress(result_row(res))
+        learner.get_logger().set_level(LoggingSeverity.WARN)  # the progress display says it all
+
+        def wake() -> None:
+            if not learner.finished.done():
+                learner.finished.set_result(False)  # a busy executor returns only then
+        stopper.on_stop = wake
+        # short slices, so that a signal is seen between them
+        while ctx.ok() and not learner.done and not stopper.stopped:
+            executor.spin_until_future_complete(learner.finished, timeout_sec=0.25)
+        if not learner.done:
+            status = "interrupted"
+        # let the last events and steps in flight reach the recorder before it closes
+        quiet_until = time.monotonic() + 0.5
+        while ctx.ok() and time.monotonic() < quiet_until:
+            executor.spin_once(timeout_sec=0.05)
+        executor.shutdown()
+    finally:
+        stopper.on_stop = None
+        for n in reversed(nodes):
+            close = getattr(n, "close", None)
+            if close:
+                close()
+            n.destroy_node()
+        ctx.try_shutdown()
+    return status
+
+
+# -- one OS process per node ---------------------------------------------------------------------
+def params_file(plans: List[Any], path: Path) -> Path:
+    """A ROS 2 parameter file with each node under its fully qualified name."""
+    doc = {}
+    for p in plans:
+        fq = f"{p.namespace.rstrip('/')}/{p.name}" if p.namespace else f"/{p.name}"
+        doc[fq] = {"ros__parameters": p.params}
+    path.write_text(yaml.safe_dump(doc, sort_keys=False))
+    return path
+
+
+def _die_with_parent() -> None:
+    """preexec_fn of a node process: SIGTERM when the parent dies; default signal handling."""
+    for s in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(s, signal.SIG_DFL)  # a parent started with SIGINT ignored passes that on
+    try:
+        libc = ctypes.CDLL(None, use_errno=True)
+        libc.prctl(1, int(signal.SIGTERM), 0, 0, 0)  # PR_SET_PDEATHSIG
+    except (OSError, AttributeError):  # pragma: no cover - not Linux
+        pass
+
+
+def _tag(p: Any) -> str:
+    return (p.namespace.strip("/") + "_" if p.namespace else "") + p.name
+
+
+def _last_error(log: Path) -> str:
+    """The node's own one-line error from its log, else its last line."""
+    try:
+        lines = [ln.strip() for ln in log.read_text(errors="replace").splitlines() if ln.strip()]
+    except OSError:
+        return ""
+    errors = [ln for ln in lines if ln.startswith("error:")]
+    return (errors[-1][len("error:"):].strip() if errors else (lines[-1] if lines else ""))
+
+
+def run_processes(opts: Any, progress: Progress, stopper: Stopper,
+                  say: Callable[[str], None] = lambda s: print(s, file=sys.stderr)) -> str:
+    """Every node its own process; the monitor relays `stats`. Returns the run's status."""
+    import rclpy
+    from rclpy.context import Context
+    from rclpy.signals import SignalHandlerOptions
+    from mcem_msgs.msg import IterationStats
+    from .nodes.common import QOS_HISTORY, make_executor
+    from .runscope import RunScope
+
+    plans = opts.plan()
+    pfile = params_file(plans, opts.out / "params.yaml")
+    procs: List[Tuple[Any, subprocess.Popen]] = []
+    logs = opts.out / "logs"
+    logs.mkdir(exist_ok=True)
+    ctx = Context()
+    rclpy.init(context=ctx, args=[], signal_handler_options=SignalHandlerOptions.NO)
+    node = rclpy.create_node("mcem_run_monitor", context=ctx)
+    scope = RunScope(opts.run_id)
+    seen: set = set()
+
+    def on_stats(m: Any) -> None:
+        if scope.accepts(m.run_id) and int(m.iteration) not in seen:
+            seen.add(int(m.iteration))
+            progress(result_row(m))
+
+    node.create_subscription(IterationStats, "stats", on_stats, QOS_HISTORY)
+    executor = make_executor(opts.executor, ctx)
+    executor.add_node(node)
+    status = "finished"
+    lost: set = set()
+    try:
+        for p in plans:
+            module = NODE_CLASSES[p.name][0]
+            args = [sys.executable, "-m", module, "--ros-args", "--params-file", str(pfile)]
+            if p.namespace:
+                args += ["-r", f"__ns:={p.namespace}"]
+            log = open(logs / f"{_tag(p)}.log", "w")
+            procs.append((p, subprocess.Popen(args, stdout=log, stderr=subprocess.STDOUT,
+                                              start_new_session=True, preexec_fn=_die_with_parent)))
+            log.close()
+        learner = procs[0][1]
+        workers = set(opts.workers)
+        while learner.poll() is None and not stopper.stopped:
+            executor.spin_once(timeout_sec=0.1)
+            for p, pr in procs[1:]:
+                code = pr.poll()
+                if code is None or _tag(p) in lost:
+                    continue
+                lost.add(_tag(p))
+                if code == 2:
+                    raise StartError(_last_error(logs / f"{_tag(p)}.log"))
+                if p.name == "recorder":
+                    status = (f"the recorder exited with code {code}; stopped so that nothing goes "
+                              f"unrecorded; see {logs}/{_tag(p)}.log")
+                    break
+                workers.discard(p.namespace)
+                say(f"worker {p.namespace or '/'} lost: {p.name} exited with code {code} (see "
+                    f"{logs}/{_tag(p)}.log); the learner hands its episodes to the other workers")
+                if not workers:
+                    status = "every worker is lost; see the logs in " + str(logs)
+                    break
+            if status != "finished":
+                break
+        if learner.poll() is not None and learner.returncode == 2:
+            raise StartError(_last_error(logs / "learner.log"))
+        if stopper.stopped:
+            status = "interrupted"
+        elif status == "finished":
+            # the last stats may still be on their way
+            end = time.monotonic() + 2.0
+            while time.monotonic() < end and len(seen) < opts.iterations - opts.done_before:
+                executor.spin_once(timeout_sec=0.1)
+            if learner.returncode != 0:
+                status = f"learner exited with code {learner.returncode}; see {logs}/learner.log"
+    finally:
+        # everything but the recorder first, so that their last messages are recorded
+        _stop([pr for p, pr in procs if p.name != "recorder"])
+        _stop([pr for p, pr in procs if p.name == "recorder"])
+        executor.shutdown()
+        node.destroy_node()
+        ctx.try_shutdown()
+    return status
+
+
+def _stop(procs: List[subprocess.Popen], timeout: float = 10.0) -> None:
+    """SIGTERM the process groups (clean shutdown), SIGKILL those not gone in time."""
+    for pr in procs:
+        if pr.poll() is None:
+            try:
+                os.killpg(pr.pid, signal.SIGTERM)
+            except ProcessLookupError:
+                pass
+    deadline = time.monotonic() + timeout
+    for pr in procs:
+        try:
+            pr.wait(max(0.1, deadline - time.monotonic()))
+        except subprocess.TimeoutExpired:
+            try:
+                os.killpg(pr.pid, signal.SIGKILL)
+            except ProcessLookupError:
+                pass
+            pr.wait(5)

@@ -1,0 +1,149 @@
+"""The one place where mcem_msgs messages are built and read (to_msg / from_msg).
+
+Nodes, the bag export and the bag reconstruction all go through these functions, so a field
+added to a message is handled once. The bulk messages (Step, Reward) are read from CDR bytes by
+the fast decoders of :mod:`mcem_ros.bag.cdr` with rclpy as the fallback.
+"""
+from __future__ import annotations
+
+from typing import Any, Dict, Optional, Sequence
+
+import numpy as np
+
+from .bag.cdr import RewardFields, StepFields, decode_reward, decode_step
+from .learner import EpisodeSpec, IterationResult
+
+NS = 1_000_000_000
+
+
+def stamp_ns(stamp: Any) -> int:
+    """builtin_interfaces/Time -> integer nanoseconds."""
+    return int(stamp.sec) * NS + int(stamp.nanosec)
+
+
+def set_stamp(header: Any, ns: int) -> None:
+    """Write integer nanoseconds into a header's stamp."""
+    header.stamp.sec, header.stamp.nanosec = divmod(int(ns), NS)
+
+
+def _floats(v: Any) -> list:
+    return np.asarray(v, dtype=float).tolist()
+
+
+# -- PolicyParams <-> EpisodeSpec -----------------------------------------------------------------
+def policy_to_msg(spec: EpisodeSpec, *, run_id: str, block_sizes: Sequence[int], algorithm: str,
+                  stamp: int = 0) -> Any:
+    """The `policy` assignment of ``spec``."""
+    from mcem_msgs.msg import PolicyParams
+    m = PolicyParams(run_id=run_id, iteration=int(spec.iteration), episode_id=int(spec.episode_id),
+                     horizon=int(spec.horizon), run_seed=int(spec.run_seed),
+                     theta=_floats(spec.theta), sigma=_floats(spec.sigma),
+                     block_sizes=[int(b) for b in block_sizes], algorithm=algorithm,
+                     exploration=str(getattr(spec, "exploration", "step")))
+    set_stamp(m.header, stamp)
+    return m
+
+
+def policy_from_msg(m: Any) -> EpisodeSpec:
+    """EpisodeSpec of a `policy` assignment (validation is the receiver's)."""
+    kw: Dict[str, Any] = {}
+    if "exploration" in getattr(EpisodeSpec, "__dataclass_fields__", {}):
+        kw["exploration"] = m.exploration or "step"
+    return EpisodeSpec(episode_id=int(m.episode_id), iteration=int(m.iteration),
+                       theta=np.asarray(m.theta, dtype=float), sigma=np.asarray(m.sigma, dtype=float),
+                       horizon=int(m.horizon), run_seed=int(m.run_seed), **kw)
+
+
+# -- Step / Reward --------------------------------------------------------------------------------
+def step_to_msg(*, run_id: str, episode_id: int, iteration: int, t: int, x: Any, phi: Any, eps: Any,
+                u_raw: Any, u_applied: Any, header: Any = None, stamp: int = 0) -> Any:
+    """A `steps` message; ``header`` (the state's) or ``stamp`` gives its stamp."""
+    from mcem_msgs.msg import Step
+    m = Step(run_id=run_id, episode_id=int(episode_id), iteration=int(iteration), t=int(t),
+             x=_floats(x), phi=_floats(phi), eps=_floats(eps), u_raw=_floats(u_raw),
+             u_applied=_floats(u_applied))
+    if header is not None:
+        m.header = header
+    else:
+        set_stamp(m.header, stamp)
+    return m
+
+
+def step_from_bytes(data: bytes) -> StepFields:
+    """StepFields of serialized `steps` bytes (fast CDR path, rclpy fallback)."""
+    f = decode_step(data)
+    if f is not None:
+        return f
+    from rclpy.serialization import deserialize_message
+    from mcem_msgs.msg import Step
+    m = deserialize_message(data, Step)
+    return StepFields(stamp_ns(m.header.stamp), m.run_id, int(m.episode_id), int(m.iteration),
+                      int(m.t), *(np.asarray(v, dtype=float) for v in
+                                  (m.x, m.phi, m.eps, m.u_raw, m.u_applied)))
+
+
+def reward_to_msg(*, run_id: str, reward: float, native: float, header: Any = None,
+                  stamp: int = 0) -> Any:
+    """A `reward` message for the state with ``header`` (or ``stamp``)."""
+    from mcem_msgs.msg import Reward
+    m = Reward(run_id=run_id, reward=float(reward), native=float(native))
+    if header is not None:
+        m.header = header
+    else:
+        set_stamp(m.header, stamp)
+    return m
+
+
+def reward_from_bytes(data: bytes) -> RewardFields:
+    """RewardFields of serialized `reward` bytes (fast CDR path, rclpy fallback)."""
+    f = decode_reward(data)
+    if f is not None:
+        return f
+    from rclpy.serialization import deserialize_message
+    from mcem_msgs.msg import Reward
+    m = deserialize_message(data, Reward)
+    return RewardFields(stamp_ns(m.header.stamp), m.run_id, float(m.reward), float(m.native))
+
+
+# -- EpisodeEvent ---------------------------------------------------------------------------------
+def event_to_msg(kind: int, spec: EpisodeSpec, *, run_id: str, steps: int, terminal: bool,
+                 worker: str, reason: str, stamp: int = 0) -> Any:
+    """START / END / ABORT of the episode ``spec``."""
+    from mcem_msgs.msg import EpisodeEvent
+    m = EpisodeEvent(run_id=run_id, event=int(kind), episode_id=int(spec.episode_id),
+                     iteration=int(spec.iteration), horizon=int(spec.horizon), steps=int(steps),
+                     terminal=bool(terminal), worker=worker, reason=reason)
+    set_stamp(m.header, stamp)
+    return m
+
+
+# -- IterationStats <-> rows ----------------------------------------------------------------------
+STAT_FIELDS = ("iteration", "episodes", "reused", "dropped", "mean_return",
+               "mean_discounted_return", "ess", "updated", "reason")
+
+
+def result_row(res: Any) -> Dict[str, Any]:
+    """The one row form of an iteration (from an IterationResult or an IterationStats message)."""
+    row: Dict[str, Any] = {}
+    for k in STAT_FIELDS:
+        v = getattr(res, k)
+        row[k] = v if isinstance(v, str) else (bool(v) if k == "updated" else
+                                                (int(v) if k in ("iteration", "episodes", "reused",
+                                                                 "dropped") else float(v)))
+    for k in ("theta_old", "theta", "sigma"):
+        row[k] = _floats(getattr(res, k))
+    return row
+
+
+def stats_to_msg(res: IterationResult, *, run_id: str, stamp: int = 0) -> Any:
+    """The `stats` message of one finished iteration."""
+    from mcem_msgs.msg import IterationStats
+    row = result_row(res)
+    m = IterationStats(run_id=run_id, **row)
+    set_stamp(m.header, stamp)
+    return m
+
+
+def run_id_of(m: Any) -> Optional[str]:
+    """The run id of a message object (None for types without one)."""
+    return getattr(m, "run_id", None)

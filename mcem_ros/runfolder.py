@@ -1,0 +1,164 @@
+"""The run folder of `mcem run`: run.json, stats.csv/json, curve.png, theta.yaml, bag segments.
+
+Nothing in a run folder is ever truncated: stats are rewritten atomically (temporary file and
+rename) with every earlier row kept, after every iteration, so a run stopped by any signal,
+SIGKILL included, keeps every finished iteration. Bags live in ``<bags>/<run name>_<run id>/``,
+one segment ``000``, ``001``, ... per start of the run; the run folder's ``bag`` link points there.
+"""
+from __future__ import annotations
+
+import csv
+import io
+import json
+import os
+import tempfile
+from pathlib import Path
+from typing import Any, Dict, List, Optional
+
+import numpy as np
+
+RUN_FILE = "run.json"
+_UMASK = os.umask(0)
+os.umask(_UMASK)
+STATS_COLUMNS = ("iteration", "episodes", "reused", "dropped", "mean_return",
+                 "mean_discounted_return", "ess", "value", "updated", "reason", "theta", "sigma")
+
+
+def atomic_write(path: Path, text: str) -> None:
+    """Write ``text`` to ``path`` through a temporary file and a rename."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "w", encoding="utf8") as f:
+            f.write(text)
+            f.flush()
+            os.fsync(f.fileno())
+        os.chmod(tmp, 0o666 & ~_UMASK)
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+
+
+def is_run_folder(path: Path) -> bool:
+    """True when ``path`` holds a run of `mcem run` (its run.json or checkpoint)."""
+    return (path / RUN_FILE).is_file() or (path / "checkpoint.npz").is_file()
+
+
+def read_run(path: Path) -> Dict[str, Any]:
+    """run.json of a run folder; ValueError naming the folder when it is not one."""
+    f = path / RUN_FILE
+    if not f.is_file():
+        raise ValueError(f"--resume {path}: not a run folder of mcem run (no {RUN_FILE})")
+    try:
+        doc = json.loads(f.read_text("utf8"))
+    except json.JSONDecodeError as exc:
+        raise ValueError(f"--resume {path}: {RUN_FILE} is damaged ({exc})") from None
+    if not isinstance(doc, dict) or "run_id" not in doc or "cfg" not in doc:
+        raise ValueError(f"--resume {path}: {RUN_FILE} lacks run_id/cfg")
+    return doc
+
+
+def write_run(path: Path, doc: Dict[str, Any]) -> None:
+    atomic_write(path / RUN_FILE, json.dumps(doc, indent=1, sort_keys=True))
+
+
+def read_rows(path: Path) -> List[Dict[str, Any]]:
+    """The iteration rows already in a run folder's stats.json ([] when there are none)."""
+    f = path / "stats.json"
+    if not f.is_file():
+        return []
+    try:
+        return list(json.loads(f.read_text("utf8")).get("iterations", []))
+    except (json.JSONDecodeError, AttributeError) as exc:
+        raise ValueError(f"{f} is damaged ({exc}); it is left as it is") from None
+
+
+def bag_root(bags: Path, out: Path, run_id: str) -> Path:
+    """Where the bag segments of run ``run_id`` (run folder ``out``) are recorded."""
+    return bags / f"{out.resolve().name}_{run_id}"
+
+
+def next_segment(root: Path) -> Path:
+    """A new segment folder name under ``root``: 000, 001, ... (never an existing one)."""
+    k = 0
+    while (root / f"{k:03d}").exists():
+        k += 1
+    return root / f"{k:03d}"
+
+
+def segments(root: Path) -> List[Path]:
+    """The recorded segments of a run's bag folder, in order."""
+    if not root.is_dir():
+        return []
+    return sorted(p for p in root.iterdir() if p.is_dir() and p.name.isdigit())
+
+
+def link_bags(out: Path, root: Path) -> None:
+    """``out/bag`` -> the run's bag folder (relative when possible)."""
+    link = out / "bag"
+    try:
+        target = os.path.relpath(root.resolve(), out.resolve())
+    except ValueError:
+        target = str(root.resolve())
+    if link.is_symlink():
+        if os.readlink(link) == target:
+            return
+        link.unlink()
+    elif link.exists():
+        return  # an older run folder with the bag inside: left as it is
+    os.symlink(target, link, target_is_directory=True)
+
+
+def write_stats(out: Path, meta: Dict[str, Any], rows: List[Dict[str, Any]]) -> None:
+    """stats.json and stats.csv with all rows (atomically)."""
+    atomic_write(out / "stats.json", json.dumps(dict(meta, iterations=rows), indent=1))
+    buf = io.StringIO()
+    w = csv.writer(buf)
+    w.writerow(STATS_COLUMNS)
+    for r in rows:
+        w.writerow([" ".join(f"{v:.6g}" for v in r[c]) if c in ("theta", "sigma") and c in r
+                    else r.get(c) for c in STATS_COLUMNS])
+    atomic_write(out / "stats.csv", buf.getvalue())
+
+
+def write_theta(out: Path, rows: List[Dict[str, Any]]) -> None:
+    """theta.yaml: the last theta as a parameter file."""
+    if rows:
+        from .bag.offline import theta_yaml
+        atomic_write(out / "theta.yaml", theta_yaml(rows[-1]["theta"]))
+
+
+def plot_curve(path: Path, rows: List[Dict[str, Any]], theta0_value: Optional[float],
+               task: str) -> None:
+    """curve.png: mean discounted return per iteration (and the value of each theta)."""
+    if not rows:
+        return
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    it = [r["iteration"] + 1 for r in rows]
+    fig, ax = plt.subplots(figsize=(6, 4))
+    ax.plot(it, [r["mean_discounted_return"] for r in rows], "o-",
+            label="mean discounted return (episodes)")
+    if all(r.get("value") is not None for r in rows):
+        first = [0] if theta0_value is not None else []
+        ax.plot(first + it, ([theta0_value] if first else []) + [r["value"] for r in rows], "s-",
+                label="value of deterministic theta")
+    ax.set_xlabel("iteration")
+    ax.set_ylabel("value")
+    ax.set_title(f"mcem run: {task}")
+    ax.legend()
+    fig.tight_layout()
+    tmp = path.with_name(f".{path.name}.tmp.png")
+    fig.savefig(tmp, dpi=100)
+    plt.close(fig)
+    os.replace(tmp, path)
+
+
+def finite_or_none(v: Any) -> Any:
+    """JSON has no NaN: non-finite floats become None."""
+    if isinstance(v, float) and not np.isfinite(v):
+        return None
+    return v

@@ -14,6 +14,9 @@ class BatchModel(Protocol):
     streams: ``reset(w0)`` with ``w0`` of shape (N, reset_noise_dim), ``step(s, u, w)`` with
     ``w`` of shape (N, noise_dim). Operations are elementwise per row (no BLAS reductions across
     the batch), so a batch of one gives bit-identical results to a row of a larger batch.
+
+    The models of this package also name why ``step`` says terminal in ``terminal_reason``
+    (e.g. "crash"); it is not required of every model (SimNode reports "terminal" without it).
     """
 
     name: str
@@ -40,8 +43,19 @@ class BatchModel(Protocol):
 
 
 def check_batch(name: str, a: np.ndarray, width: int) -> np.ndarray:
-    """``a`` as float64 (N, width), or a ValueError naming ``name`` and the expected shape."""
+    """``a`` as writable float64 (N, width), or a ValueError naming ``name`` and the shape."""
     a = np.asarray(a, dtype=np.float64)
     if a.ndim != 2 or a.shape[1] != width:
         raise ValueError(f"{name} must have shape (N, {width}), got {a.shape}")
-    return a
+    return a if a.flags.writeable else a.copy()
+
+
+def check_step(s: np.ndarray, u: np.ndarray, w: np.ndarray, state_dim: int, action_dim: int,
+               noise_dim: int) -> Tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(s, u, w) of step() as float64 (N, width) arrays sharing N, or one clear ValueError."""
+    s = check_batch("s", s, state_dim)
+    u = check_batch("u", u, action_dim)
+    w = check_batch("w", w, noise_dim)
+    if not (u.shape[0] == w.shape[0] == s.shape[0]):
+        raise ValueError(f"s, u, w must share N, got {s.shape[0]}, {u.shape[0]}, {w.shape[0]}")
+    return s, u, w

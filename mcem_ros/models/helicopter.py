@@ -1,4 +1,4 @@
-"""RL-Competition helicopter hover (Abbeel, Coates, Ng), vectorized over a batch.
+"""RL-Competition helicopter hover (Abbeel, Coates, Ng), batch rows compiled with numba.
 
 Internal state s (N, 19): NED velocity (0:3), NED position (3:6), body rates p, q, r (6:9),
 attitude quaternion x, y, z, w (9:13), AR(1) noise n for (u, v, w, p, q, r) (13:19).
@@ -8,11 +8,13 @@ Actions (N, 4) in [-1, 1]: a0 aileron, a1 elevator, a2 rudder, a3 collective.
 """
 from __future__ import annotations
 
+import math
 from typing import List, Sequence, Tuple
 
 import numpy as np
 
-from .base import check_batch
+from .base import check_batch, check_step
+from .jit import B1C, F1C, F2, F2C, ensure_compiled, kernel
 
 DT = 0.1  #: seconds per control step
 SUBSTEPS = 10  #: Euler substeps per control step
@@ -50,8 +52,6 @@ HELI_BLOCKS: List[Tuple[Tuple[int, ...], bool]] = [
 #: x err, x-dot, pitch(qy), y err, y-dot, roll(qx), z err, z-dot, yaw(qz)
 REWARD_INDICES = (3, 0, 10, 4, 1, 9, 5, 2, 11)
 
-_OBS_LIMITS = np.array([MAX_VEL] * 3 + [MAX_POS] * 3 + [MAX_RATE] * 3 + [MAX_QUAT] * 3)
-
 
 def competition_theta() -> np.ndarray:
     """theta (12,) for HELI_BLOCKS that reproduces the competition controller exactly."""
@@ -80,14 +80,16 @@ def competition_action(obs: np.ndarray) -> np.ndarray:
     return u
 
 
+@kernel
 def _qmul(ax, ay, az, aw, bx, by, bz, bw):
-    """Hamilton product a * b of quaternions given as (x, y, z, w) component arrays."""
+    """Hamilton product a * b of quaternions given as (x, y, z, w) components."""
     return (aw * bx + ax * bw + ay * bz - az * by,
             aw * by - ax * bz + ay * bw + az * bx,
             aw * bz + ax * by - ay * bx + az * bw,
             aw * bw - ax * bx - ay * by - az * bz)
 
 
+@kernel
 def _rotate(vx, vy, vz, qx, qy, qz, qw):
     """q v q* : a body-frame vector expressed in the world (NED) frame."""
     tx, ty, tz, tw = _qmul(qx, qy, qz, qw, vx, vy, vz, 0.0)
@@ -95,23 +97,143 @@ def _rotate(vx, vy, vz, qx, qy, qz, qw):
     return rx, ry, rz
 
 
+@kernel
 def _express_in_body(vx, vy, vz, qx, qy, qz, qw):
     """q* v q : a world (NED) vector expressed in the body frame."""
     return _rotate(vx, vy, vz, -qx, -qy, -qz, qw)
 
 
+@kernel
 def _axis_angle_quat(ax, ay, az):
     """Quaternion of the rotation vector (ax, ay, az); small angles use the first-order form."""
-    angle = np.sqrt(ax * ax + ay * ay + az * az)
-    small = angle < 1e-4
-    safe = np.where(small, 1.0, angle)
-    sh = np.sin(0.5 * safe) / safe
-    hx = np.where(small, 0.5 * ax, ax * sh)
-    hy = np.where(small, 0.5 * ay, ay * sh)
-    hz = np.where(small, 0.5 * az, az * sh)
-    hw = np.where(small, np.sqrt(np.maximum(1.0 - (hx * hx + hy * hy + hz * hz), 0.0)),
-                  np.cos(0.5 * safe))
-    return hx, hy, hz, hw
+    angle = math.sqrt(ax * ax + ay * ay + az * az)
+    if angle < 1e-4:
+        hx, hy, hz = 0.5 * ax, 0.5 * ay, 0.5 * az
+        return hx, hy, hz, math.sqrt(max(1.0 - (hx * hx + hy * hy + hz * hz), 0.0))
+    sh = math.sin(0.5 * angle) / angle
+    return ax * sh, ay * sh, az * sh, math.cos(0.5 * angle)
+
+
+@kernel
+def _clip(x, lo, hi):
+    """np.clip of one value (NaN stays NaN)."""
+    if x < lo:
+        return lo
+    if x > hi:
+        return hi
+    return x
+
+
+@kernel
+def _step_rows(s, u, w, p, out, crashed):
+    """One control step of every row; p = [noise on (1/0), wind north, wind east]."""
+    n = s.shape[0]
+    if (s.shape[1] != 19 or u.shape[1] != 4 or w.shape[1] != 6 or u.shape[0] != n
+            or w.shape[0] != n or out.shape[0] != n or crashed.shape[0] != n):
+        raise ValueError("helicopter step: shapes")
+    noise, wn, we = p[0] != 0.0, p[1], p[2]
+    h = DT / SUBSTEPS
+    c0, c1, c2, c3, c4, c5 = (0.2 * NOISE_MULT * NOISE_STD[0], 0.2 * NOISE_MULT * NOISE_STD[1],
+                              0.2 * NOISE_MULT * NOISE_STD[2], 0.2 * NOISE_MULT * NOISE_STD[3],
+                              0.2 * NOISE_MULT * NOISE_STD[4], 0.2 * NOISE_MULT * NOISE_STD[5])
+    for i in range(n):
+        a0 = _clip(u[i, 0], -1.0, 1.0)
+        a1 = _clip(u[i, 1], -1.0, 1.0)
+        a2 = _clip(u[i, 2], -1.0, 1.0)
+        a3 = _clip(u[i, 3], -1.0, 1.0)
+        vn, ve, vd, pn, pe, pd = s[i, 0], s[i, 1], s[i, 2], s[i, 3], s[i, 4], s[i, 5]
+        pr, qr, rr = s[i, 6], s[i, 7], s[i, 8]
+        qx, qy, qz, qw = s[i, 9], s[i, 10], s[i, 11], s[i, 12]
+        n0, n1, n2 = 0.8 * s[i, 13], 0.8 * s[i, 14], 0.8 * s[i, 15]
+        n3, n4, n5 = 0.8 * s[i, 16], 0.8 * s[i, 17], 0.8 * s[i, 18]
+        if noise:  # AR(1) noise, drawn once per control step
+            n0, n1, n2 = n0 + c0 * w[i, 0], n1 + c1 * w[i, 1], n2 + c2 * w[i, 2]
+            n3, n4, n5 = n3 + c3 * w[i, 3], n4 + c4 * w[i, 4], n5 + c5 * w[i, 5]
+        hit = False
+        for _ in range(SUBSTEPS):
+            pn = pn + h * vn
+            pe = pe + h * ve
+            pd = pd + h * vd
+            bu, bv, bw = _express_in_body(vn, ve, vd, qx, qy, qz, qw)
+            wu, wv, _ = _express_in_body(wn, we, 0.0, qx, qy, qz, qw)
+            fu = -U_DRAG * (bu + wu) + n0
+            fv = -V_DRAG * (bv + wv) + TAIL_SIDE_THRUST + n1
+            fw = -W_DRAG * bw + W_U_COEFF * a3 + n2
+            fn, fe, fd = _rotate(fu, fv, fw, qx, qy, qz, qw)
+            vn = vn + h * fn
+            ve = ve + h * fe
+            vd = vd + h * (fd + GRAVITY)
+            rx, ry, rz, rw = _axis_angle_quat(h * pr, h * qr, h * rr)
+            qx, qy, qz, qw = _qmul(qx, qy, qz, qw, rx, ry, rz, rw)
+            p_dot = -P_DRAG * pr + P_U_COEFF * a0 + n3
+            q_dot = -Q_DRAG * qr + Q_U_COEFF * a1 + n4
+            r_dot = -R_DRAG * rr + R_U_COEFF * a2 + n5
+            pr = pr + h * p_dot
+            qr = qr + h * q_dot
+            rr = rr + h * r_dot
+            # the reference checks north and east position only, never down (its known quirk)
+            if (abs(vn) > MAX_VEL or abs(ve) > MAX_VEL or abs(vd) > MAX_VEL
+                    or abs(pn) > MAX_POS or abs(pe) > MAX_POS
+                    or abs(pr) > MAX_RATE or abs(qr) > MAX_RATE or abs(rr) > MAX_RATE
+                    or abs(qw) < MIN_QW):
+                hit = True
+        crashed[i] = hit
+        out[i, 0], out[i, 1], out[i, 2] = vn, ve, vd
+        out[i, 3], out[i, 4], out[i, 5] = pn, pe, pd
+        out[i, 6], out[i, 7], out[i, 8] = pr, qr, rr
+        out[i, 9], out[i, 10], out[i, 11], out[i, 12] = qx, qy, qz, qw
+        out[i, 13], out[i, 14], out[i, 15] = n0, n1, n2
+        out[i, 16], out[i, 17], out[i, 18] = n3, n4, n5
+
+
+@kernel
+def _observe_rows(s, o):
+    """The 12 clipped observations of every row."""
+    n = s.shape[0]
+    if s.shape[1] != 19 or o.shape[0] != n:
+        raise ValueError("helicopter observe: shapes")
+    for i in range(n):
+        qx, qy, qz, qw = s[i, 9], s[i, 10], s[i, 11], s[i, 12]
+        bu, bv, bw = _express_in_body(s[i, 0], s[i, 1], s[i, 2], qx, qy, qz, qw)
+        ex, ey, ez = _express_in_body(s[i, 3], s[i, 4], s[i, 5], qx, qy, qz, qw)
+        o[i, 0] = _clip(bu, -MAX_VEL, MAX_VEL)
+        o[i, 1] = _clip(bv, -MAX_VEL, MAX_VEL)
+        o[i, 2] = _clip(bw, -MAX_VEL, MAX_VEL)
+        o[i, 3] = _clip(ex, -MAX_POS, MAX_POS)
+        o[i, 4] = _clip(ey, -MAX_POS, MAX_POS)
+        o[i, 5] = _clip(ez, -MAX_POS, MAX_POS)
+        for j in range(3):
+            o[i, 6 + j] = _clip(s[i, 6 + j], -MAX_RATE, MAX_RATE)
+            o[i, 9 + j] = _clip(s[i, 9 + j], -MAX_QUAT, MAX_QUAT)
+
+
+@kernel
+def _reward_exponents(x, e):
+    """e[:, k] = -(x_j * x_j) of the k-th eq-31 error component j = REWARD_INDICES[k]."""
+    n = x.shape[0]
+    if x.shape[1] != 12 or e.shape[0] != n or e.shape[1] != 9:
+        raise ValueError("helicopter reward: shapes")
+    for i in range(n):
+        for k in range(9):
+            v = x[i, _REWARD_IDX[k]]
+            e[i, k] = -(v * v)
+
+
+@kernel
+def _row_sums(e, r):
+    """r[i] = sum of e[i, :] added left to right (not numpy's pairwise order)."""
+    for i in range(e.shape[0]):
+        acc = 0.0
+        for k in range(e.shape[1]):
+            acc = acc + e[i, k]
+        r[i] = acc
+
+
+_REWARD_IDX = np.array(REWARD_INDICES, dtype=np.int64)
+_KERNELS = [(_step_rows, f"void({F2}, {F2}, {F2}, {F1C}, {F2C}, {B1C})"),
+            (_observe_rows, f"void({F2}, {F2C})"),
+            (_reward_exponents, f"void({F2}, {F2C})"),
+            (_row_sums, f"void({F2C}, {F1C})")]
 
 
 class Helicopter:
@@ -128,6 +250,7 @@ class Helicopter:
     state_dim = 19
     dt = DT
     max_steps = MAX_STEPS
+    terminal_reason = "crash"  #: step() is terminal only for a crash
 
     def __init__(self, noise: bool = True, wind: Sequence[float] = (0.0, 0.0)) -> None:
         wind = np.asarray(wind, dtype=np.float64)
@@ -137,6 +260,8 @@ class Helicopter:
         self.wind = wind
         self.u_low = -np.ones(4)
         self.u_high = np.ones(4)
+        self._p = np.array([float(self.noise), wind[0], wind[1]])
+        ensure_compiled("helicopter", _KERNELS)
 
     def reset(self, w0: np.ndarray) -> np.ndarray:
         """Zero velocity, position, rates and noise; identity attitude q = (0, 0, 0, 1)."""
@@ -147,80 +272,32 @@ class Helicopter:
 
     def step(self, s: np.ndarray, u: np.ndarray, w: np.ndarray) -> Tuple[np.ndarray, np.ndarray]:
         """One control step; terminal (N,) marks a crash at any substep."""
-        s = check_batch("s", s, self.state_dim)
-        u = check_batch("u", u, 4)
-        w = check_batch("w", w, 6)
-        if not (u.shape[0] == w.shape[0] == s.shape[0]):
-            raise ValueError(f"s, u, w must share N, got {s.shape[0]}, {u.shape[0]}, {w.shape[0]}")
-        a = np.clip(u, -1.0, 1.0)
-        a0, a1, a2, a3 = (np.ascontiguousarray(a[:, j]) for j in range(4))
-        c = [np.ascontiguousarray(s[:, j]) for j in range(self.state_dim)]
-        vn, ve, vd, pn, pe, pd, p, q, r, qx, qy, qz, qw = c[:13]
-        n = c[13:19]
-        if self.noise:  # AR(1) noise, drawn once per control step
-            n = [0.8 * n[i] + 0.2 * NOISE_MULT * NOISE_STD[i] * w[:, i] for i in range(6)]
-        else:
-            n = [0.8 * n[i] for i in range(6)]
-        wn, we = self.wind
-        h = DT / SUBSTEPS
-        crashed = np.zeros(s.shape[0], dtype=bool)
-        for _ in range(SUBSTEPS):
-            pn = pn + h * vn
-            pe = pe + h * ve
-            pd = pd + h * vd
-            bu, bv, bw = _express_in_body(vn, ve, vd, qx, qy, qz, qw)
-            wu, wv, _ = _express_in_body(wn, we, 0.0, qx, qy, qz, qw)
-            fu = -U_DRAG * (bu + wu) + n[0]
-            fv = -V_DRAG * (bv + wv) + TAIL_SIDE_THRUST + n[1]
-            fw = -W_DRAG * bw + W_U_COEFF * a3 + n[2]
-            fn, fe, fd = _rotate(fu, fv, fw, qx, qy, qz, qw)
-            vn = vn + h * fn
-            ve = ve + h * fe
-            vd = vd + h * (fd + GRAVITY)
-            rx, ry, rz, rw = _axis_angle_quat(h * p, h * q, h * r)
-            qx, qy, qz, qw = _qmul(qx, qy, qz, qw, rx, ry, rz, rw)
-            p_dot = -P_DRAG * p + P_U_COEFF * a0 + n[3]
-            q_dot = -Q_DRAG * q + Q_U_COEFF * a1 + n[4]
-            r_dot = -R_DRAG * r + R_U_COEFF * a2 + n[5]
-            p = p + h * p_dot
-            q = q + h * q_dot
-            r = r + h * r_dot
-            crashed |= self._crashed(vn, ve, vd, pn, pe, p, q, r, qw)
-        out = np.empty_like(s)
-        for j, col in enumerate((vn, ve, vd, pn, pe, pd, p, q, r, qx, qy, qz, qw, *n)):
-            out[:, j] = col
+        try:
+            n = s.shape[0]
+            out, crashed = np.empty((n, 19)), np.empty(n, dtype=np.bool_)
+            _step_rows(s, u, w, self._p, out, crashed)
+        except (AttributeError, IndexError, TypeError, ValueError):
+            s, u, w = check_step(s, u, w, 19, 4, 6)  # the clear error, or inputs converted
+            n = s.shape[0]
+            out, crashed = np.empty((n, 19)), np.empty(n, dtype=np.bool_)
+            _step_rows(s, u, w, self._p, out, crashed)
         return out, crashed
-
-    @staticmethod
-    def _crashed(vn, ve, vd, pn, pe, p, q, r, qw) -> np.ndarray:
-        # the reference checks north and east position only, never down (its known quirk)
-        return ((np.abs(vn) > MAX_VEL) | (np.abs(ve) > MAX_VEL) | (np.abs(vd) > MAX_VEL)
-                | (np.abs(pn) > MAX_POS) | (np.abs(pe) > MAX_POS)
-                | (np.abs(p) > MAX_RATE) | (np.abs(q) > MAX_RATE) | (np.abs(r) > MAX_RATE)
-                | (np.abs(qw) < MIN_QW))
 
     def observe(self, s: np.ndarray) -> np.ndarray:
         """The 12 clipped observations (target = origin, so the position error is the position)."""
         s = check_batch("s", s, self.state_dim)
-        c = [np.ascontiguousarray(s[:, j]) for j in range(13)]
-        qx, qy, qz, qw = c[9:13]
         o = np.empty((s.shape[0], 12))
-        for j, col in enumerate(_express_in_body(c[0], c[1], c[2], qx, qy, qz, qw)):
-            o[:, j] = col
-        for j, col in enumerate(_express_in_body(c[3], c[4], c[5], qx, qy, qz, qw)):
-            o[:, 3 + j] = col
-        for j in range(3):
-            o[:, 6 + j] = c[6 + j]
-            o[:, 9 + j] = c[9 + j]
-        return np.clip(o, -_OBS_LIMITS, _OBS_LIMITS)
+        _observe_rows(s, o)
+        return o
 
     def reward(self, x: np.ndarray) -> np.ndarray:
         """eq 31: sum of exp(-e^2) over the nine error components REWARD_INDICES; in [0, 9]."""
         x = check_batch("x", x, 12)
-        r = np.zeros(x.shape[0])
-        for j in REWARD_INDICES:
-            e = x[:, j]
-            r = r + np.exp(-(e * e))
+        e = np.empty((x.shape[0], 9))
+        _reward_exponents(x, e)
+        np.exp(e, out=e)  # numpy's exp, as before (it may differ from libm's in the last bit)
+        r = np.empty(x.shape[0])
+        _row_sums(e, r)
         return r
 
     @staticmethod

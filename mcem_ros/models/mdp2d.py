@@ -1,11 +1,44 @@
-"""The paper's two-dimensional toy MDP (section 5, eqs 25-26), vectorized over a batch."""
+"""The paper's two-dimensional toy MDP (section 5, eqs 25-26), batch rows compiled with numba."""
 from __future__ import annotations
 
+import math
 from typing import Tuple
 
 import numpy as np
 
-from .base import check_batch
+from .base import check_batch, check_step
+from .jit import B1C, F1C, F2, F2C, ensure_compiled, kernel
+
+
+@kernel
+def _step_rows(s, u, w, p, sn, terminal):
+    """eqs 25-26 per row; p = [sigma_kappa, goal_radius, goal_terminates]; fills sn, terminal."""
+    n = s.shape[0]
+    if (s.shape[1] != 2 or u.shape[1] != 1 or w.shape[1] != 2 or u.shape[0] != n
+            or w.shape[0] != n or sn.shape[0] != n or terminal.shape[0] != n):
+        raise ValueError("mdp2d step: shapes")
+    sigma_kappa, goal_radius, goal_terminates = p[0], p[1], p[2] != 0.0
+    for i in range(n):
+        sig = 1.0 / (1.0 + math.exp(-u[i, 0]))
+        x2n = s[i, 1] + sig - 0.5 + sigma_kappa * w[i, 0]  # eq 25
+        x1n = s[i, 0] - 0.1 * x2n + sigma_kappa * w[i, 1]  # eq 26
+        sn[i, 0] = x1n
+        sn[i, 1] = x2n
+        terminal[i] = goal_terminates and math.sqrt(x1n * x1n + x2n * x2n) <= goal_radius
+
+
+@kernel
+def _reward_rows(x, goal_radius, r):
+    """r = 1 where ||x|| <= goal_radius, else 0."""
+    n = x.shape[0]
+    if x.shape[1] != 2 or r.shape[0] != n:
+        raise ValueError("mdp2d reward: shapes")
+    for i in range(n):
+        r[i] = 1.0 if math.sqrt(x[i, 0] * x[i, 0] + x[i, 1] * x[i, 1]) <= goal_radius else 0.0
+
+
+_KERNELS = [(_step_rows, f"void({F2}, {F2}, {F2}, {F1C}, {F2C}, {B1C})"),
+            (_reward_rows, f"void({F2}, float64, {F1C})")]
 
 
 class MDP2D:
@@ -21,6 +54,7 @@ class MDP2D:
     reset_noise_dim = 1  #: start noise of x1
     dt = 1.0
     max_steps = 0
+    terminal_reason = "goal"  #: step() is terminal only in the goal (with goal_terminates)
 
     def __init__(self, goal_terminates: bool = False, sigma_kappa: float = 0.02,
                  x1_start: float = 1.0, sigma_start: float = 0.001,
@@ -40,6 +74,8 @@ class MDP2D:
         self.state_dim = 2
         self.u_low = np.array([-np.inf])
         self.u_high = np.array([np.inf])
+        self._p = np.array([self.sigma_kappa, self.goal_radius, float(self.goal_terminates)])
+        ensure_compiled("mdp2d", _KERNELS)
 
     def reset(self, w0: np.ndarray) -> np.ndarray:
         """x1 = x1_start + N(0, sigma_start^2), x2 = 0."""
@@ -50,33 +86,24 @@ class MDP2D:
 
     def step(self, s: np.ndarray, u: np.ndarray, w: np.ndarray) -> Tuple[np.ndarray, np.ndarray]:
         """One transition; terminal only if goal_terminates and the new state is in the goal."""
-        s = check_batch("s", s, 2)
-        u = check_batch("u", u, 1)
-        w = check_batch("w", w, 2)
-        if not (u.shape[0] == w.shape[0] == s.shape[0]):
-            raise ValueError(f"s, u, w must share N, got {s.shape[0]}, {u.shape[0]}, {w.shape[0]}")
-        x1, x2 = s[:, 0], s[:, 1]
-        with np.errstate(over="ignore"):
-            sig = 1.0 / (1.0 + np.exp(-u[:, 0]))
-        x2n = x2 + sig - 0.5 + self.sigma_kappa * w[:, 0]  # eq 25
-        x1n = x1 - 0.1 * x2n + self.sigma_kappa * w[:, 1]  # eq 26
-        sn = np.empty_like(s)
-        sn[:, 0] = x1n
-        sn[:, 1] = x2n
-        if self.goal_terminates:
-            terminal = self._in_goal(sn)
-        else:
-            terminal = np.zeros(s.shape[0], dtype=bool)
+        try:
+            n = s.shape[0]
+            sn, terminal = np.empty((n, 2)), np.zeros(n, dtype=np.bool_)
+            _step_rows(s, u, w, self._p, sn, terminal)
+        except (AttributeError, IndexError, TypeError, ValueError):
+            s, u, w = check_step(s, u, w, 2, 1, 2)  # the clear error, or inputs converted
+            n = s.shape[0]
+            sn, terminal = np.empty((n, 2)), np.zeros(n, dtype=np.bool_)
+            _step_rows(s, u, w, self._p, sn, terminal)
         return sn, terminal
 
     def observe(self, s: np.ndarray) -> np.ndarray:
         """The controller sees the full state."""
         return check_batch("s", s, 2).copy()
 
-    def _in_goal(self, x: np.ndarray) -> np.ndarray:
-        return np.sqrt(x[:, 0] * x[:, 0] + x[:, 1] * x[:, 1]) <= self.goal_radius
-
     def reward(self, x: np.ndarray) -> np.ndarray:
         """r = 1 if ||x|| <= 0.1 else 0."""
         x = check_batch("x", x, 2)
-        return self._in_goal(x).astype(np.float64)
+        r = np.empty(x.shape[0])
+        _reward_rows(x, self.goal_radius, r)
+        return r

@@ -1,5 +1,7 @@
 """Robba: a planar two-wheeled inverted pendulum driven by two DC motors (NXTway-GS model).
 
+The per-row dynamics, observation and reward are numba kernels (see mcem_ros.models.jit).
+
 Internal state s (N, 5) in SI: [theta wheel angle (rad), psi body pitch (rad), theta-dot, psi-dot,
 kick time left (s)]; psi > 0 leans forward (the direction of theta > 0). Both motors get the same
 voltage u (V). reset() starts upright plus noise and arms the start kick: for the first
@@ -13,12 +15,14 @@ would be ~1 for any tilt short of falling), metres per second so that exp(-x3^2)
 from __future__ import annotations
 
 import dataclasses
+import math
 from dataclasses import dataclass
 from typing import Any, Mapping, Optional, Tuple
 
 import numpy as np
 
-from .base import check_batch
+from .base import check_batch, check_step
+from .jit import B1C, F1C, F2, F2C, ensure_compiled, kernel
 
 DEG = 180.0 / np.pi
 
@@ -106,6 +110,112 @@ class RobbaParams:
             d = d["robba"]
         return cls.from_dict(d)
 
+#: indices into the constants vector c of the kernels (Robba._c)
+_ALPHA, _BETA, _FW, _MLR, _JM2, _E11, _E22, _MGL, _KICK_V, _MAX_V, _V_NOISE, _DT, _LIM, _NSUB = range(14)
+
+
+@kernel
+def _accel(th_d, psi, psi_d, v, c):
+    """(theta-ddot, psi-ddot) of the two NXTway-GS equations for equal voltages v."""
+    a, b, fw = c[_ALPHA], c[_BETA], c[_FW]
+    mlr, jm2, e11, e22, mgl = c[_MLR], c[_JM2], c[_E11], c[_E22], c[_MGL]
+    cs, sn = math.cos(psi), math.sin(psi)
+    e12 = mlr * cs - jm2
+    r1 = 2 * a * v - 2 * (b + fw) * th_d + 2 * b * psi_d + mlr * psi_d * psi_d * sn
+    r2 = -2 * a * v + 2 * b * th_d - 2 * b * psi_d + mgl * sn
+    det = e11 * e22 - e12 * e12
+    return (e22 * r1 - e12 * r2) / det, (e11 * r2 - e12 * r1) / det
+
+
+@kernel
+def _accel_rows(th_d, psi, psi_d, v, c, tdd, pdd):
+    """_accel of every element of the 1-D arrays th_d, psi, psi_d, v."""
+    n = th_d.shape[0]
+    if psi.shape[0] != n or psi_d.shape[0] != n or v.shape[0] != n:
+        raise ValueError("robba accelerations: shapes")
+    for i in range(n):
+        tdd[i], pdd[i] = _accel(th_d[i], psi[i], psi_d[i], v[i], c)
+
+
+@kernel
+def _step_rows(s, u, w, c, out, fell):
+    """Hold voltage u (+ noise) for dt on every row: RK4 substeps, kick voltage while kick > 0."""
+    n = s.shape[0]
+    if (s.shape[1] != 5 or u.shape[1] != 1 or w.shape[1] != 1 or u.shape[0] != n
+            or w.shape[0] != n or out.shape[0] != n or fell.shape[0] != n):
+        raise ValueError("robba step: shapes")
+    max_v, kick_v, lim = c[_MAX_V], c[_KICK_V], c[_LIM]
+    n_sub = int(c[_NSUB])
+    h = c[_DT] / n_sub
+    for i in range(n):
+        v_free = u[i, 0]
+        if v_free < -max_v:  # np.clip (NaN stays NaN)
+            v_free = -max_v
+        elif v_free > max_v:
+            v_free = max_v
+        v_free = v_free + c[_V_NOISE] * w[i, 0]
+        th, psi, th_d, psi_d, kick = s[i, 0], s[i, 1], s[i, 2], s[i, 3], s[i, 4]
+        hit = False
+        for _ in range(n_sub):
+            v = kick_v if kick > 1e-12 else v_free
+            kick = kick - h
+            if not (kick >= 0.0 or kick != kick):  # np.maximum(kick - h, 0.0)
+                kick = 0.0
+            k1a, k1b = _accel(th_d, psi, psi_d, v, c)
+            k2a, k2b = _accel(th_d + 0.5 * h * k1a, psi + 0.5 * h * psi_d,
+                              psi_d + 0.5 * h * k1b, v, c)
+            k3a, k3b = _accel(th_d + 0.5 * h * k2a, psi + 0.5 * h * (psi_d + 0.5 * h * k1b),
+                              psi_d + 0.5 * h * k2b, v, c)
+            k4a, k4b = _accel(th_d + h * k3a, psi + h * (psi_d + 0.5 * h * k2b),
+                              psi_d + h * k3b, v, c)
+            th = th + h * (th_d + h / 6 * (k1a + k2a + k3a))
+            psi = psi + h * (psi_d + h / 6 * (k1b + k2b + k3b))
+            th_d = th_d + h / 6 * (k1a + 2 * k2a + 2 * k3a + k4a)
+            psi_d = psi_d + h / 6 * (k1b + 2 * k2b + 2 * k3b + k4b)
+            if abs(psi) > lim:
+                hit = True
+        out[i, 0], out[i, 1], out[i, 2], out[i, 3], out[i, 4] = th, psi, th_d, psi_d, kick
+        fell[i] = hit
+
+
+@kernel
+def _observe_rows(s, wheel_radius, x):
+    """x = [tilt (deg), tilt rate (deg/s), R theta-dot (m/s), R theta (m)] of every row."""
+    n = s.shape[0]
+    if s.shape[1] != 5 or x.shape[0] != n:
+        raise ValueError("robba observe: shapes")
+    for i in range(n):
+        x[i, 0] = s[i, 1] * DEG
+        x[i, 1] = s[i, 3] * DEG
+        x[i, 2] = wheel_radius * s[i, 2]
+        x[i, 3] = wheel_radius * s[i, 0]
+
+
+@kernel
+def _reward_exponents(x, e):
+    """e = [-(x1 * x1), -(x3 * x3)] of every row (eq 32 before the exponential)."""
+    n = x.shape[0]
+    if x.shape[1] != 4 or e.shape[0] != n:
+        raise ValueError("robba reward: shapes")
+    for i in range(n):
+        e[i, 0] = -(x[i, 0] * x[i, 0])
+        e[i, 1] = -(x[i, 2] * x[i, 2])
+
+
+@kernel
+def _reward_combine(e, r):
+    """eq 32 from the exponentials: r = exp(-x1^2)/2 + exp(-x3^2)/2."""
+    for i in range(e.shape[0]):
+        r[i] = 0.5 * e[i, 0] + 0.5 * e[i, 1]
+
+
+_KERNELS = [(_step_rows, f"void({F2}, {F2}, {F2}, {F1C}, {F2C}, {B1C})"),
+            (_accel_rows, f"void(float64[:], float64[:], float64[:], float64[:], {F1C}, {F1C}, {F1C})"),
+            (_observe_rows, f"void({F2}, float64, {F2C})"),
+            (_reward_exponents, f"void({F2}, {F2C})"),
+            (_reward_combine, f"void({F2C}, {F1C})")]
+
+
 
 class Robba:
     """Batch model of the balancing robot; reset() arms the start kick, step() applies it."""
@@ -116,6 +226,7 @@ class Robba:
     noise_dim = 1  #: voltage disturbance
     reset_noise_dim = 2  #: start tilt, start tilt rate
     state_dim = 5
+    terminal_reason = "fallen"  #: step() is terminal when |tilt| > fall_angle_deg
 
     def __init__(self, params: Optional[RobbaParams] = None) -> None:
         self.params = params if params is not None else RobbaParams()
@@ -132,47 +243,31 @@ class Robba:
         self._jm2 = 2 * p.motor_inertia
         self._e22 = M * L * L + p.Jpsi + 2 * p.motor_inertia
         self._mgl = M * p.gravity * L
+        c = np.zeros(14)
+        c[[_ALPHA, _BETA, _FW, _MLR, _JM2, _E11, _E22, _MGL]] = (
+            self.alpha, self.beta, p.wheel_friction, self._mlr, self._jm2, self._e11, self._e22,
+            self._mgl)
+        c[[_KICK_V, _MAX_V, _V_NOISE, _DT, _LIM, _NSUB]] = (
+            p.kick_voltage, p.max_voltage, p.voltage_noise_std, p.dt, p.fall_angle_deg / DEG,
+            int(p.substeps))
+        self._c = c  #: constants of the kernels
+        ensure_compiled("robba", _KERNELS)
 
     # -- dynamics ------------------------------------------------------------------------------
-    def accelerations(self, th_d, psi, psi_d, v):
+    def accelerations(self, th_d, psi, psi_d, v) -> Tuple[np.ndarray, np.ndarray]:
         """(theta-ddot, psi-ddot) of the two NXTway-GS equations for equal voltages v (arrays)."""
-        a, b, fw = self.alpha, self.beta, self.params.wheel_friction
-        c, sn = np.cos(psi), np.sin(psi)
-        e12 = self._mlr * c - self._jm2
-        r1 = 2 * a * v - 2 * (b + fw) * th_d + 2 * b * psi_d + self._mlr * psi_d * psi_d * sn
-        r2 = -2 * a * v + 2 * b * th_d - 2 * b * psi_d + self._mgl * sn
-        det = self._e11 * self._e22 - e12 * e12
-        return (self._e22 * r1 - e12 * r2) / det, (self._e11 * r2 - e12 * r1) / det
+        args = np.broadcast_arrays(*(np.asarray(a, dtype=np.float64) for a in (th_d, psi, psi_d, v)))
+        shape = args[0].shape
+        flat = [np.ascontiguousarray(a).reshape(-1) for a in args]
+        tdd, pdd = np.empty(flat[0].size), np.empty(flat[0].size)
+        _accel_rows(*flat, self._c, tdd, pdd)
+        return tdd.reshape(shape), pdd.reshape(shape)
 
     def applied_voltage(self, s: np.ndarray, u: np.ndarray) -> np.ndarray:
         """Voltage (N,) the motors get now: kick_voltage while the kick lasts, else clipped u."""
         p = self.params
         v = np.clip(np.asarray(u, dtype=np.float64)[:, 0], -p.max_voltage, p.max_voltage)
         return np.where(s[:, 4] > 1e-12, p.kick_voltage, v)
-
-    def _integrate(self, th, psi, th_d, psi_d, kick, v, duration: float, n_sub: int):
-        """RK4, voltage held per substep (kick_voltage while kick > 0); also whether it fell."""
-        h = duration / n_sub
-        lim = self.params.fall_angle_deg / DEG
-        fell = np.zeros(np.shape(th), dtype=bool)
-        v_free = v
-        for _ in range(n_sub):
-            v = np.where(kick > 1e-12, self.params.kick_voltage, v_free)
-            kick = np.maximum(kick - h, 0.0)
-            k1a, k1b = self.accelerations(th_d, psi, psi_d, v)
-            k2a, k2b = self.accelerations(th_d + 0.5 * h * k1a, psi + 0.5 * h * psi_d,
-                                          psi_d + 0.5 * h * k1b, v)
-            k3a, k3b = self.accelerations(th_d + 0.5 * h * k2a,
-                                          psi + 0.5 * h * (psi_d + 0.5 * h * k1b),
-                                          psi_d + 0.5 * h * k2b, v)
-            k4a, k4b = self.accelerations(th_d + h * k3a, psi + h * (psi_d + 0.5 * h * k2b),
-                                          psi_d + h * k3b, v)
-            th = th + h * (th_d + h / 6 * (k1a + k2a + k3a))
-            psi = psi + h * (psi_d + h / 6 * (k1b + k2b + k3b))
-            th_d = th_d + h / 6 * (k1a + 2 * k2a + 2 * k3a + k4a)
-            psi_d = psi_d + h / 6 * (k1b + 2 * k2b + 2 * k3b + k4b)
-            fell |= np.abs(psi) > lim
-        return th, psi, th_d, psi_d, kick, fell
 
     def reset(self, w0: np.ndarray) -> np.ndarray:
         """Upright plus noise, kick armed: kick_voltage on both motors for kick_duration."""
@@ -186,27 +281,33 @@ class Robba:
 
     def step(self, s: np.ndarray, u: np.ndarray, w: np.ndarray) -> Tuple[np.ndarray, np.ndarray]:
         """Hold voltage u (+ noise) for dt; terminal when |tilt| > fall_angle_deg."""
-        s = check_batch("s", s, 5)
-        u = check_batch("u", u, 1)
-        w = check_batch("w", w, 1)
-        if not (u.shape[0] == w.shape[0] == s.shape[0]):
-            raise ValueError(f"s, u, w must share N, got {s.shape[0]}, {u.shape[0]}, {w.shape[0]}")
-        p = self.params
-        v = np.clip(u[:, 0], -p.max_voltage, p.max_voltage) + p.voltage_noise_std * w[:, 0]
-        cols = [np.ascontiguousarray(s[:, j]) for j in range(5)]
-        out = self._integrate(*cols, v, p.dt, int(p.substeps))
-        return np.stack(out[:5], axis=1), out[5]
+        try:
+            n = s.shape[0]
+            out, fell = np.empty((n, 5)), np.empty(n, dtype=np.bool_)
+            _step_rows(s, u, w, self._c, out, fell)
+        except (AttributeError, IndexError, TypeError, ValueError):
+            s, u, w = check_step(s, u, w, 5, 1, 1)  # the clear error, or inputs converted
+            n = s.shape[0]
+            out, fell = np.empty((n, 5)), np.empty(n, dtype=np.bool_)
+            _step_rows(s, u, w, self._c, out, fell)
+        return out, fell
 
     def observe(self, s: np.ndarray) -> np.ndarray:
         """x = [tilt (deg), tilt rate (deg/s), linear velocity R theta-dot (m/s), position R theta (m)]."""
         s = check_batch("s", s, 5)
-        R = self.params.wheel_radius
-        return np.stack([s[:, 1] * DEG, s[:, 3] * DEG, R * s[:, 2], R * s[:, 0]], axis=1)
+        x = np.empty((s.shape[0], 4))
+        _observe_rows(s, self.params.wheel_radius, x)
+        return x
 
     def reward(self, x: np.ndarray) -> np.ndarray:
         """eq 32: r = exp(-x1^2)/2 + exp(-x3^2)/2 with x1 in deg, x3 in m/s."""
         x = check_batch("x", x, 4)
-        return 0.5 * np.exp(-(x[:, 0] * x[:, 0])) + 0.5 * np.exp(-(x[:, 2] * x[:, 2]))
+        e = np.empty((x.shape[0], 2))
+        _reward_exponents(x, e)
+        np.exp(e, out=e)  # numpy's exp, as before (it may differ from libm's in the last bit)
+        r = np.empty(x.shape[0])
+        _reward_combine(e, r)
+        return r
 
     # -- linear design -------------------------------------------------------------------------
     def linearize(self) -> Tuple[np.ndarray, np.ndarray]:

@@ -1,0 +1,79 @@
+"""numba kernels of the batch models: cached on disk where possible, compiled once per signature.
+
+Each kernel loops over the rows of the batch and applies the same scalar operations, in the same
+order, to every row (no fastmath, no cross-row reductions), so a batch of one gives bit-identical
+results to a row of a larger batch.
+
+Caching: numba writes compiled kernels to the first writable one of NUMBA_CACHE_DIR, the
+package's ``__pycache__`` and the user-wide cache (``~/.cache/numba``); a cache entry is keyed
+by the source file's content, so a fresh clone or a read-only install just compiles once more.
+If no cache directory is writable the kernels are compiled in memory at each process start.
+The first compile of a model's kernels in a process (a few seconds) is announced on stderr once.
+"""
+from __future__ import annotations
+
+import sys
+import time
+from typing import Callable, Dict, Sequence, Tuple
+
+import numba
+from numba.core import event
+
+#: signature parts: 2-D float64 input of any layout, fresh C-contiguous outputs, parameters
+F2 = "float64[:, :]"
+F2C = "float64[:, ::1]"
+F1C = "float64[::1]"
+B1C = "boolean[::1]"
+
+
+def kernel(fn: Callable) -> Callable:
+    """``fn`` compiled in nopython mode and cached on disk when a cache directory is writable."""
+    try:
+        return numba.njit(cache=True)(fn)
+    except RuntimeError:  # numba: "cannot cache function ...: no locator available for file"
+        return numba.njit(cache=False)(fn)
+
+
+class _FirstCompileNotice(event.Listener):
+    """Prints one line on stderr when the first real compile (a cache miss) of a group starts."""
+
+    def __init__(self, label: str, cache_path: str) -> None:
+        self.label = label
+        self.cache_path = cache_path
+        self.said = False
+
+    def on_start(self, ev: event.Event) -> None:
+        if not self.said:
+            self.said = True
+            where = (f"cached afterwards in {self.cache_path}" if self.cache_path
+                     else "no writable cache directory: compiled again in every process")
+            print(f"mcem_ros: compiling {self.label} simulator kernels (first use, a few seconds; "
+                  f"{where})", file=sys.stderr, flush=True)
+
+    def on_end(self, ev: event.Event) -> None:
+        pass
+
+
+_READY: Dict[str, float] = {}  #: group label -> seconds its compile or cache load took
+
+
+def ensure_compiled(label: str, specs: Sequence[Tuple[Callable, str]]) -> None:
+    """Compile (or load from the disk cache) each (kernel, signature) of group ``label`` once.
+
+    Afterwards each kernel accepts only its signature: other argument types raise TypeError
+    (the models then convert and check their inputs) instead of compiling again mid-run.
+    """
+    if label in _READY:
+        return
+    t0 = time.perf_counter()
+    notice = _FirstCompileNotice(label, specs[0][0].stats.cache_path or "")
+    with event.install_listener("numba:compile", notice):
+        for disp, sig in specs:
+            disp.compile(sig)
+            disp.disable_compile()
+    _READY[label] = time.perf_counter() - t0
+
+
+def compile_seconds() -> Dict[str, float]:
+    """Seconds each group took to compile or load, in this process (for benchmarks)."""
+    return dict(_READY)

@@ -124,6 +124,12 @@ def _clip(x, lo, hi):
     return x
 
 
+#: rows stepped together, one variable per scratch row, so the compiler vectorizes across rows
+_CHUNK = 64
+#: scratch rows: state (0:19, as in s), saturated actions a0..a3 (19:23)
+_A0 = 19
+
+
 @kernel
 def _step_rows(s, u, w, p, out, crashed):
     """One control step of every row; p = [noise on (1/0), wind north, wind east]."""
@@ -133,57 +139,64 @@ def _step_rows(s, u, w, p, out, crashed):
         raise ValueError("helicopter step: shapes")
     noise, wn, we = p[0] != 0.0, p[1], p[2]
     h = DT / SUBSTEPS
-    c0, c1, c2, c3, c4, c5 = (0.2 * NOISE_MULT * NOISE_STD[0], 0.2 * NOISE_MULT * NOISE_STD[1],
-                              0.2 * NOISE_MULT * NOISE_STD[2], 0.2 * NOISE_MULT * NOISE_STD[3],
-                              0.2 * NOISE_MULT * NOISE_STD[4], 0.2 * NOISE_MULT * NOISE_STD[5])
-    for i in range(n):
-        a0 = _clip(u[i, 0], -1.0, 1.0)
-        a1 = _clip(u[i, 1], -1.0, 1.0)
-        a2 = _clip(u[i, 2], -1.0, 1.0)
-        a3 = _clip(u[i, 3], -1.0, 1.0)
-        vn, ve, vd, pn, pe, pd = s[i, 0], s[i, 1], s[i, 2], s[i, 3], s[i, 4], s[i, 5]
-        pr, qr, rr = s[i, 6], s[i, 7], s[i, 8]
-        qx, qy, qz, qw = s[i, 9], s[i, 10], s[i, 11], s[i, 12]
-        n0, n1, n2 = 0.8 * s[i, 13], 0.8 * s[i, 14], 0.8 * s[i, 15]
-        n3, n4, n5 = 0.8 * s[i, 16], 0.8 * s[i, 17], 0.8 * s[i, 18]
-        if noise:  # AR(1) noise, drawn once per control step
-            n0, n1, n2 = n0 + c0 * w[i, 0], n1 + c1 * w[i, 1], n2 + c2 * w[i, 2]
-            n3, n4, n5 = n3 + c3 * w[i, 3], n4 + c4 * w[i, 4], n5 + c5 * w[i, 5]
-        hit = False
+    X = np.empty((_A0 + 4, _CHUNK))
+    Q = np.empty((4, _CHUNK))  # rotation of one substep
+    vn_, ve_, vd_, pn_, pe_, pd_ = X[0], X[1], X[2], X[3], X[4], X[5]
+    pr_, qr_, rr_, qx_, qy_, qz_, qw_ = X[6], X[7], X[8], X[9], X[10], X[11], X[12]
+    n0_, n1_, n2_, n3_, n4_, n5_ = X[13], X[14], X[15], X[16], X[17], X[18]
+    a0_, a1_, a2_, a3_ = X[_A0], X[_A0 + 1], X[_A0 + 2], X[_A0 + 3]
+    rx_, ry_, rz_, rw_ = Q[0], Q[1], Q[2], Q[3]
+    for c0 in range(0, n, _CHUNK):
+        m = min(_CHUNK, n - c0)
+        for i in range(m):
+            for j in range(13):
+                X[j, i] = s[c0 + i, j]
+            for k in range(6):  # AR(1) noise, drawn once per control step
+                if noise:
+                    X[13 + k, i] = 0.8 * s[c0 + i, 13 + k] + 0.2 * NOISE_MULT * NOISE_STD[k] * w[c0 + i, k]
+                else:
+                    X[13 + k, i] = 0.8 * s[c0 + i, 13 + k]
+            for j in range(4):
+                X[_A0 + j, i] = _clip(u[c0 + i, j], -1.0, 1.0)
+            crashed[c0 + i] = False
         for _ in range(SUBSTEPS):
-            pn = pn + h * vn
-            pe = pe + h * ve
-            pd = pd + h * vd
-            bu, bv, bw = _express_in_body(vn, ve, vd, qx, qy, qz, qw)
-            wu, wv, _ = _express_in_body(wn, we, 0.0, qx, qy, qz, qw)
-            fu = -U_DRAG * (bu + wu) + n0
-            fv = -V_DRAG * (bv + wv) + TAIL_SIDE_THRUST + n1
-            fw = -W_DRAG * bw + W_U_COEFF * a3 + n2
-            fn, fe, fd = _rotate(fu, fv, fw, qx, qy, qz, qw)
-            vn = vn + h * fn
-            ve = ve + h * fe
-            vd = vd + h * (fd + GRAVITY)
-            rx, ry, rz, rw = _axis_angle_quat(h * pr, h * qr, h * rr)
-            qx, qy, qz, qw = _qmul(qx, qy, qz, qw, rx, ry, rz, rw)
-            p_dot = -P_DRAG * pr + P_U_COEFF * a0 + n3
-            q_dot = -Q_DRAG * qr + Q_U_COEFF * a1 + n4
-            r_dot = -R_DRAG * rr + R_U_COEFF * a2 + n5
-            pr = pr + h * p_dot
-            qr = qr + h * q_dot
-            rr = rr + h * r_dot
-            # the reference checks north and east position only, never down (its known quirk)
-            if (abs(vn) > MAX_VEL or abs(ve) > MAX_VEL or abs(vd) > MAX_VEL
-                    or abs(pn) > MAX_POS or abs(pe) > MAX_POS
-                    or abs(pr) > MAX_RATE or abs(qr) > MAX_RATE or abs(rr) > MAX_RATE
-                    or abs(qw) < MIN_QW):
-                hit = True
-        crashed[i] = hit
-        out[i, 0], out[i, 1], out[i, 2] = vn, ve, vd
-        out[i, 3], out[i, 4], out[i, 5] = pn, pe, pd
-        out[i, 6], out[i, 7], out[i, 8] = pr, qr, rr
-        out[i, 9], out[i, 10], out[i, 11], out[i, 12] = qx, qy, qz, qw
-        out[i, 13], out[i, 14], out[i, 15] = n0, n1, n2
-        out[i, 16], out[i, 17], out[i, 18] = n3, n4, n5
+            for i in range(m):  # position, forces, velocity
+                vn, ve, vd = vn_[i], ve_[i], vd_[i]
+                qx, qy, qz, qw = qx_[i], qy_[i], qz_[i], qw_[i]
+                pn_[i] = pn_[i] + h * vn
+                pe_[i] = pe_[i] + h * ve
+                pd_[i] = pd_[i] + h * vd
+                bu, bv, bw = _express_in_body(vn, ve, vd, qx, qy, qz, qw)
+                wu, wv, _ = _express_in_body(wn, we, 0.0, qx, qy, qz, qw)
+                fu = -U_DRAG * (bu + wu) + n0_[i]
+                fv = -V_DRAG * (bv + wv) + TAIL_SIDE_THRUST + n1_[i]
+                fw = -W_DRAG * bw + W_U_COEFF * a3_[i] + n2_[i]
+                fn, fe, fd = _rotate(fu, fv, fw, qx, qy, qz, qw)
+                vn_[i] = vn + h * fn
+                ve_[i] = ve + h * fe
+                vd_[i] = vd + h * (fd + GRAVITY)
+            for i in range(m):  # the substep's rotation (sin / cos: not vectorized)
+                rx_[i], ry_[i], rz_[i], rw_[i] = _axis_angle_quat(h * pr_[i], h * qr_[i], h * rr_[i])
+            for i in range(m):  # attitude, rates, crash
+                qx, qy, qz, qw = _qmul(qx_[i], qy_[i], qz_[i], qw_[i], rx_[i], ry_[i], rz_[i], rw_[i])
+                qx_[i], qy_[i], qz_[i], qw_[i] = qx, qy, qz, qw
+                pr, qr, rr = pr_[i], qr_[i], rr_[i]
+                p_dot = -P_DRAG * pr + P_U_COEFF * a0_[i] + n3_[i]
+                q_dot = -Q_DRAG * qr + Q_U_COEFF * a1_[i] + n4_[i]
+                r_dot = -R_DRAG * rr + R_U_COEFF * a2_[i] + n5_[i]
+                pr = pr + h * p_dot
+                qr = qr + h * q_dot
+                rr = rr + h * r_dot
+                pr_[i], qr_[i], rr_[i] = pr, qr, rr
+                # the reference checks north and east position only, never down (its quirk)
+                if (abs(vn_[i]) > MAX_VEL or abs(ve_[i]) > MAX_VEL or abs(vd_[i]) > MAX_VEL
+                        or abs(pn_[i]) > MAX_POS or abs(pe_[i]) > MAX_POS
+                        or abs(pr) > MAX_RATE or abs(qr) > MAX_RATE or abs(rr) > MAX_RATE
+                        or abs(qw) < MIN_QW):
+                    crashed[c0 + i] = True
+        for i in range(m):
+            for j in range(19):
+                out[c0 + i, j] = X[j, i]
 
 
 @kernel

@@ -115,11 +115,9 @@ _ALPHA, _BETA, _FW, _MLR, _JM2, _E11, _E22, _MGL, _KICK_V, _MAX_V, _V_NOISE, _DT
 
 
 @kernel
-def _accel(th_d, psi, psi_d, v, c):
-    """(theta-ddot, psi-ddot) of the two NXTway-GS equations for equal voltages v."""
-    a, b, fw = c[_ALPHA], c[_BETA], c[_FW]
-    mlr, jm2, e11, e22, mgl = c[_MLR], c[_JM2], c[_E11], c[_E22], c[_MGL]
-    cs, sn = math.cos(psi), math.sin(psi)
+def _accel_cs(th_d, psi_d, v, cs, sn, a, b, fw, mlr, jm2, e11, e22, mgl):
+    """(theta-ddot, psi-ddot) of the two NXTway-GS equations for equal voltages v, given
+    cs = cos(psi), sn = sin(psi) and the constants of the model."""
     e12 = mlr * cs - jm2
     r1 = 2 * a * v - 2 * (b + fw) * th_d + 2 * b * psi_d + mlr * psi_d * psi_d * sn
     r2 = -2 * a * v + 2 * b * th_d - 2 * b * psi_d + mgl * sn
@@ -129,12 +127,27 @@ def _accel(th_d, psi, psi_d, v, c):
 
 @kernel
 def _accel_rows(th_d, psi, psi_d, v, c, tdd, pdd):
-    """_accel of every element of the 1-D arrays th_d, psi, psi_d, v."""
+    """Accelerations of every element of the 1-D arrays th_d, psi, psi_d, v."""
     n = th_d.shape[0]
     if psi.shape[0] != n or psi_d.shape[0] != n or v.shape[0] != n:
         raise ValueError("robba accelerations: shapes")
+    a, b, fw = c[_ALPHA], c[_BETA], c[_FW]
+    mlr, jm2, e11, e22, mgl = c[_MLR], c[_JM2], c[_E11], c[_E22], c[_MGL]
     for i in range(n):
-        tdd[i], pdd[i] = _accel(th_d[i], psi[i], psi_d[i], v[i], c)
+        tdd[i], pdd[i] = _accel_cs(th_d[i], psi_d[i], v[i], math.cos(psi[i]), math.sin(psi[i]),
+                                   a, b, fw, mlr, jm2, e11, e22, mgl)
+
+
+@kernel
+def _cos_sin(x, cs, sn, m):
+    """cs[:m], sn[:m] = cos(x[:m]), sin(x[:m])."""
+    for i in range(m):
+        cs[i] = math.cos(x[i])
+        sn[i] = math.sin(x[i])
+
+
+#: rows stepped together, one variable per scratch row, so the compiler vectorizes across rows
+_CHUNK = 64
 
 
 @kernel
@@ -144,38 +157,72 @@ def _step_rows(s, u, w, c, out, fell):
     if (s.shape[1] != 5 or u.shape[1] != 1 or w.shape[1] != 1 or u.shape[0] != n
             or w.shape[0] != n or out.shape[0] != n or fell.shape[0] != n):
         raise ValueError("robba step: shapes")
-    max_v, kick_v, lim = c[_MAX_V], c[_KICK_V], c[_LIM]
+    a, b, fw = c[_ALPHA], c[_BETA], c[_FW]
+    mlr, jm2, e11, e22, mgl = c[_MLR], c[_JM2], c[_E11], c[_E22], c[_MGL]
+    max_v, kick_v, lim, v_noise = c[_MAX_V], c[_KICK_V], c[_LIM], c[_V_NOISE]
     n_sub = int(c[_NSUB])
     h = c[_DT] / n_sub
-    for i in range(n):
-        v_free = u[i, 0]
-        if v_free < -max_v:  # np.clip (NaN stays NaN)
-            v_free = -max_v
-        elif v_free > max_v:
-            v_free = max_v
-        v_free = v_free + c[_V_NOISE] * w[i, 0]
-        th, psi, th_d, psi_d, kick = s[i, 0], s[i, 1], s[i, 2], s[i, 3], s[i, 4]
-        hit = False
+    X = np.empty((16, _CHUNK))
+    th_, psi_, thd_, psid_, kick_, vfree_, v_ = X[0], X[1], X[2], X[3], X[4], X[5], X[6]
+    k1a_, k1b_, k2a_, k2b_, k3a_, k3b_ = X[7], X[8], X[9], X[10], X[11], X[12]
+    arg_, cs_, sn_ = X[13], X[14], X[15]  # argument of cos / sin at the next RK4 stage
+    for c0 in range(0, n, _CHUNK):
+        m = min(_CHUNK, n - c0)
+        for i in range(m):
+            vf = u[c0 + i, 0]
+            if vf < -max_v:  # np.clip (NaN stays NaN)
+                vf = -max_v
+            elif vf > max_v:
+                vf = max_v
+            vfree_[i] = vf + v_noise * w[c0 + i, 0]
+            th_[i], psi_[i], thd_[i], psid_[i] = s[c0 + i, 0], s[c0 + i, 1], s[c0 + i, 2], s[c0 + i, 3]
+            kick_[i] = s[c0 + i, 4]
+            fell[c0 + i] = False
         for _ in range(n_sub):
-            v = kick_v if kick > 1e-12 else v_free
-            kick = kick - h
-            if not (kick >= 0.0 or kick != kick):  # np.maximum(kick - h, 0.0)
-                kick = 0.0
-            k1a, k1b = _accel(th_d, psi, psi_d, v, c)
-            k2a, k2b = _accel(th_d + 0.5 * h * k1a, psi + 0.5 * h * psi_d,
-                              psi_d + 0.5 * h * k1b, v, c)
-            k3a, k3b = _accel(th_d + 0.5 * h * k2a, psi + 0.5 * h * (psi_d + 0.5 * h * k1b),
-                              psi_d + 0.5 * h * k2b, v, c)
-            k4a, k4b = _accel(th_d + h * k3a, psi + h * (psi_d + 0.5 * h * k2b),
-                              psi_d + h * k3b, v, c)
-            th = th + h * (th_d + h / 6 * (k1a + k2a + k3a))
-            psi = psi + h * (psi_d + h / 6 * (k1b + k2b + k3b))
-            th_d = th_d + h / 6 * (k1a + 2 * k2a + 2 * k3a + k4a)
-            psi_d = psi_d + h / 6 * (k1b + 2 * k2b + 2 * k3b + k4b)
-            if abs(psi) > lim:
-                hit = True
-        out[i, 0], out[i, 1], out[i, 2], out[i, 3], out[i, 4] = th, psi, th_d, psi_d, kick
-        fell[i] = hit
+            for i in range(m):
+                kick = kick_[i]
+                v_[i] = kick_v if kick > 1e-12 else vfree_[i]
+                kick = kick - h
+                if not (kick >= 0.0 or kick != kick):  # np.maximum(kick - h, 0.0)
+                    kick = 0.0
+                kick_[i] = kick
+            _cos_sin(psi_, cs_, sn_, m)
+            for i in range(m):
+                th_d, psi_d = thd_[i], psid_[i]
+                k1a, k1b = _accel_cs(th_d, psi_d, v_[i], cs_[i], sn_[i], a, b, fw, mlr, jm2, e11,
+                                     e22, mgl)
+                k1a_[i], k1b_[i] = k1a, k1b
+                arg_[i] = psi_[i] + 0.5 * h * psi_d
+            _cos_sin(arg_, cs_, sn_, m)
+            for i in range(m):
+                th_d, psi_d = thd_[i], psid_[i]
+                k2a, k2b = _accel_cs(th_d + 0.5 * h * k1a_[i], psi_d + 0.5 * h * k1b_[i], v_[i],
+                                     cs_[i], sn_[i], a, b, fw, mlr, jm2, e11, e22, mgl)
+                k2a_[i], k2b_[i] = k2a, k2b
+                arg_[i] = psi_[i] + 0.5 * h * (psi_d + 0.5 * h * k1b_[i])
+            _cos_sin(arg_, cs_, sn_, m)
+            for i in range(m):
+                th_d, psi_d = thd_[i], psid_[i]
+                k3a, k3b = _accel_cs(th_d + 0.5 * h * k2a_[i], psi_d + 0.5 * h * k2b_[i], v_[i],
+                                     cs_[i], sn_[i], a, b, fw, mlr, jm2, e11, e22, mgl)
+                k3a_[i], k3b_[i] = k3a, k3b
+                arg_[i] = psi_[i] + h * (psi_d + 0.5 * h * k2b_[i])
+            _cos_sin(arg_, cs_, sn_, m)
+            for i in range(m):
+                th_d, psi_d = thd_[i], psid_[i]
+                k1a, k1b, k2a, k2b, k3a, k3b = k1a_[i], k1b_[i], k2a_[i], k2b_[i], k3a_[i], k3b_[i]
+                k4a, k4b = _accel_cs(th_d + h * k3a, psi_d + h * k3b, v_[i], cs_[i], sn_[i],
+                                     a, b, fw, mlr, jm2, e11, e22, mgl)
+                th_[i] = th_[i] + h * (th_d + h / 6 * (k1a + k2a + k3a))
+                psi = psi_[i] + h * (psi_d + h / 6 * (k1b + k2b + k3b))
+                psi_[i] = psi
+                thd_[i] = th_d + h / 6 * (k1a + 2 * k2a + 2 * k3a + k4a)
+                psid_[i] = psi_d + h / 6 * (k1b + 2 * k2b + 2 * k3b + k4b)
+                if abs(psi) > lim:
+                    fell[c0 + i] = True
+        for i in range(m):
+            out[c0 + i, 0], out[c0 + i, 1], out[c0 + i, 2] = th_[i], psi_[i], thd_[i]
+            out[c0 + i, 3], out[c0 + i, 4] = psid_[i], kick_[i]
 
 
 @kernel

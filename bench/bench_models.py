@@ -1,7 +1,9 @@
 """Batch simulation throughput of each model (system-steps per second at N = 1, 100, 1000).
 
-Also the ratio of the batch helicopter against a per-step pure-Python loop of the same equations.
-Run: .venv/bin/python bench/bench_models.py
+The numba kernels against the former pure-numpy models (test/numpy_reference_models.py, the
+reference the kernels reproduce bit for bit), timed in the same run, and the batch helicopter
+against a per-step pure-Python loop of the same equations.
+Run: .venv/bin/python bench/bench_models.py   (--profile-rollout: cProfile of rollout's loop)
 """
 from __future__ import annotations
 
@@ -12,14 +14,19 @@ import time
 
 import numpy as np
 
-sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."))
+_ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+sys.path.insert(0, _ROOT)
+sys.path.insert(0, os.path.join(_ROOT, "test"))
 
 from mcem_ros.models.helicopter import Helicopter, competition_action  # noqa: E402
+from mcem_ros.models.jit import compile_seconds  # noqa: E402
 from mcem_ros.models.mdp2d import MDP2D  # noqa: E402
 from mcem_ros.models.robba import Robba  # noqa: E402
+from numpy_reference_models import NumpyHelicopter, NumpyMDP2D, NumpyRobba  # noqa: E402
 
 
-def steps_per_second(model, n: int, min_time: float = 0.5) -> float:
+def steps_per_second(model, n: int, min_time: float = 0.3) -> float:
+    """System-steps per second of model.step on a batch of n (fixed action and noise)."""
     rng = np.random.default_rng(0)
     s = model.reset(rng.standard_normal((n, model.reset_noise_dim)))
     u = np.zeros((n, model.action_dim))
@@ -68,7 +75,7 @@ def python_heli_step(st, a, g):
     return vel, pos, om, q, n
 
 
-def python_heli_rate(min_time: float = 0.5) -> float:
+def python_heli_rate(min_time: float = 0.3) -> float:
     st = ([0.0] * 3, [0.0] * 3, [0.0] * 3, [0.0, 0.0, 0.0, 1.0], [0.0] * 6)
     a = (0.0, 0.0, 0.0, 0.23)
     g = (0.1, -0.2, 0.3, 0.0, 0.1, -0.1)
@@ -82,20 +89,91 @@ def python_heli_rate(min_time: float = 0.5) -> float:
             return steps / el
 
 
+#: system-steps/s of the former pure-numpy models, measured with this script on the unmodified
+#: code before the kernels (same machine, 2 shared cores; for the record, the ratios below
+#: use the numpy reference timed in the same run instead)
+DOCUMENTED_NUMPY_BASELINE = {
+    "mdp2d": (1.1e5, 1.08e7, 6.34e7),
+    "helicopter": (958.0, 8.52e4, 4.12e5),
+    "robba": (3.68e3, 3.1e5, 1.27e6),
+}
+DOCUMENTED_PYTHON_LOOP = 2.83e4
+
+
+def profile_rollout(n_episodes: int = 100, horizon: int = 200) -> None:
+    """cProfile of mcem_ros.rollout.rollout on helicopter episodes: where a loop step's time goes."""
+    import cProfile
+    import io
+    import pstats
+
+    from mcem_ros.learner import EpisodeSpec
+    from mcem_ros.models.helicopter import competition_feature_blocks, competition_theta
+    from mcem_ros.policy import LinearGaussianPolicy
+    from mcem_ros.rollout import rollout
+
+    m = Helicopter()
+    pol = LinearGaussianPolicy(competition_feature_blocks(), 12)
+    for n in (1, n_episodes, 10 * n_episodes):
+        specs = [EpisodeSpec(i, 0, competition_theta(), np.full(12, 0.001), horizon, 7)
+                 for i in range(n)]
+        rollout(m, pol, specs[:1])
+        t0 = time.perf_counter()
+        eps = rollout(m, pol, specs)
+        el = time.perf_counter() - t0
+        steps = sum(len(e.r) for e in eps)
+        print(f"rollout of {n} helicopter episodes x {horizon} steps: {el / horizon * 1e6:.0f} us per "
+              f"loop step, {el / steps * 1e6:.2f} us per system-step")
+    specs = [EpisodeSpec(i, 0, competition_theta(), np.full(12, 0.001), horizon, 7)
+             for i in range(n_episodes)]
+    prof = cProfile.Profile()
+    prof.enable()
+    rollout(m, pol, specs)
+    prof.disable()
+    out = io.StringIO()
+    pstats.Stats(prof, stream=out).sort_stats("tottime").print_stats(12)
+    print(out.getvalue())
+
+
 def main() -> None:
-    models = [("mdp2d", MDP2D()), ("helicopter", Helicopter()), ("robba", Robba())]
-    print(f"{'model':<12}{'N=1':>14}{'N=100':>14}{'N=1000':>14}   (system-steps/s)")
-    rates = {}
-    for name, m in models:
-        r = [steps_per_second(m, n) for n in (1, 100, 1000)]
-        rates[name] = r
-        print(f"{name:<12}" + "".join(f"{x:>14.3g}" for x in r))
+    if "--profile-rollout" in sys.argv[1:]:
+        profile_rollout()
+        return
+    sizes = (1, 100, 1000)
+    t0 = time.perf_counter()
+    models = [("mdp2d", MDP2D(), NumpyMDP2D()), ("helicopter", Helicopter(), NumpyHelicopter()),
+              ("robba", Robba(), NumpyRobba())]
+    print(f"kernels ready in {time.perf_counter() - t0:.2f} s (compile or disk-cache load: "
+          + ", ".join(f"{k} {v:.2f} s" for k, v in compile_seconds().items()) + ")")
+    print(f"{'model':<12}{'impl':<8}" + "".join(f"{'N=' + str(n):>12}" for n in sizes)
+          + "   (system-steps/s)")
+    new, ref = {}, {}
+    for name, m, m_ref in models:
+        new[name] = [steps_per_second(m, n) for n in sizes]
+        ref[name] = [steps_per_second(m_ref, n) for n in sizes]
+        print(f"{name:<12}{'numba':<8}" + "".join(f"{x:>12.3g}" for x in new[name]))
+        print(f"{'':<12}{'numpy':<8}" + "".join(f"{x:>12.3g}" for x in ref[name]))
+        print(f"{'':<12}{'ratio':<8}" + "".join(f"{a / b:>11.1f}x" for a, b in zip(new[name], ref[name]))
+              + "   (vs documented baseline: "
+              + ", ".join(f"{a / b:.1f}x" for a, b in zip(new[name], DOCUMENTED_NUMPY_BASELINE[name])) + ")")
     py = python_heli_rate()
-    print(f"pure-Python helicopter loop: {py:.3g} steps/s")
-    for n, x in zip((1, 100, 1000), rates["helicopter"]):
+    print(f"pure-Python helicopter loop: {py:.3g} steps/s (documented: {DOCUMENTED_PYTHON_LOOP:.3g})")
+    for n, x in zip(sizes, new["helicopter"]):
         print(f"helicopter batch N={n}: {x / py:.2f}x the pure-Python loop")
-    print(f"targets: mdp2d >= 1e6 at N=1000 -> {rates['mdp2d'][2] / 1e6:.2f} of target; "
-          f"helicopter >= 1e5 at N=1000 -> {rates['helicopter'][2] / 1e5:.2f} of target")
+    heli, r, d = new["helicopter"], new["robba"], new["mdp2d"]
+    checks = [
+        ("helicopter >= 5e4 steps/s at N=1", heli[0] / 5e4),
+        ("helicopter N=1 >= 2x the pure-Python loop", heli[0] / py / 2.0),
+        ("helicopter >= 3e6 system-steps/s at N=1000", heli[2] / 3e6),
+        ("helicopter N=1000 >= 10x numpy", heli[2] / ref["helicopter"][2] / 10.0),
+        ("robba N=1 >= 10x numpy", r[0] / ref["robba"][0] / 10.0),
+        ("robba N=100 >= 10x numpy", r[1] / ref["robba"][1] / 10.0),
+        ("mdp2d N=1 >= 10x numpy", d[0] / ref["mdp2d"][0] / 10.0),
+        ("mdp2d N=100 >= 10x numpy", d[1] / ref["mdp2d"][1] / 10.0),
+        ("mdp2d >= 1e6 at N=1000", d[2] / 1e6),
+        ("helicopter >= 1e5 at N=1000", heli[2] / 1e5),
+    ]
+    for label, frac in checks:
+        print(f"target {label}: {frac:.2f} of target ({'met' if frac >= 1.0 else 'MISSED'})")
     # the competition controller itself is a cheap elementwise formula
     _ = competition_action(np.zeros((1, 12)))
 

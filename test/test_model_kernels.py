@@ -273,6 +273,22 @@ def test_cache_in_numba_cache_dir_hit_by_a_second_process(tmp_path):
     assert digest == first.stdout.split()[0] == _digest_here()
 
 
+def test_read_only_package_caches_in_the_user_cache(tmp_path):
+    """The package's own __pycache__ unusable: numba falls back to $XDG_CACHE_HOME/numba."""
+    src, user_cache = tmp_path / "src", tmp_path / "xdg"
+    models = _copy_package(src)
+    (models / "__pycache__").write_text("not a directory")  # in-tree cache impossible (even for root)
+    env = {"HOME": str(tmp_path), "XDG_CACHE_HOME": str(user_cache)}
+    first = _run(src, env)
+    assert first.returncode == 0, first.stderr
+    assert sum("compiling" in ln for ln in first.stderr.splitlines()) == 3, first.stderr
+    second = _run(src, env)
+    assert second.returncode == 0 and "compiling" not in second.stderr, second.stderr
+    digest, hits, path = second.stdout.split()
+    assert int(hits) >= 1 and path.startswith(str(user_cache / "numba"))
+    assert digest == first.stdout.split()[0] == _digest_here()
+
+
 def test_nothing_writable_compiles_in_memory(tmp_path):
     """A read-only install with no writable cache anywhere: numba would refuse cache=True."""
     src = tmp_path / "src"

@@ -6,7 +6,8 @@ results to a row of a larger batch.
 
 Caching: numba writes compiled kernels to the first writable one of NUMBA_CACHE_DIR, the
 package's ``__pycache__`` and the user-wide cache (``~/.cache/numba``); a cache entry is keyed
-by the source file's content, so a fresh clone or a read-only install just compiles once more.
+by the source file's content (each kernel and the helpers it calls live in one file, so an
+edit there invalidates them), so a fresh clone or a read-only install just compiles once more.
 If no cache directory is writable the kernels are compiled in memory at each process start.
 The first compile of a model's kernels in a process (a few seconds) is announced on stderr once.
 """

@@ -154,7 +154,8 @@ def main() -> None:
         print(f"{'':<12}{'numpy':<8}" + "".join(f"{x:>12.3g}" for x in ref[name]))
         print(f"{'':<12}{'ratio':<8}" + "".join(f"{a / b:>11.1f}x" for a, b in zip(new[name], ref[name]))
               + "   (vs documented baseline: "
-              + ", ".join(f"{a / b:.1f}x" for a, b in zip(new[name], DOCUMENTED_NUMPY_BASELINE[name])) + ")")
+              + ", ".join(f"{a / b:.1f}x" for a, b in zip(new[name], DOCUMENTED_NUMPY_BASELINE[name]))
+              + ")")
     py = python_heli_rate()
     print(f"pure-Python helicopter loop: {py:.3g} steps/s (documented: {DOCUMENTED_PYTHON_LOOP:.3g})")
     for n, x in zip(sizes, new["helicopter"]):

@@ -174,7 +174,8 @@ def test_batch_of_one_and_any_layout_equal_rows(make):
     ro.flags.writeable = False
     for s_in in (wide[:, ::2], np.asfortranarray(s), ro, s.tolist()):
         assert _same(m.step(s_in, u, w)[0], big)
-    assert _same(m.step(s, u.astype(np.float32), w)[0], m.step(s, u.astype(np.float32).astype(float), w)[0])
+    u32 = u.astype(np.float32)
+    assert _same(m.step(s, u32, w)[0], m.step(s, u32.astype(np.float64), w)[0])
     assert _same(m.step(s, np.zeros((n, m.action_dim), dtype=int), w)[0],
                  m.step(s, np.zeros((n, m.action_dim)), w)[0])
     assert m.step(s[:0], u[:0], w[:0])[0].shape == (0, s.shape[1])
@@ -208,37 +209,38 @@ def test_every_model_names_its_terminal_reason():
 
 # -- the disk cache --------------------------------------------------------------------------
 
-_RUN = r"""
-import hashlib, sys, numpy as np
-from mcem_ros.models.helicopter import Helicopter, _step_rows
+_DIGEST = r"""
+import hashlib
+import numpy as np
+from mcem_ros.models.helicopter import Helicopter
 from mcem_ros.models.mdp2d import MDP2D
 from mcem_ros.models.robba import Robba
-h = hashlib.sha256()
-for m in (MDP2D(), Helicopter(wind=(0.5, 0.1)), Robba()):
-    rng = np.random.default_rng(0)
-    s = m.reset(rng.standard_normal((20, m.reset_noise_dim)))
-    for _ in range(30):
-        x = m.observe(s)
-        h.update(m.reward(x).tobytes())
-        s, term = m.step(s, 0.1 * rng.standard_normal((20, m.action_dim)), rng.standard_normal((20, m.noise_dim)))
-        h.update(s.tobytes() + term.tobytes())
-print(h.hexdigest(), sum(_step_rows.stats.cache_hits.values()), _step_rows.stats.cache_path)
-"""
 
 
-def _digest_here() -> str:
-    import hashlib
+def digest():
+    '''sha256 of 30 steps of each model (states, terminals, rewards).'''
     h = hashlib.sha256()
     for m in (MDP2D(), Helicopter(wind=(0.5, 0.1)), Robba()):
         rng = np.random.default_rng(0)
         s = m.reset(rng.standard_normal((20, m.reset_noise_dim)))
         for _ in range(30):
-            x = m.observe(s)
-            h.update(m.reward(x).tobytes())
-            s, term = m.step(s, 0.1 * rng.standard_normal((20, m.action_dim)),
-                             rng.standard_normal((20, m.noise_dim)))
+            h.update(m.reward(m.observe(s)).tobytes())
+            u = 0.1 * rng.standard_normal((20, m.action_dim))
+            s, term = m.step(s, u, rng.standard_normal((20, m.noise_dim)))
             h.update(s.tobytes() + term.tobytes())
     return h.hexdigest()
+"""
+_RUN = _DIGEST + r"""
+from mcem_ros.models.helicopter import _step_rows
+print(digest(), sum(_step_rows.stats.cache_hits.values()), _step_rows.stats.cache_path)
+"""
+
+
+def _digest_here() -> str:
+    """The same digest computed in this process."""
+    ns: dict = {}
+    exec(_DIGEST, ns)
+    return ns["digest"]()
 
 
 def _copy_package(dst: Path) -> Path:

@@ -153,7 +153,8 @@ def _step_rows(s, u, w, p, out, crashed):
                 X[j, i] = s[c0 + i, j]
             for k in range(6):  # AR(1) noise, drawn once per control step
                 if noise:
-                    X[13 + k, i] = 0.8 * s[c0 + i, 13 + k] + 0.2 * NOISE_MULT * NOISE_STD[k] * w[c0 + i, k]
+                    X[13 + k, i] = (0.8 * s[c0 + i, 13 + k]
+                                    + 0.2 * NOISE_MULT * NOISE_STD[k] * w[c0 + i, k])
                 else:
                     X[13 + k, i] = 0.8 * s[c0 + i, 13 + k]
             for j in range(4):

@@ -111,7 +111,8 @@ class RobbaParams:
         return cls.from_dict(d)
 
 #: indices into the constants vector c of the kernels (Robba._c)
-_ALPHA, _BETA, _FW, _MLR, _JM2, _E11, _E22, _MGL, _KICK_V, _MAX_V, _V_NOISE, _DT, _LIM, _NSUB = range(14)
+(_ALPHA, _BETA, _FW, _MLR, _JM2, _E11, _E22, _MGL,
+ _KICK_V, _MAX_V, _V_NOISE, _DT, _LIM, _NSUB) = range(14)
 
 
 @kernel
@@ -340,7 +341,7 @@ class Robba:
         return out, fell
 
     def observe(self, s: np.ndarray) -> np.ndarray:
-        """x = [tilt (deg), tilt rate (deg/s), linear velocity R theta-dot (m/s), position R theta (m)]."""
+        """x = [tilt (deg), tilt rate (deg/s), velocity R theta-dot (m/s), position R theta (m)]."""
         s = check_batch("s", s, 5)
         x = np.empty((s.shape[0], 4))
         _observe_rows(s, self.params.wheel_radius, x)

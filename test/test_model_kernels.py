@@ -311,3 +311,17 @@ def test_nothing_writable_compiles_in_memory(tmp_path):
     assert len(notices) == 3 and all("no writable cache directory" in ln for ln in notices), run.stderr
     digest, hits, path = run.stdout.split()
     assert digest == _digest_here() and int(hits) == 0 and path == "None"
+
+
+def test_compiled_kernels_equal_their_python_interpretation(tmp_path):
+    """NUMBA_DISABLE_JIT=1 runs the kernels as plain Python (IEEE double arithmetic, libm):
+    the machine code must give the same bits (no contraction into fma, no reassociation)."""
+    src = tmp_path / "src"
+    _copy_package(src)
+    env = {k: v for k, v in os.environ.items() if not k.startswith("NUMBA_")}
+    env.update(PYTHONPATH=str(src), PYTHONDONTWRITEBYTECODE="1", NUMBA_DISABLE_JIT="1")
+    run = subprocess.run([sys.executable, "-c", _DIGEST + "\nprint(digest())"], cwd=str(src),
+                         env=env, capture_output=True, text=True, timeout=600)
+    assert run.returncode == 0, run.stderr
+    assert "compiling" not in run.stderr
+    assert run.stdout.split() == [_digest_here()]

@@ -67,6 +67,9 @@ def ensure_compiled(label: str, specs: Sequence[Tuple[Callable, str]]) -> None:
     if label in _READY:
         return
     t0 = time.perf_counter()
+    if not hasattr(specs[0][0], "compile"):  # NUMBA_DISABLE_JIT=1: plain Python functions
+        _READY[label] = 0.0
+        return
     notice = _FirstCompileNotice(label, specs[0][0].stats.cache_path or "")
     with event.install_listener("numba:compile", notice):
         for disp, sig in specs:

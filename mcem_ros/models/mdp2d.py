@@ -88,12 +88,12 @@ class MDP2D:
         """One transition; terminal only if goal_terminates and the new state is in the goal."""
         try:
             n = s.shape[0]
-            sn, terminal = np.empty((n, 2)), np.zeros(n, dtype=np.bool_)
+            sn, terminal = np.empty((n, 2)), np.empty(n, dtype=np.bool_)
             _step_rows(s, u, w, self._p, sn, terminal)
         except (AttributeError, IndexError, TypeError, ValueError):
             s, u, w = check_step(s, u, w, 2, 1, 2)  # the clear error, or inputs converted
             n = s.shape[0]
-            sn, terminal = np.empty((n, 2)), np.zeros(n, dtype=np.bool_)
+            sn, terminal = np.empty((n, 2)), np.empty(n, dtype=np.bool_)
             _step_rows(s, u, w, self._p, sn, terminal)
         return sn, terminal
 

@@ -23,7 +23,8 @@ from bag_helpers import assert_episodes_equal, synthetic_episodes
 def closed_bag(tmp_path):
     eps = synthetic_episodes(30, seed=3)
     recs = list(records_for(eps))
-    path = write_episodes(tmp_path / "full", eps, chunk_bytes=4096)
+    # uncompressed chunks: a chunk cut in the middle still yields its complete messages
+    path = write_episodes(tmp_path / "full", eps, chunk_bytes=4096, compression="none")
     return path, eps, recs
 
 
@@ -54,6 +55,32 @@ def test_truncated_mid_chunk_yields_every_complete_message(closed_bag, tmp_path)
             assert [(m.topic, m.log_time_ns) for m in got] == [(r[0], r[3]) for r in recs[:len(got)]]
             assert [repr(decode(m)) for m in got[-3:]] == [repr(_decode(r)) for r in recs[len(got) - 3:len(got)]]
             last = len(got)
+
+
+@pytest.mark.parametrize("compression", ["zstd", "lz4"])
+def test_truncated_compressed_bag_yields_every_complete_chunk(compression, tmp_path):
+    """A cut compressed chunk is lost whole; every chunk before the cut is read back."""
+    eps = synthetic_episodes(30, seed=5)
+    recs = list(records_for(eps))
+    path = write_episodes(tmp_path / "full", eps, chunk_bytes=4096, compression=compression)
+    src = next(path.glob("*.mcap"))
+    with open(src, "rb") as f:
+        chunks = make_reader(f).get_summary().chunk_indexes
+    assert len(chunks) >= 4 and all(c.compression == compression for c in chunks)
+    assert all(c.compressed_size < c.uncompressed_size for c in chunks)
+    for k, c in enumerate(chunks[1:], start=1):
+        for frac in (0.0, 0.5, 1.0):
+            cut = c.chunk_start_offset + int(c.chunk_length * frac) - (frac == 1.0)
+            bag = open_bag(_cut_copy(path, tmp_path / f"cut{k}_{frac}", cut))
+            got = list(bag.messages())
+            before = sum(_count(x, recs) for x in chunks[:k])
+            assert bag.truncated and len(got) == before
+            assert [(m.topic, m.log_time_ns) for m in got] == [(r[0], r[3]) for r in recs[:before]]
+            assert [repr(decode(m)) for m in got[-3:]] == [repr(_decode(r)) for r in recs[before - 3:before]]
+    # cut right after the last chunk and its message indexes: every message is there
+    end = chunks[-1].chunk_start_offset + chunks[-1].chunk_length + chunks[-1].message_index_length
+    bag = open_bag(_cut_copy(path, tmp_path / "cut_end", end))
+    assert bag.truncated and len(list(bag.messages())) == len(recs)
 
 
 def _decode(rec):

@@ -2,7 +2,8 @@
 
 An intact file is read through the ``mcap`` reader with its summary. A file without a valid
 footer (the recorder was killed) is scanned record by record: every complete message before the
-cut is yielded, including those of an uncompressed chunk cut in the middle.
+cut is yielded: all messages of every complete chunk (compressed with zstd or lz4, or not), and
+the complete messages of an uncompressed chunk cut in the middle.
 """
 from __future__ import annotations
 
@@ -168,17 +169,22 @@ def _scan(path: Path, data: bytes) -> McapFile:
 
 def _chunk(buf: memoryview, pos: int, length: int, schemas: Dict[int, Tuple[str, str, str]],
            channels: Dict[int, Tuple[str, str]], out: McapFile) -> None:
-    """Records of one chunk; a cut uncompressed chunk yields its complete records."""
+    """Records of one chunk; a cut uncompressed chunk yields its complete records.
+
+    A compressed chunk is decoded only when complete (a cut one raises _Cut: its messages are
+    lost, those of every complete chunk before it are kept).
+    """
     end = min(pos + length, len(buf))
     body = buf[pos:end]
     raw, p = _take(body, 0, 28)
+    (size,) = struct.unpack("<Q", raw[16:24])
     compression, p = _string(body, p)
     raw, p = _take(body, p, 8)
     (rec_len,) = struct.unpack("<Q", raw)
     if compression:
         if p + rec_len > len(body):
             raise _Cut
-        records = memoryview(_decompress(compression, bytes(body[p:p + rec_len]), out.path))
+        records = memoryview(_decompress(compression, bytes(body[p:p + rec_len]), size, out.path))
     else:
         records = body[p:p + rec_len]
     q = 0
@@ -191,18 +197,28 @@ def _chunk(buf: memoryview, pos: int, length: int, schemas: Dict[int, Tuple[str,
         raise _Cut
 
 
-def _decompress(compression: str, data: bytes, path: Path) -> bytes:
-    if compression == "zstd":
-        try:
-            from compression import zstd  # type: ignore[import-not-found]
-        except ImportError:
-            from backports import zstd  # type: ignore[no-redef]
-        return zstd.decompress(data)
-    if compression == "lz4":
-        import lz4.frame
+def _decompress(compression: str, data: bytes, size: int, path: Path) -> bytes:
+    """Chunk records of a compressed chunk (``size``: its uncompressed size)."""
+    try:
+        if compression == "zstd":
+            import zstandard
 
-        return lz4.frame.decompress(data)
-    raise BagError(f"MCAP file {path}: chunk compression {compression!r} is not supported")
+            out = zstandard.ZstdDecompressor().decompress(data, max_output_size=size)
+        elif compression == "lz4":
+            import lz4.frame
+
+            out = lz4.frame.decompress(data)
+        else:
+            raise BagError(f"MCAP file {path}: chunk compression {compression!r} is not supported "
+                           f"(allowed: zstd, lz4, none)")
+    except BagError:
+        raise
+    except Exception as err:
+        raise BagError(f"MCAP file {path}: a {compression} chunk does not decompress: {err}") from err
+    if len(out) != size:
+        raise BagError(f"MCAP file {path}: a {compression} chunk decompresses to {len(out)} bytes, "
+                       f"its record says {size}")
+    return out
 
 
 def _record(op: int, rec: memoryview, schemas: Dict[int, Tuple[str, str, str]],

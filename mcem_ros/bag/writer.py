@@ -1,23 +1,36 @@
-"""BagWriter: raw CDR messages into a rosbag2 (version 9) bag with MCAP storage.
+"""BagWriter: raw CDR messages into a rosbag2 (version 9) bag folder with MCAP storage.
 
-rosbags' MCAP writer keeps the pending chunk in memory and closes it only past 1 MiB, and the
-summary and metadata.yaml are written on close. A crash would lose everything since the last
-1 MiB chunk, which is minutes of a slow robot. BagWriter therefore closes the chunk itself once it
-holds ``chunk_bytes`` or is ``flush_period_s`` old and flushes the file: a crash loses at most the
-pending chunk. Every flushed chunk is a complete MCAP chunk record, so the reader in
-:mod:`mcem_ros.bag.reader` recovers all of them from a file without summary or footer.
+The MCAP file is written with ``mcap.writer.Writer`` and follows rosbag2's conventions: header
+profile ``ros2``, one ``ros2msg`` schema per type (the .msg text with its dependencies), channels
+with message encoding ``cdr`` and the metadata keys ``offered_qos_profiles`` (YAML list) and
+``topic_type_hash`` (RIHS01), a ``rosbag2`` metadata record holding the bag information, and
+metadata.yaml beside the file.
+
+Chunks are compressed (zstd, lz4 or none) and closed by BagWriter itself, never by the library:
+once a chunk holds ``chunk_bytes`` (uncompressed) or is ``flush_period_s`` old, it is written and
+the file flushed. A crash therefore loses at most the pending chunk; every chunk on disk is a
+complete MCAP chunk record that :mod:`mcem_ros.bag.reader` recovers from a file without summary.
+
+Schemas and channels are registered in the MCAP file together with the first message of the bag
+(topics added later: with their first message), so that they always sit in a chunk that is
+written: the summary, the statistics and the data section list the same channels.
 """
 from __future__ import annotations
 
 import os
 import time
+from dataclasses import dataclass
 from pathlib import Path
 from types import TracebackType
-from typing import Dict, Optional, Sequence, Tuple, Type
+from typing import Dict, List, Optional, Sequence, Type
 
-from rosbags.interfaces import Connection, Qos
-from rosbags.rosbag2 import StoragePlugin, Writer
-from rosbags.rosbag2.errors import WriterError
+import yaml
+from mcap.records import Channel, Schema
+from mcap.data_stream import RecordBuilder
+from mcap.well_known import MessageEncoding, Profile, SchemaEncoding
+from mcap.writer import LIBRARY_IDENTIFIER, CompressionType, IndexType, Writer
+from rosbags.interfaces import Qos
+from rosbags.rosbag2.metadata import dump_qos_v9
 from rosbags.typesys.base import TypesysError
 
 from .errors import BagError, BagExistsError
@@ -27,6 +40,37 @@ from .types import typestore
 DEFAULT_CHUNK_BYTES = 128 * 1024
 #: default age after which a non-empty chunk is written even if small
 DEFAULT_FLUSH_PERIOD_S = 1.0
+#: chunk compressions: name -> mcap CompressionType
+COMPRESSIONS: Dict[str, CompressionType] = {
+    "zstd": CompressionType.ZSTD,
+    "lz4": CompressionType.LZ4,
+    "none": CompressionType.NONE,
+}
+#: BagWriter writes uncompressed chunks unless told otherwise (the recorder node compresses with
+#: zstd by default); a crash then still leaves the complete messages of a cut chunk readable
+DEFAULT_COMPRESSION = "none"
+#: rosbag2 bag format version written to metadata.yaml
+BAG_VERSION = 9
+#: the library never closes a chunk by itself (BagWriter does, by size and age)
+_NEVER = 2**62
+#: record overhead of a Message in a chunk: opcode, length, channel, sequence, two times
+_MESSAGE_OVERHEAD = 1 + 8 + 2 + 4 + 8 + 8
+
+
+@dataclass
+class _Topic:
+    msgtype: str
+    schema_text: str
+    type_hash: str
+    qos: List[dict]
+    channel_id: Optional[int] = None
+    count: int = 0
+
+
+def _record_size(record: object) -> int:
+    builder = RecordBuilder()
+    record.write(builder)  # type: ignore[attr-defined]
+    return builder.count
 
 
 class BagWriter:
@@ -38,6 +82,7 @@ class BagWriter:
         *,
         chunk_bytes: int = DEFAULT_CHUNK_BYTES,
         flush_period_s: float = DEFAULT_FLUSH_PERIOD_S,
+        compression: str = DEFAULT_COMPRESSION,
         fsync: bool = False,
         custom_data: Optional[Dict[str, str]] = None,
     ) -> None:
@@ -45,81 +90,96 @@ class BagWriter:
             raise ValueError(f"chunk_bytes must be in [1024, 1048576], got {chunk_bytes}")
         if not flush_period_s > 0:
             raise ValueError(f"flush_period_s must be > 0, got {flush_period_s}")
+        if compression not in COMPRESSIONS:
+            raise ValueError(f"compression must be one of {', '.join(COMPRESSIONS)}, "
+                             f"got {compression!r}")
         self.path = Path(path)
-        if self.path.exists():
-            raise BagExistsError(f"bag folder {self.path} exists already, not overwriting")
         self.chunk_bytes = int(chunk_bytes)
         self.flush_period_s = float(flush_period_s)
+        self.compression = compression
         self.fsync = bool(fsync)
-        self._writer = Writer(self.path, version=9, storage_plugin=StoragePlugin.MCAP)
-        for key, value in (custom_data or {}).items():
-            self._writer.set_custom_data(key, str(value))
+        self.custom_data = {str(k): str(v) for k, v in (custom_data or {}).items()}
         try:
-            self._writer.open()
-        except WriterError as err:
-            raise BagExistsError(str(err)) from err
-        storage = self._writer.storage
-        if not all(hasattr(storage, a) for a in ("chunk", "close_chunk", "bio")):
-            self._writer.abort()
-            raise BagError("installed rosbags MCAP writer lacks chunk control (need rosbags 0.11)")
-        self._storage = storage
-        self._connections: Dict[str, Tuple[str, Connection]] = {}
-        self._counts: Dict[str, int] = {}
+            self.path.mkdir(parents=True, exist_ok=False)
+        except FileExistsError as err:
+            raise BagExistsError(f"bag folder {self.path} exists already, not overwriting") from err
+        self._file = open(self.mcap_path, "xb")
+        self._mcap = self._start(chunked=True)
+        self._topics: Dict[str, _Topic] = {}
+        self._schema_ids: Dict[str, int] = {}
+        self._started = False
+        self._pending = 0
+        self._chunk_size = 0
         self._chunk_opened = time.monotonic()
+        self._t_min: Optional[int] = None
+        self._t_max = 0
         self._closed = False
 
     @property
     def mcap_path(self) -> Path:
         """The .mcap file inside the bag folder."""
-        return Path(self._storage.path)
+        return self.path / f"{self.path.name}.mcap"
 
     @property
     def counts(self) -> Dict[str, int]:
         """Messages written per topic."""
-        return dict(self._counts)
+        return {name: t.count for name, t in self._topics.items()}
 
     @property
     def pending(self) -> int:
         """Messages in the chunk not yet written to the file."""
-        return 0 if self._closed else sum(len(v) for v in self._storage.chunk.msgs.values())
+        return 0 if self._closed else self._pending
 
     @property
     def closed(self) -> bool:
-        """True after close()."""
+        """True after close() or abort()."""
         return self._closed
 
     def add_topic(self, topic: str, msgtype: str, qos: Sequence[Qos] = ()) -> None:
         """Declare ``topic`` with ``msgtype`` (and offered QoS); write() does it on first use."""
         self._check_open()
-        known = self._connections.get(topic)
+        known = self._topics.get(topic)
         if known is not None:
-            if known[0] != msgtype:
-                raise ValueError(f"topic {topic!r} is {known[0]}, cannot also write {msgtype}")
+            if known.msgtype != msgtype:
+                raise ValueError(f"topic {topic!r} is {known.msgtype}, cannot also write {msgtype}")
             return
         if not topic.startswith("/"):
             raise ValueError(f"topic must be an absolute name starting with '/', got {topic!r}")
+        store = typestore()
         try:
-            conn = self._writer.add_connection(
-                topic, msgtype, typestore=typestore(), offered_qos_profiles=list(qos))
+            text, _ = store.generate_msgdef(msgtype, ros_version=2)
+            type_hash = store.hash_rihs01(msgtype)
         except (KeyError, TypesysError) as err:
             raise ValueError(f"msgtype {msgtype!r} of topic {topic!r} is not a known type") from err
-        self._connections[topic] = (msgtype, conn)
-        self._counts[topic] = 0
+        # registered in the file with the bag's (or, when added later, its own) first message
+        self._topics[topic] = _Topic(msgtype, text, type_hash, dump_qos_v9(list(qos)))
 
     def write(self, topic: str, msgtype: str, data: bytes, stamp_ns: int) -> None:
         """Append one serialized message with log time ``stamp_ns`` (ns since epoch, >= 0)."""
         self._check_open()
         if stamp_ns < 0:
             raise ValueError(f"stamp_ns must be >= 0, got {stamp_ns}")
-        entry = self._connections.get(topic)
-        if entry is None or entry[0] != msgtype:
+        entry = self._topics.get(topic)
+        if entry is None or entry.msgtype != msgtype:
             self.add_topic(topic, msgtype)
-            entry = self._connections[topic]
-        self._writer.write(entry[1], int(stamp_ns), data)
-        self._counts[topic] += 1
-        if self._storage.chunk.bio.tell() >= self.chunk_bytes:
-            self.flush()
-        elif time.monotonic() - self._chunk_opened >= self.flush_period_s:
+            entry = self._topics[topic]
+        if not self._started:
+            self._started = True
+            for name in self._topics:
+                self._register(name)
+        elif entry.channel_id is None:
+            self._register(topic)
+        assert entry.channel_id is not None
+        stamp = int(stamp_ns)
+        entry.count += 1
+        self._mcap.add_message(entry.channel_id, log_time=stamp, data=data, publish_time=stamp,
+                               sequence=entry.count)
+        self._pending += 1
+        self._chunk_size += _MESSAGE_OVERHEAD + len(data)
+        self._t_min = stamp if self._t_min is None else min(self._t_min, stamp)
+        self._t_max = max(self._t_max, stamp)
+        if (self._chunk_size >= self.chunk_bytes
+                or time.monotonic() - self._chunk_opened >= self.flush_period_s):
             self.flush()
 
     def flush_if_due(self) -> None:
@@ -130,11 +190,11 @@ class BagWriter:
     def flush(self) -> None:
         """Write the pending chunk (if it holds messages) to the file and flush the file."""
         self._check_open()
-        if self._storage.chunk.msgs:
-            self._storage.close_chunk()
-        self._storage.bio.flush()
+        self._mcap.flush()  # closes the chunk (when it holds messages), flushes the stream
         if self.fsync:
-            os.fsync(self._storage.bio.fileno())
+            os.fsync(self._file.fileno())
+        self._pending = 0
+        self._chunk_size = 0
         self._chunk_opened = time.monotonic()
 
     def close(self) -> None:
@@ -142,14 +202,101 @@ class BagWriter:
         if self._closed:
             return
         self._closed = True
-        self._writer.close()
+        try:
+            if not self._started:  # no message: an unchunked file that still lists the topics
+                self._file.seek(0)
+                self._file.truncate()
+                self._mcap = self._start(chunked=False)
+                for name in self._topics:
+                    self._register(name)
+            self._mcap.flush()
+            info = self.bag_information()
+            self._mcap.add_metadata("rosbag2", {
+                "serialized_metadata": yaml.safe_dump(info, default_flow_style=False,
+                                                      sort_keys=True).strip()})
+            self._mcap.finish()
+            self._file.flush()
+            if self.fsync:
+                os.fsync(self._file.fileno())
+        finally:
+            self._file.close()
+        meta = self.path / "metadata.yaml"
+        tmp = meta.with_suffix(".yaml.tmp")
+        tmp.write_text(yaml.safe_dump({"rosbag2_bagfile_information": info},
+                                      default_flow_style=False, sort_keys=True), "utf8")
+        tmp.replace(meta)
 
     def abort(self) -> None:
         """Close the file without summary or metadata.yaml (what a crash leaves, minus the chunk)."""
         if self._closed:
             return
         self._closed = True
-        self._writer.abort()
+        self._file.close()
+
+    def bag_information(self) -> dict:
+        """The rosbag2 (v9) bag information of what was written so far (metadata.yaml content)."""
+        start = self._t_min if self._t_min is not None else 0
+        duration = self._t_max - start if self._t_min is not None else 0
+        total = sum(t.count for t in self._topics.values())
+        return {
+            "version": BAG_VERSION,
+            "storage_identifier": "mcap",
+            "relative_file_paths": [self.mcap_path.name],
+            "duration": {"nanoseconds": duration},
+            "starting_time": {"nanoseconds_since_epoch": start},
+            "message_count": total,
+            "topics_with_message_count": [
+                {"topic_metadata": {"name": name, "type": t.msgtype,
+                                    "serialization_format": MessageEncoding.CDR,
+                                    "offered_qos_profiles": t.qos,
+                                    "type_description_hash": t.type_hash},
+                 "message_count": t.count}
+                for name, t in self._topics.items()],
+            # rosbag2's own (file or message) compression: none; chunks are compressed by MCAP
+            "compression_format": "",
+            "compression_mode": "",
+            "files": [{"path": self.mcap_path.name,
+                       "starting_time": {"nanoseconds_since_epoch": start},
+                       "duration": {"nanoseconds": duration},
+                       "message_count": total}],
+            "custom_data": dict(self.custom_data) or None,
+            "ros_distro": os.environ.get("ROS_DISTRO", "kilted"),
+        }
+
+    def _start(self, *, chunked: bool) -> Writer:
+        """An mcap Writer on the file, started (magic and header written and flushed).
+
+        Summary offsets are written only for groups that will be non-empty: a bag with messages
+        has schemas, channels, chunk indexes, statistics and the rosbag2 metadata index; a bag
+        without messages is written unchunked (schemas and channels in the data section).
+        """
+        if chunked:
+            index = IndexType.CHUNK | IndexType.MESSAGE | IndexType.METADATA
+        else:
+            index = IndexType.METADATA
+        writer = Writer(self._file, chunk_size=_NEVER, compression=COMPRESSIONS[self.compression],
+                        index_types=index, use_chunking=chunked,
+                        use_summary_offsets=chunked or bool(self._topics))
+        writer.start(profile=Profile.ROS2, library=f"mcem_ros; {LIBRARY_IDENTIFIER}")
+        self._file.flush()
+        return writer
+
+    def _register(self, topic: str) -> None:
+        """Schema (once per type) and channel of ``topic`` into the pending chunk."""
+        t = self._topics[topic]
+        sid = self._schema_ids.get(t.msgtype)
+        if sid is None:
+            data = t.schema_text.encode("utf8")
+            sid = self._mcap.register_schema(t.msgtype, SchemaEncoding.ROS2, data)
+            self._schema_ids[t.msgtype] = sid
+            self._chunk_size += _record_size(Schema(id=sid, name=t.msgtype,
+                                                    encoding=SchemaEncoding.ROS2, data=data))
+        meta = {"offered_qos_profiles": yaml.safe_dump(t.qos, default_flow_style=False).strip(),
+                "topic_type_hash": t.type_hash}
+        t.channel_id = self._mcap.register_channel(topic, MessageEncoding.CDR, sid, meta)
+        self._chunk_size += _record_size(Channel(id=t.channel_id, topic=topic,
+                                                 message_encoding=MessageEncoding.CDR,
+                                                 schema_id=sid, metadata=meta))
 
     def _check_open(self) -> None:
         if self._closed:

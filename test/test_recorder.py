@@ -79,3 +79,74 @@ def test_existing_bag_dir_is_refused(processes, tmp_path):
     proc.wait(30)
     out = proc.stdout.read()
     assert proc.returncode != 0 and "exists" in out, out
+
+
+def test_close_writes_every_queued_message_and_is_idempotent(rclpy_context, tmp_path):
+    """Messages received but not yet taken by an executor are written by close()."""
+    from rclpy.parameter import Parameter
+
+    from mcem_msgs.msg import Step
+    from mcem_ros.nodes.recorder import Recorder
+
+    rec = Recorder(context=rclpy_context, parameter_overrides=[
+        Parameter("bag_dir", value=str(tmp_path / "b")), Parameter("topics", value=["steps"]),
+        Parameter("compression", value="lz4")])
+    node = rclpy.create_node("drain_test_publisher", context=rclpy_context)
+    pub = node.create_publisher(Step, "/steps", QoSProfile(depth=1000,
+                                                           reliability=QoSReliabilityPolicy.RELIABLE))
+    wait_for(lambda: pub.get_subscription_count() > 0, 30, "recorder subscription")
+    for t in range(300):
+        pub.publish(Step(episode_id=7, t=t, x=[float(t)]))
+    assert pub.wait_for_all_acked(Duration(seconds=10))  # all in the recorder's reader queue
+    assert rec.counts["/steps"] == 0  # nothing spun: every message is still queued
+    rec.close()
+    rec.close()
+    assert rec.drained == 300 and rec.counts["/steps"] == 300 and rec.writer.closed
+    b = open_bag(tmp_path / "b")
+    assert not b.truncated
+    from mcem_ros.bag.reader import decode
+    assert [decode(m).t for m in b.messages()] == list(range(300))
+    rec.destroy_node()
+    node.destroy_node()
+
+
+def test_bad_compression_is_refused(rclpy_context, tmp_path):
+    from rclpy.parameter import Parameter
+
+    from mcem_ros.nodes.common import ParameterError
+    from mcem_ros.nodes.recorder import Recorder
+
+    with pytest.raises(ParameterError, match=r"compression.*zstd, lz4, none"):
+        Recorder(context=rclpy_context, parameter_overrides=[
+            Parameter("bag_dir", value=str(tmp_path / "b")), Parameter("compression", value="gzip")])
+    assert not (tmp_path / "b").exists()
+
+
+def test_close_from_a_signal_handler_during_a_write_waits_for_the_write(rclpy_context, tmp_path):
+    """A handler that interrupts a write and calls close(): the bag closes after that write."""
+    from rclpy.parameter import Parameter
+    from rclpy.serialization import serialize_message
+
+    from mcem_msgs.msg import Step
+    from mcem_ros.nodes.recorder import Recorder
+
+    rec = Recorder(context=rclpy_context, parameter_overrides=[
+        Parameter("bag_dir", value=str(tmp_path / "b")), Parameter("topics", value=["steps"])])
+    seen = []
+    previous = signal.signal(signal.SIGUSR1, lambda *_: (rec.close(), seen.append(rec.writer.closed)))
+    write = rec.writer.write
+
+    def write_interrupted(*args):  # the real write, with the signal arriving as it starts
+        signal.raise_signal(signal.SIGUSR1)
+        return write(*args)
+    rec.writer.write = write_interrupted
+    try:
+        rec._write("/steps", "mcem_msgs/msg/Step", serialize_message(Step(t=3)))
+    finally:
+        signal.signal(signal.SIGUSR1, previous)
+    assert seen == [False] and rec.writer.closed  # deferred, then closed after the write
+    assert (tmp_path / "b" / "metadata.yaml").is_file()
+    from mcem_ros.bag.reader import decode
+    assert [decode(m).t for m in open_bag(tmp_path / "b").messages()] == [3]
+    rec.close()
+    rec.destroy_node()

@@ -7,12 +7,19 @@ Parameters:
               under each namespace, except the learner's `stats` (recorded in the node's own
               namespace). Empty: the node's own namespace.
   bag_dir     (string) new bag folder; default bags/<YYYYmmdd-HHMMSS>. Never overwritten.
-  chunk_kib   (int, 4..1024) MCAP chunk size; a crash loses at most one chunk.
+  chunk_kib   (int, 4..1024) MCAP chunk size (uncompressed); a crash loses at most one chunk.
   flush_period (double, 0.05..60 s) a non-empty chunk older than this is written.
+  compression (string) chunk compression: zstd (default), lz4 or none.
 Log times are wall-clock receive times (ns); episode joins use the header stamps.
+
+close() (on Ctrl-C, SIGTERM, executor shutdown or normal end) first takes every message still
+queued in the subscriptions and writes it, then the last chunk, the summary and metadata.yaml.
+It is idempotent and safe from a signal handler: called while a message is being written (the
+handler interrupted the write), it closes the bag as soon as that write has finished.
 """
 from __future__ import annotations
 
+import threading
 import time
 from pathlib import Path
 from typing import Dict, List, Optional, Tuple
@@ -24,7 +31,7 @@ from rclpy.qos import (QoSDurabilityPolicy, QoSHistoryPolicy, QoSProfile,
 
 from ..bag.types import TOPIC_TYPES, python_class
 from ..bag.errors import BagExistsError
-from ..bag.writer import BagWriter
+from ..bag.writer import COMPRESSIONS, BagWriter
 from .common import ParameterError, declare, run_node
 
 DEFAULT_TOPICS = ("state", "command", "steps", "reward", "episode", "policy", "stats", "imu",
@@ -96,6 +103,8 @@ class Recorder(Node):
         chunk_kib = declare(self, "chunk_kib", 128, "MCAP chunk size in KiB", lo=4, hi=1024)
         period = declare(self, "flush_period", 1.0, "seconds before a pending chunk is written",
                          lo=0.05, hi=60.0)
+        compression = declare(self, "compression", "zstd", "MCAP chunk compression",
+                              choices=list(COMPRESSIONS))
         entries = [parse_topic(t) for t in topics]
         for _, msgtype in entries:
             try:
@@ -106,13 +115,17 @@ class Recorder(Node):
         path = Path(bag_dir) if bag_dir else default_bag_dir()
         try:
             self.writer = BagWriter(path, chunk_bytes=int(chunk_kib) * 1024,
-                                    flush_period_s=float(period),
+                                    flush_period_s=float(period), compression=compression,
                                     custom_data={"recorder_namespace": own})
         except BagExistsError as err:
             raise ParameterError(f"recorder: parameter 'bag_dir' = {str(path)!r}: {err}") from None
         self.bag_dir = path
         self.done = False
-        self._subs = []
+        self.drained = 0
+        self._lock = threading.RLock()
+        self._busy = 0
+        self._close_requested = False
+        self._subs: List[Tuple[object, str, str]] = []
         self.topics: Dict[str, str] = {}
         for ns in namespaces:
             for name, msgtype in entries:
@@ -121,19 +134,64 @@ class Recorder(Node):
                     continue
                 self.topics[full] = msgtype
                 self.writer.add_topic(full, msgtype)
-                self._subs.append(self.create_subscription(
+                sub = self.create_subscription(
                     python_class(msgtype), full, self._callback(full, msgtype),
-                    topic_qos(name.rsplit("/", 1)[-1]), raw=True))
-        self._timer = self.create_timer(min(float(period), 0.5), self.writer.flush_if_due)
-        self.get_logger().info(f"recording {len(self.topics)} topics to {path}")
+                    topic_qos(name.rsplit("/", 1)[-1]), raw=True)
+                self._subs.append((sub, full, msgtype))
+        self._timer = self.create_timer(min(float(period), 0.5), self._flush_if_due)
+        self.get_logger().info(f"recording {len(self.topics)} topics to {path} "
+                               f"({compression} chunks of {chunk_kib} KiB)")
 
     def _callback(self, topic: str, msgtype: str):
-        writer = self.writer
-
+        """The subscription callback of ``topic``: one serialized message -> the bag."""
         def cb(data: bytes) -> None:
-            if not writer.closed:
-                writer.write(topic, msgtype, data, time.time_ns())
+            self._write(topic, msgtype, data)
         return cb
+
+    def _write(self, topic: str, msgtype: str, data: bytes) -> None:
+        """Write one message (log time: now); a close() requested meanwhile runs right after."""
+        with self._lock:
+            if self.writer.closed:
+                return
+            self._busy += 1
+            try:
+                self.writer.write(topic, msgtype, data, time.time_ns())
+            finally:
+                self._busy -= 1
+                if self._close_requested and not self._busy:
+                    self.close()
+
+    def _flush_if_due(self) -> None:
+        with self._lock:
+            if self._busy or self.writer.closed:
+                return
+            self._busy += 1
+            try:
+                self.writer.flush_if_due()
+            finally:
+                self._busy -= 1
+                if self._close_requested and not self._busy:
+                    self.close()
+
+    def drain(self) -> int:
+        """Take and write every message still queued in the subscriptions; returns the count.
+
+        At most twice the history depth per subscription, so a publisher that keeps publishing
+        cannot hold the close up.
+        """
+        n = 0
+        for sub, topic, msgtype in self._subs:
+            for _ in range(2 * max(int(sub.qos_profile.depth), 1)):
+                try:
+                    with sub.handle:
+                        taken = sub.handle.take_message(sub.msg_type, sub.raw)
+                except Exception:  # destroyed subscription or context already shut down
+                    break
+                if taken is None:
+                    break
+                self.writer.write(topic, msgtype, taken[0], time.time_ns())
+                n += 1
+        return n
 
     @property
     def counts(self) -> Dict[str, int]:
@@ -141,11 +199,29 @@ class Recorder(Node):
         return self.writer.counts
 
     def close(self) -> None:
-        """Write the last chunk, the summary and metadata.yaml (idempotent)."""
-        if hasattr(self, "writer") and not self.writer.closed:
-            self.writer.close()
-            self.get_logger().info(
-                f"closed {self.bag_dir}: {sum(self.writer.counts.values())} messages")
+        """Drain the subscriptions, write the last chunk, the summary and metadata.yaml.
+
+        Idempotent. From a signal handler that interrupted a write (same thread), the close is
+        deferred to the end of that write; another thread waits for the write to finish.
+        """
+        if not hasattr(self, "writer"):
+            return  # the constructor failed before the bag existed
+        with self._lock:
+            if self.writer.closed:
+                return
+            if self._busy:
+                self._close_requested = True
+                return
+            self._busy += 1
+            try:
+                self.drained += self.drain()
+                self.writer.close()
+            finally:
+                self._busy -= 1
+                self._close_requested = False
+        self.get_logger().info(
+            f"closed {self.bag_dir}: {sum(self.writer.counts.values())} messages "
+            f"({self.drained} taken from the queues at close)")
 
 
 def main(argv: Optional[List[str]] = None) -> int:

@@ -1,5 +1,6 @@
-"""Bag benchmarks: BagWriter throughput (msgs/s) per chunk size, recorder node over DDS, and the
-time to rebuild + update offline from a synthetic 1,000-episode bag. Prints figures and ratios."""
+"""Bag benchmarks: bag size and BagWriter throughput per chunk compression (zstd, lz4, none) for
+the same messages, throughput per chunk size, the recorder node over DDS, and the time to rebuild
++ update offline from a synthetic 1,000-episode bag. Prints figures and ratios."""
 from __future__ import annotations
 
 import os
@@ -34,13 +35,36 @@ def step_bytes(obs: int = 12, n_theta: int = 12, actions: int = 4) -> bytes:
     return serialize_message(s)
 
 
-def bench_writer(root: Path, n: int = 200_000) -> None:
+def bench_writer(root: Path, n_episodes: int = 1000) -> None:
+    """Bag size and write throughput per chunk compression, for the same messages.
+
+    The messages are those of a 2-D MDP run (policy, START, steps + rewards, END per episode),
+    with random states and exploration noise, written with the recorder's run chunk size."""
+    from mcem_ros.bag.export import records_for
+
+    recs = list(records_for(synthetic_mdp2d_episodes(n_episodes, seed=1)))
+    raw = sum(len(r[2]) for r in recs)
+    print(f"BagWriter: {len(recs)} messages of a 2-D MDP run ({raw / 2**20:.1f} MiB of CDR), "
+          f"256 KiB chunks")
+    sizes = {}
+    for compression in ("none", "zstd", "lz4"):
+        t0 = time.perf_counter()
+        with BagWriter(root / f"c_{compression}", chunk_bytes=256 * 1024,
+                       compression=compression) as w:
+            for r in recs:
+                w.write(*r)
+        dt = time.perf_counter() - t0
+        sizes[compression] = w.mcap_path.stat().st_size
+        print(f"  {compression:>4}: {sizes[compression] / 2**20:7.2f} MiB "
+              f"(compressed/uncompressed = {sizes[compression] / sizes['none']:.3f}), "
+              f"{len(recs) / dt:>8.0f} msgs/s, {raw / dt / 2**20:5.1f} MiB/s of CDR")
     data = step_bytes()
-    print(f"BagWriter: {n} Step messages of {len(data)} B")
+    n = 100_000
+    print(f"BagWriter, zstd: {n} helicopter-sized Step messages of {len(data)} B per chunk size")
     base = None
     for kib in (32, 128, 1024):
         t0 = time.perf_counter()
-        with BagWriter(root / f"w{kib}", chunk_bytes=kib * 1024) as w:
+        with BagWriter(root / f"w{kib}", chunk_bytes=kib * 1024, compression="zstd") as w:
             for i in range(n):
                 w.write("/steps", "mcem_msgs/msg/Step", data, 1_000_000 + i)
         dt = time.perf_counter() - t0

@@ -103,9 +103,9 @@ class BagWriter:
             self.path.mkdir(parents=True, exist_ok=False)
         except FileExistsError as err:
             raise BagExistsError(f"bag folder {self.path} exists already, not overwriting") from err
+        self._topics: Dict[str, _Topic] = {}
         self._file = open(self.mcap_path, "xb")
         self._mcap = self._start(chunked=True)
-        self._topics: Dict[str, _Topic] = {}
         self._schema_ids: Dict[str, int] = {}
         self._started = False
         self._pending = 0

@@ -98,7 +98,7 @@ def test_several_bags_dedup_by_run_seed(tmp_path):
     rec = reconstruct([pa, pb, pa2])
     assert_episodes_equal(rec.episodes, a + b)
     assert [s.reason.startswith("duplicate") for s in rec.skipped] == [True] * 4
-    assert len(episodes_from_bags([pa, pb], iteration=0).episodes) == 8
-    assert episodes_from_bags([pa], iteration=1).episodes == []
+    assert len([e for e in episodes_from_bags([pa, pb]).episodes if e.iteration == 0]) == 8
+    assert [e for e in episodes_from_bags([pa]).episodes if e.iteration == 1] == []
     with pytest.raises(ValueError, match="paths"):
         reconstruct([])

@@ -20,9 +20,10 @@ CONFIG = REPO / "config" / "mdp2d.yaml"
 
 
 def _args(out: Path, **kw) -> argparse.Namespace:
-    base = dict(config=str(CONFIG), iterations=15, workers=1, processes=False, out=str(out),
-                algorithm=None, horizon=None, seed=None, set=[], no_bag=True, executor="events",
-                quiet=True)
+    base = dict(config=str(CONFIG), iterations=15, workers=1, processes=False,
+                out=str(out) if out else None, algorithm=None, horizon=None, seed=None, set=[],
+                no_bag=True, executor="events", quiet=True, resume=None,
+                bags=str(out.parent / "bags") if out else None)
     base.update(kw)
     return argparse.Namespace(**base)
 
@@ -64,7 +65,7 @@ def test_composed_mcem_learns_and_reproduces_batch(mcem_single):
 def test_processes_give_the_same_run(tmp_path, mcem_single):
     stats = _run(tmp_path / "run", processes=True, no_bag=False)
     assert [r["theta"] for r in stats["iterations"]] == [r["theta"] for r in mcem_single["iterations"]]
-    assert (tmp_path / "run" / "bag" / "metadata.yaml").exists()
+    assert (tmp_path / "run" / "bag" / "000" / "metadata.yaml").exists()
     for f in ("stats.csv", "curve.png", "theta.yaml", "checkpoint.npz"):
         assert (tmp_path / "run" / f).stat().st_size > 0
 
@@ -145,15 +146,15 @@ def test_ctrl_c_writes_the_run_folder_and_loses_nothing(tmp_path, processes):
 
     out = tmp_path / "run"
     proc = processes.python("-m", "mcem_ros.cli", "run", str(CONFIG), "--iterations", "15",
-                            "--out", str(out), "--quiet")
+                            "--out", str(out), "--bags", str(tmp_path / "bags"), "--quiet")
     wait_for(lambda: (out / "checkpoint.npz").exists() or proc.poll() is not None, 60,
              "the first iteration")
     time.sleep(0.5)  # interrupt in the middle of the next iteration
-    assert processes.stop(proc, signal.SIGINT, timeout=20) == 0, proc.stdout.read()
+    assert processes.stop(proc, signal.SIGINT, timeout=20) == 130, proc.stdout.read()
     stats = json.loads((out / "stats.json").read_text())
     done = len(stats["iterations"])
     assert 1 <= done < 15
-    assert (out / "bag" / "metadata.yaml").exists()
+    assert (out / "bag" / "000" / "metadata.yaml").exists()
     rec = reconstruct([out / "bag"])
     per_iteration = {}
     for e in rec.episodes:

@@ -42,6 +42,7 @@ class _Worker:
     avoid_until: float = 0.0  #: after a failed episode, others get the work first until then
     msg: object = None  #: the assignment message in flight
     sent: float = 0.0  #: when it was (last) published
+    assigned: float = 0.0  #: when it was first published
 
 
 def build_learner(get, policy, task):
@@ -125,6 +126,9 @@ class LearnerNode(Node):
         self.assignment_resend = declare(
             self, "assignment_resend", 2.0, "publish an assignment again when its episode has not "
             "started after this long [s]", lo=0.1, hi=3600.0)
+        self.start_timeout = declare(
+            self, "start_timeout", 15.0, "with several workers, an assignment not started after "
+            "this long is taken back and handed to another worker [s]", lo=0.5, hi=86400.0)
         run_id = declare(self, "run_id", "", "identity of the run on every message ('' = the "
                          "checkpoint's, else a new random one)")
         get = lambda n: self.get_parameter(n).value  # noqa: E731
@@ -233,6 +237,13 @@ class LearnerNode(Node):
         for w in self.workers.values():
             if w.spec is None:
                 continue
+            if not w.started and now - w.assigned > self.start_timeout and len(self.workers) > 1:
+                eid = w.spec.episode_id
+                self.get_logger().error(f"worker {w.name or '/'} did not start episode {eid} within "
+                                        f"{self.start_timeout} s; it goes to the other workers")
+                w.spec, w.avoid_until = None, now + 10.0
+                self.give_back(eid, "worker lost: episode not started")
+                continue
             if not w.started and now - w.sent > self.assignment_resend:
                 w.pub.publish(w.msg)
                 w.sent = now
@@ -323,7 +334,7 @@ class LearnerNode(Node):
             w.msg = policy_to_msg(spec, run_id=self.run_id, block_sizes=self.policy.block_sizes,
                                   algorithm=self.algorithm, stamp=self.get_clock().now().nanoseconds)
             w.pub.publish(w.msg)
-            w.sent = time.monotonic()
+            w.sent = w.assigned = time.monotonic()
 
     def publish_stats(self, res) -> None:
         self.stats_pub.publish(stats_to_msg(res, run_id=self.run_id,

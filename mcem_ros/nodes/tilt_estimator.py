@@ -47,6 +47,7 @@ class TiltEstimatorNode(Node):
                            "subscriptions", choices=("sensor_data", "reliable"))
         self.reset_on_start = declare(self, "reset_on_episode_start", True,
                                       "restart the filter at each START event on `episode`")
+        declare(self, "task", "robba", "task of the run (informational)")
         run_id = declare(self, "run_id", "", "follow only this run's episode events ('' = the "
                          "first run heard); the state carries the run id of the current episode")
         try:

@@ -1,0 +1,195 @@
+"""`mcem run` under real conditions: runs sharing a domain, signals, resume, a worker lost."""
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import signal
+import time
+from pathlib import Path
+from typing import Dict, List
+
+import pytest
+
+from conftest import REPO, wait_for
+from mcem_ros.bag.info import bag_info
+from mcem_ros.bag.reconstruct import reconstruct
+from mcem_ros.config import ConfigError
+from mcem_ros.run import RunOptions, run_stack
+from mcem_ros.runscope import RunScope
+from mcem_ros.schedules import GeometricSchedule
+from test_stack import _args, _batch_thetas
+
+CONFIG = str(REPO / "config" / "mdp2d.yaml")
+SMALL = ["--set", "learner.episodes_per_iteration=20", "--set", "mcem_run.evaluation={runs: 0}"]
+
+
+def _thetas(out: Path) -> List[List[float]]:
+    return [r["theta"] for r in json.loads((out / "stats.json").read_text())["iterations"]]
+
+
+def _run_pids(marker: str) -> List[int]:
+    """Processes whose command line contains ``marker`` (a path unique to one run)."""
+    pids = []
+    for d in Path("/proc").iterdir():
+        if not d.name.isdigit():
+            continue
+        try:
+            cmd = (d / "cmdline").read_bytes().replace(b"\0", b" ").decode(errors="replace")
+            state = (d / "stat").read_text().rsplit(")", 1)[1].split()[0]
+        except OSError:
+            continue
+        if marker in cmd and state != "Z":
+            pids.append(int(d.name))
+    return pids
+
+
+def _kill_all(pids: List[int]) -> None:
+    for pid in pids:
+        try:
+            os.kill(pid, signal.SIGKILL)
+        except ProcessLookupError:
+            pass
+
+
+def test_run_scope_acts_on_its_own_run_and_warns_once_per_foreign_run():
+    said: List[str] = []
+    scope = RunScope("a", warn=said.append)
+    assert scope.accepts("a") and scope.accepts("")  # own and unscoped messages
+    assert not scope.accepts("b") and not scope.accepts("b") and not scope.accepts("c")
+    assert len(said) == 2 and "'b'" in said[0] and "'c'" in said[1] and scope.ignored == 3
+    follower = RunScope("", adopt=True)
+    assert follower.accepts("x") and follower.own == "x" and not follower.accepts("y")
+    anyone = RunScope("")
+    assert anyone.accepts("x") and anyone.accepts("y") and anyone.own == ""
+    with pytest.raises(ValueError, match="run_id"):
+        RunScope("no spaces")
+
+
+def test_two_runs_on_one_domain_learn_what_they_learn_alone(tmp_path, processes):
+    runs = {}
+    for seed in (1, 2):
+        out = tmp_path / f"run{seed}"
+        runs[seed] = (out, processes.python(
+            "-m", "mcem_ros.cli", "run", CONFIG, "--iterations", "3", "--seed", str(seed),
+            "--out", str(out), "--bags", str(tmp_path / "bags"), "--quiet", *SMALL))
+    for seed, (out, proc) in runs.items():
+        wait_for(lambda: proc.poll() is not None, 240, f"run {seed} to finish")
+        assert proc.returncode == 0, proc.stdout.read()
+    ids = set()
+    for seed, (out, _) in runs.items():
+        # bit for bit the batch learner of its own seed: nothing of the other run got in
+        assert _thetas(out) == _batch_thetas(GeometricSchedule(0.95, 0.99), 3, seed=seed, n=20)
+        run_id = json.loads((out / "run.json").read_text())["run_id"]
+        info = bag_info([out / "bag"])
+        assert set(info["runs"]) == {run_id}, info["runs"]  # the recorder kept only its run
+        assert [s["theta"] for s in info["stats"]] == _thetas(out)
+        ids.add(run_id)
+    assert len(ids) == 2
+
+
+def test_offline_keeps_runs_of_one_bag_apart(tmp_path):
+    from mcem_ros.bag.export import records_for
+    from mcem_ros.bag.writer import BagWriter
+    from bag_helpers import synthetic_episodes
+
+    a, b = synthetic_episodes(3, seed=1), synthetic_episodes(3, seed=2)
+    with BagWriter(tmp_path / "mixed") as w:
+        for rid, eps, t0 in (("runa", a, 10**18), ("runb", b, 2 * 10**18)):
+            for topic, msgtype, data, stamp in records_for(eps, run_id=rid, start_ns=t0):
+                w.write(topic, msgtype, data, stamp)
+    with pytest.raises(ValueError, match="2 learning runs: runa .*runb"):
+        reconstruct([tmp_path / "mixed"])
+    for rid, eps in (("runa", a), ("runb", b)):
+        rec = reconstruct([tmp_path / "mixed"], run=rid)
+        assert rec.run_id == rid
+        assert [e.r.tolist() for e in rec.episodes] == [e.r.tolist() for e in eps]
+
+
+@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGKILL])
+def test_processes_die_with_the_parent(tmp_path, processes, sig):
+    out = tmp_path / "run"
+    marker = str(out / "params.yaml")
+    proc = processes.python("-m", "mcem_ros.cli", "run", CONFIG, "--processes", "--iterations",
+                            "100", "--out", str(out), "--bags", str(tmp_path / "bags"), "--quiet",
+                            *SMALL)
+    try:
+        wait_for(lambda: (out / "checkpoint.npz").exists() or proc.poll() is not None, 120,
+                 "the first iteration")
+        assert proc.poll() is None, proc.stdout.read()
+        children = _run_pids(marker)
+        assert len(children) >= 4, children  # learner, sim, controller, recorder
+        os.kill(proc.pid, sig)
+        wait_for(lambda: not _run_pids(marker), 5, "every node process of the run to end")
+        proc.wait(10)
+        if sig == signal.SIGTERM:
+            assert proc.returncode == 143
+            assert len(json.loads((out / "stats.json").read_text())["iterations"]) >= 1
+        # the bag was closed by the recorder itself (SIGTERM from the kernel on SIGKILL too)
+        assert any((out / "bag" / "000").glob("*.mcap"))
+    finally:
+        _kill_all(_run_pids(marker))
+
+
+def _digests(folder: Path) -> Dict[str, str]:
+    return {str(p.relative_to(folder)): hashlib.sha256(p.read_bytes()).hexdigest()
+            for p in sorted(folder.rglob("*")) if p.is_file()}
+
+
+def test_resume_keeps_every_row_and_bag_and_continues(tmp_path):
+    out = tmp_path / "run"
+    small = ["learner.episodes_per_iteration=20", "mcem_run.evaluation={runs: 0}"]
+    assert run_stack(RunOptions.from_args(_args(out, iterations=2, no_bag=False, set=small))) == 0
+    rows_before = json.loads((out / "stats.json").read_text())["iterations"]
+    bag_dir = (out / "bag").resolve()
+    first_segment = _digests(bag_dir / "000")
+    with pytest.raises(ConfigError, match="--resume"):  # the same --out is not a new run
+        RunOptions.from_args(_args(out, iterations=4, no_bag=False, set=small))
+    with pytest.raises(ConfigError, match="iterations"):
+        RunOptions.from_args(_args(None, config=None, resume=str(out), iterations=2, workers=None))
+    resumed = _args(None, config=None, resume=str(out), iterations=4, no_bag=False, workers=None)
+    assert run_stack(RunOptions.from_args(resumed)) == 0
+    rows = json.loads((out / "stats.json").read_text())["iterations"]
+    assert rows[:2] == rows_before and [r["iteration"] for r in rows] == [0, 1, 2, 3]
+    assert _digests(bag_dir / "000") == first_segment  # the first segment is untouched
+    assert (bag_dir / "001" / "metadata.yaml").exists()
+    csv_lines = (out / "stats.csv").read_text().splitlines()
+    assert len(csv_lines) == 5
+    # the resumed run is the uninterrupted one
+    assert _thetas(out) == _batch_thetas(GeometricSchedule(0.95, 0.99), 4, n=20)
+    rec = reconstruct([out / "bag"])
+    assert sorted({e.iteration for e in rec.episodes}) == [0, 1, 2, 3]
+
+
+def _pid_of(marker: str, *words: str) -> int:
+    pids = [p for p in _run_pids(marker)
+            if all(w in (Path(f"/proc/{p}/cmdline").read_bytes().replace(b"\0", b" ").decode())
+                   for w in words)]
+    return pids[0] if pids else -1
+
+
+def test_a_lost_worker_hands_its_episodes_on_and_the_run_finishes(tmp_path, processes):
+    out = tmp_path / "run"
+    marker = str(out / "params.yaml")
+    proc = processes.python("-m", "mcem_ros.cli", "run", CONFIG, "--processes", "--workers", "3",
+                            "--iterations", "3", "--out", str(out), "--bags", str(tmp_path / "bags"),
+                            "--quiet", *SMALL)
+    try:
+        wait_for(lambda: (out / "checkpoint.npz").exists() or proc.poll() is not None, 120,
+                 "the first iteration")
+        sim = _pid_of(marker, "sim_nodes.mdp2d_sim", "__ns:=/w1")
+        assert sim > 0, _run_pids(marker)
+        os.kill(sim, signal.SIGKILL)
+        wait_for(lambda: proc.poll() is not None, 240, "the run to finish")
+        text = proc.stdout.read()
+        assert proc.returncode == 0, text
+        assert "worker /w1 lost: mdp2d_sim exited with code -9" in text
+        # the lost episode ran again under its id elsewhere: the result is the full run's
+        assert _thetas(out) == _batch_thetas(GeometricSchedule(0.95, 0.99), 3, n=20)
+        rec = reconstruct([out / "bag"])
+        per_iteration: Dict[int, int] = {}
+        for e in rec.episodes:
+            per_iteration[e.iteration] = per_iteration.get(e.iteration, 0) + 1
+        assert all(per_iteration.get(i, 0) >= 20 for i in range(3)), per_iteration
+    finally:
+        _kill_all(_run_pids(marker))

@@ -44,6 +44,7 @@ class Stopper:
     def __init__(self) -> None:
         self.signum: Optional[int] = None
         self.on_stop: Optional[Callable[[], None]] = None
+        self.on_started: Optional[Callable[[], None]] = None  #: called once all nodes are up
         self._previous: Dict[int, Any] = {}
 
     def __enter__(self) -> "Stopper":
@@ -90,13 +91,14 @@ def run_composed(opts: Any, progress: Progress, stopper: Stopper) -> str:
     """All nodes on one executor; returns 'finished' or 'interrupted'."""
     import rclpy
     from rclpy.context import Context
-    from rclpy.logging import LoggingSeverity
     from rclpy.signals import SignalHandlerOptions
     from .nodes.common import make_executor
 
     ctx = Context()
     # signals are handled here (between spin slices), so the run folder is always written
-    rclpy.init(context=ctx, args=[], signal_handler_options=SignalHandlerOptions.NO)
+    # the progress display says what INFO logs would; warnings and errors still show
+    rclpy.init(context=ctx, args=["--ros-args", "--log-level", "warn"],
+               signal_handler_options=SignalHandlerOptions.NO)
     nodes: List[Any] = []
     status = "finished"
     try:
@@ -106,8 +108,9 @@ def run_composed(opts: Any, progress: Progress, stopper: Stopper) -> str:
         executor = make_executor(opts.executor, ctx)
         for n in nodes:
             executor.add_node(n)
+        if stopper.on_started is not None:
+            stopper.on_started()
         learner.on_result = lambda res: progress(result_row(res))
-        learner.get_logger().set_level(LoggingSeverity.WARN)  # the progress display says it all
 
         def wake() -> None:
             if not learner.finished.done():
@@ -176,8 +179,8 @@ def run_processes(opts: Any, progress: Progress, stopper: Stopper,
     import rclpy
     from rclpy.context import Context
     from rclpy.signals import SignalHandlerOptions
-    from mcem_msgs.msg import IterationStats
-    from .nodes.common import QOS_HISTORY, make_executor
+    from mcem_msgs.msg import IterationStats, PolicyParams
+    from .nodes.common import QOS_ASSIGNMENTS, QOS_HISTORY, make_executor
     from .runscope import RunScope
 
     plans = opts.plan()
@@ -197,6 +200,13 @@ def run_processes(opts: Any, progress: Progress, stopper: Stopper,
             progress(result_row(m))
 
     node.create_subscription(IterationStats, "stats", on_stats, QOS_HISTORY)
+    first = opts.workers[0].rstrip("/")
+
+    def on_policy(m: Any) -> None:
+        if scope.accepts(m.run_id) and stopper.on_started is not None:
+            stopper.on_started()
+    node.create_subscription(PolicyParams, f"{first}/policy" if first else "policy", on_policy,
+                             QOS_ASSIGNMENTS)
     executor = make_executor(opts.executor, ctx)
     executor.add_node(node)
     status = "finished"

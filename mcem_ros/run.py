@@ -12,7 +12,7 @@ import sys
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Dict, List, Optional
+from typing import Any, Callable, Dict, List, Optional
 
 import numpy as np
 
@@ -204,14 +204,25 @@ class Evaluator:
         return float(res.mean_discounted_return)
 
 
+def _first_missing(path: Path) -> Path:
+    """The outermost folder of ``path`` that does not exist yet (what mkdir -p creates)."""
+    path = path.absolute()
+    while not path.parent.exists():
+        path = path.parent
+    return path
+
+
 class _Progress:
     """Per iteration: the value of theta, one line of output, and the run folder rewritten."""
 
     def __init__(self, opts: RunOptions, evaluator: Evaluator, rows: List[Dict[str, Any]],
                  meta: Dict[str, Any], bar: Any) -> None:
         self.opts, self.evaluator, self.rows, self.meta, self.bar = opts, evaluator, rows, meta, bar
+        self.on_first: Optional[Callable[[], None]] = None
 
     def __call__(self, row: Dict[str, Any]) -> None:
+        if self.on_first is not None:
+            self.on_first()
         row["value"] = self.evaluator(row["theta"])
         self.rows.append(row)
         runfolder.write_stats(self.opts.out, self.meta, self.rows)
@@ -233,7 +244,7 @@ def run_stack(opts: RunOptions) -> int:
     is removed again.
     """
     evaluator = Evaluator(opts)  # bad features / theta0 are found before anything is created
-    created = [p for p in (opts.out, opts.bag_root) if not p.exists()]
+    created = [_first_missing(p) for p in (opts.out, opts.bag_root) if not p.exists()]
     opts.out.mkdir(parents=True, exist_ok=True)
     os.environ.setdefault("RCUTILS_COLORIZED_OUTPUT", "0")
     rows = runfolder.read_rows(opts.out)
@@ -257,8 +268,12 @@ def run_stack(opts: RunOptions) -> int:
     if opts.record:
         opts.bag_root.mkdir(parents=True, exist_ok=True)
         runfolder.link_bags(opts.out, opts.bag_root)
-    bar = None
-    if not opts.quiet:
+    progress = _Progress(opts, evaluator, rows, meta, None)
+
+    def started() -> None:
+        """All nodes are up: the progress display starts."""
+        if opts.quiet or progress.bar is not None:
+            return
         from tqdm import tqdm
         bar = tqdm(total=opts.iterations, initial=len(rows), desc=f"mcem {opts.task}", unit="it",
                    file=sys.stderr)
@@ -268,10 +283,12 @@ def run_stack(opts: RunOptions) -> int:
         if meta["value_theta0"] is not None and not opts.resume:
             bar.write(f"value of theta0 {np.round(evaluator.theta0, 4).tolist()}: "
                       f"{meta['value_theta0']:.4f}")
-    progress = _Progress(opts, evaluator, rows, meta, bar)
+        progress.bar = bar
+
     n_before = len(rows)
     try:
         with Stopper() as stopper:
+            stopper.on_started = progress.on_first = started
             launch = run_processes if opts.processes else run_composed
             status = launch(opts, progress, stopper)
             signum = stopper.signum
@@ -284,8 +301,8 @@ def run_stack(opts: RunOptions) -> int:
                 shutil.rmtree(p, ignore_errors=True)
         raise
     finally:
-        if bar is not None:
-            bar.close()
+        if progress.bar is not None:
+            progress.bar.close()
     runfolder.write_stats(opts.out, meta, rows)
     print(f"{status}: {len(rows)} iteration(s) ({len(rows) - n_before} in this start); run folder "
           f"{opts.out}" + (f"; continue with `mcem run --resume {opts.out}`"

@@ -55,10 +55,12 @@ def run_experiment(args: argparse.Namespace) -> int:
         if methods:
             for m in methods:
                 exp.method(m)
+        out = args.out or os.path.join("docs", "results", args.name)
+        if os.path.exists(out) and not os.path.isdir(out):
+            raise ValueError(f"--out {out} is a file, not a folder")
     except ValueError as exc:
         print(f"mcem experiment: error: {exc}", file=sys.stderr)
         return 2
-    out = args.out or os.path.join("docs", "results", args.name)
     t0 = time.perf_counter()
     summary = run_and_write(exp, list(range(seeds)), iterations, out, methods, args.workers,
                             progress=not args.quiet)

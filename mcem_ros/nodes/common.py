@@ -75,7 +75,13 @@ def declare(node: Node, name: str, default: Any, description: str, *, lo: Option
     try:
         value = node.declare_parameter(name, default, desc).value
     except Exception as exc:  # rclpy raises several types for bad overrides
-        raise ParameterError(f"{node.get_name()}: parameter '{name}': {exc}"
+        given = node._parameter_overrides.get(name)
+        if given is not None and (lo is not None or hi is not None) and \
+                type(given.value) is type(default):
+            check(node.get_name(), name, given.value, lo=lo, hi=hi)  # the range, in one line
+        what = (f" = {given.value!r}: expected {type(default).__name__}"
+                if given is not None else f": {' '.join(str(exc).split())}")
+        raise ParameterError(f"{node.get_name()}: parameter '{name}'{what}"
                              f"{_range_text(lo, hi, choices)}") from exc
     check(node.get_name(), name, value, lo=lo, hi=hi, choices=choices)
     return value

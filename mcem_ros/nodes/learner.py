@@ -19,8 +19,8 @@ from mcem_msgs.msg import EpisodeEvent, IterationStats, PolicyParams, Reward, St
 
 from mcem_ros.assembly import EpisodeAssembler, EpisodeInfo, StepRecord
 from mcem_ros.msgs import policy_to_msg, reward_from_bytes, stats_to_msg, step_from_bytes
-from mcem_ros.nodes.common import (QOS_HISTORY, QOS_LATCHED, QOS_STEPS, ParameterError, declare,
-                                   warn_once)
+from mcem_ros.nodes.common import (QOS_HISTORY, QOS_LATCHED, QOS_STEPS, ParameterError,
+                                   check_overrides, declare, warn_once)
 from mcem_ros.runscope import RunScope, check_run_id, new_run_id
 
 #: abort reasons that say nothing about the episode's policy: the episode is run again under the
@@ -179,6 +179,7 @@ class LearnerNode(Node):
         self.finished = Future()  #: done once `iterations` are complete
         self.on_result = None  #: optional callback(IterationResult), e.g. progress display
         self.done = self.iterations and self.core.iteration >= self.iterations
+        check_overrides(self)  # before anything is handed out
         self.create_timer(0.2, self.on_timer)
         self.assign_idle()
 

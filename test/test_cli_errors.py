@@ -1,0 +1,127 @@
+"""Every bad input of `mcem` and of the nodes: one line on stderr, exit code 2, no traceback, and
+no file created or changed."""
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+from pathlib import Path
+from typing import Dict, List, Tuple
+
+import pytest
+
+from conftest import REPO
+
+MDP2D = REPO / "config" / "mdp2d.yaml"
+
+
+def _tree(root: Path) -> Dict[str, Tuple[int, int]]:
+    return {str(p.relative_to(root)): (p.stat().st_size, p.stat().st_mtime_ns)
+            for p in root.rglob("*")}
+
+
+@pytest.fixture(scope="module")
+def scratch(tmp_path_factory) -> Path:
+    """A working folder with the bad inputs the table refers to."""
+    d = tmp_path_factory.mktemp("cli")
+    (d / "empty.yaml").write_text("")
+    (d / "broken.yaml").write_text("learner:\n  ros__parameters:\n    gamma: [0.9\n")
+    text = MDP2D.read_text()
+    (d / "typo.yaml").write_text(text.replace("episodes_per_iteration: 50",
+                                              "episodes_per_iteraton: 5"))
+    (d / "section.yaml").write_text(text.replace("\nlearner:", "\nlerner:"))
+    (d / "runkey.yaml").write_text(text.replace("    iterations: 15", "    iteratons: 15"))
+    (d / "afile").write_text("not a folder\n")
+    (d / "bad_theta.yaml").write_text("learner: {ros__parameters: {theta0: [1, 2\n")
+    from bag_helpers import synthetic_episodes
+    from mcem_ros.bag.export import records_for
+    from mcem_ros.bag.writer import BagWriter
+    with BagWriter(d / "mixed") as w:
+        for rid, seed, t0 in (("runa", 1, 10**18), ("runb", 2, 2 * 10**18)):
+            for topic, msgtype, data, stamp in records_for(synthetic_episodes(3, seed=seed),
+                                                           run_id=rid, start_ns=t0):
+                w.write(topic, msgtype, data, stamp)
+    return d
+
+
+RUN = ["-m", "mcem_ros.cli", "run"]
+#: (case, argv after the interpreter, text the one line must contain)
+CASES: List[Tuple[str, List[str], str]] = [
+    # 1: runs kept apart
+    ("offline of a bag holding two runs", ["-m", "mcem_ros.cli", "offline", "mixed", "--config",
+                                           str(MDP2D), "--out", "t.yaml"], "2 learning runs"),
+    ("offline of a run not in the bag", ["-m", "mcem_ros.cli", "offline", "mixed", "--config",
+                                         str(MDP2D), "--run", "nope", "--out", "t.yaml"],
+     "run 'nope' is not in the bags"),
+    # 5: typos
+    ("unknown learner key", RUN + ["typo.yaml", "--iterations", "1"],
+     "unknown parameter 'episodes_per_iteraton'; did you mean 'episodes_per_iteration'?"),
+    ("unknown section", RUN + ["section.yaml"], "unknown section 'lerner'; did you mean 'learner'?"),
+    ("unknown mcem_run key", RUN + ["runkey.yaml"], "unknown key 'iteratons'; did you mean 'iterations'?"),
+    ("empty config", RUN + ["empty.yaml"], "the file is empty"),
+    ("unknown --set node", RUN + [str(MDP2D), "--set", "lerner.gamma=0.9"], "did you mean 'learner'?"),
+    ("unknown node parameter via --set", RUN + [str(MDP2D), "--set", "controller.rate=5"],
+     "controller: unknown parameter 'rate'"),
+    # 6: no tracebacks
+    ("parameter out of range", RUN + [str(MDP2D), "--set", "learner.gamma=2.0"],
+     "parameter 'gamma'"),
+    ("node parameter out of range", RUN + [str(MDP2D), "--set", "controller.state_timeout=-1.0"],
+     "parameter 'state_timeout'"),
+    ("node parameter out of range, processes",
+     RUN + [str(MDP2D), "--processes", "--set", "controller.state_timeout=-1.0"],
+     "parameter 'state_timeout'"),
+    ("YAML syntax error", RUN + ["broken.yaml"], "not valid YAML"),
+    ("theta0 of the wrong length", RUN + [str(MDP2D), "--set", "learner.theta0=[1.0, 2.0, 3.0]"],
+     "learner.theta0: expected 2 finite values"),
+    ("features index out of range", RUN + [str(MDP2D), "--set", "learner.features=['0 5']"],
+     "observation index 5"),
+    ("--out is a file", RUN + [str(MDP2D), "--out", "afile"], "--out afile is a file"),
+    ("extra node that does not exist", RUN + [str(MDP2D), "--set", "mcem_run.extra_nodes=[bogus]"],
+     "'extra_nodes' entry 'bogus' is not a node"),
+    ("resume of a folder that is no run", RUN + ["--resume", "afile"], "not a run folder"),
+    ("experiment --out is a file", ["-m", "mcem_ros.cli", "experiment", "mdp2d", "--seeds", "1",
+                                    "--iterations", "1", "--out", "afile"], "afile"),
+    ("offline --theta with bad YAML", ["-m", "mcem_ros.cli", "offline", "mixed", "--config",
+                                       str(MDP2D), "--run", "runa", "--theta", "bad_theta.yaml",
+                                       "--out", "t.yaml"], "not valid YAML"),
+    ("offline --theta neither file nor list", ["-m", "mcem_ros.cli", "offline", "mixed", "--config",
+                                               str(MDP2D), "--run", "runa", "--theta", "nofile",
+                                               "--out", "t.yaml"], "no such file"),
+    # 7: smaller traps
+    ("standalone sim with a negative noise", ["-m", "sim_nodes.mdp2d_sim", "--ros-args", "-p",
+                                              "sigma_kappa:=-1.0"], "parameter 'sigma_kappa'"),
+    ("standalone learner with a typo", ["-m", "mcem_ros.nodes.learner", "--ros-args", "-p",
+                                        "episodes_per_iteraton:=5"],
+     "did you mean 'episodes_per_iteration'?"),
+]
+
+
+@pytest.mark.parametrize("case,argv,expect", CASES, ids=[c[0] for c in CASES])
+def test_bad_input_is_one_line_and_exit_2(scratch, case, argv, expect):
+    before = _tree(scratch)
+    env = dict(os.environ, PYTHONUNBUFFERED="1", MCEM_DEBUG="")
+    proc = subprocess.run([sys.executable, *argv], cwd=scratch, env=env, capture_output=True,
+                          text=True, timeout=120, stdin=subprocess.DEVNULL)
+    lines = [ln for ln in proc.stderr.splitlines() if ln.strip()]
+    assert proc.returncode == 2, (proc.returncode, proc.stderr)
+    assert len(lines) == 1, proc.stderr
+    assert "Traceback" not in proc.stderr + proc.stdout
+    assert expect in lines[0], lines[0]
+    assert _tree(scratch) == before, "files were created or changed"
+
+
+def test_integers_where_floats_are_declared_and_inline_theta_lists_are_taken(scratch, tmp_path):
+    env = dict(os.environ, PYTHONUNBUFFERED="1")
+    out = tmp_path / "run"
+    run = subprocess.run([sys.executable, *RUN, str(MDP2D), "--iterations", "1", "--out", str(out),
+                          "--no-bag", "--quiet", "--set", "controller.state_timeout=2",
+                          "--set", "learner.episodes_per_iteration=5",
+                          "--set", "mcem_run.evaluation={runs: 0}"],
+                         cwd=tmp_path, env=env, capture_output=True, text=True, timeout=240)
+    assert run.returncode == 0, run.stderr
+    off = subprocess.run([sys.executable, "-m", "mcem_ros.cli", "offline", str(scratch / "mixed"),
+                          "--config", str(MDP2D), "--run", "runa", "--theta", "[1, 2]", "--out",
+                          str(tmp_path / "t.yaml")], env=env, capture_output=True, text=True,
+                         timeout=120)
+    assert off.returncode == 0, off.stderr
+    assert (tmp_path / "t.yaml").exists()

@@ -50,3 +50,14 @@ def test_failed_interface_build_leaves_the_venv_unmarked(tmp_path):
     assert "configure msg_defs failed" in out and "rosidl_generate_interfaces failed" in out
     assert "the next `make` retries" in out
     assert not (venv / ".mcem_ros-stamp").exists()
+
+
+def test_the_venv_has_the_mcem_command():
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    mcem = Path(sys.prefix) / "bin" / "mcem"
+    assert mcem.is_file(), "tools/bootstrap.py installs <venv>/bin/mcem"
+    out = subprocess.run([str(mcem), "run", "--help"], capture_output=True, text=True, timeout=60)
+    assert out.returncode == 0 and "--resume" in out.stdout, out.stderr

@@ -135,6 +135,16 @@ def build_msgs(venv: Path, cmake: str) -> None:
         log_file=build.parent / "msg_defs-install.log")
 
 
+def install_console_script(venv: Path) -> Path:
+    """``<venv>/bin/mcem`` besides the ``lib/mcem_ros/`` executables that `ros2 run` finds."""
+    script = venv / "bin" / "mcem"
+    script.write_text(f"#!{venv_python(venv)}\n"
+                      "# the mcem command of mcem_ros (written by tools/bootstrap.py)\n"
+                      "import sys\n\nfrom mcem_ros.cli import main\n\nsys.exit(main())\n")
+    script.chmod(0o755)
+    return script
+
+
 def verify(venv: Path) -> None:
     """Import rclpy and the generated interfaces with the venv's interpreter."""
     code = ("import rclpy, numpy, filterpy, rosbags, mcap, cma, matplotlib;"
@@ -168,6 +178,7 @@ def bootstrap(venv: Path, force: bool = False) -> None:
     build_msgs(venv, cmake)
     run(pip + ["install", "-q", "--no-deps", "--no-build-isolation", "-e", str(ROOT)],
         "install mcem_ros (editable)", "Check setup.py/setup.cfg.")
+    log(f"console script: {install_console_script(venv)}")
     verify(venv)
     stamp.write_text(digest + "\n")
     log(f"{venv.name} is ready")

@@ -12,17 +12,7 @@ from typing import Dict, List, Optional, Tuple
 import numpy as np
 
 from .episode import Episode
-
-
-@dataclass
-class EpisodeInfo:
-    """What the learner assigned: the policy an episode was sampled under."""
-
-    episode_id: int
-    iteration: int
-    theta: np.ndarray
-    sigma: np.ndarray
-    horizon: int
+from .learner import EpisodeSpec
 
 
 @dataclass
@@ -40,7 +30,7 @@ class StepRecord:
 
 @dataclass
 class _Pending:
-    info: Optional[EpisodeInfo] = None
+    info: Optional[EpisodeSpec] = None
     steps: Dict[int, StepRecord] = field(default_factory=dict)
     end: Optional[Tuple[int, bool, bool, str]] = None  # (steps, terminal, aborted, reason)
     end_time: float = 0.0
@@ -69,7 +59,7 @@ class EpisodeAssembler:
     def _get(self, worker: str, episode_id: int) -> _Pending:
         return self._pending.setdefault((worker, int(episode_id)), _Pending())
 
-    def add_info(self, worker: str, info: EpisodeInfo) -> None:
+    def add_info(self, worker: str, info: EpisodeSpec) -> None:
         """The policy an episode runs under (from `policy`)."""
         self._get(worker, info.episode_id).info = info
 

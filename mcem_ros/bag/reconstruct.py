@@ -17,9 +17,10 @@ from typing import Dict, Iterable, List, Optional, Sequence, Tuple
 
 import numpy as np
 
-from ..assembly import EpisodeAssembler, EpisodeInfo, StepRecord
+from ..assembly import EpisodeAssembler, StepRecord
+from ..learner import EpisodeSpec
 from ..episode import Episode
-from ..msgs import reward_from_bytes, step_from_bytes
+from ..msgs import policy_from_msg, reward_from_bytes, step_from_bytes
 from .cdr import peek_run_id
 from .errors import MixedRunsError
 from .reader import Bag, BagMessage, check_schemas, decode, open_bag, require_topics, split_topic
@@ -139,7 +140,7 @@ def reconstruct_bag(bag: Bag, run: Optional[str] = None) -> Reconstruction:
     run = choose_run([bag], run)
     wanted = [t for t in bag.topics if split_topic(t)[1] in EPISODE_TOPICS]
     msgs: List[BagMessage] = sorted(bag.messages(wanted), key=lambda m: m.log_time_ns)
-    policies: Dict[int, List[Tuple[str, EpisodeInfo, int]]] = {}
+    policies: Dict[int, List[Tuple[str, EpisodeSpec, int]]] = {}
     steps: List[Tuple[str, int, StepRecord]] = []
     rewards: List[Tuple[str, int, float, float]] = []
     ends: Dict[Tuple[str, int], Tuple[int, bool, bool, str, float]] = {}
@@ -152,8 +153,7 @@ def reconstruct_bag(bag: Bag, run: Optional[str] = None) -> Reconstruction:
             msg = decode(m)
         if name == "policy":
             eid = int(msg.episode_id)
-            info = EpisodeInfo(episode_id=eid, iteration=int(msg.iteration), theta=_arr(msg.theta),
-                               sigma=_arr(msg.sigma), horizon=int(msg.horizon))
+            info = policy_from_msg(msg)
             policies.setdefault(eid, []).append((worker, info, int(msg.run_seed)))
         elif name == "steps":
             f = step_from_bytes(m.data)

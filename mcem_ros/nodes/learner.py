@@ -17,7 +17,7 @@ from rclpy.node import Node
 
 from mcem_msgs.msg import EpisodeEvent, IterationStats, PolicyParams, Reward, Step
 
-from mcem_ros.assembly import EpisodeAssembler, EpisodeInfo, StepRecord
+from mcem_ros.assembly import EpisodeAssembler, StepRecord
 from mcem_ros.msgs import policy_to_msg, reward_from_bytes, stats_to_msg, step_from_bytes
 from mcem_ros.nodes.common import (QOS_HISTORY, QOS_LATCHED, QOS_STEPS, ParameterError,
                                    check_overrides, declare, warn_once)
@@ -205,9 +205,7 @@ class LearnerNode(Node):
             return  # from before a restart, or a superseded run
         if m.event == EpisodeEvent.START:
             self.assembler.forget(worker, m.episode_id)
-            self.assembler.add_info(worker, EpisodeInfo(
-                w.spec.episode_id, w.spec.iteration, np.asarray(w.spec.theta),
-                np.asarray(w.spec.sigma), int(w.spec.horizon)))
+            self.assembler.add_info(worker, w.spec)
             w.started = True
             return
         if not w.started:

@@ -12,11 +12,12 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Dict, Iterable, Iterator, List, Mapping, Optional, Sequence, Tuple
 
+from functools import lru_cache
+
 from mcap.reader import make_reader
-from rclpy.serialization import deserialize_message
 
 from .errors import BagError, EmptyBagError, ForeignSchemaError, MissingTopicError
-from .types import installed_msgdef, normalize_msgdef, python_class, schema_main_part
+from .types import installed_msgdef, normalize_msgdef, schema_main_part, typestore
 
 MAGIC = b"\x89MCAP0\r\n"
 _OP_SCHEMA, _OP_CHANNEL, _OP_MESSAGE, _OP_CHUNK, _OP_FOOTER, _OP_DATA_END = 3, 4, 5, 6, 2, 0x0F
@@ -342,10 +343,24 @@ def require_topics(bags: Sequence[Bag], names: Iterable[str]) -> None:
 
 
 def decode(msg: BagMessage) -> Any:
-    """Deserialize with rclpy (tolerates rclpy's padding after empty float sequences)."""
+    """Deserialize a recorded message without ROS (mcap_ros2's decoder for the type's ros2msg
+    definition; like rclpy it tolerates the padding rclpy leaves after empty float sequences,
+    which rosbags' strict decoder rejects)."""
     try:
-        return deserialize_message(msg.data, python_class(msg.msgtype))
+        return _decoder(msg.msgtype)(msg.data)
     except ValueError:
         raise
     except Exception as err:
         raise BagError(f"message on {msg.topic} ({msg.msgtype}) does not deserialize: {err}") from err
+
+
+@lru_cache(maxsize=None)
+def _decoder(msgtype: str) -> Any:
+    from mcap.records import Schema
+    from mcap_ros2.decoder import DecoderFactory
+    try:
+        text, _ = typestore().generate_msgdef(msgtype, ros_version=2)
+    except Exception as err:  # a type the typestore does not know
+        raise BagError(f"message type {msgtype!r}: no definition to decode it with") from err
+    schema = Schema(id=1, name=msgtype, encoding="ros2msg", data=text.encode())
+    return DecoderFactory().decoder_for("cdr", schema)

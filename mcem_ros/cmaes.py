@@ -1,0 +1,523 @@
+"""CMA-ES (pycma) as an ask/tell learner with the interface of :class:`mcem_ros.learner.Learner`.
+
+Generation k has ``popsize`` candidates theta_i (pycma's ``ask``), each run in
+``episodes_per_candidate`` = m episodes, so ``episodes_per_iteration`` = popsize * m. The episodes
+are deterministic in the policy (``sigma`` = 0 in the spec, so the controller adds no eps; the
+dynamics noise still comes from ``episode_streams(run_seed, episode_id)``) and all run the same
+fixed horizon T (steps t = 0..T): equal horizons keep the candidates' fitness comparable and
+free of horizon noise. The default T is the mean MCEM horizon E[T] = delta / (1 - delta)
+= 1/(1-delta) - 1, rounded.
+
+Fitness of a candidate = mean over its m episodes (ascending ids) of sum_t gamma^t r_t of the
+learning reward; pycma minimizes, so it is told -fitness. theta_k is the CMA mean; the reported
+``sigma`` is pycma's ``stds`` = step size * sqrt(diag(C)) (per parameter).
+
+Determinism. The candidates of a generation are drawn when the generation begins (at
+construction and at every update), so they do not depend on who asks first; episode slot
+i = 0..popsize*m-1 of the generation runs candidate i // m, and a replacement for a dropped or
+aborted episode gets a new id for the same slot. pycma draws its normal numbers from a private
+``numpy.random.RandomState(run_seed + 1)`` (never the global numpy stream, so other code in the
+process cannot disturb it); these are the draws the batch baseline ``run_cma`` gets from the
+global stream seeded with seed + 1, so both propose the same candidates for the same fitness.
+
+Checkpoints are .npz files read with ``allow_pickle=False``: no pickle of the pycma object is
+stored. They hold the fitness values of every finished generation and the pycma state is
+rebuilt by replaying them (ask, tell) from the start; the replayed mean and current candidates
+are compared bit for bit with the stored ones, so a checkpoint from a different pycma or numpy
+build gives a clear error instead of a silently different run. A checkpoint is therefore plain
+data: loading one cannot run code (``es.pickle_dumps()`` would need ``pickle.loads`` on the
+file's bytes, which trusts the file like a Python program).
+
+CMA-ES cannot reweight episodes of other policies (there is no importance weight for a
+ranking): :attr:`CmaLearner.reweightable` is False and :meth:`CmaLearner.seed_buffer` raises.
+"""
+from __future__ import annotations
+
+import json
+import math
+import os
+import tempfile
+from typing import Any, Dict, List, Mapping, Optional, Sequence, Tuple, Union
+
+import numpy as np
+
+from .episode import Episode, discounted_return
+from .learner import EpisodeSpec, IterationResult, Learner, _pack, _unpack
+from .policy import LinearGaussianPolicy
+
+CHECKPOINT_KIND = "cma-es"
+CHECKPOINT_VERSION = 1
+
+#: pycma options of every generation (besides popsize and randn): never stop on its own criteria
+CMA_OPTIONS: Dict[str, Any] = {"verbose": -9, "tolfun": 0, "tolx": 0, "tolfunhist": 0,
+                               "tolstagnation": 10 ** 9, "seed": float("nan")}
+
+
+class SeededRandn:
+    """``randn(*shape)`` for pycma's option 'randn', from a private RandomState(seed)."""
+
+    def __init__(self, seed: int) -> None:
+        self.rs = np.random.RandomState(int(seed))
+
+    def __call__(self, *shape: int) -> np.ndarray:
+        return self.rs.randn(*shape)
+
+
+def default_popsize(n_theta: int) -> int:
+    """pycma's default population size 4 + floor(3 ln n)."""
+    return 4 + int(math.floor(3 * math.log(max(int(n_theta), 1))))
+
+
+def mean_horizon(delta: float) -> int:
+    """round(E[T]) = round(delta / (1 - delta)) of the MCEM horizon T ~ (1 - delta) delta^T."""
+    if not (np.isfinite(delta) and 0.0 < delta < 1.0):
+        raise ValueError(f"delta must be in (0, 1), got {delta}")
+    return int(round(delta / (1.0 - delta)))
+
+
+def _int_at_least(name: str, v: Any, lo: int) -> int:
+    if isinstance(v, bool) or not isinstance(v, (int, np.integer, float)) or int(v) != v or v < lo:
+        raise ValueError(f"{name} must be an integer >= {lo}, got {v!r}")
+    return int(v)
+
+
+class CmaLearner:
+    """Ask/tell CMA-ES over theta; same interface as :class:`mcem_ros.learner.Learner`."""
+
+    reweightable = False  #: episodes of other policies cannot be reused (no bags, no reuse)
+
+    def __init__(self, policy: LinearGaussianPolicy, theta0: np.ndarray,
+                 sigma0: Union[float, Sequence[float]], popsize: Optional[int] = None,
+                 episodes_per_candidate: int = 1, horizon: int = 99, run_seed: int = 0,
+                 gamma: float = 0.95) -> None:
+        import cma
+
+        self.policy = policy
+        n = policy.n_theta
+        theta0 = np.asarray(theta0, dtype=float)
+        if theta0.shape != (n,) or not np.all(np.isfinite(theta0)):
+            raise ValueError(f"CmaLearner.theta0 must be {n} finite numbers, got shape {theta0.shape}")
+        s0 = np.atleast_1d(np.asarray(sigma0, dtype=float))
+        if s0.ndim != 1 or s0.size not in (1, n) or not np.all(np.isfinite(s0)) or np.any(s0 <= 0):
+            raise ValueError(f"CmaLearner.sigma0 must be a number or {n} numbers, finite and > 0, "
+                             f"got {sigma0!r}")
+        if popsize is None:
+            popsize = default_popsize(n)
+        self.popsize = _int_at_least("CmaLearner.popsize", popsize, 2)
+        self.episodes_per_candidate = _int_at_least("CmaLearner.episodes_per_candidate",
+                                                    episodes_per_candidate, 1)
+        self.horizon = _int_at_least("CmaLearner.horizon", horizon, 0)
+        self.run_seed = _int_at_least("CmaLearner.run_seed", run_seed, 0)
+        if isinstance(gamma, bool) or not (np.isfinite(gamma) and 0.0 <= gamma <= 1.0):
+            raise ValueError(f"CmaLearner.gamma must be in [0, 1], got {gamma!r}")
+        self.gamma = float(gamma)
+        self.theta0 = theta0.copy()
+        self.sigma0 = float(np.max(s0))  #: pycma's initial step size (the largest given sigma)
+        self.episodes_per_iteration = self.popsize * self.episodes_per_candidate
+        self.run_id = ""  #: identity of the run (set by the caller; kept in the checkpoint)
+        self._cma_version = str(cma.__version__)
+        self._es = None
+        self._start_es()
+        self.iteration = 0
+        self._next_id = 0
+        self._history: List[Optional[List[float]]] = []  # per finished generation: told -fitness
+        self._reset_generation()
+        self._outstanding: Dict[int, Tuple[int, int]] = {}  # id -> (iteration, slot)
+        self._dropped = self._aborted = 0
+
+    # -- pycma -----------------------------------------------------------------------------
+    def cma_options(self) -> Dict[str, Any]:
+        """The options the CMAEvolutionStrategy is built with."""
+        opts = dict(CMA_OPTIONS)
+        opts.update(popsize=self.popsize, randn=SeededRandn(self.run_seed + 1))
+        return opts
+
+    def _start_es(self) -> None:
+        import cma
+
+        self._es = cma.CMAEvolutionStrategy(self.theta0.tolist(), self.sigma0, self.cma_options())
+        self._asked = self._es.ask()
+        self._set_generation_arrays()
+
+    def _set_generation_arrays(self) -> None:
+        self.theta = np.array(self._es.mean, dtype=float)
+        self.sigma = np.array(self._es.stds, dtype=float)
+        self._cands = np.array([np.asarray(c, dtype=float) for c in self._asked])
+
+    def _reset_generation(self) -> None:
+        self._free = list(range(self.episodes_per_iteration))  # slots not handed out, ascending
+        self._reissue: List[int] = []
+        self._current: Dict[int, Tuple[int, Episode]] = {}  # id -> (slot, episode)
+
+    @property
+    def candidates(self) -> np.ndarray:
+        """(popsize, n_theta) candidates of the current generation."""
+        return self._cands.copy()
+
+    # -- ask / tell ----------------------------------------------------------------------------
+    def _spec(self, eid: int, it: int, slot: int) -> EpisodeSpec:
+        return EpisodeSpec(eid, it, self._cands[slot // self.episodes_per_candidate].copy(),
+                           np.zeros(self.policy.n_theta), self.horizon, self.run_seed)
+
+    def ask(self) -> Optional[EpisodeSpec]:
+        """Next spec of the current generation (lowest open slot), or None when all are out."""
+        if self._reissue:
+            eid = self._reissue.pop(0)
+            it, slot = self._outstanding[eid]
+            return self._spec(eid, it, slot)
+        if not self._free:
+            return None
+        slot = self._free.pop(0)
+        eid = self._next_id
+        self._next_id += 1
+        self._outstanding[eid] = (self.iteration, slot)
+        return self._spec(eid, self.iteration, slot)
+
+    def tell(self, episode: Episode) -> str:
+        """Hand in a finished episode: 'used', 'dropped' (of a past generation), 'aborted' or
+        'duplicate'. ValueError (nothing recorded) for an unknown id or invalid data; call
+        :meth:`drop` afterwards to get a replacement spec."""
+        if not isinstance(episode, Episode):
+            raise ValueError(f"tell: expected an Episode, got {type(episode).__name__}")
+        eid = int(episode.episode_id)
+        if eid < 0 or eid >= self._next_id:
+            raise ValueError(f"tell: episode_id {eid} was never handed out (valid: 0..{self._next_id - 1})")
+        if eid not in self._outstanding:
+            self._dropped += 1
+            return "duplicate"
+        it, slot = self._outstanding[eid]
+        if int(episode.iteration) != it:
+            raise ValueError(f"tell: episode {eid} has iteration {episode.iteration}, it was issued for {it}")
+        if episode.aborted:
+            del self._outstanding[eid]
+            self._aborted += 1
+            if it == self.iteration:
+                self._reopen(slot)
+            return "aborted"
+        if it != self.iteration:
+            del self._outstanding[eid]
+            self._dropped += 1
+            return "dropped"
+        self._check(episode, self._cands[slot // self.episodes_per_candidate])
+        del self._outstanding[eid]
+        self._current[eid] = (slot, episode)
+        return "used"
+
+    def _check(self, e: Episode, theta: np.ndarray) -> None:
+        n, A = self.policy.n_theta, self.policy.action_dim
+        eid = e.episode_id
+        if e.phi.shape[1] != n or e.theta.shape != (n,) or e.sigma.shape != (n,):
+            raise ValueError(f"episode {eid}: phi/theta/sigma must have {n} parameters")
+        if e.u_raw.shape[1] != A:
+            raise ValueError(f"episode {eid}: u_raw must have {A} columns, got {e.u_raw.shape[1]}")
+        if e.length < 1 or e.length > self.horizon + 1:
+            raise ValueError(f"episode {eid}: length {e.length} must be in [1, horizon + 1 = "
+                             f"{self.horizon + 1}]")
+        if not np.array_equal(e.theta, theta):
+            raise ValueError(f"episode {eid}: theta {e.theta.tolist()} is not its candidate "
+                             f"{theta.tolist()}")
+        if np.any(e.sigma != 0):
+            raise ValueError(f"episode {eid}: sigma must be 0 (CMA-ES runs the deterministic "
+                             f"policy), got {e.sigma.tolist()}")
+        for name in ("phi", "eps", "u_raw", "r"):
+            arr = getattr(e, name)
+            if not np.all(np.isfinite(arr)):
+                t = int(np.argwhere(~np.isfinite(np.atleast_2d(arr.T).T))[0][0])
+                raise ValueError(f"episode {eid}: {name} is not finite (row {t})")
+
+    def _reopen(self, slot: int) -> None:
+        self._free.append(slot)
+        self._free.sort()
+
+    def seed_buffer(self, episodes: Sequence[Episode]) -> int:
+        """Always ValueError: CMA-ES ranks its own candidates and cannot reuse recorded episodes."""
+        raise ValueError("CMA-ES episodes cannot be reweighted: recorded episodes (reuse_bags) can "
+                         "only seed the MCEM/PoWER learner; leave reuse_bags empty for CMA-ES")
+
+    def retry(self, episode_id: int) -> bool:
+        """Ask a handed-out episode of the current generation again under the same id (same
+        candidate, horizon and simulated noise). False if told, dropped or of a past generation."""
+        eid = int(episode_id)
+        if eid not in self._outstanding or self._outstanding[eid][0] != self.iteration:
+            return False
+        if eid not in self._reissue:
+            self._reissue.append(eid)
+            self._reissue.sort()
+        return True
+
+    def drop(self, episode_id: int, reason: str = "") -> bool:
+        """Give up on a handed-out episode; its slot (same candidate) gets a new id on the next
+        ask. False if it was already told or dropped."""
+        eid = int(episode_id)
+        if eid < 0 or eid >= self._next_id:
+            raise ValueError(f"drop: episode_id {eid} was never handed out (valid: 0..{self._next_id - 1})")
+        if eid not in self._outstanding:
+            return False
+        it, slot = self._outstanding.pop(eid)
+        if eid in self._reissue:
+            self._reissue.remove(eid)
+        self._dropped += 1
+        if it == self.iteration:
+            self._reopen(slot)
+        return True
+
+    @property
+    def ready(self) -> bool:
+        """Every slot of the current generation has its episode."""
+        return len(self._current) >= self.episodes_per_iteration
+
+    @property
+    def pending(self) -> int:
+        """Specs of the current generation handed out and not yet told."""
+        return sum(1 for it, _ in self._outstanding.values() if it == self.iteration)
+
+    @property
+    def n_collected(self) -> int:
+        return len(self._current)
+
+    @property
+    def buffer_size(self) -> int:
+        return 0
+
+    # -- update ------------------------------------------------------------------------------
+    def fitness(self) -> np.ndarray:
+        """(popsize,) mean discounted return of each candidate's told episodes (nan if none)."""
+        per: List[List[float]] = [[] for _ in range(self.popsize)]
+        for eid in sorted(self._current):
+            slot, e = self._current[eid]
+            per[slot // self.episodes_per_candidate].append(discounted_return(e.r, self.gamma))
+        return np.array([np.mean(v) if v else np.nan for v in per])
+
+    def update(self, force: bool = False) -> IterationResult:
+        """Tell pycma the generation (fitness = mean discounted return), start the next one.
+
+        RuntimeError if not :attr:`ready` unless ``force``; a forced update with a candidate
+        lacking episodes tells pycma nothing (theta unchanged, updated False) and draws new
+        candidates.
+        """
+        if not self.ready and not force:
+            raise RuntimeError(
+                f"update: {len(self._current)} of {self.episodes_per_iteration} episodes collected")
+        k, theta_old = self.iteration, self.theta.copy()
+        fresh = [self._current[i][1] for i in sorted(self._current)]
+        fit = self.fitness()
+        if np.all(np.isfinite(fit)):
+            told: Optional[List[float]] = [float(-f) for f in fit]  # pycma minimizes
+            self._es.tell(self._asked, told)
+            updated, reason = True, ""
+        else:
+            told = None
+            missing = [i for i in range(self.popsize) if not np.isfinite(fit[i])]
+            updated, reason = False, f"candidates {missing} have no episodes"
+        self._history.append(told)
+        self._asked = self._es.ask()
+        self._set_generation_arrays()
+        if fresh:
+            mean_ret = float(np.mean([np.sum(e.r) for e in fresh]))
+            mean_disc = float(np.mean([discounted_return(e.r, self.gamma) for e in fresh]))
+        else:
+            mean_ret = mean_disc = float("nan")
+        native = (float(np.mean([np.sum(e.r_native) for e in fresh]))
+                  if fresh and all(e.r_native is not None for e in fresh) else None)
+        result = IterationResult(
+            iteration=k, theta_old=theta_old, theta=self.theta.copy(), sigma=self.sigma.copy(),
+            episodes=len(fresh), reused=0, dropped=self._dropped, ess=float(len(fresh)),
+            mean_return=mean_ret, mean_discounted_return=mean_disc, updated=updated, reason=reason,
+            aborted=self._aborted, mean_native_return=native,
+            episode_ids=tuple(int(e.episode_id) for e in fresh))
+        self.iteration = k + 1
+        self._reset_generation()
+        self._dropped = self._aborted = 0
+        # specs of the generation just closed stay known for one generation: told late -> 'dropped'
+        self._outstanding = {i: v for i, v in self._outstanding.items() if v[0] >= k}
+        return result
+
+    # -- checkpoints ---------------------------------------------------------------------------
+    def config(self) -> Dict[str, Any]:
+        """Constructor arguments (JSON-able) except theta0/sigma0 (stored as arrays)."""
+        return {"policy": self.policy.to_spec(), "popsize": self.popsize,
+                "episodes_per_candidate": self.episodes_per_candidate, "horizon": self.horizon,
+                "run_seed": self.run_seed, "gamma": self.gamma}
+
+    def state_dict(self) -> Dict[str, Any]:
+        """{'meta': JSON-able dict, 'arrays': dict of numpy arrays}: everything to resume."""
+        told = np.array([h is not None for h in self._history], dtype=bool)
+        fit = np.array([h if h is not None else [np.nan] * self.popsize for h in self._history],
+                       dtype=float).reshape(len(self._history), self.popsize)
+        meta = {
+            "kind": CHECKPOINT_KIND, "version": CHECKPOINT_VERSION, "config": self.config(),
+            "cma_version": self._cma_version, "iteration": self.iteration, "next_id": self._next_id,
+            "free": list(self._free),
+            "outstanding": [[i, it, s] for i, (it, s) in sorted(self._outstanding.items())],
+            "current_slots": [self._current[i][0] for i in sorted(self._current)],
+            "dropped": self._dropped, "aborted": self._aborted, "run_id": self.run_id,
+        }
+        arrays = {"theta0": self.theta0.copy(), "sigma0": np.array([self.sigma0]),
+                  "history_fitness": fit, "history_told": told, "theta": self.theta.copy(),
+                  "candidates": self._cands.copy()}
+        a, m = _pack([self._current[i][1] for i in sorted(self._current)], "current", self.policy)
+        arrays.update(a)
+        meta.update(m)
+        return {"meta": meta, "arrays": arrays}
+
+    def load_state_dict(self, state: Dict[str, Any]) -> None:
+        """Restore :meth:`state_dict` (pycma state by replay, checked bit for bit); handed-out
+        specs of the current generation are asked again."""
+        meta, arrays = state["meta"], state["arrays"]
+        _check_kind(meta)
+        if meta["config"]["policy"] != self.policy.to_spec():
+            raise ValueError("checkpoint policy spec differs from this learner's policy")
+        fit = np.asarray(arrays["history_fitness"], dtype=float)
+        told = np.asarray(arrays["history_told"], dtype=bool)
+        if fit.shape != (len(told), self.popsize) or len(told) != int(meta["iteration"]):
+            raise ValueError(f"checkpoint: history_fitness has shape {fit.shape}, expected "
+                             f"({meta['iteration']}, {self.popsize})")
+        self._start_es()
+        self._history = []
+        for g in range(len(told)):
+            h = [float(v) for v in fit[g]] if told[g] else None
+            if h is not None:
+                self._es.tell(self._asked, h)
+            self._history.append(h)
+            self._asked = self._es.ask()
+        self._set_generation_arrays()
+        if not (np.array_equal(self.theta, arrays["theta"])
+                and np.array_equal(self._cands, arrays["candidates"])):
+            raise ValueError(
+                f"checkpoint: replaying its {len(told)} generations with cma {self._cma_version} does "
+                f"not reproduce the stored mean and candidates (written with cma "
+                f"{meta.get('cma_version')}); resume with that version")
+        self.iteration, self._next_id = int(meta["iteration"]), int(meta["next_id"])
+        self._free = [int(s) for s in meta["free"]]
+        self._outstanding = {int(i): (int(it), int(s)) for i, it, s in meta["outstanding"]}
+        self._dropped, self._aborted = int(meta["dropped"]), int(meta["aborted"])
+        self.run_id = str(meta.get("run_id", ""))
+        eps = _unpack(arrays, meta, "current")
+        self._current = {e.episode_id: (int(s), e) for s, e in zip(meta["current_slots"], eps)}
+        self._reissue = sorted(i for i, (it, _) in self._outstanding.items() if it == self.iteration)
+
+    def save_checkpoint(self, path: Union[str, os.PathLike]) -> None:
+        """Write an .npz checkpoint atomically (temporary file + rename); plain arrays only."""
+        st = self.state_dict()
+        path = os.fspath(path)
+        d = os.path.dirname(os.path.abspath(path))
+        os.makedirs(d, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(prefix=".ckpt-", suffix=".npz", dir=d)
+        try:
+            with os.fdopen(fd, "wb") as f:
+                np.savez(f, meta_json=np.array(json.dumps(st["meta"])), **st["arrays"])
+                f.flush()
+                os.fsync(f.fileno())
+            os.replace(tmp, path)
+        except BaseException:
+            if os.path.exists(tmp):
+                os.unlink(tmp)
+            raise
+
+    @classmethod
+    def load_checkpoint(cls, path: Union[str, os.PathLike],
+                        policy: Optional[LinearGaussianPolicy] = None) -> "CmaLearner":
+        """CmaLearner restored from :meth:`save_checkpoint`; the policy is rebuilt from the file
+        if omitted."""
+        meta, arrays = _read_npz(path)
+        _check_kind(meta)
+        cfg = dict(meta["config"])
+        spec = cfg.pop("policy")
+        policy = policy or LinearGaussianPolicy.from_spec(spec)
+        learner = cls(policy, arrays["theta0"], float(arrays["sigma0"][0]), **cfg)
+        learner.load_state_dict({"meta": meta, "arrays": arrays})
+        return learner
+
+
+def _check_kind(meta: Dict[str, Any]) -> None:
+    if meta.get("kind") != CHECKPOINT_KIND or meta.get("version") != CHECKPOINT_VERSION:
+        raise ValueError(f"checkpoint is not a CMA-ES checkpoint of version {CHECKPOINT_VERSION} "
+                         f"(kind {meta.get('kind')!r}, version {meta.get('version')!r})")
+
+
+def _read_npz(path: Union[str, os.PathLike]) -> Tuple[Dict[str, Any], Dict[str, np.ndarray]]:
+    with np.load(os.fspath(path), allow_pickle=False) as z:
+        meta = json.loads(str(z["meta_json"]))
+        arrays = {k: z[k] for k in z.files if k != "meta_json"}
+    return meta, arrays
+
+
+def checkpoint_kind(path: Union[str, os.PathLike]) -> str:
+    """'cma-es' for a :class:`CmaLearner` checkpoint, 'mcem' for a :class:`Learner` one."""
+    with np.load(os.fspath(path), allow_pickle=False) as z:
+        meta = json.loads(str(z["meta_json"]))
+    return CHECKPOINT_KIND if meta.get("kind") == CHECKPOINT_KIND else "mcem"
+
+
+def load_learner_checkpoint(path: Union[str, os.PathLike],
+                            policy: Optional[LinearGaussianPolicy] = None) -> Union[Learner, CmaLearner]:
+    """The Learner or CmaLearner a checkpoint file was written by, restored."""
+    if checkpoint_kind(path) == CHECKPOINT_KIND:
+        return CmaLearner.load_checkpoint(path, policy=policy)
+    return Learner.load_checkpoint(path, policy=policy)
+
+
+#: settings of :func:`build_cma_learner` (all optional)
+SETTINGS = ("popsize", "episodes_per_candidate", "episodes_per_iteration", "horizon", "delta",
+            "sigma0", "theta0", "run_seed", "gamma")
+
+
+def build_cma_learner(settings: Mapping[str, Any], policy: LinearGaussianPolicy, task) -> CmaLearner:
+    """A CmaLearner from settings (see :data:`SETTINGS`; None or missing = default).
+
+    popsize (default: from episodes_per_iteration / episodes_per_candidate when that is given,
+    else pycma's 4 + floor(3 ln n)); episodes_per_candidate m (1); episodes_per_iteration (if
+    given with popsize it must equal popsize * m); horizon T (default round(delta / (1 - delta))
+    with delta 0.99); sigma0 (number or list, the largest is used; task.sigma); theta0
+    (task.theta0); run_seed (0); gamma (task.gamma).
+    """
+    unknown = sorted(set(settings) - set(SETTINGS))
+    if unknown:
+        raise ValueError(f"build_cma_learner: unknown settings {unknown}; allowed {list(SETTINGS)}")
+    s = {k: settings.get(k) for k in SETTINGS}
+    m = 1 if s["episodes_per_candidate"] is None else _int_at_least(
+        "setting 'episodes_per_candidate'", s["episodes_per_candidate"], 1)
+    popsize = s["popsize"]
+    if popsize is not None:
+        popsize = _int_at_least("setting 'popsize'", popsize, 2)
+    if s["episodes_per_iteration"] is not None:
+        epi = _int_at_least("setting 'episodes_per_iteration'", s["episodes_per_iteration"], 2)
+        if popsize is None:
+            if epi % m or epi // m < 2:
+                raise ValueError(f"setting 'episodes_per_iteration' = {epi} must be a multiple "
+                                 f">= 2 x of 'episodes_per_candidate' = {m}")
+            popsize = epi // m
+        elif popsize * m != epi:
+            raise ValueError(f"setting 'episodes_per_iteration' = {epi} must equal 'popsize' x "
+                             f"'episodes_per_candidate' = {popsize} x {m}")
+    if s["horizon"] is not None:
+        horizon = _int_at_least("setting 'horizon'", s["horizon"], 0)
+    else:
+        delta = 0.99 if s["delta"] is None else s["delta"]
+        try:
+            horizon = mean_horizon(float(delta))
+        except (TypeError, ValueError):
+            raise ValueError(f"setting 'delta' must be in (0, 1), got {delta!r}") from None
+    n = policy.n_theta
+    theta0 = list(task.theta0) if s["theta0"] is None or len(np.atleast_1d(s["theta0"])) == 0 \
+        else s["theta0"]
+    try:
+        theta0 = np.asarray(theta0, dtype=float)
+    except (TypeError, ValueError):
+        raise ValueError(f"setting 'theta0' must be {n} numbers, got {theta0!r}") from None
+    if theta0.shape != (n,) or not np.all(np.isfinite(theta0)):
+        raise ValueError(f"setting 'theta0' must be {n} finite numbers, got {theta0.tolist()}")
+    sigma0 = task.sigma if s["sigma0"] is None else s["sigma0"]
+    try:
+        s0 = np.atleast_1d(np.asarray(sigma0, dtype=float))
+    except (TypeError, ValueError):
+        raise ValueError(f"setting 'sigma0' must be a number > 0 or {n} of them, got {sigma0!r}") from None
+    if s0.ndim != 1 or s0.size not in (1, n) or not np.all(np.isfinite(s0)) or np.any(s0 <= 0):
+        raise ValueError(f"setting 'sigma0' must be a number > 0 or {n} of them, got {sigma0!r}")
+    run_seed = 0 if s["run_seed"] is None else _int_at_least("setting 'run_seed'", s["run_seed"], 0)
+    gamma = float(task.gamma) if s["gamma"] is None else s["gamma"]
+    if isinstance(gamma, bool) or not isinstance(gamma, (int, float, np.floating)) \
+            or not (np.isfinite(gamma) and 0.0 <= gamma <= 1.0):
+        raise ValueError(f"setting 'gamma' must be in [0, 1], got {gamma!r}")
+    return CmaLearner(policy, theta0, s0, popsize=popsize, episodes_per_candidate=m,
+                      horizon=horizon, run_seed=run_seed, gamma=float(gamma))

@@ -291,9 +291,9 @@ class CmaLearner:
     def update(self, force: bool = False) -> IterationResult:
         """Tell pycma the generation (fitness = mean discounted return), start the next one.
 
-        RuntimeError if not :attr:`ready` unless ``force``; a forced update with a candidate
-        lacking episodes tells pycma nothing (theta unchanged, updated False) and draws new
-        candidates.
+        RuntimeError if not :attr:`ready` unless ``force``. A forced update ranks a candidate
+        short of episodes by the mean of those it has; with a candidate lacking all of them it
+        tells pycma nothing (theta unchanged, updated False) and draws new candidates.
         """
         if not self.ready and not force:
             raise RuntimeError(

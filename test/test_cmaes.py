@@ -85,11 +85,16 @@ def test_specs_map_slots_to_candidates_deterministically():
 
 def test_fleet_interleaving_does_not_change_the_run():
     G = 4
-    ref = make()
-    ref_thetas = [generation(ref).theta for _ in range(G)]
-    lr = make()
+    ref = make(episodes_per_candidate=5)  # 5 returns per mean: summation order would show
+    ref_thetas, ref_fit = [], []
+    for _ in range(G):
+        for e in rollout(MODEL, POLICY, ask_all(ref)):
+            ref.tell(e)
+        ref_fit.append(ref.fitness())
+        ref_thetas.append(ref.update().theta)
+    lr = make(episodes_per_candidate=5)
     rng = np.random.default_rng(3)
-    thetas = []
+    thetas, told = [], []
     for _ in range(G):
         # three workers ask and tell in a random interleaving; one episode is lost and retried
         held = []
@@ -97,6 +102,7 @@ def test_fleet_interleaving_does_not_change_the_run():
             if held and rng.random() < 0.5:
                 s = held.pop(int(rng.integers(len(held))))
                 assert lr.tell(rollout(MODEL, POLICY, [s])[0]) == "used"
+                told.append(s.episode_id)
                 continue
             s = lr.ask()
             if s is None:
@@ -109,7 +115,10 @@ def test_fleet_interleaving_does_not_change_the_run():
             held.append(s)
         for s in reversed(held):
             lr.tell(rollout(MODEL, POLICY, [s])[0])
+            told.append(s.episode_id)
+        assert np.array_equal(lr.fitness(), ref_fit[len(thetas)])
         thetas.append(lr.update().theta)
+    assert told != sorted(told)
     assert all(np.array_equal(a, b) for a, b in zip(thetas, ref_thetas))
 
 

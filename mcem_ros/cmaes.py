@@ -76,7 +76,8 @@ def mean_horizon(delta: float) -> int:
 
 
 def _int_at_least(name: str, v: Any, lo: int) -> int:
-    if isinstance(v, bool) or not isinstance(v, (int, np.integer, float)) or int(v) != v or v < lo:
+    if isinstance(v, bool) or not isinstance(v, (int, np.integer, float, np.floating)) \
+            or not np.isfinite(v) or int(v) != v or v < lo:
         raise ValueError(f"{name} must be an integer >= {lo}, got {v!r}")
     return int(v)
 

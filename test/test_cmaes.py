@@ -264,6 +264,7 @@ def test_build_cma_learner_settings():
                      ({"popsize": 4, "episodes_per_iteration": 10}, "must equal 'popsize'"),
                      ({"episodes_per_iteration": 7, "episodes_per_candidate": 2}, "multiple"),
                      ({"horizon": -1}, "'horizon' must be an integer >= 0"),
+                     ({"episodes_per_candidate": float("nan")}, "'episodes_per_candidate' must be"),
                      ({"delta": 1.0}, "'delta' must be in"),
                      ({"sigma0": 0.0}, "'sigma0' must be a number > 0"),
                      ({"theta0": [1.0]}, "'theta0' must be 2 finite"),

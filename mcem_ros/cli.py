@@ -35,7 +35,9 @@ def main(argv: Optional[List[str]] = None) -> int:
     run.add_argument("--bags", default=None, metavar="DIR",
                      help="where bags are recorded: DIR/<run folder name>_<run id>/000, 001, ... "
                           "(default bags/)")
-    run.add_argument("--algorithm", choices=("mcem", "power"), default=None)
+    run.add_argument("--algorithm", choices=("mcem", "power", "cma"), default=None,
+                     help="cma: CMA-ES over theta (deterministic episodes; bags are recorded but "
+                          "cannot be reweighted)")
     run.add_argument("--horizon", type=int, default=None, help="PoWER horizon H")
     run.add_argument("--seed", type=int, default=None, help="run seed")
     run.add_argument("--set", action="append", default=[], metavar="NODE.PARAM=VALUE",

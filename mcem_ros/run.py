@@ -280,6 +280,9 @@ def run_stack(opts: RunOptions) -> int:
         what = "resumed" if opts.resume else "started"
         bar.write(f"run {opts.run_id} {what}: {opts.out}" +
                   (f", bag {opts.segment}" if opts.segment else ", no bag"))
+        if node_params(opts.cfg, "learner").get("algorithm") == "cma":
+            bar.write("algorithm cma: CMA-ES over theta with deterministic episodes; its bags are "
+                      "recorded, but cannot be reweighted for MCEM or `mcem offline`")
         if meta["value_theta0"] is not None and not opts.resume:
             bar.write(f"value of theta0 {np.round(evaluator.theta0, 4).tolist()}: "
                       f"{meta['value_theta0']:.4f}")

@@ -173,3 +173,16 @@ def test_learner_warm_starts_its_reuse_buffer_from_a_bag(tmp_path):
     row = second["iterations"][0]
     assert row["episodes"] == 10 and row["reused"] == 10
     assert 1.0 <= row["ess"] <= 20.0
+
+
+def test_cma_through_the_stack_equals_the_batch_cma_run(tmp_path):
+    from mcem_ros.cmaes import build_cma_learner
+    task = get_task("mdp2d")
+    model, policy = task.make_model(), make_policy(task.blocks, 2)
+    batch = build_cma_learner({"episodes_per_iteration": 20, "episodes_per_candidate": 5,
+                               "delta": 0.99, "sigma0": [0.5], "theta0": [5.0, -1.0],
+                               "run_seed": 1, "gamma": 0.95}, policy, task)
+    want = [r.theta.tolist() for r in train(model, policy, batch, 3)]
+    stats = _run(tmp_path / "run", iterations=3, algorithm="cma", workers=2, set=[
+        "learner.episodes_per_iteration=20", "learner.episodes_per_candidate=5"])
+    assert [r["theta"] for r in stats["iterations"]] == want

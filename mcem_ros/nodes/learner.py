@@ -51,6 +51,18 @@ def build_learner(get, policy, task):
     from mcem_ros.schedules import make_schedule
 
     algorithm = get("algorithm")
+    if algorithm == "cma":
+        from mcem_ros.cmaes import build_cma_learner
+        m = get("episodes_per_candidate")
+        try:
+            return build_cma_learner({
+                "popsize": get("popsize") or None, "episodes_per_candidate": m,
+                "episodes_per_iteration": get("episodes_per_iteration"),
+                "horizon": get("cma_horizon") or None, "delta": get("delta"),
+                "sigma0": get("sigma"), "theta0": get("theta0") or None,
+                "run_seed": get("run_seed"), "gamma": get("gamma")}, policy, task)
+        except ValueError as exc:
+            raise ParameterError(f"learner: {exc}") from exc
     if algorithm == "mcem" and not get("gamma") < get("delta"):
         raise ParameterError(f"learner: parameters 'gamma' = {get('gamma')} and 'delta' = "
                              f"{get('delta')}: MCEM needs gamma < delta < 1")
@@ -75,8 +87,15 @@ def build_learner(get, policy, task):
 
 def declare_learning_parameters(node: Node, task) -> None:
     """The learner's algorithm parameters, with ranges."""
-    declare(node, "algorithm", "mcem", "mcem (geometric horizon) or power (fixed horizon H)",
-            choices=("mcem", "power"))
+    declare(node, "algorithm", "mcem", "mcem (geometric horizon), power (fixed horizon H) or cma "
+            "(CMA-ES over theta: deterministic episodes; its bags cannot be reweighted)",
+            choices=("mcem", "power", "cma"))
+    declare(node, "popsize", 0, "cma: candidates per generation (0 = episodes_per_iteration / "
+            "episodes_per_candidate)", lo=0, hi=10**6)
+    declare(node, "episodes_per_candidate", 5, "cma: episodes each candidate theta runs",
+            lo=1, hi=10**6)
+    declare(node, "cma_horizon", 0, "cma: horizon of every episode (0 = delta / (1 - delta))",
+            lo=0, hi=10**7)
     declare(node, "gamma", float(task.gamma), "discount factor", lo=0.0, hi=0.999999)
     declare(node, "delta", 0.99, "MCEM horizon parameter: T ~ (1-delta) delta^T; gamma < delta < 1",
             lo=1e-9, hi=0.999999)
@@ -132,13 +151,17 @@ class LearnerNode(Node):
         run_id = declare(self, "run_id", "", "identity of the run on every message ('' = the "
                          "checkpoint's, else a new random one)")
         get = lambda n: self.get_parameter(n).value  # noqa: E731
-        from mcem_ros.learner import Learner
+        from mcem_ros.cmaes import checkpoint_kind, load_learner_checkpoint
         try:
             check_run_id(run_id)
         except ValueError as exc:
             raise ParameterError(f"learner: parameter {exc}") from exc
         if resume and self.checkpoint and os.path.exists(self.checkpoint):
-            self.core = Learner.load_checkpoint(self.checkpoint, policy=self.policy)
+            kind = checkpoint_kind(self.checkpoint)
+            if (kind == "cma-es") != (get("algorithm") == "cma"):
+                raise ParameterError(f"learner: checkpoint {self.checkpoint} is of a {kind} run, "
+                                     f"parameter 'algorithm' is '{get('algorithm')}'")
+            self.core = load_learner_checkpoint(self.checkpoint, policy=self.policy)
             if run_id and self.core.run_id and run_id != self.core.run_id:
                 raise ParameterError(f"learner: parameter 'run_id' = '{run_id}' differs from the "
                                      f"run '{self.core.run_id}' of checkpoint {self.checkpoint}")

@@ -18,8 +18,7 @@ from mcem_msgs.msg import CommandVector, Reward, StateVector
 from mcem_msgs.srv import ResetEpisode
 from mcem_ros.models.base import BatchModel
 from mcem_ros.msgs import reward_to_msg, set_stamp
-from mcem_ros.nodes.common import QOS_RELIABLE, QOS_STEPS, QOS_STATE, ParameterError, declare, warn_once
-from mcem_ros.runscope import RunScope
+from mcem_ros.nodes.common import QOS_RELIABLE, QOS_STATE, QOS_STEPS, declare, declare_run_scope
 from mcem_ros.seeding import episode_streams
 
 
@@ -33,13 +32,9 @@ class SimNode(Node):
         super().__init__(node_name, **kwargs)
         task = declare(self, "task", self.TASK, "task of the run; must be this simulator's",
                        choices=(self.TASK,))
-        run_id = declare(self, "run_id", "", "serve only this run's resets and commands ('' = "
+        self.scope = declare_run_scope(self, "serve only this run's resets and commands ('' = "
                          "any run: whoever resets the system owns it)")
-        try:
-            self.scope = RunScope(run_id, warn=warn_once(self))
-        except ValueError as exc:
-            raise ParameterError(f"{node_name}: parameter {exc}") from exc
-        self.serving = run_id  #: run of the current episode
+        self.serving = self.scope.own  #: run of the current episode
         del task
         self.model: BatchModel = self.make_model()
         self.mode = declare(self, "mode", "lockstep", "lockstep: one step per command, /clock "

@@ -212,6 +212,16 @@ def warn_once(node: Node) -> Callable[[str], None]:
     return lambda text: node.get_logger().warning(text)
 
 
+def declare_run_scope(node: Node, description: str, adopt: bool = False) -> Any:
+    """The `run_id` parameter and the node's :class:`mcem_ros.runscope.RunScope`."""
+    from mcem_ros.runscope import RunScope
+    run_id = declare(node, "run_id", "", description)
+    try:
+        return RunScope(run_id, adopt=adopt, warn=warn_once(node))
+    except ValueError as exc:
+        raise ParameterError(f"{node.get_name()}: parameter {exc}") from exc
+
+
 def finite(values) -> bool:
     """True when every value is a finite float."""
     return all(math.isfinite(v) for v in values)

@@ -33,8 +33,7 @@ from ..bag.types import TOPIC_TYPES, python_class
 from ..bag.errors import BagExistsError
 from ..bag.writer import COMPRESSIONS, BagWriter
 from ..bag.cdr import peek_run_id
-from ..runscope import RunScope
-from .common import ParameterError, declare, run_node, warn_once
+from .common import ParameterError, declare, declare_run_scope, run_node
 
 DEFAULT_TOPICS = ("state", "command", "steps", "reward", "episode", "policy", "stats", "imu",
                   "joint_states")
@@ -103,12 +102,8 @@ class Recorder(Node):
         namespaces = self.declare_parameter("namespaces", [""], nsd).value or [""]
         bag_dir = declare(self, "bag_dir", "", "new bag folder; empty: bags/<timestamp>")
         declare(self, "task", "", "task of the run (informational)")
-        run_id = declare(self, "run_id", "", "record only this run's mcem_msgs messages ('' = "
+        self.scope = declare_run_scope(self, "record only this run's mcem_msgs messages ('' = "
                          "every run; bags keep runs apart by the run id of each message)")
-        try:
-            self.scope = RunScope(run_id, warn=warn_once(self))
-        except ValueError as exc:
-            raise ParameterError(f"recorder: parameter {exc}") from exc
         chunk_kib = declare(self, "chunk_kib", 128, "MCAP chunk size in KiB", lo=4, hi=1024)
         period = declare(self, "flush_period", 1.0, "seconds before a pending chunk is written",
                          lo=0.05, hi=60.0)

@@ -10,9 +10,8 @@ from rclpy.node import Node
 
 from mcem_msgs.msg import Reward, StateVector
 from mcem_ros.msgs import reward_to_msg
-from mcem_ros.nodes.common import (QOS_STEPS, ParameterError, declare, finite, run_node, state_qos,
-                                   warn_once)
-from mcem_ros.runscope import RunScope
+from mcem_ros.nodes.common import (QOS_STEPS, declare, declare_run_scope, finite, run_node,
+                                   state_qos)
 from mcem_ros.tasks import TASKS, get_task
 
 
@@ -25,11 +24,7 @@ class RewardNode(Node):
                                       choices=TASKS)).make_model()
         qos = declare(self, "state_qos", "reliable", "QoS of the state subscription",
                       choices=("reliable", "sensor_data"))
-        run_id = declare(self, "run_id", "", "reward only this run's states ('' = every state)")
-        try:
-            self.scope = RunScope(run_id, warn=warn_once(self))
-        except ValueError as exc:
-            raise ParameterError(f"reward: parameter {exc}") from exc
+        self.scope = declare_run_scope(self, "reward only this run's states ('' = every state)")
         self.pub = self.create_publisher(Reward, "reward", QOS_STEPS)
         self.create_subscription(StateVector, "state", self.on_state, state_qos(qos))
         self.published = 0

@@ -21,9 +21,8 @@ from sensor_msgs.msg import Imu, JointState
 from mcem_msgs.msg import EpisodeEvent, StateVector
 from mcem_ros.models.estimation import TiltEstimator
 from mcem_ros.msgs import stamp_ns
-from mcem_ros.nodes.common import (QOS_RELIABLE, QOS_STATE, ParameterError, declare, run_node,
-                                   warn_once)
-from mcem_ros.runscope import RunScope
+from mcem_ros.nodes.common import (QOS_RELIABLE, QOS_STATE, ParameterError, declare,
+                                   declare_run_scope, run_node)
 
 
 class TiltEstimatorNode(Node):
@@ -48,12 +47,8 @@ class TiltEstimatorNode(Node):
         self.reset_on_start = declare(self, "reset_on_episode_start", True,
                                       "restart the filter at each START event on `episode`")
         declare(self, "task", "robba", "task of the run (informational)")
-        run_id = declare(self, "run_id", "", "follow only this run's episode events ('' = the "
-                         "first run heard); the state carries the run id of the current episode")
-        try:
-            self.scope = RunScope(run_id, adopt=True, warn=warn_once(self))
-        except ValueError as exc:
-            raise ParameterError(f"tilt_estimator: parameter {exc}") from exc
+        self.scope = declare_run_scope(self, "follow only this run's episode events ('' = the "
+                         "first run heard); the state carries the run id of the current episode", adopt=True)
         self.frame_id = declare(self, "frame_id", "", "frame_id of the state ('' = the namespace, "
                                 "else base_link)")
         kf = dict(

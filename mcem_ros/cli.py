@@ -43,6 +43,9 @@ def main(argv: Optional[List[str]] = None) -> int:
     run.add_argument("--no-bag", action="store_true", help="do not record a bag")
     run.add_argument("--executor", choices=("events", "single"), default="events")
     run.add_argument("--quiet", action="store_true", help="no progress bar")
+    run.add_argument("--live", default=None, metavar="[HOST:]PORT",
+                     help="serve the live view to Foxglove on ws://HOST:PORT (default host "
+                          "127.0.0.1); see docs/foxglove.md")
     run.set_defaults(func=_run)
 
     from mcem_ros.bag.cli import add_commands

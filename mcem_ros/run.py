@@ -23,7 +23,7 @@ from .runscope import new_run_id
 from .tasks import format_blocks, get_task, make_policy, parse_blocks
 
 #: what a resumed run may change; everything else is the run's own
-RESUME_FLAGS = ("iterations", "workers", "processes", "executor", "quiet", "no_bag", "bags")
+RESUME_FLAGS = ("iterations", "workers", "processes", "executor", "quiet", "no_bag", "bags", "live")
 #: exit codes of an interrupted run: 128 + the signal
 EXIT_SIGNAL = {2: 130, 15: 143}
 
@@ -58,6 +58,7 @@ class RunOptions:
     sets: List[str] = field(default_factory=list)
     done_before: int = 0  #: iterations already in the run folder
     segment: Optional[Path] = None  #: the bag segment this start records into
+    live: str = ""  #: [HOST:]PORT of the learner's live view ('' = off)
 
     @classmethod
     def from_args(cls, args: Any) -> "RunOptions":
@@ -91,7 +92,8 @@ class RunOptions:
             raise ConfigError(f"--out {out} exists and is not empty")
         opts = cls(Path(args.config), task, iterations, _workers(args.workers), args.processes, out,
                    cfg, record=not args.no_bag, executor=args.executor, quiet=args.quiet, run=run,
-                   run_id=new_run_id(), bags=bags, sets=list(args.set))
+                   run_id=new_run_id(), bags=bags, sets=list(args.set),
+                   live=getattr(args, "live", None) or "")
         opts.check()
         return opts
 
@@ -120,12 +122,19 @@ class RunOptions:
         opts = cls(Path(doc["config"]), doc["task"], iterations, workers, args.processes, out, cfg,
                    record=not args.no_bag, executor=args.executor, quiet=args.quiet, run=run,
                    run_id=doc["run_id"], bags=Path(doc.get("bags", bags)) if not getattr(args, "bags", None)
-                   else bags, resume=True, sets=list(doc.get("sets", [])), done_before=done)
+                   else bags, resume=True, sets=list(doc.get("sets", [])), done_before=done,
+                   live=getattr(args, "live", None) or "")
         opts.check()
         return opts
 
     def check(self) -> None:
         """Values the nodes would only see later."""
+        if self.live:
+            from .live import parse_address
+            try:
+                parse_address(self.live)
+            except ValueError as exc:
+                raise ConfigError(str(exc).replace("parameter 'live'", "--live")) from None
         if self.iterations < 1:
             raise ConfigError(f"--iterations must be >= 1, got {self.iterations}")
         if self.bags.exists() and not self.bags.is_dir():
@@ -145,6 +154,8 @@ class RunOptions:
         learner.update(iterations=self.iterations, workers=self.workers,
                        checkpoint=str(self.out / "checkpoint.npz"),
                        policy_subscribers=2 if self.record else 1)
+        if self.live:
+            learner["live"] = self.live
         nodes = [NodePlan("learner", "", learner)]
         for ns in self.workers:
             sim = dict(node_params(self.cfg, sim_name), **common)

@@ -127,6 +127,8 @@ class LearnerNode(Node):
             "started after this long [s]", lo=0.1, hi=3600.0)
         run_id = declare(self, "run_id", "", "identity of the run on every message ('' = the "
                          "checkpoint's, else a new random one)")
+        live = declare(self, "live", "", "serve the live view (foxglove-sdk WebSocket) on PORT "
+                       "(127.0.0.1) or HOST:PORT ('' = off)")
         get = lambda n: self.get_parameter(n).value  # noqa: E731
         from mcem_ros.learner import Learner
         try:
@@ -170,6 +172,16 @@ class LearnerNode(Node):
                                          QOS_STEPS, raw=True),
                 self.create_subscription(EpisodeEvent, pre + "episode",
                                          lambda m, n=ns: self.on_event(n, m), QOS_STEPS)]
+        self.live = None
+        if live:
+            from mcem_ros.live import LiveView
+            try:
+                self.live = LiveView(live, task=task.name, blocks=blocks, obs_dim=obs_dim,
+                                     workers=list(self.workers))
+            except ValueError as exc:
+                raise ParameterError(f"learner: {exc}") from exc
+            self.live.attach(self, list(self.workers))
+            self.get_logger().info(f"live view on ws://{self.live.host}:{self.live.port}")
         self.results: List = []
         from rclpy.task import Future
         self.finished = Future()  #: done once `iterations` are complete
@@ -183,6 +195,8 @@ class LearnerNode(Node):
         f = step_from_bytes(data)
         if not self.scope.accepts(f.run_id, "steps"):
             return
+        if self.live is not None:
+            self.live.on_step(worker, f)
         self.assembler.add_step(worker, f.episode_id, StepRecord(
             f.t, f.stamp_ns, f.x, f.phi, f.eps, f.u_raw, f.u_applied))
 
@@ -263,6 +277,8 @@ class LearnerNode(Node):
     # -- learning ---------------------------------------------------------------------------
     def collect(self) -> None:
         for worker, ep in self.assembler.poll(time.monotonic()):
+            if self.live is not None:
+                self.live.on_episode(worker, ep)
             try:
                 self.core.tell(ep)
             except ValueError as exc:  # invalid data: logged, replaced by a fresh episode
@@ -270,6 +286,8 @@ class LearnerNode(Node):
                 self.core.drop(ep.episode_id, str(exc))
         for d in self.assembler.dropped:
             self.get_logger().warning(f"{d.worker or '/'} episode {d.episode_id} not usable: {d.reason}")
+            if self.live is not None:
+                self.live.on_dropped(d.worker, d.episode_id, d.reason)
             self.give_back(d.episode_id, d.reason)
         self.assembler.dropped.clear()
         if self.core.ready and not self.done:
@@ -277,6 +295,8 @@ class LearnerNode(Node):
             self.retries.clear()
             self.results.append(res)
             self.publish_stats(res)
+            if self.live is not None:
+                self.live.on_iteration(res, self.run_id)
             if self.on_result is not None:
                 self.on_result(res)
             if self.checkpoint:
@@ -324,6 +344,11 @@ class LearnerNode(Node):
                                   algorithm=self.algorithm, stamp=self.get_clock().now().nanoseconds)
             w.pub.publish(w.msg)
             w.sent = time.monotonic()
+
+    def destroy_node(self) -> None:
+        if getattr(self, "live", None) is not None:
+            self.live.close()
+        super().destroy_node()
 
     def publish_stats(self, res) -> None:
         self.stats_pub.publish(stats_to_msg(res, run_id=self.run_id,

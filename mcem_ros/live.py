@@ -66,6 +66,15 @@ def parse_address(value: str) -> Tuple[str, int]:
     return host, port
 
 
+def port_as_string(node: Any, name: str = "live") -> None:
+    """A bare port given on the command line (``-p live:=8765``) arrives as an integer: take it as
+    the string the parameter is."""
+    over = node._parameter_overrides.get(name)
+    if over is not None and isinstance(over.value, int) and not isinstance(over.value, bool):
+        from rclpy.parameter import Parameter
+        node._parameter_overrides[name] = Parameter(name, value=str(over.value))
+
+
 def obs_names(task: str, obs_dim: int) -> List[str]:
     """Names of the observations of ``task`` (x<i> where the task has none)."""
     known = OBS_NAMES.get(task, ())

@@ -310,3 +310,45 @@ def test_layout_topics_exist_in_the_bag_or_live(live_run):
             assert topic in bag_topics, (pid, topic)
             assert topic in live_run["advertised"], (pid, topic)  # the same name live
     assert "/live/helicopter" in _layout_topics(doc)
+
+
+def test_learner_node_parameter(rclpy_context):
+    """`-p live:=0` (an integer on the command line) starts the view; a bad value names the field."""
+    from rclpy.parameter import Parameter
+
+    from mcem_ros.nodes.common import ParameterError
+    from mcem_ros.nodes.learner import LearnerNode
+    node = LearnerNode(context=rclpy_context, parameter_overrides=[Parameter("live", value=0)])
+    try:
+        assert node.live is not None and node.live.port > 0
+        c = Client(node.live.port)
+        assert "/stats" in c.topics and "/state" in c.topics
+        c.close()
+    finally:
+        node.destroy_node()
+    assert node.live.server is None  # stopped with the node
+    with pytest.raises(ParameterError, match=r"learner: parameter 'live' = 'nope'"):
+        LearnerNode(context=rclpy_context, parameter_overrides=[Parameter("live", value="nope")])
+    off = LearnerNode(context=rclpy_context)
+    try:
+        assert off.live is None
+    finally:
+        off.destroy_node()
+
+
+def test_foxglove_not_imported_with_live_off():
+    import subprocess
+    import sys
+    code = ("import sys, rclpy\n"
+            "from rclpy.context import Context\n"
+            "from mcem_ros.nodes.learner import LearnerNode\n"
+            "import mcem_ros.cli, mcem_ros.run\n"
+            "ctx = Context(); rclpy.init(context=ctx)\n"
+            "node = LearnerNode(context=ctx)\n"
+            "assert node.live is None\n"
+            "node.destroy_node(); ctx.try_shutdown()\n"
+            "print(sorted(m for m in sys.modules if m.split('.')[0] == 'foxglove'))\n")
+    out = subprocess.run([sys.executable, "-c", code], cwd=REPO, capture_output=True, text=True,
+                         timeout=120)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.strip().splitlines()[-1] == "[]"

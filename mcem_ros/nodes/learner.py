@@ -127,6 +127,8 @@ class LearnerNode(Node):
             "started after this long [s]", lo=0.1, hi=3600.0)
         run_id = declare(self, "run_id", "", "identity of the run on every message ('' = the "
                          "checkpoint's, else a new random one)")
+        from mcem_ros.live import port_as_string
+        port_as_string(self)  # -p live:=8765 is an integer
         live = declare(self, "live", "", "serve the live view (foxglove-sdk WebSocket) on PORT "
                        "(127.0.0.1) or HOST:PORT ('' = off)")
         get = lambda n: self.get_parameter(n).value  # noqa: E731

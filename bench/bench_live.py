@@ -1,0 +1,145 @@
+"""Lockstep steps/s with the live view on and a client subscribed, as a ratio to the live view off.
+
+Both measured in this run, on the composed mdp2d stack without a bag: steady-state steps/s is
+the steps of iterations 1.. over the time between their updates (start-up excluded). The client
+is a separate process (like the Foxglove app) that subscribes every channel and reads all it gets.
+Target: ratio >= 0.9. BENCH_LIVE_PAIRS (default 2) sets the number of off/on pairs.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import signal
+import socket
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
+os.environ.setdefault("ROS_DOMAIN_ID", str(80 + os.getpid() % 10))
+REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO))
+
+ITER, EPISODES = 4, 50
+
+
+def steps_per_iteration() -> list:
+    """Steps of each iteration: the batch learner with the same seeds runs the same episodes."""
+    import mcem_ros.rollout as ro
+    from mcem_ros.learner import Learner
+    from mcem_ros.schedules import GeometricSchedule
+    from mcem_ros.tasks import get_task, make_policy
+    task = get_task("mdp2d")
+    model, policy = task.make_model(), make_policy(task.blocks, 2)
+    learner = Learner(policy, GeometricSchedule(0.95, 0.99), np.array([5.0, -1.0]), 0.5, EPISODES,
+                      run_seed=1, gamma=0.95)
+    orig, counts = ro.rollout, []
+
+    def counting(*a, **kw):
+        eps = orig(*a, **kw)
+        counts.append(sum(e.length for e in eps))
+        return eps
+    ro.rollout = counting
+    try:
+        ro.train(model, policy, learner, ITER)
+    finally:
+        ro.rollout = orig
+    return counts
+
+
+def client_main(port: int) -> None:
+    """`bench_live.py --client PORT`: subscribe every channel, read until the server goes away."""
+    from websockets.exceptions import ConnectionClosed
+    from websockets.sync.client import connect
+    deadline = time.monotonic() + 120
+    while True:
+        try:
+            ws = connect(f"ws://127.0.0.1:{port}", subprotocols=["foxglove.sdk.v1"],
+                         open_timeout=2, max_size=None).__enter__()
+            break
+        except OSError:
+            if time.monotonic() > deadline:
+                raise
+            time.sleep(0.05)
+    counts = {"messages": 0, "bytes": 0}
+    try:
+        while True:
+            frame = ws.recv()
+            if isinstance(frame, str):
+                m = json.loads(frame)
+                if m.get("op") == "advertise":
+                    ws.send(json.dumps({"op": "subscribe", "subscriptions": [
+                        {"id": c["id"], "channelId": c["id"]} for c in m["channels"]]}))
+                continue
+            counts["messages"] += 1
+            counts["bytes"] += len(frame)
+    except (ConnectionClosed, KeyboardInterrupt):
+        pass
+    print(json.dumps(counts), flush=True)
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def stack_rate(counts: list, live: bool) -> tuple:
+    """(steps/s, messages the client received) of one composed run."""
+    from mcem_ros.launch import Stopper
+    from mcem_ros.run import RunOptions, run_composed
+    port = free_port() if live else 0
+    client = None
+    if live:
+        client = subprocess.Popen([sys.executable, __file__, "--client", str(port)],
+                                  stdout=subprocess.PIPE, text=True, start_new_session=True)
+    try:
+        with tempfile.TemporaryDirectory() as d:
+            args = argparse.Namespace(config=str(REPO / "config/mdp2d.yaml"), iterations=ITER,
+                                      workers=1, processes=False, out=f"{d}/run", algorithm=None,
+                                      horizon=None, seed=None, set=[], no_bag=True,
+                                      executor="events", quiet=True,
+                                      live=f"127.0.0.1:{port}" if live else None)
+            opts = RunOptions.from_args(args)
+            opts.out.mkdir(parents=True)
+            stamps = []
+            with Stopper() as stopper:
+                run_composed(opts, lambda row: stamps.append(time.perf_counter()), stopper)
+            assert len(stamps) == ITER, stamps
+        got = None
+        if client is not None:
+            out = client.communicate(timeout=30)[0]
+            got = json.loads(out.strip().splitlines()[-1])["messages"]
+        return sum(counts[1:]) / (stamps[-1] - stamps[0]), got
+    finally:
+        if client is not None and client.poll() is None:
+            os.killpg(client.pid, signal.SIGKILL)
+            client.wait(5)
+
+
+def main() -> None:
+    pairs = int(os.environ.get("BENCH_LIVE_PAIRS", "2"))
+    counts = steps_per_iteration()
+    off, on, received = [], [], []
+    for _ in range(pairs):
+        off.append(stack_rate(counts, live=False)[0])
+        rate, got = stack_rate(counts, live=True)
+        on.append(rate)
+        received.append(got)
+    r_off, r_on = float(np.mean(off)), float(np.mean(on))
+    print(f"lockstep steps/s, composed mdp2d, {pairs} off/on pairs: live off {r_off:.0f} "
+          f"({', '.join(f'{v:.0f}' for v in off)}), live on + 1 client {r_on:.0f} "
+          f"({', '.join(f'{v:.0f}' for v in on)}); client received {received} messages")
+    print(f"ratio live on / off: {r_on / r_off:.3f} (target >= 0.9)")
+
+
+if __name__ == "__main__":
+    if len(sys.argv) == 3 and sys.argv[1] == "--client":
+        client_main(int(sys.argv[2]))
+    else:
+        main()

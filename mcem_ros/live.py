@@ -31,7 +31,7 @@ import numpy as np
 #: observation names per task (indices of StateVector.x)
 OBS_NAMES: Dict[str, Tuple[str, ...]] = {
     "mdp2d": ("x1", "x2"),
-    "helicopter": ("u", "v", "w", "x", "y", "z", "p", "q", "r", "qx", "qy", "qz"),
+    "helicopter": ("u", "v", "w", "x_err", "y_err", "z_err", "p", "q", "r", "qx", "qy", "qz"),
     "robba": ("tilt", "tilt_rate", "velocity", "position"),
 }
 #: action names per task (one feature block per action, in order)
@@ -40,6 +40,9 @@ ACTION_NAMES: Dict[str, Tuple[str, ...]] = {
     "helicopter": ("aileron", "elevator", "rudder", "collective"),
     "robba": ("voltage",),
 }
+#: fields of the state / command messages; a name equal to one of them gets no field of its own
+_STATE_FIELDS = {"episode_id", "iteration", "t", "x"}
+_COMMAND_FIELDS = {"episode_id", "t", "u"}
 STEP_RATE_HZ = 30.0  #: decimated state / command / scene messages per second and worker
 BACKLOG = 256  #: messages queued per client before the oldest are dropped
 MAX_PORT = 65535
@@ -144,8 +147,11 @@ class LiveView:
         self.task = task
         self.obs = obs_names(task, obs_dim)
         self.names = theta_names(task, blocks, obs_dim)
-        self.actions = list(ACTION_NAMES.get(task, ())) if len(ACTION_NAMES.get(task, ())) == \
-            len(blocks) else [f"u{j}" for j in range(len(blocks))]
+        acts = ACTION_NAMES.get(task, ())
+        acts = list(acts) if len(acts) == len(blocks) else [f"u{j}" for j in range(len(blocks))]
+        #: (index, name) of the named fields of state and command messages
+        self._obs_fields = [(i, n) for i, n in enumerate(self.obs) if n not in _STATE_FIELDS]
+        self._act_fields = [(j, n) for j, n in enumerate(acts) if n not in _COMMAND_FIELDS]
         self.period = 1.0 / step_rate_hz if step_rate_hz > 0 else 0.0
         self.ctx = foxglove.Context()
         try:
@@ -175,8 +181,9 @@ class LiveView:
             "aborted": {"type": "boolean"}, "used": {"type": "boolean"},
             "reason": {"type": "string"}})
         state = dict({"episode_id": _INT, "iteration": _INT, "t": _INT, "x": _ARR},
-                     **{n: _NUM for n in self.obs})
-        command = dict({"episode_id": _INT, "t": _INT, "u": _ARR}, **{n: _NUM for n in self.actions})
+                     **{n: _NUM for _, n in self._obs_fields})
+        command = dict({"episode_id": _INT, "t": _INT, "u": _ARR},
+                       **{n: _NUM for _, n in self._act_fields})
         self.state: Dict[str, Any] = {}
         self.command: Dict[str, Any] = {}
         for ns in workers or [""]:
@@ -254,11 +261,13 @@ class LiveView:
         if state.has_sinks():
             msg = {"episode_id": int(f.episode_id), "iteration": int(f.iteration), "t": int(f.t),
                    "x": _nums(f.x)}
-            msg.update(zip(self.obs, msg["x"]))
+            x = msg["x"]
+            msg.update((n, x[i]) for i, n in self._obs_fields if i < len(x))
             state.log(msg)
         if command.has_sinks():
             msg = {"episode_id": int(f.episode_id), "t": int(f.t), "u": _nums(f.u_applied)}
-            msg.update(zip(self.actions, msg["u"]))
+            u = msg["u"]
+            msg.update((n, u[j]) for j, n in self._act_fields if j < len(u))
             command.log(msg)
         if self.scene is not None and self.scene.has_sinks():
             self._log_scene(f)

@@ -97,7 +97,7 @@ def test_theta_names_follow_the_feature_blocks():
     heli = get_task("helicopter")
     names = theta_names("helicopter", heli.blocks, 12)
     assert len(names) == len(heli.theta0) == 12
-    assert names[:4] == ["aileron_y", "aileron_v", "aileron_qx", "aileron_const"]
+    assert names[:4] == ["aileron_y_err", "aileron_v", "aileron_qx", "aileron_const"]
     assert names[8] == "rudder_qz"
     assert theta_names("mdp2d", get_task("mdp2d").blocks, 2) == ["u_x1", "u_x2"]
     assert theta_names("mdp2d", (((0,), True), ((1,), False)), 2) == ["0_x1", "0_const", "1_x2"]
@@ -170,6 +170,32 @@ def test_slow_client_never_stalls_logging():
         live.close()
 
 
+@pytest.mark.parametrize("task,obs_dim,actions", [("mdp2d", 2, 1), ("helicopter", 12, 4),
+                                                  ("robba", 4, 1)])
+def test_state_and_command_keep_the_bag_fields(task, obs_dim, actions):
+    """x and u stay arrays (the bag's paths /state.x[i], /command.u[j]) beside the named fields."""
+    live = LiveView("0", task=task, blocks=get_task(task).blocks, obs_dim=obs_dim, step_rate_hz=0.0)
+    try:
+        c = Client(live.port)
+        c.subscribe({"/state", "/command"})
+        wait_for(lambda: live.state[""].has_sinks() and live.command[""].has_sinks(), 10,
+                 "the subscriptions")
+        x, u = np.arange(obs_dim) + 0.5, -np.arange(actions) - 0.25
+        live.on_step("", _step(4, x, u))
+        got: Dict[str, Any] = {}
+        while len(got) < 2:
+            m = c.read(timeout=10)
+            if m is not None:
+                got[m[0]] = m[1]
+        assert got["/state"]["x"] == x.tolist() and got["/state"]["t"] == 4
+        assert got["/command"]["u"] == u.tolist()
+        named = {k: v for k, v in got["/state"].items() if k not in ("x", "t", "episode_id", "iteration")}
+        assert sorted(named.values()) == sorted(x.tolist())
+        c.close()
+    finally:
+        live.close()
+
+
 def test_task_channels_are_typed():
     """Every channel carries a schema: JSON schemas, the helicopter's scene a well-known one."""
     for task, obs_dim in (("helicopter", 12), ("robba", 4)):
@@ -194,6 +220,8 @@ def test_task_channels_are_typed():
                 while m is None or m[0] != "/live/helicopter":
                     m = c.read(timeout=10)
                 assert len(m[1]) > 0
+                state = json.loads(topics["/state"]["schema"])["properties"]
+                assert state["x"]["type"] == "array" and "x_err" in state
             else:
                 assert "theta_voltage_tilt" in json.loads(topics["/stats"]["schema"])["properties"]
             c.close()
@@ -265,6 +293,7 @@ def test_live_stats_equal_stats_json(live_run):
     assert live_run["msgs"].get("/state") and live_run["msgs"].get("/command")
     s = live_run["msgs"]["/state"][0]
     assert len(s["x"]) == 2 and s["x1"] == s["x"][0]
+    assert len(live_run["msgs"]["/command"][0]["u"]) == 1  # the array, as CommandVector.u
     eps = live_run["msgs"].get("/live/episodes", [])
     assert eps and all(e["length"] >= 1 and e["aborted"] is False for e in eps)
 

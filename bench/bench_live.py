@@ -89,13 +89,13 @@ def free_port() -> int:
         return s.getsockname()[1]
 
 
-def stack_rate(counts: list, live: bool) -> tuple:
+def stack_rate(counts: list, live: bool, with_client: bool = True) -> tuple:
     """(steps/s, messages the client received) of one composed run."""
     from mcem_ros.launch import Stopper
     from mcem_ros.run import RunOptions, run_composed
     port = free_port() if live else 0
     client = None
-    if live:
+    if live and with_client:
         client = subprocess.Popen([sys.executable, __file__, "--client", str(port)],
                                   stdout=subprocess.PIPE, text=True, start_new_session=True)
     try:
@@ -122,20 +122,51 @@ def stack_rate(counts: list, live: bool) -> tuple:
             client.wait(5)
 
 
+def on_step_cost(n: int = 200_000) -> float:
+    """Seconds per LiveView.on_step call, a client subscribed to everything (in this process)."""
+    from mcem_ros.bag.cdr import StepFields
+    from mcem_ros.live import LiveView
+    from mcem_ros.tasks import get_task
+    live = LiveView("0", task="mdp2d", blocks=get_task("mdp2d").blocks, obs_dim=2)
+    client = subprocess.Popen([sys.executable, __file__, "--client", str(live.port)],
+                              stdout=subprocess.PIPE, text=True, start_new_session=True)
+    try:
+        deadline = time.monotonic() + 30
+        while not (live.state[""].has_sinks() and live.command[""].has_sinks()):
+            if time.monotonic() > deadline:
+                raise RuntimeError("the client did not subscribe within 30 s")
+            time.sleep(0.02)
+        x, u = np.array([1.0, 0.0]), np.array([0.5])
+        steps = [StepFields(t, "", 1, 0, t, x, x, x, u, u) for t in range(1000)]
+        t0 = time.perf_counter()
+        for i in range(n):
+            live.on_step("", steps[i % 1000])
+        return (time.perf_counter() - t0) / n
+    finally:
+        live.close()
+        client.communicate(timeout=30)
+
+
 def main() -> None:
     pairs = int(os.environ.get("BENCH_LIVE_PAIRS", "2"))
     counts = steps_per_iteration()
-    off, on, received = [], [], []
+    off, on, bare, received = [], [], [], []
     for _ in range(pairs):
         off.append(stack_rate(counts, live=False)[0])
         rate, got = stack_rate(counts, live=True)
         on.append(rate)
         received.append(got)
-    r_off, r_on = float(np.mean(off)), float(np.mean(on))
-    print(f"lockstep steps/s, composed mdp2d, {pairs} off/on pairs: live off {r_off:.0f} "
-          f"({', '.join(f'{v:.0f}' for v in off)}), live on + 1 client {r_on:.0f} "
-          f"({', '.join(f'{v:.0f}' for v in on)}); client received {received} messages")
-    print(f"ratio live on / off: {r_on / r_off:.3f} (target >= 0.9)")
+        bare.append(stack_rate(counts, live=True, with_client=False)[0])
+    r_off, r_on, r_bare = float(np.mean(off)), float(np.mean(on)), float(np.mean(bare))
+    fmt = lambda v: ", ".join(f"{x:.0f}" for x in v)  # noqa: E731
+    print(f"lockstep steps/s, composed mdp2d, {pairs} round(s): live off {r_off:.0f} ({fmt(off)}); "
+          f"live on + 1 client {r_on:.0f} ({fmt(on)}), client received {received} messages; "
+          f"live on, no client {r_bare:.0f} ({fmt(bare)})")
+    print(f"ratio live on + client / off: {r_on / r_off:.3f} (target >= 0.9); "
+          f"live on without a client / off: {r_bare / r_off:.3f}")
+    cost = on_step_cost()
+    print(f"LiveView.on_step: {cost * 1e6:.2f} us per step with a client subscribed "
+          f"(decimated to 30/s), {cost * r_off * 100:.2f} % of a step at {r_off:.0f} steps/s")
 
 
 if __name__ == "__main__":

@@ -130,9 +130,10 @@ def _object(title: str, props: Dict[str, Any]) -> Dict[str, Any]:
     return {"title": title, "type": "object", "properties": props}
 
 
-_NUM = {"type": ["number", "null"]}
+#: plain types only (the app's schema parser knows no unions); a non-finite value is sent as null
+_NUM = {"type": "number"}
 _INT = {"type": "integer"}
-_ARR = {"type": "array", "items": {"type": ["number", "null"]}}
+_ARR = {"type": "array", "items": {"type": "number"}}
 
 
 class LiveView:

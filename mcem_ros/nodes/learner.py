@@ -150,6 +150,10 @@ class LearnerNode(Node):
             "this long is taken back and handed to another worker [s]", lo=0.5, hi=86400.0)
         run_id = declare(self, "run_id", "", "identity of the run on every message ('' = the "
                          "checkpoint's, else a new random one)")
+        from mcem_ros.live import port_as_string
+        port_as_string(self)  # -p live:=8765 is an integer
+        live = declare(self, "live", "", "serve the live view (foxglove-sdk WebSocket) on PORT "
+                       "(127.0.0.1) or HOST:PORT ('' = off)")
         get = lambda n: self.get_parameter(n).value  # noqa: E731
         from mcem_ros.cmaes import checkpoint_kind, load_learner_checkpoint
         try:
@@ -197,6 +201,16 @@ class LearnerNode(Node):
                                          QOS_STEPS, raw=True),
                 self.create_subscription(EpisodeEvent, pre + "episode",
                                          lambda m, n=ns: self.on_event(n, m), QOS_STEPS)]
+        self.live = None
+        if live:
+            from mcem_ros.live import LiveView
+            try:
+                self.live = LiveView(live, task=task.name, blocks=blocks, obs_dim=obs_dim,
+                                     workers=list(self.workers))
+            except ValueError as exc:
+                raise ParameterError(f"learner: {exc}") from exc
+            self.live.attach(self, list(self.workers))
+            self.get_logger().info(f"live view on ws://{self.live.host}:{self.live.port}")
         self.results: List = []
         from rclpy.task import Future
         self.finished = Future()  #: done once `iterations` are complete
@@ -211,6 +225,8 @@ class LearnerNode(Node):
         f = step_from_bytes(data)
         if not self.scope.accepts(f.run_id, "steps"):
             return
+        if self.live is not None:
+            self.live.on_step(worker, f)
         self.assembler.add_step(worker, f.episode_id, StepRecord(
             f.t, f.stamp_ns, f.x, f.phi, f.eps, f.u_raw, f.u_applied))
 
@@ -296,6 +312,8 @@ class LearnerNode(Node):
     # -- learning ---------------------------------------------------------------------------
     def collect(self) -> None:
         for worker, ep in self.assembler.poll(time.monotonic()):
+            if self.live is not None:
+                self.live.on_episode(worker, ep)
             try:
                 self.core.tell(ep)
             except ValueError as exc:  # invalid data: logged, replaced by a fresh episode
@@ -303,6 +321,8 @@ class LearnerNode(Node):
                 self.core.drop(ep.episode_id, str(exc))
         for d in self.assembler.dropped:
             self.get_logger().warning(f"{d.worker or '/'} episode {d.episode_id} not usable: {d.reason}")
+            if self.live is not None:
+                self.live.on_dropped(d.worker, d.episode_id, d.reason)
             self.give_back(d.episode_id, d.reason)
         self.assembler.dropped.clear()
         if self.core.ready and not self.done:
@@ -310,6 +330,8 @@ class LearnerNode(Node):
             self.retries.clear()
             self.results.append(res)
             self.publish_stats(res)
+            if self.live is not None:
+                self.live.on_iteration(res, self.run_id)
             if self.on_result is not None:
                 self.on_result(res)
             if self.checkpoint:
@@ -357,6 +379,11 @@ class LearnerNode(Node):
                                   algorithm=self.algorithm, stamp=self.get_clock().now().nanoseconds)
             w.pub.publish(w.msg)
             w.sent = w.assigned = time.monotonic()
+
+    def destroy_node(self) -> None:
+        if getattr(self, "live", None) is not None:
+            self.live.close()
+        super().destroy_node()
 
     def publish_stats(self, res) -> None:
         self.stats_pub.publish(stats_to_msg(res, run_id=self.run_id,

@@ -6,19 +6,18 @@ from typing import Optional
 
 import numpy as np
 
+from .episode import EpisodeSpec
+from .policy import EXPLORATION_MODES, Exploration
 from .seeding import episode_streams
 
 
-@dataclass(frozen=True)
-class Assignment:
-    """An episode handed to a controller: which one, under which policy, for how long."""
+class Assignment(EpisodeSpec):
+    """An :class:`~mcem_ros.episode.EpisodeSpec` built from the controller's positional order
+    (episode_id, iteration, horizon, run_seed, theta, sigma[, exploration])."""
 
-    episode_id: int
-    iteration: int
-    horizon: int  #: run t = 0..horizon unless terminal first
-    run_seed: int
-    theta: np.ndarray
-    sigma: np.ndarray
+    def __init__(self, episode_id: int, iteration: int, horizon: int, run_seed: int,
+                 theta: np.ndarray, sigma: np.ndarray, exploration: str = "step") -> None:
+        super().__init__(episode_id, iteration, theta, sigma, horizon, run_seed, exploration)
 
 
 @dataclass(frozen=True)
@@ -33,7 +32,7 @@ class StepOut:
     last: bool  #: t == horizon: no command follows this step
 
 
-def check_assignment(a: Assignment, n_theta: int) -> Optional[str]:
+def check_assignment(a: EpisodeSpec, n_theta: int) -> Optional[str]:
     """Why an assignment must be rejected, or None when it is usable."""
     if a.theta.shape != (n_theta,):
         return f"theta has {a.theta.size} values, the controller's features need {n_theta}"
@@ -43,14 +42,17 @@ def check_assignment(a: Assignment, n_theta: int) -> Optional[str]:
         return "theta is not finite"
     if not np.all(np.isfinite(a.sigma)) or np.any(a.sigma < 0):
         return "sigma must be finite and >= 0"
+    if a.exploration not in EXPLORATION_MODES:
+        return f"exploration must be one of {list(EXPLORATION_MODES)}, got {a.exploration!r}"
     return None
 
 
 class EpisodeRunner:
     """u_t = (theta + eps_t)^T phi(x_t) per output block (eq 17), saturated to [u_low, u_high].
 
-    eps_t is drawn from the episode's own policy stream, so the same (run_seed, episode_id)
-    gives the same exploration wherever the episode runs.
+    eps_t comes from the episode's :class:`~mcem_ros.policy.Exploration` on its own policy
+    stream (fresh each step or held per episode), exactly as in the batch rollout, so the same
+    (run_seed, episode_id) gives the same exploration wherever the episode runs.
     """
 
     def __init__(self, policy, u_low: np.ndarray, u_high: np.ndarray) -> None:
@@ -62,17 +64,18 @@ class EpisodeRunner:
                              f"{self.u_low.size}/{self.u_high.size}")
         if np.any(self.u_low > self.u_high):
             raise ValueError(f"u_low {self.u_low.tolist()} must be <= u_high {self.u_high.tolist()}")
-        self.assignment: Optional[Assignment] = None
+        self.assignment: Optional[EpisodeSpec] = None
         self.t = 0
-        self._rng = None
+        self._explore: Optional[Exploration] = None
 
-    def start(self, a: Assignment) -> None:
+    def start(self, a: EpisodeSpec) -> None:
         """Begin episode ``a`` at t = 0."""
         problem = check_assignment(a, self.policy.n_theta)
         if problem:
             raise ValueError(f"episode {a.episode_id}: {problem}")
         self.assignment, self.t = a, 0
-        self._rng = episode_streams(a.run_seed, a.episode_id).policy
+        self._explore = self.policy.exploration(episode_streams(a.run_seed, a.episode_id).policy,
+                                                a.sigma, a.exploration)
 
     def step(self, x: np.ndarray) -> StepOut:
         """Act on observation x_t and advance t."""
@@ -80,7 +83,7 @@ class EpisodeRunner:
         if a is None:
             raise RuntimeError("no episode started")
         x = np.asarray(x, dtype=float).reshape(1, -1)
-        eps = self._rng.standard_normal(self.policy.n_theta) * a.sigma
+        eps = self._explore.next()
         phi = self.policy.features(x)
         u_raw = self.policy.action(a.theta, eps[None, :], phi)[0]
         u = np.clip(u_raw, self.u_low, self.u_high)

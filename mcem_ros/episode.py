@@ -1,10 +1,26 @@
-"""One executed episode as arrays, and a padded batch of them for the vectorized M-step."""
+"""The episode record: what a worker is asked to run (EpisodeSpec), what it ran (Episode),
+and a padded batch of episodes for the vectorized M-step."""
 from __future__ import annotations
 
 from dataclasses import dataclass, field
 from typing import Optional, Sequence
 
 import numpy as np
+
+
+@dataclass(frozen=True)
+class EpisodeSpec:
+    """One episode handed to a worker (batch rollout or controller): which one, under which
+    policy, for how long, with which exploration; its random streams come from
+    (run_seed, episode_id)."""
+
+    episode_id: int
+    iteration: int
+    theta: np.ndarray
+    sigma: np.ndarray
+    horizon: int  #: run steps t = 0..horizon
+    run_seed: int
+    exploration: str = "step"  #: 'step' (eps_t fresh each step, eq 17) or 'episode' (eps held)
 
 
 @dataclass
@@ -31,6 +47,7 @@ class Episode:
     reason: str = ""
     worker: str = ""
     r_native: Optional[np.ndarray] = None  #: (L,) task's own reward, when it differs from r
+    exploration: str = "step"  #: 'step' or 'episode' (then every row of eps is the same eps_i)
 
     def __post_init__(self) -> None:
         n = len(self.r)
@@ -89,6 +106,12 @@ class EpisodeBatch:
         )
 
 
+def discount_weights(length: int, gamma: float) -> np.ndarray:
+    """gamma^t for t = 0..length-1."""
+    return float(gamma) ** np.arange(int(length))
+
+
 def discounted_return(r: np.ndarray, gamma: float) -> float:
-    """sum_t gamma^t r_t of one reward sequence."""
-    return float(np.sum(r * gamma ** np.arange(len(r))))
+    """sum_t gamma^t r_t of one reward sequence (the one discounted return of the package)."""
+    r = np.asarray(r, dtype=float)
+    return float(np.sum(r * discount_weights(len(r), gamma)))

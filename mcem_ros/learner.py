@@ -12,27 +12,15 @@ from typing import Any, Dict, List, Optional, Sequence, Tuple, Union
 
 import numpy as np
 
-from .episode import Episode, EpisodeBatch, discounted_return
+from .episode import Episode, EpisodeBatch, EpisodeSpec, discounted_return
 from .importance import importance_weights
 from .mstep import exploration_update, mstep
-from .policy import LinearGaussianPolicy
+from .policy import LinearGaussianPolicy, check_exploration
 from .rewards import RewardTransform, make_transform
 from .schedules import Schedule, schedule_from_spec
 from .seeding import episode_streams
 
 CHECKPOINT_VERSION = 1
-
-
-@dataclass(frozen=True)
-class EpisodeSpec:
-    """What a worker needs to run one episode: the policy, the horizon T and the seed."""
-
-    episode_id: int
-    iteration: int
-    theta: np.ndarray
-    sigma: np.ndarray
-    horizon: int  #: run steps t = 0..horizon
-    run_seed: int
 
 
 @dataclass
@@ -73,7 +61,7 @@ class Learner:
                  best_n: int = 0, adapt_sigma: bool = False,
                  reward_transform: Union[None, str, Dict[str, Any], RewardTransform] = None,
                  sigma_min: float = 1e-6, buffer_capacity: Optional[int] = None,
-                 rcond: float = 1e-10) -> None:
+                 rcond: float = 1e-10, exploration: str = "step") -> None:
         self.policy, self.schedule = policy, schedule
         n = policy.n_theta
         theta0 = np.asarray(theta0, dtype=float)
@@ -102,6 +90,7 @@ class Learner:
             raise ValueError(f"Learner.sigma_min must be >= 0, got {sigma_min}")
         if buffer_capacity is not None and (int(buffer_capacity) != buffer_capacity or buffer_capacity < 0):
             raise ValueError(f"Learner.buffer_capacity must be an integer >= 0 or None, got {buffer_capacity}")
+        self.exploration = check_exploration(exploration, "Learner.exploration")
         self.episodes_per_iteration = int(episodes_per_iteration)
         self.run_seed = int(run_seed)
         self.gamma = float(gamma)
@@ -132,7 +121,7 @@ class Learner:
         if self._reissue:
             eid = self._reissue.pop(0)
             it, T = self._outstanding[eid]
-            return EpisodeSpec(eid, it, self.theta.copy(), self.sigma.copy(), T, self.run_seed)
+            return EpisodeSpec(eid, it, self.theta.copy(), self.sigma.copy(), T, self.run_seed, self.exploration)
         if self._issued >= self._quota:
             return None
         eid = self._next_id
@@ -140,7 +129,8 @@ class Learner:
         self._next_id += 1
         self._issued += 1
         self._outstanding[eid] = (self.iteration, T)
-        return EpisodeSpec(eid, self.iteration, self.theta.copy(), self.sigma.copy(), T, self.run_seed)
+        return EpisodeSpec(eid, self.iteration, self.theta.copy(), self.sigma.copy(), T, self.run_seed,
+                           self.exploration)
 
     def tell(self, episode: Episode) -> str:
         """Hand in a finished episode: returns 'used', 'buffered', 'dropped', 'aborted' or 'duplicate'.
@@ -339,6 +329,7 @@ class Learner:
             "per_decision": self.per_decision, "best_n": self.best_n,
             "adapt_sigma": self.adapt_sigma, "reward_transform": self.reward_transform.to_spec(),
             "sigma_min": self.sigma_min, "buffer_capacity": self.buffer_capacity, "rcond": self.rcond,
+            "exploration": self.exploration,
         }
 
     def state_dict(self) -> Dict[str, Any]:
@@ -431,7 +422,8 @@ def _pack(episodes: Sequence[Episode], prefix: str,
     meta = {f"{prefix}_episodes": [
         {"episode_id": int(e.episode_id), "iteration": int(e.iteration), "horizon": int(e.horizon),
          "length": e.length, "terminal": bool(e.terminal), "aborted": bool(e.aborted),
-         "reason": e.reason, "worker": e.worker, "has_native": e.r_native is not None}
+         "reason": e.reason, "worker": e.worker, "has_native": e.r_native is not None,
+         "exploration": e.exploration}
         for e in episodes]}
     return a, meta
 
@@ -448,5 +440,5 @@ def _unpack(arrays: Dict[str, np.ndarray], meta: Dict[str, Any], prefix: str) ->
             episode_id=m["episode_id"], iteration=m["iteration"],
             theta=np.array(arrays[f"{prefix}_theta"][j]), sigma=np.array(arrays[f"{prefix}_sigma"][j]),
             horizon=m["horizon"], terminal=m["terminal"], aborted=m["aborted"], reason=m["reason"],
-            worker=m["worker"], r_native=native, **rows))
+            worker=m["worker"], r_native=native, exploration=m.get("exploration", "step"), **rows))
     return out

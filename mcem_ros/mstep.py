@@ -54,10 +54,43 @@ def q_values(batch: EpisodeBatch, schedule: Schedule,
     return np.cumsum(w[:, ::-1], axis=1)[:, ::-1]  # eq 21 via reversed cumsum; 0 after the end
 
 
+def recentered_rows(batch: EpisodeBatch, theta_old: np.ndarray,
+                    rows: Optional[np.ndarray] = None) -> np.ndarray:
+    """eps~ = eps_it + (theta_i - theta_old) of the flattened steps (N L, n), or of ``rows`` only
+    (a boolean mask over the N L steps): exploration relative to theta_old."""
+    n, L, k = batch.eps.shape
+    eps = batch.eps.reshape(-1, k)
+    if rows is not None:
+        eps = eps[rows]
+    D = batch.theta - np.asarray(theta_old, dtype=float)[None, :]
+    if np.any(D != 0.0):
+        d = np.repeat(D, L, axis=0)
+        eps = eps + (d if rows is None else d[rows])
+    return eps
+
+
 def recentered_eps(batch: EpisodeBatch, theta_old: np.ndarray) -> np.ndarray:
-    """eps~_it = theta_i + eps_it - theta_old: exploration relative to theta_old (N, L, n)."""
-    et = batch.theta[:, None, :] + batch.eps - np.asarray(theta_old, dtype=float)[None, None, :]
-    return et * batch.mask[:, :, None]
+    """eps~_it = theta_i + eps_it - theta_old: exploration relative to theta_old (N, L, n), 0 on padding."""
+    return recentered_rows(batch, theta_old).reshape(batch.eps.shape) * batch.mask[:, :, None]
+
+
+def episode_factors(batch: EpisodeBatch, episode_weights: Optional[np.ndarray] = None) -> np.ndarray:
+    """c_i = w_i / (1 + |xi_i|): the per-episode factor of eq 23 times its importance weight (N,)."""
+    c = 1.0 / batch.lengths.astype(float)
+    if episode_weights is None:
+        return c
+    ew = np.asarray(episode_weights, dtype=float)
+    if ew.shape != c.shape:
+        raise ValueError(f"episode_weights must have shape ({c.size},), got {ew.shape}")
+    if not np.all(np.isfinite(ew)) or np.any(ew < 0):
+        raise ValueError("episode_weights must be finite and >= 0")
+    return c * ew
+
+
+def weighted_q(batch: EpisodeBatch, schedule: Schedule, episode_weights: Optional[np.ndarray] = None,
+               reward_weights: Optional[np.ndarray] = None) -> np.ndarray:
+    """G_it = c_i Q_it: the weight of step t of episode i in both sums of eq 23 (N, L)."""
+    return q_values(batch, schedule, reward_weights) * episode_factors(batch, episode_weights)[:, None]
 
 
 def _block_indicator(policy: LinearGaussianPolicy) -> np.ndarray:
@@ -77,28 +110,14 @@ def block_stats(batch: EpisodeBatch, theta_old: np.ndarray, schedule: Schedule,
         raise ValueError(
             f"mstep: phi has {k} columns and theta_old shape {theta_old.shape}; policy has n_theta={policy.n_theta}"
         )
-    c = 1.0 / batch.lengths.astype(float)  # per-episode 1/(1+|xi_i|)
-    if episode_weights is not None:
-        ew = np.asarray(episode_weights, dtype=float)
-        if ew.shape != (n,):
-            raise ValueError(f"episode_weights must have shape ({n},), got {ew.shape}")
-        if not np.all(np.isfinite(ew)) or np.any(ew < 0):
-            raise ValueError("episode_weights must be finite and >= 0")
-        c = c * ew
-    G = (q_values(batch, schedule, reward_weights) * c[:, None]).reshape(-1)  # (N L,)
+    G = weighted_q(batch, schedule, episode_weights, reward_weights).reshape(-1)  # (N L,)
     q_sum = float(G.sum())
     live = G > 0.0  # steps with Q = 0 (and the padding) add nothing to either sum
     if not live.all():
         G = G[live]
     phi_all = batch.phi.reshape(-1, k)
-    eps_all = batch.eps.reshape(-1, k)
     phi = phi_all if live.all() else phi_all[live]
-    eps = eps_all if live.all() else eps_all[live]
-    D = batch.theta - theta_old[None, :]  # eps~ = theta_i + eps - theta_old
-    shifted = bool(np.any(D != 0.0))
-    if shifted:
-        d_rows = np.repeat(D, L, axis=0)
-        eps = eps + (d_rows if live.all() else d_rows[live])
+    eps = recentered_rows(batch, theta_old, None if live.all() else live)
     A, g = [], []
     for sl in policy.block_slices:  # the sums decompose per output block
         p = phi[:, sl]
@@ -156,10 +175,7 @@ def exploration_update(batch: EpisodeBatch, theta_old: np.ndarray, schedule: Sch
 
     Keeps ``sigma_old`` when the batch carries no weight; floors at ``sigma_min``.
     """
-    c = 1.0 / batch.lengths.astype(float)
-    if episode_weights is not None:
-        c = c * np.asarray(episode_weights, dtype=float)
-    G = q_values(batch, schedule, reward_weights) * c[:, None]
+    G = weighted_q(batch, schedule, episode_weights, reward_weights)
     tot = float(G.sum())
     sigma_old = np.asarray(sigma_old, dtype=float)
     if not (np.isfinite(tot) and tot > 0.0):

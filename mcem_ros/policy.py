@@ -1,7 +1,8 @@
 """Linear-Gaussian controller with state-dependent exploration (eq 17), one block per output.
 
 Output j uses its own features phi_j(x) (observation entries, optionally a constant 1) and
-weights theta_j: u_j = (theta_j + eps_j)^T phi_j(x), eps ~ N(0, diag(sigma^2)) fresh each step.
+weights theta_j: u_j = (theta_j + eps_j)^T phi_j(x), eps ~ N(0, diag(sigma^2)) fresh each step
+(exploration 'step', eq 17) or drawn once per episode and held (exploration 'episode').
 All operations are elementwise per row (no BLAS), so a batch of one equals a row of a batch.
 """
 from __future__ import annotations
@@ -12,6 +13,41 @@ from typing import Any, Dict, List, Sequence, Tuple
 import numpy as np
 
 _LOG_2PI = float(np.log(2.0 * np.pi))
+
+#: 'step' = eps_t fresh every step (eq 17, the paper); 'episode' = one eps per episode, held
+EXPLORATION_MODES = ("step", "episode")
+
+
+def check_exploration(mode: str, field: str = "exploration") -> str:
+    """``mode`` if it is one of :data:`EXPLORATION_MODES`, else a ValueError naming ``field``."""
+    if mode not in EXPLORATION_MODES:
+        raise ValueError(f"{field} must be one of {list(EXPLORATION_MODES)}, got {mode!r}")
+    return str(mode)
+
+
+def draw_eps(rng: np.random.Generator, sigma: np.ndarray) -> np.ndarray:
+    """THE exploration draw: eps = N(0, 1) * sigma, one value per parameter, from ``rng``."""
+    sigma = np.asarray(sigma, dtype=float)
+    return rng.standard_normal(sigma.shape[-1]) * sigma
+
+
+class Exploration:
+    """The eps sequence of one episode, from its own policy stream (reproducible from
+    (run_seed, episode_id)): a fresh :func:`draw_eps` per step ('step'), or one draw held for
+    the whole episode ('episode'). Batch rollouts and the step-by-step controller both use it."""
+
+    def __init__(self, rng: np.random.Generator, sigma: np.ndarray, mode: str = "step") -> None:
+        self.rng, self.sigma = rng, np.asarray(sigma, dtype=float)
+        self.mode = check_exploration(mode)
+        self._held: np.ndarray | None = None
+
+    def next(self) -> np.ndarray:
+        """eps_t of the next step."""
+        if self.mode == "step":
+            return draw_eps(self.rng, self.sigma)
+        if self._held is None:
+            self._held = draw_eps(self.rng, self.sigma)
+        return self._held.copy()
 
 
 @dataclass(frozen=True)
@@ -112,8 +148,12 @@ class LinearGaussianPolicy:
         return phi
 
     def sample_eps(self, rng: np.random.Generator, sigma: np.ndarray) -> np.ndarray:
-        """One step of exploration eps (n_theta,) = N(0, 1) * sigma from ``rng``."""
-        return rng.standard_normal(self.n_theta) * np.asarray(sigma, dtype=float)
+        """One step of exploration eps (n_theta,) = N(0, 1) * sigma from ``rng`` (:func:`draw_eps`)."""
+        return draw_eps(rng, np.broadcast_to(np.asarray(sigma, dtype=float), (self.n_theta,)))
+
+    def exploration(self, rng: np.random.Generator, sigma: np.ndarray, mode: str = "step") -> Exploration:
+        """The eps sequence of one episode (see :class:`Exploration`)."""
+        return Exploration(rng, np.broadcast_to(np.asarray(sigma, dtype=float), (self.n_theta,)), mode)
 
     def _block_dot(self, w: np.ndarray, phi: np.ndarray) -> np.ndarray:
         """Per block sum_k w_k phi_k, summed left to right (N, action_dim)."""

@@ -6,15 +6,19 @@ bit-identical whether it runs alone, in a batch here, or on the ROS controller a
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Callable, List, Optional, Sequence
+import time
+from typing import Callable, Dict, List, Optional, Sequence, Tuple
 
 import numpy as np
 
-from .episode import Episode
-from .learner import EpisodeSpec, IterationResult, Learner
+from .episode import Episode, EpisodeSpec, discount_weights
+from .learner import IterationResult, Learner
 from .models.base import BatchModel
 from .policy import LinearGaussianPolicy
 from .seeding import episode_streams
+
+#: per-step reward functions of an observation batch (N, obs_dim) -> (N,)
+RewardFns = Dict[str, Callable[[np.ndarray], np.ndarray]]
 
 
 def rollout(model: BatchModel, policy: LinearGaussianPolicy, specs: Sequence[EpisodeSpec],
@@ -33,6 +37,7 @@ def rollout(model: BatchModel, policy: LinearGaussianPolicy, specs: Sequence[Epi
         if s.horizon < 0:
             raise ValueError(f"rollout: episode {s.episode_id} horizon must be >= 0, got {s.horizon}")
     streams = [episode_streams(s.run_seed, s.episode_id) for s in specs]
+    explore = [policy.exploration(st.policy, sp.sigma, sp.exploration) for st, sp in zip(streams, specs)]
     theta = np.stack([np.asarray(s.theta, dtype=float) for s in specs])
     sigma = np.stack([np.asarray(s.sigma, dtype=float) for s in specs])
     T = np.array([int(s.horizon) for s in specs])
@@ -55,7 +60,7 @@ def rollout(model: BatchModel, policy: LinearGaussianPolicy, specs: Sequence[Epi
         sa = s[active]
         x = model.observe(sa)
         r = model.reward(x)
-        eps = np.stack([streams[i].policy.standard_normal(n) for i in active]) * sigma[active]
+        eps = np.stack([explore[i].next() for i in active])
         phi = policy.features(x)
         u_raw = policy.action(theta[active], eps, phi)
         u = np.clip(u_raw, model.u_low, model.u_high)
@@ -81,6 +86,7 @@ def rollout(model: BatchModel, policy: LinearGaussianPolicy, specs: Sequence[Epi
             sigma=sigma[i].copy(), horizon=int(sp.horizon), x=X[i, :L].copy(), phi=PHI[i, :L].copy(),
             eps=EPS[i, :L].copy(), u_raw=UR[i, :L].copy(), u_applied=UA[i, :L].copy(),
             r=R[i, :L].copy(), terminal=bool(ended_terminal[i]), worker=worker,
+            exploration=sp.exploration,
         ))
     return out
 
@@ -102,6 +108,54 @@ class Evaluation:
         return float(np.mean(self.returns))
 
 
+def deterministic_episodes(model: BatchModel, policy: LinearGaussianPolicy, thetas: np.ndarray,
+                           horizon: int, gamma: float, rng: np.random.Generator,
+                           reward_fns: RewardFns) -> Dict[str, np.ndarray]:
+    """Run the mean controller (eps = 0) of each row of ``thetas`` (N, n) for t = 0..horizon.
+
+    One shared ``rng`` draws the resets and, every step, the process noise of all N runs (fixed
+    consumption); the terminal state's reward counts, then the run stops. Returns '<name>_sum'
+    and '<name>_disc' (sum_t gamma^t r_t) per reward function, 'length' and 'terminal' (N,).
+    """
+    thetas = np.atleast_2d(np.asarray(thetas, dtype=float))
+    if thetas.shape[1] != policy.n_theta:
+        raise ValueError(f"thetas must have shape (N, {policy.n_theta}), got {thetas.shape}")
+    if int(horizon) != horizon or horizon < 0:
+        raise ValueError(f"horizon must be an integer >= 0, got {horizon}")
+    if not (np.isfinite(gamma) and 0.0 <= gamma <= 1.0):
+        raise ValueError(f"gamma must be in [0, 1], got {gamma}")
+    if policy.obs_dim != model.obs_dim or policy.action_dim != model.action_dim:
+        raise ValueError(f"policy (obs_dim={policy.obs_dim}, action_dim={policy.action_dim}) "
+                         f"does not fit model {model.name}")
+    n = thetas.shape[0]
+    disc_w = discount_weights(int(horizon) + 1, gamma)
+    s = model.reset(rng.standard_normal((n, model.reset_noise_dim)))
+    out = {f"{k}_{a}": np.zeros(n) for k in reward_fns for a in ("sum", "disc")}
+    length = np.zeros(n, dtype=int)
+    alive = np.ones(n, dtype=bool)
+    terminal = np.zeros(n, dtype=bool)
+    for t in range(int(horizon) + 1):
+        x = model.observe(s)
+        for k, fn in reward_fns.items():
+            r = fn(x)
+            out[f"{k}_sum"][alive] += r[alive]
+            out[f"{k}_disc"][alive] += disc_w[t] * r[alive]
+        length[alive] += 1
+        alive &= ~terminal  # the terminal state's reward counts, then the run stops
+        if t == horizon or not alive.any():
+            break
+        u = np.clip(policy.mean_action(thetas, policy.features(x)), model.u_low, model.u_high)
+        w = rng.standard_normal((n, model.noise_dim))  # drawn for all runs: fixed consumption
+        idx = np.flatnonzero(alive)
+        s_new, term = model.step(s[idx], u[idx], w[idx])
+        s = s.copy()
+        s[idx] = s_new
+        terminal[idx] = np.asarray(term, dtype=bool)
+    out["length"] = length
+    out["terminal"] = terminal
+    return out
+
+
 def evaluate(model: BatchModel, policy: LinearGaussianPolicy, theta: np.ndarray, n_runs: int,
              horizon: int, gamma: float, seed: int = 0,
              reward_fn: Optional[Callable[[np.ndarray], np.ndarray]] = None) -> Evaluation:
@@ -112,37 +166,33 @@ def evaluate(model: BatchModel, policy: LinearGaussianPolicy, theta: np.ndarray,
         raise ValueError(f"evaluate.horizon must be an integer >= 0, got {horizon}")
     if not (np.isfinite(gamma) and 0.0 <= gamma <= 1.0):
         raise ValueError(f"evaluate.gamma must be in [0, 1], got {gamma}")
-    if policy.obs_dim != model.obs_dim or policy.action_dim != model.action_dim:
-        raise ValueError(f"evaluate: policy (obs_dim={policy.obs_dim}, action_dim={policy.action_dim}) "
-                         f"does not fit model {model.name}")
     theta = np.asarray(theta, dtype=float)
     if theta.shape != (policy.n_theta,):
         raise ValueError(f"evaluate.theta must have shape ({policy.n_theta},), got {theta.shape}")
-    reward_fn = reward_fn or model.reward
-    rng = np.random.default_rng(seed)
-    n = int(n_runs)
-    s = model.reset(rng.standard_normal((n, model.reset_noise_dim)))
-    disc, ret = np.zeros(n), np.zeros(n)
-    length = np.zeros(n, dtype=int)
-    alive = np.ones(n, dtype=bool)
-    terminal = np.zeros(n, dtype=bool)
-    for t in range(int(horizon) + 1):
-        x = model.observe(s)
-        r = reward_fn(x)
-        disc[alive] += gamma ** t * r[alive]
-        ret[alive] += r[alive]
-        length[alive] += 1
-        alive &= ~terminal  # the terminal state's reward counts, then the run stops
-        if t == horizon or not alive.any():
-            break
-        u = np.clip(policy.mean_action(theta, policy.features(x)), model.u_low, model.u_high)
-        w = rng.standard_normal((n, model.noise_dim))  # drawn for all runs: fixed consumption
-        idx = np.flatnonzero(alive)
-        s_new, term = model.step(s[idx], u[idx], w[idx])
-        s = s.copy()
-        s[idx] = s_new
-        terminal[idx] = np.asarray(term, dtype=bool)
-    return Evaluation(disc, ret, length)
+    out = deterministic_episodes(model, policy, np.repeat(theta[None, :], int(n_runs), axis=0), horizon,
+                                 gamma, np.random.default_rng(seed), {"r": reward_fn or model.reward})
+    return Evaluation(out["r_disc"], out["r_sum"], out["length"])
+
+
+def collect_iteration(model: BatchModel, policy: LinearGaussianPolicy,
+                      learner: Learner) -> Tuple[List[Episode], float]:
+    """Ask every spec of the current iteration, roll them out, tell them, until the learner is
+    ready; returns the episodes it used and the wall seconds spent in rollouts."""
+    used: List[Episode] = []
+    sim = 0.0
+    while not learner.ready:
+        specs = []
+        while (spec := learner.ask()) is not None:
+            specs.append(spec)
+        if not specs:
+            raise RuntimeError("learner is not ready and hands out no specs")
+        t0 = time.perf_counter()
+        batch = rollout(model, policy, specs)
+        sim += time.perf_counter() - t0
+        for ep in batch:
+            if learner.tell(ep) == "used":
+                used.append(ep)
+    return used, sim
 
 
 def train(model: BatchModel, policy: LinearGaussianPolicy, learner: Learner, iterations: int,
@@ -152,14 +202,7 @@ def train(model: BatchModel, policy: LinearGaussianPolicy, learner: Learner, ite
         raise ValueError(f"train.iterations must be an integer >= 0, got {iterations}")
     results = []
     for _ in range(int(iterations)):
-        while not learner.ready:
-            specs = []
-            while (spec := learner.ask()) is not None:
-                specs.append(spec)
-            if not specs:
-                raise RuntimeError("train: learner is not ready and hands out no specs")
-            for ep in rollout(model, policy, specs):
-                learner.tell(ep)
+        collect_iteration(model, policy, learner)
         res = learner.update()
         results.append(res)
         if callback is not None:

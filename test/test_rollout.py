@@ -165,3 +165,37 @@ def test_train_on_mdp2d_if_available():
     assert all(np.all(np.isfinite(r.theta)) for r in res)
     ev = evaluate(m, p, lr.theta, 50, 200, 0.95, seed=0)
     assert np.isfinite(ev.mean_discounted_return)
+
+
+@pytest.mark.parametrize("mode", ["step", "episode"])
+def test_runner_step_by_step_equals_batch_rollout(mode):
+    """The controller's EpisodeRunner and the batch rollout draw the same eps in both modes."""
+    from mcem_ros.control import Assignment, EpisodeRunner
+    m = LinearSystem()
+    specs = [EpisodeSpec(i, 0, np.array([-2.0, -1.0, 0.5]), np.array([0.5, 0.5, 0.3]), 20 + i, 7, mode)
+             for i in range(4)]
+    batch = rollout(m, P, specs)
+    runner = EpisodeRunner(P, m.u_low, m.u_high)
+    for spec, e in zip(specs, batch):
+        assert e.exploration == mode
+        st = episode_streams(spec.run_seed, spec.episode_id)
+        s = m.reset(st.dynamics.standard_normal((1, m.reset_noise_dim)))
+        runner.start(Assignment(spec.episode_id, 0, spec.horizon, spec.run_seed, spec.theta, spec.sigma, mode))
+        for t in range(e.length):
+            out = runner.step(m.observe(s)[0])
+            assert np.array_equal(out.eps, e.eps[t]) and np.array_equal(out.u_raw, e.u_raw[t])
+            if t + 1 < e.length:
+                s, _ = m.step(s, out.u_applied[None, :], st.dynamics.standard_normal((1, m.noise_dim)))
+        if mode == "episode":  # one eps_i held for the whole episode, from the policy stream
+            assert np.all(e.eps == e.eps[0])
+            first = episode_streams(spec.run_seed, spec.episode_id).policy.standard_normal(3) * spec.sigma
+            assert np.array_equal(e.eps[0], first)
+        else:
+            assert not np.all(e.eps == e.eps[0])
+
+
+def test_bad_exploration_mode_is_rejected():
+    with pytest.raises(ValueError, match="exploration"):
+        rollout(LinearSystem(), P, [EpisodeSpec(0, 0, np.zeros(3), np.ones(3), 3, 0, "sometimes")])
+    with pytest.raises(ValueError, match="exploration"):
+        Learner(P, FixedSchedule(1), np.zeros(3), 0.3, 5, exploration="held")

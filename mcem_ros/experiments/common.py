@@ -13,12 +13,10 @@ from typing import Any, Callable, Dict, List, Optional, Sequence, Tuple
 
 import numpy as np
 
+from ..episode import discount_weights
 from ..learner import Learner
-from ..rollout import rollout
+from ..rollout import RewardFns, collect_iteration, deterministic_episodes  # noqa: F401 (re-export)
 from ..schedules import schedule_from_spec
-
-#: per-step reward functions of an observation batch (N, obs_dim) -> (N,)
-RewardFns = Dict[str, Callable[[np.ndarray], np.ndarray]]
 
 
 @dataclass(frozen=True)
@@ -73,52 +71,11 @@ class RunResult:
     extra: Dict[str, Any] = field(default_factory=dict)
 
 
-def deterministic_episodes(model, policy, thetas: np.ndarray, horizon: int, gamma: float,
-                           rng: np.random.Generator, reward_fns: RewardFns) -> Dict[str, np.ndarray]:
-    """Run the mean controller (eps = 0) of each row of ``thetas`` (N, n) for t = 0..horizon.
-
-    Same step order as :func:`mcem_ros.rollout.evaluate` (the terminal state's reward counts),
-    but theta may differ per row. Returns '<name>_sum' and '<name>_disc' (sum_t gamma^t r_t) per
-    reward function, 'length' and 'terminal' (N,).
-    """
-    thetas = np.atleast_2d(np.asarray(thetas, dtype=float))
-    if thetas.shape[1] != policy.n_theta:
-        raise ValueError(f"thetas must have shape (N, {policy.n_theta}), got {thetas.shape}")
-    if int(horizon) != horizon or horizon < 0:
-        raise ValueError(f"horizon must be an integer >= 0, got {horizon}")
-    n = thetas.shape[0]
-    s = model.reset(rng.standard_normal((n, model.reset_noise_dim)))
-    out = {f"{k}_{a}": np.zeros(n) for k in reward_fns for a in ("sum", "disc")}
-    length = np.zeros(n, dtype=int)
-    alive = np.ones(n, dtype=bool)
-    terminal = np.zeros(n, dtype=bool)
-    for t in range(int(horizon) + 1):
-        x = model.observe(s)
-        for k, fn in reward_fns.items():
-            r = fn(x)
-            out[f"{k}_sum"][alive] += r[alive]
-            out[f"{k}_disc"][alive] += gamma ** t * r[alive]
-        length[alive] += 1
-        alive &= ~terminal
-        if t == horizon or not alive.any():
-            break
-        u = np.clip(policy.mean_action(thetas, policy.features(x)), model.u_low, model.u_high)
-        w = rng.standard_normal((n, model.noise_dim))
-        idx = np.flatnonzero(alive)
-        s_new, term = model.step(s[idx], u[idx], w[idx])
-        s = s.copy()
-        s[idx] = s_new
-        terminal[idx] = np.asarray(term, dtype=bool)
-    out["length"] = length
-    out["terminal"] = terminal
-    return out
-
-
 def episode_sums(episodes: Sequence[Any], gamma: float, reward_fns: RewardFns) -> Dict[str, np.ndarray]:
     """The same per-episode sums as :func:`deterministic_episodes` for recorded Episodes."""
     out: Dict[str, List[float]] = {f"{k}_{a}": [] for k in reward_fns for a in ("sum", "disc")}
     for e in episodes:
-        disc = gamma ** np.arange(e.length)
+        disc = discount_weights(e.length, gamma)
         for k, fn in reward_fns.items():
             r = fn(e.x)
             out[f"{k}_sum"].append(float(np.sum(r)))
@@ -249,17 +206,8 @@ class Experiment:
             row.update(self.evaluate_theta(theta, seed, k))
             timing.evaluation += time.perf_counter() - t0
             if k < iterations:
-                episodes = []
-                while not learner.ready:
-                    specs = []
-                    while (spec := learner.ask()) is not None:
-                        specs.append(spec)
-                    t0 = time.perf_counter()
-                    batch = rollout(self.model, self.policy, specs)
-                    timing.simulation += time.perf_counter() - t0
-                    for ep in batch:
-                        if learner.tell(ep) == "used":
-                            episodes.append(ep)
+                episodes, sim = collect_iteration(self.model, self.policy, learner)
+                timing.simulation += sim
                 t0 = time.perf_counter()
                 res = learner.update()
                 timing.update += time.perf_counter() - t0

@@ -80,10 +80,19 @@ class EpisodeBatch:
     sigma: np.ndarray  #: (N, n_theta)
     lengths: np.ndarray  #: (N,) L_i
     episode_ids: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
+    horizons: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))  #: (N,) sampled T_i
+    terminal: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=bool))  #: (N,) ended terminal
+    #: (N,) 1 + |xi_i| of eq 23: the executed length, or T_i + 1 for an episode that ended on an
+    #: absorbing terminal state (zero reward up to T_i); None = the executed length
+    norm_lengths: Optional[np.ndarray] = None
 
     @classmethod
-    def from_episodes(cls, episodes: Sequence[Episode]) -> "EpisodeBatch":
-        """Pad ``episodes`` (in the given order) into one batch."""
+    def from_episodes(cls, episodes: Sequence[Episode], absorbing_terminal: bool = False) -> "EpisodeBatch":
+        """Pad ``episodes`` (in the given order) into one batch.
+
+        ``absorbing_terminal``: a terminal state (a fall, a crash) is absorbing with zero reward,
+        so an episode that ended there at t < T counts as the T + 1 steps it was sampled for.
+        """
         if not episodes:
             raise ValueError("EpisodeBatch: no episodes")
         n, lmax = len(episodes), max(e.length for e in episodes)
@@ -103,6 +112,10 @@ class EpisodeBatch:
             sigma=np.stack([e.sigma for e in episodes]),
             lengths=np.array([e.length for e in episodes]),
             episode_ids=np.array([e.episode_id for e in episodes], dtype=np.int64),
+            horizons=np.array([e.horizon for e in episodes], dtype=np.int64),
+            terminal=np.array([bool(e.terminal) for e in episodes], dtype=bool),
+            norm_lengths=(np.array([max(e.horizon + 1, e.length) if e.terminal else e.length
+                                    for e in episodes]) if absorbing_terminal else None),
         )
 
 

@@ -1,23 +1,26 @@
 """Importance weights for reusing episodes sampled under other parameters (eq 16).
 
 p(xi; theta_old) / p(xi; theta_other) = prod_t pi_old(u_t|x_t) / pi_other(u_t|x_t): the dynamics
-cancel. Everything is computed in log space; the weights can be self-normalized, and the
+cancel. With exploration held per episode the ratio is one density ratio in parameter space,
+N(theta_i + eps_i; theta_old, sigma_old) / N(theta_i + eps_i; theta_i, sigma_i), optionally with
+the balance-heuristic mixture over the reused iterations' sampling distributions. Everything is computed in log space; the weights can be self-normalized, and the
 effective sample size reports how much the reused data is worth.
 """
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Optional
+from typing import Optional, Sequence
 
 import numpy as np
 
-from .episode import EpisodeBatch
+from .episode import Episode, EpisodeBatch
 from .mstep import recentered_eps
-from .policy import LinearGaussianPolicy
+from .policy import _LOG_2PI, LinearGaussianPolicy
 
 __all__ = [
     "ImportanceWeights", "recentered_eps", "projected_exploration", "step_log_ratios",
     "log_importance_weights", "self_normalize", "effective_sample_size", "importance_weights",
+    "sampled_parameters", "parameter_log_ratios", "episode_importance", "IMPORTANCE_KINDS",
 ]
 
 
@@ -124,3 +127,76 @@ def importance_weights(batch: EpisodeBatch, policy: LinearGaussianPolicy, theta_
     log_pd = np.cumsum(lr, axis=1)
     w_pd = self_normalize(log_pd, batch.mask) if self_normalized else np.exp(log_pd) * batch.mask
     return ImportanceWeights(episode=None, reward=w_pd, log_w=log_traj, ess=ess)
+
+
+# -- parameter space (exploration 'episode') ---------------------------------------------------
+def _diag_log_density(x: np.ndarray, mean: np.ndarray, sigma: np.ndarray) -> np.ndarray:
+    """log N(x; mean, diag sigma^2) per row (N,); a component with sigma = 0 is a point mass."""
+    x, mean, sigma = (np.asarray(a, dtype=float) for a in (x, mean, sigma))
+    mean, sigma = np.broadcast_to(mean, x.shape), np.broadcast_to(sigma, x.shape)
+    pos = sigma > 0
+    s = np.where(pos, sigma, 1.0)
+    z = (x - mean) / s
+    lp = np.where(pos, -0.5 * (_LOG_2PI + 2.0 * np.log(s) + z * z), 0.0)
+    tol = 1e-12 * np.maximum(1.0, np.abs(x))
+    lp = np.where(~pos & (np.abs(x - mean) > tol), -np.inf, lp)
+    return lp.sum(axis=1)
+
+
+def sampled_parameters(batch: EpisodeBatch) -> np.ndarray:
+    """theta'_i = theta_i + eps_i of episodes with exploration held per episode (N, n)."""
+    return batch.theta + batch.eps[:, 0, :]
+
+
+def parameter_log_ratios(batch: EpisodeBatch, theta_old: np.ndarray, sigma_old: np.ndarray,
+                         mixture: bool = False) -> np.ndarray:
+    """log N(theta'_i; theta_old, sigma_old) - log q(theta'_i) (N,), one density ratio per episode.
+
+    q is the episode's own N(theta_i, sigma_i) (standard), or with ``mixture`` the balance
+    heuristic over the batch's sampling distributions, sum_k (n_k / N) N(theta'_i; theta_k, sigma_k)
+    (Owen & Zhou). The trajectory given theta' does not depend on how theta' was sampled.
+    """
+    tp = sampled_parameters(batch)
+    lp_old = _diag_log_density(tp, theta_old, sigma_old)
+    if not mixture:
+        lq = _diag_log_density(tp, batch.theta, batch.sigma)
+    else:
+        dists, counts = np.unique(np.concatenate([batch.theta, batch.sigma], axis=1), axis=0,
+                                  return_counts=True)
+        n = batch.theta.shape[1]
+        comps = np.stack([_diag_log_density(tp, d[:n], d[n:]) + np.log(c / tp.shape[0])
+                          for d, c in zip(dists, counts)], axis=1)
+        m = comps.max(axis=1, keepdims=True)
+        lq = (m + np.log(np.exp(comps - np.where(np.isfinite(m), m, 0.0)).sum(axis=1, keepdims=True)))[:, 0]
+    if not np.all(np.isfinite(lq)):
+        i = int(np.flatnonzero(~np.isfinite(lq))[0])
+        raise ValueError(f"episode {int(batch.episode_ids[i]) if len(batch.episode_ids) else i}: "
+                         "its theta + eps is impossible under its own theta/sigma")
+    return lp_old - lq
+
+
+IMPORTANCE_KINDS = ("standard", "balance")
+
+
+def episode_importance(episodes: Sequence[Episode], policy: LinearGaussianPolicy, theta_old: np.ndarray,
+                       sigma_old: np.ndarray, kind: str = "standard",
+                       per_decision: bool = False) -> ImportanceWeights:
+    """Self-normalized weights and ESS of ``episodes`` for an update at (theta_old, sigma_old).
+
+    Exploration 'episode': one parameter-space ratio per episode (``kind`` 'standard' or the
+    'balance' mixture); 'step': eq 16's product of per-step ratios (``per_decision`` prefix
+    ratios optional). Used by the learner's reuse buffer, bag reuse and ``mcem offline``.
+    """
+    if kind not in IMPORTANCE_KINDS:
+        raise ValueError(f"importance must be one of {list(IMPORTANCE_KINDS)}, got {kind!r}")
+    modes = {e.exploration for e in episodes}
+    if len(modes) > 1:
+        raise ValueError(f"episodes mix exploration modes {sorted(modes)}: weight each mode separately")
+    batch = EpisodeBatch.from_episodes(list(episodes))
+    theta_old = np.asarray(theta_old, dtype=float)
+    sigma_old = np.broadcast_to(np.asarray(sigma_old, dtype=float), theta_old.shape)
+    if modes == {"episode"}:
+        log_w = parameter_log_ratios(batch, theta_old, sigma_old, mixture=(kind == "balance"))
+        w = self_normalize(log_w)
+        return ImportanceWeights(episode=w, reward=None, log_w=log_w, ess=effective_sample_size(w))
+    return importance_weights(batch, policy, theta_old, sigma_old, per_decision)

@@ -4,23 +4,23 @@ Monte Carlo EM update (update), optionally reusing past episodes with importance
 from __future__ import annotations
 
 import dataclasses
-import json
 import os
-import tempfile
 from dataclasses import dataclass
 from typing import Any, Dict, List, Optional, Sequence, Tuple, Union
 
 import numpy as np
 
+from . import checkpoint
+from .checkpoint import CHECKPOINT_VERSION  # noqa: F401 (re-export)
 from .episode import Episode, EpisodeBatch, EpisodeSpec, discounted_return
-from .importance import importance_weights
-from .mstep import exploration_update, mstep
+from .importance import IMPORTANCE_KINDS, episode_importance
+from .mstep import exploration_update, mstep, weighted_q as exploration_weights
 from .policy import LinearGaussianPolicy, check_exploration
 from .rewards import RewardTransform, make_transform
-from .schedules import Schedule, schedule_from_spec
+from .schedules import Schedule
 from .seeding import episode_streams
-
-CHECKPOINT_VERSION = 1
+from .selection import BestNSelector, ReuseSelector
+from .sigma import SigmaAdaptation
 
 
 @dataclass
@@ -52,7 +52,10 @@ class Learner:
     Options: ``reuse_iterations`` (episodes of that many past iterations are reused with
     self-normalized eq-16 weights; 0 = the paper's default), ``per_decision`` (prefix ratios),
     ``best_n`` (Kober's best-N rollouts by weighted return, unweighted; excludes reuse),
-    ``adapt_sigma`` (PoWER's variance update; off by default), ``reward_transform``.
+    ``exploration`` ('step' = eq 17, 'episode' = eps held per episode), ``sigma_adaptation``
+    ('none' = paper, 'em', 'power', 'csa'; see :mod:`mcem_ros.sigma`; ``adapt_sigma`` = 'em'),
+    ``importance`` ('standard' or 'balance' for parameter-space weights), ``reward_transform``,
+    ``absorbing_terminal`` (an episode ended on a terminal state counts as T + 1 steps in eq 23).
     """
 
     def __init__(self, policy: LinearGaussianPolicy, schedule: Schedule, theta0: np.ndarray,
@@ -61,7 +64,9 @@ class Learner:
                  best_n: int = 0, adapt_sigma: bool = False,
                  reward_transform: Union[None, str, Dict[str, Any], RewardTransform] = None,
                  sigma_min: float = 1e-6, buffer_capacity: Optional[int] = None,
-                 rcond: float = 1e-10, exploration: str = "step") -> None:
+                 rcond: float = 1e-10, exploration: str = "step", sigma_adaptation: str = "none",
+                 sigma_bounds: Sequence[float] = (0.1, 3.0), sigma_pool: int = 0,
+                 importance: str = "standard", absorbing_terminal: bool = False) -> None:
         self.policy, self.schedule = policy, schedule
         n = policy.n_theta
         theta0 = np.asarray(theta0, dtype=float)
@@ -91,18 +96,26 @@ class Learner:
         if buffer_capacity is not None and (int(buffer_capacity) != buffer_capacity or buffer_capacity < 0):
             raise ValueError(f"Learner.buffer_capacity must be an integer >= 0 or None, got {buffer_capacity}")
         self.exploration = check_exploration(exploration, "Learner.exploration")
+        if importance not in IMPORTANCE_KINDS:
+            raise ValueError(f"Learner.importance must be one of {list(IMPORTANCE_KINDS)}, got {importance!r}")
+        self.importance = str(importance)
+        self.absorbing_terminal = bool(absorbing_terminal)
+        if adapt_sigma and sigma_adaptation == "none":
+            sigma_adaptation = "em"
+        self.sigma_rule = SigmaAdaptation(sigma_adaptation, sig, sigma_bounds, sigma_pool, sigma_min)
         self.episodes_per_iteration = int(episodes_per_iteration)
         self.run_seed = int(run_seed)
         self.gamma = float(gamma)
         self.reuse_iterations = int(reuse_iterations)
         self.per_decision = bool(per_decision)
         self.best_n = int(best_n)
-        self.adapt_sigma = bool(adapt_sigma)
         self.reward_transform = make_transform(reward_transform)
         self.sigma_min = float(sigma_min)
         self.buffer_capacity = (int(buffer_capacity) if buffer_capacity is not None
                                 else self.reuse_iterations * self.episodes_per_iteration)
         self.rcond = float(rcond)
+        self.selector = (BestNSelector(self.best_n, self.sigma_rule.pool) if self.best_n > 0
+                         else ReuseSelector(self.reuse_iterations, self.buffer_capacity))
         self.theta, self.sigma = theta0.copy(), sig
         self.iteration = 0
         self._next_id = 0
@@ -160,16 +173,15 @@ class Learner:
         if it == self.iteration:
             self._current[eid] = episode
             return "used"
-        if (self.best_n > 0 or (self.reuse_iterations > 0 and it >= self.iteration - self.reuse_iterations)):
-            self._buffer.append(episode)
-            self._trim_buffer()
+        if self.selector.accepts(it, self.iteration):
+            self._buffer = self.selector.trim(self._buffer + [episode])
             return "buffered"
         self._dropped += 1
         return "dropped"
 
     def seed_buffer(self, episodes: Sequence[Episode]) -> int:
         """Put recorded episodes (e.g. from bags of earlier runs) into the reuse buffer (eq 16)."""
-        if self.reuse_iterations == 0 and self.best_n == 0:
+        if not self.selector.reuses:
             raise ValueError("seed_buffer: set reuse_iterations (or best_n) > 0 to reuse episodes")
         added = 0
         for e in episodes:
@@ -181,7 +193,7 @@ class Learner:
             # to go when the buffer is full
             added += 1
             self._buffer.append(dataclasses.replace(e, episode_id=-added, iteration=-1))
-        self._trim_buffer()
+        self._buffer = self.selector.trim(self._buffer)
         return added
 
     def drop(self, episode_id: int, reason: str = "") -> bool:
@@ -238,14 +250,37 @@ class Learner:
         native = e.r if e.r_native is None else e.r_native
         return dataclasses.replace(e, r=r, r_native=np.asarray(native, dtype=float))
 
-    def _trim_buffer(self) -> None:
-        if self.best_n > 0 or len(self._buffer) <= self.buffer_capacity:
-            return
-        self._buffer.sort(key=lambda e: e.episode_id)
-        self._buffer = self._buffer[len(self._buffer) - self.buffer_capacity:]
-
     def _weighted_return(self, e: Episode) -> float:
         return float(np.sum(self.schedule.b(np.arange(e.length)) * e.r))
+
+    @staticmethod
+    def _sampled_at(episodes: Sequence[Episode], theta: np.ndarray, sigma: np.ndarray) -> bool:
+        """All episodes were sampled under (theta, sigma): every weight is 1."""
+        return all(np.array_equal(e.theta, theta) and np.array_equal(e.sigma, sigma) for e in episodes)
+
+    def _adapt_sigma(self, batch: EpisodeBatch, chosen: List[Episode], theta_old: np.ndarray,
+                     theta_new: np.ndarray, sigma_old: np.ndarray, ew: Optional[np.ndarray],
+                     rw: Optional[np.ndarray]) -> np.ndarray:
+        """sigma for the next iteration by the configured scheme (:mod:`mcem_ros.sigma`)."""
+        rule = self.sigma_rule
+        if rule.scheme == "csa":
+            G = exploration_weights(batch, self.schedule, ew, rw)
+            return rule.update(sigma_old, theta_old, theta_new, G.sum(axis=1))
+        pool = chosen
+        if rule.scheme == "power":
+            pool = self.selector.variance_pool(chosen, self._buffer)
+            if rule.pool and len(pool) > rule.pool:
+                pool = sorted(sorted(pool, key=lambda e: (-self._weighted_return(e), e.episode_id))[: rule.pool],
+                              key=lambda e: e.episode_id)
+        if pool is not chosen:
+            pb = EpisodeBatch.from_episodes(pool, self.absorbing_terminal)
+            pw = None
+            if self.selector.weighted and not self._sampled_at(pool, theta_old, sigma_old):
+                pw = episode_importance(pool, self.policy, theta_old, sigma_old, self.importance).episode
+            sig = exploration_update(pb, theta_old, self.schedule, sigma_old, pw, None, rule.sigma_min)
+        else:
+            sig = exploration_update(batch, theta_old, self.schedule, sigma_old, ew, rw, rule.sigma_min)
+        return sig if rule.scheme == "em" else rule.clip(sig)
 
     # -- update ------------------------------------------------------------------------------
     def update(self, force: bool = False) -> IterationResult:
@@ -261,31 +296,22 @@ class Learner:
         fresh_ids = {e.episode_id for e in fresh}
         k, theta_old, sigma_old = self.iteration, self.theta.copy(), self.sigma.copy()
         ew = rw = None
-        if self.best_n > 0:  # Kober: the best N rollouts seen so far, unweighted
-            pool = fresh + self._buffer
-            pool.sort(key=lambda e: (-self._weighted_return(e), e.episode_id))
-            chosen = sorted(pool[: self.best_n], key=lambda e: e.episode_id)
-            self._buffer = list(chosen)
-        else:
-            old = [e for e in self._buffer
-                   if k - self.reuse_iterations <= e.iteration < k or e.iteration < 0]
-            chosen = sorted(fresh + old, key=lambda e: e.episode_id)
+        chosen = self.selector.choose(fresh, self._buffer, k, self._weighted_return)
         reused = sum(1 for e in chosen if e.episode_id not in fresh_ids)
         theta_new, sigma_new, updated = theta_old.copy(), sigma_old.copy(), False
         ess = float(len(chosen))
         if not chosen:
             reason = "no episodes"
         else:
-            batch = EpisodeBatch.from_episodes(chosen)
-            same = bool(np.all(batch.theta == theta_old[None, :]) and np.all(batch.sigma == sigma_old[None, :]))
-            if self.best_n == 0 and not same:  # eq 16
-                iw = importance_weights(batch, self.policy, theta_old, sigma_old, self.per_decision)
+            batch = EpisodeBatch.from_episodes(chosen, self.absorbing_terminal)
+            if self.selector.weighted and not self._sampled_at(chosen, theta_old, sigma_old):
+                iw = episode_importance(chosen, self.policy, theta_old, sigma_old, self.importance,
+                                        self.per_decision)  # eq 16
                 ew, rw, ess = iw.episode, iw.reward, iw.ess
             res = mstep(batch, theta_old, self.schedule, self.policy, ew, rw, self.rcond)
             theta_new, updated, reason = res.theta, res.updated, res.reason
-            if self.adapt_sigma and updated:
-                sigma_new = exploration_update(batch, theta_old, self.schedule, sigma_old, ew, rw,
-                                               self.sigma_min)
+            if updated and self.sigma_rule.scheme != "none":
+                sigma_new = self._adapt_sigma(batch, chosen, theta_old, theta_new, sigma_old, ew, rw)
         if fresh:
             mean_ret = float(np.mean([np.sum(e.r) for e in fresh]))
             mean_disc = float(np.mean([discounted_return(e.r, self.gamma) for e in fresh]))
@@ -307,19 +333,12 @@ class Learner:
         self._current = {}
         self._dropped = self._aborted = 0
         self._reissue = []
-        if self.best_n == 0:
-            if self.reuse_iterations > 0:
-                keep_from = self.iteration - self.reuse_iterations
-                self._buffer = [e for e in self._buffer + fresh
-                                if e.iteration >= keep_from or e.iteration < 0]
-                self._trim_buffer()
-            else:
-                self._buffer = []
+        self._buffer = self.selector.after_update(self._buffer, fresh, chosen, self.iteration)
         horizon_it = self.iteration - self.reuse_iterations - 1
         self._outstanding = {i: v for i, v in self._outstanding.items() if v[0] >= horizon_it}
         return result
 
-    # -- checkpoints ---------------------------------------------------------------------------
+    # -- checkpoints (mcem_ros.checkpoint) -----------------------------------------------------
     def config(self) -> Dict[str, Any]:
         """Constructor arguments (JSON-able) except theta0/sigma."""
         return {
@@ -327,118 +346,27 @@ class Learner:
             "episodes_per_iteration": self.episodes_per_iteration, "run_seed": self.run_seed,
             "gamma": self.gamma, "reuse_iterations": self.reuse_iterations,
             "per_decision": self.per_decision, "best_n": self.best_n,
-            "adapt_sigma": self.adapt_sigma, "reward_transform": self.reward_transform.to_spec(),
+            "reward_transform": self.reward_transform.to_spec(),
             "sigma_min": self.sigma_min, "buffer_capacity": self.buffer_capacity, "rcond": self.rcond,
-            "exploration": self.exploration,
+            "exploration": self.exploration, "sigma_adaptation": self.sigma_rule.scheme,
+            "sigma_bounds": list(self.sigma_rule.bounds), "sigma_pool": self.sigma_rule.pool,
+            "importance": self.importance, "absorbing_terminal": self.absorbing_terminal,
         }
 
     def state_dict(self) -> Dict[str, Any]:
         """{'meta': JSON-able dict, 'arrays': dict of numpy arrays}: everything to resume."""
-        meta = {
-            "version": CHECKPOINT_VERSION, "config": self.config(), "iteration": self.iteration,
-            "next_id": self._next_id, "quota": self._quota, "issued": self._issued,
-            "outstanding": [[i, it, T] for i, (it, T) in sorted(self._outstanding.items())],
-            "dropped": self._dropped, "aborted": self._aborted,
-        }
-        arrays = {"theta": self.theta.copy(), "sigma": self.sigma.copy()}
-        cur = sorted(self._current.values(), key=lambda e: e.episode_id)
-        for prefix, eps in (("current", cur), ("buffer", self._buffer)):
-            a, m = _pack(eps, prefix, self.policy)
-            arrays.update(a)
-            meta.update(m)
-        return {"meta": meta, "arrays": arrays}
+        return checkpoint.state_dict(self)
 
     def load_state_dict(self, state: Dict[str, Any]) -> None:
         """Restore :meth:`state_dict`; handed-out specs of the current iteration are asked again."""
-        meta, arrays = state["meta"], state["arrays"]
-        if meta.get("version") != CHECKPOINT_VERSION:
-            raise ValueError(f"checkpoint version must be {CHECKPOINT_VERSION}, got {meta.get('version')}")
-        if meta["config"]["policy"] != self.policy.to_spec():
-            raise ValueError("checkpoint policy spec differs from this learner's policy")
-        self.theta = np.asarray(arrays["theta"], dtype=float).copy()
-        self.sigma = np.asarray(arrays["sigma"], dtype=float).copy()
-        self.iteration, self._next_id = int(meta["iteration"]), int(meta["next_id"])
-        self._quota, self._issued = int(meta["quota"]), int(meta["issued"])
-        self._outstanding = {int(i): (int(it), int(T)) for i, it, T in meta["outstanding"]}
-        self._dropped, self._aborted = int(meta["dropped"]), int(meta["aborted"])
-        self._current = {e.episode_id: e for e in _unpack(arrays, meta, "current")}
-        self._buffer = _unpack(arrays, meta, "buffer")
-        self._reissue = sorted(i for i, (it, _) in self._outstanding.items() if it == self.iteration)
+        checkpoint.load_state_dict(self, state)
 
     def save_checkpoint(self, path: Union[str, os.PathLike]) -> None:
         """Write an .npz checkpoint atomically (temporary file + rename)."""
-        st = self.state_dict()
-        path = os.fspath(path)
-        d = os.path.dirname(os.path.abspath(path))
-        os.makedirs(d, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(prefix=".ckpt-", suffix=".npz", dir=d)
-        try:
-            with os.fdopen(fd, "wb") as f:
-                np.savez(f, meta_json=np.array(json.dumps(st["meta"])), **st["arrays"])
-                f.flush()
-                os.fsync(f.fileno())
-            os.replace(tmp, path)
-        except BaseException:
-            if os.path.exists(tmp):
-                os.unlink(tmp)
-            raise
+        checkpoint.save_checkpoint(self, path)
 
     @classmethod
     def load_checkpoint(cls, path: Union[str, os.PathLike], policy: Optional[LinearGaussianPolicy] = None,
                         schedule: Optional[Schedule] = None) -> "Learner":
         """Learner restored from :meth:`save_checkpoint`; policy/schedule rebuilt from the file if omitted."""
-        with np.load(os.fspath(path), allow_pickle=False) as z:
-            meta = json.loads(str(z["meta_json"]))
-            arrays = {k: z[k] for k in z.files if k != "meta_json"}
-        cfg = dict(meta["config"])
-        policy = policy or LinearGaussianPolicy.from_spec(cfg.pop("policy"))
-        cfg.pop("policy", None)
-        schedule = schedule or schedule_from_spec(cfg.pop("schedule"))
-        cfg.pop("schedule", None)
-        learner = cls(policy, schedule, arrays["theta"], arrays["sigma"], **cfg)
-        learner.load_state_dict({"meta": meta, "arrays": arrays})
-        return learner
-
-
-_EP_ROWS = ("x", "phi", "eps", "u_raw", "u_applied", "r")
-
-
-def _pack(episodes: Sequence[Episode], prefix: str,
-          policy: LinearGaussianPolicy) -> Tuple[Dict[str, np.ndarray], Dict[str, Any]]:
-    n, A = policy.n_theta, policy.action_dim
-    obs = episodes[0].x.shape[1] if episodes else policy.obs_dim
-    dims = {"x": obs, "phi": n, "eps": n, "u_raw": A, "u_applied": A}
-    a: Dict[str, np.ndarray] = {}
-    for name in _EP_ROWS:
-        parts = [getattr(e, name) for e in episodes]
-        if name == "r":
-            a[f"{prefix}_r"] = np.concatenate(parts) if parts else np.zeros(0)
-        else:
-            a[f"{prefix}_{name}"] = np.concatenate(parts) if parts else np.zeros((0, dims[name]))
-    a[f"{prefix}_r_native"] = (np.concatenate([e.r_native if e.r_native is not None else np.full(e.length, np.nan)
-                                               for e in episodes]) if episodes else np.zeros(0))
-    a[f"{prefix}_theta"] = np.stack([e.theta for e in episodes]) if episodes else np.zeros((0, n))
-    a[f"{prefix}_sigma"] = np.stack([e.sigma for e in episodes]) if episodes else np.zeros((0, n))
-    meta = {f"{prefix}_episodes": [
-        {"episode_id": int(e.episode_id), "iteration": int(e.iteration), "horizon": int(e.horizon),
-         "length": e.length, "terminal": bool(e.terminal), "aborted": bool(e.aborted),
-         "reason": e.reason, "worker": e.worker, "has_native": e.r_native is not None,
-         "exploration": e.exploration}
-        for e in episodes]}
-    return a, meta
-
-
-def _unpack(arrays: Dict[str, np.ndarray], meta: Dict[str, Any], prefix: str) -> List[Episode]:
-    out: List[Episode] = []
-    start = 0
-    for j, m in enumerate(meta[f"{prefix}_episodes"]):
-        sl = slice(start, start + m["length"])
-        start += m["length"]
-        rows = {name: np.array(arrays[f"{prefix}_{name}"][sl]) for name in _EP_ROWS}
-        native = np.array(arrays[f"{prefix}_r_native"][sl]) if m["has_native"] else None
-        out.append(Episode(
-            episode_id=m["episode_id"], iteration=m["iteration"],
-            theta=np.array(arrays[f"{prefix}_theta"][j]), sigma=np.array(arrays[f"{prefix}_sigma"][j]),
-            horizon=m["horizon"], terminal=m["terminal"], aborted=m["aborted"], reason=m["reason"],
-            worker=m["worker"], r_native=native, exploration=m.get("exploration", "step"), **rows))
-    return out
+        return checkpoint.load_checkpoint(cls, path, policy, schedule)

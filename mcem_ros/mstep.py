@@ -76,7 +76,7 @@ def recentered_eps(batch: EpisodeBatch, theta_old: np.ndarray) -> np.ndarray:
 
 def episode_factors(batch: EpisodeBatch, episode_weights: Optional[np.ndarray] = None) -> np.ndarray:
     """c_i = w_i / (1 + |xi_i|): the per-episode factor of eq 23 times its importance weight (N,)."""
-    c = 1.0 / batch.lengths.astype(float)
+    c = 1.0 / (batch.lengths if batch.norm_lengths is None else batch.norm_lengths).astype(float)
     if episode_weights is None:
         return c
     ew = np.asarray(episode_weights, dtype=float)

@@ -33,12 +33,22 @@ class Method:
     reuse_iterations: int = 0  #: eq-16 reuse of that many past iterations
     per_decision: bool = False
     best_n: int = 0  #: Kober's best-N importance sampling (0 = off)
+    #: LearnerSettings overrides: the learner is built by mcem_ros.settings from the package's
+    #: defaults (exploration per episode, relative sigma, ...) plus the experiment's gamma,
+    #: delta, episodes per iteration and these; None = the paper's learner above
+    settings: Optional[Dict[str, Any]] = None
 
     def __post_init__(self) -> None:
         if self.kind not in ("em", "cma"):
             raise ValueError(f"Method.kind must be 'em' or 'cma', got {self.kind!r}")
-        if self.kind == "em" and self.schedule is None:
+        if self.kind == "em" and self.schedule is None and self.settings is None:
             raise ValueError(f"Method {self.key}: kind 'em' needs a schedule spec")
+
+
+def new_defaults_method(overrides: Optional[Dict[str, Any]] = None) -> Method:
+    """MCEM with the package's LearnerSettings defaults (exploration held per episode, sigma
+    relative to theta0 and adapted, parameter-space importance reuse); ``overrides`` per task."""
+    return Method("mcem_new", "MCEM (new defaults)", "em", settings=dict(overrides or {}))
 
 
 @dataclass
@@ -179,6 +189,13 @@ class Experiment:
 
     def make_learner(self, method: Method, seed: int) -> Learner:
         c = self.config
+        if method.settings is not None:
+            from ..settings import LearnerSettings, build_learner
+            base = {"gamma": c["gamma"], "delta": c.get("delta", 0.99), "run_seed": int(seed),
+                    "episodes_per_iteration": c["episodes_per_iteration"],
+                    "max_horizon": int(c.get("max_horizon") or 0)}
+            st = LearnerSettings.from_params({**base, **method.settings}, section=None)
+            return build_learner(st, self.policy, self.theta0(seed))
         return Learner(self.policy, schedule_from_spec(dict(method.schedule)), self.theta0(seed),
                        c["sigma"], c["episodes_per_iteration"], run_seed=seed, gamma=c["gamma"],
                        reuse_iterations=method.reuse_iterations, per_decision=method.per_decision,

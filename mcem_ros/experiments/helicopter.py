@@ -15,7 +15,7 @@ import numpy as np
 
 from ..models import helicopter as heli
 from .baselines import cma_method, power_best_n
-from .common import Experiment, Method, RewardFns, RunResult, deterministic_episodes, stats
+from .common import Experiment, Method, RewardFns, new_defaults_method, RunResult, deterministic_episodes, stats
 
 
 def native_step_reward(x: np.ndarray) -> np.ndarray:
@@ -53,6 +53,7 @@ class HelicopterExperiment(Experiment):
                         "max_horizon": c["max_horizon"]}),
                 Method(f"power_h{H}", f"PoWER H={H}", "em", {"type": "power", "H": H}),
                 power_best_n(H, int(c["best_n"])),
+                new_defaults_method(c.get("new_settings")),
                 cma_method()]
 
     def theta0(self, seed: int) -> np.ndarray:

@@ -12,7 +12,7 @@ import numpy as np
 
 from ..rollout import evaluate
 from .baselines import cma_method, power_best_n
-from .common import Experiment, Method
+from .common import Experiment, Method, new_defaults_method
 
 
 class MDP2DExperiment(Experiment):
@@ -37,6 +37,7 @@ class MDP2DExperiment(Experiment):
         out = [Method("mcem", f"MCEM δ={c['delta']}", "em",
                       {"type": "mcem", "gamma": c["gamma"], "delta": c["delta"],
                        "max_horizon": c["max_horizon"]})]
+        out.append(new_defaults_method())
         out += [Method(f"power_h{H}", f"PoWER H={H}", "em", {"type": "power", "H": int(H)})
                 for H in c["power_horizons"]]
         out.append(power_best_n(int(c["best_n_horizon"]), int(c["best_n"])))

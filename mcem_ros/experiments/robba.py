@@ -12,7 +12,7 @@ from typing import Any, Dict, List, Optional, Sequence, Tuple
 import numpy as np
 
 from .baselines import cma_method
-from .common import Experiment, Method, RunResult, deterministic_episodes, stats
+from .common import Experiment, Method, RunResult, deterministic_episodes, new_defaults_method, stats
 
 
 class RobbaExperiment(Experiment):
@@ -37,6 +37,7 @@ class RobbaExperiment(Experiment):
         return [Method("mcem", "MCEM, no reuse", "em", sched),
                 Method("mcem_is", f"MCEM + importance sampling ({R} past its)", "em", sched,
                        reuse_iterations=R, per_decision=bool(c["per_decision"])),
+                new_defaults_method(),
                 cma_method()]
 
     def theta0(self, seed: int) -> np.ndarray:

@@ -1,0 +1,210 @@
+"""LearnerSettings: every learner option with its type, range, default and description, declared
+once in :data:`FIELDS` (a machine-readable table the ROS node can declare its parameters from),
+validated once (:meth:`LearnerSettings.from_params`), and turned into a Learner once
+(:func:`build_learner`)."""
+from __future__ import annotations
+
+import difflib
+from dataclasses import dataclass
+from typing import Any, Dict, List, Mapping, Optional, Sequence, Tuple
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class Field:
+    """One setting: name, type ('str', 'float', 'int', 'bool', 'float_list'), default,
+    range (lo, hi; None = open) or choices, and a one-line description."""
+
+    name: str
+    type: str
+    default: Any
+    description: str
+    lo: Optional[float] = None
+    hi: Optional[float] = None
+    choices: Tuple[str, ...] = ()
+    lo_open: bool = False
+    hi_open: bool = False
+
+    def allowed(self) -> str:
+        if self.choices:
+            return f"one of {list(self.choices)}"
+        if self.lo is None and self.hi is None:
+            return "any finite value"
+        lb = "(" if self.lo_open else "["
+        hb = ")" if self.hi_open else "]"
+        return f"in {lb}{'-inf' if self.lo is None else self.lo}, {'inf' if self.hi is None else self.hi}{hb}"
+
+    def as_row(self) -> Dict[str, Any]:
+        rng = list(self.choices) if self.choices else [self.lo, self.hi]
+        return {"name": self.name, "type": self.type, "default": self.default, "range": rng,
+                "description": self.description}
+
+
+_F = Field
+#: the table of every learner setting (defaults = the measured "new defaults"; the paper's
+#: settings are :meth:`LearnerSettings.paper`)
+FIELDS: Tuple[Field, ...] = (
+    _F("algorithm", "str", "mcem", "mcem (geometric horizon a(T)) or power (fixed horizon H)",
+       choices=("mcem", "power")),
+    _F("gamma", "float", 0.95, "discount factor gamma (MCEM needs gamma < delta)", 0.0, 1.0, hi_open=True),
+    _F("delta", "float", 0.99, "MCEM horizon parameter: T ~ (1 - delta) delta^T", 0.0, 1.0, True, True),
+    _F("horizon", "int", 80, "PoWER's fixed horizon H (algorithm power)", 0, None),
+    _F("max_horizon", "int", 0, "cap on the sampled T (0 = none)", 0, None),
+    _F("exploration", "str", "episode", "step: eps_t fresh each step (eq 17); episode: eps held per episode",
+       choices=("step", "episode")),
+    _F("sigma", "float_list", [], "exploration std per parameter (one value = all; empty = sigma_relative)"),
+    _F("sigma_relative", "float", 0.5, "sigma_k = c |theta0_k| (floor c max(mean |theta0|, 1e-3)) when sigma is empty",
+       0.0, None, lo_open=True),
+    _F("sigma_adaptation", "str", "power", "none (paper), em (plain EM variance), power (EM variance "
+       "over sigma_pool episodes, clipped to sigma_bounds), csa (path-length step size)",
+       choices=("none", "em", "power", "csa")),
+    _F("sigma_bounds", "float_list", [0.1, 3.0], "[lo, hi]: sigma stays in [lo, hi] * sigma0 (power, csa)"),
+    _F("sigma_pool", "int", 0, "episodes for power's variance, best by weighted return (0 = those of the update)", 0, None),
+    _F("episodes_per_iteration", "int", 20, "episodes per update", 1, None),
+    _F("theta0", "float_list", [], "start parameters (empty = the task's)"),
+    _F("run_seed", "int", 0, "seed of every episode's streams (with the episode id)", 0, None),
+    _F("reuse_iterations", "int", 2, "reuse episodes of this many past iterations with importance weights", 0, None),
+    _F("per_decision", "bool", False, "per-decision (prefix) ratios for step exploration"),
+    _F("importance", "str", "balance", "standard (own density) or balance (mixture over the reused "
+       "iterations) for episode exploration", choices=("standard", "balance")),
+    _F("best_n", "int", 0, "Kober's best-N rollouts, unweighted (0 = off; excludes reuse)", 0, None),
+    _F("absorbing_terminal", "bool", True, "an episode ended on a terminal state counts as T + 1 steps in eq 23"),
+    _F("reward_transform", "str", "none", "map to rewards >= 0: none, exp (exp(scale r)), "
+       "shift (scale (r + shift)), clip (max(r, 0))", choices=("none", "exp", "shift", "clip")),
+    _F("reward_shift", "float", 0.0, "shift of the 'shift' transform"),
+    _F("reward_scale", "float", 1.0, "scale of the 'exp' and 'shift' transforms", 0.0, None, lo_open=True),
+)
+_BY_NAME = {f.name: f for f in FIELDS}
+
+
+def field_table() -> List[Dict[str, Any]]:
+    """[{'name', 'type', 'default', 'range', 'description'}] of every setting."""
+    return [f.as_row() for f in FIELDS]
+
+
+def _check(f: Field, v: Any, where: str) -> Any:
+    bad = f"{where}{f.name} = {v!r}: must be "
+    if f.type == "str":
+        if not isinstance(v, str) or (f.choices and v not in f.choices):
+            raise ValueError(bad + f.allowed())
+        return v
+    if f.type == "bool":
+        if not isinstance(v, (bool, np.bool_)):
+            raise ValueError(bad + "true or false")
+        return bool(v)
+    if f.type == "float_list":
+        vals = [v] if isinstance(v, (int, float)) and not isinstance(v, bool) else v
+        try:
+            arr = [float(x) for x in vals]
+        except (TypeError, ValueError):
+            raise ValueError(bad + "a list of finite numbers") from None
+        if not all(np.isfinite(arr)):
+            raise ValueError(bad + "a list of finite numbers")
+        return arr
+    if isinstance(v, bool) or not isinstance(v, (int, float, np.integer, np.floating)):
+        raise ValueError(bad + f"a number {f.allowed()}")
+    if f.type == "int":
+        if int(v) != v:
+            raise ValueError(bad + f"an integer {f.allowed()}")
+        v = int(v)
+    else:
+        v = float(v)
+        if not np.isfinite(v):
+            raise ValueError(bad + f"finite, {f.allowed()}")
+    lo_bad = f.lo is not None and (v <= f.lo if f.lo_open else v < f.lo)
+    hi_bad = f.hi is not None and (v >= f.hi if f.hi_open else v > f.hi)
+    if lo_bad or hi_bad:
+        raise ValueError(bad + f.allowed())
+    return v
+
+
+@dataclass(frozen=True)
+class LearnerSettings:
+    """Validated learner settings (see :data:`FIELDS` for each one's meaning and range)."""
+
+    values: Mapping[str, Any]
+
+    def __getattr__(self, name: str) -> Any:
+        if name in _BY_NAME:
+            return self.values[name]
+        raise AttributeError(name)
+
+    @classmethod
+    def from_params(cls, d: Mapping[str, Any], section: Optional[str] = "learner",
+                    defaults: Optional[Mapping[str, Any]] = None) -> "LearnerSettings":
+        """From a flat dict, or ``d[section]`` (also ``d[section]['ros__parameters']``).
+
+        Unknown keys are rejected with a "did you mean"; bad values with one line naming the
+        field and its allowed range. ``defaults`` replace the table's defaults (e.g. a task's).
+        """
+        if section is not None and section in d and isinstance(d[section], Mapping):
+            d = d[section]
+            if "ros__parameters" in d:
+                d = d["ros__parameters"]
+        where = f"{section}: " if section else ""
+        vals = {f.name: f.default for f in FIELDS}
+        for src in (defaults or {}), d:
+            for k, v in src.items():
+                if k not in _BY_NAME:
+                    near = difflib.get_close_matches(k, list(_BY_NAME), n=1)
+                    hint = f"; did you mean {near[0]!r}?" if near else f"; allowed: {sorted(_BY_NAME)}"
+                    raise ValueError(f"{where}unknown setting {k!r}{hint}")
+                vals[k] = _check(_BY_NAME[k], v, where)
+        lo_hi = vals["sigma_bounds"]
+        if len(lo_hi) != 2 or not 0 < lo_hi[0] <= 1 <= lo_hi[1]:
+            raise ValueError(f"{where}sigma_bounds = {lo_hi}: must be [lo, hi] with 0 < lo <= 1 <= hi")
+        if vals["algorithm"] == "mcem" and not vals["gamma"] < vals["delta"]:
+            raise ValueError(f"{where}gamma = {vals['gamma']}, delta = {vals['delta']}: MCEM needs gamma < delta < 1")
+        if vals["best_n"] > 0 and vals["reuse_iterations"] > 0:
+            raise ValueError(f"{where}best_n = {vals['best_n']} and reuse_iterations = "
+                             f"{vals['reuse_iterations']}: exclusive, set one to 0")
+        return cls(vals)
+
+    @classmethod
+    def paper(cls, **overrides: Any) -> "LearnerSettings":
+        """The paper's method: eps fresh each step, fixed sigma, no reuse (give sigma)."""
+        base = {"exploration": "step", "sigma_adaptation": "none", "reuse_iterations": 0,
+                "absorbing_terminal": False, "importance": "standard"}
+        return cls.from_params({**base, **overrides}, section=None)
+
+    def replace(self, **changes: Any) -> "LearnerSettings":
+        return LearnerSettings.from_params({**self.values, **changes}, section=None)
+
+    def initial_sigma(self, theta0: np.ndarray) -> np.ndarray:
+        """sigma0 per parameter: ``sigma`` if given, else ``sigma_relative`` times |theta0|."""
+        from .sigma import relative_sigma
+        n = len(theta0)
+        if self.values["sigma"]:
+            s = np.asarray(self.values["sigma"], dtype=float)
+            if s.size == 1:
+                s = np.full(n, s[0])
+            if s.shape != (n,) or np.any(s < 0):
+                raise ValueError(f"sigma: expected {n} values >= 0 (or one), got {self.values['sigma']}")
+            return s
+        return relative_sigma(np.asarray(theta0, dtype=float), self.values["sigma_relative"])
+
+
+def build_learner(settings: LearnerSettings, policy, theta0: Optional[Sequence[float]] = None):
+    """The Learner of ``settings`` for ``policy``; ``theta0`` is used when settings.theta0 is empty."""
+    from .learner import Learner
+    from .schedules import FixedSchedule, GeometricSchedule
+    v = settings.values
+    th = np.asarray(v["theta0"] or (theta0 if theta0 is not None else []), dtype=float)
+    if th.shape != (policy.n_theta,):
+        raise ValueError(f"theta0: expected {policy.n_theta} values, got {th.size}")
+    if v["algorithm"] == "power":
+        schedule = FixedSchedule(v["horizon"])
+    else:
+        schedule = GeometricSchedule(v["gamma"], v["delta"], max_horizon=v["max_horizon"] or None)
+    rt = None if v["reward_transform"] == "none" else {
+        "name": v["reward_transform"], "shift": v["reward_shift"], "scale": v["reward_scale"]}
+    return Learner(policy, schedule, th, settings.initial_sigma(th), v["episodes_per_iteration"],
+                   run_seed=v["run_seed"], gamma=v["gamma"], reuse_iterations=v["reuse_iterations"],
+                   per_decision=v["per_decision"], best_n=v["best_n"], reward_transform=rt,
+                   exploration=v["exploration"], sigma_adaptation=v["sigma_adaptation"],
+                   sigma_bounds=tuple(v["sigma_bounds"]), sigma_pool=v["sigma_pool"],
+                   importance=v["importance"], absorbing_terminal=v["absorbing_terminal"])
+
+
+__all__ = ["Field", "FIELDS", "field_table", "LearnerSettings", "build_learner"]

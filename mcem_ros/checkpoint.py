@@ -20,6 +20,21 @@ CHECKPOINT_VERSION = 2
 _EP_ROWS = ("x", "phi", "eps", "u_raw", "u_applied", "r")
 
 
+def learner_config(lr: "Learner") -> Dict[str, Any]:
+    """The learner's constructor arguments (JSON-able) except theta0/sigma."""
+    return {
+        "policy": lr.policy.to_spec(), "schedule": lr.schedule.to_spec(),
+        "episodes_per_iteration": lr.episodes_per_iteration, "run_seed": lr.run_seed,
+        "gamma": lr.gamma, "reuse_iterations": lr.reuse_iterations,
+        "per_decision": lr.per_decision, "best_n": lr.best_n,
+        "reward_transform": lr.reward_transform.to_spec(),
+        "sigma_min": lr.sigma_min, "buffer_capacity": lr.buffer_capacity, "rcond": lr.rcond,
+        "exploration": lr.exploration, "sigma_adaptation": lr.sigma_rule.scheme,
+        "sigma_bounds": list(lr.sigma_rule.bounds), "sigma_pool": lr.sigma_rule.pool,
+        "importance": lr.importance, "absorbing_terminal": lr.absorbing_terminal,
+    }
+
+
 def state_dict(lr: "Learner") -> Dict[str, Any]:
     """{'meta': JSON-able dict, 'arrays': dict of numpy arrays}: everything to resume."""
     meta = {

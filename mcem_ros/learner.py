@@ -14,13 +14,13 @@ from . import checkpoint
 from .checkpoint import CHECKPOINT_VERSION  # noqa: F401 (re-export)
 from .episode import Episode, EpisodeBatch, EpisodeSpec, discounted_return
 from .importance import IMPORTANCE_KINDS, episode_importance
-from .mstep import exploration_update, mstep, weighted_q as exploration_weights
+from .mstep import mstep
 from .policy import LinearGaussianPolicy, check_exploration
 from .rewards import RewardTransform, make_transform
 from .schedules import Schedule
 from .seeding import episode_streams
 from .selection import BestNSelector, ReuseSelector
-from .sigma import SigmaAdaptation
+from .sigma import SigmaAdaptation, next_sigma
 
 
 @dataclass
@@ -42,6 +42,11 @@ class IterationResult:
     aborted: int = 0  #: aborted episodes told since the last update
     mean_native_return: Optional[float] = None  #: mean sum_t r_native when every episode has it
     episode_ids: Tuple[int, ...] = ()  #: ids of all episodes used, ascending
+
+
+def _check_int(name: str, v: Any, lo: int, note: str = "") -> None:
+    if isinstance(v, bool) or int(v) != v or v < lo:
+        raise ValueError(f"Learner.{name} must be an integer >= {lo}{note}, got {v}")
 
 
 class Learner:
@@ -76,19 +81,14 @@ class Learner:
             else np.array(sigma, dtype=float)
         if sig.shape != (n,) or not np.all(np.isfinite(sig)) or np.any(sig < 0):
             raise ValueError(f"Learner.sigma must be a number or {n} numbers, finite and >= 0, got {sigma!r}")
-        if isinstance(episodes_per_iteration, bool) or int(episodes_per_iteration) != episodes_per_iteration \
-                or episodes_per_iteration < 1:
-            raise ValueError(f"Learner.episodes_per_iteration must be an integer >= 1, got {episodes_per_iteration}")
-        if int(run_seed) != run_seed or run_seed < 0:
-            raise ValueError(f"Learner.run_seed must be an integer >= 0, got {run_seed}")
+        _check_int("episodes_per_iteration", episodes_per_iteration, 1)
+        _check_int("run_seed", run_seed, 0)
         if gamma is None:
             gamma = float(getattr(schedule, "gamma", 1.0))
         if not (np.isfinite(gamma) and 0.0 <= gamma <= 1.0):
             raise ValueError(f"Learner.gamma must be in [0, 1], got {gamma}")
-        if int(reuse_iterations) != reuse_iterations or reuse_iterations < 0:
-            raise ValueError(f"Learner.reuse_iterations must be an integer >= 0, got {reuse_iterations}")
-        if int(best_n) != best_n or best_n < 0:
-            raise ValueError(f"Learner.best_n must be an integer >= 0 (0 = off), got {best_n}")
+        _check_int("reuse_iterations", reuse_iterations, 0)
+        _check_int("best_n", best_n, 0, " (0 = off)")
         if best_n > 0 and reuse_iterations > 0:
             raise ValueError("Learner.best_n and Learner.reuse_iterations are exclusive: set one to 0")
         if not (np.isfinite(sigma_min) and sigma_min >= 0):
@@ -258,30 +258,6 @@ class Learner:
         """All episodes were sampled under (theta, sigma): every weight is 1."""
         return all(np.array_equal(e.theta, theta) and np.array_equal(e.sigma, sigma) for e in episodes)
 
-    def _adapt_sigma(self, batch: EpisodeBatch, chosen: List[Episode], theta_old: np.ndarray,
-                     theta_new: np.ndarray, sigma_old: np.ndarray, ew: Optional[np.ndarray],
-                     rw: Optional[np.ndarray]) -> np.ndarray:
-        """sigma for the next iteration by the configured scheme (:mod:`mcem_ros.sigma`)."""
-        rule = self.sigma_rule
-        if rule.scheme == "csa":
-            G = exploration_weights(batch, self.schedule, ew, rw)
-            return rule.update(sigma_old, theta_old, theta_new, G.sum(axis=1))
-        pool = chosen
-        if rule.scheme == "power":
-            pool = self.selector.variance_pool(chosen, self._buffer)
-            if rule.pool and len(pool) > rule.pool:
-                pool = sorted(sorted(pool, key=lambda e: (-self._weighted_return(e), e.episode_id))[: rule.pool],
-                              key=lambda e: e.episode_id)
-        if pool is not chosen:
-            pb = EpisodeBatch.from_episodes(pool, self.absorbing_terminal)
-            pw = None
-            if self.selector.weighted and not self._sampled_at(pool, theta_old, sigma_old):
-                pw = episode_importance(pool, self.policy, theta_old, sigma_old, self.importance).episode
-            sig = exploration_update(pb, theta_old, self.schedule, sigma_old, pw, None, rule.sigma_min)
-        else:
-            sig = exploration_update(batch, theta_old, self.schedule, sigma_old, ew, rw, rule.sigma_min)
-        return sig if rule.scheme == "em" else rule.clip(sig)
-
     # -- update ------------------------------------------------------------------------------
     def update(self, force: bool = False) -> IterationResult:
         """M-step (eq 23) on this iteration's episodes sorted by id (plus reused ones); advance.
@@ -311,7 +287,7 @@ class Learner:
             res = mstep(batch, theta_old, self.schedule, self.policy, ew, rw, self.rcond)
             theta_new, updated, reason = res.theta, res.updated, res.reason
             if updated and self.sigma_rule.scheme != "none":
-                sigma_new = self._adapt_sigma(batch, chosen, theta_old, theta_new, sigma_old, ew, rw)
+                sigma_new = next_sigma(self, batch, chosen, theta_old, theta_new, sigma_old, ew, rw)
         if fresh:
             mean_ret = float(np.mean([np.sum(e.r) for e in fresh]))
             mean_disc = float(np.mean([discounted_return(e.r, self.gamma) for e in fresh]))
@@ -341,17 +317,7 @@ class Learner:
     # -- checkpoints (mcem_ros.checkpoint) -----------------------------------------------------
     def config(self) -> Dict[str, Any]:
         """Constructor arguments (JSON-able) except theta0/sigma."""
-        return {
-            "policy": self.policy.to_spec(), "schedule": self.schedule.to_spec(),
-            "episodes_per_iteration": self.episodes_per_iteration, "run_seed": self.run_seed,
-            "gamma": self.gamma, "reuse_iterations": self.reuse_iterations,
-            "per_decision": self.per_decision, "best_n": self.best_n,
-            "reward_transform": self.reward_transform.to_spec(),
-            "sigma_min": self.sigma_min, "buffer_capacity": self.buffer_capacity, "rcond": self.rcond,
-            "exploration": self.exploration, "sigma_adaptation": self.sigma_rule.scheme,
-            "sigma_bounds": list(self.sigma_rule.bounds), "sigma_pool": self.sigma_rule.pool,
-            "importance": self.importance, "absorbing_terminal": self.absorbing_terminal,
-        }
+        return checkpoint.learner_config(self)
 
     def state_dict(self) -> Dict[str, Any]:
         """{'meta': JSON-able dict, 'arrays': dict of numpy arrays}: everything to resume."""

@@ -32,6 +32,7 @@ def learner_config(lr: "Learner") -> Dict[str, Any]:
         "exploration": lr.exploration, "sigma_adaptation": lr.sigma_rule.scheme,
         "sigma_bounds": list(lr.sigma_rule.bounds), "sigma_pool": lr.sigma_rule.pool,
         "importance": lr.importance, "absorbing_terminal": lr.absorbing_terminal,
+        "metric": lr.metric, "shared_horizon": lr.shared_horizon,
     }
 
 
@@ -42,6 +43,7 @@ def state_dict(lr: "Learner") -> Dict[str, Any]:
         "next_id": lr._next_id, "quota": lr._quota, "issued": lr._issued,
         "outstanding": [[i, it, T] for i, (it, T) in sorted(lr._outstanding.items())],
         "dropped": lr._dropped, "aborted": lr._aborted, "sigma_state": lr.sigma_rule.state(),
+        "first_id": lr._first_id,
     }
     arrays = {"theta": lr.theta.copy(), "sigma": lr.sigma.copy(), "sigma0": lr.sigma_rule.sigma0.copy()}
     cur = sorted(lr._current.values(), key=lambda e: e.episode_id)
@@ -65,6 +67,7 @@ def load_state_dict(lr: "Learner", state: Dict[str, Any]) -> None:
         lr.sigma_rule.load(meta["sigma_state"])
     lr.iteration, lr._next_id = int(meta["iteration"]), int(meta["next_id"])
     lr._quota, lr._issued = int(meta["quota"]), int(meta["issued"])
+    lr._first_id = int(meta.get("first_id", lr._next_id - lr._issued))
     lr._outstanding = {int(i): (int(it), int(T)) for i, it, T in meta["outstanding"]}
     lr._dropped, lr._aborted = int(meta["dropped"]), int(meta["aborted"])
     lr._current = {e.episode_id: e for e in unpack(arrays, meta, "current")}

@@ -14,7 +14,7 @@ from . import checkpoint
 from .checkpoint import CHECKPOINT_VERSION  # noqa: F401 (re-export)
 from .episode import Episode, EpisodeBatch, EpisodeSpec, discounted_return
 from .importance import IMPORTANCE_KINDS, episode_importance
-from .mstep import mstep
+from .mstep import METRICS, mstep
 from .policy import LinearGaussianPolicy, check_exploration
 from .rewards import RewardTransform, make_transform
 from .schedules import Schedule
@@ -71,7 +71,8 @@ class Learner:
                  sigma_min: float = 1e-6, buffer_capacity: Optional[int] = None,
                  rcond: float = 1e-10, exploration: str = "step", sigma_adaptation: str = "none",
                  sigma_bounds: Sequence[float] = (0.1, 3.0), sigma_pool: int = 0,
-                 importance: str = "standard", absorbing_terminal: bool = False) -> None:
+                 importance: str = "standard", absorbing_terminal: bool = False,
+                 metric: str = "phi", shared_horizon: bool = False) -> None:
         self.policy, self.schedule = policy, schedule
         n = policy.n_theta
         theta0 = np.asarray(theta0, dtype=float)
@@ -100,6 +101,9 @@ class Learner:
             raise ValueError(f"Learner.importance must be one of {list(IMPORTANCE_KINDS)}, got {importance!r}")
         self.importance = str(importance)
         self.absorbing_terminal = bool(absorbing_terminal)
+        if metric not in METRICS:
+            raise ValueError(f"Learner.metric must be one of {list(METRICS)}, got {metric!r}")
+        self.metric, self.shared_horizon = str(metric), bool(shared_horizon)
         if adapt_sigma and sigma_adaptation == "none":
             sigma_adaptation = "em"
         self.sigma_rule = SigmaAdaptation(sigma_adaptation, sig, sigma_bounds, sigma_pool, sigma_min)
@@ -119,6 +123,7 @@ class Learner:
         self.theta, self.sigma = theta0.copy(), sig
         self.iteration = 0
         self._next_id = 0
+        self._first_id = 0  #: id of the first episode of the current iteration
         self._quota = self.episodes_per_iteration
         self._issued = 0
         self._outstanding: Dict[int, Tuple[int, int]] = {}  # id -> (iteration, horizon)
@@ -138,7 +143,8 @@ class Learner:
         if self._issued >= self._quota:
             return None
         eid = self._next_id
-        T = int(self.schedule.sample_horizon(episode_streams(self.run_seed, eid).horizon))
+        src = self._first_id if self.shared_horizon else eid  # one T per iteration, or per episode
+        T = int(self.schedule.sample_horizon(episode_streams(self.run_seed, src).horizon))
         self._next_id += 1
         self._issued += 1
         self._outstanding[eid] = (self.iteration, T)
@@ -284,7 +290,7 @@ class Learner:
                 iw = episode_importance(chosen, self.policy, theta_old, sigma_old, self.importance,
                                         self.per_decision)  # eq 16
                 ew, rw, ess = iw.episode, iw.reward, iw.ess
-            res = mstep(batch, theta_old, self.schedule, self.policy, ew, rw, self.rcond)
+            res = mstep(batch, theta_old, self.schedule, self.policy, ew, rw, self.rcond, self.metric)
             theta_new, updated, reason = res.theta, res.updated, res.reason
             if updated and self.sigma_rule.scheme != "none":
                 sigma_new = next_sigma(self, batch, chosen, theta_old, theta_new, sigma_old, ew, rw)
@@ -306,6 +312,7 @@ class Learner:
         self.theta, self.sigma = theta_new, sigma_new
         self.iteration = k + 1
         self._quota, self._issued = self.episodes_per_iteration, 0
+        self._first_id = self._next_id
         self._current = {}
         self._dropped = self._aborted = 0
         self._reissue = []

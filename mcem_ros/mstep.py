@@ -100,10 +100,21 @@ def _block_indicator(policy: LinearGaussianPolicy) -> np.ndarray:
     return B
 
 
+METRICS = ("phi", "identity")
+
+
 def block_stats(batch: EpisodeBatch, theta_old: np.ndarray, schedule: Schedule,
                 policy: LinearGaussianPolicy, episode_weights: Optional[np.ndarray] = None,
-                reward_weights: Optional[np.ndarray] = None) -> BlockStats:
-    """The two sums of eq 23 for every block, and the total weight."""
+                reward_weights: Optional[np.ndarray] = None, metric: str = "phi") -> BlockStats:
+    """The two sums of eq 23 for every block, and the total weight.
+
+    ``metric`` 'phi' = eq 23's W_it = phi phi^T / phi^T phi; 'identity' = W_it = I, which makes
+    the update the Q-weighted mean of eps~ (Kober's PoWER code for exploration held per
+    episode; with W = phi phi^T / phi^T phi and a held eps the directions with small features
+    are badly conditioned and the update can leave the span of the samples).
+    """
+    if metric not in METRICS:
+        raise ValueError(f"mstep metric must be one of {list(METRICS)}, got {metric!r}")
     theta_old = np.asarray(theta_old, dtype=float)
     n, L, k = batch.phi.shape
     if k != policy.n_theta or theta_old.shape != (policy.n_theta,):
@@ -119,6 +130,11 @@ def block_stats(batch: EpisodeBatch, theta_old: np.ndarray, schedule: Schedule,
     phi = phi_all if live.all() else phi_all[live]
     eps = recentered_rows(batch, theta_old, None if live.all() else live)
     A, g = [], []
+    if metric == "identity":
+        for sl in policy.block_slices:
+            A.append(np.eye(sl.stop - sl.start) * float(G.sum()))
+            g.append(G @ eps[:, sl])
+        return BlockStats(A=A, g=g, q_sum=q_sum)
     for sl in policy.block_slices:  # the sums decompose per output block
         p = phi[:, sl]
         nrm = np.einsum("rk,rk->r", p, p)  # phi_j^T phi_j
@@ -131,7 +147,8 @@ def block_stats(batch: EpisodeBatch, theta_old: np.ndarray, schedule: Schedule,
 
 def mstep(batch: EpisodeBatch, theta_old: np.ndarray, schedule: Schedule,
           policy: LinearGaussianPolicy, episode_weights: Optional[np.ndarray] = None,
-          reward_weights: Optional[np.ndarray] = None, rcond: float = 1e-10) -> MStepResult:
+          reward_weights: Optional[np.ndarray] = None, rcond: float = 1e-10,
+          metric: str = "phi") -> MStepResult:
     """theta* = theta_old + [sum_i L_i^-1 sum_t Q W]^-1 [sum_i L_i^-1 sum_t Q W eps~] per block (eq 23).
 
     ``episode_weights`` (N,) multiply each episode (trajectory importance weights, eq 16);
@@ -141,7 +158,7 @@ def mstep(batch: EpisodeBatch, theta_old: np.ndarray, schedule: Schedule,
     if not (np.isfinite(rcond) and 0.0 <= rcond < 1.0):
         raise ValueError(f"mstep.rcond must be in [0, 1), got {rcond}")
     theta_old = np.asarray(theta_old, dtype=float)
-    st = block_stats(batch, theta_old, schedule, policy, episode_weights, reward_weights)
+    st = block_stats(batch, theta_old, schedule, policy, episode_weights, reward_weights, metric)
     keep = theta_old.copy()
     if not (np.isfinite(st.q_sum) and st.q_sum > 0.0):
         return MStepResult(keep, False, "all Q = 0: no reward in the batch", st.q_sum)

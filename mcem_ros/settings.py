@@ -71,6 +71,9 @@ FIELDS: Tuple[Field, ...] = (
        "iterations) for episode exploration", choices=("standard", "balance")),
     _F("best_n", "int", 0, "Kober's best-N rollouts, unweighted (0 = off; excludes reuse)", 0, None),
     _F("absorbing_terminal", "bool", True, "an episode ended on a terminal state counts as T + 1 steps in eq 23"),
+    _F("metric", "str", "identity", "W_it of eq 23: phi (phi phi^T / phi^T phi, the paper) or identity "
+       "(Q-weighted mean of eps~, for episode exploration)", choices=("phi", "identity")),
+    _F("shared_horizon", "bool", False, "one T ~ a(T) per iteration for all its episodes (else one per episode)"),
     _F("reward_transform", "str", "none", "map to rewards >= 0: none, exp (exp(scale r)), "
        "shift (scale (r + shift)), clip (max(r, 0))", choices=("none", "exp", "shift", "clip")),
     _F("reward_shift", "float", 0.0, "shift of the 'shift' transform"),
@@ -166,7 +169,7 @@ class LearnerSettings:
     def paper(cls, **overrides: Any) -> "LearnerSettings":
         """The paper's method: eps fresh each step, fixed sigma, no reuse (give sigma)."""
         base = {"exploration": "step", "sigma_adaptation": "none", "reuse_iterations": 0,
-                "absorbing_terminal": False, "importance": "standard"}
+                "absorbing_terminal": False, "importance": "standard", "metric": "phi"}
         return cls.from_params({**base, **overrides}, section=None)
 
     def replace(self, **changes: Any) -> "LearnerSettings":
@@ -205,7 +208,8 @@ def build_learner(settings: LearnerSettings, policy, theta0: Optional[Sequence[f
                    per_decision=v["per_decision"], best_n=v["best_n"], reward_transform=rt,
                    exploration=v["exploration"], sigma_adaptation=v["sigma_adaptation"],
                    sigma_bounds=tuple(v["sigma_bounds"]), sigma_pool=v["sigma_pool"],
-                   importance=v["importance"], absorbing_terminal=v["absorbing_terminal"])
+                   importance=v["importance"], absorbing_terminal=v["absorbing_terminal"],
+                   metric=v["metric"], shared_horizon=v["shared_horizon"])
 
 
 __all__ = ["Field", "FIELDS", "field_table", "LearnerSettings", "build_learner"]

@@ -164,3 +164,46 @@ def test_checkpoint_keeps_exploration_and_sigma_state(tmp_path):
     assert np.array_equal(back.sigma_rule.sigma0, np.ones(2))
     assert all(e.exploration == "episode" for e in back._buffer) and len(back._buffer) == len(lr._buffer)
     assert back.ask().exploration == "episode"
+
+
+def test_identity_metric_is_kobers_weighted_mean():
+    """Kober's PoWER code for parameter exploration: theta' = theta + sum_i Q_i eps_i / sum_i Q_i
+    with Q_i = sum_t Q_it / (H + 1) here (every episode has H + 1 steps)."""
+    H, th, sg = 5, np.array([0.4, 0.3]), np.array([0.5, 0.5])
+    eps = [held_episode(i, th, sg, H + 1) for i in range(25)]
+    q = np.array([np.sum(np.cumsum(e.r[::-1])[::-1] / (H + 1)) for e in eps])
+    want = th + (q[:, None] * np.stack([e.eps[0] for e in eps])).sum(axis=0) / q.sum()
+    res = mstep(EpisodeBatch.from_episodes(eps), th, FixedSchedule(H), P, metric="identity")
+    np.testing.assert_allclose(res.theta, want, rtol=1e-12)
+
+
+def test_shared_horizon_gives_one_T_per_iteration():
+    lr = Learner(P, GeometricSchedule(0.9, 0.97), np.zeros(2), 0.3, 6, run_seed=2, shared_horizon=True)
+    for _ in range(2):
+        specs = []
+        while (s := lr.ask()) is not None:
+            specs.append(s)
+        first = specs[0].episode_id
+        assert {s.horizon for s in specs} == {GeometricSchedule(0.9, 0.97).sample_horizon(
+            episode_streams(2, first).horizon)}
+        for s in specs:
+            lr.tell(held_episode(s.episode_id, s.theta, s.sigma, s.horizon + 1, seed=2, it=s.iteration))
+        lr.update(force=True)
+
+
+def test_new_defaults_keep_last_iteration_worth_reusing():
+    """Offline reuse: the episodes of iteration k, weighted for theta_{k+1} (parameter-space
+    ratios, the new defaults), keep an ESS of at least 0.3 of their number."""
+    st = LearnerSettings.from_params({"episodes_per_iteration": 40, "run_seed": 1,
+                                      "algorithm": "power", "horizon": 7}, section=None)
+    lr = build_learner(st, P, [0.5, 0.5])
+    for k in range(6):
+        specs = []
+        while (s := lr.ask()) is not None:
+            specs.append(s)
+        batch = [held_episode(s.episode_id, s.theta, s.sigma, 8, seed=1, it=s.iteration) for s in specs]
+        for e in batch:
+            lr.tell(e)
+        lr.update()
+        iw = episode_importance(batch, P, lr.theta, lr.sigma, st.importance)
+        assert iw.ess >= 0.3 * len(batch), (k, iw.ess)

@@ -1,0 +1,72 @@
+"""Offline reuse figure: the episodes of iteration k, importance-weighted for theta_{k+1}
+(what bag reuse and `mcem offline` do with a recorded batch), keep an effective sample size of
+ESS / N. Paper method (per-step ratios, eq 16) vs the new defaults (parameter-space ratio).
+
+    python -m mcem_ros.experiments.reuse_ess [--seeds 4] [--iterations 10] [--out docs/results/reuse_ess]
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+from typing import Dict, List, Optional
+
+import numpy as np
+
+from ..importance import episode_importance
+from ..rollout import collect_iteration
+from . import get_experiment
+
+CASES = (("mdp2d", {}), ("robba", {}), ("robba", {"start_scale": 0.5}))
+
+
+def reuse_ess(name: str, overrides: Dict, method: str, seeds: int, iterations: int) -> np.ndarray:
+    """ESS / N of iteration k's episodes at (theta_{k+1}, sigma_{k+1}) (seeds, iterations)."""
+    exp = get_experiment(name, **overrides)
+    out = np.zeros((seeds, iterations))
+    for s in range(seeds):
+        lr = exp.make_learner(exp.method(method), s)
+        for k in range(iterations):
+            eps, _ = collect_iteration(exp.model, exp.policy, lr)
+            lr.update()
+            iw = episode_importance(eps, exp.policy, lr.theta, lr.sigma, lr.importance)
+            out[s, k] = iw.ess / len(eps)
+    return out
+
+
+def main(argv: Optional[List[str]] = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--seeds", type=int, default=4)
+    ap.add_argument("--iterations", type=int, default=10)
+    ap.add_argument("--out", default="docs/results/reuse_ess")
+    a = ap.parse_args(argv)
+    os.makedirs(a.out, exist_ok=True)
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    summary = {}
+    fig, axes = plt.subplots(1, len(CASES), figsize=(4 * len(CASES), 3.2), sharey=True)
+    for ax, (name, ov) in zip(axes, CASES):
+        label = name + ("" if not ov else " " + ",".join(f"{k}={v}" for k, v in ov.items()))
+        for key, text in (("mcem", "MCEM (paper: per-step ratios)"), ("mcem_new", "MCEM (new defaults)")):
+            r = reuse_ess(name, ov, key, a.seeds, a.iterations)
+            summary[f"{label} / {key}"] = {"mean": float(r.mean()), "min": float(r.min()),
+                                          "per_iteration_mean": r.mean(axis=0).tolist()}
+            ax.plot(np.arange(a.iterations), r.mean(axis=0), "o-", label=text)
+            ax.fill_between(np.arange(a.iterations), r.min(axis=0), r.max(axis=0), alpha=0.2)
+        ax.axhline(0.3, color="k", ls=":", lw=1)
+        ax.set_title(label, fontsize=9)
+        ax.set_xlabel("iteration k")
+    axes[0].set_ylabel("ESS / N of batch k at θ_{k+1}")
+    axes[0].legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(os.path.join(a.out, "reuse_ess.png"), dpi=110)
+    with open(os.path.join(a.out, "summary.json"), "w") as fh:
+        json.dump(summary, fh, indent=1)
+    for k, v in summary.items():
+        print(f"{k}: mean {v['mean']:.3f} min {v['min']:.3f}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -7,11 +7,11 @@ from __future__ import annotations
 
 from typing import Any
 
-EXPERIMENTS = ("mdp2d", "helicopter", "robba")
+EXPERIMENTS = ("mdp2d", "helicopter", "robba", "robba_estimated")
 
 
 def get_experiment(name: str, **settings: Any):
-    """The experiment ``name`` (mdp2d, helicopter, robba) with settings overriding its defaults."""
+    """The experiment ``name`` (mdp2d, helicopter, robba, robba_estimated) with settings overriding its defaults."""
     if name == "mdp2d":
         from .mdp2d import MDP2DExperiment
         return MDP2DExperiment(**settings)
@@ -21,4 +21,7 @@ def get_experiment(name: str, **settings: Any):
     if name == "robba":
         from .robba import RobbaExperiment
         return RobbaExperiment(**settings)
+    if name == "robba_estimated":
+        from .robba_estimated import RobbaEstimatedExperiment
+        return RobbaEstimatedExperiment(**settings)
     raise ValueError(f"experiment {name!r}: allowed {', '.join(EXPERIMENTS)}")

@@ -24,6 +24,9 @@ class Task:
     sigma: float
     gamma: float
     model_kwargs: Dict[str, Any] = field(default_factory=dict)
+    #: LearnerSettings.sigma_relative for this task, chosen by measurement (docs/results.md):
+    #: 0.5 unless the start is an already tuned controller that larger steps make worse
+    sigma_relative: float = 0.5
 
 
 def _mdp2d(**kw):
@@ -75,7 +78,7 @@ def get_task(name: str) -> Task:
         return Task("mdp2d", "mdp2d_sim", _mdp2d, (((0, 1), False),), (5.0, -1.0), 0.5, 0.95)
     if name == "helicopter":
         return Task("helicopter", "helicopter_sim", _helicopter, _helicopter_blocks(),
-                    _helicopter_theta0(), 0.01, 0.95)
+                    _helicopter_theta0(), 0.01, 0.95, sigma_relative=0.01)
     if name == "robba":
         from .models import robba
         return Task("robba", "robba_sim", _robba, (((0, 1, 2, 3), False),),

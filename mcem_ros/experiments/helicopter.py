@@ -53,7 +53,7 @@ class HelicopterExperiment(Experiment):
                         "max_horizon": c["max_horizon"]}),
                 Method(f"power_h{H}", f"PoWER H={H}", "em", {"type": "power", "H": H}),
                 power_best_n(H, int(c["best_n"])),
-                new_defaults_method(c.get("new_settings")),
+                new_defaults_method(),
                 cma_method()]
 
     def theta0(self, seed: int) -> np.ndarray:

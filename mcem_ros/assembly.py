@@ -12,7 +12,7 @@ from typing import Dict, List, Optional, Tuple
 import numpy as np
 
 from .episode import Episode
-from .learner import EpisodeSpec
+from .episode import EpisodeSpec
 
 
 @dataclass
@@ -136,6 +136,7 @@ class EpisodeAssembler:
             eps=np.stack([s.eps for s in steps]), u_raw=np.stack([s.u_raw for s in steps]),
             u_applied=np.stack([s.u_applied for s in steps]), r=rn[:, 0], terminal=terminal,
             worker=worker, r_native=None if np.all(np.isnan(native)) else native,
+            exploration=p.info.exploration,
         )
 
     def _finish(self, worker: str, key, p: _Pending) -> None:

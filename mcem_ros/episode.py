@@ -1,10 +1,26 @@
-"""One executed episode as arrays, and a padded batch of them for the vectorized M-step."""
+"""The episode record: what a worker is asked to run (EpisodeSpec), what it ran (Episode),
+and a padded batch of episodes for the vectorized M-step."""
 from __future__ import annotations
 
 from dataclasses import dataclass, field
 from typing import Optional, Sequence
 
 import numpy as np
+
+
+@dataclass(frozen=True)
+class EpisodeSpec:
+    """One episode handed to a worker (batch rollout or controller): which one, under which
+    policy, for how long, with which exploration; its random streams come from
+    (run_seed, episode_id)."""
+
+    episode_id: int
+    iteration: int
+    theta: np.ndarray
+    sigma: np.ndarray
+    horizon: int  #: run steps t = 0..horizon
+    run_seed: int
+    exploration: str = "step"  #: 'step' (eps_t fresh each step, eq 17) or 'episode' (eps held)
 
 
 @dataclass
@@ -31,6 +47,7 @@ class Episode:
     reason: str = ""
     worker: str = ""
     r_native: Optional[np.ndarray] = None  #: (L,) task's own reward, when it differs from r
+    exploration: str = "step"  #: 'step' or 'episode' (then every row of eps is the same eps_i)
 
     def __post_init__(self) -> None:
         n = len(self.r)
@@ -63,10 +80,19 @@ class EpisodeBatch:
     sigma: np.ndarray  #: (N, n_theta)
     lengths: np.ndarray  #: (N,) L_i
     episode_ids: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
+    horizons: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))  #: (N,) sampled T_i
+    terminal: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=bool))  #: (N,) ended terminal
+    #: (N,) 1 + |xi_i| of eq 23: the executed length, or T_i + 1 for an episode that ended on an
+    #: absorbing terminal state (zero reward up to T_i); None = the executed length
+    norm_lengths: Optional[np.ndarray] = None
 
     @classmethod
-    def from_episodes(cls, episodes: Sequence[Episode]) -> "EpisodeBatch":
-        """Pad ``episodes`` (in the given order) into one batch."""
+    def from_episodes(cls, episodes: Sequence[Episode], absorbing_terminal: bool = False) -> "EpisodeBatch":
+        """Pad ``episodes`` (in the given order) into one batch.
+
+        ``absorbing_terminal``: a terminal state (a fall, a crash) is absorbing with zero reward,
+        so an episode that ended there at t < T counts as the T + 1 steps it was sampled for.
+        """
         if not episodes:
             raise ValueError("EpisodeBatch: no episodes")
         n, lmax = len(episodes), max(e.length for e in episodes)
@@ -86,9 +112,19 @@ class EpisodeBatch:
             sigma=np.stack([e.sigma for e in episodes]),
             lengths=np.array([e.length for e in episodes]),
             episode_ids=np.array([e.episode_id for e in episodes], dtype=np.int64),
+            horizons=np.array([e.horizon for e in episodes], dtype=np.int64),
+            terminal=np.array([bool(e.terminal) for e in episodes], dtype=bool),
+            norm_lengths=(np.array([max(e.horizon + 1, e.length) if e.terminal else e.length
+                                    for e in episodes]) if absorbing_terminal else None),
         )
 
 
+def discount_weights(length: int, gamma: float) -> np.ndarray:
+    """gamma^t for t = 0..length-1."""
+    return float(gamma) ** np.arange(int(length))
+
+
 def discounted_return(r: np.ndarray, gamma: float) -> float:
-    """sum_t gamma^t r_t of one reward sequence."""
-    return float(np.sum(r * gamma ** np.arange(len(r))))
+    """sum_t gamma^t r_t of one reward sequence (the one discounted return of the package)."""
+    r = np.asarray(r, dtype=float)
+    return float(np.sum(r * discount_weights(len(r), gamma)))

@@ -11,7 +11,8 @@ from typing import Any, Dict, Optional, Sequence
 import numpy as np
 
 from .bag.cdr import RewardFields, StepFields, decode_reward, decode_step
-from .learner import EpisodeSpec, IterationResult
+from .episode import EpisodeSpec
+from .learner import IterationResult
 
 NS = 1_000_000_000
 
@@ -39,19 +40,17 @@ def policy_to_msg(spec: EpisodeSpec, *, run_id: str, block_sizes: Sequence[int],
                      horizon=int(spec.horizon), run_seed=int(spec.run_seed),
                      theta=_floats(spec.theta), sigma=_floats(spec.sigma),
                      block_sizes=[int(b) for b in block_sizes], algorithm=algorithm,
-                     exploration=str(getattr(spec, "exploration", "step")))
+                     exploration=spec.exploration)
     set_stamp(m.header, stamp)
     return m
 
 
 def policy_from_msg(m: Any) -> EpisodeSpec:
     """EpisodeSpec of a `policy` assignment (validation is the receiver's)."""
-    kw: Dict[str, Any] = {}
-    if "exploration" in getattr(EpisodeSpec, "__dataclass_fields__", {}):
-        kw["exploration"] = m.exploration or "step"
     return EpisodeSpec(episode_id=int(m.episode_id), iteration=int(m.iteration),
                        theta=np.asarray(m.theta, dtype=float), sigma=np.asarray(m.sigma, dtype=float),
-                       horizon=int(m.horizon), run_seed=int(m.run_seed), **kw)
+                       horizon=int(m.horizon), run_seed=int(m.run_seed),
+                       exploration=m.exploration or "step")
 
 
 # -- Step / Reward --------------------------------------------------------------------------------

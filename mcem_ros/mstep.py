@@ -54,10 +54,43 @@ def q_values(batch: EpisodeBatch, schedule: Schedule,
     return np.cumsum(w[:, ::-1], axis=1)[:, ::-1]  # eq 21 via reversed cumsum; 0 after the end
 
 
+def recentered_rows(batch: EpisodeBatch, theta_old: np.ndarray,
+                    rows: Optional[np.ndarray] = None) -> np.ndarray:
+    """eps~ = eps_it + (theta_i - theta_old) of the flattened steps (N L, n), or of ``rows`` only
+    (a boolean mask over the N L steps): exploration relative to theta_old."""
+    n, L, k = batch.eps.shape
+    eps = batch.eps.reshape(-1, k)
+    if rows is not None:
+        eps = eps[rows]
+    D = batch.theta - np.asarray(theta_old, dtype=float)[None, :]
+    if np.any(D != 0.0):
+        d = np.repeat(D, L, axis=0)
+        eps = eps + (d if rows is None else d[rows])
+    return eps
+
+
 def recentered_eps(batch: EpisodeBatch, theta_old: np.ndarray) -> np.ndarray:
-    """eps~_it = theta_i + eps_it - theta_old: exploration relative to theta_old (N, L, n)."""
-    et = batch.theta[:, None, :] + batch.eps - np.asarray(theta_old, dtype=float)[None, None, :]
-    return et * batch.mask[:, :, None]
+    """eps~_it = theta_i + eps_it - theta_old: exploration relative to theta_old (N, L, n), 0 on padding."""
+    return recentered_rows(batch, theta_old).reshape(batch.eps.shape) * batch.mask[:, :, None]
+
+
+def episode_factors(batch: EpisodeBatch, episode_weights: Optional[np.ndarray] = None) -> np.ndarray:
+    """c_i = w_i / (1 + |xi_i|): the per-episode factor of eq 23 times its importance weight (N,)."""
+    c = 1.0 / (batch.lengths if batch.norm_lengths is None else batch.norm_lengths).astype(float)
+    if episode_weights is None:
+        return c
+    ew = np.asarray(episode_weights, dtype=float)
+    if ew.shape != c.shape:
+        raise ValueError(f"episode_weights must have shape ({c.size},), got {ew.shape}")
+    if not np.all(np.isfinite(ew)) or np.any(ew < 0):
+        raise ValueError("episode_weights must be finite and >= 0")
+    return c * ew
+
+
+def weighted_q(batch: EpisodeBatch, schedule: Schedule, episode_weights: Optional[np.ndarray] = None,
+               reward_weights: Optional[np.ndarray] = None) -> np.ndarray:
+    """G_it = c_i Q_it: the weight of step t of episode i in both sums of eq 23 (N, L)."""
+    return q_values(batch, schedule, reward_weights) * episode_factors(batch, episode_weights)[:, None]
 
 
 def _block_indicator(policy: LinearGaussianPolicy) -> np.ndarray:
@@ -67,39 +100,41 @@ def _block_indicator(policy: LinearGaussianPolicy) -> np.ndarray:
     return B
 
 
+METRICS = ("phi", "identity")
+
+
 def block_stats(batch: EpisodeBatch, theta_old: np.ndarray, schedule: Schedule,
                 policy: LinearGaussianPolicy, episode_weights: Optional[np.ndarray] = None,
-                reward_weights: Optional[np.ndarray] = None) -> BlockStats:
-    """The two sums of eq 23 for every block, and the total weight."""
+                reward_weights: Optional[np.ndarray] = None, metric: str = "phi") -> BlockStats:
+    """The two sums of eq 23 for every block, and the total weight.
+
+    ``metric`` 'phi' = eq 23's W_it = phi phi^T / phi^T phi; 'identity' = W_it = I, which makes
+    the update the Q-weighted mean of eps~ (Kober's PoWER code for exploration held per
+    episode; with W = phi phi^T / phi^T phi and a held eps the directions with small features
+    are badly conditioned and the update can leave the span of the samples).
+    """
+    if metric not in METRICS:
+        raise ValueError(f"mstep metric must be one of {list(METRICS)}, got {metric!r}")
     theta_old = np.asarray(theta_old, dtype=float)
     n, L, k = batch.phi.shape
     if k != policy.n_theta or theta_old.shape != (policy.n_theta,):
         raise ValueError(
             f"mstep: phi has {k} columns and theta_old shape {theta_old.shape}; policy has n_theta={policy.n_theta}"
         )
-    c = 1.0 / batch.lengths.astype(float)  # per-episode 1/(1+|xi_i|)
-    if episode_weights is not None:
-        ew = np.asarray(episode_weights, dtype=float)
-        if ew.shape != (n,):
-            raise ValueError(f"episode_weights must have shape ({n},), got {ew.shape}")
-        if not np.all(np.isfinite(ew)) or np.any(ew < 0):
-            raise ValueError("episode_weights must be finite and >= 0")
-        c = c * ew
-    G = (q_values(batch, schedule, reward_weights) * c[:, None]).reshape(-1)  # (N L,)
+    G = weighted_q(batch, schedule, episode_weights, reward_weights).reshape(-1)  # (N L,)
     q_sum = float(G.sum())
     live = G > 0.0  # steps with Q = 0 (and the padding) add nothing to either sum
     if not live.all():
         G = G[live]
     phi_all = batch.phi.reshape(-1, k)
-    eps_all = batch.eps.reshape(-1, k)
     phi = phi_all if live.all() else phi_all[live]
-    eps = eps_all if live.all() else eps_all[live]
-    D = batch.theta - theta_old[None, :]  # eps~ = theta_i + eps - theta_old
-    shifted = bool(np.any(D != 0.0))
-    if shifted:
-        d_rows = np.repeat(D, L, axis=0)
-        eps = eps + (d_rows if live.all() else d_rows[live])
+    eps = recentered_rows(batch, theta_old, None if live.all() else live)
     A, g = [], []
+    if metric == "identity":
+        for sl in policy.block_slices:
+            A.append(np.eye(sl.stop - sl.start) * float(G.sum()))
+            g.append(G @ eps[:, sl])
+        return BlockStats(A=A, g=g, q_sum=q_sum)
     for sl in policy.block_slices:  # the sums decompose per output block
         p = phi[:, sl]
         nrm = np.einsum("rk,rk->r", p, p)  # phi_j^T phi_j
@@ -112,7 +147,8 @@ def block_stats(batch: EpisodeBatch, theta_old: np.ndarray, schedule: Schedule,
 
 def mstep(batch: EpisodeBatch, theta_old: np.ndarray, schedule: Schedule,
           policy: LinearGaussianPolicy, episode_weights: Optional[np.ndarray] = None,
-          reward_weights: Optional[np.ndarray] = None, rcond: float = 1e-10) -> MStepResult:
+          reward_weights: Optional[np.ndarray] = None, rcond: float = 1e-10,
+          metric: str = "phi") -> MStepResult:
     """theta* = theta_old + [sum_i L_i^-1 sum_t Q W]^-1 [sum_i L_i^-1 sum_t Q W eps~] per block (eq 23).
 
     ``episode_weights`` (N,) multiply each episode (trajectory importance weights, eq 16);
@@ -122,7 +158,7 @@ def mstep(batch: EpisodeBatch, theta_old: np.ndarray, schedule: Schedule,
     if not (np.isfinite(rcond) and 0.0 <= rcond < 1.0):
         raise ValueError(f"mstep.rcond must be in [0, 1), got {rcond}")
     theta_old = np.asarray(theta_old, dtype=float)
-    st = block_stats(batch, theta_old, schedule, policy, episode_weights, reward_weights)
+    st = block_stats(batch, theta_old, schedule, policy, episode_weights, reward_weights, metric)
     keep = theta_old.copy()
     if not (np.isfinite(st.q_sum) and st.q_sum > 0.0):
         return MStepResult(keep, False, "all Q = 0: no reward in the batch", st.q_sum)
@@ -156,10 +192,7 @@ def exploration_update(batch: EpisodeBatch, theta_old: np.ndarray, schedule: Sch
 
     Keeps ``sigma_old`` when the batch carries no weight; floors at ``sigma_min``.
     """
-    c = 1.0 / batch.lengths.astype(float)
-    if episode_weights is not None:
-        c = c * np.asarray(episode_weights, dtype=float)
-    G = q_values(batch, schedule, reward_weights) * c[:, None]
+    G = weighted_q(batch, schedule, episode_weights, reward_weights)
     tot = float(G.sum())
     sigma_old = np.asarray(sigma_old, dtype=float)
     if not (np.isfinite(tot) and tot > 0.0):

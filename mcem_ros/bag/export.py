@@ -14,7 +14,7 @@ from mcem_msgs.msg import EpisodeEvent
 from rclpy.serialization import serialize_message
 
 from ..episode import Episode
-from ..learner import EpisodeSpec
+from ..episode import EpisodeSpec
 from ..msgs import event_to_msg, policy_to_msg, reward_to_msg, step_to_msg
 from .writer import BagWriter
 
@@ -35,7 +35,8 @@ def episode_records(ep: Episode, *, t0_ns: int, dt_ns: int = 10_000_000, run_see
         raise ValueError(f"dt_ns must be > 0, got {dt_ns}")
     worker = ep.worker or (namespace.rstrip("/") or "/")
     spec = EpisodeSpec(episode_id=ep.episode_id, iteration=ep.iteration, theta=ep.theta,
-                       sigma=ep.sigma, horizon=ep.horizon, run_seed=run_seed)
+                       sigma=ep.sigma, horizon=ep.horizon, run_seed=run_seed,
+                       exploration=ep.exploration)
     out: List[Record] = []
     p = policy_to_msg(spec, run_id=run_id, block_sizes=block_sizes or [len(ep.theta)],
                       algorithm=algorithm, stamp=t0_ns)

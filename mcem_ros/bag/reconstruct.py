@@ -18,7 +18,7 @@ from typing import Dict, Iterable, List, Optional, Sequence, Tuple
 import numpy as np
 
 from ..assembly import EpisodeAssembler, StepRecord
-from ..learner import EpisodeSpec
+from ..episode import EpisodeSpec
 from ..episode import Episode
 from ..msgs import policy_from_msg, reward_from_bytes, step_from_bytes
 from .cdr import peek_run_id

@@ -42,7 +42,9 @@ from typing import Any, Dict, List, Mapping, Optional, Sequence, Tuple, Union
 import numpy as np
 
 from .episode import Episode, discounted_return
-from .learner import EpisodeSpec, IterationResult, Learner, _pack, _unpack
+from .checkpoint import pack as _pack, unpack as _unpack
+from .episode import EpisodeSpec
+from .learner import IterationResult, Learner
 from .policy import LinearGaussianPolicy
 
 CHECKPOINT_KIND = "cma-es"

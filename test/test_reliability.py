@@ -5,7 +5,6 @@ import hashlib
 import json
 import os
 import signal
-import time
 from pathlib import Path
 from typing import Dict, List
 
@@ -17,7 +16,6 @@ from mcem_ros.bag.reconstruct import reconstruct
 from mcem_ros.config import ConfigError
 from mcem_ros.run import RunOptions, run_stack
 from mcem_ros.runscope import RunScope
-from mcem_ros.schedules import GeometricSchedule
 from test_stack import _args, _batch_thetas
 
 CONFIG = str(REPO / "config" / "mdp2d.yaml")
@@ -79,7 +77,7 @@ def test_two_runs_on_one_domain_learn_what_they_learn_alone(tmp_path, processes)
     ids = set()
     for seed, (out, _) in runs.items():
         # bit for bit the batch learner of its own seed: nothing of the other run got in
-        assert _thetas(out) == _batch_thetas(GeometricSchedule(0.95, 0.99), 3, seed=seed, n=20)
+        assert _thetas(out) == _batch_thetas(3, seed=seed, n=20)
         run_id = json.loads((out / "run.json").read_text())["run_id"]
         info = bag_info([out / "bag"])
         assert set(info["runs"]) == {run_id}, info["runs"]  # the recorder kept only its run
@@ -156,7 +154,7 @@ def test_resume_keeps_every_row_and_bag_and_continues(tmp_path):
     csv_lines = (out / "stats.csv").read_text().splitlines()
     assert len(csv_lines) == 5
     # the resumed run is the uninterrupted one
-    assert _thetas(out) == _batch_thetas(GeometricSchedule(0.95, 0.99), 4, n=20)
+    assert _thetas(out) == _batch_thetas(4, n=20)
     rec = reconstruct([out / "bag"])
     assert sorted({e.iteration for e in rec.episodes}) == [0, 1, 2, 3]
 
@@ -185,7 +183,7 @@ def test_a_lost_worker_hands_its_episodes_on_and_the_run_finishes(tmp_path, proc
         assert proc.returncode == 0, text
         assert "worker /w1 lost: mdp2d_sim exited with code -9" in text
         # the lost episode ran again under its id elsewhere: the result is the full run's
-        assert _thetas(out) == _batch_thetas(GeometricSchedule(0.95, 0.99), 3, n=20)
+        assert _thetas(out) == _batch_thetas(3, n=20)
         rec = reconstruct([out / "bag"])
         per_iteration: Dict[int, int] = {}
         for e in rec.episodes:

@@ -13,8 +13,7 @@ from conftest import REPO, wait_for
 from mcem_ros.learner import Learner
 from mcem_ros.rollout import evaluate, train
 from mcem_ros.run import RunOptions, params_file, run_stack
-from mcem_ros.schedules import FixedSchedule, GeometricSchedule
-from mcem_ros.tasks import as_vector, get_task, make_policy
+from mcem_ros.tasks import get_task, make_policy
 
 CONFIG = REPO / "config" / "mdp2d.yaml"
 
@@ -33,11 +32,21 @@ def _run(out: Path, **kw):
     return json.loads((out / "stats.json").read_text())
 
 
-def _batch_thetas(schedule, iterations: int, seed: int = 1, n: int = 50):
+def _settings(config=CONFIG, **overrides):
+    """The learner settings a run of ``config`` uses (its learner section, then ``overrides``)."""
+    from mcem_ros.config import load_config
+    from mcem_ros.nodes.learner import settings_of
+    task = get_task(load_config(config)["learner"].get("task", "mdp2d"))
+    return settings_of(dict(load_config(config)["learner"], **overrides), task), task
+
+
+def _batch_thetas(iterations: int, seed: int = 1, n: int = 50, config=CONFIG, **overrides):
     """The same learner without ROS: the θ sequence a run must reproduce exactly."""
-    task = get_task("mdp2d")
-    model, policy = task.make_model(), make_policy(task.blocks, 2)
-    learner = Learner(policy, schedule, np.array([5.0, -1.0]), 0.5, n, run_seed=seed, gamma=0.95)
+    from mcem_ros.settings import build_learner
+    settings, task = _settings(config, run_seed=seed, episodes_per_iteration=n, **overrides)
+    model = task.make_model()
+    policy = make_policy(task.blocks, model.obs_dim)
+    learner = build_learner(settings, policy, theta0=list(task.theta0))
     return [r.theta.tolist() for r in train(model, policy, learner, iterations)]
 
 
@@ -59,7 +68,7 @@ def test_composed_mcem_learns_and_reproduces_batch(mcem_single):
     assert mcem_single["value_theta0"] == pytest.approx(v0)
     assert v15 >= 1.15 * v0, (v0, v15)
     # same seeds, same answer: the ROS run is the batch learner, bit for bit
-    assert [r["theta"] for r in rows] == _batch_thetas(GeometricSchedule(0.95, 0.99), 15)
+    assert [r["theta"] for r in rows] == _batch_thetas(15)
 
 
 def test_processes_give_the_same_run(tmp_path, mcem_single):
@@ -73,7 +82,7 @@ def test_processes_give_the_same_run(tmp_path, mcem_single):
 def test_power_runs_through_the_stack(tmp_path):
     stats = _run(tmp_path / "run", algorithm="power", horizon=80)
     thetas = [r["theta"] for r in stats["iterations"]]
-    assert thetas == _batch_thetas(FixedSchedule(80), 15)
+    assert thetas == _batch_thetas(15, algorithm="power", horizon=80)
 
 
 def test_fleet_of_three_matches_one_worker(tmp_path, mcem_single):
@@ -115,7 +124,7 @@ def test_learner_killed_mid_iteration_resumes(tmp_path, processes, rclpy_context
     final = Learner.load_checkpoint(opts.out / "checkpoint.npz")
     assert final.iteration == 3
     # no episode counted twice: the result is the uninterrupted batch run's
-    assert final.theta.tolist() == _batch_thetas(GeometricSchedule(0.95, 0.99), 3, n=20)[-1]
+    assert final.theta.tolist() == _batch_thetas(3, n=20)[-1]
     for p in (sim, ctrl):
         assert p.poll() is None
     node.destroy_node()
@@ -131,13 +140,9 @@ def test_other_tasks_run_through_the_stack_like_the_batch_learner(tmp_path, task
         "mcem_run.evaluation={runs: 0}"])
     assert run_stack(RunOptions.from_args(args)) == 0
     rows = json.loads((out / "stats.json").read_text())["iterations"]
-    t = get_task(task)
-    model, policy = t.make_model(), make_policy(t.blocks, t.make_model().obs_dim)
-    learner = Learner(policy, GeometricSchedule(cfg["gamma"], cfg["delta"], 40),
-                      np.asarray(cfg["theta0"], float), as_vector("sigma", cfg["sigma"], policy.n_theta), 3,
-                      run_seed=cfg["run_seed"], gamma=cfg["gamma"],
-                      reuse_iterations=cfg.get("reuse_iterations", 0))
-    assert [r["theta"] for r in rows] == [r.theta.tolist() for r in train(model, policy, learner, 2)]
+    want = _batch_thetas(2, seed=cfg["run_seed"], n=3, config=REPO / "config" / f"{task}.yaml",
+                         max_horizon=40)
+    assert [r["theta"] for r in rows] == want
 
 
 def test_ctrl_c_writes_the_run_folder_and_loses_nothing(tmp_path, processes):

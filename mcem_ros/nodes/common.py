@@ -94,7 +94,8 @@ def _widen_override(node: Node, name: str, default: Any) -> None:
         return
     if isinstance(default, float) and over.type_ == Parameter.Type.INTEGER:
         node._parameter_overrides[name] = Parameter(name, value=float(over.value))
-    elif (isinstance(default, list) and default and isinstance(default[0], float)
+    elif ((default is Parameter.Type.DOUBLE_ARRAY or
+           (isinstance(default, list) and default and isinstance(default[0], float)))
           and over.type_ == Parameter.Type.INTEGER_ARRAY):
         node._parameter_overrides[name] = Parameter(name, value=[float(v) for v in over.value])
 

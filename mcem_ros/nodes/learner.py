@@ -28,7 +28,7 @@ from mcem_ros.runscope import RunScope, check_run_id, new_run_id
 RETRY_REASONS = ("stale state", "reset", "superseded", "shutdown", "missing", "no policy")
 #: times one episode id is run again before it is given up for a fresh one
 MAX_RETRIES = 3
-from mcem_ros.tasks import TASKS, as_vector, format_blocks, get_task, make_policy, parse_blocks
+from mcem_ros.tasks import TASKS, format_blocks, get_task, make_policy, parse_blocks
 
 
 @dataclass
@@ -45,74 +45,73 @@ class _Worker:
     assigned: float = 0.0  #: when it was first published
 
 
-def build_learner(get, policy, task):
-    """The core learner from parameter values (``get(name)``); shared with `mcem offline`."""
-    from mcem_ros.learner import Learner
-    from mcem_ros.schedules import make_schedule
+#: the CMA-ES learner's own parameters (its other settings are the shared ones below)
+CMA_PARAMETERS = (
+    ("popsize", 0, "cma: candidates per generation (0 = episodes_per_iteration / "
+     "episodes_per_candidate)", 0, 10**6),
+    ("episodes_per_candidate", 5, "cma: episodes each candidate theta runs", 1, 10**6),
+    ("cma_horizon", 0, "cma: horizon of every episode (0 = delta / (1 - delta))", 0, 10**7),
+)
 
-    algorithm = get("algorithm")
-    if algorithm == "cma":
-        from mcem_ros.cmaes import build_cma_learner
-        m = get("episodes_per_candidate")
-        try:
+
+def task_defaults(task) -> Dict[str, object]:
+    """The settings whose defaults depend on the task."""
+    return {"gamma": float(task.gamma), "theta0": [float(v) for v in task.theta0],
+            "sigma_relative": float(task.sigma_relative)}
+
+
+def settings_of(values: Dict[str, object], task):
+    """LearnerSettings from parameter values (the keys of the settings table only)."""
+    from mcem_ros.settings import FIELDS, LearnerSettings
+    names = {f.name for f in FIELDS}
+    given = {k: v for k, v in values.items() if k in names}
+    if given.get("algorithm") == "cma":
+        given["algorithm"] = "mcem"  # the shared settings are checked as for MCEM
+        given["gamma"] = min(float(given.get("gamma", task.gamma)), float(given.get("delta", 0.99)) - 1e-9)
+    return LearnerSettings.from_params(given, section=None, defaults=task_defaults(task))
+
+
+def build_learner(get, policy, task):
+    """The core learner from parameter values (``get(name)``): Learner, or CmaLearner."""
+    from mcem_ros.settings import FIELDS, build_learner as build
+
+    values = {f.name: get(f.name) for f in FIELDS}
+    try:
+        if values["algorithm"] == "cma":
+            from mcem_ros.cmaes import build_cma_learner
+            settings = settings_of(values, task)
+            theta0 = settings.values["theta0"] or list(task.theta0)
+            sigma0 = settings.initial_sigma(np.asarray(theta0, dtype=float))
             return build_cma_learner({
-                "popsize": get("popsize") or None, "episodes_per_candidate": m,
+                "popsize": get("popsize") or None, "episodes_per_candidate": get("episodes_per_candidate"),
                 "episodes_per_iteration": get("episodes_per_iteration"),
                 "horizon": get("cma_horizon") or None, "delta": get("delta"),
-                "sigma0": get("sigma"), "theta0": get("theta0") or None,
-                "run_seed": get("run_seed"), "gamma": get("gamma")}, policy, task)
-        except ValueError as exc:
-            raise ParameterError(f"learner: {exc}") from exc
-    if algorithm == "mcem" and not get("gamma") < get("delta"):
-        raise ParameterError(f"learner: parameters 'gamma' = {get('gamma')} and 'delta' = "
-                             f"{get('delta')}: MCEM needs gamma < delta < 1")
-    schedule = make_schedule(algorithm, get("gamma"), get("delta"), get("horizon"),
-                             get("max_horizon"))
-    theta0 = get("theta0") or list(task.theta0)
-    n = policy.n_theta
-    try:
-        theta0 = as_vector("theta0", theta0, n)
-        sigma = as_vector("sigma", get("sigma"), n)
+                "sigma0": sigma0.tolist(), "theta0": theta0, "run_seed": get("run_seed"),
+                "gamma": get("gamma")}, policy, task)
+        return build(settings_of(values, task), policy, theta0=list(task.theta0))
     except ValueError as exc:
         raise ParameterError(f"learner: {exc}") from exc
-    return Learner(
-        policy=policy, schedule=schedule, theta0=theta0, sigma=sigma,
-        episodes_per_iteration=get("episodes_per_iteration"), run_seed=get("run_seed"),
-        gamma=get("gamma"), reuse_iterations=get("reuse_iterations"),
-        per_decision=get("per_decision"), best_n=get("best_n"),
-        adapt_sigma=get("adapt_sigma"),
-        reward_transform=None if get("reward_transform") == "none" else get("reward_transform"),
-    )
 
 
 def declare_learning_parameters(node: Node, task) -> None:
-    """The learner's algorithm parameters, with ranges."""
-    declare(node, "algorithm", "mcem", "mcem (geometric horizon), power (fixed horizon H) or cma "
-            "(CMA-ES over theta: deterministic episodes; its bags cannot be reweighted)",
-            choices=("mcem", "power", "cma"))
-    declare(node, "popsize", 0, "cma: candidates per generation (0 = episodes_per_iteration / "
-            "episodes_per_candidate)", lo=0, hi=10**6)
-    declare(node, "episodes_per_candidate", 5, "cma: episodes each candidate theta runs",
-            lo=1, hi=10**6)
-    declare(node, "cma_horizon", 0, "cma: horizon of every episode (0 = delta / (1 - delta))",
-            lo=0, hi=10**7)
-    declare(node, "gamma", float(task.gamma), "discount factor", lo=0.0, hi=0.999999)
-    declare(node, "delta", 0.99, "MCEM horizon parameter: T ~ (1-delta) delta^T; gamma < delta < 1",
-            lo=1e-9, hi=0.999999)
-    declare(node, "horizon", 80, "PoWER horizon H (steps t = 0..H)", lo=0, hi=10**7)
-    declare(node, "max_horizon", 0, "cap on a sampled MCEM horizon (0 = none)", lo=0, hi=10**7)
-    declare(node, "sigma", [float(task.sigma)], "exploration std per parameter (one value = all)",
-            lo=0.0, hi=1e6)
-    declare(node, "episodes_per_iteration", 50, "episodes per EM iteration", lo=1, hi=10**6)
-    declare(node, "theta0", [float(v) for v in task.theta0], "initial theta")
-    declare(node, "run_seed", 0, "seed of the run (episode streams derive from it)", lo=0, hi=2**62)
-    declare(node, "reuse_iterations", 0, "reuse episodes of this many past iterations by "
-            "importance sampling (eq 16)", lo=0, hi=1000)
-    declare(node, "per_decision", False, "per-decision importance ratios")
-    declare(node, "best_n", 0, "use only the best N episodes (Kober's variant; 0 = all)", lo=0, hi=10**6)
-    declare(node, "adapt_sigma", False, "adapt sigma from the weighted eps (off = paper)")
-    declare(node, "reward_transform", "none", "transform for rewards < 0",
-            choices=("none", "exp", "shift"))
+    """The learner's settings (mcem_ros.settings.FIELDS: one table for the node, `mcem run`,
+    `mcem offline` and the experiments), plus the CMA-ES ones."""
+    from rclpy.parameter import Parameter
+    from mcem_ros.settings import FIELDS
+
+    over = task_defaults(task)
+    for f in FIELDS:
+        default = over.get(f.name, f.default)
+        choices = f.choices + ("cma",) if f.name == "algorithm" else f.choices
+        if f.type == "float_list" and not default:
+            default = Parameter.Type.DOUBLE_ARRAY  # typed, no default value: empty
+        elif f.type == "float":
+            default = float(default)
+        desc = f.description + ("; cma: CMA-ES over theta (deterministic episodes; its bags "
+                                "cannot be reweighted)" if f.name == "algorithm" else "")
+        declare(node, f.name, default, desc, lo=f.lo, hi=f.hi, choices=choices or None)
+    for name, default, desc, lo, hi in CMA_PARAMETERS:
+        declare(node, name, default, desc, lo=lo, hi=hi)
 
 
 class LearnerNode(Node):
@@ -154,7 +153,9 @@ class LearnerNode(Node):
         port_as_string(self)  # -p live:=8765 is an integer
         live = declare(self, "live", "", "serve the live view (foxglove-sdk WebSocket) on PORT "
                        "(127.0.0.1) or HOST:PORT ('' = off)")
-        get = lambda n: self.get_parameter(n).value  # noqa: E731
+        def get(name: str) -> object:
+            value = self.get_parameter(name).value
+            return [] if value is None else value  # a typed list parameter left empty
         from mcem_ros.cmaes import checkpoint_kind, load_learner_checkpoint
         try:
             check_run_id(run_id)

@@ -212,4 +212,22 @@ def build_learner(settings: LearnerSettings, policy, theta0: Optional[Sequence[f
                    metric=v["metric"], shared_horizon=v["shared_horizon"])
 
 
-__all__ = ["Field", "FIELDS", "field_table", "LearnerSettings", "build_learner"]
+def task_defaults(task: Any) -> Dict[str, Any]:
+    """The settings whose defaults depend on the task (mcem_ros.tasks.Task)."""
+    return {"gamma": float(task.gamma), "theta0": [float(v) for v in task.theta0],
+            "sigma_relative": float(task.sigma_relative)}
+
+
+def learner_settings(params: Mapping[str, Any], task: Any) -> LearnerSettings:
+    """LearnerSettings of a learner's parameters (a config section or the node's parameter
+    values; keys that are not settings, e.g. `features` or `workers`, are the node's own)."""
+    given = {k: v for k, v in params.items() if k in _BY_NAME}
+    if given.get("algorithm") == "cma":  # CMA-ES shares the other settings, checked as for MCEM
+        given["algorithm"] = "mcem"
+        given["gamma"] = min(float(given.get("gamma", task.gamma)),
+                             float(given.get("delta", 0.99)) - 1e-9)
+    return LearnerSettings.from_params(given, section=None, defaults=task_defaults(task))
+
+
+__all__ = ["Field", "FIELDS", "field_table", "LearnerSettings", "build_learner", "learner_settings",
+           "task_defaults"]

@@ -18,6 +18,11 @@ from mcem_ros.mstep import mstep
 U_STAR = 3.0
 
 
+#: the paper's method (the Learner's own defaults), named in full in the configs
+PAPER = {"exploration": "step", "metric": "phi", "absorbing_terminal": False,
+         "importance": "standard", "sigma_adaptation": "none", "reuse_iterations": 0}
+
+
 def bandit(n: int, theta: float, sigma: float, seed: int, first_id: int = 0):
     """One-step bandit: phi = 1, u = theta + eps, r = exp(-(u - 3)^2 / 2)."""
     rng = np.random.default_rng(seed)
@@ -37,8 +42,8 @@ def config(tmp_path):
     path = tmp_path / "bandit.yaml"
     path.write_text(yaml.safe_dump({
         "/**": {"ros__parameters": {"task": "mdp2d"}},
-        "learner": {"ros__parameters": {"features": ["0"], "algorithm": "power", "horizon": 0,
-                                        "sigma": [1.0], "theta0": [0.0], "gamma": 0.95}}}))
+        "learner": {"ros__parameters": dict(PAPER, features=["0"], algorithm="power", horizon=0,
+                                            sigma=[1.0], theta0=[0.0], gamma=0.95)}}))
     return path
 
 
@@ -134,9 +139,9 @@ def test_recorded_run_gives_the_live_update_bit_for_bit(tmp_path):
     cfg = tmp_path / "mdp2d.yaml"
     cfg.write_text(yaml.safe_dump({
         "/**": {"ros__parameters": {"task": "mdp2d"}},
-        "learner": {"ros__parameters": {"algorithm": "mcem", "gamma": 0.95, "delta": 0.99,
-                                        "max_horizon": 0, "sigma": [0.5],
-                                        "theta0": theta0.tolist()}}}))
+        "learner": {"ros__parameters": dict(PAPER, algorithm="mcem", gamma=0.95, delta=0.99,
+                                            max_horizon=0, sigma=[0.5],
+                                            theta0=theta0.tolist())}}))
     rec = reconstruct(write_episodes(tmp_path / "run", episodes, run_seed=7))
     assert len(rec.episodes) == 30 and rec.skipped == []
     it = offline_updates(rec.episodes, settings_from_config(cfg, obs_dim=2))[0]

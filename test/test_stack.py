@@ -35,9 +35,9 @@ def _run(out: Path, **kw):
 def _settings(config=CONFIG, **overrides):
     """The learner settings a run of ``config`` uses (its learner section, then ``overrides``)."""
     from mcem_ros.config import load_config
-    from mcem_ros.nodes.learner import settings_of
+    from mcem_ros.settings import learner_settings
     task = get_task(load_config(config)["learner"].get("task", "mdp2d"))
-    return settings_of(dict(load_config(config)["learner"], **overrides), task), task
+    return learner_settings(dict(load_config(config)["learner"], **overrides), task), task
 
 
 def _batch_thetas(iterations: int, seed: int = 1, n: int = 50, config=CONFIG, **overrides):

@@ -12,16 +12,15 @@ import numpy as np
 import yaml
 
 from ..episode import Episode, EpisodeBatch
-from ..importance import importance_weights, self_normalize
+from ..importance import episode_importance, self_normalize
 from ..mstep import mstep
 from ..policy import LinearGaussianPolicy
-from ..rewards import make_transform
-from ..schedules import make_schedule
+from ..settings import build_learner, learner_settings
 
 
 @dataclass
 class OfflineSettings:
-    """What an offline update needs besides the episodes."""
+    """What an offline update needs besides the episodes (from the run's LearnerSettings)."""
 
     policy: LinearGaussianPolicy
     schedule: Any  #: GeometricSchedule (MCEM) or FixedSchedule (PoWER)
@@ -29,6 +28,9 @@ class OfflineSettings:
     sigma: np.ndarray
     reward_transform: Any = None
     per_decision: bool = False
+    importance: str = "standard"  #: for episode exploration: 'standard' or 'balance'
+    metric: str = "phi"  #: W_it of eq 23
+    absorbing_terminal: bool = False
 
 
 @dataclass
@@ -62,33 +64,28 @@ def settings_from_config(config: Path | str | Mapping[str, Any], obs_dim: int,
                          theta: Optional[Sequence[float]] = None) -> OfflineSettings:
     """Settings from a task config (path, or the dict of :func:`mcem_ros.config.load_config`).
 
-    Reads the learner's parameters as the learner node does (the `/**` section merged in):
-    task, features, theta0, sigma, gamma, algorithm, delta, horizon, max_horizon (0 = none),
-    per_decision, reward_transform. ``theta`` overrides theta0.
+    The learner section is read through the same LearnerSettings table as the learner node
+    (the `/**` section merged in, the task's defaults); ``theta`` overrides theta0.
     """
     from ..config import load_config, node_params
-    from ..tasks import as_vector, format_blocks, get_task, make_policy, parse_blocks
+    from ..tasks import format_blocks, get_task, make_policy, parse_blocks
 
     cfg = load_config(config) if isinstance(config, (str, Path)) else dict(config)
     p = node_params(cfg, "learner")
     task = get_task(str(p.get("task", "mdp2d")))
     policy = make_policy(parse_blocks(p.get("features", format_blocks(task.blocks))), obs_dim)
-    n = policy.n_theta
-    t0 = theta if theta is not None else (p.get("theta0") or list(task.theta0))
-    sigma = as_vector("sigma", p.get("sigma", task.sigma), n)
-    if np.any(sigma <= 0):
-        raise ValueError(f"sigma must be > 0 for importance weights, got {sigma.tolist()}")
-    gamma = float(p.get("gamma", task.gamma))
-    algo = str(p.get("algorithm", "mcem")).lower()
-    try:
-        schedule = make_schedule(algo, gamma, float(p.get("delta", 0.99)), int(p.get("horizon", 80)),
-                                 int(p.get("max_horizon", 0) or 0))
-    except ValueError as exc:
-        raise ValueError(f"config: learner parameter {exc}") from None
-    rt = p.get("reward_transform", "none")
-    return OfflineSettings(policy=policy, schedule=schedule, theta0=as_vector("theta", t0, n),
-                           sigma=sigma, reward_transform=make_transform(None if rt == "none" else rt),
-                           per_decision=bool(p.get("per_decision", False)))
+    settings = learner_settings(p, task)
+    learner = build_learner(settings, policy, theta0=list(task.theta0))
+    t0 = np.asarray(theta, dtype=float) if theta is not None else learner.theta
+    if t0.shape != (policy.n_theta,):
+        raise ValueError(f"theta: expected {policy.n_theta} values, got {t0.size}")
+    if np.any(learner.sigma <= 0):
+        raise ValueError(f"sigma must be > 0 for importance weights, got {learner.sigma.tolist()}")
+    v = settings.values
+    return OfflineSettings(policy=policy, schedule=learner.schedule, theta0=t0, sigma=learner.sigma,
+                           reward_transform=learner.reward_transform,
+                           per_decision=v["per_decision"], importance=v["importance"],
+                           metric=v["metric"], absorbing_terminal=v["absorbing_terminal"])
 
 
 def load_theta(source: Path | str) -> List[float]:
@@ -134,14 +131,17 @@ def offline_updates(episodes: Sequence[Episode], settings: OfflineSettings,
                          f"configured features give n_theta = {n}")
     tr = settings.reward_transform
     usable = [dataclasses.replace(e, r=tr.apply(e.r, e.episode_id)) for e in usable]
-    batch = EpisodeBatch.from_episodes(usable)
+    batch = EpisodeBatch.from_episodes(usable, settings.absorbing_terminal)
     theta = settings.theta0.copy()
     out: List[OfflineIteration] = []
     for k in range(iterations):
-        iw = importance_weights(batch, settings.policy, theta, settings.sigma,
-                                per_decision=settings.per_decision)
+        # eq 16: one parameter-space ratio per episode for episode exploration, per-step
+        # ratios for step exploration (the same function as the learner's reuse buffer)
+        iw = episode_importance(usable, settings.policy, theta, settings.sigma,
+                                settings.importance, settings.per_decision)
         res = mstep(batch, theta, settings.schedule, settings.policy,
-                    episode_weights=iw.episode, reward_weights=iw.reward)  # eq 23 with eq 16 weights
+                    episode_weights=iw.episode, reward_weights=iw.reward,
+                    metric=settings.metric)  # eq 23 with eq 16 weights
         w = self_normalize(iw.log_w)  # trajectory weights, mean 1
         lw = iw.log_w[np.isfinite(iw.log_w)]
         out.append(OfflineIteration(

@@ -10,9 +10,10 @@ from __future__ import annotations
 import os
 import time
 from dataclasses import dataclass
-from typing import Dict, List, Optional
+from typing import Dict, List
 
 import numpy as np
+from rclpy.exceptions import ParameterUninitializedException
 from rclpy.node import Node
 
 from mcem_msgs.msg import EpisodeEvent, IterationStats, PolicyParams, Reward, Step
@@ -54,32 +55,15 @@ CMA_PARAMETERS = (
 )
 
 
-def task_defaults(task) -> Dict[str, object]:
-    """The settings whose defaults depend on the task."""
-    return {"gamma": float(task.gamma), "theta0": [float(v) for v in task.theta0],
-            "sigma_relative": float(task.sigma_relative)}
-
-
-def settings_of(values: Dict[str, object], task):
-    """LearnerSettings from parameter values (the keys of the settings table only)."""
-    from mcem_ros.settings import FIELDS, LearnerSettings
-    names = {f.name for f in FIELDS}
-    given = {k: v for k, v in values.items() if k in names}
-    if given.get("algorithm") == "cma":
-        given["algorithm"] = "mcem"  # the shared settings are checked as for MCEM
-        given["gamma"] = min(float(given.get("gamma", task.gamma)), float(given.get("delta", 0.99)) - 1e-9)
-    return LearnerSettings.from_params(given, section=None, defaults=task_defaults(task))
-
-
 def build_learner(get, policy, task):
     """The core learner from parameter values (``get(name)``): Learner, or CmaLearner."""
-    from mcem_ros.settings import FIELDS, build_learner as build
+    from mcem_ros.settings import FIELDS, build_learner as build, learner_settings
 
     values = {f.name: get(f.name) for f in FIELDS}
     try:
         if values["algorithm"] == "cma":
             from mcem_ros.cmaes import build_cma_learner
-            settings = settings_of(values, task)
+            settings = learner_settings(values, task)
             theta0 = settings.values["theta0"] or list(task.theta0)
             sigma0 = settings.initial_sigma(np.asarray(theta0, dtype=float))
             return build_cma_learner({
@@ -88,7 +72,7 @@ def build_learner(get, policy, task):
                 "horizon": get("cma_horizon") or None, "delta": get("delta"),
                 "sigma0": sigma0.tolist(), "theta0": theta0, "run_seed": get("run_seed"),
                 "gamma": get("gamma")}, policy, task)
-        return build(settings_of(values, task), policy, theta0=list(task.theta0))
+        return build(learner_settings(values, task), policy, theta0=list(task.theta0))
     except ValueError as exc:
         raise ParameterError(f"learner: {exc}") from exc
 
@@ -97,7 +81,7 @@ def declare_learning_parameters(node: Node, task) -> None:
     """The learner's settings (mcem_ros.settings.FIELDS: one table for the node, `mcem run`,
     `mcem offline` and the experiments), plus the CMA-ES ones."""
     from rclpy.parameter import Parameter
-    from mcem_ros.settings import FIELDS
+    from mcem_ros.settings import FIELDS, task_defaults
 
     over = task_defaults(task)
     for f in FIELDS:
@@ -154,8 +138,10 @@ class LearnerNode(Node):
         live = declare(self, "live", "", "serve the live view (foxglove-sdk WebSocket) on PORT "
                        "(127.0.0.1) or HOST:PORT ('' = off)")
         def get(name: str) -> object:
-            value = self.get_parameter(name).value
-            return [] if value is None else value  # a typed list parameter left empty
+            try:
+                return self.get_parameter(name).value
+            except ParameterUninitializedException:
+                return []  # a typed list parameter left empty
         from mcem_ros.cmaes import checkpoint_kind, load_learner_checkpoint
         try:
             check_run_id(run_id)

@@ -6,6 +6,17 @@
     task: helicopter
 learner:
   ros__parameters:
+    # New defaults (mcem_ros/settings.py, measured in docs/results.md): exploration held per
+    # episode, sigma_k = sigma_relative * |theta0_k| adapted by PoWER's variance update within
+    # [0.1, 3] sigma0, episodes of the last 2 iterations reused with parameter-space weights.
+    # The paper's method instead: exploration: step, sigma: [0.01], sigma_adaptation: none,
+    # reuse_iterations: 0, metric: phi, absorbing_terminal: false, importance: standard
+    exploration: episode
+    # sigma_relative 0.01 for this task (by measurement: larger steps make the tuned
+    # competition controller worse; 0.01 x |theta0| flew every learning episode crash-free)
+    sigma_relative: 0.01
+    sigma_adaptation: power
+    reuse_iterations: 2
     algorithm: mcem          # mcem | power
     gamma: 0.95
     delta: 0.99              # MCEM: T ~ (1 - delta) delta^T
@@ -18,14 +29,8 @@ learner:
              -0.0185, -0.0322, 0.7904, 0.0,
              -0.1969,
              0.0513, 0.1348, 0.23]
-    # sigma_eps: the paper gives no value ("the same exploration noise in both algorithms")
-    # and reports no crash. 0.01 (about half the smallest |theta| of the position/velocity
-    # gains) flew 50 of 50 noisy 6000-step episodes of the competition controller crash-free;
-    # 0.05 already crashed one.
-    sigma: [0.01]
     episodes_per_iteration: 100
     run_seed: 1
-    reuse_iterations: 0
 controller:
   ros__parameters:
     mode: lockstep           # lockstep (sim time) | realtime (wall timer at rate_hz)

@@ -6,16 +6,23 @@
     task: mdp2d
 learner:
   ros__parameters:
+    # New defaults (mcem_ros/settings.py, measured in docs/results.md): exploration held per
+    # episode, sigma_k = sigma_relative * |theta0_k| adapted by PoWER's variance update within
+    # [0.1, 3] sigma0, episodes of the last 2 iterations reused with parameter-space weights.
+    # The paper's method instead: exploration: step, sigma: [0.5], sigma_adaptation: none,
+    # reuse_iterations: 0, metric: phi, absorbing_terminal: false, importance: standard
+    exploration: episode
+    sigma_relative: 0.5
+    sigma_adaptation: power
+    reuse_iterations: 2
     algorithm: mcem          # mcem | power
     gamma: 0.95
     delta: 0.99              # MCEM: T ~ (1 - delta) delta^T
     horizon: 80              # PoWER: fixed H
     max_horizon: 0           # no cap on T
-    sigma: [0.5]             # sigma_eps
     episodes_per_iteration: 50
     theta0: [5.0, -1.0]
     run_seed: 1
-    reuse_iterations: 0
 controller:
   ros__parameters:
     mode: lockstep           # lockstep (sim time) | realtime (wall timer at rate_hz)

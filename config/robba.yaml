@@ -10,16 +10,23 @@
     task: robba
 learner:
   ros__parameters:
+    # New defaults (mcem_ros/settings.py, measured in docs/results.md): exploration held per
+    # episode, sigma_k = sigma_relative * |theta0_k| adapted by PoWER's variance update within
+    # [0.1, 3] sigma0, episodes of the last 2 iterations reused with parameter-space weights.
+    # The paper's method instead: exploration: step, sigma: [0.1], sigma_adaptation: none,
+    # reuse_iterations: 0, metric: phi, absorbing_terminal: false, importance: standard
+    exploration: episode
+    sigma_relative: 0.5
+    sigma_adaptation: power
+    reuse_iterations: 2
     algorithm: mcem
     gamma: 0.99
     delta: 0.992             # MCEM: T ~ (1 - delta) delta^T (paper)
     horizon: 200             # PoWER only
     max_horizon: 0
     theta0: [1.0, 0.1, 16.0, 2.0]   # hand-tuned start gain, u = theta . x in V (robba.HAND_TUNED_THETA)
-    sigma: [0.1]             # sigma_eps per parameter
     episodes_per_iteration: 20      # paper
     run_seed: 1
-    reuse_iterations: 2      # importance sampling of the last iterations' episodes (eq 16)
 controller:
   ros__parameters:
     mode: lockstep           # realtime on the robot

@@ -215,6 +215,27 @@ class Evaluator:
         return float(res.mean_discounted_return)
 
 
+def learning_summary(opts: RunOptions) -> str:
+    """One line: the algorithm, how eps is drawn and how sigma is chosen and adapted."""
+    from .settings import learner_settings
+    lp = node_params(opts.cfg, "learner")
+    task = get_task(opts.task)
+    if lp.get("algorithm") == "cma":
+        return ("algorithm cma: CMA-ES over theta with deterministic episodes; its bags are "
+                "recorded, but cannot be reweighted for MCEM or `mcem offline`")
+    v = learner_settings(lp, task).values
+    algo = "PoWER (H = %d)" % v["horizon"] if v["algorithm"] == "power" else \
+        "MCEM (delta = %g)" % v["delta"]
+    eps = "held per episode" if v["exploration"] == "episode" else "fresh every step (eq 17)"
+    sigma = (f"sigma = {v['sigma']}" if v["sigma"] else
+             f"sigma = {v['sigma_relative']:g} x |theta0|")
+    adapt = ("fixed" if v["sigma_adaptation"] == "none" else
+             f"adapted by '{v['sigma_adaptation']}' within {v['sigma_bounds']} x sigma0")
+    reuse = (f"reusing {v['reuse_iterations']} past iteration(s) ({v['importance']} weights)"
+             if v["reuse_iterations"] else "no reuse")
+    return f"{algo}: exploration {eps}; {sigma}, {adapt}; {reuse}"
+
+
 def _first_missing(path: Path) -> Path:
     """The outermost folder of ``path`` that does not exist yet (what mkdir -p creates)."""
     path = path.absolute()
@@ -291,9 +312,7 @@ def run_stack(opts: RunOptions) -> int:
         what = "resumed" if opts.resume else "started"
         bar.write(f"run {opts.run_id} {what}: {opts.out}" +
                   (f", bag {opts.segment}" if opts.segment else ", no bag"))
-        if node_params(opts.cfg, "learner").get("algorithm") == "cma":
-            bar.write("algorithm cma: CMA-ES over theta with deterministic episodes; its bags are "
-                      "recorded, but cannot be reweighted for MCEM or `mcem offline`")
+        bar.write(learning_summary(opts))
         if meta["value_theta0"] is not None and not opts.resume:
             bar.write(f"value of theta0 {np.round(evaluator.theta0, 4).tolist()}: "
                       f"{meta['value_theta0']:.4f}")

@@ -37,9 +37,10 @@ import json
 import math
 import os
 import tempfile
-from typing import Any, Dict, List, Mapping, Optional, Sequence, Tuple, Union
+from typing import Any, Dict, List, Mapping, Optional, Protocol, Sequence, Tuple, Union
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from .episode import Episode, discounted_return
 from .learner import EpisodeSpec, IterationResult, Learner, _pack, _unpack
@@ -82,13 +83,24 @@ def _int_at_least(name: str, v: Any, lo: int) -> int:
     return int(v)
 
 
+class _AskTell(Protocol):
+    """The part of pycma's CMAEvolutionStrategy this learner uses (pycma has no type hints)."""
+
+    mean: Any  #: current mean of the search distribution
+    stds: Any  #: per-parameter standard deviations
+
+    def ask(self) -> List[Any]: ...
+
+    def tell(self, solutions: List[Any], function_values: Sequence[float]) -> None: ...
+
+
 class CmaLearner:
     """Ask/tell CMA-ES over theta; same interface as :class:`mcem_ros.learner.Learner`."""
 
     reweightable = False  #: episodes of other policies cannot be reused (no bags, no reuse)
 
     def __init__(self, policy: LinearGaussianPolicy, theta0: np.ndarray,
-                 sigma0: Union[float, Sequence[float]], popsize: Optional[int] = None,
+                 sigma0: ArrayLike, popsize: Optional[int] = None,
                  episodes_per_candidate: int = 1, horizon: int = 99, run_seed: int = 0,
                  gamma: float = 0.95) -> None:
         import cma
@@ -117,7 +129,7 @@ class CmaLearner:
         self.episodes_per_iteration = self.popsize * self.episodes_per_candidate
         self.run_id = ""  #: identity of the run (set by the caller; kept in the checkpoint)
         self._cma_version = str(cma.__version__)
-        self._es = None
+        self._es: _AskTell
         self._start_es()
         self.iteration = 0
         self._next_id = 0
@@ -302,8 +314,9 @@ class CmaLearner:
         k, theta_old = self.iteration, self.theta.copy()
         fresh = [self._current[i][1] for i in sorted(self._current)]
         fit = self.fitness()
+        told: Optional[List[float]]
         if np.all(np.isfinite(fit)):
-            told: Optional[List[float]] = [float(-f) for f in fit]  # pycma minimizes
+            told = [float(-f) for f in fit]  # pycma minimizes
             self._es.tell(self._asked, told)
             updated, reason = True, ""
         else:
@@ -318,8 +331,9 @@ class CmaLearner:
             mean_disc = float(np.mean([discounted_return(e.r, self.gamma) for e in fresh]))
         else:
             mean_ret = mean_disc = float("nan")
-        native = (float(np.mean([np.sum(e.r_native) for e in fresh]))
-                  if fresh and all(e.r_native is not None for e in fresh) else None)
+        natives = [e.r_native for e in fresh if e.r_native is not None]
+        native = (float(np.mean([np.sum(r) for r in natives]))
+                  if fresh and len(natives) == len(fresh) else None)
         result = IterationResult(
             iteration=k, theta_old=theta_old, theta=self.theta.copy(), sigma=self.sigma.copy(),
             episodes=len(fresh), reused=0, dropped=self._dropped, ess=float(len(fresh)),

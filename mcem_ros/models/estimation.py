@@ -6,16 +6,17 @@ body). Output: x = [tilt (deg), tilt rate (deg/s), linear velocity (m/s), positi
 """
 from __future__ import annotations
 
-from typing import Optional, Sequence
+from typing import Optional
 
 import numpy as np
+from numpy.typing import ArrayLike
 from filterpy.kalman import KalmanFilter
 
 DEG = 180.0 / np.pi
 _AXES = {"x": 0, "y": 1, "z": 2}
 
 
-def accel_tilt_deg(linear_acceleration: Sequence[float], pitch_axis: str = "y") -> float:
+def accel_tilt_deg(linear_acceleration: ArrayLike, pitch_axis: str = "y") -> float:
     """Tilt from the gravity direction alone (deg); positive leaning towards +x."""
     a = np.asarray(linear_acceleration, dtype=np.float64)
     if a.shape != (3,):
@@ -72,8 +73,8 @@ class TiltEstimator:
         self._last_rate = 0.0
         self.state = np.zeros(4)
 
-    def update(self, linear_acceleration: Sequence[float], angular_velocity: Sequence[float],
-               wheel_positions: Sequence[float], dt: Optional[float] = None) -> np.ndarray:
+    def update(self, linear_acceleration: ArrayLike, angular_velocity: ArrayLike,
+               wheel_positions: ArrayLike, dt: Optional[float] = None) -> np.ndarray:
         """Fuse one sample; returns x = [tilt deg, tilt rate deg/s, velocity m/s, position m]."""
         h = self.dt if dt is None else float(dt)
         if not (np.isfinite(h) and h > 0):

@@ -9,9 +9,10 @@ Actions (N, 4) in [-1, 1]: a0 aileron, a1 elevator, a2 rudder, a3 collective.
 from __future__ import annotations
 
 import math
-from typing import List, Sequence, Tuple
+from typing import List, Tuple
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from .base import check_batch, check_step
 from .jit import B1C, F1C, F2, F2C, ensure_compiled, kernel
@@ -266,15 +267,15 @@ class Helicopter:
     max_steps = MAX_STEPS
     terminal_reason = "crash"  #: step() is terminal only for a crash
 
-    def __init__(self, noise: bool = True, wind: Sequence[float] = (0.0, 0.0)) -> None:
-        wind = np.asarray(wind, dtype=np.float64)
-        if wind.shape != (2,) or not np.all(np.isfinite(wind)):
-            raise ValueError(f"wind must be two finite numbers (north, east) in m/s, got {wind}")
+    def __init__(self, noise: bool = True, wind: ArrayLike = (0.0, 0.0)) -> None:
+        w = np.asarray(wind, dtype=np.float64)
+        if w.shape != (2,) or not np.all(np.isfinite(w)):
+            raise ValueError(f"wind must be two finite numbers (north, east) in m/s, got {w}")
         self.noise = bool(noise)
-        self.wind = wind
+        self.wind = w
         self.u_low = -np.ones(4)
         self.u_high = np.ones(4)
-        self._p = np.array([float(self.noise), wind[0], wind[1]])
+        self._p = np.array([float(self.noise), w[0], w[1]])
         ensure_compiled("helicopter", _KERNELS)
 
     def reset(self, w0: np.ndarray) -> np.ndarray:

@@ -15,7 +15,7 @@ from __future__ import annotations
 
 import sys
 import time
-from typing import Callable, Dict, Sequence, Tuple
+from typing import Any, Callable, Dict, Sequence, Tuple
 
 import numba
 from numba.core import event
@@ -67,12 +67,15 @@ def ensure_compiled(label: str, specs: Sequence[Tuple[Callable, str]]) -> None:
     if label in _READY:
         return
     t0 = time.perf_counter()
-    if not hasattr(specs[0][0], "compile"):  # NUMBA_DISABLE_JIT=1: plain Python functions
+    # numba ships no type information for its dispatchers: their methods are reached through Any
+    first: Any = specs[0][0]
+    if not hasattr(first, "compile"):  # NUMBA_DISABLE_JIT=1: plain Python functions
         _READY[label] = 0.0
         return
-    notice = _FirstCompileNotice(label, specs[0][0].stats.cache_path or "")
+    notice = _FirstCompileNotice(label, first.stats.cache_path or "")
     with event.install_listener("numba:compile", notice):
-        for disp, sig in specs:
+        for fn, sig in specs:
+            disp: Any = fn
             disp.compile(sig)
             disp.disable_compile()
     _READY[label] = time.perf_counter() - t0

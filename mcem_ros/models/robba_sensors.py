@@ -83,11 +83,11 @@ class RobbaSensors:
         th, psi, th_d, psi_d = (np.ascontiguousarray(s[:, j]) for j in range(4))
         v = m.applied_voltage(s, u)
         th_dd, psi_dd = m.accelerations(th_d, psi, psi_d, v)
-        R, l, g = m.params.wheel_radius, self.accel_height, m.params.gravity
+        R, h, g = m.params.wheel_radius, self.accel_height, m.params.gravity
         c, sn = np.cos(psi), np.sin(psi)
         # world acceleration of the IMU point (horizontal forward, vertical up)
-        ax = R * th_dd + l * (psi_dd * c - psi_d * psi_d * sn)
-        az = -l * (psi_dd * sn + psi_d * psi_d * c)
+        ax = R * th_dd + h * (psi_dd * c - psi_d * psi_d * sn)
+        az = -h * (psi_dd * sn + psi_d * psi_d * c)
         acc = np.zeros((n, 3))
         acc[:, 0] = ax * c - (az + g) * sn + self.accel_noise_std * w[:, 0]
         acc[:, 1] = self.accel_noise_std * w[:, 1]

@@ -145,7 +145,8 @@ class EpisodeAssembler:
             for s in p.steps.values():
                 rewards.pop(s.stamp_ns, None)
             # rewards older than everything still pending for this worker can never be used
-            live = [s.stamp_ns for (w, _), q in self._pending.items() if w == worker for s in q.steps.values()]
+            live = [s.stamp_ns for (w, _), q in self._pending.items() if w == worker
+                    for s in q.steps.values()]
             horizon = min(live) if live else max(s.stamp_ns for s in p.steps.values())
             for stamp in [s for s in rewards if s < horizon]:
                 del rewards[stamp]

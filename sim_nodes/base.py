@@ -123,7 +123,8 @@ class SimNode(Node):
     def advance(self, u: np.ndarray, tick: bool = True) -> None:
         """One control step with saturated action u."""
         if self.s is None or self.terminal:
-            self.get_logger().warning("command ignored: no episode running (call reset)", throttle_duration_sec=5.0)
+            self.get_logger().warning("command ignored: no episode running (call reset)",
+                                      throttle_duration_sec=5.0)
             return
         w = self._dyn.standard_normal((1, self.model.noise_dim))
         self.s, term = self.model.step(self.s, u[None, :], w)

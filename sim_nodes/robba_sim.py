@@ -6,7 +6,6 @@ does: sensor_msgs/Imu on `imu` and the wheel encoders as sensor_msgs/JointState 
 """
 from __future__ import annotations
 
-from pathlib import Path
 from typing import Optional
 
 import numpy as np

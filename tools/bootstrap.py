@@ -100,7 +100,8 @@ def fix_exported_include_dirs(venv: Path) -> int:
     """
     py = venv_python(venv)
     probe = subprocess.run(
-        [str(py), "-c", "import sysconfig, numpy; print(sysconfig.get_paths()['include']); print(numpy.get_include())"],
+        [str(py), "-c",
+         "import sysconfig, numpy; print(sysconfig.get_paths()['include']); print(numpy.get_include())"],
         capture_output=True, text=True, check=True).stdout.split("\n")
     py_inc, np_inc = probe[0].strip(), probe[1].strip()
     changed = 0
@@ -148,7 +149,8 @@ def install_console_script(venv: Path) -> Path:
 def verify(venv: Path) -> None:
     """Import rclpy and the generated interfaces with the venv's interpreter."""
     code = ("import rclpy, numpy, filterpy, rosbags, mcap, cma, matplotlib;"
-            "from mcem_msgs.msg import StateVector, CommandVector, Reward, Step, EpisodeEvent, PolicyParams, IterationStats;"
+            "from mcem_msgs.msg import StateVector, CommandVector, Reward, Step, EpisodeEvent, PolicyParams,"
+            " IterationStats;"
             "from mcem_msgs.srv import ResetEpisode;"
             "import mcem_ros")
     env = dict(os.environ)

@@ -8,7 +8,8 @@ import numpy as np
 import yaml
 
 from .reader import Bag, check_schemas, decode, open_bag, split_topic
-from .reconstruct import EPISODE_TOPICS, choose_run, expand_bags, reason_category, reconstruct_bag, runs_in_bag
+from .reconstruct import (EPISODE_TOPICS, choose_run, expand_bags, reason_category, reconstruct_bag,
+                          runs_in_bag)
 from .types import TOPIC_TYPES
 
 

@@ -102,7 +102,8 @@ class EpisodeAssembler:
                 self._finish(worker, key, p)
         return done
 
-    def _problem(self, worker: str, p: _Pending, n: int, aborted: bool, reason: str):
+    def _problem(self, worker: str, p: _Pending, n: int, aborted: bool,
+                 reason: str) -> Optional[Tuple[bool, str]]:
         """(final, reason) if the episode cannot be used (yet); None if it is complete."""
         if aborted:
             return True, f"aborted: {reason}" if reason else "aborted"
@@ -124,6 +125,8 @@ class EpisodeAssembler:
         return None
 
     def _build(self, worker: str, eid: int, p: _Pending, terminal: bool) -> Episode:
+        """The episode of a pending entry that _problem found complete (info and end present)."""
+        assert p.info is not None and p.end is not None, "only complete episodes are built"
         n = p.end[0]
         steps = [p.steps[t] for t in range(n)]
         rewards = self._rewards.get(worker, {})
@@ -138,7 +141,7 @@ class EpisodeAssembler:
             worker=worker, r_native=None if np.all(np.isnan(native)) else native,
         )
 
-    def _finish(self, worker: str, key, p: _Pending) -> None:
+    def _finish(self, worker: str, key: Tuple[str, int], p: _Pending) -> None:
         del self._pending[key]
         rewards = self._rewards.get(worker)
         if rewards and p.steps:

@@ -6,7 +6,7 @@ import os
 import tempfile
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Dict, List, Mapping, Optional, Sequence
+from typing import Any, Dict, Iterable, List, Mapping, Optional, Sequence
 
 import numpy as np
 import yaml
@@ -155,7 +155,7 @@ def offline_updates(episodes: Sequence[Episode], settings: OfflineSettings,
     return out
 
 
-def theta_yaml(theta: Sequence[float]) -> str:
+def theta_yaml(theta: Iterable[float]) -> str:
     """Parameter YAML: the learner's theta0 and the controller's theta (no YAML anchors)."""
     vals = [float(v) for v in theta]
     doc = {"learner": {"ros__parameters": {"theta0": list(vals)}},
@@ -163,7 +163,7 @@ def theta_yaml(theta: Sequence[float]) -> str:
     return yaml.safe_dump(doc, default_flow_style=None, sort_keys=False)
 
 
-def write_theta(path: Path | str, theta: Sequence[float], force: bool = False) -> Path:
+def write_theta(path: Path | str, theta: Iterable[float], force: bool = False) -> Path:
     """Write :func:`theta_yaml` atomically; FileExistsError unless ``force``."""
     path = Path(path)
     if path.exists() and not force:

@@ -156,13 +156,13 @@ def reconstruct_bag(bag: Bag, run: Optional[str] = None) -> Reconstruction:
             info = policy_from_msg(msg)
             policies.setdefault(eid, []).append((worker, info, int(msg.run_seed)))
         elif name == "steps":
-            f = step_from_bytes(m.data)
-            steps.append((worker, f.episode_id, StepRecord(
-                t=f.t, stamp_ns=f.stamp_ns, x=f.x, phi=f.phi, eps=f.eps, u_raw=f.u_raw,
-                u_applied=f.u_applied)))
+            sf = step_from_bytes(m.data)
+            steps.append((worker, sf.episode_id, StepRecord(
+                t=sf.t, stamp_ns=sf.stamp_ns, x=sf.x, phi=sf.phi, eps=sf.eps, u_raw=sf.u_raw,
+                u_applied=sf.u_applied)))
         elif name == "reward":
-            f = reward_from_bytes(m.data)
-            rewards.append((worker, f.stamp_ns, f.reward, f.native))
+            rf = reward_from_bytes(m.data)
+            rewards.append((worker, rf.stamp_ns, rf.reward, rf.native))
         elif name == "episode" and msg.event in (_END, _ABORT):
             ends[(worker, int(msg.episode_id))] = (int(msg.steps), bool(msg.terminal),
                                                    msg.event == _ABORT, msg.reason,

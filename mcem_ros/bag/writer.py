@@ -22,7 +22,7 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 from types import TracebackType
-from typing import Dict, List, Optional, Sequence, Type
+from typing import TYPE_CHECKING, Dict, List, Optional, Sequence, Type
 
 import yaml
 from mcap.records import Channel, Schema
@@ -35,6 +35,9 @@ from rosbags.typesys.base import TypesysError
 
 from .errors import BagError, BagExistsError
 from .types import typestore
+
+if TYPE_CHECKING:  # rosbags defines its metadata TypedDicts for type checkers only
+    from rosbags.rosbag2.metadata import QosDict
 
 #: default chunk size: ~150 helicopter steps; small enough to lose little, large enough to be cheap
 DEFAULT_CHUNK_BYTES = 128 * 1024
@@ -62,7 +65,7 @@ class _Topic:
     msgtype: str
     schema_text: str
     type_hash: str
-    qos: List[dict]
+    qos: List[QosDict]
     channel_id: Optional[int] = None
     count: int = 0
 

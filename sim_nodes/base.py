@@ -55,7 +55,7 @@ class SimNode(Node):
         self.terminal = False
         self.reason = ""
         self.u = np.zeros(self.model.action_dim)
-        self._dyn = None
+        self._dyn: Optional[np.random.Generator] = None  #: dynamics stream of the episode
         self.state_pub = self.create_publisher(StateVector, "state", QOS_STATE)
         self.reward_pub = self.create_publisher(Reward, "reward", QOS_STEPS)
         self.clock_pub = (self.create_publisher(Clock, "/clock", QoSProfile(depth=10))
@@ -68,6 +68,7 @@ class SimNode(Node):
 
     # -- hooks for subclasses ---------------------------------------------------------------
     def make_model(self) -> BatchModel:
+        """The simulated system, built from the subclass's declared parameters."""
         raise NotImplementedError
 
     def native_reward(self, s: np.ndarray, x: np.ndarray, terminal: bool) -> float:
@@ -78,7 +79,8 @@ class SimNode(Node):
         """Sensor topics beside `state` (e.g. imu, joint_states)."""
 
     # -- ROS callbacks ----------------------------------------------------------------------
-    def on_reset(self, req: ResetEpisode.Request, resp: ResetEpisode.Response):
+    def on_reset(self, req: ResetEpisode.Request, resp: ResetEpisode.Response) -> ResetEpisode.Response:
+        """Start episode ``req.episode_id`` from its seeded reset noise; the reply holds its state."""
         resp.run_id = self.scope.own
         if not self.scope.accepts(req.run_id, "reset"):
             resp.success = False
@@ -87,7 +89,7 @@ class SimNode(Node):
         self.serving = req.run_id
         streams = episode_streams(req.run_seed, req.episode_id)
         self._dyn = streams.dynamics
-        self.s = self.model.reset(self._dyn.standard_normal((1, self.model.reset_noise_dim)))
+        self.s = self.model.reset(streams.dynamics.standard_normal((1, self.model.reset_noise_dim)))
         self.t, self.terminal, self.reason = 0, False, ""
         self.u = np.zeros(self.model.action_dim)
         self._tick_clock()
@@ -97,6 +99,7 @@ class SimNode(Node):
         return resp
 
     def on_command(self, msg: CommandVector) -> None:
+        """Saturate and apply (lockstep) or hold (realtime) a command of the served run."""
         if not self.scope.accepts(msg.run_id, "command") or (msg.run_id and self.serving
                                                              and msg.run_id != self.serving):
             return
@@ -113,6 +116,7 @@ class SimNode(Node):
             self.u = u
 
     def on_timer(self) -> None:
+        """Realtime mode: advance with the held command (or republish a terminal state)."""
         self._tick_clock()
         if self.s is not None and not self.terminal:
             self.advance(self.u, tick=False)
@@ -126,6 +130,7 @@ class SimNode(Node):
             self.get_logger().warning("command ignored: no episode running (call reset)",
                                       throttle_duration_sec=5.0)
             return
+        assert self._dyn is not None, "a running episode has its dynamics stream (set by reset)"
         w = self._dyn.standard_normal((1, self.model.noise_dim))
         self.s, term = self.model.step(self.s, u[None, :], w)
         self.t += 1
@@ -142,6 +147,7 @@ class SimNode(Node):
             self.now_ns += self.dt_ns
             clock = Clock()
             clock.clock.sec, clock.clock.nanosec = divmod(self.now_ns, 1_000_000_000)
+            assert self.clock_pub is not None, "lockstep mode creates the /clock publisher"
             if self.clock_pub.get_subscription_count():
                 self.clock_pub.publish(clock)
         else:
@@ -149,6 +155,7 @@ class SimNode(Node):
 
     def publish(self) -> StateVector:
         """Publish state (and reward, sensors) of the current system; returns the state message."""
+        assert self.s is not None, "publish() needs a running episode (set by reset)"
         x = self.model.observe(self.s)
         msg = StateVector(run_id=self.serving, x=x[0].tolist(), terminal=self.terminal,
                           reason=self.reason)

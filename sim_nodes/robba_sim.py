@@ -11,6 +11,7 @@ from typing import Optional
 import numpy as np
 from sensor_msgs.msg import Imu, JointState
 
+from mcem_msgs.srv import ResetEpisode
 from mcem_ros.models.robba import Robba, RobbaParams
 from mcem_ros.models.robba_sensors import RobbaSensors
 from mcem_ros.tasks import default_params_file
@@ -23,8 +24,6 @@ FLOOR_TILT_DEG = 80.0
 
 #: spawn key of the sensor-noise stream beside the three episode streams (horizon, policy, dynamics)
 SENSOR_STREAM_KEY = 3
-
-
 
 
 def sensor_stream(run_seed: int, episode_id: int) -> np.random.Generator:
@@ -51,6 +50,7 @@ class RobbaSim(SimNode):
     """Robba: state [tilt deg, tilt rate deg/s, velocity m/s, position m], u = motor voltage (V)."""
 
     TASK = "robba"
+    model: Robba  #: built by make_model
 
     def __init__(self, **kwargs) -> None:
         self._sensor_rng: Optional[np.random.Generator] = None
@@ -88,6 +88,7 @@ class RobbaSim(SimNode):
         self._gyro_var = float(self.sensors.gyro_noise_std) ** 2
 
     def make_model(self) -> Robba:
+        """Robba with the physical parameters of ``params_file`` (built-in values if empty)."""
         path = declare(self, "params_file", default_params_file(),
                        "YAML file of the physical parameters (RobbaParams); '' = built-in values")
         try:
@@ -99,17 +100,20 @@ class RobbaSim(SimNode):
         return model
 
     # -- episode ------------------------------------------------------------------------------
-    def on_reset(self, req, resp):
+    def on_reset(self, req: ResetEpisode.Request, resp: ResetEpisode.Response) -> ResetEpisode.Response:
+        """New episode: fresh sensor-noise stream and sensor state, then the SimNode reset."""
         self._sensor_rng = sensor_stream(req.run_seed, req.episode_id)
         self._z = None
         self._u_now = np.zeros(1)
         return super().on_reset(req, resp)
 
     def advance(self, u: np.ndarray, tick: bool = True) -> None:
+        """One control step; after a fall without ``publish_state`` the robot keeps falling."""
         self._u_now = np.asarray(u, dtype=float).reshape(1)
         if self.s is not None and self.terminal and not self.publish_state:
             # fallen: the robot falls on to the floor and its sensors keep reporting, as a real
             # robot's do, until the estimator (fed by them) declares the fall
+            assert self._sensor_rng is not None, "a running episode has its sensor stream (set by reset)"
             self.s = fallen_step(self.model, self.s, self._u_now[None, :],
                                  self._sensor_rng.standard_normal((1, self.model.noise_dim)))
             self.t += 1
@@ -120,6 +124,7 @@ class RobbaSim(SimNode):
         super().advance(u, tick)
 
     def on_timer(self) -> None:
+        """Realtime mode: a fallen robot keeps falling on to the floor, else as SimNode."""
         if self.s is not None and self.terminal and not self.publish_state:
             self._tick_clock()
             self.advance(self.u, tick=False)  # falls on to the floor in real time too
@@ -128,6 +133,7 @@ class RobbaSim(SimNode):
 
     # -- sensors ------------------------------------------------------------------------------
     def publish_extra(self, s: np.ndarray) -> None:
+        """Imu and JointState of this state from the sensor model (when ``publish_sensors``)."""
         if not getattr(self, "publish_sensors", False) or self._sensor_rng is None:
             return
         rng = self._sensor_rng

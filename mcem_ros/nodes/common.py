@@ -166,7 +166,7 @@ def spin_nodes(nodes: Iterable[Node], until: Callable[[], bool] = lambda: False,
         executor.shutdown()
 
 
-def run_node(factory: Callable[[], Node], prog: str, description: str,
+def run_node(factory: Callable[[], Node], prog: str, description: Optional[str],
              argv: Optional[List[str]] = None) -> int:
     """main() of a node: parse --help, init, spin until done or Ctrl-C, shut down cleanly."""
     argv = list(sys.argv if argv is None else argv)
@@ -209,7 +209,9 @@ def run_node(factory: Callable[[], Node], prog: str, description: str,
 
 def warn_once(node: Node) -> Callable[[str], None]:
     """A warning sink for :class:`mcem_ros.runscope.RunScope` (it calls it once per foreign run)."""
-    return lambda text: node.get_logger().warning(text)
+    def warn(text: str) -> None:
+        node.get_logger().warning(text)
+    return warn
 
 
 def declare_run_scope(node: Node, description: str, adopt: bool = False) -> Any:

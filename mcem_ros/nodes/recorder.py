@@ -22,10 +22,11 @@ from __future__ import annotations
 import threading
 import time
 from pathlib import Path
-from typing import Dict, List, Optional, Tuple
+from typing import Callable, Dict, List, Optional, Tuple
 
 from rcl_interfaces.msg import ParameterDescriptor, ParameterType
 from rclpy.node import Node
+from rclpy.subscription import Subscription
 from rclpy.qos import (QoSDurabilityPolicy, QoSHistoryPolicy, QoSProfile,
                        QoSReliabilityPolicy)
 
@@ -96,10 +97,10 @@ class Recorder(Node):
         super().__init__("recorder", **kw)
         arr = ParameterDescriptor(type=ParameterType.PARAMETER_STRING_ARRAY,
                                   description="relative topic names (or name:pkg/msg/Type)")
-        topics = self.declare_parameter("topics", list(DEFAULT_TOPICS), arr).value
+        topics: List[str] = self.declare_parameter("topics", list(DEFAULT_TOPICS), arr).value
         nsd = ParameterDescriptor(type=ParameterType.PARAMETER_STRING_ARRAY,
                                   description="worker namespaces; empty: this node's namespace")
-        namespaces = self.declare_parameter("namespaces", [""], nsd).value or [""]
+        namespaces: List[str] = self.declare_parameter("namespaces", [""], nsd).value or [""]
         bag_dir = declare(self, "bag_dir", "", "new bag folder; empty: bags/<timestamp>")
         declare(self, "task", "", "task of the run (informational)")
         self.scope = declare_run_scope(self, "record only this run's mcem_msgs messages ('' = "
@@ -129,7 +130,7 @@ class Recorder(Node):
         self._lock = threading.RLock()
         self._busy = 0
         self._close_requested = False
-        self._subs: List[Tuple[object, str, str]] = []
+        self._subs: List[Tuple[Subscription, str, str]] = []
         self.topics: Dict[str, str] = {}
         for ns in namespaces:
             for name, msgtype in entries:
@@ -146,7 +147,7 @@ class Recorder(Node):
         self.get_logger().info(f"recording {len(self.topics)} topics to {path} "
                                f"({compression} chunks of {chunk_kib} KiB)")
 
-    def _callback(self, topic: str, msgtype: str):
+    def _callback(self, topic: str, msgtype: str) -> Callable[[bytes], None]:
         """The subscription callback of ``topic``: one serialized message -> the bag."""
         def cb(data: bytes) -> None:
             self._write(topic, msgtype, data)

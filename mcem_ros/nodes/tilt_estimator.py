@@ -78,7 +78,7 @@ class TiltEstimatorNode(Node):
         self.last_stamp: Optional[int] = None
         self.published = 0
         self.rejected = 0
-        self._index: Optional[Dict[str, int]] = None
+        self._index: Dict[str, int] = {}  #: joint name -> position index, for ``_names``
         self._names: Tuple[str, ...] = ()
         if self.joint_wait > 0:
             self.create_timer(min(self.joint_wait, 0.01), self.flush)
@@ -94,7 +94,7 @@ class TiltEstimatorNode(Node):
                 return
             self._names, self._index = names, {n: i for i, n in enumerate(names)}
         try:
-            pos = np.array([msg.position[self._index[j]] for j in self.wheel_joints], dtype=float)
+            pos = np.array([msg.position[self._index[j]] for j in self.wheel_joints], dtype=np.float64)
         except IndexError:
             self.get_logger().error("joint_states: fewer positions than names", throttle_duration_sec=5.0)
             return

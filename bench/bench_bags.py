@@ -124,6 +124,7 @@ def bench_recorder(root: Path, n: int = 30_000) -> None:
                 first = (time.perf_counter(), c)
             if c and (last is None or c != last[1]):
                 last = (time.perf_counter(), c)
+        assert proc.stdout is not None  # started with stdout=PIPE
         pub_rate = (proc.stdout.read() or "nan").strip()
         got = rec.counts["/steps"]
         rate = (last[1] - first[1]) / max(last[0] - first[0], 1e-9) if first and last else 0.0

@@ -56,10 +56,11 @@ def client_main(port: int) -> None:
     """`bench_live.py --client PORT`: subscribe every channel, read until the server goes away."""
     from websockets.exceptions import ConnectionClosed
     from websockets.sync.client import connect
+    from websockets.typing import Subprotocol
     deadline = time.monotonic() + 120
     while True:
         try:
-            ws = connect(f"ws://127.0.0.1:{port}", subprotocols=["foxglove.sdk.v1"],
+            ws = connect(f"ws://127.0.0.1:{port}", subprotocols=[Subprotocol("foxglove.sdk.v1")],
                          open_timeout=2, max_size=None).__enter__()
             break
         except OSError:

@@ -62,8 +62,8 @@ def python_heli_step(st, a, g):
         rv = (h * om[0], h * om[1], h * om[2])
         ang = math.sqrt(rv[0] ** 2 + rv[1] ** 2 + rv[2] ** 2)
         if ang < 1e-4:
-            d = (rv[0] / 2, rv[1] / 2, rv[2] / 2)
-            d = d + (math.sqrt(1 - d[0] ** 2 - d[1] ** 2 - d[2] ** 2),)
+            hx, hy, hz = rv[0] / 2, rv[1] / 2, rv[2] / 2
+            d = (hx, hy, hz, math.sqrt(1 - hx ** 2 - hy ** 2 - hz ** 2))
         else:
             sh = math.sin(ang / 2) / ang
             d = (rv[0] * sh, rv[1] * sh, rv[2] * sh, math.cos(ang / 2))

@@ -24,9 +24,12 @@ from __future__ import annotations
 
 import math
 import time
-from typing import Any, Dict, List, Optional, Sequence, Tuple
+from typing import TYPE_CHECKING, Any, Dict, List, Optional, Sequence, Tuple
 
 import numpy as np
+
+if TYPE_CHECKING:  # the SDK is imported at run time only with the live view on
+    from foxglove import WebSocketServer
 
 #: observation names per task (indices of StateVector.x)
 OBS_NAMES: Dict[str, Tuple[str, ...]] = {
@@ -105,6 +108,7 @@ def _num(v: Any) -> Optional[float]:
 
 
 def _nums(a: Any) -> List[Optional[float]]:
+    """The values of ``a`` flattened, each as :func:`_num`."""
     return [_num(v) for v in np.asarray(a, dtype=float).ravel()]
 
 
@@ -148,20 +152,21 @@ class LiveView:
         self.task = task
         self.obs = obs_names(task, obs_dim)
         self.names = theta_names(task, blocks, obs_dim)
-        acts = ACTION_NAMES.get(task, ())
-        acts = list(acts) if len(acts) == len(blocks) else [f"u{j}" for j in range(len(blocks))]
+        known = ACTION_NAMES.get(task, ())
+        acts = list(known) if len(known) == len(blocks) else [f"u{j}" for j in range(len(blocks))]
         #: (index, name) of the named fields of state and command messages
         self._obs_fields = [(i, n) for i, n in enumerate(self.obs) if n not in _STATE_FIELDS]
         self._act_fields = [(j, n) for j, n in enumerate(acts) if n not in _COMMAND_FIELDS]
         self.period = 1.0 / step_rate_hz if step_rate_hz > 0 else 0.0
         self.ctx = foxglove.Context()
         try:
-            self.server = foxglove.start_server(name=name, host=host, port=port, context=self.ctx,
-                                                message_backlog_size=int(backlog))
+            server = foxglove.start_server(name=name, host=host, port=port, context=self.ctx,
+                                           message_backlog_size=int(backlog))
         except Exception as exc:  # the SDK raises its own error type for a port in use
             raise ValueError(f"parameter 'live' = {address!r}: cannot serve on {host}:{port}: "
                              f"{exc}") from exc
-        self.host, self.port = host, int(self.server.port)
+        self.server: Optional[WebSocketServer] = server  #: None once closed
+        self.host, self.port = host, int(server.port)
 
         def channel(topic: str, title: str, props: Dict[str, Any]):
             return foxglove.Channel(topic, schema=_object(title, props), message_encoding="json",
@@ -257,19 +262,19 @@ class LiveView:
             return
         self._due[worker] = now + self.period
         state, command = self.state.get(worker), self.command.get(worker)
-        if state is None:
+        if state is None or command is None:  # both exist for every configured worker
             return
         if state.has_sinks():
-            msg = {"episode_id": int(f.episode_id), "iteration": int(f.iteration), "t": int(f.t),
-                   "x": _nums(f.x)}
-            x = msg["x"]
-            msg.update((n, x[i]) for i, n in self._obs_fields if i < len(x))
-            state.log(msg)
+            x = _nums(f.x)
+            smsg: Dict[str, Any] = {"episode_id": int(f.episode_id), "iteration": int(f.iteration),
+                                    "t": int(f.t), "x": x}
+            smsg.update((n, x[i]) for i, n in self._obs_fields if i < len(x))
+            state.log(smsg)
         if command.has_sinks():
-            msg = {"episode_id": int(f.episode_id), "t": int(f.t), "u": _nums(f.u_applied)}
-            u = msg["u"]
-            msg.update((n, u[j]) for j, n in self._act_fields if j < len(u))
-            command.log(msg)
+            u = _nums(f.u_applied)
+            cmsg: Dict[str, Any] = {"episode_id": int(f.episode_id), "t": int(f.t), "u": u}
+            cmsg.update((n, u[j]) for j, n in self._act_fields if j < len(u))
+            command.log(cmsg)
         if self.scene is not None and self.scene.has_sinks():
             self._log_scene(f)
 
@@ -313,6 +318,8 @@ class LiveView:
 
     # -- helpers ---------------------------------------------------------------------------
     def _log_scene(self, f: Any) -> None:
+        """The helicopter body and the hover target as a SceneUpdate (helicopter task only)."""
+        assert self.scene is not None, "only the helicopter view has a scene channel"
         from foxglove.messages import (ArrowPrimitive, Color, CubePrimitive, Pose, Quaternion,
                                        SceneEntity, SceneUpdate, SpherePrimitive, Vector3)
         (px, py, pz), (qx, qy, qz, qw) = helicopter_pose(f.x)

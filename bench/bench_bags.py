@@ -9,6 +9,7 @@ import sys
 import tempfile
 import time
 from pathlib import Path
+from typing import List
 
 import numpy as np
 
@@ -140,11 +141,11 @@ def bench_recorder(root: Path, n: int = 30_000) -> None:
         rclpy.try_shutdown()
 
 
-def synthetic_mdp2d_episodes(n: int, seed: int = 0):
+def synthetic_mdp2d_episodes(n: int, seed: int = 0) -> List[Episode]:
     """n episodes shaped like the 2-D MDP with delta = 0.99 (mean length ~100), eps ~ N(0, 0.5)."""
     rng = np.random.default_rng(seed)
     theta, sigma = np.array([5.0, -1.0]), np.full(2, 0.5)
-    out = []
+    out: List[Episode] = []
     for i in range(n):
         L = int(rng.geometric(0.01))
         x = rng.normal(size=(L, 2))
@@ -156,6 +157,7 @@ def synthetic_mdp2d_episodes(n: int, seed: int = 0):
 
 
 def bench_offline(root: Path, n: int = 1000) -> None:
+    """Write n synthetic episodes to a bag, rebuild them and time offline EM updates on them."""
     eps = synthetic_mdp2d_episodes(n)
     steps = sum(e.length for e in eps)
     t0 = time.perf_counter()
@@ -179,6 +181,7 @@ def bench_offline(root: Path, n: int = 1000) -> None:
 
 
 def main() -> int:
+    """Run every bag benchmark in a temporary folder."""
     with tempfile.TemporaryDirectory() as d:
         root = Path(d)
         bench_writer(root)

@@ -85,6 +85,7 @@ def client_main(port: int) -> None:
 
 
 def free_port() -> int:
+    """A TCP port on 127.0.0.1 that is free right now."""
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
         return s.getsockname()[1]
@@ -149,6 +150,7 @@ def on_step_cost(n: int = 200_000) -> float:
 
 
 def main() -> None:
+    """Time learning runs with and without the live view (and a client) in alternating pairs."""
     pairs = int(os.environ.get("BENCH_LIVE_PAIRS", "2"))
     counts = steps_per_iteration()
     off, on, bare, received = [], [], [], []

@@ -76,6 +76,7 @@ def python_heli_step(st, a, g):
 
 
 def python_heli_rate(min_time: float = 0.3) -> float:
+    """Steps per second of :func:`python_heli_step`, measured for at least ``min_time`` s."""
     st = ([0.0] * 3, [0.0] * 3, [0.0] * 3, [0.0, 0.0, 0.0, 1.0], [0.0] * 6)
     a = (0.0, 0.0, 0.0, 0.23)
     g = (0.1, -0.2, 0.3, 0.0, 0.1, -0.1)
@@ -135,6 +136,7 @@ def profile_rollout(n_episodes: int = 100, horizon: int = 200) -> None:
 
 
 def main() -> None:
+    """Print the batch models' step rates and their ratios to scalar Python."""
     if "--profile-rollout" in sys.argv[1:]:
         profile_rollout()
         return

@@ -7,6 +7,7 @@ from __future__ import annotations
 import os
 import sys
 import time
+from typing import Callable, List, Sequence
 
 import numpy as np
 
@@ -20,9 +21,10 @@ from mcem_ros.schedules import GeometricSchedule  # noqa: E402
 N_EPISODES, N_STEPS = 100, 200
 
 
-def make_batch(policy: LinearGaussianPolicy, theta: np.ndarray, seed: int = 0):
+def make_batch(policy: LinearGaussianPolicy, theta: np.ndarray, seed: int = 0) -> List[Episode]:
+    """N_EPISODES synthetic episodes of N_STEPS steps sampled under theta with eps ~ N(0, 0.05)."""
     rng = np.random.default_rng(seed)
-    eps_list = []
+    eps_list: List[Episode] = []
     for i in range(N_EPISODES):
         x = rng.normal(size=(N_STEPS, policy.obs_dim))
         phi = policy.features(x)
@@ -34,7 +36,8 @@ def make_batch(policy: LinearGaussianPolicy, theta: np.ndarray, seed: int = 0):
     return eps_list
 
 
-def loop_mstep(episodes, theta_old, schedule, policy):
+def loop_mstep(episodes: Sequence[Episode], theta_old: np.ndarray, schedule: GeometricSchedule,
+               policy: LinearGaussianPolicy) -> np.ndarray:
     """Eq 23, one step at a time."""
     theta = theta_old.copy()
     for sl in policy.block_slices:
@@ -44,7 +47,7 @@ def loop_mstep(episodes, theta_old, schedule, policy):
             L = e.length
             Q = 0.0
             for t in range(L - 1, -1, -1):
-                Q += schedule.b(t) * e.r[t]
+                Q += schedule.b(np.asarray(t)) * e.r[t]
                 ph = e.phi[t, sl]
                 W = np.outer(ph, ph) / (ph @ ph)
                 et = e.theta[sl] + e.eps[t, sl] - theta_old[sl]
@@ -54,7 +57,8 @@ def loop_mstep(episodes, theta_old, schedule, policy):
     return theta
 
 
-def best_time(fn, repeats: int) -> float:
+def best_time(fn: Callable[[], object], repeats: int) -> float:
+    """Shortest wall time of ``repeats`` calls of fn (s)."""
     best = np.inf
     for _ in range(repeats):
         t0 = time.perf_counter()
@@ -64,6 +68,7 @@ def best_time(fn, repeats: int) -> float:
 
 
 def main() -> None:
+    """Check the vectorized M-step against the loop, then print both timings and their ratio."""
     policy = LinearGaussianPolicy([FeatureBlock((4, 1, 9), True), FeatureBlock((3, 0, 10), True),
                                    FeatureBlock((11,)), FeatureBlock((5, 2), True)], obs_dim=12)
     theta = np.random.default_rng(1).normal(size=policy.n_theta) * 0.1

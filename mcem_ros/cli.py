@@ -14,6 +14,7 @@ USER_ERRORS = (ValueError, OSError, KeyError, yaml.YAMLError)
 
 
 def main(argv: Optional[List[str]] = None) -> int:
+    """The `mcem` command: dispatch to a subcommand; returns the exit status."""
     parser = argparse.ArgumentParser(prog="mcem", description=__doc__)
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     sub.required = True

@@ -286,10 +286,12 @@ class CmaLearner:
 
     @property
     def n_collected(self) -> int:
+        """Episodes of the current generation collected so far."""
         return len(self._current)
 
     @property
     def buffer_size(self) -> int:
+        """Always 0: CMA-ES keeps no episodes of earlier generations."""
         return 0
 
     # -- update ------------------------------------------------------------------------------

@@ -61,6 +61,7 @@ def read_run(path: Path) -> Dict[str, Any]:
 
 
 def write_run(path: Path, doc: Dict[str, Any]) -> None:
+    """Write the run description ``doc`` into run folder ``path`` atomically."""
     atomic_write(path / RUN_FILE, json.dumps(doc, indent=1, sort_keys=True))
 
 

@@ -1,6 +1,8 @@
 """RL-Competition helicopter hover as a ROS 2 node (`ros2 run mcem_ros helicopter_sim`)."""
 from __future__ import annotations
 
+from typing import List, Optional
+
 import numpy as np
 
 from mcem_ros.models.helicopter import Helicopter
@@ -20,6 +22,7 @@ class HelicopterSim(SimNode):
         super().__init__("helicopter_sim", **kwargs)
 
     def make_model(self) -> Helicopter:
+        """The helicopter with the declared noise and wind."""
         noise = declare(self, "noise", True, "AR(1) process noise on forces and rates")
         wind_n = declare(self, "wind_n", 0.0, "wind towards north [m/s]", lo=-MAX_WIND, hi=MAX_WIND)
         wind_e = declare(self, "wind_e", 0.0, "wind towards east [m/s]", lo=-MAX_WIND, hi=MAX_WIND)
@@ -33,7 +36,8 @@ class HelicopterSim(SimNode):
         return float(Helicopter.native_reward(s, np.array([crashed]), self.t)[0])
 
 
-def main(args=None) -> int:
+def main(args: Optional[List[str]] = None) -> int:
+    """Run the helicopter simulator until shutdown; returns the exit status."""
     return run_node(lambda: HelicopterSim(), "helicopter_sim", HelicopterSim.__doc__, args)
 
 

@@ -1,6 +1,8 @@
 """The paper's 2-D MDP as a ROS 2 node (`ros2 run mcem_ros mdp2d_sim`)."""
 from __future__ import annotations
 
+from typing import List, Optional
+
 from mcem_ros.models.mdp2d import MDP2D
 from mcem_ros.nodes.common import declare, run_node
 from sim_nodes.base import SimNode
@@ -15,6 +17,7 @@ class MDP2DSim(SimNode):
         super().__init__("mdp2d_sim", **kwargs)
 
     def make_model(self) -> MDP2D:
+        """The 2-D MDP with the declared goal and noise parameters."""
         return MDP2D(
             goal_terminates=declare(self, "goal_terminates", False, "reaching the goal ends the episode"),
             sigma_kappa=declare(self, "sigma_kappa", 0.02, "process noise std", lo=0.0, hi=1.0),
@@ -22,7 +25,8 @@ class MDP2DSim(SimNode):
         )
 
 
-def main(args=None) -> int:
+def main(args: Optional[List[str]] = None) -> int:
+    """Run the 2-D MDP simulator until shutdown; returns the exit status."""
     return run_node(lambda: MDP2DSim(), "mdp2d_sim", MDP2DSim.__doc__, args)
 
 

@@ -6,7 +6,7 @@ does: sensor_msgs/Imu on `imu` and the wheel encoders as sensor_msgs/JointState 
 """
 from __future__ import annotations
 
-from typing import Optional
+from typing import List, Optional
 
 import numpy as np
 from sensor_msgs.msg import Imu, JointState
@@ -167,7 +167,8 @@ class RobbaSim(SimNode):
         self.imu_pub.publish(imu)
 
 
-def main(args=None) -> int:
+def main(args: Optional[List[str]] = None) -> int:
+    """Run the Robba simulator until shutdown; returns the exit status."""
     return run_node(lambda: RobbaSim(), "robba_sim", RobbaSim.__doc__, args)
 
 

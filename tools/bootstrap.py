@@ -32,6 +32,7 @@ class BootstrapError(RuntimeError):
 
 
 def log(msg: str) -> None:
+    """One progress line on stdout."""
     print(f"[bootstrap] {msg}", flush=True)
 
 
@@ -88,6 +89,7 @@ def check_cmake() -> str:
 
 
 def venv_python(venv: Path) -> Path:
+    """The interpreter of the venv."""
     return venv / "bin" / "python"
 
 
@@ -161,6 +163,7 @@ def verify(venv: Path) -> None:
 
 
 def bootstrap(venv: Path, force: bool = False) -> None:
+    """Build the venv (requirements, message packages, mcem_ros) unless its stamp is current."""
     stamp = venv / STAMP_NAME
     digest = inputs_hash()
     if not force and stamp.exists() and stamp.read_text().strip() == digest and venv_python(venv).exists():
@@ -187,6 +190,7 @@ def bootstrap(venv: Path, force: bool = False) -> None:
 
 
 def main(argv: list[str] | None = None) -> int:
+    """Command line of the bootstrap; returns the exit status."""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--venv", type=Path, default=ROOT / ".venv", help="venv folder (default: .venv)")
     parser.add_argument("--force", action="store_true", help="rebuild even when the stamp matches")

@@ -44,6 +44,7 @@ class _FirstCompileNotice(event.Listener):
         self.said = False
 
     def on_start(self, ev: event.Event) -> None:
+        """Announce the group's first compile (once)."""
         if not self.said:
             self.said = True
             where = (f"cached afterwards in {self.cache_path}" if self.cache_path
@@ -52,7 +53,7 @@ class _FirstCompileNotice(event.Listener):
                   f"{where})", file=sys.stderr, flush=True)
 
     def on_end(self, ev: event.Event) -> None:
-        pass
+        """Nothing to do when a compile ends."""
 
 
 _READY: Dict[str, float] = {}  #: group label -> seconds its compile or cache load took

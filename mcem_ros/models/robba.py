@@ -83,11 +83,13 @@ class RobbaParams:
 
     @property
     def Jw(self) -> float:
+        """Wheel moment of inertia about the axle [kg m^2] (solid disc unless given)."""
         return (self.wheel_inertia if self.wheel_inertia is not None
                 else self.wheel_mass * self.wheel_radius ** 2 / 2)
 
     @property
     def Jpsi(self) -> float:
+        """Body moment of inertia about the axle [kg m^2] (thin rod unless given)."""
         return (self.body_inertia if self.body_inertia is not None
                 else self.body_mass * self.body_com_height ** 2 / 3)
 

@@ -5,6 +5,8 @@ and in simulation optimize the same thing. The reward carries the state's stamp.
 """
 from __future__ import annotations
 
+from typing import List, Optional
+
 import numpy as np
 from rclpy.node import Node
 
@@ -30,6 +32,7 @@ class RewardNode(Node):
         self.published = 0
 
     def on_state(self, msg: StateVector) -> None:
+        """Publish the task reward of one state of the served run."""
         if not self.scope.accepts(msg.run_id, "state"):
             return
         if len(msg.x) != self.model.obs_dim or not finite(msg.x):
@@ -42,7 +45,8 @@ class RewardNode(Node):
         self.published += 1
 
 
-def main(args=None) -> int:
+def main(args: Optional[List[str]] = None) -> int:
+    """Run the reward node until shutdown; returns the exit status."""
     return run_node(lambda: RewardNode(), "reward", __doc__, args)
 
 

@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import time
 from collections import deque
-from typing import Deque, Dict, Optional, Tuple
+from typing import Deque, Dict, List, Optional, Tuple
 
 import numpy as np
 from rclpy.node import Node
@@ -85,6 +85,7 @@ class TiltEstimatorNode(Node):
 
     # -- inputs -------------------------------------------------------------------------------
     def on_joints(self, msg: JointState) -> None:
+        """Buffer the wheel positions of one joint_states message (joints looked up by name)."""
         names = tuple(msg.name)
         if names != self._names:
             missing = [j for j in self.wheel_joints if j not in names]
@@ -102,10 +103,12 @@ class TiltEstimatorNode(Node):
         self.flush()
 
     def on_imu(self, msg: Imu) -> None:
+        """Queue one imu sample until the wheel positions of its stamp are in."""
         self.pending.append((msg, time.monotonic()))
         self.flush()
 
     def on_episode(self, msg: EpisodeEvent) -> None:
+        """Restart the filter when an episode of the served run starts (``reset_on_start``)."""
         if not self.scope.accepts(msg.run_id, "episode event"):
             return
         if self.reset_on_start and msg.event == EpisodeEvent.START:
@@ -132,6 +135,7 @@ class TiltEstimatorNode(Node):
         return None if waited < self.joint_wait else newest
 
     def flush(self) -> None:
+        """Estimate every queued imu sample whose wheel positions are in (or waited for long enough)."""
         now = time.monotonic()
         while self.pending:
             msg, arrived = self.pending[0]
@@ -146,6 +150,7 @@ class TiltEstimatorNode(Node):
             self.estimate(msg, pos)
 
     def estimate(self, msg: Imu, wheel_positions: np.ndarray) -> None:
+        """One filter update from an imu sample and its wheel positions; publishes the state."""
         stamp = stamp_ns(msg.header.stamp)
         if self.last_stamp is not None and stamp < self.last_stamp:
             self.restart("imu time ran backwards")
@@ -170,7 +175,8 @@ class TiltEstimatorNode(Node):
         self.published += 1
 
 
-def main(args=None) -> int:
+def main(args: Optional[List[str]] = None) -> int:
+    """Run the tilt estimator node until shutdown; returns the exit status."""
     return run_node(lambda: TiltEstimatorNode(), "tilt_estimator", __doc__, args)
 
 

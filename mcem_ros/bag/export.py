@@ -7,7 +7,7 @@ from __future__ import annotations
 
 import math
 from pathlib import Path
-from typing import Iterable, Iterator, List, Optional, Sequence, Tuple
+from typing import TYPE_CHECKING, Iterable, Iterator, List, Optional, Sequence, Tuple
 
 import numpy as np
 from mcem_msgs.msg import EpisodeEvent
@@ -17,6 +17,11 @@ from ..episode import Episode
 from ..learner import EpisodeSpec
 from ..msgs import event_to_msg, policy_to_msg, reward_to_msg, step_to_msg
 from .writer import BagWriter
+
+if TYPE_CHECKING:
+    from typing_extensions import Unpack
+
+    from .writer import WriterOptions
 
 #: (topic, msgtype, CDR bytes, log time ns)
 Record = Tuple[str, str, bytes, int]
@@ -78,9 +83,9 @@ def records_for(episodes: Iterable[Episode], *, start_ns: int = 1_700_000_000_00
 
 
 def write_episodes(path: Path | str, episodes: Iterable[Episode], *, run_seed: int = 0,
-                   namespace: str = "", run_id: str = "", **writer_kw: object) -> Path:
+                   namespace: str = "", run_id: str = "", **writer_kw: Unpack[WriterOptions]) -> Path:
     """Write ``episodes`` as a new bag at ``path``; returns the bag folder."""
-    with BagWriter(path, **writer_kw) as w:  # type: ignore[arg-type]
+    with BagWriter(path, **writer_kw) as w:
         for topic, msgtype, data, stamp in records_for(episodes, run_seed=run_seed,
                                                        namespace=namespace, run_id=run_id):
             w.write(topic, msgtype, data, stamp)

@@ -22,10 +22,10 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 from types import TracebackType
-from typing import TYPE_CHECKING, Dict, List, Optional, Sequence, Type
+from typing import TYPE_CHECKING, Dict, List, Optional, Sequence, Type, TypedDict
 
 import yaml
-from mcap.records import Channel, Schema
+from mcap.records import Channel, McapRecord, Schema
 from mcap.data_stream import RecordBuilder
 from mcap.well_known import MessageEncoding, Profile, SchemaEncoding
 from mcap.writer import LIBRARY_IDENTIFIER, CompressionType, IndexType, Writer
@@ -60,6 +60,16 @@ _NEVER = 2**62
 _MESSAGE_OVERHEAD = 1 + 8 + 2 + 4 + 8 + 8
 
 
+class WriterOptions(TypedDict, total=False):
+    """The keyword options of :class:`BagWriter` (for callers that pass them through)."""
+
+    chunk_bytes: int
+    flush_period_s: float
+    compression: str
+    fsync: bool
+    custom_data: Optional[Dict[str, str]]
+
+
 @dataclass
 class _Topic:
     msgtype: str
@@ -70,9 +80,10 @@ class _Topic:
     count: int = 0
 
 
-def _record_size(record: object) -> int:
+def _record_size(record: McapRecord) -> int:
+    """Bytes ``record`` takes in the file."""
     builder = RecordBuilder()
-    record.write(builder)  # type: ignore[attr-defined]
+    record.write(builder)
     return builder.count
 
 

@@ -56,10 +56,11 @@ def client_main(port: int) -> None:
     """`bench_live.py --client PORT`: subscribe every channel, read until the server goes away."""
     from websockets.exceptions import ConnectionClosed
     from websockets.sync.client import connect
+    from websockets.typing import Subprotocol
     deadline = time.monotonic() + 120
     while True:
         try:
-            ws = connect(f"ws://127.0.0.1:{port}", subprotocols=["foxglove.sdk.v1"],
+            ws = connect(f"ws://127.0.0.1:{port}", subprotocols=[Subprotocol("foxglove.sdk.v1")],
                          open_timeout=2, max_size=None).__enter__()
             break
         except OSError:
@@ -84,6 +85,7 @@ def client_main(port: int) -> None:
 
 
 def free_port() -> int:
+    """A TCP port on 127.0.0.1 that is free right now."""
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
         return s.getsockname()[1]
@@ -148,6 +150,7 @@ def on_step_cost(n: int = 200_000) -> float:
 
 
 def main() -> None:
+    """Time learning runs with and without the live view (and a client) in alternating pairs."""
     pairs = int(os.environ.get("BENCH_LIVE_PAIRS", "2"))
     counts = steps_per_iteration()
     off, on, bare, received = [], [], [], []

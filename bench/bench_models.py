@@ -62,8 +62,8 @@ def python_heli_step(st, a, g):
         rv = (h * om[0], h * om[1], h * om[2])
         ang = math.sqrt(rv[0] ** 2 + rv[1] ** 2 + rv[2] ** 2)
         if ang < 1e-4:
-            d = (rv[0] / 2, rv[1] / 2, rv[2] / 2)
-            d = d + (math.sqrt(1 - d[0] ** 2 - d[1] ** 2 - d[2] ** 2),)
+            hx, hy, hz = rv[0] / 2, rv[1] / 2, rv[2] / 2
+            d = (hx, hy, hz, math.sqrt(1 - hx ** 2 - hy ** 2 - hz ** 2))
         else:
             sh = math.sin(ang / 2) / ang
             d = (rv[0] * sh, rv[1] * sh, rv[2] * sh, math.cos(ang / 2))
@@ -76,6 +76,7 @@ def python_heli_step(st, a, g):
 
 
 def python_heli_rate(min_time: float = 0.3) -> float:
+    """Steps per second of :func:`python_heli_step`, measured for at least ``min_time`` s."""
     st = ([0.0] * 3, [0.0] * 3, [0.0] * 3, [0.0, 0.0, 0.0, 1.0], [0.0] * 6)
     a = (0.0, 0.0, 0.0, 0.23)
     g = (0.1, -0.2, 0.3, 0.0, 0.1, -0.1)
@@ -135,6 +136,7 @@ def profile_rollout(n_episodes: int = 100, horizon: int = 200) -> None:
 
 
 def main() -> None:
+    """Print the batch models' step rates and their ratios to scalar Python."""
     if "--profile-rollout" in sys.argv[1:]:
         profile_rollout()
         return

@@ -102,7 +102,8 @@ class EpisodeAssembler:
                 self._finish(worker, key, p)
         return done
 
-    def _problem(self, worker: str, p: _Pending, n: int, aborted: bool, reason: str):
+    def _problem(self, worker: str, p: _Pending, n: int, aborted: bool,
+                 reason: str) -> Optional[Tuple[bool, str]]:
         """(final, reason) if the episode cannot be used (yet); None if it is complete."""
         if aborted:
             return True, f"aborted: {reason}" if reason else "aborted"
@@ -124,6 +125,8 @@ class EpisodeAssembler:
         return None
 
     def _build(self, worker: str, eid: int, p: _Pending, terminal: bool) -> Episode:
+        """The episode of a pending entry that _problem found complete (info and end present)."""
+        assert p.info is not None and p.end is not None, "only complete episodes are built"
         n = p.end[0]
         steps = [p.steps[t] for t in range(n)]
         rewards = self._rewards.get(worker, {})
@@ -139,14 +142,15 @@ class EpisodeAssembler:
             exploration=p.info.exploration,
         )
 
-    def _finish(self, worker: str, key, p: _Pending) -> None:
+    def _finish(self, worker: str, key: Tuple[str, int], p: _Pending) -> None:
         del self._pending[key]
         rewards = self._rewards.get(worker)
         if rewards and p.steps:
             for s in p.steps.values():
                 rewards.pop(s.stamp_ns, None)
             # rewards older than everything still pending for this worker can never be used
-            live = [s.stamp_ns for (w, _), q in self._pending.items() if w == worker for s in q.steps.values()]
+            live = [s.stamp_ns for (w, _), q in self._pending.items() if w == worker
+                    for s in q.steps.values()]
             horizon = min(live) if live else max(s.stamp_ns for s in p.steps.values())
             for stamp in [s for s in rewards if s < horizon]:
                 del rewards[stamp]

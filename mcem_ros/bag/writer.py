@@ -22,10 +22,10 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 from types import TracebackType
-from typing import Dict, List, Optional, Sequence, Type
+from typing import TYPE_CHECKING, Dict, List, Optional, Sequence, Type, TypedDict
 
 import yaml
-from mcap.records import Channel, Schema
+from mcap.records import Channel, McapRecord, Schema
 from mcap.data_stream import RecordBuilder
 from mcap.well_known import MessageEncoding, Profile, SchemaEncoding
 from mcap.writer import LIBRARY_IDENTIFIER, CompressionType, IndexType, Writer
@@ -35,6 +35,9 @@ from rosbags.typesys.base import TypesysError
 
 from .errors import BagError, BagExistsError
 from .types import typestore
+
+if TYPE_CHECKING:  # rosbags defines its metadata TypedDicts for type checkers only
+    from rosbags.rosbag2.metadata import QosDict
 
 #: default chunk size: ~150 helicopter steps; small enough to lose little, large enough to be cheap
 DEFAULT_CHUNK_BYTES = 128 * 1024
@@ -57,19 +60,30 @@ _NEVER = 2**62
 _MESSAGE_OVERHEAD = 1 + 8 + 2 + 4 + 8 + 8
 
 
+class WriterOptions(TypedDict, total=False):
+    """The keyword options of :class:`BagWriter` (for callers that pass them through)."""
+
+    chunk_bytes: int
+    flush_period_s: float
+    compression: str
+    fsync: bool
+    custom_data: Optional[Dict[str, str]]
+
+
 @dataclass
 class _Topic:
     msgtype: str
     schema_text: str
     type_hash: str
-    qos: List[dict]
+    qos: List[QosDict]
     channel_id: Optional[int] = None
     count: int = 0
 
 
-def _record_size(record: object) -> int:
+def _record_size(record: McapRecord) -> int:
+    """Bytes ``record`` takes in the file."""
     builder = RecordBuilder()
-    record.write(builder)  # type: ignore[attr-defined]
+    record.write(builder)
     return builder.count
 
 

@@ -9,8 +9,8 @@ from __future__ import annotations
 
 import os
 import time
-from dataclasses import dataclass
-from typing import Dict, List
+from dataclasses import dataclass, field
+from typing import Any, Dict, List, Optional
 
 import numpy as np
 from rclpy.exceptions import ParameterUninitializedException
@@ -19,29 +19,30 @@ from rclpy.node import Node
 from mcem_msgs.msg import EpisodeEvent, IterationStats, PolicyParams, Reward, Step
 
 from mcem_ros.assembly import EpisodeAssembler, StepRecord
+from mcem_ros.episode import EpisodeSpec
 from mcem_ros.msgs import policy_to_msg, reward_from_bytes, stats_to_msg, step_from_bytes
 from mcem_ros.nodes.common import (QOS_HISTORY, QOS_LATCHED, QOS_STEPS, ParameterError,
                                    check_overrides, declare, warn_once)
 from mcem_ros.runscope import RunScope, check_run_id, new_run_id
+from mcem_ros.tasks import TASKS, format_blocks, get_task, make_policy, parse_blocks
 
 #: abort reasons that say nothing about the episode's policy: the episode is run again under the
 #: same id (same exploration and noise), so such losses do not change what the run learns
 RETRY_REASONS = ("stale state", "reset", "superseded", "shutdown", "missing", "no policy")
 #: times one episode id is run again before it is given up for a fresh one
 MAX_RETRIES = 3
-from mcem_ros.tasks import TASKS, format_blocks, get_task, make_policy, parse_blocks
 
 
 @dataclass
 class _Worker:
     name: str
-    pub: object
-    subs: list = None  #: steps, reward, episode subscriptions
-    spec: object = None  #: the assignment in flight
+    pub: Any  #: rclpy Publisher of the worker's `policy`
+    subs: List[Any] = field(default_factory=list)  #: steps, reward, episode subscriptions
+    spec: Optional[EpisodeSpec] = None  #: the assignment in flight
     ready_since: float = -1.0  #: when all of the worker's publishers were first matched
     started: bool = False  #: its START event was seen
     avoid_until: float = 0.0  #: after a failed episode, others get the work first until then
-    msg: object = None  #: the assignment message in flight
+    msg: Any = None  #: the assignment message in flight
     sent: float = 0.0  #: when it was (last) published
     assigned: float = 0.0  #: when it was first published
 
@@ -172,7 +173,7 @@ class LearnerNode(Node):
             except ValueError as exc:
                 raise ParameterError(f"learner: parameter 'reuse_bags': {exc}") from exc
             self.get_logger().info(f"reuse buffer seeded with {added} episodes from {bags}")
-        self.algorithm = get("algorithm")
+        self.algorithm = str(get("algorithm"))
         self.assembler = EpisodeAssembler(reward_timeout)
         self.stats_pub = self.create_publisher(IterationStats, "stats", QOS_HISTORY)
         self.workers: Dict[str, _Worker] = {}
@@ -200,7 +201,7 @@ class LearnerNode(Node):
             self.get_logger().info(f"live view on ws://{self.live.host}:{self.live.port}")
         self.results: List = []
         from rclpy.task import Future
-        self.finished = Future()  #: done once `iterations` are complete
+        self.finished: Future[bool] = Future()  #: done once `iterations` are complete
         self.on_result = None  #: optional callback(IterationResult), e.g. progress display
         self.done = self.iterations and self.core.iteration >= self.iterations
         check_overrides(self)  # before anything is handed out
@@ -368,8 +369,9 @@ class LearnerNode(Node):
             w.sent = w.assigned = time.monotonic()
 
     def destroy_node(self) -> None:
-        if getattr(self, "live", None) is not None:
-            self.live.close()
+        live = getattr(self, "live", None)
+        if live is not None:
+            live.close()
         super().destroy_node()
 
     def publish_stats(self, res) -> None:

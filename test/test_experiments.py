@@ -103,3 +103,22 @@ def test_stats_and_deterministic_episodes_shapes():
     out = deterministic_episodes(exp.model, exp.policy, np.array([[5.0, -1.0], [10.0, -3.0]]), 30,
                                  0.95, np.random.default_rng(0), {"r": exp.model.reward})
     assert out["r_sum"].shape == (2,) and np.all(out["length"] == 31)
+
+
+def test_robba_new_defaults_balance_within_five_iterations_and_stay():
+    """From the falling start, MCEM with the LearnerSettings defaults balances (5 deterministic
+    200-step runs, no fall) within 5 iterations and stays balanced at every later evaluation."""
+    exp = get_experiment("robba", start_scale=0.5)
+    res = sweep(exp, seeds=range(3), iterations=8, methods=["mcem_new"], progress=False)
+    for r in res:
+        first = exp.iterations_to_balance(r)
+        assert first is not None and first <= 5, (r.seed, first)
+        assert all(row["balanced"] == 1 for row in r.rows[first:]), r.seed
+
+
+def test_mdp2d_new_defaults_not_below_cma():
+    """Fig. 1 with the new defaults: the mean value over seeds reaches 0.9 x CMA-ES's."""
+    exp = get_experiment("mdp2d", eval_runs=200)
+    res = sweep(exp, seeds=range(3), iterations=10, methods=["mcem_new", "cma"], progress=False)
+    table = final_table(res, "value")
+    assert table["mcem_new"]["final"]["mean"] >= 0.9 * table["cma"]["final"]["mean"]

@@ -3,7 +3,7 @@ and a padded batch of episodes for the vectorized M-step."""
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Optional, Sequence
+from typing import Optional, Sequence, Tuple
 
 import numpy as np
 
@@ -128,3 +128,41 @@ def discounted_return(r: np.ndarray, gamma: float) -> float:
     """sum_t gamma^t r_t of one reward sequence (the one discounted return of the package)."""
     r = np.asarray(r, dtype=float)
     return float(np.sum(r * discount_weights(len(r), gamma)))
+
+
+def check_episode(e: Episode, n: int, A: int, T: int) -> None:
+    """ValueError naming the episode if it does not fit n parameters, A outputs, horizon T, or
+    is not finite."""
+    eid = e.episode_id
+    if e.phi.shape[1] != n or e.theta.shape != (n,) or e.sigma.shape != (n,):
+        raise ValueError(f"episode {eid}: phi/theta/sigma must have {n} parameters")
+    if e.u_raw.shape[1] != A:
+        raise ValueError(f"episode {eid}: u_raw must have {A} columns, got {e.u_raw.shape[1]}")
+    if e.length < 1 or e.length > T + 1:
+        raise ValueError(f"episode {eid}: length {e.length} must be in [1, horizon + 1 = {T + 1}]")
+    for name in ("theta", "sigma", "phi", "eps", "u_raw"):
+        arr = getattr(e, name)
+        if not np.all(np.isfinite(arr)):
+            t = int(np.argwhere(~np.isfinite(np.atleast_2d(arr)))[0][0])
+            raise ValueError(f"episode {eid}: {name} is not finite (row {t})")
+
+
+@dataclass
+class IterationResult:
+    """Outcome of one update()."""
+
+    iteration: int  #: the iteration whose episodes were used (theta_old's iteration)
+    theta_old: np.ndarray
+    theta: np.ndarray
+    sigma: np.ndarray  #: sigma for the next iteration
+    episodes: int  #: fresh episodes of this iteration used
+    reused: int  #: episodes of earlier iterations used
+    dropped: int  #: told since the last update and not usable (too late, duplicates, dropped specs)
+    ess: float  #: effective sample size of the episode weights (= number used when unweighted)
+    mean_return: float  #: mean sum_t r_t of the fresh episodes (learning reward)
+    mean_discounted_return: float  #: mean sum_t gamma^t r_t of the fresh episodes
+    updated: bool
+    reason: str = ""
+    aborted: int = 0  #: aborted episodes told since the last update
+    mean_native_return: Optional[float] = None  #: mean sum_t r_native when every episode has it
+    episode_ids: Tuple[int, ...] = ()  #: ids of all episodes used, ascending

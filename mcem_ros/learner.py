@@ -5,14 +5,14 @@ from __future__ import annotations
 
 import dataclasses
 import os
-from dataclasses import dataclass
 from typing import Any, Dict, List, Optional, Sequence, Tuple, Union
 
 import numpy as np
 
 from . import checkpoint
 from .checkpoint import CHECKPOINT_VERSION  # noqa: F401 (re-export)
-from .episode import Episode, EpisodeBatch, EpisodeSpec, discounted_return
+from .episode import (Episode, EpisodeBatch, EpisodeSpec, IterationResult,  # noqa: F401 (re-export)
+                      check_episode, discounted_return)
 from .importance import IMPORTANCE_KINDS, episode_importance
 from .mstep import METRICS, mstep
 from .policy import LinearGaussianPolicy, check_exploration
@@ -21,27 +21,6 @@ from .schedules import Schedule
 from .seeding import episode_streams
 from .selection import BestNSelector, ReuseSelector
 from .sigma import SigmaAdaptation, next_sigma
-
-
-@dataclass
-class IterationResult:
-    """Outcome of one update()."""
-
-    iteration: int  #: the iteration whose episodes were used (theta_old's iteration)
-    theta_old: np.ndarray
-    theta: np.ndarray
-    sigma: np.ndarray  #: sigma for the next iteration
-    episodes: int  #: fresh episodes of this iteration used
-    reused: int  #: episodes of earlier iterations used
-    dropped: int  #: told since the last update and not usable (too late, duplicates, dropped specs)
-    ess: float  #: effective sample size of the episode weights (= number used when unweighted)
-    mean_return: float  #: mean sum_t r_t of the fresh episodes (learning reward)
-    mean_discounted_return: float  #: mean sum_t gamma^t r_t of the fresh episodes
-    updated: bool
-    reason: str = ""
-    aborted: int = 0  #: aborted episodes told since the last update
-    mean_native_return: Optional[float] = None  #: mean sum_t r_native when every episode has it
-    episode_ids: Tuple[int, ...] = ()  #: ids of all episodes used, ascending
 
 
 def _check_int(name: str, v: Any, lo: int, note: str = "") -> None:
@@ -237,19 +216,8 @@ class Learner:
         return len(self._buffer)
 
     def _checked(self, e: Episode, T: int) -> Episode:
-        n, A = self.policy.n_theta, self.policy.action_dim
         eid = e.episode_id
-        if e.phi.shape[1] != n or e.theta.shape != (n,) or e.sigma.shape != (n,):
-            raise ValueError(f"episode {eid}: phi/theta/sigma must have {n} parameters")
-        if e.u_raw.shape[1] != A:
-            raise ValueError(f"episode {eid}: u_raw must have {A} columns, got {e.u_raw.shape[1]}")
-        if e.length < 1 or e.length > T + 1:
-            raise ValueError(f"episode {eid}: length {e.length} must be in [1, horizon + 1 = {T + 1}]")
-        for name in ("theta", "sigma", "phi", "eps", "u_raw"):
-            arr = getattr(e, name)
-            if not np.all(np.isfinite(arr)):
-                t = int(np.argwhere(~np.isfinite(np.atleast_2d(arr)))[0][0])
-                raise ValueError(f"episode {eid}: {name} is not finite (row {t})")
+        check_episode(e, self.policy.n_theta, self.policy.action_dim, T)
         r = self.reward_transform.apply(e.r, eid)
         if self.reward_transform.identity:
             return e

@@ -56,7 +56,6 @@ def test_ess_is_n_when_sampled_at_theta_old():
 
 
 def test_mixed_modes_are_rejected():
-    from test_importance import episodes_under  # noqa: F401  (import check of the per-step helper)
     a = held_episode(0, [0.0, 0.0], [0.3, 0.3], 3)
     b = held_episode(1, [0.0, 0.0], [0.3, 0.3], 3)
     b.exploration = "step"

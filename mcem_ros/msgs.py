@@ -12,6 +12,7 @@ import numpy as np
 
 from .bag.cdr import RewardFields, StepFields, decode_reward, decode_step
 from .learner import EpisodeSpec, IterationResult
+from .supervisor import ResetAnswer, StateIn
 
 NS = 1_000_000_000
 
@@ -56,8 +57,9 @@ def policy_from_msg(m: Any) -> EpisodeSpec:
 
 # -- Step / Reward --------------------------------------------------------------------------------
 def step_to_msg(*, run_id: str, episode_id: int, iteration: int, t: int, x: Any, phi: Any, eps: Any,
-                u_raw: Any, u_applied: Any, header: Any = None, stamp: int = 0) -> Any:
-    """A `steps` message; ``header`` (the state's) or ``stamp`` gives its stamp."""
+                u_raw: Any, u_applied: Any, header: Any = None, stamp: int = 0,
+                frame_id: str = "") -> Any:
+    """A `steps` message; ``header`` (the state's) or ``stamp`` and ``frame_id`` give its header."""
     from mcem_msgs.msg import Step
     m = Step(run_id=run_id, episode_id=int(episode_id), iteration=int(iteration), t=int(t),
              x=_floats(x), phi=_floats(phi), eps=_floats(eps), u_raw=_floats(u_raw),
@@ -66,6 +68,7 @@ def step_to_msg(*, run_id: str, episode_id: int, iteration: int, t: int, x: Any,
         m.header = header
     else:
         set_stamp(m.header, stamp)
+        m.header.frame_id = frame_id
     return m
 
 
@@ -103,6 +106,28 @@ def reward_from_bytes(data: bytes) -> RewardFields:
     from mcem_msgs.msg import Reward
     m = deserialize_message(data, Reward)
     return RewardFields(stamp_ns(m.header.stamp), m.run_id, float(m.reward), float(m.native))
+
+
+# -- StateVector / reset answer (controller inputs) ----------------------------------------------
+def state_from_msg(m: Any) -> StateIn:
+    """The controller's view of a `state` message (x is kept as received)."""
+    return StateIn(stamp_ns(m.header.stamp), m.x, bool(m.terminal), m.reason, m.run_id,
+                   m.header.frame_id)
+
+
+def reset_answer_from_msg(resp: Any) -> Optional[ResetAnswer]:
+    """The controller's view of a ResetEpisode response (None when there was none)."""
+    if resp is None:
+        return None
+    return ResetAnswer(bool(resp.success), resp.message, resp.run_id, stamp_ns(resp.state.header.stamp))
+
+
+def command_to_msg(*, run_id: str, u: Any, safe: bool, stamp: int) -> Any:
+    """A `command` message stamped ``stamp`` [ns]."""
+    from mcem_msgs.msg import CommandVector
+    m = CommandVector(run_id=run_id, u=_floats(u), safe=bool(safe))
+    set_stamp(m.header, stamp)
+    return m
 
 
 # -- EpisodeEvent ---------------------------------------------------------------------------------

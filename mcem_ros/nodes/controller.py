@@ -3,12 +3,16 @@
 Subscribes `policy` (assignments, latched), `state`, `estop` (latched Bool); calls `reset` at
 each episode start; publishes `command`, `steps` and `episode` events. θ changes only at
 episode boundaries. Safety: saturation, non-finite θ/state rejected, watchdog on stale state,
-estop, all of which command ``safe_command``.
+estop, all of which command ``safe_command``. The rules are
+:class:`mcem_ros.supervisor.EpisodeSupervisor`'s; this node translates messages and carries out
+its actions. In realtime mode (``gc_pause``) the garbage collector runs only at episode
+boundaries, and a summary of the timer's period errors is logged at shutdown.
 """
 from __future__ import annotations
 
+import gc
 import time
-from typing import Optional
+from typing import Any, List, Optional
 
 import numpy as np
 from rclpy.node import Node
@@ -17,17 +21,23 @@ from std_msgs.msg import Bool
 from mcem_msgs.msg import CommandVector, EpisodeEvent, PolicyParams, StateVector, Step
 from mcem_msgs.srv import ResetEpisode
 from mcem_ros.control import Assignment, EpisodeRunner, check_assignment
-from mcem_ros.msgs import (event_to_msg, policy_from_msg, set_stamp, stamp_ns, step_to_msg)
+from mcem_ros.msgs import (command_to_msg, event_to_msg, policy_from_msg, reset_answer_from_msg,
+                           stamp_ns, state_from_msg, step_to_msg)
 from mcem_ros.nodes.common import (QOS_ASSIGNMENTS, QOS_LATCHED, QOS_RELIABLE, QOS_STEPS, ParameterError, declare,
-                                   finite, state_qos, warn_once)
-from mcem_ros.runscope import RunScope
+                                   state_qos)
+from mcem_ros.runscope import check_run_id
+from mcem_ros.supervisor import (IDLE, Command, EpisodeSupervisor, Event, Later, Log, PublishStep, SafeCommand,
+                                 SendReset)
 from mcem_ros.tasks import TASKS, as_vector, format_blocks, get_task, make_policy, parse_blocks
 
-IDLE, RESETTING, RUNNING = "idle", "resetting", "running"
+#: timer ticks kept for timing measurements
+TICKS_KEPT = 1 << 16
+#: with gc_pause: a full collection at every this many episode boundaries
+GC_FULL_EVERY = 10
 
 
 class Controller(Node):
-    """Thin wiring around :class:`mcem_ros.control.EpisodeRunner`."""
+    """ROS wiring of :class:`mcem_ros.supervisor.EpisodeSupervisor`: parameters, topics, timer."""
 
     def __init__(self, **kwargs) -> None:
         super().__init__("controller", **kwargs)
@@ -65,7 +75,7 @@ class Controller(Node):
         run_id = declare(self, "run_id", "", "act only on this run's policy and states ('' = "
                          "follow the first learner heard)")
         try:
-            self.scope = RunScope(run_id, adopt=True, warn=warn_once(self))
+            check_run_id(run_id)
         except ValueError as exc:
             raise ParameterError(f"controller: parameter {exc}") from exc
         deploy = declare(self, "deploy", False, "run the fixed `theta` (sigma 0) without a "
@@ -74,6 +84,25 @@ class Controller(Node):
         self.deploy_horizon = declare(self, "deploy_horizon", 2**31 - 1, "horizon of each "
                                       "deployment episode (steps)", lo=0, hi=2**31 - 1)
 
+        self.gc_episodes = declare(self, "gc_pause", self.mode == "realtime",
+                                   "no automatic garbage collection during an episode (young "
+                                   "generations collected at episode boundaries, start-up objects "
+                                   "frozen); default true in realtime mode")
+        self._gc_frozen = False
+        self._gc_boundaries = 0
+        deploy_theta = None
+        if deploy:
+            deploy_theta = np.asarray(theta, dtype=float)
+            if check_assignment(Assignment(0, 0, 0, 0, deploy_theta, np.zeros_like(deploy_theta)),
+                                self.policy.n_theta):
+                raise ParameterError(f"controller: parameter 'theta' must be {self.policy.n_theta} "
+                                     f"finite values, got {list(theta)}")
+        self.sup = EpisodeSupervisor(
+            self.runner, mode=self.mode, state_timeout=self.state_timeout,
+            reset_timeout=self.reset_timeout, run_id=run_id, deploy_theta=deploy_theta,
+            deploy_horizon=self.deploy_horizon, reset_ready=lambda: self.reset_client.service_is_ready())
+        self.scope = self.sup.scope
+
         self.cmd_pub = self.create_publisher(CommandVector, "command", QOS_RELIABLE)
         self.step_pub = self.create_publisher(Step, "steps", QOS_STEPS)
         self.event_pub = self.create_publisher(EpisodeEvent, "episode", QOS_STEPS)
@@ -81,214 +110,138 @@ class Controller(Node):
         self.create_subscription(StateVector, "state", self.on_state, state_qos(qos))
         self.create_subscription(Bool, "estop", self.on_estop, QOS_LATCHED)
         self.reset_client = self.create_client(ResetEpisode, "reset")
-
-        self.phase = IDLE
-        self.estop = False
-        self.pending: Optional[Assignment] = None
-        #: (episode id, assignment stamp) of the pending, running and last ended assignment; the
-        #: latched `policy` topic can deliver only its latest message again
-        self.pending_key = self.current_key = self.ended_key = None
-        self.current: Optional[Assignment] = None
-        self.last_theta: Optional[np.ndarray] = None  #: θ of the last accepted assignment
-        self.latest: Optional[StateVector] = None
-        self.latest_time = 0.0
-        self.reset_stamp = 0
-        self.reset_sent = 0.0
-        self.used_stamp = -1
-        self.rejected_policies = 0
-        self.deploy_theta: Optional[np.ndarray] = None  #: set in deploy mode
-        self.deploy_next = 0
-        if deploy:
-            t = np.asarray(theta, dtype=float)
-            if check_assignment(Assignment(0, 0, 0, 0, t, np.zeros_like(t)), self.policy.n_theta):
-                raise ParameterError(f"controller: parameter 'theta' must be {self.policy.n_theta} "
-                                     f"finite values, got {list(theta)}")
-            self.deploy_theta = t
+        self._do = {Command: self._command, SafeCommand: self.publish_safe, SendReset: self._send_reset,
+                    PublishStep: self._step, Event: self._event, Later: self._later, Log: self._log}
         period = 1.0 / self.rate_hz if self.mode == "realtime" else min(0.05, self.state_timeout / 4)
+        #: wall times [s, perf_counter] of the last timer ticks (a ring of TICKS_KEPT)
+        self.ticks = np.zeros(TICKS_KEPT)
+        self.n_ticks = 0
         self.create_timer(period, self.on_timer)
-        if self.deploy_theta is not None:
-            self.try_start()
+        self.apply(self.sup.on_start(time.monotonic()))
+
+    # -- what tests and tools read ------------------------------------------------------------
+    @property
+    def phase(self) -> str:
+        return self.sup.phase
+
+    @property
+    def rejected_policies(self) -> int:
+        return self.sup.rejected_policies
+
+    @property
+    def last_theta(self) -> Optional[np.ndarray]:
+        return self.sup.last_theta
 
     # -- inputs -----------------------------------------------------------------------------
     def on_policy(self, msg: PolicyParams) -> None:
-        if not self.scope.accepts(msg.run_id, "policy"):
-            return
-        key = (int(msg.episode_id), stamp_ns(msg.header.stamp))
-        a = policy_from_msg(msg)
-        problem = check_assignment(a, self.policy.n_theta)
-        if problem is None and len(msg.block_sizes) and \
-                tuple(int(b) for b in msg.block_sizes) != tuple(self.policy.block_sizes):
-            problem = (f"block_sizes {list(msg.block_sizes)} differ from this controller's "
-                       f"features {list(self.policy.block_sizes)}")
-        if problem:
-            self.rejected_policies += 1
-            self.get_logger().error(f"policy for episode {a.episode_id} rejected ({problem}); "
-                                    f"keeping the last good theta")
-            return
-        if key in (self.ended_key, self.current_key, self.pending_key):
-            return  # the same assignment delivered again
-        self.pending, self.pending_key = a, key
-        if self.phase == RUNNING:
-            self.abort("superseded by a new assignment")
-        self.try_start()
+        self.apply(self.sup.on_assignment(policy_from_msg(msg), stamp_ns(msg.header.stamp),
+                                          time.monotonic(), run_id=msg.run_id,
+                                          block_sizes=msg.block_sizes))
 
     def on_state(self, msg: StateVector) -> None:
-        if not self.scope.accepts(msg.run_id, "state"):
-            return
-        if not finite(msg.x):
-            self.get_logger().error(f"state rejected: non-finite x {list(msg.x)}",
-                                    throttle_duration_sec=1.0)
-            if self.phase == RUNNING:
-                self.abort("non-finite state")
-            return
-        self.latest, self.latest_time = msg, time.monotonic()
-        if self.phase == RESETTING and stamp_ns(msg.header.stamp) >= self.reset_stamp > 0:
-            self.begin_running()
-        if self.phase == RUNNING and self.mode == "lockstep":
-            self.act()
+        self.apply(self.sup.on_state(state_from_msg(msg), time.monotonic()))
 
     def on_estop(self, msg: Bool) -> None:
-        was, self.estop = self.estop, bool(msg.data)
-        if self.estop and not was:
-            self.get_logger().warning("estop: holding the safe command")
-            self.publish_safe()
-            if self.phase != IDLE:
-                self.abort("estop")
-        elif was and not self.estop:
-            self.get_logger().info("estop cleared")
-            self.try_start()
+        self.apply(self.sup.on_estop(bool(msg.data), time.monotonic()))
 
     def on_timer(self) -> None:
-        now = time.monotonic()
-        if self.estop:
-            self.publish_safe()
-            return
-        if self.phase == RESETTING and now - self.reset_sent > self.reset_timeout:
-            self.abort(f"reset not answered within {self.reset_timeout} s")
-        elif self.phase == RUNNING:
-            if now - self.latest_time > self.state_timeout:
-                self.publish_safe()
-                self.abort(f"stale state: none for {self.state_timeout} s")
-            elif self.mode == "realtime":
-                self.act()
-        elif self.mode == "realtime":
-            self.publish_safe()
+        self.ticks[self.n_ticks % TICKS_KEPT] = time.perf_counter()
+        self.n_ticks += 1
+        self.apply(self.sup.on_tick(time.monotonic()))
 
-    # -- episode life cycle -----------------------------------------------------------------
-    def try_start(self) -> None:
-        if self.pending is None and self.deploy_theta is not None and self.phase == IDLE:
-            a = Assignment(self.deploy_next, 0, self.deploy_horizon, 0, self.deploy_theta,
-                           np.zeros_like(self.deploy_theta))
-            self.deploy_next += 1
-            self.pending, self.pending_key = a, ("deploy", a.episode_id)
-        if self.phase != IDLE or self.estop or self.pending is None:
-            return
-        if not self.reset_client.service_is_ready():
-            self.get_logger().info("waiting for the reset service", throttle_duration_sec=5.0)
-            self.create_timer_once(0.1, self.try_start)
-            return
-        self.current, self.pending = self.pending, None
-        self.current_key, self.pending_key = self.pending_key, None
-        self.phase, self.reset_sent, self.reset_stamp = RESETTING, time.monotonic(), 0
-        self.event(EpisodeEvent.START, 0, False, "")
-        self.send_reset()
+    # -- actions ----------------------------------------------------------------------------
+    def apply(self, actions: List[Any]) -> None:
+        """Carry out the supervisor's actions in order."""
+        do = self._do
+        for a in actions:
+            do[type(a)](a)
 
-    def send_reset(self) -> None:
-        """Ask the system for the current episode's start state."""
-        c = self.current
-        req = ResetEpisode.Request(episode_id=c.episode_id, run_seed=c.run_seed, run_id=self.scope.own)
-        eid = c.episode_id
-        self.reset_client.call_async(req).add_done_callback(lambda f: self.on_reset_done(f, eid))
+    def _command(self, a: Command) -> None:
+        self.cmd_pub.publish(command_to_msg(run_id=self.scope.own, u=a.u, safe=False, stamp=a.stamp))
 
-    def create_timer_once(self, period: float, fn) -> None:
+    def publish_safe(self, _a: Any = None) -> None:
+        self.cmd_pub.publish(command_to_msg(run_id=self.scope.own, u=self.safe_u, safe=True,
+                                            stamp=self.get_clock().now().nanoseconds))
+
+    def _step(self, a: PublishStep) -> None:
+        o, s = a.out, a.state
+        self.step_pub.publish(step_to_msg(
+            run_id=a.run_id, episode_id=a.episode.episode_id, iteration=a.episode.iteration, t=o.t,
+            x=s.x, phi=o.phi, eps=o.eps, u_raw=o.u_raw, u_applied=o.u_applied, stamp=s.stamp,
+            frame_id=s.frame_id))
+
+    def _event(self, a: Event) -> None:
+        self.event_pub.publish(event_to_msg(
+            a.kind, a.episode, run_id=a.run_id, steps=a.steps, terminal=a.terminal,
+            worker=self.worker, reason=a.reason, stamp=self.get_clock().now().nanoseconds))
+        if self.gc_episodes:
+            self._gc_at_boundary(a.kind)
+
+    def _send_reset(self, a: SendReset) -> None:
+        req = ResetEpisode.Request(episode_id=a.episode_id, run_seed=a.run_seed, run_id=a.run_id)
+        eid = a.episode_id
+
+        def done(fut) -> None:
+            self.apply(self.sup.on_reset_answer(eid, reset_answer_from_msg(fut.result()),
+                                                time.monotonic()))
+        self.reset_client.call_async(req).add_done_callback(done)
+
+    def _later(self, a: Later) -> None:
         holder = {}
 
-        def fire():
+        def fire() -> None:
             holder["t"].cancel()
             self.destroy_timer(holder["t"])
-            fn()
-        holder["t"] = self.create_timer(period, fire)
+            self.apply(self.sup.on_retry(a.what, time.monotonic()))
+        holder["t"] = self.create_timer(a.delay, fire)
 
-    def retry_reset(self, eid: int):
-        def again() -> None:
-            if self.phase == RESETTING and self.current is not None and self.current.episode_id == eid:
-                self.send_reset()
-        return again
+    def _log(self, a: Log) -> None:
+        log = self.get_logger()
+        if a.level == "error":
+            if a.throttle:
+                log.error(a.text, throttle_duration_sec=a.throttle)
+            else:
+                log.error(a.text)
+        elif a.level == "warning":
+            log.warning(a.text)
+        elif a.throttle:
+            log.info(a.text, throttle_duration_sec=a.throttle)
+        else:
+            log.info(a.text)
 
-    def on_reset_done(self, fut, eid: int) -> None:
-        if self.phase != RESETTING or self.current is None or self.current.episode_id != eid:
+    def _gc_at_boundary(self, kind: int) -> None:
+        """No automatic collection during an episode; the young generations at its end (a full
+        collection every GC_FULL_EVERY boundaries); start-up objects frozen once."""
+        if kind == EpisodeEvent.START:
+            if not self._gc_frozen:
+                gc.collect()
+                gc.freeze()
+                self._gc_frozen = True
+            gc.disable()
             return
-        resp = fut.result()
-        if resp is not None and not resp.success and resp.run_id and resp.run_id != self.scope.own:
-            # a system of another run on the same service name answered first: ask again
-            # (resetting an episode twice gives the same start state)
-            self.create_timer_once(0.01, self.retry_reset(eid))
-            return
-        if resp is None or not resp.success:
-            self.abort(f"reset failed: {getattr(resp, 'message', 'no response')}")
-            return
-        self.reset_stamp = max(1, stamp_ns(resp.state.header.stamp))
-        if self.latest is not None and stamp_ns(self.latest.header.stamp) >= self.reset_stamp:
-            self.begin_running()
-            if self.mode == "lockstep":
-                self.act()
+        self._gc_boundaries += 1
+        gc.collect(2 if self._gc_boundaries % GC_FULL_EVERY == 0 else 1)
+        if self.sup.phase == IDLE:
+            gc.enable()
 
-    def begin_running(self) -> None:
-        self.runner.start(self.current)
-        self.last_theta = self.current.theta
-        self.phase, self.used_stamp = RUNNING, -1
-        self.latest_time = time.monotonic()
+    def tick_times(self) -> np.ndarray:
+        """Wall times [s] of the last (up to TICKS_KEPT) timer ticks, oldest first."""
+        n = self.n_ticks
+        if n <= TICKS_KEPT:
+            return self.ticks[:n].copy()
+        i = n % TICKS_KEPT
+        return np.concatenate([self.ticks[i:], self.ticks[:i]])
 
-    def act(self) -> None:
-        """One control step on the latest state."""
-        msg = self.latest
-        stamp = stamp_ns(msg.header.stamp)
-        if self.mode == "lockstep" and stamp <= self.used_stamp:
-            return  # each state is used once in lockstep
-        if len(msg.x) != self.policy.obs_dim:
-            self.abort(f"state has {len(msg.x)} values, expected obs_dim = {self.policy.obs_dim}")
-            return
-        self.used_stamp = stamp
-        out = self.runner.step(np.asarray(msg.x, dtype=float))
-        self.step_pub.publish(step_to_msg(
-            run_id=self.scope.own, episode_id=self.current.episode_id,
-            iteration=self.current.iteration, t=out.t, x=msg.x, phi=out.phi, eps=out.eps,
-            u_raw=out.u_raw, u_applied=out.u_applied, header=msg.header))
-        if msg.terminal or out.last:
-            self.finish(msg.terminal, msg.reason if msg.terminal else "")
-            return
-        cmd = CommandVector(run_id=self.scope.own, u=out.u_applied.tolist(), safe=False)
-        set_stamp(cmd.header, stamp)
-        self.cmd_pub.publish(cmd)
-
-    def finish(self, terminal: bool, reason: str) -> None:
-        self.event(EpisodeEvent.END, self.runner.t, terminal, reason)
-        self.end_episode()
-
-    def abort(self, reason: str) -> None:
-        self.get_logger().warning(f"episode {self.current.episode_id if self.current else '-'} "
-                               f"aborted: {reason}")
-        if self.current is not None:
-            self.event(EpisodeEvent.ABORT, self.runner.t if self.phase == RUNNING else 0, False, reason)
-        self.publish_safe()
-        self.end_episode()
-
-    def end_episode(self) -> None:
-        if self.current is not None:
-            self.ended_key = self.current_key
-        self.runner.stop()
-        self.phase, self.current = IDLE, None
-        self.try_start()
-
-    def event(self, kind: int, steps: int, terminal: bool, reason: str) -> None:
-        self.event_pub.publish(event_to_msg(
-            kind, self.current, run_id=self.scope.own, steps=steps, terminal=terminal,
-            worker=self.worker, reason=reason, stamp=self.get_clock().now().nanoseconds))
-
-    def publish_safe(self) -> None:
-        cmd = CommandVector(run_id=self.scope.own, u=self.safe_u.tolist(), safe=True)
-        cmd.header.stamp = self.get_clock().now().to_msg()
-        self.cmd_pub.publish(cmd)
+    def destroy_node(self) -> None:
+        if self.gc_episodes:
+            gc.enable()
+        if self.mode == "realtime" and self.n_ticks > 2:
+            err = np.abs(np.diff(self.tick_times()) - 1.0 / self.rate_hz) * 1e3
+            self.get_logger().info(
+                f"timer: {self.n_ticks} ticks at {self.rate_hz:g} Hz; period error p50 "
+                f"{np.percentile(err, 50):.3f} ms p99 {np.percentile(err, 99):.3f} ms max "
+                f"{err.max():.3f} ms; periods over 1.5/rate_hz: {int(np.sum(err > 500.0 / self.rate_hz))}")
+        super().destroy_node()
 
 
 def _finite_list(v) -> list:

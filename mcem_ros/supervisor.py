@@ -1,0 +1,355 @@
+"""The controller's episode logic without ROS: phases, safety rules, de-duplication.
+
+:class:`EpisodeSupervisor` takes the controller's inputs (an assignment, a state, the estop flag,
+a reset answer, a timer tick), each with the time ``now`` [s, monotonic] passed in, and returns
+what the controller must do as a list of actions (:class:`Command`, :class:`SafeCommand`,
+:class:`SendReset`, :class:`PublishStep`, :class:`Event`, :class:`Later`, :class:`Log`). The
+per-step math u = (theta + eps)^T phi(x) is :class:`mcem_ros.control.EpisodeRunner`'s.
+
+Phases: idle -> resetting (reset sent, waiting for the start state) -> running -> idle.
+Rules: theta changes only at episode boundaries; an assignment seen before (the latched
+`policy` topic re-delivers its latest message, the learner re-publishes an assignment that has
+not started) is ignored; a new assignment supersedes the running episode; estop holds the safe
+command and aborts; no state for ``state_timeout`` -> safe command and abort; non-finite theta or
+state is rejected; an assignment whose block_sizes differ from the features is rejected; a reset
+answered by a system of another run is sent again; only this run's messages are acted on.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any, Callable, List, Optional, Sequence, Tuple
+
+import numpy as np
+
+from .control import Assignment, EpisodeRunner, StepOut, check_assignment
+from .runscope import RunScope
+
+IDLE, RESETTING, RUNNING = "idle", "resetting", "running"
+#: EpisodeEvent kinds (the values of mcem_msgs/EpisodeEvent)
+START, END, ABORT = 0, 1, 2
+
+
+# -- inputs ---------------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class StateIn:
+    """One `state` message: stamp [ns], observation x, terminal flag and reason."""
+
+    stamp: int
+    x: Sequence[float]
+    terminal: bool = False
+    reason: str = ""
+    run_id: str = ""
+    frame_id: str = ""
+
+
+@dataclass(frozen=True)
+class ResetAnswer:
+    """The reset service's response: success, message, the answering system's run, start stamp."""
+
+    success: bool
+    message: str = ""
+    run_id: str = ""
+    stamp: int = 0
+
+
+# -- actions --------------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class Command:
+    """Publish u (saturated) stamped with the state's stamp."""
+
+    u: np.ndarray
+    stamp: int
+
+
+@dataclass(frozen=True)
+class SafeCommand:
+    """Publish the safe command (stamped now)."""
+
+
+@dataclass(frozen=True)
+class SendReset:
+    """Call the reset service for this episode; answer with :meth:`EpisodeSupervisor.on_reset_answer`."""
+
+    episode_id: int
+    run_seed: int
+    run_id: str
+
+
+@dataclass(frozen=True)
+class PublishStep:
+    """Publish the `steps` record of one control step on ``state``."""
+
+    out: StepOut
+    state: StateIn
+    episode: Any  #: the running assignment
+    run_id: str
+
+
+@dataclass(frozen=True)
+class Event:
+    """Publish an `episode` event (START / END / ABORT) of ``episode``."""
+
+    kind: int
+    episode: Any
+    steps: int
+    terminal: bool
+    reason: str
+    run_id: str
+
+
+@dataclass(frozen=True)
+class Later:
+    """Call :meth:`EpisodeSupervisor.on_retry` with ``what`` after ``delay`` seconds."""
+
+    delay: float
+    what: Tuple[Any, ...]  #: ('start',) or ('reset', episode_id)
+
+
+@dataclass(frozen=True)
+class Log:
+    """A log line: level 'info' | 'warning' | 'error'; ``throttle`` [s] (0 = every time)."""
+
+    level: str
+    text: str
+    throttle: float = 0.0
+
+
+Action = Any
+
+
+class EpisodeSupervisor:
+    """Decides, per input, what the controller does (see the module docstring).
+
+    ``mode``: 'lockstep' (one command per state, acted on as it arrives) or 'realtime' (one
+    command per tick on the latest state). ``reset_ready()`` tells whether the reset service is
+    available. ``deploy_theta``: run that theta with sigma 0 in episodes of ``deploy_horizon``
+    steps without a learner.
+    """
+
+    def __init__(self, runner: EpisodeRunner, *, mode: str = "lockstep", state_timeout: float = 1.0,
+                 reset_timeout: float = 10.0, run_id: str = "",
+                 reset_ready: Callable[[], bool] = lambda: True,
+                 deploy_theta: Optional[np.ndarray] = None, deploy_horizon: int = 2**31 - 1) -> None:
+        if mode not in ("lockstep", "realtime"):
+            raise ValueError(f"mode = {mode!r}, allowed: 'lockstep', 'realtime'")
+        for name, v in (("state_timeout", state_timeout), ("reset_timeout", reset_timeout)):
+            if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
+                raise ValueError(f"{name} = {v!r}, allowed: a finite value > 0 [s]")
+        self.runner = runner
+        self.policy = runner.policy
+        self.mode = mode
+        self.lockstep = mode == "lockstep"
+        self.state_timeout = float(state_timeout)
+        self.reset_timeout = float(reset_timeout)
+        self.reset_ready = reset_ready
+        self._out: List[Action] = []
+        self.scope = RunScope(run_id, adopt=True, warn=lambda text: self._log("warning", text))
+        if deploy_theta is not None:
+            t = np.asarray(deploy_theta, dtype=float)
+            if check_assignment(Assignment(0, 0, 0, 0, t, np.zeros_like(t)), self.policy.n_theta):
+                raise ValueError(f"theta must be {self.policy.n_theta} finite values, got "
+                                 f"{np.asarray(deploy_theta).tolist()}")
+            deploy_theta = t
+        if not (isinstance(deploy_horizon, int) and 0 <= deploy_horizon <= 2**31 - 1):
+            raise ValueError(f"deploy_horizon = {deploy_horizon!r}, allowed: an integer in [0, 2^31 - 1]")
+        self.deploy_theta = deploy_theta
+        self.deploy_horizon = deploy_horizon
+        self.deploy_next = 0
+        self.phase = IDLE
+        self.estop = False
+        self.pending: Optional[Any] = None
+        #: (episode id, assignment stamp) of the pending, running and last ended assignment
+        self.pending_key: Any = None
+        self.current_key: Any = None
+        self.ended_key: Any = None
+        self.current: Optional[Any] = None
+        self.last_theta: Optional[np.ndarray] = None  #: theta of the last episode started
+        self.latest: Optional[StateIn] = None
+        self.latest_time = 0.0
+        self.reset_stamp = 0
+        self.reset_sent = 0.0
+        self.used_stamp = -1
+        self.rejected_policies = 0
+        self.rejected_states = 0
+
+    # -- inputs -----------------------------------------------------------------------------
+    def on_start(self, now: float) -> List[Action]:
+        """After construction: starts the first deployment episode in deploy mode."""
+        if self.deploy_theta is not None:
+            self._try_start(now)
+        return self._flush()
+
+    def on_assignment(self, a: Any, stamp: int, now: float, *, run_id: str = "",
+                      block_sizes: Sequence[int] = ()) -> List[Action]:
+        """An assignment (an Assignment / EpisodeSpec) published at ``stamp`` [ns]."""
+        if not self.scope.accepts(run_id, "policy"):
+            return self._flush()
+        key = (int(a.episode_id), int(stamp))
+        problem = check_assignment(a, self.policy.n_theta)
+        if problem is None and len(block_sizes) and \
+                tuple(int(b) for b in block_sizes) != tuple(self.policy.block_sizes):
+            problem = (f"block_sizes {list(block_sizes)} differ from this controller's "
+                       f"features {list(self.policy.block_sizes)}")
+        if problem:
+            self.rejected_policies += 1
+            self._log("error", f"policy for episode {a.episode_id} rejected ({problem}); "
+                               f"keeping the last good theta")
+            return self._flush()
+        if key in (self.ended_key, self.current_key, self.pending_key):
+            return self._flush()  # the same assignment delivered again
+        self.pending, self.pending_key = a, key
+        if self.phase == RUNNING:
+            self._abort("superseded by a new assignment", now)
+        self._try_start(now)
+        return self._flush()
+
+    def on_state(self, s: StateIn, now: float) -> List[Action]:
+        """A state of the system."""
+        if s.run_id and not self.scope.accepts(s.run_id, "state"):
+            return self._flush()
+        for v in s.x:
+            if not math.isfinite(v):
+                self.rejected_states += 1
+                self._log("error", f"state rejected: non-finite x {list(s.x)}", 1.0)
+                if self.phase == RUNNING:
+                    self._abort("non-finite state", now)
+                return self._flush()
+        self.latest, self.latest_time = s, now
+        if self.phase == RESETTING and s.stamp >= self.reset_stamp > 0:
+            self._begin_running(now)
+        if self.phase == RUNNING and self.lockstep:
+            self._act(now)
+        return self._flush()
+
+    def on_estop(self, flag: bool, now: float) -> List[Action]:
+        """The latched estop flag."""
+        was, self.estop = self.estop, bool(flag)
+        if self.estop and not was:
+            self._log("warning", "estop: holding the safe command")
+            self._out.append(SafeCommand())
+            if self.phase != IDLE:
+                self._abort("estop", now)
+        elif was and not self.estop:
+            self._log("info", "estop cleared")
+            self._try_start(now)
+        return self._flush()
+
+    def on_tick(self, now: float) -> List[Action]:
+        """The controller's timer (realtime: one control period; lockstep: the watchdog)."""
+        if self.estop:
+            self._out.append(SafeCommand())
+            return self._flush()
+        if self.phase == RESETTING and now - self.reset_sent > self.reset_timeout:
+            self._abort(f"reset not answered within {self.reset_timeout} s", now)
+        elif self.phase == RUNNING:
+            if now - self.latest_time > self.state_timeout:
+                self._out.append(SafeCommand())
+                self._abort(f"stale state: none for {self.state_timeout} s", now)
+            elif not self.lockstep:
+                self._act(now)
+        elif not self.lockstep:
+            self._out.append(SafeCommand())
+        return self._flush()
+
+    def on_reset_answer(self, episode_id: int, answer: Optional[ResetAnswer], now: float) -> List[Action]:
+        """The reset service answered the reset of ``episode_id`` (None: no response)."""
+        if self.phase != RESETTING or self.current is None or self.current.episode_id != episode_id:
+            return self._flush()
+        if answer is not None and not answer.success and answer.run_id and answer.run_id != self.scope.own:
+            # a system of another run on the same service name answered first: ask again
+            # (resetting an episode twice gives the same start state)
+            self._out.append(Later(0.01, ("reset", episode_id)))
+            return self._flush()
+        if answer is None or not answer.success:
+            self._abort(f"reset failed: {answer.message if answer is not None else 'no response'}", now)
+            return self._flush()
+        self.reset_stamp = max(1, int(answer.stamp))
+        if self.latest is not None and self.latest.stamp >= self.reset_stamp:
+            self._begin_running(now)
+            if self.lockstep:
+                self._act(now)
+        return self._flush()
+
+    def on_retry(self, what: Tuple[Any, ...], now: float) -> List[Action]:
+        """A :class:`Later` came due."""
+        if what[0] == "start":
+            self._try_start(now)
+        elif what[0] == "reset":
+            if self.phase == RESETTING and self.current is not None and self.current.episode_id == what[1]:
+                self._send_reset()
+        else:
+            raise ValueError(f"retry {what!r}: allowed ('start',), ('reset', episode_id)")
+        return self._flush()
+
+    # -- episode life cycle -----------------------------------------------------------------
+    def _try_start(self, now: float) -> None:
+        if self.pending is None and self.deploy_theta is not None and self.phase == IDLE:
+            a = Assignment(self.deploy_next, 0, self.deploy_horizon, 0, self.deploy_theta,
+                           np.zeros_like(self.deploy_theta))
+            self.deploy_next += 1
+            self.pending, self.pending_key = a, ("deploy", a.episode_id)
+        if self.phase != IDLE or self.estop or self.pending is None:
+            return
+        if not self.reset_ready():
+            self._log("info", "waiting for the reset service", 5.0)
+            self._out.append(Later(0.1, ("start",)))
+            return
+        self.current, self.pending = self.pending, None
+        self.current_key, self.pending_key = self.pending_key, None
+        self.phase, self.reset_sent, self.reset_stamp = RESETTING, now, 0
+        self._event(START, 0, False, "")
+        self._send_reset()
+
+    def _send_reset(self) -> None:
+        c = self.current
+        self._out.append(SendReset(int(c.episode_id), int(c.run_seed), self.scope.own))
+
+    def _begin_running(self, now: float) -> None:
+        self.runner.start(self.current)
+        self.last_theta = self.current.theta
+        self.phase, self.used_stamp = RUNNING, -1
+        self.latest_time = now
+
+    def _act(self, now: float) -> None:
+        """One control step on the latest state."""
+        s = self.latest
+        if self.lockstep and s.stamp <= self.used_stamp:
+            return  # each state is used once in lockstep
+        if len(s.x) != self.policy.obs_dim:
+            self._abort(f"state has {len(s.x)} values, expected obs_dim = {self.policy.obs_dim}", now)
+            return
+        self.used_stamp = s.stamp
+        out = self.runner.step(np.asarray(s.x, dtype=float))
+        self._out.append(PublishStep(out, s, self.current, self.scope.own))
+        if s.terminal or out.last:
+            self._event(END, self.runner.t, s.terminal, s.reason if s.terminal else "")
+            self._end_episode(now)
+            return
+        self._out.append(Command(out.u_applied, s.stamp))
+
+    def _abort(self, reason: str, now: float) -> None:
+        self._log("warning", f"episode {self.current.episode_id if self.current else '-'} "
+                             f"aborted: {reason}")
+        if self.current is not None:
+            self._event(ABORT, self.runner.t if self.phase == RUNNING else 0, False, reason)
+        self._out.append(SafeCommand())
+        self._end_episode(now)
+
+    def _end_episode(self, now: float) -> None:
+        if self.current is not None:
+            self.ended_key = self.current_key
+        self.runner.stop()
+        self.phase, self.current = IDLE, None
+        self._try_start(now)
+
+    # -- output -----------------------------------------------------------------------------
+    def _event(self, kind: int, steps: int, terminal: bool, reason: str) -> None:
+        self._out.append(Event(kind, self.current, steps, terminal, reason, self.scope.own))
+
+    def _log(self, level: str, text: str, throttle: float = 0.0) -> None:
+        self._out.append(Log(level, text, throttle))
+
+    def _flush(self) -> List[Action]:
+        out, self._out = self._out, []
+        return out

@@ -1,0 +1,397 @@
+"""EpisodeSupervisor without ROS: every safety rule of the controller, on a fake clock."""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from mcem_ros.control import Assignment, EpisodeRunner
+from mcem_ros.supervisor import (ABORT, END, IDLE, RESETTING, RUNNING, START, Command, EpisodeSupervisor,
+                                 Event, Later, Log, PublishStep, ResetAnswer, SafeCommand, SendReset,
+                                 StateIn)
+from mcem_ros.tasks import get_task, make_policy
+
+PERIOD = 0.01  #: the controller's timer period in these tests [s]
+TIMEOUT = 0.3  #: state_timeout [s]
+
+
+class Clock:
+    """A fake monotonic clock: time only moves when a test advances it."""
+
+    def __init__(self) -> None:
+        self.t = 100.0
+
+    def __call__(self, dt: float = 0.0) -> float:
+        self.t += dt
+        return self.t
+
+
+def make(mode: str = "lockstep", u_low=-1e9, u_high=1e9, **kw) -> EpisodeSupervisor:
+    task = get_task("mdp2d")
+    policy = make_policy(task.blocks, 2)
+    runner = EpisodeRunner(policy, np.array([u_low]), np.array([u_high]))
+    kw.setdefault("state_timeout", TIMEOUT)
+    kw.setdefault("reset_timeout", 2.0)
+    return EpisodeSupervisor(runner, mode=mode, **kw)
+
+
+def assignment(eid: int, theta=(5.0, -1.0), sigma=(0.0, 0.0), horizon: int = 1000) -> Assignment:
+    return Assignment(eid, 0, horizon, 7, np.array(theta, float), np.array(sigma, float))
+
+
+def of(actions, kind):
+    return [a for a in actions if isinstance(a, kind)]
+
+
+def events(actions, kind=None):
+    return [a for a in of(actions, Event) if kind is None or a.kind == kind]
+
+
+class Stack:
+    """A supervisor, a fake clock and a tiny system that answers resets with stamped states."""
+
+    def __init__(self, mode: str = "lockstep", **kw) -> None:
+        self.sup = make(mode, **kw)
+        self.clock = Clock()
+        self.stamp = 1_000_000_000
+        self.log = []
+
+    def feed(self, actions):
+        self.log.extend(actions)
+        return actions
+
+    def assign(self, a, stamp: int = 1, run_id: str = "", block_sizes=(2,)):
+        return self.feed(self.sup.on_assignment(a, stamp, self.clock(), run_id=run_id,
+                                                block_sizes=block_sizes))
+
+    def state(self, x=(0.5, 0.1), dt: float = 0.0, run_id: str = "", terminal: bool = False):
+        self.stamp += 10_000_000
+        return self.feed(self.sup.on_state(StateIn(self.stamp, x, terminal, "crash" if terminal else "",
+                                                   run_id), self.clock(dt)))
+
+    def answer_reset(self, success: bool = True, run_id: str = "", dt: float = 0.0):
+        """The system resets: it publishes its start state and answers the reset."""
+        eid = self.sup.current.episode_id
+        out = self.state(dt=dt)
+        out += self.feed(self.sup.on_reset_answer(eid, ResetAnswer(success, "no", run_id, self.stamp),
+                                                  self.clock()))
+        return out
+
+    def tick(self, dt: float = PERIOD):
+        return self.feed(self.sup.on_tick(self.clock(dt)))
+
+    def run(self, a, stamp: int = 1):
+        """Assign ``a`` and get it running."""
+        out = self.assign(a, stamp)
+        assert of(out, SendReset) and events(out, START)
+        out += self.answer_reset()
+        assert self.sup.phase == RUNNING
+        return out
+
+
+def test_lockstep_episode_start_steps_and_end():
+    s = Stack()
+    out = s.run(assignment(0, horizon=3))
+    assert [type(a) for a in out if not isinstance(a, Log)] == [Event, SendReset, PublishStep, Command]
+    assert of(out, SendReset)[0] == SendReset(0, 7, "")
+    for _ in range(3):
+        out = s.state()
+    # t = 3 = horizon: the last step is recorded, no command follows, END is published
+    assert [type(a) for a in out] == [PublishStep, Event]
+    assert events(out, END)[0].steps == 4 and not events(out, END)[0].terminal
+    assert s.sup.phase == IDLE
+
+
+def test_each_state_is_used_once_in_lockstep():
+    s = Stack()
+    s.run(assignment(0))
+    again = StateIn(s.stamp, (0.5, 0.1))
+    assert s.sup.on_state(again, s.clock()) == []
+    assert s.sup.runner.t == 1
+
+
+def test_terminal_state_ends_the_episode_without_command():
+    s = Stack()
+    s.run(assignment(0))
+    out = s.state(terminal=True)
+    assert not of(out, Command)
+    end = events(out, END)[0]
+    assert end.terminal and end.reason == "crash"
+
+
+def test_stale_state_gives_safe_command_and_abort_within_one_period():
+    s = Stack()
+    s.run(assignment(0))
+    last = s.clock()
+    out = []
+    while not events(out, ABORT):
+        out = s.tick()
+        if not events(out, ABORT):
+            assert not of(out, SafeCommand)  # still fresh
+    assert s.clock() - last <= TIMEOUT + PERIOD
+    assert isinstance(out[0], SafeCommand)  # the safe command comes first
+    assert "stale state" in events(out, ABORT)[0].reason
+    assert s.sup.phase == IDLE
+
+
+def test_estop_holds_safe_command_aborts_and_clearing_starts_the_next():
+    s = Stack("realtime")
+    s.run(assignment(0))
+    out = s.feed(s.sup.on_estop(True, s.clock()))
+    assert isinstance([a for a in out if not isinstance(a, Log)][0], SafeCommand)  # immediately
+    assert "estop" in events(out, ABORT)[0].reason
+    # estopped: every tick holds the safe command, a new assignment waits
+    out = s.assign(assignment(1), stamp=2)
+    assert not events(out, START)
+    for _ in range(5):
+        s.state()
+        assert [type(a) for a in s.tick()] == [SafeCommand]
+    out = s.feed(s.sup.on_estop(False, s.clock()))
+    assert events(out, START)[0].episode.episode_id == 1 and of(out, SendReset)
+    s.answer_reset()
+    assert of(s.tick(), Command)
+
+
+def test_estop_while_idle_holds_safe_command():
+    s = Stack()
+    out = s.feed(s.sup.on_estop(True, s.clock()))
+    assert [type(a) for a in out if not isinstance(a, Log)] == [SafeCommand]
+    assert s.sup.on_estop(True, s.clock()) == []  # latched again: nothing new
+
+
+@pytest.mark.parametrize("theta,sigma", [((math.nan, -1.0), (0.5, 0.5)), ((math.inf, 0.0), (0.5, 0.5)),
+                                         ((5.0, -1.0), (-0.1, 0.5)), ((5.0,), (0.5,))])
+def test_bad_theta_rejected_keeps_the_running_episode(theta, sigma):
+    s = Stack()
+    s.run(assignment(0))
+    out = s.assign(assignment(1, theta, sigma), stamp=2)
+    assert not events(out) and s.sup.rejected_policies == 1
+    assert "rejected" in of(out, Log)[0].text and of(out, Log)[0].level == "error"
+    assert s.sup.phase == RUNNING and s.sup.current.episode_id == 0
+    assert s.sup.last_theta.tolist() == [5.0, -1.0]
+
+
+def test_non_finite_state_rejected_and_aborts():
+    s = Stack()
+    s.run(assignment(0))
+    out = s.state(x=(math.nan, 0.0))
+    assert not of(out, PublishStep) and not of(out, Command)
+    assert "non-finite state" in events(out, ABORT)[0].reason
+    assert s.sup.rejected_states == 1
+    # idle: rejected all the same, never used as the latest state
+    before = s.sup.latest
+    s.state(x=(0.0, math.inf))
+    assert s.sup.latest is before
+
+
+def test_theta_changes_only_at_episode_boundaries():
+    s = Stack("realtime")
+    s.run(assignment(0, theta=(2.0, 0.0)))
+    for _ in range(5):
+        s.state(x=(1.0, 0.0))
+        s.tick()
+    s.assign(assignment(1, theta=(-3.0, 0.0)), stamp=2)
+    s.answer_reset()
+    for _ in range(5):
+        s.state(x=(1.0, 0.0))
+        s.tick()
+    # every step of an episode uses that episode's theta (sigma 0: u_raw = theta^T phi)
+    steps = of(s.log, PublishStep)
+    assert {st.episode.episode_id for st in steps} == {0, 1}
+    for st in steps:
+        theta = st.episode.theta
+        assert st.out.u_raw[0] == pytest.approx(float(theta @ st.out.phi))
+    # and the switch happened at a boundary: ABORT of 0 before START of 1, no step of 0 after
+    kinds = [(a.kind, a.episode.episode_id) for a in events(s.log)]
+    assert kinds == [(START, 0), (ABORT, 0), (START, 1)]
+    i_abort = s.log.index(events(s.log, ABORT)[0])
+    assert all(st.episode.episode_id == 1 for st in of(s.log[i_abort:], PublishStep))
+
+
+def test_duplicate_assignment_ignored_pending_running_and_ended():
+    s = Stack()
+    a = assignment(0, horizon=1)
+    s.assign(a, stamp=5)
+    assert s.assign(a, stamp=5) == []  # while resetting
+    s.answer_reset()
+    assert s.assign(a, stamp=5) == []  # while running
+    s.state()
+    assert s.sup.phase == IDLE
+    assert s.assign(a, stamp=5) == []  # after it ended (the latched topic re-delivers it)
+    # the same episode id with another stamp is a new assignment
+    assert events(s.assign(a, stamp=6), START)
+
+
+def test_pending_duplicate_ignored():
+    s = Stack()
+    s.run(assignment(0))
+    s.sup.reset_ready = lambda: False
+    s.assign(assignment(1), stamp=2)  # supersedes 0, waits for the reset service
+    assert s.sup.pending.episode_id == 1
+    assert s.assign(assignment(1), stamp=2) == []
+
+
+def test_new_assignment_supersedes_the_running_episode():
+    s = Stack()
+    s.run(assignment(0))
+    s.state()
+    out = s.assign(assignment(1), stamp=2)
+    kinds = [type(a) for a in out if not isinstance(a, Log)]
+    assert kinds == [Event, SafeCommand, Event, SendReset]
+    abort, start = events(out)
+    assert abort.kind == ABORT and abort.episode.episode_id == 0 and "superseded" in abort.reason
+    assert abort.steps == 2
+    assert start.kind == START and start.episode.episode_id == 1
+    assert s.sup.phase == RESETTING
+
+
+def test_assignment_while_resetting_runs_after_the_current():
+    s = Stack()
+    s.assign(assignment(0, horizon=0), stamp=1)
+    s.assign(assignment(1), stamp=2)
+    assert s.sup.current.episode_id == 0 and s.sup.pending.episode_id == 1
+    out = s.answer_reset()
+    assert [(e.kind, e.episode.episode_id) for e in events(out)] == [(END, 0), (START, 1)]
+
+
+def test_deploy_mode_runs_fixed_theta_episodes_back_to_back():
+    s = Stack(deploy_theta=np.array([10.0, -3.0]), deploy_horizon=2)
+    out = s.feed(s.sup.on_start(s.clock()))
+    assert events(out, START)[0].episode.episode_id == 0
+    s.answer_reset()
+    s.state()
+    out = s.state()
+    assert [(e.kind, e.episode.episode_id) for e in events(out)] == [(END, 0), (START, 1)]
+    assert events(out, END)[0].steps == 3
+    steps = of(s.log, PublishStep)
+    assert all(np.all(st.out.eps == 0.0) for st in steps)
+    assert steps[0].out.u_raw[0] == pytest.approx(10.0 * 0.5 - 3.0 * 0.1)
+
+
+def test_deploy_theta_must_be_finite():
+    with pytest.raises(ValueError, match="theta must be 2 finite values"):
+        make(deploy_theta=np.array([math.nan, 1.0]))
+
+
+def test_reset_timeout_aborts():
+    s = Stack()
+    s.assign(assignment(0))
+    assert not events(s.tick(1.9), ABORT)
+    out = s.tick(0.2)
+    assert "reset not answered within 2.0 s" in events(out, ABORT)[0].reason
+    assert s.sup.phase == IDLE
+
+
+def test_failed_reset_aborts():
+    s = Stack()
+    s.assign(assignment(0))
+    out = s.feed(s.sup.on_reset_answer(0, None, s.clock()))
+    assert "reset failed: no response" in events(out, ABORT)[0].reason
+    s.assign(assignment(1), stamp=2)
+    out = s.feed(s.sup.on_reset_answer(1, ResetAnswer(False, "broken"), s.clock()))
+    assert "reset failed: broken" in events(out, ABORT)[0].reason
+
+
+def test_reset_answered_by_another_runs_system_is_sent_again():
+    s = Stack()
+    s.assign(assignment(0), run_id="mine")
+    out = s.feed(s.sup.on_reset_answer(0, ResetAnswer(False, "busy", "theirs"), s.clock()))
+    assert out == [Later(0.01, ("reset", 0))] and s.sup.phase == RESETTING
+    out = s.feed(s.sup.on_retry(("reset", 0), s.clock()))
+    assert out == [SendReset(0, 7, "mine")]
+    s.answer_reset(run_id="mine")
+    assert s.sup.phase == RUNNING
+    # a retry that comes due after the episode moved on does nothing
+    assert s.sup.on_retry(("reset", 0), s.clock()) == []
+
+
+def test_answer_of_an_older_reset_is_ignored():
+    s = Stack()
+    s.assign(assignment(0))
+    s.assign(assignment(1), stamp=2)  # pending behind 0
+    assert s.sup.on_reset_answer(5, ResetAnswer(True, stamp=s.stamp), s.clock()) == []
+    assert s.sup.phase == RESETTING
+
+
+def test_waits_for_the_reset_service():
+    s = Stack()
+    ready = [False]
+    s.sup.reset_ready = lambda: ready[0]
+    out = s.assign(assignment(0))
+    assert of(out, Later) == [Later(0.1, ("start",))] and not events(out)
+    assert s.sup.phase == IDLE
+    ready[0] = True
+    out = s.feed(s.sup.on_retry(("start",), s.clock()))
+    assert events(out, START) and of(out, SendReset)
+
+
+def test_foreign_run_ignored_with_one_warning():
+    s = Stack()
+    s.assign(assignment(0), run_id="runA")
+    s.answer_reset(run_id="runA")
+    assert s.sup.scope.own == "runA"
+    out = s.assign(assignment(1), stamp=2, run_id="runB")
+    assert not events(out) and s.sup.current.episode_id == 0
+    assert len(of(out, Log)) == 1 and "runB" in of(out, Log)[0].text
+    assert s.assign(assignment(1), stamp=3, run_id="runB") == []  # warned once only
+    n = s.sup.runner.t
+    out = s.state(run_id="runB")
+    assert not of(out, PublishStep) and s.sup.runner.t == n
+    out = s.state(run_id="runA")
+    assert of(out, PublishStep)[0].run_id == "runA"
+
+
+def test_block_sizes_mismatch_rejected():
+    s = Stack()
+    out = s.assign(assignment(0), block_sizes=(1, 1))
+    assert not events(out) and s.sup.rejected_policies == 1
+    assert "block_sizes [1, 1] differ" in of(out, Log)[0].text
+    assert events(s.assign(assignment(0), stamp=2, block_sizes=()), START)  # not given: accepted
+
+
+def test_saturation():
+    s = Stack(u_low=-0.3, u_high=0.3)
+    s.run(assignment(0, theta=(40.0, -8.0), sigma=(0.5, 0.5)))
+    for i in range(50):
+        s.state(x=(math.sin(i), math.cos(i)))
+    steps = of(s.log, PublishStep)
+    raw = np.array([st.out.u_raw[0] for st in steps])
+    applied = np.array([st.out.u_applied[0] for st in steps])
+    cmds = np.array([c.u[0] for c in of(s.log, Command)])
+    assert np.max(np.abs(raw)) > 0.3
+    assert np.array_equal(applied, np.clip(raw, -0.3, 0.3))
+    assert len(cmds) == 51 and np.all(np.abs(cmds) <= 0.3)
+
+
+def test_wrong_state_length_aborts():
+    s = Stack()
+    s.assign(assignment(0))
+    s.answer_reset()
+    out = s.state(x=(1.0, 2.0, 3.0))
+    assert "state has 3 values, expected obs_dim = 2" in events(out, ABORT)[0].reason
+
+
+def test_realtime_ticks_act_on_the_latest_state_and_hold_safe_when_idle():
+    s = Stack("realtime")
+    assert [type(a) for a in s.tick()] == [SafeCommand]  # idle
+    s.assign(assignment(0))
+    assert [type(a) for a in s.tick()] == [SafeCommand]  # resetting
+    out = s.answer_reset()
+    assert not of(out, PublishStep)  # realtime: the tick acts, not the state
+    s.state(x=(1.0, 0.0))
+    out = s.tick()
+    assert [type(a) for a in out] == [PublishStep, Command]
+    out = s.tick()  # no new state: the same latest state is used again on time
+    assert of(out, PublishStep)[0].out.t == 1
+
+
+def test_constructor_names_bad_fields():
+    with pytest.raises(ValueError, match="mode = 'fast', allowed"):
+        make("fast")
+    with pytest.raises(ValueError, match="state_timeout = 0"):
+        make(state_timeout=0)
+    with pytest.raises(ValueError, match="deploy_horizon = -1"):
+        make(deploy_theta=np.zeros(2), deploy_horizon=-1)
+    with pytest.raises(ValueError, match="retry"):
+        make().on_retry(("nothing",), 0.0)

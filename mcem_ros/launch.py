@@ -86,8 +86,51 @@ def _make_node(plan: Any, context: Any) -> Any:
     return node
 
 
+def realtime_isolation(plan: Any) -> str:
+    """How a composed run hosts this node: '' (on the shared executor), or for a controller on
+    a wall timer its `isolation` parameter: 'process' (default: an OS process of its own, its
+    timer shares no interpreter lock with the other nodes) or 'thread' (an executor and a thread
+    of its own in this process)."""
+    if plan.name == "controller" and plan.params.get("mode") == "realtime":
+        return str(plan.params.get("isolation", "process"))
+    return ""
+
+
+class ExecutorThread:
+    """A node on an executor of its own, spun by a thread of its own (a realtime controller's
+    timer must not wait behind the callbacks of the other nodes, e.g. the learner's M-step).
+    The thread takes the node's realtime priority first (``use_rt_priority``), so that the
+    executor's own threads, created in it, inherit it."""
+
+    def __init__(self, node: Any, kind: str, context: Any, name: str) -> None:
+        import threading
+        self.node, self.kind, self.context = node, kind, context
+        self.executor: Any = None
+        self._stop = threading.Event()
+        self._ready = threading.Event()
+        self.thread = threading.Thread(target=self._spin, name=name, daemon=True)
+        self.thread.start()
+        self._ready.wait(10.0)
+
+    def _spin(self) -> None:
+        from .nodes.common import make_executor
+        getattr(self.node, "use_rt_priority", lambda: None)()
+        self.executor = make_executor(self.kind, self.context)
+        self.executor.add_node(self.node)
+        self._ready.set()
+        while self.context.ok() and not self._stop.is_set():
+            self.executor.spin_once(timeout_sec=0.1)
+
+    def stop(self) -> None:
+        self._stop.set()
+        self.thread.join(5.0)
+        if self.executor is not None:
+            self.executor.shutdown()
+
+
 def run_composed(opts: Any, progress: Progress, stopper: Stopper) -> str:
-    """All nodes on one executor; returns 'finished' or 'interrupted'."""
+    """All nodes on one executor, but a realtime controller in its own process (or thread, see
+    :func:`realtime_isolation`); returns 'finished', 'interrupted' or what went wrong."""
     import rclpy
     from rclpy.context import Context
     from rclpy.logging import LoggingSeverity
@@ -98,14 +141,25 @@ def run_composed(opts: Any, progress: Progress, stopper: Stopper) -> str:
     # signals are handled here (between spin slices), so the run folder is always written
     rclpy.init(context=ctx, args=[], signal_handler_options=SignalHandlerOptions.NO)
     nodes: List[Any] = []
+    threads: List[ExecutorThread] = []
+    procs: List[Tuple[Any, subprocess.Popen]] = []
     status = "finished"
     try:
-        for p in opts.plan():
-            nodes.append(_make_node(p, ctx))
+        plans = opts.plan()
+        for p in plans:
+            if realtime_isolation(p) == "process":
+                logs = opts.out / "logs"
+                logs.mkdir(exist_ok=True)
+                procs.append((p, _spawn(p, params_file([p], logs / f"{_tag(p)}.params.yaml"), logs)))
+            else:
+                nodes.append(_make_node(p, ctx))
         learner = nodes[0]
         executor = make_executor(opts.executor, ctx)
-        for n in nodes:
-            executor.add_node(n)
+        for p, n in zip([p for p in plans if realtime_isolation(p) != "process"], nodes):
+            if realtime_isolation(p) == "thread":
+                threads.append(ExecutorThread(n, opts.executor, ctx, f"{_tag(p)} executor"))
+            else:
+                executor.add_node(n)
         learner.on_result = lambda res: progress(result_row(res))
         learner.get_logger().set_level(LoggingSeverity.WARN)  # the progress display says it all
 
@@ -116,15 +170,30 @@ def run_composed(opts: Any, progress: Progress, stopper: Stopper) -> str:
         # short slices, so that a signal is seen between them
         while ctx.ok() and not learner.done and not stopper.stopped:
             executor.spin_until_future_complete(learner.finished, timeout_sec=0.25)
-        if not learner.done:
+            gone = [(p, pr) for p, pr in procs if pr.poll() is not None]
+            if gone:
+                p, pr = gone[0]
+                log = opts.out / "logs" / f"{_tag(p)}.log"
+                if pr.returncode == 2:
+                    raise StartError(_last_error(log))
+                status = f"{p.name} exited with code {pr.returncode}; see {log}"
+                break
+        if not learner.done and status == "finished":
             status = "interrupted"
+        _stop([pr for _, pr in procs])  # its last messages still reach the recorder below
         # let the last events and steps in flight reach the recorder before it closes
         quiet_until = time.monotonic() + 0.5
         while ctx.ok() and time.monotonic() < quiet_until:
             executor.spin_once(timeout_sec=0.05)
+        for t in threads:
+            t.stop()
+        threads = []
         executor.shutdown()
     finally:
         stopper.on_stop = None
+        for t in threads:
+            t.stop()
+        _stop([pr for _, pr in procs])
         for n in reversed(nodes):
             close = getattr(n, "close", None)
             if close:
@@ -170,6 +239,17 @@ def _last_error(log: Path) -> str:
     return (errors[-1][len("error:"):].strip() if errors else (lines[-1] if lines else ""))
 
 
+def _spawn(p: Any, pfile: Path, logs: Path) -> subprocess.Popen:
+    """Start the node of plan ``p`` as its own process, its output in ``logs``."""
+    module = NODE_CLASSES[p.name][0]
+    args = [sys.executable, "-m", module, "--ros-args", "--params-file", str(pfile)]
+    if p.namespace:
+        args += ["-r", f"__ns:={p.namespace}"]
+    with open(logs / f"{_tag(p)}.log", "w") as log:
+        return subprocess.Popen(args, stdout=log, stderr=subprocess.STDOUT, start_new_session=True,
+                                preexec_fn=_die_with_parent)
+
+
 def run_processes(opts: Any, progress: Progress, stopper: Stopper,
                   say: Callable[[str], None] = lambda s: print(s, file=sys.stderr)) -> str:
     """Every node its own process; the monitor relays `stats`. Returns the run's status."""
@@ -203,14 +283,7 @@ def run_processes(opts: Any, progress: Progress, stopper: Stopper,
     lost: set = set()
     try:
         for p in plans:
-            module = NODE_CLASSES[p.name][0]
-            args = [sys.executable, "-m", module, "--ros-args", "--params-file", str(pfile)]
-            if p.namespace:
-                args += ["-r", f"__ns:={p.namespace}"]
-            log = open(logs / f"{_tag(p)}.log", "w")
-            procs.append((p, subprocess.Popen(args, stdout=log, stderr=subprocess.STDOUT,
-                                              start_new_session=True, preexec_fn=_die_with_parent)))
-            log.close()
+            procs.append((p, _spawn(p, pfile, logs)))
         learner = procs[0][1]
         workers = set(opts.workers)
         while learner.poll() is None and not stopper.stopped:

@@ -5,12 +5,14 @@ each episode start; publishes `command`, `steps` and `episode` events. θ change
 episode boundaries. Safety: saturation, non-finite θ/state rejected, watchdog on stale state,
 estop, all of which command ``safe_command``. The rules are
 :class:`mcem_ros.supervisor.EpisodeSupervisor`'s; this node translates messages and carries out
-its actions. In realtime mode (``gc_pause``) the garbage collector runs only at episode
-boundaries, and a summary of the timer's period errors is logged at shutdown.
+its actions. In realtime mode the thread spinning it asks for SCHED_FIFO (``rt_priority``), the
+garbage collector runs only at episode boundaries (``gc``), and a summary of the timer's period
+errors is logged at shutdown.
 """
 from __future__ import annotations
 
 import gc
+import os
 import time
 from typing import Any, List, Optional
 
@@ -32,7 +34,7 @@ from mcem_ros.tasks import TASKS, as_vector, format_blocks, get_task, make_polic
 
 #: timer ticks kept for timing measurements
 TICKS_KEPT = 1 << 16
-#: with gc_pause: a full collection at every this many episode boundaries
+#: with gc 'episodes': a full collection at every this many episode boundaries
 GC_FULL_EVERY = 10
 
 
@@ -84,12 +86,23 @@ class Controller(Node):
         self.deploy_horizon = declare(self, "deploy_horizon", 2**31 - 1, "horizon of each "
                                       "deployment episode (steps)", lo=0, hi=2**31 - 1)
 
-        self.gc_episodes = declare(self, "gc_pause", self.mode == "realtime",
-                                   "no automatic garbage collection during an episode (young "
-                                   "generations collected at episode boundaries, start-up objects "
-                                   "frozen); default true in realtime mode")
+        realtime = self.mode == "realtime"
+        self.gc_mode = declare(self, "gc", "episodes" if realtime else "default",
+                               "garbage collection: default (Python's automatic), freeze (start-up "
+                               "objects frozen at the first episode, automatic otherwise), "
+                               "episodes (frozen, and no automatic collection during an episode: "
+                               "young generations collected at its end)",
+                               choices=("default", "freeze", "episodes"))
+        self.rt_priority = declare(self, "rt_priority", 20 if realtime else 0,
+                                   "SCHED_FIFO priority of the thread spinning this controller "
+                                   "(realtime timer; 0 = normal scheduling)", lo=0, hi=99)
+        declare(self, "isolation", "process", "how `mcem run` hosts a realtime controller when "
+                "it composes the nodes: process (its own; no interpreter lock shared with the "
+                "learner, recorder and sim) or thread (an executor and thread of its own)",
+                choices=("process", "thread"))
         self._gc_frozen = False
         self._gc_boundaries = 0
+        self.gc_seconds = 0.0  #: longest collection at an episode boundary [s]
         deploy_theta = None
         if deploy:
             deploy_theta = np.asarray(theta, dtype=float)
@@ -116,6 +129,7 @@ class Controller(Node):
         #: wall times [s, perf_counter] of the last timer ticks (a ring of TICKS_KEPT)
         self.ticks = np.zeros(TICKS_KEPT)
         self.n_ticks = 0
+        self.first_episode_tick: Optional[int] = None
         self.create_timer(period, self.on_timer)
         self.apply(self.sup.on_start(time.monotonic()))
 
@@ -174,7 +188,9 @@ class Controller(Node):
         self.event_pub.publish(event_to_msg(
             a.kind, a.episode, run_id=a.run_id, steps=a.steps, terminal=a.terminal,
             worker=self.worker, reason=a.reason, stamp=self.get_clock().now().nanoseconds))
-        if self.gc_episodes:
+        if self.first_episode_tick is None:
+            self.first_episode_tick = self.n_ticks
+        if self.gc_mode != "default":
             self._gc_at_boundary(a.kind)
 
     def _send_reset(self, a: SendReset) -> None:
@@ -210,37 +226,57 @@ class Controller(Node):
             log.info(a.text)
 
     def _gc_at_boundary(self, kind: int) -> None:
-        """No automatic collection during an episode; the young generations at its end (a full
-        collection every GC_FULL_EVERY boundaries); start-up objects frozen once."""
+        """Start-up objects frozen at the first episode; with gc 'episodes' no automatic
+        collection during an episode and the young generations at its end (a full collection
+        every GC_FULL_EVERY boundaries)."""
         if kind == EpisodeEvent.START:
             if not self._gc_frozen:
-                gc.collect()
                 gc.freeze()
                 self._gc_frozen = True
-            gc.disable()
+            if self.gc_mode == "episodes":
+                gc.disable()
+            return
+        if self.gc_mode != "episodes":
             return
         self._gc_boundaries += 1
+        t0 = time.perf_counter()
         gc.collect(2 if self._gc_boundaries % GC_FULL_EVERY == 0 else 1)
+        self.gc_seconds = max(self.gc_seconds, time.perf_counter() - t0)
         if self.sup.phase == IDLE:
             gc.enable()
 
+    def use_rt_priority(self) -> None:
+        """Give the calling thread (the one that spins this node) SCHED_FIFO at ``rt_priority``;
+        a warning when the system does not allow it."""
+        if not self.rt_priority:
+            return
+        try:
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(self.rt_priority))
+        except (OSError, AttributeError) as exc:
+            self.get_logger().warning(f"rt_priority {self.rt_priority}: SCHED_FIFO not allowed "
+                                      f"({exc}); the timer runs with normal scheduling")
+
     def tick_times(self) -> np.ndarray:
-        """Wall times [s] of the last (up to TICKS_KEPT) timer ticks, oldest first."""
-        n = self.n_ticks
-        if n <= TICKS_KEPT:
-            return self.ticks[:n].copy()
-        i = n % TICKS_KEPT
-        return np.concatenate([self.ticks[i:], self.ticks[:i]])
+        """Wall times [s] of the timer ticks since the first episode started (start-up and
+        discovery excluded; the last TICKS_KEPT at most), oldest first."""
+        n, first = self.n_ticks, self.first_episode_tick
+        if first is None:
+            return np.zeros(0)
+        first = max(first, n - TICKS_KEPT)
+        idx = np.arange(first, n) % TICKS_KEPT
+        return self.ticks[idx]
 
     def destroy_node(self) -> None:
-        if self.gc_episodes:
+        if self.gc_mode == "episodes":
             gc.enable()
-        if self.mode == "realtime" and self.n_ticks > 2:
-            err = np.abs(np.diff(self.tick_times()) - 1.0 / self.rate_hz) * 1e3
+        ticks = self.tick_times()
+        if self.mode == "realtime" and len(ticks) > 2:
+            err = np.abs(np.diff(ticks) - 1.0 / self.rate_hz) * 1e3
             self.get_logger().info(
-                f"timer: {self.n_ticks} ticks at {self.rate_hz:g} Hz; period error p50 "
-                f"{np.percentile(err, 50):.3f} ms p99 {np.percentile(err, 99):.3f} ms max "
-                f"{err.max():.3f} ms; periods over 1.5/rate_hz: {int(np.sum(err > 500.0 / self.rate_hz))}")
+                f"timer: {len(ticks)} ticks since the first episode at {self.rate_hz:g} Hz; period "
+                f"error p50 {np.percentile(err, 50):.3f} ms p99 {np.percentile(err, 99):.3f} ms max "
+                f"{err.max():.3f} ms; periods over 1.5/rate_hz: "
+                f"{int(np.sum(err > 500.0 / self.rate_hz))}; longest collection at an episode boundary {self.gc_seconds * 1e3:.3f} ms")
         super().destroy_node()
 
 
@@ -251,7 +287,11 @@ def _finite_list(v) -> list:
 
 def main(args=None) -> int:
     from mcem_ros.nodes.common import run_node
-    return run_node(lambda: Controller(), "controller", __doc__, args)
+    def make() -> Controller:
+        node = Controller()
+        node.use_rt_priority()  # this process's main thread spins the node
+        return node
+    return run_node(make, "controller", __doc__, args)
 
 
 if __name__ == "__main__":

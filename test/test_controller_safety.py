@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import math
+import re
 import time
 
 import numpy as np
@@ -148,3 +149,30 @@ def test_deploys_a_fixed_theta_without_learner(rig_factory):
     wait_for(lambda: len(rig.events_of(EpisodeEvent.END)) >= 2, 20, "two deployment episodes", rig.spin)
     assert all(list(m.eps) == [0.0, 0.0] for m in rig.steps)
     assert rig.events_of(EpisodeEvent.END)[0][1].steps == 51
+
+
+def test_realtime_collects_garbage_only_at_episode_boundaries(rig_factory):
+    import gc
+    assert gc.isenabled()
+    rig = rig_factory("realtime", rate=50.0)
+    rig.sim.destroy_node()
+    rig.ex.remove_node(rig.sim)
+    rig.sim = MDP2DSim(context=rig.ctrl.context, parameter_overrides=[
+        Parameter("mode", value="realtime"), Parameter("rate_hz", value=50.0)])
+    rig.ex.add_node(rig.sim)
+    rig.assign([5.0, -1.0])
+    wait_for(lambda: len(rig.steps) > 5, 20, "steps to flow", rig.spin)
+    assert rig.ctrl.gc_mode == "episodes" and not gc.isenabled()  # no collection mid-episode
+    rig.estop_pub.publish(Bool(data=True))
+    wait_for(lambda: rig.events_of(EpisodeEvent.ABORT), 5, "the estop abort", rig.spin)
+    assert rig.ctrl.phase == "idle" and gc.isenabled()  # idle: automatic collection again
+    assert len(rig.ctrl.tick_times()) > 0
+
+
+def test_bad_gc_and_rt_priority_parameters_are_named(rclpy_context):
+    from mcem_ros.nodes.common import ParameterError
+    for name, value, allowed in (("gc", "never", "default, freeze, episodes"),
+                                 ("rt_priority", 100, "[0, 99]"),
+                                 ("isolation", "fork", "process, thread")):
+        with pytest.raises(ParameterError, match=rf"parameter '{name}'.*{re.escape(allowed)}"):
+            Controller(context=rclpy_context, parameter_overrides=[Parameter(name, value=value)])

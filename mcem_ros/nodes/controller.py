@@ -245,13 +245,20 @@ class Controller(Node):
         if self.sup.phase == IDLE:
             gc.enable()
 
-    def use_rt_priority(self) -> None:
-        """Give the calling thread (the one that spins this node) SCHED_FIFO at ``rt_priority``;
-        a warning when the system does not allow it."""
+    def use_rt_priority(self, whole_process: bool = False) -> None:
+        """Give the calling thread (the one that spins this node; threads it starts inherit it)
+        SCHED_FIFO at ``rt_priority``; with ``whole_process`` every thread of this process (the
+        middleware's, which the timer's publications wait on, too). A warning when the system
+        does not allow it."""
         if not self.rt_priority:
             return
         try:
-            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(self.rt_priority))
+            tids = [int(t) for t in os.listdir("/proc/self/task")] if whole_process else [0]
+            for tid in tids:
+                try:
+                    os.sched_setscheduler(tid, os.SCHED_FIFO, os.sched_param(self.rt_priority))
+                except ProcessLookupError:
+                    pass  # a thread that ended meanwhile
         except (OSError, AttributeError) as exc:
             self.get_logger().warning(f"rt_priority {self.rt_priority}: SCHED_FIFO not allowed "
                                       f"({exc}); the timer runs with normal scheduling")
@@ -289,7 +296,7 @@ def main(args=None) -> int:
     from mcem_ros.nodes.common import run_node
     def make() -> Controller:
         node = Controller()
-        node.use_rt_priority()  # this process's main thread spins the node
+        node.use_rt_priority(whole_process=True)  # this process serves the controller only
         return node
     return run_node(make, "controller", __doc__, args)
 

@@ -6,7 +6,7 @@ their ratios, and for a 100 Hz realtime controller in the whole learning stack (
 realtime mode, the learner updating every 5 episodes, the recorder writing the bag): the
 controller's timer period error p50/p99/max and the periods over 15 ms, composed (the controller
 on its own executor thread) and one process per node. BENCH_REALTIME_S (default 60) sets the
-realtime duration; ``--realtime-only`` skips the lockstep part; ``--profile`` profiles a composed
+realtime duration; ``--realtime-only`` skips the lockstep part, ``--lockstep-only`` the realtime part; ``--profile`` profiles a composed
 lockstep run with cProfile instead.
 """
 from __future__ import annotations
@@ -41,6 +41,8 @@ from mcem_ros.schedules import GeometricSchedule  # noqa: E402
 from mcem_ros.tasks import get_task, make_policy  # noqa: E402
 
 ITER, EPISODES = 4, 50
+#: steps (round trips) per CPU second of this process: composed stack (False), ping-pong ("pp")
+CPU_RATE: dict = {}
 
 
 def steps_per_iteration() -> list:
@@ -81,12 +83,14 @@ def stack_rate(processes: bool, counts: list, profile: str = "") -> float:
             import cProfile
             prof = cProfile.Profile()
             prof.enable()
-        launch(opts, lambda row: stamps.append(time.perf_counter()), Stopper())
+        launch(opts, lambda row: stamps.append((time.perf_counter(), time.process_time())), Stopper())
         if prof is not None:
             prof.disable()
             prof.dump_stats(profile)
         assert len(stamps) == ITER, stamps
-        return sum(counts[1:]) / (stamps[-1] - stamps[0])
+        n = sum(counts[1:])
+        CPU_RATE[processes] = n / (stamps[-1][1] - stamps[0][1])
+        return n / (stamps[-1][0] - stamps[0][0])
 
 
 READY = -1.0  #: x[0] of the pong's "my publisher is matched" announcements
@@ -151,11 +155,13 @@ def pingpong(ctx, n: int, separate: bool) -> float:
         if time.monotonic() > deadline:
             raise RuntimeError("ping-pong peers did not match within 30 s")
         ex.spin_once(timeout_sec=0.05)
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     cmd.publish(CommandVector(u=[1.0]))
     while got[0] < n:
         ex.spin_once(timeout_sec=0.5)
     rate = n / (time.perf_counter() - t0)
+    if not separate:
+        CPU_RATE["pp"] = n / (time.process_time() - c0)
     ex.shutdown()
     ping.destroy_node()
     if proc is not None:
@@ -298,8 +304,13 @@ def main() -> None:
           f"{EPISODES} episodes, 2-D MDP, no recorder):")
     print(f"  composed      {composed:9.0f} steps/s   raw ping-pong one process {pp_one:9.0f} /s   "
           f"ratio {composed / pp_one:.2f} (target >= 0.35)")
+    print(f"  composed per CPU second {CPU_RATE[False]:9.0f} steps   raw ping-pong one process "
+          f"{CPU_RATE['pp']:9.0f}   ratio {CPU_RATE[False] / CPU_RATE['pp']:.2f} (less sensitive to "
+          f"other load on the machine)")
     print(f"  multi-process {multi:9.0f} steps/s   raw ping-pong two processes {pp_two:7.0f} /s   "
           f"ratio {multi / pp_two:.2f}")
+    if "--lockstep-only" in sys.argv:
+        return
     rt = realtime(secs)
     print(f"realtime controller at 100 Hz for {secs:.0f} s: {rt['rate']:.2f} Hz achieved, period error "
           f"p50 {rt['p50']:.2f} ms p99 {rt['p99']:.2f} ms, missed periods (> 15 ms) {rt['missed']} of {rt['n']} "

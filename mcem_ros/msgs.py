@@ -6,7 +6,10 @@ the fast decoders of :mod:`mcem_ros.bag.cdr` with rclpy as the fallback.
 """
 from __future__ import annotations
 
-from typing import Any, Dict, Optional, Sequence
+import array
+import struct
+import sys
+from typing import Any, Dict, NamedTuple, Optional, Sequence, Tuple
 
 import numpy as np
 
@@ -15,6 +18,7 @@ from .learner import EpisodeSpec, IterationResult
 from .supervisor import ResetAnswer, StateIn
 
 NS = 1_000_000_000
+_U32 = struct.Struct("<I")
 
 
 def stamp_ns(stamp: Any) -> int:
@@ -29,6 +33,13 @@ def set_stamp(header: Any, ns: int) -> None:
 
 def _floats(v: Any) -> list:
     return np.asarray(v, dtype=float).tolist()
+
+
+def _doubles(v: Any) -> array.array:
+    """A float64[] field value that message setters take as it is (no per-element checks)."""
+    if isinstance(v, array.array) and v.typecode == "d":
+        return v
+    return array.array("d", np.ascontiguousarray(v, dtype=float).tobytes())
 
 
 # -- PolicyParams <-> EpisodeSpec -----------------------------------------------------------------
@@ -58,8 +69,18 @@ def policy_from_msg(m: Any) -> EpisodeSpec:
 # -- Step / Reward --------------------------------------------------------------------------------
 def step_to_msg(*, run_id: str, episode_id: int, iteration: int, t: int, x: Any, phi: Any, eps: Any,
                 u_raw: Any, u_applied: Any, header: Any = None, stamp: int = 0,
-                frame_id: str = "") -> Any:
-    """A `steps` message; ``header`` (the state's) or ``stamp`` and ``frame_id`` give its header."""
+                frame_id: str = "", into: Any = None) -> Any:
+    """A `steps` message; ``header`` (the state's) or ``stamp`` and ``frame_id`` give its header.
+    ``into``: a Step message to fill instead of building one (a publisher's message, reused for
+    each publication: publishing serializes it at once)."""
+    if into is not None:
+        m = into
+        m.run_id, m.episode_id, m.iteration, m.t = run_id, int(episode_id), int(iteration), int(t)
+        m.x, m.phi, m.eps = _doubles(x), _doubles(phi), _doubles(eps)
+        m.u_raw, m.u_applied = _doubles(u_raw), _doubles(u_applied)
+        set_stamp(m.header, stamp)
+        m.header.frame_id = frame_id
+        return m
     from mcem_msgs.msg import Step
     m = Step(run_id=run_id, episode_id=int(episode_id), iteration=int(iteration), t=int(t),
              x=_floats(x), phi=_floats(phi), eps=_floats(eps), u_raw=_floats(u_raw),
@@ -86,10 +107,15 @@ def step_from_bytes(data: bytes) -> StepFields:
 
 
 def reward_to_msg(*, run_id: str, reward: float, native: float, header: Any = None,
-                  stamp: int = 0) -> Any:
-    """A `reward` message for the state with ``header`` (or ``stamp``)."""
-    from mcem_msgs.msg import Reward
-    m = Reward(run_id=run_id, reward=float(reward), native=float(native))
+                  stamp: int = 0, into: Any = None) -> Any:
+    """A `reward` message for the state with ``header`` (or ``stamp``); ``into``: a Reward
+    message to fill instead of building one."""
+    if into is None:
+        from mcem_msgs.msg import Reward
+        m = Reward(run_id=run_id, reward=float(reward), native=float(native))
+    else:
+        m = into
+        m.run_id, m.reward, m.native = run_id, float(reward), float(native)
     if header is not None:
         m.header = header
     else:
@@ -115,6 +141,83 @@ def state_from_msg(m: Any) -> StateIn:
                    m.header.frame_id)
 
 
+_LE_HOST = sys.byteorder == "little"
+
+
+def _cdr_string(body: memoryview, pos: int) -> Tuple[str, int]:
+    pos = (pos + 3) & ~3
+    (k,) = _U32.unpack_from(body, pos)
+    pos += 4
+    if k < 1 or pos + k > len(body):
+        raise ValueError("bad string")
+    return bytes(body[pos:pos + k - 1]).decode("utf-8"), pos + k
+
+
+def _cdr_doubles(body: memoryview, pos: int) -> Tuple[array.array, int]:
+    pos = (pos + 3) & ~3
+    (n,) = _U32.unpack_from(body, pos)
+    pos += 4
+    if n:
+        pos = (pos + 7) & ~7
+    if pos + 8 * n > len(body):
+        raise ValueError("short sequence")
+    return array.array("d", bytes(body[pos:pos + 8 * n])), pos + 8 * n
+
+
+def _cdr_head(data: bytes) -> Optional[Tuple[memoryview, int, str, str, int]]:
+    """(body, stamp_ns, frame_id, run_id, position) of an mcem_msgs message, or None when the
+    bytes are not little-endian CDR on a little-endian host."""
+    if data[:2] not in (b"\x00\x01", b"\x00\x03") or not _LE_HOST:
+        return None
+    body = memoryview(data)[4:]
+    sec, nsec = struct.unpack_from("<iI", body, 0)
+    frame_id, pos = _cdr_string(body, 8)
+    run_id, pos = _cdr_string(body, pos)
+    return body, sec * NS + nsec, frame_id, run_id, pos
+
+
+def state_from_bytes(data: bytes) -> StateIn:
+    """The controller's view of serialized `state` bytes (fast CDR path, rclpy fallback)."""
+    try:
+        head = _cdr_head(data)
+        if head is not None:
+            body, stamp, frame_id, run_id, pos = head
+            x, pos = _cdr_doubles(body, pos)
+            terminal = bool(body[pos])
+            reason, _ = _cdr_string(body, pos + 1)
+            return StateIn(stamp, x, terminal, reason, run_id, frame_id)
+    except (struct.error, ValueError, IndexError, UnicodeDecodeError):
+        pass
+    from rclpy.serialization import deserialize_message
+    from mcem_msgs.msg import StateVector
+    return state_from_msg(deserialize_message(data, StateVector))
+
+
+class CommandFields(NamedTuple):
+    """The fields of mcem_msgs/msg/CommandVector a system acts on."""
+
+    stamp_ns: int
+    run_id: str
+    u: array.array
+    safe: bool
+
+
+def command_from_bytes(data: bytes) -> CommandFields:
+    """CommandFields of serialized `command` bytes (fast CDR path, rclpy fallback)."""
+    try:
+        head = _cdr_head(data)
+        if head is not None:
+            body, stamp, _, run_id, pos = head
+            u, pos = _cdr_doubles(body, pos)
+            return CommandFields(stamp, run_id, u, bool(body[pos]))
+    except (struct.error, ValueError, IndexError, UnicodeDecodeError):
+        pass
+    from rclpy.serialization import deserialize_message
+    from mcem_msgs.msg import CommandVector
+    m = deserialize_message(data, CommandVector)
+    return CommandFields(stamp_ns(m.header.stamp), m.run_id, array.array("d", m.u), bool(m.safe))
+
+
 def reset_answer_from_msg(resp: Any) -> Optional[ResetAnswer]:
     """The controller's view of a ResetEpisode response (None when there was none)."""
     if resp is None:
@@ -122,12 +225,26 @@ def reset_answer_from_msg(resp: Any) -> Optional[ResetAnswer]:
     return ResetAnswer(bool(resp.success), resp.message, resp.run_id, stamp_ns(resp.state.header.stamp))
 
 
-def command_to_msg(*, run_id: str, u: Any, safe: bool, stamp: int) -> Any:
-    """A `command` message stamped ``stamp`` [ns]."""
-    from mcem_msgs.msg import CommandVector
-    m = CommandVector(run_id=run_id, u=_floats(u), safe=bool(safe))
-    set_stamp(m.header, stamp)
-    return m
+def command_to_msg(*, run_id: str, u: Any, safe: bool, stamp: int, into: Any = None) -> Any:
+    """A `command` message stamped ``stamp`` [ns]; ``into``: a CommandVector to fill instead."""
+    if into is None:
+        from mcem_msgs.msg import CommandVector
+        into = CommandVector()
+    into.run_id, into.u, into.safe = run_id, _doubles(u), bool(safe)
+    set_stamp(into.header, stamp)
+    return into
+
+
+def state_to_msg(*, run_id: str, x: Any, terminal: bool, reason: str, stamp: int, frame_id: str,
+                 into: Any = None) -> Any:
+    """A `state` message; ``into``: a StateVector to fill instead of building one."""
+    if into is None:
+        from mcem_msgs.msg import StateVector
+        into = StateVector()
+    into.run_id, into.x, into.terminal, into.reason = run_id, _doubles(x), bool(terminal), reason
+    set_stamp(into.header, stamp)
+    into.header.frame_id = frame_id
+    return into
 
 
 # -- EpisodeEvent ---------------------------------------------------------------------------------

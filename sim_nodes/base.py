@@ -17,7 +17,7 @@ from rosgraph_msgs.msg import Clock
 from mcem_msgs.msg import CommandVector, Reward, StateVector
 from mcem_msgs.srv import ResetEpisode
 from mcem_ros.models.base import BatchModel
-from mcem_ros.msgs import reward_to_msg, set_stamp
+from mcem_ros.msgs import CommandFields, command_from_bytes, reward_to_msg, state_to_msg
 from mcem_ros.nodes.common import QOS_RELIABLE, QOS_STEPS, QOS_STATE, ParameterError, declare, warn_once
 from mcem_ros.runscope import RunScope
 from mcem_ros.seeding import episode_streams
@@ -61,11 +61,15 @@ class SimNode(Node):
         self.reason = ""
         self.u = np.zeros(self.model.action_dim)
         self._dyn = None
+        self.frame_id = self.get_namespace().strip("/") or "base_link"
+        self._state_msg, self._reward_msg, self._clock_msg = StateVector(), Reward(), Clock()
         self.state_pub = self.create_publisher(StateVector, "state", QOS_STATE)
         self.reward_pub = self.create_publisher(Reward, "reward", QOS_STEPS)
         self.clock_pub = (self.create_publisher(Clock, "/clock", QoSProfile(depth=10))
                           if self.mode == "lockstep" else None)
-        self.create_subscription(CommandVector, "command", self.on_command, QOS_RELIABLE)
+        self.create_subscription(CommandVector, "command",
+                                 lambda data: self.on_command(command_from_bytes(data)), QOS_RELIABLE,
+                                 raw=True)
         self.create_service(ResetEpisode, "reset", self.on_reset)
         self.rejected = 0
         if self.mode == "realtime":
@@ -96,12 +100,12 @@ class SimNode(Node):
         self.t, self.terminal, self.reason = 0, False, ""
         self.u = np.zeros(self.model.action_dim)
         self._tick_clock()
-        resp.state = self.publish()
+        resp.state = self.publish(fresh=True)
         resp.success = True
         resp.message = f"episode {req.episode_id} started"
         return resp
 
-    def on_command(self, msg: CommandVector) -> None:
+    def on_command(self, msg: CommandFields) -> None:
         if not self.scope.accepts(msg.run_id, "command") or (msg.run_id and self.serving
                                                              and msg.run_id != self.serving):
             return
@@ -144,25 +148,26 @@ class SimNode(Node):
     def _tick_clock(self) -> None:
         if self.mode == "lockstep":
             self.now_ns += self.dt_ns
-            clock = Clock()
-            clock.clock.sec, clock.clock.nanosec = divmod(self.now_ns, 1_000_000_000)
             if self.clock_pub.get_subscription_count():
+                clock = self._clock_msg
+                clock.clock.sec, clock.clock.nanosec = divmod(self.now_ns, 1_000_000_000)
                 self.clock_pub.publish(clock)
         else:
             self.now_ns = self.get_clock().now().nanoseconds
 
-    def publish(self) -> StateVector:
-        """Publish state (and reward, sensors) of the current system; returns the state message."""
+    def publish(self, fresh: bool = False) -> StateVector:
+        """Publish state (and reward, sensors) of the current system; returns the state message
+        (a new one with ``fresh``, else this node's message, filled anew for each step)."""
         x = self.model.observe(self.s)
-        msg = StateVector(run_id=self.serving, x=x[0].tolist(), terminal=self.terminal,
-                          reason=self.reason)
-        set_stamp(msg.header, self.now_ns)
-        msg.header.frame_id = self.get_namespace().strip("/") or "base_link"
+        msg = state_to_msg(run_id=self.serving, x=x[0], terminal=self.terminal, reason=self.reason,
+                           stamp=self.now_ns, frame_id=self.frame_id,
+                           into=None if fresh else self._state_msg)
         if self.publish_state:
             self.state_pub.publish(msg)
         if self.publish_reward:
             self.reward_pub.publish(reward_to_msg(
                 run_id=self.serving, reward=float(self.model.reward(x)[0]),
-                native=self.native_reward(self.s, x, self.terminal), header=msg.header))
+                native=self.native_reward(self.s, x, self.terminal), header=msg.header,
+                into=self._reward_msg))
         self.publish_extra(self.s)
         return msg

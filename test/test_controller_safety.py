@@ -176,3 +176,21 @@ def test_bad_gc_and_rt_priority_parameters_are_named(rclpy_context):
                                  ("isolation", "fork", "process, thread")):
         with pytest.raises(ParameterError, match=rf"parameter '{name}'.*{re.escape(allowed)}"):
             Controller(context=rclpy_context, parameter_overrides=[Parameter(name, value=value)])
+
+
+@pytest.mark.parametrize("x,frame,run,terminal,reason", [
+    ([1.0, -2.5], "w1", "abc123", True, "crash"), ([], "", "", False, ""),
+    ([math.inf, 3.0, 1e-300], "base_link", "r", False, "time limit")])
+def test_state_and_command_bytes_read_like_rclpy(x, frame, run, terminal, reason):
+    from rclpy.serialization import serialize_message
+    from mcem_msgs.msg import StateVector
+    from mcem_ros.msgs import command_from_bytes, state_from_bytes, state_from_msg
+    m = StateVector(x=x, run_id=run, terminal=terminal, reason=reason)
+    m.header.frame_id, m.header.stamp.sec, m.header.stamp.nanosec = frame, 12, 345
+    fast, ref = state_from_bytes(serialize_message(m)), state_from_msg(m)
+    assert (fast.stamp, list(fast.x), fast.terminal, fast.reason, fast.run_id, fast.frame_id) == \
+        (ref.stamp, list(ref.x), ref.terminal, ref.reason, ref.run_id, ref.frame_id)
+    c = CommandVector(u=x, run_id=run, safe=terminal)
+    c.header.frame_id, c.header.stamp.sec = frame, 3
+    f = command_from_bytes(serialize_message(c))
+    assert (f.stamp_ns, f.run_id, list(f.u), f.safe) == (3_000_000_000, run, x, terminal)

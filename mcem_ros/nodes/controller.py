@@ -24,7 +24,7 @@ from mcem_msgs.msg import CommandVector, EpisodeEvent, PolicyParams, StateVector
 from mcem_msgs.srv import ResetEpisode
 from mcem_ros.control import Assignment, EpisodeRunner, check_assignment
 from mcem_ros.msgs import (command_to_msg, event_to_msg, policy_from_msg, reset_answer_from_msg,
-                           stamp_ns, state_from_msg, step_to_msg)
+                           stamp_ns, state_from_bytes, step_to_msg)
 from mcem_ros.nodes.common import (QOS_ASSIGNMENTS, QOS_LATCHED, QOS_RELIABLE, QOS_STEPS, ParameterError, declare,
                                    state_qos)
 from mcem_ros.runscope import check_run_id
@@ -116,11 +116,13 @@ class Controller(Node):
             deploy_horizon=self.deploy_horizon, reset_ready=lambda: self.reset_client.service_is_ready())
         self.scope = self.sup.scope
 
+        self._cmd_msg, self._step_msg = CommandVector(), Step()
         self.cmd_pub = self.create_publisher(CommandVector, "command", QOS_RELIABLE)
         self.step_pub = self.create_publisher(Step, "steps", QOS_STEPS)
         self.event_pub = self.create_publisher(EpisodeEvent, "episode", QOS_STEPS)
         self.create_subscription(PolicyParams, "policy", self.on_policy, QOS_ASSIGNMENTS)
-        self.create_subscription(StateVector, "state", self.on_state, state_qos(qos))
+        # states arrive as bytes, read by the fast CDR path of mcem_ros.msgs
+        self.create_subscription(StateVector, "state", self.on_state, state_qos(qos), raw=True)
         self.create_subscription(Bool, "estop", self.on_estop, QOS_LATCHED)
         self.reset_client = self.create_client(ResetEpisode, "reset")
         self._do = {Command: self._command, SafeCommand: self.publish_safe, SendReset: self._send_reset,
@@ -152,8 +154,8 @@ class Controller(Node):
                                           time.monotonic(), run_id=msg.run_id,
                                           block_sizes=msg.block_sizes))
 
-    def on_state(self, msg: StateVector) -> None:
-        self.apply(self.sup.on_state(state_from_msg(msg), time.monotonic()))
+    def on_state(self, data: bytes) -> None:
+        self.apply(self.sup.on_state(state_from_bytes(data), time.monotonic()))
 
     def on_estop(self, msg: Bool) -> None:
         self.apply(self.sup.on_estop(bool(msg.data), time.monotonic()))
@@ -170,19 +172,22 @@ class Controller(Node):
         for a in actions:
             do[type(a)](a)
 
+    # the command and step messages are filled anew for each publication (publish serializes)
     def _command(self, a: Command) -> None:
-        self.cmd_pub.publish(command_to_msg(run_id=self.scope.own, u=a.u, safe=False, stamp=a.stamp))
+        self.cmd_pub.publish(command_to_msg(run_id=self.scope.own, u=a.u, safe=False, stamp=a.stamp,
+                                            into=self._cmd_msg))
 
     def publish_safe(self, _a: Any = None) -> None:
         self.cmd_pub.publish(command_to_msg(run_id=self.scope.own, u=self.safe_u, safe=True,
-                                            stamp=self.get_clock().now().nanoseconds))
+                                            stamp=self.get_clock().now().nanoseconds,
+                                            into=self._cmd_msg))
 
     def _step(self, a: PublishStep) -> None:
         o, s = a.out, a.state
         self.step_pub.publish(step_to_msg(
             run_id=a.run_id, episode_id=a.episode.episode_id, iteration=a.episode.iteration, t=o.t,
             x=s.x, phi=o.phi, eps=o.eps, u_raw=o.u_raw, u_applied=o.u_applied, stamp=s.stamp,
-            frame_id=s.frame_id))
+            frame_id=s.frame_id, into=self._step_msg))
 
     def _event(self, a: Event) -> None:
         self.event_pub.publish(event_to_msg(

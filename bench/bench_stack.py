@@ -4,10 +4,12 @@ Prints: steps/s through the stack (composed, multi-process), round trips/s of a 
 ping-pong with the same message sizes (same process / two processes) measured in this run,
 their ratios, and for a 100 Hz realtime controller in the whole learning stack (2-D MDP sim in
 realtime mode, the learner updating every 5 episodes, the recorder writing the bag): the
-controller's timer period error p50/p99/max and the periods over 15 ms, composed (the controller
-on its own executor thread) and one process per node. BENCH_REALTIME_S (default 60) sets the
-realtime duration; ``--realtime-only`` skips the lockstep part, ``--lockstep-only`` the realtime part; ``--profile`` profiles a composed
-lockstep run with cProfile instead.
+controller's timer period error p50/p99/max and the periods over 15 ms, composed (the default:
+the controller in its own process; or on its own executor thread), with and without SCHED_FIFO
+and garbage collection at episode boundaries, and one process per node. BENCH_REALTIME_S (default 60) sets the
+realtime duration (BENCH_REALTIME_VARIANTS=0,3 picks variants); ``--realtime-only`` skips the
+lockstep part, ``--lockstep-only`` the realtime part; ``--profile`` profiles a composed lockstep
+run with cProfile instead.
 """
 from __future__ import annotations
 
@@ -259,12 +261,13 @@ def realtime_stack(seconds: float, processes: bool, gc_mode: str = "episodes", r
 
 
 def print_realtime(secs: float) -> None:
-    variants = [  # the default first: composed, the controller in its own process
-        (False, "episodes", 20, "process", "composed, controller in its own process, SCHED_FIFO 20, gc episodes"),
-        (False, "default", 20, "process", "composed, controller in its own process, SCHED_FIFO 20, gc default"),
-        (False, "episodes", 0, "process", "composed, controller in its own process, normal scheduling, gc episodes"),
-        (False, "episodes", 20, "thread", "composed, controller on its own executor thread, SCHED_FIFO 20, gc episodes"),
-        (False, "default", 20, "thread", "composed, controller on its own executor thread, SCHED_FIFO 20, gc default"),
+    own, thread = "composed, controller in its own process", "composed, controller on its own executor thread"
+    variants = [  # the default first
+        (False, "episodes", 20, "process", f"{own}, SCHED_FIFO 20, gc episodes"),
+        (False, "default", 20, "process", f"{own}, SCHED_FIFO 20, gc default"),
+        (False, "episodes", 0, "process", f"{own}, normal scheduling, gc episodes"),
+        (False, "episodes", 20, "thread", f"{thread}, SCHED_FIFO 20, gc episodes"),
+        (False, "default", 20, "thread", f"{thread}, SCHED_FIFO 20, gc default"),
         (True, "episodes", 20, "process", "one process per node, SCHED_FIFO 20, gc episodes")]
     only = os.environ.get("BENCH_REALTIME_VARIANTS")  # e.g. "0,3"
     for i, (processes, gc_mode, prio, isolation, what) in enumerate(variants):

@@ -28,8 +28,8 @@ from mcem_ros.msgs import (command_to_msg, event_to_msg, policy_from_msg, reset_
 from mcem_ros.nodes.common import (QOS_ASSIGNMENTS, QOS_LATCHED, QOS_RELIABLE, QOS_STEPS, ParameterError, declare,
                                    state_qos)
 from mcem_ros.runscope import check_run_id
-from mcem_ros.supervisor import (IDLE, Command, EpisodeSupervisor, Event, Later, Log, PublishStep, SafeCommand,
-                                 SendReset)
+from mcem_ros.supervisor import (IDLE, Command, EpisodeSupervisor, Event, Later, Log, PublishStep,
+                                 SafeCommand, SendReset)
 from mcem_ros.tasks import TASKS, as_vector, format_blocks, get_task, make_policy, parse_blocks
 
 #: timer ticks kept for timing measurements
@@ -288,7 +288,8 @@ class Controller(Node):
                 f"timer: {len(ticks)} ticks since the first episode at {self.rate_hz:g} Hz; period "
                 f"error p50 {np.percentile(err, 50):.3f} ms p99 {np.percentile(err, 99):.3f} ms max "
                 f"{err.max():.3f} ms; periods over 1.5/rate_hz: "
-                f"{int(np.sum(err > 500.0 / self.rate_hz))}; longest collection at an episode boundary {self.gc_seconds * 1e3:.3f} ms")
+                f"{int(np.sum(err > 500.0 / self.rate_hz))}; longest collection at an episode "
+                f"boundary {self.gc_seconds * 1e3:.3f} ms")
         super().destroy_node()
 
 

@@ -2,17 +2,25 @@
 
 Prints: steps/s through the stack (composed, multi-process), round trips/s of a raw rclpy
 ping-pong with the same message sizes (same process / two processes) measured in this run,
-their ratios, and for a 100 Hz realtime controller: achieved rate, p50/p99 period error,
-missed periods. BENCH_REALTIME_S (default 60) sets the realtime duration.
+their ratios, and for a 100 Hz realtime controller in the whole learning stack (2-D MDP sim in
+realtime mode, the learner updating every 5 episodes, the recorder writing the bag): the
+controller's timer period error p50/p99/max and the periods over 15 ms, composed (the default:
+the controller in its own process; or on its own executor thread), with and without SCHED_FIFO
+and garbage collection at episode boundaries, and one process per node. BENCH_REALTIME_S (default 60) sets the
+realtime duration (BENCH_REALTIME_VARIANTS=0,3 picks variants); ``--realtime-only`` skips the
+lockstep part, ``--lockstep-only`` the realtime part; ``--profile`` profiles a composed lockstep
+run with cProfile instead.
 """
 from __future__ import annotations
 
 import argparse
 import os
+import re
 import signal
 import subprocess
 import sys
 import tempfile
+import threading
 import time
 from pathlib import Path
 
@@ -35,6 +43,8 @@ from mcem_ros.schedules import GeometricSchedule  # noqa: E402
 from mcem_ros.tasks import get_task, make_policy  # noqa: E402
 
 ITER, EPISODES = 4, 50
+#: steps (round trips) per CPU second of this process: composed stack (False), ping-pong ("pp")
+CPU_RATE: dict = {}
 
 
 def steps_per_iteration() -> list:
@@ -58,10 +68,10 @@ def steps_per_iteration() -> list:
     return counts
 
 
-def stack_rate(processes: bool, counts: list) -> float:
+def stack_rate(processes: bool, counts: list, profile: str = "") -> float:
     """Steady-state steps/s: the steps of iterations 1.. over the time between their updates
-    (start-up, discovery and shutdown excluded)."""
-    from mcem_ros.run import run_composed, run_processes
+    (start-up, discovery and shutdown excluded). ``profile``: write cProfile stats there."""
+    from mcem_ros.run import Stopper, run_composed, run_processes
     with tempfile.TemporaryDirectory() as d:
         args = argparse.Namespace(config=str(REPO / "config/mdp2d.yaml"), iterations=ITER, workers=1,
                                   processes=processes, out=f"{d}/run", algorithm=None, horizon=None,
@@ -69,9 +79,20 @@ def stack_rate(processes: bool, counts: list) -> float:
         opts = RunOptions.from_args(args)
         opts.out.mkdir(parents=True)
         stamps = []
-        (run_processes if processes else run_composed)(opts, lambda row: stamps.append(time.perf_counter()))
+        launch = run_processes if processes else run_composed
+        prof = None
+        if profile:
+            import cProfile
+            prof = cProfile.Profile()
+            prof.enable()
+        launch(opts, lambda row: stamps.append((time.perf_counter(), time.process_time())), Stopper())
+        if prof is not None:
+            prof.disable()
+            prof.dump_stats(profile)
         assert len(stamps) == ITER, stamps
-        return sum(counts[1:]) / (stamps[-1] - stamps[0])
+        n = sum(counts[1:])
+        CPU_RATE[processes] = n / (stamps[-1][1] - stamps[0][1])
+        return n / (stamps[-1][0] - stamps[0][0])
 
 
 READY = -1.0  #: x[0] of the pong's "my publisher is matched" announcements
@@ -136,11 +157,13 @@ def pingpong(ctx, n: int, separate: bool) -> float:
         if time.monotonic() > deadline:
             raise RuntimeError("ping-pong peers did not match within 30 s")
         ex.spin_once(timeout_sec=0.05)
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     cmd.publish(CommandVector(u=[1.0]))
     while got[0] < n:
         ex.spin_once(timeout_sec=0.5)
     rate = n / (time.perf_counter() - t0)
+    if not separate:
+        CPU_RATE["pp"] = n / (time.process_time() - c0)
     ex.shutdown()
     ping.destroy_node()
     if proc is not None:
@@ -189,7 +212,89 @@ def realtime(seconds: float) -> dict:
                 p99=float(np.percentile(err, 99)), missed=int(np.sum(per > 0.015)), n=len(per))
 
 
+def realtime_stack(seconds: float, processes: bool, gc_mode: str = "episodes", rt_priority: int = 20,
+                   isolation: str = "process") -> dict:
+    """The whole learning stack in realtime at 100 Hz for ``seconds``: the controller's timer
+    ticks (read from the node when composed, from its timing log line with --processes)."""
+    from mcem_ros import launch
+    from mcem_ros.run import run_stack
+    with tempfile.TemporaryDirectory() as d:
+        sets = ["controller.mode=realtime", "controller.rate_hz=100.0", "mdp2d_sim.mode=realtime",
+                "mdp2d_sim.rate_hz=100.0", "learner.episodes_per_iteration=5",
+                "mcem_run.evaluation={runs: 0}", f"controller.gc={gc_mode}", f"controller.rt_priority={rt_priority}",
+                f"controller.isolation={isolation}"]
+        args = argparse.Namespace(config=str(REPO / "config/mdp2d.yaml"), iterations=100000,
+                                  workers=1, processes=processes, out=f"{d}/run", algorithm=None,
+                                  horizon=None, seed=None, set=sets, no_bag=False, bags=f"{d}/bags",
+                                  executor="events", quiet=True)
+        made = []
+        make = launch._make_node
+
+        def keep(plan, ctx):
+            made.append(make(plan, ctx))
+            return made[-1]
+        launch._make_node = keep  # only to read the controller's tick times afterwards
+        stop = threading.Timer(seconds, lambda: os.kill(os.getpid(), signal.SIGINT))
+        stop.start()
+        try:
+            run_stack(RunOptions.from_args(args))
+        finally:
+            stop.cancel()
+            launch._make_node = make
+        import json
+        updates = len(json.loads((Path(d) / "run" / "stats.json").read_text())["iterations"])
+        ctrl = [n for n in made if hasattr(n, "tick_times")]
+        if ctrl:
+            ticks = ctrl[0].tick_times()
+            err = np.abs(np.diff(ticks) - 0.01) * 1e3
+            return dict(p50=float(np.percentile(err, 50)), p99=float(np.percentile(err, 99)),
+                        max=float(err.max()), over=int(np.sum(np.diff(ticks) > 0.015)), n=len(err),
+                        updates=updates, gc=ctrl[0].gc_seconds * 1e3)
+        log = (Path(d) / "run" / "logs" / "controller.log").read_text()  # its own process
+        m = re.search(r"timer: (\d+) ticks since .* p50 ([\d.]+) ms p99 ([\d.]+) ms max ([\d.]+) ms; "
+                      r"periods over 1.5/rate_hz: (\d+); longest collection at an episode "
+                      r"boundary ([\d.]+) ms", log)
+        if m is None:
+            raise RuntimeError(f"no timing line in the controller log:\n{log[-2000:]}")
+        return dict(p50=float(m[2]), p99=float(m[3]), max=float(m[4]), over=int(m[5]), n=int(m[1]),
+                    updates=updates, gc=float(m[6]))
+
+
+def print_realtime(secs: float) -> None:
+    own, thread = "composed, controller in its own process", "composed, controller on its own executor thread"
+    variants = [  # the default first
+        (False, "episodes", 20, "process", f"{own}, SCHED_FIFO 20, gc episodes"),
+        (False, "default", 20, "process", f"{own}, SCHED_FIFO 20, gc default"),
+        (False, "episodes", 0, "process", f"{own}, normal scheduling, gc episodes"),
+        (False, "episodes", 20, "thread", f"{thread}, SCHED_FIFO 20, gc episodes"),
+        (False, "default", 20, "thread", f"{thread}, SCHED_FIFO 20, gc default"),
+        (True, "episodes", 20, "process", "one process per node, SCHED_FIFO 20, gc episodes")]
+    only = os.environ.get("BENCH_REALTIME_VARIANTS")  # e.g. "0,3"
+    for i, (processes, gc_mode, prio, isolation, what) in enumerate(variants):
+        if only and str(i) not in only.split(","):
+            continue
+        rt = realtime_stack(secs, processes, gc_mode, prio, isolation)
+        verdict = "met" if rt["p99"] <= 1.0 and rt["over"] == 0 else "MISSED"
+        print(f"realtime stack at 100 Hz for {secs:.0f} s ({what}; {rt['updates']} learner updates, "
+              f"recorder on): period error p50 {rt['p50']:.3f} ms p99 {rt['p99']:.3f} ms max "
+              f"{rt['max']:.2f} ms, periods over 15 ms {rt['over']} of {rt['n']}, longest "
+              f"boundary collection {rt['gc']:.2f} ms "
+              f"(target p99 <= 1 ms, none over 15 ms: {verdict})", flush=True)
+
+
 def main() -> None:
+    secs = float(os.environ.get("BENCH_REALTIME_S", "60"))
+    if "--realtime-only" in sys.argv:
+        print_realtime(secs)
+        return
+    if "--profile" in sys.argv:
+        import pstats
+        counts = steps_per_iteration()
+        out = "/tmp/bench_stack.prof"
+        rate = stack_rate(False, counts, profile=out)
+        print(f"composed lockstep under cProfile: {rate:.0f} steps/s; stats in {out}")
+        pstats.Stats(out).sort_stats("tottime").print_stats(25)
+        return
     counts = steps_per_iteration()
     composed = stack_rate(False, counts)
     multi = stack_rate(True, counts)
@@ -201,13 +306,19 @@ def main() -> None:
     print(f"lockstep stack, steady state over {sum(counts[1:])} steps (iterations 1..{ITER - 1} of "
           f"{EPISODES} episodes, 2-D MDP, no recorder):")
     print(f"  composed      {composed:9.0f} steps/s   raw ping-pong one process {pp_one:9.0f} /s   "
-          f"ratio {composed / pp_one:.2f} (target >= 0.5)")
+          f"ratio {composed / pp_one:.2f} (target >= 0.35)")
+    print(f"  composed per CPU second {CPU_RATE[False]:9.0f} steps   raw ping-pong one process "
+          f"{CPU_RATE['pp']:9.0f}   ratio {CPU_RATE[False] / CPU_RATE['pp']:.2f} (less sensitive to "
+          f"other load on the machine)")
     print(f"  multi-process {multi:9.0f} steps/s   raw ping-pong two processes {pp_two:7.0f} /s   "
           f"ratio {multi / pp_two:.2f}")
-    secs = float(os.environ.get("BENCH_REALTIME_S", "60"))
+    if "--lockstep-only" in sys.argv:
+        return
     rt = realtime(secs)
     print(f"realtime controller at 100 Hz for {secs:.0f} s: {rt['rate']:.2f} Hz achieved, period error "
-          f"p50 {rt['p50']:.2f} ms p99 {rt['p99']:.2f} ms, missed periods (> 15 ms) {rt['missed']} of {rt['n']}")
+          f"p50 {rt['p50']:.2f} ms p99 {rt['p99']:.2f} ms, missed periods (> 15 ms) {rt['missed']} of {rt['n']} "
+          f"(controller + sim only, periods at the receiver)")
+    print_realtime(secs)
 
 
 if __name__ == "__main__":

@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import math
+import re
 import time
 
 import numpy as np
@@ -148,3 +149,48 @@ def test_deploys_a_fixed_theta_without_learner(rig_factory):
     wait_for(lambda: len(rig.events_of(EpisodeEvent.END)) >= 2, 20, "two deployment episodes", rig.spin)
     assert all(list(m.eps) == [0.0, 0.0] for m in rig.steps)
     assert rig.events_of(EpisodeEvent.END)[0][1].steps == 51
+
+
+def test_realtime_collects_garbage_only_at_episode_boundaries(rig_factory):
+    import gc
+    assert gc.isenabled()
+    rig = rig_factory("realtime", rate=50.0)
+    rig.sim.destroy_node()
+    rig.ex.remove_node(rig.sim)
+    rig.sim = MDP2DSim(context=rig.ctrl.context, parameter_overrides=[
+        Parameter("mode", value="realtime"), Parameter("rate_hz", value=50.0)])
+    rig.ex.add_node(rig.sim)
+    rig.assign([5.0, -1.0])
+    wait_for(lambda: len(rig.steps) > 5, 20, "steps to flow", rig.spin)
+    assert rig.ctrl.gc_mode == "episodes" and not gc.isenabled()  # no collection mid-episode
+    rig.estop_pub.publish(Bool(data=True))
+    wait_for(lambda: rig.events_of(EpisodeEvent.ABORT), 5, "the estop abort", rig.spin)
+    assert rig.ctrl.phase == "idle" and gc.isenabled()  # idle: automatic collection again
+    assert len(rig.ctrl.tick_times()) > 0
+
+
+def test_bad_gc_and_rt_priority_parameters_are_named(rclpy_context):
+    from mcem_ros.nodes.common import ParameterError
+    for name, value, allowed in (("gc", "never", "default, freeze, episodes"),
+                                 ("rt_priority", 100, "[0, 99]"),
+                                 ("isolation", "fork", "process, thread")):
+        with pytest.raises(ParameterError, match=rf"parameter '{name}'.*{re.escape(allowed)}"):
+            Controller(context=rclpy_context, parameter_overrides=[Parameter(name, value=value)])
+
+
+@pytest.mark.parametrize("x,frame,run,terminal,reason", [
+    ([1.0, -2.5], "w1", "abc123", True, "crash"), ([], "", "", False, ""),
+    ([math.inf, 3.0, 1e-300], "base_link", "r", False, "time limit")])
+def test_state_and_command_bytes_read_like_rclpy(x, frame, run, terminal, reason):
+    from rclpy.serialization import serialize_message
+    from mcem_msgs.msg import StateVector
+    from mcem_ros.msgs import command_from_bytes, state_from_bytes, state_from_msg
+    m = StateVector(x=x, run_id=run, terminal=terminal, reason=reason)
+    m.header.frame_id, m.header.stamp.sec, m.header.stamp.nanosec = frame, 12, 345
+    fast, ref = state_from_bytes(serialize_message(m)), state_from_msg(m)
+    assert (fast.stamp, list(fast.x), fast.terminal, fast.reason, fast.run_id, fast.frame_id) == \
+        (ref.stamp, list(ref.x), ref.terminal, ref.reason, ref.run_id, ref.frame_id)
+    c = CommandVector(u=x, run_id=run, safe=terminal)
+    c.header.frame_id, c.header.stamp.sec = frame, 3
+    f = command_from_bytes(serialize_message(c))
+    assert (f.stamp_ns, f.run_id, list(f.u), f.safe) == (3_000_000_000, run, x, terminal)

@@ -135,7 +135,7 @@ def run_composed(opts: Any, progress: Progress, stopper: Stopper) -> str:
     import rclpy
     from rclpy.context import Context
     from rclpy.signals import SignalHandlerOptions
-    from .nodes.common import make_executor
+    from .nodes.common import all_acked, make_executor
 
     ctx = Context()
     # signals are handled here (between spin slices), so the run folder is always written
@@ -184,9 +184,12 @@ def run_composed(opts: Any, progress: Progress, stopper: Stopper) -> str:
         if not learner.done and status == "finished":
             status = "interrupted"
         _stop([pr for _, pr in procs])  # its last messages still reach the recorder below
-        # let the last events and steps in flight reach the recorder before it closes
+        # let the last events and steps in flight reach the recorder before it closes: spin
+        # until every publisher's data is acknowledged (at most 10 s)
         quiet_until = time.monotonic() + 0.5
-        while ctx.ok() and time.monotonic() < quiet_until:
+        deadline = time.monotonic() + 10.0
+        while ctx.ok() and (time.monotonic() < quiet_until or
+                            (time.monotonic() < deadline and not all_acked(nodes))):
             executor.spin_once(timeout_sec=0.05)
         for t in threads:
             t.stop()

@@ -153,7 +153,7 @@ class RunOptions:
         learner = dict(node_params(self.cfg, "learner"), **common)
         learner.update(iterations=self.iterations, workers=self.workers,
                        checkpoint=str(self.out / "checkpoint.npz"),
-                       policy_subscribers=2 if self.record else 1)
+                       policy_subscribers=1)
         if self.live:
             learner["live"] = self.live
         nodes = [NodePlan("learner", "", learner)]

@@ -18,7 +18,7 @@ from mcem_msgs.msg import CommandVector, Reward, StateVector
 from mcem_msgs.srv import ResetEpisode
 from mcem_ros.models.base import BatchModel
 from mcem_ros.msgs import CommandFields, command_from_bytes, reward_to_msg, state_to_msg
-from mcem_ros.nodes.common import QOS_RELIABLE, QOS_STATE, QOS_STEPS, declare, declare_run_scope
+from mcem_ros.nodes.common import QOS_RELIABLE, QOS_STATE, QOS_STEPS_OUT, declare, declare_run_scope
 from mcem_ros.seeding import episode_streams
 
 
@@ -59,7 +59,7 @@ class SimNode(Node):
         self.frame_id = self.get_namespace().strip("/") or "base_link"
         self._state_msg, self._reward_msg, self._clock_msg = StateVector(), Reward(), Clock()
         self.state_pub = self.create_publisher(StateVector, "state", QOS_STATE)
-        self.reward_pub = self.create_publisher(Reward, "reward", QOS_STEPS)
+        self.reward_pub = self.create_publisher(Reward, "reward", QOS_STEPS_OUT)
         self.clock_pub = (self.create_publisher(Clock, "/clock", QoSProfile(depth=10))
                           if self.mode == "lockstep" else None)
         self.create_subscription(CommandVector, "command",

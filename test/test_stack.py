@@ -184,8 +184,10 @@ def test_cma_through_the_stack_equals_the_batch_cma_run(tmp_path):
     from mcem_ros.cmaes import build_cma_learner
     task = get_task("mdp2d")
     model, policy = task.make_model(), make_policy(task.blocks, 2)
+    settings, _ = _settings()  # sigma0 of the config: sigma_relative x |theta0|
+    sigma0 = settings.initial_sigma(np.array([5.0, -1.0])).tolist()
     batch = build_cma_learner({"episodes_per_iteration": 20, "episodes_per_candidate": 5,
-                               "delta": 0.99, "sigma0": [0.5], "theta0": [5.0, -1.0],
+                               "delta": 0.99, "sigma0": sigma0, "theta0": [5.0, -1.0],
                                "run_seed": 1, "gamma": 0.95}, policy, task)
     want = [r.theta.tolist() for r in train(model, policy, batch, 3)]
     stats = _run(tmp_path / "run", iterations=3, algorithm="cma", workers=2, set=[

@@ -3,10 +3,11 @@ from __future__ import annotations
 
 import numpy as np
 
+from mcem_ros.settings import build_learner, learner_settings
+
 from conftest import wait_for
 from mcem_ros.learner import Learner
 from mcem_ros.rollout import train
-from mcem_ros.schedules import GeometricSchedule
 from mcem_ros.tasks import get_task, make_policy
 
 REMAP = ["-r", "state:=odom_state", "-r", "command:=cmd_in", "-r", "reset:=start_episode"]
@@ -28,8 +29,9 @@ def test_learns_from_a_driver_without_reward(tmp_path, processes):
     got = Learner.load_checkpoint(ckpt)
     task = get_task("mdp2d")
     model, policy = task.make_model(), make_policy(task.blocks, 2)
-    ref = Learner(policy, GeometricSchedule(0.95, 0.99), np.array([5.0, -1.0]), 0.5, 20,
-                  run_seed=4, gamma=0.95)
+    # the learner node's defaults (the settings table) with the parameters given above
+    ref = build_learner(learner_settings({"episodes_per_iteration": 20, "run_seed": 4,
+                                          "theta0": [5.0, -1.0]}, task), policy)
     thetas = [r.theta for r in train(model, policy, ref, 3)]
     log = learner.stdout.read()
     assert "dropped" not in log, log

@@ -22,6 +22,13 @@ QOS_RELIABLE = QoSProfile(depth=50, reliability=QoSReliabilityPolicy.RELIABLE,
 #: steps must never be lost while the learner is busy with an update
 QOS_STEPS = QoSProfile(depth=5000, reliability=QoSReliabilityPolicy.RELIABLE,
                        history=QoSHistoryPolicy.KEEP_LAST)
+#: how steps, rewards, episode events and the assignment log are *published*: also transient
+#: local, so that a recorder whose subscription matches late (discovery under load) still gets
+#: every message from the start (the publisher keeps its last 5000); volatile subscribers such
+#: as the learner are compatible and get no backlog
+QOS_STEPS_OUT = QoSProfile(depth=5000, reliability=QoSReliabilityPolicy.RELIABLE,
+                           durability=QoSDurabilityPolicy.TRANSIENT_LOCAL,
+                           history=QoSHistoryPolicy.KEEP_LAST)
 #: policy and estop: the latest value reaches late joiners
 QOS_LATCHED = QoSProfile(depth=1, reliability=QoSReliabilityPolicy.RELIABLE,
                          durability=QoSDurabilityPolicy.TRANSIENT_LOCAL,
@@ -199,6 +206,8 @@ def run_node(factory: Callable[[], Node], prog: str, description: Optional[str],
     finally:
         for s, h in previous.items():
             signal.signal(s, h)
+        if node is not None and rclpy.ok():
+            all_acked([node], timeout=3.0)  # what the recorder has not yet received still arrives
         if node is not None:
             close = getattr(node, "close", None)
             if close is not None:
@@ -206,6 +215,20 @@ def run_node(factory: Callable[[], Node], prog: str, description: Optional[str],
             node.destroy_node()
         rclpy.try_shutdown()
     return code
+
+
+def all_acked(nodes: Iterable[Node], timeout: float = 0.0) -> bool:
+    """True once every reliable publisher of ``nodes`` has its data acknowledged by every
+    matched subscription (e.g. a recorder that is behind), waiting up to ``timeout`` s each."""
+    from rclpy.duration import Duration
+    ok = True
+    for n in nodes:
+        for pub in list(n.publishers):
+            try:
+                ok = pub.wait_for_all_acked(Duration(nanoseconds=int(timeout * 1e9))) and ok
+            except Exception:  # a publisher already destroyed
+                pass
+    return ok
 
 
 def warn_once(node: Node) -> Callable[[str], None]:

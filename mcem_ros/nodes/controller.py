@@ -25,7 +25,7 @@ from mcem_msgs.srv import ResetEpisode
 from mcem_ros.control import Assignment, EpisodeRunner, check_assignment
 from mcem_ros.msgs import (command_to_msg, event_to_msg, policy_from_msg, reset_answer_from_msg,
                            stamp_ns, state_from_bytes, step_to_msg)
-from mcem_ros.nodes.common import (QOS_ASSIGNMENTS, QOS_LATCHED, QOS_RELIABLE, QOS_STEPS, ParameterError, declare,
+from mcem_ros.nodes.common import (QOS_ASSIGNMENTS, QOS_LATCHED, QOS_RELIABLE, QOS_STEPS_OUT, ParameterError, declare,
                                    state_qos)
 from mcem_ros.runscope import check_run_id
 from mcem_ros.supervisor import (IDLE, Command, EpisodeSupervisor, Event, Later, Log, PublishStep,
@@ -118,8 +118,8 @@ class Controller(Node):
 
         self._cmd_msg, self._step_msg = CommandVector(), Step()
         self.cmd_pub = self.create_publisher(CommandVector, "command", QOS_RELIABLE)
-        self.step_pub = self.create_publisher(Step, "steps", QOS_STEPS)
-        self.event_pub = self.create_publisher(EpisodeEvent, "episode", QOS_STEPS)
+        self.step_pub = self.create_publisher(Step, "steps", QOS_STEPS_OUT)
+        self.event_pub = self.create_publisher(EpisodeEvent, "episode", QOS_STEPS_OUT)
         self.create_subscription(PolicyParams, "policy", self.on_policy, QOS_ASSIGNMENTS)
         # states arrive as bytes, read by the fast CDR path of mcem_ros.msgs
         self.create_subscription(StateVector, "state", self.on_state, state_qos(qos), raw=True)

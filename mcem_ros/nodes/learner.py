@@ -21,7 +21,7 @@ from mcem_msgs.msg import EpisodeEvent, IterationStats, PolicyParams, Reward, St
 from mcem_ros.assembly import EpisodeAssembler, StepRecord
 from mcem_ros.episode import EpisodeSpec
 from mcem_ros.msgs import policy_to_msg, reward_from_bytes, stats_to_msg, step_from_bytes
-from mcem_ros.nodes.common import (QOS_HISTORY, QOS_LATCHED, QOS_STEPS, ParameterError,
+from mcem_ros.nodes.common import (QOS_HISTORY, QOS_LATCHED, QOS_STEPS, QOS_STEPS_OUT, ParameterError,
                                    check_overrides, declare, warn_once)
 from mcem_ros.runscope import RunScope, check_run_id, new_run_id
 from mcem_ros.tasks import TASKS, format_blocks, get_task, make_policy, parse_blocks
@@ -43,6 +43,7 @@ class _Worker:
     started: bool = False  #: its START event was seen
     avoid_until: float = 0.0  #: after a failed episode, others get the work first until then
     msg: Any = None  #: the assignment message in flight
+    log: Any = None  #: rclpy Publisher of the worker's `assignments`
     sent: float = 0.0  #: when it was (last) published
     assigned: float = 0.0  #: when it was first published
 
@@ -180,6 +181,9 @@ class LearnerNode(Node):
         for ns in (workers or [""]):
             pre = f"{ns.rstrip('/')}/" if ns else ""
             w = _Worker(ns, self.create_publisher(PolicyParams, pre + "policy", QOS_LATCHED))
+            # every assignment also on `assignments` (deep, transient local): the latched
+            # `policy` keeps only the latest one, the recorder needs all of them
+            w.log = self.create_publisher(PolicyParams, pre + "assignments", QOS_STEPS_OUT)
             self.workers[ns] = w
             w.subs = [
                 # the two bulk topics arrive serialized and are decoded straight into arrays
@@ -366,6 +370,7 @@ class LearnerNode(Node):
             w.msg = policy_to_msg(spec, run_id=self.run_id, block_sizes=self.policy.block_sizes,
                                   algorithm=self.algorithm, stamp=self.get_clock().now().nanoseconds)
             w.pub.publish(w.msg)
+            w.log.publish(w.msg)
             w.sent = w.assigned = time.monotonic()
 
     def destroy_node(self) -> None:

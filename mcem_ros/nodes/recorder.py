@@ -41,13 +41,25 @@ DEFAULT_TOPICS = ("state", "command", "steps", "reward", "episode", "policy", "s
 #: best effort subscriptions match both best-effort (sensor data) and reliable publishers
 _BEST_EFFORT = {"state", "imu", "joint_states"}
 #: transient_local: the latest policy of a publisher that started earlier is recorded too
-_LATCHED = {"policy"}
+_LATCHED = {"stats"}
 #: published by the learner in its own namespace, not per worker: recorded once, unprefixed
 LEARNER_TOPICS = {"stats"}
 
 
-def topic_qos(name: str) -> QoSProfile:
+#: published transient local with a deep history by this package's nodes (QOS_STEPS_OUT): a
+#: subscription that matches late still gets every message; `policy` is recorded from the
+#: learner's `assignments` log, since the latched `policy` keeps only the latest assignment
+_BACKLOG = {"steps", "episode", "policy", "reward"}
+#: the topic the recorder subscribes for a recorded name, when it differs
+SOURCE = {"policy": "assignments"}
+
+
+def topic_qos(name: str, reward_qos: str = "transient_local") -> QoSProfile:
     """QoS the recorder subscribes ``name`` with (compatible with the contract publishers)."""
+    if name in _BACKLOG and not (name == "reward" and reward_qos == "volatile"):
+        return QoSProfile(depth=5000, reliability=QoSReliabilityPolicy.RELIABLE,
+                          durability=QoSDurabilityPolicy.TRANSIENT_LOCAL,
+                          history=QoSHistoryPolicy.KEEP_LAST)
     if name in _LATCHED:
         return QoSProfile(depth=100, reliability=QoSReliabilityPolicy.RELIABLE,
                           durability=QoSDurabilityPolicy.TRANSIENT_LOCAL,
@@ -108,6 +120,10 @@ class Recorder(Node):
         chunk_kib = declare(self, "chunk_kib", 128, "MCAP chunk size in KiB", lo=4, hi=1024)
         period = declare(self, "flush_period", 1.0, "seconds before a pending chunk is written",
                          lo=0.05, hi=60.0)
+        reward_qos = declare(self, "reward_qos", "transient_local", "durability of the `reward` "
+                             "subscription: transient_local gets every reward of this package's "
+                             "nodes even when it matches late; volatile for a robot driver that "
+                             "publishes rewards volatile", choices=("transient_local", "volatile"))
         compression = declare(self, "compression", "zstd", "MCAP chunk compression",
                               choices=list(COMPRESSIONS))
         entries = [parse_topic(t) for t in topics]
@@ -139,9 +155,11 @@ class Recorder(Node):
                     continue
                 self.topics[full] = msgtype
                 self.writer.add_topic(full, msgtype)
+                base = name.rsplit("/", 1)[-1]
+                source = full[: len(full) - len(base)] + SOURCE.get(base, base)
                 sub = self.create_subscription(
-                    python_class(msgtype), full, self._callback(full, msgtype),
-                    topic_qos(name.rsplit("/", 1)[-1]), raw=True)
+                    python_class(msgtype), source, self._callback(full, msgtype),
+                    topic_qos(base, reward_qos), raw=True)
                 self._subs.append((sub, full, msgtype))
         self._timer = self.create_timer(min(float(period), 0.5), self._flush_if_due)
         self.get_logger().info(f"recording {len(self.topics)} topics to {path} "

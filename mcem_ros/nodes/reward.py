@@ -12,7 +12,7 @@ from rclpy.node import Node
 
 from mcem_msgs.msg import Reward, StateVector
 from mcem_ros.msgs import reward_to_msg
-from mcem_ros.nodes.common import (QOS_STEPS, declare, declare_run_scope, finite, run_node,
+from mcem_ros.nodes.common import (QOS_STEPS_OUT, declare, declare_run_scope, finite, run_node,
                                    state_qos)
 from mcem_ros.tasks import TASKS, get_task
 
@@ -27,7 +27,7 @@ class RewardNode(Node):
         qos = declare(self, "state_qos", "reliable", "QoS of the state subscription",
                       choices=("reliable", "sensor_data"))
         self.scope = declare_run_scope(self, "reward only this run's states ('' = every state)")
-        self.pub = self.create_publisher(Reward, "reward", QOS_STEPS)
+        self.pub = self.create_publisher(Reward, "reward", QOS_STEPS_OUT)
         self.create_subscription(StateVector, "state", self.on_state, state_qos(qos))
         self.published = 0
 

@@ -82,6 +82,7 @@ class EpisodeRunner:
         a = self.assignment
         if a is None:
             raise RuntimeError("no episode started")
+        assert self._explore is not None  # set together with the assignment in start()
         x = np.asarray(x, dtype=float).reshape(1, -1)
         eps = self._explore.next()
         phi = self.policy.features(x)

@@ -21,7 +21,7 @@ from .models.robba_sensors import RobbaSensors
 _G = 9.81
 
 
-def _predict(x: np.ndarray, P: np.ndarray, F: np.ndarray, Q: np.ndarray, Bu: np.ndarray) -> None:
+def _predict(x: np.ndarray, P: np.ndarray, F: np.ndarray, Q: np.ndarray, Bu: np.ndarray | float) -> None:
     """x = F x + B u; P = F P F^T + Q, for (N, 2) x and (N, 2, 2) P, in place."""
     x[:] = np.einsum("ij,nj->ni", F, x) + Bu
     P[:] = np.einsum("ij,njk,lk->nil", F, P, F) + Q

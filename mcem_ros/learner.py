@@ -280,8 +280,9 @@ class Learner:
             mean_disc = float(np.mean([discounted_return(e.r, self.gamma) for e in fresh]))
         else:
             mean_ret = mean_disc = float("nan")
-        native = (float(np.mean([np.sum(e.r_native) for e in fresh]))
-                  if fresh and all(e.r_native is not None for e in fresh) else None)
+        natives = [e.r_native for e in fresh if e.r_native is not None]
+        native = (float(np.mean([np.sum(r) for r in natives]))
+                  if fresh and len(natives) == len(fresh) else None)
         result = IterationResult(
             iteration=k, theta_old=theta_old, theta=theta_new.copy(), sigma=sigma_new.copy(),
             episodes=len(fresh), reused=reused, dropped=self._dropped, ess=ess,

@@ -163,7 +163,7 @@ def mstep(batch: EpisodeBatch, theta_old: np.ndarray, schedule: Schedule,
     if not (np.isfinite(st.q_sum) and st.q_sum > 0.0):
         return MStepResult(keep, False, "all Q = 0: no reward in the batch", st.q_sum)
     theta = theta_old.copy()
-    conds = []
+    conds: List[float] = []
     for j, (sl, A, g) in enumerate(zip(policy.block_slices, st.A, st.g)):
         # rescale by the total weight so the thresholds below do not depend on reward units
         A, g = A / st.q_sum, g / st.q_sum

@@ -11,6 +11,7 @@ from dataclasses import dataclass
 from typing import Any, Dict, List, Sequence, Tuple
 
 import numpy as np
+import numpy.typing as npt
 
 _LOG_2PI = float(np.log(2.0 * np.pi))
 
@@ -120,7 +121,7 @@ class LinearGaussianPolicy:
             raise ValueError(f"policy spec obs_dim must be an integer >= 1, got {obs_dim!r}")
         raw = spec.get("blocks")
         if raw is None:
-            return cls([FeatureBlock(tuple(range(int(obs_dim))))], obs_dim)
+            return cls([FeatureBlock(tuple(range(int(obs_dim))))], int(obs_dim))
         if not isinstance(raw, (list, tuple)):
             raise ValueError(f"policy spec 'blocks' must be a list, got {raw!r}")
         blocks = []
@@ -131,7 +132,7 @@ class LinearGaussianPolicy:
             if unknown:
                 raise ValueError(f"policy spec blocks[{j}]: unknown keys {sorted(unknown)}")
             blocks.append(FeatureBlock(tuple(b["indices"]), bool(b.get("constant", False))))
-        return cls(blocks, obs_dim)
+        return cls(blocks, int(obs_dim))
 
     def to_spec(self) -> Dict[str, Any]:
         return {"obs_dim": self.obs_dim,
@@ -166,7 +167,7 @@ class LinearGaussianPolicy:
             out[:, j] = acc
         return out
 
-    def action(self, theta: np.ndarray, eps: np.ndarray, phi: np.ndarray) -> np.ndarray:
+    def action(self, theta: np.ndarray, eps: npt.ArrayLike, phi: np.ndarray) -> np.ndarray:
         """u_raw (N, action_dim): u_j = sum_k (theta + eps)_k phi_k over block j (eq 17)."""
         phi = self._check_phi(phi)
         w = np.asarray(theta, dtype=float) + np.asarray(eps, dtype=float)

@@ -33,9 +33,9 @@ def rollout(model: BatchModel, policy: LinearGaussianPolicy, specs: Sequence[Epi
             f"model {model.name} (obs_dim={model.obs_dim}, action_dim={model.action_dim})"
         )
     N, n, A = len(specs), policy.n_theta, policy.action_dim
-    for s in specs:
-        if s.horizon < 0:
-            raise ValueError(f"rollout: episode {s.episode_id} horizon must be >= 0, got {s.horizon}")
+    for sp in specs:
+        if sp.horizon < 0:
+            raise ValueError(f"rollout: episode {sp.episode_id} horizon must be >= 0, got {sp.horizon}")
     streams = [episode_streams(s.run_seed, s.episode_id) for s in specs]
     explore = [policy.exploration(st.policy, sp.sigma, sp.exploration) for st, sp in zip(streams, specs)]
     theta = np.stack([np.asarray(s.theta, dtype=float) for s in specs])

@@ -6,9 +6,10 @@ from __future__ import annotations
 
 import difflib
 from dataclasses import dataclass
-from typing import Any, Dict, List, Mapping, Optional, Sequence, Tuple
+from typing import Any, Dict, List, Mapping, Optional, Tuple
 
 import numpy as np
+import numpy.typing as npt
 
 
 @dataclass(frozen=True)
@@ -189,14 +190,15 @@ class LearnerSettings:
         return relative_sigma(np.asarray(theta0, dtype=float), self.values["sigma_relative"])
 
 
-def build_learner(settings: LearnerSettings, policy, theta0: Optional[Sequence[float]] = None):
+def build_learner(settings: LearnerSettings, policy, theta0: Optional[npt.ArrayLike] = None):
     """The Learner of ``settings`` for ``policy``; ``theta0`` is used when settings.theta0 is empty."""
     from .learner import Learner
-    from .schedules import FixedSchedule, GeometricSchedule
+    from .schedules import FixedSchedule, GeometricSchedule, Schedule
     v = settings.values
     th = np.asarray(v["theta0"] or (theta0 if theta0 is not None else []), dtype=float)
     if th.shape != (policy.n_theta,):
         raise ValueError(f"theta0: expected {policy.n_theta} values, got {th.size}")
+    schedule: Schedule
     if v["algorithm"] == "power":
         schedule = FixedSchedule(v["horizon"])
     else:

@@ -303,9 +303,11 @@ class EpisodeSupervisor:
 
     def _send_reset(self) -> None:
         c = self.current
+        assert c is not None  # only sent while an episode is current
         self._out.append(SendReset(int(c.episode_id), int(c.run_seed), self.scope.own))
 
     def _begin_running(self, now: float) -> None:
+        assert self.current is not None  # RESETTING always has a current episode
         self.runner.start(self.current)
         self.last_theta = self.current.theta
         self.phase, self.used_stamp = RUNNING, -1
@@ -314,6 +316,7 @@ class EpisodeSupervisor:
     def _act(self, now: float) -> None:
         """One control step on the latest state."""
         s = self.latest
+        assert s is not None  # RUNNING is entered only after a state arrived
         if self.lockstep and s.stamp <= self.used_stamp:
             return  # each state is used once in lockstep
         if len(s.x) != self.policy.obs_dim:

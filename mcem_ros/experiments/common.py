@@ -12,6 +12,7 @@ from dataclasses import dataclass, field
 from typing import Any, Dict, List, Optional, Sequence, Tuple
 
 import numpy as np
+import numpy.typing as npt
 
 from ..episode import discount_weights
 from ..learner import Learner
@@ -197,6 +198,7 @@ class Experiment:
                     "max_horizon": int(c.get("max_horizon") or 0)}
             st = LearnerSettings.from_params({**base, **method.settings}, section=None)
             return build_learner(st, self.policy, self.theta0(seed))
+        assert method.schedule is not None  # Method: kind 'em' has a schedule or settings
         return Learner(self.policy, schedule_from_spec(dict(method.schedule)), self.theta0(seed),
                        c["sigma"], c["episodes_per_iteration"], run_seed=seed, gamma=c["gamma"],
                        reuse_iterations=method.reuse_iterations, per_decision=method.per_decision,
@@ -298,7 +300,7 @@ def _finite(v: Any) -> bool:
     return isinstance(v, (int, float, np.floating, np.integer)) and math.isfinite(float(v))
 
 
-def stats(v: Sequence[float]) -> Dict[str, float]:
+def stats(v: npt.ArrayLike) -> Dict[str, float]:
     """mean, std (ddof 1), standard error, min, max, n."""
     a = np.asarray(v, dtype=float)
     n = a.size

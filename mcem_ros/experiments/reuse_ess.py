@@ -9,7 +9,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
-from typing import Dict, List, Optional
+from typing import Any, Dict, List, Optional, Tuple
 
 import numpy as np
 
@@ -17,7 +17,8 @@ from ..importance import episode_importance
 from ..rollout import collect_iteration
 from . import get_experiment
 
-CASES = (("mdp2d", {}), ("robba", {}), ("robba", {"start_scale": 0.5}))
+CASES: Tuple[Tuple[str, Dict[str, Any]], ...] = (
+    ("mdp2d", {}), ("robba", {}), ("robba", {"start_scale": 0.5}))
 
 
 def reuse_ess(name: str, overrides: Dict, method: str, seeds: int, iterations: int) -> np.ndarray:

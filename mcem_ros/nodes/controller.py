@@ -14,10 +14,12 @@ from __future__ import annotations
 import gc
 import os
 import time
-from typing import Any, List, Optional
+from typing import Any, Callable, Dict, List, Optional
 
 import numpy as np
+from rclpy.client import Client
 from rclpy.node import Node
+from rclpy.timer import Timer
 from std_msgs.msg import Bool
 
 from mcem_msgs.msg import CommandVector, EpisodeEvent, PolicyParams, StateVector, Step
@@ -124,9 +126,10 @@ class Controller(Node):
         # states arrive as bytes, read by the fast CDR path of mcem_ros.msgs
         self.create_subscription(StateVector, "state", self.on_state, state_qos(qos), raw=True)
         self.create_subscription(Bool, "estop", self.on_estop, QOS_LATCHED)
-        self.reset_client = self.create_client(ResetEpisode, "reset")
-        self._do = {Command: self._command, SafeCommand: self.publish_safe, SendReset: self._send_reset,
-                    PublishStep: self._step, Event: self._event, Later: self._later, Log: self._log}
+        self.reset_client: Client[Any, Any] = self.create_client(ResetEpisode, "reset")
+        self._do: Dict[type, Callable[[Any], None]] = {
+            Command: self._command, SafeCommand: self.publish_safe, SendReset: self._send_reset,
+            PublishStep: self._step, Event: self._event, Later: self._later, Log: self._log}
         period = 1.0 / self.rate_hz if self.mode == "realtime" else min(0.05, self.state_timeout / 4)
         #: wall times [s, perf_counter] of the last timer ticks (a ring of TICKS_KEPT)
         self.ticks = np.zeros(TICKS_KEPT)
@@ -208,7 +211,7 @@ class Controller(Node):
         self.reset_client.call_async(req).add_done_callback(done)
 
     def _later(self, a: Later) -> None:
-        holder = {}
+        holder: Dict[str, Timer] = {}
 
         def fire() -> None:
             holder["t"].cancel()

@@ -131,10 +131,12 @@ class EstimatedRobba:
             self._x[idx] = self._kf.update(rd.linear_acceleration, rd.angular_velocity, rd.wheel_position)
         else:  # filters of the other robots are frozen: they have ended
             sub = BatchTiltEstimator(self.estimator, idx.size)
-            sub.tx, sub.tP, sub.wx, sub.wP = (a[idx].copy() for a in (self._kf.tx, self._kf.tP, self._kf.wx, self._kf.wP))
+            sub.tx, sub.tP, sub.wx, sub.wP = (a[idx].copy()
+                                              for a in (self._kf.tx, self._kf.tP, self._kf.wx, self._kf.wP))
             sub.last_rate, sub.started = self._kf.last_rate[idx].copy(), self._kf.started
             self._x[idx] = sub.update(rd.linear_acceleration, rd.angular_velocity, rd.wheel_position)
-            for a, b in ((self._kf.tx, sub.tx), (self._kf.tP, sub.tP), (self._kf.wx, sub.wx), (self._kf.wP, sub.wP)):
+            for a, b in ((self._kf.tx, sub.tx), (self._kf.tP, sub.tP),
+                         (self._kf.wx, sub.wx), (self._kf.wP, sub.wP)):
                 a[idx] = b
             self._kf.last_rate[idx] = sub.last_rate
 

@@ -74,10 +74,12 @@ class Learner:
         if not (np.isfinite(sigma_min) and sigma_min >= 0):
             raise ValueError(f"Learner.sigma_min must be >= 0, got {sigma_min}")
         if buffer_capacity is not None and (int(buffer_capacity) != buffer_capacity or buffer_capacity < 0):
-            raise ValueError(f"Learner.buffer_capacity must be an integer >= 0 or None, got {buffer_capacity}")
+            raise ValueError(
+                f"Learner.buffer_capacity must be an integer >= 0 or None, got {buffer_capacity}")
         self.exploration = check_exploration(exploration, "Learner.exploration")
         if importance not in IMPORTANCE_KINDS:
-            raise ValueError(f"Learner.importance must be one of {list(IMPORTANCE_KINDS)}, got {importance!r}")
+            raise ValueError(
+                f"Learner.importance must be one of {list(IMPORTANCE_KINDS)}, got {importance!r}")
         self.importance = str(importance)
         self.absorbing_terminal = bool(absorbing_terminal)
         if metric not in METRICS:
@@ -119,7 +121,8 @@ class Learner:
         if self._reissue:
             eid = self._reissue.pop(0)
             it, T = self._outstanding[eid]
-            return EpisodeSpec(eid, it, self.theta.copy(), self.sigma.copy(), T, self.run_seed, self.exploration)
+            return EpisodeSpec(eid, it, self.theta.copy(), self.sigma.copy(), T, self.run_seed,
+                               self.exploration)
         if self._issued >= self._quota:
             return None
         eid = self._next_id

@@ -119,7 +119,8 @@ def block_stats(batch: EpisodeBatch, theta_old: np.ndarray, schedule: Schedule,
     n, L, k = batch.phi.shape
     if k != policy.n_theta or theta_old.shape != (policy.n_theta,):
         raise ValueError(
-            f"mstep: phi has {k} columns and theta_old shape {theta_old.shape}; policy has n_theta={policy.n_theta}"
+            f"mstep: phi has {k} columns and theta_old shape {theta_old.shape}; "
+            f"policy has n_theta={policy.n_theta}"
         )
     G = weighted_q(batch, schedule, episode_weights, reward_weights).reshape(-1)  # (N L,)
     q_sum = float(G.sum())

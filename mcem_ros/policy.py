@@ -87,7 +87,8 @@ class LinearGaussianPolicy:
                 raise ValueError(f"LinearGaussianPolicy.blocks[{j}]: expected FeatureBlock, got {blk!r}")
             if any(i >= obs_dim for i in blk.indices):
                 raise ValueError(
-                    f"LinearGaussianPolicy.blocks[{j}].indices must be in [0, {obs_dim - 1}], got {blk.indices}"
+                    f"LinearGaussianPolicy.blocks[{j}].indices must be in [0, {obs_dim - 1}], "
+                    f"got {blk.indices}"
                 )
         self.blocks: Tuple[FeatureBlock, ...] = blocks
         self.obs_dim = int(obs_dim)
@@ -195,7 +196,8 @@ class LinearGaussianPolicy:
         phi = self._check_phi(phi)
         u_raw = np.asarray(u_raw, dtype=float)
         if u_raw.shape != (phi.shape[0], self.action_dim):
-            raise ValueError(f"log_prob: u_raw must have shape ({phi.shape[0]}, {self.action_dim}), got {u_raw.shape}")
+            raise ValueError(
+                f"log_prob: u_raw must have shape ({phi.shape[0]}, {self.action_dim}), got {u_raw.shape}")
         mean = self.mean_action(theta, phi)
         var = self.action_variance(sigma, phi)
         resid = u_raw - mean

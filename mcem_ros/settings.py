@@ -56,25 +56,30 @@ FIELDS: Tuple[Field, ...] = (
     _F("exploration", "str", "episode", "step: eps_t fresh each step (eq 17); episode: eps held per episode",
        choices=("step", "episode")),
     _F("sigma", "float_list", [], "exploration std per parameter (one value = all; empty = sigma_relative)"),
-    _F("sigma_relative", "float", 0.5, "sigma_k = c |theta0_k| (floor c max(mean |theta0|, 1e-3)) when sigma is empty",
+    _F("sigma_relative", "float", 0.5,
+       "sigma_k = c |theta0_k| (floor c max(mean |theta0|, 1e-3)) when sigma is empty",
        0.0, None, lo_open=True),
     _F("sigma_adaptation", "str", "power", "none (paper), em (plain EM variance), power (EM variance "
        "over sigma_pool episodes, clipped to sigma_bounds), csa (path-length step size)",
        choices=("none", "em", "power", "csa")),
     _F("sigma_bounds", "float_list", [0.1, 3.0], "[lo, hi]: sigma stays in [lo, hi] * sigma0 (power, csa)"),
-    _F("sigma_pool", "int", 0, "episodes for power's variance, best by weighted return (0 = those of the update)", 0, None),
+    _F("sigma_pool", "int", 0,
+       "episodes for power's variance, best by weighted return (0 = those of the update)", 0, None),
     _F("episodes_per_iteration", "int", 20, "episodes per update", 1, None),
     _F("theta0", "float_list", [], "start parameters (empty = the task's)"),
     _F("run_seed", "int", 0, "seed of every episode's streams (with the episode id)", 0, None),
-    _F("reuse_iterations", "int", 2, "reuse episodes of this many past iterations with importance weights", 0, None),
+    _F("reuse_iterations", "int", 2, "reuse episodes of this many past iterations with importance weights",
+       0, None),
     _F("per_decision", "bool", False, "per-decision (prefix) ratios for step exploration"),
     _F("importance", "str", "balance", "standard (own density) or balance (mixture over the reused "
        "iterations) for episode exploration", choices=("standard", "balance")),
     _F("best_n", "int", 0, "Kober's best-N rollouts, unweighted (0 = off; excludes reuse)", 0, None),
-    _F("absorbing_terminal", "bool", True, "an episode ended on a terminal state counts as T + 1 steps in eq 23"),
+    _F("absorbing_terminal", "bool", True,
+       "an episode ended on a terminal state counts as T + 1 steps in eq 23"),
     _F("metric", "str", "identity", "W_it of eq 23: phi (phi phi^T / phi^T phi, the paper) or identity "
        "(Q-weighted mean of eps~, for episode exploration)", choices=("phi", "identity")),
-    _F("shared_horizon", "bool", False, "one T ~ a(T) per iteration for all its episodes (else one per episode)"),
+    _F("shared_horizon", "bool", False,
+       "one T ~ a(T) per iteration for all its episodes (else one per episode)"),
     _F("reward_transform", "str", "none", "map to rewards >= 0: none, exp (exp(scale r)), "
        "shift (scale (r + shift)), clip (max(r, 0))", choices=("none", "exp", "shift", "clip")),
     _F("reward_shift", "float", 0.0, "shift of the 'shift' transform"),
@@ -160,7 +165,8 @@ class LearnerSettings:
         if len(lo_hi) != 2 or not 0 < lo_hi[0] <= 1 <= lo_hi[1]:
             raise ValueError(f"{where}sigma_bounds = {lo_hi}: must be [lo, hi] with 0 < lo <= 1 <= hi")
         if vals["algorithm"] == "mcem" and not vals["gamma"] < vals["delta"]:
-            raise ValueError(f"{where}gamma = {vals['gamma']}, delta = {vals['delta']}: MCEM needs gamma < delta < 1")
+            raise ValueError(
+                f"{where}gamma = {vals['gamma']}, delta = {vals['delta']}: MCEM needs gamma < delta < 1")
         if vals["best_n"] > 0 and vals["reuse_iterations"] > 0:
             raise ValueError(f"{where}best_n = {vals['best_n']} and reuse_iterations = "
                              f"{vals['reuse_iterations']}: exclusive, set one to 0")

@@ -193,7 +193,8 @@ class Experiment:
         if method.settings is not None:
             from ..settings import LearnerSettings, build_learner
             from ..tasks import get_task
-            base = {"sigma_relative": get_task(self.task).sigma_relative, "gamma": c["gamma"], "delta": c.get("delta", 0.99), "run_seed": int(seed),
+            base = {"sigma_relative": get_task(self.task).sigma_relative, "gamma": c["gamma"],
+                    "delta": c.get("delta", 0.99), "run_seed": int(seed),
                     "episodes_per_iteration": c["episodes_per_iteration"],
                     "max_horizon": int(c.get("max_horizon") or 0)}
             st = LearnerSettings.from_params({**base, **method.settings}, section=None)

@@ -15,7 +15,8 @@ import numpy as np
 
 from ..models import helicopter as heli
 from .baselines import cma_method, power_best_n
-from .common import Experiment, Method, RewardFns, new_defaults_method, RunResult, deterministic_episodes, stats
+from .common import (Experiment, Method, RewardFns, new_defaults_method, RunResult, deterministic_episodes,
+                     stats)
 
 
 def native_step_reward(x: np.ndarray) -> np.ndarray:

@@ -27,8 +27,8 @@ from mcem_msgs.srv import ResetEpisode
 from mcem_ros.control import Assignment, EpisodeRunner, check_assignment
 from mcem_ros.msgs import (command_to_msg, event_to_msg, policy_from_msg, reset_answer_from_msg,
                            stamp_ns, state_from_bytes, step_to_msg)
-from mcem_ros.nodes.common import (QOS_ASSIGNMENTS, QOS_LATCHED, QOS_RELIABLE, QOS_STEPS_OUT, ParameterError, declare,
-                                   state_qos)
+from mcem_ros.nodes.common import (QOS_ASSIGNMENTS, QOS_LATCHED, QOS_RELIABLE, QOS_STEPS_OUT, ParameterError,
+                                   declare, state_qos)
 from mcem_ros.runscope import check_run_id
 from mcem_ros.supervisor import (IDLE, Command, EpisodeSupervisor, Event, Later, Log, PublishStep,
                                  SafeCommand, SendReset)

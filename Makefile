@@ -11,16 +11,21 @@ export ROS_DOMAIN_ID
 ITERATIONS ?= 15
 PYTEST_ARGS ?=
 
-.PHONY: all venv test run bench clean clean-venv
+.PHONY: all venv test lint run bench clean clean-venv
 
 all: test
 
 venv:
 	@$(PYTHON) tools/bootstrap.py --venv $(VENV)
 
-test: venv
+test: venv lint
 	@echo "ROS_DOMAIN_ID=$(ROS_DOMAIN_ID) ROS_AUTOMATIC_DISCOVERY_RANGE=$(ROS_AUTOMATIC_DISCOVERY_RANGE)"
 	$(PY) -m pytest -q -p no:cacheprovider $(PYTEST_ARGS) test
+
+# ruff (ruff.toml) and mypy (setup.cfg [mypy]) on the package, the sims, bench and tools
+lint: venv
+	$(PY) -m ruff check mcem_ros sim_nodes bench tools
+	$(PY) -m mypy
 
 run: venv
 	$(PY) -m mcem_ros.cli run config/mdp2d.yaml --iterations $(ITERATIONS)

@@ -159,6 +159,14 @@ def test_resume_keeps_every_row_and_bag_and_continues(tmp_path):
     assert sorted({e.iteration for e in rec.episodes}) == [0, 1, 2, 3]
 
 
+def _complete(out: Path, iteration: int) -> int:
+    """Complete episodes of ``iteration`` in the run's bag (which may still be being written)."""
+    try:
+        return sum(1 for e in reconstruct([out / "bag"]).episodes if e.iteration == iteration)
+    except ValueError:  # nothing readable yet
+        return 0
+
+
 def _pid_of(marker: str, *words: str) -> int:
     pids = [p for p in _run_pids(marker)
             if all(w in (Path(f"/proc/{p}/cmdline").read_bytes().replace(b"\0", b" ").decode())
@@ -175,6 +183,9 @@ def test_a_lost_worker_hands_its_episodes_on_and_the_run_finishes(tmp_path, proc
     try:
         wait_for(lambda: (out / "checkpoint.npz").exists() or proc.poll() is not None, 120,
                  "the first iteration")
+        # the bag (read while it is written) holds iteration 0: the recorder has caught up
+        wait_for(lambda: _complete(out, 0) >= 20 or proc.poll() is not None, 120,
+                 "the recorder to hold iteration 0")
         sim = _pid_of(marker, "sim_nodes.mdp2d_sim", "__ns:=/w1")
         assert sim > 0, _run_pids(marker)
         os.kill(sim, signal.SIGKILL)
@@ -184,10 +195,10 @@ def test_a_lost_worker_hands_its_episodes_on_and_the_run_finishes(tmp_path, proc
         assert "worker /w1 lost: mdp2d_sim exited with code -9" in text
         # the lost episode ran again under its id elsewhere: the result is the full run's
         assert _thetas(out) == _batch_thetas(3, n=20)
+        # nothing of the surviving workers is missing in the bag; of the killed worker only
+        # what had not reached the recorder when it died (its episode in flight, at most)
         rec = reconstruct([out / "bag"])
-        per_iteration: Dict[int, int] = {}
-        for e in rec.episodes:
-            per_iteration[e.iteration] = per_iteration.get(e.iteration, 0) + 1
-        assert all(per_iteration.get(i, 0) >= 20 for i in range(3)), per_iteration
+        assert all(s.worker == "/w1" for s in rec.skipped), rec.skipped
+        assert _complete(out, 0) >= 20
     finally:
         _kill_all(_run_pids(marker))

@@ -4,6 +4,7 @@ from __future__ import annotations
 import argparse
 import difflib
 import math
+import os
 import signal
 import sys
 from typing import Any, Callable, Iterable, List, Optional, Sequence
@@ -22,10 +23,10 @@ QOS_RELIABLE = QoSProfile(depth=50, reliability=QoSReliabilityPolicy.RELIABLE,
 #: steps must never be lost while the learner is busy with an update
 QOS_STEPS = QoSProfile(depth=5000, reliability=QoSReliabilityPolicy.RELIABLE,
                        history=QoSHistoryPolicy.KEEP_LAST)
-#: how steps, rewards, episode events and the assignment log are *published*: also transient
-#: local, so that a recorder whose subscription matches late (discovery under load) still gets
-#: every message from the start (the publisher keeps its last 5000); volatile subscribers such
-#: as the learner are compatible and get no backlog
+#: how steps, rewards, episode events and the learner's assignment log are *published*: also
+#: transient local (the publisher keeps its last 5000), so that a transient-local subscriber
+#: such as the recorder's `assignments` gets what was published before it matched; volatile
+#: subscribers (the learner, any user's node) are compatible and get no backlog
 QOS_STEPS_OUT = QoSProfile(depth=5000, reliability=QoSReliabilityPolicy.RELIABLE,
                            durability=QoSDurabilityPolicy.TRANSIENT_LOCAL,
                            history=QoSHistoryPolicy.KEEP_LAST)
@@ -189,6 +190,7 @@ def run_node(factory: Callable[[], Node], prog: str, description: Optional[str],
     # installed explicitly, so that a node started with SIGINT ignored (a background job of a
     # script) still stops on it
     rclpy.init(args=argv, signal_handler_options=SignalHandlerOptions.NO)
+    parent = os.getppid()
     stop: List[int] = []
     previous = {s: signal.signal(s, lambda signum, _f: stop.append(signum))
                 for s in (signal.SIGINT, signal.SIGTERM)}
@@ -206,8 +208,10 @@ def run_node(factory: Callable[[], Node], prog: str, description: Optional[str],
     finally:
         for s, h in previous.items():
             signal.signal(s, h)
-        if node is not None and rclpy.ok():
-            all_acked([node], timeout=3.0)  # what the recorder has not yet received still arrives
+        if node is not None and rclpy.ok() and os.getppid() == parent:
+            # what the recorder has not yet received still arrives (not when the parent died:
+            # then everything ends at once)
+            all_acked([node], timeout=2.0)
         if node is not None:
             close = getattr(node, "close", None)
             if close is not None:

@@ -46,17 +46,16 @@ _LATCHED = {"stats"}
 LEARNER_TOPICS = {"stats"}
 
 
-#: published transient local with a deep history by this package's nodes (QOS_STEPS_OUT): a
-#: subscription that matches late still gets every message; `policy` is recorded from the
-#: learner's `assignments` log, since the latched `policy` keeps only the latest assignment
-_BACKLOG = {"steps", "episode", "policy", "reward"}
+#: `policy` is recorded from the learner's `assignments` log (transient local, deep history): the
+#: latched `policy` keeps only the latest assignment, which a recorder that lags behind loses
+_BACKLOG = {"policy"}
 #: the topic the recorder subscribes for a recorded name, when it differs
 SOURCE = {"policy": "assignments"}
 
 
-def topic_qos(name: str, reward_qos: str = "transient_local") -> QoSProfile:
+def topic_qos(name: str) -> QoSProfile:
     """QoS the recorder subscribes ``name`` with (compatible with the contract publishers)."""
-    if name in _BACKLOG and not (name == "reward" and reward_qos == "volatile"):
+    if name in _BACKLOG:
         return QoSProfile(depth=5000, reliability=QoSReliabilityPolicy.RELIABLE,
                           durability=QoSDurabilityPolicy.TRANSIENT_LOCAL,
                           history=QoSHistoryPolicy.KEEP_LAST)
@@ -120,10 +119,6 @@ class Recorder(Node):
         chunk_kib = declare(self, "chunk_kib", 128, "MCAP chunk size in KiB", lo=4, hi=1024)
         period = declare(self, "flush_period", 1.0, "seconds before a pending chunk is written",
                          lo=0.05, hi=60.0)
-        reward_qos = declare(self, "reward_qos", "transient_local", "durability of the `reward` "
-                             "subscription: transient_local gets every reward of this package's "
-                             "nodes even when it matches late; volatile for a robot driver that "
-                             "publishes rewards volatile", choices=("transient_local", "volatile"))
         compression = declare(self, "compression", "zstd", "MCAP chunk compression",
                               choices=list(COMPRESSIONS))
         entries = [parse_topic(t) for t in topics]
@@ -159,7 +154,7 @@ class Recorder(Node):
                 source = full[: len(full) - len(base)] + SOURCE.get(base, base)
                 sub = self.create_subscription(
                     python_class(msgtype), source, self._callback(full, msgtype),
-                    topic_qos(base, reward_qos), raw=True)
+                    topic_qos(base), raw=True)
                 self._subs.append((sub, full, msgtype))
         self._timer = self.create_timer(min(float(period), 0.5), self._flush_if_due)
         self.get_logger().info(f"recording {len(self.topics)} topics to {path} "

@@ -3,8 +3,9 @@
 p(xi; theta_old) / p(xi; theta_other) = prod_t pi_old(u_t|x_t) / pi_other(u_t|x_t): the dynamics
 cancel. With exploration held per episode the ratio is one density ratio in parameter space,
 N(theta_i + eps_i; theta_old, sigma_old) / N(theta_i + eps_i; theta_i, sigma_i), optionally with
-the balance-heuristic mixture over the reused iterations' sampling distributions. Everything is computed in log space; the weights can be self-normalized, and the
-effective sample size reports how much the reused data is worth.
+the balance-heuristic mixture over the reused iterations' sampling distributions. Everything is
+computed in log space; the weights can be self-normalized, and the effective sample size reports
+how much the reused data is worth.
 """
 from __future__ import annotations
 

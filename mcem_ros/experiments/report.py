@@ -19,7 +19,8 @@ def final_value_table(summary: Dict[str, Any], metric: Optional[str] = None, dig
         diff = f"{f.format(d['mean'])} ± {f.format(d['se'])}" if d else "—"
         wins = f"{t['wins_vs_mcem']}/{d['n']}" if d else "—"
         lines.append(f"| {labels.get(key, key)} | {f.format(t['start']['mean'])} | "
-                     f"{f.format(fin['mean'])} ± {f.format(fin['std'])} ({f.format(fin['min'])}..{f.format(fin['max'])}) | "
+                     f"{f.format(fin['mean'])} ± {f.format(fin['std'])} "
+                     f"({f.format(fin['min'])}..{f.format(fin['max'])}) | "
                      f"{diff} | {wins} |")
     return "\n".join(lines)
 

@@ -28,6 +28,8 @@ from .types import TOPIC_TYPES
 
 #: topics an episode is rebuilt from (relative names)
 EPISODE_TOPICS = ("steps", "reward", "episode", "policy")
+#: topics holding assignments: the latched `policy` and the learner's complete `assignments` log
+POLICY_TOPICS = ("policy", "assignments")
 _END, _ABORT = 1, 2
 
 
@@ -92,7 +94,11 @@ def _run_of(m: BagMessage) -> str:
 def runs_in_bag(bag: Bag) -> Dict[str, int]:
     """{run id: number of episode assignments} of one bag ('' = assignments without a run id)."""
     counts: Counter = Counter()
-    for m in bag.messages([t for t in bag.topics if split_topic(t)[1] == "policy"]):
+    seen = set()
+    for m in bag.messages([t for t in bag.topics if split_topic(t)[1] in POLICY_TOPICS]):
+        if (m.topic.rsplit("/", 1)[0], m.data) in seen:
+            continue  # the same assignment on both topics
+        seen.add((m.topic.rsplit("/", 1)[0], m.data))
         counts[_run_of(m)] += 1
     return dict(counts)
 
@@ -138,7 +144,7 @@ def reconstruct_bag(bag: Bag, run: Optional[str] = None) -> Reconstruction:
     check_schemas(bag, TOPIC_TYPES)
     require_topics([bag], EPISODE_TOPICS)
     run = choose_run([bag], run)
-    wanted = [t for t in bag.topics if split_topic(t)[1] in EPISODE_TOPICS]
+    wanted = [t for t in bag.topics if split_topic(t)[1] in EPISODE_TOPICS + POLICY_TOPICS]
     msgs: List[BagMessage] = sorted(bag.messages(wanted), key=lambda m: m.log_time_ns)
     policies: Dict[int, List[Tuple[str, EpisodeSpec, int]]] = {}
     steps: List[Tuple[str, int, StepRecord]] = []
@@ -149,9 +155,9 @@ def reconstruct_bag(bag: Bag, run: Optional[str] = None) -> Reconstruction:
         rid = _run_of(m)
         if rid and rid != run:
             continue  # another learning run on the same topics
-        if name in ("policy", "episode"):
+        if name in POLICY_TOPICS + ("episode",):
             msg = decode(m)
-        if name == "policy":
+        if name in POLICY_TOPICS:
             eid = int(msg.episode_id)
             info = policy_from_msg(msg)
             policies.setdefault(eid, []).append((worker, info, int(msg.run_seed)))

@@ -24,6 +24,7 @@ TOPIC_TYPES: Dict[str, str] = {
     "reward": "mcem_msgs/msg/Reward",
     "episode": "mcem_msgs/msg/EpisodeEvent",
     "policy": "mcem_msgs/msg/PolicyParams",
+    "assignments": "mcem_msgs/msg/PolicyParams",
     "stats": "mcem_msgs/msg/IterationStats",
     "imu": "sensor_msgs/msg/Imu",
     "joint_states": "sensor_msgs/msg/JointState",

@@ -211,7 +211,7 @@ def run_node(factory: Callable[[], Node], prog: str, description: Optional[str],
         if node is not None and rclpy.ok() and os.getppid() == parent:
             # what the recorder has not yet received still arrives (not when the parent died:
             # then everything ends at once)
-            all_acked([node], timeout=2.0)
+            all_acked([node], timeout=1.0)
         if node is not None:
             close = getattr(node, "close", None)
             if close is not None:

@@ -36,21 +36,19 @@ from ..bag.writer import COMPRESSIONS, BagWriter
 from ..bag.cdr import peek_run_id
 from .common import ParameterError, declare, declare_run_scope, run_node
 
-DEFAULT_TOPICS = ("state", "command", "steps", "reward", "episode", "policy", "stats", "imu",
-                  "joint_states")
+DEFAULT_TOPICS = ("state", "command", "steps", "reward", "episode", "policy", "assignments", "stats",
+                  "imu", "joint_states")
 #: best effort subscriptions match both best-effort (sensor data) and reliable publishers
 _BEST_EFFORT = {"state", "imu", "joint_states"}
 #: transient_local: the latest policy of a publisher that started earlier is recorded too
-_LATCHED = {"stats"}
+_LATCHED = {"policy"}
 #: published by the learner in its own namespace, not per worker: recorded once, unprefixed
 LEARNER_TOPICS = {"stats"}
 
 
-#: `policy` is recorded from the learner's `assignments` log (transient local, deep history): the
-#: latched `policy` keeps only the latest assignment, which a recorder that lags behind loses
-_BACKLOG = {"policy"}
-#: the topic the recorder subscribes for a recorded name, when it differs
-SOURCE = {"policy": "assignments"}
+#: the learner's `assignments` log (transient local, deep history) holds every assignment; the
+#: latched `policy` keeps only the latest one, which a recorder that lags behind can miss
+_BACKLOG = {"assignments"}
 
 
 def topic_qos(name: str) -> QoSProfile:
@@ -150,11 +148,9 @@ class Recorder(Node):
                     continue
                 self.topics[full] = msgtype
                 self.writer.add_topic(full, msgtype)
-                base = name.rsplit("/", 1)[-1]
-                source = full[: len(full) - len(base)] + SOURCE.get(base, base)
                 sub = self.create_subscription(
-                    python_class(msgtype), source, self._callback(full, msgtype),
-                    topic_qos(base), raw=True)
+                    python_class(msgtype), full, self._callback(full, msgtype),
+                    topic_qos(name.rsplit("/", 1)[-1]), raw=True)
                 self._subs.append((sub, full, msgtype))
         self._timer = self.create_timer(min(float(period), 0.5), self._flush_if_due)
         self.get_logger().info(f"recording {len(self.topics)} topics to {path} "
@@ -171,7 +167,7 @@ class Recorder(Node):
 
         Messages of another learning run (their run_id) are not recorded when ``run_id`` is set.
         """
-        if msgtype.startswith("mcem_msgs/") and not self.scope.accepts(peek_run_id(data) or "", topic):
+        if not self._of_this_run(topic, msgtype, data):
             return
         with self._lock:
             if self.writer.closed:
@@ -196,6 +192,10 @@ class Recorder(Node):
                 if self._close_requested and not self._busy:
                     self.close()
 
+    def _of_this_run(self, topic: str, msgtype: str, data: bytes) -> bool:
+        """False for an mcem_msgs message of another learning run (when ``run_id`` is set)."""
+        return not msgtype.startswith("mcem_msgs/") or self.scope.accepts(peek_run_id(data) or "", topic)
+
     def drain(self) -> int:
         """Take and write every message still queued in the subscriptions; returns the count.
 
@@ -212,8 +212,9 @@ class Recorder(Node):
                     break
                 if taken is None:
                     break
-                self.writer.write(topic, msgtype, taken[0], time.time_ns())
-                n += 1
+                if self._of_this_run(topic, msgtype, taken[0]):
+                    self.writer.write(topic, msgtype, taken[0], time.time_ns())
+                    n += 1
         return n
 
     @property

@@ -282,6 +282,9 @@ class Controller(Node):
         return self.ticks[idx]
 
     def destroy_node(self) -> None:
+        if not hasattr(self, "sup"):  # construction failed (e.g. a bad parameter)
+            super().destroy_node()
+            return
         if self.gc_mode == "episodes":
             gc.enable()
         ticks = self.tick_times()

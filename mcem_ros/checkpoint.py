@@ -78,7 +78,12 @@ def load_state_dict(lr: "Learner", state: Dict[str, Any]) -> None:
 
 def save_checkpoint(lr: "Learner", path: Union[str, os.PathLike]) -> None:
     """Write an .npz checkpoint atomically (temporary file + rename)."""
-    st = state_dict(lr)
+    write_npz(path, state_dict(lr))
+
+
+def write_npz(path: Union[str, os.PathLike], st: Dict[str, Any]) -> None:
+    """{'meta', 'arrays'} as an .npz file (plain arrays only), atomically: temporary file,
+    fsync, rename; a crash leaves the previous checkpoint."""
     path = os.fspath(path)
     d = os.path.dirname(os.path.abspath(path))
     os.makedirs(d, exist_ok=True)

@@ -36,14 +36,13 @@ from __future__ import annotations
 import json
 import math
 import os
-import tempfile
 from typing import Any, Dict, List, Mapping, Optional, Protocol, Sequence, Tuple, Union
 
 import numpy as np
 from numpy.typing import ArrayLike
 
 from .episode import Episode, discounted_return
-from .checkpoint import pack as _pack, unpack as _unpack
+from .checkpoint import pack as _pack, unpack as _unpack, write_npz
 from .episode import EpisodeSpec
 from .learner import IterationResult, Learner
 from .policy import LinearGaussianPolicy
@@ -417,21 +416,7 @@ class CmaLearner:
 
     def save_checkpoint(self, path: Union[str, os.PathLike]) -> None:
         """Write an .npz checkpoint atomically (temporary file + rename); plain arrays only."""
-        st = self.state_dict()
-        path = os.fspath(path)
-        d = os.path.dirname(os.path.abspath(path))
-        os.makedirs(d, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(prefix=".ckpt-", suffix=".npz", dir=d)
-        try:
-            with os.fdopen(fd, "wb") as f:
-                np.savez(f, meta_json=np.array(json.dumps(st["meta"])), **st["arrays"])
-                f.flush()
-                os.fsync(f.fileno())
-            os.replace(tmp, path)
-        except BaseException:
-            if os.path.exists(tmp):
-                os.unlink(tmp)
-            raise
+        write_npz(path, self.state_dict())
 
     @classmethod
     def load_checkpoint(cls, path: Union[str, os.PathLike],

@@ -159,14 +159,6 @@ def test_resume_keeps_every_row_and_bag_and_continues(tmp_path):
     assert sorted({e.iteration for e in rec.episodes}) == [0, 1, 2, 3]
 
 
-def _complete(out: Path, iteration: int) -> int:
-    """Complete episodes of ``iteration`` in the run's bag (which may still be being written)."""
-    try:
-        return sum(1 for e in reconstruct([out / "bag"]).episodes if e.iteration == iteration)
-    except ValueError:  # nothing readable yet
-        return 0
-
-
 def _pid_of(marker: str, *words: str) -> int:
     pids = [p for p in _run_pids(marker)
             if all(w in (Path(f"/proc/{p}/cmdline").read_bytes().replace(b"\0", b" ").decode())
@@ -178,27 +170,25 @@ def test_a_lost_worker_hands_its_episodes_on_and_the_run_finishes(tmp_path, proc
     out = tmp_path / "run"
     marker = str(out / "params.yaml")
     proc = processes.python("-m", "mcem_ros.cli", "run", CONFIG, "--processes", "--workers", "3",
-                            "--iterations", "3", "--out", str(out), "--bags", str(tmp_path / "bags"),
+                            "--iterations", "8", "--out", str(out), "--bags", str(tmp_path / "bags"),
                             "--quiet", *SMALL)
     try:
         wait_for(lambda: (out / "checkpoint.npz").exists() or proc.poll() is not None, 120,
                  "the first iteration")
-        # the bag (read while it is written) holds iteration 0: the recorder has caught up
-        wait_for(lambda: _complete(out, 0) >= 20 or proc.poll() is not None, 120,
-                 "the recorder to hold iteration 0")
         sim = _pid_of(marker, "sim_nodes.mdp2d_sim", "__ns:=/w1")
-        assert sim > 0, _run_pids(marker)
+        assert sim > 0 and proc.poll() is None, "the run ended before a worker could be killed"
+        assert len(json.loads((out / "stats.json").read_text())["iterations"]) < 8
         os.kill(sim, signal.SIGKILL)
         wait_for(lambda: proc.poll() is not None, 240, "the run to finish")
         text = proc.stdout.read()
         assert proc.returncode == 0, text
         assert "worker /w1 lost: mdp2d_sim exited with code -9" in text
         # the lost episode ran again under its id elsewhere: the result is the full run's
-        assert _thetas(out) == _batch_thetas(3, n=20)
+        assert _thetas(out) == _batch_thetas(8, n=20)
         # nothing of the surviving workers is missing in the bag; of the killed worker only
         # what had not reached the recorder when it died (its episode in flight, at most)
         rec = reconstruct([out / "bag"])
         assert all(s.worker == "/w1" for s in rec.skipped), rec.skipped
-        assert _complete(out, 0) >= 20
+        assert sum(1 for e in rec.episodes if e.worker != "/w1") >= 8 * 20 * 2 // 3
     finally:
         _kill_all(_run_pids(marker))

@@ -43,7 +43,7 @@ from numpy.typing import ArrayLike
 
 from .episode import Episode, discounted_return
 from .checkpoint import pack as _pack, unpack as _unpack, write_npz
-from .episode import EpisodeSpec
+from .episode import EpisodeSpec, Told
 from .learner import IterationResult, Learner
 from .policy import LinearGaussianPolicy
 
@@ -187,7 +187,7 @@ class CmaLearner:
         self._outstanding[eid] = (self.iteration, slot)
         return self._spec(eid, self.iteration, slot)
 
-    def tell(self, episode: Episode) -> str:
+    def tell(self, episode: Episode) -> Told:
         """Hand in a finished episode: 'used', 'dropped' (of a past generation), 'aborted' or
         'duplicate'. ValueError (nothing recorded) for an unknown id or invalid data; call
         :meth:`drop` afterwards to get a replacement spec."""
@@ -198,7 +198,7 @@ class CmaLearner:
             raise ValueError(f"tell: episode_id {eid} was never handed out (valid: 0..{self._next_id - 1})")
         if eid not in self._outstanding:
             self._dropped += 1
-            return "duplicate"
+            return Told.DUPLICATE
         it, slot = self._outstanding[eid]
         if int(episode.iteration) != it:
             raise ValueError(f"tell: episode {eid} has iteration {episode.iteration}, it was issued for {it}")
@@ -207,15 +207,15 @@ class CmaLearner:
             self._aborted += 1
             if it == self.iteration:
                 self._reopen(slot)
-            return "aborted"
+            return Told.ABORTED
         if it != self.iteration:
             del self._outstanding[eid]
             self._dropped += 1
-            return "dropped"
+            return Told.DROPPED
         self._check(episode, self._cands[slot // self.episodes_per_candidate])
         del self._outstanding[eid]
         self._current[eid] = (slot, episode)
-        return "used"
+        return Told.USED
 
     def _check(self, e: Episode, theta: np.ndarray) -> None:
         n, A = self.policy.n_theta, self.policy.action_dim

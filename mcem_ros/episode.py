@@ -3,9 +3,20 @@ and a padded batch of episodes for the vectorized M-step."""
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from enum import Enum
 from typing import Optional, Sequence, Tuple
 
 import numpy as np
+
+
+class Told(str, Enum):
+    """What a learner did with a told episode (a str, so it also compares with "used")."""
+
+    USED = "used"  #: an episode of the current iteration, used by the next update
+    BUFFERED = "buffered"  #: of an earlier iteration, kept for reuse
+    DROPPED = "dropped"  #: too late to be used
+    ABORTED = "aborted"  #: stopped by safety; a replacement is handed out
+    DUPLICATE = "duplicate"  #: told before
 
 
 @dataclass(frozen=True)

@@ -15,25 +15,12 @@ from typing import Optional, Sequence
 import numpy as np
 
 from .episode import Episode, EpisodeBatch
-from .mstep import recentered_eps
 from .policy import _LOG_2PI, LinearGaussianPolicy
 
 __all__ = [
-    "ImportanceWeights", "recentered_eps", "projected_exploration", "step_log_ratios",
-    "log_importance_weights", "self_normalize", "effective_sample_size", "importance_weights",
+    "ImportanceWeights", "step_log_ratios", "self_normalize", "effective_sample_size", "importance_weights",
     "sampled_parameters", "parameter_log_ratios", "episode_importance", "IMPORTANCE_KINDS",
 ]
-
-
-def projected_exploration(batch: EpisodeBatch, policy: LinearGaussianPolicy,
-                          theta_old: np.ndarray) -> np.ndarray:
-    """phi_j^T eps~_j per block from the logged pre-saturation u: u_raw_j - theta_old_j^T phi_j (N, L, A).
-
-    This is the only part of eps~ that enters eq 23 (W eps~ = phi phi^T eps~ / phi^T phi).
-    """
-    n, L, k = batch.phi.shape
-    mean = policy.mean_action(theta_old, batch.phi.reshape(-1, k)).reshape(n, L, -1)
-    return (batch.u_raw - mean) * batch.mask[:, :, None]
 
 
 def step_log_ratios(batch: EpisodeBatch, policy: LinearGaussianPolicy, theta_old: np.ndarray,
@@ -58,16 +45,6 @@ def step_log_ratios(batch: EpisodeBatch, policy: LinearGaussianPolicy, theta_old
         )
     lr = np.where(batch.mask, lp_old - np.where(batch.mask, lp_i, 0.0), 0.0)
     return lr
-
-
-def log_importance_weights(batch: EpisodeBatch, policy: LinearGaussianPolicy,
-                           theta_old: np.ndarray, sigma_old: np.ndarray,
-                           per_decision: bool = False) -> np.ndarray:
-    """Trajectory log ratios (N,) (eq 16), or prefix log ratios log rho_{i,0:t} (N, L)."""
-    lr = step_log_ratios(batch, policy, theta_old, sigma_old)
-    if per_decision:
-        return np.cumsum(lr, axis=1)
-    return lr.sum(axis=1)
 
 
 def self_normalize(log_w: np.ndarray, mask: Optional[np.ndarray] = None) -> np.ndarray:

@@ -11,7 +11,7 @@ import numpy as np
 
 from . import checkpoint
 from .checkpoint import CHECKPOINT_VERSION  # noqa: F401 (re-export)
-from .episode import (Episode, EpisodeBatch, EpisodeSpec, IterationResult,  # noqa: F401 (re-export)
+from .episode import (Episode, EpisodeBatch, EpisodeSpec, IterationResult, Told,  # noqa: F401 (re-export)
                       check_episode, discounted_return)
 from .importance import IMPORTANCE_KINDS, episode_importance
 from .mstep import METRICS, mstep
@@ -134,7 +134,7 @@ class Learner:
         return EpisodeSpec(eid, self.iteration, self.theta.copy(), self.sigma.copy(), T, self.run_seed,
                            self.exploration)
 
-    def tell(self, episode: Episode) -> str:
+    def tell(self, episode: Episode) -> Told:
         """Hand in a finished episode: returns 'used', 'buffered', 'dropped', 'aborted' or 'duplicate'.
 
         ValueError (nothing recorded) for an unknown id, mismatched shapes or invalid rewards;
@@ -147,7 +147,7 @@ class Learner:
             raise ValueError(f"tell: episode_id {eid} was never handed out (valid: 0..{self._next_id - 1})")
         if eid not in self._outstanding:
             self._dropped += 1
-            return "duplicate"
+            return Told.DUPLICATE
         it, T = self._outstanding[eid]
         if int(episode.iteration) != it:
             raise ValueError(f"tell: episode {eid} has iteration {episode.iteration}, it was issued for {it}")
@@ -156,17 +156,17 @@ class Learner:
             self._aborted += 1
             if it == self.iteration:
                 self._quota += 1
-            return "aborted"
+            return Told.ABORTED
         episode = self._checked(episode, T)
         del self._outstanding[eid]
         if it == self.iteration:
             self._current[eid] = episode
-            return "used"
+            return Told.USED
         if self.selector.accepts(it, self.iteration):
             self._buffer = self.selector.trim(self._buffer + [episode])
-            return "buffered"
+            return Told.BUFFERED
         self._dropped += 1
-        return "dropped"
+        return Told.DROPPED
 
     def seed_buffer(self, episodes: Sequence[Episode]) -> int:
         """Put recorded episodes (e.g. from bags of earlier runs) into the reuse buffer (eq 16)."""

@@ -80,9 +80,3 @@ def make_transform(spec: Union[None, str, Dict[str, Any], RewardTransform]) -> R
         return RewardTransform(str(spec.get("name", "none")), float(spec.get("shift", 0.0)),
                                float(spec.get("scale", 1.0)))
     raise ValueError(f"reward_transform must be None, a name in {TRANSFORMS} or a dict, got {spec!r}")
-
-
-def validate_rewards(r: np.ndarray, episode_id: Optional[int] = None,
-                     transform: Union[None, str, Dict[str, Any], RewardTransform] = None) -> np.ndarray:
-    """Rewards checked (and transformed if configured); see :class:`RewardTransform`."""
-    return make_transform(transform).apply(r, episode_id)

@@ -11,7 +11,7 @@ from typing import Callable, Dict, List, Optional, Sequence, Tuple
 
 import numpy as np
 
-from .episode import Episode, EpisodeSpec, discount_weights
+from .episode import Episode, EpisodeSpec, Told, discount_weights
 from .learner import IterationResult, Learner
 from .models.base import BatchModel
 from .policy import LinearGaussianPolicy
@@ -190,7 +190,7 @@ def collect_iteration(model: BatchModel, policy: LinearGaussianPolicy,
         batch = rollout(model, policy, specs)
         sim += time.perf_counter() - t0
         for ep in batch:
-            if learner.tell(ep) == "used":
+            if learner.tell(ep) is Told.USED:
                 used.append(ep)
     return used, sim
 

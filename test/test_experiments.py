@@ -122,3 +122,12 @@ def test_mdp2d_new_defaults_not_below_cma():
     res = sweep(exp, seeds=range(3), iterations=10, methods=["mcem_new", "cma"], progress=False)
     table = final_table(res, "value")
     assert table["mcem_new"]["final"]["mean"] >= 0.9 * table["cma"]["final"]["mean"]
+
+
+def test_report_prints_the_table_of_a_finished_sweep():
+    import subprocess
+    import sys
+    out = subprocess.run([sys.executable, "-m", "mcem_ros.cli", "experiment", "mdp2d", "--report"],
+                         capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.startswith("| method | start |") and "MCEM (new defaults)" in out.stdout

@@ -5,8 +5,21 @@ import pytest
 from scipy.stats import norm
 
 from mcem_ros.episode import Episode, EpisodeBatch
-from mcem_ros.importance import (effective_sample_size, importance_weights, log_importance_weights,
-                                 projected_exploration, recentered_eps, self_normalize, step_log_ratios)
+from mcem_ros.importance import effective_sample_size, importance_weights, self_normalize, step_log_ratios
+from mcem_ros.mstep import recentered_eps
+
+
+def log_importance_weights(batch, policy, theta_old, sigma_old, per_decision=False):
+    """Trajectory log ratios (eq 16), or prefix log ratios, from the per-step ratios."""
+    lr = step_log_ratios(batch, policy, theta_old, sigma_old)
+    return np.cumsum(lr, axis=1) if per_decision else lr.sum(axis=1)
+
+
+def projected_exploration(batch, policy, theta_old):
+    """phi_j^T eps~_j per block from the logged pre-saturation u: u_raw_j - theta_old_j^T phi_j."""
+    n, L, k = batch.phi.shape
+    mean = policy.mean_action(theta_old, batch.phi.reshape(-1, k)).reshape(n, L, -1)
+    return (batch.u_raw - mean) * batch.mask[:, :, None]
 from mcem_ros.mstep import block_stats, mstep
 from mcem_ros.policy import FeatureBlock, LinearGaussianPolicy
 from mcem_ros.schedules import FixedSchedule, GeometricSchedule

@@ -2,7 +2,12 @@
 import numpy as np
 import pytest
 
-from mcem_ros.rewards import RewardTransform, make_transform, validate_rewards
+from mcem_ros.rewards import RewardTransform, make_transform
+
+
+def validate_rewards(r, episode_id=None, transform=None):
+    """Rewards checked (and transformed if configured), through the public transform."""
+    return make_transform(transform).apply(r, episode_id)
 
 
 def test_valid_rewards_pass_unchanged():

@@ -25,6 +25,9 @@ def add_commands(subparsers: "argparse._SubParsersAction[Any]") -> None:
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                    help="override an experiment setting (YAML value), e.g. eval_horizon=300")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.add_argument("--report", default=None, nargs="?", const="", metavar="METRIC",
+                   help="print the Markdown table of the finished sweep in --out (its "
+                        "summary.json; optionally of METRIC) instead of running")
     p.set_defaults(func=run_experiment)
 
 
@@ -41,6 +44,15 @@ def _settings(pairs: List[str]) -> Dict[str, Any]:
 
 def run_experiment(args: argparse.Namespace) -> int:
     """The `experiment` command."""
+    if args.report is not None:
+        from .report import final_value_table
+        path = os.path.join(args.out or os.path.join("docs", "results", args.name), "summary.json")
+        if not os.path.isfile(path):
+            print(f"mcem experiment: error: --report: no {path} (run the sweep first)", file=sys.stderr)
+            return 2
+        with open(path) as fh:
+            print(final_value_table(json.load(fh), args.report or None))
+        return 0
     try:
         exp = get_experiment(args.name, **_settings(args.set))
         seeds = exp.default_seeds if args.seeds is None else args.seeds
@@ -110,29 +122,3 @@ def draw_plots(exp, results, out: str, n_seeds: int) -> List[str]:
         if path:
             paths.append(path)
     return paths
-
-
-def replot(name: str, out: str) -> List[str]:
-    """Redraw the plots of a finished run from its results.csv (no re-run)."""
-    import csv
-    from .common import RunResult, Timing
-
-    exp = get_experiment(name)
-    runs: Dict[Any, RunResult] = {}
-    with open(os.path.join(out, "results.csv")) as fh:
-        for row in csv.DictReader(fh):
-            conv = {k: _num(v) for k, v in row.items()}
-            key = (conv["method"], conv["seed"])
-            runs.setdefault(key, RunResult(conv["method"], conv["seed"], [], [], Timing())).rows.append(conv)
-    results = list(runs.values())
-    return draw_plots(exp, results, out, len({r.seed for r in results}))
-
-
-def _num(v: str) -> Any:
-    if v == "":
-        return float("nan")
-    try:
-        f = float(v)
-    except ValueError:
-        return v
-    return int(f) if f.is_integer() and "." not in v and "e" not in v else f

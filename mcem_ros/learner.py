@@ -10,6 +10,7 @@ from typing import Any, Dict, List, Optional, Sequence, Tuple, Union
 import numpy as np
 
 from . import checkpoint
+from .checks import check_int
 from .checkpoint import CHECKPOINT_VERSION  # noqa: F401 (re-export)
 from .episode import (Episode, EpisodeBatch, EpisodeSpec, IterationResult, Told,  # noqa: F401 (re-export)
                       check_episode, discounted_return)
@@ -24,8 +25,7 @@ from .sigma import SigmaAdaptation, next_sigma
 
 
 def _check_int(name: str, v: Any, lo: int, note: str = "") -> None:
-    if isinstance(v, bool) or int(v) != v or v < lo:
-        raise ValueError(f"Learner.{name} must be an integer >= {lo}{note}, got {v}")
+    check_int(f"Learner.{name}", v, lo, note)
 
 
 class Learner:

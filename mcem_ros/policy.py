@@ -12,6 +12,7 @@ from typing import Any, Dict, List, Sequence, Tuple
 
 import numpy as np
 import numpy.typing as npt
+from .checks import check_int
 
 _LOG_2PI = float(np.log(2.0 * np.pi))
 
@@ -77,8 +78,7 @@ class LinearGaussianPolicy:
     """u_j = (theta_j + eps_j)^T phi_j(x) for blocks j = 0..action_dim-1 (eq 17)."""
 
     def __init__(self, blocks: Sequence[FeatureBlock], obs_dim: int) -> None:
-        if int(obs_dim) != obs_dim or obs_dim < 1:
-            raise ValueError(f"LinearGaussianPolicy.obs_dim must be an integer >= 1, got {obs_dim}")
+        check_int("LinearGaussianPolicy.obs_dim", obs_dim, 1)
         blocks = tuple(blocks)
         if not blocks:
             raise ValueError("LinearGaussianPolicy.blocks: need at least one FeatureBlock")

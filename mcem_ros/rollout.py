@@ -16,6 +16,7 @@ from .learner import IterationResult, Learner
 from .models.base import BatchModel
 from .policy import LinearGaussianPolicy
 from .seeding import episode_streams
+from .checks import check_int
 
 #: per-step reward functions of an observation batch (N, obs_dim) -> (N,)
 RewardFns = Dict[str, Callable[[np.ndarray], np.ndarray]]
@@ -120,8 +121,7 @@ def deterministic_episodes(model: BatchModel, policy: LinearGaussianPolicy, thet
     thetas = np.atleast_2d(np.asarray(thetas, dtype=float))
     if thetas.shape[1] != policy.n_theta:
         raise ValueError(f"thetas must have shape (N, {policy.n_theta}), got {thetas.shape}")
-    if int(horizon) != horizon or horizon < 0:
-        raise ValueError(f"horizon must be an integer >= 0, got {horizon}")
+    check_int("horizon", horizon, 0)
     if not (np.isfinite(gamma) and 0.0 <= gamma <= 1.0):
         raise ValueError(f"gamma must be in [0, 1], got {gamma}")
     if policy.obs_dim != model.obs_dim or policy.action_dim != model.action_dim:
@@ -160,10 +160,8 @@ def evaluate(model: BatchModel, policy: LinearGaussianPolicy, theta: np.ndarray,
              horizon: int, gamma: float, seed: int = 0,
              reward_fn: Optional[Callable[[np.ndarray], np.ndarray]] = None) -> Evaluation:
     """Run the mean controller (eps = 0) n_runs times for t = 0..horizon with one shared rng."""
-    if int(n_runs) != n_runs or n_runs < 1:
-        raise ValueError(f"evaluate.n_runs must be an integer >= 1, got {n_runs}")
-    if int(horizon) != horizon or horizon < 0:
-        raise ValueError(f"evaluate.horizon must be an integer >= 0, got {horizon}")
+    check_int("evaluate.n_runs", n_runs, 1)
+    check_int("evaluate.horizon", horizon, 0)
     if not (np.isfinite(gamma) and 0.0 <= gamma <= 1.0):
         raise ValueError(f"evaluate.gamma must be in [0, 1], got {gamma}")
     theta = np.asarray(theta, dtype=float)
@@ -198,8 +196,7 @@ def collect_iteration(model: BatchModel, policy: LinearGaussianPolicy,
 def train(model: BatchModel, policy: LinearGaussianPolicy, learner: Learner, iterations: int,
           callback: Optional[Callable[[IterationResult], None]] = None) -> List[IterationResult]:
     """Pure batch loop: ask every spec, roll out, tell, update; ``iterations`` times."""
-    if int(iterations) != iterations or iterations < 0:
-        raise ValueError(f"train.iterations must be an integer >= 0, got {iterations}")
+    check_int("train.iterations", iterations, 0)
     results = []
     for _ in range(int(iterations)):
         collect_iteration(model, policy, learner)

@@ -4,6 +4,7 @@ from __future__ import annotations
 from typing import Any, Dict, Optional, Protocol, Union, runtime_checkable
 
 import numpy as np
+from .checks import check_int
 
 
 @runtime_checkable
@@ -83,8 +84,7 @@ class FixedSchedule:
     name = "power"
 
     def __init__(self, H: int) -> None:
-        if isinstance(H, bool) or int(H) != H or H < 0:
-            raise ValueError(f"FixedSchedule.H must be an integer >= 0, got {H}")
+        check_int("FixedSchedule.H", H, 0)
         self.H = int(H)
 
     def sample_horizon(self, rng: np.random.Generator) -> int:

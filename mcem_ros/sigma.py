@@ -26,6 +26,7 @@ import numpy as np
 from .episode import Episode, EpisodeBatch
 from .importance import episode_importance
 from .mstep import exploration_update, weighted_q
+from .checks import check_int
 
 if TYPE_CHECKING:
     from .learner import Learner
@@ -57,8 +58,7 @@ class SigmaAdaptation:
         lo, hi = (float(b) for b in bounds)
         if not (np.isfinite(lo) and np.isfinite(hi) and 0 < lo <= 1 <= hi):
             raise ValueError(f"sigma_bounds must be [lo, hi] with 0 < lo <= 1 <= hi, got {list(bounds)}")
-        if int(pool) != pool or pool < 0:
-            raise ValueError(f"sigma_pool must be an integer >= 0 (0 = all episodes of the update), got {pool}")
+        check_int("sigma_pool", pool, 0, " (0 = all episodes of the update)")
         self.scheme, self.bounds, self.pool, self.sigma_min = scheme, (lo, hi), int(pool), float(sigma_min)
         self.sigma0 = np.asarray(sigma0, dtype=float).copy()
         self.path = np.zeros(self.sigma0.size)

@@ -13,6 +13,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from .common import Method, RunResult, Timing, deterministic_episodes
+from ..checks import check_int
 
 if TYPE_CHECKING:
     from .common import Experiment
@@ -20,8 +21,7 @@ if TYPE_CHECKING:
 
 def power_best_n(H: int, best_n: int) -> Method:
     """PoWER (fixed horizon H) updating from the best N episodes seen so far (Kober & Peters)."""
-    if int(best_n) != best_n or best_n < 1:
-        raise ValueError(f"best_n must be an integer >= 1, got {best_n}")
+    check_int("best_n", best_n, 1)
     return Method(f"power_best{best_n}_h{H}", f"PoWER H={H}, best {best_n}", "em",
                   {"type": "power", "H": int(H)}, best_n=int(best_n))
 

@@ -9,6 +9,7 @@ import time
 from typing import Any, Dict, List
 
 from . import EXPERIMENTS, get_experiment
+from ..checks import check_int
 
 
 def add_commands(subparsers: "argparse._SubParsersAction[Any]") -> None:
@@ -57,10 +58,8 @@ def run_experiment(args: argparse.Namespace) -> int:
         exp = get_experiment(args.name, **_settings(args.set))
         seeds = exp.default_seeds if args.seeds is None else args.seeds
         iterations = exp.default_iterations if args.iterations is None else args.iterations
-        if int(seeds) != seeds or seeds < 1:
-            raise ValueError(f"--seeds must be an integer >= 1, got {seeds}")
-        if int(iterations) != iterations or iterations < 1:
-            raise ValueError(f"--iterations must be an integer >= 1, got {iterations}")
+        check_int("--seeds", seeds, 1)
+        check_int("--iterations", iterations, 1)
         if args.workers < 1:
             raise ValueError(f"--workers must be an integer >= 1, got {args.workers}")
         methods = [m.strip() for m in args.methods.split(",")] if args.methods else None

@@ -18,6 +18,7 @@ from ..episode import discount_weights
 from ..learner import Learner
 from ..rollout import RewardFns, collect_iteration, deterministic_episodes  # noqa: F401 (re-export)
 from ..schedules import schedule_from_spec
+from ..checks import check_int
 
 
 @dataclass(frozen=True)
@@ -249,10 +250,8 @@ def _run_job(job: Tuple[str, Dict[str, Any], str, int, int]) -> RunResult:
 def sweep(exp: Experiment, seeds: Sequence[int], iterations: int, methods: Optional[Sequence[str]] = None,
           workers: int = 1, progress: bool = True) -> List[RunResult]:
     """Every method x seed (in a process pool when workers > 1), ordered by method then seed."""
-    if int(iterations) != iterations or iterations < 1:
-        raise ValueError(f"iterations must be an integer >= 1, got {iterations}")
-    if int(workers) != workers or workers < 1:
-        raise ValueError(f"workers must be an integer >= 1, got {workers}")
+    check_int("iterations", iterations, 1)
+    check_int("workers", workers, 1)
     keys = [m.key for m in exp.methods()] if not methods else [exp.method(k).key for k in methods]
     jobs = [(exp.name, exp.config, k, int(s), int(iterations)) for s in seeds for k in keys]
     results: List[RunResult] = []

@@ -1,25 +1,24 @@
 """The one place where mcem_msgs messages are built and read (to_msg / from_msg).
 
 Nodes, the bag export and the bag reconstruction all go through these functions, so a field
-added to a message is handled once. The bulk messages (Step, Reward) are read from CDR bytes by
+added to a message is handled once. The hot-path messages (Step, Reward, StateVector,
+CommandVector) are read from CDR bytes by
 the fast decoders of :mod:`mcem_ros.bag.cdr` with rclpy as the fallback.
 """
 from __future__ import annotations
 
 import array
-import struct
-import sys
-from typing import Any, Dict, NamedTuple, Optional, Sequence, Tuple
+from typing import Any, Dict, Optional, Sequence
 
 import numpy as np
 
-from .bag.cdr import RewardFields, StepFields, decode_reward, decode_step
+from .bag.cdr import (CommandFields, RewardFields, StepFields, decode_command, decode_reward,
+                      decode_state, decode_step)
 from .episode import EpisodeSpec
 from .learner import IterationResult
 from .supervisor import ResetAnswer, StateIn
 
 NS = 1_000_000_000
-_U32 = struct.Struct("<I")
 
 
 def stamp_ns(stamp: Any) -> int:
@@ -140,77 +139,21 @@ def state_from_msg(m: Any) -> StateIn:
                    m.header.frame_id)
 
 
-_LE_HOST = sys.byteorder == "little"
-
-
-def _cdr_string(body: memoryview, pos: int) -> Tuple[str, int]:
-    pos = (pos + 3) & ~3
-    (k,) = _U32.unpack_from(body, pos)
-    pos += 4
-    if k < 1 or pos + k > len(body):
-        raise ValueError("bad string")
-    return bytes(body[pos:pos + k - 1]).decode("utf-8"), pos + k
-
-
-def _cdr_doubles(body: memoryview, pos: int) -> Tuple[array.array, int]:
-    pos = (pos + 3) & ~3
-    (n,) = _U32.unpack_from(body, pos)
-    pos += 4
-    if n:
-        pos = (pos + 7) & ~7
-    if pos + 8 * n > len(body):
-        raise ValueError("short sequence")
-    return array.array("d", bytes(body[pos:pos + 8 * n])), pos + 8 * n
-
-
-def _cdr_head(data: bytes) -> Optional[Tuple[memoryview, int, str, str, int]]:
-    """(body, stamp_ns, frame_id, run_id, position) of an mcem_msgs message, or None when the
-    bytes are not little-endian CDR on a little-endian host."""
-    if data[:2] not in (b"\x00\x01", b"\x00\x03") or not _LE_HOST:
-        return None
-    body = memoryview(data)[4:]
-    sec, nsec = struct.unpack_from("<iI", body, 0)
-    frame_id, pos = _cdr_string(body, 8)
-    run_id, pos = _cdr_string(body, pos)
-    return body, sec * NS + nsec, frame_id, run_id, pos
-
-
 def state_from_bytes(data: bytes) -> StateIn:
     """The controller's view of serialized `state` bytes (fast CDR path, rclpy fallback)."""
-    try:
-        head = _cdr_head(data)
-        if head is not None:
-            body, stamp, frame_id, run_id, pos = head
-            x, pos = _cdr_doubles(body, pos)
-            terminal = bool(body[pos])
-            reason, _ = _cdr_string(body, pos + 1)
-            return StateIn(stamp, x, terminal, reason, run_id, frame_id)
-    except (struct.error, ValueError, IndexError, UnicodeDecodeError):
-        pass
+    f = decode_state(data)
+    if f is not None:
+        return StateIn(f.stamp_ns, f.x, f.terminal, f.reason, f.run_id, f.frame_id)
     from rclpy.serialization import deserialize_message
     from mcem_msgs.msg import StateVector
     return state_from_msg(deserialize_message(data, StateVector))
 
 
-class CommandFields(NamedTuple):
-    """The fields of mcem_msgs/msg/CommandVector a system acts on."""
-
-    stamp_ns: int
-    run_id: str
-    u: array.array
-    safe: bool
-
-
 def command_from_bytes(data: bytes) -> CommandFields:
     """CommandFields of serialized `command` bytes (fast CDR path, rclpy fallback)."""
-    try:
-        head = _cdr_head(data)
-        if head is not None:
-            body, stamp, _, run_id, pos = head
-            u, pos = _cdr_doubles(body, pos)
-            return CommandFields(stamp, run_id, u, bool(body[pos]))
-    except (struct.error, ValueError, IndexError, UnicodeDecodeError):
-        pass
+    f = decode_command(data)
+    if f is not None:
+        return f
     from rclpy.serialization import deserialize_message
     from mcem_msgs.msg import CommandVector
     m = deserialize_message(data, CommandVector)

@@ -1,22 +1,26 @@
-"""Fast little-endian CDR decoding of the two bulk messages, Step and Reward.
+"""Fast little-endian CDR decoding of the messages read on hot paths: Step and Reward (the
+learner, the bag rebuild), StateVector and CommandVector (the controller, the sims).
 
 rclpy's deserializer builds Python message objects (~40 us each); these read the fields straight
-into numpy arrays (~4 us). Like rclpy (and unlike rosbags' strict decoder) they ignore the
+into arrays (~4 us). Like rclpy (and unlike rosbags' strict decoder) they ignore the
 trailing bytes rclpy leaves after the payload. Anything else (big endian, short data) returns
 None and the caller falls back to rclpy.
 """
 from __future__ import annotations
 
+import array
 import struct
-from typing import NamedTuple, Optional
+import sys
+from typing import NamedTuple, Optional, Tuple
 
 import numpy as np
 
-_HEAD = struct.Struct("<iiI")  # sec, nanosec, frame_id length (incl. NUL)
 _U32 = struct.Struct("<I")
 _IDS = struct.Struct("<QII")  # episode_id, iteration, t
 _F64x2 = struct.Struct("<dd")
 _LE = (b"\x00\x01", b"\x00\x03")  # CDR_LE, PL_CDR_LE encapsulation
+#: array.array("d") takes the host's byte order: its readers need a little-endian host
+_LE_HOST = sys.byteorder == "little"
 
 
 class StepFields(NamedTuple):
@@ -43,21 +47,54 @@ class RewardFields(NamedTuple):
     native: float
 
 
-def _header(body: memoryview) -> tuple[int, str, int]:
-    """(stamp_ns, run_id, position after std_msgs/Header and the run_id string).
-
-    Every mcem_msgs message starts with a header and the run_id string.
-    """
-    sec, nsec, n = _HEAD.unpack_from(body, 0)
-    if nsec < 0 or 12 + n > len(body):
-        raise ValueError("bad header")
-    pos = (12 + n + 3) & ~3
+def _string_at(body: memoryview, pos: int) -> Tuple[int, int]:
+    """(start, end incl. the NUL) of a CDR string at ``pos`` (aligned to 4 first)."""
+    pos = (pos + 3) & ~3
     (k,) = _U32.unpack_from(body, pos)
     pos += 4
     if k < 1 or pos + k > len(body):
-        raise ValueError("bad run_id")
-    run_id = bytes(body[pos:pos + k - 1]).decode("utf-8")
-    return sec * 1_000_000_000 + nsec, run_id, pos + k
+        raise ValueError("bad string")
+    return pos, pos + k
+
+
+def _string(body: memoryview, pos: int) -> Tuple[str, int]:
+    """(text, position after it) of a CDR string at ``pos``."""
+    start, end = _string_at(body, pos)
+    return bytes(body[start:end - 1]).decode("utf-8"), end
+
+
+def _doubles(body: memoryview, pos: int) -> Tuple[int, int]:
+    """(start, count) of a CDR float64 sequence at ``pos``; the sequence ends at start + 8 count."""
+    pos = (pos + 3) & ~3
+    (n,) = _U32.unpack_from(body, pos)
+    pos += 4
+    if n:
+        pos = (pos + 7) & ~7
+    if pos + 8 * n > len(body):
+        raise ValueError("short sequence")
+    return pos, n
+
+
+def _stamp(body: memoryview) -> int:
+    sec, nsec = struct.unpack_from("<ii", body, 0)
+    if nsec < 0:
+        raise ValueError("bad header")
+    return sec * 1_000_000_000 + nsec
+
+
+def _head(body: memoryview) -> Tuple[int, str, str, int]:
+    """(stamp_ns, frame_id, run_id, position after them): every mcem_msgs message starts with a
+    std_msgs/Header and the run_id string."""
+    frame_id, pos = _string(body, 8)
+    run_id, pos = _string(body, pos)
+    return _stamp(body), frame_id, run_id, pos
+
+
+def _header(body: memoryview) -> tuple[int, str, int]:
+    """(stamp_ns, run_id, position after them), the frame_id skipped (the hot paths: every
+    recorded message, every step and reward)."""
+    run_id, pos = _string(body, _string_at(body, 8)[1])
+    return _stamp(body), run_id, pos
 
 
 def peek_run_id(data: bytes) -> Optional[str]:
@@ -82,17 +119,9 @@ def decode_step(data: bytes) -> Optional[StepFields]:
         pos += 16
         arrays = []
         for _ in range(5):
-            pos = (pos + 3) & ~3
-            (n,) = _U32.unpack_from(body, pos)
-            pos += 4
-            if n:
-                pos = (pos + 7) & ~7
-                if pos + 8 * n > len(body):
-                    return None
-                arrays.append(np.frombuffer(body, "<f8", n, pos).astype(float))
-                pos += 8 * n
-            else:
-                arrays.append(np.zeros(0))
+            start, n = _doubles(body, pos)
+            arrays.append(np.frombuffer(body, "<f8", n, start).astype(float) if n else np.zeros(0))
+            pos = start + 8 * n
     except (struct.error, ValueError, UnicodeDecodeError):
         return None
     return StepFields(stamp, run_id, eid, it, t, *arrays)
@@ -110,3 +139,59 @@ def decode_reward(data: bytes) -> Optional[RewardFields]:
     except (struct.error, ValueError, UnicodeDecodeError):
         return None
     return RewardFields(stamp, run_id, r, native)
+
+
+class StateFields(NamedTuple):
+    """The fields of mcem_msgs/msg/StateVector."""
+
+    stamp_ns: int
+    frame_id: str
+    run_id: str
+    x: array.array
+    terminal: bool
+    reason: str
+
+
+class CommandFields(NamedTuple):
+    """The fields of mcem_msgs/msg/CommandVector a system acts on."""
+
+    stamp_ns: int
+    run_id: str
+    u: array.array
+    safe: bool
+
+
+def _vector(body: memoryview, pos: int) -> Tuple[array.array, int]:
+    start, n = _doubles(body, pos)
+    return array.array("d", bytes(body[start:start + 8 * n])), start + 8 * n
+
+
+def decode_state(data: bytes) -> Optional[StateFields]:
+    """StateVector from CDR bytes, or None when they are not little-endian CDR on a
+    little-endian host."""
+    if data[:2] not in _LE or not _LE_HOST:
+        return None
+    body = memoryview(data)[4:]
+    try:
+        stamp, frame_id, run_id, pos = _head(body)
+        x, pos = _vector(body, pos)
+        terminal = bool(body[pos])
+        reason, _ = _string(body, pos + 1)
+    except (struct.error, ValueError, IndexError, UnicodeDecodeError):
+        return None
+    return StateFields(stamp, frame_id, run_id, x, terminal, reason)
+
+
+def decode_command(data: bytes) -> Optional[CommandFields]:
+    """CommandVector from CDR bytes, or None when they are not little-endian CDR on a
+    little-endian host."""
+    if data[:2] not in _LE or not _LE_HOST:
+        return None
+    body = memoryview(data)[4:]
+    try:
+        stamp, _, run_id, pos = _head(body)
+        u, pos = _vector(body, pos)
+        safe = bool(body[pos])
+    except (struct.error, ValueError, IndexError, UnicodeDecodeError):
+        return None
+    return CommandFields(stamp, run_id, u, safe)

@@ -45,6 +45,7 @@ from .episode import Episode, discounted_return
 from .checkpoint import pack as _pack, unpack as _unpack, write_npz
 from .episode import EpisodeSpec, Told
 from .learner import IterationResult, Learner
+from .ledger import EpisodeLedger
 from .policy import LinearGaussianPolicy
 
 CHECKPOINT_KIND = "cma-es"
@@ -95,7 +96,7 @@ class _AskTell(Protocol):
     def tell(self, solutions: List[Any], function_values: Sequence[float]) -> None: ...
 
 
-class CmaLearner:
+class CmaLearner(EpisodeLedger):
     """Ask/tell CMA-ES over theta; same interface as :class:`mcem_ros.learner.Learner`."""
 
     reweightable = False  #: episodes of other policies cannot be reused (no bags, no reuse)
@@ -248,47 +249,8 @@ class CmaLearner:
         raise ValueError("CMA-ES episodes cannot be reweighted: recorded episodes (reuse_bags) can "
                          "only seed the MCEM/PoWER learner; leave reuse_bags empty for CMA-ES")
 
-    def retry(self, episode_id: int) -> bool:
-        """Ask a handed-out episode of the current generation again under the same id (same
-        candidate, horizon and simulated noise). False if told, dropped or of a past generation."""
-        eid = int(episode_id)
-        if eid not in self._outstanding or self._outstanding[eid][0] != self.iteration:
-            return False
-        if eid not in self._reissue:
-            self._reissue.append(eid)
-            self._reissue.sort()
-        return True
-
-    def drop(self, episode_id: int, reason: str = "") -> bool:
-        """Give up on a handed-out episode; its slot (same candidate) gets a new id on the next
-        ask. False if it was already told or dropped."""
-        eid = int(episode_id)
-        if eid < 0 or eid >= self._next_id:
-            raise ValueError(f"drop: episode_id {eid} was never handed out (valid: 0..{self._next_id - 1})")
-        if eid not in self._outstanding:
-            return False
-        it, slot = self._outstanding.pop(eid)
-        if eid in self._reissue:
-            self._reissue.remove(eid)
-        self._dropped += 1
-        if it == self.iteration:
-            self._reopen(slot)
-        return True
-
-    @property
-    def ready(self) -> bool:
-        """Every slot of the current generation has its episode."""
-        return len(self._current) >= self.episodes_per_iteration
-
-    @property
-    def pending(self) -> int:
-        """Specs of the current generation handed out and not yet told."""
-        return sum(1 for it, _ in self._outstanding.values() if it == self.iteration)
-
-    @property
-    def n_collected(self) -> int:
-        """Episodes of the current generation collected so far."""
-        return len(self._current)
+    def _replace(self, second: int) -> None:
+        self._reopen(second)  # the slot (same candidate) gets a new id on the next ask
 
     @property
     def buffer_size(self) -> int:

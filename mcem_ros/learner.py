@@ -15,6 +15,7 @@ from .checkpoint import CHECKPOINT_VERSION  # noqa: F401 (re-export)
 from .episode import (Episode, EpisodeBatch, EpisodeSpec, IterationResult, Told,  # noqa: F401 (re-export)
                       check_episode, discounted_return)
 from .importance import IMPORTANCE_KINDS, episode_importance
+from .ledger import EpisodeLedger
 from .mstep import METRICS, mstep
 from .policy import LinearGaussianPolicy, check_exploration
 from .rewards import RewardTransform, make_transform
@@ -28,7 +29,7 @@ def _check_int(name: str, v: Any, lo: int, note: str = "") -> None:
     check_int(f"Learner.{name}", v, lo, note)
 
 
-class Learner:
+class Learner(EpisodeLedger):
     """Ask/tell MCEM (or PoWER, by the schedule) learner.
 
     ``episodes_per_iteration`` specs are handed out per iteration (ids sequential over the run),
@@ -185,47 +186,8 @@ class Learner:
         self._buffer = self.selector.trim(self._buffer)
         return added
 
-    def retry(self, episode_id: int) -> bool:
-        """Ask a handed-out episode again under the same id (its data was lost in transport, or
-        its worker died): the same horizon, exploration and simulated noise, so the run's result
-        does not depend on the loss. False if it was already told or dropped."""
-        eid = int(episode_id)
-        if eid not in self._outstanding or self._outstanding[eid][0] != self.iteration:
-            return False  # an episode of a past iteration cannot be run again under its theta
-        if eid not in self._reissue:
-            self._reissue.append(eid)
-            self._reissue.sort()
-        return True
-
-    def drop(self, episode_id: int, reason: str = "") -> bool:
-        """Give up on a handed-out episode (lost worker, invalid data); the current iteration
-        gets a replacement spec. False if it was already told or dropped."""
-        eid = int(episode_id)
-        if eid < 0 or eid >= self._next_id:
-            raise ValueError(f"drop: episode_id {eid} was never handed out (valid: 0..{self._next_id - 1})")
-        if eid not in self._outstanding:
-            return False
-        it, _ = self._outstanding.pop(eid)
-        if eid in self._reissue:
-            self._reissue.remove(eid)
-        self._dropped += 1
-        if it == self.iteration:
-            self._quota += 1
-        return True
-
-    @property
-    def ready(self) -> bool:
-        """Enough episodes of the current iteration for an update."""
-        return len(self._current) >= self.episodes_per_iteration
-
-    @property
-    def pending(self) -> int:
-        """Specs of the current iteration handed out and not yet told."""
-        return sum(1 for it, _ in self._outstanding.values() if it == self.iteration)
-
-    @property
-    def n_collected(self) -> int:
-        return len(self._current)
+    def _replace(self, second: int) -> None:
+        self._quota += 1  # one more spec for the current iteration
 
     @property
     def buffer_size(self) -> int:

@@ -25,31 +25,7 @@ os.environ.setdefault("ROS_DOMAIN_ID", str(80 + os.getpid() % 10))
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
-ITER, EPISODES = 4, 50
-
-
-def steps_per_iteration() -> list:
-    """Steps of each iteration: the batch learner with the same seeds runs the same episodes."""
-    import mcem_ros.rollout as ro
-    from mcem_ros.learner import Learner
-    from mcem_ros.schedules import GeometricSchedule
-    from mcem_ros.tasks import get_task, make_policy
-    task = get_task("mdp2d")
-    model, policy = task.make_model(), make_policy(task.blocks, 2)
-    learner = Learner(policy, GeometricSchedule(0.95, 0.99), np.array([5.0, -1.0]), 0.5, EPISODES,
-                      run_seed=1, gamma=0.95)
-    orig, counts = ro.rollout, []
-
-    def counting(*a, **kw):
-        eps = orig(*a, **kw)
-        counts.append(sum(e.length for e in eps))
-        return eps
-    ro.rollout = counting
-    try:
-        ro.train(model, policy, learner, ITER)
-    finally:
-        ro.rollout = orig
-    return counts
+from bench_stack import ITER, steps_per_iteration  # noqa: E402 (the same run and its steps)
 
 
 def client_main(port: int) -> None:

@@ -35,11 +35,9 @@ import rclpy  # noqa: E402
 from rclpy.context import Context  # noqa: E402
 
 from mcem_msgs.msg import CommandVector, StateVector  # noqa: E402
-from mcem_ros.learner import Learner  # noqa: E402
 from mcem_ros.nodes.common import QOS_RELIABLE, QOS_STATE, make_executor  # noqa: E402
 from mcem_ros.rollout import train  # noqa: E402
 from mcem_ros.run import RunOptions  # noqa: E402
-from mcem_ros.schedules import GeometricSchedule  # noqa: E402
 from mcem_ros.tasks import get_task, make_policy  # noqa: E402
 
 ITER, EPISODES = 4, 50
@@ -48,11 +46,15 @@ CPU_RATE: dict = {}
 
 
 def steps_per_iteration() -> list:
-    """Steps of each iteration: the same episodes as the batch learner runs (same seeds)."""
+    """Steps of each iteration: the batch learner built from the same config settings (and
+    seeds) runs the same episodes as the stack."""
+    from mcem_ros.config import load_config
+    from mcem_ros.settings import build_learner, learner_settings
     task = get_task("mdp2d")
     model, policy = task.make_model(), make_policy(task.blocks, 2)
-    learner = Learner(policy, GeometricSchedule(0.95, 0.99), np.array([5.0, -1.0]), 0.5, EPISODES,
-                      run_seed=1, gamma=0.95)
+    settings = learner_settings(load_config(REPO / "config/mdp2d.yaml")["learner"], task)
+    assert settings.values["episodes_per_iteration"] == EPISODES
+    learner = build_learner(settings, policy, theta0=list(task.theta0))
     import mcem_ros.rollout as ro
     orig, counts = ro.rollout, []
 

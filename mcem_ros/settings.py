@@ -46,8 +46,9 @@ _F = Field
 #: the table of every learner setting (defaults = the measured "new defaults"; the paper's
 #: settings are :meth:`LearnerSettings.paper`)
 FIELDS: Tuple[Field, ...] = (
-    _F("algorithm", "str", "mcem", "mcem (geometric horizon a(T)) or power (fixed horizon H)",
-       choices=("mcem", "power")),
+    _F("algorithm", "str", "mcem", "mcem (geometric horizon a(T)), power (fixed horizon H) or cma "
+       "(CMA-ES over theta: deterministic episodes; its bags cannot be reweighted; built by "
+       "mcem_ros.cmaes, not by build_learner)", choices=("mcem", "power", "cma")),
     _F("gamma", "float", 0.95, "discount factor gamma (MCEM needs gamma < delta)", 0.0, 1.0, hi_open=True),
     _F("delta", "float", 0.99, "MCEM horizon parameter: T ~ (1 - delta) delta^T", 0.0, 1.0,
        lo_open=True, hi_open=True),
@@ -201,6 +202,8 @@ def build_learner(settings: LearnerSettings, policy, theta0: Optional[npt.ArrayL
     from .learner import Learner
     from .schedules import FixedSchedule, GeometricSchedule, Schedule
     v = settings.values
+    if v["algorithm"] == "cma":
+        raise ValueError("algorithm = 'cma': build it with mcem_ros.cmaes.build_cma_learner")
     th = np.asarray(v["theta0"] or (theta0 if theta0 is not None else []), dtype=float)
     if th.shape != (policy.n_theta,):
         raise ValueError(f"theta0: expected {policy.n_theta} values, got {th.size}")
@@ -230,10 +233,6 @@ def learner_settings(params: Mapping[str, Any], task: Any) -> LearnerSettings:
     """LearnerSettings of a learner's parameters (a config section or the node's parameter
     values; keys that are not settings, e.g. `features` or `workers`, are the node's own)."""
     given = {k: v for k, v in params.items() if k in _BY_NAME}
-    if given.get("algorithm") == "cma":  # CMA-ES shares the other settings, checked as for MCEM
-        given["algorithm"] = "mcem"
-        given["gamma"] = min(float(given.get("gamma", task.gamma)),
-                             float(given.get("delta", 0.99)) - 1e-9)
     return LearnerSettings.from_params(given, section=None, defaults=task_defaults(task))
 
 

@@ -88,14 +88,11 @@ def declare_learning_parameters(node: Node, task) -> None:
     over = task_defaults(task)
     for f in FIELDS:
         default = over.get(f.name, f.default)
-        choices = f.choices + ("cma",) if f.name == "algorithm" else f.choices
         if f.type == "float_list" and not default:
             default = Parameter.Type.DOUBLE_ARRAY  # typed, no default value: empty
         elif f.type == "float":
             default = float(default)
-        desc = f.description + ("; cma: CMA-ES over theta (deterministic episodes; its bags "
-                                "cannot be reweighted)" if f.name == "algorithm" else "")
-        declare(node, f.name, default, desc, lo=f.lo, hi=f.hi, choices=choices or None)
+        declare(node, f.name, default, f.description, lo=f.lo, hi=f.hi, choices=f.choices or None)
     for name, default, desc, lo, hi in CMA_PARAMETERS:
         declare(node, name, default, desc, lo=lo, hi=hi)
 

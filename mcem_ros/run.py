@@ -279,12 +279,11 @@ def run_stack(opts: RunOptions) -> int:
     created = [_first_missing(p) for p in (opts.out, opts.bag_root) if not p.exists()]
     opts.out.mkdir(parents=True, exist_ok=True)
     os.environ.setdefault("RCUTILS_COLORIZED_OUTPUT", "0")
-    rows = runfolder.read_rows(opts.out)
+    old = runfolder.read_stats(opts.out)
+    rows = list(old.get("iterations", []))
     meta: Dict[str, Any] = {"task": opts.task, "config": str(opts.config), "run_id": opts.run_id,
                             "workers": opts.workers}
     if opts.resume:
-        import json
-        old = json.loads((opts.out / "stats.json").read_text()) if (opts.out / "stats.json").is_file() else {}
         meta["value_theta0"] = old.get("value_theta0")
     else:
         meta["value_theta0"] = evaluator(evaluator.theta0)

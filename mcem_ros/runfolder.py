@@ -65,15 +65,23 @@ def write_run(path: Path, doc: Dict[str, Any]) -> None:
     atomic_write(path / RUN_FILE, json.dumps(doc, indent=1, sort_keys=True))
 
 
-def read_rows(path: Path) -> List[Dict[str, Any]]:
-    """The iteration rows already in a run folder's stats.json ([] when there are none)."""
+def read_stats(path: Path) -> Dict[str, Any]:
+    """A run folder's stats.json ({} when there is none); ValueError when it is damaged."""
     f = path / "stats.json"
     if not f.is_file():
-        return []
+        return {}
     try:
-        return list(json.loads(f.read_text("utf8")).get("iterations", []))
-    except (json.JSONDecodeError, AttributeError) as exc:
+        doc = json.loads(f.read_text("utf8"))
+        if not isinstance(doc, dict) or not isinstance(doc.get("iterations", []), list):
+            raise ValueError("no list of iterations")
+        return doc
+    except (json.JSONDecodeError, ValueError) as exc:
         raise ValueError(f"{f} is damaged ({exc}); it is left as it is") from None
+
+
+def read_rows(path: Path) -> List[Dict[str, Any]]:
+    """The iteration rows already in a run folder's stats.json ([] when there are none)."""
+    return list(read_stats(path).get("iterations", []))
 
 
 def bag_root(bags: Path, out: Path, run_id: str) -> Path:

@@ -141,23 +141,11 @@ class Learner(EpisodeLedger):
         ValueError (nothing recorded) for an unknown id, mismatched shapes or invalid rewards;
         call :meth:`drop` afterwards to get a replacement spec.
         """
-        if not isinstance(episode, Episode):
-            raise ValueError(f"tell: expected an Episode, got {type(episode).__name__}")
+        told = self._triage(episode)
+        if told is not None:
+            return told
         eid = int(episode.episode_id)
-        if eid < 0 or eid >= self._next_id:
-            raise ValueError(f"tell: episode_id {eid} was never handed out (valid: 0..{self._next_id - 1})")
-        if eid not in self._outstanding:
-            self._dropped += 1
-            return Told.DUPLICATE
         it, T = self._outstanding[eid]
-        if int(episode.iteration) != it:
-            raise ValueError(f"tell: episode {eid} has iteration {episode.iteration}, it was issued for {it}")
-        if episode.aborted:
-            del self._outstanding[eid]
-            self._aborted += 1
-            if it == self.iteration:
-                self._quota += 1
-            return Told.ABORTED
         episode = self._checked(episode, T)
         del self._outstanding[eid]
         if it == self.iteration:

@@ -2,7 +2,9 @@
 CMA-ES): which are outstanding, which are asked again under their id, which were given up."""
 from __future__ import annotations
 
-from typing import Any, Dict, List, Tuple
+from typing import Any, Dict, List, Optional, Tuple
+
+from .episode import Episode, Told
 
 
 class EpisodeLedger:
@@ -16,6 +18,7 @@ class EpisodeLedger:
     _current: Dict[int, Any]
     _next_id: int
     _dropped: int
+    _aborted: int
     iteration: int
     episodes_per_iteration: int
 
@@ -23,6 +26,28 @@ class EpisodeLedger:
         """A handed-out episode of the current iteration was given up (``second``: its slot or
         horizon): make room for its replacement."""
         raise NotImplementedError
+
+    def _triage(self, episode: Episode) -> Optional[Told]:
+        """The first steps of every tell(): ValueError for a non-episode, an id never handed out
+        or a wrong iteration; DUPLICATE or ABORTED when that settles it; None: go on."""
+        if not isinstance(episode, Episode):
+            raise ValueError(f"tell: expected an Episode, got {type(episode).__name__}")
+        eid = int(episode.episode_id)
+        if eid < 0 or eid >= self._next_id:
+            raise ValueError(f"tell: episode_id {eid} was never handed out (valid: 0..{self._next_id - 1})")
+        if eid not in self._outstanding:
+            self._dropped += 1
+            return Told.DUPLICATE
+        it, second = self._outstanding[eid]
+        if int(episode.iteration) != it:
+            raise ValueError(f"tell: episode {eid} has iteration {episode.iteration}, it was issued for {it}")
+        if episode.aborted:
+            del self._outstanding[eid]
+            self._aborted += 1
+            if it == self.iteration:
+                self._replace(second)
+            return Told.ABORTED
+        return None
 
     def retry(self, episode_id: int) -> bool:
         """Ask a handed-out episode again under the same id (its data was lost in transport, or

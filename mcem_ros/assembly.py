@@ -7,12 +7,12 @@ offline on recorded bags, so both see exactly the same episodes.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from enum import Enum
 from typing import Dict, List, Optional, Tuple
 
 import numpy as np
 
-from .episode import Episode
-from .episode import EpisodeSpec
+from .episode import AbortCause, Episode, EpisodeSpec
 
 
 @dataclass
@@ -36,13 +36,48 @@ class _Pending:
     end_time: float = 0.0
 
 
+class DropKind(str, Enum):
+    """Why an episode could not be rebuilt (the value is its category in counts)."""
+
+    ABORTED = "aborted"  #: the controller aborted it (see :class:`AbortCause`)
+    NO_POLICY = "no policy assignment seen"
+    BAD_STEP_COUNT = "bad step count"  #: the end event's step count does not fit the horizon
+    MISSING_STEPS = "missing steps"
+    MISSING_REWARDS = "missing rewards"
+    BAD_LENGTH = "phi/eps length"  #: a step's phi or eps does not match theta
+    WORKER_LOST = "worker lost"  #: its worker vanished, or never started it
+    NO_END = "no END/ABORT event (recording stopped mid-episode)"
+    DUPLICATE = "duplicate"  #: the same episode was recorded in another bag too
+
+    @property
+    def retry(self) -> bool:
+        """True if running the same episode again cannot change what a run learns (everything
+        but an abort whose cause may depend on the policy; see :meth:`Dropped.retry`)."""
+        return self is not DropKind.ABORTED
+
+
 @dataclass
 class Dropped:
     """An episode that was not used, and why."""
 
     worker: str
     episode_id: int
-    reason: str
+    kind: DropKind
+    detail: str = ""  #: the rest of the reason (for ABORTED: the controller's reason)
+
+    @property
+    def reason(self) -> str:
+        """The whole reason, one line."""
+        if self.kind is DropKind.ABORTED:
+            return f"aborted: {self.detail}" if self.detail else "aborted"
+        if self.kind in (DropKind.NO_POLICY, DropKind.NO_END):
+            return self.kind.value
+        return self.detail or self.kind.value
+
+    @property
+    def retry(self) -> bool:
+        """True if the episode may be run again under its id (same exploration and noise)."""
+        return self.kind.retry or AbortCause.of(self.detail).retry
 
 
 class EpisodeAssembler:
@@ -98,30 +133,31 @@ class EpisodeAssembler:
                 done.append((worker, self._build(worker, eid, p, terminal)))
                 self._finish(worker, key, p)
             elif problem[0] or flush or now - p.end_time > self.reward_timeout:
-                self.dropped.append(Dropped(worker, eid, problem[1]))
+                self.dropped.append(Dropped(worker, eid, problem[1], problem[2]))
                 self._finish(worker, key, p)
         return done
 
     def _problem(self, worker: str, p: _Pending, n: int, aborted: bool,
-                 reason: str) -> Optional[Tuple[bool, str]]:
-        """(final, reason) if the episode cannot be used (yet); None if it is complete."""
+                 reason: str) -> Optional[Tuple[bool, DropKind, str]]:
+        """(final, kind, detail) if the episode cannot be used (yet); None if it is complete."""
         if aborted:
-            return True, f"aborted: {reason}" if reason else "aborted"
+            return True, DropKind.ABORTED, reason
         if p.info is None:
-            return False, "no policy assignment seen"
+            return False, DropKind.NO_POLICY, ""
         if n <= 0 or n > p.info.horizon + 1:
-            return True, f"end event reports {n} steps, allowed 1..{p.info.horizon + 1}"
+            return True, DropKind.BAD_STEP_COUNT, f"end event reports {n} steps, allowed 1..{p.info.horizon + 1}"
         missing = [t for t in range(n) if t not in p.steps]
         if missing:
-            return False, f"missing {len(missing)} of {n} steps (first t={missing[0]})"
+            return False, DropKind.MISSING_STEPS, f"missing {len(missing)} of {n} steps (first t={missing[0]})"
         rewards = self._rewards.get(worker, {})
         lost = [t for t in range(n) if p.steps[t].stamp_ns not in rewards]
         if lost:
-            return False, f"missing rewards for {len(lost)} of {n} steps (first t={lost[0]})"
+            return (False, DropKind.MISSING_REWARDS,
+                    f"missing rewards for {len(lost)} of {n} steps (first t={lost[0]})")
         k = len(p.info.theta)
         bad = [t for t in range(n) if len(p.steps[t].phi) != k or len(p.steps[t].eps) != k]
         if bad:
-            return True, f"step t={bad[0]} has phi/eps length != len(theta) = {k}"
+            return True, DropKind.BAD_LENGTH, f"step t={bad[0]} has phi/eps length != len(theta) = {k}"
         return None
 
     def _build(self, worker: str, eid: int, p: _Pending, terminal: bool) -> Episode:

@@ -19,6 +19,35 @@ class Told(str, Enum):
     DUPLICATE = "duplicate"  #: told before
 
 
+class AbortCause(str, Enum):
+    """Why a controller aborted an episode: the first words of its ABORT event's reason (the
+    `episode` topic carries text, so that any driver can say why in its own words)."""
+
+    SUPERSEDED = "superseded"  #: a new assignment arrived mid-episode
+    STALE_STATE = "stale state"  #: no state within state_timeout
+    RESET_TIMEOUT = "reset not answered"  #: the reset service did not answer
+    RESET_FAILED = "reset failed"  #: the reset service refused or failed
+    NON_FINITE = "non-finite state"  #: a state with NaN or inf
+    STATE_SIZE = "state has"  #: a state with the wrong number of values
+    ESTOP = "estop"  #: the emergency stop was raised
+    OTHER = ""  #: anything else (e.g. a driver's own reason)
+
+    @property
+    def retry(self) -> bool:
+        """True if the cause says nothing about the episode's policy, so that running the same
+        episode again (same exploration and noise) cannot change what a run learns."""
+        return self in (AbortCause.SUPERSEDED, AbortCause.STALE_STATE, AbortCause.RESET_TIMEOUT,
+                        AbortCause.RESET_FAILED)
+
+    @classmethod
+    def of(cls, reason: str) -> "AbortCause":
+        """The cause an ABORT event's reason text starts with (OTHER if none)."""
+        for c in cls:
+            if c.value and reason.startswith(c.value):
+                return c
+        return cls.OTHER
+
+
 @dataclass(frozen=True)
 class EpisodeSpec:
     """One episode handed to a worker (batch rollout or controller): which one, under which

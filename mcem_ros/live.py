@@ -28,6 +28,8 @@ from typing import TYPE_CHECKING, Any, Dict, List, Optional, Sequence, Tuple
 
 import numpy as np
 
+from .assembly import Dropped, DropKind
+
 if TYPE_CHECKING:  # the SDK is imported at run time only with the live view on
     from foxglove import WebSocketServer
 
@@ -242,17 +244,17 @@ class LiveView:
                            "terminal": bool(ep.terminal), "aborted": bool(ep.aborted),
                            "used": True, "reason": ep.reason})
 
-    def on_dropped(self, worker: str, episode_id: int, reason: str) -> None:
+    def on_dropped(self, d: Dropped) -> None:
         """An episode that ended without being usable (aborted, or data missing)."""
         if not self.episodes.has_sinks():
             return
-        last = self._last.get(worker)
-        length = int(last.t) + 1 if last is not None and last.episode_id == episode_id else 0
-        self.episodes.log({"worker": worker, "episode_id": int(episode_id),
+        last = self._last.get(d.worker)
+        length = int(last.t) + 1 if last is not None and last.episode_id == d.episode_id else 0
+        self.episodes.log({"worker": d.worker, "episode_id": int(d.episode_id),
                            "iteration": int(last.iteration) if last is not None else 0,
                            "return": None, "native_return": None, "length": length,
-                           "terminal": False, "aborted": reason.startswith("aborted"),
-                           "used": False, "reason": reason})
+                           "terminal": False, "aborted": d.kind is DropKind.ABORTED,
+                           "used": False, "reason": d.reason})
 
     def on_step(self, worker: str, f: Any) -> None:
         """A step of ``worker`` (StepFields: x, u_applied, ...); published at most every period."""

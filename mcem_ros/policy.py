@@ -45,11 +45,16 @@ class Exploration:
 
     def next(self) -> np.ndarray:
         """eps_t of the next step."""
+        return self.block(1)[0]
+
+    def block(self, n_steps: int) -> np.ndarray:
+        """eps of the next ``n_steps`` steps (n_steps, n_theta) in one draw: the same values, and
+        the same stream afterwards, as ``n_steps`` calls of :meth:`next`."""
         if self.mode == "step":
-            return draw_eps(self.rng, self.sigma)
+            return self.rng.standard_normal((int(n_steps), self.sigma.shape[-1])) * self.sigma
         if self._held is None:
             self._held = draw_eps(self.rng, self.sigma)
-        return self._held.copy()
+        return np.repeat(self._held[None, :], int(n_steps), axis=0)
 
 
 @dataclass(frozen=True)

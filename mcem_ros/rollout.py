@@ -37,22 +37,30 @@ def rollout(model: BatchModel, policy: LinearGaussianPolicy, specs: Sequence[Epi
     for sp in specs:
         if sp.horizon < 0:
             raise ValueError(f"rollout: episode {sp.episode_id} horizon must be >= 0, got {sp.horizon}")
-    streams = [episode_streams(s.run_seed, s.episode_id) for s in specs]
-    explore = [policy.exploration(st.policy, sp.sigma, sp.exploration) for st, sp in zip(streams, specs)]
     theta = np.stack([np.asarray(s.theta, dtype=float) for s in specs])
     sigma = np.stack([np.asarray(s.sigma, dtype=float) for s in specs])
     T = np.array([int(s.horizon) for s in specs])
     Lmax = int(T.max()) + 1
+    # Each episode's eps_0..eps_T and its reset and process noise w_0..w_{T-1}, drawn up front in
+    # one block per stream: the same values as one draw per step (a stream is consumed in order,
+    # and nothing else draws from it), so the loop below costs the same whatever N is.
+    EPS = np.zeros((N, Lmax, n))
+    W = np.zeros((N, max(Lmax - 1, 1), model.noise_dim))
+    w0 = np.zeros((N, model.reset_noise_dim))
+    for i, sp in enumerate(specs):
+        st = episode_streams(sp.run_seed, sp.episode_id)
+        L = int(sp.horizon) + 1
+        EPS[i, :L] = policy.exploration(st.policy, sp.sigma, sp.exploration).block(L)
+        w0[i] = st.dynamics.standard_normal(model.reset_noise_dim)
+        W[i, :L - 1] = st.dynamics.standard_normal((L - 1, model.noise_dim))
     X = np.zeros((N, Lmax, model.obs_dim))
     PHI = np.zeros((N, Lmax, n))
-    EPS = np.zeros((N, Lmax, n))
     UR = np.zeros((N, Lmax, A))
     UA = np.zeros((N, Lmax, A))
     R = np.zeros((N, Lmax))
     length = np.zeros(N, dtype=int)
     ended_terminal = np.zeros(N, dtype=bool)
 
-    w0 = np.concatenate([st.dynamics.standard_normal((1, model.reset_noise_dim)) for st in streams])
     s = model.reset(w0)
     terminal = np.zeros(N, dtype=bool)
     active = np.arange(N)
@@ -61,11 +69,11 @@ def rollout(model: BatchModel, policy: LinearGaussianPolicy, specs: Sequence[Epi
         sa = s[active]
         x = model.observe(sa)
         r = model.reward(x)
-        eps = np.stack([explore[i].next() for i in active])
+        eps = EPS[active, t]
         phi = policy.features(x)
         u_raw = policy.action(theta[active], eps, phi)
         u = np.clip(u_raw, model.u_low, model.u_high)
-        X[active, t], PHI[active, t], EPS[active, t] = x, phi, eps
+        X[active, t], PHI[active, t] = x, phi
         UR[active, t], UA[active, t], R[active, t] = u_raw, u, r
         length[active] = t + 1
         done = terminal[active] | (T[active] == t)
@@ -73,8 +81,7 @@ def rollout(model: BatchModel, policy: LinearGaussianPolicy, specs: Sequence[Epi
         active = active[~done]
         if not active.size:
             break
-        w = np.concatenate([streams[i].dynamics.standard_normal((1, model.noise_dim)) for i in active])
-        s_new, term = model.step(s[active], u[~done], w)
+        s_new, term = model.step(s[active], u[~done], W[active, t])
         s[active] = s_new
         terminal[active] = np.asarray(term, dtype=bool)
         t += 1

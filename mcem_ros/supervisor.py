@@ -23,6 +23,7 @@ from typing import Any, Callable, List, Optional, Sequence, Tuple
 import numpy as np
 
 from .control import Assignment, EpisodeRunner, StepOut, check_assignment
+from .episode import AbortCause
 from .runscope import RunScope
 
 IDLE, RESETTING, RUNNING = "idle", "resetting", "running"
@@ -200,7 +201,7 @@ class EpisodeSupervisor:
             return self._flush()  # the same assignment delivered again
         self.pending, self.pending_key = a, key
         if self.phase == RUNNING:
-            self._abort("superseded by a new assignment", now)
+            self._abort(AbortCause.SUPERSEDED, " by a new assignment", now)
         self._try_start(now)
         return self._flush()
 
@@ -213,7 +214,7 @@ class EpisodeSupervisor:
                 self.rejected_states += 1
                 self._log("error", f"state rejected: non-finite x {list(s.x)}", 1.0)
                 if self.phase == RUNNING:
-                    self._abort("non-finite state", now)
+                    self._abort(AbortCause.NON_FINITE, "", now)
                 return self._flush()
         self.latest, self.latest_time = s, now
         if self.phase == RESETTING and s.stamp >= self.reset_stamp > 0:
@@ -229,7 +230,7 @@ class EpisodeSupervisor:
             self._log("warning", "estop: holding the safe command")
             self._out.append(SafeCommand())
             if self.phase != IDLE:
-                self._abort("estop", now)
+                self._abort(AbortCause.ESTOP, "", now)
         elif was and not self.estop:
             self._log("info", "estop cleared")
             self._try_start(now)
@@ -241,11 +242,11 @@ class EpisodeSupervisor:
             self._out.append(SafeCommand())
             return self._flush()
         if self.phase == RESETTING and now - self.reset_sent > self.reset_timeout:
-            self._abort(f"reset not answered within {self.reset_timeout} s", now)
+            self._abort(AbortCause.RESET_TIMEOUT, f" within {self.reset_timeout} s", now)
         elif self.phase == RUNNING:
             if now - self.latest_time > self.state_timeout:
                 self._out.append(SafeCommand())
-                self._abort(f"stale state: none for {self.state_timeout} s", now)
+                self._abort(AbortCause.STALE_STATE, f": none for {self.state_timeout} s", now)
             elif not self.lockstep:
                 self._act(now)
         elif not self.lockstep:
@@ -262,7 +263,8 @@ class EpisodeSupervisor:
             self._out.append(Later(0.01, ("reset", episode_id)))
             return self._flush()
         if answer is None or not answer.success:
-            self._abort(f"reset failed: {answer.message if answer is not None else 'no response'}", now)
+            self._abort(AbortCause.RESET_FAILED,
+                        f": {answer.message if answer is not None else 'no response'}", now)
             return self._flush()
         self.reset_stamp = max(1, int(answer.stamp))
         if self.latest is not None and self.latest.stamp >= self.reset_stamp:
@@ -320,7 +322,8 @@ class EpisodeSupervisor:
         if self.lockstep and s.stamp <= self.used_stamp:
             return  # each state is used once in lockstep
         if len(s.x) != self.policy.obs_dim:
-            self._abort(f"state has {len(s.x)} values, expected obs_dim = {self.policy.obs_dim}", now)
+            self._abort(AbortCause.STATE_SIZE, f" {len(s.x)} values, expected obs_dim = {self.policy.obs_dim}",
+                        now)
             return
         self.used_stamp = s.stamp
         out = self.runner.step(np.asarray(s.x, dtype=float))
@@ -331,7 +334,8 @@ class EpisodeSupervisor:
             return
         self._out.append(Command(out.u_applied, s.stamp))
 
-    def _abort(self, reason: str, now: float) -> None:
+    def _abort(self, cause: AbortCause, detail: str, now: float) -> None:
+        reason = cause.value + detail
         self._log("warning", f"episode {self.current.episode_id if self.current else '-'} "
                              f"aborted: {reason}")
         if self.current is not None:

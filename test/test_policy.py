@@ -121,3 +121,18 @@ def test_shape_errors():
         p.features(np.zeros((3, 11)))
     with pytest.raises(ValueError, match="phi"):
         p.action(np.zeros(12), np.zeros(12), np.zeros((3, 5)))
+
+
+@pytest.mark.parametrize("mode", ["step", "episode"])
+def test_block_draw_equals_one_draw_per_step(mode):
+    pol = LinearGaussianPolicy([FeatureBlock((0, 1), constant=True)], obs_dim=2)
+    sigma = np.array([0.5, 2.0, 0.1])
+    a = pol.exploration(np.random.default_rng(3), sigma, mode)
+    b = pol.exploration(np.random.default_rng(3), sigma, mode)
+    per_step = np.stack([a.next() for _ in range(7)])
+    block = b.block(7)
+    assert np.array_equal(per_step, block)
+    # the stream is left in the same place: the next draws agree too
+    assert np.array_equal(a.block(3), np.stack([b.next() for _ in range(3)]))
+    if mode == "episode":
+        assert np.array_equal(block, np.repeat(block[:1], 7, axis=0))

@@ -395,3 +395,18 @@ def test_constructor_names_bad_fields():
         make(deploy_theta=np.zeros(2), deploy_horizon=-1)
     with pytest.raises(ValueError, match="retry"):
         make().on_retry(("nothing",), 0.0)
+
+
+def test_abort_causes_are_typed_and_say_whether_a_retry_is_safe():
+    from mcem_ros.assembly import Dropped, DropKind
+    from mcem_ros.episode import AbortCause
+    assert AbortCause.of("stale state: none for 0.5 s") is AbortCause.STALE_STATE
+    assert AbortCause.of("reset failed: no response") is AbortCause.RESET_FAILED
+    assert AbortCause.of("my driver's own words") is AbortCause.OTHER
+    assert AbortCause.STALE_STATE.retry and AbortCause.SUPERSEDED.retry
+    assert not AbortCause.ESTOP.retry and not AbortCause.NON_FINITE.retry and not AbortCause.OTHER.retry
+    assert Dropped("/w0", 3, DropKind.ABORTED, "estop").reason == "aborted: estop"
+    assert not Dropped("/w0", 3, DropKind.ABORTED, "estop").retry
+    assert Dropped("/w0", 3, DropKind.ABORTED, "superseded by a new assignment").retry
+    assert Dropped("/w0", 3, DropKind.MISSING_REWARDS, "missing rewards for 1 of 4 steps").retry
+    assert Dropped("/w0", 3, DropKind.WORKER_LOST, "no publisher").retry

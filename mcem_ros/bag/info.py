@@ -8,7 +8,7 @@ import numpy as np
 import yaml
 
 from .reader import Bag, check_schemas, decode, open_bag, split_topic
-from .reconstruct import (EPISODE_TOPICS, choose_run, expand_bags, reason_category, reconstruct_bag,
+from .reconstruct import (EPISODE_TOPICS, choose_run, expand_bags, reconstruct_bag,
                           runs_in_bag)
 from .types import TOPIC_TYPES
 
@@ -98,7 +98,7 @@ def bag_info(paths: Sequence[Path | str] | Path | str, run: Optional[str] = None
                           "updated": bool(s.updated), "reason": s.reason})
     counts: Dict[str, int] = {}
     for s in skipped:
-        counts[reason_category(s.reason)] = counts.get(reason_category(s.reason), 0) + 1
+        counts[s.kind.value] = counts.get(s.kind.value, 0) + 1
     return {
         "bags": [_bag_entry(b) for b in bags],
         "messages": sum(t["count"] for t in topics.values()),

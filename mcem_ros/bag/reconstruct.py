@@ -17,7 +17,7 @@ from typing import Dict, Iterable, List, Optional, Sequence, Tuple
 
 import numpy as np
 
-from ..assembly import EpisodeAssembler, StepRecord
+from ..assembly import DropKind, EpisodeAssembler, StepRecord
 from ..episode import EpisodeSpec
 from ..episode import Episode
 from ..msgs import policy_from_msg, reward_from_bytes, step_from_bytes
@@ -41,6 +41,7 @@ class Skipped:
     worker: str
     episode_id: int
     reason: str
+    kind: DropKind
 
 
 @dataclass
@@ -55,22 +56,7 @@ class Reconstruction:
     @property
     def skipped_counts(self) -> Dict[str, int]:
         """Number of skipped episodes per reason category."""
-        return dict(Counter(reason_category(s.reason) for s in self.skipped))
-
-
-def reason_category(reason: str) -> str:
-    """A short category for a skip reason (for counts)."""
-    if reason.startswith("aborted"):
-        return "aborted"
-    if reason.startswith("missing rewards"):
-        return "missing rewards"
-    if reason.startswith("missing"):
-        return "missing steps"
-    if reason.startswith("end event reports"):
-        return "bad step count"
-    if reason.startswith("step t="):
-        return "phi/eps length"
-    return reason
+        return dict(Counter(s.kind.value for s in self.skipped))
 
 
 def worker_of(topic: str) -> str:
@@ -182,8 +168,7 @@ def reconstruct_bag(bag: Bag, run: Optional[str] = None) -> Reconstruction:
     asm = EpisodeAssembler()
     for worker, eid in sorted(set(by_episode) | set(ends), key=lambda k: (k[1], k[0])):
         if (worker, eid) not in ends:
-            out.skipped.append(Skipped(str(bag.path), worker, eid,
-                                       "no END/ABORT event (recording stopped mid-episode)"))
+            out.skipped.append(Skipped(str(bag.path), worker, eid, DropKind.NO_END.value, DropKind.NO_END))
             continue
         # one episode at a time through the live assembler: same checks, linear cost
         cands = policies.get(eid, [])
@@ -199,7 +184,7 @@ def reconstruct_bag(bag: Bag, run: Optional[str] = None) -> Reconstruction:
         n, terminal, aborted, reason, now = ends[(worker, eid)]
         asm.end(worker, eid, n, terminal, aborted, reason, now)
         out.episodes.extend(ep for _, ep in asm.poll(float("inf"), flush=True))
-        out.skipped.extend(Skipped(str(bag.path), d.worker, d.episode_id, d.reason)
+        out.skipped.extend(Skipped(str(bag.path), d.worker, d.episode_id, d.reason, d.kind)
                            for d in asm.dropped)
         asm.dropped.clear()
     out.episodes.sort(key=lambda e: (e.episode_id, e.worker))
@@ -231,7 +216,7 @@ def reconstruct(paths: Sequence[Path | str] | Path | str, run: Optional[str] = N
             key = (seed, ep.episode_id)
             if key in keep:
                 total.skipped.append(Skipped(str(p), ep.worker, ep.episode_id,
-                                             f"duplicate of the episode in {keep[key]}"))
+                                             f"duplicate of the episode in {keep[key]}", DropKind.DUPLICATE))
                 continue
             keep[key] = str(p)
             total.episodes.append(ep)

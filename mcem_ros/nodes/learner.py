@@ -18,7 +18,7 @@ from rclpy.node import Node
 
 from mcem_msgs.msg import EpisodeEvent, IterationStats, PolicyParams, Reward, Step
 
-from mcem_ros.assembly import EpisodeAssembler, StepRecord
+from mcem_ros.assembly import Dropped, DropKind, EpisodeAssembler, StepRecord
 from mcem_ros.episode import EpisodeSpec
 from mcem_ros.msgs import policy_to_msg, reward_from_bytes, stats_to_msg, step_from_bytes
 from mcem_ros.nodes.common import (QOS_HISTORY, QOS_LATCHED, QOS_STEPS, QOS_STEPS_OUT, ParameterError,
@@ -26,9 +26,6 @@ from mcem_ros.nodes.common import (QOS_HISTORY, QOS_LATCHED, QOS_STEPS, QOS_STEP
 from mcem_ros.runscope import RunScope, check_run_id, new_run_id
 from mcem_ros.tasks import TASKS, format_blocks, get_task, make_policy, parse_blocks
 
-#: abort reasons that say nothing about the episode's policy: the episode is run again under the
-#: same id (same exploration and noise), so such losses do not change what the run learns
-RETRY_REASONS = ("stale state", "reset", "superseded", "shutdown", "missing", "no policy")
 #: times one episode id is run again before it is given up for a fresh one
 MAX_RETRIES = 3
 
@@ -269,7 +266,7 @@ class LearnerNode(Node):
                 self.get_logger().error(f"worker {w.name or '/'} did not start episode {eid} within "
                                         f"{self.start_timeout} s; it goes to the other workers")
                 w.spec, w.avoid_until = None, now + 10.0
-                self.give_back(eid, "worker lost: episode not started")
+                self.give_back(Dropped(w.name, eid, DropKind.WORKER_LOST, "episode not started"))
                 continue
             if not w.started and now - w.sent > self.assignment_resend:
                 w.pub.publish(w.msg)
@@ -282,21 +279,17 @@ class LearnerNode(Node):
                                     f"episode {eid} goes to the other workers")
             self.assembler.forget(w.name, eid)
             w.spec, w.started, w.ready_since = None, False, -1.0
-            self.give_back(eid, "worker lost")
+            self.give_back(Dropped(w.name, eid, DropKind.WORKER_LOST, "no publisher"))
 
-    def give_back(self, eid: int, reason: str) -> None:
-        """Run episode ``eid`` again under its id, or (retried too often, or an abort that may
-        depend on the policy) replace it by a fresh episode."""
-        n = self.retries.get(eid, 0)
-        if reason.startswith(("aborted", "worker")):
-            cause = reason.partition(": ")[2] if reason.startswith("aborted") else "worker lost"
-            retry = cause.startswith(RETRY_REASONS) or cause == "worker lost"
-        else:
-            retry = True
-        if retry and n < MAX_RETRIES and self.core.retry(eid):
-            self.retries[eid] = n + 1
+    def give_back(self, d: Dropped) -> None:
+        """Run episode ``d`` again under its id, so that the loss cannot change what the run
+        learns; or (retried too often, or an abort that may depend on the policy) replace it by
+        a fresh episode."""
+        n = self.retries.get(d.episode_id, 0)
+        if d.retry and n < MAX_RETRIES and self.core.retry(d.episode_id):
+            self.retries[d.episode_id] = n + 1
             return
-        self.core.drop(eid, reason)
+        self.core.drop(d.episode_id, d.reason)
 
     # -- learning ---------------------------------------------------------------------------
     def collect(self) -> None:
@@ -311,8 +304,8 @@ class LearnerNode(Node):
         for d in self.assembler.dropped:
             self.get_logger().warning(f"{d.worker or '/'} episode {d.episode_id} not usable: {d.reason}")
             if self.live is not None:
-                self.live.on_dropped(d.worker, d.episode_id, d.reason)
-            self.give_back(d.episode_id, d.reason)
+                self.live.on_dropped(d)
+            self.give_back(d)
         self.assembler.dropped.clear()
         if self.core.ready and not self.done:
             res = self.core.update()

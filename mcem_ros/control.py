@@ -7,7 +7,7 @@ from typing import Optional
 import numpy as np
 
 from .episode import EpisodeSpec
-from .policy import EXPLORATION_MODES, Exploration
+from .policy import EXPLORATION_MODES, Exploration, saturation
 from .seeding import episode_streams
 
 
@@ -64,6 +64,7 @@ class EpisodeRunner:
                              f"{self.u_low.size}/{self.u_high.size}")
         if np.any(self.u_low > self.u_high):
             raise ValueError(f"u_low {self.u_low.tolist()} must be <= u_high {self.u_high.tolist()}")
+        self.saturate = saturation(self.u_low, self.u_high)
         self.assignment: Optional[EpisodeSpec] = None
         self.t = 0
         self._explore: Optional[Exploration] = None
@@ -87,7 +88,7 @@ class EpisodeRunner:
         eps = self._explore.next()
         phi = self.policy.features(x)
         u_raw = self.policy.action(a.theta, eps[None, :], phi)[0]
-        u = np.clip(u_raw, self.u_low, self.u_high)
+        u = self.saturate(u_raw)
         out = StepOut(self.t, phi[0], eps, u_raw, u, self.t >= a.horizon)
         self.t += 1
         return out

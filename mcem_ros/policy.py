@@ -8,11 +8,12 @@ All operations are elementwise per row (no BLAS), so a batch of one equals a row
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Any, Dict, List, Sequence, Tuple
+from typing import Any, Callable, Dict, List, Sequence, Tuple
 
 import numpy as np
 import numpy.typing as npt
 from .checks import check_int
+from .models.jit import ensure_compiled, kernel
 
 _LOG_2PI = float(np.log(2.0 * np.pi))
 
@@ -57,6 +58,38 @@ class Exploration:
         return np.repeat(self._held[None, :], int(n_steps), axis=0)
 
 
+def saturation(u_low: npt.ArrayLike, u_high: npt.ArrayLike) -> Callable[[np.ndarray], np.ndarray]:
+    """u -> u clipped to [u_low, u_high] (NaN stays NaN; the identity where unbounded)."""
+    lo, hi = np.asarray(u_low, dtype=float), np.asarray(u_high, dtype=float)
+    if np.all(lo == -np.inf) and np.all(hi == np.inf):
+        return lambda u: u
+    return lambda u: np.minimum(np.maximum(u, lo), hi)
+
+
+@kernel
+def _block_dot_rows(w, phi, starts, out):
+    """out[i, j] = sum_k w[i or 0, k] phi[i, k] over block j = starts[j]..starts[j+1]-1, summed
+    left to right: the same operations, in the same order, for every row."""
+    n, one = phi.shape[0], w.shape[0] == 1
+    for i in range(n):
+        r = 0 if one else i
+        for j in range(starts.shape[0] - 1):
+            a, b = starts[j], starts[j + 1]
+            acc = w[r, a] * phi[i, a]
+            for k in range(a + 1, b):
+                acc += w[r, k] * phi[i, k]
+            out[i, j] = acc
+
+
+def _writable_c(a: npt.ArrayLike) -> np.ndarray:
+    """``a`` as a writable C-contiguous float64 array (the kernel's signature), copied if need be."""
+    out = np.ascontiguousarray(a, dtype=float)
+    return out if out.flags.writeable else out.copy()
+
+
+ensure_compiled("policy", [(_block_dot_rows, "void(float64[:, ::1], float64[:, ::1], int64[::1], float64[:, ::1])")])
+
+
 @dataclass(frozen=True)
 class FeatureBlock:
     """phi_j(x) = [x[indices[0]], ..., x[indices[-1]]] (+ [1] if constant)."""
@@ -98,7 +131,8 @@ class LinearGaussianPolicy:
         self.blocks: Tuple[FeatureBlock, ...] = blocks
         self.obs_dim = int(obs_dim)
         self.block_sizes: Tuple[int, ...] = tuple(b.size for b in blocks)
-        starts = np.concatenate([[0], np.cumsum(self.block_sizes)]).astype(int)
+        starts = np.concatenate([[0], np.cumsum(self.block_sizes)]).astype(np.int64)
+        self._starts = np.ascontiguousarray(starts)
         self.block_slices: Tuple[slice, ...] = tuple(
             slice(int(a), int(b)) for a, b in zip(starts[:-1], starts[1:])
         )
@@ -112,6 +146,8 @@ class LinearGaussianPolicy:
                 src.append(-1)
         self._src = np.array(src, dtype=int)
         self._const = self._src < 0
+        self._gather = np.where(self._const, 0, self._src)  #: the x column of each phi column
+        self._has_const = bool(self._const.any())
 
     # -- construction ------------------------------------------------------------------------
     @classmethod
@@ -150,8 +186,9 @@ class LinearGaussianPolicy:
         x = np.asarray(x, dtype=float)
         if x.ndim != 2 or x.shape[1] != self.obs_dim:
             raise ValueError(f"features: x must have shape (N, {self.obs_dim}), got {x.shape}")
-        phi = x[:, np.where(self._const, 0, self._src)]
-        phi[:, self._const] = 1.0
+        phi = x[:, self._gather]
+        if self._has_const:
+            phi[:, self._const] = 1.0
         return phi
 
     def sample_eps(self, rng: np.random.Generator, sigma: np.ndarray) -> np.ndarray:
@@ -163,14 +200,14 @@ class LinearGaussianPolicy:
         return Exploration(rng, np.broadcast_to(np.asarray(sigma, dtype=float), (self.n_theta,)), mode)
 
     def _block_dot(self, w: np.ndarray, phi: np.ndarray) -> np.ndarray:
-        """Per block sum_k w_k phi_k, summed left to right (N, action_dim)."""
-        prod = w * phi
-        out = np.empty((prod.shape[0], self.action_dim))
-        for j, sl in enumerate(self.block_slices):
-            acc = prod[:, sl.start].copy()
-            for k in range(sl.start + 1, sl.stop):
-                acc += prod[:, k]
-            out[:, j] = acc
+        """Per block sum_k w_k phi_k, summed left to right (N, action_dim); ``w`` is (n_theta,)
+        for every row, or (N, n_theta)."""
+        w2 = _writable_c(w).reshape(-1, self.n_theta)
+        if np.ndim(w) > 2 or w2.shape[0] not in (1, phi.shape[0]):
+            raise ValueError(f"weights must have shape ({self.n_theta},) or ({phi.shape[0]}, {self.n_theta}), "
+                             f"got {np.shape(w)}")
+        out = np.empty((phi.shape[0], self.action_dim))
+        _block_dot_rows(w2, _writable_c(phi), self._starts, out)
         return out
 
     def action(self, theta: np.ndarray, eps: npt.ArrayLike, phi: np.ndarray) -> np.ndarray:
@@ -179,7 +216,7 @@ class LinearGaussianPolicy:
         w = np.asarray(theta, dtype=float) + np.asarray(eps, dtype=float)
         if w.shape[-1] != self.n_theta:
             raise ValueError(f"action: theta + eps must have length {self.n_theta}, got {w.shape}")
-        return self._block_dot(np.broadcast_to(w, phi.shape), phi)
+        return self._block_dot(w, phi)
 
     def mean_action(self, theta: np.ndarray, phi: np.ndarray) -> np.ndarray:
         """theta_j^T phi_j per block (N, action_dim)."""
@@ -189,7 +226,7 @@ class LinearGaussianPolicy:
         """Var(u_j | x) = sum_k sigma_k^2 phi_k^2 over block j (N, action_dim)."""
         phi = self._check_phi(phi)
         s2 = np.asarray(sigma, dtype=float) ** 2
-        return self._block_dot(np.broadcast_to(s2, phi.shape), phi * phi)
+        return self._block_dot(s2, phi * phi)
 
     def log_prob(self, theta: np.ndarray, sigma: np.ndarray, phi: np.ndarray,
                  u_raw: np.ndarray) -> np.ndarray:

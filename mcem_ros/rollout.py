@@ -14,7 +14,7 @@ import numpy as np
 from .episode import Episode, EpisodeSpec, Told, discount_weights
 from .learner import IterationResult, Learner
 from .models.base import BatchModel
-from .policy import LinearGaussianPolicy
+from .policy import LinearGaussianPolicy, saturation
 from .seeding import episode_streams
 from .checks import check_int
 
@@ -33,7 +33,7 @@ def rollout(model: BatchModel, policy: LinearGaussianPolicy, specs: Sequence[Epi
             f"rollout: policy (obs_dim={policy.obs_dim}, action_dim={policy.action_dim}) does not fit "
             f"model {model.name} (obs_dim={model.obs_dim}, action_dim={model.action_dim})"
         )
-    N, n, A = len(specs), policy.n_theta, policy.action_dim
+    N, n = len(specs), policy.n_theta
     for sp in specs:
         if sp.horizon < 0:
             raise ValueError(f"rollout: episode {sp.episode_id} horizon must be >= 0, got {sp.horizon}")
@@ -53,47 +53,49 @@ def rollout(model: BatchModel, policy: LinearGaussianPolicy, specs: Sequence[Epi
         EPS[i, :L] = policy.exploration(st.policy, sp.sigma, sp.exploration).block(L)
         w0[i] = st.dynamics.standard_normal(model.reset_noise_dim)
         W[i, :L - 1] = st.dynamics.standard_normal((L - 1, model.noise_dim))
-    X = np.zeros((N, Lmax, model.obs_dim))
-    PHI = np.zeros((N, Lmax, n))
-    UR = np.zeros((N, Lmax, A))
-    UA = np.zeros((N, Lmax, A))
-    R = np.zeros((N, Lmax))
-    length = np.zeros(N, dtype=int)
     ended_terminal = np.zeros(N, dtype=bool)
-
+    saturate = saturation(model.u_low, model.u_high)
+    # The loop works on the rows still running (compacted only when some end); each step's
+    # arrays are kept as they are and put in episode order once, at the end.
     s = model.reset(w0)
-    terminal = np.zeros(N, dtype=bool)
-    active = np.arange(N)
+    active, th, Ta = np.arange(N), theta, T
+    term = np.zeros(N, dtype=bool)
+    rows: List[np.ndarray] = []
+    cols: Tuple[List[np.ndarray], ...] = ([], [], [], [], [])  # x, phi, u_raw, u_applied, r
     t = 0
-    while active.size:
-        sa = s[active]
-        x = model.observe(sa)
+    while True:
+        x = model.observe(s)
         r = model.reward(x)
-        eps = EPS[active, t]
         phi = policy.features(x)
-        u_raw = policy.action(theta[active], eps, phi)
-        u = np.clip(u_raw, model.u_low, model.u_high)
-        X[active, t], PHI[active, t] = x, phi
-        UR[active, t], UA[active, t], R[active, t] = u_raw, u, r
-        length[active] = t + 1
-        done = terminal[active] | (T[active] == t)
-        ended_terminal[active[done]] = terminal[active[done]]
-        active = active[~done]
-        if not active.size:
-            break
-        s_new, term = model.step(s[active], u[~done], W[active, t])
-        s[active] = s_new
-        terminal[active] = np.asarray(term, dtype=bool)
+        u_raw = policy.action(th, EPS[active, t], phi)
+        u = saturate(u_raw)
+        rows.append(active)
+        for col, v in zip(cols, (x, phi, u_raw, u, r)):
+            col.append(v)
+        done = term | (Ta == t)
+        if done.any():
+            ended_terminal[active[done]] = term[done]
+            keep = ~done
+            active, th, Ta, s, u = active[keep], th[keep], Ta[keep], s[keep], u[keep]
+            if not active.size:
+                break
+        s, term_new = model.step(s, u, W[active, t])
+        term = np.asarray(term_new, dtype=bool)
         t += 1
 
+    episode_of = np.concatenate(rows)
+    order = np.argsort(episode_of, kind="stable")  # by episode, then by t (rows are time-major)
+    length = np.bincount(episode_of, minlength=N)
+    starts = np.concatenate([[0], np.cumsum(length)])
+    X, PHI, UR, UA, R = (np.concatenate(col)[order] for col in cols)
     out = []
     for i, sp in enumerate(specs):
-        L = int(length[i])
+        a, b, L = int(starts[i]), int(starts[i + 1]), int(length[i])
         out.append(Episode(
             episode_id=int(sp.episode_id), iteration=int(sp.iteration), theta=theta[i].copy(),
-            sigma=sigma[i].copy(), horizon=int(sp.horizon), x=X[i, :L].copy(), phi=PHI[i, :L].copy(),
-            eps=EPS[i, :L].copy(), u_raw=UR[i, :L].copy(), u_applied=UA[i, :L].copy(),
-            r=R[i, :L].copy(), terminal=bool(ended_terminal[i]), worker=worker,
+            sigma=sigma[i].copy(), horizon=int(sp.horizon), x=X[a:b], phi=PHI[a:b],
+            eps=EPS[i, :L].copy(), u_raw=UR[a:b], u_applied=UA[a:b],
+            r=R[a:b], terminal=bool(ended_terminal[i]), worker=worker,
             exploration=sp.exploration,
         ))
     return out
@@ -135,24 +137,39 @@ def deterministic_episodes(model: BatchModel, policy: LinearGaussianPolicy, thet
         raise ValueError(f"policy (obs_dim={policy.obs_dim}, action_dim={policy.action_dim}) "
                          f"does not fit model {model.name}")
     n = thetas.shape[0]
+    saturate = saturation(model.u_low, model.u_high)
     disc_w = discount_weights(int(horizon) + 1, gamma)
     s = model.reset(rng.standard_normal((n, model.reset_noise_dim)))
     out = {f"{k}_{a}": np.zeros(n) for k in reward_fns for a in ("sum", "disc")}
     length = np.zeros(n, dtype=int)
     alive = np.ones(n, dtype=bool)
     terminal = np.zeros(n, dtype=bool)
+    everyone = True  # no run has stopped yet: whole-array operations, no masks
     for t in range(int(horizon) + 1):
         x = model.observe(s)
         for k, fn in reward_fns.items():
             r = fn(x)
-            out[f"{k}_sum"][alive] += r[alive]
-            out[f"{k}_disc"][alive] += disc_w[t] * r[alive]
-        length[alive] += 1
-        alive &= ~terminal  # the terminal state's reward counts, then the run stops
+            if everyone:
+                out[f"{k}_sum"] += r
+                out[f"{k}_disc"] += disc_w[t] * r
+            else:
+                out[f"{k}_sum"][alive] += r[alive]
+                out[f"{k}_disc"][alive] += disc_w[t] * r[alive]
+        if everyone:
+            length += 1
+        else:
+            length[alive] += 1
+        if terminal.any():
+            alive &= ~terminal  # the terminal state's reward counts, then the run stops
+            everyone = False
         if t == horizon or not alive.any():
             break
-        u = np.clip(policy.mean_action(thetas, policy.features(x)), model.u_low, model.u_high)
+        u = saturate(policy.mean_action(thetas, policy.features(x)))
         w = rng.standard_normal((n, model.noise_dim))  # drawn for all runs: fixed consumption
+        if everyone:
+            s, term = model.step(s, u, w)
+            terminal = np.array(term, dtype=bool)
+            continue
         idx = np.flatnonzero(alive)
         s_new, term = model.step(s[idx], u[idx], w[idx])
         s = s.copy()

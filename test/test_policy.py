@@ -136,3 +136,27 @@ def test_block_draw_equals_one_draw_per_step(mode):
     assert np.array_equal(a.block(3), np.stack([b.next() for _ in range(3)]))
     if mode == "episode":
         assert np.array_equal(block, np.repeat(block[:1], 7, axis=0))
+
+
+def test_block_sums_are_the_left_to_right_numpy_sums_bit_for_bit():
+    """The compiled per-row block sums do the numpy sums' operations in the same order."""
+    pol = LinearGaussianPolicy([FeatureBlock((0, 1, 2), True), FeatureBlock((3,)),
+                                FeatureBlock((1, 2, 3, 0), True)], 4)
+    rng = np.random.default_rng(1)
+
+    def numpy_sums(w, phi):
+        prod = np.broadcast_to(w, phi.shape) * phi
+        return np.stack([sum(prod[:, k] for k in range(sl.start, sl.stop)) for sl in pol.block_slices], 1)
+
+    for _ in range(50):
+        n = int(rng.integers(1, 40))
+        phi = rng.standard_normal((n, pol.n_theta)) * rng.exponential(10, (n, pol.n_theta))
+        theta, eps = rng.standard_normal(pol.n_theta) * 100, rng.standard_normal((n, pol.n_theta))
+        sigma = rng.exponential(1.0, pol.n_theta)
+        assert np.array_equal(pol.action(theta, eps, phi), numpy_sums(theta + eps, phi))
+        assert np.array_equal(pol.mean_action(theta, phi), numpy_sums(theta, phi))
+        assert np.array_equal(pol.action_variance(sigma, phi), numpy_sums(sigma ** 2, phi * phi))
+    phi.setflags(write=False)  # e.g. decoded from a message buffer
+    assert np.array_equal(pol.mean_action(theta, phi), numpy_sums(theta, phi))
+    with pytest.raises(ValueError, match="weights must have shape"):
+        pol.action(np.zeros((2, pol.n_theta)), 0.0, phi)

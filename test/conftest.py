@@ -17,6 +17,10 @@ REPO = Path(__file__).resolve().parents[1]
 # Every test session talks DDS on loopback only, on a domain of its own.
 os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
 os.environ.setdefault("ROS_DOMAIN_ID", str(random.SystemRandom().randint(1, 100)))
+# with tests spread over worker processes (pytest-xdist), worker k uses the next k-th domain
+_WORKER = os.environ.get("PYTEST_XDIST_WORKER", "")
+if _WORKER.startswith("gw"):
+    os.environ["ROS_DOMAIN_ID"] = str((int(os.environ["ROS_DOMAIN_ID"]) - 1 + int(_WORKER[2:])) % 100 + 1)
 
 
 class Processes:

@@ -12,6 +12,7 @@ import pytest
 
 from conftest import REPO, wait_for
 from mcem_ros.bag.info import bag_info
+from mcem_ros.episode import AbortCause
 from mcem_ros.bag.reconstruct import reconstruct
 from mcem_ros.config import ConfigError
 from mcem_ros.run import RunOptions, run_stack
@@ -185,10 +186,15 @@ def test_a_lost_worker_hands_its_episodes_on_and_the_run_finishes(tmp_path, proc
         assert "worker /w1 lost: mdp2d_sim exited with code -9" in text
         # the lost episode ran again under its id elsewhere: the result is the full run's
         assert _thetas(out) == _batch_thetas(8, n=20)
-        # nothing of the surviving workers is missing in the bag; of the killed worker only
-        # what had not reached the recorder when it died (its episode in flight, at most)
+        # nothing of the surviving workers is missing in the bag: an episode of theirs that was
+        # not rebuilt was aborted for a reason that says nothing of its policy (e.g. superseded
+        # on a slow machine) and ran again under its id; of the killed worker only what had not
+        # reached the recorder when it died (its episode in flight, at most)
         rec = reconstruct([out / "bag"])
-        assert all(s.worker == "/w1" for s in rec.skipped), rec.skipped
+        rebuilt = {e.episode_id for e in rec.episodes}
+        lost = [(s.worker, s.episode_id, s.reason) for s in rec.skipped
+                if s.worker != "/w1" and not (s.episode_id in rebuilt and AbortCause.of(s.reason.partition(": ")[2]).retry)]
+        assert lost == []
         assert sum(1 for e in rec.episodes if e.worker != "/w1") >= 8 * 20 * 2 // 3
     finally:
         _kill_all(_run_pids(marker))

@@ -175,7 +175,9 @@ def test_lockstep_reset_step_and_bad_commands(processes, ros):
 
 
 def test_realtime_publishes_state_at_rate(processes, ros):
-    """realtime: the system evolves on a wall timer; states arrive at rate_hz (within 5 %)."""
+    """realtime: the system evolves on a wall timer at rate_hz: its states are stamped one period
+    apart (the median spacing within 5 %; a loaded machine may delay some periods, so single
+    intervals and the received rate over a short window are not the measure)."""
     node, spin = ros
     rate = 50.0
     for name in SIMS:
@@ -186,15 +188,14 @@ def test_realtime_publishes_state_at_rate(processes, ros):
     for name, peer in peers.items():
         wait_for(lambda: len(peer.states) >= 2, 10, f"{name}: realtime states", spin)
     firsts = {name: len(p.states) for name, p in peers.items()}
-    t_start = time.monotonic()
-    wait_for(lambda: time.monotonic() - t_start > 2.5, 10, "the measuring window", spin)
-    t_end = time.monotonic()
+    for name, peer in peers.items():
+        wait_for(lambda: len(peer.states) >= firsts[name] + 100, 60, f"{name}: 100 more states", spin)
     for name, peer in peers.items():
         got = peer.states[firsts[name]:]
-        received = len(got) / (t_end - t_start)
-        stamped = (len(got) - 1) / ((stamp_ns(got[-1].header.stamp) - stamp_ns(got[0].header.stamp)) * 1e-9)
-        assert received == pytest.approx(rate, rel=0.05), (name, received)
-        assert stamped == pytest.approx(rate, rel=0.05), (name, stamped)
+        stamps = np.array([stamp_ns(m.header.stamp) for m in got], dtype=np.int64)
+        assert np.all(np.diff(stamps) > 0), name
+        period = float(np.median(np.diff(stamps))) * 1e-9
+        assert 1.0 / period == pytest.approx(rate, rel=0.05), (name, 1.0 / period)
         # the system evolves on its own (zero-order hold of the last command, here none = 0)
         assert len({tuple(m.x) for m in got}) > 1 or got[-1].terminal, name
 

@@ -20,36 +20,29 @@ aborted episode gets a new id for the same slot. pycma draws its normal numbers 
 process cannot disturb it); these are the draws the batch baseline ``run_cma`` gets from the
 global stream seeded with seed + 1, so both propose the same candidates for the same fitness.
 
-Checkpoints are .npz files read with ``allow_pickle=False``: no pickle of the pycma object is
-stored. They hold the fitness values of every finished generation and the pycma state is
-rebuilt by replaying them (ask, tell) from the start; the replayed mean and current candidates
-are compared bit for bit with the stored ones, so a checkpoint from a different pycma or numpy
-build gives a clear error instead of a silently different run. A checkpoint is therefore plain
-data: loading one cannot run code (``es.pickle_dumps()`` would need ``pickle.loads`` on the
-file's bytes, which trusts the file like a Python program).
+Checkpoints (:mod:`mcem_ros.cma_checkpoint`) are plain .npz data: the fitness values of every
+finished generation, replayed into a fresh pycma on loading and checked bit for bit. The
+settings of a run are checked by :mod:`mcem_ros.cma_settings`.
 
 CMA-ES cannot reweight episodes of other policies (there is no importance weight for a
 ranking): :attr:`CmaLearner.reweightable` is False and :meth:`CmaLearner.seed_buffer` raises.
 """
 from __future__ import annotations
 
-import json
-import math
 import os
 from typing import Any, Dict, List, Mapping, Optional, Protocol, Sequence, Tuple, Union
 
 import numpy as np
 from numpy.typing import ArrayLike
 
-from .episode import Episode, discounted_return
-from .checkpoint import pack as _pack, unpack as _unpack, write_npz
-from .episode import EpisodeSpec, Told
-from .learner import IterationResult, Learner
+from . import cma_checkpoint
+from .checks import check_int
+from .cma_checkpoint import CHECKPOINT_KIND, CHECKPOINT_VERSION, checkpoint_kind  # noqa: F401 (re-export)
+from .cma_settings import SETTINGS, cma_arguments, default_popsize, mean_horizon  # noqa: F401 (re-export)
+from .episode import Episode, EpisodeSpec, IterationResult, Told, discounted_return
+from .learner import Learner
 from .ledger import EpisodeLedger
 from .policy import LinearGaussianPolicy
-
-CHECKPOINT_KIND = "cma-es"
-CHECKPOINT_VERSION = 1
 
 #: pycma options of every generation (besides popsize and randn): never stop on its own criteria
 CMA_OPTIONS: Dict[str, Any] = {"verbose": -9, "tolfun": 0, "tolx": 0, "tolfunhist": 0,
@@ -64,25 +57,6 @@ class SeededRandn:
 
     def __call__(self, *shape: int) -> np.ndarray:
         return self.rs.randn(*shape)
-
-
-def default_popsize(n_theta: int) -> int:
-    """pycma's default population size 4 + floor(3 ln n)."""
-    return 4 + int(math.floor(3 * math.log(max(int(n_theta), 1))))
-
-
-def mean_horizon(delta: float) -> int:
-    """round(E[T]) = round(delta / (1 - delta)) of the MCEM horizon T ~ (1 - delta) delta^T."""
-    if not (np.isfinite(delta) and 0.0 < delta < 1.0):
-        raise ValueError(f"delta must be in (0, 1), got {delta}")
-    return int(round(delta / (1.0 - delta)))
-
-
-def _int_at_least(name: str, v: Any, lo: int) -> int:
-    if isinstance(v, bool) or not isinstance(v, (int, np.integer, float, np.floating)) \
-            or not np.isfinite(v) or int(v) != v or v < lo:
-        raise ValueError(f"{name} must be an integer >= {lo}, got {v!r}")
-    return int(v)
 
 
 class _AskTell(Protocol):
@@ -118,11 +92,11 @@ class CmaLearner(EpisodeLedger):
                              f"got {sigma0!r}")
         if popsize is None:
             popsize = default_popsize(n)
-        self.popsize = _int_at_least("CmaLearner.popsize", popsize, 2)
-        self.episodes_per_candidate = _int_at_least("CmaLearner.episodes_per_candidate",
+        self.popsize = check_int("CmaLearner.popsize", popsize, 2)
+        self.episodes_per_candidate = check_int("CmaLearner.episodes_per_candidate",
                                                     episodes_per_candidate, 1)
-        self.horizon = _int_at_least("CmaLearner.horizon", horizon, 0)
-        self.run_seed = _int_at_least("CmaLearner.run_seed", run_seed, 0)
+        self.horizon = check_int("CmaLearner.horizon", horizon, 0)
+        self.run_seed = check_int("CmaLearner.run_seed", run_seed, 0)
         if isinstance(gamma, bool) or not (np.isfinite(gamma) and 0.0 <= gamma <= 1.0):
             raise ValueError(f"CmaLearner.gamma must be in [0, 1], got {gamma!r}")
         self.gamma = float(gamma)
@@ -279,20 +253,8 @@ class CmaLearner(EpisodeLedger):
         self._history.append(told)
         self._asked = self._es.ask()
         self._set_generation_arrays()
-        if fresh:
-            mean_ret = float(np.mean([np.sum(e.r) for e in fresh]))
-            mean_disc = float(np.mean([discounted_return(e.r, self.gamma) for e in fresh]))
-        else:
-            mean_ret = mean_disc = float("nan")
-        natives = [e.r_native for e in fresh if e.r_native is not None]
-        native = (float(np.mean([np.sum(r) for r in natives]))
-                  if fresh and len(natives) == len(fresh) else None)
-        result = IterationResult(
-            iteration=k, theta_old=theta_old, theta=self.theta.copy(), sigma=self.sigma.copy(),
-            episodes=len(fresh), reused=0, dropped=self._dropped, ess=float(len(fresh)),
-            mean_return=mean_ret, mean_discounted_return=mean_disc, updated=updated, reason=reason,
-            aborted=self._aborted, mean_native_return=native,
-            episode_ids=tuple(int(e.episode_id) for e in fresh))
+        result = self._result(k, theta_old, self.theta, self.sigma, fresh, fresh, 0,
+                              float(len(fresh)), updated, reason)
         self.iteration = k + 1
         self._reset_generation()
         self._dropped = self._aborted = 0
@@ -309,98 +271,23 @@ class CmaLearner(EpisodeLedger):
 
     def state_dict(self) -> Dict[str, Any]:
         """{'meta': JSON-able dict, 'arrays': dict of numpy arrays}: everything to resume."""
-        told = np.array([h is not None for h in self._history], dtype=bool)
-        fit = np.array([h if h is not None else [np.nan] * self.popsize for h in self._history],
-                       dtype=float).reshape(len(self._history), self.popsize)
-        meta = {
-            "kind": CHECKPOINT_KIND, "version": CHECKPOINT_VERSION, "config": self.config(),
-            "cma_version": self._cma_version, "iteration": self.iteration, "next_id": self._next_id,
-            "free": list(self._free),
-            "outstanding": [[i, it, s] for i, (it, s) in sorted(self._outstanding.items())],
-            "current_slots": [self._current[i][0] for i in sorted(self._current)],
-            "dropped": self._dropped, "aborted": self._aborted, "run_id": self.run_id,
-        }
-        arrays = {"theta0": self.theta0.copy(), "sigma0": np.array([self.sigma0]),
-                  "history_fitness": fit, "history_told": told, "theta": self.theta.copy(),
-                  "candidates": self._cands.copy()}
-        a, m = _pack([self._current[i][1] for i in sorted(self._current)], "current", self.policy)
-        arrays.update(a)
-        meta.update(m)
-        return {"meta": meta, "arrays": arrays}
+        return cma_checkpoint.state_dict(self)
 
     def load_state_dict(self, state: Dict[str, Any]) -> None:
         """Restore :meth:`state_dict` (pycma state by replay, checked bit for bit); handed-out
         specs of the current generation are asked again."""
-        meta, arrays = state["meta"], state["arrays"]
-        _check_kind(meta)
-        if meta["config"]["policy"] != self.policy.to_spec():
-            raise ValueError("checkpoint policy spec differs from this learner's policy")
-        fit = np.asarray(arrays["history_fitness"], dtype=float)
-        told = np.asarray(arrays["history_told"], dtype=bool)
-        if fit.shape != (len(told), self.popsize) or len(told) != int(meta["iteration"]):
-            raise ValueError(f"checkpoint: history_fitness has shape {fit.shape}, expected "
-                             f"({meta['iteration']}, {self.popsize})")
-        self._start_es()
-        self._history = []
-        for g in range(len(told)):
-            h = [float(v) for v in fit[g]] if told[g] else None
-            if h is not None:
-                self._es.tell(self._asked, h)
-            self._history.append(h)
-            self._asked = self._es.ask()
-        self._set_generation_arrays()
-        if not (np.array_equal(self.theta, arrays["theta"])
-                and np.array_equal(self._cands, arrays["candidates"])):
-            raise ValueError(
-                f"checkpoint: replaying its {len(told)} generations with cma {self._cma_version} does "
-                f"not reproduce the stored mean and candidates (written with cma "
-                f"{meta.get('cma_version')}); resume with that version")
-        self.iteration, self._next_id = int(meta["iteration"]), int(meta["next_id"])
-        self._free = [int(s) for s in meta["free"]]
-        self._outstanding = {int(i): (int(it), int(s)) for i, it, s in meta["outstanding"]}
-        self._dropped, self._aborted = int(meta["dropped"]), int(meta["aborted"])
-        self.run_id = str(meta.get("run_id", ""))
-        eps = _unpack(arrays, meta, "current")
-        self._current = {e.episode_id: (int(s), e) for s, e in zip(meta["current_slots"], eps)}
-        self._reissue = sorted(i for i, (it, _) in self._outstanding.items() if it == self.iteration)
+        cma_checkpoint.load_state_dict(self, state)
 
     def save_checkpoint(self, path: Union[str, os.PathLike]) -> None:
         """Write an .npz checkpoint atomically (temporary file + rename); plain arrays only."""
-        write_npz(path, self.state_dict())
+        cma_checkpoint.save_checkpoint(self, path)
 
     @classmethod
     def load_checkpoint(cls, path: Union[str, os.PathLike],
                         policy: Optional[LinearGaussianPolicy] = None) -> "CmaLearner":
         """CmaLearner restored from :meth:`save_checkpoint`; the policy is rebuilt from the file
         if omitted."""
-        meta, arrays = _read_npz(path)
-        _check_kind(meta)
-        cfg = dict(meta["config"])
-        spec = cfg.pop("policy")
-        policy = policy or LinearGaussianPolicy.from_spec(spec)
-        learner = cls(policy, arrays["theta0"], float(arrays["sigma0"][0]), **cfg)
-        learner.load_state_dict({"meta": meta, "arrays": arrays})
-        return learner
-
-
-def _check_kind(meta: Dict[str, Any]) -> None:
-    if meta.get("kind") != CHECKPOINT_KIND or meta.get("version") != CHECKPOINT_VERSION:
-        raise ValueError(f"checkpoint is not a CMA-ES checkpoint of version {CHECKPOINT_VERSION} "
-                         f"(kind {meta.get('kind')!r}, version {meta.get('version')!r})")
-
-
-def _read_npz(path: Union[str, os.PathLike]) -> Tuple[Dict[str, Any], Dict[str, np.ndarray]]:
-    with np.load(os.fspath(path), allow_pickle=False) as z:
-        meta = json.loads(str(z["meta_json"]))
-        arrays = {k: z[k] for k in z.files if k != "meta_json"}
-    return meta, arrays
-
-
-def checkpoint_kind(path: Union[str, os.PathLike]) -> str:
-    """'cma-es' for a :class:`CmaLearner` checkpoint, 'mcem' for a :class:`Learner` one."""
-    with np.load(os.fspath(path), allow_pickle=False) as z:
-        meta = json.loads(str(z["meta_json"]))
-    return CHECKPOINT_KIND if meta.get("kind") == CHECKPOINT_KIND else "mcem"
+        return cma_checkpoint.load_checkpoint(cls, path, policy)
 
 
 def load_learner_checkpoint(path: Union[str, os.PathLike],
@@ -411,67 +298,6 @@ def load_learner_checkpoint(path: Union[str, os.PathLike],
     return Learner.load_checkpoint(path, policy=policy)
 
 
-#: settings of :func:`build_cma_learner` (all optional)
-SETTINGS = ("popsize", "episodes_per_candidate", "episodes_per_iteration", "horizon", "delta",
-            "sigma0", "theta0", "run_seed", "gamma")
-
-
 def build_cma_learner(settings: Mapping[str, Any], policy: LinearGaussianPolicy, task) -> CmaLearner:
-    """A CmaLearner from settings (see :data:`SETTINGS`; None or missing = default).
-
-    popsize (default: from episodes_per_iteration / episodes_per_candidate when that is given,
-    else pycma's 4 + floor(3 ln n)); episodes_per_candidate m (1); episodes_per_iteration (if
-    given with popsize it must equal popsize * m); horizon T (default round(delta / (1 - delta))
-    with delta 0.99); sigma0 (number or list, the largest is used; task.sigma); theta0
-    (task.theta0); run_seed (0); gamma (task.gamma).
-    """
-    unknown = sorted(set(settings) - set(SETTINGS))
-    if unknown:
-        raise ValueError(f"build_cma_learner: unknown settings {unknown}; allowed {list(SETTINGS)}")
-    s = {k: settings.get(k) for k in SETTINGS}
-    m = 1 if s["episodes_per_candidate"] is None else _int_at_least(
-        "setting 'episodes_per_candidate'", s["episodes_per_candidate"], 1)
-    popsize = s["popsize"]
-    if popsize is not None:
-        popsize = _int_at_least("setting 'popsize'", popsize, 2)
-    if s["episodes_per_iteration"] is not None:
-        epi = _int_at_least("setting 'episodes_per_iteration'", s["episodes_per_iteration"], 2)
-        if popsize is None:
-            if epi % m or epi // m < 2:
-                raise ValueError(f"setting 'episodes_per_iteration' = {epi} must be a multiple "
-                                 f">= 2 x of 'episodes_per_candidate' = {m}")
-            popsize = epi // m
-        elif popsize * m != epi:
-            raise ValueError(f"setting 'episodes_per_iteration' = {epi} must equal 'popsize' x "
-                             f"'episodes_per_candidate' = {popsize} x {m}")
-    if s["horizon"] is not None:
-        horizon = _int_at_least("setting 'horizon'", s["horizon"], 0)
-    else:
-        delta = 0.99 if s["delta"] is None else s["delta"]
-        try:
-            horizon = mean_horizon(float(delta))
-        except (TypeError, ValueError):
-            raise ValueError(f"setting 'delta' must be in (0, 1), got {delta!r}") from None
-    n = policy.n_theta
-    theta0 = list(task.theta0) if s["theta0"] is None or len(np.atleast_1d(s["theta0"])) == 0 \
-        else s["theta0"]
-    try:
-        theta0 = np.asarray(theta0, dtype=float)
-    except (TypeError, ValueError):
-        raise ValueError(f"setting 'theta0' must be {n} numbers, got {theta0!r}") from None
-    if theta0.shape != (n,) or not np.all(np.isfinite(theta0)):
-        raise ValueError(f"setting 'theta0' must be {n} finite numbers, got {theta0.tolist()}")
-    sigma0 = task.sigma if s["sigma0"] is None else s["sigma0"]
-    try:
-        s0 = np.atleast_1d(np.asarray(sigma0, dtype=float))
-    except (TypeError, ValueError):
-        raise ValueError(f"setting 'sigma0' must be a number > 0 or {n} of them, got {sigma0!r}") from None
-    if s0.ndim != 1 or s0.size not in (1, n) or not np.all(np.isfinite(s0)) or np.any(s0 <= 0):
-        raise ValueError(f"setting 'sigma0' must be a number > 0 or {n} of them, got {sigma0!r}")
-    run_seed = 0 if s["run_seed"] is None else _int_at_least("setting 'run_seed'", s["run_seed"], 0)
-    gamma = float(task.gamma) if s["gamma"] is None else s["gamma"]
-    if isinstance(gamma, bool) or not isinstance(gamma, (int, float, np.floating)) \
-            or not (np.isfinite(gamma) and 0.0 <= gamma <= 1.0):
-        raise ValueError(f"setting 'gamma' must be in [0, 1], got {gamma!r}")
-    return CmaLearner(policy, theta0, s0, popsize=popsize, episodes_per_candidate=m,
-                      horizon=horizon, run_seed=run_seed, gamma=float(gamma))
+    """A CmaLearner from settings (see :func:`mcem_ros.cma_settings.cma_arguments`)."""
+    return CmaLearner(policy, **cma_arguments(settings, policy, task))

@@ -13,7 +13,7 @@ from . import checkpoint
 from .checks import check_int
 from .checkpoint import CHECKPOINT_VERSION  # noqa: F401 (re-export)
 from .episode import (Episode, EpisodeBatch, EpisodeSpec, IterationResult, Told,  # noqa: F401 (re-export)
-                      check_episode, discounted_return)
+                      check_episode)
 from .importance import IMPORTANCE_KINDS, episode_importance
 from .ledger import EpisodeLedger
 from .mstep import METRICS, mstep
@@ -228,21 +228,8 @@ class Learner(EpisodeLedger):
             theta_new, updated, reason = res.theta, res.updated, res.reason
             if updated and self.sigma_rule.scheme != "none":
                 sigma_new = next_sigma(self, batch, chosen, theta_old, theta_new, sigma_old, ew, rw)
-        if fresh:
-            mean_ret = float(np.mean([np.sum(e.r) for e in fresh]))
-            mean_disc = float(np.mean([discounted_return(e.r, self.gamma) for e in fresh]))
-        else:
-            mean_ret = mean_disc = float("nan")
-        natives = [e.r_native for e in fresh if e.r_native is not None]
-        native = (float(np.mean([np.sum(r) for r in natives]))
-                  if fresh and len(natives) == len(fresh) else None)
-        result = IterationResult(
-            iteration=k, theta_old=theta_old, theta=theta_new.copy(), sigma=sigma_new.copy(),
-            episodes=len(fresh), reused=reused, dropped=self._dropped, ess=ess,
-            mean_return=mean_ret, mean_discounted_return=mean_disc, updated=updated, reason=reason,
-            aborted=self._aborted, mean_native_return=native,
-            episode_ids=tuple(int(e.episode_id) for e in chosen),
-        )
+        result = self._result(k, theta_old, theta_new, sigma_new, fresh, chosen, reused, ess,
+                              updated, reason)
         # advance to the next iteration
         self.theta, self.sigma = theta_new, sigma_new
         self.iteration = k + 1

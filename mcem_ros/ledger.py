@@ -1,10 +1,13 @@
 """The bookkeeping of handed-out episodes that every ask/tell learner shares (MCEM/PoWER and
-CMA-ES): which are outstanding, which are asked again under their id, which were given up."""
+CMA-ES): which are outstanding, which are asked again under their id, which were given up,
+and the figures of an update's fresh episodes."""
 from __future__ import annotations
 
-from typing import Any, Dict, List, Optional, Tuple
+from typing import Any, Dict, List, Optional, Sequence, Tuple
 
-from .episode import Episode, Told
+import numpy as np
+
+from .episode import Episode, IterationResult, Told, discounted_return
 
 
 class EpisodeLedger:
@@ -21,6 +24,7 @@ class EpisodeLedger:
     _aborted: int
     iteration: int
     episodes_per_iteration: int
+    gamma: float
 
     def _replace(self, second: int) -> None:
         """A handed-out episode of the current iteration was given up (``second``: its slot or
@@ -77,6 +81,26 @@ class EpisodeLedger:
         if it == self.iteration:
             self._replace(second)
         return True
+
+    def _result(self, k: int, theta_old: np.ndarray, theta: np.ndarray, sigma: np.ndarray,
+                fresh: Sequence[Episode], used: Sequence[Episode], reused: int, ess: float,
+                updated: bool, reason: str) -> IterationResult:
+        """The IterationResult of update() k: mean (discounted, native) returns of the ``fresh``
+        episodes, the ids of the ``used`` ones, the dropped / aborted counts since the last update."""
+        if fresh:
+            mean_ret = float(np.mean([np.sum(e.r) for e in fresh]))
+            mean_disc = float(np.mean([discounted_return(e.r, self.gamma) for e in fresh]))
+        else:
+            mean_ret = mean_disc = float("nan")
+        natives = [e.r_native for e in fresh if e.r_native is not None]
+        native = (float(np.mean([np.sum(r) for r in natives]))
+                  if fresh and len(natives) == len(fresh) else None)
+        return IterationResult(
+            iteration=k, theta_old=theta_old, theta=theta.copy(), sigma=sigma.copy(),
+            episodes=len(fresh), reused=reused, dropped=self._dropped, ess=ess,
+            mean_return=mean_ret, mean_discounted_return=mean_disc, updated=updated, reason=reason,
+            aborted=self._aborted, mean_native_return=native,
+            episode_ids=tuple(int(e.episode_id) for e in used))
 
     @property
     def ready(self) -> bool:

@@ -111,6 +111,7 @@ class EstimatedRobba:
         self.reset_noise_dim = model.reset_noise_dim + self.sensors.reset_noise_dim + self.sensors.noise_dim
         self.u_low, self.u_high = model.u_low, model.u_high
         self.dt, self.max_steps = model.dt, getattr(model, "max_steps", 0)
+        self.terminal_reason = model.terminal_reason  #: a fall of the true state, as Robba's
 
     def reset(self, w0: np.ndarray) -> np.ndarray:
         """New batch: robots, sensors and filters; the first sample is taken with u = 0."""

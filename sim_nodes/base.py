@@ -139,7 +139,7 @@ class SimNode(Node):
         self.s, term = self.model.step(self.s, u[None, :], w)
         self.t += 1
         if term[0]:
-            self.terminal, self.reason = True, getattr(self.model, "terminal_reason", "terminal")
+            self.terminal, self.reason = True, self.model.terminal_reason
         elif self.max_steps and self.t >= self.max_steps:
             self.terminal, self.reason = True, "time limit"
         if tick:

@@ -26,9 +26,7 @@ class HelicopterSim(SimNode):
         noise = declare(self, "noise", True, "AR(1) process noise on forces and rates")
         wind_n = declare(self, "wind_n", 0.0, "wind towards north [m/s]", lo=-MAX_WIND, hi=MAX_WIND)
         wind_e = declare(self, "wind_e", 0.0, "wind towards east [m/s]", lo=-MAX_WIND, hi=MAX_WIND)
-        model = Helicopter(noise=noise, wind=(wind_n, wind_e))
-        model.terminal_reason = "crash"  # the reason SimNode reports when step() says terminal
-        return model
+        return Helicopter(noise=noise, wind=(wind_n, wind_e))
 
     def native_reward(self, s: np.ndarray, x: np.ndarray, terminal: bool) -> float:
         """The competition's per-step reward of this state, the crash penalty on a crash."""

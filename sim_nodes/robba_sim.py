@@ -95,9 +95,7 @@ class RobbaSim(SimNode):
             params = RobbaParams.from_yaml(path) if path else RobbaParams()
         except (OSError, ValueError, TypeError) as exc:
             raise ParameterError(f"robba_sim: parameter 'params_file' = {path!r}: {exc}") from exc
-        model = Robba(params)
-        model.terminal_reason = "fallen"  # the reason SimNode reports when step() says terminal
-        return model
+        return Robba(params)
 
     # -- episode ------------------------------------------------------------------------------
     def on_reset(self, req: ResetEpisode.Request, resp: ResetEpisode.Response) -> ResetEpisode.Response:

@@ -207,6 +207,19 @@ def test_every_model_names_its_terminal_reason():
     assert Robba().terminal_reason == "fallen"
 
 
+def test_terminal_reason_is_part_of_the_protocol():
+    from types import SimpleNamespace
+
+    from mcem_ros.models.base import BatchModel
+    m = MDP2D()
+    members = ("name", "obs_dim", "action_dim", "noise_dim", "reset_noise_dim", "u_low", "u_high",
+               "dt", "max_steps", "reset", "step", "observe", "reward")
+    bare = SimpleNamespace(**{k: getattr(m, k) for k in members})
+    assert not isinstance(bare, BatchModel)
+    bare.terminal_reason = m.terminal_reason
+    assert isinstance(bare, BatchModel)
+
+
 # -- the disk cache --------------------------------------------------------------------------
 
 _DIGEST = r"""
@@ -231,8 +244,8 @@ def digest():
     return h.hexdigest()
 """
 _RUN = _DIGEST + r"""
-from mcem_ros.models.helicopter import _step_rows
-print(digest(), sum(_step_rows.stats.cache_hits.values()), _step_rows.stats.cache_path)
+from mcem_ros.models.helicopter_kernels import step_rows
+print(digest(), sum(step_rows.stats.cache_hits.values()), step_rows.stats.cache_path)
 """
 
 
@@ -243,10 +256,35 @@ def _digest_here() -> str:
     return ns["digest"]()
 
 
+#: the modules of mcem_ros outside models/ that the models import (the one integer check)
+_MODEL_DEPENDENCIES = ("checks.py",)
+
+
+def _package_imports_of_models() -> set:
+    """File names of the mcem_ros modules outside models/ that models/*.py import at module
+    level (an import inside a function, like helicopter's of the policy, runs only when called)."""
+    import ast
+    out = set()
+    for f in (REPO / "mcem_ros" / "models").glob("*.py"):
+        for node in ast.parse(f.read_text()).body:
+            if isinstance(node, ast.ImportFrom):
+                mod = node.module or ""
+                if node.level == 2 or (node.level == 0 and mod.startswith("mcem_ros.")
+                                       and not mod.startswith("mcem_ros.models")):
+                    out.add(mod.split(".")[-1] + ".py")
+    return out
+
+
+def test_models_import_only_what_the_install_copy_holds():
+    assert _package_imports_of_models() == set(_MODEL_DEPENDENCIES)
+
+
 def _copy_package(dst: Path) -> Path:
-    """mcem_ros/__init__.py and mcem_ros/models/*.py copied to dst (no caches): a fresh install."""
+    """mcem_ros/__init__.py, the modules the models import and mcem_ros/models/*.py copied to
+    dst (no caches): a fresh install of the models alone."""
     (dst / "mcem_ros" / "models").mkdir(parents=True)
-    shutil.copy(REPO / "mcem_ros" / "__init__.py", dst / "mcem_ros")
+    for name in ("__init__.py",) + _MODEL_DEPENDENCIES:
+        shutil.copy(REPO / "mcem_ros" / name, dst / "mcem_ros")
     for f in (REPO / "mcem_ros" / "models").glob("*.py"):
         shutil.copy(f, dst / "mcem_ros" / "models")
     return dst / "mcem_ros" / "models"

@@ -94,3 +94,9 @@ def test_bad_params():
         RobbaParams.from_dict({"wheel_radius": -1.0})
     with pytest.raises(ValueError, match="unknown"):
         RobbaParams.from_dict({"wheel_radiu": 0.06})
+
+
+def test_estimate_in_the_loop_ends_for_the_same_reason():
+    from mcem_ros.estimated import EstimatedRobba
+    em = EstimatedRobba(Robba())
+    assert isinstance(em, BatchModel) and em.terminal_reason == Robba.terminal_reason == "fallen"

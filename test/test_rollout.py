@@ -16,6 +16,7 @@ class LinearSystem:
     name = "linear"
     obs_dim, action_dim, noise_dim, reset_noise_dim = 2, 1, 2, 2
     dt, max_steps = 0.1, 0
+    terminal_reason = "out of range"  #: step() is terminal when |position| > 2
 
     def __init__(self):
         self.u_low, self.u_high = np.array([-1.0]), np.array([1.0])
@@ -45,6 +46,7 @@ class Bandit:
     name = "bandit"
     obs_dim, action_dim, noise_dim, reset_noise_dim = 2, 1, 0, 1
     dt, max_steps = 1.0, 0
+    terminal_reason = "pulled"  #: every step() is terminal: one pull per episode
 
     def __init__(self):
         self.u_low, self.u_high = np.array([-np.inf]), np.array([np.inf])

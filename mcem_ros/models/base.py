@@ -1,7 +1,7 @@
 """The protocol every batch dynamics model implements (2-D MDP, helicopter, Robba)."""
 from __future__ import annotations
 
-from typing import Protocol, Tuple, runtime_checkable
+from typing import Any, Protocol, Tuple, runtime_checkable
 
 import numpy as np
 
@@ -14,9 +14,8 @@ class BatchModel(Protocol):
     streams: ``reset(w0)`` with ``w0`` of shape (N, reset_noise_dim), ``step(s, u, w)`` with
     ``w`` of shape (N, noise_dim). Operations are elementwise per row (no BLAS reductions across
     the batch), so a batch of one gives bit-identical results to a row of a larger batch.
-
-    The models of this package also name why ``step`` says terminal in ``terminal_reason``
-    (e.g. "crash"); it is not required of every model (SimNode reports "terminal" without it).
+    ``terminal_reason`` names why ``step`` says terminal (e.g. "crash"); a simulator node
+    reports it as the episode's end reason.
     """
 
     name: str
@@ -28,6 +27,7 @@ class BatchModel(Protocol):
     u_high: np.ndarray
     dt: float  #: seconds per control step
     max_steps: int  #: task's own episode limit (steps); 0 = none
+    terminal_reason: str  #: why step() says terminal, e.g. "crash", "fallen", "goal"
 
     def reset(self, w0: np.ndarray) -> np.ndarray:
         """Initial internal states s (N, state_dim) from reset noise w0 (N, reset_noise_dim)."""
@@ -59,3 +59,22 @@ def check_step(s: np.ndarray, u: np.ndarray, w: np.ndarray, state_dim: int, acti
     if not (u.shape[0] == w.shape[0] == s.shape[0]):
         raise ValueError(f"s, u, w must share N, got {s.shape[0]}, {u.shape[0]}, {w.shape[0]}")
     return s, u, w
+
+
+def run_step(step_rows: Any, consts: np.ndarray, s: np.ndarray, u: np.ndarray, w: np.ndarray,
+             state_dim: int, action_dim: int, noise_dim: int) -> Tuple[np.ndarray, np.ndarray]:
+    """(s', terminal) of a step kernel ``step_rows(s, u, w, consts, out, terminal)``.
+
+    The inputs go to the kernel as they are; those its signature does not take (other dtypes
+    or layouts, lists) or of wrong shapes are converted or refused by :func:`check_step`.
+    """
+    try:
+        n = s.shape[0]
+        out, terminal = np.empty((n, state_dim)), np.empty(n, dtype=np.bool_)
+        step_rows(s, u, w, consts, out, terminal)
+    except (AttributeError, IndexError, TypeError, ValueError):
+        s, u, w = check_step(s, u, w, state_dim, action_dim, noise_dim)  # the clear error, or converted
+        n = s.shape[0]
+        out, terminal = np.empty((n, state_dim)), np.empty(n, dtype=np.bool_)
+        step_rows(s, u, w, consts, out, terminal)
+    return out, terminal

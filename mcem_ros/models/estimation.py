@@ -12,6 +12,8 @@ import numpy as np
 from numpy.typing import ArrayLike
 from filterpy.kalman import KalmanFilter
 
+from ..checks import check_int
+
 DEG = 180.0 / np.pi
 _AXES = {"x": 0, "y": 1, "z": 2}
 
@@ -42,8 +44,7 @@ class TiltEstimator:
                      ("wheel_radius", wheel_radius), ("q_wheel_accel", q_wheel_accel)):
             if not (np.isfinite(v) and v > 0):
                 raise ValueError(f"{f} must be finite and > 0, got {v}")
-        if int(encoder_ppr) != encoder_ppr or encoder_ppr < 1:
-            raise ValueError(f"encoder_ppr must be an integer >= 1, got {encoder_ppr}")
+        check_int("encoder_ppr", encoder_ppr, 1)
         if pitch_axis not in _AXES:
             raise ValueError(f"pitch_axis must be one of 'x', 'y', 'z', got {pitch_axis!r}")
         self.dt = float(dt)

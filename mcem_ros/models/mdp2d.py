@@ -6,7 +6,7 @@ from typing import Tuple
 
 import numpy as np
 
-from .base import check_batch, check_step
+from .base import check_batch, run_step
 from .jit import B1C, F1C, F2, F2C, ensure_compiled, kernel
 
 
@@ -86,16 +86,7 @@ class MDP2D:
 
     def step(self, s: np.ndarray, u: np.ndarray, w: np.ndarray) -> Tuple[np.ndarray, np.ndarray]:
         """One transition; terminal only if goal_terminates and the new state is in the goal."""
-        try:
-            n = s.shape[0]
-            sn, terminal = np.empty((n, 2)), np.empty(n, dtype=np.bool_)
-            _step_rows(s, u, w, self._p, sn, terminal)
-        except (AttributeError, IndexError, TypeError, ValueError):
-            s, u, w = check_step(s, u, w, 2, 1, 2)  # the clear error, or inputs converted
-            n = s.shape[0]
-            sn, terminal = np.empty((n, 2)), np.empty(n, dtype=np.bool_)
-            _step_rows(s, u, w, self._p, sn, terminal)
-        return sn, terminal
+        return run_step(_step_rows, self._p, s, u, w, 2, 1, 2)
 
     def observe(self, s: np.ndarray) -> np.ndarray:
         """The controller sees the full state."""

@@ -1,6 +1,7 @@
 """Robba: a planar two-wheeled inverted pendulum driven by two DC motors (NXTway-GS model).
 
-The per-row dynamics, observation and reward are numba kernels (see mcem_ros.models.jit).
+The per-row dynamics, observation and reward are the numba kernels of
+mcem_ros.models.robba_kernels; this module holds the parameters and the BatchModel.
 
 Internal state s (N, 5) in SI: [theta wheel angle (rad), psi body pitch (rad), theta-dot, psi-dot,
 kick time left (s)]; psi > 0 leans forward (the direction of theta > 0). Both motors get the same
@@ -15,16 +16,16 @@ would be ~1 for any tilt short of falling), metres per second so that exp(-x3^2)
 from __future__ import annotations
 
 import dataclasses
-import math
 from dataclasses import dataclass
 from typing import Any, Mapping, Optional, Tuple
 
 import numpy as np
 
-from .base import check_batch, check_step
-from .jit import B1C, F1C, F2, F2C, ensure_compiled, kernel
-
-DEG = 180.0 / np.pi
+from ..checks import check_int
+from . import robba_kernels as K
+from .base import check_batch, run_step
+from .jit import ensure_compiled
+from .robba_kernels import DEG
 
 
 @dataclass(frozen=True)
@@ -76,10 +77,9 @@ class RobbaParams:
             raise ValueError(f"kick_voltage must be finite, got {self.kick_voltage}")
         if not (0 < self.fall_angle_deg < 90):
             raise ValueError(f"fall_angle_deg must be in (0, 90), got {self.fall_angle_deg}")
-        if int(self.substeps) != self.substeps or not 1 <= self.substeps <= 1000:
-            raise ValueError(f"substeps must be an integer in [1, 1000], got {self.substeps}")
-        if int(self.max_steps) != self.max_steps or self.max_steps < 0:
-            raise ValueError(f"max_steps must be an integer >= 0, got {self.max_steps}")
+        if check_int("substeps", self.substeps, 1, " and <= 1000") > 1000:
+            raise ValueError(f"substeps must be an integer >= 1 and <= 1000, got {self.substeps}")
+        check_int("max_steps", self.max_steps, 0)
 
     @property
     def Jw(self) -> float:
@@ -112,161 +112,6 @@ class RobbaParams:
             d = d["robba"]
         return cls.from_dict(d)
 
-#: indices into the constants vector c of the kernels (Robba._c)
-(_ALPHA, _BETA, _FW, _MLR, _JM2, _E11, _E22, _MGL,
- _KICK_V, _MAX_V, _V_NOISE, _DT, _LIM, _NSUB) = range(14)
-
-
-@kernel
-def _accel_cs(th_d, psi_d, v, cs, sn, a, b, fw, mlr, jm2, e11, e22, mgl):
-    """(theta-ddot, psi-ddot) of the two NXTway-GS equations for equal voltages v, given
-    cs = cos(psi), sn = sin(psi) and the constants of the model."""
-    e12 = mlr * cs - jm2
-    r1 = 2 * a * v - 2 * (b + fw) * th_d + 2 * b * psi_d + mlr * psi_d * psi_d * sn
-    r2 = -2 * a * v + 2 * b * th_d - 2 * b * psi_d + mgl * sn
-    det = e11 * e22 - e12 * e12
-    return (e22 * r1 - e12 * r2) / det, (e11 * r2 - e12 * r1) / det
-
-
-@kernel
-def _accel_rows(th_d, psi, psi_d, v, c, tdd, pdd):
-    """Accelerations of every element of the 1-D arrays th_d, psi, psi_d, v."""
-    n = th_d.shape[0]
-    if psi.shape[0] != n or psi_d.shape[0] != n or v.shape[0] != n:
-        raise ValueError("robba accelerations: shapes")
-    a, b, fw = c[_ALPHA], c[_BETA], c[_FW]
-    mlr, jm2, e11, e22, mgl = c[_MLR], c[_JM2], c[_E11], c[_E22], c[_MGL]
-    for i in range(n):
-        tdd[i], pdd[i] = _accel_cs(th_d[i], psi_d[i], v[i], math.cos(psi[i]), math.sin(psi[i]),
-                                   a, b, fw, mlr, jm2, e11, e22, mgl)
-
-
-@kernel
-def _cos_sin(x, cs, sn, m):
-    """cs[:m], sn[:m] = cos(x[:m]), sin(x[:m])."""
-    for i in range(m):
-        cs[i] = math.cos(x[i])
-        sn[i] = math.sin(x[i])
-
-
-#: rows stepped together, one variable per scratch row, so the compiler vectorizes across rows
-_CHUNK = 64
-
-
-@kernel
-def _step_rows(s, u, w, c, out, fell):
-    """Hold voltage u (+ noise) for dt on every row: RK4 substeps, kick voltage while kick > 0."""
-    n = s.shape[0]
-    if (s.shape[1] != 5 or u.shape[1] != 1 or w.shape[1] != 1 or u.shape[0] != n
-            or w.shape[0] != n or out.shape[0] != n or fell.shape[0] != n):
-        raise ValueError("robba step: shapes")
-    a, b, fw = c[_ALPHA], c[_BETA], c[_FW]
-    mlr, jm2, e11, e22, mgl = c[_MLR], c[_JM2], c[_E11], c[_E22], c[_MGL]
-    max_v, kick_v, lim, v_noise = c[_MAX_V], c[_KICK_V], c[_LIM], c[_V_NOISE]
-    n_sub = int(c[_NSUB])
-    h = c[_DT] / n_sub
-    X = np.empty((16, _CHUNK))
-    th_, psi_, thd_, psid_, kick_, vfree_, v_ = X[0], X[1], X[2], X[3], X[4], X[5], X[6]
-    k1a_, k1b_, k2a_, k2b_, k3a_, k3b_ = X[7], X[8], X[9], X[10], X[11], X[12]
-    arg_, cs_, sn_ = X[13], X[14], X[15]  # argument of cos / sin at the next RK4 stage
-    for c0 in range(0, n, _CHUNK):
-        m = min(_CHUNK, n - c0)
-        for i in range(m):
-            vf = u[c0 + i, 0]
-            if vf < -max_v:  # np.clip (NaN stays NaN)
-                vf = -max_v
-            elif vf > max_v:
-                vf = max_v
-            vfree_[i] = vf + v_noise * w[c0 + i, 0]
-            th_[i], psi_[i], thd_[i], psid_[i] = s[c0 + i, 0], s[c0 + i, 1], s[c0 + i, 2], s[c0 + i, 3]
-            kick_[i] = s[c0 + i, 4]
-            fell[c0 + i] = False
-        for _ in range(n_sub):
-            for i in range(m):
-                kick = kick_[i]
-                v_[i] = kick_v if kick > 1e-12 else vfree_[i]
-                kick = kick - h
-                if not (kick >= 0.0 or kick != kick):  # np.maximum(kick - h, 0.0)
-                    kick = 0.0
-                kick_[i] = kick
-            _cos_sin(psi_, cs_, sn_, m)
-            for i in range(m):
-                th_d, psi_d = thd_[i], psid_[i]
-                k1a, k1b = _accel_cs(th_d, psi_d, v_[i], cs_[i], sn_[i], a, b, fw, mlr, jm2, e11,
-                                     e22, mgl)
-                k1a_[i], k1b_[i] = k1a, k1b
-                arg_[i] = psi_[i] + 0.5 * h * psi_d
-            _cos_sin(arg_, cs_, sn_, m)
-            for i in range(m):
-                th_d, psi_d = thd_[i], psid_[i]
-                k2a, k2b = _accel_cs(th_d + 0.5 * h * k1a_[i], psi_d + 0.5 * h * k1b_[i], v_[i],
-                                     cs_[i], sn_[i], a, b, fw, mlr, jm2, e11, e22, mgl)
-                k2a_[i], k2b_[i] = k2a, k2b
-                arg_[i] = psi_[i] + 0.5 * h * (psi_d + 0.5 * h * k1b_[i])
-            _cos_sin(arg_, cs_, sn_, m)
-            for i in range(m):
-                th_d, psi_d = thd_[i], psid_[i]
-                k3a, k3b = _accel_cs(th_d + 0.5 * h * k2a_[i], psi_d + 0.5 * h * k2b_[i], v_[i],
-                                     cs_[i], sn_[i], a, b, fw, mlr, jm2, e11, e22, mgl)
-                k3a_[i], k3b_[i] = k3a, k3b
-                arg_[i] = psi_[i] + h * (psi_d + 0.5 * h * k2b_[i])
-            _cos_sin(arg_, cs_, sn_, m)
-            for i in range(m):
-                th_d, psi_d = thd_[i], psid_[i]
-                k1a, k1b, k2a, k2b, k3a, k3b = k1a_[i], k1b_[i], k2a_[i], k2b_[i], k3a_[i], k3b_[i]
-                k4a, k4b = _accel_cs(th_d + h * k3a, psi_d + h * k3b, v_[i], cs_[i], sn_[i],
-                                     a, b, fw, mlr, jm2, e11, e22, mgl)
-                th_[i] = th_[i] + h * (th_d + h / 6 * (k1a + k2a + k3a))
-                psi = psi_[i] + h * (psi_d + h / 6 * (k1b + k2b + k3b))
-                psi_[i] = psi
-                thd_[i] = th_d + h / 6 * (k1a + 2 * k2a + 2 * k3a + k4a)
-                psid_[i] = psi_d + h / 6 * (k1b + 2 * k2b + 2 * k3b + k4b)
-                if abs(psi) > lim:
-                    fell[c0 + i] = True
-        for i in range(m):
-            out[c0 + i, 0], out[c0 + i, 1], out[c0 + i, 2] = th_[i], psi_[i], thd_[i]
-            out[c0 + i, 3], out[c0 + i, 4] = psid_[i], kick_[i]
-
-
-@kernel
-def _observe_rows(s, wheel_radius, x):
-    """x = [tilt (deg), tilt rate (deg/s), R theta-dot (m/s), R theta (m)] of every row."""
-    n = s.shape[0]
-    if s.shape[1] != 5 or x.shape[0] != n:
-        raise ValueError("robba observe: shapes")
-    for i in range(n):
-        x[i, 0] = s[i, 1] * DEG
-        x[i, 1] = s[i, 3] * DEG
-        x[i, 2] = wheel_radius * s[i, 2]
-        x[i, 3] = wheel_radius * s[i, 0]
-
-
-@kernel
-def _reward_exponents(x, e):
-    """e = [-(x1 * x1), -(x3 * x3)] of every row (eq 32 before the exponential)."""
-    n = x.shape[0]
-    if x.shape[1] != 4 or e.shape[0] != n:
-        raise ValueError("robba reward: shapes")
-    for i in range(n):
-        e[i, 0] = -(x[i, 0] * x[i, 0])
-        e[i, 1] = -(x[i, 2] * x[i, 2])
-
-
-@kernel
-def _reward_combine(e, r):
-    """eq 32 from the exponentials: r = exp(-x1^2)/2 + exp(-x3^2)/2."""
-    for i in range(e.shape[0]):
-        r[i] = 0.5 * e[i, 0] + 0.5 * e[i, 1]
-
-
-_KERNELS = [(_step_rows, f"void({F2}, {F2}, {F2}, {F1C}, {F2C}, {B1C})"),
-            (_accel_rows, f"void(float64[:], float64[:], float64[:], float64[:], {F1C}, {F1C}, {F1C})"),
-            (_observe_rows, f"void({F2}, float64, {F2C})"),
-            (_reward_exponents, f"void({F2}, {F2C})"),
-            (_reward_combine, f"void({F2C}, {F1C})")]
-
-
-
 class Robba:
     """Batch model of the balancing robot; reset() arms the start kick, step() applies it."""
 
@@ -293,15 +138,15 @@ class Robba:
         self._jm2 = 2 * p.motor_inertia
         self._e22 = M * L * L + p.Jpsi + 2 * p.motor_inertia
         self._mgl = M * p.gravity * L
-        c = np.zeros(14)
-        c[[_ALPHA, _BETA, _FW, _MLR, _JM2, _E11, _E22, _MGL]] = (
+        c = np.zeros(K.N_CONSTANTS)
+        c[[K.ALPHA, K.BETA, K.FW, K.MLR, K.JM2, K.E11, K.E22, K.MGL]] = (
             self.alpha, self.beta, p.wheel_friction, self._mlr, self._jm2, self._e11, self._e22,
             self._mgl)
-        c[[_KICK_V, _MAX_V, _V_NOISE, _DT, _LIM, _NSUB]] = (
+        c[[K.KICK_V, K.MAX_V, K.V_NOISE, K.DT, K.LIM, K.NSUB]] = (
             p.kick_voltage, p.max_voltage, p.voltage_noise_std, p.dt, p.fall_angle_deg / DEG,
             int(p.substeps))
         self._c = c  #: constants of the kernels
-        ensure_compiled("robba", _KERNELS)
+        ensure_compiled("robba", K.KERNELS)
 
     # -- dynamics ------------------------------------------------------------------------------
     def accelerations(self, th_d, psi, psi_d, v) -> Tuple[np.ndarray, np.ndarray]:
@@ -310,7 +155,7 @@ class Robba:
         shape = args[0].shape
         flat = [np.ascontiguousarray(a).reshape(-1) for a in args]
         tdd, pdd = np.empty(flat[0].size), np.empty(flat[0].size)
-        _accel_rows(*flat, self._c, tdd, pdd)
+        K.accel_rows(*flat, self._c, tdd, pdd)
         return tdd.reshape(shape), pdd.reshape(shape)
 
     def applied_voltage(self, s: np.ndarray, u: np.ndarray) -> np.ndarray:
@@ -331,32 +176,23 @@ class Robba:
 
     def step(self, s: np.ndarray, u: np.ndarray, w: np.ndarray) -> Tuple[np.ndarray, np.ndarray]:
         """Hold voltage u (+ noise) for dt; terminal when |tilt| > fall_angle_deg."""
-        try:
-            n = s.shape[0]
-            out, fell = np.empty((n, 5)), np.empty(n, dtype=np.bool_)
-            _step_rows(s, u, w, self._c, out, fell)
-        except (AttributeError, IndexError, TypeError, ValueError):
-            s, u, w = check_step(s, u, w, 5, 1, 1)  # the clear error, or inputs converted
-            n = s.shape[0]
-            out, fell = np.empty((n, 5)), np.empty(n, dtype=np.bool_)
-            _step_rows(s, u, w, self._c, out, fell)
-        return out, fell
+        return run_step(K.step_rows, self._c, s, u, w, 5, 1, 1)
 
     def observe(self, s: np.ndarray) -> np.ndarray:
         """x = [tilt (deg), tilt rate (deg/s), velocity R theta-dot (m/s), position R theta (m)]."""
         s = check_batch("s", s, 5)
         x = np.empty((s.shape[0], 4))
-        _observe_rows(s, self.params.wheel_radius, x)
+        K.observe_rows(s, self.params.wheel_radius, x)
         return x
 
     def reward(self, x: np.ndarray) -> np.ndarray:
         """eq 32: r = exp(-x1^2)/2 + exp(-x3^2)/2 with x1 in deg, x3 in m/s."""
         x = check_batch("x", x, 4)
         e = np.empty((x.shape[0], 2))
-        _reward_exponents(x, e)
+        K.reward_exponents(x, e)
         np.exp(e, out=e)  # numpy's exp, as before (it may differ from libm's in the last bit)
         r = np.empty(x.shape[0])
-        _reward_combine(e, r)
+        K.reward_combine(e, r)
         return r
 
     # -- linear design -------------------------------------------------------------------------

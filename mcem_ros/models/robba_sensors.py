@@ -14,6 +14,7 @@ from typing import Tuple
 
 import numpy as np
 
+from mcem_ros.checks import check_int
 from mcem_ros.models.robba import DEG, Robba
 
 
@@ -43,8 +44,7 @@ class RobbaSensors:
                      ("gyro_bias_walk_deg", gyro_bias_walk_deg)):
             if not (np.isfinite(v) and v >= 0):
                 raise ValueError(f"{f} must be finite and >= 0, got {v}")
-        if int(encoder_ppr) != encoder_ppr or encoder_ppr < 1:
-            raise ValueError(f"encoder_ppr must be an integer >= 1, got {encoder_ppr}")
+        check_int("encoder_ppr", encoder_ppr, 1)
         self.model = model
         self.dt = model.dt
         self.accel_height = float(accel_height)  #: IMU above the axle along the body (m)

@@ -8,7 +8,9 @@ import numpy as np
 import pytest
 
 from mcem_ros.experiments import get_experiment
-from mcem_ros.experiments.common import deterministic_episodes, final_table, stats, sweep
+from mcem_ros.experiments.sweep import sweep
+from mcem_ros.experiments.tables import final_table, stats
+from mcem_ros.rollout import deterministic_episodes
 
 
 def test_mdp2d_mcem_value_not_below_power_h80():

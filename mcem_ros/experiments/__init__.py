@@ -1,7 +1,8 @@
 """Reproductions of the paper's experiments (Fig. 1, 2, 4) and baselines, as batch sweeps.
 
-``get_experiment(name, **settings)`` returns the experiment; ``common.sweep`` runs it over
-seeds; ``cli`` registers ``mcem experiment``.
+``get_experiment(name, **settings)`` returns the experiment (a ``common.Experiment``);
+``sweep.sweep`` runs it over seeds, ``tables`` summarises and writes the results; ``cli``
+registers ``mcem experiment``.
 """
 from __future__ import annotations
 

@@ -12,7 +12,8 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from .common import Method, RunResult, Timing, deterministic_episodes
+from ..rollout import deterministic_episodes
+from .results import Method, RunResult, Timing
 from ..checks import check_int
 
 if TYPE_CHECKING:

@@ -86,7 +86,8 @@ def run_experiment(args: argparse.Namespace) -> int:
 def run_and_write(exp, seeds: List[int], iterations: int, out: str, methods=None, workers: int = 1,
                   progress: bool = True) -> Dict[str, Any]:
     """Sweep, finalize, write results.csv, summary.json and the plots; return the summary."""
-    from .common import final_table, sweep, timing_table, write_results
+    from .sweep import sweep
+    from .tables import final_table, timing_table, write_results
 
     t0 = time.perf_counter()
     results = sweep(exp, seeds, iterations, methods, workers, progress)

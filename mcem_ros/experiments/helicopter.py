@@ -9,14 +9,16 @@ both. Per iteration: the eq-31 and the competition's native reward of the learni
 """
 from __future__ import annotations
 
-from typing import Any, Dict, List, Sequence, Tuple
+from typing import Any, Dict, List, Sequence
 
 import numpy as np
 
 from ..models import helicopter as heli
 from .baselines import cma_method, power_best_n
-from .common import (Experiment, Method, RewardFns, new_defaults_method, RunResult, deterministic_episodes,
-                     stats)
+from ..rollout import RewardFns, deterministic_episodes
+from .common import Experiment
+from .results import Method, RunResult, new_defaults_method
+from .tables import stats
 
 
 def native_step_reward(x: np.ndarray) -> np.ndarray:
@@ -49,9 +51,7 @@ class HelicopterExperiment(Experiment):
     def methods(self) -> List[Method]:
         c = self.config
         H = int(c["power_horizon"])
-        return [Method("mcem", f"MCEM δ={c['delta']}", "em",
-                       {"type": "mcem", "gamma": c["gamma"], "delta": c["delta"],
-                        "max_horizon": c["max_horizon"]}),
+        return [Method("mcem", f"MCEM δ={c['delta']}", "em", self.mcem_schedule()),
                 Method(f"power_h{H}", f"PoWER H={H}", "em", {"type": "power", "H": H}),
                 power_best_n(H, int(c["best_n"])),
                 new_defaults_method(),
@@ -91,11 +91,6 @@ class HelicopterExperiment(Experiment):
         rng = np.random.default_rng([int(seed), 31, int(iteration)])
         ev = self._det_eval(theta[None, :], int(c["eval_runs"]), int(c["eval_horizon"]), rng)
         return {k: float(v[0]) for k, v in ev.items()}
-
-    def cma_setup(self) -> Tuple[int, int, int]:
-        c = self.config
-        pop = int(c["cma_popsize"])
-        return pop, int(c["episodes_per_iteration"]) // pop, int(c["cma_horizon"])
 
     def finalize(self, results: Sequence[RunResult]) -> Dict[str, Any]:
         """Deterministic ``final_runs`` x ``final_horizon`` evaluation of theta0 and every final theta."""

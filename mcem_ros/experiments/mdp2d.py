@@ -6,13 +6,14 @@ iteration; the value of each theta_k is the mean discounted return (gamma = 0.95
 """
 from __future__ import annotations
 
-from typing import Any, Dict, List, Tuple
+from typing import Any, Dict, List
 
 import numpy as np
 
 from ..rollout import evaluate
 from .baselines import cma_method, power_best_n
-from .common import Experiment, Method, new_defaults_method
+from .common import Experiment
+from .results import Method, new_defaults_method
 
 
 class MDP2DExperiment(Experiment):
@@ -34,9 +35,7 @@ class MDP2DExperiment(Experiment):
 
     def methods(self) -> List[Method]:
         c = self.config
-        out = [Method("mcem", f"MCEM δ={c['delta']}", "em",
-                      {"type": "mcem", "gamma": c["gamma"], "delta": c["delta"],
-                       "max_horizon": c["max_horizon"]})]
+        out = [Method("mcem", f"MCEM δ={c['delta']}", "em", self.mcem_schedule())]
         out.append(new_defaults_method())
         out += [Method(f"power_h{H}", f"PoWER H={H}", "em", {"type": "power", "H": int(H)})
                 for H in c["power_horizons"]]
@@ -56,11 +55,6 @@ class MDP2DExperiment(Experiment):
         ev = evaluate(self.model, self.policy, theta, int(c["eval_runs"]), int(c["eval_horizon"]),
                       c["gamma"], seed=int(seed) * 100003 + int(iteration))
         return {"value": ev.mean_discounted_return}
-
-    def cma_setup(self) -> Tuple[int, int, int]:
-        c = self.config
-        pop = int(c["cma_popsize"])
-        return pop, int(c["episodes_per_iteration"]) // pop, int(c["cma_horizon"])
 
     def plots(self):
         return [("value", "mdp2d.png", "2-D MDP: value of theta_k (500 runs)",

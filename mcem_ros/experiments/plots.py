@@ -5,7 +5,8 @@ from typing import Dict, Optional, Sequence
 
 import numpy as np
 
-from .common import RunResult, curves
+from .results import RunResult
+from .tables import curves
 
 
 def plot_curves(results: Sequence[RunResult], column: str, path: str, labels: Dict[str, str],

@@ -11,8 +11,27 @@ from typing import Any, Dict, List, Optional, Sequence, Tuple
 
 import numpy as np
 
+from ..rollout import deterministic_episodes
 from .baselines import cma_method
-from .common import Experiment, Method, RunResult, deterministic_episodes, new_defaults_method, stats
+from .common import Experiment
+from .results import Method, RunResult, new_defaults_method
+from .tables import stats
+
+
+def start_theta(scale: float) -> np.ndarray:
+    """The task's hand-tuned start gain times ``scale``."""
+    from ..tasks import get_task
+    return np.asarray(get_task("robba").theta0, dtype=float) * float(scale)
+
+
+def evaluate_falls(exp: Experiment, theta: np.ndarray, rng: np.random.Generator) -> Tuple[float, int, int]:
+    """(mean discounted value, falls, runs) of theta over config 'eval_runs' deterministic runs
+    of 'eval_horizon' steps."""
+    c = exp.config
+    runs = int(c["eval_runs"])
+    s = deterministic_episodes(exp.model, exp.policy, np.repeat(theta[None, :], runs, axis=0),
+                               int(c["eval_horizon"]), c["gamma"], rng, {"r": exp.model.reward})
+    return float(np.mean(s["r_disc"])), int(np.sum(s["terminal"])), runs
 
 
 class RobbaExperiment(Experiment):
@@ -32,7 +51,7 @@ class RobbaExperiment(Experiment):
 
     def methods(self) -> List[Method]:
         c = self.config
-        sched = {"type": "mcem", "gamma": c["gamma"], "delta": c["delta"], "max_horizon": c["max_horizon"]}
+        sched = self.mcem_schedule()
         R = int(c["reuse_iterations"])
         return [Method("mcem", "MCEM, no reuse", "em", sched),
                 Method("mcem_is", f"MCEM + importance sampling ({R} past its)", "em", sched,
@@ -41,22 +60,11 @@ class RobbaExperiment(Experiment):
                 cma_method()]
 
     def theta0(self, seed: int) -> np.ndarray:
-        from ..tasks import get_task
-        return np.asarray(get_task("robba").theta0, dtype=float) * float(self.config["start_scale"])
+        return start_theta(self.config["start_scale"])
 
     def evaluate_theta(self, theta: np.ndarray, seed: int, iteration: int) -> Dict[str, float]:
-        c = self.config
-        runs = int(c["eval_runs"])
-        rng = np.random.default_rng([int(seed), 32, int(iteration)])
-        s = deterministic_episodes(self.model, self.policy, np.repeat(theta[None, :], runs, axis=0),
-                                   int(c["eval_horizon"]), c["gamma"], rng, {"r": self.model.reward})
-        falls = int(np.sum(s["terminal"]))
-        return {"value": float(np.mean(s["r_disc"])), "falls": falls, "balanced": int(falls == 0)}
-
-    def cma_setup(self) -> Tuple[int, int, int]:
-        c = self.config
-        pop = int(c["cma_popsize"])
-        return pop, int(c["episodes_per_iteration"]) // pop, int(c["cma_horizon"])
+        value, falls, _ = evaluate_falls(self, theta, np.random.default_rng([int(seed), 32, int(iteration)]))
+        return {"value": value, "falls": falls, "balanced": int(falls == 0)}
 
     def plots(self):
         return [("value", "robba.png", "Robba: deterministic value of theta_k (5 x 200 steps)",

@@ -4,12 +4,14 @@ state; a fall is the true tilt passing the fall angle. From the hand-tuned start
 is evaluated by ``eval_runs`` deterministic runs of ``eval_horizon`` steps (20 s)."""
 from __future__ import annotations
 
-from typing import Any, Dict, List, Tuple
+from typing import Any, Dict, List
 
 import numpy as np
 
 from .baselines import cma_method
-from .common import Experiment, Method, deterministic_episodes, new_defaults_method
+from .common import Experiment
+from .results import Method, new_defaults_method
+from .robba import evaluate_falls, start_theta
 
 
 class RobbaEstimatedExperiment(Experiment):
@@ -32,29 +34,17 @@ class RobbaEstimatedExperiment(Experiment):
         return EstimatedRobba(get_task("robba").make_model())
 
     def methods(self) -> List[Method]:
-        c = self.config
-        sched = {"type": "mcem", "gamma": c["gamma"], "delta": c["delta"], "max_horizon": c["max_horizon"]}
-        return [Method("mcem", "MCEM (paper)", "em", sched), new_defaults_method(), cma_method()]
+        return [Method("mcem", "MCEM (paper)", "em", self.mcem_schedule()), new_defaults_method(),
+                cma_method()]
 
     def theta0(self, seed: int) -> np.ndarray:
-        from ..tasks import get_task
-        return np.asarray(get_task("robba").theta0, dtype=float) * float(self.config["start_scale"])
+        return start_theta(self.config["start_scale"])
 
     def evaluate_theta(self, theta: np.ndarray, seed: int, iteration: int) -> Dict[str, float]:
-        c = self.config
-        if iteration % int(c["eval_every"]):
+        if iteration % int(self.config["eval_every"]):
             return {}
-        runs = int(c["eval_runs"])
-        rng = np.random.default_rng([int(seed), 33, int(iteration)])
-        s = deterministic_episodes(self.model, self.policy, np.repeat(theta[None, :], runs, axis=0),
-                                   int(c["eval_horizon"]), c["gamma"], rng, {"r": self.model.reward})
-        falls = int(np.sum(s["terminal"]))
-        return {"value": float(np.mean(s["r_disc"])), "falls": falls, "balanced_runs": runs - falls}
-
-    def cma_setup(self) -> Tuple[int, int, int]:
-        c = self.config
-        pop = int(c["cma_popsize"])
-        return pop, int(c["episodes_per_iteration"]) // pop, int(c["cma_horizon"])
+        value, falls, runs = evaluate_falls(self, theta, np.random.default_rng([int(seed), 33, int(iteration)]))
+        return {"value": value, "falls": falls, "balanced_runs": runs - falls}
 
     def plots(self):
         return [("value", "robba_estimated.png", "Robba, estimate in the loop: value of theta_k (5 x 20 s)",

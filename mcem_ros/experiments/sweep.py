@@ -1,0 +1,50 @@
+"""The multi-seed sweep of an experiment: every method x seed, in a process pool when asked."""
+from __future__ import annotations
+
+from typing import TYPE_CHECKING, Any, Dict, List, Optional, Sequence, Tuple
+
+from ..checks import check_int
+from .results import RunResult
+
+if TYPE_CHECKING:
+    from .common import Experiment
+
+
+def _run_job(job: Tuple[str, Dict[str, Any], str, int, int]) -> RunResult:
+    from . import get_experiment
+    name, config, key, seed, iterations = job
+    exp = get_experiment(name, **config)
+    return exp.run(exp.method(key), seed, iterations)
+
+
+def sweep(exp: Experiment, seeds: Sequence[int], iterations: int, methods: Optional[Sequence[str]] = None,
+          workers: int = 1, progress: bool = True) -> List[RunResult]:
+    """Every method x seed (in a process pool when workers > 1), ordered by method then seed."""
+    check_int("iterations", iterations, 1)
+    check_int("workers", workers, 1)
+    keys = [m.key for m in exp.methods()] if not methods else [exp.method(k).key for k in methods]
+    jobs = [(exp.name, exp.config, k, int(s), int(iterations)) for s in seeds for k in keys]
+    results: List[RunResult] = []
+    bar = None
+    if progress:
+        from tqdm import tqdm
+        bar = tqdm(total=len(jobs), desc=f"{exp.name}", unit="run", dynamic_ncols=True)
+    if workers == 1:
+        for job in jobs:
+            results.append(_run_job(job))
+            if bar is not None:
+                bar.update(1)
+    else:
+        import multiprocessing as mp
+        ctx = mp.get_context("fork" if "fork" in mp.get_all_start_methods() else "spawn")
+        with ctx.Pool(min(workers, len(jobs))) as pool:
+            for res in pool.imap_unordered(_run_job, jobs):
+                results.append(res)
+                if bar is not None:
+                    bar.update(1)
+                    bar.set_postfix_str(f"{res.method} seed {res.seed}")
+    if bar is not None:
+        bar.close()
+    order = {k: i for i, k in enumerate(keys)}
+    results.sort(key=lambda r: (order[r.method], r.seed))
+    return results

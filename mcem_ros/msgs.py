@@ -8,7 +8,7 @@ the fast decoders of :mod:`mcem_ros.bag.cdr` with rclpy as the fallback.
 from __future__ import annotations
 
 import array
-from typing import Any, Dict, Optional, Sequence
+from typing import Any, Callable, Dict, Optional, Sequence, TypeVar
 
 import numpy as np
 
@@ -19,6 +19,7 @@ from .learner import IterationResult
 from .supervisor import ResetAnswer, StateIn
 
 NS = 1_000_000_000
+_F = TypeVar("_F")
 
 
 def stamp_ns(stamp: Any) -> int:
@@ -91,17 +92,27 @@ def step_to_msg(*, run_id: str, episode_id: int, iteration: int, t: int, x: Any,
     return m
 
 
-def step_from_bytes(data: bytes) -> StepFields:
-    """StepFields of serialized `steps` bytes (fast CDR path, rclpy fallback)."""
-    f = decode_step(data)
+def _from_bytes(data: bytes, fast: Callable[[bytes], Optional[_F]], msg_type: str,
+                fields: Callable[[Any], _F]) -> _F:
+    """``fast(data)`` (a CDR decoder of :mod:`mcem_ros.bag.cdr`), or when it returns None the
+    mcem_msgs message ``msg_type`` deserialized by rclpy and read by ``fields``."""
+    f = fast(data)
     if f is not None:
         return f
     from rclpy.serialization import deserialize_message
-    from mcem_msgs.msg import Step
-    m = deserialize_message(data, Step)
+    import mcem_msgs.msg
+    return fields(deserialize_message(data, getattr(mcem_msgs.msg, msg_type)))
+
+
+def _step_fields(m: Any) -> StepFields:
     return StepFields(stamp_ns(m.header.stamp), m.run_id, int(m.episode_id), int(m.iteration),
                       int(m.t), *(np.asarray(v, dtype=float) for v in
                                   (m.x, m.phi, m.eps, m.u_raw, m.u_applied)))
+
+
+def step_from_bytes(data: bytes) -> StepFields:
+    """StepFields of serialized `steps` bytes (fast CDR path, rclpy fallback)."""
+    return _from_bytes(data, decode_step, "Step", _step_fields)
 
 
 def reward_to_msg(*, run_id: str, reward: float, native: float, header: Any = None,
@@ -121,15 +132,13 @@ def reward_to_msg(*, run_id: str, reward: float, native: float, header: Any = No
     return m
 
 
+def _reward_fields(m: Any) -> RewardFields:
+    return RewardFields(stamp_ns(m.header.stamp), m.run_id, float(m.reward), float(m.native))
+
+
 def reward_from_bytes(data: bytes) -> RewardFields:
     """RewardFields of serialized `reward` bytes (fast CDR path, rclpy fallback)."""
-    f = decode_reward(data)
-    if f is not None:
-        return f
-    from rclpy.serialization import deserialize_message
-    from mcem_msgs.msg import Reward
-    m = deserialize_message(data, Reward)
-    return RewardFields(stamp_ns(m.header.stamp), m.run_id, float(m.reward), float(m.native))
+    return _from_bytes(data, decode_reward, "Reward", _reward_fields)
 
 
 # -- StateVector / reset answer (controller inputs) ----------------------------------------------
@@ -139,25 +148,23 @@ def state_from_msg(m: Any) -> StateIn:
                    m.header.frame_id)
 
 
+def _state_in(data: bytes) -> Optional[StateIn]:
+    f = decode_state(data)
+    return None if f is None else StateIn(f.stamp_ns, f.x, f.terminal, f.reason, f.run_id, f.frame_id)
+
+
 def state_from_bytes(data: bytes) -> StateIn:
     """The controller's view of serialized `state` bytes (fast CDR path, rclpy fallback)."""
-    f = decode_state(data)
-    if f is not None:
-        return StateIn(f.stamp_ns, f.x, f.terminal, f.reason, f.run_id, f.frame_id)
-    from rclpy.serialization import deserialize_message
-    from mcem_msgs.msg import StateVector
-    return state_from_msg(deserialize_message(data, StateVector))
+    return _from_bytes(data, _state_in, "StateVector", state_from_msg)
+
+
+def _command_fields(m: Any) -> CommandFields:
+    return CommandFields(stamp_ns(m.header.stamp), m.run_id, array.array("d", m.u), bool(m.safe))
 
 
 def command_from_bytes(data: bytes) -> CommandFields:
     """CommandFields of serialized `command` bytes (fast CDR path, rclpy fallback)."""
-    f = decode_command(data)
-    if f is not None:
-        return f
-    from rclpy.serialization import deserialize_message
-    from mcem_msgs.msg import CommandVector
-    m = deserialize_message(data, CommandVector)
-    return CommandFields(stamp_ns(m.header.stamp), m.run_id, array.array("d", m.u), bool(m.safe))
+    return _from_bytes(data, decode_command, "CommandVector", _command_fields)
 
 
 def reset_answer_from_msg(resp: Any) -> Optional[ResetAnswer]:

@@ -1,6 +1,7 @@
 """The fast Step/Reward CDR decoders agree with rclpy, including empty sequences."""
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
@@ -37,3 +38,52 @@ def test_reward_and_bad_data():
     assert decode_step(b"\x00\x00\x00\x00" + b"\x00" * 40) is None  # big endian: rclpy decides
     assert decode_step(serialize_message(Step(x=[1.0, 2.0]))[:30]) is None
     assert decode_reward(b"\x00\x01\x00\x00\x01") is None
+
+
+def _rosbags_message(ts, m, msgtype: str):
+    """The rclpy message m as a rosbags message of the typestore ts (field by field)."""
+    kwargs = {}
+    for name, typ in m.get_fields_and_field_types().items():
+        v = getattr(m, name)
+        if "/" in typ:  # a nested message, e.g. std_msgs/Header
+            pkg, _, msg = typ.partition("/")
+            kwargs[name] = _rosbags_message(ts, v, f"{pkg}/msg/{msg}")
+        elif typ.startswith("sequence<double"):
+            kwargs[name] = np.asarray(v, dtype=np.float64)
+        else:
+            kwargs[name] = v
+    return ts.types[msgtype](**kwargs)
+
+
+def _big_endian(msg, msgtype: str) -> bytes:
+    """The same message as big-endian CDR (rosbags' serializer), which the fast decoders leave
+    to rclpy."""
+    from mcem_ros.bag.types import typestore
+    ts = typestore()
+    return bytes(ts.serialize_cdr(_rosbags_message(ts, msg, msgtype), msgtype, little_endian=False))
+
+
+def test_rclpy_fallback_reads_what_the_fast_path_reads():
+    from mcem_msgs.msg import CommandVector, StateVector
+    from mcem_ros import msgs
+    s = Step(episode_id=5, iteration=2, t=3, x=[1.0, -2.0], phi=[0.5], eps=[], u_raw=[1.5],
+             u_applied=[1.0], run_id="abc")
+    r = Reward(reward=0.25, native=-3.0, run_id="abc")
+    x = StateVector(x=[1.0, 2.5], terminal=True, reason="crash", run_id="abc")
+    x.header.frame_id = "w1"
+    c = CommandVector(u=[0.5, -1.0], safe=True, run_id="abc")
+    for m in (s, r, x, c):
+        m.header.stamp.sec, m.header.stamp.nanosec = 7, 11
+    for read, m, msgtype in ((msgs.step_from_bytes, s, "mcem_msgs/msg/Step"),
+                             (msgs.reward_from_bytes, r, "mcem_msgs/msg/Reward"),
+                             (msgs.state_from_bytes, x, "mcem_msgs/msg/StateVector"),
+                             (msgs.command_from_bytes, c, "mcem_msgs/msg/CommandVector")):
+        be = _big_endian(m, msgtype)
+        assert be[:2] == b"\x00\x00" and decode_step(be) is None  # not the fast path
+        fast, slow = read(serialize_message(m)), read(be)
+        assert type(fast) is type(slow)
+        names = fast._fields if hasattr(fast, "_fields") else [f.name for f in dataclasses.fields(fast)]
+        assert len(names) >= 4
+        for name in names:
+            a, b = getattr(fast, name), getattr(slow, name)
+            assert np.asarray(a).tolist() == np.asarray(b).tolist(), (msgtype, name, a, b)

@@ -11,7 +11,7 @@ from __future__ import annotations
 import array
 import struct
 import sys
-from typing import NamedTuple, Optional, Tuple
+from typing import Callable, NamedTuple, Optional, Tuple, TypeVar
 
 import numpy as np
 
@@ -21,6 +21,9 @@ _F64x2 = struct.Struct("<dd")
 _LE = (b"\x00\x01", b"\x00\x03")  # CDR_LE, PL_CDR_LE encapsulation
 #: array.array("d") takes the host's byte order: its readers need a little-endian host
 _LE_HOST = sys.byteorder == "little"
+#: what a reader raises on data it cannot read (short, bad lengths or text)
+_UNREADABLE = (struct.error, ValueError, IndexError, UnicodeDecodeError)
+_F = TypeVar("_F")
 
 
 class StepFields(NamedTuple):
@@ -97,48 +100,49 @@ def _header(body: memoryview) -> tuple[int, str, int]:
     return _stamp(body), run_id, pos
 
 
-def peek_run_id(data: bytes) -> Optional[str]:
-    """run_id of any serialized mcem_msgs message, or None when it cannot be read."""
-    if data[:2] not in _LE:
+def _decode(data: bytes, read: Callable[[memoryview], _F], host_order: bool = False) -> Optional[_F]:
+    """``read(body)`` of the CDR payload, or None when the bytes are not plain little-endian CDR
+    (``host_order``: or the host is big-endian) or ``read`` cannot read them."""
+    if data[:2] not in _LE or (host_order and not _LE_HOST):
         return None
     try:
-        return _header(memoryview(data)[4:])[1]
-    except (struct.error, ValueError, UnicodeDecodeError):
+        return read(memoryview(data)[4:])
+    except _UNREADABLE:
         return None
+
+
+def peek_run_id(data: bytes) -> Optional[str]:
+    """run_id of any serialized mcem_msgs message, or None when it cannot be read."""
+    return _decode(data, lambda body: _header(body)[1])
+
+
+def _read_step(body: memoryview) -> StepFields:
+    stamp, run_id, pos = _header(body)
+    pos = (pos + 7) & ~7
+    eid, it, t = _IDS.unpack_from(body, pos)
+    pos += 16
+    arrays = []
+    for _ in range(5):
+        start, n = _doubles(body, pos)
+        arrays.append(np.frombuffer(body, "<f8", n, start).astype(float) if n else np.zeros(0))
+        pos = start + 8 * n
+    return StepFields(stamp, run_id, eid, it, t, *arrays)
 
 
 def decode_step(data: bytes) -> Optional[StepFields]:
     """Step from CDR bytes, or None when the bytes are not plain little-endian CDR."""
-    if data[:2] not in _LE:
-        return None
-    body = memoryview(data)[4:]
-    try:
-        stamp, run_id, pos = _header(body)
-        pos = (pos + 7) & ~7
-        eid, it, t = _IDS.unpack_from(body, pos)
-        pos += 16
-        arrays = []
-        for _ in range(5):
-            start, n = _doubles(body, pos)
-            arrays.append(np.frombuffer(body, "<f8", n, start).astype(float) if n else np.zeros(0))
-            pos = start + 8 * n
-    except (struct.error, ValueError, UnicodeDecodeError):
-        return None
-    return StepFields(stamp, run_id, eid, it, t, *arrays)
+    return _decode(data, _read_step)
+
+
+def _read_reward(body: memoryview) -> RewardFields:
+    stamp, run_id, pos = _header(body)
+    r, native = _F64x2.unpack_from(body, (pos + 7) & ~7)
+    return RewardFields(stamp, run_id, r, native)
 
 
 def decode_reward(data: bytes) -> Optional[RewardFields]:
     """Reward from CDR bytes, or None when the bytes are not plain little-endian CDR."""
-    if data[:2] not in _LE:
-        return None
-    body = memoryview(data)[4:]
-    try:
-        stamp, run_id, pos = _header(body)
-        pos = (pos + 7) & ~7
-        r, native = _F64x2.unpack_from(body, pos)
-    except (struct.error, ValueError, UnicodeDecodeError):
-        return None
-    return RewardFields(stamp, run_id, r, native)
+    return _decode(data, _read_reward)
 
 
 class StateFields(NamedTuple):
@@ -166,32 +170,26 @@ def _vector(body: memoryview, pos: int) -> Tuple[array.array, int]:
     return array.array("d", bytes(body[start:start + 8 * n])), start + 8 * n
 
 
+def _read_state(body: memoryview) -> StateFields:
+    stamp, frame_id, run_id, pos = _head(body)
+    x, pos = _vector(body, pos)
+    reason, _ = _string(body, pos + 1)
+    return StateFields(stamp, frame_id, run_id, x, bool(body[pos]), reason)
+
+
 def decode_state(data: bytes) -> Optional[StateFields]:
     """StateVector from CDR bytes, or None when they are not little-endian CDR on a
     little-endian host."""
-    if data[:2] not in _LE or not _LE_HOST:
-        return None
-    body = memoryview(data)[4:]
-    try:
-        stamp, frame_id, run_id, pos = _head(body)
-        x, pos = _vector(body, pos)
-        terminal = bool(body[pos])
-        reason, _ = _string(body, pos + 1)
-    except (struct.error, ValueError, IndexError, UnicodeDecodeError):
-        return None
-    return StateFields(stamp, frame_id, run_id, x, terminal, reason)
+    return _decode(data, _read_state, host_order=True)
+
+
+def _read_command(body: memoryview) -> CommandFields:
+    stamp, _, run_id, pos = _head(body)
+    u, pos = _vector(body, pos)
+    return CommandFields(stamp, run_id, u, bool(body[pos]))
 
 
 def decode_command(data: bytes) -> Optional[CommandFields]:
     """CommandVector from CDR bytes, or None when they are not little-endian CDR on a
     little-endian host."""
-    if data[:2] not in _LE or not _LE_HOST:
-        return None
-    body = memoryview(data)[4:]
-    try:
-        stamp, _, run_id, pos = _head(body)
-        u, pos = _vector(body, pos)
-        safe = bool(body[pos])
-    except (struct.error, ValueError, IndexError, UnicodeDecodeError):
-        return None
-    return CommandFields(stamp, run_id, u, safe)
+    return _decode(data, _read_command, host_order=True)

@@ -78,3 +78,16 @@ def run_step(step_rows: Any, consts: np.ndarray, s: np.ndarray, u: np.ndarray, w
         out, terminal = np.empty((n, state_dim)), np.empty(n, dtype=np.bool_)
         step_rows(s, u, w, consts, out, terminal)
     return out, terminal
+
+
+def exp_reward(x: np.ndarray, obs_dim: int, terms: int, exponents: Any, combine: Any) -> np.ndarray:
+    """Reward (N,) of observations x (N, obs_dim) made of exponentials: the kernel
+    ``exponents(x, e)`` fills e (N, terms), ``combine(exp(e), r)`` adds them up into r. The
+    exponential is numpy's, as before the kernels (it may differ from libm's in the last bit)."""
+    x = check_batch("x", x, obs_dim)
+    e = np.empty((x.shape[0], terms))
+    exponents(x, e)
+    np.exp(e, out=e)
+    r = np.empty(x.shape[0])
+    combine(e, r)
+    return r

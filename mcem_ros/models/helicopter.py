@@ -15,7 +15,7 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from . import helicopter_kernels as K
-from .base import check_batch, run_step
+from .base import check_batch, exp_reward, run_step
 from .helicopter_kernels import (  # noqa: F401 (re-export: the model's constants)
     DT, SUBSTEPS, MAX_STEPS, MAX_VEL, MAX_POS, MAX_RATE, MAX_QUAT, MIN_QW, NOISE_STD,
     NOISE_MULT, U_DRAG, V_DRAG, W_DRAG, TAIL_SIDE_THRUST, W_U_COEFF, P_DRAG, Q_DRAG, R_DRAG,
@@ -114,13 +114,7 @@ class Helicopter:
 
     def reward(self, x: np.ndarray) -> np.ndarray:
         """eq 31: sum of exp(-e^2) over the nine error components REWARD_INDICES; in [0, 9]."""
-        x = check_batch("x", x, 12)
-        e = np.empty((x.shape[0], 9))
-        K.reward_exponents(x, e)
-        np.exp(e, out=e)  # numpy's exp, as before (it may differ from libm's in the last bit)
-        r = np.empty(x.shape[0])
-        K.row_sums(e, r)
-        return r
+        return exp_reward(x, 12, 9, K.reward_exponents, K.row_sums)
 
     @staticmethod
     def native_reward(s: np.ndarray, crashed: np.ndarray, t) -> np.ndarray:

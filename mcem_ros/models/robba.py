@@ -23,7 +23,7 @@ import numpy as np
 
 from ..checks import check_int
 from . import robba_kernels as K
-from .base import check_batch, run_step
+from .base import check_batch, exp_reward, run_step
 from .jit import ensure_compiled
 from .robba_kernels import DEG
 
@@ -187,13 +187,7 @@ class Robba:
 
     def reward(self, x: np.ndarray) -> np.ndarray:
         """eq 32: r = exp(-x1^2)/2 + exp(-x3^2)/2 with x1 in deg, x3 in m/s."""
-        x = check_batch("x", x, 4)
-        e = np.empty((x.shape[0], 2))
-        K.reward_exponents(x, e)
-        np.exp(e, out=e)  # numpy's exp, as before (it may differ from libm's in the last bit)
-        r = np.empty(x.shape[0])
-        K.reward_combine(e, r)
-        return r
+        return exp_reward(x, 4, 2, K.reward_exponents, K.reward_combine)
 
     # -- linear design -------------------------------------------------------------------------
     def linearize(self) -> Tuple[np.ndarray, np.ndarray]:

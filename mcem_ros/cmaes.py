@@ -39,7 +39,7 @@ from . import cma_checkpoint
 from .checks import check_int
 from .cma_checkpoint import CHECKPOINT_KIND, CHECKPOINT_VERSION, checkpoint_kind  # noqa: F401 (re-export)
 from .cma_settings import SETTINGS, cma_arguments, default_popsize, mean_horizon  # noqa: F401 (re-export)
-from .episode import Episode, EpisodeSpec, IterationResult, Told, discounted_return
+from .episode import Episode, EpisodeSpec, IterationResult, Told, check_episode, discounted_return
 from .learner import Learner
 from .ledger import EpisodeLedger
 from .policy import LinearGaussianPolicy
@@ -181,26 +181,18 @@ class CmaLearner(EpisodeLedger):
         return Told.USED
 
     def _check(self, e: Episode, theta: np.ndarray) -> None:
-        n, A = self.policy.n_theta, self.policy.action_dim
+        """ValueError naming the episode unless it fits the policy and the horizon, ran its
+        candidate ``theta`` deterministically and has finite data."""
+        check_episode(e, self.policy.n_theta, self.policy.action_dim, self.horizon)
         eid = e.episode_id
-        if e.phi.shape[1] != n or e.theta.shape != (n,) or e.sigma.shape != (n,):
-            raise ValueError(f"episode {eid}: phi/theta/sigma must have {n} parameters")
-        if e.u_raw.shape[1] != A:
-            raise ValueError(f"episode {eid}: u_raw must have {A} columns, got {e.u_raw.shape[1]}")
-        if e.length < 1 or e.length > self.horizon + 1:
-            raise ValueError(f"episode {eid}: length {e.length} must be in [1, horizon + 1 = "
-                             f"{self.horizon + 1}]")
         if not np.array_equal(e.theta, theta):
             raise ValueError(f"episode {eid}: theta {e.theta.tolist()} is not its candidate "
                              f"{theta.tolist()}")
         if np.any(e.sigma != 0):
             raise ValueError(f"episode {eid}: sigma must be 0 (CMA-ES runs the deterministic "
                              f"policy), got {e.sigma.tolist()}")
-        for name in ("phi", "eps", "u_raw", "r"):
-            arr = getattr(e, name)
-            if not np.all(np.isfinite(arr)):
-                t = int(np.argwhere(~np.isfinite(np.atleast_2d(arr.T).T))[0][0])
-                raise ValueError(f"episode {eid}: {name} is not finite (row {t})")
+        if not np.all(np.isfinite(e.r)):
+            raise ValueError(f"episode {eid}: r is not finite (row {int(np.argwhere(~np.isfinite(e.r))[0][0])})")
 
     def _reopen(self, slot: int) -> None:
         self._free.append(slot)

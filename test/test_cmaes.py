@@ -210,6 +210,11 @@ def test_retry_drop_abort_and_late_episodes():
     long = rollout(MODEL, POLICY, [EpisodeSpec(2, 0, specs[2].theta, np.zeros(2), 30, 7)])[0]
     with pytest.raises(ValueError, match="length 31"):
         lr.tell(long)
+    for field, row in (("r", 3), ("phi", 5)):
+        bad = rollout(MODEL, POLICY, [EpisodeSpec(2, 0, specs[2].theta, np.zeros(2), 25, 7)])[0]
+        getattr(bad, field)[row] = np.nan
+        with pytest.raises(ValueError, match=rf"episode 2: {field} is not finite \(row {row}\)"):
+            lr.tell(bad)
     with pytest.raises(ValueError, match="never handed out"):
         lr.tell(rollout(MODEL, POLICY, [EpisodeSpec(50, 0, specs[2].theta, np.zeros(2), 25, 7)])[0])
     for e in eps[2:5] + eps[6:] + rollout(MODEL, POLICY, [r, r2]):

@@ -37,8 +37,8 @@ from numpy.typing import ArrayLike
 
 from . import cma_checkpoint
 from .checks import check_int
-from .cma_checkpoint import CHECKPOINT_KIND, CHECKPOINT_VERSION, checkpoint_kind  # noqa: F401 (re-export)
-from .cma_settings import SETTINGS, cma_arguments, default_popsize, mean_horizon  # noqa: F401 (re-export)
+from .cma_checkpoint import CHECKPOINT_KIND, checkpoint_kind
+from .cma_settings import cma_arguments, default_popsize, mean_horizon  # noqa: F401 (re-export)
 from .episode import Episode, EpisodeSpec, IterationResult, Told, check_episode, discounted_return
 from .learner import Learner
 from .ledger import EpisodeLedger

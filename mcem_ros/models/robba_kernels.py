@@ -53,6 +53,15 @@ def _cos_sin(x, cs, sn, m):
         sn[i] = math.sin(x[i])
 
 
+@kernel
+def _mid_stage(th_d, psi_d, psi, v, cs, sn, ka, kb, h, h_arg, a, b, fw, mlr, jm2, e11, e22, mgl):
+    """A middle RK4 stage (k2 or k3) of one row from the previous stage's (ka, kb), with cs, sn
+    of this stage's angle: (theta-ddot, psi-ddot, the next stage's angle psi + h_arg (...))."""
+    tdd, pdd = _accel_cs(th_d + 0.5 * h * ka, psi_d + 0.5 * h * kb, v, cs, sn, a, b, fw, mlr, jm2,
+                         e11, e22, mgl)
+    return tdd, pdd, psi + h_arg * (psi_d + 0.5 * h * kb)
+
+
 #: rows stepped together, one variable per scratch row, so the compiler vectorizes across rows
 _CHUNK = 64
 
@@ -101,21 +110,15 @@ def step_rows(s, u, w, c, out, fell):
                 k1a_[i], k1b_[i] = k1a, k1b
                 arg_[i] = psi_[i] + 0.5 * h * psi_d
             _cos_sin(arg_, cs_, sn_, m)
-            # k2 then k3, written out: one shared loop over both stages (rows chosen at run
-            # time) costs ~5 % of the step, a shared function ~15 %; same bits either way
-            for i in range(m):
-                th_d, psi_d = thd_[i], psid_[i]
-                k2a, k2b = _accel_cs(th_d + 0.5 * h * k1a_[i], psi_d + 0.5 * h * k1b_[i], v_[i],
-                                     cs_[i], sn_[i], a, b, fw, mlr, jm2, e11, e22, mgl)
-                k2a_[i], k2b_[i] = k2a, k2b
-                arg_[i] = psi_[i] + 0.5 * h * (psi_d + 0.5 * h * k1b_[i])
+            for i in range(m):  # k2 from k1; arg_ = the angle of k3's stage
+                k2a_[i], k2b_[i], arg_[i] = _mid_stage(
+                    thd_[i], psid_[i], psi_[i], v_[i], cs_[i], sn_[i], k1a_[i], k1b_[i], h, 0.5 * h,
+                    a, b, fw, mlr, jm2, e11, e22, mgl)
             _cos_sin(arg_, cs_, sn_, m)
-            for i in range(m):
-                th_d, psi_d = thd_[i], psid_[i]
-                k3a, k3b = _accel_cs(th_d + 0.5 * h * k2a_[i], psi_d + 0.5 * h * k2b_[i], v_[i],
-                                     cs_[i], sn_[i], a, b, fw, mlr, jm2, e11, e22, mgl)
-                k3a_[i], k3b_[i] = k3a, k3b
-                arg_[i] = psi_[i] + h * (psi_d + 0.5 * h * k2b_[i])
+            for i in range(m):  # k3 from k2; arg_ = the angle of k4's stage
+                k3a_[i], k3b_[i], arg_[i] = _mid_stage(
+                    thd_[i], psid_[i], psi_[i], v_[i], cs_[i], sn_[i], k2a_[i], k2b_[i], h, h,
+                    a, b, fw, mlr, jm2, e11, e22, mgl)
             _cos_sin(arg_, cs_, sn_, m)
             for i in range(m):
                 th_d, psi_d = thd_[i], psid_[i]

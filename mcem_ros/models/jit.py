@@ -1,4 +1,4 @@
-"""numba kernels of the batch models: cached on disk where possible, compiled once per signature.
+"""numba kernels of the batch models and the policy: cached on disk where possible, compiled once per signature.
 
 Each kernel loops over the rows of the batch and applies the same scalar operations, in the same
 order, to every row (no fastmath, no cross-row reductions), so a batch of one gives bit-identical
@@ -49,7 +49,7 @@ class _FirstCompileNotice(event.Listener):
             self.said = True
             where = (f"cached afterwards in {self.cache_path}" if self.cache_path
                      else "no writable cache directory: compiled again in every process")
-            print(f"mcem_ros: compiling {self.label} simulator kernels (first use, a few seconds; "
+            print(f"mcem_ros: compiling the {self.label} kernels (first use, a few seconds; "
                   f"{where})", file=sys.stderr, flush=True)
 
     def on_end(self, ev: event.Event) -> None:

@@ -51,3 +51,20 @@ def by_id(eps: List[Episode], worker: Optional[str] = None) -> List[Episode]:
     """Episodes sorted the way reconstruct() returns them."""
     return sorted((e for e in eps if worker is None or e.worker == worker),
                   key=lambda e: (e.episode_id, e.worker))
+
+
+def record_publishers(node, recs):
+    """One rclpy publisher per topic of ``recs`` (records_for rows): latched for `policy`, else
+    reliable; the QoS a recorder must take."""
+    from rclpy.qos import QoSDurabilityPolicy, QoSProfile, QoSReliabilityPolicy
+
+    from mcem_ros.bag.types import python_class
+    reliable = QoSProfile(depth=1000, reliability=QoSReliabilityPolicy.RELIABLE)
+    latched = QoSProfile(depth=100, reliability=QoSReliabilityPolicy.RELIABLE,
+                         durability=QoSDurabilityPolicy.TRANSIENT_LOCAL)
+    pubs = {}
+    for topic, msgtype, _, _ in recs:
+        if topic not in pubs:
+            qos = latched if topic.endswith("/policy") else reliable
+            pubs[topic] = node.create_publisher(python_class(msgtype), topic, qos)
+    return pubs

@@ -17,7 +17,7 @@ from mcap.records import Chunk, Message
 from mcap.stream_reader import StreamReader, breakup_chunk
 from mcap_ros2.decoder import DecoderFactory
 from rclpy.duration import Duration
-from rclpy.qos import QoSDurabilityPolicy, QoSProfile, QoSReliabilityPolicy
+from rclpy.qos import QoSProfile, QoSReliabilityPolicy
 from rclpy.serialization import deserialize_message
 from rosbags.highlevel import AnyReader
 
@@ -27,7 +27,7 @@ from mcem_ros.bag.reader import decode, open_bag
 from mcem_ros.bag.types import python_class
 from mcem_ros.bag.writer import BagWriter
 
-from bag_helpers import synthetic_episodes
+from bag_helpers import record_publishers, synthetic_episodes
 from conftest import wait_for
 
 DOCTOR = Path(sys.executable).with_name("pymcap-cli")
@@ -120,25 +120,13 @@ def test_bag_without_messages_passes_doctor(tmp_path):
         assert sorted(c.topic for c in any_reader.connections) == ["/imu", "/steps"]
 
 
-def _publishers(node, recs):
-    reliable = QoSProfile(depth=1000, reliability=QoSReliabilityPolicy.RELIABLE)
-    latched = QoSProfile(depth=100, reliability=QoSReliabilityPolicy.RELIABLE,
-                         durability=QoSDurabilityPolicy.TRANSIENT_LOCAL)
-    pubs = {}
-    for topic, msgtype, _, _ in recs:
-        if topic not in pubs:
-            qos = latched if topic.endswith("/policy") else reliable
-            pubs[topic] = node.create_publisher(python_class(msgtype), topic, qos)
-    return pubs
-
-
 def test_recorder_bag_passes_doctor(processes, rclpy_context, tmp_path):
     """The recorder's own bag (zstd by default, imu/joint_states silent) has no doctor error."""
     import rclpy
 
     recs = list(records_for(synthetic_episodes(20, seed=8, worker="/w0"), namespace="/w0"))
     node = rclpy.create_node("doctor_test_publisher", context=rclpy_context)
-    pubs = _publishers(node, recs)
+    pubs = record_publishers(node, recs)
     bag = tmp_path / "run_bag"
     proc = processes.python("-m", "mcem_ros.nodes.recorder", "--ros-args",
                             "-p", f"bag_dir:={bag}", "-p", "namespaces:=[/w0]")

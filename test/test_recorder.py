@@ -17,7 +17,7 @@ from mcem_ros.bag.reconstruct import reconstruct
 from mcem_ros.bag.types import python_class
 from mcem_ros.nodes.recorder import parse_topic, topic_qos
 
-from bag_helpers import assert_episodes_equal, synthetic_episodes
+from bag_helpers import assert_episodes_equal, record_publishers, synthetic_episodes
 from conftest import wait_for
 
 
@@ -25,14 +25,7 @@ def test_records_fleet_topics_and_closes_on_sigint(processes, rclpy_context, tmp
     eps = synthetic_episodes(5, seed=11, worker="/w0")
     recs = list(records_for(eps, namespace="/w0"))
     node = rclpy.create_node("bag_test_publisher", context=rclpy_context)
-    reliable = QoSProfile(depth=1000, reliability=QoSReliabilityPolicy.RELIABLE)
-    latched = QoSProfile(depth=100, reliability=QoSReliabilityPolicy.RELIABLE,
-                         durability=QoSDurabilityPolicy.TRANSIENT_LOCAL)
-    pubs = {}
-    for topic, msgtype, _, _ in recs:
-        if topic not in pubs:
-            qos = latched if topic.endswith("/policy") else reliable
-            pubs[topic] = node.create_publisher(python_class(msgtype), topic, qos)
+    pubs = record_publishers(node, recs)
     state_pub = node.create_publisher(StateVector, "/w0/state", qos_profile_sensor_data)
     # every policy is published before the recorder exists: it must get them as a late joiner
     for topic, msgtype, data, _ in recs:

@@ -10,6 +10,8 @@ export ROS_DOMAIN_ID
 
 ITERATIONS ?= 15
 PYTEST_ARGS ?=
+# test worker processes (pytest-xdist); 0 runs every test in this process
+TEST_WORKERS ?= 2
 
 .PHONY: all venv test lint run bench clean clean-venv
 
@@ -20,7 +22,7 @@ venv:
 
 test: venv lint
 	@echo "ROS_DOMAIN_ID=$(ROS_DOMAIN_ID) ROS_AUTOMATIC_DISCOVERY_RANGE=$(ROS_AUTOMATIC_DISCOVERY_RANGE)"
-	$(PY) -m pytest -q -p no:cacheprovider $(PYTEST_ARGS) test
+	$(PY) -m pytest -q -p no:cacheprovider -n $(TEST_WORKERS) --dist worksteal $(PYTEST_ARGS) test
 
 # ruff (ruff.toml) and mypy (setup.cfg [mypy]) on the package, the sims, bench and tools
 lint: venv

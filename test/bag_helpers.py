@@ -54,12 +54,13 @@ def by_id(eps: List[Episode], worker: Optional[str] = None) -> List[Episode]:
 
 
 def record_publishers(node, recs):
-    """One rclpy publisher per topic of ``recs`` (records_for rows): latched for `policy`, else
-    reliable; the QoS a recorder must take."""
+    """One rclpy publisher per topic of ``recs`` (records_for rows), with the QoS the stack's
+    nodes publish them with: latched for `policy`, else QOS_STEPS_OUT."""
     from rclpy.qos import QoSDurabilityPolicy, QoSProfile, QoSReliabilityPolicy
 
     from mcem_ros.bag.types import python_class
-    reliable = QoSProfile(depth=1000, reliability=QoSReliabilityPolicy.RELIABLE)
+    from mcem_ros.nodes.common import QOS_STEPS_OUT
+    reliable = QOS_STEPS_OUT
     latched = QoSProfile(depth=100, reliability=QoSReliabilityPolicy.RELIABLE,
                          durability=QoSDurabilityPolicy.TRANSIENT_LOCAL)
     pubs = {}

@@ -15,6 +15,7 @@ from mcem_ros.bag.export import records_for
 from mcem_ros.bag.reader import open_bag
 from mcem_ros.bag.reconstruct import reconstruct
 from mcem_ros.bag.types import python_class
+from mcem_ros.nodes.common import QOS_STEPS_OUT
 from mcem_ros.nodes.recorder import parse_topic, topic_qos
 
 from bag_helpers import assert_episodes_equal, record_publishers, synthetic_episodes
@@ -85,8 +86,7 @@ def test_close_writes_every_queued_message_and_is_idempotent(rclpy_context, tmp_
         Parameter("bag_dir", value=str(tmp_path / "b")), Parameter("topics", value=["steps"]),
         Parameter("compression", value="lz4")])
     node = rclpy.create_node("drain_test_publisher", context=rclpy_context)
-    pub = node.create_publisher(Step, "/steps", QoSProfile(depth=1000,
-                                                           reliability=QoSReliabilityPolicy.RELIABLE))
+    pub = node.create_publisher(Step, "/steps", QOS_STEPS_OUT)  # the controller's QoS
     wait_for(lambda: pub.get_subscription_count() > 0, 30, "recorder subscription")
     for t in range(300):
         pub.publish(Step(episode_id=7, t=t, x=[float(t)]))
@@ -143,3 +143,38 @@ def test_close_from_a_signal_handler_during_a_write_waits_for_the_write(rclpy_co
     assert [decode(m).t for m in open_bag(tmp_path / "b").messages()] == [3]
     rec.close()
     rec.destroy_node()
+
+
+def test_what_was_published_before_the_recorder_matched_is_recorded_and_volatile_publishers_too(
+        rclpy_context, tmp_path):
+    """Steps published before the recorder's subscription matched come from the publisher's
+    backlog; a driver's volatile `reward` publisher is recorded too (without backlog)."""
+    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.parameter import Parameter
+
+    from mcem_msgs.msg import Reward, Step
+    from mcem_ros.bag.reader import decode
+    from mcem_ros.nodes.recorder import Recorder
+
+    node = rclpy.create_node("backlog_test_publisher", context=rclpy_context)
+    steps = node.create_publisher(Step, "/steps", QOS_STEPS_OUT)
+    for t in range(50):  # nobody subscribes yet
+        steps.publish(Step(episode_id=3, t=t, x=[float(t)]))
+    rewards = node.create_publisher(Reward, "/reward", QoSProfile(depth=100, reliability=QoSReliabilityPolicy.RELIABLE))
+    rec = Recorder(context=rclpy_context, parameter_overrides=[
+        Parameter("bag_dir", value=str(tmp_path / "b")), Parameter("topics", value=["steps", "reward"])])
+    ex = SingleThreadedExecutor(context=rclpy_context)
+    ex.add_node(rec)
+    spin = lambda: ex.spin_once(timeout_sec=0.05)  # noqa: E731
+    wait_for(lambda: rec.counts["/steps"] == 50, 30, "the 50 earlier steps", spin)
+    wait_for(lambda: rewards.get_subscription_count() > 0, 30, "a subscription the volatile reward matches", spin)
+    for t in range(20):
+        rewards.publish(Reward(reward=float(t)))
+    wait_for(lambda: rec.counts["/reward"] == 20, 30, "the volatile publisher's rewards", spin)
+    ex.remove_node(rec)
+    rec.close()
+    got = [decode(m) for m in open_bag(tmp_path / "b").messages()]
+    assert [m.t for m in got if hasattr(m, "t")] == list(range(50))
+    assert [m.reward for m in got if hasattr(m, "reward")] == [float(t) for t in range(20)]
+    rec.destroy_node()
+    node.destroy_node()

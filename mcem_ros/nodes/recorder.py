@@ -27,6 +27,7 @@ from typing import Callable, Dict, List, Optional, Tuple
 from rcl_interfaces.msg import ParameterDescriptor, ParameterType
 from rclpy.node import Node
 from rclpy.subscription import Subscription
+from rclpy.event_handler import SubscriptionEventCallbacks
 from rclpy.qos import (QoSDurabilityPolicy, QoSHistoryPolicy, QoSProfile,
                        QoSReliabilityPolicy)
 
@@ -46,9 +47,14 @@ _LATCHED = {"policy"}
 LEARNER_TOPICS = {"stats"}
 
 
-#: the learner's `assignments` log (transient local, deep history) holds every assignment; the
-#: latched `policy` keeps only the latest one, which a recorder that lags behind can miss
-_BACKLOG = {"assignments"}
+#: transient local with a deep history: what was published before the recorder's subscription
+#: matched the publisher is recorded too. The learner's `assignments` log holds every assignment
+#: (the latched `policy` keeps only the latest one, which a recorder that lags behind can miss);
+#: the controller's `steps` and `episode` and the sim's or reward node's `reward` keep their last
+#: 5000, so that the first steps of a worker whose topics match late are not lost. A volatile
+#: publisher (e.g. a driver's own `reward`) cannot serve such a subscription: the recorder then
+#: subscribes that topic volatile (see Recorder._without_backlog).
+_BACKLOG = {"assignments", "steps", "episode", "reward"}
 
 
 def topic_qos(name: str) -> QoSProfile:
@@ -140,6 +146,7 @@ class Recorder(Node):
         self._busy = 0
         self._close_requested = False
         self._subs: List[Tuple[Subscription, str, str]] = []
+        self._volatile: List[str] = []  #: backlog topics with a volatile publisher, to resubscribe
         self.topics: Dict[str, str] = {}
         for ns in namespaces:
             for name, msgtype in entries:
@@ -148,13 +155,33 @@ class Recorder(Node):
                     continue
                 self.topics[full] = msgtype
                 self.writer.add_topic(full, msgtype)
-                sub = self.create_subscription(
-                    python_class(msgtype), full, self._callback(full, msgtype),
-                    topic_qos(name.rsplit("/", 1)[-1]), raw=True)
-                self._subs.append((sub, full, msgtype))
+                self._subs.append((self._subscribe(full, msgtype, topic_qos(name.rsplit("/", 1)[-1])),
+                                   full, msgtype))
         self._timer = self.create_timer(min(float(period), 0.5), self._flush_if_due)
         self.get_logger().info(f"recording {len(self.topics)} topics to {path} "
                                f"({compression} chunks of {chunk_kib} KiB)")
+
+    def _subscribe(self, topic: str, msgtype: str, qos: QoSProfile) -> Subscription:
+        """A raw subscription of ``topic``; a transient-local one reports a volatile publisher."""
+        events = None
+        if qos.durability == QoSDurabilityPolicy.TRANSIENT_LOCAL:
+            events = SubscriptionEventCallbacks(incompatible_qos=lambda _info: self._volatile.append(topic))
+        return self.create_subscription(python_class(msgtype), topic, self._callback(topic, msgtype), qos,
+                                        raw=True, event_callbacks=events)
+
+    def _without_backlog(self) -> None:
+        """Subscribe again, volatile, each backlog topic that a volatile publisher could not match
+        (a volatile subscription matches both kinds of publisher)."""
+        while self._volatile:
+            topic = self._volatile.pop()
+            for k, (sub, name, msgtype) in enumerate(self._subs):
+                if name == topic and sub.qos_profile.durability == QoSDurabilityPolicy.TRANSIENT_LOCAL:
+                    self.get_logger().warning(f"{topic}: a publisher is volatile; recording it without "
+                                              "the publishers' backlog")
+                    qos = QoSProfile(depth=5000, reliability=QoSReliabilityPolicy.RELIABLE,
+                                     history=QoSHistoryPolicy.KEEP_LAST)
+                    self._subs[k] = (self._subscribe(topic, msgtype, qos), topic, msgtype)
+                    self.destroy_subscription(sub)
 
     def _callback(self, topic: str, msgtype: str) -> Callable[[bytes], None]:
         """The subscription callback of ``topic``: one serialized message -> the bag."""
@@ -181,6 +208,7 @@ class Recorder(Node):
                     self.close()
 
     def _flush_if_due(self) -> None:
+        self._without_backlog()
         with self._lock:
             if self._busy or self.writer.closed:
                 return

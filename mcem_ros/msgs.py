@@ -16,7 +16,7 @@ from .bag.cdr import (CommandFields, RewardFields, StepFields, decode_command, d
                       decode_state, decode_step)
 from .episode import EpisodeSpec
 from .learner import IterationResult
-from .supervisor import ResetAnswer, StateIn
+from .supervisor_io import ResetAnswer, StateIn
 
 NS = 1_000_000_000
 _F = TypeVar("_F")

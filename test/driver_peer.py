@@ -4,13 +4,13 @@ from __future__ import annotations
 
 import numpy as np
 import rclpy
-from rclpy.executors import ExternalShutdownException
 from rclpy.qos import QoSProfile, QoSReliabilityPolicy
 
 from mcem_msgs.msg import CommandVector, StateVector
 from mcem_msgs.srv import ResetEpisode
 from mcem_ros.models.mdp2d import MDP2D
 from mcem_ros.seeding import episode_streams
+from ros_peer import spin_until_stopped
 
 
 def main() -> None:
@@ -42,13 +42,7 @@ def main() -> None:
 
     node.create_service(ResetEpisode, "start_episode", on_reset)
     node.create_subscription(CommandVector, "cmd_in", on_cmd, qos)
-    try:
-        rclpy.spin(node)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        node.destroy_node()
-        rclpy.try_shutdown()
+    spin_until_stopped(node)
 
 
 if __name__ == "__main__":

@@ -38,6 +38,12 @@ def main() -> None:
     pubs = [(node.create_publisher(type(m), f"iface/{name}", qos), m) for name, m in samples().items()]
     node.create_timer(0.05, lambda: [pub.publish(m) for pub, m in pubs])
     print("peer ready", flush=True)
+    spin_until_stopped(node)
+    sys.exit(0)
+
+
+def spin_until_stopped(node) -> None:
+    """Spin a peer's node until Ctrl-C or shutdown, then destroy it and shut rclpy down."""
     try:
         rclpy.spin(node)
     except (KeyboardInterrupt, ExternalShutdownException):
@@ -45,7 +51,6 @@ def main() -> None:
     finally:
         node.destroy_node()
         rclpy.try_shutdown()
-    sys.exit(0)
 
 
 if __name__ == "__main__":

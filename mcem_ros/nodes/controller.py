@@ -289,12 +289,13 @@ class Controller(Node):
             gc.enable()
         ticks = self.tick_times()
         if self.mode == "realtime" and len(ticks) > 2:
-            err = np.abs(np.diff(ticks) - 1.0 / self.rate_hz) * 1e3
+            periods = np.diff(ticks)
+            err = np.abs(periods - 1.0 / self.rate_hz) * 1e3
             self.get_logger().info(
                 f"timer: {len(ticks)} ticks since the first episode at {self.rate_hz:g} Hz; period "
                 f"error p50 {np.percentile(err, 50):.3f} ms p99 {np.percentile(err, 99):.3f} ms max "
                 f"{err.max():.3f} ms; periods over 1.5/rate_hz: "
-                f"{int(np.sum(err > 500.0 / self.rate_hz))}; longest collection at an episode "
+                f"{int(np.sum(periods > 1.5 / self.rate_hz))}; longest collection at an episode "
                 f"boundary {self.gc_seconds * 1e3:.3f} ms")
         super().destroy_node()
 

@@ -210,13 +210,37 @@ def run_composed(opts: Any, progress: Progress, stopper: Stopper) -> str:
 
 
 # -- one OS process per node ---------------------------------------------------------------------
+class _Quoted(str):
+    """A string parameter value, written double-quoted: ROS 2's parameter-file parser infers a
+    type for plain scalars, so that e.g. the run id 95201016e33 would arrive as a double."""
+
+
+class _ParamsDumper(yaml.SafeDumper):
+    """SafeDumper that writes :class:`_Quoted` values double-quoted."""
+
+
+_ParamsDumper.add_representer(
+    _Quoted, lambda dumper, value: dumper.represent_scalar("tag:yaml.org,2002:str", str(value), style='"'))
+
+
+def _quote_strings(value: Any) -> Any:
+    """``value`` with every string in it (lists included) marked :class:`_Quoted`."""
+    if isinstance(value, str):
+        return _Quoted(value)
+    if isinstance(value, list):
+        return [_quote_strings(v) for v in value]
+    if isinstance(value, dict):
+        return {k: _quote_strings(v) for k, v in value.items()}
+    return value
+
+
 def params_file(plans: List[Any], path: Path) -> Path:
     """A ROS 2 parameter file with each node under its fully qualified name."""
     doc = {}
     for p in plans:
         fq = f"{p.namespace.rstrip('/')}/{p.name}" if p.namespace else f"/{p.name}"
-        doc[fq] = {"ros__parameters": p.params}
-    path.write_text(yaml.safe_dump(doc, sort_keys=False))
+        doc[fq] = {"ros__parameters": _quote_strings(dict(p.params))}
+    path.write_text(yaml.dump(doc, Dumper=_ParamsDumper, sort_keys=False))
     return path
 
 

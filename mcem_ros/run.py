@@ -6,6 +6,7 @@ created, and a start that fails leaves no run folder behind.
 """
 from __future__ import annotations
 
+import math
 import os
 import shutil
 import sys
@@ -244,13 +245,26 @@ def _first_missing(path: Path) -> Path:
     return path
 
 
+#: seconds between redraws of curve.png while a run goes on (drawing takes tens of ms, spent in
+#: the thread that spins the composed nodes)
+PLOT_EVERY = 5.0
+
+
 class _Progress:
-    """Per iteration: the value of theta, one line of output, and the run folder rewritten."""
+    """Per iteration: the value of theta, one line of output, and the run folder rewritten
+    (curve.png at most every PLOT_EVERY seconds, and by :meth:`plot` at the end)."""
 
     def __init__(self, opts: RunOptions, evaluator: Evaluator, rows: List[Dict[str, Any]],
                  meta: Dict[str, Any], bar: Any) -> None:
         self.opts, self.evaluator, self.rows, self.meta, self.bar = opts, evaluator, rows, meta, bar
         self.on_first: Optional[Callable[[], None]] = None
+        self.plotted_at = -math.inf
+
+    def plot(self) -> None:
+        """Redraw curve.png from every row so far."""
+        runfolder.plot_curve(self.opts.out / "curve.png", self.rows, self.meta["value_theta0"],
+                             self.opts.task)
+        self.plotted_at = time.monotonic()
 
     def __call__(self, row: Dict[str, Any]) -> None:
         if self.on_first is not None:
@@ -259,8 +273,8 @@ class _Progress:
         self.rows.append(row)
         runfolder.write_stats(self.opts.out, self.meta, self.rows)
         runfolder.write_theta(self.opts.out, self.rows)
-        runfolder.plot_curve(self.opts.out / "curve.png", self.rows, self.meta["value_theta0"],
-                             self.opts.task)
+        if time.monotonic() - self.plotted_at >= PLOT_EVERY:
+            self.plot()
         if self.bar is not None:
             self.bar.update(1)
             val = f" value {row['value']:.4f}" if row["value"] is not None else ""
@@ -336,6 +350,8 @@ def run_stack(opts: RunOptions) -> int:
         if progress.bar is not None:
             progress.bar.close()
     runfolder.write_stats(opts.out, meta, rows)
+    if len(rows) > n_before:
+        progress.plot()
     print(f"{status}: {len(rows)} iteration(s) ({len(rows) - n_before} in this start); run folder "
           f"{opts.out}" + (f"; continue with `mcem run --resume {opts.out}`"
                            if status == "interrupted" else ""), file=sys.stderr)

@@ -7,6 +7,7 @@ latest command held (zero-order hold).
 from __future__ import annotations
 
 import math
+import time
 from typing import Optional
 
 import numpy as np
@@ -19,7 +20,12 @@ from mcem_msgs.srv import ResetEpisode
 from mcem_ros.models.base import BatchModel
 from mcem_ros.msgs import CommandFields, command_from_bytes, reward_to_msg, state_to_msg
 from mcem_ros.nodes.common import QOS_RELIABLE, QOS_STATE, QOS_STEPS_OUT, declare, declare_run_scope
+from mcem_ros.policy import saturation
 from mcem_ros.seeding import episode_streams
+
+#: seconds between counts of /clock subscribers (a node that subscribes later gets /clock after
+#: at most this long)
+CLOCK_RECOUNT = 0.5
 
 
 class SimNode(Node):
@@ -58,6 +64,8 @@ class SimNode(Node):
         self._dyn: Optional[np.random.Generator] = None  #: dynamics stream of the episode
         self.frame_id = self.get_namespace().strip("/") or "base_link"
         self._state_msg, self._reward_msg, self._clock_msg = StateVector(), Reward(), Clock()
+        self._saturate = saturation(self.model.u_low, self.model.u_high)
+        self._clock_subs, self._clock_checked = 0, -math.inf  #: /clock subscribers, and when counted
         self.state_pub = self.create_publisher(StateVector, "state", QOS_STATE)
         self.reward_pub = self.create_publisher(Reward, "reward", QOS_STEPS_OUT)
         self.clock_pub = (self.create_publisher(Clock, "/clock", QoSProfile(depth=10))
@@ -108,12 +116,12 @@ class SimNode(Node):
                                                              and msg.run_id != self.serving):
             return
         u = np.asarray(msg.u, dtype=float)
-        if u.shape != (self.model.action_dim,) or not np.all(np.isfinite(u)):
+        if u.shape != (self.model.action_dim,) or not np.isfinite(u).all():
             self.rejected += 1
             self.get_logger().error(
                 f"command rejected: u must be {self.model.action_dim} finite values, got {list(msg.u)}")
             return
-        u = np.clip(u, self.model.u_low, self.model.u_high)
+        u = self._saturate(u)
         if self.mode == "lockstep":
             self.advance(u)
         else:
@@ -150,7 +158,10 @@ class SimNode(Node):
         if self.mode == "lockstep":
             self.now_ns += self.dt_ns
             assert self.clock_pub is not None, "lockstep mode creates the /clock publisher"
-            if self.clock_pub.get_subscription_count():
+            now = time.monotonic()
+            if now - self._clock_checked > CLOCK_RECOUNT:  # a graph query: not on every step
+                self._clock_subs, self._clock_checked = self.clock_pub.get_subscription_count(), now
+            if self._clock_subs:
                 clock = self._clock_msg
                 clock.clock.sec, clock.clock.nanosec = divmod(self.now_ns, 1_000_000_000)
                 self.clock_pub.publish(clock)

@@ -34,6 +34,10 @@ def draw_eps(rng: np.random.Generator, sigma: np.ndarray) -> np.ndarray:
     return rng.standard_normal(sigma.shape[-1]) * sigma
 
 
+#: steps of 'step' exploration drawn at a time by :meth:`Exploration.next`
+NEXT_AHEAD = 64
+
+
 class Exploration:
     """The eps sequence of one episode, from its own policy stream (reproducible from
     (run_seed, episode_id)): a fresh :func:`draw_eps` per step ('step'), or one draw held for
@@ -43,19 +47,33 @@ class Exploration:
         self.rng, self.sigma = rng, np.asarray(sigma, dtype=float)
         self.mode = check_exploration(mode)
         self._held: np.ndarray | None = None
+        self._ahead = np.zeros((0, self.sigma.shape[-1]))  #: 'step': drawn, not yet handed out
+        self._pos = 0
 
     def next(self) -> np.ndarray:
-        """eps_t of the next step."""
-        return self.block(1)[0]
+        """eps_t of the next step ('step': drawn NEXT_AHEAD steps at a time, the same values)."""
+        if self.mode == "episode":
+            return self.block(1)[0]
+        if self._pos == len(self._ahead):
+            self._ahead, self._pos = self._draw(NEXT_AHEAD), 0
+        self._pos += 1
+        return self._ahead[self._pos - 1]
 
     def block(self, n_steps: int) -> np.ndarray:
         """eps of the next ``n_steps`` steps (n_steps, n_theta) in one draw: the same values, and
         the same stream afterwards, as ``n_steps`` calls of :meth:`next`."""
         if self.mode == "step":
-            return self.rng.standard_normal((int(n_steps), self.sigma.shape[-1])) * self.sigma
+            n = int(n_steps)
+            have = self._ahead[self._pos:self._pos + n]
+            self._pos += len(have)
+            return np.concatenate([have, self._draw(n - len(have))]) if len(have) else self._draw(n)
         if self._held is None:
             self._held = draw_eps(self.rng, self.sigma)
         return np.repeat(self._held[None, :], int(n_steps), axis=0)
+
+    def _draw(self, n: int) -> np.ndarray:
+        """n fresh steps' eps from the stream (:func:`draw_eps` per step, in one call)."""
+        return self.rng.standard_normal((n, self.sigma.shape[-1])) * self.sigma
 
 
 def saturation(u_low: npt.ArrayLike, u_high: npt.ArrayLike) -> Callable[[np.ndarray], np.ndarray]:

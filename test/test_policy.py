@@ -160,3 +160,12 @@ def test_block_sums_are_the_left_to_right_numpy_sums_bit_for_bit():
     assert np.array_equal(pol.mean_action(theta, phi), numpy_sums(theta, phi))
     with pytest.raises(ValueError, match="weights must have shape"):
         pol.action(np.zeros((2, pol.n_theta)), 0.0, phi)
+
+
+def test_next_and_block_interleaved_across_draw_ahead_boundaries_give_one_stream():
+    pol = LinearGaussianPolicy([FeatureBlock((0,), constant=True)], obs_dim=1)
+    sigma = np.array([0.3, 1.5])
+    a = pol.exploration(np.random.default_rng(9), sigma, "step")
+    b = pol.exploration(np.random.default_rng(9), sigma, "step")
+    got = [a.next() for _ in range(70)] + list(a.block(100)) + [a.next() for _ in range(5)]
+    assert np.array_equal(np.stack(got), b.block(175))

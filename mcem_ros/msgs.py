@@ -3,7 +3,8 @@
 Nodes, the bag export and the bag reconstruction all go through these functions, so a field
 added to a message is handled once. The hot-path messages (Step, Reward, StateVector,
 CommandVector) are read from CDR bytes by
-the fast decoders of :mod:`mcem_ros.bag.cdr` with rclpy as the fallback.
+the fast decoders of :mod:`mcem_ros.bag.cdr` with rclpy as the fallback, and published as CDR
+bytes its encoders write (``*_to_bytes``; a publisher sends bytes as they are).
 """
 from __future__ import annotations
 
@@ -13,7 +14,8 @@ from typing import Any, Callable, Dict, Optional, Sequence, TypeVar
 import numpy as np
 
 from .bag.cdr import (CommandFields, RewardFields, StepFields, decode_command, decode_reward,
-                      decode_state, decode_step)
+                      decode_state, decode_step, encode_command, encode_reward, encode_state,
+                      encode_step)
 from .episode import EpisodeSpec
 from .learner import IterationResult
 from .supervisor_io import ResetAnswer, StateIn
@@ -92,6 +94,12 @@ def step_to_msg(*, run_id: str, episode_id: int, iteration: int, t: int, x: Any,
     return m
 
 
+def step_to_bytes(*, run_id: str, episode_id: int, iteration: int, t: int, x: Any, phi: Any, eps: Any,
+                  u_raw: Any, u_applied: Any, stamp: int, frame_id: str = "") -> bytes:
+    """A serialized `steps` message (what :func:`step_to_msg` and rclpy would publish)."""
+    return encode_step(stamp, frame_id, run_id, episode_id, iteration, t, x, phi, eps, u_raw, u_applied)
+
+
 def _from_bytes(data: bytes, fast: Callable[[bytes], Optional[_F]], msg_type: str,
                 fields: Callable[[Any], _F]) -> _F:
     """``fast(data)`` (a CDR decoder of :mod:`mcem_ros.bag.cdr`), or when it returns None the
@@ -130,6 +138,12 @@ def reward_to_msg(*, run_id: str, reward: float, native: float, header: Any = No
     else:
         set_stamp(m.header, stamp)
     return m
+
+
+def reward_to_bytes(*, run_id: str, reward: float, native: float = float("nan"), stamp: int,
+                    frame_id: str = "") -> bytes:
+    """A serialized `reward` message for the state stamped ``stamp``."""
+    return encode_reward(stamp, frame_id, run_id, reward, native)
 
 
 def _reward_fields(m: Any) -> RewardFields:
@@ -182,6 +196,16 @@ def command_to_msg(*, run_id: str, u: Any, safe: bool, stamp: int, into: Any = N
     into.run_id, into.u, into.safe = run_id, _doubles(u), bool(safe)
     set_stamp(into.header, stamp)
     return into
+
+
+def command_to_bytes(*, run_id: str, u: Any, safe: bool, stamp: int) -> bytes:
+    """A serialized `command` message stamped ``stamp`` [ns]."""
+    return encode_command(stamp, "", run_id, u, safe)
+
+
+def state_to_bytes(*, run_id: str, x: Any, terminal: bool, reason: str, stamp: int, frame_id: str) -> bytes:
+    """A serialized `state` message."""
+    return encode_state(stamp, frame_id, run_id, x, terminal, reason)
 
 
 def state_to_msg(*, run_id: str, x: Any, terminal: bool, reason: str, stamp: int, frame_id: str,

@@ -18,7 +18,7 @@ from rosgraph_msgs.msg import Clock
 from mcem_msgs.msg import CommandVector, Reward, StateVector
 from mcem_msgs.srv import ResetEpisode
 from mcem_ros.models.base import BatchModel
-from mcem_ros.msgs import CommandFields, command_from_bytes, reward_to_msg, state_to_msg
+from mcem_ros.msgs import CommandFields, command_from_bytes, reward_to_bytes, state_to_bytes, state_to_msg
 from mcem_ros.nodes.common import QOS_RELIABLE, QOS_STATE, QOS_STEPS_OUT, declare, declare_run_scope
 from mcem_ros.policy import saturation
 from mcem_ros.seeding import episode_streams
@@ -63,7 +63,7 @@ class SimNode(Node):
         self.u = np.zeros(self.model.action_dim)
         self._dyn: Optional[np.random.Generator] = None  #: dynamics stream of the episode
         self.frame_id = self.get_namespace().strip("/") or "base_link"
-        self._state_msg, self._reward_msg, self._clock_msg = StateVector(), Reward(), Clock()
+        self._clock_msg = Clock()
         self._saturate = saturation(self.model.u_low, self.model.u_high)
         self._clock_subs, self._clock_checked = 0, -math.inf  #: /clock subscribers, and when counted
         self.state_pub = self.create_publisher(StateVector, "state", QOS_STATE)
@@ -168,20 +168,22 @@ class SimNode(Node):
         else:
             self.now_ns = self.get_clock().now().nanoseconds
 
-    def publish(self, fresh: bool = False) -> StateVector:
-        """Publish state (and reward, sensors) of the current system; returns the state message
-        (a new one with ``fresh``, else this node's message, filled anew for each step)."""
+    def publish(self, fresh: bool = False) -> Optional[StateVector]:
+        """Publish state (and reward, sensors) of the current system; with ``fresh`` returns the
+        state message (for the reset answer), else None."""
         assert self.s is not None, "publish() needs a running episode (set by reset)"
         x = self.model.observe(self.s)
+        # published as CDR bytes; the reset answer carries the message object
         msg = state_to_msg(run_id=self.serving, x=x[0], terminal=self.terminal, reason=self.reason,
-                           stamp=self.now_ns, frame_id=self.frame_id,
-                           into=None if fresh else self._state_msg)
+                           stamp=self.now_ns, frame_id=self.frame_id) if fresh else None
         if self.publish_state:
-            self.state_pub.publish(msg)
+            self.state_pub.publish(msg if msg is not None else state_to_bytes(
+                run_id=self.serving, x=x[0], terminal=self.terminal, reason=self.reason,
+                stamp=self.now_ns, frame_id=self.frame_id))
         if self.publish_reward:
-            self.reward_pub.publish(reward_to_msg(
+            self.reward_pub.publish(reward_to_bytes(
                 run_id=self.serving, reward=float(self.model.reward(x)[0]),
-                native=self.native_reward(self.s, x, self.terminal), header=msg.header,
-                into=self._reward_msg))
+                native=self.native_reward(self.s, x, self.terminal), stamp=self.now_ns,
+                frame_id=self.frame_id))
         self.publish_extra(self.s)
         return msg

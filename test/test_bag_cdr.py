@@ -5,6 +5,7 @@ import dataclasses
 import math
 
 import numpy as np
+import pytest
 from rclpy.serialization import serialize_message
 
 from mcem_msgs.msg import Reward, Step
@@ -87,3 +88,41 @@ def test_rclpy_fallback_reads_what_the_fast_path_reads():
         for name in names:
             a, b = getattr(fast, name), getattr(slow, name)
             assert np.asarray(a).tolist() == np.asarray(b).tolist(), (msgtype, name, a, b)
+
+
+@pytest.mark.parametrize("seed", range(5))
+def test_encoders_round_trip_through_rclpy_and_the_decoders(seed):
+    """The hot-path encoders write what rclpy reads back field for field, and so do the fast
+    decoders (strings of any length, empty and non-empty sequences)."""
+    from rclpy.serialization import deserialize_message
+
+    from mcem_msgs.msg import CommandVector, Reward, StateVector, Step
+    from mcem_ros.bag.cdr import (decode_command, decode_reward, decode_state, decode_step, encode_command,
+                                  encode_reward, encode_state, encode_step)
+    rng = np.random.default_rng(seed)
+    text = lambda: "".join(rng.choice(list("abcxyz_é0")) for _ in range(int(rng.integers(0, 9))))  # noqa: E731
+    vec = lambda: rng.standard_normal(int(rng.integers(0, 5)))  # noqa: E731
+    stamp = int(rng.integers(0, 2**40))
+    frame, run = text(), text()
+    x, phi, eps, ur, ua = vec(), vec(), vec(), vec(), vec()
+    b = encode_step(stamp, frame, run, 2**40 + 3, 7, 11, x, phi, eps, ur, ua)
+    m = deserialize_message(b, Step)
+    assert (m.header.stamp.sec * 10**9 + m.header.stamp.nanosec, m.header.frame_id, m.run_id) == (stamp, frame, run)
+    assert (m.episode_id, m.iteration, m.t) == (2**40 + 3, 7, 11)
+    for got, want in zip((m.x, m.phi, m.eps, m.u_raw, m.u_applied), (x, phi, eps, ur, ua)):
+        assert np.array_equal(np.asarray(got), want)
+    f = decode_step(b)
+    assert f is not None and (f.stamp_ns, f.run_id, f.t) == (stamp, run, 11) and np.array_equal(f.u_applied, ua)
+    r = deserialize_message(encode_reward(stamp, frame, run, 0.25, -3.5), Reward)
+    assert (r.run_id, r.reward, r.native) == (run, 0.25, -3.5)
+    assert decode_reward(encode_reward(stamp, frame, run, 0.25, -3.5))[1:] == (run, 0.25, -3.5)
+    reason = text()
+    s = deserialize_message(encode_state(stamp, frame, run, x, True, reason), StateVector)
+    assert (s.header.frame_id, s.run_id, s.terminal, s.reason) == (frame, run, True, reason)
+    assert np.array_equal(np.asarray(s.x), x)
+    fs = decode_state(encode_state(stamp, frame, run, x, False, reason))
+    assert fs is not None and (fs.frame_id, fs.terminal, fs.reason) == (frame, False, reason)
+    c = deserialize_message(encode_command(stamp, "", run, ur, True), CommandVector)
+    assert (c.run_id, c.safe) == (run, True) and np.array_equal(np.asarray(c.u), ur)
+    fc = decode_command(encode_command(stamp, "", run, ur, False))
+    assert fc is not None and not fc.safe and np.array_equal(np.asarray(fc.u), ur)

@@ -193,3 +193,76 @@ def decode_command(data: bytes) -> Optional[CommandFields]:
     """CommandVector from CDR bytes, or None when they are not little-endian CDR on a
     little-endian host."""
     return _decode(data, _read_command, host_order=True)
+
+
+# -- encoding (the hot-path publications: a publisher takes the bytes as they are) ----------------
+_ENCAPSULATION = b"\x00\x01\x00\x00"  # CDR, little endian
+_HEAD = struct.Struct("<iI")  # header.stamp sec, nanosec
+_PAD = bytes(8)
+
+
+def _pad(out: bytearray, k: int) -> None:
+    """Align the body (everything after the 4-byte encapsulation) to ``k`` bytes."""
+    out += _PAD[:-(len(out) - 4) % k]
+
+
+def _put_string(out: bytearray, text: str) -> None:
+    b = text.encode("utf-8")
+    _pad(out, 4)
+    out += _U32.pack(len(b) + 1)
+    out += b
+    out += b"\0"
+
+
+def _put_doubles(out: bytearray, values: object) -> None:
+    a = np.ascontiguousarray(values, dtype="<f8")
+    _pad(out, 4)
+    out += _U32.pack(a.size)
+    if a.size:
+        _pad(out, 8)
+        out += a.tobytes()
+
+
+def _start(stamp_ns: int, frame_id: str, run_id: str) -> bytearray:
+    """The encapsulation, std_msgs/Header and run_id every mcem_msgs message starts with."""
+    out = bytearray(_ENCAPSULATION)
+    out += _HEAD.pack(*divmod(int(stamp_ns), 1_000_000_000))
+    _put_string(out, frame_id)
+    _put_string(out, run_id)
+    return out
+
+
+def encode_step(stamp_ns: int, frame_id: str, run_id: str, episode_id: int, iteration: int, t: int,
+                x: object, phi: object, eps: object, u_raw: object, u_applied: object) -> bytes:
+    """mcem_msgs/msg/Step as CDR bytes (what rclpy would serialize, with zero padding)."""
+    out = _start(stamp_ns, frame_id, run_id)
+    _pad(out, 8)
+    out += _IDS.pack(int(episode_id), int(iteration), int(t))
+    for v in (x, phi, eps, u_raw, u_applied):
+        _put_doubles(out, v)
+    return bytes(out)
+
+
+def encode_reward(stamp_ns: int, frame_id: str, run_id: str, reward: float, native: float) -> bytes:
+    """mcem_msgs/msg/Reward as CDR bytes."""
+    out = _start(stamp_ns, frame_id, run_id)
+    _pad(out, 8)
+    out += _F64x2.pack(float(reward), float(native))
+    return bytes(out)
+
+
+def encode_state(stamp_ns: int, frame_id: str, run_id: str, x: object, terminal: bool, reason: str) -> bytes:
+    """mcem_msgs/msg/StateVector as CDR bytes."""
+    out = _start(stamp_ns, frame_id, run_id)
+    _put_doubles(out, x)
+    out += b"\x01" if terminal else b"\x00"
+    _put_string(out, reason)
+    return bytes(out)
+
+
+def encode_command(stamp_ns: int, frame_id: str, run_id: str, u: object, safe: bool) -> bytes:
+    """mcem_msgs/msg/CommandVector as CDR bytes."""
+    out = _start(stamp_ns, frame_id, run_id)
+    _put_doubles(out, u)
+    out += b"\x01" if safe else b"\x00"
+    return bytes(out)

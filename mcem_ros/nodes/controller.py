@@ -25,8 +25,8 @@ from std_msgs.msg import Bool
 from mcem_msgs.msg import CommandVector, EpisodeEvent, PolicyParams, StateVector, Step
 from mcem_msgs.srv import ResetEpisode
 from mcem_ros.control import Assignment, EpisodeRunner, check_assignment
-from mcem_ros.msgs import (command_to_msg, event_to_msg, policy_from_msg, reset_answer_from_msg,
-                           stamp_ns, state_from_bytes, step_to_msg)
+from mcem_ros.msgs import (command_to_bytes, event_to_msg, policy_from_msg, reset_answer_from_msg,
+                           stamp_ns, state_from_bytes, step_to_bytes)
 from mcem_ros.nodes.common import (QOS_ASSIGNMENTS, QOS_LATCHED, QOS_RELIABLE, QOS_STEPS_OUT, ParameterError,
                                    declare, state_qos)
 from mcem_ros.runscope import check_run_id
@@ -118,7 +118,6 @@ class Controller(Node):
             deploy_horizon=self.deploy_horizon, reset_ready=lambda: self.reset_client.service_is_ready())
         self.scope = self.sup.scope
 
-        self._cmd_msg, self._step_msg = CommandVector(), Step()
         self.cmd_pub = self.create_publisher(CommandVector, "command", QOS_RELIABLE)
         self.step_pub = self.create_publisher(Step, "steps", QOS_STEPS_OUT)
         self.event_pub = self.create_publisher(EpisodeEvent, "episode", QOS_STEPS_OUT)
@@ -175,22 +174,20 @@ class Controller(Node):
         for a in actions:
             do[type(a)](a)
 
-    # the command and step messages are filled anew for each publication (publish serializes)
+    # commands and steps are published as CDR bytes (no message objects on the hot path)
     def _command(self, a: Command) -> None:
-        self.cmd_pub.publish(command_to_msg(run_id=self.scope.own, u=a.u, safe=False, stamp=a.stamp,
-                                            into=self._cmd_msg))
+        self.cmd_pub.publish(command_to_bytes(run_id=self.scope.own, u=a.u, safe=False, stamp=a.stamp))
 
     def publish_safe(self, _a: Any = None) -> None:
-        self.cmd_pub.publish(command_to_msg(run_id=self.scope.own, u=self.safe_u, safe=True,
-                                            stamp=self.get_clock().now().nanoseconds,
-                                            into=self._cmd_msg))
+        self.cmd_pub.publish(command_to_bytes(run_id=self.scope.own, u=self.safe_u, safe=True,
+                                              stamp=self.get_clock().now().nanoseconds))
 
     def _step(self, a: PublishStep) -> None:
         o, s = a.out, a.state
-        self.step_pub.publish(step_to_msg(
+        self.step_pub.publish(step_to_bytes(
             run_id=a.run_id, episode_id=a.episode.episode_id, iteration=a.episode.iteration, t=o.t,
             x=s.x, phi=o.phi, eps=o.eps, u_raw=o.u_raw, u_applied=o.u_applied, stamp=s.stamp,
-            frame_id=s.frame_id, into=self._step_msg))
+            frame_id=s.frame_id))
 
     def _event(self, a: Event) -> None:
         self.event_pub.publish(event_to_msg(

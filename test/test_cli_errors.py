@@ -127,14 +127,16 @@ def test_integers_where_floats_are_declared_and_inline_theta_lists_are_taken(scr
     assert (tmp_path / "t.yaml").exists()
 
 
-def test_numeric_looking_strings_stay_strings_in_the_parameter_file(tmp_path, processes):
-    """A run id such as 95201016e33 (12 random hex digits can look like a number) reaches the
-    node as a string, not as the double ROS 2's parameter-file parser would make of it."""
+@pytest.mark.parametrize("run_id", ["95201016e33", "123456789012"])
+def test_numeric_looking_strings_stay_strings_in_the_parameter_file(tmp_path, processes, run_id):
+    """A run id such as 95201016e33 or 123456789012 (12 random hex digits can look like a
+    number) reaches the node as a string, not as the number ROS 2's parameter-file parser
+    would make of it."""
     from types import SimpleNamespace
 
     from mcem_ros.launch import params_file
     f = params_file([SimpleNamespace(name="recorder", namespace="", params={
-        "run_id": "95201016e33", "bag_dir": str(tmp_path / "bag"), "compression": "bogus"})],
+        "run_id": run_id, "bag_dir": str(tmp_path / "bag"), "compression": "bogus"})],
         tmp_path / "params.yaml")
     proc = processes.python("-m", "mcem_ros.nodes.recorder", "--ros-args", "--params-file", str(f))
     out = proc.communicate(timeout=120)[0]

@@ -199,7 +199,8 @@ def run_node(factory: Callable[[], Node], prog: str, description: Optional[str],
     try:
         node = factory()
         check_overrides(node)
-        spin_nodes([node], until=lambda: bool(stop) or getattr(node, "done", False))
+        spin_nodes([node], until=lambda: bool(stop) or getattr(node, "done", False),
+                   executor_kind=getattr(node, "executor_kind", "events"))
     except (ParameterError, ValueError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         code = 2

@@ -95,6 +95,11 @@ class Controller(Node):
                                "episodes (frozen, and no automatic collection during an episode: "
                                "young generations collected at its end)",
                                choices=("default", "freeze", "episodes"))
+        #: the executor of its own process: in realtime the single-threaded one, which runs the
+        #: timer in the spinning thread (measured at 100 Hz beside a learning run: p99 period
+        #: error 0.58-0.68 ms vs 0.60-2.09 ms with the events executor, whose timers pass through
+        #: a queue)
+        self.executor_kind = "single" if realtime else "events"
         self.rt_priority = declare(self, "rt_priority", 20 if realtime else 0,
                                    "SCHED_FIFO priority of the thread spinning this controller "
                                    "(realtime timer; 0 = normal scheduling)", lo=0, hi=99)

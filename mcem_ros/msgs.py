@@ -68,35 +68,9 @@ def policy_from_msg(m: Any) -> EpisodeSpec:
 
 
 # -- Step / Reward --------------------------------------------------------------------------------
-def step_to_msg(*, run_id: str, episode_id: int, iteration: int, t: int, x: Any, phi: Any, eps: Any,
-                u_raw: Any, u_applied: Any, header: Any = None, stamp: int = 0,
-                frame_id: str = "", into: Any = None) -> Any:
-    """A `steps` message; ``header`` (the state's) or ``stamp`` and ``frame_id`` give its header.
-    ``into``: a Step message to fill instead of building one (a publisher's message, reused for
-    each publication: publishing serializes it at once)."""
-    if into is not None:
-        m = into
-        m.run_id, m.episode_id, m.iteration, m.t = run_id, int(episode_id), int(iteration), int(t)
-        m.x, m.phi, m.eps = _doubles(x), _doubles(phi), _doubles(eps)
-        m.u_raw, m.u_applied = _doubles(u_raw), _doubles(u_applied)
-        set_stamp(m.header, stamp)
-        m.header.frame_id = frame_id
-        return m
-    from mcem_msgs.msg import Step
-    m = Step(run_id=run_id, episode_id=int(episode_id), iteration=int(iteration), t=int(t),
-             x=_floats(x), phi=_floats(phi), eps=_floats(eps), u_raw=_floats(u_raw),
-             u_applied=_floats(u_applied))
-    if header is not None:
-        m.header = header
-    else:
-        set_stamp(m.header, stamp)
-        m.header.frame_id = frame_id
-    return m
-
-
 def step_to_bytes(*, run_id: str, episode_id: int, iteration: int, t: int, x: Any, phi: Any, eps: Any,
                   u_raw: Any, u_applied: Any, stamp: int, frame_id: str = "") -> bytes:
-    """A serialized `steps` message (what :func:`step_to_msg` and rclpy would publish)."""
+    """A serialized `steps` message (the bytes rclpy would publish, with zero padding)."""
     return encode_step(stamp, frame_id, run_id, episode_id, iteration, t, x, phi, eps, u_raw, u_applied)
 
 
@@ -121,23 +95,6 @@ def _step_fields(m: Any) -> StepFields:
 def step_from_bytes(data: bytes) -> StepFields:
     """StepFields of serialized `steps` bytes (fast CDR path, rclpy fallback)."""
     return _from_bytes(data, decode_step, "Step", _step_fields)
-
-
-def reward_to_msg(*, run_id: str, reward: float, native: float, header: Any = None,
-                  stamp: int = 0, into: Any = None) -> Any:
-    """A `reward` message for the state with ``header`` (or ``stamp``); ``into``: a Reward
-    message to fill instead of building one."""
-    if into is None:
-        from mcem_msgs.msg import Reward
-        m = Reward(run_id=run_id, reward=float(reward), native=float(native))
-    else:
-        m = into
-        m.run_id, m.reward, m.native = run_id, float(reward), float(native)
-    if header is not None:
-        m.header = header
-    else:
-        set_stamp(m.header, stamp)
-    return m
 
 
 def reward_to_bytes(*, run_id: str, reward: float, native: float = float("nan"), stamp: int,
@@ -188,16 +145,6 @@ def reset_answer_from_msg(resp: Any) -> Optional[ResetAnswer]:
     return ResetAnswer(bool(resp.success), resp.message, resp.run_id, stamp_ns(resp.state.header.stamp))
 
 
-def command_to_msg(*, run_id: str, u: Any, safe: bool, stamp: int, into: Any = None) -> Any:
-    """A `command` message stamped ``stamp`` [ns]; ``into``: a CommandVector to fill instead."""
-    if into is None:
-        from mcem_msgs.msg import CommandVector
-        into = CommandVector()
-    into.run_id, into.u, into.safe = run_id, _doubles(u), bool(safe)
-    set_stamp(into.header, stamp)
-    return into
-
-
 def command_to_bytes(*, run_id: str, u: Any, safe: bool, stamp: int) -> bytes:
     """A serialized `command` message stamped ``stamp`` [ns]."""
     return encode_command(stamp, "", run_id, u, safe)
@@ -208,16 +155,13 @@ def state_to_bytes(*, run_id: str, x: Any, terminal: bool, reason: str, stamp: i
     return encode_state(stamp, frame_id, run_id, x, terminal, reason)
 
 
-def state_to_msg(*, run_id: str, x: Any, terminal: bool, reason: str, stamp: int, frame_id: str,
-                 into: Any = None) -> Any:
-    """A `state` message; ``into``: a StateVector to fill instead of building one."""
-    if into is None:
-        from mcem_msgs.msg import StateVector
-        into = StateVector()
-    into.run_id, into.x, into.terminal, into.reason = run_id, _doubles(x), bool(terminal), reason
-    set_stamp(into.header, stamp)
-    into.header.frame_id = frame_id
-    return into
+def state_to_msg(*, run_id: str, x: Any, terminal: bool, reason: str, stamp: int, frame_id: str) -> Any:
+    """A `state` message object (the reset service's answer carries one)."""
+    from mcem_msgs.msg import StateVector
+    m = StateVector(run_id=run_id, x=_doubles(x), terminal=bool(terminal), reason=reason)
+    set_stamp(m.header, stamp)
+    m.header.frame_id = frame_id
+    return m
 
 
 # -- EpisodeEvent ---------------------------------------------------------------------------------

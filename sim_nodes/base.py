@@ -173,17 +173,14 @@ class SimNode(Node):
         state message (for the reset answer), else None."""
         assert self.s is not None, "publish() needs a running episode (set by reset)"
         x = self.model.observe(self.s)
-        # published as CDR bytes; the reset answer carries the message object
-        msg = state_to_msg(run_id=self.serving, x=x[0], terminal=self.terminal, reason=self.reason,
-                           stamp=self.now_ns, frame_id=self.frame_id) if fresh else None
+        state = dict(run_id=self.serving, x=x[0], terminal=self.terminal, reason=self.reason,
+                     stamp=self.now_ns, frame_id=self.frame_id)
         if self.publish_state:
-            self.state_pub.publish(msg if msg is not None else state_to_bytes(
-                run_id=self.serving, x=x[0], terminal=self.terminal, reason=self.reason,
-                stamp=self.now_ns, frame_id=self.frame_id))
+            self.state_pub.publish(state_to_bytes(**state))
         if self.publish_reward:
             self.reward_pub.publish(reward_to_bytes(
                 run_id=self.serving, reward=float(self.model.reward(x)[0]),
                 native=self.native_reward(self.s, x, self.terminal), stamp=self.now_ns,
                 frame_id=self.frame_id))
         self.publish_extra(self.s)
-        return msg
+        return state_to_msg(**state) if fresh else None

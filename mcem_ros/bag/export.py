@@ -15,7 +15,7 @@ from rclpy.serialization import serialize_message
 
 from ..episode import Episode
 from ..episode import EpisodeSpec
-from ..msgs import event_to_msg, policy_to_msg, reward_to_msg, step_to_msg
+from ..msgs import event_to_msg, policy_to_msg, reward_to_bytes, step_to_bytes
 from .writer import BagWriter
 
 if TYPE_CHECKING:
@@ -54,14 +54,12 @@ def episode_records(ep: Episode, *, t0_ns: int, dt_ns: int = 10_000_000, run_see
     native = ep.r_native if ep.r_native is not None else np.full(ep.length, math.nan)
     for t in range(ep.length):
         st = t0_ns + (t + 1) * dt_ns
-        s = step_to_msg(run_id=run_id, episode_id=ep.episode_id, iteration=ep.iteration, t=t,
-                        x=ep.x[t], phi=ep.phi[t], eps=ep.eps[t], u_raw=ep.u_raw[t],
-                        u_applied=ep.u_applied[t], stamp=st)
-        r = reward_to_msg(run_id=run_id, reward=float(ep.r[t]), native=float(native[t]), stamp=st)
-        out.append((_topic(namespace, "reward"), "mcem_msgs/msg/Reward", serialize_message(r),
-                    st + 1))
-        out.append((_topic(namespace, "steps"), "mcem_msgs/msg/Step", serialize_message(s),
-                    st + 2))
+        s = step_to_bytes(run_id=run_id, episode_id=ep.episode_id, iteration=ep.iteration, t=t,
+                          x=ep.x[t], phi=ep.phi[t], eps=ep.eps[t], u_raw=ep.u_raw[t],
+                          u_applied=ep.u_applied[t], stamp=st)
+        r = reward_to_bytes(run_id=run_id, reward=float(ep.r[t]), native=float(native[t]), stamp=st)
+        out.append((_topic(namespace, "reward"), "mcem_msgs/msg/Reward", r, st + 1))
+        out.append((_topic(namespace, "steps"), "mcem_msgs/msg/Step", s, st + 2))
     end_ns = t0_ns + (ep.length + 1) * dt_ns
     ev = event_to_msg(EpisodeEvent.ABORT if ep.aborted else EpisodeEvent.END, spec, run_id=run_id,
                       steps=ep.length, terminal=bool(ep.terminal), worker=worker,

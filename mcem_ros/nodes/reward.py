@@ -11,7 +11,7 @@ import numpy as np
 from rclpy.node import Node
 
 from mcem_msgs.msg import Reward, StateVector
-from mcem_ros.msgs import reward_to_msg
+from mcem_ros.msgs import reward_to_bytes, stamp_ns
 from mcem_ros.nodes.common import (QOS_STEPS_OUT, declare, declare_run_scope, finite, run_node,
                                    state_qos)
 from mcem_ros.tasks import TASKS, get_task
@@ -39,9 +39,9 @@ class RewardNode(Node):
             self.get_logger().error(f"state rejected: expected {self.model.obs_dim} finite values, "
                                     f"got {list(msg.x)}", throttle_duration_sec=1.0)
             return
-        self.pub.publish(reward_to_msg(
+        self.pub.publish(reward_to_bytes(
             run_id=msg.run_id, reward=float(self.model.reward(np.asarray(msg.x, float)[None, :])[0]),
-            native=float("nan"), header=msg.header))
+            stamp=stamp_ns(msg.header.stamp), frame_id=msg.header.frame_id))
         self.published += 1
 
 

@@ -35,7 +35,7 @@ from ..bag.types import TOPIC_TYPES, python_class
 from ..bag.errors import BagExistsError
 from ..bag.writer import COMPRESSIONS, BagWriter
 from ..bag.cdr import peek_run_id
-from .common import ParameterError, declare, declare_run_scope, run_node
+from .common import QOS_STEPS, QOS_STEPS_OUT, ParameterError, declare, declare_run_scope, run_node
 
 DEFAULT_TOPICS = ("state", "command", "steps", "reward", "episode", "policy", "assignments", "stats",
                   "imu", "joint_states")
@@ -60,9 +60,7 @@ _BACKLOG = {"assignments", "steps", "episode", "reward"}
 def topic_qos(name: str) -> QoSProfile:
     """QoS the recorder subscribes ``name`` with (compatible with the contract publishers)."""
     if name in _BACKLOG:
-        return QoSProfile(depth=5000, reliability=QoSReliabilityPolicy.RELIABLE,
-                          durability=QoSDurabilityPolicy.TRANSIENT_LOCAL,
-                          history=QoSHistoryPolicy.KEEP_LAST)
+        return QOS_STEPS_OUT  # the publishers' own: reliable, transient local, depth 5000
     if name in _LATCHED:
         return QoSProfile(depth=100, reliability=QoSReliabilityPolicy.RELIABLE,
                           durability=QoSDurabilityPolicy.TRANSIENT_LOCAL,
@@ -70,8 +68,7 @@ def topic_qos(name: str) -> QoSProfile:
     if name in _BEST_EFFORT:
         return QoSProfile(depth=200, reliability=QoSReliabilityPolicy.BEST_EFFORT,
                           history=QoSHistoryPolicy.KEEP_LAST)
-    return QoSProfile(depth=5000, reliability=QoSReliabilityPolicy.RELIABLE,
-                      history=QoSHistoryPolicy.KEEP_LAST)
+    return QOS_STEPS  # reliable, volatile, depth 5000
 
 
 def parse_topic(entry: str) -> Tuple[str, str]:
@@ -178,9 +175,7 @@ class Recorder(Node):
                 if name == topic and sub.qos_profile.durability == QoSDurabilityPolicy.TRANSIENT_LOCAL:
                     self.get_logger().warning(f"{topic}: a publisher is volatile; recording it without "
                                               "the publishers' backlog")
-                    qos = QoSProfile(depth=5000, reliability=QoSReliabilityPolicy.RELIABLE,
-                                     history=QoSHistoryPolicy.KEEP_LAST)
-                    self._subs[k] = (self._subscribe(topic, msgtype, qos), topic, msgtype)
+                    self._subs[k] = (self._subscribe(topic, msgtype, QOS_STEPS), topic, msgtype)
                     self.destroy_subscription(sub)
 
     def _callback(self, topic: str, msgtype: str) -> Callable[[bytes], None]:

@@ -70,8 +70,6 @@ class Dropped:
         """The whole reason, one line."""
         if self.kind is DropKind.ABORTED:
             return f"aborted: {self.detail}" if self.detail else "aborted"
-        if self.kind in (DropKind.NO_POLICY, DropKind.NO_END):
-            return self.kind.value
         return self.detail or self.kind.value
 
     @property

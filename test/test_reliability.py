@@ -12,7 +12,7 @@ import pytest
 
 from conftest import REPO, wait_for
 from mcem_ros.bag.info import bag_info
-from mcem_ros.episode import AbortCause
+from mcem_ros.assembly import DropKind
 from mcem_ros.bag.reconstruct import reconstruct
 from mcem_ros.config import ConfigError
 from mcem_ros.run import RunOptions, run_stack
@@ -193,7 +193,7 @@ def test_a_lost_worker_hands_its_episodes_on_and_the_run_finishes(tmp_path, proc
         rec = reconstruct([out / "bag"])
         rebuilt = {e.episode_id for e in rec.episodes}
         lost = [(s.worker, s.episode_id, s.reason) for s in rec.skipped
-                if s.worker != "/w1" and not (s.episode_id in rebuilt and AbortCause.of(s.reason.partition(": ")[2]).retry)]
+                if s.worker != "/w1" and not (s.episode_id in rebuilt and s.kind is DropKind.ABORTED and s.retry)]
         assert lost == []
         assert sum(1 for e in rec.episodes if e.worker != "/w1") >= 8 * 20 * 2 // 3
     finally:

@@ -17,7 +17,7 @@ from typing import Dict, Iterable, List, Optional, Sequence, Tuple
 
 import numpy as np
 
-from ..assembly import DropKind, EpisodeAssembler, StepRecord
+from ..assembly import Dropped, DropKind, EpisodeAssembler, StepRecord
 from ..episode import EpisodeSpec
 from ..episode import Episode
 from ..msgs import policy_from_msg, reward_from_bytes, step_from_bytes
@@ -34,14 +34,11 @@ _END, _ABORT = 1, 2
 
 
 @dataclass
-class Skipped:
-    """An episode that was recorded only in part (or aborted), and why it was not rebuilt."""
+class Skipped(Dropped):
+    """An episode that was recorded only in part (or aborted), why it was not rebuilt, and the
+    bag it is in."""
 
-    bag: str
-    worker: str
-    episode_id: int
-    reason: str
-    kind: DropKind
+    bag: str = ""
 
 
 @dataclass
@@ -168,7 +165,7 @@ def reconstruct_bag(bag: Bag, run: Optional[str] = None) -> Reconstruction:
     asm = EpisodeAssembler()
     for worker, eid in sorted(set(by_episode) | set(ends), key=lambda k: (k[1], k[0])):
         if (worker, eid) not in ends:
-            out.skipped.append(Skipped(str(bag.path), worker, eid, DropKind.NO_END.value, DropKind.NO_END))
+            out.skipped.append(Skipped(worker, eid, DropKind.NO_END, bag=str(bag.path)))
             continue
         # one episode at a time through the live assembler: same checks, linear cost
         cands = policies.get(eid, [])
@@ -184,7 +181,7 @@ def reconstruct_bag(bag: Bag, run: Optional[str] = None) -> Reconstruction:
         n, terminal, aborted, reason, now = ends[(worker, eid)]
         asm.end(worker, eid, n, terminal, aborted, reason, now)
         out.episodes.extend(ep for _, ep in asm.poll(float("inf"), flush=True))
-        out.skipped.extend(Skipped(str(bag.path), d.worker, d.episode_id, d.reason, d.kind)
+        out.skipped.extend(Skipped(d.worker, d.episode_id, d.kind, d.detail, bag=str(bag.path))
                            for d in asm.dropped)
         asm.dropped.clear()
     out.episodes.sort(key=lambda e: (e.episode_id, e.worker))
@@ -215,8 +212,8 @@ def reconstruct(paths: Sequence[Path | str] | Path | str, run: Optional[str] = N
             seed = part.run_seeds.get((ep.worker, ep.episode_id), -1)
             key = (seed, ep.episode_id)
             if key in keep:
-                total.skipped.append(Skipped(str(p), ep.worker, ep.episode_id,
-                                             f"duplicate of the episode in {keep[key]}", DropKind.DUPLICATE))
+                total.skipped.append(Skipped(ep.worker, ep.episode_id, DropKind.DUPLICATE,
+                                             f"duplicate of the episode in {keep[key]}", bag=str(p)))
                 continue
             keep[key] = str(p)
             total.episodes.append(ep)

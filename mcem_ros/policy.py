@@ -28,10 +28,12 @@ def check_exploration(mode: str, field: str = "exploration") -> str:
     return str(mode)
 
 
-def draw_eps(rng: np.random.Generator, sigma: np.ndarray) -> np.ndarray:
-    """THE exploration draw: eps = N(0, 1) * sigma, one value per parameter, from ``rng``."""
+def draw_eps(rng: np.random.Generator, sigma: np.ndarray, steps: int | None = None) -> np.ndarray:
+    """THE exploration draw: eps = N(0, 1) * sigma, one value per parameter, from ``rng``; with
+    ``steps``, that many steps' eps (steps, n) in one call (the same values as one call each)."""
     sigma = np.asarray(sigma, dtype=float)
-    return rng.standard_normal(sigma.shape[-1]) * sigma
+    shape = sigma.shape[-1] if steps is None else (int(steps), sigma.shape[-1])
+    return rng.standard_normal(shape) * sigma
 
 
 #: steps of 'step' exploration drawn at a time by :meth:`Exploration.next`
@@ -55,7 +57,7 @@ class Exploration:
         if self.mode == "episode":
             return self.block(1)[0]
         if self._pos == len(self._ahead):
-            self._ahead, self._pos = self._draw(NEXT_AHEAD), 0
+            self._ahead, self._pos = draw_eps(self.rng, self.sigma, NEXT_AHEAD), 0
         self._pos += 1
         return self._ahead[self._pos - 1]
 
@@ -66,14 +68,11 @@ class Exploration:
             n = int(n_steps)
             have = self._ahead[self._pos:self._pos + n]
             self._pos += len(have)
-            return np.concatenate([have, self._draw(n - len(have))]) if len(have) else self._draw(n)
+            fresh = draw_eps(self.rng, self.sigma, n - len(have))
+            return np.concatenate([have, fresh]) if len(have) else fresh
         if self._held is None:
             self._held = draw_eps(self.rng, self.sigma)
         return np.repeat(self._held[None, :], int(n_steps), axis=0)
-
-    def _draw(self, n: int) -> np.ndarray:
-        """n fresh steps' eps from the stream (:func:`draw_eps` per step, in one call)."""
-        return self.rng.standard_normal((n, self.sigma.shape[-1])) * self.sigma
 
 
 def saturation(u_low: npt.ArrayLike, u_high: npt.ArrayLike) -> Callable[[np.ndarray], np.ndarray]:

@@ -17,6 +17,14 @@ from mcem_ros.sigma import relative_sigma
 P = LinearGaussianPolicy([FeatureBlock((0,), constant=True)], obs_dim=1)  # u = th0 x + th1
 
 
+def ask_all(lr):
+    """Every spec the learner hands out now."""
+    specs = []
+    while (s := lr.ask()) is not None:
+        specs.append(s)
+    return specs
+
+
 def held_episode(eid, theta, sigma, L, seed=0, it=0):
     """An episode with one eps held, x ~ N(0,1), r = exp(-(u - (2x - 1))^2)."""
     st = episode_streams(seed, eid)
@@ -86,9 +94,7 @@ def test_episode_mode_with_fixed_schedule_is_kobers_power():
     np.testing.assert_allclose(res.theta, kober_power_update(th, eps, H), rtol=1e-10)
     # and the learner produces the same update from the same data
     lr = Learner(P, FixedSchedule(H), th, sg, 30, run_seed=0, exploration="episode")
-    specs = []
-    while (s := lr.ask()) is not None:
-        specs.append(s)
+    specs = ask_all(lr)
     told = [held_episode(s.episode_id, s.theta, s.sigma, H + 1) for s in specs]
     for e in told:
         lr.tell(e)
@@ -103,9 +109,7 @@ def test_sigma_adaptation_stays_in_bounds_and_converges_on_a_bandit(scheme):
                  sigma_adaptation=scheme, sigma_bounds=(0.05, 2.0), reuse_iterations=1)
     late = []
     for k in range(60):
-        specs = []
-        while (s := lr.ask()) is not None:
-            specs.append(s)
+        specs = ask_all(lr)
         for s in specs:
             lr.tell(held_episode(s.episode_id, s.theta, s.sigma, 8, seed=3, it=s.iteration))
         res = lr.update()
@@ -150,9 +154,7 @@ def test_checkpoint_keeps_exploration_and_sigma_state(tmp_path):
     lr = Learner(P, FixedSchedule(3), np.zeros(2), np.ones(2), 10, run_seed=1, exploration="episode",
                  sigma_adaptation="csa", reuse_iterations=2, importance="balance")
     for _ in range(2):
-        specs = []
-        while (s := lr.ask()) is not None:
-            specs.append(s)
+        specs = ask_all(lr)
         for s in specs:
             lr.tell(held_episode(s.episode_id, s.theta, s.sigma, 4, seed=1, it=s.iteration))
         lr.update()
@@ -179,9 +181,7 @@ def test_identity_metric_is_kobers_weighted_mean():
 def test_shared_horizon_gives_one_T_per_iteration():
     lr = Learner(P, GeometricSchedule(0.9, 0.97), np.zeros(2), 0.3, 6, run_seed=2, shared_horizon=True)
     for _ in range(2):
-        specs = []
-        while (s := lr.ask()) is not None:
-            specs.append(s)
+        specs = ask_all(lr)
         first = specs[0].episode_id
         assert {s.horizon for s in specs} == {GeometricSchedule(0.9, 0.97).sample_horizon(
             episode_streams(2, first).horizon)}
@@ -197,9 +197,7 @@ def test_new_defaults_keep_last_iteration_worth_reusing():
                                       "algorithm": "power", "horizon": 7}, section=None)
     lr = build_learner(st, P, [0.5, 0.5])
     for k in range(6):
-        specs = []
-        while (s := lr.ask()) is not None:
-            specs.append(s)
+        specs = ask_all(lr)
         batch = [held_episode(s.episode_id, s.theta, s.sigma, 8, seed=1, it=s.iteration) for s in specs]
         for e in batch:
             lr.tell(e)

@@ -23,10 +23,10 @@ from mcem_ros.bag.export import write_episodes  # noqa: E402
 from mcem_ros.bag.offline import OfflineSettings, offline_updates  # noqa: E402
 from mcem_ros.bag.reconstruct import reconstruct  # noqa: E402
 from mcem_ros.bag.writer import BagWriter  # noqa: E402
-from mcem_ros.episode import Episode  # noqa: E402
-from mcem_ros.rewards import make_transform  # noqa: E402
-from mcem_ros.schedules import GeometricSchedule  # noqa: E402
-from mcem_ros.tasks import get_task, make_policy  # noqa: E402
+from mcem_ros.core.episode import Episode  # noqa: E402
+from mcem_ros.learning.rewards import make_transform  # noqa: E402
+from mcem_ros.learning.schedules import GeometricSchedule  # noqa: E402
+from mcem_ros.learning.tasks import get_task, make_policy  # noqa: E402
 
 
 def step_bytes(obs: int = 12, n_theta: int = 12, actions: int = 4) -> bytes:

@@ -9,7 +9,8 @@ import argparse
 import time
 
 from mcem_ros.experiments import get_experiment
-from mcem_ros.experiments.common import sweep, timing_table
+from mcem_ros.experiments.sweep import sweep
+from mcem_ros.experiments.tables import timing_table
 
 
 def main() -> None:

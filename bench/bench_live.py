@@ -69,8 +69,8 @@ def free_port() -> int:
 
 def stack_rate(counts: list, live: bool, with_client: bool = True) -> tuple:
     """(steps/s, messages the client received) of one composed run."""
-    from mcem_ros.launch import Stopper
-    from mcem_ros.run import RunOptions, run_composed
+    from mcem_ros.app.launch import Stopper
+    from mcem_ros.app.run import RunOptions, run_composed
     port = free_port() if live else 0
     client = None
     if live and with_client:
@@ -102,9 +102,9 @@ def stack_rate(counts: list, live: bool, with_client: bool = True) -> tuple:
 
 def on_step_cost(n: int = 200_000) -> float:
     """Seconds per LiveView.on_step call, a client subscribed to everything (in this process)."""
-    from mcem_ros.bag.cdr import StepFields
-    from mcem_ros.live import LiveView
-    from mcem_ros.tasks import get_task
+    from mcem_ros.interfaces.cdr import StepFields
+    from mcem_ros.nodes.live import LiveView
+    from mcem_ros.learning.tasks import get_task
     live = LiveView("0", task="mdp2d", blocks=get_task("mdp2d").blocks, obs_dim=2)
     client = subprocess.Popen([sys.executable, __file__, "--client", str(live.port)],
                               stdout=subprocess.PIPE, text=True, start_new_session=True)

@@ -102,18 +102,18 @@ DOCUMENTED_PYTHON_LOOP = 2.83e4
 
 
 def profile_rollout(n_episodes: int = 100, horizon: int = 200) -> None:
-    """cProfile of mcem_ros.rollout.rollout on helicopter episodes: where a loop step's time goes."""
+    """cProfile of mcem_ros.learning.rollout.rollout on helicopter episodes: where a loop step's time goes."""
     import cProfile
     import io
     import pstats
 
-    from mcem_ros.learner import EpisodeSpec
-    from mcem_ros.models.helicopter import competition_feature_blocks, competition_theta
-    from mcem_ros.policy import LinearGaussianPolicy
-    from mcem_ros.rollout import rollout
+    from mcem_ros.learning.learner import EpisodeSpec
+    from mcem_ros.learning.tasks import make_policy
+    from mcem_ros.models.helicopter import HELI_BLOCKS, competition_theta
+    from mcem_ros.learning.rollout import rollout
 
     m = Helicopter()
-    pol = LinearGaussianPolicy(competition_feature_blocks(), 12)
+    pol = make_policy(HELI_BLOCKS, 12)
     for n in (1, n_episodes, 10 * n_episodes):
         specs = [EpisodeSpec(i, 0, competition_theta(), np.full(12, 0.001), horizon, 7)
                  for i in range(n)]

@@ -13,10 +13,10 @@ import numpy as np
 
 sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."))
 
-from mcem_ros.episode import Episode, EpisodeBatch  # noqa: E402
-from mcem_ros.mstep import mstep  # noqa: E402
-from mcem_ros.policy import FeatureBlock, LinearGaussianPolicy  # noqa: E402
-from mcem_ros.schedules import GeometricSchedule  # noqa: E402
+from mcem_ros.core.episode import Episode, EpisodeBatch  # noqa: E402
+from mcem_ros.learning.mstep import mstep  # noqa: E402
+from mcem_ros.learning.policy import FeatureBlock, LinearGaussianPolicy  # noqa: E402
+from mcem_ros.learning.schedules import GeometricSchedule  # noqa: E402
 
 N_EPISODES, N_STEPS = 100, 200
 

@@ -36,9 +36,9 @@ from rclpy.context import Context  # noqa: E402
 
 from mcem_msgs.msg import CommandVector, StateVector  # noqa: E402
 from mcem_ros.nodes.common import QOS_RELIABLE, QOS_STATE, make_executor  # noqa: E402
-from mcem_ros.rollout import train  # noqa: E402
-from mcem_ros.run import RunOptions  # noqa: E402
-from mcem_ros.tasks import get_task, make_policy  # noqa: E402
+from mcem_ros.learning.rollout import train  # noqa: E402
+from mcem_ros.app.run import RunOptions  # noqa: E402
+from mcem_ros.learning.tasks import get_task, make_policy  # noqa: E402
 
 ITER, EPISODES = 4, 50
 #: steps (round trips) per CPU second of this process: composed stack (False), ping-pong ("pp")
@@ -48,14 +48,14 @@ CPU_RATE: dict = {}
 def steps_per_iteration() -> list:
     """Steps of each iteration: the batch learner built from the same config settings (and
     seeds) runs the same episodes as the stack."""
-    from mcem_ros.config import load_config
-    from mcem_ros.settings import build_learner, learner_settings
+    from mcem_ros.core.config import load_config
+    from mcem_ros.learning.settings import build_learner, learner_settings
     task = get_task("mdp2d")
     model, policy = task.make_model(), make_policy(task.blocks, 2)
     settings = learner_settings(load_config(REPO / "config/mdp2d.yaml")["learner"], task)
     assert settings.values["episodes_per_iteration"] == EPISODES
     learner = build_learner(settings, policy, theta0=list(task.theta0))
-    import mcem_ros.rollout as ro
+    import mcem_ros.learning.rollout as ro
     orig, counts = ro.rollout, []
 
     def counting(*a, **kw):
@@ -73,7 +73,7 @@ def steps_per_iteration() -> list:
 def stack_rate(processes: bool, counts: list, profile: str = "") -> float:
     """Steady-state steps/s: the steps of iterations 1.. over the time between their updates
     (start-up, discovery and shutdown excluded). ``profile``: write cProfile stats there."""
-    from mcem_ros.run import Stopper, run_composed, run_processes
+    from mcem_ros.app.run import Stopper, run_composed, run_processes
     with tempfile.TemporaryDirectory() as d:
         args = argparse.Namespace(config=str(REPO / "config/mdp2d.yaml"), iterations=ITER, workers=1,
                                   processes=processes, out=f"{d}/run", algorithm=None, horizon=None,
@@ -218,8 +218,8 @@ def realtime_stack(seconds: float, processes: bool, gc_mode: str = "episodes", r
                    isolation: str = "process") -> dict:
     """The whole learning stack in realtime at 100 Hz for ``seconds``: the controller's timer
     ticks (read from the node when composed, from its timing log line with --processes)."""
-    from mcem_ros import launch
-    from mcem_ros.run import run_stack
+    from mcem_ros.app import launch
+    from mcem_ros.app.run import run_stack
     with tempfile.TemporaryDirectory() as d:
         sets = ["controller.mode=realtime", "controller.rate_hz=100.0", "mdp2d_sim.mode=realtime",
                 "mdp2d_sim.rate_hz=100.0", "learner.episodes_per_iteration=5",

@@ -70,7 +70,7 @@ def main(argv: Optional[List[str]] = None) -> int:
 
 
 def _run(args: argparse.Namespace) -> int:
-    from mcem_ros.run import RunOptions, run_stack
+    from mcem_ros.app.run import RunOptions, run_stack
     if args.workers is None and not args.resume:
         args.workers = 1
     return run_stack(RunOptions.from_args(args))

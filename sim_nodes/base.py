@@ -18,10 +18,10 @@ from rosgraph_msgs.msg import Clock
 from mcem_msgs.msg import CommandVector, Reward, StateVector
 from mcem_msgs.srv import ResetEpisode
 from mcem_ros.models.base import BatchModel
-from mcem_ros.msgs import CommandFields, command_from_bytes, reward_to_bytes, state_to_bytes, state_to_msg
+from mcem_ros.interfaces.msgs import CommandFields, command_from_bytes, reward_to_bytes, state_to_bytes, state_to_msg
 from mcem_ros.nodes.common import QOS_RELIABLE, QOS_STATE, QOS_STEPS_OUT, declare, declare_run_scope
-from mcem_ros.policy import saturation
-from mcem_ros.seeding import episode_streams
+from mcem_ros.learning.policy import saturation
+from mcem_ros.core.seeding import episode_streams
 
 #: seconds between counts of /clock subscribers (a node that subscribes later gets /clock after
 #: at most this long)

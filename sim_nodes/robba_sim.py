@@ -14,8 +14,8 @@ from sensor_msgs.msg import Imu, JointState
 from mcem_msgs.srv import ResetEpisode
 from mcem_ros.models.robba import Robba, RobbaParams
 from mcem_ros.models.robba_sensors import RobbaSensors
-from mcem_ros.tasks import default_params_file
-from mcem_ros.msgs import set_stamp
+from mcem_ros.learning.tasks import default_params_file
+from mcem_ros.interfaces.msgs import set_stamp
 from mcem_ros.nodes.common import QOS_STATE, ParameterError, declare, run_node
 from sim_nodes.base import SimNode
 

@@ -6,7 +6,7 @@ from typing import List, Optional
 
 import numpy as np
 
-from mcem_ros.episode import Episode
+from mcem_ros.core.episode import Episode
 
 
 def synthetic_episodes(n: int, seed: int = 0, obs_dim: int = 2, actions: int = 1,

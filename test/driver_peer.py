@@ -9,7 +9,7 @@ from rclpy.qos import QoSProfile, QoSReliabilityPolicy
 from mcem_msgs.msg import CommandVector, StateVector
 from mcem_msgs.srv import ResetEpisode
 from mcem_ros.models.mdp2d import MDP2D
-from mcem_ros.seeding import episode_streams
+from mcem_ros.core.seeding import episode_streams
 from ros_peer import spin_until_stopped
 
 

@@ -9,7 +9,7 @@ import pytest
 from rclpy.serialization import serialize_message
 
 from mcem_msgs.msg import Reward, Step
-from mcem_ros.bag.cdr import decode_reward, decode_step
+from mcem_ros.interfaces.cdr import decode_reward, decode_step
 
 
 def test_step_matches_rclpy_for_all_shapes():
@@ -66,7 +66,7 @@ def _big_endian(msg, msgtype: str) -> bytes:
 
 def test_rclpy_fallback_reads_what_the_fast_path_reads():
     from mcem_msgs.msg import CommandVector, StateVector
-    from mcem_ros import msgs
+    from mcem_ros.interfaces import msgs
     s = Step(episode_id=5, iteration=2, t=3, x=[1.0, -2.0], phi=[0.5], eps=[], u_raw=[1.5],
              u_applied=[1.0], run_id="abc")
     r = Reward(reward=0.25, native=-3.0, run_id="abc")
@@ -97,8 +97,8 @@ def test_encoders_round_trip_through_rclpy_and_the_decoders(seed):
     from rclpy.serialization import deserialize_message
 
     from mcem_msgs.msg import CommandVector, Reward, StateVector, Step
-    from mcem_ros.bag.cdr import (decode_command, decode_reward, decode_state, decode_step, encode_command,
-                                  encode_reward, encode_state, encode_step)
+    from mcem_ros.interfaces.cdr import (decode_command, decode_reward, decode_state, decode_step, encode_command,
+                                         encode_reward, encode_state, encode_step)
     rng = np.random.default_rng(seed)
     text = lambda: "".join(rng.choice(list("abcxyz_é0")) for _ in range(int(rng.integers(0, 9))))  # noqa: E731
     vec = lambda: rng.standard_normal(int(rng.integers(0, 5)))  # noqa: E731

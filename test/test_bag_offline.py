@@ -12,8 +12,8 @@ from mcem_ros.bag.export import write_episodes
 from mcem_ros.bag.offline import (load_theta, offline_updates, settings_from_config, theta_yaml,
                                   write_theta)
 from mcem_ros.bag.reconstruct import reconstruct
-from mcem_ros.episode import Episode, EpisodeBatch
-from mcem_ros.mstep import mstep
+from mcem_ros.core.episode import Episode, EpisodeBatch
+from mcem_ros.learning.mstep import mstep
 
 U_STAR = 3.0
 
@@ -118,10 +118,10 @@ def test_cli_offline_errors(config, tmp_path, capsys):
 
 def test_recorded_run_gives_the_live_update_bit_for_bit(tmp_path):
     """Learner (live) on the 2-D MDP vs `offline` on the bag of the same episodes."""
-    from mcem_ros.learner import Learner
-    from mcem_ros.rollout import rollout
-    from mcem_ros.schedules import GeometricSchedule
-    from mcem_ros.tasks import get_task, make_policy
+    from mcem_ros.learning.learner import Learner
+    from mcem_ros.learning.rollout import rollout
+    from mcem_ros.learning.schedules import GeometricSchedule
+    from mcem_ros.learning.tasks import get_task, make_policy
 
     task = get_task("mdp2d")
     model = task.make_model()

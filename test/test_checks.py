@@ -1,7 +1,7 @@
 """The one integer check: integers (also integral floats) pass, anything else is one clear line."""
 import pytest
 
-from mcem_ros.checks import check_int
+from mcem_ros.core.checks import check_int
 
 
 def test_check_int():

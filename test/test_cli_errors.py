@@ -134,7 +134,7 @@ def test_numeric_looking_strings_stay_strings_in_the_parameter_file(tmp_path, pr
     would make of it."""
     from types import SimpleNamespace
 
-    from mcem_ros.launch import params_file
+    from mcem_ros.app.launch import params_file
     f = params_file([SimpleNamespace(name="recorder", namespace="", params={
         "run_id": run_id, "bag_dir": str(tmp_path / "bag"), "compression": "bogus"})],
         tmp_path / "params.yaml")

@@ -5,13 +5,13 @@ import cma
 import numpy as np
 import pytest
 
-from mcem_ros.cmaes import (CmaLearner, build_cma_learner, checkpoint_kind, load_learner_checkpoint,
-                            mean_horizon)
-from mcem_ros.episode import discounted_return
-from mcem_ros.learner import EpisodeSpec, Learner
-from mcem_ros.rollout import evaluate, rollout
-from mcem_ros.schedules import FixedSchedule
-from mcem_ros.tasks import get_task, make_policy
+from mcem_ros.learning.checkpoint import checkpoint_kind
+from mcem_ros.learning.cmaes import CmaLearner, build_cma_learner, load_learner_checkpoint, mean_horizon
+from mcem_ros.core.episode import discounted_return
+from mcem_ros.learning.learner import EpisodeSpec, Learner
+from mcem_ros.learning.rollout import evaluate, rollout
+from mcem_ros.learning.schedules import FixedSchedule
+from mcem_ros.learning.tasks import get_task, make_policy
 
 TASK = get_task("mdp2d")
 MODEL = TASK.make_model()

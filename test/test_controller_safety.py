@@ -186,7 +186,7 @@ def test_bad_gc_and_rt_priority_parameters_are_named(rclpy_context):
 def test_state_and_command_bytes_read_like_rclpy(x, frame, run, terminal, reason):
     from rclpy.serialization import serialize_message
     from mcem_msgs.msg import StateVector
-    from mcem_ros.msgs import command_from_bytes, state_from_bytes, state_from_msg
+    from mcem_ros.interfaces.msgs import command_from_bytes, state_from_bytes, state_from_msg
     m = StateVector(x=x, run_id=run, terminal=terminal, reason=reason)
     m.header.frame_id, m.header.stamp.sec, m.header.stamp.nanosec = frame, 12, 345
     fast, ref = state_from_bytes(serialize_message(m)), state_from_msg(m)

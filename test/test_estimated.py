@@ -2,13 +2,13 @@
 in the loop runs as a BatchModel."""
 import numpy as np
 
-from mcem_ros.estimated import BatchTiltEstimator, EstimatedRobba
+from mcem_ros.models.robba_estimated import BatchTiltEstimator, EstimatedRobba
 from mcem_ros.models.base import BatchModel
 from mcem_ros.models.estimation import TiltEstimator
 from mcem_ros.models.robba import Robba
 from mcem_ros.models.robba_sensors import RobbaSensors
-from mcem_ros.rollout import deterministic_episodes
-from mcem_ros.tasks import get_task, make_policy
+from mcem_ros.learning.rollout import deterministic_episodes
+from mcem_ros.learning.tasks import get_task, make_policy
 
 
 def test_batch_estimator_matches_filterpy_step_for_step():

@@ -10,7 +10,7 @@ import pytest
 from mcem_ros.experiments import get_experiment
 from mcem_ros.experiments.sweep import sweep
 from mcem_ros.experiments.tables import final_table, stats
-from mcem_ros.rollout import deterministic_episodes
+from mcem_ros.learning.rollout import deterministic_episodes
 
 
 def test_mdp2d_mcem_value_not_below_power_h80():

@@ -4,15 +4,15 @@ import numpy as np
 import pytest
 from scipy.stats import multivariate_normal
 
-from mcem_ros.episode import Episode, EpisodeBatch
-from mcem_ros.importance import episode_importance, parameter_log_ratios
-from mcem_ros.learner import Learner
-from mcem_ros.mstep import mstep
-from mcem_ros.policy import FeatureBlock, LinearGaussianPolicy
-from mcem_ros.schedules import FixedSchedule, GeometricSchedule
-from mcem_ros.seeding import episode_streams
-from mcem_ros.settings import FIELDS, LearnerSettings, build_learner, field_table
-from mcem_ros.sigma import relative_sigma
+from mcem_ros.core.episode import Episode, EpisodeBatch
+from mcem_ros.learning.importance import episode_importance, parameter_log_ratios
+from mcem_ros.learning.learner import Learner
+from mcem_ros.learning.mstep import mstep
+from mcem_ros.learning.policy import FeatureBlock, LinearGaussianPolicy
+from mcem_ros.learning.schedules import FixedSchedule, GeometricSchedule
+from mcem_ros.core.seeding import episode_streams
+from mcem_ros.learning.settings import FIELDS, LearnerSettings, build_learner, field_table
+from mcem_ros.learning.sigma import relative_sigma
 
 P = LinearGaussianPolicy([FeatureBlock((0,), constant=True)], obs_dim=1)  # u = th0 x + th1
 

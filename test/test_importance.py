@@ -4,9 +4,11 @@ import numpy as np
 import pytest
 from scipy.stats import norm
 
-from mcem_ros.episode import Episode, EpisodeBatch
-from mcem_ros.importance import effective_sample_size, importance_weights, self_normalize, step_log_ratios
-from mcem_ros.mstep import recentered_eps
+from mcem_ros.core.episode import Episode, EpisodeBatch
+from mcem_ros.learning.importance import effective_sample_size, importance_weights, self_normalize, step_log_ratios
+from mcem_ros.learning.mstep import block_stats, mstep, recentered_eps
+from mcem_ros.learning.policy import FeatureBlock, LinearGaussianPolicy
+from mcem_ros.learning.schedules import FixedSchedule, GeometricSchedule
 
 
 def log_importance_weights(batch, policy, theta_old, sigma_old, per_decision=False):
@@ -20,9 +22,6 @@ def projected_exploration(batch, policy, theta_old):
     n, L, k = batch.phi.shape
     mean = policy.mean_action(theta_old, batch.phi.reshape(-1, k)).reshape(n, L, -1)
     return (batch.u_raw - mean) * batch.mask[:, :, None]
-from mcem_ros.mstep import block_stats, mstep
-from mcem_ros.policy import FeatureBlock, LinearGaussianPolicy
-from mcem_ros.schedules import FixedSchedule, GeometricSchedule
 
 P = LinearGaussianPolicy([FeatureBlock((0, 1), constant=True), FeatureBlock((2,))], obs_dim=3)
 

@@ -4,11 +4,11 @@ import os
 import numpy as np
 import pytest
 
-from mcem_ros.episode import Episode
-from mcem_ros.learner import Learner
-from mcem_ros.policy import FeatureBlock, LinearGaussianPolicy
-from mcem_ros.schedules import FixedSchedule, GeometricSchedule
-from mcem_ros.seeding import episode_streams
+from mcem_ros.core.episode import Episode
+from mcem_ros.learning.learner import Learner
+from mcem_ros.learning.policy import FeatureBlock, LinearGaussianPolicy
+from mcem_ros.learning.schedules import FixedSchedule, GeometricSchedule
+from mcem_ros.core.seeding import episode_streams
 
 P = LinearGaussianPolicy([FeatureBlock((0,), constant=True)], obs_dim=1)  # u = th0 x + th1
 

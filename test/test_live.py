@@ -1,4 +1,4 @@
-"""The live view (mcem_ros.live): channels over foxglove-sdk, a real `mcem run --live`, the layout."""
+"""The live view (mcem_ros.nodes.live): channels over foxglove-sdk, a real `mcem run --live`, the layout."""
 from __future__ import annotations
 
 import json
@@ -18,10 +18,10 @@ pytest.importorskip("foxglove")
 from websockets.exceptions import ConnectionClosed  # noqa: E402
 from websockets.sync.client import connect  # noqa: E402
 
-from mcem_ros.bag.cdr import StepFields  # noqa: E402
-from mcem_ros.live import (COMMON_TOPICS, TASK_TOPICS, LiveView, helicopter_pose,  # noqa: E402
-                           parse_address, theta_names)
-from mcem_ros.tasks import get_task  # noqa: E402
+from mcem_ros.interfaces.cdr import StepFields  # noqa: E402
+from mcem_ros.nodes.live import (COMMON_TOPICS, TASK_TOPICS, LiveView, helicopter_pose,  # noqa: E402
+                                 parse_address, theta_names)
+from mcem_ros.learning.tasks import get_task  # noqa: E402
 
 SUBPROTOCOL = "foxglove.sdk.v1"
 LAYOUT = REPO / "docs" / "foxglove" / "mcem_ros.json"
@@ -371,7 +371,7 @@ def test_foxglove_not_imported_with_live_off():
     code = ("import sys, rclpy\n"
             "from rclpy.context import Context\n"
             "from mcem_ros.nodes.learner import LearnerNode\n"
-            "import mcem_ros.cli, mcem_ros.run\n"
+            "import mcem_ros.cli, mcem_ros.app.run\n"
             "ctx = Context(); rclpy.init(context=ctx)\n"
             "node = LearnerNode(context=ctx)\n"
             "assert node.live is None\n"

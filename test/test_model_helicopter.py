@@ -185,9 +185,9 @@ def test_bad_input():
 
 
 def test_linear_gaussian_policy_blocks():
-    policy_mod = pytest.importorskip("mcem_ros.policy")
-    from mcem_ros.models.helicopter import competition_feature_blocks
-    pol = policy_mod.LinearGaussianPolicy(competition_feature_blocks(), 12)
+    from mcem_ros.learning.tasks import make_policy
+    from mcem_ros.models.helicopter import HELI_BLOCKS
+    pol = make_policy(HELI_BLOCKS, 12)
     o = np.random.default_rng(0).standard_normal((5, 12))
     u = pol.action(competition_theta(), np.zeros(12), pol.features(o))
     np.testing.assert_allclose(u, competition_action(o), rtol=1e-14, atol=1e-15)

@@ -257,21 +257,21 @@ def _digest_here() -> str:
 
 
 #: the modules of mcem_ros outside models/ that the models import (the one integer check)
-_MODEL_DEPENDENCIES = ("checks.py",)
+_MODEL_DEPENDENCIES = ("core/checks.py",)
 
 
 def _package_imports_of_models() -> set:
-    """File names of the mcem_ros modules outside models/ that models/*.py import at module
-    level (an import inside a function, like helicopter's of the policy, runs only when called)."""
+    """Paths (under mcem_ros/) of the modules outside models/ that models/*.py import at module
+    level (an import inside a function runs only when called)."""
     import ast
     out = set()
     for f in (REPO / "mcem_ros" / "models").glob("*.py"):
         for node in ast.parse(f.read_text()).body:
             if isinstance(node, ast.ImportFrom):
                 mod = node.module or ""
-                if node.level == 2 or (node.level == 0 and mod.startswith("mcem_ros.")
-                                       and not mod.startswith("mcem_ros.models")):
-                    out.add(mod.split(".")[-1] + ".py")
+                if node.level == 0 and mod.startswith("mcem_ros.") and not mod.startswith("mcem_ros.models"):
+                    out.add("/".join(mod.split(".")[1:]) + ".py")
+                assert node.level == 0 or not mod.startswith("."), f"{f}: relative import out of models/"
     return out
 
 
@@ -280,11 +280,16 @@ def test_models_import_only_what_the_install_copy_holds():
 
 
 def _copy_package(dst: Path) -> Path:
-    """mcem_ros/__init__.py, the modules the models import and mcem_ros/models/*.py copied to
-    dst (no caches): a fresh install of the models alone."""
+    """mcem_ros/__init__.py, the modules the models import (with their packages' __init__.py)
+    and mcem_ros/models/*.py copied to dst (no caches): a fresh install of the models alone."""
     (dst / "mcem_ros" / "models").mkdir(parents=True)
-    for name in ("__init__.py",) + _MODEL_DEPENDENCIES:
-        shutil.copy(REPO / "mcem_ros" / name, dst / "mcem_ros")
+    shutil.copy(REPO / "mcem_ros" / "__init__.py", dst / "mcem_ros")
+    for name in _MODEL_DEPENDENCIES:
+        target = dst / "mcem_ros" / name
+        target.parent.mkdir(parents=True, exist_ok=True)
+        shutil.copy(REPO / "mcem_ros" / name, target)
+        init = REPO / "mcem_ros" / Path(name).parent / "__init__.py"
+        shutil.copy(init, target.parent / "__init__.py")
     for f in (REPO / "mcem_ros" / "models").glob("*.py"):
         shutil.copy(f, dst / "mcem_ros" / "models")
     return dst / "mcem_ros" / "models"

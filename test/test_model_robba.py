@@ -97,6 +97,6 @@ def test_bad_params():
 
 
 def test_estimate_in_the_loop_ends_for_the_same_reason():
-    from mcem_ros.estimated import EstimatedRobba
+    from mcem_ros.models.robba_estimated import EstimatedRobba
     em = EstimatedRobba(Robba())
     assert isinstance(em, BatchModel) and em.terminal_reason == Robba.terminal_reason == "fallen"

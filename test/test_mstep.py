@@ -2,10 +2,10 @@
 import numpy as np
 import pytest
 
-from mcem_ros.episode import Episode, EpisodeBatch
-from mcem_ros.mstep import exploration_update, mstep, q_values
-from mcem_ros.policy import FeatureBlock, LinearGaussianPolicy
-from mcem_ros.schedules import FixedSchedule, GeometricSchedule
+from mcem_ros.core.episode import Episode, EpisodeBatch
+from mcem_ros.learning.mstep import exploration_update, mstep, q_values
+from mcem_ros.learning.policy import FeatureBlock, LinearGaussianPolicy
+from mcem_ros.learning.schedules import FixedSchedule, GeometricSchedule
 
 
 def make_episode(i, theta, phi, eps, r, policy):

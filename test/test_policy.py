@@ -3,7 +3,7 @@ import numpy as np
 import pytest
 from scipy.stats import norm
 
-from mcem_ros.policy import FeatureBlock, LinearGaussianPolicy
+from mcem_ros.learning.policy import FeatureBlock, LinearGaussianPolicy
 
 
 def heli_like_policy():

@@ -12,11 +12,11 @@ import pytest
 
 from conftest import REPO, wait_for
 from mcem_ros.bag.info import bag_info
-from mcem_ros.assembly import DropKind
+from mcem_ros.control.assembly import DropKind
 from mcem_ros.bag.reconstruct import reconstruct
-from mcem_ros.config import ConfigError
-from mcem_ros.run import RunOptions, run_stack
-from mcem_ros.runscope import RunScope
+from mcem_ros.core.config import ConfigError
+from mcem_ros.app.run import RunOptions, run_stack
+from mcem_ros.core.runscope import RunScope
 from test_stack import _args, _batch_thetas
 
 CONFIG = str(REPO / "config" / "mdp2d.yaml")

@@ -2,7 +2,7 @@
 import numpy as np
 import pytest
 
-from mcem_ros.rewards import RewardTransform, make_transform
+from mcem_ros.learning.rewards import RewardTransform, make_transform
 
 
 def validate_rewards(r, episode_id=None, transform=None):

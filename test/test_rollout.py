@@ -2,12 +2,12 @@
 import numpy as np
 import pytest
 
-from mcem_ros.learner import EpisodeSpec, Learner
+from mcem_ros.learning.learner import EpisodeSpec, Learner
 from mcem_ros.models.base import BatchModel
-from mcem_ros.policy import FeatureBlock, LinearGaussianPolicy
-from mcem_ros.rollout import evaluate, rollout, train
-from mcem_ros.schedules import FixedSchedule, GeometricSchedule
-from mcem_ros.seeding import episode_streams
+from mcem_ros.learning.policy import FeatureBlock, LinearGaussianPolicy
+from mcem_ros.learning.rollout import evaluate, rollout, train
+from mcem_ros.learning.schedules import FixedSchedule, GeometricSchedule
+from mcem_ros.core.seeding import episode_streams
 
 
 class LinearSystem:
@@ -172,7 +172,7 @@ def test_train_on_mdp2d_if_available():
 @pytest.mark.parametrize("mode", ["step", "episode"])
 def test_runner_step_by_step_equals_batch_rollout(mode):
     """The controller's EpisodeRunner and the batch rollout draw the same eps in both modes."""
-    from mcem_ros.control import Assignment, EpisodeRunner
+    from mcem_ros.control.runner import Assignment, EpisodeRunner
     m = LinearSystem()
     specs = [EpisodeSpec(i, 0, np.array([-2.0, -1.0, 0.5]), np.array([0.5, 0.5, 0.3]), 20 + i, 7, mode)
              for i in range(4)]

@@ -2,7 +2,7 @@
 import numpy as np
 import pytest
 
-from mcem_ros.schedules import FixedSchedule, GeometricSchedule, schedule_from_spec
+from mcem_ros.learning.schedules import FixedSchedule, GeometricSchedule, schedule_from_spec
 
 
 @pytest.mark.parametrize("gamma,delta", [(0.95, 0.95), (0.99, 0.95), (0.5, 1.0), (0.5, 0.0), (-0.1, 0.5),

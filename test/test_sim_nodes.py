@@ -3,7 +3,6 @@ from __future__ import annotations
 
 import math
 import subprocess
-import time
 from dataclasses import dataclass, field
 from typing import Dict, List
 
@@ -11,7 +10,7 @@ import numpy as np
 import pytest
 
 from conftest import wait_for
-from mcem_ros.msgs import stamp_ns
+from mcem_ros.interfaces.msgs import stamp_ns
 
 #: (executable module, namespace used in the test, action length, batch model factory)
 SIMS = {
@@ -107,7 +106,7 @@ def test_lockstep_reset_step_and_bad_commands(processes, ros):
     and reproduces the batch model with the episode's dynamics stream."""
     from sensor_msgs.msg import Imu, JointState
 
-    from mcem_ros.seeding import episode_streams
+    from mcem_ros.core.seeding import episode_streams
     node, spin = ros
     procs = {name: _start(processes, name) for name in SIMS}
     peers = {name: Peer(node, NS[name]) for name in SIMS}
@@ -235,7 +234,7 @@ def test_robba_sensors_only_keep_reporting_after_the_fall(processes, ros):
     from sensor_msgs.msg import Imu, JointState
 
     from mcem_ros.models.estimation import accel_tilt_deg
-    from mcem_ros.seeding import episode_streams
+    from mcem_ros.core.seeding import episode_streams
     from sim_nodes.robba_sim import FLOOR_TILT_DEG
     node, spin = ros
     _start(processes, "robba_sim", "publish_state:=false")

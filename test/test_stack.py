@@ -10,10 +10,10 @@ import numpy as np
 import pytest
 
 from conftest import REPO, wait_for
-from mcem_ros.learner import Learner
-from mcem_ros.rollout import evaluate, train
-from mcem_ros.run import RunOptions, params_file, run_stack
-from mcem_ros.tasks import get_task, make_policy
+from mcem_ros.learning.learner import Learner
+from mcem_ros.learning.rollout import evaluate, train
+from mcem_ros.app.run import RunOptions, params_file, run_stack
+from mcem_ros.learning.tasks import get_task, make_policy
 
 CONFIG = REPO / "config" / "mdp2d.yaml"
 
@@ -34,15 +34,15 @@ def _run(out: Path, **kw):
 
 def _settings(config=CONFIG, **overrides):
     """The learner settings a run of ``config`` uses (its learner section, then ``overrides``)."""
-    from mcem_ros.config import load_config
-    from mcem_ros.settings import learner_settings
+    from mcem_ros.core.config import load_config
+    from mcem_ros.learning.settings import learner_settings
     task = get_task(load_config(config)["learner"].get("task", "mdp2d"))
     return learner_settings(dict(load_config(config)["learner"], **overrides), task), task
 
 
 def _batch_thetas(iterations: int, seed: int = 1, n: int = 50, config=CONFIG, **overrides):
     """The same learner without ROS: the θ sequence a run must reproduce exactly."""
-    from mcem_ros.settings import build_learner
+    from mcem_ros.learning.settings import build_learner
     settings, task = _settings(config, run_seed=seed, episodes_per_iteration=n, **overrides)
     model = task.make_model()
     policy = make_policy(task.blocks, model.obs_dim)
@@ -132,7 +132,7 @@ def test_learner_killed_mid_iteration_resumes(tmp_path, processes, rclpy_context
 
 @pytest.mark.parametrize("task", ["helicopter", "robba"])
 def test_other_tasks_run_through_the_stack_like_the_batch_learner(tmp_path, task):
-    from mcem_ros.config import load_config
+    from mcem_ros.core.config import load_config
     cfg = load_config(REPO / "config" / f"{task}.yaml")["learner"]
     out = tmp_path / "run"
     args = _args(out, config=str(REPO / "config" / f"{task}.yaml"), iterations=2, set=[
@@ -181,7 +181,7 @@ def test_learner_warm_starts_its_reuse_buffer_from_a_bag(tmp_path):
 
 
 def test_cma_through_the_stack_equals_the_batch_cma_run(tmp_path):
-    from mcem_ros.cmaes import build_cma_learner
+    from mcem_ros.learning.cmaes import build_cma_learner
     task = get_task("mdp2d")
     model, policy = task.make_model(), make_policy(task.blocks, 2)
     settings, _ = _settings()  # sigma0 of the config: sigma_relative x |theta0|

@@ -6,11 +6,11 @@ import math
 import numpy as np
 import pytest
 
-from mcem_ros.control import Assignment, EpisodeRunner
-from mcem_ros.supervisor import (ABORT, END, IDLE, RESETTING, RUNNING, START, Command, EpisodeSupervisor,
-                                 Event, Later, Log, PublishStep, ResetAnswer, SafeCommand, SendReset,
-                                 StateIn)
-from mcem_ros.tasks import get_task, make_policy
+from mcem_ros.control.runner import Assignment, EpisodeRunner
+from mcem_ros.control.supervisor import (ABORT, END, IDLE, RESETTING, RUNNING, START, Command, EpisodeSupervisor,
+                                         Event, Later, Log, PublishStep, ResetAnswer, SafeCommand, SendReset,
+                                         StateIn)
+from mcem_ros.learning.tasks import get_task, make_policy
 
 PERIOD = 0.01  #: the controller's timer period in these tests [s]
 TIMEOUT = 0.3  #: state_timeout [s]
@@ -398,8 +398,8 @@ def test_constructor_names_bad_fields():
 
 
 def test_abort_causes_are_typed_and_say_whether_a_retry_is_safe():
-    from mcem_ros.assembly import Dropped, DropKind
-    from mcem_ros.episode import AbortCause
+    from mcem_ros.control.assembly import Dropped, DropKind
+    from mcem_ros.core.episode import AbortCause
     assert AbortCause.of("stale state: none for 0.5 s") is AbortCause.STALE_STATE
     assert AbortCause.of("reset failed: no response") is AbortCause.RESET_FAILED
     assert AbortCause.of("my driver's own words") is AbortCause.OTHER

@@ -3,12 +3,12 @@ from __future__ import annotations
 
 import numpy as np
 
-from mcem_ros.settings import build_learner, learner_settings
+from mcem_ros.learning.settings import build_learner, learner_settings
 
 from conftest import wait_for
-from mcem_ros.learner import Learner
-from mcem_ros.rollout import train
-from mcem_ros.tasks import get_task, make_policy
+from mcem_ros.learning.learner import Learner
+from mcem_ros.learning.rollout import train
+from mcem_ros.learning.tasks import get_task, make_policy
 
 REMAP = ["-r", "state:=odom_state", "-r", "command:=cmd_in", "-r", "reset:=start_episode"]
 

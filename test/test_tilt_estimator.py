@@ -15,7 +15,7 @@ from conftest import wait_for
 from mcem_ros.models.estimation import TiltEstimator, accel_tilt_deg
 from mcem_ros.models.robba import Robba, RobbaParams
 from mcem_ros.models.robba_sensors import RobbaSensors
-from mcem_ros.msgs import set_stamp, stamp_ns
+from mcem_ros.interfaces.msgs import set_stamp, stamp_ns
 from sim_nodes.robba_sim import default_params_file, fallen_step
 
 JOINTS = ["left_wheel_joint", "right_wheel_joint"]

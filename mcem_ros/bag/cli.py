@@ -43,7 +43,7 @@ def add_commands(subparsers: "argparse._SubParsersAction[Any]") -> None:
 
 def run_bag_info(args: argparse.Namespace) -> int:
     """`mcem bag info BAG...`."""
-    from .info import bag_info, format_bag_info
+    from mcem_ros.bag.info import bag_info, format_bag_info
 
     try:
         info = bag_info(args.bags, args.run)
@@ -56,8 +56,8 @@ def run_bag_info(args: argparse.Namespace) -> int:
 
 def run_offline(args: argparse.Namespace) -> int:
     """`mcem offline BAG... --config FILE [--theta FILE] [--iterations N] --out FILE [--force]`."""
-    from .offline import load_theta, offline_updates, settings_from_config, write_theta
-    from .reconstruct import reconstruct
+    from mcem_ros.bag.offline import load_theta, offline_updates, settings_from_config, write_theta
+    from mcem_ros.bag.reconstruct import reconstruct
 
     out = Path(args.out)
     if out.exists() and not args.force:

@@ -13,15 +13,15 @@ import numpy as np
 from mcem_msgs.msg import EpisodeEvent
 from rclpy.serialization import serialize_message
 
-from ..episode import Episode
-from ..episode import EpisodeSpec
-from ..msgs import event_to_msg, policy_to_msg, reward_to_bytes, step_to_bytes
-from .writer import BagWriter
+from mcem_ros.core.episode import Episode
+from mcem_ros.core.episode import EpisodeSpec
+from mcem_ros.interfaces.msgs import event_to_msg, policy_to_msg, reward_to_bytes, step_to_bytes
+from mcem_ros.bag.writer import BagWriter
 
 if TYPE_CHECKING:
     from typing_extensions import Unpack
 
-    from .writer import WriterOptions
+    from mcem_ros.bag.writer import WriterOptions
 
 #: (topic, msgtype, CDR bytes, log time ns)
 Record = Tuple[str, str, bytes, int]

@@ -7,10 +7,10 @@ from typing import Any, Dict, List, Optional, Sequence
 import numpy as np
 import yaml
 
-from .reader import Bag, check_schemas, decode, open_bag, split_topic
-from .reconstruct import (EPISODE_TOPICS, choose_run, expand_bags, reconstruct_bag,
-                          runs_in_bag)
-from .types import TOPIC_TYPES
+from mcem_ros.bag.reader import Bag, check_schemas, decode, open_bag, split_topic
+from mcem_ros.bag.reconstruct import (EPISODE_TOPICS, choose_run, expand_bags, reconstruct_bag,
+                                      runs_in_bag)
+from mcem_ros.bag.types import TOPIC_TYPES
 
 
 def metadata_counts(path: Path | str) -> Dict[str, int]:

@@ -11,11 +11,11 @@ from typing import Any, Dict, Iterable, List, Mapping, Optional, Sequence
 import numpy as np
 import yaml
 
-from ..episode import Episode, EpisodeBatch
-from ..importance import episode_importance, self_normalize
-from ..mstep import mstep
-from ..policy import LinearGaussianPolicy
-from ..settings import build_learner, learner_settings
+from mcem_ros.core.episode import Episode, EpisodeBatch
+from mcem_ros.learning.importance import episode_importance, self_normalize
+from mcem_ros.learning.mstep import mstep
+from mcem_ros.learning.policy import LinearGaussianPolicy
+from mcem_ros.learning.settings import build_learner, learner_settings
 
 
 @dataclass
@@ -62,19 +62,22 @@ def _section(doc: Any, node: str) -> Dict[str, Any]:
 
 def settings_from_config(config: Path | str | Mapping[str, Any], obs_dim: int,
                          theta: Optional[Sequence[float]] = None) -> OfflineSettings:
-    """Settings from a task config (path, or the dict of :func:`mcem_ros.config.load_config`).
+    """Settings from a task config (path, or the dict of :func:`mcem_ros.core.config.load_config`).
 
     The learner section is read through the same LearnerSettings table as the learner node
     (the `/**` section merged in, the task's defaults); ``theta`` overrides theta0.
     """
-    from ..config import load_config, node_params
-    from ..tasks import format_blocks, get_task, make_policy, parse_blocks
+    from mcem_ros.core.config import load_config, node_params
+    from mcem_ros.learning.tasks import format_blocks, get_task, make_policy, parse_blocks
 
     cfg = load_config(config) if isinstance(config, (str, Path)) else dict(config)
     p = node_params(cfg, "learner")
     task = get_task(str(p.get("task", "mdp2d")))
     policy = make_policy(parse_blocks(p.get("features", format_blocks(task.blocks))), obs_dim)
     settings = learner_settings(p, task)
+    if settings.values["algorithm"] == "cma":
+        raise ValueError("learner: algorithm = 'cma': CMA-ES ranks its own candidates, recorded "
+                         "episodes can only be reweighted by algorithm mcem or power")
     learner = build_learner(settings, policy, theta0=list(task.theta0))
     t0 = np.asarray(theta, dtype=float) if theta is not None else learner.theta
     if t0.shape != (policy.n_theta,):

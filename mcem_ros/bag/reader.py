@@ -16,8 +16,8 @@ from functools import lru_cache
 
 from mcap.reader import make_reader
 
-from .errors import BagError, EmptyBagError, ForeignSchemaError, MissingTopicError
-from .types import installed_msgdef, normalize_msgdef, schema_main_part, typestore
+from mcem_ros.bag.errors import BagError, EmptyBagError, ForeignSchemaError, MissingTopicError
+from mcem_ros.bag.types import installed_msgdef, normalize_msgdef, schema_main_part, typestore
 
 MAGIC = b"\x89MCAP0\r\n"
 _OP_SCHEMA, _OP_CHANNEL, _OP_MESSAGE, _OP_CHUNK, _OP_FOOTER, _OP_DATA_END = 3, 4, 5, 6, 2, 0x0F

@@ -1,6 +1,6 @@
 """Rebuild the learner's episodes from recorded `steps`, `reward`, `episode` and `policy` topics.
 
-Messages are fed to the same :class:`mcem_ros.assembly.EpisodeAssembler` the
+Messages are fed to the same :class:`mcem_ros.control.assembly.EpisodeAssembler` the
 learner node uses live, so a bag yields exactly the episodes the learner saw. Topics may carry a
 namespace (``/w0/steps``): each namespace is one worker, and rewards join steps on the header
 stamp within it. Each bag is assembled on its own (episode ids restart with every run); an
@@ -17,14 +17,14 @@ from typing import Dict, Iterable, List, Optional, Sequence, Tuple
 
 import numpy as np
 
-from ..assembly import Dropped, DropKind, EpisodeAssembler, StepRecord
-from ..episode import EpisodeSpec
-from ..episode import Episode
-from ..msgs import policy_from_msg, reward_from_bytes, step_from_bytes
-from .cdr import peek_run_id
-from .errors import MixedRunsError
-from .reader import Bag, BagMessage, check_schemas, decode, open_bag, require_topics, split_topic
-from .types import TOPIC_TYPES
+from mcem_ros.control.assembly import Dropped, DropKind, EpisodeAssembler, StepRecord
+from mcem_ros.core.episode import EpisodeSpec
+from mcem_ros.core.episode import Episode
+from mcem_ros.interfaces.msgs import policy_from_msg, reward_from_bytes, step_from_bytes
+from mcem_ros.interfaces.cdr import peek_run_id
+from mcem_ros.bag.errors import MixedRunsError
+from mcem_ros.bag.reader import Bag, BagMessage, check_schemas, decode, open_bag, require_topics, split_topic
+from mcem_ros.bag.types import TOPIC_TYPES
 
 #: topics an episode is rebuilt from (relative names)
 EPISODE_TOPICS = ("steps", "reward", "episode", "policy")
@@ -224,3 +224,9 @@ def reconstruct(paths: Sequence[Path | str] | Path | str, run: Optional[str] = N
 def episodes_from_bags(paths: Sequence[Path | str], run: Optional[str] = None) -> Reconstruction:
     """:func:`reconstruct` for the learner's reuse buffer."""
     return reconstruct(paths, run)
+
+
+def seed_from_bags(learner, paths: Sequence[Path | str]) -> int:
+    """Put the usable episodes of ``paths`` into the learner's reuse buffer (eq 16); how many.
+    ValueError naming the problem (a bag, or a learner that cannot reuse)."""
+    return int(learner.seed_buffer(episodes_from_bags(paths).episodes))

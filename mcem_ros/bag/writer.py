@@ -33,8 +33,8 @@ from rosbags.interfaces import Qos
 from rosbags.rosbag2.metadata import dump_qos_v9
 from rosbags.typesys.base import TypesysError
 
-from .errors import BagError, BagExistsError
-from .types import typestore
+from mcem_ros.bag.errors import BagError, BagExistsError
+from mcem_ros.bag.types import typestore
 
 if TYPE_CHECKING:  # rosbags defines its metadata TypedDicts for type checkers only
     from rosbags.rosbag2.metadata import QosDict

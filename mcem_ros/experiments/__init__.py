@@ -3,6 +3,9 @@
 ``get_experiment(name, **settings)`` returns the experiment (a ``common.Experiment``);
 ``sweep.sweep`` runs it over seeds, ``tables`` summarises and writes the results; ``cli``
 registers ``mcem experiment``.
+
+Belongs here: ``mcem experiment``, a tool on top of the batch layers (core, models, learning);
+nothing below imports it.
 """
 from __future__ import annotations
 
@@ -14,15 +17,15 @@ EXPERIMENTS = ("mdp2d", "helicopter", "robba", "robba_estimated")
 def get_experiment(name: str, **settings: Any):
     """The experiment ``name`` (mdp2d, helicopter, robba, robba_estimated) with settings overriding its defaults."""
     if name == "mdp2d":
-        from .mdp2d import MDP2DExperiment
+        from mcem_ros.experiments.mdp2d import MDP2DExperiment
         return MDP2DExperiment(**settings)
     if name == "helicopter":
-        from .helicopter import HelicopterExperiment
+        from mcem_ros.experiments.helicopter import HelicopterExperiment
         return HelicopterExperiment(**settings)
     if name == "robba":
-        from .robba import RobbaExperiment
+        from mcem_ros.experiments.robba import RobbaExperiment
         return RobbaExperiment(**settings)
     if name == "robba_estimated":
-        from .robba_estimated import RobbaEstimatedExperiment
+        from mcem_ros.experiments.robba_estimated import RobbaEstimatedExperiment
         return RobbaEstimatedExperiment(**settings)
     raise ValueError(f"experiment {name!r}: allowed {', '.join(EXPERIMENTS)}")

@@ -12,12 +12,12 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from ..rollout import deterministic_episodes
-from .results import Method, RunResult, Timing
-from ..checks import check_int
+from mcem_ros.learning.rollout import deterministic_episodes
+from mcem_ros.experiments.results import Method, RunResult, Timing
+from mcem_ros.core.checks import check_int
 
 if TYPE_CHECKING:
-    from .common import Experiment
+    from mcem_ros.experiments.common import Experiment
 
 
 def power_best_n(H: int, best_n: int) -> Method:

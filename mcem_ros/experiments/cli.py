@@ -8,8 +8,8 @@ import sys
 import time
 from typing import Any, Dict, List
 
-from . import EXPERIMENTS, get_experiment
-from ..checks import check_int
+from mcem_ros.experiments import EXPERIMENTS, get_experiment
+from mcem_ros.core.checks import check_int
 
 
 def add_commands(subparsers: "argparse._SubParsersAction[Any]") -> None:
@@ -46,7 +46,7 @@ def _settings(pairs: List[str]) -> Dict[str, Any]:
 def run_experiment(args: argparse.Namespace) -> int:
     """The `experiment` command."""
     if args.report is not None:
-        from .report import final_value_table
+        from mcem_ros.experiments.report import final_value_table
         path = os.path.join(args.out or os.path.join("docs", "results", args.name), "summary.json")
         if not os.path.isfile(path):
             print(f"mcem experiment: error: --report: no {path} (run the sweep first)", file=sys.stderr)
@@ -86,8 +86,8 @@ def run_experiment(args: argparse.Namespace) -> int:
 def run_and_write(exp, seeds: List[int], iterations: int, out: str, methods=None, workers: int = 1,
                   progress: bool = True) -> Dict[str, Any]:
     """Sweep, finalize, write results.csv, summary.json and the plots; return the summary."""
-    from .sweep import sweep
-    from .tables import final_table, timing_table, write_results
+    from mcem_ros.experiments.sweep import sweep
+    from mcem_ros.experiments.tables import final_table, timing_table, write_results
 
     t0 = time.perf_counter()
     results = sweep(exp, seeds, iterations, methods, workers, progress)
@@ -110,7 +110,7 @@ def run_and_write(exp, seeds: List[int], iterations: int, out: str, methods=None
 
 def draw_plots(exp, results, out: str, n_seeds: int) -> List[str]:
     """Every plot the experiment declares, into ``out``; the paths written."""
-    from .plots import plot_curves
+    from mcem_ros.experiments.plots import plot_curves
 
     labels = {m.key: m.label for m in exp.methods()}
     paths = []

@@ -1,6 +1,7 @@
 """The base of every experiment: its settings and hooks, the learner of a method, batched
-deterministic evaluation, and one run (method x seed) with timing. The sweep over seeds is in
-:mod:`.sweep`, the tables and files in :mod:`.tables`, the result types in :mod:`.results`."""
+deterministic evaluation, and one run of an EM method (method x seed) with timing. The sweep
+over seeds is in :mod:`.sweep` (which also runs the CMA-ES baseline of :mod:`.baselines`), the
+tables and files in :mod:`.tables`, the result types in :mod:`.results`."""
 from __future__ import annotations
 
 import time
@@ -8,13 +9,11 @@ from typing import Any, Dict, List, Sequence, Tuple
 
 import numpy as np
 
-from ..episode import discount_weights
-from ..learner import Learner
-from ..rollout import RewardFns, collect_iteration, deterministic_episodes  # noqa: F401 (re-export)
-from ..schedules import schedule_from_spec
-from .results import Method, RunResult, Timing
-from .sweep import sweep  # noqa: F401 (re-export)
-from .tables import timing_table  # noqa: F401 (re-export)
+from mcem_ros.core.episode import discount_weights
+from mcem_ros.learning.learner import Learner
+from mcem_ros.learning.rollout import RewardFns, collect_iteration, deterministic_episodes  # noqa: F401 (re-export)
+from mcem_ros.learning.schedules import schedule_from_spec
+from mcem_ros.experiments.results import Method, RunResult, Timing
 
 
 def episode_sums(episodes: Sequence[Any], gamma: float, reward_fns: RewardFns) -> Dict[str, np.ndarray]:
@@ -53,11 +52,11 @@ class Experiment:
         raise NotImplementedError
 
     def make_model(self):
-        from ..tasks import get_task
+        from mcem_ros.learning.tasks import get_task
         return get_task(self.task).make_model()
 
     def make_policy(self):
-        from ..tasks import get_task, make_policy
+        from mcem_ros.learning.tasks import get_task, make_policy
         t = get_task(self.task)
         return make_policy(t.blocks, self.model.obs_dim)
 
@@ -135,8 +134,8 @@ class Experiment:
     def make_learner(self, method: Method, seed: int) -> Learner:
         c = self.config
         if method.settings is not None:
-            from ..settings import LearnerSettings, build_learner
-            from ..tasks import get_task
+            from mcem_ros.learning.settings import LearnerSettings, build_learner
+            from mcem_ros.learning.tasks import get_task
             base = {"sigma_relative": get_task(self.task).sigma_relative, "gamma": c["gamma"],
                     "delta": c.get("delta", 0.99), "run_seed": int(seed),
                     "episodes_per_iteration": c["episodes_per_iteration"],
@@ -156,10 +155,10 @@ class Experiment:
         return row
 
     def run(self, method: Method, seed: int, iterations: int) -> RunResult:
-        """One method from theta0(seed) for ``iterations`` updates, evaluating every theta_k."""
-        if method.kind == "cma":
-            from .baselines import run_cma
-            return run_cma(self, method, seed, iterations)
+        """One EM method from theta0(seed) for ``iterations`` updates, evaluating every theta_k
+        (CMA-ES runs in :func:`mcem_ros.experiments.baselines.run_cma`)."""
+        if method.kind != "em":
+            raise ValueError(f"Experiment.run runs the EM methods; {method.key} is of kind {method.kind}")
         timing = Timing()
         learner = self.make_learner(method, seed)
         fns = self.learning_rewards()

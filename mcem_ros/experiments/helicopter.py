@@ -13,12 +13,12 @@ from typing import Any, Dict, List, Sequence
 
 import numpy as np
 
-from ..models import helicopter as heli
-from .baselines import cma_method, power_best_n
-from ..rollout import RewardFns, deterministic_episodes
-from .common import Experiment
-from .results import Method, RunResult, new_defaults_method
-from .tables import stats
+from mcem_ros.models import helicopter as heli
+from mcem_ros.experiments.baselines import cma_method, power_best_n
+from mcem_ros.learning.rollout import RewardFns, deterministic_episodes
+from mcem_ros.experiments.common import Experiment
+from mcem_ros.experiments.results import Method, RunResult, new_defaults_method
+from mcem_ros.experiments.tables import stats
 
 
 def native_step_reward(x: np.ndarray) -> np.ndarray:
@@ -41,7 +41,7 @@ class HelicopterExperiment(Experiment):
     default_iterations = 30
 
     def defaults(self) -> Dict[str, Any]:
-        from ..tasks import get_task
+        from mcem_ros.learning.tasks import get_task
         return {"gamma": 0.95, "delta": 0.99, "sigma": float(get_task("helicopter").sigma),
                 "episodes_per_iteration": 100, "power_horizon": 50, "best_n": 20,
                 "max_horizon": heli.MAX_STEPS, "eval_every": 5, "eval_runs": 5, "eval_horizon": 300,

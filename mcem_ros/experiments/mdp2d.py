@@ -10,10 +10,10 @@ from typing import Any, Dict, List
 
 import numpy as np
 
-from ..rollout import evaluate
-from .baselines import cma_method, power_best_n
-from .common import Experiment
-from .results import Method, new_defaults_method
+from mcem_ros.learning.rollout import evaluate
+from mcem_ros.experiments.baselines import cma_method, power_best_n
+from mcem_ros.experiments.common import Experiment
+from mcem_ros.experiments.results import Method, new_defaults_method
 
 
 class MDP2DExperiment(Experiment):
@@ -30,7 +30,7 @@ class MDP2DExperiment(Experiment):
                 "theta1_range": [0.0, 60.0], "theta2_range": [-8.0, 0.0]}
 
     def make_model(self):
-        from ..models.mdp2d import MDP2D
+        from mcem_ros.models.mdp2d import MDP2D
         return MDP2D(goal_terminates=bool(self.config["goal_terminates"]))
 
     def methods(self) -> List[Method]:

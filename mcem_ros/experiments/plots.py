@@ -5,8 +5,8 @@ from typing import Dict, Optional, Sequence
 
 import numpy as np
 
-from .results import RunResult
-from .tables import curves
+from mcem_ros.experiments.results import RunResult
+from mcem_ros.experiments.tables import curves
 
 
 def plot_curves(results: Sequence[RunResult], column: str, path: str, labels: Dict[str, str],

@@ -20,7 +20,7 @@ class Method:
     reuse_iterations: int = 0  #: eq-16 reuse of that many past iterations
     per_decision: bool = False
     best_n: int = 0  #: Kober's best-N importance sampling (0 = off)
-    #: LearnerSettings overrides: the learner is built by mcem_ros.settings from the package's
+    #: LearnerSettings overrides: the learner is built by mcem_ros.learning.settings from the package's
     #: defaults (exploration per episode, relative sigma, ...) plus the experiment's gamma,
     #: delta, episodes per iteration and these; None = the paper's learner above
     settings: Optional[Dict[str, Any]] = None

@@ -13,9 +13,9 @@ from typing import Any, Dict, List, Optional, Tuple
 
 import numpy as np
 
-from ..importance import episode_importance
-from ..rollout import collect_iteration
-from . import get_experiment
+from mcem_ros.learning.importance import episode_importance
+from mcem_ros.learning.rollout import collect_iteration
+from mcem_ros.experiments import get_experiment
 
 CASES: Tuple[Tuple[str, Dict[str, Any]], ...] = (
     ("mdp2d", {}), ("robba", {}), ("robba", {"start_scale": 0.5}))

@@ -11,16 +11,16 @@ from typing import Any, Dict, List, Optional, Sequence, Tuple
 
 import numpy as np
 
-from ..rollout import deterministic_episodes
-from .baselines import cma_method
-from .common import Experiment
-from .results import Method, RunResult, new_defaults_method
-from .tables import stats
+from mcem_ros.learning.rollout import deterministic_episodes
+from mcem_ros.experiments.baselines import cma_method
+from mcem_ros.experiments.common import Experiment
+from mcem_ros.experiments.results import Method, RunResult, new_defaults_method
+from mcem_ros.experiments.tables import stats
 
 
 def start_theta(scale: float) -> np.ndarray:
     """The task's hand-tuned start gain times ``scale``."""
-    from ..tasks import get_task
+    from mcem_ros.learning.tasks import get_task
     return np.asarray(get_task("robba").theta0, dtype=float) * float(scale)
 
 
@@ -43,7 +43,7 @@ class RobbaExperiment(Experiment):
     summary_metrics = ("falls",)
 
     def defaults(self) -> Dict[str, Any]:
-        from ..tasks import get_task
+        from mcem_ros.learning.tasks import get_task
         return {"gamma": 0.99, "delta": 0.992, "sigma": float(get_task("robba").sigma),
                 "episodes_per_iteration": 20, "reuse_iterations": 3, "per_decision": False,
                 "max_horizon": None, "eval_runs": 5, "eval_horizon": 200, "start_scale": 1.0,

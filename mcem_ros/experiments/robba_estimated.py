@@ -1,5 +1,5 @@
 """Robba with the Kalman-fused state in the loop (sensor model + TiltEstimator, batched in
-:mod:`mcem_ros.estimated`): learning episodes and evaluations see the estimate, not the true
+:mod:`mcem_ros.models.robba_estimated`): learning episodes and evaluations see the estimate, not the true
 state; a fall is the true tilt passing the fall angle. From the hand-tuned start, each theta_k
 is evaluated by ``eval_runs`` deterministic runs of ``eval_horizon`` steps (20 s)."""
 from __future__ import annotations
@@ -8,10 +8,10 @@ from typing import Any, Dict, List
 
 import numpy as np
 
-from .baselines import cma_method
-from .common import Experiment
-from .results import Method, new_defaults_method
-from .robba import evaluate_falls, start_theta
+from mcem_ros.experiments.baselines import cma_method
+from mcem_ros.experiments.common import Experiment
+from mcem_ros.experiments.results import Method, new_defaults_method
+from mcem_ros.experiments.robba import evaluate_falls, start_theta
 
 
 class RobbaEstimatedExperiment(Experiment):
@@ -22,15 +22,15 @@ class RobbaEstimatedExperiment(Experiment):
     summary_metrics = ("falls",)
 
     def defaults(self) -> Dict[str, Any]:
-        from ..tasks import get_task
+        from mcem_ros.learning.tasks import get_task
         return {"gamma": 0.99, "delta": 0.992, "sigma": float(get_task("robba").sigma),
                 "episodes_per_iteration": 20, "max_horizon": None, "eval_runs": 5,
                 "eval_horizon": 1000, "eval_every": 5, "start_scale": 1.0,
                 "cma_popsize": 4, "cma_horizon": 125}
 
     def make_model(self):
-        from ..estimated import EstimatedRobba
-        from ..tasks import get_task
+        from mcem_ros.models.robba_estimated import EstimatedRobba
+        from mcem_ros.learning.tasks import get_task
         return EstimatedRobba(get_task("robba").make_model())
 
     def methods(self) -> List[Method]:

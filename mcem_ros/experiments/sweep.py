@@ -3,18 +3,26 @@ from __future__ import annotations
 
 from typing import TYPE_CHECKING, Any, Dict, List, Optional, Sequence, Tuple
 
-from ..checks import check_int
-from .results import RunResult
+from mcem_ros.core.checks import check_int
+from mcem_ros.experiments.results import RunResult
 
 if TYPE_CHECKING:
-    from .common import Experiment
+    from mcem_ros.experiments.common import Experiment
+
+
+def run_method(exp: Experiment, key: str, seed: int, iterations: int) -> RunResult:
+    """One method x seed: an EM method by :meth:`Experiment.run`, CMA-ES by the baseline."""
+    method = exp.method(key)
+    if method.kind == "cma":
+        from mcem_ros.experiments.baselines import run_cma
+        return run_cma(exp, method, seed, iterations)
+    return exp.run(method, seed, iterations)
 
 
 def _run_job(job: Tuple[str, Dict[str, Any], str, int, int]) -> RunResult:
-    from . import get_experiment
+    from mcem_ros.experiments import get_experiment
     name, config, key, seed, iterations = job
-    exp = get_experiment(name, **config)
-    return exp.run(exp.method(key), seed, iterations)
+    return run_method(get_experiment(name, **config), key, seed, iterations)
 
 
 def sweep(exp: Experiment, seeds: Sequence[int], iterations: int, methods: Optional[Sequence[str]] = None,

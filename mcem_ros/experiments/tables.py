@@ -12,10 +12,10 @@ from typing import TYPE_CHECKING, Any, Dict, List, Optional, Sequence, Tuple
 import numpy as np
 import numpy.typing as npt
 
-from .results import RunResult, Timing
+from mcem_ros.experiments.results import RunResult, Timing
 
 if TYPE_CHECKING:
-    from .common import Experiment
+    from mcem_ros.experiments.common import Experiment
 
 
 def curves(results: Sequence[RunResult], column: str) -> Dict[str, Tuple[np.ndarray, np.ndarray]]:

@@ -12,7 +12,7 @@ import numpy as np
 from numpy.typing import ArrayLike
 from filterpy.kalman import KalmanFilter
 
-from ..checks import check_int
+from mcem_ros.core.checks import check_int
 
 DEG = 180.0 / np.pi
 _AXES = {"x": 0, "y": 1, "z": 2}

@@ -14,13 +14,13 @@ from typing import List, Tuple
 import numpy as np
 from numpy.typing import ArrayLike
 
-from . import helicopter_kernels as K
-from .base import check_batch, exp_reward, run_step
-from .helicopter_kernels import (  # noqa: F401 (re-export: the model's constants)
+from mcem_ros.models import helicopter_kernels as K
+from mcem_ros.models.base import check_batch, exp_reward, run_step
+from mcem_ros.models.helicopter_kernels import (  # noqa: F401 (re-export: the model's constants)
     DT, SUBSTEPS, MAX_STEPS, MAX_VEL, MAX_POS, MAX_RATE, MAX_QUAT, MIN_QW, NOISE_STD,
     NOISE_MULT, U_DRAG, V_DRAG, W_DRAG, TAIL_SIDE_THRUST, W_U_COEFF, P_DRAG, Q_DRAG, R_DRAG,
     P_U_COEFF, Q_U_COEFF, R_U_COEFF, GRAVITY, REWARD_INDICES)
-from .jit import ensure_compiled
+from mcem_ros.models.jit import ensure_compiled
 
 #: per-step native penalty of the worst state, multiplied by the remaining steps on a crash
 CRASH_COST = 3 * MAX_POS ** 2 + 3 * MAX_RATE ** 2 + 3 * MAX_VEL ** 2 + (1.0 - MIN_QW ** 2)
@@ -47,12 +47,6 @@ def competition_theta() -> np.ndarray:
                      -w[3], -w[5], w[4], w[10],    # elevator
                      -w[6],                        # rudder
                      w[7], w[8], w[11]])           # collective
-
-
-def competition_feature_blocks() -> list:
-    """HELI_BLOCKS as mcem_ros.policy.FeatureBlock objects."""
-    from mcem_ros.policy import FeatureBlock  # imported here: the policy core is separate
-    return [FeatureBlock(indices=idx, constant=const) for idx, const in HELI_BLOCKS]
 
 
 def competition_action(obs: np.ndarray) -> np.ndarray:

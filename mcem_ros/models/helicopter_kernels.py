@@ -11,7 +11,7 @@ import math
 
 import numpy as np
 
-from .jit import B1C, F1C, F2, F2C, kernel
+from mcem_ros.models.jit import B1C, F1C, F2, F2C, kernel
 
 DT = 0.1  #: seconds per control step
 SUBSTEPS = 10  #: Euler substeps per control step

@@ -6,8 +6,8 @@ from typing import Tuple
 
 import numpy as np
 
-from .base import check_batch, run_step
-from .jit import B1C, F1C, F2, F2C, ensure_compiled, kernel
+from mcem_ros.models.base import check_batch, run_step
+from mcem_ros.models.jit import B1C, F1C, F2, F2C, ensure_compiled, kernel
 
 
 @kernel

@@ -21,11 +21,11 @@ from typing import Any, Mapping, Optional, Tuple
 
 import numpy as np
 
-from ..checks import check_int
-from . import robba_kernels as K
-from .base import check_batch, exp_reward, run_step
-from .jit import ensure_compiled
-from .robba_kernels import DEG
+from mcem_ros.core.checks import check_int
+from mcem_ros.models import robba_kernels as K
+from mcem_ros.models.base import check_batch, exp_reward, run_step
+from mcem_ros.models.jit import ensure_compiled
+from mcem_ros.models.robba_kernels import DEG
 
 
 @dataclass(frozen=True)

@@ -14,7 +14,7 @@ from typing import Tuple
 
 import numpy as np
 
-from mcem_ros.checks import check_int
+from mcem_ros.core.checks import check_int
 from mcem_ros.models.robba import DEG, Robba
 
 

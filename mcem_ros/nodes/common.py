@@ -112,6 +112,22 @@ def _widen_override(node: Node, name: str, default: Any) -> None:
 _BUILTIN_PARAMETERS = {"use_sim_time", "start_type_description_service"}
 
 
+def declare_settings(node: Node, task: Any) -> None:
+    """The learner's settings (mcem_ros.learning.settings.FIELDS: one table for the node,
+    `mcem run`, `mcem offline` and the experiments) as parameters, with the task's defaults."""
+    from rclpy.parameter import Parameter
+    from mcem_ros.learning.settings import FIELDS, task_defaults
+
+    over = task_defaults(task)
+    for f in FIELDS:
+        default = over.get(f.name, f.default)
+        if f.type == "float_list" and not default:
+            default = Parameter.Type.DOUBLE_ARRAY  # typed, no default value: empty
+        elif f.type == "float":
+            default = float(default)
+        declare(node, f.name, default, f.description, lo=f.lo, hi=f.hi, choices=f.choices or None)
+
+
 def check_overrides(node: Node) -> None:
     """Reject parameters given to ``node`` (file or command line) that it does not declare."""
     declared = set(node._parameters)
@@ -237,15 +253,15 @@ def all_acked(nodes: Iterable[Node], timeout: float = 0.0) -> bool:
 
 
 def warn_once(node: Node) -> Callable[[str], None]:
-    """A warning sink for :class:`mcem_ros.runscope.RunScope` (it calls it once per foreign run)."""
+    """A warning sink for :class:`mcem_ros.core.runscope.RunScope` (it calls it once per foreign run)."""
     def warn(text: str) -> None:
         node.get_logger().warning(text)
     return warn
 
 
 def declare_run_scope(node: Node, description: str, adopt: bool = False) -> Any:
-    """The `run_id` parameter and the node's :class:`mcem_ros.runscope.RunScope`."""
-    from mcem_ros.runscope import RunScope
+    """The `run_id` parameter and the node's :class:`mcem_ros.core.runscope.RunScope`."""
+    from mcem_ros.core.runscope import RunScope
     run_id = declare(node, "run_id", "", description)
     try:
         return RunScope(run_id, adopt=adopt, warn=warn_once(node))

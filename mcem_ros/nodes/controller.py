@@ -4,7 +4,7 @@ Subscribes `policy` (assignments, latched), `state`, `estop` (latched Bool); cal
 each episode start; publishes `command`, `steps` and `episode` events. θ changes only at
 episode boundaries. Safety: saturation, non-finite θ/state rejected, watchdog on stale state,
 estop, all of which command ``safe_command``. The rules are
-:class:`mcem_ros.supervisor.EpisodeSupervisor`'s; this node translates messages and carries out
+:class:`mcem_ros.control.supervisor.EpisodeSupervisor`'s; this node translates messages and carries out
 its actions. In realtime mode the thread spinning it asks for SCHED_FIFO (``rt_priority``), the
 garbage collector runs only at episode boundaries (``gc``), and a summary of the timer's period
 errors is logged at shutdown.
@@ -24,15 +24,15 @@ from std_msgs.msg import Bool
 
 from mcem_msgs.msg import CommandVector, EpisodeEvent, PolicyParams, StateVector, Step
 from mcem_msgs.srv import ResetEpisode
-from mcem_ros.control import Assignment, EpisodeRunner, check_assignment
-from mcem_ros.msgs import (command_to_bytes, event_to_msg, policy_from_msg, reset_answer_from_msg,
-                           stamp_ns, state_from_bytes, step_to_bytes)
+from mcem_ros.control.runner import Assignment, EpisodeRunner, check_assignment
+from mcem_ros.interfaces.msgs import (command_to_bytes, event_to_msg, policy_from_msg, reset_answer_from_msg,
+                                      stamp_ns, state_from_bytes, step_to_bytes)
 from mcem_ros.nodes.common import (QOS_ASSIGNMENTS, QOS_LATCHED, QOS_RELIABLE, QOS_STEPS_OUT, ParameterError,
                                    declare, state_qos)
-from mcem_ros.runscope import check_run_id
-from mcem_ros.supervisor import (IDLE, Command, EpisodeSupervisor, Event, Later, Log, PublishStep,
-                                 SafeCommand, SendReset)
-from mcem_ros.tasks import TASKS, as_vector, format_blocks, get_task, make_policy, parse_blocks
+from mcem_ros.core.runscope import check_run_id
+from mcem_ros.control.supervisor import (IDLE, Command, EpisodeSupervisor, Event, Later, Log, PublishStep,
+                                         SafeCommand, SendReset)
+from mcem_ros.learning.tasks import TASKS, as_vector, format_blocks, get_task, make_policy, parse_blocks
 
 #: timer ticks kept for timing measurements
 TICKS_KEPT = 1 << 16
@@ -41,7 +41,7 @@ GC_FULL_EVERY = 10
 
 
 class Controller(Node):
-    """ROS wiring of :class:`mcem_ros.supervisor.EpisodeSupervisor`: parameters, topics, timer."""
+    """ROS wiring of :class:`mcem_ros.control.supervisor.EpisodeSupervisor`: parameters, topics, timer."""
 
     def __init__(self, **kwargs) -> None:
         super().__init__("controller", **kwargs)
@@ -127,7 +127,7 @@ class Controller(Node):
         self.step_pub = self.create_publisher(Step, "steps", QOS_STEPS_OUT)
         self.event_pub = self.create_publisher(EpisodeEvent, "episode", QOS_STEPS_OUT)
         self.create_subscription(PolicyParams, "policy", self.on_policy, QOS_ASSIGNMENTS)
-        # states arrive as bytes, read by the fast CDR path of mcem_ros.msgs
+        # states arrive as bytes, read by the fast CDR path of mcem_ros.interfaces.msgs
         self.create_subscription(StateVector, "state", self.on_state, state_qos(qos), raw=True)
         self.create_subscription(Bool, "estop", self.on_estop, QOS_LATCHED)
         self.reset_client: Client[Any, Any] = self.create_client(ResetEpisode, "reset")

@@ -31,11 +31,11 @@ from rclpy.event_handler import SubscriptionEventCallbacks
 from rclpy.qos import (QoSDurabilityPolicy, QoSHistoryPolicy, QoSProfile,
                        QoSReliabilityPolicy)
 
-from ..bag.types import TOPIC_TYPES, python_class
-from ..bag.errors import BagExistsError
-from ..bag.writer import COMPRESSIONS, BagWriter
-from ..bag.cdr import peek_run_id
-from .common import QOS_STEPS, QOS_STEPS_OUT, ParameterError, declare, declare_run_scope, run_node
+from mcem_ros.bag.types import TOPIC_TYPES, python_class
+from mcem_ros.bag.errors import BagExistsError
+from mcem_ros.bag.writer import COMPRESSIONS, BagWriter
+from mcem_ros.interfaces.cdr import peek_run_id
+from mcem_ros.nodes.common import QOS_STEPS, QOS_STEPS_OUT, ParameterError, declare, declare_run_scope, run_node
 
 DEFAULT_TOPICS = ("state", "command", "steps", "reward", "episode", "policy", "assignments", "stats",
                   "imu", "joint_states")

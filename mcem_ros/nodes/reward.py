@@ -11,10 +11,10 @@ import numpy as np
 from rclpy.node import Node
 
 from mcem_msgs.msg import Reward, StateVector
-from mcem_ros.msgs import reward_to_bytes, stamp_ns
+from mcem_ros.interfaces.msgs import reward_to_bytes, stamp_ns
 from mcem_ros.nodes.common import (QOS_STEPS_OUT, declare, declare_run_scope, finite, run_node,
                                    state_qos)
-from mcem_ros.tasks import TASKS, get_task
+from mcem_ros.learning.tasks import TASKS, get_task
 
 
 class RewardNode(Node):

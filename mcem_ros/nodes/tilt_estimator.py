@@ -20,7 +20,7 @@ from sensor_msgs.msg import Imu, JointState
 
 from mcem_msgs.msg import EpisodeEvent, StateVector
 from mcem_ros.models.estimation import TiltEstimator
-from mcem_ros.msgs import stamp_ns
+from mcem_ros.interfaces.msgs import stamp_ns
 from mcem_ros.nodes.common import (QOS_RELIABLE, QOS_STATE, ParameterError, declare,
                                    declare_run_scope, run_node)
 

@@ -1,7 +1,7 @@
 """`mcem run`: the plan of a run (which nodes, with which parameters) and its life cycle.
 
-The launch (composed or one process per node) is :mod:`mcem_ros.launch`; the run folder's files
-are :mod:`mcem_ros.runfolder`. Everything a user can get wrong is checked before anything is
+The launch (composed or one process per node) is :mod:`mcem_ros.app.launch`; the run folder's files
+are :mod:`mcem_ros.app.runfolder`. Everything a user can get wrong is checked before anything is
 created, and a start that fails leaves no run folder behind.
 """
 from __future__ import annotations
@@ -17,11 +17,11 @@ from typing import Any, Callable, Dict, List, Optional
 
 import numpy as np
 
-from . import runfolder
-from .config import RUN_SECTION, ConfigError, coerce, load_config, node_params, set_param
-from .launch import StartError, Stopper, params_file, run_composed, run_processes  # noqa: F401
-from .runscope import new_run_id
-from .tasks import format_blocks, get_task, make_policy, parse_blocks
+from mcem_ros.app import runfolder
+from mcem_ros.core.config import RUN_SECTION, ConfigError, coerce, load_config, node_params, set_param
+from mcem_ros.app.launch import StartError, Stopper, params_file, run_composed, run_processes  # noqa: F401
+from mcem_ros.core.runscope import new_run_id
+from mcem_ros.learning.tasks import format_blocks, get_task, make_policy, parse_blocks
 
 #: what a resumed run may change; everything else is the run's own
 RESUME_FLAGS = ("iterations", "workers", "processes", "executor", "quiet", "no_bag", "bags", "live")
@@ -131,7 +131,7 @@ class RunOptions:
     def check(self) -> None:
         """Values the nodes would only see later."""
         if self.live:
-            from .live import parse_address
+            from mcem_ros.nodes.live import parse_address
             try:
                 parse_address(self.live)
             except ValueError as exc:
@@ -188,8 +188,8 @@ class Evaluator:
     """Value of each deterministic theta on the batch model (the config's `mcem_run.evaluation`)."""
 
     def __init__(self, opts: RunOptions) -> None:
-        from .rollout import evaluate
-        from .tasks import as_vector
+        from mcem_ros.learning.rollout import evaluate
+        from mcem_ros.learning.tasks import as_vector
         task = get_task(opts.task)
         lp = node_params(opts.cfg, "learner")
         sim = node_params(opts.cfg, opts.run.get("sim", task.sim))
@@ -218,7 +218,7 @@ class Evaluator:
 
 def learning_summary(opts: RunOptions) -> str:
     """One line: the algorithm, how eps is drawn and how sigma is chosen and adapted."""
-    from .settings import learner_settings
+    from mcem_ros.learning.settings import learner_settings
     lp = node_params(opts.cfg, "learner")
     task = get_task(opts.task)
     if lp.get("algorithm") == "cma":

@@ -1,4 +1,4 @@
-"""What the controller's :class:`mcem_ros.supervisor.EpisodeSupervisor` is told (inputs) and
+"""What the controller's :class:`mcem_ros.control.supervisor.EpisodeSupervisor` is told (inputs) and
 what it tells the controller to do (actions): plain records, no ROS."""
 from __future__ import annotations
 
@@ -7,7 +7,7 @@ from typing import Any, Sequence, Tuple
 
 import numpy as np
 
-from .control import StepOut
+from mcem_ros.control.runner import StepOut
 
 #: EpisodeEvent kinds (the values of mcem_msgs/EpisodeEvent)
 START, END, ABORT = 0, 1, 2

@@ -30,17 +30,17 @@ class Task:
 
 
 def _mdp2d(**kw):
-    from .models.mdp2d import MDP2D
+    from mcem_ros.models.mdp2d import MDP2D
     return MDP2D(**kw)
 
 
 def _helicopter(**kw):
-    from .models.helicopter import Helicopter
+    from mcem_ros.models.helicopter import Helicopter
     return Helicopter(**kw)
 
 
 def _robba(**kw):
-    from .models.robba import Robba, RobbaParams
+    from mcem_ros.models.robba import Robba, RobbaParams
     path = kw.pop("params_file", None)
     if path is None:
         path = default_params_file()
@@ -55,7 +55,7 @@ def default_params_file() -> str:
         candidates.append(Path(get_package_share_directory("mcem_ros")) / "config" / "robba_model.yaml")
     except Exception:  # not installed through ament (e.g. a plain pip install)
         pass
-    candidates.append(Path(__file__).resolve().parents[1] / "config" / "robba_model.yaml")
+    candidates.append(Path(__file__).resolve().parents[2] / "config" / "robba_model.yaml")
     for c in candidates:
         if c.is_file():
             return str(c)
@@ -63,12 +63,12 @@ def default_params_file() -> str:
 
 
 def _helicopter_blocks() -> Tuple[BlockSpec, ...]:
-    from .models import helicopter
+    from mcem_ros.models import helicopter
     return tuple((tuple(int(i) for i in idx), bool(c)) for idx, c in helicopter.HELI_BLOCKS)
 
 
 def _helicopter_theta0() -> Tuple[float, ...]:
-    from .models import helicopter
+    from mcem_ros.models import helicopter
     return tuple(float(v) for v in helicopter.competition_theta())
 
 
@@ -80,7 +80,7 @@ def get_task(name: str) -> Task:
         return Task("helicopter", "helicopter_sim", _helicopter, _helicopter_blocks(),
                     _helicopter_theta0(), 0.01, 0.95, sigma_relative=0.01)
     if name == "robba":
-        from .models import robba
+        from mcem_ros.models import robba
         return Task("robba", "robba_sim", _robba, (((0, 1, 2, 3), False),),
                     tuple(float(v) for v in robba.HAND_TUNED_THETA), 0.1, 0.99)
     raise ValueError(f"task {name!r}: allowed 'mdp2d', 'helicopter', 'robba'")
@@ -117,7 +117,7 @@ def format_blocks(blocks: Sequence[BlockSpec]) -> List[str]:
 
 def make_policy(blocks: Sequence[BlockSpec], obs_dim: int):
     """The linear-Gaussian controller for these feature blocks."""
-    from .policy import FeatureBlock, LinearGaussianPolicy
+    from mcem_ros.learning.policy import FeatureBlock, LinearGaussianPolicy
     for j, (idx, _) in enumerate(blocks):
         if idx and max(idx) >= obs_dim:
             raise ValueError(f"features[{j}] uses observation index {max(idx)}, the state has {obs_dim}")

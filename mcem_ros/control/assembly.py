@@ -12,7 +12,7 @@ from typing import Dict, List, Optional, Tuple
 
 import numpy as np
 
-from .episode import AbortCause, Episode, EpisodeSpec
+from mcem_ros.core.episode import AbortCause, Episode, EpisodeSpec
 
 
 @dataclass

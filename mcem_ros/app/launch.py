@@ -17,7 +17,7 @@ from typing import Any, Callable, Dict, List, Optional, Tuple
 
 import yaml
 
-from .msgs import result_row
+from mcem_ros.interfaces.msgs import result_row
 
 #: node name -> (python module, class) of every node `mcem run` can start
 NODE_CLASSES = {
@@ -71,7 +71,7 @@ class Stopper:
 def _make_node(plan: Any, context: Any) -> Any:
     import importlib
     from rclpy.parameter import Parameter
-    from .nodes.common import ParameterError, check_overrides
+    from mcem_ros.nodes.common import ParameterError, check_overrides
     module, cls = NODE_CLASSES[plan.name]
     klass = getattr(importlib.import_module(module), cls)
     overrides = [Parameter(k, value=v) for k, v in plan.params.items()]
@@ -114,7 +114,7 @@ class ExecutorThread:
         self._ready.wait(10.0)
 
     def _spin(self) -> None:
-        from .nodes.common import make_executor
+        from mcem_ros.nodes.common import make_executor
         getattr(self.node, "use_rt_priority", lambda: None)()
         self.executor = make_executor(self.kind, self.context)
         self.executor.add_node(self.node)
@@ -135,7 +135,7 @@ def run_composed(opts: Any, progress: Progress, stopper: Stopper) -> str:
     import rclpy
     from rclpy.context import Context
     from rclpy.signals import SignalHandlerOptions
-    from .nodes.common import all_acked, make_executor
+    from mcem_ros.nodes.common import all_acked, make_executor
 
     ctx = Context()
     # signals are handled here (between spin slices), so the run folder is always written
@@ -287,8 +287,8 @@ def run_processes(opts: Any, progress: Progress, stopper: Stopper,
     from rclpy.context import Context
     from rclpy.signals import SignalHandlerOptions
     from mcem_msgs.msg import IterationStats, PolicyParams
-    from .nodes.common import QOS_ASSIGNMENTS, QOS_HISTORY, make_executor
-    from .runscope import RunScope
+    from mcem_ros.nodes.common import QOS_ASSIGNMENTS, QOS_HISTORY, make_executor
+    from mcem_ros.core.runscope import RunScope
 
     plans = opts.plan()
     pfile = params_file(plans, opts.out / "params.yaml")

@@ -11,12 +11,12 @@ from typing import Callable, Dict, List, Optional, Sequence, Tuple
 
 import numpy as np
 
-from .episode import Episode, EpisodeSpec, Told, discount_weights
-from .learner import IterationResult, Learner
-from .models.base import BatchModel
-from .policy import LinearGaussianPolicy, saturation
-from .seeding import episode_streams
-from .checks import check_int
+from mcem_ros.core.episode import Episode, EpisodeSpec, Told, discount_weights
+from mcem_ros.learning.learner import IterationResult, Learner
+from mcem_ros.models.base import BatchModel
+from mcem_ros.learning.policy import LinearGaussianPolicy, saturation
+from mcem_ros.core.seeding import episode_streams
+from mcem_ros.core.checks import check_int
 
 #: per-step reward functions of an observation batch (N, obs_dim) -> (N,)
 RewardFns = Dict[str, Callable[[np.ndarray], np.ndarray]]

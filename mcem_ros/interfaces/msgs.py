@@ -3,7 +3,7 @@
 Nodes, the bag export and the bag reconstruction all go through these functions, so a field
 added to a message is handled once. The hot-path messages (Step, Reward, StateVector,
 CommandVector) are read from CDR bytes by
-the fast decoders of :mod:`mcem_ros.bag.cdr` with rclpy as the fallback, and published as CDR
+the fast decoders of :mod:`mcem_ros.interfaces.cdr` with rclpy as the fallback, and published as CDR
 bytes its encoders write (``*_to_bytes``; a publisher sends bytes as they are).
 """
 from __future__ import annotations
@@ -13,12 +13,12 @@ from typing import Any, Callable, Dict, Optional, Sequence, TypeVar
 
 import numpy as np
 
-from .bag.cdr import (CommandFields, RewardFields, StepFields, decode_command, decode_reward,
-                      decode_state, decode_step, encode_command, encode_reward, encode_state,
-                      encode_step)
-from .episode import EpisodeSpec
-from .learner import IterationResult
-from .supervisor_io import ResetAnswer, StateIn
+from mcem_ros.interfaces.cdr import (CommandFields, RewardFields, StepFields, decode_command, decode_reward,
+                                     decode_state, decode_step, encode_command, encode_reward, encode_state,
+                                     encode_step)
+from mcem_ros.core.episode import EpisodeSpec
+from mcem_ros.learning.learner import IterationResult
+from mcem_ros.control.supervisor_io import ResetAnswer, StateIn
 
 NS = 1_000_000_000
 _F = TypeVar("_F")
@@ -76,7 +76,7 @@ def step_to_bytes(*, run_id: str, episode_id: int, iteration: int, t: int, x: An
 
 def _from_bytes(data: bytes, fast: Callable[[bytes], Optional[_F]], msg_type: str,
                 fields: Callable[[Any], _F]) -> _F:
-    """``fast(data)`` (a CDR decoder of :mod:`mcem_ros.bag.cdr`), or when it returns None the
+    """``fast(data)`` (a CDR decoder of :mod:`mcem_ros.interfaces.cdr`), or when it returns None the
     mcem_msgs message ``msg_type`` deserialized by rclpy and read by ``fields``."""
     f = fast(data)
     if f is not None:

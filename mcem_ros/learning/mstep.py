@@ -10,9 +10,9 @@ from typing import List, Optional, Tuple
 
 import numpy as np
 
-from .episode import EpisodeBatch
-from .policy import LinearGaussianPolicy
-from .schedules import Schedule
+from mcem_ros.core.episode import EpisodeBatch
+from mcem_ros.learning.policy import LinearGaussianPolicy
+from mcem_ros.learning.schedules import Schedule
 
 
 @dataclass

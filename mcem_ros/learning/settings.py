@@ -47,8 +47,8 @@ _F = Field
 #: settings are :meth:`LearnerSettings.paper`)
 FIELDS: Tuple[Field, ...] = (
     _F("algorithm", "str", "mcem", "mcem (geometric horizon a(T)), power (fixed horizon H) or cma "
-       "(CMA-ES over theta: deterministic episodes; its bags cannot be reweighted; built by "
-       "mcem_ros.cmaes, not by build_learner)", choices=("mcem", "power", "cma")),
+       "(CMA-ES over theta: deterministic episodes; its bags cannot be reweighted)",
+       choices=("mcem", "power", "cma")),
     _F("gamma", "float", 0.95, "discount factor gamma (MCEM needs gamma < delta)", 0.0, 1.0, hi_open=True),
     _F("delta", "float", 0.99, "MCEM horizon parameter: T ~ (1 - delta) delta^T", 0.0, 1.0,
        lo_open=True, hi_open=True),
@@ -85,6 +85,10 @@ FIELDS: Tuple[Field, ...] = (
        "shift (scale (r + shift)), clip (max(r, 0))", choices=("none", "exp", "shift", "clip")),
     _F("reward_shift", "float", 0.0, "shift of the 'shift' transform"),
     _F("reward_scale", "float", 1.0, "scale of the 'exp' and 'shift' transforms", 0.0, None, lo_open=True),
+    _F("popsize", "int", 0, "cma: candidates per generation (0 = episodes_per_iteration / "
+       "episodes_per_candidate)", 0, None),
+    _F("episodes_per_candidate", "int", 5, "cma: episodes each candidate theta runs", 1, None),
+    _F("cma_horizon", "int", 0, "cma: horizon of every episode (0 = delta / (1 - delta))", 0, None),
 )
 _BY_NAME = {f.name: f for f in FIELDS}
 
@@ -185,7 +189,7 @@ class LearnerSettings:
 
     def initial_sigma(self, theta0: np.ndarray) -> np.ndarray:
         """sigma0 per parameter: ``sigma`` if given, else ``sigma_relative`` times |theta0|."""
-        from .sigma import relative_sigma
+        from mcem_ros.learning.sigma import relative_sigma
         n = len(theta0)
         if self.values["sigma"]:
             s = np.asarray(self.values["sigma"], dtype=float)
@@ -198,15 +202,22 @@ class LearnerSettings:
 
 
 def build_learner(settings: LearnerSettings, policy, theta0: Optional[npt.ArrayLike] = None):
-    """The Learner of ``settings`` for ``policy``; ``theta0`` is used when settings.theta0 is empty."""
-    from .learner import Learner
-    from .schedules import FixedSchedule, GeometricSchedule, Schedule
+    """The learner of ``settings`` for ``policy``: a Learner (MCEM, PoWER) or, for algorithm
+    'cma', a CmaLearner; ``theta0`` is used when settings.theta0 is empty."""
+    from mcem_ros.learning.learner import Learner
+    from mcem_ros.learning.schedules import FixedSchedule, GeometricSchedule, Schedule
     v = settings.values
-    if v["algorithm"] == "cma":
-        raise ValueError("algorithm = 'cma': build it with mcem_ros.cmaes.build_cma_learner")
     th = np.asarray(v["theta0"] or (theta0 if theta0 is not None else []), dtype=float)
     if th.shape != (policy.n_theta,):
         raise ValueError(f"theta0: expected {policy.n_theta} values, got {th.size}")
+    if v["algorithm"] == "cma":
+        from mcem_ros.learning.cmaes import CmaLearner
+        from mcem_ros.learning.cma_settings import cma_arguments
+        return CmaLearner(policy, **cma_arguments({
+            "popsize": v["popsize"] or None, "episodes_per_candidate": v["episodes_per_candidate"],
+            "episodes_per_iteration": v["episodes_per_iteration"], "horizon": v["cma_horizon"] or None,
+            "delta": v["delta"], "sigma0": settings.initial_sigma(th).tolist(), "theta0": th.tolist(),
+            "run_seed": v["run_seed"], "gamma": v["gamma"]}, policy, None))
     schedule: Schedule
     if v["algorithm"] == "power":
         schedule = FixedSchedule(v["horizon"])
@@ -223,8 +234,40 @@ def build_learner(settings: LearnerSettings, policy, theta0: Optional[npt.ArrayL
                    metric=v["metric"], shared_horizon=v["shared_horizon"])
 
 
+def open_learner(params: Mapping[str, Any], task: Any, policy, checkpoint: str = "", run_id: str = ""):
+    """The learner of a run: restored from ``checkpoint`` when that file exists (its kind must
+    match ``params['algorithm']``, its run id ``run_id`` if given), else built from ``params``
+    (the learner's parameter values) with the task's defaults; its run id is the checkpoint's,
+    else ``run_id``, else a new random one. ValueError naming the problem."""
+    from mcem_ros.core.runscope import check_run_id, new_run_id
+
+    check_run_id(run_id, "parameter run_id")
+    core = _open(params, task, policy, checkpoint, run_id)
+    core.run_id = core.run_id or run_id or new_run_id()
+    return core
+
+
+def _open(params: Mapping[str, Any], task: Any, policy, checkpoint: str, run_id: str):
+    import os
+    from mcem_ros.learning.checkpoint import checkpoint_kind
+    from mcem_ros.learning.cmaes import load_learner_checkpoint
+
+    algorithm = params.get("algorithm", "mcem")
+    if checkpoint and os.path.exists(checkpoint):
+        kind = checkpoint_kind(checkpoint)
+        if (kind == "cma-es") != (algorithm == "cma"):
+            raise ValueError(f"checkpoint {checkpoint} is of a {kind} run, parameter 'algorithm' "
+                             f"is '{algorithm}'")
+        core = load_learner_checkpoint(checkpoint, policy=policy)
+        if run_id and core.run_id and run_id != core.run_id:
+            raise ValueError(f"parameter 'run_id' = '{run_id}' differs from the run "
+                             f"'{core.run_id}' of checkpoint {checkpoint}")
+        return core
+    return build_learner(learner_settings(params, task), policy, theta0=list(task.theta0))
+
+
 def task_defaults(task: Any) -> Dict[str, Any]:
-    """The settings whose defaults depend on the task (mcem_ros.tasks.Task)."""
+    """The settings whose defaults depend on the task (mcem_ros.learning.tasks.Task)."""
     return {"gamma": float(task.gamma), "theta0": [float(v) for v in task.theta0],
             "sigma_relative": float(task.sigma_relative)}
 
@@ -236,5 +279,5 @@ def learner_settings(params: Mapping[str, Any], task: Any) -> LearnerSettings:
     return LearnerSettings.from_params(given, section=None, defaults=task_defaults(task))
 
 
-__all__ = ["Field", "FIELDS", "field_table", "LearnerSettings", "build_learner", "learner_settings",
+__all__ = ["Field", "FIELDS", "field_table", "LearnerSettings", "build_learner", "learner_settings", "open_learner",
            "task_defaults"]

@@ -135,7 +135,7 @@ def write_stats(out: Path, meta: Dict[str, Any], rows: List[Dict[str, Any]]) -> 
 def write_theta(out: Path, rows: List[Dict[str, Any]]) -> None:
     """theta.yaml: the last theta as a parameter file."""
     if rows:
-        from .bag.offline import theta_yaml
+        from mcem_ros.bag.offline import theta_yaml
         atomic_write(out / "theta.yaml", theta_yaml(rows[-1]["theta"]))
 
 

@@ -21,11 +21,11 @@ from typing import Any, Callable, List, Optional, Sequence, Tuple
 
 import numpy as np
 
-from .control import Assignment, EpisodeRunner, check_assignment
-from .episode import AbortCause
-from .runscope import RunScope
-from .supervisor_io import (ABORT, END, START, Action, Command, Event, Later, Log, PublishStep, ResetAnswer,
-                            SafeCommand, SendReset, StateIn)
+from mcem_ros.control.runner import Assignment, EpisodeRunner, check_assignment
+from mcem_ros.core.episode import AbortCause
+from mcem_ros.core.runscope import RunScope
+from mcem_ros.control.supervisor_io import (ABORT, END, START, Action, Command, Event, Later, Log,
+                                            PublishStep, ResetAnswer, SafeCommand, SendReset, StateIn)
 
 __all__ = ["ABORT", "END", "START", "IDLE", "RESETTING", "RUNNING", "Action", "Command", "EpisodeSupervisor",
            "Event", "Later", "Log", "PublishStep", "ResetAnswer", "SafeCommand", "SendReset", "StateIn"]

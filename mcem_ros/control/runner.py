@@ -6,13 +6,13 @@ from typing import Optional
 
 import numpy as np
 
-from .episode import EpisodeSpec
-from .policy import EXPLORATION_MODES, Exploration, saturation
-from .seeding import episode_streams
+from mcem_ros.core.episode import EpisodeSpec
+from mcem_ros.learning.policy import EXPLORATION_MODES, Exploration, saturation
+from mcem_ros.core.seeding import episode_streams
 
 
 class Assignment(EpisodeSpec):
-    """An :class:`~mcem_ros.episode.EpisodeSpec` built from the controller's positional order
+    """An :class:`~mcem_ros.core.episode.EpisodeSpec` built from the controller's positional order
     (episode_id, iteration, horizon, run_seed, theta, sigma[, exploration])."""
 
     def __init__(self, episode_id: int, iteration: int, horizon: int, run_seed: int,
@@ -50,7 +50,7 @@ def check_assignment(a: EpisodeSpec, n_theta: int) -> Optional[str]:
 class EpisodeRunner:
     """u_t = (theta + eps_t)^T phi(x_t) per output block (eq 17), saturated to [u_low, u_high].
 
-    eps_t comes from the episode's :class:`~mcem_ros.policy.Exploration` on its own policy
+    eps_t comes from the episode's :class:`~mcem_ros.learning.policy.Exploration` on its own policy
     stream (fresh each step or held per episode), exactly as in the batch rollout, so the same
     (run_seed, episode_id) gives the same exploration wherever the episode runs.
     """

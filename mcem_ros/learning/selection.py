@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from typing import Callable, List, Sequence
 
-from .episode import Episode
+from mcem_ros.core.episode import Episode
 
 Score = Callable[[Episode], float]
 

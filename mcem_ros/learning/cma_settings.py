@@ -1,5 +1,5 @@
 """The settings of a CMA-ES run (node parameters or a config section) turned into the checked
-constructor arguments of :class:`mcem_ros.cmaes.CmaLearner`, with the defaults filled in."""
+constructor arguments of :class:`mcem_ros.learning.cmaes.CmaLearner`, with the defaults filled in."""
 from __future__ import annotations
 
 import math
@@ -7,10 +7,10 @@ from typing import Any, Dict, Mapping
 
 import numpy as np
 
-from .checks import check_int
-from .policy import LinearGaussianPolicy
+from mcem_ros.core.checks import check_int
+from mcem_ros.learning.policy import LinearGaussianPolicy
 
-#: settings of :func:`mcem_ros.cmaes.build_cma_learner` (all optional)
+#: settings of :func:`mcem_ros.learning.cmaes.build_cma_learner` (all optional)
 SETTINGS = ("popsize", "episodes_per_candidate", "episodes_per_iteration", "horizon", "delta",
             "sigma0", "theta0", "run_seed", "gamma")
 

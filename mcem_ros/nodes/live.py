@@ -28,7 +28,7 @@ from typing import TYPE_CHECKING, Any, Dict, List, Optional, Sequence, Tuple
 
 import numpy as np
 
-from .assembly import Dropped, DropKind
+from mcem_ros.control.assembly import Dropped, DropKind
 
 if TYPE_CHECKING:  # the SDK is imported at run time only with the live view on
     from foxglove import WebSocketServer
@@ -220,7 +220,7 @@ class LiveView:
 
     def on_iteration(self, res: Any, run_id: str = "") -> None:
         """One finished EM iteration (an IterationResult)."""
-        from .msgs import result_row
+        from mcem_ros.interfaces.msgs import result_row
         row = result_row(res)
         msg: Dict[str, Any] = {k: (_num(v) if isinstance(v, float) else v) for k, v in row.items()
                                if k not in ("theta_old", "theta", "sigma")}
@@ -291,7 +291,7 @@ class LiveView:
         from rclpy.serialization import deserialize_message
         from sensor_msgs.msg import Imu
 
-        from .models.estimation import DEG, accel_tilt_deg
+        from mcem_ros.models.estimation import DEG, accel_tilt_deg
         m = deserialize_message(data, Imu)
         a = m.linear_acceleration
         last = self._last.get(worker)
@@ -300,6 +300,20 @@ class LiveView:
                        "t": int(last.t) if last else 0, "tilt": _num(x[0]), "tilt_rate": _num(x[1]),
                        "accel_tilt": _num(accel_tilt_deg((a.x, a.y, a.z))),
                        "gyro_rate": _num(m.angular_velocity.y * DEG)})
+
+    @classmethod
+    def serve(cls, node: Any, address: str, *, task: str, blocks: Sequence[Tuple[Sequence[int], bool]],
+              obs_dim: int, workers: Sequence[str]) -> "LiveView":
+        """The live view of a learner node, serving on ``address``, its extra subscriptions
+        attached (ParameterError for a bad address)."""
+        from mcem_ros.nodes.common import ParameterError
+        try:
+            view = cls(address, task=task, blocks=blocks, obs_dim=obs_dim, workers=workers)
+        except ValueError as exc:
+            raise ParameterError(f"{node.get_name()}: {exc}") from exc
+        view.attach(node, workers)
+        node.get_logger().info(f"live view on ws://{view.host}:{view.port}")
+        return view
 
     def attach(self, node: Any, workers: Sequence[str]) -> None:
         """Extra subscriptions of the learner node that only the live view needs (robba: imu)."""

@@ -14,8 +14,8 @@ from typing import Optional, Sequence
 
 import numpy as np
 
-from .episode import Episode, EpisodeBatch
-from .policy import _LOG_2PI, LinearGaussianPolicy
+from mcem_ros.core.episode import Episode, EpisodeBatch
+from mcem_ros.learning.policy import _LOG_2PI, LinearGaussianPolicy
 
 __all__ = [
     "ImportanceWeights", "step_log_ratios", "self_normalize", "effective_sample_size", "importance_weights",
@@ -84,7 +84,7 @@ def effective_sample_size(w: np.ndarray) -> float:
 
 @dataclass
 class ImportanceWeights:
-    """Weights ready for :func:`mcem_ros.mstep.mstep`."""
+    """Weights ready for :func:`mcem_ros.learning.mstep.mstep`."""
 
     episode: Optional[np.ndarray]  #: (N,) trajectory weights, or None in per-decision mode
     reward: Optional[np.ndarray]  #: (N, L) prefix weights in per-decision mode, else None

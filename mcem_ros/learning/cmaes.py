@@ -1,4 +1,4 @@
-"""CMA-ES (pycma) as an ask/tell learner with the interface of :class:`mcem_ros.learner.Learner`.
+"""CMA-ES (pycma) as an ask/tell learner with the interface of :class:`mcem_ros.learning.learner.Learner`.
 
 Generation k has ``popsize`` candidates theta_i (pycma's ``ask``), each run in
 ``episodes_per_candidate`` = m episodes, so ``episodes_per_iteration`` = popsize * m. The episodes
@@ -20,9 +20,9 @@ aborted episode gets a new id for the same slot. pycma draws its normal numbers 
 process cannot disturb it); these are the draws the batch baseline ``run_cma`` gets from the
 global stream seeded with seed + 1, so both propose the same candidates for the same fitness.
 
-Checkpoints (:mod:`mcem_ros.cma_checkpoint`) are plain .npz data: the fitness values of every
-finished generation, replayed into a fresh pycma on loading and checked bit for bit. The
-settings of a run are checked by :mod:`mcem_ros.cma_settings`.
+Checkpoints are plain .npz data (:mod:`mcem_ros.learning.checkpoint`): the fitness values of
+every finished generation, replayed into a fresh pycma on loading and checked bit for bit. The
+settings of a run are checked by :mod:`mcem_ros.learning.cma_settings`.
 
 CMA-ES cannot reweight episodes of other policies (there is no importance weight for a
 ranking): :attr:`CmaLearner.reweightable` is False and :meth:`CmaLearner.seed_buffer` raises.
@@ -35,14 +35,14 @@ from typing import Any, Dict, List, Mapping, Optional, Protocol, Sequence, Tuple
 import numpy as np
 from numpy.typing import ArrayLike
 
-from . import cma_checkpoint
-from .checks import check_int
-from .cma_checkpoint import CHECKPOINT_KIND, checkpoint_kind
-from .cma_settings import cma_arguments, default_popsize, mean_horizon  # noqa: F401 (re-export)
-from .episode import Episode, EpisodeSpec, IterationResult, Told, check_episode, discounted_return
-from .learner import Learner
-from .ledger import EpisodeLedger
-from .policy import LinearGaussianPolicy
+from mcem_ros.core.checks import check_int
+from mcem_ros.learning import checkpoint
+from mcem_ros.learning.checkpoint import CMA_KIND, CMA_VERSION
+from mcem_ros.learning.cma_settings import cma_arguments, default_popsize, mean_horizon  # noqa: F401 (re-export)
+from mcem_ros.core.episode import Episode, EpisodeSpec, IterationResult, Told, check_episode, discounted_return
+from mcem_ros.learning.learner import Learner
+from mcem_ros.learning.ledger import EpisodeLedger
+from mcem_ros.learning.policy import LinearGaussianPolicy
 
 #: pycma options of every generation (besides popsize and randn): never stop on its own criteria
 CMA_OPTIONS: Dict[str, Any] = {"verbose": -9, "tolfun": 0, "tolx": 0, "tolfunhist": 0,
@@ -71,7 +71,7 @@ class _AskTell(Protocol):
 
 
 class CmaLearner(EpisodeLedger):
-    """Ask/tell CMA-ES over theta; same interface as :class:`mcem_ros.learner.Learner`."""
+    """Ask/tell CMA-ES over theta; same interface as :class:`mcem_ros.learning.learner.Learner`."""
 
     reweightable = False  #: episodes of other policies cannot be reused (no bags, no reuse)
 
@@ -262,34 +262,105 @@ class CmaLearner(EpisodeLedger):
                 "run_seed": self.run_seed, "gamma": self.gamma}
 
     def state_dict(self) -> Dict[str, Any]:
-        """{'meta': JSON-able dict, 'arrays': dict of numpy arrays}: everything to resume."""
-        return cma_checkpoint.state_dict(self)
+        """{'meta': JSON-able dict, 'arrays': dict of numpy arrays}: everything to resume.
+
+        pycma's own state is not stored: the fitness told to every finished generation is, and
+        :meth:`load_state_dict` replays it into a fresh pycma."""
+        told = np.array([h is not None for h in self._history], dtype=bool)
+        fit = np.array([h if h is not None else [np.nan] * self.popsize for h in self._history],
+                       dtype=float).reshape(len(self._history), self.popsize)
+        meta = {
+            "kind": CMA_KIND, "version": CMA_VERSION, "config": self.config(),
+            "cma_version": self._cma_version, "iteration": self.iteration, "next_id": self._next_id,
+            "free": list(self._free),
+            "outstanding": [[i, it, s] for i, (it, s) in sorted(self._outstanding.items())],
+            "current_slots": [self._current[i][0] for i in sorted(self._current)],
+            "dropped": self._dropped, "aborted": self._aborted, "run_id": self.run_id,
+        }
+        arrays = {"theta0": self.theta0.copy(), "sigma0": np.array([self.sigma0]),
+                  "history_fitness": fit, "history_told": told, "theta": self.theta.copy(),
+                  "candidates": self._cands.copy()}
+        a, m = checkpoint.pack([self._current[i][1] for i in sorted(self._current)], "current", self.policy)
+        arrays.update(a)
+        meta.update(m)
+        return {"meta": meta, "arrays": arrays}
+
+    def _replay(self, fit: np.ndarray, told: np.ndarray) -> None:
+        """A fresh pycma told generation g's fitness fit[g] where told[g] (asking every generation)."""
+        self._start_es()
+        self._history = []
+        for g in range(len(told)):
+            h: Optional[List[float]] = [float(v) for v in fit[g]] if told[g] else None
+            if h is not None:
+                self._es.tell(self._asked, h)
+            self._history.append(h)
+            self._asked = self._es.ask()
+        self._set_generation_arrays()
 
     def load_state_dict(self, state: Dict[str, Any]) -> None:
-        """Restore :meth:`state_dict` (pycma state by replay, checked bit for bit); handed-out
-        specs of the current generation are asked again."""
-        cma_checkpoint.load_state_dict(self, state)
+        """Restore :meth:`state_dict`: pycma's state by replaying the told fitness, then the
+        replayed mean and candidates compared bit for bit with the stored ones (a checkpoint of
+        another pycma or numpy build gives a clear error, not a silently different run; loading
+        runs no code from the file, as unpickling pycma's object would). Handed-out specs of
+        the current generation are asked again."""
+        meta, arrays = state["meta"], state["arrays"]
+        checkpoint.check_kind(meta, CMA_KIND, CMA_VERSION)
+        if meta["config"]["policy"] != self.policy.to_spec():
+            raise ValueError("checkpoint policy spec differs from this learner's policy")
+        fit = np.asarray(arrays["history_fitness"], dtype=float)
+        told = np.asarray(arrays["history_told"], dtype=bool)
+        if fit.shape != (len(told), self.popsize) or len(told) != int(meta["iteration"]):
+            raise ValueError(f"checkpoint: history_fitness has shape {fit.shape}, expected "
+                             f"({meta['iteration']}, {self.popsize})")
+        self._replay(fit, told)
+        if not (np.array_equal(self.theta, arrays["theta"])
+                and np.array_equal(self._cands, arrays["candidates"])):
+            raise ValueError(
+                f"checkpoint: replaying its {len(told)} generations with cma {self._cma_version} does "
+                f"not reproduce the stored mean and candidates (written with cma "
+                f"{meta.get('cma_version')}); resume with that version")
+        self.iteration, self._next_id = int(meta["iteration"]), int(meta["next_id"])
+        self._free = [int(s) for s in meta["free"]]
+        self._outstanding = {int(i): (int(it), int(s)) for i, it, s in meta["outstanding"]}
+        self._dropped, self._aborted = int(meta["dropped"]), int(meta["aborted"])
+        self.run_id = str(meta.get("run_id", ""))
+        eps = checkpoint.unpack(arrays, meta, "current")
+        self._current = {e.episode_id: (int(s), e) for s, e in zip(meta["current_slots"], eps)}
+        self._reissue = sorted(i for i, (it, _) in self._outstanding.items() if it == self.iteration)
+
+    @classmethod
+    def from_state_dict(cls, state: Dict[str, Any],
+                        policy: Optional[LinearGaussianPolicy] = None) -> "CmaLearner":
+        """A CmaLearner built from a state dict's config and restored from it."""
+        meta, arrays = state["meta"], state["arrays"]
+        checkpoint.check_kind(meta, CMA_KIND, CMA_VERSION)
+        cfg = dict(meta["config"])
+        spec = cfg.pop("policy")
+        policy = policy or LinearGaussianPolicy.from_spec(spec)
+        learner = cls(policy, arrays["theta0"], float(arrays["sigma0"][0]), **cfg)
+        learner.load_state_dict(state)
+        return learner
 
     def save_checkpoint(self, path: Union[str, os.PathLike]) -> None:
         """Write an .npz checkpoint atomically (temporary file + rename); plain arrays only."""
-        cma_checkpoint.save_checkpoint(self, path)
+        checkpoint.write_npz(path, self.state_dict())
 
     @classmethod
     def load_checkpoint(cls, path: Union[str, os.PathLike],
                         policy: Optional[LinearGaussianPolicy] = None) -> "CmaLearner":
         """CmaLearner restored from :meth:`save_checkpoint`; the policy is rebuilt from the file
         if omitted."""
-        return cma_checkpoint.load_checkpoint(cls, path, policy)
+        return cls.from_state_dict(checkpoint.read_npz(path), policy)
 
 
 def load_learner_checkpoint(path: Union[str, os.PathLike],
                             policy: Optional[LinearGaussianPolicy] = None) -> Union[Learner, CmaLearner]:
     """The Learner or CmaLearner a checkpoint file was written by, restored."""
-    if checkpoint_kind(path) == CHECKPOINT_KIND:
+    if checkpoint.checkpoint_kind(path) == CMA_KIND:
         return CmaLearner.load_checkpoint(path, policy=policy)
     return Learner.load_checkpoint(path, policy=policy)
 
 
 def build_cma_learner(settings: Mapping[str, Any], policy: LinearGaussianPolicy, task) -> CmaLearner:
-    """A CmaLearner from settings (see :func:`mcem_ros.cma_settings.cma_arguments`)."""
+    """A CmaLearner from settings (see :func:`mcem_ros.learning.cma_settings.cma_arguments`)."""
     return CmaLearner(policy, **cma_arguments(settings, policy, task))

@@ -12,8 +12,8 @@ from typing import Any, Callable, Dict, List, Sequence, Tuple
 
 import numpy as np
 import numpy.typing as npt
-from .checks import check_int
-from .models.jit import ensure_compiled, kernel
+from mcem_ros.core.checks import check_int
+from mcem_ros.models.jit import ensure_compiled, kernel
 
 _LOG_2PI = float(np.log(2.0 * np.pi))
 

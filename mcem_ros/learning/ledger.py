@@ -7,7 +7,7 @@ from typing import Any, Dict, List, Optional, Sequence, Tuple
 
 import numpy as np
 
-from .episode import Episode, IterationResult, Told, discounted_return
+from mcem_ros.core.episode import Episode, IterationResult, Told, discounted_return
 
 
 class EpisodeLedger:

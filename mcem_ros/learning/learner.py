@@ -9,20 +9,20 @@ from typing import Any, Dict, List, Optional, Sequence, Tuple, Union
 
 import numpy as np
 
-from . import checkpoint
-from .checks import check_int
-from .checkpoint import CHECKPOINT_VERSION  # noqa: F401 (re-export)
-from .episode import (Episode, EpisodeBatch, EpisodeSpec, IterationResult, Told,  # noqa: F401 (re-export)
+from mcem_ros.learning import checkpoint
+from mcem_ros.core.checks import check_int
+from mcem_ros.learning.checkpoint import CHECKPOINT_VERSION  # noqa: F401 (re-export)
+from mcem_ros.core.episode import (Episode, EpisodeBatch, EpisodeSpec, IterationResult, Told,  # noqa: F401 (re-export)
                       check_episode)
-from .importance import IMPORTANCE_KINDS, episode_importance
-from .ledger import EpisodeLedger
-from .mstep import METRICS, mstep
-from .policy import LinearGaussianPolicy, check_exploration
-from .rewards import RewardTransform, make_transform
-from .schedules import Schedule
-from .seeding import episode_streams
-from .selection import BestNSelector, ReuseSelector
-from .sigma import SigmaAdaptation, next_sigma
+from mcem_ros.learning.importance import IMPORTANCE_KINDS, episode_importance
+from mcem_ros.learning.ledger import EpisodeLedger
+from mcem_ros.learning.mstep import METRICS, exploration_update, mstep, weighted_q
+from mcem_ros.learning.policy import LinearGaussianPolicy, check_exploration
+from mcem_ros.learning.rewards import RewardTransform, make_transform
+from mcem_ros.learning.schedules import Schedule, schedule_from_spec
+from mcem_ros.core.seeding import episode_streams
+from mcem_ros.learning.selection import BestNSelector, ReuseSelector
+from mcem_ros.learning.sigma import SigmaAdaptation
 
 
 def _check_int(name: str, v: Any, lo: int, note: str = "") -> None:
@@ -38,7 +38,7 @@ class Learner(EpisodeLedger):
     self-normalized eq-16 weights; 0 = the paper's default), ``per_decision`` (prefix ratios),
     ``best_n`` (Kober's best-N rollouts by weighted return, unweighted; excludes reuse),
     ``exploration`` ('step' = eq 17, 'episode' = eps held per episode), ``sigma_adaptation``
-    ('none' = paper, 'em', 'power', 'csa'; see :mod:`mcem_ros.sigma`; ``adapt_sigma`` = 'em'),
+    ('none' = paper, 'em', 'power', 'csa'; see :mod:`mcem_ros.learning.sigma`; ``adapt_sigma`` = 'em'),
     ``importance`` ('standard' or 'balance' for parameter-space weights), ``reward_transform``,
     ``absorbing_terminal`` (an episode ended on a terminal state counts as T + 1 steps in eq 23).
     """
@@ -227,7 +227,7 @@ class Learner(EpisodeLedger):
             res = mstep(batch, theta_old, self.schedule, self.policy, ew, rw, self.rcond, self.metric)
             theta_new, updated, reason = res.theta, res.updated, res.reason
             if updated and self.sigma_rule.scheme != "none":
-                sigma_new = next_sigma(self, batch, chosen, theta_old, theta_new, sigma_old, ew, rw)
+                sigma_new = self._next_sigma(batch, chosen, theta_old, theta_new, sigma_old, ew, rw)
         result = self._result(k, theta_old, theta_new, sigma_new, fresh, chosen, reused, ess,
                               updated, reason)
         # advance to the next iteration
@@ -243,25 +243,106 @@ class Learner(EpisodeLedger):
         self._outstanding = {i: v for i, v in self._outstanding.items() if v[0] >= horizon_it}
         return result
 
-    # -- checkpoints (mcem_ros.checkpoint) -----------------------------------------------------
+    def _next_sigma(self, batch: EpisodeBatch, chosen: List[Episode], theta_old: np.ndarray,
+                    theta_new: np.ndarray, sigma_old: np.ndarray, ew: Optional[np.ndarray],
+                    rw: Optional[np.ndarray]) -> np.ndarray:
+        """sigma for the next iteration by the configured scheme (:mod:`mcem_ros.learning.sigma`)."""
+        rule = self.sigma_rule
+        if rule.scheme == "csa":
+            G = weighted_q(batch, self.schedule, ew, rw)
+            return rule.update(sigma_old, theta_old, theta_new, G.sum(axis=1))
+        pool = chosen
+        if rule.scheme == "power":
+            pool = self.selector.variance_pool(chosen, self._buffer)
+            if rule.pool and len(pool) > rule.pool:
+                best = sorted(pool, key=lambda e: (-self._weighted_return(e), e.episode_id))[: rule.pool]
+                pool = sorted(best, key=lambda e: e.episode_id)
+        if pool is not chosen:
+            pb = EpisodeBatch.from_episodes(pool, self.absorbing_terminal)
+            pw = None
+            if self.selector.weighted and not self._sampled_at(pool, theta_old, sigma_old):
+                pw = episode_importance(pool, self.policy, theta_old, sigma_old, self.importance).episode
+            sig = exploration_update(pb, theta_old, self.schedule, sigma_old, pw, None, rule.sigma_min)
+        else:
+            sig = exploration_update(batch, theta_old, self.schedule, sigma_old, ew, rw, rule.sigma_min)
+        return sig if rule.scheme == "em" else rule.clip(sig)
+
+    # -- state and checkpoints ---------------------------------------------------------------
     def config(self) -> Dict[str, Any]:
         """Constructor arguments (JSON-able) except theta0/sigma."""
-        return checkpoint.learner_config(self)
+        return {
+            "policy": self.policy.to_spec(), "schedule": self.schedule.to_spec(),
+            "episodes_per_iteration": self.episodes_per_iteration, "run_seed": self.run_seed,
+            "gamma": self.gamma, "reuse_iterations": self.reuse_iterations,
+            "per_decision": self.per_decision, "best_n": self.best_n,
+            "reward_transform": self.reward_transform.to_spec(),
+            "sigma_min": self.sigma_min, "buffer_capacity": self.buffer_capacity, "rcond": self.rcond,
+            "exploration": self.exploration, "sigma_adaptation": self.sigma_rule.scheme,
+            "sigma_bounds": list(self.sigma_rule.bounds), "sigma_pool": self.sigma_rule.pool,
+            "importance": self.importance, "absorbing_terminal": self.absorbing_terminal,
+            "metric": self.metric, "shared_horizon": self.shared_horizon,
+        }
 
     def state_dict(self) -> Dict[str, Any]:
         """{'meta': JSON-able dict, 'arrays': dict of numpy arrays}: everything to resume."""
-        return checkpoint.state_dict(self)
+        meta = {
+            "version": checkpoint.CHECKPOINT_VERSION, "config": self.config(), "iteration": self.iteration,
+            "next_id": self._next_id, "quota": self._quota, "issued": self._issued,
+            "outstanding": [[i, it, T] for i, (it, T) in sorted(self._outstanding.items())],
+            "dropped": self._dropped, "aborted": self._aborted, "sigma_state": self.sigma_rule.state(),
+            "first_id": self._first_id, "run_id": self.run_id,
+        }
+        arrays = {"theta": self.theta.copy(), "sigma": self.sigma.copy(),
+                  "sigma0": self.sigma_rule.sigma0.copy()}
+        cur = sorted(self._current.values(), key=lambda e: e.episode_id)
+        for prefix, eps in (("current", cur), ("buffer", self._buffer)):
+            a, m = checkpoint.pack(eps, prefix, self.policy)
+            arrays.update(a)
+            meta.update(m)
+        return {"meta": meta, "arrays": arrays}
 
     def load_state_dict(self, state: Dict[str, Any]) -> None:
         """Restore :meth:`state_dict`; handed-out specs of the current iteration are asked again."""
-        checkpoint.load_state_dict(self, state)
+        meta, arrays = state["meta"], state["arrays"]
+        if meta.get("version") not in (1, checkpoint.CHECKPOINT_VERSION):
+            raise ValueError(f"checkpoint version must be 1 or {checkpoint.CHECKPOINT_VERSION}, "
+                             f"got {meta.get('version')}")
+        if meta["config"]["policy"] != self.policy.to_spec():
+            raise ValueError("checkpoint policy spec differs from this learner's policy")
+        self.theta = np.asarray(arrays["theta"], dtype=float).copy()
+        self.sigma = np.asarray(arrays["sigma"], dtype=float).copy()
+        if "sigma_state" in meta:
+            self.sigma_rule.load(meta["sigma_state"])
+        self.iteration, self._next_id = int(meta["iteration"]), int(meta["next_id"])
+        self._quota, self._issued = int(meta["quota"]), int(meta["issued"])
+        self._first_id = int(meta.get("first_id", self._next_id - self._issued))
+        self._outstanding = {int(i): (int(it), int(T)) for i, it, T in meta["outstanding"]}
+        self._dropped, self._aborted = int(meta["dropped"]), int(meta["aborted"])
+        self.run_id = str(meta.get("run_id", ""))
+        self._current = {e.episode_id: e for e in checkpoint.unpack(arrays, meta, "current")}
+        self._buffer = checkpoint.unpack(arrays, meta, "buffer")
+        self._reissue = sorted(i for i, (it, _) in self._outstanding.items() if it == self.iteration)
+
+    @classmethod
+    def from_state_dict(cls, state: Dict[str, Any], policy: Optional[LinearGaussianPolicy] = None,
+                        schedule: Optional[Schedule] = None) -> "Learner":
+        """A learner built from a state dict's config and restored from it; policy and schedule
+        rebuilt from it if omitted."""
+        cfg = dict(state["meta"]["config"])
+        spec_policy, spec_schedule = cfg.pop("policy"), cfg.pop("schedule")
+        policy = policy or LinearGaussianPolicy.from_spec(spec_policy)
+        schedule = schedule or schedule_from_spec(spec_schedule)
+        arrays = state["arrays"]
+        learner = cls(policy, schedule, arrays["theta"], arrays.get("sigma0", arrays["sigma"]), **cfg)
+        learner.load_state_dict(state)
+        return learner
 
     def save_checkpoint(self, path: Union[str, os.PathLike]) -> None:
         """Write an .npz checkpoint atomically (temporary file + rename)."""
-        checkpoint.save_checkpoint(self, path)
+        checkpoint.write_npz(path, self.state_dict())
 
     @classmethod
     def load_checkpoint(cls, path: Union[str, os.PathLike], policy: Optional[LinearGaussianPolicy] = None,
                         schedule: Optional[Schedule] = None) -> "Learner":
         """Learner restored from :meth:`save_checkpoint`; policy/schedule rebuilt from the file if omitted."""
-        return checkpoint.load_checkpoint(cls, path, policy, schedule)
+        return cls.from_state_dict(checkpoint.read_npz(path), policy, schedule)

@@ -19,17 +19,11 @@ Adaptation schemes (sigma is kept in [lo, hi] * sigma0, ``bounds`` = (lo, hi)):
 """
 from __future__ import annotations
 
-from typing import TYPE_CHECKING, Any, Dict, List, Optional, Sequence
+from typing import Any, Dict, Sequence
 
 import numpy as np
 
-from .episode import Episode, EpisodeBatch
-from .importance import episode_importance
-from .mstep import exploration_update, weighted_q
-from .checks import check_int
-
-if TYPE_CHECKING:
-    from .learner import Learner
+from mcem_ros.core.checks import check_int
 
 ADAPTATIONS = ("none", "em", "power", "csa")
 
@@ -71,7 +65,7 @@ class SigmaAdaptation:
                weights: np.ndarray) -> np.ndarray:
         """CSA's new sigma from the mean's step; ``weights`` (N,) are the episodes' total
         weights in the mean update (for mu_eff). 'em' / 'power' use the M-step's variance
-        (:func:`mcem_ros.mstep.exploration_update`) and :meth:`clip`."""
+        (:func:`mcem_ros.learning.mstep.exploration_update`) and :meth:`clip`."""
         sigma = np.asarray(sigma, dtype=float)
         if self.scheme == "none":
             return sigma.copy()
@@ -100,28 +94,3 @@ class SigmaAdaptation:
     def load(self, st: Dict[str, Any]) -> None:
         self.sigma0 = np.asarray(st["sigma0"], dtype=float)
         self.path = np.asarray(st["path"], dtype=float)
-
-
-def next_sigma(lr: "Learner", batch: EpisodeBatch, chosen: List[Episode], theta_old: np.ndarray,
-               theta_new: np.ndarray, sigma_old: np.ndarray, ew: Optional[np.ndarray],
-               rw: Optional[np.ndarray]) -> np.ndarray:
-    """sigma for the learner's next iteration by its configured scheme."""
-    rule = lr.sigma_rule
-    if rule.scheme == "csa":
-        G = weighted_q(batch, lr.schedule, ew, rw)
-        return rule.update(sigma_old, theta_old, theta_new, G.sum(axis=1))
-    pool = chosen
-    if rule.scheme == "power":
-        pool = lr.selector.variance_pool(chosen, lr._buffer)
-        if rule.pool and len(pool) > rule.pool:
-            pool = sorted(sorted(pool, key=lambda e: (-lr._weighted_return(e), e.episode_id))[: rule.pool],
-                          key=lambda e: e.episode_id)
-    if pool is not chosen:
-        pb = EpisodeBatch.from_episodes(pool, lr.absorbing_terminal)
-        pw = None
-        if lr.selector.weighted and not lr._sampled_at(pool, theta_old, sigma_old):
-            pw = episode_importance(pool, lr.policy, theta_old, sigma_old, lr.importance).episode
-        sig = exploration_update(pb, theta_old, lr.schedule, sigma_old, pw, None, rule.sigma_min)
-    else:
-        sig = exploration_update(batch, theta_old, lr.schedule, sigma_old, ew, rw, rule.sigma_min)
-    return sig if rule.scheme == "em" else rule.clip(sig)

@@ -4,7 +4,7 @@ from __future__ import annotations
 from typing import Any, Dict, Optional, Protocol, Union, runtime_checkable
 
 import numpy as np
-from .checks import check_int
+from mcem_ros.core.checks import check_int
 
 
 @runtime_checkable

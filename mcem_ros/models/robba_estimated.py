@@ -14,9 +14,9 @@ from typing import Tuple
 
 import numpy as np
 
-from .models.estimation import DEG, TiltEstimator
-from .models.robba import Robba
-from .models.robba_sensors import RobbaSensors
+from mcem_ros.models.estimation import DEG, TiltEstimator
+from mcem_ros.models.robba import Robba
+from mcem_ros.models.robba_sensors import RobbaSensors
 
 _G = 9.81
 

@@ -1,0 +1,242 @@
+"""The learner's bookkeeping of its workers: who runs which episode, when to hand out work, when
+an assignment is sent again, when a worker counts as lost, and whether a lost or unusable
+episode runs again under its id or is replaced by a fresh one.
+
+A pure object on an injected clock (``now`` arguments): the learner node tells it what it sees
+(events, the DDS links of each worker) and carries out what it answers (publish an assignment,
+publish it again, forget a lost episode). Tested without DDS in ``test/test_dispatch.py``.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Callable, Dict, List, Mapping, Optional, Protocol, Sequence, Union
+
+from mcem_ros.control.assembly import Dropped, DropKind
+from mcem_ros.core.episode import Episode, EpisodeSpec
+
+#: times one episode id is run again before it is given up for a fresh one
+MAX_RETRIES = 3
+#: after a failed episode, the other workers get the work first for this long [s]
+AVOID_S = 10.0
+
+
+class Asker(Protocol):
+    """The part of a learner (:class:`mcem_ros.learning.learner.Learner`, CmaLearner) used here."""
+
+    iteration: int
+
+    def ask(self) -> Optional[EpisodeSpec]: ...
+
+    def tell(self, episode: Episode) -> object: ...
+
+    def retry(self, episode_id: int) -> bool: ...
+
+    def drop(self, episode_id: int, reason: str = "") -> bool: ...
+
+
+@dataclass(frozen=True)
+class Links:
+    """What DDS says of one worker: its topics without a publisher, and how many nodes
+    subscribe its ``policy``."""
+
+    publishers_missing: Sequence[str] = ()
+    policy_subscribers: int = 0
+
+
+@dataclass
+class Worker:
+    """One worker namespace and its assignment in flight."""
+
+    name: str
+    spec: Optional[EpisodeSpec] = None  #: the assignment in flight
+    started: bool = False  #: its START event was seen
+    ready_since: float = -1.0  #: when all of its links were first up (-1 = not up)
+    avoid_until: float = 0.0  #: after a failed episode, others get the work first until then
+    sent: float = 0.0  #: when the assignment was (last) published
+    assigned: float = 0.0  #: when it was first published
+
+    @property
+    def label(self) -> str:
+        return self.name or "/"
+
+
+@dataclass(frozen=True)
+class Assign:
+    """Publish ``spec`` as the worker's new assignment."""
+
+    worker: str
+    spec: EpisodeSpec
+
+
+@dataclass(frozen=True)
+class Resend:
+    """Publish the worker's assignment in flight again (not started yet)."""
+
+    worker: str
+
+
+@dataclass(frozen=True)
+class Lost:
+    """The worker's episode is taken back: forget what arrived of it, log ``message``."""
+
+    worker: str
+    episode_id: int
+    message: str
+
+
+@dataclass(frozen=True)
+class Waiting:
+    """Nothing is handed to the worker until its nodes are connected."""
+
+    worker: str
+
+
+Action = Union[Assign, Resend, Lost, Waiting]
+
+
+class Dispatcher:
+    """Hands the learner's episodes to workers and takes back what they lose.
+
+    ``start_timeout``: with several workers, an assignment not started after this long goes to
+    another worker; ``resend_after``: an assignment not started is published again after this
+    long; ``startup_grace``: after a worker's links are up, wait this long before its first
+    episode (the publishers' side of a match completes a moment later); ``policy_subscribers``:
+    hand out work only when this many nodes subscribe the worker's ``policy``; ``iterations``:
+    hand out nothing once the learner has done this many (0 = run on).
+    """
+
+    def __init__(self, names: Sequence[str], learner: Asker, *, start_timeout: float = 15.0,
+                 resend_after: float = 2.0, startup_grace: float = 1.0,
+                 policy_subscribers: int = 1, iterations: int = 0, max_retries: int = MAX_RETRIES,
+                 avoid_s: float = AVOID_S) -> None:
+        if not names:
+            raise ValueError("Dispatcher: at least one worker")
+        self.workers: Dict[str, Worker] = {n: Worker(n) for n in names}
+        self.learner = learner
+        self.start_timeout, self.resend_after = float(start_timeout), float(resend_after)
+        self.startup_grace, self.policy_subscribers = float(startup_grace), int(policy_subscribers)
+        self.max_retries, self.avoid_s = int(max_retries), float(avoid_s)
+        self.iterations = int(iterations)
+        self.retries: Dict[int, int] = {}  #: episode id -> times it was run again
+
+    @property
+    def done(self) -> bool:
+        """The learner has done its ``iterations``: no more work is handed out."""
+        return bool(self.iterations) and self.learner.iteration >= self.iterations
+
+    @property
+    def several(self) -> bool:
+        return len(self.workers) > 1
+
+    # -- events ---------------------------------------------------------------------------------
+    def in_flight(self, worker: str, episode_id: int) -> Optional[Worker]:
+        """The worker if ``episode_id`` is its assignment in flight (else an event of a
+        superseded or restarted run: ignored)."""
+        w = self.workers.get(worker)
+        if w is None or w.spec is None or w.spec.episode_id != episode_id:
+            return None
+        return w
+
+    def started(self, worker: str, episode_id: int) -> Optional[EpisodeSpec]:
+        """A START event: the spec it runs, or None when it is not the assignment in flight."""
+        w = self.in_flight(worker, episode_id)
+        if w is None:
+            return None
+        w.started = True
+        return w.spec
+
+    def ended(self, worker: str, episode_id: int, aborted: bool, now: float) -> bool:
+        """An END or ABORT event: True if it ends the assignment in flight (the worker is free;
+        after an abort, with several workers, the others get the work first for a while)."""
+        w = self.in_flight(worker, episode_id)
+        if w is None or not w.started:
+            return False  # the end of a run this assignment superseded
+        w.spec, w.started = None, False
+        if aborted and self.several:
+            w.avoid_until = now + self.avoid_s
+        return True
+
+    # -- episodes in, losses -------------------------------------------------------------------
+    def tell(self, episode: Episode) -> Optional[str]:
+        """Hand a finished episode to the learner; an invalid one is dropped (a fresh episode
+        replaces it) and the reason returned."""
+        try:
+            self.learner.tell(episode)
+        except ValueError as exc:
+            self.learner.drop(episode.episode_id, str(exc))
+            return str(exc)
+        return None
+
+    def give_back(self, d: Dropped) -> bool:
+        """Run episode ``d`` again under its id, so that the loss cannot change what the run
+        learns; or (retried too often, or an abort that may depend on the policy) replace it
+        by a fresh one. True if it runs again."""
+        n = self.retries.get(d.episode_id, 0)
+        if d.retry and n < self.max_retries and self.learner.retry(d.episode_id):
+            self.retries[d.episode_id] = n + 1
+            return True
+        self.learner.drop(d.episode_id, d.reason)
+        return False
+
+    def new_iteration(self) -> None:
+        """After an update: retries count afresh."""
+        self.retries.clear()
+
+    def check(self, now: float, links: Callable[[str], Links]) -> List[Action]:
+        """Assignments not started in time go to the other workers (several workers) or are
+        published again; a worker whose publishers are gone mid-episode is lost and its
+        episode given back. Returns what the node carries out."""
+        out: List[Action] = []
+        for w in self.workers.values():
+            if w.spec is None:
+                continue
+            eid = w.spec.episode_id
+            if not w.started and now - w.assigned > self.start_timeout and self.several:
+                w.spec, w.avoid_until = None, now + self.avoid_s
+                out.append(Lost(w.name, eid, f"worker {w.label} did not start episode {eid} "
+                                f"within {self.start_timeout:g} s; it goes to the other workers"))
+                self.give_back(Dropped(w.name, eid, DropKind.WORKER_LOST, "episode not started"))
+                continue
+            if not w.started and now - w.sent > self.resend_after:
+                w.sent = now
+                out.append(Resend(w.name))
+            gone = list(links(w.name).publishers_missing)
+            if not gone:
+                continue
+            w.spec, w.started, w.ready_since = None, False, -1.0
+            out.append(Lost(w.name, eid, f"worker {w.label} lost (no publisher on "
+                            f"{', '.join(gone)}); episode {eid} goes to the other workers"))
+            self.give_back(Dropped(w.name, eid, DropKind.WORKER_LOST, "no publisher"))
+        return out
+
+    # -- handing out ----------------------------------------------------------------------------
+    def assign(self, now: float, links: Callable[[str], Links]) -> List[Action]:
+        """Hand the learner's next specs to the free workers whose nodes are connected; a
+        worker that just failed an episode gets work only when nobody else is free."""
+        out: List[Action] = []
+        if self.done:
+            return out
+        workers = sorted(self.workers.values(), key=lambda w: w.avoid_until > now)
+        free_others = any(w.spec is None and w.avoid_until <= now for w in workers)
+        for w in workers:
+            if w.spec is not None or (w.avoid_until > now and free_others):
+                continue
+            link = links(w.name)
+            if link.publishers_missing or link.policy_subscribers < self.policy_subscribers:
+                w.ready_since = -1.0
+                out.append(Waiting(w.name))
+                continue
+            if w.ready_since < 0:
+                w.ready_since = now
+            if now - w.ready_since < self.startup_grace:
+                continue
+            spec = self.learner.ask()
+            if spec is None:
+                break
+            w.spec, w.started, w.sent, w.assigned = spec, False, now, now
+            out.append(Assign(w.name, spec))
+        return out
+
+    def busy(self) -> Mapping[str, int]:
+        """{worker: episode id in flight}."""
+        return {w.name: w.spec.episode_id for w in self.workers.values() if w.spec is not None}

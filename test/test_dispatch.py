@@ -1,0 +1,157 @@
+"""Dispatcher: the learner node's worker rules on a fake clock, without DDS."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from mcem_ros.control.assembly import Dropped, DropKind
+from mcem_ros.control.dispatch import Assign, Dispatcher, Links, Lost, Resend, Waiting
+from mcem_ros.core.episode import Episode
+from mcem_ros.learning.policy import FeatureBlock, LinearGaussianPolicy
+from mcem_ros.learning.schedules import FixedSchedule
+from mcem_ros.learning.learner import Learner
+
+POLICY = LinearGaussianPolicy([FeatureBlock((0, 1))], obs_dim=2)
+UP = Links((), 1)  #: every link of a worker up
+
+
+def learner(n: int = 4) -> Learner:
+    return Learner(POLICY, FixedSchedule(3), np.array([1.0, -1.0]), 0.5, n, run_seed=1)
+
+
+def episode(spec, r: float = 1.0) -> Episode:
+    L = spec.horizon + 1
+    phi = np.ones((L, 2))
+    return Episode(spec.episode_id, spec.iteration, spec.theta, spec.sigma, x=np.ones((L, 2)), phi=phi,
+                   eps=np.zeros((L, 2)), u_raw=phi @ spec.theta[:, None], u_applied=phi @ spec.theta[:, None],
+                   r=np.full(L, r), horizon=spec.horizon)
+
+
+def up(_: str) -> Links:
+    return UP
+
+
+def assigned(actions):
+    return {a.worker: a.spec.episode_id for a in actions if isinstance(a, Assign)}
+
+
+def test_waits_for_the_links_then_the_startup_grace():
+    d = Dispatcher(["a"], learner(), startup_grace=1.0)
+    assert [type(a) for a in d.assign(0.0, lambda w: Links(("steps",), 1))] == [Waiting]
+    assert [type(a) for a in d.assign(0.0, lambda w: Links((), 0))] == [Waiting]  # no policy subscriber
+    assert d.assign(0.5, up) == []  # links up since 0.5: grace
+    assert d.assign(1.4, up) == []
+    assert assigned(d.assign(1.5, up)) == {"a": 0}
+    assert d.assign(1.6, up) == []  # busy
+
+
+def test_every_free_worker_gets_an_episode_and_an_end_frees_it():
+    d = Dispatcher(["a", "b"], learner(), startup_grace=0.0)
+    assert assigned(d.assign(0.0, up)) == {"a": 0, "b": 1}
+    assert d.started("a", 0) is not None
+    assert not d.ended("b", 1, aborted=False, now=1.0)  # never started: an old run's end
+    assert d.ended("a", 0, aborted=False, now=1.0)
+    assert assigned(d.assign(1.0, up)) == {"a": 2}
+    assert d.busy() == {"a": 2, "b": 1}
+
+
+def test_events_of_other_episodes_are_ignored():
+    d = Dispatcher(["a"], learner(), startup_grace=0.0)
+    d.assign(0.0, up)
+    assert d.started("a", 7) is None and d.started("zz", 0) is None
+    assert not d.ended("a", 7, aborted=False, now=0.0)
+    assert d.busy() == {"a": 0}
+
+
+def test_an_assignment_not_started_is_resent_then_taken_back_with_several_workers():
+    lr = learner()
+    d = Dispatcher(["a", "b"], lr, startup_grace=0.0, resend_after=2.0, start_timeout=5.0)
+    d.assign(0.0, up)
+    d.started("b", 1)
+    assert d.check(1.9, up) == []
+    assert d.check(2.1, up) == [Resend("a")]
+    assert d.check(3.0, up) == []  # the resend restarted its clock
+    assert d.check(4.2, up) == [Resend("a")]
+    lost = d.check(5.1, up)
+    assert len(lost) == 1 and isinstance(lost[0], Lost) and lost[0].episode_id == 0
+    assert "did not start episode 0 within 5 s" in lost[0].message
+    # the episode runs again under its id, and "a" avoids work while "b" is free
+    assert d.ended("b", 1, aborted=False, now=5.2)
+    assert assigned(d.assign(5.2, up)) == {"b": 0}
+
+
+def test_one_worker_is_only_resent_never_taken_back():
+    d = Dispatcher(["a"], learner(), startup_grace=0.0, resend_after=2.0, start_timeout=5.0)
+    d.assign(0.0, up)
+    for now in (2.1, 4.2, 6.3, 100.0):
+        assert d.check(now, up) == [Resend("a")]
+    assert d.busy() == {"a": 0}
+
+
+def test_a_worker_whose_publishers_vanish_mid_episode_is_lost_and_its_episode_runs_elsewhere():
+    d = Dispatcher(["a", "b"], learner(), startup_grace=0.0)
+    d.assign(0.0, up)
+    d.started("a", 0)
+    d.started("b", 1)
+    gone = {"a": Links(("a/steps", "a/episode"), 1), "b": UP}
+    out = d.check(1.0, lambda w: gone[w])
+    assert out == [Lost("a", 0, "worker a lost (no publisher on a/steps, a/episode); episode 0 goes "
+                              "to the other workers")]
+    assert d.ended("b", 1, aborted=False, now=1.5)
+    assert assigned(d.assign(1.5, lambda w: gone[w])) == {"b": 0}  # the same id, run again
+
+
+def test_an_aborted_worker_gets_work_only_when_nobody_else_is_free():
+    d = Dispatcher(["a", "b"], learner(n=8), startup_grace=0.0, avoid_s=10.0)
+    d.assign(0.0, up)
+    d.started("a", 0)
+    d.started("b", 1)
+    assert d.ended("a", 0, aborted=True, now=1.0)
+    assert d.ended("b", 1, aborted=False, now=1.0)
+    assert assigned(d.assign(1.0, up)) == {"b": 2}  # both free: b first, a waits
+    assert assigned(d.assign(2.0, up)) == {"a": 3}  # nobody else free: a gets work after all
+    d2 = Dispatcher(["a"], learner(), startup_grace=0.0, avoid_s=10.0)
+    d2.assign(0.0, up)
+    d2.started("a", 0)
+    d2.ended("a", 0, aborted=True, now=1.0)
+    assert assigned(d2.assign(1.0, up)) == {"a": 1}  # one worker: no avoidance
+
+
+def test_retries_are_bounded_then_the_episode_is_replaced():
+    lr = learner()
+    d = Dispatcher(["a"], lr, startup_grace=0.0, max_retries=2)
+    spec = lr.ask()
+    lost = Dropped("a", spec.episode_id, DropKind.MISSING_REWARDS)
+    assert d.give_back(lost) and d.give_back(lost)
+    assert not d.give_back(lost)  # third time: dropped, a fresh id replaces it
+    d.new_iteration()
+    assert d.retries == {}
+
+
+def test_an_abort_that_may_depend_on_the_policy_is_never_retried():
+    lr = learner()
+    d = Dispatcher(["a"], lr)
+    spec = lr.ask()
+    assert not d.give_back(Dropped("a", spec.episode_id, DropKind.ABORTED, "theta not finite"))
+
+
+def test_invalid_episodes_are_dropped_with_their_reason_and_done_ends_the_handing_out():
+    lr = learner(n=1)
+    d = Dispatcher(["a"], lr, startup_grace=0.0, iterations=1)
+    (a,) = d.assign(0.0, up)
+    d.started("a", a.spec.episode_id)
+    d.ended("a", a.spec.episode_id, aborted=False, now=0.1)
+    bad = episode(a.spec)
+    bad.r[0] = -1.0
+    assert "reward" in d.tell(bad)
+    (b,) = d.assign(0.2, up)
+    assert b.spec.episode_id != a.spec.episode_id  # a replacement under a fresh id
+    assert d.tell(episode(b.spec)) is None
+    assert not d.done
+    lr.update()
+    assert d.done and d.assign(1.0, up) == []
+
+
+def test_no_workers_is_an_error():
+    with pytest.raises(ValueError, match="at least one worker"):
+        Dispatcher([], learner())

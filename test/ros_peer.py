@@ -23,7 +23,7 @@ def samples():
                        sigma=[0.5, 0.5], block_sizes=[2], algorithm="mcem")
     it = M.IterationStats(iteration=2, episodes=50, reused=10, dropped=1, mean_return=1.5,
                           mean_discounted_return=0.7, ess=33.3, theta_old=[5.0, -1.0],
-                          theta=[5.5, -1.2], sigma=[0.5, 0.5], updated=True, reason="")
+                          theta=[5.5, -1.2], sigma=[0.5, 0.5], updated=True, reason="", clipped=True)
     for m in (s, c, r, st, ev, p, it):
         m.header.frame_id = "peer"
         m.header.stamp.sec = 12

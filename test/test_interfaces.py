@@ -53,3 +53,16 @@ def test_reset_service_roundtrip(rclpy_context):
     ex.spin_until_future_complete(fut, timeout_sec=10)
     assert fut.result().success and list(fut.result().state.x) == [1.0, 0.0]
     node.destroy_node()
+
+
+def test_stats_say_that_the_step_was_clipped():
+    import numpy as np
+    from mcem_ros.core.episode import IterationResult
+    from mcem_ros.interfaces.msgs import result_row, stats_to_msg
+
+    res = IterationResult(iteration=3, theta_old=np.array([1.0, 2.0]), theta=np.array([1.5, 2.0]),
+                          sigma=np.ones(2), episodes=5, reused=0, dropped=0, ess=5.0, mean_return=1.0,
+                          mean_discounted_return=0.5, updated=True, clipped=True)
+    m = stats_to_msg(res, run_id="r1")
+    assert m.clipped is True and result_row(m)["clipped"] is True and result_row(res)["clipped"] is True
+    assert stats_to_msg(res.__class__(**{**res.__dict__, "clipped": False}), run_id="r1").clipped is False

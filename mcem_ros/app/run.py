@@ -280,7 +280,8 @@ class _Progress:
             val = f" value {row['value']:.4f}" if row["value"] is not None else ""
             self.bar.write(f"iteration {row['iteration']}: return {row['mean_return']:.4g} discounted "
                            f"{row['mean_discounted_return']:.4g} ESS {row['ess']:.1f}{val} theta "
-                           f"{np.round(row['theta'], 4).tolist()}")
+                           f"{np.round(row['theta'], 4).tolist()}"
+                           + (" (clipped to theta_bounds / max_theta_step)" if row.get("clipped") else ""))
 
 
 def run_stack(opts: RunOptions) -> int:

@@ -21,7 +21,8 @@ RUN_FILE = "run.json"
 _UMASK = os.umask(0)
 os.umask(_UMASK)
 STATS_COLUMNS = ("iteration", "episodes", "reused", "dropped", "mean_return",
-                 "mean_discounted_return", "ess", "value", "updated", "reason", "theta", "sigma")
+                 "mean_discounted_return", "ess", "value", "updated", "clipped", "reason", "theta",
+                 "sigma")
 
 
 def atomic_write(path: Path, text: str) -> None:

@@ -206,10 +206,12 @@ class IterationResult:
     aborted: int = 0  #: aborted episodes told since the last update
     mean_native_return: Optional[float] = None  #: mean sum_t r_native when every episode has it
     episode_ids: Tuple[int, ...] = ()  #: ids of all episodes used, ascending
+    clipped: bool = False  #: theta or sigma was clipped to theta_bounds / max_theta_step
 
     def line(self) -> str:
         """The iteration in one log line."""
         theta = np.array2string(np.asarray(self.theta), precision=4)
         return (f"iteration {self.iteration}: mean return {self.mean_return:.4g}, discounted "
                 f"{self.mean_discounted_return:.4g}, ESS {self.ess:.1f}, theta {theta}"
-                + ("" if self.updated else f" (kept: {self.reason})"))
+                + ("" if self.updated else f" (kept: {self.reason})")
+                + (" (clipped to theta_bounds / max_theta_step)" if self.clipped else ""))

@@ -178,7 +178,7 @@ def event_to_msg(kind: int, spec: EpisodeSpec, *, run_id: str, steps: int, termi
 
 # -- IterationStats <-> rows ----------------------------------------------------------------------
 STAT_FIELDS = ("iteration", "episodes", "reused", "dropped", "mean_return",
-               "mean_discounted_return", "ess", "updated", "reason")
+               "mean_discounted_return", "ess", "updated", "reason", "clipped")
 
 
 def result_row(res: Any) -> Dict[str, Any]:
@@ -186,7 +186,7 @@ def result_row(res: Any) -> Dict[str, Any]:
     row: Dict[str, Any] = {}
     for k in STAT_FIELDS:
         v = getattr(res, k)
-        row[k] = v if isinstance(v, str) else (bool(v) if k == "updated" else
+        row[k] = v if isinstance(v, str) else (bool(v) if k in ("updated", "clipped") else
                                                 (int(v) if k in ("iteration", "episodes", "reused",
                                                                  "dropped") else float(v)))
     for k in ("theta_old", "theta", "sigma"):

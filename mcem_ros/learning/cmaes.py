@@ -37,6 +37,7 @@ from numpy.typing import ArrayLike
 
 from mcem_ros.core.checks import check_int
 from mcem_ros.learning import checkpoint
+from mcem_ros.learning.bounds import ThetaBounds, bounds_from_spec
 from mcem_ros.learning.checkpoint import CMA_KIND, CMA_VERSION
 from mcem_ros.learning.cma_settings import cma_arguments, default_popsize, mean_horizon  # noqa: F401 (re-export)
 from mcem_ros.core.episode import Episode, EpisodeSpec, IterationResult, Told, check_episode, discounted_return
@@ -78,7 +79,7 @@ class CmaLearner(EpisodeLedger):
     def __init__(self, policy: LinearGaussianPolicy, theta0: np.ndarray,
                  sigma0: ArrayLike, popsize: Optional[int] = None,
                  episodes_per_candidate: int = 1, horizon: int = 99, run_seed: int = 0,
-                 gamma: float = 0.95) -> None:
+                 gamma: float = 0.95, bounds: Union[None, ThetaBounds, Dict[str, Any]] = None) -> None:
         import cma
 
         self.policy = policy
@@ -100,6 +101,16 @@ class CmaLearner(EpisodeLedger):
         if isinstance(gamma, bool) or not (np.isfinite(gamma) and 0.0 <= gamma <= 1.0):
             raise ValueError(f"CmaLearner.gamma must be in [0, 1], got {gamma!r}")
         self.gamma = float(gamma)
+        #: theta_bounds (None: unbounded): the mean and every candidate are clipped to them
+        self.bounds = bounds_from_spec(bounds)
+        if self.bounds is not None:
+            if self.bounds.max_step is not None:
+                raise ValueError("CmaLearner: max_theta_step is not supported (candidates differ "
+                                 "by more than one step)")
+            bad = self.bounds.check_start(theta0, np.zeros(n))
+            if bad:
+                raise ValueError(f"CmaLearner: {bad}")
+        self.clipped = False  #: the current generation's mean or a candidate was clipped
         self.theta0 = theta0.copy()
         self.sigma0 = float(np.max(s0))  #: pycma's initial step size (the largest given sigma)
         self.episodes_per_iteration = self.popsize * self.episodes_per_candidate
@@ -132,6 +143,12 @@ class CmaLearner(EpisodeLedger):
         self.theta = np.array(self._es.mean, dtype=float)
         self.sigma = np.array(self._es.stds, dtype=float)
         self._cands = np.array([np.asarray(c, dtype=float) for c in self._asked])
+        if self.bounds is not None:  # what runs and what is reported stays within theta_bounds
+            zero = np.zeros_like(self.theta)
+            self.theta, _, clip_mean = self.bounds.clip(self.theta, zero)
+            clipped = [self.bounds.clip(c, zero) for c in self._cands]
+            self._cands = np.array([c for c, _, _ in clipped])
+            self.clipped = clip_mean or any(k for _, _, k in clipped)
 
     def _reset_generation(self) -> None:
         self._free = list(range(self.episodes_per_iteration))  # slots not handed out, ascending
@@ -246,7 +263,7 @@ class CmaLearner(EpisodeLedger):
         self._asked = self._es.ask()
         self._set_generation_arrays()
         result = self._result(k, theta_old, self.theta, self.sigma, fresh, fresh, 0,
-                              float(len(fresh)), updated, reason)
+                              float(len(fresh)), updated, reason, self.clipped)
         self.iteration = k + 1
         self._reset_generation()
         self._dropped = self._aborted = 0
@@ -259,7 +276,8 @@ class CmaLearner(EpisodeLedger):
         """Constructor arguments (JSON-able) except theta0/sigma0 (stored as arrays)."""
         return {"policy": self.policy.to_spec(), "popsize": self.popsize,
                 "episodes_per_candidate": self.episodes_per_candidate, "horizon": self.horizon,
-                "run_seed": self.run_seed, "gamma": self.gamma}
+                "run_seed": self.run_seed, "gamma": self.gamma,
+                "bounds": None if self.bounds is None else self.bounds.to_spec()}
 
     def state_dict(self) -> Dict[str, Any]:
         """{'meta': JSON-able dict, 'arrays': dict of numpy arrays}: everything to resume.

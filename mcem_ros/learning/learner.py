@@ -14,6 +14,7 @@ from mcem_ros.core.checks import check_int
 from mcem_ros.learning.checkpoint import CHECKPOINT_VERSION  # noqa: F401 (re-export)
 from mcem_ros.core.episode import (Episode, EpisodeBatch, EpisodeSpec, IterationResult, Told,  # noqa: F401 (re-export)
                       check_episode)
+from mcem_ros.learning.bounds import ThetaBounds, bounds_from_spec
 from mcem_ros.learning.importance import IMPORTANCE_KINDS, episode_importance
 from mcem_ros.learning.ledger import EpisodeLedger
 from mcem_ros.learning.mstep import METRICS, exploration_update, mstep, weighted_q
@@ -40,7 +41,8 @@ class Learner(EpisodeLedger):
     ``exploration`` ('step' = eq 17, 'episode' = eps held per episode), ``sigma_adaptation``
     ('none' = paper, 'em', 'power', 'csa'; see :mod:`mcem_ros.learning.sigma`; ``adapt_sigma`` = 'em'),
     ``importance`` ('standard' or 'balance' for parameter-space weights), ``reward_transform``,
-    ``absorbing_terminal`` (an episode ended on a terminal state counts as T + 1 steps in eq 23).
+    ``absorbing_terminal`` (an episode ended on a terminal state counts as T + 1 steps in eq 23),
+    ``bounds`` (:class:`~mcem_ros.learning.bounds.ThetaBounds`: every update is clipped to them).
     """
 
     def __init__(self, policy: LinearGaussianPolicy, schedule: Schedule, theta0: np.ndarray,
@@ -52,7 +54,8 @@ class Learner(EpisodeLedger):
                  rcond: float = 1e-10, exploration: str = "step", sigma_adaptation: str = "none",
                  sigma_bounds: Sequence[float] = (0.1, 3.0), sigma_pool: int = 0,
                  importance: str = "standard", absorbing_terminal: bool = False,
-                 metric: str = "phi", shared_horizon: bool = False) -> None:
+                 metric: str = "phi", shared_horizon: bool = False,
+                 bounds: Union[None, ThetaBounds, Dict[str, Any]] = None) -> None:
         self.policy, self.schedule = policy, schedule
         n = policy.n_theta
         theta0 = np.asarray(theta0, dtype=float)
@@ -86,6 +89,12 @@ class Learner(EpisodeLedger):
         if metric not in METRICS:
             raise ValueError(f"Learner.metric must be one of {list(METRICS)}, got {metric!r}")
         self.metric, self.shared_horizon = str(metric), bool(shared_horizon)
+        #: theta_bounds / max_theta_step (None: unbounded): every update is clipped to them
+        self.bounds = bounds_from_spec(bounds)
+        if self.bounds is not None:
+            bad = self.bounds.check_start(theta0, sig)
+            if bad:
+                raise ValueError(f"Learner: {bad}")
         if adapt_sigma and sigma_adaptation == "none":
             sigma_adaptation = "em"
         self.sigma_rule = SigmaAdaptation(sigma_adaptation, sig, sigma_bounds, sigma_pool, sigma_min)
@@ -228,8 +237,11 @@ class Learner(EpisodeLedger):
             theta_new, updated, reason = res.theta, res.updated, res.reason
             if updated and self.sigma_rule.scheme != "none":
                 sigma_new = self._next_sigma(batch, chosen, theta_old, theta_new, sigma_old, ew, rw)
+        clipped = False
+        if self.bounds is not None:  # the update never leaves theta_bounds / max_theta_step
+            theta_new, sigma_new, clipped = self.bounds.clip(theta_new, sigma_new, last=theta_old)
         result = self._result(k, theta_old, theta_new, sigma_new, fresh, chosen, reused, ess,
-                              updated, reason)
+                              updated, reason, clipped)
         # advance to the next iteration
         self.theta, self.sigma = theta_new, sigma_new
         self.iteration = k + 1
@@ -281,6 +293,7 @@ class Learner(EpisodeLedger):
             "sigma_bounds": list(self.sigma_rule.bounds), "sigma_pool": self.sigma_rule.pool,
             "importance": self.importance, "absorbing_terminal": self.absorbing_terminal,
             "metric": self.metric, "shared_horizon": self.shared_horizon,
+            "bounds": None if self.bounds is None else self.bounds.to_spec(),
         }
 
     def state_dict(self) -> Dict[str, Any]:

@@ -84,7 +84,7 @@ class EpisodeLedger:
 
     def _result(self, k: int, theta_old: np.ndarray, theta: np.ndarray, sigma: np.ndarray,
                 fresh: Sequence[Episode], used: Sequence[Episode], reused: int, ess: float,
-                updated: bool, reason: str) -> IterationResult:
+                updated: bool, reason: str, clipped: bool = False) -> IterationResult:
         """The IterationResult of update() k: mean (discounted, native) returns of the ``fresh``
         episodes, the ids of the ``used`` ones, the dropped / aborted counts since the last update."""
         if fresh:
@@ -100,7 +100,7 @@ class EpisodeLedger:
             episodes=len(fresh), reused=reused, dropped=self._dropped, ess=ess,
             mean_return=mean_ret, mean_discounted_return=mean_disc, updated=updated, reason=reason,
             aborted=self._aborted, mean_native_return=native,
-            episode_ids=tuple(int(e.episode_id) for e in used))
+            episode_ids=tuple(int(e.episode_id) for e in used), clipped=clipped)
 
     @property
     def ready(self) -> bool:

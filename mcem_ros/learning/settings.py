@@ -11,6 +11,8 @@ from typing import Any, Dict, List, Mapping, Optional, Tuple
 import numpy as np
 import numpy.typing as npt
 
+from mcem_ros.learning.bounds import ThetaBounds
+
 
 @dataclass(frozen=True)
 class Field:
@@ -68,6 +70,11 @@ FIELDS: Tuple[Field, ...] = (
        "episodes for power's variance, best by weighted return (0 = those of the update)", 0, None),
     _F("episodes_per_iteration", "int", 20, "episodes per update", 1, None),
     _F("theta0", "float_list", [], "start parameters (empty = the task's)"),
+    _F("theta_bounds", "float_list", [], "[lo_0, hi_0, lo_1, hi_1, ...]: the box every theta stays "
+       "in, the learner clips to it and the controller rejects assignments outside it (empty = "
+       "theta0 +- 10 max(|theta0|, sigma0))"),
+    _F("max_theta_step", "float_list", [], "largest change of theta_k from the last accepted theta "
+       "(one value or one per parameter; empty = no limit; not with algorithm cma)"),
     _F("run_seed", "int", 0, "seed of every episode's streams (with the episode id)", 0, None),
     _F("reuse_iterations", "int", 2, "reuse episodes of this many past iterations with importance weights",
        0, None),
@@ -172,6 +179,9 @@ class LearnerSettings:
         if vals["algorithm"] == "mcem" and not vals["gamma"] < vals["delta"]:
             raise ValueError(
                 f"{where}gamma = {vals['gamma']}, delta = {vals['delta']}: MCEM needs gamma < delta < 1")
+        if vals["algorithm"] == "cma" and vals["max_theta_step"]:
+            raise ValueError(f"{where}max_theta_step = {vals['max_theta_step']}: not with algorithm "
+                             f"cma (its candidates differ by more than one step); leave it empty")
         if vals["best_n"] > 0 and vals["reuse_iterations"] > 0:
             raise ValueError(f"{where}best_n = {vals['best_n']} and reuse_iterations = "
                              f"{vals['reuse_iterations']}: exclusive, set one to 0")
@@ -200,6 +210,14 @@ class LearnerSettings:
             return s
         return relative_sigma(np.asarray(theta0, dtype=float), self.values["sigma_relative"])
 
+    def bounds(self, n: int, theta0: Optional[npt.ArrayLike]) -> ThetaBounds:
+        """theta_bounds and max_theta_step of ``n`` parameters (:mod:`mcem_ros.learning.bounds`:
+        the default box from ``theta0`` and :meth:`initial_sigma`; None: theta_bounds must be
+        given)."""
+        th = None if theta0 is None else np.asarray(theta0, dtype=float)
+        return ThetaBounds.resolve(self.values["theta_bounds"], self.values["max_theta_step"], n, th,
+                                   None if th is None else self.initial_sigma(th))
+
 
 def build_learner(settings: LearnerSettings, policy, theta0: Optional[npt.ArrayLike] = None):
     """The learner of ``settings`` for ``policy``: a Learner (MCEM, PoWER) or, for algorithm
@@ -217,7 +235,7 @@ def build_learner(settings: LearnerSettings, policy, theta0: Optional[npt.ArrayL
             "popsize": v["popsize"] or None, "episodes_per_candidate": v["episodes_per_candidate"],
             "episodes_per_iteration": v["episodes_per_iteration"], "horizon": v["cma_horizon"] or None,
             "delta": v["delta"], "sigma0": settings.initial_sigma(th).tolist(), "theta0": th.tolist(),
-            "run_seed": v["run_seed"], "gamma": v["gamma"]}, policy, None))
+            "run_seed": v["run_seed"], "gamma": v["gamma"]}, policy, None), bounds=settings.bounds(th.size, th))
     schedule: Schedule
     if v["algorithm"] == "power":
         schedule = FixedSchedule(v["horizon"])
@@ -231,7 +249,7 @@ def build_learner(settings: LearnerSettings, policy, theta0: Optional[npt.ArrayL
                    exploration=v["exploration"], sigma_adaptation=v["sigma_adaptation"],
                    sigma_bounds=tuple(v["sigma_bounds"]), sigma_pool=v["sigma_pool"],
                    importance=v["importance"], absorbing_terminal=v["absorbing_terminal"],
-                   metric=v["metric"], shared_horizon=v["shared_horizon"])
+                   metric=v["metric"], shared_horizon=v["shared_horizon"], bounds=settings.bounds(th.size, th))
 
 
 def open_learner(params: Mapping[str, Any], task: Any, policy, checkpoint: str = "", run_id: str = ""):

@@ -43,3 +43,7 @@ bool updated
 
 # reason: empty on a normal update, otherwise why theta was kept.
 string reason
+
+# clipped: the update's theta (or sigma) was clipped to the learner's theta_bounds /
+# max_theta_step (the box the controllers also enforce).
+bool clipped

@@ -7,9 +7,10 @@ import numpy as np
 import pytest
 
 from mcem_ros.control.runner import Assignment, EpisodeRunner
-from mcem_ros.control.supervisor import (ABORT, END, IDLE, RESETTING, RUNNING, START, Command, EpisodeSupervisor,
-                                         Event, Later, Log, PublishStep, ResetAnswer, SafeCommand, SendReset,
-                                         StateIn)
+from mcem_ros.control.supervisor import (ABORT, END, IDLE, REJECTION_LOG_EVERY, RESETTING, RUNNING, START, Command,
+                                         EpisodeSupervisor, Event, Later, Log, PublishStep, ResetAnswer,
+                                         SafeCommand, SendReset, StateIn)
+from mcem_ros.learning.bounds import ThetaBounds
 from mcem_ros.learning.tasks import get_task, make_policy
 
 PERIOD = 0.01  #: the controller's timer period in these tests [s]
@@ -172,6 +173,69 @@ def test_bad_theta_rejected_keeps_the_running_episode(theta, sigma):
     assert s.sup.last_theta.tolist() == [5.0, -1.0]
 
 
+#: the default box of the 2-D MDP: theta0 (5, -1) ± 10 max(|theta0|, sigma0 = 0.5 |theta0|)
+BOX = ThetaBounds.resolve([], [], 2, (5.0, -1.0), (2.5, 0.5))
+
+
+@pytest.mark.parametrize("run_id", ["runA", ""])
+def test_theta_outside_the_bounds_is_rejected_like_a_non_finite_one(run_id):
+    """An injected policy of the run (its run id copied, or none) outside theta_bounds is not
+    run: the running episode goes on, one error line for a burst of them, counted by kind."""
+    s = Stack(bounds=BOX, run_id="runA")
+    s.run(assignment(0))
+    out = []
+    for k in range(5):
+        out += s.assign(assignment(10 + k, theta=(500.0, 500.0)), stamp=10 + k, run_id=run_id)
+        s.state(dt=0.01)
+    assert not events(out) and not of(out, SendReset)
+    assert s.sup.phase == RUNNING and s.sup.current.episode_id == 0 and s.sup.runner.t == 6
+    assert s.sup.rejections == {"theta_bounds": 5} and s.sup.rejected_policies == 5
+    logs = of(out, Log)
+    assert len(logs) == 1 and logs[0].level == "error"
+    assert "theta[0] = 500 is outside theta_bounds[0] = [-45, 55]" in logs[0].text
+    # the next line of this kind comes after REJECTION_LOG_EVERY, with the count since the first
+    s.clock(REJECTION_LOG_EVERY)
+    out = s.assign(assignment(20, theta=(5.0, 500.0)), stamp=20, run_id=run_id)
+    assert "theta[1] = 500" in of(out, Log)[0].text
+    assert "(5 policies rejected as 'theta_bounds' since the last line, 6 in all)" in of(out, Log)[0].text
+    # another kind is logged at once
+    out = s.assign(assignment(21, theta=(math.nan, 0.0)), stamp=21, run_id=run_id)
+    assert len(of(out, Log)) == 1 and s.sup.rejections == {"theta_bounds": 6, "non-finite": 1}
+    # the edge of the box is inside
+    out = s.assign(assignment(22, theta=(55.0, -11.0)), stamp=22, run_id=run_id)
+    assert events(out, START)[0].episode.episode_id == 22
+
+
+def test_max_theta_step_is_measured_from_the_last_accepted_theta():
+    s = Stack(bounds=ThetaBounds(BOX.low, BOX.high, np.array([1.0, 0.5])))
+    assert events(s.assign(assignment(0, theta=(40.0, -8.0))), START)  # the first: any theta in the box
+    s.answer_reset()
+    out = s.assign(assignment(1, theta=(41.0, -8.5)), stamp=2)  # a full step: accepted
+    assert events(out, START)[0].episode.episode_id == 1
+    s.answer_reset()
+    out = s.assign(assignment(2, theta=(42.5, -8.5)), stamp=3)
+    assert not events(out) and s.sup.rejections == {"max_theta_step": 1}
+    assert ("theta[0] = 42.5 moves 1.5 from the last accepted 41, max_theta_step[0] = 1"
+            in of(out, Log)[0].text)
+    assert s.sup.current.episode_id == 1
+    assert events(s.assign(assignment(3, theta=(42.0, -8.0)), stamp=4), START)  # from 41, -8.5
+
+
+def test_sigma_wider_than_half_the_box_is_rejected():
+    s = Stack(bounds=BOX)
+    out = s.assign(assignment(0, sigma=(50.0, 10.0 + 1e-9)))
+    assert not events(out) and s.sup.rejections == {"sigma": 1}
+    assert "sigma[1] = 10 exceeds half the width of theta_bounds[1], 10" in of(out, Log)[0].text
+    assert events(s.assign(assignment(0, sigma=(50.0, 10.0)), stamp=2), START)
+
+
+def test_deploy_theta_outside_the_bounds_is_refused():
+    with pytest.raises(ValueError, match=r"theta = \[60.0, -1.0\] \(deploy\): theta\[0\] = 60 is outside"):
+        make(deploy_theta=np.array([60.0, -1.0]), bounds=BOX)
+    with pytest.raises(ValueError, match="theta_bounds are for 3 parameters, the controller's features need 2"):
+        make(bounds=ThetaBounds.resolve([], [], 3, (1.0, 1.0, 1.0), (1.0, 1.0, 1.0)))
+
+
 def test_non_finite_state_rejected_and_aborts():
     s = Stack()
     s.run(assignment(0))
@@ -270,8 +334,10 @@ def test_deploy_mode_runs_fixed_theta_episodes_back_to_back():
 
 
 def test_deploy_theta_must_be_finite():
-    with pytest.raises(ValueError, match="theta must be 2 finite values"):
+    with pytest.raises(ValueError, match=r"theta = \[nan, 1.0\] \(deploy\): theta is not finite"):
         make(deploy_theta=np.array([math.nan, 1.0]))
+    with pytest.raises(ValueError, match="theta has 3 values"):
+        make(deploy_theta=np.array([1.0, 1.0, 1.0]))
 
 
 def test_reset_timeout_aborts():

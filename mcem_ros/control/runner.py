@@ -7,6 +7,7 @@ from typing import Optional
 import numpy as np
 
 from mcem_ros.core.episode import EpisodeSpec
+from mcem_ros.learning.bounds import ThetaBounds
 from mcem_ros.learning.policy import EXPLORATION_MODES, Exploration, saturation
 from mcem_ros.core.seeding import episode_streams
 
@@ -32,18 +33,37 @@ class StepOut:
     last: bool  #: t == horizon: no command follows this step
 
 
-def check_assignment(a: EpisodeSpec, n_theta: int) -> Optional[str]:
-    """Why an assignment must be rejected, or None when it is usable."""
+@dataclass(frozen=True)
+class Rejection:
+    """Why an assignment is rejected: a kind (for counting and logging once per kind) and a text."""
+
+    kind: str
+    text: str
+
+    def __str__(self) -> str:
+        return self.text
+
+
+def check_assignment(a: EpisodeSpec, n_theta: int, bounds: Optional[ThetaBounds] = None,
+                     last_theta: Optional[np.ndarray] = None) -> Optional[Rejection]:
+    """Why an assignment must be rejected, or None when it is usable: sizes, finite values,
+    exploration mode, and with ``bounds`` theta_bounds, max_theta_step from ``last_theta`` (the
+    last accepted theta) and sigma within half the box (:mod:`mcem_ros.learning.bounds`)."""
     if a.theta.shape != (n_theta,):
-        return f"theta has {a.theta.size} values, the controller's features need {n_theta}"
+        return Rejection("size", f"theta has {a.theta.size} values, the controller's features need {n_theta}")
     if a.sigma.shape != (n_theta,):
-        return f"sigma has {a.sigma.size} values, expected {n_theta}"
+        return Rejection("size", f"sigma has {a.sigma.size} values, expected {n_theta}")
     if not np.all(np.isfinite(a.theta)):
-        return "theta is not finite"
+        return Rejection("non-finite", "theta is not finite")
     if not np.all(np.isfinite(a.sigma)) or np.any(a.sigma < 0):
-        return "sigma must be finite and >= 0"
+        return Rejection("sigma", "sigma must be finite and >= 0")
     if a.exploration not in EXPLORATION_MODES:
-        return f"exploration must be one of {list(EXPLORATION_MODES)}, got {a.exploration!r}"
+        return Rejection("exploration", f"exploration must be one of {list(EXPLORATION_MODES)}, "
+                                        f"got {a.exploration!r}")
+    if bounds is not None:
+        bad = bounds.violation(a.theta, a.sigma, last_theta)
+        if bad is not None:
+            return Rejection(*bad)
     return None
 
 

@@ -11,18 +11,22 @@ Rules: theta changes only at episode boundaries; an assignment seen before (the 
 `policy` topic re-delivers its latest message, the learner re-publishes an assignment that has
 not started) is ignored; a new assignment supersedes the running episode; estop holds the safe
 command and aborts; no state for ``state_timeout`` -> safe command and abort; non-finite theta or
-state is rejected; an assignment whose block_sizes differ from the features is rejected; a reset
-answered by a system of another run is sent again; only this run's messages are acted on.
+state is rejected; an assignment whose block_sizes differ from the features is rejected, and so is
+one outside ``bounds`` (theta_bounds, max_theta_step from the last accepted theta, sigma within
+half the box: :mod:`mcem_ros.learning.bounds`), whoever published it; a rejection is logged the
+first time of its kind and then at most every :data:`REJECTION_LOG_EVERY` seconds with its count;
+a reset answered by a system of another run is sent again; only this run's messages are acted on.
 """
 from __future__ import annotations
 
 import math
-from typing import Any, Callable, List, Optional, Sequence, Tuple
+from typing import Any, Callable, Dict, List, Optional, Sequence, Tuple
 
 import numpy as np
 
-from mcem_ros.control.runner import Assignment, EpisodeRunner, check_assignment
+from mcem_ros.control.runner import Assignment, EpisodeRunner, Rejection, check_assignment
 from mcem_ros.core.episode import AbortCause
+from mcem_ros.learning.bounds import ThetaBounds
 from mcem_ros.core.runscope import RunScope
 from mcem_ros.control.supervisor_io import (ABORT, END, START, Action, Command, Event, Later, Log,
                                             PublishStep, ResetAnswer, SafeCommand, SendReset, StateIn)
@@ -32,6 +36,10 @@ __all__ = ["ABORT", "END", "START", "IDLE", "RESETTING", "RUNNING", "Action", "C
 
 IDLE, RESETTING, RUNNING = "idle", "resetting", "running"
 
+#: a rejected assignment of a kind already logged is logged again at most this often [s], with
+#: the count since the last line
+REJECTION_LOG_EVERY = 10.0
+
 
 class EpisodeSupervisor:
     """Decides, per input, what the controller does (see the module docstring).
@@ -39,13 +47,15 @@ class EpisodeSupervisor:
     ``mode``: 'lockstep' (one command per state, acted on as it arrives) or 'realtime' (one
     command per tick on the latest state). ``reset_ready()`` tells whether the reset service is
     available. ``deploy_theta``: run that theta with sigma 0 in episodes of ``deploy_horizon``
-    steps without a learner.
+    steps without a learner. ``bounds``: theta_bounds / max_theta_step every assignment (the
+    deployed theta too) must keep (None: unbounded).
     """
 
     def __init__(self, runner: EpisodeRunner, *, mode: str = "lockstep", state_timeout: float = 1.0,
                  reset_timeout: float = 10.0, run_id: str = "",
                  reset_ready: Callable[[], bool] = lambda: True,
-                 deploy_theta: Optional[np.ndarray] = None, deploy_horizon: int = 2**31 - 1) -> None:
+                 deploy_theta: Optional[np.ndarray] = None, deploy_horizon: int = 2**31 - 1,
+                 bounds: Optional[ThetaBounds] = None) -> None:
         if mode not in ("lockstep", "realtime"):
             raise ValueError(f"mode = {mode!r}, allowed: 'lockstep', 'realtime'")
         for name, v in (("state_timeout", state_timeout), ("reset_timeout", reset_timeout)):
@@ -60,11 +70,16 @@ class EpisodeSupervisor:
         self.reset_ready = reset_ready
         self._out: List[Action] = []
         self.scope = RunScope(run_id, adopt=True, warn=lambda text: self._log("warning", text))
+        if bounds is not None and bounds.n != self.policy.n_theta:
+            raise ValueError(f"theta_bounds are for {bounds.n} parameters, the controller's "
+                             f"features need {self.policy.n_theta}")
+        self.bounds = bounds
         if deploy_theta is not None:
             t = np.asarray(deploy_theta, dtype=float)
-            if check_assignment(Assignment(0, 0, 0, 0, t, np.zeros_like(t)), self.policy.n_theta):
-                raise ValueError(f"theta must be {self.policy.n_theta} finite values, got "
-                                 f"{np.asarray(deploy_theta).tolist()}")
+            problem = check_assignment(Assignment(0, 0, 0, 0, t, np.zeros_like(t)), self.policy.n_theta,
+                                       bounds)
+            if problem:
+                raise ValueError(f"theta = {np.asarray(deploy_theta).tolist()} (deploy): {problem}")
             deploy_theta = t
         if not (isinstance(deploy_horizon, int) and 0 <= deploy_horizon <= 2**31 - 1):
             raise ValueError(f"deploy_horizon = {deploy_horizon!r}, allowed: an integer in [0, 2^31 - 1]")
@@ -80,12 +95,15 @@ class EpisodeSupervisor:
         self.ended_key: Any = None
         self.current: Optional[Any] = None
         self.last_theta: Optional[np.ndarray] = None  #: theta of the last episode started
+        #: theta of the last assignment accepted (max_theta_step is measured from it)
+        self.accepted_theta: Optional[np.ndarray] = deploy_theta
         self.latest: Optional[StateIn] = None
         self.latest_time = 0.0
         self.reset_stamp = 0
         self.reset_sent = 0.0
         self.used_stamp = -1
-        self.rejected_policies = 0
+        self.rejections: Dict[str, int] = {}  #: rejected assignments per kind
+        self._rejections_logged: Dict[str, Tuple[float, int]] = {}  #: kind -> (when, count) of its last line
         self.rejected_states = 0
 
     # -- inputs -----------------------------------------------------------------------------
@@ -101,18 +119,17 @@ class EpisodeSupervisor:
         if not self.scope.accepts(run_id, "policy"):
             return self._flush()
         key = (int(a.episode_id), int(stamp))
-        problem = check_assignment(a, self.policy.n_theta)
+        problem = check_assignment(a, self.policy.n_theta, self.bounds, self.accepted_theta)
         if problem is None and len(block_sizes) and \
                 tuple(int(b) for b in block_sizes) != tuple(self.policy.block_sizes):
-            problem = (f"block_sizes {list(block_sizes)} differ from this controller's "
-                       f"features {list(self.policy.block_sizes)}")
+            problem = Rejection("block_sizes", f"block_sizes {list(block_sizes)} differ from this "
+                                               f"controller's features {list(self.policy.block_sizes)}")
         if problem:
-            self.rejected_policies += 1
-            self._log("error", f"policy for episode {a.episode_id} rejected ({problem}); "
-                               f"keeping the last good theta")
+            self._rejected(int(a.episode_id), problem, now)
             return self._flush()
         if key in (self.ended_key, self.current_key, self.pending_key):
             return self._flush()  # the same assignment delivered again
+        self.accepted_theta = np.array(a.theta, dtype=float)
         self.pending, self.pending_key = a, key
         if self.phase == RUNNING:
             self._abort(AbortCause.SUPERSEDED, " by a new assignment", now)
@@ -263,6 +280,25 @@ class EpisodeSupervisor:
         self.runner.stop()
         self.phase, self.current = IDLE, None
         self._try_start(now)
+
+    @property
+    def rejected_policies(self) -> int:
+        """Assignments rejected so far, of every kind."""
+        return sum(self.rejections.values())
+
+    def _rejected(self, episode_id: int, problem: Rejection, now: float) -> None:
+        """Count a rejected assignment; log the first of its kind, then at most every
+        REJECTION_LOG_EVERY seconds with the count since the last line."""
+        kind = problem.kind
+        n = self.rejections[kind] = self.rejections.get(kind, 0) + 1
+        last = self._rejections_logged.get(kind)
+        if last is not None and now - last[0] < REJECTION_LOG_EVERY:
+            return
+        count = "" if last is None else (f" ({n - last[1]} policies rejected as '{kind}' since the "
+                                         f"last line, {n} in all)")
+        self._log("error", f"policy for episode {episode_id} rejected ({problem}); keeping the "
+                           f"last good theta{count}")
+        self._rejections_logged[kind] = (now, n)
 
     # -- output -----------------------------------------------------------------------------
     def _event(self, kind: int, steps: int, terminal: bool, reason: str) -> None:

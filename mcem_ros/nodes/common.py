@@ -112,20 +112,35 @@ def _widen_override(node: Node, name: str, default: Any) -> None:
 _BUILTIN_PARAMETERS = {"use_sim_time", "start_type_description_service"}
 
 
-def declare_settings(node: Node, task: Any) -> None:
+def declare_settings(node: Node, task: Any, only: Optional[Sequence[str]] = None) -> None:
     """The learner's settings (mcem_ros.learning.settings.FIELDS: one table for the node,
-    `mcem run`, `mcem offline` and the experiments) as parameters, with the task's defaults."""
+    `mcem run`, `mcem offline` and the experiments) as parameters, with the task's defaults
+    (``only``: just these rows, e.g. the controller's theta_bounds)."""
     from rclpy.parameter import Parameter
     from mcem_ros.learning.settings import FIELDS, task_defaults
 
     over = task_defaults(task)
     for f in FIELDS:
+        if only is not None and f.name not in only:
+            continue
         default = over.get(f.name, f.default)
         if f.type == "float_list" and not default:
             default = Parameter.Type.DOUBLE_ARRAY  # typed, no default value: empty
         elif f.type == "float":
             default = float(default)
         declare(node, f.name, default, f.description, lo=f.lo, hi=f.hi, choices=f.choices or None)
+
+
+def settings_values(node: Node, names: Iterable[str]) -> dict:
+    """{name: value} of declared settings parameters (a typed list left empty is [])."""
+    from rclpy.exceptions import ParameterUninitializedException
+    out = {}
+    for name in names:
+        try:
+            out[name] = node.get_parameter(name).value
+        except ParameterUninitializedException:
+            out[name] = []
+    return out
 
 
 def check_overrides(node: Node) -> None:

@@ -24,14 +24,15 @@ from std_msgs.msg import Bool
 
 from mcem_msgs.msg import CommandVector, EpisodeEvent, PolicyParams, StateVector, Step
 from mcem_msgs.srv import ResetEpisode
-from mcem_ros.control.runner import Assignment, EpisodeRunner, check_assignment
+from mcem_ros.control.runner import EpisodeRunner
 from mcem_ros.interfaces.msgs import (command_to_bytes, event_to_msg, policy_from_msg, reset_answer_from_msg,
                                       stamp_ns, state_from_bytes, step_to_bytes)
 from mcem_ros.nodes.common import (QOS_ASSIGNMENTS, QOS_LATCHED, QOS_RELIABLE, QOS_STEPS_OUT, ParameterError,
-                                   declare, state_qos)
+                                   declare, declare_settings, settings_values, state_qos)
 from mcem_ros.core.runscope import check_run_id
 from mcem_ros.control.supervisor import (IDLE, Command, EpisodeSupervisor, Event, Later, Log, PublishStep,
                                          SafeCommand, SendReset)
+from mcem_ros.learning.settings import learner_settings
 from mcem_ros.learning.tasks import TASKS, as_vector, format_blocks, get_task, make_policy, parse_blocks
 
 #: timer ticks kept for timing measurements
@@ -110,17 +111,23 @@ class Controller(Node):
         self._gc_frozen = False
         self._gc_boundaries = 0
         self.gc_seconds = 0.0  #: longest collection at an episode boundary [s]
-        deploy_theta = None
-        if deploy:
-            deploy_theta = np.asarray(theta, dtype=float)
-            if check_assignment(Assignment(0, 0, 0, 0, deploy_theta, np.zeros_like(deploy_theta)),
-                                self.policy.n_theta):
-                raise ParameterError(f"controller: parameter 'theta' must be {self.policy.n_theta} "
-                                     f"finite values, got {list(theta)}")
-        self.sup = EpisodeSupervisor(
-            self.runner, mode=self.mode, state_timeout=self.state_timeout,
-            reset_timeout=self.reset_timeout, run_id=run_id, deploy_theta=deploy_theta,
-            deploy_horizon=self.deploy_horizon, reset_ready=lambda: self.reset_client.service_is_ready())
+        # theta_bounds / max_theta_step: the learner's settings rows, the default box from the
+        # task's theta0 and sigma0 (`mcem run` gives both nodes the same explicit value; other
+        # features than the task's need an explicit box)
+        declare_settings(self, task, only=("theta_bounds", "max_theta_step"))
+        n = self.policy.n_theta
+        try:
+            self.bounds = learner_settings(settings_values(self, ("theta_bounds", "max_theta_step")),
+                                           task).bounds(n, task.theta0 if len(task.theta0) == n else None)
+            self.sup = EpisodeSupervisor(
+                self.runner, mode=self.mode, state_timeout=self.state_timeout,
+                reset_timeout=self.reset_timeout, run_id=run_id,
+                deploy_theta=np.asarray(theta, dtype=float) if deploy else None,
+                deploy_horizon=self.deploy_horizon, bounds=self.bounds,
+                reset_ready=lambda: self.reset_client.service_is_ready())
+        except ValueError as exc:
+            raise ParameterError(f"controller: {exc}") from exc
+        self.get_logger().info(self.bounds.describe())
         self.scope = self.sup.scope
 
         self.cmd_pub = self.create_publisher(CommandVector, "command", QOS_RELIABLE)
@@ -289,6 +296,9 @@ class Controller(Node):
             return
         if self.gc_mode == "episodes":
             gc.enable()
+        if self.sup.rejections:
+            self.get_logger().warning("policies rejected: " + ", ".join(
+                f"{n} {kind}" for kind, n in sorted(self.sup.rejections.items())))
         ticks = self.tick_times()
         if self.mode == "realtime" and len(ticks) > 2:
             periods = np.diff(ticks)

@@ -11,7 +11,6 @@ import os
 import time
 from typing import Any, Dict, List
 
-from rclpy.exceptions import ParameterUninitializedException
 from rclpy.node import Node
 
 from mcem_msgs.msg import EpisodeEvent, IterationStats, PolicyParams, Reward, Step
@@ -22,7 +21,8 @@ from mcem_ros.core.runscope import RunScope
 from mcem_ros.interfaces.msgs import policy_to_msg, reward_from_bytes, stats_to_msg, step_from_bytes
 from mcem_ros.learning.tasks import TASKS, format_blocks, get_task, make_policy, parse_blocks
 from mcem_ros.nodes.common import (QOS_HISTORY, QOS_LATCHED, QOS_STEPS, QOS_STEPS_OUT, ParameterError,
-                                   check_overrides, declare, declare_settings, warn_once)
+                                   check_overrides, declare, declare_settings, settings_values,
+                                   warn_once)
 
 
 #: the node's own parameters (name, default, description, lo, hi); the learner's settings are
@@ -111,14 +111,9 @@ class LearnerNode(Node):
         set, its reuse buffer seeded from ``reuse_bags``."""
         from mcem_ros.learning.settings import FIELDS, open_learner
 
-        def get(name: str) -> object:
-            try:
-                return self.get_parameter(name).value
-            except ParameterUninitializedException:
-                return []  # a typed list parameter left empty
         resumed = p["resume"] and self.checkpoint and os.path.exists(self.checkpoint)
         try:
-            core = open_learner({f.name: get(f.name) for f in FIELDS}, task, self.policy,
+            core = open_learner(settings_values(self, [f.name for f in FIELDS]), task, self.policy,
                                 self.checkpoint if p["resume"] else "", p["run_id"])
         except ValueError as exc:
             raise ParameterError(f"learner: {exc}") from exc

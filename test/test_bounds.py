@@ -92,9 +92,9 @@ def test_learner_clips_its_update_and_says_so_in_its_result():
 
 def test_learner_refuses_a_start_outside_its_bounds():
     box = ThetaBounds(np.array([0.0, -8.0]), np.array([60.0, 0.0]))
-    with pytest.raises(ValueError, match=r"theta\[1\] = 1 is outside theta_bounds\[1\] = \[-8, 0\] \(theta0, sigma0\)"):
+    with pytest.raises(ValueError, match=r"theta0\[1\] = 1 is outside theta_bounds\[1\] = \[-8, 0\]"):
         Learner(POLICY, FixedSchedule(5), np.array([5.0, 1.0]), 0.5, 5, bounds=box)
-    with pytest.raises(ValueError, match=r"sigma\[0\] = 31 exceeds half the width"):
+    with pytest.raises(ValueError, match=r"sigma0\[0\] = 31 exceeds half the width"):
         Learner(POLICY, FixedSchedule(5), np.array([5.0, -1.0]), 31.0, 5, bounds=box)
 
 

@@ -87,6 +87,20 @@ CASES: List[Tuple[str, List[str], str]] = [
     ("offline --theta neither file nor list", ["-m", "mcem_ros.cli", "offline", "mixed", "--config",
                                                str(MDP2D), "--run", "runa", "--theta", "nofile",
                                                "--out", "t.yaml"], "no such file"),
+    # theta_bounds: one value for the learner and the controllers
+    ("theta_bounds of the wrong length", RUN + [str(MDP2D), "--set", "controller.theta_bounds=[0, 1]"],
+     "controller: theta_bounds has 2 values: allowed 4 ([lo, hi] for each of the 2 parameters"),
+    ("theta0 outside theta_bounds", RUN + [str(MDP2D), "--set", "controller.theta_bounds=[0, 1, -2, 0]"],
+     "controller: theta0[0] = 5 is outside theta_bounds[0] = [0, 1]"),
+    ("theta_bounds of learner and controller differ",
+     RUN + [str(MDP2D), "--set", "controller.theta_bounds=[0, 10, -2, 0]", "--set",
+            "learner.theta_bounds=[0, 11, -2, 0]"], "controller.theta_bounds = [0, 10, -2, 0] and "
+                                                   "learner.theta_bounds = [0, 11, -2, 0] differ"),
+    ("max_theta_step with CMA-ES", RUN + [str(MDP2D), "--algorithm", "cma", "--set",
+                                          "controller.max_theta_step=[1.0]"], "not with algorithm cma"),
+    ("standalone controller deploying a theta outside its bounds",
+     ["-m", "mcem_ros.nodes.controller", "--ros-args", "-p", "deploy:=true", "-p", "theta:=[500.0, -1.0]"],
+     "theta = [500.0, -1.0] (deploy): theta[0] = 500 is outside theta_bounds[0] = [-45, 55]"),
     # 7: smaller traps
     ("standalone sim with a negative noise", ["-m", "sim_nodes.mdp2d_sim", "--ros-args", "-p",
                                               "sigma_kappa:=-1.0"], "parameter 'sigma_kappa'"),

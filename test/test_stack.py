@@ -93,6 +93,25 @@ def test_fleet_of_three_matches_one_worker(tmp_path, mcem_single):
     assert [r["theta"] for r in stats["iterations"]] == [r["theta"] for r in mcem_single["iterations"]]
 
 
+def test_one_theta_bounds_value_for_the_learner_and_every_controller(tmp_path):
+    """The default box from the learner's theta0 and sigma0, or the config's value, reaches the
+    learner and each worker's controller unchanged."""
+    opts = RunOptions.from_args(_args(tmp_path / "run", workers=3, set=["learner.theta0=[10, -2]"]))
+    plans = opts.plan()
+    want = [-90.0, 110.0, -22.0, 18.0]  # (10, -2) ± 10 max(|theta0|, 0.5 |theta0|)
+    got = {(p.namespace, p.name): p.params.get("theta_bounds") for p in plans}
+    assert got[("", "learner")] == want
+    assert [got[(f"/w{i}", "controller")] for i in range(3)] == [want] * 3
+    assert all("theta_bounds" not in p.params for p in plans if p.name not in ("learner", "controller"))
+    assert all("max_theta_step" not in p.params for p in plans)
+    opts = RunOptions.from_args(_args(tmp_path / "run2", set=[
+        "controller.theta_bounds=[0, 60, -8, 0]", "controller.max_theta_step=[2.0, 0.5]"]))
+    for p in opts.plan():
+        if p.name in ("learner", "controller"):
+            assert p.params["theta_bounds"] == [0.0, 60.0, -8.0, 0.0], p.name
+            assert p.params["max_theta_step"] == [2.0, 0.5], p.name
+
+
 def test_learner_killed_mid_iteration_resumes(tmp_path, processes, rclpy_context):
     import rclpy
     from mcem_msgs.msg import Step

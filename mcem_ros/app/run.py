@@ -21,10 +21,15 @@ from mcem_ros.app import runfolder
 from mcem_ros.core.config import RUN_SECTION, ConfigError, coerce, load_config, node_params, set_param
 from mcem_ros.app.launch import StartError, Stopper, params_file, run_composed, run_processes  # noqa: F401
 from mcem_ros.core.runscope import new_run_id
+from mcem_ros.learning.bounds import ThetaBounds
 from mcem_ros.learning.tasks import format_blocks, get_task, make_policy, parse_blocks
 
 #: what a resumed run may change; everything else is the run's own
 RESUME_FLAGS = ("iterations", "workers", "processes", "executor", "quiet", "no_bag", "bags", "live")
+#: the settings `mcem run` resolves once and gives the learner and every controller
+BOUND_KEYS = ("theta_bounds", "max_theta_step")
+#: the learner settings the box is derived from
+_BOX_INPUTS = BOUND_KEYS + ("algorithm", "theta0", "sigma", "sigma_relative", "episodes_per_iteration")
 #: exit codes of an interrupted run: 128 + the signal
 EXIT_SIGNAL = {2: 130, 15: 143}
 
@@ -140,6 +145,39 @@ class RunOptions:
             raise ConfigError(f"--iterations must be >= 1, got {self.iterations}")
         if self.bags.exists() and not self.bags.is_dir():
             raise ConfigError(f"--bags {self.bags} is a file, not a folder")
+        self.theta_bounds()
+
+    def theta_bounds(self) -> ThetaBounds:
+        """The run's theta_bounds / max_theta_step, which the learner and every controller get:
+        the config's value (the controller's or the learner's section; they may not differ),
+        else the default box from the learner's theta0 and sigma0. ConfigError naming the field."""
+        from mcem_ros.learning.settings import learner_settings
+        task = get_task(self.task)
+        lp, cp = node_params(self.cfg, "learner"), node_params(self.cfg, "controller")
+        given = {}
+        for k in BOUND_KEYS:
+            a, b = cp.get(k), lp.get(k)
+            if a is not None and b is not None and coerce({k: a}) != coerce({k: b}):
+                raise ConfigError(f"controller.{k} = {a} and learner.{k} = {b} differ: set it in one of "
+                                  f"them, `mcem run` gives the learner and the controllers the same value")
+            if a is not None or b is not None:
+                given[k] = a if a is not None else b
+        where = "controller" if any(cp.get(k) is not None for k in BOUND_KEYS) else "learner"
+        try:  # only the settings the box depends on (the node reports any other itself)
+            st = learner_settings({k: v for k, v in {**lp, **given}.items() if k in _BOX_INPUTS}, task)
+            th = np.asarray(st.values["theta0"], dtype=float)
+            bounds = st.bounds(th.size, th)
+            problem = bounds.check_start(th, st.initial_sigma(th))
+        except ValueError as exc:
+            raise ConfigError(f"{where}: {exc}") from None
+        if problem:
+            raise ConfigError(f"{where}: {problem}")
+        epi = int(st.values["episodes_per_iteration"])
+        if bounds.max_step is not None and len(self.workers) > epi:
+            raise ConfigError(f"{where}.max_theta_step with {len(self.workers)} workers and "
+                              f"episodes_per_iteration = {epi}: a worker that misses an iteration "
+                              f"would see a larger step; use at most {epi} workers")
+        return bounds
 
     @property
     def bag_root(self) -> Path:
@@ -149,9 +187,12 @@ class RunOptions:
         """The nodes of this run with their final parameters."""
         task = get_task(self.task)
         common = {"task": self.task, "run_id": self.run_id}
+        b = self.theta_bounds()
+        # one value for the learner and every controller (an empty list is left out: typeless)
+        box = {"theta_bounds": b.pairs(), **({"max_theta_step": b.steps()} if b.max_step is not None else {})}
         use_reward_node = bool(self.run.get("reward_node", False))
         sim_name = self.run.get("sim", task.sim)
-        learner = dict(node_params(self.cfg, "learner"), **common)
+        learner = {**node_params(self.cfg, "learner"), **common, **box}
         learner.update(iterations=self.iterations, workers=self.workers,
                        checkpoint=str(self.out / "checkpoint.npz"),
                        policy_subscribers=1)
@@ -165,7 +206,7 @@ class RunOptions:
             nodes.append(NodePlan(sim_name, ns, sim))
             for extra in self.run.get("extra_nodes", []) or []:
                 nodes.append(NodePlan(extra, ns, dict(node_params(self.cfg, extra), **common)))
-            nodes.append(NodePlan("controller", ns, dict(node_params(self.cfg, "controller"), **common)))
+            nodes.append(NodePlan("controller", ns, {**node_params(self.cfg, "controller"), **common, **box}))
             if use_reward_node:
                 nodes.append(NodePlan("reward", ns, dict(node_params(self.cfg, "reward"), **common)))
         if self.record:
@@ -327,6 +368,7 @@ def run_stack(opts: RunOptions) -> int:
         bar.write(f"run {opts.run_id} {what}: {opts.out}" +
                   (f", bag {opts.segment}" if opts.segment else ", no bag"))
         bar.write(learning_summary(opts))
+        bar.write(f"learner and controllers: {opts.theta_bounds().describe()}")
         if meta["value_theta0"] is not None and not opts.resume:
             bar.write(f"value of theta0 {np.round(evaluator.theta0, 4).tolist()}: "
                       f"{meta['value_theta0']:.4f}")

@@ -120,25 +120,27 @@ class ThetaBounds:
         return f"theta_bounds {box}; max_theta_step {step}"
 
     # -- the test of "inside" and the clip ------------------------------------------------------
-    def violation(self, theta: np.ndarray, sigma: np.ndarray,
-                  last: Optional[np.ndarray] = None) -> Optional[Tuple[str, str]]:
+    def violation(self, theta: np.ndarray, sigma: np.ndarray, last: Optional[np.ndarray] = None,
+                  names: Tuple[str, str] = ("theta", "sigma")) -> Optional[Tuple[str, str]]:
         """(kind, text) of the first rule ``theta`` / ``sigma`` breaks (kind: theta_bounds,
-        max_theta_step or sigma), or None. ``last``: the last accepted theta (None: none yet)."""
+        max_theta_step or sigma), or None. ``last``: the last accepted theta (None: none yet);
+        ``names``: what the text calls theta and sigma."""
+        th, sg = names
         out = np.flatnonzero((theta < self.low) | (theta > self.high))
         if out.size:
             k = int(out[0])
-            return BOUNDS, (f"theta[{k}] = {theta[k]:.6g} is outside theta_bounds[{k}] = "
+            return BOUNDS, (f"{th}[{k}] = {theta[k]:.6g} is outside theta_bounds[{k}] = "
                             f"[{self.low[k]:.6g}, {self.high[k]:.6g}]")
         if self.max_step is not None and last is not None:
             far = np.flatnonzero(np.abs(theta - last) > self.max_step)
             if far.size:
                 k = int(far[0])
-                return STEP, (f"theta[{k}] = {theta[k]:.6g} moves {abs(theta[k] - last[k]):.6g} from the "
+                return STEP, (f"{th}[{k}] = {theta[k]:.6g} moves {abs(theta[k] - last[k]):.6g} from the "
                               f"last accepted {last[k]:.6g}, max_theta_step[{k}] = {self.max_step[k]:.6g}")
         wide = np.flatnonzero(sigma > self.half_width)
         if wide.size:
             k = int(wide[0])
-            return SIGMA, (f"sigma[{k}] = {sigma[k]:.6g} exceeds half the width of theta_bounds[{k}], "
+            return SIGMA, (f"{sg}[{k}] = {sigma[k]:.6g} exceeds half the width of theta_bounds[{k}], "
                            f"{self.half_width[k]:.6g}")
         return None
 
@@ -146,8 +148,8 @@ class ThetaBounds:
         """Why a learner cannot start from ``theta0``, ``sigma0`` inside these bounds ('' = it can)."""
         if np.shape(theta0) != (self.n,):
             return f"theta_bounds are for {self.n} parameters, theta0 has {np.size(theta0)}"
-        bad = self.violation(np.asarray(theta0, float), np.asarray(sigma0, float))
-        return "" if bad is None else f"{bad[1]} (theta0, sigma0)"
+        bad = self.violation(np.asarray(theta0, float), np.asarray(sigma0, float), names=("theta0", "sigma0"))
+        return "" if bad is None else bad[1]
 
     @property
     def half_width(self) -> np.ndarray:

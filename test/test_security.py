@@ -1,0 +1,48 @@
+"""Bounded harm on a shared ROS domain: an injected policy is not run; the SROS2 policy covers
+each node's endpoints exactly; security switched on without DDS Security is one clear line."""
+from __future__ import annotations
+
+import pytest
+from rcl_interfaces.msg import Log
+from rclpy.qos import QoSDurabilityPolicy, QoSProfile, QoSReliabilityPolicy
+
+from conftest import wait_for
+from mcem_msgs.msg import EpisodeEvent, PolicyParams, Step
+from mcem_ros.nodes.common import QOS_LATCHED, QOS_STEPS
+
+RUN_ID = "runa1"
+
+
+@pytest.mark.parametrize("run_id", ["copy", "empty"])
+def test_a_second_process_cannot_make_the_controller_run_its_theta(processes, ros, run_id):
+    """The learner's assignment runs; a second process that publishes `policy` with theta =
+    [500, 500] (the run id copied from the learner's message, or none) is rejected by the
+    controller's theta_bounds: the assigned episode goes on and the injected one never starts."""
+    node, spin = ros
+    processes.python("-m", "sim_nodes.mdp2d_sim")
+    processes.python("-m", "mcem_ros.nodes.controller", "--ros-args", "-p", f"run_id:={RUN_ID}",
+                     "-p", "state_timeout:=30.0")
+    steps, events, logs = [], [], []
+    node.create_subscription(Step, "steps", steps.append, QOS_STEPS)
+    node.create_subscription(EpisodeEvent, "episode", events.append, QOS_STEPS)
+    node.create_subscription(Log, "/rosout", logs.append, QoSProfile(
+        depth=1000, reliability=QoSReliabilityPolicy.RELIABLE, durability=QoSDurabilityPolicy.TRANSIENT_LOCAL))
+    learner = node.create_publisher(PolicyParams, "policy", QOS_LATCHED)
+    wait_for(lambda: learner.get_subscription_count() >= 1, 60, "the controller's policy subscription", spin)
+    m = PolicyParams(run_id=RUN_ID, iteration=0, episode_id=0, horizon=10**6, run_seed=3, theta=[5.0, -1.0],
+                     sigma=[0.5, 0.5], block_sizes=[2], algorithm="mcem", exploration="episode")
+    m.header.stamp = node.get_clock().now().to_msg()
+    learner.publish(m)
+    wait_for(lambda: len(steps) > 20, 60, "steps of the assigned episode", spin)
+    injector = processes.python("test/policy_injector.py", run_id, "500", "500")
+    rejected = "policy for episode 900 rejected (theta[0] = 500 is outside theta_bounds[0] = [-45, 55])"
+    wait_for(lambda: any(lg.name == "controller" and rejected in lg.msg for lg in logs)
+             or any(e.episode_id == 900 for e in events) or injector.poll() is not None, 60,
+             "the controller to reject the injected policy", spin)
+    assert injector.poll() is None, injector.stdout.read()
+    assert not any(e.episode_id == 900 for e in events), "the injected policy was run"
+    n = len(steps)
+    wait_for(lambda: len(steps) > n + 20, 60, "the assigned episode to go on", spin)
+    assert {s.episode_id for s in steps} == {0}
+    assert [(e.event, e.episode_id) for e in events] == [(EpisodeEvent.START, 0)]
+    assert max(abs(s.u_raw[0]) for s in steps) < 50.0  # theta (5, -1) on states near (1, 0)

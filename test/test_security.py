@@ -2,11 +2,15 @@
 each node's endpoints exactly; security switched on without DDS Security is one clear line."""
 from __future__ import annotations
 
+import os
+import subprocess
+import sys
+
 import pytest
 from rcl_interfaces.msg import Log
 from rclpy.qos import QoSDurabilityPolicy, QoSProfile, QoSReliabilityPolicy
 
-from conftest import wait_for
+from conftest import REPO, wait_for
 from mcem_msgs.msg import EpisodeEvent, PolicyParams, Step
 from mcem_ros.nodes.common import QOS_LATCHED, QOS_STEPS
 
@@ -46,3 +50,57 @@ def test_a_second_process_cannot_make_the_controller_run_its_theta(processes, ro
     assert {s.episode_id for s in steps} == {0}
     assert [(e.event, e.episode_id) for e in events] == [(EpisodeEvent.START, 0)]
     assert max(abs(s.u_raw[0]) for s in steps) < 50.0  # theta (5, -1) on states near (1, 0)
+
+
+def _keystore(tmp_path):
+    """A keystore whose root enclave holds placeholder files (enough for rcl to ask the middleware
+    for a secured participant)."""
+    from mcem_ros.nodes.security import ENCLAVE_FILES
+    enclaves = tmp_path / "keystore" / "enclaves"
+    enclaves.mkdir(parents=True)
+    for name in ENCLAVE_FILES:
+        (enclaves / name).write_text("placeholder\n")
+    return tmp_path / "keystore"
+
+
+@pytest.mark.parametrize("with_keystore", [False, True])
+@pytest.mark.parametrize("what", ["mcem run", "controller node"])
+def test_security_enabled_without_dds_security_is_one_line_and_exit_2(tmp_path, what, with_keystore):
+    """ROS_SECURITY_ENABLE=true on the PyPI Fast DDS: without a keystore rcl would run the node
+    unsecured without a word, with one Fast DDS raises a traceback; both are one line and exit 2,
+    and `mcem run` creates nothing."""
+    env = dict(os.environ, ROS_SECURITY_ENABLE="true", PYTHONUNBUFFERED="1")
+    if with_keystore:
+        env.update(ROS_SECURITY_KEYSTORE=str(_keystore(tmp_path)), ROS_SECURITY_STRATEGY="Enforce")
+    out = tmp_path / "run"
+    argv = (["-m", "mcem_ros.cli", "run", str(REPO / "config" / "mdp2d.yaml"), "--out", str(out),
+             "--bags", str(tmp_path / "bags"), "--iterations", "1"] if what == "mcem run"
+            else ["-m", "mcem_ros.nodes.controller"])
+    proc = subprocess.run([sys.executable, *argv], cwd=tmp_path, env=env, capture_output=True, text=True,
+                          timeout=120, stdin=subprocess.DEVNULL)
+    lines = [ln for ln in (proc.stderr + proc.stdout).splitlines() if ln.strip()]
+    assert proc.returncode == 2, proc.stderr
+    assert len(lines) == 1, lines
+    assert "ROS_SECURITY_ENABLE=true, but the middleware (rmw_fastrtps_cpp) has no DDS Security" in lines[0]
+    assert "unset ROS_SECURITY_ENABLE" in lines[0] and "docs/security.md" in lines[0]
+    assert not out.exists() and not (tmp_path / "bags").exists()
+
+
+def test_the_middleware_check_leaves_the_environment_as_it_was(monkeypatch):
+    from mcem_ros.nodes.security import SecurityError, check_security, security_error
+    monkeypatch.delenv("ROS_SECURITY_ENABLE", raising=False)
+    check_security()  # security off: nothing to check
+    assert security_error(RuntimeError("failed to initialize rcl")) is None
+    monkeypatch.setenv("ROS_SECURITY_ENABLE", "true")
+    monkeypatch.setenv("ROS_SECURITY_STRATEGY", "Permissive")
+    monkeypatch.delenv("ROS_SECURITY_KEYSTORE", raising=False)
+    before = dict(os.environ)
+    with pytest.raises(SecurityError, match="has no DDS Security"):
+        check_security()
+    assert dict(os.environ) == before
+    # rcl's own refusal (e.g. a missing enclave under Enforce on a ROS 2 install) is one line too
+    err = security_error(RuntimeError("failed to initialize rcl: SECURITY ERROR: directory '/ks/enclaves' "
+                                      "does not exist., at /project/src/rcl/security.c:202"))
+    assert "\n" not in str(err) and "directory '/ks/enclaves' does not exist." in str(err)
+    assert "ROS_SECURITY_KEYSTORE=(unset), ROS_SECURITY_STRATEGY=Permissive" in str(err)
+    assert "create_enclave" in str(err) and "security.c" not in str(err)

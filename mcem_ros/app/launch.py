@@ -79,12 +79,34 @@ def _make_node(plan: Any, context: Any) -> Any:
         node = klass(namespace=plan.namespace or "/", parameter_overrides=overrides, context=context)
     except (ParameterError, ValueError) as exc:
         raise StartError(str(exc)) from None
+    except RuntimeError as exc:  # rcl refused the node: with security on, one line
+        _raise_security_error(exc)
+        raise
     try:
         check_overrides(node)
     except ParameterError as exc:
         node.destroy_node()
         raise StartError(str(exc)) from None
     return node
+
+
+def _raise_security_error(exc: BaseException) -> None:
+    """StartError with the one line of an rcl error while ROS_SECURITY_ENABLE=true."""
+    from mcem_ros.nodes.security import security_error
+    if (err := security_error(exc)) is not None:
+        raise StartError(str(err)) from None
+
+
+def _init(context: Any, args: List[str]) -> None:
+    """rclpy.init of this process's context (signals are handled here); an rcl refusal
+    while security is on is one line (StartError)."""
+    import rclpy
+    from rclpy.signals import SignalHandlerOptions
+    try:
+        rclpy.init(context=context, args=args, signal_handler_options=SignalHandlerOptions.NO)
+    except RuntimeError as exc:
+        _raise_security_error(exc)
+        raise
 
 
 def realtime_isolation(plan: Any) -> str:
@@ -132,16 +154,13 @@ class ExecutorThread:
 def run_composed(opts: Any, progress: Progress, stopper: Stopper) -> str:
     """All nodes on one executor, but a realtime controller in its own process (or thread, see
     :func:`realtime_isolation`); returns 'finished', 'interrupted' or what went wrong."""
-    import rclpy
     from rclpy.context import Context
-    from rclpy.signals import SignalHandlerOptions
     from mcem_ros.nodes.common import all_acked, make_executor
 
     ctx = Context()
     # signals are handled here (between spin slices), so the run folder is always written
     # the progress display says what INFO logs would; warnings and errors still show
-    rclpy.init(context=ctx, args=["--ros-args", "--log-level", "warn"],
-               signal_handler_options=SignalHandlerOptions.NO)
+    _init(ctx, ["--ros-args", "--log-level", "warn"])
     nodes: List[Any] = []
     threads: List[ExecutorThread] = []
     procs: List[Tuple[Any, subprocess.Popen]] = []
@@ -285,7 +304,6 @@ def run_processes(opts: Any, progress: Progress, stopper: Stopper,
     """Every node its own process; the monitor relays `stats`. Returns the run's status."""
     import rclpy
     from rclpy.context import Context
-    from rclpy.signals import SignalHandlerOptions
     from mcem_msgs.msg import IterationStats, PolicyParams
     from mcem_ros.nodes.common import QOS_ASSIGNMENTS, QOS_HISTORY, make_executor
     from mcem_ros.core.runscope import RunScope
@@ -296,7 +314,7 @@ def run_processes(opts: Any, progress: Progress, stopper: Stopper,
     logs = opts.out / "logs"
     logs.mkdir(exist_ok=True)
     ctx = Context()
-    rclpy.init(context=ctx, args=[], signal_handler_options=SignalHandlerOptions.NO)
+    _init(ctx, [])
     node = rclpy.create_node("mcem_run_monitor", context=ctx)
     scope = RunScope(opts.run_id)
     seen: set = set()

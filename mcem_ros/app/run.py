@@ -331,6 +331,8 @@ def run_stack(opts: RunOptions) -> int:
     StartError (a node refused its parameters) propagates after the folder this start created
     is removed again.
     """
+    from mcem_ros.nodes.security import check_security
+    check_security()  # ROS_SECURITY_ENABLE=true without DDS Security: one line, nothing created
     evaluator = Evaluator(opts)  # bad features / theta0 are found before anything is created
     created = [_first_missing(p) for p in (opts.out, opts.bag_root) if not p.exists()]
     opts.out.mkdir(parents=True, exist_ok=True)

@@ -217,10 +217,19 @@ def run_node(factory: Callable[[], Node], prog: str, description: Optional[str],
                "-r __ns:=/robot1")
     parser.parse_args(remove_ros_args(argv)[1:])
     from rclpy.signals import SignalHandlerOptions
+    from mcem_ros.nodes.security import check_security, security_error
     # SIGINT and SIGTERM both end the node cleanly (close() runs, e.g. the recorder drains);
     # installed explicitly, so that a node started with SIGINT ignored (a background job of a
     # script) still stops on it
-    rclpy.init(args=argv, signal_handler_options=SignalHandlerOptions.NO)
+    try:
+        check_security()  # ROS_SECURITY_ENABLE=true on a middleware without DDS Security
+        rclpy.init(args=argv, signal_handler_options=SignalHandlerOptions.NO)
+    except (ValueError, RuntimeError) as exc:  # rclpy's RCLError is a RuntimeError
+        err = exc if isinstance(exc, ValueError) else security_error(exc)
+        if err is None:
+            raise
+        print(f"error: {err}", file=sys.stderr)
+        return 2
     parent = os.getppid()
     stop: List[int] = []
     previous = {s: signal.signal(s, lambda signum, _f: stop.append(signum))
@@ -234,6 +243,11 @@ def run_node(factory: Callable[[], Node], prog: str, description: Optional[str],
                    executor_kind=getattr(node, "executor_kind", "events"))
     except (ParameterError, ValueError) as exc:
         print(f"error: {exc}", file=sys.stderr)
+        code = 2
+    except RuntimeError as exc:  # node creation refused by rcl: with security on, one line
+        if (err := security_error(exc)) is None:
+            raise
+        print(f"error: {err}", file=sys.stderr)
         code = 2
     except (KeyboardInterrupt, ExternalShutdownException):
         pass

@@ -1,4 +1,5 @@
-"""`mcem`: run the learning stack, update offline from bags, inspect bags, run the experiments."""
+"""`mcem`: run the learning stack, update offline from bags, inspect bags, run the experiments,
+write the SROS2 policy of a run."""
 from __future__ import annotations
 
 import argparse
@@ -53,6 +54,8 @@ def main(argv: Optional[List[str]] = None) -> int:
 
     from mcem_ros.bag.cli import add_commands
     add_commands(sub)
+    from mcem_ros.app.security import add_commands as add_security
+    add_security(sub)
     try:
         from mcem_ros.experiments.cli import add_commands as add_experiments
         add_experiments(sub)

@@ -8,7 +8,7 @@ from mcem_ros.learning.cmaes import CmaLearner
 from mcem_ros.learning.learner import Learner
 from mcem_ros.learning.rollout import rollout
 from mcem_ros.learning.schedules import FixedSchedule
-from mcem_ros.learning.settings import LearnerSettings, build_learner
+from mcem_ros.learning.settings import LearnerSettings, box_settings, build_learner
 from mcem_ros.learning.tasks import get_task, make_policy
 
 TASK = get_task("mdp2d")
@@ -127,3 +127,15 @@ def test_settings_rows_build_the_bounds_of_both_learners():
         st.replace(algorithm="cma")
     with pytest.raises(ValueError, match="theta_bounds has 3 values"):
         build_learner(st.replace(theta_bounds=[1.0, 2.0, 3.0]), POLICY)
+
+
+def test_the_box_alone_needs_no_other_learner_setting():
+    """The controller and `mcem run` take the box from the settings it depends on: Robba's task
+    gamma 0.99 with the table's delta 0.99 would fail the learner's gamma < delta check."""
+    robba = get_task("robba")
+    b = box_settings({}, robba).bounds(4, robba.theta0)
+    assert b.pairs()[:2] == [-9.0, 11.0]  # 1 ± 10 max(1, 0.5)
+    with pytest.raises(ValueError, match=r"theta_bounds = 'x': must be a list of finite numbers"):
+        box_settings({"theta_bounds": "x"}, robba)
+    with pytest.raises(ValueError, match="not with algorithm cma"):
+        box_settings({"algorithm": "cma", "max_theta_step": [1.0]}, robba)

@@ -5,8 +5,10 @@ from __future__ import annotations
 import os
 import subprocess
 import sys
+import time
 
 import pytest
+import rclpy
 from rcl_interfaces.msg import Log
 from rclpy.qos import QoSDurabilityPolicy, QoSProfile, QoSReliabilityPolicy
 
@@ -104,3 +106,106 @@ def test_the_middleware_check_leaves_the_environment_as_it_was(monkeypatch):
     assert "\n" not in str(err) and "directory '/ks/enclaves' does not exist." in str(err)
     assert "ROS_SECURITY_KEYSTORE=(unset), ROS_SECURITY_STRATEGY=Permissive" in str(err)
     assert "create_enclave" in str(err) and "security.c" not in str(err)
+
+
+#: what every ROS 2 node has besides its own endpoints (rclpy's logging, parameter events,
+#: parameter and type description services; ~ = the node's own name): ignored when comparing a
+#: node's endpoints with its policy, required in the policy (SROS2 would refuse them otherwise)
+BUILTIN = {"publish": {"/rosout", "/parameter_events"}, "subscribe": set(), "request": set(),
+           "reply": {"~/describe_parameters", "~/get_parameter_types", "~/get_parameters",
+                     "~/get_type_description", "~/list_parameters", "~/set_parameters",
+                     "~/set_parameters_atomically"}}
+
+
+def _builtin(kind, ns, name):
+    own = f"{ns.rstrip('/')}/{name}"
+    return {own + n[1:] if n.startswith("~") else n for n in BUILTIN[kind]}
+
+
+def _graph_differences(probe, profiles):
+    """What differs between the ROS graph (every node but ``probe``: enclave, publishers,
+    subscriptions, services, clients) and the policy's profiles; [] when they agree."""
+    graph = {(ns, name): enclave for name, ns, enclave in probe.get_node_names_and_namespaces_with_enclaves()
+             if name != probe.get_name()}
+    want = {(p.namespace, p.node): p for p in profiles}
+    diff = [f"node {k} is not in the policy" for k in sorted(set(graph) - set(want))]
+    diff += [f"node {k} of the policy is not running" for k in sorted(set(want) - set(graph))]
+    for (ns, name) in sorted(set(graph) & set(want)):
+        prof = want[(ns, name)]
+        if graph[(ns, name)] != prof.enclave:
+            diff.append(f"{ns} {name}: enclave {graph[(ns, name)]}, policy {prof.enclave}")
+        try:
+            got = {"publish": probe.get_publisher_names_and_types_by_node(name, ns),
+                   "subscribe": probe.get_subscriber_names_and_types_by_node(name, ns),
+                   "reply": probe.get_service_names_and_types_by_node(name, ns),
+                   "request": probe.get_client_names_and_types_by_node(name, ns)}
+        except Exception as exc:  # the node left the graph meanwhile
+            diff.append(f"{ns} {name}: {exc}")
+            continue
+        for kind, pairs in got.items():
+            builtin = _builtin(kind, ns, name)
+            names = {t for t, _ in pairs}
+            if not builtin <= prof.names[kind]:
+                diff.append(f"{ns} {name} {kind}: the policy lacks {sorted(builtin - prof.names[kind])}")
+            if names - builtin != prof.names[kind] - builtin:
+                diff.append(f"{ns} {name} {kind}: graph {sorted(names - builtin)}, policy "
+                            f"{sorted(prof.names[kind] - builtin)}")
+    return diff
+
+
+@pytest.mark.parametrize("how", [["--workers", "2"], ["--workers", "2", "--processes"],
+                                 ["--set", "controller.mode=realtime", "--set", "mdp2d_sim.mode=realtime"]],
+                         ids=["composed", "processes", "realtime controller in its own process"])
+def test_the_policy_gives_each_node_exactly_its_topics_and_services(tmp_path, processes, rclpy_context, how):
+    """`mcem security policy` for a run, compared with that run's ROS graph: each node runs in its
+    policy's enclave, and has exactly the publishers, subscriptions, services and clients of its
+    profile (besides the built-in ones, which the profile must hold too)."""
+    from mcem_ros.app.security import read_policy
+    config = str(REPO / "config" / "mdp2d.yaml")
+    policy = tmp_path / "policy.xml"
+    made = subprocess.run([sys.executable, "-m", "mcem_ros.cli", "security", "policy", config, *how, "--out",
+                           str(policy)], capture_output=True, text=True, timeout=120)
+    assert made.returncode == 0, made.stderr
+    profiles = read_policy(policy.read_text())
+    run = processes.python("-m", "mcem_ros.cli", "run", config, *how, "--iterations", "100000", "--quiet",
+                           "--out", str(tmp_path / "run"), "--bags", str(tmp_path / "bags"))
+    probe = rclpy.create_node("policy_probe", context=rclpy_context)
+    ex = rclpy.executors.SingleThreadedExecutor(context=rclpy_context)
+    ex.add_node(probe)
+    diff = ["the run has not started"]
+    deadline = time.monotonic() + 120
+    while diff and time.monotonic() < deadline and run.poll() is None:
+        ex.spin_once(timeout_sec=0.2)
+        diff = _graph_differences(probe, profiles)
+    assert run.poll() is None, run.stdout.read()
+    assert diff == []
+    assert len(profiles) == (7 if "--processes" in how else 6 if "2" in how else 4)
+    ex.shutdown()
+    probe.destroy_node()
+
+
+@pytest.mark.parametrize("task", ["mdp2d", "helicopter", "robba"])
+def test_the_shipped_policies_are_those_of_the_shipped_configs(monkeypatch, tmp_path, task):
+    """docs/security/<task>.policy.xml is what `mcem security policy config/<task>.yaml
+    --processes` writes now, in sros2's policy format (version 0.2.0: enclaves of profiles of
+    topics / services lists, each ALLOW for one access)."""
+    import xml.etree.ElementTree as ET
+    from mcem_ros.cli import main
+    monkeypatch.chdir(REPO)
+    out = tmp_path / "policy.xml"
+    assert main(["security", "policy", f"config/{task}.yaml", "--processes", "--out", str(out)]) == 0
+    shipped = REPO / "docs" / "security" / f"{task}.policy.xml"
+    assert out.read_text() == shipped.read_text(), f"rewrite {shipped} with the command above"
+    root = ET.fromstring(shipped.read_text())
+    assert root.tag == "policy" and root.attrib == {"version": "0.2.0"}
+    assert [e.tag for e in root] == ["enclaves"]
+    for enclave in root[0]:
+        assert enclave.tag == "enclave" and enclave.get("path", "").startswith("/mcem_ros/")
+        assert [e.tag for e in enclave] == ["profiles"]
+        for profile in enclave[0]:
+            assert profile.tag == "profile" and set(profile.attrib) == {"ns", "node"}
+            for group in profile:
+                allowed = {"topics": {"publish", "subscribe"}, "services": {"reply", "request"}}[group.tag]
+                assert len(group.attrib) == 1 and set(group.attrib) <= allowed
+                assert set(group.attrib.values()) == {"ALLOW"} and len(group)
+                assert {e.tag for e in group} == {group.tag[:-1]}

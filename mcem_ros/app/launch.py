@@ -33,6 +33,19 @@ NODE_CLASSES = {
 
 Progress = Callable[[Dict[str, Any]], None]
 
+#: the SROS2 enclave of the `mcem run` process (its composed nodes, or the monitor of a
+#: --processes run); a node in a process of its own has :func:`enclave_of` (docs/security.md)
+RUN_ENCLAVE = "/mcem_ros/mcem_run"
+#: the node a --processes run reads `stats` with
+MONITOR = "mcem_run_monitor"
+
+
+def enclave_of(name: str, namespace: str) -> str:
+    """The enclave of node ``name`` of ``namespace`` in a process of its own:
+    /mcem_ros/<namespace>/<name>."""
+    parts = [p for p in namespace.split("/") if p]
+    return "/" + "/".join(["mcem_ros", *parts, name])
+
 
 class StartError(ValueError):
     """A node refused its parameters at start; the message is the node's one line."""
@@ -98,8 +111,8 @@ def _raise_security_error(exc: BaseException) -> None:
 
 
 def _init(context: Any, args: List[str]) -> None:
-    """rclpy.init of this process's context (signals are handled here); an rcl refusal
-    while security is on is one line (StartError)."""
+    """rclpy.init of this process's context (signals are handled here; its SROS2 enclave is
+    RUN_ENCLAVE); an rcl refusal while security is on is one line (StartError)."""
     import rclpy
     from rclpy.signals import SignalHandlerOptions
     try:
@@ -160,7 +173,7 @@ def run_composed(opts: Any, progress: Progress, stopper: Stopper) -> str:
     ctx = Context()
     # signals are handled here (between spin slices), so the run folder is always written
     # the progress display says what INFO logs would; warnings and errors still show
-    _init(ctx, ["--ros-args", "--log-level", "warn"])
+    _init(ctx, ["--ros-args", "--log-level", "warn", "--enclave", RUN_ENCLAVE])
     nodes: List[Any] = []
     threads: List[ExecutorThread] = []
     procs: List[Tuple[Any, subprocess.Popen]] = []
@@ -291,7 +304,8 @@ def _last_error(log: Path) -> str:
 def _spawn(p: Any, pfile: Path, logs: Path) -> subprocess.Popen:
     """Start the node of plan ``p`` as its own process, its output in ``logs``."""
     module = NODE_CLASSES[p.name][0]
-    args = [sys.executable, "-m", module, "--ros-args", "--params-file", str(pfile)]
+    args = [sys.executable, "-m", module, "--ros-args", "--params-file", str(pfile),
+            "--enclave", enclave_of(p.name, p.namespace)]  # its SROS2 identity (docs/security.md)
     if p.namespace:
         args += ["-r", f"__ns:={p.namespace}"]
     with open(logs / f"{_tag(p)}.log", "w") as log:
@@ -314,8 +328,8 @@ def run_processes(opts: Any, progress: Progress, stopper: Stopper,
     logs = opts.out / "logs"
     logs.mkdir(exist_ok=True)
     ctx = Context()
-    _init(ctx, [])
-    node = rclpy.create_node("mcem_run_monitor", context=ctx)
+    _init(ctx, ["--ros-args", "--enclave", RUN_ENCLAVE])
+    node = rclpy.create_node(MONITOR, context=ctx)
     scope = RunScope(opts.run_id)
     seen: set = set()
 

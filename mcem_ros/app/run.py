@@ -28,8 +28,6 @@ from mcem_ros.learning.tasks import format_blocks, get_task, make_policy, parse_
 RESUME_FLAGS = ("iterations", "workers", "processes", "executor", "quiet", "no_bag", "bags", "live")
 #: the settings `mcem run` resolves once and gives the learner and every controller
 BOUND_KEYS = ("theta_bounds", "max_theta_step")
-#: the learner settings the box is derived from
-_BOX_INPUTS = BOUND_KEYS + ("algorithm", "theta0", "sigma", "sigma_relative", "episodes_per_iteration")
 #: exit codes of an interrupted run: 128 + the signal
 EXIT_SIGNAL = {2: 130, 15: 143}
 
@@ -151,7 +149,7 @@ class RunOptions:
         """The run's theta_bounds / max_theta_step, which the learner and every controller get:
         the config's value (the controller's or the learner's section; they may not differ),
         else the default box from the learner's theta0 and sigma0. ConfigError naming the field."""
-        from mcem_ros.learning.settings import learner_settings
+        from mcem_ros.learning.settings import box_settings
         task = get_task(self.task)
         lp, cp = node_params(self.cfg, "learner"), node_params(self.cfg, "controller")
         given = {}
@@ -163,8 +161,8 @@ class RunOptions:
             if a is not None or b is not None:
                 given[k] = a if a is not None else b
         where = "controller" if any(cp.get(k) is not None for k in BOUND_KEYS) else "learner"
-        try:  # only the settings the box depends on (the node reports any other itself)
-            st = learner_settings({k: v for k, v in {**lp, **given}.items() if k in _BOX_INPUTS}, task)
+        try:  # only the settings the box depends on (the nodes report any other themselves)
+            st = box_settings({**lp, **given}, task)
             th = np.asarray(st.values["theta0"], dtype=float)
             bounds = st.bounds(th.size, th)
             problem = bounds.check_start(th, st.initial_sigma(th))
@@ -172,8 +170,8 @@ class RunOptions:
             raise ConfigError(f"{where}: {exc}") from None
         if problem:
             raise ConfigError(f"{where}: {problem}")
-        epi = int(st.values["episodes_per_iteration"])
-        if bounds.max_step is not None and len(self.workers) > epi:
+        epi = lp.get("episodes_per_iteration", st.values["episodes_per_iteration"])
+        if bounds.max_step is not None and isinstance(epi, int) and len(self.workers) > epi:
             raise ConfigError(f"{where}.max_theta_step with {len(self.workers)} workers and "
                               f"episodes_per_iteration = {epi}: a worker that misses an iteration "
                               f"would see a larger step; use at most {epi} workers")

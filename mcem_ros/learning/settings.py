@@ -141,6 +141,16 @@ def _check(f: Field, v: Any, where: str) -> Any:
     return v
 
 
+#: the settings the box of theta (theta_bounds, max_theta_step) depends on
+BOX_FIELDS = ("algorithm", "theta0", "sigma", "sigma_relative", "theta_bounds", "max_theta_step")
+
+
+def _check_box(vals: Mapping[str, Any], where: str) -> None:
+    if vals["algorithm"] == "cma" and vals["max_theta_step"]:
+        raise ValueError(f"{where}max_theta_step = {vals['max_theta_step']}: not with algorithm "
+                         f"cma (its candidates differ by more than one step); leave it empty")
+
+
 @dataclass(frozen=True)
 class LearnerSettings:
     """Validated learner settings (see :data:`FIELDS` for each one's meaning and range)."""
@@ -179,9 +189,7 @@ class LearnerSettings:
         if vals["algorithm"] == "mcem" and not vals["gamma"] < vals["delta"]:
             raise ValueError(
                 f"{where}gamma = {vals['gamma']}, delta = {vals['delta']}: MCEM needs gamma < delta < 1")
-        if vals["algorithm"] == "cma" and vals["max_theta_step"]:
-            raise ValueError(f"{where}max_theta_step = {vals['max_theta_step']}: not with algorithm "
-                             f"cma (its candidates differ by more than one step); leave it empty")
+        _check_box(vals, where)
         if vals["best_n"] > 0 and vals["reuse_iterations"] > 0:
             raise ValueError(f"{where}best_n = {vals['best_n']} and reuse_iterations = "
                              f"{vals['reuse_iterations']}: exclusive, set one to 0")
@@ -290,6 +298,19 @@ def task_defaults(task: Any) -> Dict[str, Any]:
             "sigma_relative": float(task.sigma_relative)}
 
 
+def box_settings(params: Mapping[str, Any], task: Any, where: str = "") -> LearnerSettings:
+    """Settings with the BOX_FIELDS of ``params`` (each checked as in the table; the others at
+    their defaults and not checked across): what the controller and `mcem run` need for
+    :meth:`LearnerSettings.bounds` without the rest of a learner's settings."""
+    vals = {f.name: f.default for f in FIELDS}
+    vals.update(task_defaults(task))
+    for k in BOX_FIELDS:
+        if k in params:
+            vals[k] = _check(_BY_NAME[k], params[k], where)
+    _check_box(vals, where)
+    return LearnerSettings(vals)
+
+
 def learner_settings(params: Mapping[str, Any], task: Any) -> LearnerSettings:
     """LearnerSettings of a learner's parameters (a config section or the node's parameter
     values; keys that are not settings, e.g. `features` or `workers`, are the node's own)."""
@@ -297,5 +318,6 @@ def learner_settings(params: Mapping[str, Any], task: Any) -> LearnerSettings:
     return LearnerSettings.from_params(given, section=None, defaults=task_defaults(task))
 
 
-__all__ = ["Field", "FIELDS", "field_table", "LearnerSettings", "build_learner", "learner_settings", "open_learner",
+__all__ = ["Field", "FIELDS", "field_table", "LearnerSettings", "box_settings", "build_learner", "learner_settings",
+           "open_learner",
            "task_defaults"]

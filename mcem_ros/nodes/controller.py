@@ -32,7 +32,7 @@ from mcem_ros.nodes.common import (QOS_ASSIGNMENTS, QOS_LATCHED, QOS_RELIABLE, Q
 from mcem_ros.core.runscope import check_run_id
 from mcem_ros.control.supervisor import (IDLE, Command, EpisodeSupervisor, Event, Later, Log, PublishStep,
                                          SafeCommand, SendReset)
-from mcem_ros.learning.settings import learner_settings
+from mcem_ros.learning.settings import box_settings
 from mcem_ros.learning.tasks import TASKS, as_vector, format_blocks, get_task, make_policy, parse_blocks
 
 #: timer ticks kept for timing measurements
@@ -117,8 +117,8 @@ class Controller(Node):
         declare_settings(self, task, only=("theta_bounds", "max_theta_step"))
         n = self.policy.n_theta
         try:
-            self.bounds = learner_settings(settings_values(self, ("theta_bounds", "max_theta_step")),
-                                           task).bounds(n, task.theta0 if len(task.theta0) == n else None)
+            self.bounds = box_settings(settings_values(self, ("theta_bounds", "max_theta_step")),
+                                       task).bounds(n, task.theta0 if len(task.theta0) == n else None)
             self.sup = EpisodeSupervisor(
                 self.runner, mode=self.mode, state_timeout=self.state_timeout,
                 reset_timeout=self.reset_timeout, run_id=run_id,

@@ -52,6 +52,14 @@ def test_a_second_process_cannot_make_the_controller_run_its_theta(processes, ro
     assert {s.episode_id for s in steps} == {0}
     assert [(e.event, e.episode_id) for e in events] == [(EpisodeEvent.START, 0)]
     assert max(abs(s.u_raw[0]) for s in steps) < 50.0  # theta (5, -1) on states near (1, 0)
+    # nor can it widen the box through the controller's parameter service
+    from rclpy.parameter import Parameter
+    from rclpy.parameter_client import AsyncParameterClient
+    client = AsyncParameterClient(node, "controller")
+    wait_for(client.services_are_ready, 60, "the controller's parameter services", spin)
+    fut = client.set_parameters([Parameter("theta_bounds", value=[-1e3, 1e3, -1e3, 1e3])])
+    wait_for(fut.done, 60, "the answer to set_parameters", spin)
+    assert not fut.result().results[0].successful and "read-only" in fut.result().results[0].reason
 
 
 def _keystore(tmp_path):

@@ -112,10 +112,12 @@ def _widen_override(node: Node, name: str, default: Any) -> None:
 _BUILTIN_PARAMETERS = {"use_sim_time", "start_type_description_service"}
 
 
-def declare_settings(node: Node, task: Any, only: Optional[Sequence[str]] = None) -> None:
+def declare_settings(node: Node, task: Any, only: Optional[Sequence[str]] = None,
+                     read_only: bool = False) -> None:
     """The learner's settings (mcem_ros.learning.settings.FIELDS: one table for the node,
     `mcem run`, `mcem offline` and the experiments) as parameters, with the task's defaults
-    (``only``: just these rows, e.g. the controller's theta_bounds)."""
+    (``only``: just these rows, e.g. the controller's theta_bounds; ``read_only``: refused by
+    set_parameters at run time)."""
     from rclpy.parameter import Parameter
     from mcem_ros.learning.settings import FIELDS, task_defaults
 
@@ -128,7 +130,8 @@ def declare_settings(node: Node, task: Any, only: Optional[Sequence[str]] = None
             default = Parameter.Type.DOUBLE_ARRAY  # typed, no default value: empty
         elif f.type == "float":
             default = float(default)
-        declare(node, f.name, default, f.description, lo=f.lo, hi=f.hi, choices=f.choices or None)
+        declare(node, f.name, default, f.description, lo=f.lo, hi=f.hi, choices=f.choices or None,
+                read_only=read_only)
 
 
 def settings_values(node: Node, names: Iterable[str]) -> dict:

@@ -114,7 +114,7 @@ class Controller(Node):
         # theta_bounds / max_theta_step: the learner's settings rows, the default box from the
         # task's theta0 and sigma0 (`mcem run` gives both nodes the same explicit value; other
         # features than the task's need an explicit box)
-        declare_settings(self, task, only=("theta_bounds", "max_theta_step"))
+        declare_settings(self, task, only=("theta_bounds", "max_theta_step"), read_only=True)
         n = self.policy.n_theta
         try:
             self.bounds = box_settings(settings_values(self, ("theta_bounds", "max_theta_step")),

@@ -34,6 +34,10 @@ controller:
     u_low: [-12.0]           # motor voltage (V)
     u_high: [12.0]
     state_timeout: 2.0
+    # theta_bounds: [lo_0, hi_0, lo_1, hi_1, ...]: the box every assignment's theta must lie in
+    # (the learner's updates too: mcem run gives it this value); not set = theta0 +- 10
+    # max(|theta0|, sigma0). On a robot, set the box you have checked. max_theta_step: the
+    # largest change from the last accepted theta (not set = no limit). See docs/security.md
 robba_sim:
   ros__parameters:
     mode: lockstep

@@ -174,7 +174,8 @@ def test_a_lost_worker_hands_its_episodes_on_and_the_run_finishes(tmp_path, proc
                             "--iterations", "8", "--out", str(out), "--bags", str(tmp_path / "bags"),
                             "--quiet", *SMALL)
     try:
-        wait_for(lambda: (out / "checkpoint.npz").exists() or proc.poll() is not None, 120,
+        # stats.json: the first iteration's row (the checkpoint comes first, then its stats)
+        wait_for(lambda: (out / "stats.json").exists() or proc.poll() is not None, 120,
                  "the first iteration")
         sim = _pid_of(marker, "sim_nodes.mdp2d_sim", "__ns:=/w1")
         assert sim > 0 and proc.poll() is None, "the run ended before a worker could be killed"

@@ -119,7 +119,9 @@ def test_processes_die_with_the_parent(tmp_path, processes, sig):
         children = _run_pids(marker)
         assert len(children) >= 4, children  # learner, sim, controller, recorder
         os.kill(proc.pid, sig)
-        wait_for(lambda: not _run_pids(marker), 5, "every node process of the run to end")
+        # (mcem run gives its nodes 10 s to stop cleanly before SIGKILL; on this loaded 2-core
+        # machine a clean stop took 4.5-9.5 s)
+        wait_for(lambda: not _run_pids(marker), 30, "every node process of the run to end")
         proc.wait(10)
         if sig == signal.SIGTERM:
             assert proc.returncode == 143

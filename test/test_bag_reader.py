@@ -17,6 +17,9 @@ from mcem_ros.bag.reconstruct import reconstruct
 from mcem_ros.bag.writer import BagWriter
 
 from bag_helpers import assert_episodes_equal, synthetic_episodes
+from conftest import REPO
+
+MDP2D = REPO / "config" / "mdp2d.yaml"
 
 
 @pytest.fixture
@@ -185,3 +188,125 @@ def test_damaged_summary_falls_back_to_scan(closed_bag, tmp_path):
     f.write_bytes(bytes(data))
     bag = open_bag(dst)
     assert len(list(bag.messages())) == len(recs) and not bag.truncated
+
+
+@pytest.fixture(scope="module")
+def recorded_bag(tmp_path_factory):
+    """A bag recorded by `mcem run` (recorder node, zstd chunks of 4 KiB) and, per chunk of its
+    .mcap file, (offset, length, message index length, its messages) read by the mcap library."""
+    from mcap.records import Chunk, Message
+    from mcap.stream_reader import breakup_chunk
+
+    from mcem_ros.app.run import RunOptions, run_stack
+    from test_stack import _args
+    out = tmp_path_factory.mktemp("recorded") / "run"
+    assert run_stack(RunOptions.from_args(_args(out, iterations=1, no_bag=False, set=[
+        "learner.episodes_per_iteration=5", "mcem_run.evaluation={runs: 0}",
+        "recorder.chunk_kib=4"]))) == 0
+    bag = (out / "bag" / "000").resolve()
+    mcap_file = next(bag.glob("*.mcap"))
+    chunks = []
+    with open(mcap_file, "rb") as f:
+        reader = make_reader(f)
+        for c in reader.get_summary().chunk_indexes:
+            f.seek(c.chunk_start_offset + 9)
+            from mcap.data_stream import ReadDataStream
+            chunk = Chunk.read(ReadDataStream(f))
+            msgs = [(reader.get_summary().channels[m.channel_id].topic, m.log_time, m.data)
+                    for m in breakup_chunk(chunk, validate_crc=True) if isinstance(m, Message)]
+            chunks.append((c.chunk_start_offset, c.chunk_length, c.message_index_length, msgs))
+    assert len(chunks) >= 10 and all(c.compression == "zstd" for c in reader.get_summary().chunk_indexes)
+    return bag, mcap_file, chunks
+
+
+def _flipped(bag, tmp_path, flips):
+    """A copy of bag folder ``bag`` with the bytes at the file offsets of ``flips`` XOR-ed."""
+    dst = tmp_path / "damaged"
+    if dst.exists():
+        shutil.rmtree(dst)
+    shutil.copytree(bag, dst)
+    f = next(dst.glob("*.mcap"))
+    data = bytearray(f.read_bytes())
+    for offset, xor in flips:
+        data[offset] ^= xor
+    f.write_bytes(bytes(data))
+    return dst
+
+
+def _check_damaged(bag_dir, chunks, damaged):
+    """Every message of every chunk not in ``damaged`` comes back, nothing that was not recorded
+    does, in file order; each damaged chunk whose messages are gone is reported with its count
+    (its message index is intact when its flips were not in it)."""
+    bag = open_bag(bag_dir)
+    got = [(m.topic, m.log_time_ns, m.data) for m in bag.messages()]
+    original = [m for c in chunks for m in c[3]]
+    want = [m for k, c in enumerate(chunks) if k not in damaged for m in c[3]]
+    assert set(want) <= set(got), (damaged, bag.damaged)
+    it = iter(original)
+    assert all(any(m == o for o in it) for m in got), "a message that was not recorded"
+    for k in damaged:
+        offset, _, _, msgs = chunks[k]
+        if not set(msgs) <= set(got):
+            assert any(f"chunk at offset {offset} unreadable: skipped" in line for line in bag.damaged), \
+                (k, bag.damaged)
+    return bag
+
+
+def test_damaged_chunks_are_skipped_and_every_other_chunk_is_read(recorded_bag, tmp_path):
+    """One byte flipped at every offset of a chunk's header and at many of its data and message
+    index: never an error, every other chunk's messages, the damaged one reported."""
+    import random
+
+    bag, _, chunks = recorded_bag
+    rng = random.Random(19)
+    reported = 0
+    for k in (0, len(chunks) // 2, len(chunks) - 1):  # the first chunk defines the channels
+        offset, length, index_length, msgs = chunks[k]
+        where = list(range(56)) + rng.sample(range(56, length), 8)
+        where += [length + rng.randrange(index_length) for _ in range(4)]
+        for n, o in enumerate(where):
+            xor = (0xFF, 0x01, rng.randrange(2, 255))[n % 3]  # far, near and anything
+            got = _check_damaged(_flipped(bag, tmp_path, [(offset + o, xor)]), chunks, {k})
+            lost = [line for line in got.damaged if f"offset {offset} " in line]
+            if lost and o < length:  # its message index is intact: the count is known
+                assert f"skipped, {len(msgs)} messages lost" in lost[0], lost
+                reported += 1
+    assert reported >= 60  # most flips make the chunk unreadable; the rest leave it intact
+
+
+def test_flips_in_several_chunks_lose_only_those_chunks(recorded_bag, tmp_path):
+    import random
+
+    bag, _, chunks = recorded_bag
+    rng = random.Random(7)
+    for _ in range(12):
+        damaged = set(rng.sample(range(len(chunks)), 3))
+        damaged.add(min(min(damaged) + 1, len(chunks) - 1))  # two neighbours too
+        flips = [(chunks[k][0] + rng.randrange(chunks[k][1]), rng.randrange(1, 256)) for k in damaged]
+        _check_damaged(_flipped(bag, tmp_path, flips), chunks, damaged)
+
+
+def test_bag_info_offline_and_reuse_report_the_skipped_chunk(recorded_bag, tmp_path, capsys):
+    from mcem_ros.bag.reconstruct import reconstruct, seed_from_bags
+    from mcem_ros.cli import main
+    from mcem_ros.learning.settings import build_learner, learner_settings
+    from mcem_ros.learning.tasks import get_task, make_policy
+
+    bag, _, chunks = recorded_bag
+    offset, length, _, msgs = chunks[len(chunks) // 2]
+    damaged = _flipped(bag, tmp_path, [(offset + length // 2, 0x5A)])  # inside its zstd data
+    line = f"chunk at offset {offset} unreadable: skipped, {len(msgs)} messages lost"
+    assert main(["bag", "info", str(damaged)]) == 0
+    out = capsys.readouterr()
+    assert line in out.out and "Traceback" not in out.out + out.err
+    assert main(["offline", str(damaged), "--config", str(MDP2D), "--out", str(tmp_path / "t.yaml")]) == 0
+    out = capsys.readouterr()
+    warnings = [ln for ln in out.err.splitlines() if ln.strip()]
+    assert len(warnings) == 1 and line in warnings[0], out.err
+    rec = reconstruct(damaged)
+    assert 0 < len(rec.episodes) < 10 and len(rec.damaged) == 1
+    task = get_task("mdp2d")
+    learner = build_learner(learner_settings({"reuse_iterations": 1}, task), make_policy(task.blocks, 2),
+                            theta0=list(task.theta0))
+    added, lines = seed_from_bags(learner, [damaged])
+    assert added == len(rec.episodes) and lines == rec.damaged

@@ -3,6 +3,7 @@ no file created or changed."""
 from __future__ import annotations
 
 import os
+import stat
 import subprocess
 import sys
 from pathlib import Path
@@ -41,10 +42,32 @@ def scratch(tmp_path_factory) -> Path:
             for topic, msgtype, data, stamp in records_for(synthetic_episodes(3, seed=seed),
                                                            run_id=rid, start_ns=t0):
                 w.write(topic, msgtype, data, stamp)
+    _unsafe_bags(d)
     return d
 
 
+def _unsafe_bags(d: Path) -> None:
+    """Bag folders whose files are not regular files inside them (next to a good bag)."""
+    import shutil
+    import yaml
+    good = d / "mixed"
+    shutil.copy(good / "mixed.mcap", d / "outside.mcap")
+    meta = yaml.safe_load((good / "metadata.yaml").read_text())
+    for name, listed in (("dotdot", "../outside.mcap"), ("absolute", str(d / "outside.mcap"))):
+        (d / name).mkdir()
+        meta["rosbag2_bagfile_information"]["relative_file_paths"] = [listed]
+        (d / name / "metadata.yaml").write_text(yaml.safe_dump(meta))
+    (d / "link").mkdir()
+    (d / "link" / "link.mcap").symlink_to(d / "outside.mcap")
+    (d / "fifo").mkdir()
+    os.mkfifo(d / "fifo" / "fifo.mcap")
+    (d / "metalink").mkdir()
+    (d / "metalink" / "metadata.yaml").symlink_to(good / "metadata.yaml")
+    (d / "metalink" / "metalink.mcap").symlink_to("../outside.mcap")
+
+
 RUN = ["-m", "mcem_ros.cli", "run"]
+BAG_INFO = ["-m", "mcem_ros.cli", "bag", "info"]
 #: (case, argv after the interpreter, text the one line must contain)
 CASES: List[Tuple[str, List[str], str]] = [
     # 1: runs kept apart
@@ -101,6 +124,17 @@ CASES: List[Tuple[str, List[str], str]] = [
     ("standalone controller deploying a theta outside its bounds",
      ["-m", "mcem_ros.nodes.controller", "--ros-args", "-p", "deploy:=true", "-p", "theta:=[500.0, -1.0]"],
      "theta = [500.0, -1.0] (deploy): theta[0] = 500 is outside theta_bounds[0] = [-45, 55]"),
+    # only regular files inside a bag folder are read (and nothing hangs)
+    ("metadata.yaml lists ../", BAG_INFO + ["dotdot"], "'../outside.mcap' is not a file name inside the bag folder"),
+    ("metadata.yaml lists an absolute path", ["-m", "mcem_ros.cli", "offline", "absolute",
+                                              "--config", str(MDP2D), "--out", "t.yaml"],
+     "outside.mcap' is not a file name inside the bag folder"),
+    ("a .mcap link out of the bag", BAG_INFO + ["link"], "outside the bag folder"),
+    ("metadata.yaml links out of the bag", BAG_INFO + ["metalink"], "outside the bag folder"),
+    ("a FIFO named .mcap in a bag", BAG_INFO + ["fifo"], "'fifo.mcap' is a FIFO"),
+    ("a FIFO named .mcap, offline", ["-m", "mcem_ros.cli", "offline", "fifo", "--config",
+                                     str(MDP2D), "--out", "t.yaml"], "is a FIFO"),
+    ("a FIFO given as the bag file", BAG_INFO + ["fifo/fifo.mcap"], "fifo.mcap is a FIFO"),
     # 7: smaller traps
     ("standalone sim with a negative noise", ["-m", "sim_nodes.mdp2d_sim", "--ros-args", "-p",
                                               "sigma_kappa:=-1.0"], "parameter 'sigma_kappa'"),
@@ -122,6 +156,19 @@ def test_bad_input_is_one_line_and_exit_2(scratch, case, argv, expect):
     assert "Traceback" not in proc.stderr + proc.stdout
     assert expect in lines[0], lines[0]
     assert _tree(scratch) == before, "files were created or changed"
+
+
+def test_a_device_named_mcap_is_not_read(tmp_path):
+    bag = tmp_path / "dev"
+    bag.mkdir()
+    try:
+        os.mknod(bag / "dev.mcap", 0o666 | stat.S_IFCHR, os.makedev(1, 5))  # /dev/zero
+    except PermissionError:
+        pytest.skip("creating a device node needs CAP_MKNOD")
+    proc = subprocess.run([sys.executable, *BAG_INFO, str(bag)], capture_output=True, text=True,
+                          timeout=120, stdin=subprocess.DEVNULL)
+    assert proc.returncode == 2 and "'dev.mcap' is a device" in proc.stderr, proc.stderr
+    assert len(proc.stderr.splitlines()) == 1
 
 
 def test_integers_where_floats_are_declared_and_inline_theta_lists_are_taken(scratch, tmp_path):

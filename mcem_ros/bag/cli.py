@@ -68,6 +68,8 @@ def run_offline(args: argparse.Namespace) -> int:
             raise ValueError(f"--iterations must be >= 1, got {args.iterations}")
         theta = load_theta(args.theta) if args.theta else None
         rec = reconstruct(args.bags, args.run)
+        for line in rec.damaged:
+            print(f"warning: {line}", file=sys.stderr)
         skipped = ", ".join(f"{k}: {v}" for k, v in sorted(rec.skipped_counts.items())) or "none"
         run = f" of run {rec.run_id}" if rec.run_id else ""
         print(f"episodes{run}: {len(rec.episodes)} complete; skipped: {skipped}")

@@ -5,20 +5,16 @@ from pathlib import Path
 from typing import Any, Dict, List, Optional, Sequence
 
 import numpy as np
-import yaml
 
-from mcem_ros.bag.reader import Bag, check_schemas, decode, open_bag, split_topic
-from mcem_ros.bag.reconstruct import (EPISODE_TOPICS, choose_run, expand_bags, reconstruct_bag,
+from mcem_ros.bag.reader import Bag, bag_metadata, check_schemas, decode, open_bag, split_topic
+from mcem_ros.bag.reconstruct import (EPISODE_TOPICS, choose_run, expand_bags, reconstruct_bags,
                                       runs_in_bag)
 from mcem_ros.bag.types import TOPIC_TYPES
 
 
 def metadata_counts(path: Path | str) -> Dict[str, int]:
     """Per-topic message counts claimed by a bag folder's metadata.yaml ({} when absent)."""
-    meta = Path(path) / "metadata.yaml"
-    if not meta.is_file():
-        return {}
-    info = (yaml.safe_load(meta.read_text("utf8")) or {}).get("rosbag2_bagfile_information", {})
+    info = bag_metadata(path)
     return {t["topic_metadata"]["name"]: int(t["message_count"])
             for t in info.get("topics_with_message_count", [])}
 
@@ -30,6 +26,7 @@ def _bag_entry(bag: Bag) -> Dict[str, Any]:
         "path": str(bag.path),
         "files": [str(f.path) for f in bag.files],
         "truncated": bag.truncated,
+        "damaged": bag.damaged,
         "metadata_yaml": bool(meta),
         "metadata_counts_match": (None if not meta
                                   else meta == {t: i.count for t, i in topics.items()}),
@@ -66,10 +63,9 @@ def bag_info(paths: Sequence[Path | str] | Path | str, run: Optional[str] = None
     else:
         can_rebuild = False
     if can_rebuild:
-        for bag in bags:
-            part = reconstruct_bag(bag, chosen)
-            episodes.extend(part.episodes)
-            skipped.extend(part.skipped)
+        # an episode recorded in several segments (run again after a resume) counts once
+        rec = reconstruct_bags(bags, chosen or "")
+        episodes, skipped = rec.episodes, rec.skipped
     per_it: Dict[int, Dict[str, Any]] = {}
     for ep in episodes:
         it = per_it.setdefault(ep.iteration, {"iteration": ep.iteration, "episodes": 0, "steps": 0,
@@ -85,17 +81,17 @@ def bag_info(paths: Sequence[Path | str] | Path | str, run: Optional[str] = None
         it["mean_return"] = float(np.mean(rets))
         it["mean_length"] = it["steps"] / it["episodes"]
         iterations.append(it)
-    stats = []
+    stats: Dict[int, Dict[str, Any]] = {}  #: iteration -> its last recorded stats
     for bag in bags:
         stat_topics = [t for t in bag.topics if split_topic(t)[1] == "stats"]
         for m in bag.messages(stat_topics):
             s = decode(m)
             if getattr(s, "run_id", "") and chosen is not None and s.run_id != chosen:
                 continue
-            stats.append({"iteration": int(s.iteration), "episodes": int(s.episodes),
-                          "reused": int(s.reused), "ess": float(s.ess),
-                          "mean_return": float(s.mean_return), "theta": list(s.theta),
-                          "updated": bool(s.updated), "reason": s.reason})
+            stats[int(s.iteration)] = {
+                "iteration": int(s.iteration), "episodes": int(s.episodes), "reused": int(s.reused),
+                "ess": float(s.ess), "mean_return": float(s.mean_return), "theta": list(s.theta),
+                "updated": bool(s.updated), "reason": s.reason}
     counts: Dict[str, int] = {}
     for s in skipped:
         counts[s.kind.value] = counts.get(s.kind.value, 0) + 1
@@ -109,7 +105,7 @@ def bag_info(paths: Sequence[Path | str] | Path | str, run: Optional[str] = None
         "terminal": int(sum(e.terminal for e in episodes)),
         "skipped": counts,
         "iterations": iterations,
-        "stats": stats,
+        "stats": [stats[k] for k in sorted(stats)],
         "episodes_rebuilt": can_rebuild,
         "runs": dict(sorted(runs.items())),
         "run": chosen,
@@ -129,6 +125,7 @@ def format_bag_info(info: Dict[str, Any]) -> str:
         meta = {None: "no metadata.yaml", True: "metadata.yaml counts match",
                 False: "metadata.yaml counts DIFFER"}[b["metadata_counts_match"]]
         lines.append(f"bag {b['path']}: {state}, {meta}")
+        lines.extend(f"  {line}" for line in b["damaged"])
     lines.append(f"messages: {info['messages']}")
     lines.append("topics:")
     width = max((len(t) for t in info["topics"]), default=0)

@@ -1,26 +1,38 @@
-"""Open rosbag2 MCAP bags (folders or .mcap files) and yield raw messages, also from crashed ones.
+"""Open rosbag2 MCAP bags (folders or .mcap files) and yield raw messages, also from damaged ones.
 
-An intact file is read through the ``mcap`` reader with its summary. A file without a valid
-footer (the recorder was killed) is scanned record by record: every complete message before the
-cut is yielded: all messages of every complete chunk (compressed with zstd or lz4, or not), and
-the complete messages of an uncompressed chunk cut in the middle.
+Every file is read by one record scanner over its data section, chunk by chunk. A chunk counts
+only when it decompresses (zstd, lz4 or none) and its CRC matches; a chunk that does not is
+skipped and reported in one line ("chunk at offset N unreadable: skipped, M messages lost", M from
+the message index that follows it), and every other chunk is read. A file cut off by a crash
+yields every complete chunk before the cut and the complete messages of an uncompressed chunk
+cut in the middle. Only regular files inside the bag folder are read: metadata.yaml paths with
+``..`` or absolute ones, links out of the folder, FIFOs and devices are refused by name.
 """
 from __future__ import annotations
 
+import os
+import stat
 import struct
+import zlib
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Dict, Iterable, Iterator, List, Mapping, Optional, Sequence, Tuple
 
 from functools import lru_cache
 
-from mcap.reader import make_reader
-
 from mcem_ros.bag.errors import BagError, EmptyBagError, ForeignSchemaError, MissingTopicError
 from mcem_ros.bag.types import installed_msgdef, normalize_msgdef, schema_main_part, typestore
 
 MAGIC = b"\x89MCAP0\r\n"
-_OP_SCHEMA, _OP_CHANNEL, _OP_MESSAGE, _OP_CHUNK, _OP_FOOTER, _OP_DATA_END = 3, 4, 5, 6, 2, 0x0F
+(_OP_HEADER, _OP_FOOTER, _OP_SCHEMA, _OP_CHANNEL, _OP_MESSAGE, _OP_CHUNK, _OP_MESSAGE_INDEX,
+ _OP_ATTACHMENT, _OP_METADATA, _OP_DATA_END) = 1, 2, 3, 4, 5, 6, 7, 9, 0x0C, 0x0F
+#: records that may follow one another in a data section
+_DATA_OPS = frozenset({_OP_SCHEMA, _OP_CHANNEL, _OP_MESSAGE, _OP_CHUNK, _OP_MESSAGE_INDEX,
+                       _OP_ATTACHMENT, _OP_METADATA, _OP_DATA_END})
+_FOOTER_SIZE = 1 + 8 + 20
+#: chunks larger than this are not decompressed (a damaged size field must not exhaust memory)
+MAX_CHUNK_BYTES = 1 << 30
+_CHUNK_HEAD = 8 + 8 + 8 + 4  # message start and end time, uncompressed size and CRC
 
 
 @dataclass(frozen=True)
@@ -46,12 +58,14 @@ class TopicInfo:
 
 @dataclass
 class McapFile:
-    """One .mcap file read into memory: topics and messages in file order."""
+    """One .mcap file read into memory: topics and messages in file order, and one line per
+    damaged chunk or record that was skipped."""
 
     path: Path
     truncated: bool
     topics: Dict[str, TopicInfo] = field(default_factory=dict)
     messages: List[BagMessage] = field(default_factory=list)
+    damaged: List[str] = field(default_factory=list)
 
 
 def split_topic(topic: str) -> Tuple[str, str]:
@@ -60,191 +74,450 @@ def split_topic(topic: str) -> Tuple[str, str]:
     return ns, name
 
 
+def _regular(path: Path, what: str) -> Path:
+    """``path`` if it is a regular file (links followed), else BagError naming ``what``."""
+    try:
+        mode = os.stat(path).st_mode
+    except OSError as err:
+        raise BagError(f"{what}: cannot be read ({err.strerror})") from None
+    if not stat.S_ISREG(mode):
+        kind = ("a FIFO" if stat.S_ISFIFO(mode) else "a device" if stat.S_ISCHR(mode) or
+                stat.S_ISBLK(mode) else "a socket" if stat.S_ISSOCK(mode) else "a folder"
+                if stat.S_ISDIR(mode) else "not a regular file")
+        raise BagError(f"{what} is {kind}; only regular files are read")
+    return path
+
+
+def _inside(folder: Path, name: str, what: str) -> Path:
+    """The regular file ``name`` inside bag folder ``folder`` (resolved), else BagError: a name
+    with '..' or an absolute one, a link that leads out of the folder, a FIFO or a device."""
+    rel = Path(name)
+    if rel.is_absolute() or ".." in rel.parts or not rel.parts:
+        raise BagError(f"bag {folder}: {what} {name!r} is not a file name inside the bag folder; "
+                       f"only files inside it are read")
+    real = (folder / rel).resolve()
+    if folder not in real.parents:
+        raise BagError(f"bag {folder}: {what} {name!r} links to {real}, outside the bag folder; "
+                       f"only files inside it are read")
+    return _regular(real, f"bag {folder}: {what} {name!r}")
+
+
+def bag_metadata(folder: Path | str) -> Dict[str, Any]:
+    """The ``rosbag2_bagfile_information`` of a bag folder's metadata.yaml ({} when absent);
+    BagError naming the file when it is not a regular file inside the folder or not a mapping."""
+    import yaml
+
+    folder = Path(folder).resolve()
+    meta = folder / "metadata.yaml"
+    if not os.path.lexists(meta):
+        return {}
+    path = _inside(folder, "metadata.yaml", "file")
+    try:
+        doc = yaml.safe_load(path.read_text("utf8"))
+    except (UnicodeDecodeError, yaml.YAMLError) as err:
+        raise BagError(f"{path}: not a readable YAML file ({' '.join(str(err).split())})") from None
+    info = doc.get("rosbag2_bagfile_information", {}) if isinstance(doc, dict) else None
+    if not isinstance(info, dict):
+        raise BagError(f"{path}: expected a mapping 'rosbag2_bagfile_information: {{...}}'")
+    return info
+
+
 def mcap_files(path: Path | str) -> List[Path]:
-    """The .mcap files of a bag folder (metadata.yaml order when present), or [path] for a file."""
+    """The .mcap files of a bag folder (metadata.yaml order when present), or [path] for a file.
+
+    Only regular files inside the folder are returned; anything else is a BagError naming it.
+    """
     p = Path(path)
-    if not p.exists():
+    if not os.path.lexists(p):
         raise BagError(f"bag {p} does not exist")
-    if p.is_file():
+    if not p.is_dir():
         if p.suffix != ".mcap":
             raise BagError(f"bag file {p}: expected a .mcap file (or a bag folder)")
-        return [p]
+        return [_regular(p, f"bag file {p}")]
+    folder = p.resolve()
     files: List[Path] = []
-    meta = p / "metadata.yaml"
-    if meta.is_file():
-        import yaml
-
-        info = (yaml.safe_load(meta.read_text("utf8")) or {}).get("rosbag2_bagfile_information", {})
+    info = bag_metadata(folder)
+    if info:
         if info.get("storage_identifier", "mcap") != "mcap":
             raise BagError(f"bag {p}: storage {info.get('storage_identifier')!r}, only mcap is read")
-        files = [p / f for f in info.get("relative_file_paths", []) if (p / f).is_file()]
+        names = info.get("relative_file_paths", [])
+        if not isinstance(names, list) or not all(isinstance(n, str) for n in names):
+            raise BagError(f"bag {p}: metadata.yaml 'relative_file_paths' must be a list of file "
+                           f"names, got {names!r}")
+        files = [_inside(folder, n, "metadata.yaml lists") for n in names
+                 if os.path.lexists(folder / n) or Path(n).is_absolute() or ".." in Path(n).parts]
     if not files:
-        files = sorted(p.glob("*.mcap"))
+        files = [_inside(folder, f.name, "file") for f in sorted(folder.glob("*.mcap"))]
     if not files:
         raise EmptyBagError(f"bag folder {p} holds no .mcap file")
     return files
 
 
 def read_mcap(path: Path) -> McapFile:
-    """Read one .mcap file; falls back to a record scan when footer or summary are missing."""
-    with open(path, "rb") as f:
-        head = f.read(len(MAGIC))
-        if head != MAGIC:
-            if not head:
-                raise EmptyBagError(f"MCAP file {path} is empty")
-            raise BagError(f"file {path} is not an MCAP file (bad magic)")
-        f.seek(0, 2)
-        size = f.tell()
-        f.seek(size - len(MAGIC))
-        intact = size >= 2 * len(MAGIC) + 29 and f.read(len(MAGIC)) == MAGIC
-        f.seek(0)
-        if intact:
-            try:
-                return _read_indexed(path, f)
-            except Exception:  # damaged summary: scan the data section instead
-                f.seek(0)
+    """Read one .mcap file (a regular file: nothing else is opened, so nothing can hang)."""
+    fd = os.open(path, os.O_RDONLY | os.O_NONBLOCK)
+    with os.fdopen(fd, "rb") as f:
+        if not stat.S_ISREG(os.fstat(fd).st_mode):
+            raise BagError(f"MCAP file {path} is not a regular file; only regular files are read")
         data = f.read()
-    return _scan(path, data)
+    if not data:
+        raise EmptyBagError(f"MCAP file {path} is empty")
+    if data[:len(MAGIC)] != MAGIC:
+        raise BagError(f"file {path} is not an MCAP file (bad magic)")
+    return _Scanner(path, data).run()
 
 
-def _read_indexed(path: Path, f: Any) -> McapFile:
-    reader = make_reader(f)
-    summary = reader.get_summary()
-    if summary is None:
-        raise BagError("no summary")
-    out = McapFile(path=path, truncated=False)
-    for ch in summary.channels.values():
-        sc = summary.schemas.get(ch.schema_id)
-        out.topics.setdefault(ch.topic, TopicInfo(
-            msgtype=sc.name if sc else "", schema=sc.data.decode("utf8", "replace") if sc else "",
-            schema_encoding=sc.encoding if sc else "", encoding=ch.message_encoding))
-    for sc, ch, msg in reader.iter_messages(log_time_order=False):
-        out.messages.append(BagMessage(ch.topic, sc.name if sc else "", msg.log_time, msg.data))
-        out.topics[ch.topic].count += 1
-    return out
+class _Bad(Exception):
+    """A record or chunk that does not parse; the message says why."""
 
 
-class _Cut(Exception):
-    """The data ended inside a record."""
-
-
-def _take(buf: memoryview, pos: int, n: int) -> Tuple[memoryview, int]:
-    if pos + n > len(buf):
-        raise _Cut
-    return buf[pos:pos + n], pos + n
-
-
-def _string(buf: memoryview, pos: int) -> Tuple[str, int]:
-    raw, pos = _take(buf, pos, 4)
-    (n,) = struct.unpack("<I", raw)
-    raw, pos = _take(buf, pos, n)
-    return bytes(raw).decode("utf8", "replace"), pos
-
-
-def _scan(path: Path, data: bytes) -> McapFile:
-    """Linear scan of a (possibly cut) MCAP file; keeps every complete message."""
-    out = McapFile(path=path, truncated=True)
-    schemas: Dict[int, Tuple[str, str, str]] = {}
-    channels: Dict[int, Tuple[str, str]] = {}
-    buf = memoryview(data)
-    pos = len(MAGIC)
+def _string(buf: bytes, pos: int, end: int) -> Tuple[str, int]:
+    if pos + 4 > end:
+        raise _Bad("a string runs past its record")
+    (n,) = struct.unpack_from("<I", buf, pos)
+    pos += 4
+    if pos + n > end:
+        raise _Bad("a string runs past its record")
     try:
-        while pos < len(buf):
-            raw, pos = _take(buf, pos, 9)
-            op, length = raw[0], struct.unpack("<Q", raw[1:9])[0]
-            if op == _OP_CHUNK:
-                _chunk(buf, pos, length, schemas, channels, out)
-                pos += length
-                if pos > len(buf):
-                    raise _Cut
-            elif op in (_OP_DATA_END, _OP_FOOTER):
-                out.truncated = False  # data section complete, only the summary is bad
-                break
-            else:
-                rec, pos = _take(buf, pos, length)
-                _record(op, rec, schemas, channels, out)
-    except _Cut:
-        out.truncated = True
-    return out
+        return buf[pos:pos + n].decode("utf8"), pos + n
+    except UnicodeDecodeError:
+        raise _Bad("a string is not UTF-8") from None
 
 
-def _chunk(buf: memoryview, pos: int, length: int, schemas: Dict[int, Tuple[str, str, str]],
-           channels: Dict[int, Tuple[str, str]], out: McapFile) -> None:
-    """Records of one chunk; a cut uncompressed chunk yields its complete records.
-
-    A compressed chunk is decoded only when complete (a cut one raises _Cut: its messages are
-    lost, those of every complete chunk before it are kept).
-    """
-    end = min(pos + length, len(buf))
-    body = buf[pos:end]
-    raw, p = _take(body, 0, 28)
-    (size,) = struct.unpack("<Q", raw[16:24])
-    compression, p = _string(body, p)
-    raw, p = _take(body, p, 8)
-    (rec_len,) = struct.unpack("<Q", raw)
-    if compression:
-        if p + rec_len > len(body):
-            raise _Cut
-        records = memoryview(_decompress(compression, bytes(body[p:p + rec_len]), size, out.path))
-    else:
-        records = body[p:p + rec_len]
-    q = 0
-    while q < len(records):
-        raw, q = _take(records, q, 9)
-        op, n = raw[0], struct.unpack("<Q", raw[1:9])[0]
-        rec, q = _take(records, q, n)
-        _record(op, rec, schemas, channels, out)
-    if len(records) < rec_len:
-        raise _Cut
+def _skip_bytes(buf: bytes, pos: int, end: int) -> int:
+    """Past a u32-prefixed byte field (a map or a schema's data)."""
+    if pos + 4 > end:
+        raise _Bad("a field runs past its record")
+    (n,) = struct.unpack_from("<I", buf, pos)
+    if pos + 4 + n > end:
+        raise _Bad("a field runs past its record")
+    return pos + 4 + n
 
 
-def _decompress(compression: str, data: bytes, size: int, path: Path) -> bytes:
-    """Chunk records of a compressed chunk (``size``: its uncompressed size)."""
+def _decompress(compression: str, data: bytes, size: int) -> bytes:
+    """The records of a compressed chunk (``size``: its uncompressed size); _Bad if they do not
+    come out."""
+    if size > MAX_CHUNK_BYTES:
+        raise _Bad(f"its size field says {size} bytes")
     try:
         if compression == "zstd":
             import zstandard
 
-            out = zstandard.ZstdDecompressor().decompress(data, max_output_size=size)
-        elif compression == "lz4":
+            framed = zstandard.frame_content_size(data)
+            if framed > MAX_CHUNK_BYTES:
+                raise _Bad(f"its zstd frame says {framed} bytes")
+            return zstandard.ZstdDecompressor().decompress(data, max_output_size=size,
+                                                           allow_extra_data=False)
+        if compression == "lz4":
             import lz4.frame
 
-            out = lz4.frame.decompress(data)
-        else:
-            raise BagError(f"MCAP file {path}: chunk compression {compression!r} is not supported "
-                           f"(allowed: zstd, lz4, none)")
-    except BagError:
+            framed = int(lz4.frame.get_frame_info(data).get("content_size") or 0)
+            if framed > MAX_CHUNK_BYTES:
+                raise _Bad(f"its lz4 frame says {framed} bytes")
+            out, used = lz4.frame.decompress(data, return_bytes_read=True)
+            if used != len(data):
+                raise _Bad(f"its lz4 frame ends {len(data) - used} bytes early")
+            return bytes(out)
+    except _Bad:
         raise
-    except Exception as err:
-        raise BagError(f"MCAP file {path}: a {compression} chunk does not decompress: {err}") from err
-    if len(out) != size:
-        raise BagError(f"MCAP file {path}: a {compression} chunk decompresses to {len(out)} bytes, "
-                       f"its record says {size}")
-    return out
+    except Exception as err:  # each library raises its own errors on damaged data
+        raise _Bad(f"it does not decompress: {' '.join(str(err).split()) or type(err).__name__}") from None
+    raise _Bad(f"compression {compression!r} is not supported (allowed: zstd, lz4, none)")
 
 
-def _record(op: int, rec: memoryview, schemas: Dict[int, Tuple[str, str, str]],
-            channels: Dict[int, Tuple[str, str]], out: McapFile) -> None:
-    if op == _OP_SCHEMA:
-        (sid,) = struct.unpack("<H", rec[:2])
-        name, p = _string(rec, 2)
-        enc, p = _string(rec, p)
-        (n,) = struct.unpack("<I", rec[p:p + 4])
-        schemas[sid] = (name, enc, bytes(rec[p + 4:p + 4 + n]).decode("utf8", "replace"))
-    elif op == _OP_CHANNEL:
-        cid, sid = struct.unpack("<HH", rec[:4])
-        topic, p = _string(rec, 4)
-        enc, p = _string(rec, p)
-        name, senc, text = schemas.get(sid, ("", "", ""))
-        channels[cid] = (topic, name)
-        out.topics.setdefault(topic, TopicInfo(msgtype=name, schema=text, schema_encoding=senc,
-                                               encoding=enc))
-    elif op == _OP_MESSAGE:
-        cid, _seq, log_time = struct.unpack("<HIQ", rec[:14])
-        if cid not in channels:
-            raise BagError(f"MCAP file {out.path}: message on unknown channel {cid}")
-        topic, name = channels[cid]
-        out.messages.append(BagMessage(topic, name, log_time, bytes(rec[22:])))
-        out.topics[topic].count += 1
+class _Scanner:
+    """One pass over the data section of an MCAP file (see the module docstring)."""
+
+    def __init__(self, path: Path, data: bytes) -> None:
+        self.path, self.data = path, data
+        self.out = McapFile(path=path, truncated=True)
+        self.schemas: Dict[int, Tuple[str, str, str]] = {}  #: id -> (name, encoding, text)
+        self.channels: Dict[int, Tuple[str, str]] = {}  #: id -> (topic, type)
+        self.loose: set = set()  #: channels defined outside chunks (messages outside chunks need one)
+        self.limit, self.footer = len(data), False
+        self.report: Optional[List[Any]] = None  #: [offset, what, why, lost messages or None]
+        # an intact footer says where the data section ends
+        n = len(data)
+        if n >= len(MAGIC) * 2 + _FOOTER_SIZE and data[-len(MAGIC):] == MAGIC:
+            at = n - len(MAGIC) - _FOOTER_SIZE
+            op, length = data[at], struct.unpack_from("<Q", data, at + 1)[0]
+            start = struct.unpack_from("<Q", data, at + 9)[0]
+            if op == _OP_FOOTER and length == 20:
+                self.footer = True
+                self.limit = start if len(MAGIC) < start <= at else at
+                self._summary(start, at)
+
+    def _summary(self, start: int, footer: int) -> None:
+        """Schemas and channels of an intact summary (its CRC matches): messages of a chunk
+        whose channels were defined in a damaged chunk still find their topic."""
+        d = self.data
+        (crc,) = struct.unpack_from("<I", d, footer + 9 + 16)
+        if not (len(MAGIC) < start <= footer and crc and zlib.crc32(d[start:footer + 9 + 16]) == crc):
+            return
+        pos, found = start, []
+        while pos + 9 <= footer:
+            op, length = self._head(pos)
+            end = pos + 9 + length
+            if end > footer:
+                return
+            if op in (_OP_SCHEMA, _OP_CHANNEL):
+                try:
+                    found.extend(self._records_of(pos, end, loose=True))
+                except _Bad:
+                    return
+            pos = end
+        self._commit(found, loose=False)
+
+    # -- the pass -------------------------------------------------------------------------------
+    def run(self) -> McapFile:
+        pos: Optional[int] = len(MAGIC)
+        while pos is not None and pos < self.limit:
+            pos = self._record(pos)
+        if pos is not None and self.footer:
+            self.out.truncated = False  # the data section ends where the footer says
+        self._close_report()
+        return self.out
+
+    def _head(self, pos: int) -> Tuple[int, int]:
+        return self.data[pos], struct.unpack_from("<Q", self.data, pos + 1)[0]
+
+    def _plausible(self, pos: int) -> bool:
+        """A record could start at ``pos`` (or the data section ends there)."""
+        if pos == self.limit:
+            return True
+        if pos + 9 > self.limit:
+            return False
+        op, length = self._head(pos)
+        end = pos + 9 + length
+        if op == _OP_DATA_END:
+            return length == 4
+        return op in _DATA_OPS and (end <= self.limit or (op == _OP_CHUNK and not self.footer))
+
+    def _record(self, pos: int) -> Optional[int]:
+        """Read the record at ``pos``; the position of the next one (None: stop)."""
+        if pos + 9 > self.limit:
+            if not self.footer:
+                return None  # cut inside a record header
+            return self._damaged(pos, None, "record", "it runs past the data section")
+        op, length = self._head(pos)
+        end = pos + 9 + length
+        if op != _OP_MESSAGE_INDEX:
+            self._close_report()
+        if op == _OP_CHUNK:
+            return self._chunk(pos, length)
+        if op == _OP_DATA_END and length == 4:
+            self.out.truncated = False
+            return None
+        if op == _OP_FOOTER and length == 20:
+            self.out.truncated = False
+            return None
+        if end > self.limit:
+            if not self.footer:
+                return None  # cut inside this record
+            return self._damaged(pos, None, "record", "its length runs past the data section")
+        if op == _OP_DATA_END or not (op in _DATA_OPS or (op == _OP_HEADER and pos == len(MAGIC))):
+            return self._damaged(pos, end, "record", f"opcode 0x{op:02x} of length {length}")
+        try:
+            if op == _OP_MESSAGE_INDEX:
+                self._message_index(pos + 9, end)
+            elif op == _OP_METADATA:  # name, then a map
+                _, q = _string(self.data, pos + 9, end)
+                if _skip_bytes(self.data, q, end) != end:
+                    raise _Bad("a metadata record does not add up")
+            elif op == _OP_ATTACHMENT:  # two times, name, media type, data, CRC
+                _, q = _string(self.data, pos + 9 + 16, end)
+                _, q = _string(self.data, q, end)
+                if q + 8 > end or q + 8 + struct.unpack_from("<Q", self.data, q)[0] + 4 != end:
+                    raise _Bad("an attachment record does not add up")
+            elif op in (_OP_SCHEMA, _OP_CHANNEL, _OP_MESSAGE):
+                self._commit(self._records_of(pos, end, loose=True), loose=True)
+        except _Bad as err:
+            return self._damaged(pos, end, "record", str(err))
+        if not self._plausible(end):
+            return self._damaged(end, None, "record", "no record starts there")
+        return end
+
+    def _chunk(self, pos: int, length: int) -> Optional[int]:
+        d = self.data
+        outer = pos + 9 + length
+        compression, size, crc, start, inner = "", 0, 0, -1, -1
+        try:  # the chunk's own header: where its records are, by its own fields
+            size, crc = struct.unpack_from("<QI", d, pos + 9 + 16)
+            head = pos + 9 + _CHUNK_HEAD
+            compression, p = _string(d, head, min(len(d), head + 4 + 8))
+            (rec_len,) = struct.unpack_from("<Q", d, p)
+            start, inner = p + 8, p + 8 + rec_len
+        except (_Bad, struct.error):
+            pass
+        if outer > self.limit and not self.footer and not (0 <= inner <= len(d) and self._plausible(inner)):
+            # a file cut inside this chunk: an uncompressed chunk keeps its complete records
+            if start >= 0 and not compression:
+                self._commit(self._records_of(start, min(inner, len(d)), cut=True), loose=False)
+            return None
+        why = "its header does not parse"
+        if start >= 0:
+            # its records end where its own fields say, or (one of them damaged) where its length
+            # says: only the exact records decompress and match the CRC
+            for end in dict.fromkeys((inner, outer)):
+                if start <= end <= self.limit:
+                    try:
+                        self._commit(self._unpack(d[start:end], compression, size, crc), loose=False)
+                        return end
+                    except _Bad as err:
+                        why = str(err) if end == inner or why.startswith("its header") else why
+        ends = [e for e in (outer, inner) if pos < e <= self.limit and self._plausible(e)]
+        return self._damaged(pos, ends[0] if ends else None, "chunk", why)
+
+    def _unpack(self, region: bytes, compression: str, size: int, crc: int) -> List[Tuple[Any, ...]]:
+        """The records of one chunk: decompressed, CRC checked, parsed; _Bad if any step fails."""
+        records = _decompress(compression, region, size) if compression else region
+        if crc and zlib.crc32(records) != crc:
+            raise _Bad("it fails its CRC")
+        if not crc and len(records) != size:
+            raise _Bad(f"it holds {len(records)} bytes, its header says {size}")
+        return self._records_of(0, len(records), buf=records)
+
+    # -- records --------------------------------------------------------------------------------
+    def _records_of(self, pos: int, end: int, buf: Optional[bytes] = None, loose: bool = False,
+                    cut: bool = False) -> List[Tuple[Any, ...]]:
+        """The schema, channel and message records in ``buf[pos:end]`` (the file when None);
+        _Bad unless they fill it exactly (``cut``: up to the last complete one)."""
+        b = self.data if buf is None else buf
+        out: List[Tuple[Any, ...]] = []
+        while pos < end:
+            if pos + 9 > end:
+                if cut:
+                    break
+                raise _Bad("a record runs past its chunk")
+            op, n = b[pos], struct.unpack_from("<Q", b, pos + 1)[0]
+            q, stop = pos + 9, pos + 9 + n
+            if stop > end:
+                if cut:
+                    break
+                raise _Bad("a record runs past its chunk")
+            if op == _OP_SCHEMA:
+                if n < 2:
+                    raise _Bad("a schema record is too short")
+                (sid,) = struct.unpack_from("<H", b, q)
+                name, q = _string(b, q + 2, stop)
+                enc, q = _string(b, q, stop)
+                if _skip_bytes(b, q, stop) != stop:
+                    raise _Bad("a schema record has bytes left over")
+                out.append((_OP_SCHEMA, sid, name, enc, b[q + 4:stop].decode("utf8", "replace")))
+            elif op == _OP_CHANNEL:
+                if n < 4:
+                    raise _Bad("a channel record is too short")
+                cid, sid = struct.unpack_from("<HH", b, q)
+                topic, q = _string(b, q + 4, stop)
+                enc, q = _string(b, q, stop)
+                if _skip_bytes(b, q, stop) != stop:
+                    raise _Bad("a channel record has bytes left over")
+                out.append((_OP_CHANNEL, cid, sid, topic, enc))
+            elif op == _OP_MESSAGE:
+                if n < 22:
+                    raise _Bad("a message record is too short")
+                cid, _seq, log_time = struct.unpack_from("<HIQ", b, q)
+                out.append((_OP_MESSAGE, cid, log_time, bytes(b[q + 22:stop])))
+            elif not loose:
+                raise _Bad(f"a chunk holds a record of opcode 0x{op:02x}")
+            pos = stop
+            if loose:
+                break
+        return out
+
+    def _commit(self, records: List[Tuple[Any, ...]], loose: bool) -> None:
+        """Take the records of one chunk (or one record outside chunks) all or none: _Bad when a
+        message names a channel that is not defined."""
+        schemas, channels = dict(self.schemas), dict(self.channels)
+        for r in records:
+            if r[0] == _OP_SCHEMA:
+                schemas[r[1]] = (r[2], r[3], r[4])
+            elif r[0] == _OP_CHANNEL:
+                channels[r[1]] = (r[3], schemas.get(r[2], ("", "", ""))[0])
+            elif r[1] not in channels or (loose and r[1] not in self.loose):
+                raise _Bad(f"a message names channel {r[1]}, which is not defined")
+        self.schemas, self.channels = schemas, channels
+        out = self.out
+        for r in records:
+            if r[0] == _OP_CHANNEL:
+                name, senc, text = schemas.get(r[2], ("", "", ""))
+                out.topics.setdefault(r[3], TopicInfo(msgtype=name, schema=text,
+                                                      schema_encoding=senc, encoding=r[4]))
+                if loose:
+                    self.loose.add(r[1])
+            elif r[0] == _OP_MESSAGE:
+                topic, name = channels[r[1]]
+                out.messages.append(BagMessage(topic, name, r[2], r[3]))
+                out.topics[topic].count += 1
+
+    def _message_index(self, pos: int, end: int) -> None:
+        """A message index record: its entries count the messages of the chunk before it."""
+        if end - pos < 6:
+            raise _Bad("a message index record is too short")
+        (n,) = struct.unpack_from("<I", self.data, pos + 2)
+        if 6 + n != end - pos or n % 16:
+            raise _Bad("a message index record does not add up")
+        if self.report is not None:
+            self.report[3] = (self.report[3] or 0) + n // 16
+
+    # -- damage ---------------------------------------------------------------------------------
+    def _damaged(self, pos: int, end: Optional[int], what: str, why: str) -> Optional[int]:
+        """Skip a damaged chunk or record: report it, go on at ``end`` (None: at the next place
+        where a chunk, a message index or the end of the data section starts)."""
+        self._close_report()
+        self.report = [pos, what, why, None]
+        if end is not None and self._plausible(end):
+            return end
+        return self._resync(pos + 1)
+
+    def _resync(self, pos: int) -> Optional[int]:
+        d, best = self.data, None
+        for op in (_OP_CHUNK, _OP_MESSAGE_INDEX, _OP_DATA_END):
+            q = d.find(bytes([op]), pos, self.limit)
+            while q >= 0 and (best is None or q < best):
+                if self._starts(q, op):
+                    best = q
+                    break
+                q = d.find(bytes([op]), q + 1, self.limit)
+        if best is None:
+            return None if not self.footer else self.limit
+        return best
+
+    def _starts(self, q: int, op: int) -> bool:
+        """A record of kind ``op`` whose fields agree with one another starts at ``q``."""
+        if q + 9 > self.limit:
+            return False
+        length = struct.unpack_from("<Q", self.data, q + 1)[0]
+        if op == _OP_DATA_END:
+            return length == 4
+        end = q + 9 + length
+        if end > self.limit or not self._plausible(end):
+            return False
+        if op == _OP_MESSAGE_INDEX:
+            if length < 6:
+                return False
+            (n,) = struct.unpack_from("<I", self.data, q + 11)
+            return 6 + n == length and n % 16 == 0
+        head = q + 9 + _CHUNK_HEAD
+        if head + 4 > end:
+            return False
+        (clen,) = struct.unpack_from("<I", self.data, head)
+        if clen > 8 or head + 4 + clen + 8 > end:
+            return False
+        (rec_len,) = struct.unpack_from("<Q", self.data, head + 4 + clen)
+        return head + 4 + clen + 8 + rec_len == end
+
+    def _close_report(self) -> None:
+        r, self.report = self.report, None
+        if r is None:
+            return
+        offset, what, why, lost = r
+        if what == "chunk" or lost is not None:
+            count = f"{lost} messages lost" if lost is not None else "an unknown number of messages lost"
+            self.out.damaged.append(f"{self.path}: chunk at offset {offset} unreadable: skipped, "
+                                    f"{count} ({why})")
+        else:
+            self.out.damaged.append(f"{self.path}: record at offset {offset} unreadable: skipped ({why})")
 
 
 @dataclass
@@ -258,6 +531,11 @@ class Bag:
     def truncated(self) -> bool:
         """True when some file lacked its footer (a crashed recording)."""
         return any(f.truncated for f in self.files)
+
+    @property
+    def damaged(self) -> List[str]:
+        """One line per damaged chunk or record that was skipped, over all files."""
+        return [line for f in self.files for line in f.damaged]
 
     @property
     def topics(self) -> Dict[str, TopicInfo]:

@@ -4,7 +4,9 @@ Messages are fed to the same :class:`mcem_ros.control.assembly.EpisodeAssembler`
 learner node uses live, so a bag yields exactly the episodes the learner saw. Topics may carry a
 namespace (``/w0/steps``): each namespace is one worker, and rewards join steps on the header
 stamp within it. Each bag is assembled on its own (episode ids restart with every run); an
-episode found in several bags (same run and id) is kept once. Every message carries the
+episode found in several bags (same run and id) is kept once, as recorded in the last of them:
+a resumed run runs the episodes its stop cut short again under their ids, in a later segment,
+and that run supersedes the earlier one. Every message carries the
 run id of its learning run: messages of other runs are never joined with the chosen run's, and
 bags holding several runs need the run named (:class:`MixedRunsError` lists them).
 """
@@ -49,6 +51,7 @@ class Reconstruction:
     skipped: List[Skipped] = field(default_factory=list)
     run_seeds: Dict[Tuple[str, int], int] = field(default_factory=dict)  #: (worker, id) -> seed
     run_id: str = ""  #: the learning run the episodes belong to ('' = unscoped recordings)
+    damaged: List[str] = field(default_factory=list)  #: one line per damaged chunk skipped
 
     @property
     def skipped_counts(self) -> Dict[str, int]:
@@ -202,21 +205,32 @@ def reconstruct(paths: Sequence[Path | str] | Path | str, run: Optional[str] = N
         raise ValueError("paths: at least one bag is required")
     paths = expand_bags(paths)
     bags = [open_bag(p) for p in paths]
-    run = choose_run(bags, run)
-    total = Reconstruction(run_id=run)
-    keep: Dict[Tuple[int, int], str] = {}
-    for p, bag in zip(paths, bags):
+    return reconstruct_bags(bags, choose_run(bags, run))
+
+
+def reconstruct_bags(bags: Sequence[Bag], run: str) -> Reconstruction:
+    """The episodes of run ``run`` in opened ``bags``: each bag assembled on its own, an episode
+    in several bags (same run seed and id) kept once, as the last bag has it."""
+    total = Reconstruction(run_id=run, damaged=[line for b in bags for line in b.damaged])
+    keep: Dict[Tuple[int, int], Tuple[int, str]] = {}  #: (seed, id) -> (index, bag)
+    for bag in bags:
         part = reconstruct_bag(bag, run)
         total.skipped.extend(part.skipped)
         for ep in part.episodes:
             seed = part.run_seeds.get((ep.worker, ep.episode_id), -1)
             key = (seed, ep.episode_id)
             if key in keep:
-                total.skipped.append(Skipped(ep.worker, ep.episode_id, DropKind.DUPLICATE,
-                                             f"duplicate of the episode in {keep[key]}", bag=str(p)))
-                continue
-            keep[key] = str(p)
-            total.episodes.append(ep)
+                k, first = keep[key]
+                old = total.episodes[k]
+                total.skipped.append(Skipped(old.worker, old.episode_id, DropKind.DUPLICATE,
+                                             f"duplicate: superseded by the episode in {bag.path}",
+                                             bag=first))
+                del total.run_seeds[(old.worker, old.episode_id)]
+                total.episodes[k] = ep
+                keep[key] = (k, str(bag.path))
+            else:
+                keep[key] = (len(total.episodes), str(bag.path))
+                total.episodes.append(ep)
             total.run_seeds[(ep.worker, ep.episode_id)] = seed
     return total
 
@@ -226,7 +240,9 @@ def episodes_from_bags(paths: Sequence[Path | str], run: Optional[str] = None) -
     return reconstruct(paths, run)
 
 
-def seed_from_bags(learner, paths: Sequence[Path | str]) -> int:
-    """Put the usable episodes of ``paths`` into the learner's reuse buffer (eq 16); how many.
-    ValueError naming the problem (a bag, or a learner that cannot reuse)."""
-    return int(learner.seed_buffer(episodes_from_bags(paths).episodes))
+def seed_from_bags(learner, paths: Sequence[Path | str]) -> Tuple[int, List[str]]:
+    """Put the usable episodes of ``paths`` into the learner's reuse buffer (eq 16): how many,
+    and one line per damaged chunk that was skipped. ValueError naming the problem (a bag, or
+    a learner that cannot reuse)."""
+    rec = episodes_from_bags(paths)
+    return int(learner.seed_buffer(rec.episodes)), rec.damaged

@@ -123,9 +123,11 @@ class LearnerNode(Node):
         if bags := [b for b in p["reuse_bags"] if b]:
             from mcem_ros.bag.reconstruct import seed_from_bags
             try:
-                added = seed_from_bags(core, bags)
+                added, damaged = seed_from_bags(core, bags)
             except ValueError as exc:
                 raise ParameterError(f"learner: parameter 'reuse_bags': {exc}") from exc
+            for line in damaged:
+                self.get_logger().warning(line)
             self.get_logger().info(f"reuse buffer seeded with {added} episodes from {bags}")
         return core
 

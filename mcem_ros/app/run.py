@@ -60,7 +60,8 @@ class RunOptions:
     bags: Path = Path("bags")
     resume: bool = False
     sets: List[str] = field(default_factory=list)
-    done_before: int = 0  #: iterations already in the run folder
+    done_before: int = 0  #: iterations the run's checkpoint holds (a resume goes on from there)
+    results: Optional[List[Any]] = None  #: their results, as the checkpoint keeps them
     segment: Optional[Path] = None  #: the bag segment this start records into
     live: str = ""  #: [HOST:]PORT of the learner's live view ('' = off)
 
@@ -117,7 +118,7 @@ class RunOptions:
         doc = runfolder.read_run(out)
         cfg = doc["cfg"]
         run = node_params(cfg, RUN_SECTION)
-        done = len(runfolder.read_rows(out))
+        done, results = runfolder.checkpoint_results(out)
         iterations = args.iterations if args.iterations is not None else int(doc["iterations"])
         if iterations <= done:
             raise ConfigError(f"--resume {out}: the run has {done} iteration(s) already; pass "
@@ -127,7 +128,7 @@ class RunOptions:
                    record=not args.no_bag, executor=args.executor, quiet=args.quiet, run=run,
                    run_id=doc["run_id"], bags=Path(doc.get("bags", bags)) if not getattr(args, "bags", None)
                    else bags, resume=True, sets=list(doc.get("sets", [])), done_before=done,
-                   live=getattr(args, "live", None) or "")
+                   results=results, live=getattr(args, "live", None) or "")
         opts.check()
         return opts
 
@@ -298,6 +299,7 @@ class _Progress:
         self.opts, self.evaluator, self.rows, self.meta, self.bar = opts, evaluator, rows, meta, bar
         self.on_first: Optional[Callable[[], None]] = None
         self.plotted_at = -math.inf
+        self.seen = {r["iteration"] for r in rows}  #: iterations with a row (never one twice)
 
     def plot(self) -> None:
         """Redraw curve.png from every row so far."""
@@ -308,6 +310,9 @@ class _Progress:
     def __call__(self, row: Dict[str, Any]) -> None:
         if self.on_first is not None:
             self.on_first()
+        if row["iteration"] in self.seen:
+            return
+        self.seen.add(row["iteration"])
         row["value"] = self.evaluator(row["theta"])
         self.rows.append(row)
         runfolder.write_stats(self.opts.out, self.meta, self.rows)
@@ -337,6 +342,8 @@ def run_stack(opts: RunOptions) -> int:
     os.environ.setdefault("RCUTILS_COLORIZED_OUTPUT", "0")
     old = runfolder.read_stats(opts.out)
     rows = list(old.get("iterations", []))
+    if opts.resume:  # the checkpoint is the truth: one row per iteration it holds
+        rows = runfolder.resumed_rows(rows, opts.done_before, opts.results, evaluator)
     meta: Dict[str, Any] = {"task": opts.task, "config": str(opts.config), "run_id": opts.run_id,
                             "workers": opts.workers}
     if opts.resume:

@@ -13,11 +13,15 @@ import json
 import os
 import tempfile
 from pathlib import Path
-from typing import Any, Dict, List, Optional
+from typing import Any, Callable, Dict, List, Optional, Tuple
 
 import numpy as np
 
+from mcem_ros.core.episode import IterationResult
+from mcem_ros.interfaces.msgs import result_row
+
 RUN_FILE = "run.json"
+CHECKPOINT = "checkpoint.npz"
 _UMASK = os.umask(0)
 os.umask(_UMASK)
 STATS_COLUMNS = ("iteration", "episodes", "reused", "dropped", "mean_return",
@@ -44,7 +48,7 @@ def atomic_write(path: Path, text: str) -> None:
 
 def is_run_folder(path: Path) -> bool:
     """True when ``path`` holds a run of `mcem run` (its run.json or checkpoint)."""
-    return (path / RUN_FILE).is_file() or (path / "checkpoint.npz").is_file()
+    return (path / RUN_FILE).is_file() or (path / CHECKPOINT).is_file()
 
 
 def read_run(path: Path) -> Dict[str, Any]:
@@ -83,6 +87,46 @@ def read_stats(path: Path) -> Dict[str, Any]:
 def read_rows(path: Path) -> List[Dict[str, Any]]:
     """The iteration rows already in a run folder's stats.json ([] when there are none)."""
     return list(read_stats(path).get("iterations", []))
+
+
+def checkpoint_results(path: Path) -> Tuple[int, Optional[List[IterationResult]]]:
+    """The iterations a run folder's checkpoint holds (0 without one: nothing was learned) and
+    their results (None from a checkpoint that keeps none); ValueError when it is damaged."""
+    from mcem_ros.learning.checkpoint import read_meta
+    f = path / CHECKPOINT
+    if not f.exists():
+        return 0, []
+    try:
+        meta = read_meta(f)
+        done = int(meta["iteration"])
+        results = meta.get("results")
+        return done, (None if results is None else [IterationResult.from_dict(r) for r in results])
+    except Exception as exc:  # numpy, zipfile and json each raise their own
+        raise ValueError(f"{f} is damaged ({' '.join(str(exc).split())}); it is left as it is") from None
+
+
+def resumed_rows(rows: List[Dict[str, Any]], done: int, results: Optional[List[IterationResult]],
+                 value: Callable[[Any], Optional[float]]) -> List[Dict[str, Any]]:
+    """The stats rows of a run whose checkpoint holds ``done`` iterations: the checkpoint is the
+    truth. One row per iteration 0..done-1 and none beyond (a kill after the checkpoint and
+    before its row, or a row counted twice): a row already in the folder stays when its theta is
+    the checkpoint's, a missing or different one is rebuilt from the checkpoint's result
+    (``value``: the value of a theta)."""
+    have: Dict[int, Dict[str, Any]] = {}
+    for r in rows:
+        if isinstance(r.get("iteration"), int) and 0 <= r["iteration"] < done:
+            have.setdefault(r["iteration"], r)
+    out = []
+    for k in range(done):
+        row = have.get(k)
+        res = results[k] if results is not None and k < len(results) else None
+        if res is not None and res.iteration == k:
+            rebuilt = result_row(res)
+            if row is None or row.get("theta") != rebuilt["theta"]:
+                row = dict(rebuilt, value=value(rebuilt["theta"]))
+        if row is not None:
+            out.append(row)
+    return out
 
 
 def bag_root(bags: Path, out: Path, run_id: str) -> Path:

@@ -2,9 +2,9 @@
 and a padded batch of episodes for the vectorized M-step."""
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
 from enum import Enum
-from typing import Optional, Sequence, Tuple
+from typing import Any, Dict, Mapping, Optional, Sequence, Tuple
 
 import numpy as np
 
@@ -207,6 +207,23 @@ class IterationResult:
     mean_native_return: Optional[float] = None  #: mean sum_t r_native when every episode has it
     episode_ids: Tuple[int, ...] = ()  #: ids of all episodes used, ascending
     clipped: bool = False  #: theta or sigma was clipped to theta_bounds / max_theta_step
+
+    def to_dict(self) -> Dict[str, Any]:
+        """JSON-able form (arrays as lists; kept in checkpoints)."""
+        d = {f.name: getattr(self, f.name) for f in fields(self)}
+        for k in ("theta_old", "theta", "sigma"):
+            d[k] = np.asarray(d[k], dtype=float).tolist()
+        d["episode_ids"] = [int(i) for i in self.episode_ids]
+        return d
+
+    @classmethod
+    def from_dict(cls, d: Mapping[str, Any]) -> "IterationResult":
+        """The result of :meth:`to_dict`."""
+        kw = dict(d)
+        for k in ("theta_old", "theta", "sigma"):
+            kw[k] = np.asarray(kw[k], dtype=float)
+        kw["episode_ids"] = tuple(int(i) for i in kw.get("episode_ids", ()))
+        return cls(**kw)
 
     def line(self) -> str:
         """The iteration in one log line."""

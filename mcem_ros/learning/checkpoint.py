@@ -47,11 +47,15 @@ def read_npz(path: Union[str, os.PathLike]) -> Dict[str, Any]:
     return {"meta": meta, "arrays": arrays}
 
 
+def read_meta(path: Union[str, os.PathLike]) -> Dict[str, Any]:
+    """The 'meta' dict of a file :func:`write_npz` wrote (without loading its arrays)."""
+    with np.load(os.fspath(path), allow_pickle=False) as z:
+        return json.loads(str(z["meta_json"]))
+
+
 def checkpoint_kind(path: Union[str, os.PathLike]) -> str:
     """'cma-es' for a CMA-ES learner's checkpoint, 'mcem' for an MCEM / PoWER one."""
-    with np.load(os.fspath(path), allow_pickle=False) as z:
-        meta = json.loads(str(z["meta_json"]))
-    return CMA_KIND if meta.get("kind") == CMA_KIND else "mcem"
+    return CMA_KIND if read_meta(path).get("kind") == CMA_KIND else "mcem"
 
 
 def check_kind(meta: Dict[str, Any], kind: str, version: int) -> None:

@@ -115,6 +115,7 @@ class CmaLearner(EpisodeLedger):
         self.sigma0 = float(np.max(s0))  #: pycma's initial step size (the largest given sigma)
         self.episodes_per_iteration = self.popsize * self.episodes_per_candidate
         self.run_id = ""  #: identity of the run (set by the caller; kept in the checkpoint)
+        self.results = []
         self._cma_version = str(cma.__version__)
         self._es: _AskTell
         self._start_es()
@@ -293,7 +294,8 @@ class CmaLearner(EpisodeLedger):
             "free": list(self._free),
             "outstanding": [[i, it, s] for i, (it, s) in sorted(self._outstanding.items())],
             "current_slots": [self._current[i][0] for i in sorted(self._current)],
-            "dropped": self._dropped, "aborted": self._aborted, "run_id": self.run_id,
+            "dropped": self._dropped, "aborted": self._aborted,
+            **self._ledger_state(),
         }
         arrays = {"theta0": self.theta0.copy(), "sigma0": np.array([self.sigma0]),
                   "history_fitness": fit, "history_told": told, "theta": self.theta.copy(),
@@ -341,7 +343,7 @@ class CmaLearner(EpisodeLedger):
         self._free = [int(s) for s in meta["free"]]
         self._outstanding = {int(i): (int(it), int(s)) for i, it, s in meta["outstanding"]}
         self._dropped, self._aborted = int(meta["dropped"]), int(meta["aborted"])
-        self.run_id = str(meta.get("run_id", ""))
+        self._load_ledger(meta)
         eps = checkpoint.unpack(arrays, meta, "current")
         self._current = {e.episode_id: (int(s), e) for s, e in zip(meta["current_slots"], eps)}
         self._reissue = sorted(i for i, (it, _) in self._outstanding.items() if it == self.iteration)

@@ -110,6 +110,7 @@ class Learner(EpisodeLedger):
                                 else self.reuse_iterations * self.episodes_per_iteration)
         self.rcond = float(rcond)
         self.run_id = ""  #: identity of the run (set by the caller; kept in the checkpoint)
+        self.results = []
         self.selector = (BestNSelector(self.best_n, self.sigma_rule.pool) if self.best_n > 0
                          else ReuseSelector(self.reuse_iterations, self.buffer_capacity))
         self.theta, self.sigma = theta0.copy(), sig
@@ -303,7 +304,8 @@ class Learner(EpisodeLedger):
             "next_id": self._next_id, "quota": self._quota, "issued": self._issued,
             "outstanding": [[i, it, T] for i, (it, T) in sorted(self._outstanding.items())],
             "dropped": self._dropped, "aborted": self._aborted, "sigma_state": self.sigma_rule.state(),
-            "first_id": self._first_id, "run_id": self.run_id,
+            "first_id": self._first_id,
+            **self._ledger_state(),
         }
         arrays = {"theta": self.theta.copy(), "sigma": self.sigma.copy(),
                   "sigma0": self.sigma_rule.sigma0.copy()}
@@ -331,7 +333,7 @@ class Learner(EpisodeLedger):
         self._first_id = int(meta.get("first_id", self._next_id - self._issued))
         self._outstanding = {int(i): (int(it), int(T)) for i, it, T in meta["outstanding"]}
         self._dropped, self._aborted = int(meta["dropped"]), int(meta["aborted"])
-        self.run_id = str(meta.get("run_id", ""))
+        self._load_ledger(meta)
         self._current = {e.episode_id: e for e in checkpoint.unpack(arrays, meta, "current")}
         self._buffer = checkpoint.unpack(arrays, meta, "buffer")
         self._reissue = sorted(i for i, (it, _) in self._outstanding.items() if it == self.iteration)

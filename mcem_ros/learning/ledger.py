@@ -8,6 +8,7 @@ from typing import Any, Dict, List, Optional, Sequence, Tuple
 import numpy as np
 
 from mcem_ros.core.episode import Episode, IterationResult, Told, discounted_return
+from mcem_ros.core.runscope import check_run_id
 
 
 class EpisodeLedger:
@@ -25,6 +26,8 @@ class EpisodeLedger:
     iteration: int
     episodes_per_iteration: int
     gamma: float
+    run_id: str
+    results: List[IterationResult]  #: every update's result, kept in the checkpoint
 
     def _replace(self, second: int) -> None:
         """A handed-out episode of the current iteration was given up (``second``: its slot or
@@ -95,12 +98,24 @@ class EpisodeLedger:
         natives = [e.r_native for e in fresh if e.r_native is not None]
         native = (float(np.mean([np.sum(r) for r in natives]))
                   if fresh and len(natives) == len(fresh) else None)
-        return IterationResult(
+        result = IterationResult(
             iteration=k, theta_old=theta_old, theta=theta.copy(), sigma=sigma.copy(),
             episodes=len(fresh), reused=reused, dropped=self._dropped, ess=ess,
             mean_return=mean_ret, mean_discounted_return=mean_disc, updated=updated, reason=reason,
             aborted=self._aborted, mean_native_return=native,
             episode_ids=tuple(int(e.episode_id) for e in used), clipped=clipped)
+        self.results.append(result)
+        return result
+
+    def _ledger_state(self) -> Dict[str, Any]:
+        """What every checkpoint holds besides the learner's own state: the run id and every
+        update's result (a run folder's rows are rebuilt from them after a kill)."""
+        return {"run_id": self.run_id, "results": [r.to_dict() for r in self.results]}
+
+    def _load_ledger(self, meta: Dict[str, Any]) -> None:
+        """Restore :meth:`_ledger_state` (a checkpoint of an older version keeps no results)."""
+        self.run_id = check_run_id(meta.get("run_id", ""), "checkpoint run_id")
+        self.results = [IterationResult.from_dict(d) for d in meta.get("results", [])]
 
     @property
     def ready(self) -> bool:

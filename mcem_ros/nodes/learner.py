@@ -8,6 +8,7 @@ from the checkpoint when one exists.
 from __future__ import annotations
 
 import os
+import signal
 import time
 from typing import Any, Dict, List
 
@@ -24,6 +25,10 @@ from mcem_ros.nodes.common import (QOS_HISTORY, QOS_LATCHED, QOS_STEPS, QOS_STEP
                                    check_overrides, declare, declare_settings, settings_values,
                                    warn_once)
 
+
+#: environment variable of the tests: SIGKILL this process right after the checkpoint of the
+#: iteration it names (before its stats are published)
+KILL_AFTER_CHECKPOINT = "MCEM_TEST_KILL_AFTER_CHECKPOINT"
 
 #: the node's own parameters (name, default, description, lo, hi); the learner's settings are
 #: mcem_ros.learning.settings.FIELDS
@@ -203,6 +208,8 @@ class LearnerNode(Node):
         self.results.append(res)
         if self.checkpoint:
             self.core.save_checkpoint(self.checkpoint)
+            if os.environ.get(KILL_AFTER_CHECKPOINT) == str(res.iteration):
+                os.kill(os.getpid(), signal.SIGKILL)  # tests: a kill at the most delicate moment
         self.stats_pub.publish(stats_to_msg(res, run_id=self.run_id,
                                             stamp=self.get_clock().now().nanoseconds))
         if self.live is not None:

@@ -70,14 +70,18 @@ def steps_per_iteration() -> list:
     return counts
 
 
-def stack_rate(processes: bool, counts: list, profile: str = "") -> float:
+def stack_rate(processes: bool, counts: list, profile: str = "", recorded: str = "") -> float:
     """Steady-state steps/s: the steps of iterations 1.. over the time between their updates
-    (start-up, discovery and shutdown excluded). ``profile``: write cProfile stats there."""
+    (start-up, discovery and shutdown excluded). ``profile``: write cProfile stats there.
+    ``recorded``: 'true' or 'false' records a bag, the learner waiting for the recorder's
+    acknowledgments or not ('' = no recorder)."""
     from mcem_ros.app.run import Stopper, run_composed, run_processes
     with tempfile.TemporaryDirectory() as d:
+        sets = [f"learner.wait_recorded={recorded}"] if recorded else []
         args = argparse.Namespace(config=str(REPO / "config/mdp2d.yaml"), iterations=ITER, workers=1,
                                   processes=processes, out=f"{d}/run", algorithm=None, horizon=None,
-                                  seed=None, set=[], no_bag=True, executor="events", quiet=True)
+                                  seed=None, set=sets, no_bag=not recorded, bags=f"{d}/bags",
+                                  executor="events", quiet=True)
         opts = RunOptions.from_args(args)
         opts.out.mkdir(parents=True)
         stamps = []
@@ -93,7 +97,7 @@ def stack_rate(processes: bool, counts: list, profile: str = "") -> float:
             prof.dump_stats(profile)
         assert len(stamps) == ITER, stamps
         n = sum(counts[1:])
-        CPU_RATE[processes] = n / (stamps[-1][1] - stamps[0][1])
+        CPU_RATE[(processes, recorded)] = n / (stamps[-1][1] - stamps[0][1])
         return n / (stamps[-1][0] - stamps[0][0])
 
 
@@ -309,11 +313,15 @@ def main() -> None:
           f"{EPISODES} episodes, 2-D MDP, no recorder):")
     print(f"  composed      {composed:9.0f} steps/s   raw ping-pong one process {pp_one:9.0f} /s   "
           f"ratio {composed / pp_one:.2f} (target >= 0.35)")
-    print(f"  composed per CPU second {CPU_RATE[False]:9.0f} steps   raw ping-pong one process "
-          f"{CPU_RATE['pp']:9.0f}   ratio {CPU_RATE[False] / CPU_RATE['pp']:.2f} (less sensitive to "
+    print(f"  composed per CPU second {CPU_RATE[(False, '')]:9.0f} steps   raw ping-pong one process "
+          f"{CPU_RATE['pp']:9.0f}   ratio {CPU_RATE[(False, '')] / CPU_RATE['pp']:.2f} (less sensitive to "
           f"other load on the machine)")
     print(f"  multi-process {multi:9.0f} steps/s   raw ping-pong two processes {pp_two:7.0f} /s   "
           f"ratio {multi / pp_two:.2f}")
+    acked, unacked = stack_rate(False, counts, recorded="true"), stack_rate(False, counts, recorded="false")
+    print(f"  composed with the recorder: updates waiting for its acknowledgments {acked:9.0f} steps/s, "
+          f"not waiting {unacked:9.0f} steps/s, ratio {acked / unacked:.2f}; per CPU second "
+          f"{CPU_RATE[(False, 'true')] / CPU_RATE[(False, 'false')]:.2f}")
     if "--lockstep-only" in sys.argv:
         return
     rt = realtime(secs)

@@ -178,3 +178,43 @@ def test_what_was_published_before_the_recorder_matched_is_recorded_and_volatile
     assert [m.reward for m in got if hasattr(m, "reward")] == [float(t) for t in range(20)]
     rec.destroy_node()
     node.destroy_node()
+
+
+def test_acknowledges_each_episode_once_the_bag_holds_all_of_it(processes, rclpy_context, tmp_path):
+    """`recorded` carries an episode's END once its policy, steps, rewards and END are in the
+    bag's file; an episode whose last reward has not come is not acknowledged until it comes."""
+    from mcem_msgs.msg import EpisodeEvent
+    from mcem_ros.nodes.common import QOS_STEPS
+
+    eps = synthetic_episodes(4, seed=12, worker="/w0")
+    recs = list(records_for(eps, namespace="/w0"))
+    held = [r for r in recs if r[0] == "/w0/reward"][-1]  # the last reward of the last episode
+    node = rclpy.create_node("ack_test_peer", context=rclpy_context)
+    pubs = record_publishers(node, recs)
+    acks = []
+    node.create_subscription(EpisodeEvent, "/w0/recorded", acks.append, QOS_STEPS)
+    ex = rclpy.executors.SingleThreadedExecutor(context=rclpy_context)
+    ex.add_node(node)
+    spin = lambda: ex.spin_once(timeout_sec=0.02)  # noqa: E731
+    bag = tmp_path / "b"
+    proc = processes.python("-m", "mcem_ros.nodes.recorder", "--ros-args", "-p", f"bag_dir:={bag}",
+                            "-p", "namespaces:=[/w0]")
+    wait_for(lambda: all(p.get_subscription_count() > 0 for p in pubs.values())
+             and node.count_publishers("/w0/recorded") > 0, 30, "recorder subscriptions", spin)
+    for topic, msgtype, data, _ in recs:
+        if (topic, data) != (held[0], held[2]):
+            pubs[topic].publish(deserialize_message(data, python_class(msgtype)))
+    wait_for(lambda: len(acks) >= 3, 30, "the acknowledgments of the complete episodes", spin)
+    assert [(m.episode_id, m.event, m.steps) for m in acks] == [
+        (e.episode_id, EpisodeEvent.END, e.length) for e in eps[:3]]
+    # each acknowledged episode is in the file already (the recorder is still running)
+    got = reconstruct(bag)
+    assert {e.episode_id for e in got.episodes} >= {m.episode_id for m in acks}
+    assert eps[3].episode_id not in {m.episode_id for m in acks}
+    pubs[held[0]].publish(deserialize_message(held[2], python_class(held[1])))
+    wait_for(lambda: len(acks) == 4, 30, "the acknowledgment of the last episode", spin)
+    assert acks[3].episode_id == eps[3].episode_id
+    assert processes.stop(proc, signal.SIGINT) == 0
+    assert_episodes_equal(reconstruct(bag).episodes, eps)
+    ex.shutdown()
+    node.destroy_node()

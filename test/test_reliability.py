@@ -5,6 +5,7 @@ import hashlib
 import json
 import os
 import signal
+import subprocess
 from pathlib import Path
 from typing import Dict, List
 
@@ -21,6 +22,8 @@ from test_stack import _args, _batch_thetas
 
 CONFIG = str(REPO / "config" / "mdp2d.yaml")
 SMALL = ["--set", "learner.episodes_per_iteration=20", "--set", "mcem_run.evaluation={runs: 0}"]
+#: a Fast DDS profile that notices a participant killed without a word after 2 s (not 20 s)
+SHORT_LEASE = str(REPO / "test" / "fastdds_short_lease.xml")
 
 
 def _thetas(out: Path) -> List[List[float]]:
@@ -201,3 +204,94 @@ def test_a_lost_worker_hands_its_episodes_on_and_the_run_finishes(tmp_path, proc
         assert sum(1 for e in rec.episodes if e.worker != "/w1") >= 8 * 20 * 2 // 3
     finally:
         _kill_all(_run_pids(marker))
+
+
+def test_sigkill_around_an_iteration_never_loses_or_repeats_a_row(tmp_path, processes):
+    """SIGKILL right after the checkpoint of an iteration (before its stats), composed and with
+    --processes, and right after a new row (in the next iteration's first episodes); each time
+    resumed: at the end one row per iteration, the uninterrupted run's theta bit for bit, and
+    every iteration's episodes counted once by `bag info`."""
+    from mcem_ros.learning.learner import Learner
+    from mcem_ros.nodes.learner import KILL_AFTER_CHECKPOINT
+
+    out, n, total = tmp_path / "run", 10, 6
+    small = ["--set", f"learner.episodes_per_iteration={n}", "--set", "mcem_run.evaluation={runs: 0}"]
+    first = ["-m", "mcem_ros.cli", "run", CONFIG, "--iterations", str(total), "--out", str(out),
+             "--bags", str(tmp_path / "bags"), "--quiet", *small]
+    resume = ["-m", "mcem_ros.cli", "run", "--resume", str(out), "--quiet"]
+
+    def rows() -> List[int]:
+        try:
+            return [r["iteration"] for r in json.loads((out / "stats.json").read_text())["iterations"]]
+        except (OSError, ValueError):
+            return []
+
+    def start(argv: List[str], kill_after: int = -1):
+        env = {KILL_AFTER_CHECKPOINT: str(kill_after)} if kill_after >= 0 else {}
+        return processes.python(*argv, env=env)
+
+    for argv, k, code in ((first, 0, -9), (resume + ["--processes"], 2, 1)):
+        proc = start(argv, k)
+        wait_for(lambda: proc.poll() is not None, 240, f"the kill after checkpoint {k}")
+        assert proc.returncode == code, proc.stdout.read()
+        assert Learner.load_checkpoint(out / "checkpoint.npz").iteration == k + 1
+        assert len(rows()) <= k + 1  # the row of iteration k may be missing: resume rebuilds it
+    proc = start(resume)
+    wait_for(lambda: len(rows()) >= 5 or proc.poll() is not None, 240, "the row of iteration 4")
+    processes.stop(proc, signal.SIGKILL)  # in the first episodes of iteration 5
+    assert rows() == list(range(5))
+    proc = start(resume + ["--processes"])
+    wait_for(lambda: proc.poll() is not None, 240, "the last resume to finish")
+    assert proc.returncode == 0, proc.stdout.read()
+
+    assert rows() == list(range(total))
+    assert len((out / "stats.csv").read_text().splitlines()) == total + 1
+    assert _thetas(out) == _batch_thetas(total, n=n)
+    info = bag_info([out / "bag"])
+    assert [(it["iteration"], it["episodes"]) for it in info["iterations"]] == [(i, n) for i in range(total)]
+    assert info["episodes"] == total * n == len(reconstruct([out / "bag"]).episodes)
+
+
+def test_an_update_uses_only_episodes_that_are_in_the_bag(tmp_path, processes, rclpy_context):
+    """kill -9 a node of worker /w1 at a random moment, in 5 runs with two workers and one process
+    per node: each run finishes, and every episode an update used (the ids in the checkpoint's
+    results) is complete in the bag."""
+    import random
+
+    import rclpy
+    from mcem_msgs.msg import Step
+    from mcem_ros.learning.learner import Learner
+    from mcem_ros.nodes.common import QOS_STEPS
+
+    node = rclpy.create_node("kill_moment_probe", context=rclpy_context)
+    steps: List[int] = []
+    node.create_subscription(Step, "/w1/steps", lambda m: steps.append(m.t), QOS_STEPS)
+    ex = rclpy.executors.SingleThreadedExecutor(context=rclpy_context)
+    ex.add_node(node)
+    spin = lambda: ex.spin_once(timeout_sec=0.02)  # noqa: E731
+    rng = random.Random(19)
+    for run in range(5):
+        out = tmp_path / f"run{run}"
+        marker = str(out / "params.yaml")
+        steps.clear()
+        moment, victim = rng.randrange(1, 400), rng.choice(["mcem_ros.nodes.controller", "sim_nodes.mdp2d_sim"])
+        proc = processes.python("-m", "mcem_ros.cli", "run", CONFIG, "--processes", "--workers", "2",
+                                "--iterations", "2", "--out", str(out), "--bags", str(tmp_path / "bags"),
+                                "--quiet", *SMALL, env={"FASTDDS_DEFAULT_PROFILES_FILE": SHORT_LEASE})
+        try:
+            wait_for(lambda: len(steps) >= moment or proc.poll() is not None, 120,
+                     f"{moment} steps of /w1", spin)
+            pid = _pid_of(marker, victim, "__ns:=/w1")
+            assert pid > 0 and proc.poll() is None, "the run ended before a worker could be killed"
+            os.kill(pid, signal.SIGKILL)
+            wait_for(lambda: proc.poll() is not None, 240, "the run to finish", spin)
+            assert proc.returncode == 0, proc.stdout.read()
+            used = {i for r in Learner.load_checkpoint(out / "checkpoint.npz").results for i in r.episode_ids}
+            recorded = {e.episode_id for e in reconstruct([out / "bag"]).episodes}
+            assert len(used) >= 40 and used <= recorded, (run, moment, victim, sorted(used - recorded))
+            assert _thetas(out) == _batch_thetas(2, n=20)
+        finally:
+            _kill_all(_run_pids(marker))
+    ex.shutdown()
+    node.destroy_node()
+

@@ -195,6 +195,7 @@ class RunOptions:
         learner.update(iterations=self.iterations, workers=self.workers,
                        checkpoint=str(self.out / "checkpoint.npz"),
                        policy_subscribers=1)
+        learner.setdefault("wait_recorded", self.record)  # an update uses only what the bag holds
         if self.live:
             learner["live"] = self.live
         nodes = [NodePlan("learner", "", learner)]

@@ -48,6 +48,7 @@ class DropKind(str, Enum):
     WORKER_LOST = "worker lost"  #: its worker vanished, or never started it
     NO_END = "no END/ABORT event (recording stopped mid-episode)"
     DUPLICATE = "duplicate"  #: the same episode was recorded in another bag too
+    NOT_RECORDED = "not recorded"  #: the recorder did not acknowledge it (see control.recorded)
 
     @property
     def retry(self) -> bool:

@@ -81,9 +81,7 @@ def _from_bytes(data: bytes, fast: Callable[[bytes], Optional[_F]], msg_type: st
     f = fast(data)
     if f is not None:
         return f
-    from rclpy.serialization import deserialize_message
-    import mcem_msgs.msg
-    return fields(deserialize_message(data, getattr(mcem_msgs.msg, msg_type)))
+    return fields(message_from_bytes(data, msg_type))
 
 
 def _step_fields(m: Any) -> StepFields:
@@ -201,6 +199,13 @@ def stats_to_msg(res: IterationResult, *, run_id: str, stamp: int = 0) -> Any:
     m = IterationStats(run_id=run_id, **row)
     set_stamp(m.header, stamp)
     return m
+
+
+def message_from_bytes(data: bytes, msg_type: str) -> Any:
+    """The mcem_msgs message ``msg_type`` (e.g. 'EpisodeEvent') of its CDR bytes (rclpy)."""
+    from rclpy.serialization import deserialize_message
+    import mcem_msgs.msg
+    return deserialize_message(data, getattr(mcem_msgs.msg, msg_type))
 
 
 def run_id_of(m: Any) -> Optional[str]:

@@ -2,8 +2,9 @@
 
 Per worker namespace ``w`` (parameter ``workers``; '' = this node's namespace) it publishes
 ``w/policy`` (assignments, latched) and subscribes ``w/steps``, ``w/reward``, ``w/episode``.
-After every iteration it publishes ``stats`` and writes the checkpoint; on start it resumes
-from the checkpoint when one exists.
+After every iteration it writes the checkpoint and publishes ``stats``; on start it resumes
+from the checkpoint when one exists. With ``wait_recorded`` it also subscribes ``w/recorded``
+and uses a finished episode only once the recorder acknowledged it there (it is in the bag).
 """
 from __future__ import annotations
 
@@ -18,6 +19,7 @@ from mcem_msgs.msg import EpisodeEvent, IterationStats, PolicyParams, Reward, St
 
 from mcem_ros.control.assembly import EpisodeAssembler, StepRecord
 from mcem_ros.control.dispatch import Assign, Dispatcher, Links, Lost, Resend, Waiting
+from mcem_ros.control.recorded import RecordedGate
 from mcem_ros.core.runscope import RunScope
 from mcem_ros.interfaces.msgs import policy_to_msg, reward_from_bytes, stats_to_msg, step_from_bytes
 from mcem_ros.learning.tasks import TASKS, format_blocks, get_task, make_policy, parse_blocks
@@ -49,6 +51,10 @@ NODE_PARAMETERS = (
      "taken back and handed to another worker [s]", 0.5, 86400.0),
     ("run_id", "", "identity of the run on every message ('' = the checkpoint's, else a new "
      "random one)", None, None),
+    ("wait_recorded", False, "use an episode only once the recorder acknowledges it on "
+     "`recorded` (it is in the bag); `mcem run` turns this on when it records", None, None),
+    ("recorded_timeout", 10.0, "with wait_recorded, an episode not acknowledged this long after "
+     "it finished runs again under its id [s]", 0.1, 3600.0),
 )
 
 
@@ -77,6 +83,7 @@ class LearnerNode(Node):
         self.scope = RunScope(self.run_id, warn=warn_once(self))
         self.algorithm = str(self.get_parameter("algorithm").value)
         self.assembler = EpisodeAssembler(p["reward_timeout"])
+        self.gate = RecordedGate(p["recorded_timeout"]) if p["wait_recorded"] else None
         self.dispatch = Dispatcher(list(p["workers"] or [""]), self.core, start_timeout=p["start_timeout"],
                                    resend_after=p["assignment_resend"], startup_grace=p["startup_grace"],
                                    policy_subscribers=p["policy_subscribers"], iterations=self.iterations)
@@ -98,6 +105,9 @@ class LearnerNode(Node):
                                          QOS_STEPS, raw=True),
                 self.create_subscription(EpisodeEvent, pre + "episode",
                                          lambda m, n=ns: self.on_event(n, m), QOS_STEPS)]
+            if self.gate is not None:  # no work for the worker until its recorder is there
+                self.subs[ns].append(self.create_subscription(
+                    EpisodeEvent, pre + "recorded", lambda m, n=ns: self.on_recorded(n, m), QOS_STEPS))
         self.live = None
         if live:
             from mcem_ros.nodes.live import LiveView
@@ -159,6 +169,8 @@ class LearnerNode(Node):
             if (spec := self.dispatch.started(worker, m.episode_id)) is not None:
                 self.assembler.forget(worker, m.episode_id)
                 self.assembler.add_info(worker, spec)
+                if self.gate is not None:
+                    self.gate.started(worker, m.episode_id)
             return
         aborted, now = m.event == EpisodeEvent.ABORT, time.monotonic()
         if not self.dispatch.ended(worker, m.episode_id, aborted, now):
@@ -166,6 +178,15 @@ class LearnerNode(Node):
         self.assembler.end(worker, m.episode_id, m.steps, m.terminal, aborted, m.reason, now)
         if aborted:
             self.get_logger().warning(f"{worker or '/'} episode {m.episode_id} aborted: {m.reason}")
+        self.collect()
+        self.assign_idle()
+
+    def on_recorded(self, worker: str, m: EpisodeEvent) -> None:
+        """The recorder's acknowledgment: the episode is complete in the bag."""
+        if not self.scope.accepts(m.run_id, "recorded"):
+            return
+        assert self.gate is not None
+        self.gate.acked(worker, m.episode_id, m.steps, time.monotonic())
         self.collect()
         self.assign_idle()
 
@@ -186,11 +207,21 @@ class LearnerNode(Node):
 
     # -- learning ---------------------------------------------------------------------------
     def collect(self) -> None:
-        for worker, ep in self.assembler.poll(time.monotonic()):
+        now = time.monotonic()
+        for worker, ep in self.assembler.poll(now):
             if self.live is not None:
                 self.live.on_episode(worker, ep)
-            if (why := self.dispatch.tell(ep)) is not None:  # replaced by a fresh episode
-                self.get_logger().error(f"{worker or '/'} episode {ep.episode_id} rejected: {why}")
+            if self.gate is None:
+                self.tell(worker, ep)
+            else:
+                self.gate.hold(worker, ep, now)
+        if self.gate is not None:
+            ready, late = self.gate.release(now)
+            for worker, ep in ready:
+                self.tell(worker, ep)
+            for d in late:  # the bag lacks it: it runs again
+                self.get_logger().warning(f"{d.worker or '/'} episode {d.episode_id} {d.reason}")
+                self.dispatch.give_back(d)
         for d in self.assembler.dropped:
             self.get_logger().warning(f"{d.worker or '/'} episode {d.episode_id} not usable: {d.reason}")
             if self.live is not None:
@@ -199,6 +230,11 @@ class LearnerNode(Node):
         self.assembler.dropped.clear()
         if self.core.ready and not self.dispatch.done:
             self.iterate()
+
+    def tell(self, worker: str, ep) -> None:
+        """A finished episode to the learner (a rejected one is replaced by a fresh episode)."""
+        if (why := self.dispatch.tell(ep)) is not None:
+            self.get_logger().error(f"{worker or '/'} episode {ep.episode_id} rejected: {why}")
 
     def iterate(self) -> None:
         """The update, its checkpoint, then its stats (the checkpoint is the truth: what a

@@ -12,6 +12,11 @@ Parameters:
   compression (string) chunk compression: zstd (default), lz4 or none.
 Log times are wall-clock receive times (ns); episode joins use the header stamps.
 
+Per worker namespace it publishes ``recorded``: the END event of each episode, once the episode
+is complete in the bag (its policy, steps, a reward per step and its END written, the chunk
+flushed to the file; :mod:`mcem_ros.control.recorded`). A learner with ``wait_recorded`` uses an
+episode only after that acknowledgment.
+
 close() (on Ctrl-C, SIGTERM, executor shutdown or normal end) first takes every message still
 queued in the subscriptions and writes it, then the last chunk, the summary and metadata.yaml.
 It is idempotent and safe from a signal handler: called while a message is being written (the
@@ -22,7 +27,7 @@ from __future__ import annotations
 import threading
 import time
 from pathlib import Path
-from typing import Callable, Dict, List, Optional, Tuple
+from typing import Any, Callable, Dict, List, Optional, Tuple
 
 from rcl_interfaces.msg import ParameterDescriptor, ParameterType
 from rclpy.node import Node
@@ -31,10 +36,15 @@ from rclpy.event_handler import SubscriptionEventCallbacks
 from rclpy.qos import (QoSDurabilityPolicy, QoSHistoryPolicy, QoSProfile,
                        QoSReliabilityPolicy)
 
+from mcem_msgs.msg import EpisodeEvent
+
 from mcem_ros.bag.types import TOPIC_TYPES, python_class
 from mcem_ros.bag.errors import BagExistsError
 from mcem_ros.bag.writer import COMPRESSIONS, BagWriter
+from mcem_ros.control.assembly import StepRecord
+from mcem_ros.control.recorded import RecordedEpisodes
 from mcem_ros.interfaces.cdr import peek_run_id
+from mcem_ros.interfaces.msgs import message_from_bytes, policy_from_msg, reward_from_bytes, step_from_bytes
 from mcem_ros.nodes.common import QOS_STEPS, QOS_STEPS_OUT, ParameterError, declare, declare_run_scope, run_node
 
 DEFAULT_TOPICS = ("state", "command", "steps", "reward", "episode", "policy", "assignments", "stats",
@@ -145,6 +155,8 @@ class Recorder(Node):
         self._subs: List[Tuple[Subscription, str, str]] = []
         self._volatile: List[str] = []  #: backlog topics with a volatile publisher, to resubscribe
         self.topics: Dict[str, str] = {}
+        self.recorded = RecordedEpisodes()
+        self._acks: Dict[str, Any] = {}  #: worker (topic namespace) -> its `recorded` publisher
         for ns in namespaces:
             for name, msgtype in entries:
                 full = _join(own if not ns or name in LEARNER_TOPICS else ns, name)
@@ -154,6 +166,10 @@ class Recorder(Node):
                 self.writer.add_topic(full, msgtype)
                 self._subs.append((self._subscribe(full, msgtype, topic_qos(name.rsplit("/", 1)[-1])),
                                    full, msgtype))
+            worker = _join(own if not ns else ns, "episode").rpartition("/")[0]
+            if _join(worker, "episode") in self.topics and worker not in self._acks:
+                self._acks[worker] = self.create_publisher(EpisodeEvent, _join(worker, "recorded"),
+                                                           QOS_STEPS_OUT)
         self._timer = self.create_timer(min(float(period), 0.5), self._flush_if_due)
         self.get_logger().info(f"recording {len(self.topics)} topics to {path} "
                                f"({compression} chunks of {chunk_kib} KiB)")
@@ -197,10 +213,46 @@ class Recorder(Node):
             self._busy += 1
             try:
                 self.writer.write(topic, msgtype, data, time.time_ns())
+                self._track(topic, data)
             finally:
                 self._busy -= 1
                 if self._close_requested and not self._busy:
                     self.close()
+
+    def _track(self, topic: str, data: bytes) -> None:
+        """Follow the episodes of a worker's topics; acknowledge those now complete in the bag."""
+        worker, _, name = topic.rpartition("/")
+        if worker not in self._acks:
+            return
+        rec = self.recorded
+        if name == "steps":
+            f = step_from_bytes(data)
+            rec.step(worker, f.episode_id, StepRecord(f.t, f.stamp_ns, f.x, f.phi, f.eps, f.u_raw,
+                                                      f.u_applied))
+        elif name == "reward":
+            r = reward_from_bytes(data)
+            rec.reward(worker, r.stamp_ns, r.reward, r.native)
+        elif name in ("policy", "assignments"):
+            rec.policy(worker, policy_from_msg(message_from_bytes(data, "PolicyParams")))
+        elif name == "episode":
+            m = message_from_bytes(data, "EpisodeEvent")
+            if m.event == EpisodeEvent.START:
+                return
+            rec.end(worker, int(m.episode_id), int(m.steps), bool(m.terminal),
+                    m.event == EpisodeEvent.ABORT, m.reason, time.monotonic(), data)
+        else:
+            return
+        if rec.waiting:
+            self._acknowledge()
+
+    def _acknowledge(self) -> None:
+        """Flush the chunk, then publish the END of every episode now complete in the bag."""
+        done = self.recorded.poll(time.monotonic())
+        if not done:
+            return
+        self.writer.flush()  # in the file before anyone counts on it
+        for worker, _, end in done:
+            self._acks[worker].publish(end)
 
     def _flush_if_due(self) -> None:
         self._without_backlog()
@@ -209,6 +261,7 @@ class Recorder(Node):
                 return
             self._busy += 1
             try:
+                self._acknowledge()  # and forget episodes that stay incomplete
                 self.writer.flush_if_due()
             finally:
                 self._busy -= 1

@@ -17,6 +17,7 @@ from typing import Any, Callable, Dict, List, Optional, Tuple
 
 import yaml
 
+from mcem_ros.core.checks import check_theta
 from mcem_ros.interfaces.msgs import result_row
 
 #: node name -> (python module, class) of every node `mcem run` can start
@@ -270,6 +271,9 @@ def params_file(plans: List[Any], path: Path) -> Path:
     """A ROS 2 parameter file with each node under its fully qualified name."""
     doc = {}
     for p in plans:
+        for key in ("theta0", "theta"):  # never a non-finite theta in a parameter file
+            if isinstance(p.params.get(key), list) and p.params[key]:
+                check_theta(f"{p.name}.{key}", p.params[key])
         fq = f"{p.namespace.rstrip('/')}/{p.name}" if p.namespace else f"/{p.name}"
         doc[fq] = {"ros__parameters": _quote_strings(dict(p.params))}
     path.write_text(yaml.dump(doc, Dumper=_ParamsDumper, sort_keys=False))

@@ -18,10 +18,12 @@ from typing import Any, Callable, Dict, List, Optional, Tuple
 import numpy as np
 
 from mcem_ros.core.episode import IterationResult
+from mcem_ros.core.runscope import check_run_id
 from mcem_ros.interfaces.msgs import result_row
 
 RUN_FILE = "run.json"
 CHECKPOINT = "checkpoint.npz"
+LOCK_FILE = "run.lock"  #: held (flock) by the `mcem run` that runs the folder
 _UMASK = os.umask(0)
 os.umask(_UMASK)
 STATS_COLUMNS = ("iteration", "episodes", "reused", "dropped", "mean_return",
@@ -62,6 +64,7 @@ def read_run(path: Path) -> Dict[str, Any]:
         raise ValueError(f"--resume {path}: {RUN_FILE} is damaged ({exc})") from None
     if not isinstance(doc, dict) or "run_id" not in doc or "cfg" not in doc:
         raise ValueError(f"--resume {path}: {RUN_FILE} lacks run_id/cfg")
+    check_run_id(doc["run_id"], f"--resume {path}: {RUN_FILE} run_id")
     return doc
 
 
@@ -130,8 +133,9 @@ def resumed_rows(rows: List[Dict[str, Any]], done: int, results: Optional[List[I
 
 
 def bag_root(bags: Path, out: Path, run_id: str) -> Path:
-    """Where the bag segments of run ``run_id`` (run folder ``out``) are recorded."""
-    return bags / f"{out.resolve().name}_{run_id}"
+    """Where the bag segments of run ``run_id`` (run folder ``out``) are recorded (a run id
+    that is not a valid one never makes a path)."""
+    return bags / f"{out.resolve().name}_{check_run_id(run_id)}"
 
 
 def next_segment(root: Path) -> Path:

@@ -9,6 +9,8 @@ from typing import Any, List, Optional
 
 import yaml
 
+from mcem_ros.core.runscope import check_run_id
+
 
 def one_line(err: BaseException) -> str:
     """An error's message on one line (YAML errors span several)."""
@@ -46,6 +48,8 @@ def run_bag_info(args: argparse.Namespace) -> int:
     from mcem_ros.bag.info import bag_info, format_bag_info
 
     try:
+        if args.run is not None:
+            check_run_id(args.run, "--run")
         info = bag_info(args.bags, args.run)
     except ValueError as err:
         print(f"error: {err}", file=sys.stderr)
@@ -67,6 +71,8 @@ def run_offline(args: argparse.Namespace) -> int:
         if args.iterations < 1:
             raise ValueError(f"--iterations must be >= 1, got {args.iterations}")
         theta = load_theta(args.theta) if args.theta else None
+        if args.run is not None:
+            check_run_id(args.run, "--run")
         rec = reconstruct(args.bags, args.run)
         for line in rec.damaged:
             print(f"warning: {line}", file=sys.stderr)
@@ -77,15 +83,15 @@ def run_offline(args: argparse.Namespace) -> int:
             raise ValueError("no complete episodes in the bags")
         settings = settings_from_config(args.config, rec.episodes[0].x.shape[1], theta)
         its = offline_updates(rec.episodes, settings, args.iterations)
+        for it in its:
+            note = "" if it.updated else f"  (kept theta: {it.reason})"
+            print(f"iteration {it.iteration}: ESS {it.ess:.2f} of {it.episodes}, weights "
+                  f"[{it.w_min:.3g}, {it.w_max:.3g}] (mean 1), log-ratio range {it.log_w_range:.3g}, "
+                  f"theta {[round(float(v), 6) for v in it.theta]}{note}")
+        write_theta(out, its[-1].theta, force=args.force)  # refuses a non-finite theta
     except (ValueError, OSError, yaml.YAMLError) as err:
         print(f"error: {one_line(err)}", file=sys.stderr)
         return 2
-    for it in its:
-        note = "" if it.updated else f"  (kept theta: {it.reason})"
-        print(f"iteration {it.iteration}: ESS {it.ess:.2f} of {it.episodes}, weights "
-              f"[{it.w_min:.3g}, {it.w_max:.3g}] (mean 1), log-ratio range {it.log_w_range:.3g}, "
-              f"theta {[round(float(v), 6) for v in it.theta]}{note}")
-    write_theta(out, its[-1].theta, force=args.force)
     print(f"wrote {out}")
     return 0
 

@@ -11,6 +11,7 @@ from typing import Any, Dict, Iterable, List, Mapping, Optional, Sequence
 import numpy as np
 import yaml
 
+from mcem_ros.core.checks import check_theta
 from mcem_ros.core.episode import Episode, EpisodeBatch
 from mcem_ros.learning.importance import episode_importance, self_normalize
 from mcem_ros.learning.mstep import mstep
@@ -106,15 +107,12 @@ def load_theta(source: Path | str) -> List[float]:
     except yaml.YAMLError as exc:
         raise ValueError(f"--theta {source}: not valid YAML ({' '.join(str(exc).split())})") from None
     if isinstance(doc, list):
-        try:
-            return [float(v) for v in doc]
-        except (TypeError, ValueError):
-            raise ValueError(f"--theta {source}: expected a list of numbers, got {doc!r}") from None
+        return check_theta(f"--theta {source}", doc)
     for node in ("learner", "controller", "/**"):
         p = _section(doc, node)
         for key in ("theta", "theta0"):
             if key in p:
-                return [float(v) for v in p[key]]
+                return check_theta(f"--theta {source}: {node}.{key}", p[key])
     raise ValueError(f"--theta {source}: no 'theta' list found (expected learner: ros__parameters: "
                      f"theta: [...])")
 
@@ -159,8 +157,9 @@ def offline_updates(episodes: Sequence[Episode], settings: OfflineSettings,
 
 
 def theta_yaml(theta: Iterable[float]) -> str:
-    """Parameter YAML: the learner's theta0 and the controller's theta (no YAML anchors)."""
-    vals = [float(v) for v in theta]
+    """Parameter YAML: the learner's theta0 and the controller's theta (no YAML anchors);
+    ValueError for a non-finite theta."""
+    vals = check_theta("theta", list(theta))
     doc = {"learner": {"ros__parameters": {"theta0": list(vals)}},
            "controller": {"ros__parameters": {"deploy": True, "theta": list(vals)}}}
     return yaml.safe_dump(doc, default_flow_style=None, sort_keys=False)
@@ -171,9 +170,10 @@ def write_theta(path: Path | str, theta: Iterable[float], force: bool = False) -
     path = Path(path)
     if path.exists() and not force:
         raise FileExistsError(f"--out {path} exists; pass --force to overwrite")
+    text = theta_yaml(theta)
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
     with os.fdopen(fd, "w", encoding="utf8") as f:
-        f.write(theta_yaml(theta))
+        f.write(text)
     os.replace(tmp, path)
     return path

@@ -1,7 +1,8 @@
-"""The one integer check of settings and arguments: one clear line naming the field and range."""
+"""The checks of settings and arguments: one clear line naming the field and range."""
 from __future__ import annotations
 
-from typing import Any
+import math
+from typing import Any, List, Optional
 
 
 def check_int(name: str, value: Any, lo: int = 0, note: str = "") -> int:
@@ -13,3 +14,25 @@ def check_int(name: str, value: Any, lo: int = 0, note: str = "") -> int:
     if not ok:
         raise ValueError(f"{name} must be an integer >= {lo}{note}, got {value}")
     return int(value)
+
+
+def check_float(name: str, value: Any, lo: Optional[float] = None, hi: Optional[float] = None) -> float:
+    """``value`` as a finite float in [lo, hi], or a ValueError naming ``name`` and the range."""
+    ok = isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value) \
+        and (lo is None or value >= lo) and (hi is None or value <= hi)
+    if not ok:
+        span = f" in [{'-inf' if lo is None else lo}, {'inf' if hi is None else hi}]"
+        raise ValueError(f"{name} must be a finite number{span}, got {value!r}")
+    return float(value)
+
+
+def check_theta(name: str, values: Any) -> List[float]:
+    """``values`` as a list of finite floats, or a ValueError naming ``name``: nothing
+    non-finite is ever written as theta (deploy files, theta.yaml, checkpoints, parameter files)."""
+    try:
+        out = [float(v) for v in values]
+    except (TypeError, ValueError):
+        raise ValueError(f"{name} = {values!r}: theta must be a list of finite numbers") from None
+    if not all(math.isfinite(v) for v in out):
+        raise ValueError(f"{name} = {out}: theta must be finite numbers; nothing is written")
+    return out

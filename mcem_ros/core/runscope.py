@@ -41,11 +41,21 @@ class RunScope:
         self.warn = warn
         self.foreign: Set[str] = set()  #: run ids seen and ignored
         self.ignored = 0  #: messages ignored
+        self.invalid = False  #: a message with an invalid run id was seen (and ignored)
 
     def accepts(self, run_id: str, what: str = "message") -> bool:
-        """True when a message of ``run_id`` belongs to this node's run."""
+        """True when a message of ``run_id`` belongs to this node's run (never one whose run id
+        is not a valid one: it is ignored, with one warning)."""
         if not run_id or run_id == self.own:
             return True
+        if not _RUN_ID.match(run_id):
+            self.ignored += 1
+            if not self.invalid:  # one warning for all of them
+                self.invalid = True
+                if self.warn is not None:
+                    self.warn(f"ignoring {what} with the invalid run id {run_id[:80]!r} (allowed: "
+                              f"1..64 characters of A-Z a-z 0-9 _ . -)")
+            return False
         if not self.own:
             if self.adopt:
                 self.own = run_id

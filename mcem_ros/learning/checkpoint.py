@@ -24,6 +24,9 @@ def write_npz(path: Union[str, os.PathLike], st: Dict[str, Any]) -> None:
     """{'meta', 'arrays'} as an .npz file (plain arrays only), atomically: temporary file,
     fsync, rename; a crash leaves the previous checkpoint."""
     path = os.fspath(path)
+    for k, a in st["arrays"].items():  # nothing non-finite is ever written as theta
+        if (k in ("theta", "theta0", "candidates") or k.endswith("_theta")) and not np.all(np.isfinite(a)):
+            raise ValueError(f"checkpoint {path}: {k} is not finite; nothing is written")
     d = os.path.dirname(os.path.abspath(path))
     os.makedirs(d, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=".ckpt-", suffix=".npz", dir=d)

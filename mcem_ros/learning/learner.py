@@ -10,7 +10,7 @@ from typing import Any, Dict, List, Optional, Sequence, Tuple, Union
 import numpy as np
 
 from mcem_ros.learning import checkpoint
-from mcem_ros.core.checks import check_int
+from mcem_ros.core.checks import check_int, check_theta
 from mcem_ros.learning.checkpoint import CHECKPOINT_VERSION  # noqa: F401 (re-export)
 from mcem_ros.core.episode import (Episode, EpisodeBatch, EpisodeSpec, IterationResult, Told,  # noqa: F401 (re-export)
                       check_episode)
@@ -324,7 +324,7 @@ class Learner(EpisodeLedger):
                              f"got {meta.get('version')}")
         if meta["config"]["policy"] != self.policy.to_spec():
             raise ValueError("checkpoint policy spec differs from this learner's policy")
-        self.theta = np.asarray(arrays["theta"], dtype=float).copy()
+        self.theta = np.array(check_theta("checkpoint theta", arrays["theta"]), dtype=float)
         self.sigma = np.asarray(arrays["sigma"], dtype=float).copy()
         if "sigma_state" in meta:
             self.sigma_rule.load(meta["sigma_state"])

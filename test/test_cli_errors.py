@@ -43,6 +43,12 @@ def scratch(tmp_path_factory) -> Path:
                                                            run_id=rid, start_ns=t0):
                 w.write(topic, msgtype, data, stamp)
     _unsafe_bags(d)
+    import json
+    from mcem_ros.core.config import load_config
+    (d / "badid").mkdir()  # a run folder whose run.json names a run id that is a path
+    (d / "badid" / "run.json").write_text(json.dumps({
+        "run_id": "../../etc/x; rm -rf /", "task": "mdp2d", "config": str(MDP2D),
+        "cfg": load_config(MDP2D), "sets": [], "iterations": 3, "workers": [""], "bags": "bags"}))
     return d
 
 
@@ -135,6 +141,27 @@ CASES: List[Tuple[str, List[str], str]] = [
     ("a FIFO named .mcap, offline", ["-m", "mcem_ros.cli", "offline", "fifo", "--config",
                                      str(MDP2D), "--out", "t.yaml"], "is a FIFO"),
     ("a FIFO given as the bag file", BAG_INFO + ["fifo/fifo.mcap"], "fifo.mcap is a FIFO"),
+    # 3: checked before anything is created
+    ("evaluation gamma is NaN", RUN + [str(MDP2D), "--set", "mcem_run.evaluation={gamma: .nan}"],
+     "mcem_run.evaluation.gamma must be a finite number in [0.0, 1.0]"),
+    ("evaluation runs < 0", RUN + [str(MDP2D), "--set", "mcem_run.evaluation={runs: -1}"],
+     "mcem_run.evaluation.runs must be an integer >= 0"),
+    ("waiting for a recorder that does not run", RUN + [str(MDP2D), "--no-bag", "--set",
+                                                        "learner.wait_recorded=true"],
+     "learner.wait_recorded = true needs the recorder"),
+    # 6: never a non-finite theta in a file
+    ("offline --theta with NaN", ["-m", "mcem_ros.cli", "offline", "mixed", "--config", str(MDP2D),
+                                  "--run", "runa", "--theta", "[.nan, 2]", "--out", "t.yaml"],
+     "theta must be finite numbers"),
+    ("controller theta with inf", RUN + [str(MDP2D), "--processes", "--set", "controller.theta=[.inf, 1.0]"],
+     "controller.theta = [inf, 1.0]: theta must be finite numbers"),
+    # 8: run ids are checked where they enter
+    ("run.json whose run id is a path", RUN + ["--resume", "badid"],
+     "run.json run_id = '../../etc/x; rm -rf /': allowed"),
+    ("--run that is not a run id", BAG_INFO + ["mixed", "--run", "../x"], "--run = '../x': allowed"),
+    ("--run of offline that is not a run id", ["-m", "mcem_ros.cli", "offline", "mixed", "--config",
+                                               str(MDP2D), "--run", "a b", "--out", "t.yaml"],
+     "--run = 'a b': allowed"),
     # 7: smaller traps
     ("standalone sim with a negative noise", ["-m", "sim_nodes.mdp2d_sim", "--ros-args", "-p",
                                               "sigma_kappa:=-1.0"], "parameter 'sigma_kappa'"),
@@ -203,3 +230,59 @@ def test_numeric_looking_strings_stay_strings_in_the_parameter_file(tmp_path, pr
     out = proc.communicate(timeout=120)[0]
     assert proc.returncode == 2, out
     assert "compression" in out and "run_id" not in out, out  # run_id was taken as the string it is
+
+
+def _on_read_only(folder: Path, argv: List[str]) -> List[str]:
+    """``argv`` (after the interpreter) run so that ``folder`` is on a read-only file system:
+    a read-only tmpfs mounted in a mount namespace of its own (root), or mode 555 (others)."""
+    import shutil
+    if os.geteuid() != 0:
+        folder.chmod(0o555)
+        return [sys.executable, *argv]
+    if shutil.which("unshare") is None:
+        pytest.skip("needs unshare(1) to mount a read-only file system")
+    return ["unshare", "-rm", "sh", "-c", 'mount -t tmpfs -o ro tmpfs "$0" && exec "$@"', str(folder),
+            sys.executable, *argv]
+
+
+def _digests(root: Path) -> Dict[str, str]:
+    import hashlib
+    return {str(p.relative_to(root)): hashlib.sha256(p.read_bytes()).hexdigest() if p.is_file()
+            else "folder" for p in sorted(root.rglob("*"))}
+
+
+def test_a_failed_start_leaves_nothing_and_a_failed_resume_leaves_the_run_as_it_was(tmp_path):
+    import json
+    from mcem_ros.app.run import RunOptions, run_stack
+    from test_stack import _args
+
+    env = dict(os.environ, PYTHONUNBUFFERED="1", MCEM_DEBUG="")
+
+    def mcem(argv: List[str]) -> str:
+        proc = subprocess.run(argv, cwd=tmp_path, env=env, capture_output=True, text=True,
+                              timeout=240, stdin=subprocess.DEVNULL)
+        lines = [ln for ln in proc.stderr.splitlines() if ln.strip()]
+        assert proc.returncode == 2 and len(lines) == 1, (proc.returncode, proc.stderr)
+        assert "Traceback" not in proc.stderr + proc.stdout
+        return lines[0]
+
+    ro = tmp_path / "ro"
+    ro.mkdir()
+    line = mcem(_on_read_only(ro, RUN + [str(MDP2D), "--out", "new", "--bags", str(ro / "bags")]))
+    assert f"--bags {ro / 'bags'}" in line and "not writable" in line, line
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["ro"]  # no run folder
+
+    out = tmp_path / "run"
+    assert run_stack(RunOptions.from_args(_args(out, iterations=1, no_bag=False, set=[
+        "learner.episodes_per_iteration=5", "mcem_run.evaluation={runs: 0}"]))) == 0
+    doc = json.loads((out / "run.json").read_text())
+    line = mcem(_on_read_only(ro, RUN + ["--resume", str(out), "--iterations", "2", "--bags",
+                                         str(ro / "bags")]))
+    assert "not writable" in line, line
+    # the run's own settings no longer fit its checkpoint: the learner refuses to start
+    doc["cfg"]["learner"]["algorithm"] = "cma"
+    (out / "run.json").write_text(json.dumps(doc))
+    before = (_digests(out), _digests(tmp_path / "bags"))
+    line = mcem([sys.executable, *RUN, "--resume", str(out), "--iterations", "2", "--processes"])
+    assert "algorithm" in line, line
+    assert (_digests(out), _digests(tmp_path / "bags")) == before  # run.json, logs, segments

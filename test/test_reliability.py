@@ -295,3 +295,35 @@ def test_an_update_uses_only_episodes_that_are_in_the_bag(tmp_path, processes, r
     ex.shutdown()
     node.destroy_node()
 
+
+def test_one_run_folder_is_run_by_one_start_at_a_time(tmp_path, processes):
+    """Two `mcem run --out SAME` started together: one runs, the other is refused with one
+    line; a run that goes on cannot be resumed a second time meanwhile."""
+    for k in range(2):
+        out = tmp_path / f"same{k}"
+        argv = ["-m", "mcem_ros.cli", "run", CONFIG, "--iterations", "1", "--out", str(out),
+                "--no-bag", "--quiet", *SMALL]
+        both = [processes.python(*argv, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+                for _ in range(2)]
+        for p in both:
+            wait_for(lambda: p.poll() is not None, 240, "both starts to end")
+        codes = [p.returncode for p in both]
+        assert sorted(codes) == [0, 2], codes
+        refused = [ln for ln in both[codes.index(2)].stderr.read().splitlines() if ln.strip()]
+        assert len(refused) == 1 and ("in use by another `mcem run`" in refused[0]
+                                      or "holds a run already" in refused[0]), refused
+        from mcem_ros.learning.learner import Learner
+        run_id = json.loads((out / "run.json").read_text())["run_id"]
+        assert Learner.load_checkpoint(out / "checkpoint.npz").run_id == run_id
+        assert len(json.loads((out / "stats.json").read_text())["iterations"]) == 1
+    out = tmp_path / "long"
+    first = processes.python("-m", "mcem_ros.cli", "run", CONFIG, "--iterations", "100", "--out",
+                             str(out), "--no-bag", "--quiet", *SMALL)
+    wait_for(lambda: (out / "checkpoint.npz").exists() or first.poll() is not None, 120,
+             "the first iteration")
+    second = processes.python("-m", "mcem_ros.cli", "run", "--resume", str(out), "--iterations", "200",
+                              "--quiet", stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    wait_for(lambda: second.poll() is not None, 120, "the second start to be refused")
+    assert second.returncode == 2
+    assert f"in use by another `mcem run` (pid {first.pid})" in second.stderr.read()
+    assert processes.stop(first, signal.SIGINT, timeout=30) == 130

@@ -59,3 +59,80 @@ def test_the_checkpoint_keeps_every_result(tmp_path):
     (tmp_path / "bad" / "checkpoint.npz").write_bytes(b"not a checkpoint")
     with pytest.raises(ValueError, match="checkpoint.npz is damaged"):
         checkpoint_results(tmp_path / "bad")
+
+
+def test_a_run_folder_is_held_by_one_start(tmp_path):
+    from mcem_ros.app.runfolder import LOCK_FILE, RunLock, StartRecord
+    from mcem_ros.core.config import ConfigError
+
+    out = tmp_path / "a" / "b" / "run"
+    lock = RunLock.take(out, "--out")
+    assert lock.made == tmp_path / "a" and lock.made_file and (out / LOCK_FILE).read_text() != ""
+    with pytest.raises(ConfigError, match=r"--resume .*run: the run folder is in use by another "
+                                          r"`mcem run` \(pid \d+\)"):
+        RunLock.take(out, "--resume")  # flock: even from this process
+    start = StartRecord(out, lock)
+    (out / "run.json").write_text("{}")
+    start.undo([])
+    assert not (tmp_path / "a").exists()  # a failed new start leaves nothing
+    lock.release()
+    # an existing run: a failed start restores run.json, removes what it added, keeps the rest
+    out.mkdir(parents=True)
+    (out / "run.json").write_text("before")
+    (out / "stats.json").write_text("rows")
+    lock = RunLock.take(out, "--resume")
+    start = StartRecord(out, lock)
+    (out / "run.json").write_text("after")
+    (out / "logs").mkdir()
+    start.undo([])
+    assert sorted(p.name for p in out.iterdir()) == ["run.json", "stats.json"]
+    assert (out / "run.json").read_text() == "before"
+    lock.release()
+    again = RunLock.take(out, "--resume")  # free again
+    again.release()
+
+
+def test_theta_that_is_not_finite_is_never_written(tmp_path):
+    from mcem_ros.bag.offline import theta_yaml, write_theta
+    from mcem_ros.learning.checkpoint import write_npz
+
+    for bad in ([float("nan"), 2.0], [1.0, float("inf")]):
+        with pytest.raises(ValueError, match="theta must be finite"):
+            theta_yaml(bad)
+        with pytest.raises(ValueError, match="theta must be finite"):
+            write_theta(tmp_path / "t.yaml", bad)
+    task = get_task("mdp2d")
+    learner = build_learner(learner_settings({"episodes_per_iteration": 5}, task),
+                            make_policy(task.blocks, 2), theta0=list(task.theta0))
+    state = learner.state_dict()
+    state["arrays"]["theta"] = np.array([np.nan, 1.0])
+    with pytest.raises(ValueError, match="theta is not finite; nothing is written"):
+        write_npz(tmp_path / "c.npz", state)
+    assert list(tmp_path.iterdir()) == []  # no file, no temporary one
+    with pytest.raises(ValueError, match="checkpoint theta"):
+        learner.load_state_dict(state)
+
+
+def test_run_ids_are_checked_where_they_enter(tmp_path):
+    from mcem_ros.app.runfolder import bag_root, read_run
+    from mcem_ros.core.runscope import RunScope
+    from mcem_ros.learning.learner import Learner
+
+    task = get_task("mdp2d")
+    learner = build_learner(learner_settings({"episodes_per_iteration": 5}, task),
+                            make_policy(task.blocks, 2), theta0=list(task.theta0))
+    state = learner.state_dict()
+    state["meta"]["run_id"] = "../../etc/x"
+    with pytest.raises(ValueError, match="checkpoint run_id = '../../etc/x': allowed"):
+        Learner.from_state_dict(state)
+    (tmp_path / "run.json").write_text('{"run_id": "a/b", "cfg": {}}')
+    with pytest.raises(ValueError, match="run.json run_id = 'a/b'"):
+        read_run(tmp_path)
+    with pytest.raises(ValueError, match="run_id"):
+        bag_root(tmp_path, tmp_path / "run", "x/../../y")
+    said = []
+    scope = RunScope("mine", warn=said.append)
+    assert not scope.accepts("../x") and not scope.accepts("a b") and scope.accepts("mine")
+    follower = RunScope("", adopt=True)
+    assert not follower.accepts("x;y") and follower.own == "" and follower.accepts("ok")
+    assert len(said) == 1 and "invalid run id" in said[0]

@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import math
 import os
-import shutil
 import sys
 import time
 from dataclasses import dataclass, field
@@ -18,6 +17,7 @@ from typing import Any, Callable, Dict, List, Optional
 import numpy as np
 
 from mcem_ros.app import runfolder
+from mcem_ros.core.checks import check_float, check_int, check_theta
 from mcem_ros.core.config import RUN_SECTION, ConfigError, coerce, load_config, node_params, set_param
 from mcem_ros.app.launch import StartError, Stopper, params_file, run_composed, run_processes  # noqa: F401
 from mcem_ros.core.runscope import new_run_id
@@ -28,6 +28,8 @@ from mcem_ros.learning.tasks import format_blocks, get_task, make_policy, parse_
 RESUME_FLAGS = ("iterations", "workers", "processes", "executor", "quiet", "no_bag", "bags", "live")
 #: the settings `mcem run` resolves once and gives the learner and every controller
 BOUND_KEYS = ("theta_bounds", "max_theta_step")
+#: node parameters that hold a theta (the learner's start, the controller's deployed one)
+THETA_PARAMETERS = ("theta0", "theta")
 #: exit codes of an interrupted run: 128 + the signal
 EXIT_SIGNAL = {2: 130, 15: 143}
 
@@ -120,9 +122,7 @@ class RunOptions:
         run = node_params(cfg, RUN_SECTION)
         done, results = runfolder.checkpoint_results(out)
         iterations = args.iterations if args.iterations is not None else int(doc["iterations"])
-        if iterations <= done:
-            raise ConfigError(f"--resume {out}: the run has {done} iteration(s) already; pass "
-                              f"--iterations N with N > {done} (the total to reach)")
+        check_total(out, iterations, done)
         workers = _workers(args.workers) if args.workers is not None else list(doc["workers"])
         opts = cls(Path(doc["config"]), doc["task"], iterations, workers, args.processes, out, cfg,
                    record=not args.no_bag, executor=args.executor, quiet=args.quiet, run=run,
@@ -144,7 +144,14 @@ class RunOptions:
             raise ConfigError(f"--iterations must be >= 1, got {self.iterations}")
         if self.bags.exists() and not self.bags.is_dir():
             raise ConfigError(f"--bags {self.bags} is a file, not a folder")
+        if node_params(self.cfg, "learner").get("wait_recorded") is True and not self.record:
+            raise ConfigError("learner.wait_recorded = true needs the recorder: drop --no-bag "
+                              "(or set learner.wait_recorded=false)")
         self.theta_bounds()
+        for n in self.plan():  # the parameter files never get a non-finite theta
+            for key in THETA_PARAMETERS:
+                if isinstance(n.params.get(key), list) and n.params[key]:
+                    check_theta(f"{n.name}.{key}", n.params[key])
 
     def theta_bounds(self) -> ThetaBounds:
         """The run's theta_bounds / max_theta_step, which the learner and every controller get:
@@ -244,9 +251,10 @@ class Evaluator:
             raise ConfigError(f"learner.theta0 has {len(np.atleast_1d(lp['theta0']))} values, the "
                               f"features {format_blocks(blocks)} need {n}")
         ev = opts.run.get("evaluation", {}) or {}
-        self.runs = int(ev.get("runs", 0))
-        self.horizon = int(ev.get("horizon", 300))
-        self.gamma = float(ev.get("gamma", lp.get("gamma", task.gamma)))
+        where = f"{RUN_SECTION}.evaluation"
+        self.runs = check_int(f"{where}.runs", ev.get("runs", 0), 0)
+        self.horizon = check_int(f"{where}.horizon", ev.get("horizon", 300), 1)
+        self.gamma = check_float(f"{where}.gamma", ev.get("gamma", lp.get("gamma", task.gamma)), 0.0, 1.0)
         self._evaluate = evaluate
 
     def __call__(self, theta: Any) -> Optional[float]:
@@ -276,14 +284,6 @@ def learning_summary(opts: RunOptions) -> str:
     reuse = (f"reusing {v['reuse_iterations']} past iteration(s) ({v['importance']} weights)"
              if v["reuse_iterations"] else "no reuse")
     return f"{algo}: exploration {eps}; {sigma}, {adapt}; {reuse}"
-
-
-def _first_missing(path: Path) -> Path:
-    """The outermost folder of ``path`` that does not exist yet (what mkdir -p creates)."""
-    path = path.absolute()
-    while not path.parent.exists():
-        path = path.parent
-    return path
 
 
 #: seconds between redraws of curve.png while a run goes on (drawing takes tens of ms, spent in
@@ -332,14 +332,68 @@ class _Progress:
 def run_stack(opts: RunOptions) -> int:
     """Run, show progress, keep the run folder current; returns the exit code.
 
-    StartError (a node refused its parameters) propagates after the folder this start created
-    is removed again.
+    Everything is checked before the first file or folder is created; the run folder is held
+    (run.lock) for the run's life. A start that fails before anything was learned or recorded
+    (StartError: a node refused its parameters) undoes what it created: a new run leaves
+    nothing, a resume leaves the run as it was.
     """
     from mcem_ros.nodes.security import check_security
     check_security()  # ROS_SECURITY_ENABLE=true without DDS Security: one line, nothing created
-    evaluator = Evaluator(opts)  # bad features / theta0 are found before anything is created
-    created = [_first_missing(p) for p in (opts.out, opts.bag_root) if not p.exists()]
-    opts.out.mkdir(parents=True, exist_ok=True)
+    evaluator = Evaluator(opts)  # bad features, theta0 or evaluation settings
+    value0 = None if opts.resume else evaluator(evaluator.theta0)
+    check_writable(opts)
+    lock = runfolder.RunLock.take(opts.out, "--resume" if opts.resume else "--out")
+    start = runfolder.StartRecord(opts.out, lock)
+    try:
+        try:
+            if opts.resume:  # another start may have gone on since the options were read
+                opts.done_before, opts.results = runfolder.checkpoint_results(opts.out)
+                check_total(opts.out, opts.iterations, opts.done_before)
+            elif runfolder.is_run_folder(opts.out):
+                raise ConfigError(f"--out {opts.out} holds a run already; continue it with "
+                                  f"`mcem run --resume {opts.out}`, or choose another --out")
+        except BaseException:
+            start.undo([])
+            raise
+        return _run_locked(opts, evaluator, value0, start)
+    finally:
+        lock.release()
+
+
+def check_writable(opts: RunOptions) -> None:
+    """ConfigError unless the run folder and (when recording) the bag folder can be created."""
+    for flag, path in (("--out", opts.out), ("--bags", opts.bag_root if opts.record else None)):
+        if path is None:
+            continue
+        base = path.absolute()
+        while not base.exists():
+            base = base.parent
+        if not os.access(base, os.W_OK | os.X_OK):
+            raise ConfigError(f"{flag} {path}: {base} is not writable (read-only file system or "
+                              f"no permission); choose another {flag}")
+
+
+def check_total(out: Path, iterations: int, done: int) -> None:
+    """ConfigError unless the total ``iterations`` goes beyond the ``done`` ones of run ``out``."""
+    if iterations <= done:
+        raise ConfigError(f"--resume {out}: the run has {done} iteration(s) already; pass "
+                          f"--iterations N with N > {done} (the total to reach)")
+
+
+def _holds_episodes(segment: Optional[Path]) -> bool:
+    """True when the bag segment recorded any step of an episode (that is data to keep)."""
+    from mcem_ros.bag.reader import open_bag, split_topic
+    if segment is None or not segment.exists():
+        return False
+    try:
+        bag = open_bag(segment)
+    except ValueError:  # no message, or no bag at all
+        return False
+    return any(split_topic(t)[1] == "steps" and i.count for t, i in bag.topics.items())
+
+
+def _run_locked(opts: RunOptions, evaluator: Evaluator, value0: Optional[float],
+                start: "runfolder.StartRecord") -> int:
     os.environ.setdefault("RCUTILS_COLORIZED_OUTPUT", "0")
     old = runfolder.read_stats(opts.out)
     rows = list(old.get("iterations", []))
@@ -347,10 +401,7 @@ def run_stack(opts: RunOptions) -> int:
         rows = runfolder.resumed_rows(rows, opts.done_before, opts.results, evaluator)
     meta: Dict[str, Any] = {"task": opts.task, "config": str(opts.config), "run_id": opts.run_id,
                             "workers": opts.workers}
-    if opts.resume:
-        meta["value_theta0"] = old.get("value_theta0")
-    else:
-        meta["value_theta0"] = evaluator(evaluator.theta0)
+    meta["value_theta0"] = old.get("value_theta0") if opts.resume else value0
     segs = runfolder.segments(opts.bag_root) if opts.record or opts.resume else []
     if opts.record:
         opts.segment = runfolder.next_segment(opts.bag_root)
@@ -361,7 +412,7 @@ def run_stack(opts: RunOptions) -> int:
         "bags": str(opts.bags), "bag_folder": str(opts.bag_root),
         "segments": [str(s) for s in segs]})
     if opts.record:
-        opts.bag_root.mkdir(parents=True, exist_ok=True)
+        start.made_folders(opts.bag_root)
         runfolder.link_bags(opts.out, opts.bag_root)
     progress = _Progress(opts, evaluator, rows, meta, None)
 
@@ -389,13 +440,10 @@ def run_stack(opts: RunOptions) -> int:
             launch = run_processes if opts.processes else run_composed
             status = launch(opts, progress, stopper)
             signum = stopper.signum
-    except BaseException as exc:
-        # a start that failed before anything was learned or recorded leaves nothing behind (a
-        # node that refuses its parameters stops the start before any message is recorded)
-        recorded = opts.segment is not None and any(opts.segment.glob("*.mcap"))
-        if len(rows) == n_before and not opts.resume and (isinstance(exc, StartError) or not recorded):
-            for p in created:
-                shutil.rmtree(p, ignore_errors=True)
+    except BaseException:
+        # a start that failed before anything was learned or recorded undoes what it created
+        if len(rows) == n_before and not _holds_episodes(opts.segment):
+            start.undo(also=[opts.segment] if opts.segment is not None else [])
         raise
     finally:
         if progress.bar is not None:

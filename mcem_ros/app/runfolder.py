@@ -48,6 +48,121 @@ def atomic_write(path: Path, text: str) -> None:
         raise
 
 
+def make_folders(path: Path) -> Optional[Path]:
+    """mkdir -p ``path``; the outermost folder this call created (None: all of them existed,
+    or another process created them meanwhile)."""
+    missing, p = [], path.absolute()
+    while not p.exists():
+        missing.append(p)
+        p = p.parent
+    first = None
+    for q in reversed(missing):
+        try:
+            q.mkdir()
+        except FileExistsError:
+            continue
+        first = first or q
+    return first
+
+
+class RunLock:
+    """A run folder held by one `mcem run` for the run's life: an exclusive flock on its
+    run.lock, so that a second start with the same --out, or a second --resume of a run that
+    goes on, is refused with one line."""
+
+    def __init__(self, path: Path, fd: int, made: Optional[Path], made_file: bool,
+                 previous: bytes = b"") -> None:
+        self.path, self.fd = path, fd
+        self.made = made  #: the outermost folder the lock created for the run folder
+        self.made_file = made_file  #: the lock file did not exist before
+        self.previous = previous  #: what the lock file held before (the pid of the last start)
+
+    @classmethod
+    def take(cls, out: Path, flag: str) -> "RunLock":
+        """Create ``out`` if needed and hold it; ConfigError naming ``flag`` when it is held."""
+        import fcntl
+        from mcem_ros.core.config import ConfigError
+        path, made = out / LOCK_FILE, None
+        for _ in range(20):  # a start that failed may remove the folder while we open the lock
+            made = make_folders(out) or made
+            made_file = not os.path.lexists(path)
+            fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o666 & ~_UMASK)
+            try:
+                fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            except BlockingIOError:
+                held = os.read(fd, 32).decode(errors="replace").strip()
+                os.close(fd)
+                raise ConfigError(f"{flag} {out}: the run folder is in use by another `mcem run`"
+                                  f"{f' (pid {held})' if held.isdigit() else ''}; wait until it "
+                                  f"has ended") from None
+            try:
+                same = os.stat(path).st_ino == os.fstat(fd).st_ino
+            except FileNotFoundError:
+                same = False
+            if same:
+                previous = os.read(fd, 64)
+                os.lseek(fd, 0, os.SEEK_SET)
+                os.ftruncate(fd, 0)
+                os.write(fd, f"{os.getpid()}\n".encode())
+                return cls(path, fd, made, made_file, previous)
+            os.close(fd)
+        raise ConfigError(f"{flag} {out}: could not hold the run folder (it keeps disappearing)")
+
+    def release(self, remove: bool = False) -> None:
+        """Let go of the folder (``remove``: the lock file too, while still held)."""
+        if self.fd < 0:
+            return
+        if remove:
+            try:
+                os.unlink(self.path)
+            except FileNotFoundError:
+                pass
+        os.close(self.fd)
+        self.fd = -1
+
+
+class StartRecord:
+    """What one start of a run changes, so that a start that fails can undo it: the folders it
+    created, the entries it adds to the run folder, and run.json as it was. Made right after
+    the run folder is held (:class:`RunLock`)."""
+
+    def __init__(self, out: Path, lock: RunLock) -> None:
+        self.out, self.lock = out, lock
+        self.created = [lock.made] if lock.made is not None else []
+        self.entries = set(out.iterdir())
+        f = out / RUN_FILE
+        self.run_json = f.read_text("utf8") if f.is_file() else None
+        self.undone = False
+
+    def made_folders(self, path: Path) -> None:
+        """mkdir -p ``path``, remembering what it created."""
+        made = make_folders(path)
+        if made is not None:
+            self.created.append(made)
+
+    def undo(self, also: List[Path]) -> None:
+        """Remove what this start created (and the folders in ``also``); restore run.json."""
+        import shutil
+        self.undone = True
+        for p in self.created + also:
+            shutil.rmtree(p, ignore_errors=True)
+        if not self.out.is_dir():
+            return
+        for p in set(self.out.iterdir()) - self.entries:
+            if p.is_dir() and not p.is_symlink():
+                shutil.rmtree(p)
+            else:
+                p.unlink()
+        if self.run_json is not None:
+            atomic_write(self.out / RUN_FILE, self.run_json)
+        if self.lock.made_file:
+            self.lock.release(remove=True)
+        elif self.lock.fd >= 0:
+            os.lseek(self.lock.fd, 0, os.SEEK_SET)
+            os.ftruncate(self.lock.fd, 0)
+            os.write(self.lock.fd, self.lock.previous)
+
+
 def is_run_folder(path: Path) -> bool:
     """True when ``path`` holds a run of `mcem run` (its run.json or checkpoint)."""
     return (path / RUN_FILE).is_file() or (path / CHECKPOINT).is_file()

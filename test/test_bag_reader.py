@@ -233,14 +233,15 @@ def _flipped(bag, tmp_path, flips):
     return dst
 
 
-def _check_damaged(bag_dir, chunks, damaged):
-    """Every message of every chunk not in ``damaged`` comes back, nothing that was not recorded
-    does, in file order; each damaged chunk whose messages are gone is reported with its count
-    (its message index is intact when its flips were not in it)."""
+def _check_damaged(bag_dir, chunks, damaged, cut=None):
+    """Every message of every chunk not in ``damaged`` (and before the chunk ``cut`` when the
+    file was cut there) comes back, nothing that was not recorded does, in file order; each
+    damaged chunk whose messages are gone is reported with its count (its message index is
+    intact when its flips were not in it)."""
     bag = open_bag(bag_dir)
     got = [(m.topic, m.log_time_ns, m.data) for m in bag.messages()]
     original = [m for c in chunks for m in c[3]]
-    want = [m for k, c in enumerate(chunks) if k not in damaged for m in c[3]]
+    want = [m for k, c in enumerate(chunks[:cut]) if k not in damaged for m in c[3]]
     assert set(want) <= set(got), (damaged, bag.damaged)
     it = iter(original)
     assert all(any(m == o for o in it) for m in got), "a message that was not recorded"
@@ -284,6 +285,18 @@ def test_flips_in_several_chunks_lose_only_those_chunks(recorded_bag, tmp_path):
         damaged.add(min(min(damaged) + 1, len(chunks) - 1))  # two neighbours too
         flips = [(chunks[k][0] + rng.randrange(chunks[k][1]), rng.randrange(1, 256)) for k in damaged]
         _check_damaged(_flipped(bag, tmp_path, flips), chunks, damaged)
+    # a crashed recording (cut in its last chunk, no summary), flips in message indexes too; not
+    # in its first chunk: without a summary, the channels are defined only there
+    cut = len(chunks) - 1
+    for _ in range(12):
+        damaged = set(rng.sample(range(1, cut), 2))
+        flips = [(chunks[k][0] + rng.randrange(chunks[k][1] + chunks[k][2]), rng.randrange(1, 256))
+                 for k in damaged]
+        bag_dir = _flipped(bag, tmp_path, flips)
+        f = next(bag_dir.glob("*.mcap"))
+        f.write_bytes(f.read_bytes()[:chunks[cut][0] + chunks[cut][1] // 2])
+        (bag_dir / "metadata.yaml").unlink()
+        assert _check_damaged(bag_dir, chunks, damaged, cut=cut).truncated
 
 
 def test_bag_info_offline_and_reuse_report_the_skipped_chunk(recorded_bag, tmp_path, capsys):

@@ -5,8 +5,10 @@ only when it decompresses (zstd, lz4 or none) and its CRC matches; a chunk that 
 skipped and reported in one line ("chunk at offset N unreadable: skipped, M messages lost", M from
 the message index that follows it), and every other chunk is read. A file cut off by a crash
 yields every complete chunk before the cut and the complete messages of an uncompressed chunk
-cut in the middle. Only regular files inside the bag folder are read: metadata.yaml paths with
-``..`` or absolute ones, links out of the folder, FIFOs and devices are refused by name.
+cut in the middle. Channels are defined in the first chunk and repeated in the summary: in a file
+with neither (its first chunk damaged, no summary) the messages cannot be given their topics.
+Only regular files inside the bag folder are read: metadata.yaml paths with ``..`` or absolute
+ones, links out of the folder, FIFOs and devices are refused by name.
 """
 from __future__ import annotations
 
@@ -293,12 +295,17 @@ class _Scanner:
             return length == 4
         return op in _DATA_OPS and (end <= self.limit or (op == _OP_CHUNK and not self.footer))
 
+    def _cut(self, pos: int, what: str) -> Optional[int]:
+        """The data runs out inside the record at ``pos``: the end of a file cut off by a crash
+        (None), unless a chunk follows (then the record's length is damaged: skip it)."""
+        if not self.footer and self._resync(pos + 1) is None:
+            return None
+        return self._damaged(pos, None, what, "its length runs past the data")
+
     def _record(self, pos: int) -> Optional[int]:
         """Read the record at ``pos``; the position of the next one (None: stop)."""
         if pos + 9 > self.limit:
-            if not self.footer:
-                return None  # cut inside a record header
-            return self._damaged(pos, None, "record", "it runs past the data section")
+            return self._cut(pos, "record")
         op, length = self._head(pos)
         end = pos + 9 + length
         if op != _OP_MESSAGE_INDEX:
@@ -312,9 +319,7 @@ class _Scanner:
             self.out.truncated = False
             return None
         if end > self.limit:
-            if not self.footer:
-                return None  # cut inside this record
-            return self._damaged(pos, None, "record", "its length runs past the data section")
+            return self._cut(pos, "record")
         if op == _OP_DATA_END or not (op in _DATA_OPS or (op == _OP_HEADER and pos == len(MAGIC))):
             return self._damaged(pos, end, "record", f"opcode 0x{op:02x} of length {length}")
         try:
@@ -349,7 +354,8 @@ class _Scanner:
             start, inner = p + 8, p + 8 + rec_len
         except (_Bad, struct.error):
             pass
-        if outer > self.limit and not self.footer and not (0 <= inner <= len(d) and self._plausible(inner)):
+        if outer > self.limit and not self.footer and not (0 <= inner <= len(d) and self._plausible(inner)) \
+                and self._resync(pos + 1) is None:
             # a file cut inside this chunk: an uncompressed chunk keeps its complete records
             if start >= 0 and not compression:
                 self._commit(self._records_of(start, min(inner, len(d)), cut=True), loose=False)

@@ -12,6 +12,7 @@
           </topics>
           <topics subscribe="ALLOW">
             <topic>/episode</topic>
+            <topic>/recorded</topic>
             <topic>/reward</topic>
             <topic>/steps</topic>
           </topics>
@@ -101,6 +102,9 @@
     <enclave path="/mcem_ros/recorder">
       <profiles>
         <profile ns="/" node="recorder">
+          <topics publish="ALLOW">
+            <topic>/recorded</topic>
+          </topics>
           <topics subscribe="ALLOW">
             <topic>/assignments</topic>
             <topic>/command</topic>

@@ -65,6 +65,8 @@ def node_endpoints(plan: Any, workers: List[str]) -> Dict[str, Set[str]]:
             pre = f"{w.rstrip('/')}/" if w else ""
             add("publish", pre + "policy", pre + "assignments")
             add("subscribe", pre + "steps", pre + "reward", pre + "episode")
+            if p.get("wait_recorded"):
+                add("subscribe", pre + "recorded")  # the recorder's acknowledgments
             if p.get("live") and p.get("task") == "robba":
                 add("subscribe", pre + "imu")  # the live view's tilt channel
     elif plan.name == "controller":
@@ -88,9 +90,11 @@ def node_endpoints(plan: Any, workers: List[str]) -> Dict[str, Set[str]]:
     elif plan.name == "recorder":
         from mcem_ros.nodes.recorder import DEFAULT_TOPICS, LEARNER_TOPICS, parse_topic
         for w in p.get("namespaces", [""]) or [""]:
-            for entry in p.get("topics", list(DEFAULT_TOPICS)):
-                name, _ = parse_topic(entry)
+            names = [parse_topic(entry)[0] for entry in p.get("topics", list(DEFAULT_TOPICS))]
+            for name in names:
                 add("subscribe", name, where=ns if not w or name in LEARNER_TOPICS else w)
+            if "episode" in names:  # it acknowledges the episodes it holds complete
+                add("publish", "recorded", where=w or ns)
     else:
         raise ValueError(f"no permissions known for node '{plan.name}'")
     return out

@@ -20,6 +20,8 @@ from sim_nodes.robba_sim import default_params_file, fallen_step
 
 JOINTS = ["left_wheel_joint", "right_wheel_joint"]
 T0_NS = 1_000_000_000
+#: stamps of the warm-up probes: after every recording of the tests
+PROBE_NS = 10**15
 
 
 @dataclass
@@ -87,7 +89,8 @@ class Feeder:
         self.js = node.create_publisher(JointState, f"{ns}/joint_states", qos)
         self.episode = node.create_publisher(EpisodeEvent, f"{ns}/episode", QOS_RELIABLE)
         self.states: list = []
-        self.sub = node.create_subscription(StateVector, f"{ns}/state", self.states.append, QOS_STATE)
+        self.probes = 0  #: states of warm_up's probe samples (not kept)
+        self.sub = node.create_subscription(StateVector, f"{ns}/state", self.on_state, QOS_STATE)
 
     def matched(self) -> bool:
         return (self.imu.get_subscription_count() > 0 and self.js.get_subscription_count() > 0
@@ -106,11 +109,31 @@ class Feeder:
         for pub, m in ((self.imu, imu), (self.js, js)) if imu_first else ((self.js, js), (self.imu, imu)):
             pub.publish(m)
 
-    def start_episode(self) -> None:
+    def start_episode(self, episode_id: int = 1) -> None:
         from mcem_msgs.msg import EpisodeEvent
-        self.episode.publish(EpisodeEvent(event=EpisodeEvent.START, episode_id=1))
+        self.episode.publish(EpisodeEvent(event=EpisodeEvent.START, episode_id=episode_id))
 
+    def warm_up(self, rec: Recording, spin) -> None:
+        """Samples published before the estimator's best-effort readers have matched this
+        node's writers are lost (matching is seen here only from the writers' side): send
+        probe samples until a state comes back. The probes are stamped after the recording, so
+        the recording's first sample restarts the filter ("imu time ran backwards") whatever
+        the probes left in it, and their states are not kept."""
+        probe = dataclasses.replace(rec, stamps=[PROBE_NS + k * 1_000_000 for k in range(len(rec.stamps))])
+        for k in range(len(probe.stamps)):
+            self.send(probe, k)
+            try:
+                wait_for(lambda: self.probes > 0, 0.5, "a probe's state", spin)
+                return
+            except pytest.fail.Exception:
+                continue
+        pytest.fail(f"no state for any of {len(probe.stamps)} probe samples")
 
+    def on_state(self, m) -> None:
+        if stamp_ns(m.header.stamp) >= PROBE_NS:
+            self.probes += 1
+        else:
+            self.states.append(m)
 
 
 def _start(processes, ns: str, *params: str):
@@ -138,6 +161,7 @@ def test_estimate_tracks_truth_and_matches_the_filter(processes, ros):
     wait_for(feed.matched, 20, "estimator endpoints", spin)
     rec = _record(seed=4, steps=500, controlled=True)
     assert rec.fell_at is None  # it balances through the kick
+    feed.warm_up(rec, spin)
     for k in range(len(rec.stamps)):
         feed.send(rec, k, imu_first=(k % 3 == 1))  # either order: paired by stamp
         wait_for(lambda: len(feed.states) == k + 1, 10, f"state {k}", spin)

@@ -108,7 +108,8 @@ def test_each_state_is_used_once_in_lockstep():
     s = Stack()
     s.run(assignment(0))
     again = StateIn(s.stamp, (0.5, 0.1))
-    assert s.sup.on_state(again, s.clock()) == []
+    out = s.sup.on_state(again, s.clock())
+    assert [type(a) for a in out] == [Log]  # reported, not acted on
     assert s.sup.runner.t == 1
 
 
@@ -354,7 +355,9 @@ def test_failed_reset_aborts():
     s.assign(assignment(0))
     out = s.feed(s.sup.on_reset_answer(0, None, s.clock()))
     assert "reset failed: no response" in events(out, ABORT)[0].reason
-    s.assign(assignment(1), stamp=2)
+    out = s.assign(assignment(1), stamp=2)
+    assert of(out, Later) == [Later(pytest.approx(0.1), ("start",))] and not events(out)  # back-off
+    s.feed(s.sup.on_retry(("start",), s.clock(0.1)))
     out = s.feed(s.sup.on_reset_answer(1, ResetAnswer(False, "broken"), s.clock()))
     assert "reset failed: broken" in events(out, ABORT)[0].reason
 
@@ -476,3 +479,95 @@ def test_abort_causes_are_typed_and_say_whether_a_retry_is_safe():
     assert Dropped("/w0", 3, DropKind.ABORTED, "superseded by a new assignment").retry
     assert Dropped("/w0", 3, DropKind.MISSING_REWARDS, "missing rewards for 1 of 4 steps").retry
     assert Dropped("/w0", 3, DropKind.WORKER_LOST, "no publisher").retry
+
+
+def _lines(actions):
+    return [a.text for a in of(actions, Log)]
+
+
+@pytest.mark.parametrize("kind,offset", [("repeated", 0), ("backwards", -5_000_000)])
+def test_stamps_not_increasing_are_named_once_per_kind_with_a_count_and_end_the_episode(kind, offset):
+    s = Stack()
+    s.run(assignment(0))
+    good = s.stamp
+    lines = []
+    for _ in range(120):  # a driver that keeps publishing with a stale stamp
+        lines += _lines(s.feed(s.sup.on_state(StateIn(good + offset, (0.5, 0.1)), s.clock(0.001))))
+    want = (f"state stamp not increasing: got {(good + offset) / 1e9:.9f} s, last {good / 1e9:.9f} s "
+            f"({kind}); the state is dropped")
+    assert lines == [want, want + " (10 times so far)", want + " (100 times so far)"]
+    assert s.sup.runner.t == 1  # none of them was acted on
+    out = []
+    while not events(out, ABORT):
+        out = s.tick()
+    reason = events(out, ABORT)[0].reason
+    assert reason.startswith("state stamp not increasing: got ")
+    assert reason.endswith("(120 states since the last new one)")
+    assert "stale state" not in reason
+
+
+def test_a_stamp_that_was_never_set_is_named():
+    s = Stack()
+    s.assign(assignment(0))
+    out = s.feed(s.sup.on_state(StateIn(0, (0.5, 0.1)), s.clock()))
+    assert _lines(out) == ["state stamp not increasing: got 0 (header.stamp not set) (unset); the "
+                           "state is dropped"]
+    assert s.sup.latest is None
+
+
+def test_a_driver_that_restarts_its_clock_between_episodes_is_accepted():
+    s = Stack()
+    s.run(assignment(0, horizon=1))
+    s.state()
+    assert s.sup.phase == IDLE
+    s.stamp = 1_000_000_000 - 10_000_000  # the driver restarted: its stamps begin again
+    s.assign(assignment(1), stamp=2)
+    s.answer_reset()
+    assert s.sup.phase == RUNNING and s.sup.bad_stamps == 0
+
+
+def test_a_reset_that_fails_every_time_backs_off_exponentially_capped_and_logs_once_per_kind():
+    s = Stack(reset_backoff=0.1, reset_backoff_max=1.0)
+    delays, lines = [], []
+    for k in range(12):
+        out = s.assign(assignment(k), stamp=k + 1)
+        if k:  # after a failure the start waits
+            (later,) = of(out, Later)
+            delays.append(later.delay)
+            out = s.feed(s.sup.on_retry(("start",), s.clock(later.delay)))
+        assert of(out, SendReset)
+        out = s.feed(s.sup.on_reset_answer(k, ResetAnswer(False, "arm not homed"), s.clock()))
+        assert events(out, ABORT)
+        lines += _lines(out)
+    assert delays == pytest.approx([0.1, 0.2, 0.4, 0.8] + [1.0] * 7)
+    assert lines == ["episode 0 aborted: reset failed: arm not homed; the next reset in 0.1 s",
+                     "episode 9 aborted: reset failed: arm not homed; the next reset in 1 s (10 times so far)"]
+    # assignments within the back-off wait for the one Later that is on its way
+    out = s.assign(assignment(20), stamp=99)
+    assert of(out, Later) == [Later(pytest.approx(1.0), ("start",))] and not events(out)
+    out = s.assign(assignment(21), stamp=100)
+    assert out == [] and s.sup.pending.episode_id == 21
+    s.feed(s.sup.on_retry(("start",), s.clock(1.0)))
+    s.answer_reset()
+    assert s.sup.phase == RUNNING and s.sup.failed_resets == 0  # a good reset ends the back-off
+
+
+def test_a_reset_answered_without_a_following_state_says_so():
+    s = Stack()
+    s.assign(assignment(0))
+    s.feed(s.sup.on_reset_answer(0, ResetAnswer(True, stamp=5 * 10**9), s.clock()))
+    out = s.tick(2.1)
+    assert events(out, ABORT)[0].reason == ("stale state: reset answered, but no state stamped "
+                                            "5.000000000 s or later within 2.0 s")
+
+
+@pytest.mark.parametrize("x", [(1.0, 2.0, 3.0), tuple(np.arange(10000.0)), (math.nan,) * 10000])
+def test_wrong_length_huge_or_non_finite_states_log_a_few_short_lines(x):
+    s = Stack()
+    s.run(assignment(0))
+    lines = []
+    for _ in range(1000):
+        lines += _lines(s.state(x=x))
+    assert len(lines) <= 8, lines  # rejected (1st, 10th, 100th, 1000th) and the one abort
+    assert all(len(t) < 200 for t in lines), max(lines, key=len)
+    assert s.sup.rejected_states == 1000 and s.sup.phase == IDLE

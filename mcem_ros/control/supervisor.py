@@ -16,6 +16,13 @@ one outside ``bounds`` (theta_bounds, max_theta_step from the last accepted thet
 half the box: :mod:`mcem_ros.learning.bounds`), whoever published it; a rejection is logged the
 first time of its kind and then at most every :data:`REJECTION_LOG_EVERY` seconds with its count;
 a reset answered by a system of another run is sent again; only this run's messages are acted on.
+
+A driver that gets something wrong over and over: a state of the wrong length, non-finite, or
+whose stamp is not after the last state's (repeated, going back, never set) is rejected and
+reported once per kind with a count (:class:`mcem_ros.control.repeats.Repeats`); an episode
+whose states all had such stamps is aborted naming them, not as a plain stale state. After a
+reset that failed or was not answered, the next one waits ``reset_backoff`` seconds, doubling
+with each further failure up to ``reset_backoff_max``.
 """
 from __future__ import annotations
 
@@ -24,6 +31,7 @@ from typing import Any, Callable, Dict, List, Optional, Sequence, Tuple
 
 import numpy as np
 
+from mcem_ros.control.repeats import Repeats, shown, stamp_text
 from mcem_ros.control.runner import Assignment, EpisodeRunner, Rejection, check_assignment
 from mcem_ros.core.episode import AbortCause
 from mcem_ros.learning.bounds import ThetaBounds
@@ -48,26 +56,35 @@ class EpisodeSupervisor:
     command per tick on the latest state). ``reset_ready()`` tells whether the reset service is
     available. ``deploy_theta``: run that theta with sigma 0 in episodes of ``deploy_horizon``
     steps without a learner. ``bounds``: theta_bounds / max_theta_step every assignment (the
-    deployed theta too) must keep (None: unbounded).
+    deployed theta too) must keep (None: unbounded). ``reset_backoff`` / ``reset_backoff_max``:
+    the wait before the reset after a failed one, doubled per further failure up to the maximum [s].
     """
 
     def __init__(self, runner: EpisodeRunner, *, mode: str = "lockstep", state_timeout: float = 1.0,
                  reset_timeout: float = 10.0, run_id: str = "",
                  reset_ready: Callable[[], bool] = lambda: True,
                  deploy_theta: Optional[np.ndarray] = None, deploy_horizon: int = 2**31 - 1,
-                 bounds: Optional[ThetaBounds] = None) -> None:
+                 bounds: Optional[ThetaBounds] = None, reset_backoff: float = 0.1,
+                 reset_backoff_max: float = 2.0) -> None:
         if mode not in ("lockstep", "realtime"):
             raise ValueError(f"mode = {mode!r}, allowed: 'lockstep', 'realtime'")
-        for name, v in (("state_timeout", state_timeout), ("reset_timeout", reset_timeout)):
+        for name, v in (("state_timeout", state_timeout), ("reset_timeout", reset_timeout),
+                        ("reset_backoff", reset_backoff)):
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
                 raise ValueError(f"{name} = {v!r}, allowed: a finite value > 0 [s]")
+        if not (isinstance(reset_backoff_max, (int, float)) and math.isfinite(reset_backoff_max)
+                and reset_backoff_max >= reset_backoff):
+            raise ValueError(f"reset_backoff_max = {reset_backoff_max!r}, allowed: a finite value "
+                             f">= reset_backoff = {reset_backoff} [s]")
         self.runner = runner
         self.policy = runner.policy
         self.mode = mode
         self.lockstep = mode == "lockstep"
         self.state_timeout = float(state_timeout)
         self.reset_timeout = float(reset_timeout)
+        self.reset_backoff, self.reset_backoff_max = float(reset_backoff), float(reset_backoff_max)
         self.reset_ready = reset_ready
+        self.repeats = Repeats()  #: problems reported once per kind, with a count
         self._out: List[Action] = []
         self.scope = RunScope(run_id, adopt=True, warn=lambda text: self._log("warning", text))
         if bounds is not None and bounds.n != self.policy.n_theta:
@@ -105,6 +122,12 @@ class EpisodeSupervisor:
         self.rejections: Dict[str, int] = {}  #: rejected assignments per kind
         self._rejections_logged: Dict[str, Tuple[float, int]] = {}  #: kind -> (when, count) of its last line
         self.rejected_states = 0
+        #: states since the last accepted one whose stamp was not after it, and the last such
+        self.bad_stamps = 0
+        self.bad_stamp_text = ""
+        self.failed_resets = 0  #: resets in a row that failed or were not answered
+        self.start_after = 0.0  #: no episode starts before this time (reset back-off)
+        self._start_later = False  #: a Later(('start',)) is on its way
 
     # -- inputs -----------------------------------------------------------------------------
     def on_start(self, now: float) -> List[Action]:
@@ -140,14 +163,20 @@ class EpisodeSupervisor:
         """A state of the system."""
         if s.run_id and not self.scope.accepts(s.run_id, "state"):
             return self._flush()
-        for v in s.x:
-            if not math.isfinite(v):
-                self.rejected_states += 1
-                self._log("error", f"state rejected: non-finite x {list(s.x)}", 1.0)
-                if self.phase == RUNNING:
-                    self._abort(AbortCause.NON_FINITE, "", now)
-                return self._flush()
+        bad = self._state_problem(s)
+        if bad is not None:
+            cause, detail = bad
+            self.rejected_states += 1
+            self._report("error", cause.value, f"state rejected: {cause.value}{detail}")
+            # a state of the running episode (or the start state of the one resetting) ends it
+            if self.phase == RUNNING or (self.phase == RESETTING and 0 < self.reset_stamp <= s.stamp):
+                self._abort(cause, detail, now)
+            return self._flush()
+        if s.stamp <= 0 or (self.latest is not None and s.stamp <= self.latest.stamp):
+            self._stamp_not_increasing(s)
+            return self._flush()
         self.latest, self.latest_time = s, now
+        self.bad_stamps = 0
         if self.phase == RESETTING and s.stamp >= self.reset_stamp > 0:
             self._begin_running(now)
         if self.phase == RUNNING and self.lockstep:
@@ -173,11 +202,20 @@ class EpisodeSupervisor:
             self._out.append(SafeCommand())
             return self._flush()
         if self.phase == RESETTING and now - self.reset_sent > self.reset_timeout:
-            self._abort(AbortCause.RESET_TIMEOUT, f" within {self.reset_timeout} s", now)
+            if self.bad_stamps:
+                self._abort(AbortCause.STAMPS, self._bad_stamp_detail(), now)
+            elif self.reset_stamp:
+                self._abort(AbortCause.STALE_STATE, f": reset answered, but no state stamped "
+                            f"{stamp_text(self.reset_stamp)} or later within {self.reset_timeout} s", now)
+            else:
+                self._abort(AbortCause.RESET_TIMEOUT, f" within {self.reset_timeout} s", now)
         elif self.phase == RUNNING:
             if now - self.latest_time > self.state_timeout:
                 self._out.append(SafeCommand())
-                self._abort(AbortCause.STALE_STATE, f": none for {self.state_timeout} s", now)
+                if self.bad_stamps:
+                    self._abort(AbortCause.STAMPS, self._bad_stamp_detail(), now)
+                else:
+                    self._abort(AbortCause.STALE_STATE, f": none for {self.state_timeout} s", now)
             elif not self.lockstep:
                 self._act(now)
         elif not self.lockstep:
@@ -207,6 +245,7 @@ class EpisodeSupervisor:
     def on_retry(self, what: Tuple[Any, ...], now: float) -> List[Action]:
         """A :class:`Later` came due."""
         if what[0] == "start":
+            self._start_later = False
             self._try_start(now)
         elif what[0] == "reset":
             if self.phase == RESETTING and self.current is not None and self.current.episode_id == what[1]:
@@ -224,6 +263,11 @@ class EpisodeSupervisor:
             self.pending, self.pending_key = a, ("deploy", a.episode_id)
         if self.phase != IDLE or self.estop or self.pending is None:
             return
+        if now < self.start_after:  # back-off after failed resets
+            if not self._start_later:
+                self._start_later = True
+                self._out.append(Later(self.start_after - now, ("start",)))
+            return
         if not self.reset_ready():
             self._log("info", "waiting for the reset service", 5.0)
             self._out.append(Later(0.1, ("start",)))
@@ -231,6 +275,9 @@ class EpisodeSupervisor:
         self.current, self.pending = self.pending, None
         self.current_key, self.pending_key = self.pending_key, None
         self.phase, self.reset_sent, self.reset_stamp = RESETTING, now, 0
+        # stamps must increase within an episode: a driver restarted between episodes may
+        # start its clock again
+        self.latest, self.bad_stamps = None, 0
         self._event(START, 0, False, "")
         self._send_reset()
 
@@ -245,6 +292,7 @@ class EpisodeSupervisor:
         self.last_theta = self.current.theta
         self.phase, self.used_stamp = RUNNING, -1
         self.latest_time = now
+        self.failed_resets, self.start_after = 0, 0.0
 
     def _act(self, now: float) -> None:
         """One control step on the latest state."""
@@ -252,10 +300,6 @@ class EpisodeSupervisor:
         assert s is not None  # RUNNING is entered only after a state arrived
         if self.lockstep and s.stamp <= self.used_stamp:
             return  # each state is used once in lockstep
-        if len(s.x) != self.policy.obs_dim:
-            self._abort(AbortCause.STATE_SIZE, f" {len(s.x)} values, expected obs_dim = {self.policy.obs_dim}",
-                        now)
-            return
         self.used_stamp = s.stamp
         out = self.runner.step(np.asarray(s.x, dtype=float))
         self._out.append(PublishStep(out, s, self.current, self.scope.own))
@@ -267,8 +311,14 @@ class EpisodeSupervisor:
 
     def _abort(self, cause: AbortCause, detail: str, now: float) -> None:
         reason = cause.value + detail
-        self._log("warning", f"episode {self.current.episode_id if self.current else '-'} "
-                             f"aborted: {reason}")
+        later = ""
+        if cause in (AbortCause.RESET_FAILED, AbortCause.RESET_TIMEOUT):
+            self.failed_resets += 1
+            delay = min(self.reset_backoff_max, self.reset_backoff * 2.0 ** (self.failed_resets - 1))
+            self.start_after = now + delay
+            later = f"; the next reset in {delay:g} s"
+        self._report("warning", "abort " + cause.value, f"episode {self.current.episode_id if self.current else '-'} "
+                                                        f"aborted: {reason}{later}")
         if self.current is not None:
             self._event(ABORT, self.runner.t if self.phase == RUNNING else 0, False, reason)
         self._out.append(SafeCommand())
@@ -300,7 +350,38 @@ class EpisodeSupervisor:
                            f"last good theta{count}")
         self._rejections_logged[kind] = (now, n)
 
+    # -- what is wrong with a state ----------------------------------------------------------
+    def _state_problem(self, s: StateIn) -> Optional[Tuple[AbortCause, str]]:
+        """(cause, detail) when ``s`` cannot be used: wrong length or not finite."""
+        n = self.policy.obs_dim
+        if len(s.x) != n:
+            return AbortCause.STATE_SIZE, f" {len(s.x)} values, expected obs_dim = {n}"
+        if not all(math.isfinite(v) for v in s.x):
+            return AbortCause.NON_FINITE, f": x = {shown(s.x)}"
+        return None
+
+    def _stamp_not_increasing(self, s: StateIn) -> None:
+        """A state whose stamp is not after the last accepted one: dropped, counted, reported."""
+        self.bad_stamps += 1
+        if s.stamp <= 0:
+            kind, self.bad_stamp_text = "unset", "got 0 (header.stamp not set)"
+        else:
+            assert self.latest is not None  # a positive stamp is only refused after an accepted one
+            kind = "repeated" if s.stamp == self.latest.stamp else "backwards"
+            self.bad_stamp_text = f"got {stamp_text(s.stamp)}, last {stamp_text(self.latest.stamp)}"
+        self._report("warning", "stamp " + kind, f"{AbortCause.STAMPS.value}: {self.bad_stamp_text} "
+                                                 f"({kind}); the state is dropped")
+
+    def _bad_stamp_detail(self) -> str:
+        return f": {self.bad_stamp_text} ({self.bad_stamps} states since the last new one)"
+
     # -- output -----------------------------------------------------------------------------
+    def _report(self, level: str, kind: str, text: str) -> None:
+        """Log ``text`` the 1st, 10th, 100th, ... time a problem of ``kind`` happens."""
+        line = self.repeats.line(kind, text)
+        if line:
+            self._log(level, line)
+
     def _event(self, kind: int, steps: int, terminal: bool, reason: str) -> None:
         self._out.append(Event(kind, self.current, steps, terminal, reason, self.scope.own))
 

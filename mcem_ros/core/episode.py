@@ -29,6 +29,7 @@ class AbortCause(str, Enum):
     RESET_FAILED = "reset failed"  #: the reset service refused or failed
     NON_FINITE = "non-finite state"  #: a state with NaN or inf
     STATE_SIZE = "state has"  #: a state with the wrong number of values
+    STAMPS = "state stamp not increasing"  #: only states with stamps not after the last one
     ESTOP = "estop"  #: the emergency stop was raised
     OTHER = ""  #: anything else (e.g. a driver's own reason)
 
@@ -37,7 +38,7 @@ class AbortCause(str, Enum):
         """True if the cause says nothing about the episode's policy, so that running the same
         episode again (same exploration and noise) cannot change what a run learns."""
         return self in (AbortCause.SUPERSEDED, AbortCause.STALE_STATE, AbortCause.RESET_TIMEOUT,
-                        AbortCause.RESET_FAILED)
+                        AbortCause.RESET_FAILED, AbortCause.STAMPS)
 
     @classmethod
     def of(cls, reason: str) -> "AbortCause":

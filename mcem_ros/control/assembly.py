@@ -8,7 +8,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 from enum import Enum
-from typing import Dict, List, Optional, Tuple
+from typing import Any, Dict, List, Optional, Tuple
 
 import numpy as np
 
@@ -49,12 +49,14 @@ class DropKind(str, Enum):
     NO_END = "no END/ABORT event (recording stopped mid-episode)"
     DUPLICATE = "duplicate"  #: the same episode was recorded in another bag too
     NOT_RECORDED = "not recorded"  #: the recorder did not acknowledge it (see control.recorded)
+    REJECTED = "rejected"  #: complete, but the learner refused it (e.g. a negative reward)
 
     @property
     def retry(self) -> bool:
         """True if running the same episode again cannot change what a run learns (everything
-        but an abort whose cause may depend on the policy; see :meth:`Dropped.retry`)."""
-        return self is not DropKind.ABORTED
+        but an episode the learner refused and an abort whose cause may depend on the policy;
+        see :meth:`Dropped.retry`)."""
+        return self not in (DropKind.ABORTED, DropKind.REJECTED)
 
 
 @dataclass
@@ -65,6 +67,7 @@ class Dropped:
     episode_id: int
     kind: DropKind
     detail: str = ""  #: the rest of the reason (for ABORTED: the controller's reason)
+    first_t: int = -1  #: MISSING_STEPS / MISSING_REWARDS: the first step concerned
 
     @property
     def reason(self) -> str:
@@ -132,13 +135,14 @@ class EpisodeAssembler:
                 done.append((worker, self._build(worker, eid, p, terminal)))
                 self._finish(worker, key, p)
             elif problem[0] or flush or now - p.end_time > self.reward_timeout:
-                self.dropped.append(Dropped(worker, eid, problem[1], problem[2]))
+                self.dropped.append(Dropped(worker, eid, *problem[1:]))
                 self._finish(worker, key, p)
         return done
 
     def _problem(self, worker: str, p: _Pending, n: int, aborted: bool,
-                 reason: str) -> Optional[Tuple[bool, DropKind, str]]:
-        """(final, kind, detail) if the episode cannot be used (yet); None if it is complete."""
+                 reason: str) -> Optional[Tuple[Any, ...]]:
+        """(final, kind, detail[, first t]) if the episode cannot be used (yet); None if it is
+        complete."""
         if aborted:
             return True, DropKind.ABORTED, reason
         if p.info is None:
@@ -147,12 +151,13 @@ class EpisodeAssembler:
             return True, DropKind.BAD_STEP_COUNT, f"end event reports {n} steps, allowed 1..{p.info.horizon + 1}"
         missing = [t for t in range(n) if t not in p.steps]
         if missing:
-            return False, DropKind.MISSING_STEPS, f"missing {len(missing)} of {n} steps (first t={missing[0]})"
+            return (False, DropKind.MISSING_STEPS, f"missing {len(missing)} of {n} steps (first t={missing[0]})",
+                    missing[0])
         rewards = self._rewards.get(worker, {})
         lost = [t for t in range(n) if p.steps[t].stamp_ns not in rewards]
         if lost:
             return (False, DropKind.MISSING_REWARDS,
-                    f"missing rewards for {len(lost)} of {n} steps (first t={lost[0]})")
+                    f"missing rewards for {len(lost)} of {n} steps (first t={lost[0]})", lost[0])
         k = len(p.info.theta)
         bad = [t for t in range(n) if len(p.steps[t].phi) != k or len(p.steps[t].eps) != k]
         if bad:

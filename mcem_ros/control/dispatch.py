@@ -1,6 +1,7 @@
 """The learner's bookkeeping of its workers: who runs which episode, when to hand out work, when
-an assignment is sent again, when a worker counts as lost, and whether a lost or unusable
-episode runs again under its id or is replaced by a fresh one.
+an assignment is sent again, when a worker counts as lost, whether a lost or unusable
+episode runs again under its id or is replaced by a fresh one, and when a run that cannot make
+progress stops (``max_unusable`` episodes in a row aborted or unusable).
 
 A pure object on an injected clock (``now`` arguments): the learner node tells it what it sees
 (events, the DDS links of each worker) and carries out what it answers (publish an assignment,
@@ -8,16 +9,20 @@ publish it again, forget a lost episode). Tested without DDS in ``test/test_disp
 """
 from __future__ import annotations
 
+from collections import Counter
 from dataclasses import dataclass
-from typing import Callable, Dict, List, Mapping, Optional, Protocol, Sequence, Union
+from typing import Callable, Dict, List, Mapping, Optional, Protocol, Sequence, Set, Union
 
 from mcem_ros.control.assembly import Dropped, DropKind
-from mcem_ros.core.episode import Episode, EpisodeSpec
+from mcem_ros.control.contract import problem_hint
+from mcem_ros.core.episode import AbortCause, Episode, EpisodeSpec
 
 #: times one episode id is run again before it is given up for a fresh one
 MAX_RETRIES = 3
 #: after a failed episode, the other workers get the work first for this long [s]
 AVOID_S = 10.0
+#: the run stops after this many episodes in a row aborted or unusable
+MAX_UNUSABLE = 20
 
 
 class Asker(Protocol):
@@ -94,6 +99,28 @@ class Waiting:
 Action = Union[Assign, Resend, Lost, Waiting]
 
 
+def category(d: Dropped) -> str:
+    """The kind of problem of an unusable episode, as the no-progress stop counts it: an
+    abort's cause (its reason text for a driver's own words), 'missing reward for t = 0', or
+    the drop's kind."""
+    if d.kind is DropKind.ABORTED:
+        cause = AbortCause.of(d.detail)
+        return cause.value if cause is not AbortCause.OTHER else (d.detail or "aborted")
+    if d.kind is DropKind.MISSING_REWARDS and d.first_t == 0:
+        return "missing reward for t = 0"
+    return d.kind.value
+
+
+def no_progress_line(streak: Sequence[Dropped]) -> str:
+    """The one line that stops a run: how many episodes in a row were unusable, the most
+    frequent problem (the latest one's own words for an abort) and what to check."""
+    kinds = [category(d) for d in streak]
+    top = Counter(kinds).most_common(1)[0][0]
+    last = [d for d, k in zip(streak, kinds) if k == top][-1]
+    what = last.detail if last.kind in (DropKind.ABORTED, DropKind.REJECTED) and last.detail else top
+    return f"{len(streak)} episodes in a row unusable: {what} — {problem_hint(top)}"
+
+
 class Dispatcher:
     """Hands the learner's episodes to workers and takes back what they lose.
 
@@ -102,13 +129,18 @@ class Dispatcher:
     long; ``startup_grace``: after a worker's links are up, wait this long before its first
     episode (the publishers' side of a match completes a moment later); ``policy_subscribers``:
     hand out work only when this many nodes subscribe the worker's ``policy``; ``iterations``:
-    hand out nothing once the learner has done this many (0 = run on).
+    hand out nothing once the learner has done this many (0 = run on); ``max_unusable``: stop
+    the run (:attr:`stopped` holds the line saying why) after this many episodes in a row were
+    aborted, not usable or refused by the learner (0 = never); while the episodes that ended
+    but are not judged yet and the unusable ones in a row add up to ``max_unusable``, nothing new
+    is handed out, so that a run whose driver never gives a usable episode runs at most
+    ``max_unusable`` of them (plus what other workers have in flight).
     """
 
     def __init__(self, names: Sequence[str], learner: Asker, *, start_timeout: float = 15.0,
                  resend_after: float = 2.0, startup_grace: float = 1.0,
                  policy_subscribers: int = 1, iterations: int = 0, max_retries: int = MAX_RETRIES,
-                 avoid_s: float = AVOID_S) -> None:
+                 avoid_s: float = AVOID_S, max_unusable: int = MAX_UNUSABLE) -> None:
         if not names:
             raise ValueError("Dispatcher: at least one worker")
         self.workers: Dict[str, Worker] = {n: Worker(n) for n in names}
@@ -117,12 +149,23 @@ class Dispatcher:
         self.startup_grace, self.policy_subscribers = float(startup_grace), int(policy_subscribers)
         self.max_retries, self.avoid_s = int(max_retries), float(avoid_s)
         self.iterations = int(iterations)
+        self.max_unusable = int(max_unusable)
         self.retries: Dict[int, int] = {}  #: episode id -> times it was run again
+        self.streak: List[Dropped] = []  #: the episodes unusable since the last usable one
+        self.unjudged: Set[int] = set()  #: episodes that ended, not yet told or given back
+        self.stopped = ""  #: why the run stopped without making progress ('' = it did not)
 
     @property
     def done(self) -> bool:
-        """The learner has done its ``iterations``: no more work is handed out."""
-        return bool(self.iterations) and self.learner.iteration >= self.iterations
+        """The learner has done its ``iterations``, or the run stopped for lack of progress: no
+        more work is handed out."""
+        return bool(self.stopped) or (bool(self.iterations) and self.learner.iteration >= self.iterations)
+
+    def _unusable(self, d: Dropped) -> None:
+        """One more episode in a row that brought nothing; the stop once there are enough."""
+        self.streak.append(d)
+        if self.max_unusable and len(self.streak) >= self.max_unusable and not self.stopped:
+            self.stopped = no_progress_line(self.streak)
 
     @property
     def several(self) -> bool:
@@ -152,6 +195,7 @@ class Dispatcher:
         if w is None or not w.started:
             return False  # the end of a run this assignment superseded
         w.spec, w.started = None, False
+        self.unjudged.add(int(episode_id))
         if aborted and self.several:
             w.avoid_until = now + self.avoid_s
         return True
@@ -160,17 +204,22 @@ class Dispatcher:
     def tell(self, episode: Episode) -> Optional[str]:
         """Hand a finished episode to the learner; an invalid one is dropped (a fresh episode
         replaces it) and the reason returned."""
+        self.unjudged.discard(int(episode.episode_id))
         try:
             self.learner.tell(episode)
         except ValueError as exc:
             self.learner.drop(episode.episode_id, str(exc))
+            self._unusable(Dropped(episode.worker, episode.episode_id, DropKind.REJECTED, str(exc)))
             return str(exc)
+        self.streak.clear()
         return None
 
     def give_back(self, d: Dropped) -> bool:
         """Run episode ``d`` again under its id, so that the loss cannot change what the run
         learns; or (retried too often, or an abort that may depend on the policy) replace it
         by a fresh one. True if it runs again."""
+        self.unjudged.discard(int(d.episode_id))
+        self._unusable(d)
         n = self.retries.get(d.episode_id, 0)
         if d.retry and n < self.max_retries and self.learner.retry(d.episode_id):
             self.retries[d.episode_id] = n + 1
@@ -230,6 +279,8 @@ class Dispatcher:
                 w.ready_since = now
             if now - w.ready_since < self.startup_grace:
                 continue
+            if self.max_unusable and len(self.streak) + len(self.unjudged) >= self.max_unusable:
+                break  # as many as may fail in a row are still being judged
             spec = self.learner.ask()
             if spec is None:
                 break

@@ -17,9 +17,11 @@ from rosgraph_msgs.msg import Clock
 
 from mcem_msgs.msg import CommandVector, Reward, StateVector
 from mcem_msgs.srv import ResetEpisode
+from mcem_ros.control.repeats import shown
 from mcem_ros.models.base import BatchModel
 from mcem_ros.interfaces.msgs import CommandFields, command_from_bytes, reward_to_bytes, state_to_bytes, state_to_msg
-from mcem_ros.nodes.common import QOS_RELIABLE, QOS_STATE, QOS_STEPS_OUT, declare, declare_run_scope
+from mcem_ros.nodes.common import (QOS_RELIABLE, QOS_STATE, QOS_STEPS_OUT, declare, declare_run_scope,
+                                   publisher, subscription)
 from mcem_ros.learning.policy import saturation
 from mcem_ros.core.seeding import episode_streams
 
@@ -66,13 +68,13 @@ class SimNode(Node):
         self._clock_msg = Clock()
         self._saturate = saturation(self.model.u_low, self.model.u_high)
         self._clock_subs, self._clock_checked = 0, -math.inf  #: /clock subscribers, and when counted
-        self.state_pub = self.create_publisher(StateVector, "state", QOS_STATE)
-        self.reward_pub = self.create_publisher(Reward, "reward", QOS_STEPS_OUT)
+        self.state_pub = publisher(self, StateVector, "state", QOS_STATE)
+        self.reward_pub = publisher(self, Reward, "reward", QOS_STEPS_OUT)
         self.clock_pub = (self.create_publisher(Clock, "/clock", QoSProfile(depth=10))
                           if self.mode == "lockstep" else None)
-        self.create_subscription(CommandVector, "command",
-                                 lambda data: self.on_command(command_from_bytes(data)), QOS_RELIABLE,
-                                 raw=True)
+        subscription(self, CommandVector, "command",
+                     lambda data: self.on_command(command_from_bytes(data)), QOS_RELIABLE,
+                     raw=True)
         self.create_service(ResetEpisode, "reset", self.on_reset)
         self.rejected = 0
         if self.mode == "realtime":
@@ -119,7 +121,7 @@ class SimNode(Node):
         if u.shape != (self.model.action_dim,) or not np.isfinite(u).all():
             self.rejected += 1
             self.get_logger().error(
-                f"command rejected: u must be {self.model.action_dim} finite values, got {list(msg.u)}")
+                f"command rejected: u must be {self.model.action_dim} finite values, got {shown(msg.u)}")
             return
         u = self._saturate(u)
         if self.mode == "lockstep":

@@ -16,7 +16,7 @@ from mcem_ros.models.robba import Robba, RobbaParams
 from mcem_ros.models.robba_sensors import RobbaSensors
 from mcem_ros.learning.tasks import default_params_file
 from mcem_ros.interfaces.msgs import set_stamp
-from mcem_ros.nodes.common import QOS_STATE, ParameterError, declare, run_node
+from mcem_ros.nodes.common import QOS_STATE, ParameterError, declare, publisher, run_node
 from sim_nodes.base import SimNode
 
 #: a fallen robot comes to rest lying at this tilt (body on the floor) [deg]
@@ -82,8 +82,8 @@ class RobbaSim(SimNode):
         )
         self.sensors = RobbaSensors(self.model, **sp)
         qos = QOS_STATE  # reliable: matches reliable and best-effort (sensor data) subscribers
-        self.imu_pub = self.create_publisher(Imu, "imu", qos)
-        self.joint_pub = self.create_publisher(JointState, "joint_states", qos)
+        self.imu_pub = publisher(self, Imu, "imu", qos)
+        self.joint_pub = publisher(self, JointState, "joint_states", qos)
         self._acc_var = self.sensors.accel_noise_std ** 2
         self._gyro_var = float(self.sensors.gyro_noise_std) ** 2
 

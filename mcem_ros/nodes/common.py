@@ -14,7 +14,7 @@ from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescri
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
-from rclpy.qos import (QoSDurabilityPolicy, QoSHistoryPolicy, QoSProfile,
+from rclpy.qos import (QoSDurabilityPolicy, QoSHistoryPolicy, QoSLivelinessPolicy, QoSProfile,
                        QoSReliabilityPolicy, qos_profile_sensor_data)
 
 #: commands, rewards, events: reliable, modest depth
@@ -179,6 +179,64 @@ def check(node_name: str, name: str, value: Any, *, lo=None, hi=None, choices=No
                     f"{_range_text(lo, hi, None)}")
 
 
+def qos_values(profile: QoSProfile) -> Any:
+    """The policies of an rclpy QoS profile that decide a match, as plain values
+    (:class:`mcem_ros.control.contract.Qos`)."""
+    from mcem_ros.control.contract import Qos
+
+    def seconds(d: Any) -> float:
+        ns = int(d.nanoseconds)
+        return math.inf if ns <= 0 or ns >= 2**62 else ns / 1e9
+    liveliness = QoSLivelinessPolicy(int(profile.liveliness)).name.lower()
+    return Qos(QoSReliabilityPolicy(int(profile.reliability)).name.lower(),
+               QoSDurabilityPolicy(int(profile.durability)).name.lower(), seconds(profile.deadline),
+               "manual_by_topic" if liveliness == "manual_by_topic" else "automatic",
+               seconds(profile.liveliness_lease_duration))
+
+
+def qos_events(node: Node, topic: str, qos: QoSProfile, publisher: bool,
+               also: Optional[Callable[[Any], bool]] = None) -> Any:
+    """Event callbacks for a publisher (or subscription) of ``node`` on ``topic`` with ``qos``
+    that log an incompatible QoS once per topic and policy: the other node, the policy with both
+    values and the fix (:func:`mcem_ros.control.contract.incompatible_qos_line`). ``also(info)``,
+    if given, sees the event first and returns True when it handled it itself."""
+    from rclpy.event_handler import PublisherEventCallbacks, SubscriptionEventCallbacks
+    from mcem_ros.control.contract import incompatible_qos_line
+    seen = node.__dict__.setdefault("_qos_reported", set())
+    ours = qos_values(qos)
+
+    def report(info: Any) -> None:
+        if also is not None and also(info):
+            return
+        kind = getattr(info.last_policy_kind, "name", str(info.last_policy_kind))
+        policy = kind.replace("RMW_QOS_POLICY_", "")
+        name = node.resolve_topic_name(topic)
+        if (name, policy) in seen:
+            return
+        seen.add((name, policy))
+        me = (node.get_namespace().rstrip("/"), node.get_name())
+        graph = (node.get_subscriptions_info_by_topic(name) if publisher else
+                 node.get_publishers_info_by_topic(name))
+        others = [(f"{i.node_namespace.rstrip('/')}/{i.node_name}", qos_values(i.qos_profile))
+                  for i in graph if (i.node_namespace.rstrip("/"), i.node_name) != me]
+        node.get_logger().warning(incompatible_qos_line(name, publisher, ours, others, policy))
+    if publisher:
+        return PublisherEventCallbacks(incompatible_qos=report)
+    return SubscriptionEventCallbacks(incompatible_qos=report)
+
+
+def publisher(node: Node, msg_type: Any, topic: str, qos: QoSProfile) -> Any:
+    """``node.create_publisher`` that reports an incompatible subscription (:func:`qos_events`)."""
+    return node.create_publisher(msg_type, topic, qos, event_callbacks=qos_events(node, topic, qos, True))
+
+
+def subscription(node: Node, msg_type: Any, topic: str, callback: Callable[..., Any],
+                 qos: QoSProfile, raw: bool = False) -> Any:
+    """``node.create_subscription`` that reports an incompatible publisher (:func:`qos_events`)."""
+    return node.create_subscription(msg_type, topic, callback, qos, raw=raw,
+                                    event_callbacks=qos_events(node, topic, qos, False))
+
+
 def make_executor(kind: str = "events", context=None):
     """The fastest executor that works here: the events executor, else single-threaded."""
     if kind == "events":
@@ -211,7 +269,9 @@ def spin_nodes(nodes: Iterable[Node], until: Callable[[], bool] = lambda: False,
 
 def run_node(factory: Callable[[], Node], prog: str, description: Optional[str],
              argv: Optional[List[str]] = None) -> int:
-    """main() of a node: parse --help, init, spin until done or Ctrl-C, shut down cleanly."""
+    """main() of a node: parse --help, init, spin until done or Ctrl-C, shut down cleanly.
+    Exit code 2 for a bad parameter, 1 when the node stopped on its ``failure`` (printed as one
+    line), else 0."""
     argv = list(sys.argv if argv is None else argv)
     from rclpy.utilities import remove_ros_args
     parser = argparse.ArgumentParser(
@@ -244,6 +304,10 @@ def run_node(factory: Callable[[], Node], prog: str, description: Optional[str],
         check_overrides(node)
         spin_nodes([node], until=lambda: bool(stop) or getattr(node, "done", False),
                    executor_kind=getattr(node, "executor_kind", "events"))
+        failure = getattr(node, "failure", "")
+        if failure:  # e.g. the learner's no-progress stop: one line, code 1
+            print(f"error: {failure}", file=sys.stderr)
+            code = 1
     except (ParameterError, ValueError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         code = 2

@@ -32,7 +32,6 @@ from typing import Any, Callable, Dict, List, Optional, Tuple
 from rcl_interfaces.msg import ParameterDescriptor, ParameterType
 from rclpy.node import Node
 from rclpy.subscription import Subscription
-from rclpy.event_handler import SubscriptionEventCallbacks
 from rclpy.qos import (QoSDurabilityPolicy, QoSHistoryPolicy, QoSProfile,
                        QoSReliabilityPolicy)
 
@@ -45,7 +44,8 @@ from mcem_ros.control.assembly import StepRecord
 from mcem_ros.control.recorded import RecordedEpisodes
 from mcem_ros.interfaces.cdr import peek_run_id
 from mcem_ros.interfaces.msgs import message_from_bytes, policy_from_msg, reward_from_bytes, step_from_bytes
-from mcem_ros.nodes.common import QOS_STEPS, QOS_STEPS_OUT, ParameterError, declare, declare_run_scope, run_node
+from mcem_ros.nodes.common import (QOS_STEPS, QOS_STEPS_OUT, ParameterError, declare, declare_run_scope,
+                                   qos_events, run_node)
 
 DEFAULT_TOPICS = ("state", "command", "steps", "reward", "episode", "policy", "assignments", "stats",
                   "imu", "joint_states")
@@ -175,12 +175,16 @@ class Recorder(Node):
                                f"({compression} chunks of {chunk_kib} KiB)")
 
     def _subscribe(self, topic: str, msgtype: str, qos: QoSProfile) -> Subscription:
-        """A raw subscription of ``topic``; a transient-local one reports a volatile publisher."""
-        events = None
-        if qos.durability == QoSDurabilityPolicy.TRANSIENT_LOCAL:
-            events = SubscriptionEventCallbacks(incompatible_qos=lambda _info: self._volatile.append(topic))
+        """A raw subscription of ``topic``; a transient-local one takes a volatile publisher as
+        the cue to resubscribe; other incompatible QoS is reported (:func:`qos_events`)."""
+        def volatile(info: Any) -> bool:
+            durability = "DURABILITY" in getattr(info.last_policy_kind, "name", str(info.last_policy_kind))
+            if durability and qos.durability == QoSDurabilityPolicy.TRANSIENT_LOCAL:
+                self._volatile.append(topic)
+                return True
+            return False
         return self.create_subscription(python_class(msgtype), topic, self._callback(topic, msgtype), qos,
-                                        raw=True, event_callbacks=events)
+                                        raw=True, event_callbacks=qos_events(self, topic, qos, False, volatile))
 
     def _without_backlog(self) -> None:
         """Subscribe again, volatile, each backlog topic that a volatile publisher could not match

@@ -22,7 +22,7 @@ from mcem_msgs.msg import EpisodeEvent, StateVector
 from mcem_ros.models.estimation import TiltEstimator
 from mcem_ros.interfaces.msgs import stamp_ns
 from mcem_ros.nodes.common import (QOS_RELIABLE, QOS_STATE, ParameterError, declare,
-                                   declare_run_scope, run_node)
+                                   declare_run_scope, publisher, run_node, subscription)
 
 
 class TiltEstimatorNode(Node):
@@ -69,10 +69,10 @@ class TiltEstimatorNode(Node):
         except ValueError as exc:
             raise ParameterError(f"tilt_estimator: {exc}") from exc
         qos = qos_profile_sensor_data if qos_kind == "sensor_data" else QOS_STATE
-        self.state_pub = self.create_publisher(StateVector, "state", QOS_STATE)
-        self.create_subscription(Imu, "imu", self.on_imu, qos)
-        self.create_subscription(JointState, "joint_states", self.on_joints, qos)
-        self.create_subscription(EpisodeEvent, "episode", self.on_episode, QOS_RELIABLE)
+        self.state_pub = publisher(self, StateVector, "state", QOS_STATE)
+        subscription(self, Imu, "imu", self.on_imu, qos)
+        subscription(self, JointState, "joint_states", self.on_joints, qos)
+        subscription(self, EpisodeEvent, "episode", self.on_episode, QOS_RELIABLE)
         self.joints: Deque[Tuple[int, np.ndarray]] = deque(maxlen=50)  #: (stamp, wheel positions)
         self.pending: Deque[Tuple[Imu, float]] = deque()  #: imu samples waiting for their joints
         self.last_stamp: Optional[int] = None

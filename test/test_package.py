@@ -146,7 +146,7 @@ def test_the_math_imports_without_ros_at_run_time():
     code = ("import importlib, sys\n"
             f"for m in {math!r}: importlib.import_module(m)\n"
             "import mcem_ros.learning.tasks as t\n"
-            "[t.get_task(n).make_model() for n in t.TASKS]\n"
+            "[t.get_task(n).make_model() for n in t.TASKS if t.get_task(n).has_model]\n"
             f"bad = [m for m in sys.modules if m.split('.')[0] in {FORBIDDEN_IN_MATH!r}]\n"
             "assert not bad, bad\n")
     subprocess.run([sys.executable, "-c", code], check=True)

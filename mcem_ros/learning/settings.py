@@ -206,7 +206,8 @@ class LearnerSettings:
         return LearnerSettings.from_params({**self.values, **changes}, section=None)
 
     def initial_sigma(self, theta0: np.ndarray) -> np.ndarray:
-        """sigma0 per parameter: ``sigma`` if given, else ``sigma_relative`` times |theta0|."""
+        """sigma0 per parameter: ``sigma`` if given, else ``sigma_relative`` times |theta0| (a
+        theta0 of all zeros gives no scale: ValueError asking for ``sigma``)."""
         from mcem_ros.learning.sigma import relative_sigma
         n = len(theta0)
         if self.values["sigma"]:
@@ -216,7 +217,13 @@ class LearnerSettings:
             if s.shape != (n,) or np.any(s < 0):
                 raise ValueError(f"sigma: expected {n} values >= 0 (or one), got {self.values['sigma']}")
             return s
-        return relative_sigma(np.asarray(theta0, dtype=float), self.values["sigma_relative"])
+        theta0 = np.asarray(theta0, dtype=float)
+        if theta0.size and not np.any(theta0):
+            raise ValueError(f"sigma: theta0 is all zero, so sigma_relative = "
+                             f"{self.values['sigma_relative']:g} (sigma_k = c |theta0_k|) explores "
+                             f"nothing: set sigma, e.g. sigma: [1.0] (one value for every parameter, "
+                             f"in units of command per unit of feature)")
+        return relative_sigma(theta0, self.values["sigma_relative"])
 
     def bounds(self, n: int, theta0: Optional[npt.ArrayLike]) -> ThetaBounds:
         """theta_bounds and max_theta_step of ``n`` parameters (:mod:`mcem_ros.learning.bounds`:

@@ -17,7 +17,7 @@ class Task:
     """Everything task-specific that the nodes and tools need."""
 
     name: str
-    sim: str  #: executable of the sim node
+    sim: str  #: executable of the sim node ('' = none: an external driver)
     make_model: Callable[..., Any]  #: keyword arguments -> BatchModel
     blocks: Tuple[BlockSpec, ...]  #: one per output
     theta0: Tuple[float, ...]
@@ -27,6 +27,15 @@ class Task:
     #: LearnerSettings.sigma_relative for this task, chosen by measurement (docs/results.md):
     #: 0.5 unless the start is an already tuned controller that larger steps make worse
     sigma_relative: float = 0.5
+
+    @property
+    def has_model(self) -> bool:
+        """False for a robot of your own (custom): no batch model, no simulator, no reward node."""
+        return self.make_model is not _no_model
+
+
+def _no_model(**kw):
+    raise ValueError("task 'custom' has no batch model: it learns from its driver only")
 
 
 def _mdp2d(**kw):
@@ -83,10 +92,14 @@ def get_task(name: str) -> Task:
         from mcem_ros.models import robba
         return Task("robba", "robba_sim", _robba, (((0, 1, 2, 3), False),),
                     tuple(float(v) for v in robba.HAND_TUNED_THETA), 0.1, 0.99)
-    raise ValueError(f"task {name!r}: allowed 'mdp2d', 'helicopter', 'robba'")
+    if name == CUSTOM:  # your own robot: no model, no simulator; the config says everything
+        return Task(CUSTOM, "", _no_model, (), (), 0.0, 0.95)
+    raise ValueError(f"task {name!r}: allowed {', '.join(repr(t) for t in TASKS)}")
 
 
-TASKS = ("mdp2d", "helicopter", "robba")
+#: the task of a robot of your own (mcem_ros.learning.robot validates its config)
+CUSTOM = "custom"
+TASKS = ("mdp2d", "helicopter", "robba", CUSTOM)
 
 
 def parse_blocks(specs: Sequence[str]) -> Tuple[BlockSpec, ...]:

@@ -19,6 +19,7 @@ from typing import Any, Callable, Dict, List, Optional
 import numpy as np
 from rclpy.client import Client
 from rclpy.node import Node
+from rclpy.parameter import Parameter
 from rclpy.timer import Timer
 from std_msgs.msg import Bool
 
@@ -28,7 +29,8 @@ from mcem_ros.control.runner import EpisodeRunner
 from mcem_ros.interfaces.msgs import (command_to_bytes, event_to_msg, policy_from_msg, reset_answer_from_msg,
                                       stamp_ns, state_from_bytes, step_to_bytes)
 from mcem_ros.nodes.common import (QOS_ASSIGNMENTS, QOS_LATCHED, QOS_RELIABLE, QOS_STEPS_OUT, ParameterError,
-                                   declare, declare_settings, settings_values, state_qos)
+                                   declare, declare_settings, publisher, settings_values, state_qos,
+                                   subscription)
 from mcem_ros.core.runscope import check_run_id
 from mcem_ros.control.supervisor import (IDLE, Command, EpisodeSupervisor, Event, Later, Log, PublishStep,
                                          SafeCommand, SendReset)
@@ -48,18 +50,20 @@ class Controller(Node):
         super().__init__("controller", **kwargs)
         task_name = declare(self, "task", "mdp2d", "task whose defaults apply", choices=TASKS)
         task = get_task(task_name)
-        model = task.make_model()
-        obs_dim = declare(self, "obs_dim", int(model.obs_dim), "length of state.x", lo=1, hi=10000)
-        blocks = parse_blocks(declare(self, "features", format_blocks(task.blocks),
+        # a task without a model (custom: a robot of your own) takes all of these from parameters
+        model = task.make_model() if task.has_model else None
+        obs_dim = declare(self, "obs_dim", int(model.obs_dim) if model else 0, "length of state.x",
+                          lo=1, hi=10000)
+        blocks = parse_blocks(declare(self, "features", format_blocks(task.blocks) or Parameter.Type.STRING_ARRAY,
                                       "one string per output: observation indices, 'const' "
-                                      "appends a constant feature"))
+                                      "appends a constant feature") or [])
         self.policy = make_policy(blocks, obs_dim)
         a = self.policy.action_dim
         try:
-            u_low = as_vector("u_low", declare(self, "u_low", _finite_list(model.u_low),
-                                               "lower saturation per output"), a)
-            u_high = as_vector("u_high", declare(self, "u_high", _finite_list(model.u_high),
-                                                 "upper saturation per output"), a)
+            u_low = as_vector("u_low", declare(self, "u_low", _finite_list(model.u_low) if model else
+                                               Parameter.Type.DOUBLE_ARRAY, "lower saturation per output"), a)
+            u_high = as_vector("u_high", declare(self, "u_high", _finite_list(model.u_high) if model else
+                                                 Parameter.Type.DOUBLE_ARRAY, "upper saturation per output"), a)
             self.safe_u = as_vector("safe_command", declare(
                 self, "safe_command", [0.0] * a, "command held while stale/estopped/idle"), a)
             self.runner = EpisodeRunner(self.policy, u_low, u_high)
@@ -68,12 +72,16 @@ class Controller(Node):
         self.safe_u = np.clip(self.safe_u, u_low, u_high)
         self.mode = declare(self, "mode", "lockstep", "lockstep: one command per state; realtime: "
                             "wall timer at rate_hz", choices=("lockstep", "realtime"))
-        self.rate_hz = declare(self, "rate_hz", float(1.0 / model.dt), "realtime control rate [Hz]",
-                               lo=0.1, hi=2000.0)
+        self.rate_hz = declare(self, "rate_hz", float(1.0 / model.dt) if model else 0.0,
+                               "realtime control rate [Hz]", lo=0.1, hi=2000.0)
         self.state_timeout = declare(self, "state_timeout", 1.0, "no new state for this long [s] "
                                      "-> safe command and episode aborted", lo=0.001, hi=3600.0)
         self.reset_timeout = declare(self, "reset_timeout", 10.0, "reset service deadline [s]",
                                      lo=0.01, hi=3600.0)
+        backoff = declare(self, "reset_backoff", 0.1, "wait before the reset after a failed or "
+                          "unanswered one, doubled per further failure [s]", lo=0.001, hi=3600.0)
+        backoff_max = declare(self, "reset_backoff_max", 2.0, "longest wait between failed "
+                              "resets [s]", lo=0.001, hi=3600.0)
         qos = declare(self, "state_qos", "reliable", "QoS of the state subscription",
                       choices=("reliable", "sensor_data"))
         self.worker = self.get_namespace()
@@ -124,19 +132,20 @@ class Controller(Node):
                 reset_timeout=self.reset_timeout, run_id=run_id,
                 deploy_theta=np.asarray(theta, dtype=float) if deploy else None,
                 deploy_horizon=self.deploy_horizon, bounds=self.bounds,
-                reset_ready=lambda: self.reset_client.service_is_ready())
+                reset_ready=lambda: self.reset_client.service_is_ready(),
+                reset_backoff=backoff, reset_backoff_max=backoff_max)
         except ValueError as exc:
             raise ParameterError(f"controller: {exc}") from exc
         self.get_logger().info(self.bounds.describe())
         self.scope = self.sup.scope
 
-        self.cmd_pub = self.create_publisher(CommandVector, "command", QOS_RELIABLE)
-        self.step_pub = self.create_publisher(Step, "steps", QOS_STEPS_OUT)
-        self.event_pub = self.create_publisher(EpisodeEvent, "episode", QOS_STEPS_OUT)
-        self.create_subscription(PolicyParams, "policy", self.on_policy, QOS_ASSIGNMENTS)
+        self.cmd_pub = publisher(self, CommandVector, "command", QOS_RELIABLE)
+        self.step_pub = publisher(self, Step, "steps", QOS_STEPS_OUT)
+        self.event_pub = publisher(self, EpisodeEvent, "episode", QOS_STEPS_OUT)
+        subscription(self, PolicyParams, "policy", self.on_policy, QOS_ASSIGNMENTS)
         # states arrive as bytes, read by the fast CDR path of mcem_ros.interfaces.msgs
-        self.create_subscription(StateVector, "state", self.on_state, state_qos(qos), raw=True)
-        self.create_subscription(Bool, "estop", self.on_estop, QOS_LATCHED)
+        subscription(self, StateVector, "state", self.on_state, state_qos(qos), raw=True)
+        subscription(self, Bool, "estop", self.on_estop, QOS_LATCHED)
         self.reset_client: Client[Any, Any] = self.create_client(ResetEpisode, "reset")
         self._do: Dict[type, Callable[[Any], None]] = {
             Command: self._command, SafeCommand: self.publish_safe, SendReset: self._send_reset,

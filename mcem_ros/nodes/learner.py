@@ -5,6 +5,8 @@ Per worker namespace ``w`` (parameter ``workers``; '' = this node's namespace) i
 After every iteration it writes the checkpoint and publishes ``stats``; on start it resumes
 from the checkpoint when one exists. With ``wait_recorded`` it also subscribes ``w/recorded``
 and uses a finished episode only once the recorder acknowledged it there (it is in the bag).
+After ``max_unusable`` episodes in a row that were aborted or not usable it stops (exit code
+1) with one line naming the most frequent problem.
 """
 from __future__ import annotations
 
@@ -14,18 +16,20 @@ import time
 from typing import Any, Dict, List
 
 from rclpy.node import Node
+from rclpy.parameter import Parameter
 
 from mcem_msgs.msg import EpisodeEvent, IterationStats, PolicyParams, Reward, Step
 
-from mcem_ros.control.assembly import EpisodeAssembler, StepRecord
-from mcem_ros.control.dispatch import Assign, Dispatcher, Links, Lost, Resend, Waiting
+from mcem_ros.control.assembly import DropKind, EpisodeAssembler, StepRecord
+from mcem_ros.control.dispatch import MAX_UNUSABLE, Assign, Dispatcher, Links, Lost, Resend, Waiting, category
 from mcem_ros.control.recorded import RecordedGate
+from mcem_ros.control.repeats import Repeats
 from mcem_ros.core.runscope import RunScope
 from mcem_ros.interfaces.msgs import policy_to_msg, reward_from_bytes, stats_to_msg, step_from_bytes
 from mcem_ros.learning.tasks import TASKS, format_blocks, get_task, make_policy, parse_blocks
 from mcem_ros.nodes.common import (QOS_HISTORY, QOS_LATCHED, QOS_STEPS, QOS_STEPS_OUT, ParameterError,
-                                   check_overrides, declare, declare_settings, settings_values,
-                                   warn_once)
+                                   check_overrides, declare, declare_settings, publisher, settings_values,
+                                   subscription, warn_once)
 
 
 #: environment variable of the tests: SIGKILL this process right after the checkpoint of the
@@ -49,6 +53,8 @@ NODE_PARAMETERS = (
      "after this long [s]", 0.1, 3600.0),
     ("start_timeout", 15.0, "with several workers, an assignment not started after this long is "
      "taken back and handed to another worker [s]", 0.5, 86400.0),
+    ("max_unusable", MAX_UNUSABLE, "stop the run after this many episodes in a row aborted or not "
+     "usable (0 = never)", 0, 10**6),
     ("run_id", "", "identity of the run on every message ('' = the checkpoint's, else a new "
      "random one)", None, None),
     ("wait_recorded", False, "use an episode only once the recorder acknowledges it on "
@@ -65,10 +71,10 @@ class LearnerNode(Node):
     def __init__(self, **kwargs) -> None:
         super().__init__("learner", **kwargs)
         task = get_task(declare(self, "task", "mdp2d", "task whose defaults apply", choices=TASKS))
-        obs_dim = declare(self, "obs_dim", int(task.make_model().obs_dim), "length of state.x",
-                          lo=1, hi=10000)
-        blocks = parse_blocks(declare(self, "features", format_blocks(task.blocks),
-                                      "feature blocks, as on the controller"))
+        obs_dim = declare(self, "obs_dim", int(task.make_model().obs_dim) if task.has_model else 0,
+                          "length of state.x", lo=1, hi=10000)
+        blocks = parse_blocks(declare(self, "features", format_blocks(task.blocks) or Parameter.Type.STRING_ARRAY,
+                                      "feature blocks, as on the controller") or [])
         self.policy = make_policy(blocks, obs_dim)
         declare_settings(self, task)
         p = {name: declare(self, name, default, desc, lo=lo, hi=hi)
@@ -86,28 +92,31 @@ class LearnerNode(Node):
         self.gate = RecordedGate(p["recorded_timeout"]) if p["wait_recorded"] else None
         self.dispatch = Dispatcher(list(p["workers"] or [""]), self.core, start_timeout=p["start_timeout"],
                                    resend_after=p["assignment_resend"], startup_grace=p["startup_grace"],
-                                   policy_subscribers=p["policy_subscribers"], iterations=self.iterations)
-        self.stats_pub = self.create_publisher(IterationStats, "stats", QOS_HISTORY)
+                                   policy_subscribers=p["policy_subscribers"], iterations=self.iterations,
+                                   max_unusable=p["max_unusable"])
+        self.repeats = Repeats()  #: unusable episodes, logged once per kind with a count
+        self.failure = ""  #: why the run stopped without finishing ('' = it did not)
+        self.stats_pub = publisher(self, IterationStats, "stats", QOS_HISTORY)
         self.pubs: Dict[str, Any] = {}  #: worker -> its `policy` publisher
         self.logs: Dict[str, Any] = {}  #: worker -> its `assignments` publisher
         self.subs: Dict[str, List[Any]] = {}  #: worker -> its steps, reward, episode subscriptions
         self.msgs: Dict[str, Any] = {}  #: worker -> the assignment message in flight
         for ns in self.dispatch.workers:
             pre = f"{ns.rstrip('/')}/" if ns else ""
-            self.pubs[ns] = self.create_publisher(PolicyParams, pre + "policy", QOS_LATCHED)
+            self.pubs[ns] = publisher(self, PolicyParams, pre + "policy", QOS_LATCHED)
             # every assignment also on `assignments` (deep, transient local): the latched
             # `policy` keeps only the latest one, the recorder needs all of them
-            self.logs[ns] = self.create_publisher(PolicyParams, pre + "assignments", QOS_STEPS_OUT)
+            self.logs[ns] = publisher(self, PolicyParams, pre + "assignments", QOS_STEPS_OUT)
             self.subs[ns] = [  # the two bulk topics arrive serialized, decoded straight into arrays
-                self.create_subscription(Step, pre + "steps", lambda m, n=ns: self.on_step(n, m),
-                                         QOS_STEPS, raw=True),
-                self.create_subscription(Reward, pre + "reward", lambda m, n=ns: self.on_reward(n, m),
-                                         QOS_STEPS, raw=True),
-                self.create_subscription(EpisodeEvent, pre + "episode",
-                                         lambda m, n=ns: self.on_event(n, m), QOS_STEPS)]
+                subscription(self, Step, pre + "steps", lambda m, n=ns: self.on_step(n, m),
+                             QOS_STEPS, raw=True),
+                subscription(self, Reward, pre + "reward", lambda m, n=ns: self.on_reward(n, m),
+                             QOS_STEPS, raw=True),
+                subscription(self, EpisodeEvent, pre + "episode",
+                             lambda m, n=ns: self.on_event(n, m), QOS_STEPS)]
             if self.gate is not None:  # no work for the worker until its recorder is there
-                self.subs[ns].append(self.create_subscription(
-                    EpisodeEvent, pre + "recorded", lambda m, n=ns: self.on_recorded(n, m), QOS_STEPS))
+                self.subs[ns].append(subscription(
+                    self, EpisodeEvent, pre + "recorded", lambda m, n=ns: self.on_recorded(n, m), QOS_STEPS))
         self.live = None
         if live:
             from mcem_ros.nodes.live import LiveView
@@ -176,8 +185,6 @@ class LearnerNode(Node):
         if not self.dispatch.ended(worker, m.episode_id, aborted, now):
             return
         self.assembler.end(worker, m.episode_id, m.steps, m.terminal, aborted, m.reason, now)
-        if aborted:
-            self.get_logger().warning(f"{worker or '/'} episode {m.episode_id} aborted: {m.reason}")
         self.collect()
         self.assign_idle()
 
@@ -223,13 +230,20 @@ class LearnerNode(Node):
                 self.get_logger().warning(f"{d.worker or '/'} episode {d.episode_id} {d.reason}")
                 self.dispatch.give_back(d)
         for d in self.assembler.dropped:
-            self.get_logger().warning(f"{d.worker or '/'} episode {d.episode_id} not usable: {d.reason}")
+            what = d.reason if d.kind is DropKind.ABORTED else f"not usable: {d.reason}"
+            if line := self.repeats.line(category(d), f"{d.worker or '/'} episode {d.episode_id} {what}"):
+                self.get_logger().warning(line)
             if self.live is not None:
                 self.live.on_dropped(d)
             self.dispatch.give_back(d)
         self.assembler.dropped.clear()
         if self.core.ready and not self.dispatch.done:
             self.iterate()
+        if self.dispatch.stopped and not self.failure:
+            # the run cannot make progress: stop it (the checkpoint holds every finished iteration)
+            self.failure = self.dispatch.stopped
+            if not self.finished.done():
+                self.finished.set_result(False)
 
     def tell(self, worker: str, ep) -> None:
         """A finished episode to the learner (a rejected one is replaced by a fresh episode)."""

@@ -11,9 +11,10 @@ import numpy as np
 from rclpy.node import Node
 
 from mcem_msgs.msg import Reward, StateVector
+from mcem_ros.control.repeats import shown
 from mcem_ros.interfaces.msgs import reward_to_bytes, stamp_ns
-from mcem_ros.nodes.common import (QOS_STEPS_OUT, declare, declare_run_scope, finite, run_node,
-                                   state_qos)
+from mcem_ros.nodes.common import (QOS_STEPS_OUT, ParameterError, declare, declare_run_scope, finite, run_node,
+                                   publisher, state_qos, subscription)
 from mcem_ros.learning.tasks import TASKS, get_task
 
 
@@ -22,13 +23,16 @@ class RewardNode(Node):
 
     def __init__(self, **kwargs) -> None:
         super().__init__("reward", **kwargs)
-        self.model = get_task(declare(self, "task", "mdp2d", "task whose reward applies",
-                                      choices=TASKS)).make_model()
+        task = get_task(declare(self, "task", "mdp2d", "task whose reward applies", choices=TASKS))
+        if not task.has_model:
+            raise ParameterError(f"reward: task '{task.name}' has no reward function: the driver "
+                                 f"publishes `reward` (docs/robot.md)")
+        self.model = task.make_model()
         qos = declare(self, "state_qos", "reliable", "QoS of the state subscription",
                       choices=("reliable", "sensor_data"))
         self.scope = declare_run_scope(self, "reward only this run's states ('' = every state)")
-        self.pub = self.create_publisher(Reward, "reward", QOS_STEPS_OUT)
-        self.create_subscription(StateVector, "state", self.on_state, state_qos(qos))
+        self.pub = publisher(self, Reward, "reward", QOS_STEPS_OUT)
+        subscription(self, StateVector, "state", self.on_state, state_qos(qos))
         self.published = 0
 
     def on_state(self, msg: StateVector) -> None:
@@ -37,7 +41,7 @@ class RewardNode(Node):
             return
         if len(msg.x) != self.model.obs_dim or not finite(msg.x):
             self.get_logger().error(f"state rejected: expected {self.model.obs_dim} finite values, "
-                                    f"got {list(msg.x)}", throttle_duration_sec=1.0)
+                                    f"got {shown(msg.x)}", throttle_duration_sec=1.0)
             return
         self.pub.publish(reward_to_bytes(
             run_id=msg.run_id, reward=float(self.model.reward(np.asarray(msg.x, float)[None, :])[0]),

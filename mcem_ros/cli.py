@@ -20,18 +20,25 @@ def main(argv: Optional[List[str]] = None) -> int:
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     sub.required = True
 
-    run = sub.add_parser("run", help="learn a controller over ROS 2 topics (sim in the loop)",
-                         description="Start learner, controller(s), sim(s), recorder for a task; "
-                                     "show progress; keep a run folder current after every "
-                                     "iteration. `--resume RUN` continues a run.")
+    run = sub.add_parser("run", help="learn a controller over ROS 2 topics (sim or robot in the loop)",
+                         description="Start learner, controller(s), sim(s) (or wait for your robot's "
+                                     "driver: --driver external), recorder for a task; show "
+                                     "progress; keep a run folder current after every iteration. "
+                                     "`--resume RUN` continues a run.")
     run.add_argument("config", nargs="?", default=None, help="config/<task>.yaml")
     run.add_argument("--resume", default=None, metavar="RUN",
                      help="continue the run in folder RUN (its own settings; appends to its stats "
                           "and records a new bag segment)")
     run.add_argument("--iterations", type=int, default=None,
                      help="EM iterations in total (default: config)")
-    run.add_argument("--workers", type=int, default=None,
-                     help="controller+sim pairs (namespaces /w0..); default 1")
+    run.add_argument("--workers", default=None, metavar="K|NS,NS...",
+                     help="K controller+sim pairs (namespaces /w0..), or the namespaces of your "
+                          "robots, e.g. /robot1,/robot2 (default: mcem_run.workers, else 1)")
+    run.add_argument("--driver", choices=("sim", "external"), default=None,
+                     help="external: start no simulator; wait for your robot's driver "
+                          "(docs/robot.md; default: mcem_run.driver, else sim)")
+    run.add_argument("--ns", default=None, metavar="NS",
+                     help="the namespace of the one worker (your driver's), e.g. /my_robot")
     run.add_argument("--processes", action="store_true", help="each node its own OS process (DDS)")
     run.add_argument("--out", default=None, help="run folder (default runs/<task>-<time>)")
     run.add_argument("--bags", default=None, metavar="DIR",
@@ -51,6 +58,20 @@ def main(argv: Optional[List[str]] = None) -> int:
                      help="serve the live view to Foxglove on ws://HOST:PORT (default host "
                           "127.0.0.1); see docs/foxglove.md")
     run.set_defaults(func=_run)
+
+    check = sub.add_parser("check-driver", help="check a running driver against the contract of "
+                                                 "docs/robot.md",
+                           description="Talk to a running driver exactly as the controller would "
+                                       "(reset, then the safe command for a few steps) and print one "
+                                       "line per contract item with pass/FAIL and the fix. Exit 0 "
+                                       "when every item passes, 1 otherwise.")
+    check.add_argument("config", help="the run's config (obs_dim, features, controller settings, "
+                                      "mcem_run.remap)")
+    check.add_argument("--ns", default=None, metavar="NS", help="the driver's namespace, e.g. /robot1")
+    check.add_argument("--steps", type=int, default=10, help="commands to send (default 10)")
+    check.add_argument("--timeout", type=float, default=10.0,
+                       help="seconds to wait for the driver to appear (default 10)")
+    check.set_defaults(func=_check_driver)
 
     from mcem_ros.bag.cli import add_commands
     add_commands(sub)
@@ -74,9 +95,12 @@ def main(argv: Optional[List[str]] = None) -> int:
 
 def _run(args: argparse.Namespace) -> int:
     from mcem_ros.app.run import RunOptions, run_stack
-    if args.workers is None and not args.resume:
-        args.workers = 1
     return run_stack(RunOptions.from_args(args))
+
+
+def _check_driver(args: argparse.Namespace) -> int:
+    from mcem_ros.app.checkdriver import check_driver
+    return check_driver(args.config, ns=args.ns, steps=args.steps, timeout=args.timeout)
 
 
 if __name__ == "__main__":

@@ -2,7 +2,8 @@
 
 Both stop on SIGINT and SIGTERM alike (the nodes close cleanly: the recorder writes everything it
 received). Node processes die with this process on every signal, SIGKILL included: each child
-asks the kernel for SIGTERM when its parent dies (PR_SET_PDEATHSIG).
+asks the kernel for SIGTERM when its parent dies (PR_SET_PDEATHSIG). With an external driver,
+both first wait until the driver of every worker is on the ROS graph (:func:`wait_for_driver`).
 """
 from __future__ import annotations
 
@@ -13,7 +14,7 @@ import subprocess
 import sys
 import time
 from pathlib import Path
-from typing import Any, Callable, Dict, List, Optional, Tuple
+from typing import Any, Callable, Dict, List, Optional, Set, Tuple
 
 import yaml
 
@@ -89,8 +90,10 @@ def _make_node(plan: Any, context: Any) -> Any:
     module, cls = NODE_CLASSES[plan.name]
     klass = getattr(importlib.import_module(module), cls)
     overrides = [Parameter(k, value=v) for k, v in plan.params.items()]
+    remaps = ["--ros-args", *[a for r in plan.remaps for a in ("-r", r)]] if plan.remaps else None
     try:
-        node = klass(namespace=plan.namespace or "/", parameter_overrides=overrides, context=context)
+        node = klass(namespace=plan.namespace or "/", parameter_overrides=overrides, context=context,
+                     cli_args=remaps)
     except (ParameterError, ValueError) as exc:
         raise StartError(str(exc)) from None
     except RuntimeError as exc:  # rcl refused the node: with security on, one line
@@ -165,6 +168,72 @@ class ExecutorThread:
             self.executor.shutdown()
 
 
+def _ours(plans: List[Any], node: Any) -> Set[Tuple[str, str]]:
+    """(namespace, name) of the run's own nodes and of ``node``."""
+    out = {(p.namespace.rstrip("/"), p.name) for p in plans}
+    out.add((node.get_namespace().rstrip("/"), node.get_name()))
+    return out
+
+
+def wait_for_driver(opts: Any, plans: List[Any], node: Any, spin: Callable[[], None], stopper: Stopper,
+                    alive: Callable[[], str] = lambda: "", out: Any = None) -> str:
+    """Spin until the external driver of every worker is on the ROS graph (its publishers,
+    subscription and service, not the run's own nodes'), showing one status line (refreshed in
+    place on a terminal). Returns '' when it is there, 'interrupted' on a signal, what
+    ``alive()`` says when a node of the run died, or the error line after
+    ``mcem_run.driver_timeout``."""
+    from mcem_msgs.srv import ResetEpisode
+    from mcem_ros.control.preflight import DriverWait
+    out = out or sys.stderr
+    needs = opts.driver_needs()
+    ours = _ours(plans, node)
+    clients = {n.name: node.create_client(ResetEpisode, n.name) for n in needs if n.kind == "service"}
+    wait = DriverWait(needs, opts.driver_timeout, time.monotonic(), "mcem_run.driver_timeout")
+    tty = hasattr(out, "isatty") and out.isatty()
+    shown: Tuple[Any, ...] = ()
+    shown_at = -1e9
+    status = ""
+    try:
+        while True:
+            present = {}
+            for n in needs:
+                if n.kind == "service":
+                    present[n] = clients[n.name].service_is_ready()
+                    continue
+                infos = (node.get_publishers_info_by_topic(n.name) if n.kind == "publisher" else
+                         node.get_subscriptions_info_by_topic(n.name))
+                present[n] = any((i.node_namespace.rstrip("/"), i.node_name) not in ours for i in infos)
+            now = time.monotonic()
+            if wait.update(present):
+                break
+            if wait.expired(now):
+                status = wait.error()
+                break
+            if stopper.stopped:
+                status = "interrupted"
+                break
+            status = alive()
+            if status:
+                break
+            line = wait.line(now)
+            if tty:
+                out.write("\r" + line + "\x1b[K")
+                out.flush()
+                shown = (True,)
+            elif tuple(wait.missing) != shown or now - shown_at >= 10.0:
+                print(line, file=out, flush=True)
+                shown, shown_at = tuple(wait.missing), now
+            spin()
+    finally:
+        if tty and shown:
+            out.write("\n")
+        for c in clients.values():
+            node.destroy_client(c)
+    if not status and shown:
+        print(f"driver found: {', '.join(sorted({n.name for n in needs}))}", file=out, flush=True)
+    return status
+
+
 def run_composed(opts: Any, progress: Progress, stopper: Stopper) -> str:
     """All nodes on one executor, but a realtime controller in its own process (or thread, see
     :func:`realtime_isolation`); returns 'finished', 'interrupted' or what went wrong."""
@@ -195,26 +264,40 @@ def run_composed(opts: Any, progress: Progress, stopper: Stopper) -> str:
                 threads.append(ExecutorThread(n, opts.executor, ctx, f"{_tag(p)} executor"))
             else:
                 executor.add_node(n)
-        if stopper.on_started is not None:
-            stopper.on_started()
         learner.on_result = lambda res: progress(result_row(res))
+
+        def gone_status() -> str:
+            """What went wrong when a node process of the run exited ('' when none did)."""
+            gone = [(p, pr) for p, pr in procs if pr.poll() is not None]
+            if not gone:
+                return ""
+            p, pr = gone[0]
+            log = opts.out / "logs" / f"{_tag(p)}.log"
+            if pr.returncode == 2:
+                raise StartError(_last_error(log))
+            return f"{p.name} exited with code {pr.returncode}; see {log}"
+        if opts.driver == "external":
+            import rclpy
+            monitor = rclpy.create_node(MONITOR, context=ctx)
+            try:
+                status = wait_for_driver(opts, plans, monitor, lambda: executor.spin_once(timeout_sec=0.1),
+                                         stopper, gone_status) or status
+            finally:
+                monitor.destroy_node()
+        if status == "finished" and stopper.on_started is not None:
+            stopper.on_started()
 
         def wake() -> None:
             if not learner.finished.done():
                 learner.finished.set_result(False)  # a busy executor returns only then
         stopper.on_stop = wake
         # short slices, so that a signal is seen between them
-        while ctx.ok() and not learner.done and not stopper.stopped:
+        while status == "finished" and ctx.ok() and not learner.done and not stopper.stopped:
             executor.spin_until_future_complete(learner.finished, timeout_sec=0.25)
-            gone = [(p, pr) for p, pr in procs if pr.poll() is not None]
-            if gone:
-                p, pr = gone[0]
-                log = opts.out / "logs" / f"{_tag(p)}.log"
-                if pr.returncode == 2:
-                    raise StartError(_last_error(log))
-                status = f"{p.name} exited with code {pr.returncode}; see {log}"
-                break
-        if not learner.done and status == "finished":
+            status = gone_status() or status
+        if learner.failure:
+            status = learner.failure  # the run could not make progress
+        elif not learner.done and status == "finished":
             status = "interrupted"
         _stop([pr for _, pr in procs])  # its last messages still reach the recorder below
         # let the last events and steps in flight reach the recorder before it closes: spin
@@ -312,6 +395,7 @@ def _spawn(p: Any, pfile: Path, logs: Path) -> subprocess.Popen:
             "--enclave", enclave_of(p.name, p.namespace)]  # its SROS2 identity (docs/security.md)
     if p.namespace:
         args += ["-r", f"__ns:={p.namespace}"]
+    args += [a for r in p.remaps for a in ("-r", r)]
     with open(logs / f"{_tag(p)}.log", "w") as log:
         return subprocess.Popen(args, stdout=log, stderr=subprocess.STDOUT, start_new_session=True,
                                 preexec_fn=_die_with_parent)
@@ -359,7 +443,18 @@ def run_processes(opts: Any, progress: Progress, stopper: Stopper,
             procs.append((p, _spawn(p, pfile, logs)))
         learner = procs[0][1]
         workers = set(opts.workers)
-        while learner.poll() is None and not stopper.stopped:
+
+        def gone_status() -> str:
+            for p, pr in procs:
+                if pr.poll() is not None:
+                    if pr.returncode == 2:
+                        raise StartError(_last_error(logs / f"{_tag(p)}.log"))
+                    return f"{p.name} exited with code {pr.returncode}; see {logs}/{_tag(p)}.log"
+            return ""
+        if opts.driver == "external":
+            status = wait_for_driver(opts, plans, node, lambda: executor.spin_once(timeout_sec=0.1),
+                                     stopper, gone_status) or status
+        while status == "finished" and learner.poll() is None and not stopper.stopped:
             executor.spin_once(timeout_sec=0.1)
             for p, pr in procs[1:]:
                 code = pr.poll()
@@ -389,7 +484,9 @@ def run_processes(opts: Any, progress: Progress, stopper: Stopper,
             end = time.monotonic() + 2.0
             while time.monotonic() < end and len(seen) < opts.iterations - opts.done_before:
                 executor.spin_once(timeout_sec=0.1)
-            if learner.returncode != 0:
+            if learner.returncode == 1 and _last_error(logs / "learner.log"):
+                status = _last_error(logs / "learner.log")  # it stopped: no progress could be made
+            elif learner.returncode != 0:
                 status = f"learner exited with code {learner.returncode}; see {logs}/learner.log"
     finally:
         # everything but the recorder first, so that their last messages are recorded

@@ -3,6 +3,10 @@
 The launch (composed or one process per node) is :mod:`mcem_ros.app.launch`; the run folder's files
 are :mod:`mcem_ros.app.runfolder`. Everything a user can get wrong is checked before anything is
 created, and a start that fails leaves no run folder behind.
+
+With ``--driver external`` (``mcem_run.driver: external``) no simulator is started: the robot's
+own driver provides ``state``, ``reset`` and ``reward`` (under the names of ``mcem_run.remap``,
+in each worker's namespace), and the run waits for it before it begins.
 """
 from __future__ import annotations
 
@@ -20,12 +24,15 @@ from mcem_ros.app import runfolder
 from mcem_ros.core.checks import check_float, check_int, check_theta
 from mcem_ros.core.config import RUN_SECTION, ConfigError, coerce, load_config, node_params, set_param
 from mcem_ros.app.launch import StartError, Stopper, params_file, run_composed, run_processes  # noqa: F401
+from mcem_ros.control.preflight import Need
+from mcem_ros.core.names import check_remap, driver_name, namespace, namespaces, remap_rules
 from mcem_ros.core.runscope import new_run_id
 from mcem_ros.learning.bounds import ThetaBounds
-from mcem_ros.learning.tasks import format_blocks, get_task, make_policy, parse_blocks
+from mcem_ros.learning.robot import RobotSpec, robot_spec
+from mcem_ros.learning.tasks import CUSTOM, format_blocks, get_task, make_policy
 
 #: what a resumed run may change; everything else is the run's own
-RESUME_FLAGS = ("iterations", "workers", "processes", "executor", "quiet", "no_bag", "bags", "live")
+RESUME_FLAGS = ("iterations", "workers", "ns", "processes", "executor", "quiet", "no_bag", "bags", "live")
 #: the settings `mcem run` resolves once and gives the learner and every controller
 BOUND_KEYS = ("theta_bounds", "max_theta_step")
 #: node parameters that hold a theta (the learner's start, the controller's deployed one)
@@ -41,6 +48,7 @@ class NodePlan:
     name: str
     namespace: str
     params: Dict[str, Any]
+    remaps: List[str] = field(default_factory=list)  #: ROS remap rules 'from:=to'
 
 
 @dataclass
@@ -66,6 +74,10 @@ class RunOptions:
     results: Optional[List[Any]] = None  #: their results, as the checkpoint keeps them
     segment: Optional[Path] = None  #: the bag segment this start records into
     live: str = ""  #: [HOST:]PORT of the learner's live view ('' = off)
+    driver: str = "sim"  #: 'sim' (start the task's simulator) or 'external' (the robot's driver)
+    remap: Dict[str, str] = field(default_factory=dict)  #: contract name -> the driver's name
+    driver_timeout: float = 60.0  #: external: how long to wait for the driver [s]
+    robot: Optional[RobotSpec] = None  #: the validated robot fields of the config
 
     @classmethod
     def from_args(cls, args: Any) -> "RunOptions":
@@ -85,8 +97,13 @@ class RunOptions:
             learner["horizon"] = args.horizon
         if args.seed is not None:
             learner["run_seed"] = args.seed
-        task = learner.get("task", cfg.get("_common", {}).get("task", "mdp2d"))
-        get_task(task)
+        if getattr(args, "driver", None):  # kept in run.json's config, so that resume knows it
+            cfg.setdefault(RUN_SECTION, dict(cfg.get("_common", {})))["driver"] = args.driver
+        task = learner.get("task", cfg.get("_common", {}).get("task", CUSTOM))
+        try:
+            get_task(task)
+        except ValueError as exc:
+            raise ConfigError(f"learner.{exc}") from None
         run = node_params(cfg, RUN_SECTION)
         iterations = args.iterations if args.iterations is not None else int(run.get("iterations", 15))
         out = Path(args.out) if args.out else Path("runs") / f"{task}-{time.strftime('%Y%m%d-%H%M%S')}"
@@ -97,7 +114,8 @@ class RunOptions:
                               f"`mcem run --resume {out}`, or choose another --out")
         if out.exists() and any(out.iterdir()):
             raise ConfigError(f"--out {out} exists and is not empty")
-        opts = cls(Path(args.config), task, iterations, _workers(args.workers), args.processes, out,
+        workers = _workers(args.workers, getattr(args, "ns", None), run.get("workers"))
+        opts = cls(Path(args.config), task, iterations, workers, args.processes, out,
                    cfg, record=not args.no_bag, executor=args.executor, quiet=args.quiet, run=run,
                    run_id=new_run_id(), bags=bags, sets=list(args.set),
                    live=getattr(args, "live", None) or "")
@@ -123,7 +141,9 @@ class RunOptions:
         done, results = runfolder.checkpoint_results(out)
         iterations = args.iterations if args.iterations is not None else int(doc["iterations"])
         check_total(out, iterations, done)
-        workers = _workers(args.workers) if args.workers is not None else list(doc["workers"])
+        ns = getattr(args, "ns", None)
+        workers = (_workers(args.workers, ns, None) if args.workers is not None or ns is not None
+                   else list(doc["workers"]))
         opts = cls(Path(doc["config"]), doc["task"], iterations, workers, args.processes, out, cfg,
                    record=not args.no_bag, executor=args.executor, quiet=args.quiet, run=run,
                    run_id=doc["run_id"], bags=Path(doc.get("bags", bags)) if not getattr(args, "bags", None)
@@ -133,7 +153,7 @@ class RunOptions:
         return opts
 
     def check(self) -> None:
-        """Values the nodes would only see later."""
+        """Values the nodes would only see later; the robot's fields; the driver's settings."""
         if self.live:
             from mcem_ros.nodes.live import parse_address
             try:
@@ -147,6 +167,22 @@ class RunOptions:
         if node_params(self.cfg, "learner").get("wait_recorded") is True and not self.record:
             raise ConfigError("learner.wait_recorded = true needs the recorder: drop --no-bag "
                               "(or set learner.wait_recorded=false)")
+        task = get_task(self.task)
+        self.robot = robot_spec({s: node_params(self.cfg, s) for s in ("learner", "controller")}, task)
+        self.driver = str(self.run.get("driver", "sim"))
+        if self.driver not in ("sim", "external"):
+            raise ConfigError(f"mcem_run.driver = {self.driver!r}: allowed 'sim', 'external'")
+        if self.driver == "sim" and not task.sim:
+            raise ConfigError(f"task '{task.name}' has no simulator: start your robot's driver and run "
+                              f"`mcem run CONFIG --driver external` (or set mcem_run.driver: external)")
+        if self.run.get("reward_node") and not task.has_model:
+            raise ConfigError(f"mcem_run.reward_node: task '{task.name}' has no reward function; the "
+                              f"driver publishes `reward` (docs/robot.md)")
+        self.remap = check_remap("mcem_run.remap", self.run.get("remap") or {}, len(self.workers))
+        t = self.run.get("driver_timeout", 60.0)
+        if isinstance(t, bool) or not isinstance(t, (int, float)) or not 0 < t <= 86400:
+            raise ConfigError(f"mcem_run.driver_timeout = {t!r}: must be a number of seconds in (0, 86400]")
+        self.driver_timeout = float(t)
         self.theta_bounds()
         for n in self.plan():  # the parameter files never get a non-finite theta
             for key in THETA_PARAMETERS:
@@ -192,13 +228,16 @@ class RunOptions:
     def plan(self) -> List[NodePlan]:
         """The nodes of this run with their final parameters."""
         task = get_task(self.task)
+        assert self.robot is not None, "check() validates the robot first"
         common = {"task": self.task, "run_id": self.run_id}
         b = self.theta_bounds()
         # one value for the learner and every controller (an empty list is left out: typeless)
         box = {"theta_bounds": b.pairs(), **({"max_theta_step": b.steps()} if b.max_step is not None else {})}
         use_reward_node = bool(self.run.get("reward_node", False))
         sim_name = self.run.get("sim", task.sim)
-        learner = {**node_params(self.cfg, "learner"), **common, **box}
+        # learner and controller share the state's length and the features (given once)
+        shape = {"obs_dim": self.robot.obs_dim, "features": format_blocks(self.robot.blocks)}
+        learner = {**node_params(self.cfg, "learner"), **common, **box, **shape}
         learner.update(iterations=self.iterations, workers=self.workers,
                        checkpoint=str(self.out / "checkpoint.npz"),
                        policy_subscribers=1)
@@ -207,29 +246,68 @@ class RunOptions:
             learner["live"] = self.live
         nodes = [NodePlan("learner", "", learner)]
         for ns in self.workers:
-            sim = dict(node_params(self.cfg, sim_name), **common)
-            if use_reward_node:
-                sim["publish_reward"] = False
-            nodes.append(NodePlan(sim_name, ns, sim))
+            if self.driver == "sim":
+                sim = dict(self._params(sim_name), **common)
+                if use_reward_node:
+                    sim["publish_reward"] = False
+                nodes.append(NodePlan(sim_name, ns, sim))
             for extra in self.run.get("extra_nodes", []) or []:
-                nodes.append(NodePlan(extra, ns, dict(node_params(self.cfg, extra), **common)))
-            nodes.append(NodePlan("controller", ns, {**node_params(self.cfg, "controller"), **common, **box}))
+                nodes.append(NodePlan(extra, ns, dict(self._params(extra), **common)))
+            nodes.append(NodePlan("controller", ns, {**node_params(self.cfg, "controller"), **common, **box,
+                                                     **shape}))
             if use_reward_node:
-                nodes.append(NodePlan("reward", ns, dict(node_params(self.cfg, "reward"), **common)))
+                nodes.append(NodePlan("reward", ns, dict(self._params("reward"), **common)))
         if self.record:
-            rec = dict(node_params(self.cfg, "recorder"), **common)
+            rec = dict(self._params("recorder"), **common)
             segment = self.segment or runfolder.next_segment(self.bag_root)
             rec.update(bag_dir=str(segment), namespaces=[w for w in self.workers if w] or [""])
             nodes.append(NodePlan("recorder", "", rec))
+        rules = remap_rules(self.remap, self.workers)
         for n in nodes:
             n.params = coerce(n.params)
+            n.remaps = list(rules)
         return nodes
 
+    def _params(self, node: str) -> Dict[str, Any]:
+        """A node's section without the state's shape (obs_dim, features under '/**'), which
+        only the learner and the controller take."""
+        return {k: v for k, v in node_params(self.cfg, node).items() if k not in ("obs_dim", "features")}
 
-def _workers(k: int) -> List[str]:
-    if not 1 <= k <= 64:
-        raise ConfigError(f"--workers must be in 1..64, got {k}")
-    return [""] if k == 1 else [f"/w{i}" for i in range(k)]
+    def driver_needs(self) -> List[Need]:
+        """What the external driver of each worker must provide before the run can begin: its
+        `state` (or the estimator's sensor topics), `reset`, its subscription of `command`, and
+        `reward` unless the reward node runs."""
+        extra = self.run.get("extra_nodes", []) or []
+        states = ("imu", "joint_states") if "tilt_estimator" in extra else ("state",)
+        needs: List[Need] = []
+        for ns in self.workers:
+            name = lambda key: driver_name(key, ns, self.remap)  # noqa: E731
+            needs += [Need("publisher", name(k)) for k in states]
+            needs += [Need("service", name("reset")), Need("subscription", name("command"))]
+            if not self.run.get("reward_node"):
+                needs.append(Need("publisher", name("reward")))
+        return needs
+
+
+def _workers(value: Any, ns: Optional[str], configured: Any) -> List[str]:
+    """The worker namespaces: ``--workers`` (a count K: /w0../wK-1, or a comma-separated list),
+    ``--ns`` (one worker's namespace), else ``mcem_run.workers`` (a list), else one worker."""
+    if ns is not None:
+        if value is not None and str(value) != "1":
+            raise ConfigError(f"--ns {ns} names one worker's namespace; for several use "
+                              f"--workers /robot1,/robot2 (got --workers {value})")
+        return [namespace("--ns", ns)]
+    if value is None:
+        if configured is not None:
+            return namespaces("mcem_run.workers", configured)
+        value = 1
+    text = str(value).strip()
+    if text.lstrip("-").isdigit():
+        k = int(text)
+        if not 1 <= k <= 64:
+            raise ConfigError(f"--workers must be in 1..64, got {k}")
+        return [""] if k == 1 else [f"/w{i}" for i in range(k)]
+    return namespaces("--workers", [w for w in text.split(",") if w.strip()] or [text])
 
 
 class Evaluator:
@@ -237,28 +315,26 @@ class Evaluator:
 
     def __init__(self, opts: RunOptions) -> None:
         from mcem_ros.learning.rollout import evaluate
-        from mcem_ros.learning.tasks import as_vector
         task = get_task(opts.task)
+        assert opts.robot is not None, "RunOptions.check() validates the robot first"
         lp = node_params(opts.cfg, "learner")
-        sim = node_params(opts.cfg, opts.run.get("sim", task.sim))
-        kw = {k: sim[k] for k in opts.run.get("model_params", []) if k in sim}
-        self.model = task.make_model(**kw)
-        blocks = parse_blocks(lp.get("features", format_blocks(task.blocks)))
-        self.policy = make_policy(blocks, self.model.obs_dim)
-        n = self.policy.n_theta
-        self.theta0 = as_vector("learner.theta0", lp.get("theta0") or list(task.theta0), n)
-        if len(np.atleast_1d(lp.get("theta0") or task.theta0)) != n:
-            raise ConfigError(f"learner.theta0 has {len(np.atleast_1d(lp['theta0']))} values, the "
-                              f"features {format_blocks(blocks)} need {n}")
+        self.model: Any = None
+        if task.has_model:  # without a model (a robot of your own) there is no value
+            sim = node_params(opts.cfg, opts.run.get("sim", task.sim))
+            kw = {k: sim[k] for k in opts.run.get("model_params", []) if k in sim}
+            self.model = task.make_model(**kw)
+        self.policy = make_policy(opts.robot.blocks, opts.robot.obs_dim)
+        self.theta0 = opts.robot.theta0
         ev = opts.run.get("evaluation", {}) or {}
         where = f"{RUN_SECTION}.evaluation"
-        self.runs = check_int(f"{where}.runs", ev.get("runs", 0), 0)
+        runs = check_int(f"{where}.runs", ev.get("runs", 0), 0)
+        self.runs = runs if self.model is not None else 0  # no batch model: no value
         self.horizon = check_int(f"{where}.horizon", ev.get("horizon", 300), 1)
         self.gamma = check_float(f"{where}.gamma", ev.get("gamma", lp.get("gamma", task.gamma)), 0.0, 1.0)
         self._evaluate = evaluate
 
     def __call__(self, theta: Any) -> Optional[float]:
-        if self.runs <= 0:
+        if self.runs <= 0 or self.model is None:
             return None
         res = self._evaluate(self.model, self.policy, np.asarray(theta, float), self.runs,
                              self.horizon, self.gamma, seed=12345)
@@ -314,7 +390,8 @@ class _Progress:
         if row["iteration"] in self.seen:
             return
         self.seen.add(row["iteration"])
-        row["value"] = self.evaluator(row["theta"])
+        if self.evaluator.runs > 0:  # no batch model or no evaluation: no value column
+            row["value"] = self.evaluator(row["theta"])
         self.rows.append(row)
         runfolder.write_stats(self.opts.out, self.meta, self.rows)
         runfolder.write_theta(self.opts.out, self.rows)
@@ -322,7 +399,7 @@ class _Progress:
             self.plot()
         if self.bar is not None:
             self.bar.update(1)
-            val = f" value {row['value']:.4f}" if row["value"] is not None else ""
+            val = f" value {row['value']:.4f}" if row.get("value") is not None else ""
             self.bar.write(f"iteration {row['iteration']}: return {row['mean_return']:.4g} discounted "
                            f"{row['mean_discounted_return']:.4g} ESS {row['ess']:.1f}{val} theta "
                            f"{np.round(row['theta'], 4).tolist()}"
@@ -451,9 +528,13 @@ def _run_locked(opts: RunOptions, evaluator: Evaluator, value0: Optional[float],
     runfolder.write_stats(opts.out, meta, rows)
     if len(rows) > n_before:
         progress.plot()
-    print(f"{status}: {len(rows)} iteration(s) ({len(rows) - n_before} in this start); run folder "
-          f"{opts.out}" + (f"; continue with `mcem run --resume {opts.out}`"
-                           if status == "interrupted" else ""), file=sys.stderr)
+    done = f"{len(rows)} iteration(s) ({len(rows) - n_before} in this start)"
+    if status in ("finished", "interrupted"):
+        print(f"{status}: {done}; run folder {opts.out}" + (f"; continue with `mcem run --resume {opts.out}`"
+                                                             if status == "interrupted" else ""), file=sys.stderr)
+    else:  # one line: what went wrong, what is kept, how to go on
+        print(f"{status}; {done} kept in {opts.out}; after the fix, continue with `mcem run --resume "
+              f"{opts.out}`", file=sys.stderr)
     if status == "finished":
         return 0
     if status == "interrupted":

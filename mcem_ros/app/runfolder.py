@@ -289,10 +289,12 @@ def write_stats(out: Path, meta: Dict[str, Any], rows: List[Dict[str, Any]]) -> 
     atomic_write(out / "stats.json", json.dumps(dict(meta, iterations=rows), indent=1))
     buf = io.StringIO()
     w = csv.writer(buf)
-    w.writerow(STATS_COLUMNS)
+    # a run without a batch model (or without evaluation) has no value of theta: no such column
+    columns = [c for c in STATS_COLUMNS if c != "value" or any("value" in r for r in rows)]
+    w.writerow(columns)
     for r in rows:
         w.writerow([" ".join(f"{v:.6g}" for v in r[c]) if c in ("theta", "sigma") and c in r
-                    else r.get(c) for c in STATS_COLUMNS])
+                    else r.get(c) for c in columns])
     atomic_write(out / "stats.csv", buf.getvalue())
 
 
@@ -315,12 +317,14 @@ def plot_curve(path: Path, rows: List[Dict[str, Any]], theta0_value: Optional[fl
     fig, ax = plt.subplots(figsize=(6, 4))
     ax.plot(it, [r["mean_discounted_return"] for r in rows], "o-",
             label="mean discounted return (episodes)")
-    if all(r.get("value") is not None for r in rows):
+    if not any("value" in r for r in rows):  # no batch model: the returns are what there is
+        ax.plot(it, [r["mean_return"] for r in rows], "^-", label="mean return (episodes)")
+    elif all(r.get("value") is not None for r in rows):
         first = [0] if theta0_value is not None else []
         ax.plot(first + it, ([theta0_value] if first else []) + [r["value"] for r in rows], "s-",
                 label="value of deterministic theta")
     ax.set_xlabel("iteration")
-    ax.set_ylabel("value")
+    ax.set_ylabel("value" if any("value" in r for r in rows) else "return")
     ax.set_title(f"mcem run: {task}")
     ax.legend()
     fig.tight_layout()

@@ -21,7 +21,8 @@ NODE_NAMES = ("learner", "controller", "reward", "recorder", "tilt_estimator", "
               "helicopter_sim", "robba_sim")
 
 #: keys of the mcem_run section, and of its evaluation entry
-RUN_KEYS = ("iterations", "evaluation", "model_params", "reward_node", "sim", "extra_nodes")
+RUN_KEYS = ("iterations", "evaluation", "model_params", "reward_node", "sim", "extra_nodes", "driver",
+            "remap", "workers", "driver_timeout")
 EVALUATION_KEYS = ("runs", "horizon", "gamma")
 
 

@@ -1,0 +1,229 @@
+"""Your own robot over DDS: `mcem check-driver` against drivers written from docs/robot.md alone
+(test/own_driver.py, good and broken) and against the shipped sims; `mcem run --driver external`
+with such a driver (stats, bag, resume, live view); the no-progress stop; incompatible QoS
+reported by the node that sees it."""
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+import uuid
+from pathlib import Path
+
+import pytest
+import yaml
+
+from conftest import REPO, wait_for
+
+OWN = REPO / "test" / "configs" / "own_robot.yaml"
+
+
+def _ns(tag: str) -> str:
+    """A namespace of its own per test: a driver of an earlier test that is still leaving the
+    graph cannot answer for this one."""
+    return f"/{tag}_{uuid.uuid4().hex[:6]}"
+
+
+def _driver(processes, ns: str, broken: str = "", *extra: str):
+    proc = processes.python("test/own_driver.py", "--ns", ns, *(["--broken", broken] if broken else []), *extra)
+    wait_for(lambda: proc.stdout.readline().startswith("driver ready") or proc.poll() is not None, 60,
+             "the driver to start")
+    assert proc.poll() is None
+    return proc
+
+
+def _config(tmp_path: Path, base: Path = OWN, **controller) -> Path:
+    """``base`` with some controller settings changed."""
+    doc = yaml.safe_load(base.read_text())
+    doc["controller"]["ros__parameters"].update(controller)
+    out = tmp_path / base.name
+    out.write_text(yaml.safe_dump(doc))
+    return out
+
+
+def _mcem(*args: str, timeout: float = 300) -> subprocess.CompletedProcess:
+    env = dict(os.environ, PYTHONUNBUFFERED="1", MCEM_DEBUG="")
+    return subprocess.run([sys.executable, "-m", "mcem_ros.cli", *args], cwd=REPO, env=env, capture_output=True,
+                          text=True, timeout=timeout, stdin=subprocess.DEVNULL)
+
+
+def _check(config: Path, ns: str) -> subprocess.CompletedProcess:
+    return _mcem("check-driver", str(config), "--ns", ns, "--timeout", "30")
+
+
+def _lines(proc: subprocess.CompletedProcess, mark: str):
+    return {ln.split()[1]: ln for ln in proc.stdout.splitlines() if ln.startswith(mark)}
+
+
+def test_check_driver_passes_a_driver_that_keeps_the_contract(processes):
+    ns = _ns("good")
+    _driver(processes, ns)
+    proc = _check(OWN, ns)
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    assert set(_lines(proc, "pass")) == {"reset", "lockstep", "stamps", "state", "reward", "qos"}
+    assert proc.stdout.splitlines()[-1] == "the driver keeps every item checked"
+
+
+@pytest.mark.parametrize("broken,item,text", [
+    ("no_reset_reward", "reward", "no reward for the reset state (t = 0)"),
+    ("command_latched", "qos", "durability: the subscription requests transient local, the publisher offers volatile"),
+    ("repeated_stamps", "stamps", "repeated stamp"),
+    ("nan", "state", "11 of 11 states have NaN or inf in x"),
+    ("wrong_dim", "state", "11 of 11 states have 3 values, obs_dim is 2"),
+    ("reset_hangs", "reset", "did not answer within reset_timeout = 1 s"),
+])
+def test_check_driver_flags_each_broken_driver(processes, tmp_path, broken, item, text):
+    ns = _ns(broken)
+    _driver(processes, ns, broken)
+    proc = _check(_config(tmp_path, reset_timeout=1.0), ns)
+    assert proc.returncode == 1, proc.stdout + proc.stderr
+    failed = _lines(proc, "FAIL")
+    assert item in failed and text in failed[item], proc.stdout
+    assert "— fix: " in failed[item]
+
+
+@pytest.mark.parametrize("task", ["mdp2d", "helicopter", "robba"])
+def test_check_driver_passes_the_shipped_sims(processes, task):
+    config = REPO / "config" / f"{task}.yaml"
+    ns = _ns(task)
+    sim = processes.python("-m", f"sim_nodes.{task}_sim", "--ros-args", "--params-file", str(config),
+                           "-r", f"__ns:={ns}")
+    proc = _check(config, ns)
+    assert sim.poll() is None
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+
+
+def _rows(out: Path):
+    return json.loads((out / "stats.json").read_text())["iterations"]
+
+
+def test_mcem_run_drives_an_external_driver_with_stats_bag_live_view_and_resume(processes, tmp_path):
+    pytest.importorskip("foxglove")
+    from websockets.exceptions import ConnectionClosed
+    from test_live import Client, free_port
+    from mcem_ros.bag.reconstruct import reconstruct
+
+    ns, out, port = _ns("cart"), tmp_path / "run", free_port()
+    log = tmp_path / "run.log"
+    with open(log, "w") as f:
+        run = processes.python("-m", "mcem_ros.cli", "run", str(OWN), "--ns", ns, "--out", str(out),
+                               "--bags", str(tmp_path / "bags"), "--live", str(port), "--quiet",
+                               stdout=f, stderr=subprocess.STDOUT)
+        # the run says what it waits for until the driver is there
+        wait_for(lambda: "waiting for the driver: a publisher of " + ns + "/state" in log.read_text()
+                 or run.poll() is not None, 60, "the run to wait for the driver")
+        client = Client(port, proc=run)  # the live view is up while the run waits
+        client.subscribe(set(client.topics))
+        _driver(processes, ns)
+        msgs: dict = {}
+        while run.poll() is None:
+            try:
+                m = client.read(timeout=0.5)
+            except TimeoutError:
+                continue
+            except ConnectionClosed:
+                break
+            if m is not None:
+                msgs.setdefault(m[0], []).append(m[1])
+        wait_for(lambda: run.poll() is not None, 240, "the run to finish")
+    text = log.read_text()
+    assert run.returncode == 0, text
+    assert f"driver found: {ns}/command, {ns}/reset, {ns}/reward, {ns}/state" in text
+    rows = _rows(out)
+    # the live view showed the run: its stats as in stats.json, the driver's states
+    assert [m["theta"] for m in msgs.get("/stats", [])] == [r["theta"] for r in rows], sorted(msgs)
+    assert msgs.get(f"{ns}/state") and len(msgs[f"{ns}/state"][0]["x"]) == 2, sorted(msgs)
+    assert [r["iteration"] for r in rows] == [0, 1] and all("value" not in r for r in rows)
+    header = (out / "stats.csv").read_text().splitlines()[0].split(",")
+    assert "value" not in header and "mean_return" in header
+    assert rows[-1]["theta"] != [0.0, 0.0]
+    for f in ("curve.png", "theta.yaml", "checkpoint.npz", "run.json"):
+        assert (out / f).stat().st_size > 0
+    rec = reconstruct([out / "bag"])
+    used = {e.episode_id for e in rec.episodes}
+    assert len(used) >= 16 and not rec.skipped  # every episode of both iterations is in the bag
+    # resume: one more iteration into a new bag segment
+    resumed = _mcem("run", "--resume", str(out), "--iterations", "3", "--quiet")
+    assert resumed.returncode == 0, resumed.stderr
+    assert [r["iteration"] for r in _rows(out)] == [0, 1, 2]
+    assert sorted(p.name for p in (out / "bag").iterdir() if p.is_dir()) == ["000", "001"]
+
+
+def _starts(bag: Path) -> int:
+    """START events recorded in a run's bag."""
+    from mcem_ros.bag.reader import decode, open_bag
+    b = open_bag(bag)
+    return sum(1 for m in b.messages([t for t in b.topics if t.endswith("/episode")]) if decode(m).event == 0)
+
+
+@pytest.mark.parametrize("broken,reason", [
+    ("no_reset_reward", "missing reward for t = 0 — every state, the reset state included, needs a reward "
+                        "with its stamp (docs/robot.md); run `mcem check-driver CONFIG`"),
+    ("reset_fails", "reset failed: the cart is not on its rails — the driver's `reset` answered success: false"),
+    ("repeated_stamps", "state stamp not increasing: got "),
+    ("command_latched", "stale state: none for 0.3 s — no new state arrived"),
+])
+def test_a_driver_that_never_gives_a_usable_episode_stops_the_run_and_resume_works_after_the_fix(
+        processes, tmp_path, broken, reason):
+    ns, out = _ns(broken), tmp_path / "run"
+    _driver(processes, ns, broken)
+    limit = 5
+    proc = _mcem("run", str(OWN), "--ns", ns, "--out", str(out), "--bags", str(tmp_path / "bags"), "--quiet",
+                 "--set", f"learner.max_unusable={limit}", "--set", "learner.reward_timeout=0.5",
+                 "--set", "controller.reset_backoff_max=0.2", "--set", "controller.state_timeout=0.3")
+    lines = [ln for ln in proc.stderr.splitlines() if ln.strip()]
+    assert proc.returncode == 1, proc.stderr
+    assert lines[-1].startswith(f"{limit} episodes in a row unusable: {reason}"), lines[-1]
+    assert lines[-1].endswith(f"0 iteration(s) (0 in this start) kept in {out}; after the fix, continue "
+                              f"with `mcem run --resume {out}`")
+    assert "Traceback" not in proc.stderr
+    assert _starts(out / "bag" / "000") <= limit  # it stopped within max_unusable episodes
+    if broken == "command_latched":  # the controller named the mismatch, once
+        named = [ln for ln in lines if f"incompatible QoS on {ns}/command with " in ln and "durability" in ln]
+        assert len(named) == 1, lines
+    if broken == "reset_fails":  # once per kind, with a count: not a line per attempt
+        assert sum("aborted: reset failed" in ln for ln in lines) <= 2, lines
+    if broken != "no_reset_reward":
+        return
+    # the run folder keeps everything: after the fix the same run goes on
+    processes.stop(processes.procs[0])
+    _driver(processes, ns)
+    resumed = _mcem("run", "--resume", str(out), "--quiet")
+    assert resumed.returncode == 0, resumed.stderr
+    assert [r["iteration"] for r in _rows(out)] == [0, 1]
+    assert sorted(p.name for p in (out / "bag").iterdir() if p.is_dir()) == ["000", "001"]
+
+
+def test_a_node_reports_an_incompatible_qos_once_naming_the_topic_the_other_node_and_the_policy(rclpy_context):
+    import rclpy
+    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.qos import QoSDurabilityPolicy, QoSProfile
+    from std_msgs.msg import Bool
+    from mcem_ros.nodes.common import QOS_RELIABLE, qos_events
+
+    ns = _ns("qos")
+    ours = rclpy.create_node("controller", namespace=ns, context=rclpy_context)
+    said, events = [], []
+
+    class Log:
+        def warning(self, text: str) -> None:
+            said.append(text)
+    ours.get_logger = lambda: Log()  # type: ignore[method-assign]
+    callbacks = qos_events(ours, "command", QOS_RELIABLE, True, also=lambda info: events.append(info) and False)
+    ours.create_publisher(Bool, "command", QOS_RELIABLE, event_callbacks=callbacks)
+    latched = QoSProfile(depth=1, durability=QoSDurabilityPolicy.TRANSIENT_LOCAL)
+    ex = SingleThreadedExecutor(context=rclpy_context)
+    ex.add_node(ours)
+    peers = []
+    for k in range(2):  # a driver subscribes transient local; then a second one
+        peers.append(rclpy.create_node(f"driver{k}", namespace=ns, context=rclpy_context))
+        peers[-1].create_subscription(Bool, "command", lambda m: None, latched)
+        wait_for(lambda: events and events[-1].total_count > k, 30, f"incompatible subscription {k + 1}",
+                 lambda: ex.spin_once(timeout_sec=0.05))
+    assert len(said) == 1, said
+    assert said[0].startswith(f"incompatible QoS on {ns}/command with the subscription of {ns}/driver0")
+    assert "durability: the subscription requests transient local, the publisher offers volatile" in said[0]
+    ex.shutdown()
+    for n in peers + [ours]:
+        n.destroy_node()

@@ -157,21 +157,23 @@ def _starts(bag: Path) -> int:
     return sum(1 for m in b.messages([t for t in b.topics if t.endswith("/episode")]) if decode(m).event == 0)
 
 
-@pytest.mark.parametrize("broken,reason", [
+@pytest.mark.parametrize("broken,reason,launch", [
     ("no_reset_reward", "missing reward for t = 0 — every state, the reset state included, needs a reward "
-                        "with its stamp (docs/robot.md); run `mcem check-driver CONFIG`"),
-    ("reset_fails", "reset failed: the cart is not on its rails — the driver's `reset` answered success: false"),
-    ("repeated_stamps", "state stamp not increasing: got "),
-    ("command_latched", "stale state: none for 0.3 s — no new state arrived"),
+                        "with its stamp (docs/robot.md); run `mcem check-driver CONFIG`", "composed"),
+    ("reset_fails", "reset failed: the cart is not on its rails — the driver's `reset` answered success: false",
+     "--processes"),
+    ("repeated_stamps", "state stamp not increasing: got ", "composed"),
+    ("command_latched", "stale state: none for 0.3 s — no new state arrived", "composed"),
 ])
 def test_a_driver_that_never_gives_a_usable_episode_stops_the_run_and_resume_works_after_the_fix(
-        processes, tmp_path, broken, reason):
+        processes, tmp_path, broken, reason, launch):
     ns, out = _ns(broken), tmp_path / "run"
     _driver(processes, ns, broken)
     limit = 5
     proc = _mcem("run", str(OWN), "--ns", ns, "--out", str(out), "--bags", str(tmp_path / "bags"), "--quiet",
                  "--set", f"learner.max_unusable={limit}", "--set", "learner.reward_timeout=0.5",
-                 "--set", "controller.reset_backoff_max=0.2", "--set", "controller.state_timeout=0.3")
+                 "--set", "controller.reset_backoff_max=0.2", "--set", "controller.state_timeout=0.3",
+                 *([launch] if launch != "composed" else []))
     lines = [ln for ln in proc.stderr.splitlines() if ln.strip()]
     assert proc.returncode == 1, proc.stderr
     assert lines[-1].startswith(f"{limit} episodes in a row unusable: {reason}"), lines[-1]
@@ -183,7 +185,8 @@ def test_a_driver_that_never_gives_a_usable_episode_stops_the_run_and_resume_wor
         named = [ln for ln in lines if f"incompatible QoS on {ns}/command with " in ln and "durability" in ln]
         assert len(named) == 1, lines
     if broken == "reset_fails":  # once per kind, with a count: not a line per attempt
-        assert sum("aborted: reset failed" in ln for ln in lines) <= 2, lines
+        log = (out / "logs" / f"{ns.strip('/')}_controller.log").read_text().splitlines()
+        assert sum("aborted: reset failed" in ln for ln in log) == 1, log
     if broken != "no_reset_reward":
         return
     # the run folder keeps everything: after the fix the same run goes on
@@ -227,3 +230,42 @@ def test_a_node_reports_an_incompatible_qos_once_naming_the_topic_the_other_node
     ex.shutdown()
     for n in peers + [ours]:
         n.destroy_node()
+
+
+def test_two_realtime_robots_with_their_own_names(processes, tmp_path):
+    """Two drivers at 20 Hz in namespaces of their own, each under its own names (mcem_run.remap),
+    one learner: each episode takes about a second, so one robot alone cannot take them all."""
+    tag = _ns("fleet")
+    robots = [f"{tag}/r{k}" for k in range(2)]
+    for ns in robots:
+        _driver(processes, ns, "", "--realtime", "20", "--ros-args", "-r", "state:=obs", "-r", "reset:=start_episode")
+    out = tmp_path / "run"
+    proc = _mcem("run", str(OWN), "--workers", ",".join(robots), "--iterations", "1", "--out",
+                 str(out), "--bags", str(tmp_path / "bags"), "--quiet",
+                 "--set", "mcem_run.remap={state: obs, reset: start_episode}", "--set", "controller.mode=realtime",
+                 "--set", "controller.rate_hz=20.0", "--set", "controller.state_timeout=0.5",
+                 "--set", "learner.max_horizon=20")
+    assert proc.returncode == 0, proc.stderr
+    assert f"driver found: {robots[0]}/command, {robots[0]}/obs" in proc.stderr
+    rows = _rows(out)
+    assert len(rows) == 1 and rows[0]["episodes"] == 8
+    from mcem_ros.bag.reconstruct import reconstruct
+    workers = {e.worker for e in reconstruct([out / "bag"]).episodes}
+    assert workers == set(robots)  # both robots ran episodes of the one learner
+    from mcem_ros.bag.reader import open_bag
+    topics = open_bag(out / "bag" / "000").topics
+    assert topics[f"{robots[0]}/state"].count > 0  # the bag keeps the contract's names
+
+
+def test_a_driver_that_never_appears_ends_the_wait_with_one_line(tmp_path):
+    ns, out = _ns("nobody"), tmp_path / "run"
+    proc = _mcem("run", str(OWN), "--ns", ns, "--out", str(out), "--bags", str(tmp_path / "bags"), "--quiet",
+                 "--set", "mcem_run.driver_timeout=1.0")
+    lines = [ln for ln in proc.stderr.splitlines() if ln.strip()]
+    assert proc.returncode == 1, proc.stderr
+    assert lines[0].startswith(f"waiting for the driver: a publisher of {ns}/state, the service {ns}/reset, "
+                               f"a subscription of {ns}/command, a publisher of {ns}/reward (0 s of 1 s, "
+                               f"mcem_run.driver_timeout)")
+    assert lines[-1].startswith(f"no driver within 1 s: nothing publishes {ns}/state, nothing serves {ns}/reset, "
+                                f"nothing subscribes {ns}/command, nothing publishes {ns}/reward — start the driver")
+    assert lines[-1].endswith(f"after the fix, continue with `mcem run --resume {out}`")

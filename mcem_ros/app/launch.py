@@ -375,7 +375,8 @@ def _die_with_parent() -> None:
 
 
 def _tag(p: Any) -> str:
-    return (p.namespace.strip("/") + "_" if p.namespace else "") + p.name
+    """A file name for a node of the plan: namespace (nested ones too) and name."""
+    return (p.namespace.strip("/").replace("/", "_") + "_" if p.namespace else "") + p.name
 
 
 def _last_error(log: Path) -> str:

@@ -124,7 +124,7 @@ class RunOptions:
 
     @classmethod
     def _resumed(cls, args: Any, out: Path, bags: Path) -> "RunOptions":
-        changed = [f"--{k}" for k in ("algorithm", "horizon", "seed") if getattr(args, k, None) is not None]
+        changed = [f"--{k}" for k in ("algorithm", "horizon", "seed", "driver") if getattr(args, k, None) is not None]
         if args.set:
             changed.append("--set")
         if args.config:

@@ -120,8 +120,9 @@ def set_param(cfg: Dict[str, Dict[str, Any]], item: str) -> None:
     except yaml.YAMLError as exc:
         raise ConfigError(f"--set {item!r}: value is not valid YAML ({' '.join(str(exc).split())})") from None
     cfg.setdefault(node, dict(cfg.get("_common", {})))[param] = parsed
-    if node == RUN_SECTION:
-        check_run_section(f"--set {item!r}", cfg[node])
+    if node == RUN_SECTION:  # its own keys (the '/**' ones merged into every section are the nodes')
+        common = cfg.get("_common", {})
+        check_run_section(f"--set {item!r}", {k: v for k, v in cfg[node].items() if k == param or k not in common})
 
 
 def coerce(params: Dict[str, Any]) -> Dict[str, Any]:

@@ -1,5 +1,6 @@
 """A robot driver written from docs/robot.md alone, as a user without the package's helpers
-would write it: plain rclpy and the mcem_msgs types, nothing else of mcem_ros.
+would write it: plain rclpy and the mcem_msgs types, nothing of mcem_ros (the tests' own spin
+loop aside).
 
 The "robot" is a cart: x = [position, velocity], u = force, 0.1 s per step, a little noise;
 it starts at position 1 and the reward of a state is exp(-position^2). ``--broken KIND``
@@ -26,6 +27,7 @@ from rclpy.signals import SignalHandlerOptions
 
 from mcem_msgs.msg import CommandVector, Reward, StateVector
 from mcem_msgs.srv import ResetEpisode
+from ros_peer import spin_until_stopped
 
 BROKEN = ("", "no_reset_reward", "command_latched", "repeated_stamps", "nan", "wrong_dim",
           "reset_hangs", "reset_fails")
@@ -111,14 +113,7 @@ def main() -> None:
     if args.realtime:
         node.create_timer(1.0 / args.realtime, lambda: robot["x"] is not None and step(robot["u"]))
     print("driver ready", flush=True)
-    try:
-        while rclpy.ok():  # short waits, so that a signal is handled at once
-            rclpy.spin_once(node, timeout_sec=0.1)
-    except KeyboardInterrupt:
-        pass
-    finally:
-        node.destroy_node()
-        rclpy.try_shutdown()
+    spin_until_stopped(node)
 
 
 if __name__ == "__main__":

@@ -43,9 +43,11 @@ def main() -> None:
 
 
 def spin_until_stopped(node) -> None:
-    """Spin a peer's node until Ctrl-C or shutdown, then destroy it and shut rclpy down."""
+    """Spin a peer's node until Ctrl-C or shutdown, then destroy it and shut rclpy down (short
+    waits, so that a Python signal handler also runs at once)."""
     try:
-        rclpy.spin(node)
+        while rclpy.ok():
+            rclpy.spin_once(node, timeout_sec=0.1)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:

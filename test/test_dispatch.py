@@ -157,12 +157,22 @@ def test_no_workers_is_an_error():
         Dispatcher([], learner())
 
 
-def _drive(d: Dispatcher, lr: Learner, dropped, now: float = 0.0):
-    """Hand out one episode and lose it as ``dropped(spec)`` says; the dispatcher's answer."""
+def _ended(d: Dispatcher, now: float = 0.0):
+    """Hand out one episode to worker 'a' and see it start and end; its spec."""
     (a,) = [x for x in d.assign(now, up) if isinstance(x, Assign)]
     d.started("a", a.spec.episode_id)
     d.ended("a", a.spec.episode_id, aborted=False, now=now)
-    return d.give_back(dropped(a.spec))
+    return a.spec
+
+
+def _drive(d: Dispatcher, dropped, now: float = 0.0):
+    """Hand out one episode and lose it as ``dropped(spec)`` says; the dispatcher's answer."""
+    return d.give_back(dropped(_ended(d, now)))
+
+
+def _aborted(reason: str):
+    """``dropped`` for :func:`_drive`: the controller aborted the episode for ``reason``."""
+    return lambda spec: Dropped("a", spec.episode_id, DropKind.ABORTED, reason)
 
 
 def test_a_run_without_a_usable_episode_stops_after_max_unusable_with_one_line():
@@ -171,9 +181,9 @@ def test_a_run_without_a_usable_episode_stops_after_max_unusable_with_one_line()
     no_reward = lambda s: Dropped("a", s.episode_id, DropKind.MISSING_REWARDS,  # noqa: E731
                                   "missing rewards for 1 of 4 steps (first t=0)", 0)
     for k in range(19):
-        _drive(d, lr, no_reward, now=float(k))
+        _drive(d, no_reward, now=float(k))
         assert not d.stopped and not d.done
-    _drive(d, lr, no_reward, now=19.0)
+    _drive(d, no_reward, now=19.0)
     assert d.stopped == ("20 episodes in a row unusable: missing reward for t = 0 — every state, "
                          "the reset state included, needs a reward with its stamp (docs/robot.md); "
                          "run `mcem check-driver CONFIG`")
@@ -183,18 +193,15 @@ def test_a_run_without_a_usable_episode_stops_after_max_unusable_with_one_line()
 def test_a_usable_episode_starts_the_count_again():
     lr = learner(n=50)
     d = Dispatcher(["a"], lr, startup_grace=0.0, max_unusable=3)
-    stale = lambda s: Dropped("a", s.episode_id, DropKind.ABORTED, "stale state: none for 2 s")  # noqa: E731
-    _drive(d, lr, stale)
-    _drive(d, lr, stale)
-    (a,) = d.assign(1.0, up)
-    d.started("a", a.spec.episode_id)
-    d.ended("a", a.spec.episode_id, aborted=False, now=1.0)
-    assert d.tell(episode(a.spec)) is None
+    stale = _aborted("stale state: none for 2 s")
+    _drive(d, stale)
+    _drive(d, stale)
+    assert d.tell(episode(_ended(d, 1.0))) is None
     assert d.streak == []
-    _drive(d, lr, stale)
-    _drive(d, lr, stale)
+    _drive(d, stale)
+    _drive(d, stale)
     assert not d.stopped
-    _drive(d, lr, stale)
+    _drive(d, stale)
     assert d.stopped.startswith("3 episodes in a row unusable: stale state: none for 2 s — no new "
                                 "state arrived within the controller's state_timeout")
 
@@ -202,11 +209,10 @@ def test_a_usable_episode_starts_the_count_again():
 def test_the_line_names_the_most_frequent_problem_in_the_drivers_own_words():
     lr = learner(n=50)
     d = Dispatcher(["a"], lr, startup_grace=0.0, max_unusable=5)
-    failed = lambda s: Dropped("a", s.episode_id, DropKind.ABORTED, "reset failed: arm not homed")  # noqa: E731
-    stamps = lambda s: Dropped("a", s.episode_id, DropKind.ABORTED,  # noqa: E731
-                               "state stamp not increasing: got 1 s, last 2 s (4 states)")
+    failed = _aborted("reset failed: arm not homed")
+    stamps = _aborted("state stamp not increasing: got 1 s, last 2 s (4 states)")
     for f in (failed, stamps, failed, stamps, failed):
-        _drive(d, lr, f)
+        _drive(d, f)
     assert d.stopped.startswith("5 episodes in a row unusable: reset failed: arm not homed — the "
                                 "driver's `reset` answered success: false")
 
@@ -215,10 +221,7 @@ def test_episodes_the_learner_refuses_count_too_and_zero_never_stops():
     lr = learner(n=50)
     d = Dispatcher(["a"], lr, startup_grace=0.0, max_unusable=2)
     for _ in range(2):
-        (a,) = d.assign(0.0, up)
-        d.started("a", a.spec.episode_id)
-        d.ended("a", a.spec.episode_id, aborted=False, now=0.0)
-        bad = episode(a.spec)
+        bad = episode(_ended(d))
         bad.r[1] = -1.0
         assert "rewards must be >= 0" in d.tell(bad)
     assert d.stopped.startswith("2 episodes in a row unusable: reward of episode 1 step 1 is -1.0")
@@ -226,7 +229,7 @@ def test_episodes_the_learner_refuses_count_too_and_zero_never_stops():
     never = Dispatcher(["a"], lr2, startup_grace=0.0, max_unusable=0)
     lost = lambda s: Dropped("a", s.episode_id, DropKind.MISSING_STEPS, "missing 1 of 4 steps", 0)  # noqa: E731
     for k in range(100):
-        _drive(never, lr2, lost, now=float(k))
+        _drive(never, lost, now=float(k))
     assert not never.stopped and len(never.streak) == 100
 
 
@@ -234,15 +237,9 @@ def test_no_more_than_max_unusable_episodes_run_while_their_results_are_pending(
     lr = learner(n=50)
     d = Dispatcher(["a"], lr, startup_grace=0.0, max_unusable=5)
     ran = []
-    for k in range(20):  # rewards take a while: every episode ends before the last is judged
-        got = [a for a in d.assign(float(k), up) if isinstance(a, Assign)]
-        if not got:
-            break
-        spec = got[0].spec
-        ran.append(spec.episode_id)
-        d.started("a", spec.episode_id)
-        d.ended("a", spec.episode_id, aborted=False, now=float(k))
-    assert len(ran) == 5  # the sixth waits until the five are judged
+    for k in range(5):  # rewards take a while: every episode ends before the last is judged
+        ran.append(_ended(d, float(k)).episode_id)
+    assert d.assign(5.0, up) == []  # the sixth waits until the five are judged
     for eid in ran:
         d.give_back(Dropped("a", eid, DropKind.MISSING_REWARDS, "missing rewards for 1 of 4 steps (first t=0)", 0))
     assert d.stopped.startswith("5 episodes in a row unusable: missing reward for t = 0")
@@ -250,7 +247,4 @@ def test_no_more_than_max_unusable_episodes_run_while_their_results_are_pending(
     lr2 = learner(n=50)
     ok = Dispatcher(["a"], lr2, startup_grace=0.0, max_unusable=2)
     for k in range(6):
-        (a,) = ok.assign(float(k), up)
-        ok.started("a", a.spec.episode_id)
-        ok.ended("a", a.spec.episode_id, aborted=False, now=float(k))
-        assert ok.tell(episode(a.spec)) is None
+        assert ok.tell(episode(_ended(ok, float(k)))) is None

@@ -100,7 +100,6 @@ def _rows(out: Path):
 
 def test_mcem_run_drives_an_external_driver_with_stats_bag_live_view_and_resume(processes, tmp_path):
     pytest.importorskip("foxglove")
-    from websockets.exceptions import ConnectionClosed
     from test_live import Client, free_port
     from mcem_ros.bag.reconstruct import reconstruct
 
@@ -116,16 +115,7 @@ def test_mcem_run_drives_an_external_driver_with_stats_bag_live_view_and_resume(
         client = Client(port, proc=run)  # the live view is up while the run waits
         client.subscribe(set(client.topics))
         _driver(processes, ns)
-        msgs: dict = {}
-        while run.poll() is None:
-            try:
-                m = client.read(timeout=0.5)
-            except TimeoutError:
-                continue
-            except ConnectionClosed:
-                break
-            if m is not None:
-                msgs.setdefault(m[0], []).append(m[1])
+        msgs = client.collect(run)
         wait_for(lambda: run.poll() is not None, 240, "the run to finish")
     text = log.read_text()
     assert run.returncode == 0, text

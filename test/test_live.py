@@ -75,6 +75,21 @@ class Client:
         data = bytes(frame[13:])
         return ch["topic"], (json.loads(data) if ch["encoding"] == "json" else data)
 
+    def collect(self, proc, seconds: float = 300.0) -> Dict[str, List[Any]]:
+        """Every message by topic until ``proc`` ends, the server closes or ``seconds`` pass."""
+        msgs: Dict[str, List[Any]] = {}
+        deadline = time.monotonic() + seconds
+        while proc.poll() is None and time.monotonic() < deadline:
+            try:
+                m = self.read(timeout=0.5)
+            except TimeoutError:
+                continue
+            except ConnectionClosed:
+                break
+            if m is not None:
+                msgs.setdefault(m[0], []).append(m[1])
+        return msgs
+
     def close(self) -> None:
         self.ws.close()
 
@@ -251,17 +266,7 @@ def live_run(tmp_path_factory):
         client = Client(port, timeout=120, proc=proc)
         advertised = dict(client.topics)
         client.subscribe(set(advertised))
-        msgs: Dict[str, List[Any]] = {}
-        deadline = time.monotonic() + 300
-        while proc.poll() is None and time.monotonic() < deadline:
-            try:
-                m = client.read(timeout=0.5)
-            except TimeoutError:
-                continue
-            except ConnectionClosed:
-                break
-            if m is not None:
-                msgs.setdefault(m[0], []).append(m[1])
+        msgs = client.collect(proc)
         out_text = proc.communicate(timeout=120)[0]
         assert proc.returncode == 0, out_text
         yield {"out": tmp / "on", "bags": tmp / "bags", "tmp": tmp, "procs": procs,

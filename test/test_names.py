@@ -65,6 +65,10 @@ def test_the_plan_of_an_external_driver_run(tmp_path):
     assert _opts(tmp_path, ns="/cart").workers == ["/cart"]
     assert _opts(tmp_path, set=["mcem_run.workers=[/a, /b]"]).workers == ["/a", "/b"]
     assert _opts(tmp_path, workers=3).workers == ["/w0", "/w1", "/w2"]
+    with pytest.raises(ValueError, match="--workers two: expected a count in 1..64 or namespaces"):
+        _opts(tmp_path, workers="two")
+    with pytest.raises(ValueError, match="--workers must be in 1..64, got 0"):
+        _opts(tmp_path, workers="0")
     with pytest.raises(ValueError, match="--ns /cart names one worker's namespace"):
         _opts(tmp_path, ns="/cart", workers="2")
     with pytest.raises(ValueError, match="mcem_run.driver_timeout = -1"):

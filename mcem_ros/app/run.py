@@ -307,7 +307,10 @@ def _workers(value: Any, ns: Optional[str], configured: Any) -> List[str]:
         if not 1 <= k <= 64:
             raise ConfigError(f"--workers must be in 1..64, got {k}")
         return [""] if k == 1 else [f"/w{i}" for i in range(k)]
-    return namespaces("--workers", [w for w in text.split(",") if w.strip()] or [text])
+    names = [w.strip() for w in text.split(",") if w.strip()]
+    if not names or not all(w.startswith("/") for w in names):
+        raise ConfigError(f"--workers {value}: expected a count in 1..64 or namespaces such as /robot1,/robot2")
+    return namespaces("--workers", names)
 
 
 class Evaluator:

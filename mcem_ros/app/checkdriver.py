@@ -115,13 +115,14 @@ def _observe(names: Dict[str, str], spec: CheckSpec, robot: RobotSpec, kind: str
 
     try:
         # an incompatible QoS is the checks' to report (not rclpy's default warning's)
-        quiet = {"event_callbacks": PublisherEventCallbacks(incompatible_qos=lambda _info: None)}
-        heard = {"event_callbacks": SubscriptionEventCallbacks(incompatible_qos=lambda _info: None)}
-        cmd = node.create_publisher(CommandVector, names["command"], QOS_RELIABLE, **quiet)
-        sub = node.create_subscription(StateVector, names["state"], on_state, state_qos(kind), raw=True, **heard)
-        rew = (node.create_subscription(Reward, names["reward"], on_reward, QOS_STEPS, raw=True, **heard)
-               if spec.reward_from_driver else None)
-        client = node.create_client(ResetEpisode, names["reset"])
+        quiet = PublisherEventCallbacks(incompatible_qos=lambda _info: None)
+        heard = SubscriptionEventCallbacks(incompatible_qos=lambda _info: None)
+        cmd = node.create_publisher(CommandVector, names["command"], QOS_RELIABLE, event_callbacks=quiet)
+        sub = node.create_subscription(StateVector, names["state"], on_state, state_qos(kind), raw=True,
+                                       event_callbacks=heard)
+        rew = (node.create_subscription(Reward, names["reward"], on_reward, QOS_STEPS, raw=True,
+                                        event_callbacks=heard) if spec.reward_from_driver else None)
+        client: Any = node.create_client(ResetEpisode, names["reset"])
         me = (node.get_namespace().rstrip("/"), node.get_name())
 
         def theirs(infos: Any) -> List[Endpoint]:

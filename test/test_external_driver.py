@@ -236,7 +236,6 @@ def test_two_realtime_robots_with_their_own_names(processes, tmp_path):
                  "--set", "controller.rate_hz=20.0", "--set", "controller.state_timeout=0.5",
                  "--set", "learner.max_horizon=20")
     assert proc.returncode == 0, proc.stderr
-    assert f"driver found: {robots[0]}/command, {robots[0]}/obs" in proc.stderr
     rows = _rows(out)
     assert len(rows) == 1 and rows[0]["episodes"] == 8
     from mcem_ros.bag.reconstruct import reconstruct

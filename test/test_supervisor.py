@@ -495,7 +495,7 @@ def test_stamps_not_increasing_are_named_once_per_kind_with_a_count_and_end_the_
         lines += _lines(s.feed(s.sup.on_state(StateIn(good + offset, (0.5, 0.1)), s.clock(0.001))))
     want = (f"state stamp not increasing: got {(good + offset) / 1e9:.9f} s, last {good / 1e9:.9f} s "
             f"({kind}); the state is dropped")
-    assert lines == [want, want + " (10 times so far)", want + " (100 times so far)"]
+    assert lines == [want]  # the first at once, the next ones counted
     assert s.sup.runner.t == 1  # none of them was acted on
     out = []
     while not events(out, ABORT):
@@ -504,6 +504,10 @@ def test_stamps_not_increasing_are_named_once_per_kind_with_a_count_and_end_the_
     assert reason.startswith("state stamp not increasing: got ")
     assert reason.endswith("(120 states since the last new one)")
     assert "stale state" not in reason
+    # the next line of the kind comes REJECTION_LOG_EVERY later, with the counts
+    s.run(assignment(1), stamp=2)
+    late = s.feed(s.sup.on_state(StateIn(s.stamp + offset, (0.5, 0.1)), s.clock(REJECTION_LOG_EVERY)))
+    assert _lines(late)[0].endswith(f"({kind}); the state is dropped (120 since the last line, 121 in all)")
 
 
 def test_a_stamp_that_was_never_set_is_named():
@@ -540,10 +544,15 @@ def test_a_reset_that_fails_every_time_backs_off_exponentially_capped_and_logs_o
         assert events(out, ABORT)
         lines += _lines(out)
     assert delays == pytest.approx([0.1, 0.2, 0.4, 0.8] + [1.0] * 7)
-    assert lines == ["episode 0 aborted: reset failed: arm not homed; the next reset in 0.1 s",
-                     "episode 9 aborted: reset failed: arm not homed; the next reset in 1 s (10 times so far)"]
+    # 12 failures in 8.5 s: one line; the next one comes REJECTION_LOG_EVERY after it, with counts
+    assert lines == ["episode 0 aborted: reset failed: arm not homed; the next reset in 0.1 s"]
+    s.assign(assignment(12), stamp=13)
+    s.feed(s.sup.on_retry(("start",), s.clock(REJECTION_LOG_EVERY)))
+    out = s.feed(s.sup.on_reset_answer(12, ResetAnswer(False, "arm not homed"), s.clock()))
+    assert _lines(out) == ["episode 12 aborted: reset failed: arm not homed; the next reset in 1 s (12 since "
+                           "the last line, 13 in all)"]
     # assignments within the back-off wait for the one Later that is on its way
-    out = s.assign(assignment(20), stamp=99)
+    out = s.assign(assignment(20), stamp=99)  # within the back-off after the last failure
     assert of(out, Later) == [Later(pytest.approx(1.0), ("start",))] and not events(out)
     out = s.assign(assignment(21), stamp=100)
     assert out == [] and s.sup.pending.episode_id == 21
@@ -568,6 +577,6 @@ def test_wrong_length_huge_or_non_finite_states_log_a_few_short_lines(x):
     lines = []
     for _ in range(1000):
         lines += _lines(s.state(x=x))
-    assert len(lines) <= 8, lines  # rejected (1st, 10th, 100th, 1000th) and the one abort
+    assert len(lines) == 2, lines  # rejected (the first at once, the rest counted) and the one abort
     assert all(len(t) < 200 for t in lines), max(lines, key=len)
     assert s.sup.rejected_states == 1000 and s.sup.phase == IDLE

@@ -1,37 +1,42 @@
 """Rate-limited reports of a problem that repeats: the first occurrence of each kind is
-reported, then the 10th, 100th, 1000th, ... with the count, so that a driver that gets something
-wrong on every message costs a handful of log lines, not one per message; and the short forms of
-vectors and stamps these lines show."""
+reported at once, the next ones at most every :data:`EVERY` seconds with how many came since
+the last report, so that a driver (or a publisher) that gets something wrong on every message
+costs a line every few seconds, not one per message; and the short forms of vectors and stamps
+these lines show."""
 from __future__ import annotations
 
-from typing import Dict, Sequence
+from typing import Dict, Optional, Sequence, Tuple
+
+#: after a report of a kind, the next one comes this many seconds later at the earliest
+EVERY = 10.0
 
 
 class Repeats:
-    """Counts occurrences per kind and says which ones to report."""
+    """Counts occurrences per kind and says which ones to report (on an injected clock)."""
 
-    def __init__(self) -> None:
+    def __init__(self, every: float = EVERY) -> None:
+        self.every = float(every)
         self.counts: Dict[str, int] = {}
+        self._reported: Dict[str, Tuple[float, int]] = {}  #: kind -> (when, count) of its last report
 
-    def note(self, kind: str) -> int:
-        """Count one occurrence of ``kind``; its count when it is to be reported (1, 10, 100,
-        ...), else 0."""
-        n = self.counts.get(kind, 0) + 1
-        self.counts[kind] = n
-        return n if _decade(n) else 0
+    def note(self, kind: str, now: float) -> Optional[Tuple[int, int]]:
+        """Count one occurrence of ``kind`` at ``now`` [s]; (how many since the last report, this
+        one included, how many in all) when it is to be reported, else None."""
+        n = self.counts[kind] = self.counts.get(kind, 0) + 1
+        last = self._reported.get(kind)
+        if last is not None and now - last[0] < self.every:
+            return None
+        self._reported[kind] = (now, n)
+        return n - (last[1] if last is not None else 0), n
 
-    def line(self, kind: str, text: str) -> str:
-        """Count ``kind``; ``text`` with the count when it is to be reported, else ''."""
-        n = self.note(kind)
-        if not n:
+    def line(self, kind: str, text: str, now: float) -> str:
+        """Count ``kind``; ``text`` (with the counts after its first report) when it is to be
+        reported, else ''."""
+        due = self.note(kind, now)
+        if due is None:
             return ""
-        return text if n == 1 else f"{text} ({n} times so far)"
-
-
-def _decade(n: int) -> bool:
-    while n >= 10 and n % 10 == 0:
-        n //= 10
-    return n == 1
+        since, n = due
+        return text if n == 1 else f"{text} ({since} since the last line, {n} in all)"
 
 
 def shown(x: Sequence[float], k: int = 6) -> str:

@@ -19,7 +19,7 @@ a reset answered by a system of another run is sent again; only this run's messa
 
 A driver that gets something wrong over and over: a state of the wrong length, non-finite, or
 whose stamp is not after the last state's (repeated, going back, never set) is rejected and
-reported once per kind with a count (:class:`mcem_ros.control.repeats.Repeats`); an episode
+reported like a rejected assignment (:class:`mcem_ros.control.repeats.Repeats`); an episode
 whose states all had such stamps is aborted naming them, not as a plain stale state. After a
 reset that failed or was not answered, the next one waits ``reset_backoff`` seconds, doubling
 with each further failure up to ``reset_backoff_max``.
@@ -31,7 +31,7 @@ from typing import Any, Callable, Dict, List, Optional, Sequence, Tuple
 
 import numpy as np
 
-from mcem_ros.control.repeats import Repeats, shown, stamp_text
+from mcem_ros.control.repeats import EVERY as REJECTION_LOG_EVERY, Repeats, shown, stamp_text
 from mcem_ros.control.runner import Assignment, EpisodeRunner, Rejection, check_assignment
 from mcem_ros.core.episode import AbortCause
 from mcem_ros.learning.bounds import ThetaBounds
@@ -39,14 +39,14 @@ from mcem_ros.core.runscope import RunScope
 from mcem_ros.control.supervisor_io import (ABORT, END, START, Action, Command, Event, Later, Log,
                                             PublishStep, ResetAnswer, SafeCommand, SendReset, StateIn)
 
-__all__ = ["ABORT", "END", "START", "IDLE", "RESETTING", "RUNNING", "Action", "Command", "EpisodeSupervisor",
-           "Event", "Later", "Log", "PublishStep", "ResetAnswer", "SafeCommand", "SendReset", "StateIn"]
+__all__ = ["REJECTION_LOG_EVERY", "ABORT", "END", "START", "IDLE", "RESETTING", "RUNNING", "Action", "Command",
+           "EpisodeSupervisor", "Event", "Later", "Log", "PublishStep", "ResetAnswer", "SafeCommand", "SendReset",
+           "StateIn"]
 
 IDLE, RESETTING, RUNNING = "idle", "resetting", "running"
 
 #: a rejected assignment of a kind already logged is logged again at most this often [s], with
 #: the count since the last line
-REJECTION_LOG_EVERY = 10.0
 
 
 class EpisodeSupervisor:
@@ -84,7 +84,7 @@ class EpisodeSupervisor:
         self.reset_timeout = float(reset_timeout)
         self.reset_backoff, self.reset_backoff_max = float(reset_backoff), float(reset_backoff_max)
         self.reset_ready = reset_ready
-        self.repeats = Repeats()  #: problems reported once per kind, with a count
+        self.repeats = Repeats()  #: problems (and rejected assignments) reported per kind, with counts
         self._out: List[Action] = []
         self.scope = RunScope(run_id, adopt=True, warn=lambda text: self._log("warning", text))
         if bounds is not None and bounds.n != self.policy.n_theta:
@@ -119,8 +119,6 @@ class EpisodeSupervisor:
         self.reset_stamp = 0
         self.reset_sent = 0.0
         self.used_stamp = -1
-        self.rejections: Dict[str, int] = {}  #: rejected assignments per kind
-        self._rejections_logged: Dict[str, Tuple[float, int]] = {}  #: kind -> (when, count) of its last line
         self.rejected_states = 0
         #: states since the last accepted one whose stamp was not after it, and the last such
         self.bad_stamps = 0
@@ -167,13 +165,13 @@ class EpisodeSupervisor:
         if bad is not None:
             cause, detail = bad
             self.rejected_states += 1
-            self._report("error", cause.value, f"state rejected: {cause.value}{detail}")
+            self._report("error", cause.value, f"state rejected: {cause.value}{detail}", now)
             # a state of the running episode (or the start state of the one resetting) ends it
             if self.phase == RUNNING or (self.phase == RESETTING and 0 < self.reset_stamp <= s.stamp):
                 self._abort(cause, detail, now)
             return self._flush()
         if s.stamp <= 0 or (self.latest is not None and s.stamp <= self.latest.stamp):
-            self._stamp_not_increasing(s)
+            self._stamp_not_increasing(s, now)
             return self._flush()
         self.latest, self.latest_time = s, now
         self.bad_stamps = 0
@@ -318,7 +316,7 @@ class EpisodeSupervisor:
             self.start_after = now + delay
             later = f"; the next reset in {delay:g} s"
         self._report("warning", "abort " + cause.value, f"episode {self.current.episode_id if self.current else '-'} "
-                                                        f"aborted: {reason}{later}")
+                                                        f"aborted: {reason}{later}", now)
         if self.current is not None:
             self._event(ABORT, self.runner.t if self.phase == RUNNING else 0, False, reason)
         self._out.append(SafeCommand())
@@ -332,6 +330,11 @@ class EpisodeSupervisor:
         self._try_start(now)
 
     @property
+    def rejections(self) -> Dict[str, int]:
+        """Rejected assignments per kind."""
+        return {k[len("policy "):]: n for k, n in self.repeats.counts.items() if k.startswith("policy ")}
+
+    @property
     def rejected_policies(self) -> int:
         """Assignments rejected so far, of every kind."""
         return sum(self.rejections.values())
@@ -339,16 +342,14 @@ class EpisodeSupervisor:
     def _rejected(self, episode_id: int, problem: Rejection, now: float) -> None:
         """Count a rejected assignment; log the first of its kind, then at most every
         REJECTION_LOG_EVERY seconds with the count since the last line."""
-        kind = problem.kind
-        n = self.rejections[kind] = self.rejections.get(kind, 0) + 1
-        last = self._rejections_logged.get(kind)
-        if last is not None and now - last[0] < REJECTION_LOG_EVERY:
+        due = self.repeats.note("policy " + problem.kind, now)
+        if due is None:
             return
-        count = "" if last is None else (f" ({n - last[1]} policies rejected as '{kind}' since the "
-                                         f"last line, {n} in all)")
+        since, n = due
+        count = "" if n == 1 else (f" ({since} policies rejected as '{problem.kind}' since the "
+                                   f"last line, {n} in all)")
         self._log("error", f"policy for episode {episode_id} rejected ({problem}); keeping the "
                            f"last good theta{count}")
-        self._rejections_logged[kind] = (now, n)
 
     # -- what is wrong with a state ----------------------------------------------------------
     def _state_problem(self, s: StateIn) -> Optional[Tuple[AbortCause, str]]:
@@ -360,7 +361,7 @@ class EpisodeSupervisor:
             return AbortCause.NON_FINITE, f": x = {shown(s.x)}"
         return None
 
-    def _stamp_not_increasing(self, s: StateIn) -> None:
+    def _stamp_not_increasing(self, s: StateIn, now: float) -> None:
         """A state whose stamp is not after the last accepted one: dropped, counted, reported."""
         self.bad_stamps += 1
         if s.stamp <= 0:
@@ -370,15 +371,16 @@ class EpisodeSupervisor:
             kind = "repeated" if s.stamp == self.latest.stamp else "backwards"
             self.bad_stamp_text = f"got {stamp_text(s.stamp)}, last {stamp_text(self.latest.stamp)}"
         self._report("warning", "stamp " + kind, f"{AbortCause.STAMPS.value}: {self.bad_stamp_text} "
-                                                 f"({kind}); the state is dropped")
+                                                 f"({kind}); the state is dropped", now)
 
     def _bad_stamp_detail(self) -> str:
         return f": {self.bad_stamp_text} ({self.bad_stamps} states since the last new one)"
 
     # -- output -----------------------------------------------------------------------------
-    def _report(self, level: str, kind: str, text: str) -> None:
-        """Log ``text`` the 1st, 10th, 100th, ... time a problem of ``kind`` happens."""
-        line = self.repeats.line(kind, text)
+    def _report(self, level: str, kind: str, text: str, now: float) -> None:
+        """Log ``text`` the first time a problem of ``kind`` happens, then at most every
+        REJECTION_LOG_EVERY seconds with the counts."""
+        line = self.repeats.line(kind, text, now)
         if line:
             self._log(level, line)
 

@@ -94,7 +94,7 @@ class LearnerNode(Node):
                                    resend_after=p["assignment_resend"], startup_grace=p["startup_grace"],
                                    policy_subscribers=p["policy_subscribers"], iterations=self.iterations,
                                    max_unusable=p["max_unusable"])
-        self.repeats = Repeats()  #: unusable episodes, logged once per kind with a count
+        self.repeats = Repeats()  #: unusable episodes, logged per kind at most every 10 s with counts
         self.failure = ""  #: why the run stopped without finishing ('' = it did not)
         self.stats_pub = publisher(self, IterationStats, "stats", QOS_HISTORY)
         self.pubs: Dict[str, Any] = {}  #: worker -> its `policy` publisher
@@ -231,7 +231,8 @@ class LearnerNode(Node):
                 self.dispatch.give_back(d)
         for d in self.assembler.dropped:
             what = d.reason if d.kind is DropKind.ABORTED else f"not usable: {d.reason}"
-            if line := self.repeats.line(category(d), f"{d.worker or '/'} episode {d.episode_id} {what}"):
+            if line := self.repeats.line(category(d), f"{d.worker or '/'} episode {d.episode_id} {what}",
+                                         time.monotonic()):
                 self.get_logger().warning(line)
             if self.live is not None:
                 self.live.on_dropped(d)

@@ -78,3 +78,14 @@ def test_the_plan_of_an_external_driver_run(tmp_path):
     sim = _opts(tmp_path, config=str(REPO / "config" / "mdp2d.yaml"), driver="external")
     assert [p.name for p in sim.plan()] == ["learner", "controller", "recorder"]
     assert sim.cfg["mcem_run"]["driver"] == "external"  # kept in run.json for --resume
+
+
+def test_the_security_policy_of_an_external_driver_run_has_the_drivers_names(tmp_path):
+    from mcem_ros.app.security import run_profiles
+    opts = _opts(tmp_path, ns="/cart", set=["mcem_run.remap={state: obs, reset: start_episode}"])
+    prof = {p.node: p for p in run_profiles(opts)}
+    subscribed = prof["controller"].names["subscribe"]
+    assert "/cart/obs" in subscribed and "/cart/state" not in subscribed
+    assert prof["controller"].names["request"] == {"/cart/start_episode"}
+    assert "/cart/obs" in prof["recorder"].names["subscribe"]  # recorded under the contract's name, read from yours
+    assert prof["mcem_run_monitor"].names["request"] == {"/cart/start_episode"}  # the wait for the driver

@@ -97,7 +97,8 @@ def node_endpoints(plan: Any, workers: List[str]) -> Dict[str, Set[str]]:
                 add("publish", "recorded", where=w or ns)
     else:
         raise ValueError(f"no permissions known for node '{plan.name}'")
-    return out
+    rules = dict(r.split(":=", 1) for r in getattr(plan, "remaps", []))  # a driver's own names
+    return {k: {rules.get(n, n) for n in names} for k, names in out.items()}
 
 
 def run_profiles(opts: Any) -> List[Profile]:
@@ -110,10 +111,13 @@ def run_profiles(opts: Any) -> List[Profile]:
         for kind, names in node_endpoints(plan, opts.workers).items():
             prof.names[kind] |= names
         profiles.append(prof)
-    if opts.processes:  # the `mcem run` process itself: progress from `stats`, start from `policy`
-        first = opts.workers[0]
+    external = getattr(opts, "driver", "sim") == "external"
+    if opts.processes or external:  # the `mcem run` process itself
         mon = Profile("/", MONITOR, RUN_ENCLAVE)
-        mon.names["subscribe"] |= {"/stats", resolve(first, "policy")}
+        if opts.processes:  # progress from `stats`, start from `policy`
+            mon.names["subscribe"] |= {"/stats", resolve(opts.workers[0], "policy")}
+        if external:  # it asks whether each driver serves `reset` before the run begins
+            mon.names["request"] |= {n.name for n in opts.driver_needs() if n.kind == "service"}
         profiles.append(mon)
     return profiles
 

@@ -248,3 +248,10 @@ def test_no_more_than_max_unusable_episodes_run_while_their_results_are_pending(
     ok = Dispatcher(["a"], lr2, startup_grace=0.0, max_unusable=2)
     for k in range(6):
         assert ok.tell(episode(_ended(ok, float(k)))) is None
+
+
+def test_an_episode_waiting_only_for_the_recorder_holds_nothing_up():
+    d = Dispatcher(["a"], learner(n=50), startup_grace=0.0, max_unusable=2)
+    for k in range(6):  # every episode arrives whole, its acknowledgment comes later
+        d.complete(_ended(d, float(k)).episode_id)
+    assert d.unjudged == set() and not d.stopped

@@ -75,6 +75,8 @@ PROBLEMS: Dict[str, str] = {
     "state stamp not increasing": "every state needs a new, increasing header.stamp",
     "rejected": "the learner refused the episode (see the reason)",
     "worker lost": "a worker's nodes went away mid-episode",
+    "not recorded": "the recorder did not acknowledge the episodes within learner.recorded_timeout: "
+                    "see the recorder's log (disk full or slow?)",
 }
 
 

@@ -201,10 +201,15 @@ class Dispatcher:
         return True
 
     # -- episodes in, losses -------------------------------------------------------------------
+    def complete(self, episode_id: int) -> None:
+        """An episode arrived whole (it may still wait for the recorder's acknowledgment): it no
+        longer holds up the handing out."""
+        self.unjudged.discard(int(episode_id))
+
     def tell(self, episode: Episode) -> Optional[str]:
         """Hand a finished episode to the learner; an invalid one is dropped (a fresh episode
         replaces it) and the reason returned."""
-        self.unjudged.discard(int(episode.episode_id))
+        self.complete(episode.episode_id)
         try:
             self.learner.tell(episode)
         except ValueError as exc:
@@ -218,7 +223,7 @@ class Dispatcher:
         """Run episode ``d`` again under its id, so that the loss cannot change what the run
         learns; or (retried too often, or an abort that may depend on the policy) replace it
         by a fresh one. True if it runs again."""
-        self.unjudged.discard(int(d.episode_id))
+        self.complete(d.episode_id)
         self._unusable(d)
         n = self.retries.get(d.episode_id, 0)
         if d.retry and n < self.max_retries and self.learner.retry(d.episode_id):

@@ -216,6 +216,7 @@ class LearnerNode(Node):
     def collect(self) -> None:
         now = time.monotonic()
         for worker, ep in self.assembler.poll(now):
+            self.dispatch.complete(ep.episode_id)
             if self.live is not None:
                 self.live.on_episode(worker, ep)
             if self.gate is None:
@@ -231,8 +232,7 @@ class LearnerNode(Node):
                 self.dispatch.give_back(d)
         for d in self.assembler.dropped:
             what = d.reason if d.kind is DropKind.ABORTED else f"not usable: {d.reason}"
-            if line := self.repeats.line(category(d), f"{d.worker or '/'} episode {d.episode_id} {what}",
-                                         time.monotonic()):
+            if line := self.repeats.line(category(d), f"{d.worker or '/'} episode {d.episode_id} {what}", now):
                 self.get_logger().warning(line)
             if self.live is not None:
                 self.live.on_dropped(d)

@@ -45,7 +45,7 @@ from mcem_ros.control.recorded import RecordedEpisodes
 from mcem_ros.interfaces.cdr import peek_run_id
 from mcem_ros.interfaces.msgs import message_from_bytes, policy_from_msg, reward_from_bytes, step_from_bytes
 from mcem_ros.nodes.common import (QOS_STEPS, QOS_STEPS_OUT, ParameterError, declare, declare_run_scope,
-                                   qos_events, run_node)
+                                   publisher, qos_events, run_node)
 
 DEFAULT_TOPICS = ("state", "command", "steps", "reward", "episode", "policy", "assignments", "stats",
                   "imu", "joint_states")
@@ -168,8 +168,7 @@ class Recorder(Node):
                                    full, msgtype))
             worker = _join(own if not ns else ns, "episode").rpartition("/")[0]
             if _join(worker, "episode") in self.topics and worker not in self._acks:
-                self._acks[worker] = self.create_publisher(EpisodeEvent, _join(worker, "recorded"),
-                                                           QOS_STEPS_OUT)
+                self._acks[worker] = publisher(self, EpisodeEvent, _join(worker, "recorded"), QOS_STEPS_OUT)
         self._timer = self.create_timer(min(float(period), 0.5), self._flush_if_due)
         self.get_logger().info(f"recording {len(self.topics)} topics to {path} "
                                f"({compression} chunks of {chunk_kib} KiB)")

@@ -17,12 +17,13 @@ from mcem_ros.experiments.results import Method, RunResult, Timing
 
 
 def episode_sums(episodes: Sequence[Any], gamma: float, reward_fns: RewardFns) -> Dict[str, np.ndarray]:
-    """The same per-episode sums as :func:`deterministic_episodes` for recorded Episodes."""
+    """The same per-episode sums as :func:`deterministic_episodes` for recorded Episodes (a
+    reward function None: the episode's own rewards)."""
     out: Dict[str, List[float]] = {f"{k}_{a}": [] for k in reward_fns for a in ("sum", "disc")}
     for e in episodes:
         disc = discount_weights(e.length, gamma)
         for k, fn in reward_fns.items():
-            r = fn(e.x)
+            r = e.r if fn is None else fn(e.x)
             out[f"{k}_sum"].append(float(np.sum(r)))
             out[f"{k}_disc"].append(float(np.sum(disc * r)))
     res = {k: np.asarray(v) for k, v in out.items()}
@@ -67,8 +68,9 @@ class Experiment:
         raise NotImplementedError
 
     def learning_rewards(self) -> RewardFns:
-        """Reward functions summarised over the learning episodes of each iteration."""
-        return {"r": self.model.reward}
+        """Reward functions summarised over the learning episodes of each iteration (None: the
+        model's reward of each state)."""
+        return {"r": None}
 
     def learning_metrics(self, sums: Dict[str, np.ndarray]) -> Dict[str, float]:
         """Per-iteration metrics of the learning episodes (prefixed 'learn_')."""
@@ -88,6 +90,10 @@ class Experiment:
         c = self.config
         pop = int(c["cma_popsize"])
         return pop, int(c["episodes_per_iteration"]) // pop, int(c["cma_horizon"])
+
+    def cma_fitness(self, sums: Dict[str, np.ndarray]) -> np.ndarray:
+        """Per candidate episode, what CMA-ES maximizes: the discounted return."""
+        return sums["r_disc"]
 
     def mcem_schedule(self) -> Dict[str, Any]:
         """The paper's MCEM schedule spec of this experiment (its gamma, delta, max_horizon)."""

@@ -13,13 +13,15 @@ import numpy as np
 
 from mcem_ros.core.episode import Episode, EpisodeSpec, Told, discount_weights
 from mcem_ros.learning.learner import IterationResult, Learner
-from mcem_ros.models.base import BatchModel
+from mcem_ros.models.base import BatchModel, state_reward
 from mcem_ros.learning.policy import LinearGaussianPolicy, saturation
 from mcem_ros.core.seeding import episode_streams
 from mcem_ros.core.checks import check_int
 
-#: per-step reward functions of an observation batch (N, obs_dim) -> (N,)
-RewardFns = Dict[str, Callable[[np.ndarray], np.ndarray]]
+#: per-step reward functions of an observation batch (N, obs_dim) -> (N,); None = the model's own
+#: reward of each state (:func:`mcem_ros.models.base.state_reward`, which also reads the reward
+#: a gymnasium env gave the transition into it)
+RewardFns = Dict[str, Optional[Callable[[np.ndarray], np.ndarray]]]
 
 
 def rollout(model: BatchModel, policy: LinearGaussianPolicy, specs: Sequence[EpisodeSpec],
@@ -65,7 +67,7 @@ def rollout(model: BatchModel, policy: LinearGaussianPolicy, specs: Sequence[Epi
     t = 0
     while True:
         x = model.observe(s)
-        r = model.reward(x)
+        r = state_reward(model, s, x)
         phi = policy.features(x)
         u_raw = policy.action(th, EPS[active, t], phi)
         u = saturate(u_raw)
@@ -148,7 +150,7 @@ def deterministic_episodes(model: BatchModel, policy: LinearGaussianPolicy, thet
     for t in range(int(horizon) + 1):
         x = model.observe(s)
         for k, fn in reward_fns.items():
-            r = fn(x)
+            r = state_reward(model, s, x) if fn is None else fn(x)
             if everyone:
                 out[f"{k}_sum"] += r
                 out[f"{k}_disc"] += disc_w[t] * r
@@ -192,7 +194,7 @@ def evaluate(model: BatchModel, policy: LinearGaussianPolicy, theta: np.ndarray,
     if theta.shape != (policy.n_theta,):
         raise ValueError(f"evaluate.theta must have shape ({policy.n_theta},), got {theta.shape}")
     out = deterministic_episodes(model, policy, np.repeat(theta[None, :], int(n_runs), axis=0), horizon,
-                                 gamma, np.random.default_rng(seed), {"r": reward_fn or model.reward})
+                                 gamma, np.random.default_rng(seed), {"r": reward_fn})
     return Evaluation(out["r_disc"], out["r_sum"], out["length"])
 
 

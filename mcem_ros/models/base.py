@@ -5,6 +5,9 @@ from typing import Any, Protocol, Tuple, runtime_checkable
 
 import numpy as np
 
+#: the end reason of an episode stopped by its step limit (max_steps)
+TIME_LIMIT = "time limit"
+
 
 @runtime_checkable
 class BatchModel(Protocol):
@@ -15,7 +18,9 @@ class BatchModel(Protocol):
     ``w`` of shape (N, noise_dim). Operations are elementwise per row (no BLAS reductions across
     the batch), so a batch of one gives bit-identical results to a row of a larger batch.
     ``terminal_reason`` names why ``step`` says terminal (e.g. "crash"); a simulator node
-    reports it as the episode's end reason.
+    reports it as the episode's end reason. A model whose reward belongs to each transition
+    rather than to an observation (a gymnasium env) has ``transition_reward(s)`` instead of a
+    usable ``reward``; :func:`state_reward` reads either.
     """
 
     name: str
@@ -40,6 +45,14 @@ class BatchModel(Protocol):
 
     def reward(self, x: np.ndarray) -> np.ndarray:
         """Learning reward r(x) >= 0 of observations x (N, obs_dim): (N,)."""
+
+
+def state_reward(model: Any, s: np.ndarray, x: np.ndarray) -> np.ndarray:
+    """The learning reward (N,) stamped with internal states s whose observations are x: the
+    reward that arrived with each state (``model.transition_reward(s)``, 0 on a reset state) for a
+    model that has one, else ``model.reward(x)``."""
+    transition = getattr(model, "transition_reward", None)
+    return model.reward(x) if transition is None else transition(s)
 
 
 def check_batch(name: str, a: np.ndarray, width: int) -> np.ndarray:

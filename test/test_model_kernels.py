@@ -257,7 +257,7 @@ def _digest_here() -> str:
 
 
 #: the modules of mcem_ros outside models/ that the models import (the one integer check)
-_MODEL_DEPENDENCIES = ("core/checks.py",)
+_MODEL_DEPENDENCIES = ("core/checks.py", "core/seeding.py")
 
 
 def _package_imports_of_models() -> set:

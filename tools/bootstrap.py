@@ -149,8 +149,9 @@ def install_console_script(venv: Path) -> Path:
 
 
 def verify(venv: Path) -> None:
-    """Import rclpy and the generated interfaces with the venv's interpreter."""
-    code = ("import rclpy, numpy, filterpy, rosbags, mcap, cma, matplotlib;"
+    """Import rclpy and the generated interfaces, and make a MuJoCo env, with the venv's interpreter."""
+    code = ("import rclpy, numpy, filterpy, rosbags, mcap, cma, matplotlib, gymnasium;"
+            "gymnasium.make('InvertedPendulum-v5').close();"
             "from mcem_msgs.msg import StateVector, CommandVector, Reward, Step, EpisodeEvent, PolicyParams,"
             " IterationStats;"
             "from mcem_msgs.srv import ResetEpisode;"

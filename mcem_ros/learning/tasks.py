@@ -1,6 +1,7 @@
 """The tasks this package ships: model, controller features and learning defaults (no ROS)."""
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass, field
 from typing import Any, Callable, Dict, List, Sequence, Tuple
 
@@ -72,8 +73,46 @@ def _helicopter_theta0() -> Tuple[float, ...]:
     return tuple(float(v) for v in helicopter.competition_theta())
 
 
-def get_task(name: str) -> Task:
-    """The task called ``name`` (mdp2d, helicopter, robba)."""
+#: the gym task's learning defaults, chosen by measurement (docs/results.md): exploration from a
+#: zero start (theta0 = 0 has no scale for sigma_relative) and a discount for 1000-step episodes
+GYM_SIGMA, GYM_GAMMA = 1.0, 0.995
+
+#: per task, the model parameters that decide its spaces, and so its features and theta0:
+#: (name, default, description); every node of the task declares them (a `/**` section of a
+#: parameter file gives them to all)
+TASK_PARAMETERS: Dict[str, Tuple[Tuple[str, Any, str], ...]] = {
+    "gym": (("env", "InvertedPendulum-v5", "gymnasium env id (Box observation and action spaces)"),
+            ("env_kwargs", "", "keyword arguments of gymnasium.make, a YAML mapping, e.g. "
+                               "'{reset_noise_scale: 0.05}' ('' = none)")),
+}
+
+
+@functools.lru_cache(maxsize=16)
+def _gym_task(env: str, env_kwargs: str) -> Task:
+    """Task `gym` for one env: every observation and a constant per action, theta0 = 0."""
+    from mcem_ros.models.gym import GymModel
+    probe = GymModel(env, env_kwargs)
+    blocks = tuple((tuple(range(probe.obs_dim)), True) for _ in range(probe.action_dim))
+    theta0 = (0.0,) * ((probe.obs_dim + 1) * probe.action_dim)
+    bound = {"env": env, "env_kwargs": env_kwargs}
+
+    def make(**kw: Any) -> Any:
+        return GymModel(**{**bound, **kw})
+    return Task("gym", "gym_sim", make, blocks, theta0, GYM_SIGMA, GYM_GAMMA, model_kwargs=bound)
+
+
+def get_task(name: str, **params: Any) -> Task:
+    """The task called ``name`` (mdp2d, helicopter, robba, gym) with its model parameters
+    (:data:`TASK_PARAMETERS`; for gym the env, default InvertedPendulum-v5)."""
+    allowed = [p[0] for p in TASK_PARAMETERS.get(name, ())]
+    unknown = sorted(set(params) - set(allowed))
+    if unknown:
+        raise ValueError(f"task {name!r}: unknown model parameter {unknown[0]!r}"
+                         f" (allowed: {', '.join(allowed) or 'none'})")
+    if name == "gym":
+        defaults = {p: d for p, d, _ in TASK_PARAMETERS["gym"]}
+        kw = {**defaults, **params}
+        return _gym_task(str(kw["env"]), str(kw["env_kwargs"] or ""))
     if name == "mdp2d":
         return Task("mdp2d", "mdp2d_sim", _mdp2d, (((0, 1), False),), (5.0, -1.0), 0.5, 0.95)
     if name == "helicopter":
@@ -83,10 +122,16 @@ def get_task(name: str) -> Task:
         from mcem_ros.models import robba
         return Task("robba", "robba_sim", _robba, (((0, 1, 2, 3), False),),
                     tuple(float(v) for v in robba.HAND_TUNED_THETA), 0.1, 0.99)
-    raise ValueError(f"task {name!r}: allowed 'mdp2d', 'helicopter', 'robba'")
+    raise ValueError(f"task {name!r}: allowed {', '.join(repr(t) for t in TASKS)}")
 
 
-TASKS = ("mdp2d", "helicopter", "robba")
+TASKS = ("mdp2d", "helicopter", "robba", "gym")
+
+
+def task_of(name: str, params: Dict[str, Any]) -> Task:
+    """The task ``name`` with the model parameters found in ``params`` (a node's or a config
+    section's parameters; others are ignored)."""
+    return get_task(name, **{p: params[p] for p, _, _ in TASK_PARAMETERS.get(name, ()) if p in params})
 
 
 def parse_blocks(specs: Sequence[str]) -> Tuple[BlockSpec, ...]:

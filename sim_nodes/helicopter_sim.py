@@ -28,10 +28,9 @@ class HelicopterSim(SimNode):
         wind_e = declare(self, "wind_e", 0.0, "wind towards east [m/s]", lo=-MAX_WIND, hi=MAX_WIND)
         return Helicopter(noise=noise, wind=(wind_n, wind_e))
 
-    def native_reward(self, s: np.ndarray, x: np.ndarray, terminal: bool) -> float:
+    def native_reward(self, s: np.ndarray, x: np.ndarray, reason: str, t: int) -> float:
         """The competition's per-step reward of this state, the crash penalty on a crash."""
-        crashed = bool(terminal and self.reason == "crash")
-        return float(Helicopter.native_reward(s, np.array([crashed]), self.t)[0])
+        return float(Helicopter.native_reward(s, np.array([reason == "crash"]), t)[0])
 
 
 def main(args: Optional[List[str]] = None) -> int:

@@ -115,6 +115,7 @@ class RobbaSim(SimNode):
             self.s = fallen_step(self.model, self.s, self._u_now[None, :],
                                  self._sensor_rng.standard_normal((1, self.model.noise_dim)))
             self.t += 1
+            self.set_state(self.observed(True, self.reason, self.t))
             if tick:
                 self._tick_clock()
             self.publish()

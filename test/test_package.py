@@ -20,7 +20,8 @@ LAYERS = (
     ("mcem_ros.control",),
     ("mcem_ros.interfaces",),
     ("mcem_ros.bag",),
-    ("mcem_ros.nodes", "mcem_ros.driver"),
+    ("mcem_ros.nodes",),
+    ("mcem_ros.driver",),  # the driver kit: on the nodes' shared helpers, under the simulators
     ("sim_nodes",),
     ("mcem_ros.app", "mcem_ros.experiments"),
     ("mcem_ros.cli",),

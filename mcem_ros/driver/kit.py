@@ -1,0 +1,290 @@
+"""The driver kit: a robot or simulator behind the stack's contract (docs/robot.md), from two
+methods the author writes, ``reset(seed) -> x0`` and ``step(u) -> (x, reward, terminal, reason)``.
+
+The kit does the rest, as the shipped simulators do (they are built on it):
+
+- `state` (StateVector) and `reward` (Reward) out, `command` (CommandVector) in, the `reset`
+  service (ResetEpisode), with the QoS the controller, the reward node and the recorder expect;
+  `/clock` in lockstep;
+- stamps unique and increasing: sim time in lockstep (1 s, then ``dt`` more per state), wall
+  time in realtime;
+- run identity: the reset request's run id goes on the episode's states and rewards; with the
+  `run_id` parameter set, resets and commands of other runs are refused;
+- seeds: ``reset`` gets :func:`mcem_ros.core.seeding.reset_seed` of (run_seed, episode_id), so
+  an episode is the same wherever and whenever it runs;
+- ``mode`` lockstep (one ``step`` per command) or realtime (a timer at ``rate_hz`` steps with
+  the latest command, the ``safe_command`` before the first); ``max_steps`` ends an episode
+  with reason 'time limit'.
+
+Reward convention (the one place it is defined): every state carries a reward with its stamp.
+The reset state x_0 carries r_0 = 0 (what :meth:`Driver.start` returns with it); the state
+x_{t+1} that a step arrives at carries that step's r, the reward of the transition
+(x_t, u_t) -> x_{t+1}, the terminal state included. So the learner's r_t is the reward of the
+transition into x_t, and Q_t = sum_{tau >= t} b(tau) r_tau (eq 21) holds every reward u_t
+influences (those of tau >= t + 1).
+"""
+from __future__ import annotations
+
+import math
+import time
+from typing import Any, Callable, List, Optional, Sequence, Tuple
+
+import numpy as np
+from rclpy.node import Node
+from rclpy.qos import QoSProfile
+from rosgraph_msgs.msg import Clock
+
+from mcem_msgs.msg import CommandVector, Reward, StateVector
+from mcem_msgs.srv import ResetEpisode
+from mcem_ros.core.seeding import reset_seed
+from mcem_ros.interfaces.msgs import (CommandFields, command_from_bytes, reward_to_bytes, state_to_bytes,
+                                      state_to_msg)
+from mcem_ros.learning.policy import saturation
+from mcem_ros.models.base import TIME_LIMIT
+from mcem_ros.nodes.common import (QOS_RELIABLE, QOS_STATE, QOS_STEPS_OUT, ParameterError, declare,
+                                   declare_run_scope, run_node)
+
+#: seconds between counts of /clock subscribers (a node that subscribes later gets /clock after
+#: at most this long)
+CLOCK_RECOUNT = 0.5
+#: stamp of the first state in lockstep (sim time) [ns]
+FIRST_STAMP = 1_000_000_000
+
+#: what start and step return: (x, reward, terminal, reason) or (x, reward, terminal, reason, native)
+Result = Sequence[Any]
+
+
+class Driver(Node):
+    """A driver of the stack: subclass it and implement :meth:`reset` and :meth:`step` (or pass
+    them as the callables ``reset`` and ``step``), then ``raise SystemExit(MyDriver.main())``.
+
+    ``obs_dim`` / ``action_dim``: lengths of x and u; ``u_low`` / ``u_high``: the command limits
+    (commands are clipped to them; None = unbounded); ``dt``: seconds per step (sim time in
+    lockstep, the default ``rate_hz`` = 1 / dt); ``max_steps``: the default episode limit
+    (0 = none); ``task``: the only task this driver serves ('' = any). A subclass that needs
+    parameters to know these declares them in :meth:`setup` and sets the attributes there.
+    """
+
+    def __init__(self, node_name: str = "driver", *, obs_dim: int = 0, action_dim: int = 0,
+                 u_low: Optional[Sequence[float]] = None, u_high: Optional[Sequence[float]] = None,
+                 dt: float = 0.01, max_steps: int = 0, task: str = "",
+                 reset: Optional[Callable[[int], Any]] = None,
+                 step: Optional[Callable[[np.ndarray], Result]] = None, **node_kwargs: Any) -> None:
+        super().__init__(node_name, **node_kwargs)
+        self._reset_fn, self._step_fn = reset, step
+        self.obs_dim, self.action_dim, self.dt, self.max_steps = obs_dim, action_dim, dt, max_steps
+        self.u_low: Any = u_low
+        self.u_high: Any = u_high
+        declare(self, "task", task, "task of the run" + (" (must be this driver's)" if task else ""),
+                choices=(task,) if task else None)
+        self.scope = declare_run_scope(self, "serve only this run's resets and commands ('' = "
+                                             "any run: whoever resets the system owns it)")
+        self.serving = self.scope.own  #: run of the current episode
+        self.setup()
+        self.u_low, self.u_high = self._check_system()
+        self.mode = declare(self, "mode", "lockstep", "lockstep: one step per command, /clock "
+                            "published; realtime: steps on a wall timer", choices=("lockstep", "realtime"))
+        self.rate_hz = declare(self, "rate_hz", float(1.0 / self.dt), "realtime step rate [Hz]",
+                               lo=0.1, hi=2000.0)
+        self.publish_reward = declare(self, "publish_reward", True,
+                                      "publish the reward of each state on `reward`")
+        self.publish_state = declare(self, "publish_state", True,
+                                     "publish the observation on `state` (false when an estimator "
+                                     "builds it from sensor topics)")
+        self.max_steps = declare(self, "max_steps", int(self.max_steps),
+                                 "terminal after this many steps (0 = none)", lo=0, hi=10**9)
+        safe = declare(self, "safe_command", [0.0] * self.action_dim,
+                       "command held in realtime before an episode's first command")
+        if len(safe) != self.action_dim or not all(math.isfinite(v) for v in safe):
+            raise ParameterError(f"{self.get_name()}: parameter 'safe_command' = {list(safe)}: "
+                                 f"expected {self.action_dim} finite values")
+        self._saturate = saturation(self.u_low, self.u_high)
+        self.safe_u = self._saturate(np.asarray(safe, dtype=float))
+        self.dt_ns = int(round(self.dt * 1e9))
+        self.now_ns = FIRST_STAMP
+        self.x: Optional[np.ndarray] = None  #: the latest observation (None: no episode)
+        self.r, self.native = 0.0, math.nan  #: the rewards that arrived with it
+        self.t = 0
+        self.terminal = False
+        self.reason = ""
+        self.u = self.safe_u.copy()  #: the command held (realtime)
+        self.rejected = 0  #: commands refused
+        self.frame_id = self.get_namespace().strip("/") or "base_link"
+        self._clock_msg = Clock()
+        self._clock_subs, self._clock_checked = 0, -math.inf  #: /clock subscribers, and when counted
+        self.state_pub = self.create_publisher(StateVector, "state", QOS_STATE)
+        self.reward_pub = self.create_publisher(Reward, "reward", QOS_STEPS_OUT)
+        self.clock_pub = (self.create_publisher(Clock, "/clock", QoSProfile(depth=10))
+                          if self.mode == "lockstep" else None)
+        self.create_subscription(CommandVector, "command",
+                                 lambda data: self.on_command(command_from_bytes(data)), QOS_RELIABLE,
+                                 raw=True)
+        self.create_service(ResetEpisode, "reset", self.on_reset)
+        if self.mode == "realtime":
+            self.create_timer(1.0 / self.rate_hz, self.on_timer)
+
+    # -- what a driver implements --------------------------------------------------------------
+    def setup(self) -> None:
+        """Declare the driver's own parameters and set what depends on them (``obs_dim``,
+        ``action_dim``, ``u_low``, ``u_high``, ``dt``, ``max_steps``); runs before the kit's."""
+
+    def reset(self, seed: int) -> Any:
+        """Bring the system to its start state, using ``seed`` for anything random: x0."""
+        if self._reset_fn is None:
+            raise NotImplementedError("a driver implements reset(seed) -> x0 (or passes reset=)")
+        return self._reset_fn(seed)
+
+    def step(self, u: np.ndarray) -> Result:
+        """Apply the (clipped) command u for one step: (x, reward, terminal, reason), the reward
+        of this transition; optionally a fifth value, the native reward."""
+        if self._step_fn is None:
+            raise NotImplementedError("a driver implements step(u) -> (x, reward, terminal, reason) "
+                                      "(or passes step=)")
+        return self._step_fn(u)
+
+    def start(self, run_seed: int, episode_id: int) -> Result:
+        """The start of episode ``episode_id`` as (x0, r0, terminal, reason): :meth:`reset` with
+        the episode's seed and r0 = 0. A simulator that draws from the episode's streams itself
+        overrides this."""
+        return self.reset(reset_seed(run_seed, episode_id)), 0.0, False, ""
+
+    @classmethod
+    def main(cls, args: Optional[List[str]] = None, **kwargs: Any) -> int:
+        """Run this driver until shutdown (what ``ros2 run`` calls); the exit status."""
+        return run_node(lambda: cls(**kwargs), cls.__name__, cls.__doc__, args)
+
+    # -- the contract --------------------------------------------------------------------------
+    def _check_system(self) -> Tuple[np.ndarray, np.ndarray]:
+        """The system's description checked (one line naming what is wrong); the limits."""
+        name = self.get_name()
+        for what in ("obs_dim", "action_dim"):
+            v = getattr(self, what)
+            if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 1:
+                raise ParameterError(f"{name}: {what} = {v!r}: must be an integer >= 1")
+        self.obs_dim, self.action_dim = int(self.obs_dim), int(self.action_dim)
+        lo, hi = self._limit("u_low", self.u_low, -np.inf), self._limit("u_high", self.u_high, np.inf)
+        if np.any(lo > hi):
+            raise ParameterError(f"{name}: u_low {lo.tolist()} must be <= u_high {hi.tolist()}")
+        if not (math.isfinite(self.dt) and self.dt > 0):
+            raise ParameterError(f"{name}: dt = {self.dt!r}: must be a finite number > 0 [s]")
+        return lo, hi
+
+    def _limit(self, what: str, value: Any, default: float) -> np.ndarray:
+        v = np.full(self.action_dim, default) if value is None else np.asarray(value, dtype=float).ravel()
+        if v.shape != (self.action_dim,) or np.any(np.isnan(v)):
+            raise ParameterError(f"{self.get_name()}: {what} = {value!r}: expected {self.action_dim} "
+                                 f"numbers (action_dim)")
+        return v
+
+    def set_state(self, result: Result) -> None:
+        """The system is now in the state of ``result`` (x, reward, terminal, reason[, native])."""
+        x, r, terminal, reason, *native = result
+        self.x = np.asarray(x, dtype=float).ravel()
+        if self.x.size != self.obs_dim:
+            self.get_logger().error(f"the driver gave a state of {self.x.size} values, obs_dim is "
+                                    f"{self.obs_dim}", throttle_duration_sec=5.0)
+        self.r = float(r)
+        self.native = float(native[0]) if native else math.nan
+        self.terminal = bool(terminal)
+        self.reason = (str(reason) or "terminal") if self.terminal else ""
+
+    def on_reset(self, req: ResetEpisode.Request, resp: ResetEpisode.Response) -> ResetEpisode.Response:
+        """Start episode ``req.episode_id``; the answer holds its first state."""
+        resp.run_id = self.scope.own
+        if not self.scope.accepts(req.run_id, "reset"):
+            resp.success = False
+            resp.message = f"this system serves run '{self.scope.own}', not '{req.run_id}'"
+            return resp
+        self.serving = req.run_id
+        self.t = 0
+        self.u = self.safe_u.copy()
+        try:
+            first = self.start(req.run_seed, req.episode_id)
+        except Exception as exc:  # the driver's own code: the controller aborts the episode
+            self.x = None
+            resp.success = False
+            resp.message = f"reset failed: {type(exc).__name__}: {exc}"
+            self.get_logger().error(f"episode {req.episode_id}: {resp.message}")
+            return resp
+        self._tick_clock()
+        self.set_state(first)
+        resp.state = self.publish(fresh=True)
+        resp.success = True
+        resp.message = f"episode {req.episode_id} started"
+        return resp
+
+    def on_command(self, msg: CommandFields) -> None:
+        """Clip and apply (lockstep) or hold (realtime) a command of the served run."""
+        if not self.scope.accepts(msg.run_id, "command") or (msg.run_id and self.serving
+                                                             and msg.run_id != self.serving):
+            return
+        u = np.asarray(msg.u, dtype=float)
+        if u.shape != (self.action_dim,) or not np.isfinite(u).all():
+            self.rejected += 1
+            self.get_logger().error(
+                f"command rejected: u must be {self.action_dim} finite values, got {list(msg.u)}")
+            return
+        u = self._saturate(u)
+        if self.mode == "lockstep":
+            self.advance(u)
+        else:
+            self.u = u
+
+    def on_timer(self) -> None:
+        """Realtime: advance with the held command (or publish the terminal state again)."""
+        self._tick_clock()
+        if self.x is not None and not self.terminal:
+            self.advance(self.u, tick=False)
+        elif self.x is not None:
+            self.publish()
+
+    def advance(self, u: np.ndarray, tick: bool = True) -> None:
+        """One step with the clipped command u, then its state and reward published."""
+        if self.x is None or self.terminal:
+            self.get_logger().warning("command ignored: no episode running (call reset)",
+                                      throttle_duration_sec=5.0)
+            return
+        try:
+            result = self.step(u)
+        except Exception as exc:  # the driver's own code: the episode ends (the controller's
+            self.x = None         # watchdog aborts it as stale)
+            self.get_logger().error(f"step failed: {type(exc).__name__}: {exc}; the episode stops")
+            return
+        self.t += 1
+        self.set_state(result)
+        if not self.terminal and self.max_steps and self.t >= self.max_steps:
+            self.terminal, self.reason = True, TIME_LIMIT
+        if tick:
+            self._tick_clock()
+        self.publish()
+
+    def _tick_clock(self) -> None:
+        """The stamp of the next state: dt later in lockstep (and /clock), now in realtime."""
+        if self.mode == "lockstep":
+            self.now_ns += self.dt_ns
+            assert self.clock_pub is not None, "lockstep mode creates the /clock publisher"
+            now = time.monotonic()
+            if now - self._clock_checked > CLOCK_RECOUNT:  # a graph query: not on every step
+                self._clock_subs, self._clock_checked = self.clock_pub.get_subscription_count(), now
+            if self._clock_subs:
+                clock = self._clock_msg
+                clock.clock.sec, clock.clock.nanosec = divmod(self.now_ns, 1_000_000_000)
+                self.clock_pub.publish(clock)
+        else:
+            self.now_ns = max(self.get_clock().now().nanoseconds, self.now_ns + 1)
+
+    def publish(self, fresh: bool = False) -> Optional[StateVector]:
+        """Publish the current state and its reward with one stamp; with ``fresh`` return the
+        state message (the reset answer), else None."""
+        assert self.x is not None, "publish() needs a running episode (set by reset)"
+        state = dict(run_id=self.serving, x=self.x, terminal=self.terminal, reason=self.reason,
+                     stamp=self.now_ns, frame_id=self.frame_id)
+        if self.publish_state:
+            self.state_pub.publish(state_to_bytes(**state))
+        if self.publish_reward:
+            self.reward_pub.publish(reward_to_bytes(run_id=self.serving, reward=self.r, native=self.native,
+                                                    stamp=self.now_ns, frame_id=self.frame_id))
+        return state_to_msg(**state) if fresh else None
+
+
+__all__ = ["Driver", "Result"]

@@ -15,6 +15,7 @@ NODES = {
     "mdp2d_sim": "sim_nodes.mdp2d_sim:main",
     "helicopter_sim": "sim_nodes.helicopter_sim:main",
     "robba_sim": "sim_nodes.robba_sim:main",
+    "gym_sim": "sim_nodes.gym_sim:main",
     "mcem": "mcem_ros.cli:main",
 }
 

@@ -30,6 +30,7 @@ NODE_CLASSES = {
     "mdp2d_sim": ("sim_nodes.mdp2d_sim", "MDP2DSim"),
     "helicopter_sim": ("sim_nodes.helicopter_sim", "HelicopterSim"),
     "robba_sim": ("sim_nodes.robba_sim", "RobbaSim"),
+    "gym_sim": ("sim_nodes.gym_sim", "GymSim"),
 }
 
 Progress = Callable[[Dict[str, Any]], None]

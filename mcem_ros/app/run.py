@@ -22,7 +22,7 @@ from mcem_ros.core.config import RUN_SECTION, ConfigError, coerce, load_config, 
 from mcem_ros.app.launch import StartError, Stopper, params_file, run_composed, run_processes  # noqa: F401
 from mcem_ros.core.runscope import new_run_id
 from mcem_ros.learning.bounds import ThetaBounds
-from mcem_ros.learning.tasks import format_blocks, get_task, make_policy, parse_blocks
+from mcem_ros.learning.tasks import format_blocks, get_task, make_policy, parse_blocks, task_of
 
 #: what a resumed run may change; everything else is the run's own
 RESUME_FLAGS = ("iterations", "workers", "processes", "executor", "quiet", "no_bag", "bags", "live")
@@ -158,8 +158,8 @@ class RunOptions:
         the config's value (the controller's or the learner's section; they may not differ),
         else the default box from the learner's theta0 and sigma0. ConfigError naming the field."""
         from mcem_ros.learning.settings import box_settings
-        task = get_task(self.task)
         lp, cp = node_params(self.cfg, "learner"), node_params(self.cfg, "controller")
+        task = task_of(self.task, lp)
         given = {}
         for k in BOUND_KEYS:
             a, b = cp.get(k), lp.get(k)
@@ -238,9 +238,9 @@ class Evaluator:
     def __init__(self, opts: RunOptions) -> None:
         from mcem_ros.learning.rollout import evaluate
         from mcem_ros.learning.tasks import as_vector
-        task = get_task(opts.task)
         lp = node_params(opts.cfg, "learner")
-        sim = node_params(opts.cfg, opts.run.get("sim", task.sim))
+        sim = node_params(opts.cfg, opts.run.get("sim", get_task(opts.task).sim))
+        task = task_of(opts.task, sim)
         kw = {k: sim[k] for k in opts.run.get("model_params", []) if k in sim}
         self.model = task.make_model(**kw)
         blocks = parse_blocks(lp.get("features", format_blocks(task.blocks)))
@@ -269,7 +269,7 @@ def learning_summary(opts: RunOptions) -> str:
     """One line: the algorithm, how eps is drawn and how sigma is chosen and adapted."""
     from mcem_ros.learning.settings import learner_settings
     lp = node_params(opts.cfg, "learner")
-    task = get_task(opts.task)
+    task = task_of(opts.task, lp)
     if lp.get("algorithm") == "cma":
         return ("algorithm cma: CMA-ES over theta with deterministic episodes; its bags are "
                 "recorded, but cannot be reweighted for MCEM or `mcem offline`")

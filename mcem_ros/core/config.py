@@ -18,7 +18,7 @@ RUN_SECTION = "mcem_run"
 
 #: every node `mcem run` can start (the sections a config may have besides /** and mcem_run)
 NODE_NAMES = ("learner", "controller", "reward", "recorder", "tilt_estimator", "mdp2d_sim",
-              "helicopter_sim", "robba_sim")
+              "helicopter_sim", "robba_sim", "gym_sim")
 
 #: keys of the mcem_run section, and of its evaluation entry
 RUN_KEYS = ("iterations", "evaluation", "model_params", "reward_node", "sim", "extra_nodes")

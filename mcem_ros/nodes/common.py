@@ -146,10 +146,29 @@ def settings_values(node: Node, names: Iterable[str]) -> dict:
     return out
 
 
+def declare_task(node: Node, description: str, default: str = "mdp2d") -> Any:
+    """The `task` parameter and the task's model parameters (a gym env), declared; the task
+    (mcem_ros.learning.tasks.Task) they make."""
+    from mcem_ros.learning.tasks import TASK_PARAMETERS, TASKS, get_task
+    name = declare(node, "task", default, description, choices=TASKS)
+    params = {p: declare(node, p, d, desc) for p, d, desc in TASK_PARAMETERS.get(name, ())}
+    try:
+        return get_task(name, **params)
+    except ValueError as exc:
+        raise ParameterError(f"{node.get_name()}: parameter {exc}") from None
+
+
+def _task_parameters() -> set:
+    """Names of every task's model parameters: a `/**` section gives them to every node."""
+    from mcem_ros.learning.tasks import TASK_PARAMETERS
+    return {p for params in TASK_PARAMETERS.values() for p, _, _ in params}
+
+
 def check_overrides(node: Node) -> None:
-    """Reject parameters given to ``node`` (file or command line) that it does not declare."""
+    """Reject parameters given to ``node`` (file or command line) that it does not declare
+    (the task's model parameters, shared by all nodes, excepted)."""
     declared = set(node._parameters)
-    unknown = sorted(set(node._parameter_overrides) - declared - _BUILTIN_PARAMETERS)
+    unknown = sorted(set(node._parameter_overrides) - declared - _BUILTIN_PARAMETERS - _task_parameters())
     if unknown:
         name = unknown[0]
         close = difflib.get_close_matches(name, sorted(declared), n=1)

@@ -28,12 +28,12 @@ from mcem_ros.control.runner import EpisodeRunner
 from mcem_ros.interfaces.msgs import (command_to_bytes, event_to_msg, policy_from_msg, reset_answer_from_msg,
                                       stamp_ns, state_from_bytes, step_to_bytes)
 from mcem_ros.nodes.common import (QOS_ASSIGNMENTS, QOS_LATCHED, QOS_RELIABLE, QOS_STEPS_OUT, ParameterError,
-                                   declare, declare_settings, settings_values, state_qos)
+                                   declare, declare_settings, declare_task, settings_values, state_qos)
 from mcem_ros.core.runscope import check_run_id
 from mcem_ros.control.supervisor import (IDLE, Command, EpisodeSupervisor, Event, Later, Log, PublishStep,
                                          SafeCommand, SendReset)
 from mcem_ros.learning.settings import box_settings
-from mcem_ros.learning.tasks import TASKS, as_vector, format_blocks, get_task, make_policy, parse_blocks
+from mcem_ros.learning.tasks import as_vector, format_blocks, make_policy, parse_blocks
 
 #: timer ticks kept for timing measurements
 TICKS_KEPT = 1 << 16
@@ -46,8 +46,7 @@ class Controller(Node):
 
     def __init__(self, **kwargs) -> None:
         super().__init__("controller", **kwargs)
-        task_name = declare(self, "task", "mdp2d", "task whose defaults apply", choices=TASKS)
-        task = get_task(task_name)
+        task = declare_task(self, "task whose defaults apply")
         model = task.make_model()
         obs_dim = declare(self, "obs_dim", int(model.obs_dim), "length of state.x", lo=1, hi=10000)
         blocks = parse_blocks(declare(self, "features", format_blocks(task.blocks),

@@ -22,9 +22,9 @@ from mcem_ros.control.dispatch import Assign, Dispatcher, Links, Lost, Resend, W
 from mcem_ros.control.recorded import RecordedGate
 from mcem_ros.core.runscope import RunScope
 from mcem_ros.interfaces.msgs import policy_to_msg, reward_from_bytes, stats_to_msg, step_from_bytes
-from mcem_ros.learning.tasks import TASKS, format_blocks, get_task, make_policy, parse_blocks
+from mcem_ros.learning.tasks import format_blocks, make_policy, parse_blocks
 from mcem_ros.nodes.common import (QOS_HISTORY, QOS_LATCHED, QOS_STEPS, QOS_STEPS_OUT, ParameterError,
-                                   check_overrides, declare, declare_settings, settings_values,
+                                   check_overrides, declare, declare_settings, declare_task, settings_values,
                                    warn_once)
 
 
@@ -64,7 +64,7 @@ class LearnerNode(Node):
 
     def __init__(self, **kwargs) -> None:
         super().__init__("learner", **kwargs)
-        task = get_task(declare(self, "task", "mdp2d", "task whose defaults apply", choices=TASKS))
+        task = declare_task(self, "task whose defaults apply")
         obs_dim = declare(self, "obs_dim", int(task.make_model().obs_dim), "length of state.x",
                           lo=1, hi=10000)
         blocks = parse_blocks(declare(self, "features", format_blocks(task.blocks),

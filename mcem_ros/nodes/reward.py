@@ -12,9 +12,8 @@ from rclpy.node import Node
 
 from mcem_msgs.msg import Reward, StateVector
 from mcem_ros.interfaces.msgs import reward_to_bytes, stamp_ns
-from mcem_ros.nodes.common import (QOS_STEPS_OUT, declare, declare_run_scope, finite, run_node,
-                                   state_qos)
-from mcem_ros.learning.tasks import TASKS, get_task
+from mcem_ros.nodes.common import (QOS_STEPS_OUT, ParameterError, declare, declare_run_scope, declare_task,
+                                   finite, run_node, state_qos)
 
 
 class RewardNode(Node):
@@ -22,8 +21,12 @@ class RewardNode(Node):
 
     def __init__(self, **kwargs) -> None:
         super().__init__("reward", **kwargs)
-        self.model = get_task(declare(self, "task", "mdp2d", "task whose reward applies",
-                                      choices=TASKS)).make_model()
+        task = declare_task(self, "task whose reward applies")
+        self.model = task.make_model()
+        if hasattr(self.model, "transition_reward"):
+            raise ParameterError(f"reward: task '{task.name}' has no reward of a state (a gymnasium "
+                                 f"env rewards each transition): its driver publishes `reward` "
+                                 f"(gym_sim: publish_reward true)")
         qos = declare(self, "state_qos", "reliable", "QoS of the state subscription",
                       choices=("reliable", "sensor_data"))
         self.scope = declare_run_scope(self, "reward only this run's states ('' = every state)")

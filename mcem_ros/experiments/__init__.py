@@ -11,11 +11,12 @@ from __future__ import annotations
 
 from typing import Any
 
-EXPERIMENTS = ("mdp2d", "helicopter", "robba", "robba_estimated")
+EXPERIMENTS = ("mdp2d", "helicopter", "robba", "robba_estimated", "gym")
 
 
 def get_experiment(name: str, **settings: Any):
-    """The experiment ``name`` (mdp2d, helicopter, robba, robba_estimated) with settings overriding its defaults."""
+    """The experiment ``name`` (mdp2d, helicopter, robba, robba_estimated, gym) with settings overriding its
+    defaults."""
     if name == "mdp2d":
         from mcem_ros.experiments.mdp2d import MDP2DExperiment
         return MDP2DExperiment(**settings)
@@ -28,4 +29,7 @@ def get_experiment(name: str, **settings: Any):
     if name == "robba_estimated":
         from mcem_ros.experiments.robba_estimated import RobbaEstimatedExperiment
         return RobbaEstimatedExperiment(**settings)
+    if name == "gym":
+        from mcem_ros.experiments.gym import GymExperiment
+        return GymExperiment(**settings)
     raise ValueError(f"experiment {name!r}: allowed {', '.join(EXPERIMENTS)}")

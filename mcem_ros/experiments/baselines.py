@@ -2,7 +2,8 @@
 
 - CMA-ES (the ``cma`` package) over theta: each generation has ``popsize`` candidates, each
   evaluated by ``m`` deterministic episodes (eps = 0, noisy dynamics) of a fixed horizon, with
-  popsize * m = episodes per iteration of the EM methods; fitness = mean discounted return.
+  popsize * m = episodes per iteration of the EM methods; fitness = the mean of the
+  experiment's :meth:`~mcem_ros.experiments.common.Experiment.cma_fitness` (the discounted return).
 - PoWER with Kober's best-N importance sampling: the Learner with a FixedSchedule and best_n.
 """
 from __future__ import annotations
@@ -63,7 +64,7 @@ def run_cma(exp: "Experiment", method: Method, seed: int, iterations: int) -> Ru
                                           c["gamma"], rng, fns)
             timing.simulation += time.perf_counter() - t0
             t0 = time.perf_counter()
-            fitness = sums["r_disc"].reshape(popsize, m).mean(axis=1)
+            fitness = exp.cma_fitness(sums).reshape(popsize, m).mean(axis=1)
             es.tell(list(cands), list(-fitness))  # cma minimizes
             timing.update += time.perf_counter() - t0
             row.update(exp.learning_metrics(sums))

@@ -1,4 +1,4 @@
-"""`mcem experiment {mdp2d,helicopter,robba}`: run a sweep, write CSV/JSON results and PNG plots."""
+"""`mcem experiment {mdp2d,helicopter,robba,robba_estimated,gym}`: run a sweep, write CSV/JSON results and PNG plots."""
 from __future__ import annotations
 
 import argparse

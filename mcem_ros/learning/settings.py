@@ -98,6 +98,10 @@ FIELDS: Tuple[Field, ...] = (
     _F("cma_horizon", "int", 0, "cma: horizon of every episode (0 = delta / (1 - delta))", 0, None),
 )
 _BY_NAME = {f.name: f for f in FIELDS}
+#: the paper's method where the defaults differ: eps fresh each step (eq 17), fixed sigma, no
+#: reuse, the paper's W_it and episode lengths
+PAPER: Dict[str, Any] = {"exploration": "step", "sigma_adaptation": "none", "reuse_iterations": 0,
+                         "absorbing_terminal": False, "importance": "standard", "metric": "phi"}
 
 
 def field_table() -> List[Dict[str, Any]]:
@@ -198,9 +202,7 @@ class LearnerSettings:
     @classmethod
     def paper(cls, **overrides: Any) -> "LearnerSettings":
         """The paper's method: eps fresh each step, fixed sigma, no reuse (give sigma)."""
-        base = {"exploration": "step", "sigma_adaptation": "none", "reuse_iterations": 0,
-                "absorbing_terminal": False, "importance": "standard", "metric": "phi"}
-        return cls.from_params({**base, **overrides}, section=None)
+        return cls.from_params({**PAPER, **overrides}, section=None)
 
     def replace(self, **changes: Any) -> "LearnerSettings":
         return LearnerSettings.from_params({**self.values, **changes}, section=None)
@@ -318,6 +320,6 @@ def learner_settings(params: Mapping[str, Any], task: Any) -> LearnerSettings:
     return LearnerSettings.from_params(given, section=None, defaults=task_defaults(task))
 
 
-__all__ = ["Field", "FIELDS", "field_table", "LearnerSettings", "box_settings", "build_learner", "learner_settings",
-           "open_learner",
+__all__ = ["Field", "FIELDS", "PAPER", "field_table", "LearnerSettings", "box_settings", "build_learner",
+           "learner_settings", "open_learner",
            "task_defaults"]

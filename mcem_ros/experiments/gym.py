@@ -1,0 +1,108 @@
+"""A gymnasium env (`--set env=InvertedPendulum-v5`, default): MCEM with the paper's settings
+and with the new defaults against CMA-ES, at equal episodes, from theta0 = 0.
+
+The controller is linear in every observation plus a constant per action (task `gym`). Each
+theta_k is evaluated deterministically (eps = 0) on ``eval_runs`` episodes of ``eval_horizon``
+steps with the same env seeds as `mcem run`'s value column (:func:`evaluate`, seed 12345): the
+undiscounted return (InvertedPendulum: the steps survived). A method reaches the threshold at
+the first theta_k whose every evaluation run returns at least ``threshold``. CMA-ES scores each
+candidate by its undiscounted return over ``cma_horizon`` steps.
+"""
+from __future__ import annotations
+
+from typing import Any, Dict, List, Optional, Sequence
+
+import numpy as np
+
+from mcem_ros.experiments.baselines import cma_method
+from mcem_ros.experiments.common import Experiment
+from mcem_ros.experiments.results import Method, RunResult, new_defaults_method
+from mcem_ros.experiments.tables import stats
+from mcem_ros.learning.rollout import deterministic_episodes
+
+#: the env seeds of every evaluation, as `mcem run` draws them (its Evaluator's seed)
+EVAL_SEED = 12345
+
+
+class GymExperiment(Experiment):
+    name = "gym"
+    task = "gym"
+    default_seeds = 5
+    default_iterations = 15
+    primary_metric = "value"
+    summary_metrics = ("min_return",)
+
+    def defaults(self) -> Dict[str, Any]:
+        from mcem_ros.learning.tasks import GYM_GAMMA, GYM_SIGMA, TASK_PARAMETERS
+        env = {name: default for name, default, _ in TASK_PARAMETERS["gym"]}
+        return {**env, "max_steps": None, "gamma": GYM_GAMMA, "delta": 0.998, "sigma": GYM_SIGMA,
+                "episodes_per_iteration": 20, "max_horizon": 1000, "eval_runs": 5,
+                "eval_horizon": 1000, "threshold": 1000.0, "cma_popsize": 10, "cma_horizon": 1000,
+                "reward_transform": "none", "reward_shift": 0.0, "reward_scale": 1.0,
+                "sigma_adaptation": "power", "reuse_iterations": 2}
+
+    def gym_task(self):
+        from mcem_ros.learning.tasks import get_task
+        return get_task("gym", env=self.config["env"], env_kwargs=self.config["env_kwargs"])
+
+    def make_model(self):
+        return self.gym_task().make_model(max_steps=self.config["max_steps"])
+
+    def make_policy(self):
+        from mcem_ros.learning.tasks import make_policy
+        return make_policy(self.gym_task().blocks, self.model.obs_dim)
+
+    def _learning(self) -> Dict[str, Any]:
+        """Settings every EM method shares: sigma from the zero start and the reward transform."""
+        c = self.config
+        return {"sigma": [float(c["sigma"])], "reward_transform": c["reward_transform"],
+                "reward_shift": float(c["reward_shift"]), "reward_scale": float(c["reward_scale"])}
+
+    def methods(self) -> List[Method]:
+        from mcem_ros.learning.settings import PAPER
+        c = self.config
+        return [Method("mcem", f"MCEM (paper: eps per step, sigma {c['sigma']:g} fixed)", "em",
+                       settings={**PAPER, **self._learning()}),
+                new_defaults_method({**self._learning(), "sigma_adaptation": c["sigma_adaptation"],
+                                     "reuse_iterations": int(c["reuse_iterations"])}),
+                cma_method()]
+
+    def theta0(self, seed: int) -> np.ndarray:
+        """theta0 = 0 (the task's), for every seed."""
+        return np.asarray(self.gym_task().theta0, dtype=float)
+
+    def cma_fitness(self, sums: Dict[str, np.ndarray]) -> np.ndarray:
+        """A candidate's undiscounted return over cma_horizon steps."""
+        return sums["r_sum"]
+
+    def evaluate_theta(self, theta: np.ndarray, seed: int, iteration: int) -> Dict[str, float]:
+        c = self.config
+        runs = int(c["eval_runs"])
+        s = deterministic_episodes(self.model, self.policy, np.repeat(theta[None, :], runs, axis=0),
+                                   int(c["eval_horizon"]), 1.0, np.random.default_rng(EVAL_SEED),
+                                   {"r": None})
+        returns = s["r_sum"]
+        return {"value": float(np.mean(returns)), "min_return": float(np.min(returns)),
+                "reached": int(np.all(returns >= float(c["threshold"])))}
+
+    def episodes_to_threshold(self, run: RunResult) -> Optional[int]:
+        """Episodes spent before the first theta_k that reaches the threshold (None: never)."""
+        for row in run.rows:
+            if row.get("reached") == 1:
+                return int(row["episodes"])
+        return None
+
+    def claims(self, results: Sequence[RunResult]) -> Dict[str, Any]:
+        out: Dict[str, Any] = {"threshold": float(self.config["threshold"]),
+                               "eval_runs": int(self.config["eval_runs"])}
+        for key in dict.fromkeys(r.method for r in results):
+            runs = [r for r in results if r.method == key]
+            eps = [self.episodes_to_threshold(r) for r in runs]
+            out[key] = {"episodes_to_threshold": eps, "reached": int(sum(e is not None for e in eps)),
+                        "final_value": stats([r.rows[-1]["value"] for r in runs])}
+        return {"threshold": out}
+
+    def plots(self):
+        c = self.config
+        return [("value", "gym.png", f"{c['env']}: return of the deterministic theta_k "
+                 f"({c['eval_runs']} x {c['eval_horizon']} steps)", "return")]

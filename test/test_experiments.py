@@ -133,3 +133,27 @@ def test_report_prints_the_table_of_a_finished_sweep():
                          capture_output=True, text=True, timeout=120)
     assert out.returncode == 0, out.stderr
     assert out.stdout.startswith("| method | start |") and "MCEM (new defaults)" in out.stdout
+
+
+def test_gym_experiment_on_a_tiny_budget(tmp_path, capsys):
+    """`mcem experiment gym --set env=...`: every method from theta0 = 0 at equal episodes, the
+    episodes to the threshold per method and seed, seeds from --first-seed; a bad env is one
+    line and exit code 2."""
+    from mcem_ros.cli import main
+    out = tmp_path / "gym"
+    sets = ["env=MountainCarContinuous-v0", "eval_runs=2", "eval_horizon=60", "cma_horizon=60",
+            "max_horizon=60", "reward_transform=clip", "threshold=-0.5"]
+    rc = main(["experiment", "gym", "--seeds", "1", "--first-seed", "3", "--iterations", "2",
+               "--out", str(out), "--quiet"] + [a for s in sets for a in ("--set", s)])
+    assert rc == 0
+    rows = list(csv.DictReader(open(out / "results.csv")))
+    assert {(r["method"], r["seed"]) for r in rows} == {("mcem", "3"), ("mcem_new", "3"), ("cma", "3")}
+    assert all(float(r["theta0"]) == 0.0 for r in rows if r["iteration"] == "0")
+    assert {r["episodes"] for r in rows if r["iteration"] == "2"} == {"20"}
+    summary = json.load(open(out / "summary.json"))
+    claims = summary["threshold"]
+    # theta0 = 0 pushes nothing: a return of 0 >= -0.5, reached before any episode
+    assert all(claims[m]["episodes_to_threshold"] == [0] for m in ("mcem", "mcem_new", "cma"))
+    assert main(["experiment", "gym", "--set", "env=CartPole-v1", "--quiet"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err[-1].startswith("mcem experiment: error: env 'CartPole-v1': action space Discrete(2)")

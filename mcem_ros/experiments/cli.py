@@ -19,6 +19,8 @@ def add_commands(subparsers: "argparse._SubParsersAction[Any]") -> None:
         description="Run every method over seeds; write results.csv, summary.json and PNG plots.")
     p.add_argument("name", choices=EXPERIMENTS)
     p.add_argument("--seeds", type=int, default=None, help="number of seeds 0..N-1 (default: per experiment)")
+    p.add_argument("--first-seed", type=int, default=0, metavar="K",
+                   help="seeds K..K+N-1 instead (e.g. other seeds than those settings were tuned on)")
     p.add_argument("--iterations", type=int, default=None, help="EM iterations per run (default: per experiment)")
     p.add_argument("--out", default=None, help="output folder (default docs/results/<name>)")
     p.add_argument("--workers", type=int, default=1, help="processes over runs (default 1)")
@@ -60,6 +62,7 @@ def run_experiment(args: argparse.Namespace) -> int:
         iterations = exp.default_iterations if args.iterations is None else args.iterations
         check_int("--seeds", seeds, 1)
         check_int("--iterations", iterations, 1)
+        check_int("--first-seed", args.first_seed, 0)
         if args.workers < 1:
             raise ValueError(f"--workers must be an integer >= 1, got {args.workers}")
         methods = [m.strip() for m in args.methods.split(",")] if args.methods else None
@@ -73,7 +76,8 @@ def run_experiment(args: argparse.Namespace) -> int:
         print(f"mcem experiment: error: {exc}", file=sys.stderr)
         return 2
     t0 = time.perf_counter()
-    summary = run_and_write(exp, list(range(seeds)), iterations, out, methods, args.workers,
+    summary = run_and_write(exp, list(range(args.first_seed, args.first_seed + seeds)), iterations, out,
+                            methods, args.workers,
                             progress=not args.quiet)
     summary_line = {k: v["final"]["mean"] for k, v in summary["final"].items()}
     print(f"{args.name}: {seeds} seeds x {iterations} iterations in {time.perf_counter() - t0:.1f} s "

@@ -28,18 +28,23 @@ class GymExperiment(Experiment):
     name = "gym"
     task = "gym"
     default_seeds = 5
-    default_iterations = 15
+    default_iterations = 30
     primary_metric = "value"
     summary_metrics = ("min_return",)
 
     def defaults(self) -> Dict[str, Any]:
         from mcem_ros.learning.tasks import GYM_GAMMA, GYM_SIGMA, TASK_PARAMETERS
         env = {name: default for name, default, _ in TASK_PARAMETERS["gym"]}
-        return {**env, "max_steps": None, "gamma": GYM_GAMMA, "delta": 0.998, "sigma": GYM_SIGMA,
-                "episodes_per_iteration": 20, "max_horizon": 1000, "eval_runs": 5,
+        return {**env, "max_steps": None, "gamma": GYM_GAMMA, "delta": 0.999, "sigma": GYM_SIGMA,
+                "episodes_per_iteration": 10, "max_horizon": 1000, "eval_runs": 5,
                 "eval_horizon": 1000, "threshold": 1000.0, "cma_popsize": 10, "cma_horizon": 1000,
                 "reward_transform": "none", "reward_shift": 0.0, "reward_scale": 1.0,
-                "sigma_adaptation": "power", "reuse_iterations": 2}
+                "sigma_adaptation": "power", "reuse_iterations": 2, "shared_horizon": True,
+                "sigma_bounds": [0.1, 3.0], "sigma_pool": 0, "best_n": 0}
+
+    def __init__(self, **overrides: Any) -> None:
+        super().__init__(**overrides)
+        self.gym_task()  # a bad env is refused here, in one line
 
     def gym_task(self):
         from mcem_ros.learning.tasks import get_task
@@ -63,8 +68,11 @@ class GymExperiment(Experiment):
         c = self.config
         return [Method("mcem", f"MCEM (paper: eps per step, sigma {c['sigma']:g} fixed)", "em",
                        settings={**PAPER, **self._learning()}),
-                new_defaults_method({**self._learning(), "sigma_adaptation": c["sigma_adaptation"],
-                                     "reuse_iterations": int(c["reuse_iterations"])}),
+                new_defaults_method({**self._learning(), "shared_horizon": bool(c["shared_horizon"]),
+                                     "sigma_adaptation": c["sigma_adaptation"],
+                                     "reuse_iterations": int(c["reuse_iterations"]),
+                                     "sigma_bounds": list(c["sigma_bounds"]), "sigma_pool": int(c["sigma_pool"]),
+                                     "best_n": int(c["best_n"])}),
                 cma_method()]
 
     def theta0(self, seed: int) -> np.ndarray:

@@ -321,5 +321,4 @@ def learner_settings(params: Mapping[str, Any], task: Any) -> LearnerSettings:
 
 
 __all__ = ["Field", "FIELDS", "PAPER", "field_table", "LearnerSettings", "box_settings", "build_learner",
-           "learner_settings", "open_learner",
-           "task_defaults"]
+           "learner_settings", "open_learner", "task_defaults"]

@@ -73,9 +73,10 @@ def _helicopter_theta0() -> Tuple[float, ...]:
     return tuple(float(v) for v in helicopter.competition_theta())
 
 
-#: the gym task's learning defaults, chosen by measurement (docs/results.md): exploration from a
-#: zero start (theta0 = 0 has no scale for sigma_relative) and a discount for 1000-step episodes
-GYM_SIGMA, GYM_GAMMA = 1.0, 0.995
+#: the gym task's learning defaults, chosen by measurement on InvertedPendulum-v5
+#: (docs/results.md): exploration from a zero start (theta0 = 0 gives sigma_relative no scale)
+#: and a discount that still tells 500 from 1000 steps survived (gamma^t at t = 1000: 0.14)
+GYM_SIGMA, GYM_GAMMA = 2.0, 0.998
 
 #: per task, the model parameters that decide its spaces, and so its features and theta0:
 #: (name, default, description); every node of the task declares them (a `/**` section of a

@@ -1,0 +1,44 @@
+# gymnasium's classic-control MountainCarContinuous-v0 (no MuJoCo) behind gym_sim, learned from
+# theta0 = 0. Nodes read their section with
+#   ros2 run mcem_ros <node> --ros-args --params-file config/gym_mountain_car.yaml
+# `mcem run config/gym_mountain_car.yaml` starts all of them (settings of the run: mcem_run).
+# x = [position, velocity], u = force in [-1, 1]; reward -0.1 u^2 per step and +100 on reaching
+# the flag at position 0.45 ('terminated'), at most 999 steps ('time limit'). A linear policy
+# solves it by pushing with the velocity (gymnasium calls a return of 90 solved).
+/**:
+  ros__parameters:
+    task: gym
+    env: MountainCarContinuous-v0
+learner:
+  ros__parameters:
+    # New defaults as for InvertedPendulum-v5 (docs/results.md, gymnasium); the rewards are
+    # made >= 0 by clipping (max(r, 0)): the flag's reward remains, a rare event as in the
+    # paper's 2-D MDP.
+    exploration: episode
+    sigma: [2.0]
+    sigma_adaptation: power
+    shared_horizon: true
+    reuse_iterations: 2
+    reward_transform: clip
+    algorithm: mcem
+    gamma: 0.998
+    delta: 0.999
+    max_horizon: 999
+    episodes_per_iteration: 10
+    run_seed: 1
+controller:
+  ros__parameters:
+    mode: lockstep
+    state_timeout: 2.0
+gym_sim:
+  ros__parameters:
+    mode: lockstep
+recorder:
+  ros__parameters:
+    chunk_kib: 256
+mcem_run:
+  ros__parameters:
+    iterations: 10
+    # value of each deterministic theta: the env's return over 999 steps (5 runs)
+    evaluation: {runs: 5, horizon: 999, gamma: 1.0}
+    model_params: [env, env_kwargs, max_steps]

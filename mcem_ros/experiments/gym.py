@@ -29,7 +29,6 @@ class GymExperiment(Experiment):
     task = "gym"
     default_seeds = 5
     default_iterations = 30
-    primary_metric = "value"
     summary_metrics = ("min_return",)
 
     def defaults(self) -> Dict[str, Any]:

@@ -147,3 +147,14 @@ def test_recorded_run_gives_the_live_update_bit_for_bit(tmp_path):
     it = offline_updates(rec.episodes, settings_from_config(cfg, obs_dim=2))[0]
     assert live.updated and it.updated
     assert it.theta.tobytes() == live.theta.tobytes()
+
+
+def test_settings_of_a_gym_config_fit_its_env():
+    """`mcem offline --config config/gym_*.yaml` builds the controller of the config's env."""
+    from conftest import REPO
+    from mcem_ros.bag.offline import settings_from_config
+    car = settings_from_config(REPO / "config" / "gym_mountain_car.yaml", 2)
+    assert car.policy.n_theta == 3 and car.theta0.tolist() == [0.0] * 3
+    assert car.reward_transform.name == "clip"
+    pend = settings_from_config(REPO / "config" / "gym_inverted_pendulum.yaml", 4)
+    assert pend.policy.n_theta == 5 and pend.sigma.tolist() == [2.0] * 5

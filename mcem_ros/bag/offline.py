@@ -69,11 +69,11 @@ def settings_from_config(config: Path | str | Mapping[str, Any], obs_dim: int,
     (the `/**` section merged in, the task's defaults); ``theta`` overrides theta0.
     """
     from mcem_ros.core.config import load_config, node_params
-    from mcem_ros.learning.tasks import format_blocks, get_task, make_policy, parse_blocks
+    from mcem_ros.learning.tasks import format_blocks, make_policy, parse_blocks, task_of
 
     cfg = load_config(config) if isinstance(config, (str, Path)) else dict(config)
     p = node_params(cfg, "learner")
-    task = get_task(str(p.get("task", "mdp2d")))
+    task = task_of(str(p.get("task", "mdp2d")), p)
     policy = make_policy(parse_blocks(p.get("features", format_blocks(task.blocks))), obs_dim)
     settings = learner_settings(p, task)
     if settings.values["algorithm"] == "cma":

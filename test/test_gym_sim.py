@@ -114,3 +114,22 @@ def test_the_nodes_take_the_env_of_a_shared_section(tmp_path):
             n.destroy_node()
     finally:
         ctx.try_shutdown()
+
+
+@pytest.mark.parametrize("config", sorted((REPO / "config").glob("gym_*.yaml")), ids=lambda p: p.stem)
+def test_every_gym_config_builds_its_env_and_learner(config, tmp_path):
+    """Each shipped gym config: its env, a learner from theta0 = 0 that explores (sigma > 0),
+    and the evaluation of `mcem run` over the env's episode length."""
+    from mcem_ros.app.run import Evaluator
+    args = argparse.Namespace(config=str(config), iterations=None, workers=1, processes=False,
+                              out=str(tmp_path / "run"), algorithm=None, horizon=None, seed=None, set=[],
+                              no_bag=True, executor="events", quiet=True, resume=None, bags=None)
+    opts = RunOptions.from_args(args)
+    ev = Evaluator(opts)
+    assert ev.model.env_id == load_config(config)["_common"]["env"]
+    assert not ev.theta0.any() and ev.runs == 5 and ev.gamma == 1.0
+    _, model, policy = _batch(config, 0)
+    params = load_config(config)["learner"]
+    task = task_of("gym", params)
+    learner = build_learner(learner_settings(params, task), policy, theta0=list(task.theta0))
+    assert learner.sigma.min() >= 1.0 and policy.n_theta == (model.obs_dim + 1) * model.action_dim

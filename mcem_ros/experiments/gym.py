@@ -38,7 +38,8 @@ class GymExperiment(Experiment):
                 "episodes_per_iteration": 10, "max_horizon": 1000, "eval_runs": 5,
                 "eval_horizon": 1000, "threshold": 1000.0, "cma_popsize": 10, "cma_horizon": 1000,
                 "reward_transform": "none", "reward_shift": 0.0, "reward_scale": 1.0,
-                "sigma_adaptation": "power", "reuse_iterations": 2, "shared_horizon": True,
+                "exploration": "episode", "sigma_adaptation": "power", "reuse_iterations": 2,
+                "shared_horizon": True,
                 "sigma_bounds": [0.1, 3.0], "sigma_pool": 0, "best_n": 0}
 
     def __init__(self, **overrides: Any) -> None:
@@ -68,6 +69,7 @@ class GymExperiment(Experiment):
         return [Method("mcem", f"MCEM (paper: eps per step, sigma {c['sigma']:g} fixed)", "em",
                        settings={**PAPER, **self._learning()}),
                 new_defaults_method({**self._learning(), "shared_horizon": bool(c["shared_horizon"]),
+                                     "exploration": c["exploration"],
                                      "sigma_adaptation": c["sigma_adaptation"],
                                      "reuse_iterations": int(c["reuse_iterations"]),
                                      "sigma_bounds": list(c["sigma_bounds"]), "sigma_pool": int(c["sigma_pool"]),

@@ -1,0 +1,44 @@
+# MuJoCo Swimmer-v5 (gymnasium) behind gym_sim, learned from theta0 = 0: a harder task that
+# linear policies solve (ARS, Mania et al. 2018: a return of 325 over 1000 steps). Nodes read
+# their section with
+#   ros2 run mcem_ros <node> --ros-args --params-file config/gym_swimmer.yaml
+# `mcem run config/gym_swimmer.yaml` starts all of them (settings of the run: mcem_run).
+# x = 8 joint angles and velocities (the position is not observed), u = 2 joint torques in
+# [-1, 1]; reward the forward speed minus 1e-4 |u|^2 per step; 1000 steps, no other end.
+/**:
+  ros__parameters:
+    task: gym
+    env: Swimmer-v5
+learner:
+  ros__parameters:
+    # New defaults with the gym settings of config/gym_inverted_pendulum.yaml; sigma 1 for
+    # torques in [-1, 1]; the rewards are made >= 0 by clipping (max(r, 0): forward progress
+    # counts, going backwards counts as standing still)
+    exploration: episode
+    sigma: [1.0]
+    sigma_adaptation: power
+    shared_horizon: true
+    reuse_iterations: 2
+    reward_transform: clip
+    algorithm: mcem
+    gamma: 0.998
+    delta: 0.999
+    max_horizon: 1000
+    episodes_per_iteration: 10
+    run_seed: 1
+controller:
+  ros__parameters:
+    mode: lockstep
+    state_timeout: 2.0
+gym_sim:
+  ros__parameters:
+    mode: lockstep
+recorder:
+  ros__parameters:
+    chunk_kib: 256
+mcem_run:
+  ros__parameters:
+    iterations: 30                 # 300 episodes
+    # value of each deterministic theta: the env's return of 5 runs of 1000 steps
+    evaluation: {runs: 5, horizon: 1000, gamma: 1.0}
+    model_params: [env, env_kwargs, max_steps]

@@ -133,3 +133,14 @@ def test_every_gym_config_builds_its_env_and_learner(config, tmp_path):
     task = task_of("gym", params)
     learner = build_learner(learner_settings(params, task), policy, theta0=list(task.theta0))
     assert learner.sigma.min() >= 1.0 and policy.n_theta == (model.obs_dim + 1) * model.action_dim
+
+
+def test_mcem_run_refuses_a_config_of_a_discrete_env_in_one_line(tmp_path):
+    bad = tmp_path / "bad.yaml"
+    bad.write_text(PENDULUM.read_text().replace("env: InvertedPendulum-v5", "env: CartPole-v1"))
+    out = subprocess.run([sys.executable, "-m", "mcem_ros.cli", "run", str(bad), "--out", str(tmp_path / "run")],
+                         capture_output=True, text=True, timeout=120, cwd=REPO)
+    assert out.returncode == 2
+    assert out.stderr.strip() == ("mcem run: error: env 'CartPole-v1': action space Discrete(2) is not a 1-D "
+                                  "Box; the stack runs envs with Box observation and action spaces")
+    assert not (tmp_path / "run").exists()

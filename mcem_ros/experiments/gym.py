@@ -113,5 +113,5 @@ class GymExperiment(Experiment):
 
     def plots(self):
         c = self.config
-        return [("value", "gym.png", f"{c['env']}: return of the deterministic theta_k "
-                 f"({c['eval_runs']} x {c['eval_horizon']} steps)", "return")]
+        return [("value", "gym.png", f"{c['env']}: return of theta_k, {c['eval_runs']} x "
+                 f"{c['eval_horizon']} steps", "return (eps = 0)")]

@@ -11,14 +11,19 @@
     env: MountainCarContinuous-v0
 learner:
   ros__parameters:
-    # New defaults as for InvertedPendulum-v5 (docs/results.md, gymnasium); the rewards are
-    # made >= 0 by clipping (max(r, 0)): the flag's reward remains, a rare event as in the
-    # paper's 2-D MDP.
-    exploration: episode
+    # The paper's method, which measured best here (docs/results.md, gymnasium: 5/5 seeds at a
+    # return >= 90 within 10-80 episodes, the new defaults 0/5 within 100): eps fresh each step
+    # (eq 17) with a fixed sigma 2 from the zero start, no reuse, the paper's W_it, one T per
+    # episode. The rewards are made >= 0 by clipping (max(r, 0)): the flag's reward remains,
+    # a rare event as in the paper's 2-D MDP.
+    exploration: step
     sigma: [2.0]
-    sigma_adaptation: power
-    shared_horizon: true
-    reuse_iterations: 2
+    sigma_adaptation: none
+    reuse_iterations: 0
+    importance: standard
+    metric: phi
+    absorbing_terminal: false
+    shared_horizon: false
     reward_transform: clip
     algorithm: mcem
     gamma: 0.998

@@ -34,6 +34,9 @@ controller:
   ros__parameters:
     mode: lockstep
     state_timeout: 2.0
+    # theta_bounds: [lo_0, hi_0, ...]: the box every theta must lie in (not set = theta0 +- 10
+    # max(|theta0|, sigma0) = +-20 here, from theta0 = 0 and sigma 2);
+    # max_theta_step: the largest change from the last accepted theta. See docs/security.md
 gym_sim:
   ros__parameters:
     mode: lockstep

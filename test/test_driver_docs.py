@@ -8,7 +8,7 @@ from conftest import REPO, wait_for
 from mcem_ros.learning.learner import Learner
 
 DOCS = REPO / "docs" / "robot.md"
-DIMS = ["obs_dim:=2", "features:=['0 1 const']"]
+DIMS = ["obs_dim:=2", "features:=['0 1 const']", "theta_bounds:=[-10.0, 10.0, -10.0, 10.0, -10.0, 10.0]"]
 
 
 def example_driver() -> str:

@@ -29,7 +29,7 @@ from mcem_ros.core.names import check_remap, driver_name, namespace, namespaces,
 from mcem_ros.core.runscope import new_run_id
 from mcem_ros.learning.bounds import ThetaBounds
 from mcem_ros.learning.robot import RobotSpec, robot_spec
-from mcem_ros.learning.tasks import CUSTOM, format_blocks, get_task, make_policy
+from mcem_ros.learning.tasks import CUSTOM, format_blocks, get_task, make_policy, task_of
 
 #: what a resumed run may change; everything else is the run's own
 RESUME_FLAGS = ("iterations", "workers", "ns", "processes", "executor", "quiet", "no_bag", "bags", "live")
@@ -167,7 +167,7 @@ class RunOptions:
         if node_params(self.cfg, "learner").get("wait_recorded") is True and not self.record:
             raise ConfigError("learner.wait_recorded = true needs the recorder: drop --no-bag "
                               "(or set learner.wait_recorded=false)")
-        task = get_task(self.task)
+        task = task_of(self.task, node_params(self.cfg, "learner"))
         self.robot = robot_spec({s: node_params(self.cfg, s) for s in ("learner", "controller")}, task)
         self.driver = str(self.run.get("driver", "sim"))
         if self.driver not in ("sim", "external"):
@@ -194,8 +194,8 @@ class RunOptions:
         the config's value (the controller's or the learner's section; they may not differ),
         else the default box from the learner's theta0 and sigma0. ConfigError naming the field."""
         from mcem_ros.learning.settings import box_settings
-        task = get_task(self.task)
         lp, cp = node_params(self.cfg, "learner"), node_params(self.cfg, "controller")
+        task = task_of(self.task, lp)
         given = {}
         for k in BOUND_KEYS:
             a, b = cp.get(k), lp.get(k)
@@ -318,12 +318,13 @@ class Evaluator:
 
     def __init__(self, opts: RunOptions) -> None:
         from mcem_ros.learning.rollout import evaluate
-        task = get_task(opts.task)
         assert opts.robot is not None, "RunOptions.check() validates the robot first"
         lp = node_params(opts.cfg, "learner")
+        base = get_task(opts.task)
+        sim = node_params(opts.cfg, opts.run.get("sim", base.sim)) if base.sim else lp
+        task = task_of(opts.task, sim)
         self.model: Any = None
         if task.has_model:  # without a model (a robot of your own) there is no value
-            sim = node_params(opts.cfg, opts.run.get("sim", task.sim))
             kw = {k: sim[k] for k in opts.run.get("model_params", []) if k in sim}
             self.model = task.make_model(**kw)
         self.policy = make_policy(opts.robot.blocks, opts.robot.obs_dim)
@@ -348,7 +349,7 @@ def learning_summary(opts: RunOptions) -> str:
     """One line: the algorithm, how eps is drawn and how sigma is chosen and adapted."""
     from mcem_ros.learning.settings import learner_settings
     lp = node_params(opts.cfg, "learner")
-    task = get_task(opts.task)
+    task = task_of(opts.task, lp)
     if lp.get("algorithm") == "cma":
         return ("algorithm cma: CMA-ES over theta with deterministic episodes; its bags are "
                 "recorded, but cannot be reweighted for MCEM or `mcem offline`")

@@ -26,10 +26,10 @@ from mcem_ros.control.recorded import RecordedGate
 from mcem_ros.control.repeats import Repeats
 from mcem_ros.core.runscope import RunScope
 from mcem_ros.interfaces.msgs import policy_to_msg, reward_from_bytes, stats_to_msg, step_from_bytes
-from mcem_ros.learning.tasks import TASKS, format_blocks, get_task, make_policy, parse_blocks
+from mcem_ros.learning.tasks import format_blocks, make_policy, parse_blocks
 from mcem_ros.nodes.common import (QOS_HISTORY, QOS_LATCHED, QOS_STEPS, QOS_STEPS_OUT, ParameterError,
-                                   check_overrides, declare, declare_settings, publisher, settings_values,
-                                   subscription, warn_once)
+                                   check_overrides, declare, declare_settings, declare_task, publisher,
+                                   settings_values, subscription, warn_once)
 
 
 #: environment variable of the tests: SIGKILL this process right after the checkpoint of the
@@ -70,7 +70,7 @@ class LearnerNode(Node):
 
     def __init__(self, **kwargs) -> None:
         super().__init__("learner", **kwargs)
-        task = get_task(declare(self, "task", "mdp2d", "task whose defaults apply", choices=TASKS))
+        task = declare_task(self, "task whose defaults apply")
         obs_dim = declare(self, "obs_dim", int(task.make_model().obs_dim) if task.has_model else 0,
                           "length of state.x", lo=1, hi=10000)
         blocks = parse_blocks(declare(self, "features", format_blocks(task.blocks) or Parameter.Type.STRING_ARRAY,

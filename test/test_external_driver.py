@@ -83,9 +83,10 @@ def test_check_driver_flags_each_broken_driver(processes, tmp_path, broken, item
     assert "— fix: " in failed[item]
 
 
-@pytest.mark.parametrize("task", ["mdp2d", "helicopter", "robba"])
-def test_check_driver_passes_the_shipped_sims(processes, task):
-    config = REPO / "config" / f"{task}.yaml"
+@pytest.mark.parametrize("task,config", [("mdp2d", "mdp2d"), ("helicopter", "helicopter"), ("robba", "robba"),
+                                         ("gym", "gym_inverted_pendulum")])
+def test_check_driver_passes_the_shipped_sims(processes, task, config):
+    config = REPO / "config" / f"{config}.yaml"
     ns = _ns(task)
     sim = processes.python("-m", f"sim_nodes.{task}_sim", "--ros-args", "--params-file", str(config),
                            "-r", f"__ns:={ns}")

@@ -17,7 +17,7 @@ from mcem_ros.core.config import RUN_SECTION, ConfigError, load_config, node_par
 from mcem_ros.core.names import check_remap, driver_name, namespace
 from mcem_ros.core.runscope import new_run_id
 from mcem_ros.learning.robot import RobotSpec, robot_spec
-from mcem_ros.learning.tasks import CUSTOM, get_task
+from mcem_ros.learning.tasks import CUSTOM, task_of
 
 #: after the last command, how long rewards may still come in [s]
 REWARD_WAIT = 2.0
@@ -35,7 +35,7 @@ def check_driver(config: str, ns: Optional[str] = None, steps: int = 10, timeout
         raise ConfigError(f"--timeout must be in (0, 3600] s, got {timeout}")
     cfg = load_config(config)
     learner, ctrl, run = (node_params(cfg, s) for s in ("learner", "controller", RUN_SECTION))
-    task = get_task(str(learner.get("task", cfg.get("_common", {}).get("task", CUSTOM))))
+    task = task_of(str(learner.get("task", cfg.get("_common", {}).get("task", CUSTOM))), learner)
     robot = robot_spec({"learner": learner, "controller": ctrl}, task)
     worker = namespace("--ns", ns or "")
     remap = check_remap("mcem_run.remap", run.get("remap") or {}, 1)

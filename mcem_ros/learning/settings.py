@@ -302,9 +302,14 @@ def _open(params: Mapping[str, Any], task: Any, policy, checkpoint: str, run_id:
 
 
 def task_defaults(task: Any) -> Dict[str, Any]:
-    """The settings whose defaults depend on the task (mcem_ros.learning.tasks.Task)."""
-    return {"gamma": float(task.gamma), "theta0": [float(v) for v in task.theta0],
-            "sigma_relative": float(task.sigma_relative)}
+    """The settings whose defaults depend on the task (mcem_ros.learning.tasks.Task); a task
+    that starts from theta0 = 0 (gym) explores with its own sigma, since sigma_relative has no
+    scale there."""
+    d: Dict[str, Any] = {"gamma": float(task.gamma), "theta0": [float(v) for v in task.theta0],
+                         "sigma_relative": float(task.sigma_relative)}
+    if task.theta0 and not any(task.theta0) and task.sigma > 0:
+        d["sigma"] = [float(task.sigma)]
+    return d
 
 
 def box_settings(params: Mapping[str, Any], task: Any, where: str = "") -> LearnerSettings:

@@ -11,7 +11,7 @@ from __future__ import annotations
 
 from collections import Counter
 from dataclasses import dataclass
-from typing import Callable, Dict, List, Mapping, Optional, Protocol, Sequence, Set, Union
+from typing import Any, Callable, Dict, List, Mapping, Optional, Protocol, Sequence, Set, Union
 
 from mcem_ros.control.assembly import Dropped, DropKind
 from mcem_ros.control.contract import problem_hint
@@ -121,6 +121,23 @@ def no_progress_line(streak: Sequence[Dropped]) -> str:
     return f"{len(streak)} episodes in a row unusable: {what} — {problem_hint(top)}"
 
 
+#: the dispatcher's settings, as the learner node declares them: (name, default, description,
+#: lo, hi); :meth:`Dispatcher.from_params` takes their values
+PARAMETERS = (
+    ("workers", [""], "worker namespaces ('' = this node's)", None, None),
+    ("policy_subscribers", 1, "hand out episodes to a worker only when this many nodes subscribe "
+     "its policy (e.g. 2 = controller + recorder)", 0, 1000),
+    ("startup_grace", 1.0, "wait this long after a worker's publishers are matched before its "
+     "first episode, so that no early reward is lost [s]", 0.0, 60.0),
+    ("assignment_resend", 2.0, "publish an assignment again when its episode has not started "
+     "after this long [s]", 0.1, 3600.0),
+    ("start_timeout", 15.0, "with several workers, an assignment not started after this long is "
+     "taken back and handed to another worker [s]", 0.5, 86400.0),
+    ("max_unusable", MAX_UNUSABLE, "stop the run after this many episodes in a row aborted or not "
+     "usable (0 = never)", 0, 10**6),
+)
+
+
 class Dispatcher:
     """Hands the learner's episodes to workers and takes back what they lose.
 
@@ -154,6 +171,14 @@ class Dispatcher:
         self.streak: List[Dropped] = []  #: the episodes unusable since the last usable one
         self.unjudged: Set[int] = set()  #: episodes that ended, not yet told or given back
         self.stopped = ""  #: why the run stopped without making progress ('' = it did not)
+
+    @classmethod
+    def from_params(cls, learner: Asker, p: Mapping[str, Any], iterations: int = 0) -> "Dispatcher":
+        """The dispatcher of the values of :data:`PARAMETERS` in ``p``."""
+        return cls(list(p["workers"] or [""]), learner, start_timeout=float(p["start_timeout"]),
+                   resend_after=float(p["assignment_resend"]), startup_grace=float(p["startup_grace"]),
+                   policy_subscribers=int(p["policy_subscribers"]), iterations=iterations,
+                   max_unusable=int(p["max_unusable"]))
 
     @property
     def done(self) -> bool:

@@ -1,12 +1,11 @@
 """learner: hands out episodes, assembles them from topics, runs the MCEM / PoWER update.
 
 Per worker namespace ``w`` (parameter ``workers``; '' = this node's namespace) it publishes
-``w/policy`` (assignments, latched) and subscribes ``w/steps``, ``w/reward``, ``w/episode``.
-After every iteration it writes the checkpoint and publishes ``stats``; on start it resumes
-from the checkpoint when one exists. With ``wait_recorded`` it also subscribes ``w/recorded``
-and uses a finished episode only once the recorder acknowledged it there (it is in the bag).
-After ``max_unusable`` episodes in a row that were aborted or not usable it stops (exit code
-1) with one line naming the most frequent problem.
+``w/policy`` (assignments, latched) and subscribes ``w/steps``, ``w/reward``, ``w/episode``
+(and ``w/recorded`` with ``wait_recorded``: an episode is used once it is in the bag). After
+every iteration it writes the checkpoint and publishes ``stats``; on start it resumes from the
+checkpoint when one exists. After ``max_unusable`` unusable episodes in a row it stops (exit
+code 1) with one line naming the most frequent problem.
 """
 from __future__ import annotations
 
@@ -20,13 +19,14 @@ from rclpy.parameter import Parameter
 
 from mcem_msgs.msg import EpisodeEvent, IterationStats, PolicyParams, Reward, Step
 
-from mcem_ros.control.assembly import DropKind, EpisodeAssembler, StepRecord
-from mcem_ros.control.dispatch import MAX_UNUSABLE, Assign, Dispatcher, Links, Lost, Resend, Waiting, category
-from mcem_ros.control.recorded import RecordedGate
-from mcem_ros.control.repeats import Repeats
+from mcem_ros.control.assembly import StepRecord
+from mcem_ros.control import dispatch, intake
+from mcem_ros.control.dispatch import Assign, Dispatcher, Links, Lost, Resend, Waiting
+from mcem_ros.control.intake import EpisodeIntake
 from mcem_ros.core.runscope import RunScope
 from mcem_ros.interfaces.msgs import policy_to_msg, reward_from_bytes, stats_to_msg, step_from_bytes
 from mcem_ros.learning.tasks import format_blocks, make_policy, parse_blocks
+from mcem_ros.nodes.live import declare_live
 from mcem_ros.nodes.common import (QOS_HISTORY, QOS_LATCHED, QOS_STEPS, QOS_STEPS_OUT, ParameterError,
                                    check_overrides, declare, declare_settings, declare_task, publisher,
                                    settings_values, subscription, warn_once)
@@ -36,37 +36,22 @@ from mcem_ros.nodes.common import (QOS_HISTORY, QOS_LATCHED, QOS_STEPS, QOS_STEP
 #: iteration it names (before its stats are published)
 KILL_AFTER_CHECKPOINT = "MCEM_TEST_KILL_AFTER_CHECKPOINT"
 
-#: the node's own parameters (name, default, description, lo, hi); the learner's settings are
-#: mcem_ros.learning.settings.FIELDS
+#: the node's own parameters (name, default, description, lo, hi); those of the dispatcher and
+#: the intake are theirs, the learner's settings are mcem_ros.learning.settings.FIELDS
 NODE_PARAMETERS = (
     ("iterations", 0, "stop after this many iterations (0 = run on)", 0, 10**7),
     ("checkpoint", "", "checkpoint file, written after every iteration ('' = none)", None, None),
     ("resume", True, "resume from the checkpoint when it exists", None, None),
-    ("workers", [""], "worker namespaces ('' = this node's)", None, None),
-    ("reward_timeout", 5.0, "wait this long after an episode ends for its last rewards [s]", 0.01, 3600.0),
-    ("policy_subscribers", 1, "hand out episodes to a worker only when this many nodes subscribe "
-     "its policy (e.g. 2 = controller + recorder)", 0, 1000),
-    ("startup_grace", 1.0, "wait this long after a worker's publishers are matched before its "
-     "first episode, so that no early reward is lost [s]", 0.0, 60.0),
     ("reuse_bags", [""], "bags whose episodes seed the reuse buffer", None, None),
-    ("assignment_resend", 2.0, "publish an assignment again when its episode has not started "
-     "after this long [s]", 0.1, 3600.0),
-    ("start_timeout", 15.0, "with several workers, an assignment not started after this long is "
-     "taken back and handed to another worker [s]", 0.5, 86400.0),
-    ("max_unusable", MAX_UNUSABLE, "stop the run after this many episodes in a row aborted or not "
-     "usable (0 = never)", 0, 10**6),
     ("run_id", "", "identity of the run on every message ('' = the checkpoint's, else a new "
      "random one)", None, None),
-    ("wait_recorded", False, "use an episode only once the recorder acknowledges it on "
-     "`recorded` (it is in the bag); `mcem run` turns this on when it records", None, None),
-    ("recorded_timeout", 10.0, "with wait_recorded, an episode not acknowledged this long after "
-     "it finished runs again under its id [s]", 0.1, 3600.0),
-)
+) + dispatch.PARAMETERS + intake.PARAMETERS
 
 
 class LearnerNode(Node):
-    """Thin wiring around the learner (:mod:`mcem_ros.learning`), the episode assembler and the
-    worker bookkeeping (:class:`mcem_ros.control.dispatch.Dispatcher`)."""
+    """Thin wiring around the learner (:mod:`mcem_ros.learning`), the worker bookkeeping
+    (:class:`mcem_ros.control.dispatch.Dispatcher`) and the episodes' way to the learner
+    (:class:`mcem_ros.control.intake.EpisodeIntake`)."""
 
     def __init__(self, **kwargs) -> None:
         super().__init__("learner", **kwargs)
@@ -80,21 +65,13 @@ class LearnerNode(Node):
         p = {name: declare(self, name, default, desc, lo=lo, hi=hi)
              for name, default, desc, lo, hi in NODE_PARAMETERS}
         self.iterations, self.checkpoint = p["iterations"], p["checkpoint"]
-        from mcem_ros.nodes.live import port_as_string
-        port_as_string(self)  # -p live:=8765 is an integer
-        live = declare(self, "live", "", "serve the live view (foxglove-sdk WebSocket) on PORT "
-                       "(127.0.0.1) or HOST:PORT ('' = off)")
+        live = declare_live(self)
         self.core = self.open(task, p)
         self.run_id = self.core.run_id
         self.scope = RunScope(self.run_id, warn=warn_once(self))
         self.algorithm = str(self.get_parameter("algorithm").value)
-        self.assembler = EpisodeAssembler(p["reward_timeout"])
-        self.gate = RecordedGate(p["recorded_timeout"]) if p["wait_recorded"] else None
-        self.dispatch = Dispatcher(list(p["workers"] or [""]), self.core, start_timeout=p["start_timeout"],
-                                   resend_after=p["assignment_resend"], startup_grace=p["startup_grace"],
-                                   policy_subscribers=p["policy_subscribers"], iterations=self.iterations,
-                                   max_unusable=p["max_unusable"])
-        self.repeats = Repeats()  #: unusable episodes, logged per kind at most every 10 s with counts
+        self.dispatch = Dispatcher.from_params(self.core, p, self.iterations)
+        self.intake = EpisodeIntake.from_params(self.dispatch, p)
         self.failure = ""  #: why the run stopped without finishing ('' = it did not)
         self.stats_pub = publisher(self, IterationStats, "stats", QOS_HISTORY)
         self.pubs: Dict[str, Any] = {}  #: worker -> its `policy` publisher
@@ -114,7 +91,7 @@ class LearnerNode(Node):
                              QOS_STEPS, raw=True),
                 subscription(self, EpisodeEvent, pre + "episode",
                              lambda m, n=ns: self.on_event(n, m), QOS_STEPS)]
-            if self.gate is not None:  # no work for the worker until its recorder is there
+            if p["wait_recorded"]:  # no work for the worker until its recorder is there
                 self.subs[ns].append(subscription(
                     self, EpisodeEvent, pre + "recorded", lambda m, n=ns: self.on_recorded(n, m), QOS_STEPS))
         self.live = None
@@ -122,7 +99,6 @@ class LearnerNode(Node):
             from mcem_ros.nodes.live import LiveView
             self.live = LiveView.serve(self, live, task=task.name, blocks=blocks, obs_dim=obs_dim,
                                        workers=list(self.dispatch.workers))
-        self.results: List = []
         from rclpy.task import Future
         self.finished: Future[bool] = Future()  #: done once `iterations` are complete
         self.on_result = None  #: optional callback(IterationResult), e.g. progress display
@@ -162,40 +138,30 @@ class LearnerNode(Node):
             return
         if self.live is not None:
             self.live.on_step(worker, f)
-        self.assembler.add_step(worker, f.episode_id, StepRecord(
+        self.intake.step(worker, f.episode_id, StepRecord(
             f.t, f.stamp_ns, f.x, f.phi, f.eps, f.u_raw, f.u_applied))
 
     def on_reward(self, worker: str, data: bytes) -> None:
         f = reward_from_bytes(data)
         if not self.scope.accepts(f.run_id, "reward"):
             return
-        self.assembler.add_reward(worker, f.stamp_ns, f.reward, f.native)
+        self.intake.reward(worker, f.stamp_ns, f.reward, f.native)
 
     def on_event(self, worker: str, m: EpisodeEvent) -> None:
         if not self.scope.accepts(m.run_id, "episode event"):
             return
         if m.event == EpisodeEvent.START:
-            if (spec := self.dispatch.started(worker, m.episode_id)) is not None:
-                self.assembler.forget(worker, m.episode_id)
-                self.assembler.add_info(worker, spec)
-                if self.gate is not None:
-                    self.gate.started(worker, m.episode_id)
-            return
-        aborted, now = m.event == EpisodeEvent.ABORT, time.monotonic()
-        if not self.dispatch.ended(worker, m.episode_id, aborted, now):
-            return
-        self.assembler.end(worker, m.episode_id, m.steps, m.terminal, aborted, m.reason, now)
-        self.collect()
-        self.assign_idle()
+            self.intake.started(worker, m.episode_id)
+        elif self.intake.ended(worker, m.episode_id, m.steps, m.terminal, m.event == EpisodeEvent.ABORT,
+                               m.reason, time.monotonic()):
+            self.collect()
 
     def on_recorded(self, worker: str, m: EpisodeEvent) -> None:
         """The recorder's acknowledgment: the episode is complete in the bag."""
         if not self.scope.accepts(m.run_id, "recorded"):
             return
-        assert self.gate is not None
-        self.gate.acked(worker, m.episode_id, m.steps, time.monotonic())
+        self.intake.acked(worker, m.episode_id, m.steps, time.monotonic())
         self.collect()
-        self.assign_idle()
 
     def on_timer(self) -> None:
         for a in self.dispatch.check(time.monotonic(), self.links):
@@ -203,9 +169,8 @@ class LearnerNode(Node):
                 self.pubs[a.worker].publish(self.msgs[a.worker])
             elif isinstance(a, Lost):
                 self.get_logger().error(a.message)
-                self.assembler.forget(a.worker, a.episode_id)
+                self.intake.lost(a.worker, a.episode_id)
         self.collect()
-        self.assign_idle()
 
     def links(self, worker: str) -> Links:
         """The worker's topics without a publisher, and its policy's subscriber count."""
@@ -214,49 +179,31 @@ class LearnerNode(Node):
 
     # -- learning ---------------------------------------------------------------------------
     def collect(self) -> None:
-        now = time.monotonic()
-        for worker, ep in self.assembler.poll(now):
-            self.dispatch.complete(ep.episode_id)
-            if self.live is not None:
+        """Complete episodes to the learner, unusable ones back; the update when it is due;
+        then work for the idle workers."""
+        c = self.intake.collect(time.monotonic())
+        for line in c.errors:
+            self.get_logger().error(line)
+        for line in c.warnings:
+            self.get_logger().warning(line)
+        if self.live is not None:
+            for worker, ep in c.assembled:
                 self.live.on_episode(worker, ep)
-            if self.gate is None:
-                self.tell(worker, ep)
-            else:
-                self.gate.hold(worker, ep, now)
-        if self.gate is not None:
-            ready, late = self.gate.release(now)
-            for worker, ep in ready:
-                self.tell(worker, ep)
-            for d in late:  # the bag lacks it: it runs again
-                self.get_logger().warning(f"{d.worker or '/'} episode {d.episode_id} {d.reason}")
-                self.dispatch.give_back(d)
-        for d in self.assembler.dropped:
-            what = d.reason if d.kind is DropKind.ABORTED else f"not usable: {d.reason}"
-            if line := self.repeats.line(category(d), f"{d.worker or '/'} episode {d.episode_id} {what}", now):
-                self.get_logger().warning(line)
-            if self.live is not None:
+            for d in c.dropped:
                 self.live.on_dropped(d)
-            self.dispatch.give_back(d)
-        self.assembler.dropped.clear()
         if self.core.ready and not self.dispatch.done:
             self.iterate()
-        if self.dispatch.stopped and not self.failure:
-            # the run cannot make progress: stop it (the checkpoint holds every finished iteration)
-            self.failure = self.dispatch.stopped
-            if not self.finished.done():
-                self.finished.set_result(False)
-
-    def tell(self, worker: str, ep) -> None:
-        """A finished episode to the learner (a rejected one is replaced by a fresh episode)."""
-        if (why := self.dispatch.tell(ep)) is not None:
-            self.get_logger().error(f"{worker or '/'} episode {ep.episode_id} rejected: {why}")
+        # done, or the run cannot make progress (the checkpoint holds every finished iteration)
+        self.failure = self.dispatch.stopped
+        if self.dispatch.done and not self.finished.done():
+            self.finished.set_result(not self.failure)
+        self.assign_idle()
 
     def iterate(self) -> None:
         """The update, its checkpoint, then its stats (the checkpoint is the truth: what a
         kill leaves after it is an iteration that resume knows)."""
         res = self.core.update()
         self.dispatch.new_iteration()
-        self.results.append(res)
         if self.checkpoint:
             self.core.save_checkpoint(self.checkpoint)
             if os.environ.get(KILL_AFTER_CHECKPOINT) == str(res.iteration):
@@ -268,8 +215,6 @@ class LearnerNode(Node):
         if self.on_result is not None:
             self.on_result(res)
         self.get_logger().info(res.line())
-        if self.dispatch.done and not self.finished.done():
-            self.finished.set_result(True)
 
     def assign_idle(self) -> None:
         for a in self.dispatch.assign(time.monotonic(), self.links):

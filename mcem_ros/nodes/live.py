@@ -83,6 +83,14 @@ def port_as_string(node: Any, name: str = "live") -> None:
         node._parameter_overrides[name] = Parameter(name, value=str(over.value))
 
 
+def declare_live(node: Any) -> str:
+    """The node's `live` parameter: the address to serve the live view on ('' = off)."""
+    from mcem_ros.nodes.common import declare
+    port_as_string(node)  # -p live:=8765 is an integer
+    return str(declare(node, "live", "", "serve the live view (foxglove-sdk WebSocket) on PORT "
+                       "(127.0.0.1) or HOST:PORT ('' = off)"))
+
+
 def obs_names(task: str, obs_dim: int) -> List[str]:
     """Names of the observations of ``task`` (x<i> where the task has none)."""
     known = OBS_NAMES.get(task, ())

@@ -1,0 +1,128 @@
+"""From a worker's topics to the learner: an episode is assembled from its steps, rewards and
+end event (:class:`~mcem_ros.control.assembly.EpisodeAssembler`), waits for the recorder's
+acknowledgment when asked (:class:`~mcem_ros.control.recorded.RecordedGate`), and then goes to
+the learner, or back to the dispatcher to run again when it cannot be used. Repeated problems
+are reported at most every few seconds (:class:`~mcem_ros.control.repeats.Repeats`).
+
+The learner node feeds it the messages and acts on what :meth:`EpisodeIntake.collect` returns;
+no DDS here."""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any, List, Mapping, Optional, Tuple
+
+from mcem_ros.control.assembly import DropKind, Dropped, EpisodeAssembler, StepRecord
+from mcem_ros.control.dispatch import Dispatcher, category
+from mcem_ros.control.recorded import RecordedGate
+from mcem_ros.control.repeats import Repeats
+from mcem_ros.core.episode import Episode, EpisodeSpec
+
+
+#: the intake's settings, as the learner node declares them: (name, default, description, lo,
+#: hi); :meth:`EpisodeIntake.from_params` takes their values
+PARAMETERS = (
+    ("reward_timeout", 5.0, "wait this long after an episode ends for its last rewards [s]", 0.01, 3600.0),
+    ("wait_recorded", False, "use an episode only once the recorder acknowledges it on "
+     "`recorded` (it is in the bag); `mcem run` turns this on when it records", None, None),
+    ("recorded_timeout", 10.0, "with wait_recorded, an episode not acknowledged this long after "
+     "it finished runs again under its id [s]", 0.1, 3600.0),
+)
+
+
+@dataclass
+class Collected:
+    """What one :meth:`EpisodeIntake.collect` found."""
+
+    assembled: List[Tuple[str, Episode]] = field(default_factory=list)  #: arrived whole: (worker, episode)
+    dropped: List[Dropped] = field(default_factory=list)  #: could not be used (they run again or are replaced)
+    errors: List[str] = field(default_factory=list)  #: lines for the log: episodes the learner refused
+    warnings: List[str] = field(default_factory=list)  #: lines for the log: unusable episodes, rate-limited
+
+
+class EpisodeIntake:
+    """The episodes of every worker on their way to the learner of ``dispatch``.
+
+    ``reward_timeout``: an ended episode still missing rewards this long is not usable [s];
+    ``recorded_timeout``: with it, an episode is used only once the recorder acknowledged it,
+    and one not acknowledged this long runs again [s] (None: no recorder to wait for)."""
+
+    def __init__(self, dispatch: Dispatcher, reward_timeout: float = 5.0,
+                 recorded_timeout: Optional[float] = None) -> None:
+        self.dispatch = dispatch
+        self.assembler = EpisodeAssembler(reward_timeout)
+        self.gate = RecordedGate(recorded_timeout) if recorded_timeout is not None else None
+        self.repeats = Repeats()
+
+    @classmethod
+    def from_params(cls, dispatch: Dispatcher, p: Mapping[str, Any]) -> "EpisodeIntake":
+        """The intake of the values of :data:`PARAMETERS` in ``p``."""
+        return cls(dispatch, p["reward_timeout"], p["recorded_timeout"] if p["wait_recorded"] else None)
+
+    # -- messages ------------------------------------------------------------------------------
+    def step(self, worker: str, episode_id: int, record: StepRecord) -> None:
+        self.assembler.add_step(worker, episode_id, record)
+
+    def reward(self, worker: str, stamp_ns: int, reward: float, native: float) -> None:
+        self.assembler.add_reward(worker, stamp_ns, reward, native)
+
+    def started(self, worker: str, episode_id: int) -> Optional[EpisodeSpec]:
+        """A START event: the spec of the assignment it starts (what came of an earlier run of
+        it is forgotten), or None for an event of a superseded run."""
+        spec = self.dispatch.started(worker, episode_id)
+        if spec is not None:
+            self.assembler.forget(worker, episode_id)
+            self.assembler.add_info(worker, spec)
+            if self.gate is not None:
+                self.gate.started(worker, episode_id)
+        return spec
+
+    def ended(self, worker: str, episode_id: int, steps: int, terminal: bool, aborted: bool,
+              reason: str, now: float) -> bool:
+        """An END or ABORT event; True if it ended the worker's assignment in flight."""
+        if not self.dispatch.ended(worker, episode_id, aborted, now):
+            return False
+        self.assembler.end(worker, episode_id, steps, terminal, aborted, reason, now)
+        return True
+
+    def acked(self, worker: str, episode_id: int, steps: int, now: float) -> None:
+        """The recorder's acknowledgment: the episode is complete in the bag."""
+        if self.gate is not None:
+            self.gate.acked(worker, episode_id, steps, now)
+
+    def lost(self, worker: str, episode_id: int) -> None:
+        """The worker lost the episode (the dispatcher took it back): its data is discarded."""
+        self.assembler.forget(worker, episode_id)
+
+    # -- episodes out --------------------------------------------------------------------------
+    def collect(self, now: float) -> Collected:
+        """Every episode that is complete (and acknowledged) to the learner; every one that
+        cannot be used back to the dispatcher."""
+        out = Collected()
+        for worker, ep in self.assembler.poll(now):
+            out.assembled.append((worker, ep))
+            self.dispatch.complete(ep.episode_id)
+            if self.gate is None:
+                self._tell(worker, ep, out)
+            else:
+                self.gate.hold(worker, ep, now)
+        late: List[Dropped] = []
+        if self.gate is not None:
+            ready, late = self.gate.release(now)
+            for worker, ep in ready:
+                self._tell(worker, ep, out)
+        for d in late + self.assembler.dropped:
+            what = d.reason if d.kind in (DropKind.ABORTED, DropKind.NOT_RECORDED) else f"not usable: {d.reason}"
+            if line := self.repeats.line(category(d), f"{d.worker or '/'} episode {d.episode_id} {what}", now):
+                out.warnings.append(line)
+            out.dropped.append(d)
+            self.dispatch.give_back(d)
+        self.assembler.dropped.clear()
+        return out
+
+    def _tell(self, worker: str, ep: Episode, out: Collected) -> None:
+        """A finished episode to the learner (a refused one is replaced by a fresh episode)."""
+        if (why := self.dispatch.tell(ep)) is not None:
+            out.errors.append(f"{worker or '/'} episode {ep.episode_id} rejected: {why}")
+
+
+__all__ = ["Collected", "EpisodeIntake", "PARAMETERS"]

@@ -539,6 +539,9 @@ def _run_locked(opts: RunOptions, evaluator: Evaluator, value0: Optional[float],
     else:  # one line: what went wrong, what is kept, how to go on
         print(f"{status}; {done} kept in {opts.out}; after the fix, continue with `mcem run --resume "
               f"{opts.out}`", file=sys.stderr)
+    best = runfolder.checkpoint_best(opts.out)
+    if best is not None and rows:
+        print(runfolder.deploy_line(best, rows, meta["value_theta0"]), file=sys.stderr)
     if status == "finished":
         return 0
     if status == "interrupted":

@@ -1,4 +1,5 @@
-"""The run folder of `mcem run`: run.json, stats.csv/json, curve.png, theta.yaml, bag segments.
+"""The run folder of `mcem run`: run.json, stats.csv/json, curve.png, theta.yaml, theta_best.yaml,
+bag segments.
 
 Nothing in a run folder is ever truncated: stats are rewritten atomically (temporary file and
 rename) with every earlier row kept, after every iteration, so a run stopped by any signal,
@@ -298,11 +299,46 @@ def write_stats(out: Path, meta: Dict[str, Any], rows: List[Dict[str, Any]]) -> 
     atomic_write(out / "stats.csv", buf.getvalue())
 
 
+def checkpoint_best(path: Path) -> Optional[Tuple[List[float], int]]:
+    """(theta_best, its iteration) that a run folder's checkpoint names (None: no checkpoint, or
+    one of a learner that keeps none, e.g. CMA-ES, or none chosen yet)."""
+    f = path / CHECKPOINT
+    if not f.exists():
+        return None
+    with np.load(f, allow_pickle=False) as z:
+        if "theta_best" not in z.files:
+            return None
+        meta = json.loads(str(z["meta_json"]))
+        best = [float(v) for v in z["theta_best"]]
+    k = int(meta.get("iteration_best", -1))
+    return None if k < 0 else (best, k)
+
+
 def write_theta(out: Path, rows: List[Dict[str, Any]]) -> None:
-    """theta.yaml: the last theta as a parameter file."""
+    """theta.yaml: the last theta as a parameter file; theta_best.yaml: the theta the checkpoint
+    names as the best by its importance-weighted value estimate (what a run deploys)."""
+    from mcem_ros.bag.offline import theta_yaml
     if rows:
-        from mcem_ros.bag.offline import theta_yaml
         atomic_write(out / "theta.yaml", theta_yaml(rows[-1]["theta"]))
+    best = checkpoint_best(out)
+    if best is not None:
+        atomic_write(out / "theta_best.yaml", theta_yaml(best[0]))
+
+
+def deploy_line(best: Tuple[List[float], int], rows: List[Dict[str, Any]],
+                theta0_value: Optional[float]) -> str:
+    """The line `mcem run` ends with: theta_best.yaml (the theta of iteration k that the
+    checkpoint names) and its value next to the last theta's, from the rows' value column (row k
+    holds the value of the theta update k produced)."""
+    theta, k = best
+    values = {int(r["iteration"]) + 1: r.get("value") for r in rows}
+    values[0] = theta0_value
+    v_best, v_last = values.get(k), rows[-1].get("value") if rows else None
+
+    def fmt(v: Any) -> str:
+        return "" if v is None else f", value {v:.4g}"
+    return (f"deploy: theta_best.yaml = theta of iteration {k}{fmt(v_best)} "
+            f"{[round(float(x), 4) for x in theta]}; theta.yaml = the last theta{fmt(v_last)}")
 
 
 def plot_curve(path: Path, rows: List[Dict[str, Any]], theta0_value: Optional[float],

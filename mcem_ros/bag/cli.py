@@ -60,7 +60,8 @@ def run_bag_info(args: argparse.Namespace) -> int:
 
 def run_offline(args: argparse.Namespace) -> int:
     """`mcem offline BAG... --config FILE [--theta FILE] [--iterations N] --out FILE [--force]`."""
-    from mcem_ros.bag.offline import load_theta, offline_updates, settings_from_config, write_theta
+    from mcem_ros.bag.offline import (best_path, load_theta, offline_updates, settings_from_config,
+                                      write_theta)
     from mcem_ros.bag.reconstruct import reconstruct
 
     out = Path(args.out)
@@ -89,10 +90,13 @@ def run_offline(args: argparse.Namespace) -> int:
                   f"[{it.w_min:.3g}, {it.w_max:.3g}] (mean 1), log-ratio range {it.log_w_range:.3g}, "
                   f"theta {[round(float(v), 6) for v in it.theta]}{note}")
         write_theta(out, its[-1].theta, force=args.force)  # refuses a non-finite theta
+        best = its[-1].theta_best
+        if best is not None:  # beside it: the best theta by its importance-weighted value estimate
+            write_theta(best_path(out), best, force=True)
     except (ValueError, OSError, yaml.YAMLError) as err:
         print(f"error: {one_line(err)}", file=sys.stderr)
         return 2
-    print(f"wrote {out}")
+    print(f"wrote {out}" + (f" and {best_path(out)} (theta_best)" if its[-1].theta_best is not None else ""))
     return 0
 
 

@@ -32,6 +32,8 @@ class OfflineSettings:
     importance: str = "standard"  #: for episode exploration: 'standard' or 'balance'
     metric: str = "phi"  #: W_it of eq 23
     absorbing_terminal: bool = False
+    #: the run's learner (its E-step shaping, bounded step and theta_best are the offline update's)
+    learner: Any = None
 
 
 @dataclass
@@ -48,6 +50,8 @@ class OfflineIteration:
     log_w_range: float  #: max - min of the trajectory log ratios
     updated: bool
     reason: str
+    value_estimate: float = float("nan")  #: importance-weighted estimate of theta_old's value
+    theta_best: Optional[np.ndarray] = None  #: the best theta so far by that estimate
 
 
 def _section(doc: Any, node: str) -> Dict[str, Any]:
@@ -89,7 +93,8 @@ def settings_from_config(config: Path | str | Mapping[str, Any], obs_dim: int,
     return OfflineSettings(policy=policy, schedule=learner.schedule, theta0=t0, sigma=learner.sigma,
                            reward_transform=learner.reward_transform,
                            per_decision=v["per_decision"], importance=v["importance"],
-                           metric=v["metric"], absorbing_terminal=v["absorbing_terminal"])
+                           metric=v["metric"], absorbing_terminal=v["absorbing_terminal"],
+                           learner=learner)
 
 
 def load_theta(source: Path | str) -> List[float]:
@@ -140,16 +145,24 @@ def offline_updates(episodes: Sequence[Episode], settings: OfflineSettings,
         # ratios for step exploration (the same function as the learner's reuse buffer)
         iw = episode_importance(usable, settings.policy, theta, settings.sigma,
                                 settings.importance, settings.per_decision)
-        res = mstep(batch, theta, settings.schedule, settings.policy,
-                    episode_weights=iw.episode, reward_weights=iw.reward,
-                    metric=settings.metric)  # eq 23 with eq 16 weights
+        lr = settings.learner
+        if lr is None:
+            res = mstep(batch, theta, settings.schedule, settings.policy,
+                        episode_weights=iw.episode, reward_weights=iw.reward,
+                        metric=settings.metric)  # eq 23 with eq 16 weights
+        else:  # the learner's own update: shaping, eq 23, the bounded step; sigma kept
+            lr.track_value(usable, iw.episode, theta, k)
+            res, _ = lr.em_step(batch, usable, usable, theta, settings.sigma, iw.episode, iw.reward,
+                                adapt_sigma=False)
         w = self_normalize(iw.log_w)  # trajectory weights, mean 1
         lw = iw.log_w[np.isfinite(iw.log_w)]
         out.append(OfflineIteration(
             iteration=k, theta_old=theta.copy(), theta=res.theta.copy(), episodes=len(usable),
             ess=float(iw.ess), w_max=float(w.max()), w_min=float(w.min()),
             log_w_range=float(lw.max() - lw.min()) if lw.size else float("nan"),
-            updated=res.updated, reason=res.reason))
+            updated=res.updated, reason=res.reason,
+            value_estimate=float("nan") if lr is None else lr.value_estimate,
+            theta_best=None if lr is None else lr.theta_best.copy()))
         theta = res.theta
         if not res.updated:
             break
@@ -163,6 +176,12 @@ def theta_yaml(theta: Iterable[float]) -> str:
     doc = {"learner": {"ros__parameters": {"theta0": list(vals)}},
            "controller": {"ros__parameters": {"deploy": True, "theta": list(vals)}}}
     return yaml.safe_dump(doc, default_flow_style=None, sort_keys=False)
+
+
+def best_path(path: Path | str) -> Path:
+    """Where theta_best goes beside a theta file: theta.yaml -> theta_best.yaml."""
+    path = Path(path)
+    return path.with_name(f"{path.stem}_best{path.suffix or '.yaml'}")
 
 
 def write_theta(path: Path | str, theta: Iterable[float], force: bool = False) -> Path:

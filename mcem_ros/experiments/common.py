@@ -41,7 +41,8 @@ class Experiment:
     default_iterations = 10
 
     def __init__(self, **overrides: Any) -> None:
-        self.config: Dict[str, Any] = dict(self.defaults())
+        #: 'learner': LearnerSettings overrides of the "new defaults" method (e.g. for tuning)
+        self.config: Dict[str, Any] = {**self.defaults(), "learner": {}}
         for k, v in overrides.items():
             if k not in self.config:
                 raise ValueError(f"{self.name}: unknown setting {k!r}; allowed: {sorted(self.config)}")
@@ -63,6 +64,18 @@ class Experiment:
 
     def methods(self) -> List[Method]:
         raise NotImplementedError
+
+    def task_settings(self) -> Dict[str, Any]:
+        """LearnerSettings of the new defaults that belong to this task (e.g. its sigma rule)."""
+        return {}
+
+    def settings_methods(self) -> List[Method]:
+        """MCEM built from LearnerSettings: the new defaults (the task's settings, then the
+        experiment's ``learner`` overrides) and the previous defaults."""
+        from mcem_ros.experiments.results import new_defaults_method, previous_defaults_method
+        task = self.task_settings()
+        return [new_defaults_method({**task, **dict(self.config["learner"] or {})}),
+                previous_defaults_method(task)]
 
     def theta0(self, seed: int) -> np.ndarray:
         raise NotImplementedError
@@ -182,6 +195,10 @@ class Experiment:
                 res = learner.update()
                 timing.update += time.perf_counter() - t0
                 row.update(self.learning_metrics(episode_sums(episodes, self.config["gamma"], fns)))
-                row.update({"ess": res.ess, "reused": res.reused, "updated": int(res.updated)})
+                row.update({"ess": res.ess, "reused": res.reused, "updated": int(res.updated),
+                            "step_fraction": learner.step_fraction,
+                            "value_estimate": learner.value_estimate})
             rows.append(row)
-        return RunResult(method.key, seed, rows, [float(v) for v in learner.theta], timing)
+        extra = {"theta_best": [float(v) for v in learner.theta_best],
+                 "iteration_best": int(learner.iteration_best)}
+        return RunResult(method.key, seed, rows, [float(v) for v in learner.theta], timing, extra)

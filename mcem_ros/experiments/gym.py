@@ -16,7 +16,7 @@ import numpy as np
 
 from mcem_ros.experiments.baselines import cma_method
 from mcem_ros.experiments.common import Experiment
-from mcem_ros.experiments.results import Method, RunResult, new_defaults_method
+from mcem_ros.experiments.results import Method, RunResult
 from mcem_ros.experiments.tables import stats
 from mcem_ros.learning.rollout import deterministic_episodes
 
@@ -68,13 +68,15 @@ class GymExperiment(Experiment):
         c = self.config
         return [Method("mcem", f"MCEM (paper: eps per step, sigma {c['sigma']:g} fixed)", "em",
                        settings={**PAPER, **self._learning()}),
-                new_defaults_method({**self._learning(), "shared_horizon": bool(c["shared_horizon"]),
-                                     "exploration": c["exploration"],
-                                     "sigma_adaptation": c["sigma_adaptation"],
-                                     "reuse_iterations": int(c["reuse_iterations"]),
-                                     "sigma_bounds": list(c["sigma_bounds"]), "sigma_pool": int(c["sigma_pool"]),
-                                     "best_n": int(c["best_n"])}),
-                cma_method()]
+                *self.settings_methods(), cma_method()]
+
+    def task_settings(self) -> Dict[str, Any]:
+        """The new defaults' settings of these envs (the experiment's exploration settings)."""
+        c = self.config
+        return {**self._learning(), "shared_horizon": bool(c["shared_horizon"]),
+                "exploration": c["exploration"], "sigma_adaptation": c["sigma_adaptation"],
+                "reuse_iterations": int(c["reuse_iterations"]), "sigma_bounds": list(c["sigma_bounds"]),
+                "sigma_pool": int(c["sigma_pool"]), "best_n": int(c["best_n"])}
 
     def theta0(self, seed: int) -> np.ndarray:
         """theta0 = 0 (the task's), for every seed."""

@@ -17,7 +17,7 @@ from mcem_ros.models import helicopter as heli
 from mcem_ros.experiments.baselines import cma_method, power_best_n
 from mcem_ros.learning.rollout import RewardFns, deterministic_episodes
 from mcem_ros.experiments.common import Experiment
-from mcem_ros.experiments.results import Method, RunResult, new_defaults_method
+from mcem_ros.experiments.results import Method, RunResult
 from mcem_ros.experiments.tables import stats
 
 
@@ -54,7 +54,7 @@ class HelicopterExperiment(Experiment):
         return [Method("mcem", f"MCEM δ={c['delta']}", "em", self.mcem_schedule()),
                 Method(f"power_h{H}", f"PoWER H={H}", "em", {"type": "power", "H": H}),
                 power_best_n(H, int(c["best_n"])),
-                new_defaults_method(),
+                *self.settings_methods(),
                 cma_method()]
 
     def theta0(self, seed: int) -> np.ndarray:

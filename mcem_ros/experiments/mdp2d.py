@@ -13,7 +13,7 @@ import numpy as np
 from mcem_ros.learning.rollout import evaluate
 from mcem_ros.experiments.baselines import cma_method, power_best_n
 from mcem_ros.experiments.common import Experiment
-from mcem_ros.experiments.results import Method, new_defaults_method
+from mcem_ros.experiments.results import Method
 
 
 class MDP2DExperiment(Experiment):
@@ -36,7 +36,7 @@ class MDP2DExperiment(Experiment):
     def methods(self) -> List[Method]:
         c = self.config
         out = [Method("mcem", f"MCEM δ={c['delta']}", "em", self.mcem_schedule())]
-        out.append(new_defaults_method())
+        out += self.settings_methods()
         out += [Method(f"power_h{H}", f"PoWER H={H}", "em", {"type": "power", "H": int(H)})
                 for H in c["power_horizons"]]
         out.append(power_best_n(int(c["best_n_horizon"]), int(c["best_n"])))

@@ -38,6 +38,18 @@ def new_defaults_method(overrides: Optional[Dict[str, Any]] = None) -> Method:
     return Method("mcem_new", "MCEM (new defaults)", "em", settings=dict(overrides or {}))
 
 
+#: the settings that make the LearnerSettings defaults the previous ones (before the E-step's
+#: return shaping, the bounded step and the deployment of theta_best)
+PREVIOUS_DEFAULTS: Dict[str, Any] = {"weighting": "return", "trust_region": "none"}
+
+
+def previous_defaults_method(overrides: Optional[Dict[str, Any]] = None) -> Method:
+    """MCEM with the previous LearnerSettings defaults (:data:`PREVIOUS_DEFAULTS`) and the
+    task's ``overrides``."""
+    return Method("mcem_prev", "MCEM (previous defaults)", "em",
+                  settings={**dict(overrides or {}), **PREVIOUS_DEFAULTS})
+
+
 @dataclass
 class Timing:
     """Wall seconds spent in one run, by phase."""

@@ -14,7 +14,7 @@ import numpy as np
 from mcem_ros.learning.rollout import deterministic_episodes
 from mcem_ros.experiments.baselines import cma_method
 from mcem_ros.experiments.common import Experiment
-from mcem_ros.experiments.results import Method, RunResult, new_defaults_method
+from mcem_ros.experiments.results import Method, RunResult
 from mcem_ros.experiments.tables import stats
 
 
@@ -56,7 +56,7 @@ class RobbaExperiment(Experiment):
         return [Method("mcem", "MCEM, no reuse", "em", sched),
                 Method("mcem_is", f"MCEM + importance sampling ({R} past its)", "em", sched,
                        reuse_iterations=R, per_decision=bool(c["per_decision"])),
-                new_defaults_method(),
+                *self.settings_methods(),
                 cma_method()]
 
     def theta0(self, seed: int) -> np.ndarray:

@@ -10,7 +10,7 @@ import numpy as np
 
 from mcem_ros.experiments.baselines import cma_method
 from mcem_ros.experiments.common import Experiment
-from mcem_ros.experiments.results import Method, new_defaults_method
+from mcem_ros.experiments.results import Method
 from mcem_ros.experiments.robba import evaluate_falls, start_theta
 
 
@@ -34,7 +34,7 @@ class RobbaEstimatedExperiment(Experiment):
         return EstimatedRobba(get_task("robba").make_model())
 
     def methods(self) -> List[Method]:
-        return [Method("mcem", "MCEM (paper)", "em", self.mcem_schedule()), new_defaults_method(),
+        return [Method("mcem", "MCEM (paper)", "em", self.mcem_schedule()), *self.settings_methods(),
                 cma_method()]
 
     def theta0(self, seed: int) -> np.ndarray:

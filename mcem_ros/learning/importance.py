@@ -19,7 +19,8 @@ from mcem_ros.learning.policy import _LOG_2PI, LinearGaussianPolicy
 
 __all__ = [
     "ImportanceWeights", "step_log_ratios", "self_normalize", "effective_sample_size", "importance_weights",
-    "sampled_parameters", "parameter_log_ratios", "episode_importance", "IMPORTANCE_KINDS",
+    "sampled_parameters", "sampling_log_density", "parameter_log_ratios", "ImportanceAt",
+    "episode_importance", "IMPORTANCE_KINDS",
 ]
 
 
@@ -126,16 +127,11 @@ def sampled_parameters(batch: EpisodeBatch) -> np.ndarray:
     return batch.theta + batch.eps[:, 0, :]
 
 
-def parameter_log_ratios(batch: EpisodeBatch, theta_old: np.ndarray, sigma_old: np.ndarray,
-                         mixture: bool = False) -> np.ndarray:
-    """log N(theta'_i; theta_old, sigma_old) - log q(theta'_i) (N,), one density ratio per episode.
-
-    q is the episode's own N(theta_i, sigma_i) (standard), or with ``mixture`` the balance
-    heuristic over the batch's sampling distributions, sum_k (n_k / N) N(theta'_i; theta_k, sigma_k)
-    (Owen & Zhou). The trajectory given theta' does not depend on how theta' was sampled.
-    """
+def sampling_log_density(batch: EpisodeBatch, mixture: bool = False) -> np.ndarray:
+    """log q(theta'_i) (N,): the episode's own N(theta_i, sigma_i) (standard), or with ``mixture``
+    the balance heuristic over the batch's sampling distributions,
+    sum_k (n_k / N) N(theta'_i; theta_k, sigma_k) (Owen & Zhou). ValueError if impossible."""
     tp = sampled_parameters(batch)
-    lp_old = _diag_log_density(tp, theta_old, sigma_old)
     if not mixture:
         lq = _diag_log_density(tp, batch.theta, batch.sigma)
     else:
@@ -150,10 +146,47 @@ def parameter_log_ratios(batch: EpisodeBatch, theta_old: np.ndarray, sigma_old: 
         i = int(np.flatnonzero(~np.isfinite(lq))[0])
         raise ValueError(f"episode {int(batch.episode_ids[i]) if len(batch.episode_ids) else i}: "
                          "its theta + eps is impossible under its own theta/sigma")
-    return lp_old - lq
+    return lq
+
+
+def parameter_log_ratios(batch: EpisodeBatch, theta_old: np.ndarray, sigma_old: np.ndarray,
+                         mixture: bool = False) -> np.ndarray:
+    """log N(theta'_i; theta_old, sigma_old) - log q(theta'_i) (N,), one density ratio per episode
+    (q: :func:`sampling_log_density`). The trajectory given theta' does not depend on how
+    theta' was sampled."""
+    lq = sampling_log_density(batch, mixture)
+    return _diag_log_density(sampled_parameters(batch), theta_old, sigma_old) - lq
 
 
 IMPORTANCE_KINDS = ("standard", "balance")
+
+
+class ImportanceAt:
+    """Eq-16 weights of fixed ``episodes`` for any (theta_old, sigma_old): the padded batch and
+    the sampling densities are computed once (what a bounded step evaluates many times)."""
+
+    def __init__(self, episodes: Sequence[Episode], policy: LinearGaussianPolicy, kind: str = "standard",
+                 per_decision: bool = False) -> None:
+        if kind not in IMPORTANCE_KINDS:
+            raise ValueError(f"importance must be one of {list(IMPORTANCE_KINDS)}, got {kind!r}")
+        modes = {e.exploration for e in episodes}
+        if len(modes) > 1:
+            raise ValueError(f"episodes mix exploration modes {sorted(modes)}: weight each mode separately")
+        self.policy, self.per_decision = policy, bool(per_decision)
+        self.batch = EpisodeBatch.from_episodes(list(episodes))
+        self.held = modes == {"episode"}
+        if self.held:
+            self._tp = sampled_parameters(self.batch)
+            self._lq = sampling_log_density(self.batch, mixture=(kind == "balance"))
+
+    def __call__(self, theta_old: np.ndarray, sigma_old: np.ndarray) -> ImportanceWeights:
+        theta_old = np.asarray(theta_old, dtype=float)
+        sigma_old = np.broadcast_to(np.asarray(sigma_old, dtype=float), theta_old.shape)
+        if self.held:
+            log_w = _diag_log_density(self._tp, theta_old, sigma_old) - self._lq
+            w = self_normalize(log_w)
+            return ImportanceWeights(episode=w, reward=None, log_w=log_w, ess=effective_sample_size(w))
+        return importance_weights(self.batch, self.policy, theta_old, sigma_old, self.per_decision)
 
 
 def episode_importance(episodes: Sequence[Episode], policy: LinearGaussianPolicy, theta_old: np.ndarray,
@@ -165,16 +198,4 @@ def episode_importance(episodes: Sequence[Episode], policy: LinearGaussianPolicy
     'balance' mixture); 'step': eq 16's product of per-step ratios (``per_decision`` prefix
     ratios optional). Used by the learner's reuse buffer, bag reuse and ``mcem offline``.
     """
-    if kind not in IMPORTANCE_KINDS:
-        raise ValueError(f"importance must be one of {list(IMPORTANCE_KINDS)}, got {kind!r}")
-    modes = {e.exploration for e in episodes}
-    if len(modes) > 1:
-        raise ValueError(f"episodes mix exploration modes {sorted(modes)}: weight each mode separately")
-    batch = EpisodeBatch.from_episodes(list(episodes))
-    theta_old = np.asarray(theta_old, dtype=float)
-    sigma_old = np.broadcast_to(np.asarray(sigma_old, dtype=float), theta_old.shape)
-    if modes == {"episode"}:
-        log_w = parameter_log_ratios(batch, theta_old, sigma_old, mixture=(kind == "balance"))
-        w = self_normalize(log_w)
-        return ImportanceWeights(episode=w, reward=None, log_w=log_w, ess=effective_sample_size(w))
-    return importance_weights(batch, policy, theta_old, sigma_old, per_decision)
+    return ImportanceAt(episodes, policy, kind, per_decision)(theta_old, sigma_old)

@@ -17,13 +17,16 @@ from mcem_ros.core.episode import (Episode, EpisodeBatch, EpisodeSpec, Iteration
 from mcem_ros.learning.bounds import ThetaBounds, bounds_from_spec
 from mcem_ros.learning.importance import IMPORTANCE_KINDS, episode_importance
 from mcem_ros.learning.ledger import EpisodeLedger
-from mcem_ros.learning.mstep import METRICS, exploration_update, mstep, weighted_q
+from mcem_ros.learning.mstep import (METRICS, MStepResult, episode_coverage, episode_returns,
+                                      episode_scores, exploration_update, mstep, weighted_q)
 from mcem_ros.learning.policy import LinearGaussianPolicy, check_exploration
 from mcem_ros.learning.rewards import RewardTransform, make_transform
 from mcem_ros.learning.schedules import Schedule, schedule_from_spec
 from mcem_ros.core.seeding import episode_streams
 from mcem_ros.learning.selection import BestNSelector, ReuseSelector
+from mcem_ros.learning.shaping import WEIGHTINGS, utilities
 from mcem_ros.learning.sigma import SigmaAdaptation
+from mcem_ros.learning.trust import TRUST_REGIONS, bounded_step
 
 
 def _check_int(name: str, v: Any, lo: int, note: str = "") -> None:
@@ -42,7 +45,14 @@ class Learner(EpisodeLedger):
     ('none' = paper, 'em', 'power', 'csa'; see :mod:`mcem_ros.learning.sigma`; ``adapt_sigma`` = 'em'),
     ``importance`` ('standard' or 'balance' for parameter-space weights), ``reward_transform``,
     ``absorbing_terminal`` (an episode ended on a terminal state counts as T + 1 steps in eq 23),
-    ``bounds`` (:class:`~mcem_ros.learning.bounds.ThetaBounds`: every update is clipped to them).
+    ``bounds`` (:class:`~mcem_ros.learning.bounds.ThetaBounds`: every update is clipped to them),
+    ``weighting`` (the E-step's return shaping, :mod:`mcem_ros.learning.shaping`, with
+    ``elite_fraction`` and ``weight_ess``), ``trust_region`` (the bounded step,
+    :mod:`mcem_ros.learning.trust`, with ``trust_ess`` / ``trust_kl``).
+
+    :attr:`theta_best` is the theta_k with the highest importance-weighted estimate of its value
+    (:attr:`value_best`, the self-normalized eq-16 mean of sum_t b(t) r_t over the update's
+    episodes, at iteration :attr:`iteration_best`); it is checkpointed.
     """
 
     def __init__(self, policy: LinearGaussianPolicy, schedule: Schedule, theta0: np.ndarray,
@@ -55,7 +65,9 @@ class Learner(EpisodeLedger):
                  sigma_bounds: Sequence[float] = (0.1, 3.0), sigma_pool: int = 0,
                  importance: str = "standard", absorbing_terminal: bool = False,
                  metric: str = "phi", shared_horizon: bool = False,
-                 bounds: Union[None, ThetaBounds, Dict[str, Any]] = None) -> None:
+                 bounds: Union[None, ThetaBounds, Dict[str, Any]] = None, weighting: str = "return",
+                 elite_fraction: float = 0.5, weight_ess: float = 0.5, trust_region: str = "none",
+                 trust_ess: float = 0.3, trust_kl: float = 1.0) -> None:
         self.policy, self.schedule = policy, schedule
         n = policy.n_theta
         theta0 = np.asarray(theta0, dtype=float)
@@ -89,6 +101,22 @@ class Learner(EpisodeLedger):
         if metric not in METRICS:
             raise ValueError(f"Learner.metric must be one of {list(METRICS)}, got {metric!r}")
         self.metric, self.shared_horizon = str(metric), bool(shared_horizon)
+        if weighting not in WEIGHTINGS:
+            raise ValueError(f"Learner.weighting must be one of {list(WEIGHTINGS)}, got {weighting!r}")
+        if weighting != "return" and per_decision:
+            raise ValueError(f"Learner.weighting = {weighting!r} shapes whole episodes: it needs "
+                             "per_decision = False")
+        for name, v in (("elite_fraction", elite_fraction), ("weight_ess", weight_ess),
+                        ("trust_ess", trust_ess)):
+            if not (np.isfinite(v) and 0.0 < v <= 1.0):
+                raise ValueError(f"Learner.{name} must be in (0, 1], got {v}")
+        if trust_region not in TRUST_REGIONS:
+            raise ValueError(f"Learner.trust_region must be one of {list(TRUST_REGIONS)}, got {trust_region!r}")
+        if not (np.isfinite(trust_kl) and trust_kl > 0.0):
+            raise ValueError(f"Learner.trust_kl must be > 0, got {trust_kl}")
+        self.weighting, self.elite_fraction = str(weighting), float(elite_fraction)
+        self.weight_ess = float(weight_ess)
+        self.trust_region, self.trust_ess, self.trust_kl = str(trust_region), float(trust_ess), float(trust_kl)
         #: theta_bounds / max_theta_step (None: unbounded): every update is clipped to them
         self.bounds = bounds_from_spec(bounds)
         if self.bounds is not None:
@@ -115,6 +143,11 @@ class Learner(EpisodeLedger):
                          else ReuseSelector(self.reuse_iterations, self.buffer_capacity))
         self.theta, self.sigma = theta0.copy(), sig
         self.iteration = 0
+        self.theta_best = theta0.copy()  #: theta_k with the best estimated value so far
+        self.value_best = -np.inf  #: its estimate (-inf: none yet)
+        self.iteration_best = -1  #: its k (-1: none yet)
+        self.step_fraction = 1.0  #: the fraction of the last M-step taken (the bounded step)
+        self.value_estimate = float("nan")  #: the last update's estimate of theta_old's value
         self._next_id = 0
         self._first_id = 0  #: id of the first episode of the current iteration
         self._quota = self.episodes_per_iteration
@@ -226,6 +259,7 @@ class Learner(EpisodeLedger):
         reused = sum(1 for e in chosen if e.episode_id not in fresh_ids)
         theta_new, sigma_new, updated = theta_old.copy(), sigma_old.copy(), False
         ess = float(len(chosen))
+        self.step_fraction, self.value_estimate = 1.0, float("nan")
         if not chosen:
             reason = "no episodes"
         else:
@@ -234,10 +268,10 @@ class Learner(EpisodeLedger):
                 iw = episode_importance(chosen, self.policy, theta_old, sigma_old, self.importance,
                                         self.per_decision)  # eq 16
                 ew, rw, ess = iw.episode, iw.reward, iw.ess
-            res = mstep(batch, theta_old, self.schedule, self.policy, ew, rw, self.rcond, self.metric)
+            self.track_value(chosen if self.selector.weighted else fresh,
+                              ew if self.selector.weighted else None, theta_old, k)
+            res, sigma_new = self.em_step(batch, chosen, fresh, theta_old, sigma_old, ew, rw)
             theta_new, updated, reason = res.theta, res.updated, res.reason
-            if updated and self.sigma_rule.scheme != "none":
-                sigma_new = self._next_sigma(batch, chosen, theta_old, theta_new, sigma_old, ew, rw)
         clipped = False
         if self.bounds is not None:  # the update never leaves theta_bounds / max_theta_step
             theta_new, sigma_new, clipped = self.bounds.clip(theta_new, sigma_new, last=theta_old)
@@ -255,6 +289,50 @@ class Learner(EpisodeLedger):
         horizon_it = self.iteration - self.reuse_iterations - 1
         self._outstanding = {i: v for i, v in self._outstanding.items() if v[0] >= horizon_it}
         return result
+
+    def em_step(self, batch: EpisodeBatch, chosen: List[Episode], fresh: Sequence[Episode],
+                theta_old: np.ndarray, sigma_old: np.ndarray, ew: Optional[np.ndarray],
+                rw: Optional[np.ndarray], adapt_sigma: bool = True) -> Tuple[MStepResult, np.ndarray]:
+        """The E-step's shaping, the M-step (eq 23), sigma (``adapt_sigma``) and the bounded step
+        (on ``fresh``) from importance weights ``ew`` / ``rw`` of ``chosen``: (result with the new
+        theta, new sigma). The one update of the learner and of `mcem offline`."""
+        uw = self.shaped_weights(batch, ew)
+        res = mstep(batch, theta_old, self.schedule, self.policy, uw, rw, self.rcond, self.metric)
+        sigma_new = np.asarray(sigma_old, dtype=float).copy()
+        if res.updated and adapt_sigma and self.sigma_rule.scheme != "none":
+            sigma_new = self._next_sigma(batch, chosen, theta_old, res.theta, sigma_old, uw, rw)
+        if res.updated and self.trust_region != "none":
+            step = bounded_step(self.trust_region, self.trust_ess if self.trust_region == "ess"
+                                else self.trust_kl, fresh, self.policy, theta_old, sigma_old,
+                                res.theta, sigma_new, self.importance)
+            res = dataclasses.replace(res, theta=step.theta)
+            sigma_new, self.step_fraction = step.sigma, step.fraction
+        return res, sigma_new
+
+    def shaped_weights(self, batch: EpisodeBatch, ew: Optional[np.ndarray]) -> Optional[np.ndarray]:
+        """Episode weights for eq 23 that make episode i carry the utility u_i of
+        :func:`mcem_ros.learning.shaping.utilities` (its importance weight ``ew`` included);
+        'return' leaves ``ew`` as it is (the paper's E-step)."""
+        if self.weighting == "return":
+            return ew
+        s = episode_scores(batch, self.schedule)
+        u = utilities(episode_returns(batch, self.schedule), episode_coverage(batch, self.schedule), s,
+                      ew, self.weighting, self.elite_fraction, self.weight_ess)
+        return np.divide(u, s, out=np.zeros_like(u), where=s > 0.0)
+
+    def track_value(self, episodes: Sequence[Episode], ew: Optional[np.ndarray], theta_old: np.ndarray,
+                     k: int) -> None:
+        """The estimate of theta_old's value, sum_i w_i sum_t b(t) r_it / sum_i w_i; theta_best."""
+        if not episodes:
+            return
+        R = np.array([self._weighted_return(e) for e in episodes])
+        w = np.ones(len(episodes)) if ew is None or len(ew) != len(episodes) else np.asarray(ew)
+        tot = float(w.sum())
+        if not tot > 0.0:
+            return
+        self.value_estimate = float(w @ R / tot)
+        if self.value_estimate > self.value_best:
+            self.theta_best, self.value_best, self.iteration_best = theta_old.copy(), self.value_estimate, k
 
     def _next_sigma(self, batch: EpisodeBatch, chosen: List[Episode], theta_old: np.ndarray,
                     theta_new: np.ndarray, sigma_old: np.ndarray, ew: Optional[np.ndarray],
@@ -275,6 +353,7 @@ class Learner(EpisodeLedger):
             pw = None
             if self.selector.weighted and not self._sampled_at(pool, theta_old, sigma_old):
                 pw = episode_importance(pool, self.policy, theta_old, sigma_old, self.importance).episode
+            pw = self.shaped_weights(pb, pw)  # the E-step's utilities over the pool
             sig = exploration_update(pb, theta_old, self.schedule, sigma_old, pw, None, rule.sigma_min)
         else:
             sig = exploration_update(batch, theta_old, self.schedule, sigma_old, ew, rw, rule.sigma_min)
@@ -295,6 +374,9 @@ class Learner(EpisodeLedger):
             "importance": self.importance, "absorbing_terminal": self.absorbing_terminal,
             "metric": self.metric, "shared_horizon": self.shared_horizon,
             "bounds": None if self.bounds is None else self.bounds.to_spec(),
+            "weighting": self.weighting, "elite_fraction": self.elite_fraction,
+            "weight_ess": self.weight_ess, "trust_region": self.trust_region,
+            "trust_ess": self.trust_ess, "trust_kl": self.trust_kl,
         }
 
     def state_dict(self) -> Dict[str, Any]:
@@ -305,10 +387,12 @@ class Learner(EpisodeLedger):
             "outstanding": [[i, it, T] for i, (it, T) in sorted(self._outstanding.items())],
             "dropped": self._dropped, "aborted": self._aborted, "sigma_state": self.sigma_rule.state(),
             "first_id": self._first_id,
+            "value_best": self.value_best if np.isfinite(self.value_best) else None,
+            "iteration_best": self.iteration_best,
             **self._ledger_state(),
         }
         arrays = {"theta": self.theta.copy(), "sigma": self.sigma.copy(),
-                  "sigma0": self.sigma_rule.sigma0.copy()}
+                  "sigma0": self.sigma_rule.sigma0.copy(), "theta_best": self.theta_best.copy()}
         cur = sorted(self._current.values(), key=lambda e: e.episode_id)
         for prefix, eps in (("current", cur), ("buffer", self._buffer)):
             a, m = checkpoint.pack(eps, prefix, self.policy)
@@ -334,6 +418,11 @@ class Learner(EpisodeLedger):
         self._outstanding = {int(i): (int(it), int(T)) for i, it, T in meta["outstanding"]}
         self._dropped, self._aborted = int(meta["dropped"]), int(meta["aborted"])
         self._load_ledger(meta)
+        if "theta_best" in arrays:  # checkpoints before theta_best: none yet (theta0's place)
+            self.theta_best = np.asarray(arrays["theta_best"], dtype=float).copy()
+            vb = meta.get("value_best")
+            self.value_best = -np.inf if vb is None else float(vb)
+            self.iteration_best = int(meta.get("iteration_best", -1))
         self._current = {e.episode_id: e for e in checkpoint.unpack(arrays, meta, "current")}
         self._buffer = checkpoint.unpack(arrays, meta, "buffer")
         self._reissue = sorted(i for i, (it, _) in self._outstanding.items() if it == self.iteration)

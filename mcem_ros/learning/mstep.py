@@ -87,6 +87,32 @@ def episode_factors(batch: EpisodeBatch, episode_weights: Optional[np.ndarray] =
     return c * ew
 
 
+def episode_scores(batch: EpisodeBatch, schedule: Schedule,
+                   reward_weights: Optional[np.ndarray] = None) -> np.ndarray:
+    """s_i = (1 + |xi_i|)^-1 sum_t Q_it: the weight episode i carries in eq 23 before its
+    importance weight, the E-step's score that :mod:`mcem_ros.learning.shaping` maps to utilities (N,)."""
+    return q_values(batch, schedule, reward_weights).sum(axis=1) * episode_factors(batch)
+
+
+def episode_coverage(batch: EpisodeBatch, schedule: Schedule) -> np.ndarray:
+    """c_i = sum_{t <= |xi_i|} b(t): the share of the objective's b-weight that episode i has
+    seen (N,); MCEM: 1 - (gamma / delta)^(|xi_i| + 1), PoWER: 1. An episode that ended on an
+    absorbing terminal state (``batch.norm_lengths`` set) has seen all of it: its rewards after
+    the end are known to be 0, so c_i = sum_t b(t) = 1."""
+    lengths = batch.lengths.astype(int)
+    cb = np.r_[0.0, np.cumsum(schedule.b(np.arange(int(lengths.max()))))]
+    c = cb[lengths]
+    if batch.norm_lengths is not None and batch.terminal.size:
+        c = np.where(batch.terminal, 1.0, c)
+    return c
+
+
+def episode_returns(batch: EpisodeBatch, schedule: Schedule) -> np.ndarray:
+    """R_i = sum_t b(t) r_it: episode i's estimate of the b-weighted objective (N,)."""
+    return np.sum(np.where(batch.mask, batch.r * schedule.b(np.arange(batch.r.shape[1]))[None, :], 0.0),
+                  axis=1)
+
+
 def weighted_q(batch: EpisodeBatch, schedule: Schedule, episode_weights: Optional[np.ndarray] = None,
                reward_weights: Optional[np.ndarray] = None) -> np.ndarray:
     """G_it = c_i Q_it: the weight of step t of episode i in both sums of eq 23 (N, L)."""

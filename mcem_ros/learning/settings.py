@@ -88,6 +88,20 @@ FIELDS: Tuple[Field, ...] = (
        "(Q-weighted mean of eps~, for episode exploration)", choices=("phi", "identity")),
     _F("shared_horizon", "bool", False,
        "one T ~ a(T) per iteration for all its episodes (else one per episode)"),
+    _F("weighting", "str", "return", "E-step return shaping (mcem_ros.learning.shaping): return "
+       "(Q-weighted, the paper), rank (log-rank utilities over the weighted quantile, CMA-ES), elite "
+       "(Q-weighted top elite_fraction of the weighted batch, best-N with reuse), exp (exp(Q / eta), "
+       "eta for weight_ess)", choices=("return", "rank", "elite", "exp")),
+    _F("elite_fraction", "float", 0.5, "rho: the top fraction of the importance-weighted batch that "
+       "rank and elite weight", 0.0, 1.0, lo_open=True),
+    _F("weight_ess", "float", 0.5, "exp weighting: ESS of the utilities / ESS of the importance "
+       "weights", 0.0, 1.0, lo_open=True),
+    _F("trust_region", "str", "none", "bounded step (mcem_ros.learning.trust): none, ess (this batch "
+       "keeps ESS >= trust_ess N at the new theta, sigma), kl (KL(old || new) <= trust_kl)",
+       choices=("none", "ess", "kl")),
+    _F("trust_ess", "float", 0.3, "ess trust region: the floor of ESS / N of the batch at the next "
+       "theta", 0.0, 1.0, lo_open=True),
+    _F("trust_kl", "float", 1.0, "kl trust region: the bound on KL(old || new)", 0.0, None, lo_open=True),
     _F("reward_transform", "str", "none", "map to rewards >= 0: none, exp (exp(scale r)), "
        "shift (scale (r + shift)), clip (max(r, 0))", choices=("none", "exp", "shift", "clip")),
     _F("reward_shift", "float", 0.0, "shift of the 'shift' transform"),
@@ -101,7 +115,8 @@ _BY_NAME = {f.name: f for f in FIELDS}
 #: the paper's method where the defaults differ: eps fresh each step (eq 17), fixed sigma, no
 #: reuse, the paper's W_it and episode lengths
 PAPER: Dict[str, Any] = {"exploration": "step", "sigma_adaptation": "none", "reuse_iterations": 0,
-                         "absorbing_terminal": False, "importance": "standard", "metric": "phi"}
+                         "absorbing_terminal": False, "importance": "standard", "metric": "phi",
+                         "weighting": "return", "trust_region": "none"}
 
 
 def field_table() -> List[Dict[str, Any]]:
@@ -194,6 +209,9 @@ class LearnerSettings:
             raise ValueError(
                 f"{where}gamma = {vals['gamma']}, delta = {vals['delta']}: MCEM needs gamma < delta < 1")
         _check_box(vals, where)
+        if vals["weighting"] != "return" and vals["per_decision"]:
+            raise ValueError(f"{where}weighting = {vals['weighting']!r} shapes whole episodes: "
+                             "set per_decision = false")
         if vals["best_n"] > 0 and vals["reuse_iterations"] > 0:
             raise ValueError(f"{where}best_n = {vals['best_n']} and reuse_iterations = "
                              f"{vals['reuse_iterations']}: exclusive, set one to 0")
@@ -266,7 +284,9 @@ def build_learner(settings: LearnerSettings, policy, theta0: Optional[npt.ArrayL
                    exploration=v["exploration"], sigma_adaptation=v["sigma_adaptation"],
                    sigma_bounds=tuple(v["sigma_bounds"]), sigma_pool=v["sigma_pool"],
                    importance=v["importance"], absorbing_terminal=v["absorbing_terminal"],
-                   metric=v["metric"], shared_horizon=v["shared_horizon"], bounds=settings.bounds(th.size, th))
+                   metric=v["metric"], shared_horizon=v["shared_horizon"], bounds=settings.bounds(th.size, th),
+                   weighting=v["weighting"], elite_fraction=v["elite_fraction"], weight_ess=v["weight_ess"],
+                   trust_region=v["trust_region"], trust_ess=v["trust_ess"], trust_kl=v["trust_kl"])
 
 
 def open_learner(params: Mapping[str, Any], task: Any, policy, checkpoint: str = "", run_id: str = ""):

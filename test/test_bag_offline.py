@@ -90,6 +90,8 @@ def test_cli_offline_writes_theta_and_refuses_overwrite(config, tmp_path, capsys
     assert "&" not in out.read_text()  # no YAML anchors: rcl's parameter parser rejects them
     assert doc["controller"]["ros__parameters"]["theta"] == theta and theta[0] > 0.5
     assert load_theta(out) == theta
+    best = yaml.safe_load((tmp_path / "theta_best.yaml").read_text())  # beside it, theta_best
+    assert "theta_best" in text and len(best["controller"]["ros__parameters"]["theta"]) == len(theta)
     before = out.read_text()
     assert _cli(["offline", str(bag), "--config", str(config), "--out", str(out)]) == 2
     assert "--force" in capsys.readouterr().err and out.read_text() == before

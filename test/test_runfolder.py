@@ -4,7 +4,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from mcem_ros.app.runfolder import checkpoint_results, resumed_rows
+from mcem_ros.app.runfolder import checkpoint_best, checkpoint_results, deploy_line, resumed_rows, write_theta
 from mcem_ros.core.episode import IterationResult
 from mcem_ros.interfaces.msgs import result_row
 from mcem_ros.learning.rollout import train
@@ -59,6 +59,33 @@ def test_the_checkpoint_keeps_every_result(tmp_path):
     (tmp_path / "bad" / "checkpoint.npz").write_bytes(b"not a checkpoint")
     with pytest.raises(ValueError, match="checkpoint.npz is damaged"):
         checkpoint_results(tmp_path / "bad")
+
+
+def test_the_deployed_theta_is_the_one_the_checkpoint_names(tmp_path):
+    """theta_best.yaml holds the checkpoint's theta_best (the theta of the best importance-weighted
+    value estimate), theta.yaml the last theta; the closing line names its iteration and value."""
+    import yaml
+    from mcem_ros.learning.learner import Learner
+    task = get_task("mdp2d")
+    model, policy = task.make_model(), make_policy(task.blocks, 2)
+    learner = build_learner(learner_settings({"episodes_per_iteration": 10}, task), policy,
+                            theta0=list(task.theta0))
+    results = train(model, policy, learner, 6)
+    learner.save_checkpoint(tmp_path / "checkpoint.npz")
+    rows = [dict(result_row(r), value=float(i)) for i, r in enumerate(results)]
+    write_theta(tmp_path, rows)
+    back = Learner.load_checkpoint(tmp_path / "checkpoint.npz")
+    k = back.iteration_best
+    assert 0 <= k < 6 and checkpoint_best(tmp_path) == (back.theta_best.tolist(), k)
+    # theta_best is theta_old of update k (the theta the update's episodes estimate)
+    assert back.theta_best.tolist() == results[k].theta_old.tolist()
+    deployed = yaml.safe_load((tmp_path / "theta_best.yaml").read_text())
+    assert deployed["controller"]["ros__parameters"]["theta"] == back.theta_best.tolist()
+    last = yaml.safe_load((tmp_path / "theta.yaml").read_text())
+    assert last["controller"]["ros__parameters"]["theta"] == rows[-1]["theta"]
+    line = deploy_line(checkpoint_best(tmp_path), rows, -1.0)
+    assert f"iteration {k}, value {(-1.0 if k == 0 else float(k - 1)):.4g}" in line
+    assert checkpoint_best(tmp_path / "none") is None
 
 
 def test_a_run_folder_is_held_by_one_start(tmp_path):

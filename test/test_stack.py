@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 
 from conftest import REPO, wait_for
+from mcem_ros.bag.offline import load_theta
 from mcem_ros.learning.learner import Learner
 from mcem_ros.learning.rollout import evaluate, train
 from mcem_ros.app.run import RunOptions, params_file, run_stack
@@ -75,8 +76,11 @@ def test_processes_give_the_same_run(tmp_path, mcem_single):
     stats = _run(tmp_path / "run", processes=True, no_bag=False)
     assert [r["theta"] for r in stats["iterations"]] == [r["theta"] for r in mcem_single["iterations"]]
     assert (tmp_path / "run" / "bag" / "000" / "metadata.yaml").exists()
-    for f in ("stats.csv", "curve.png", "theta.yaml", "checkpoint.npz"):
+    for f in ("stats.csv", "curve.png", "theta.yaml", "theta_best.yaml", "checkpoint.npz"):
         assert (tmp_path / "run" / f).stat().st_size > 0
+    # what the run deploys is the theta_best its checkpoint names
+    best = Learner.load_checkpoint(tmp_path / "run" / "checkpoint.npz").theta_best.tolist()
+    assert load_theta(tmp_path / "run" / "theta_best.yaml") == best
 
 
 def test_power_runs_through_the_stack(tmp_path):

@@ -93,18 +93,29 @@ class HelicopterExperiment(Experiment):
         return {k: float(v[0]) for k, v in ev.items()}
 
     def finalize(self, results: Sequence[RunResult]) -> Dict[str, Any]:
-        """Deterministic ``final_runs`` x ``final_horizon`` evaluation of theta0 and every final theta."""
+        """Deterministic ``final_runs`` x ``final_horizon`` evaluation of theta0, every final theta
+        and every EM run's theta_best (what `mcem run` deploys; table key '<method>/theta_best')."""
         c = self.config
-        thetas = np.array([self.theta0(0)] + [r.theta_final for r in results])
+        best = [r for r in results if "theta_best" in r.extra]
+        thetas = np.array([self.theta0(0)] + [r.theta_final for r in results]
+                          + [r.extra["theta_best"] for r in best])
         ev = self._det_eval(thetas, int(c["final_runs"]), int(c["final_horizon"]),
                             np.random.default_rng([7, 31]))
+        n = len(results)
         for i, r in enumerate(results, start=1):
             r.extra["final_eval"] = {k: float(v[i]) for k, v in ev.items()}
+        for i, r in enumerate(best, start=n + 1):
+            r.extra["best_eval"] = {k: float(v[i]) for k, v in ev.items()}
         table: Dict[str, Any] = {"start": {k: float(v[0]) for k, v in ev.items()},
                                  "runs": int(c["final_runs"]), "horizon": int(c["final_horizon"])}
         for key in dict.fromkeys(r.method for r in results):
             idx = [i for i, r in enumerate(results, start=1) if r.method == key]
             table[key] = {k: stats(v[idx]) for k, v in ev.items()}
+            table[key]["per_seed_eq31"] = [float(ev["eq31_per_step"][i]) for i in idx]
+            bidx = [i for i, r in enumerate(best, start=n + 1) if r.method == key]
+            if bidx:
+                table[f"{key}/theta_best"] = {k: stats(v[bidx]) for k, v in ev.items()}
+                table[f"{key}/theta_best"]["per_seed_eq31"] = [float(ev["eq31_per_step"][i]) for i in bidx]
         return {"final_evaluation": table}
 
     primary_metric = "learn_reward_per_step"

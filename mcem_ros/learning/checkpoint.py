@@ -25,7 +25,8 @@ def write_npz(path: Union[str, os.PathLike], st: Dict[str, Any]) -> None:
     fsync, rename; a crash leaves the previous checkpoint."""
     path = os.fspath(path)
     for k, a in st["arrays"].items():  # nothing non-finite is ever written as theta
-        if (k in ("theta", "theta0", "theta_best", "candidates") or k.endswith("_theta")) and not np.all(np.isfinite(a)):
+        named = k in ("theta", "theta0", "theta_best", "candidates") or k.endswith("_theta")
+        if named and not np.all(np.isfinite(a)):
             raise ValueError(f"checkpoint {path}: {k} is not finite; nothing is written")
     d = os.path.dirname(os.path.abspath(path))
     os.makedirs(d, exist_ok=True)

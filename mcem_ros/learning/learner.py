@@ -51,8 +51,8 @@ class Learner(EpisodeLedger):
     :mod:`mcem_ros.learning.trust`, with ``trust_ess`` / ``trust_kl``).
 
     :attr:`theta_best` is the theta_k with the highest importance-weighted estimate of its value
-    (:attr:`value_best`, the self-normalized eq-16 mean of sum_t b(t) r_t over the update's
-    episodes, at iteration :attr:`iteration_best`); it is checkpointed.
+    (:attr:`value_best`: the update's episodes' sum_t b(t) r_t over the b-weight their horizons
+    cover, importance-weighted by eq 16, at iteration :attr:`iteration_best`); it is checkpointed.
     """
 
     def __init__(self, policy: LinearGaussianPolicy, schedule: Schedule, theta0: np.ndarray,
@@ -322,12 +322,15 @@ class Learner(EpisodeLedger):
 
     def track_value(self, episodes: Sequence[Episode], ew: Optional[np.ndarray], theta_old: np.ndarray,
                      k: int) -> None:
-        """The estimate of theta_old's value, sum_i w_i sum_t b(t) r_it / sum_i w_i; theta_best."""
+        """The estimate of theta_old's value, sum_i w_i R_i / sum_i w_i c_i with R_i = sum_t b(t)
+        r_it and c_i the b-weight episode i's horizon covers (a ratio estimate: episodes with long
+        T do not make an iteration look better); theta_best."""
         if not episodes:
             return
-        R = np.array([self._weighted_return(e) for e in episodes])
+        batch = EpisodeBatch.from_episodes(list(episodes), self.absorbing_terminal)
+        R, c = episode_returns(batch, self.schedule), episode_coverage(batch, self.schedule)
         w = np.ones(len(episodes)) if ew is None or len(ew) != len(episodes) else np.asarray(ew)
-        tot = float(w.sum())
+        tot = float(w @ c)
         if not tot > 0.0:
             return
         self.value_estimate = float(w @ R / tot)

@@ -14,13 +14,11 @@ from mcem_ros.bag.offline import (load_theta, offline_updates, settings_from_con
 from mcem_ros.bag.reconstruct import reconstruct
 from mcem_ros.core.episode import Episode, EpisodeBatch
 from mcem_ros.learning.mstep import mstep
+from mcem_ros.learning.settings import PAPER  # the paper's method, named in full in the configs
 
 U_STAR = 3.0
 
 
-#: the paper's method (the Learner's own defaults), named in full in the configs
-PAPER = {"exploration": "step", "metric": "phi", "absorbing_terminal": False,
-         "importance": "standard", "sigma_adaptation": "none", "reuse_iterations": 0}
 
 
 def bandit(n: int, theta: float, sigma: float, seed: int, first_id: int = 0):

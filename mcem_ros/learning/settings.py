@@ -88,7 +88,7 @@ FIELDS: Tuple[Field, ...] = (
        "(Q-weighted mean of eps~, for episode exploration)", choices=("phi", "identity")),
     _F("shared_horizon", "bool", False,
        "one T ~ a(T) per iteration for all its episodes (else one per episode)"),
-    _F("weighting", "str", "return", "E-step return shaping (mcem_ros.learning.shaping): return "
+    _F("weighting", "str", "rank", "E-step return shaping (mcem_ros.learning.shaping): return "
        "(Q-weighted, the paper), rank (log-rank utilities over the weighted quantile, CMA-ES), elite "
        "(Q-weighted top elite_fraction of the weighted batch, best-N with reuse), exp (exp(Q / eta), "
        "eta for weight_ess)", choices=("return", "rank", "elite", "exp")),
@@ -96,7 +96,7 @@ FIELDS: Tuple[Field, ...] = (
        "rank and elite weight", 0.0, 1.0, lo_open=True),
     _F("weight_ess", "float", 0.5, "exp weighting: ESS of the utilities / ESS of the importance "
        "weights", 0.0, 1.0, lo_open=True),
-    _F("trust_region", "str", "none", "bounded step (mcem_ros.learning.trust): none, ess (this batch "
+    _F("trust_region", "str", "ess", "bounded step (mcem_ros.learning.trust): none, ess (this batch "
        "keeps ESS >= trust_ess N at the new theta, sigma), kl (KL(old || new) <= trust_kl)",
        choices=("none", "ess", "kl")),
     _F("trust_ess", "float", 0.3, "ess trust region: the floor of ESS / N of the batch at the next "

@@ -57,6 +57,12 @@ class HelicopterExperiment(Experiment):
                 *self.settings_methods(),
                 cma_method()]
 
+    def task_settings(self) -> Dict[str, Any]:
+        """The new defaults' objective for a 6000-step hover (docs/results.md): gamma = 0.99,
+        delta = 0.995 instead of 0.95 / 0.99, whose ~20-step horizon from the resting start hardly
+        sees what decides a long hover (measured on tuning seeds 100-101)."""
+        return {"gamma": 0.99, "delta": 0.995}
+
     def theta0(self, seed: int) -> np.ndarray:
         """The competition controller (eqs 27-30); seeds differ in noise only."""
         return heli.competition_theta()

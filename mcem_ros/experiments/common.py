@@ -41,8 +41,9 @@ class Experiment:
     default_iterations = 10
 
     def __init__(self, **overrides: Any) -> None:
-        #: 'learner': LearnerSettings overrides of the "new defaults" method (e.g. for tuning)
-        self.config: Dict[str, Any] = {**self.defaults(), "learner": {}}
+        #: 'learner': LearnerSettings overrides of the "new defaults" method only (an experiment's
+        #: defaults may set it; --set learner={...} for tuning)
+        self.config: Dict[str, Any] = {"learner": {}, **self.defaults()}
         for k, v in overrides.items():
             if k not in self.config:
                 raise ValueError(f"{self.name}: unknown setting {k!r}; allowed: {sorted(self.config)}")

@@ -46,7 +46,11 @@ class HelicopterExperiment(Experiment):
                 "episodes_per_iteration": 100, "power_horizon": 50, "best_n": 20,
                 "max_horizon": heli.MAX_STEPS, "eval_every": 5, "eval_runs": 5, "eval_horizon": 300,
                 "final_runs": 5, "final_horizon": heli.MAX_STEPS, "cma_popsize": 10,
-                "cma_horizon": 100}  # cma_horizon = 1/(1-delta), the mean MCEM length
+                "cma_horizon": 100,  # cma_horizon = 1/(1-delta), the mean MCEM length
+                # the new defaults' objective for a 6000-step hover (docs/results.md): gamma 0.99,
+                # delta 0.995 instead of 0.95 / 0.99, whose ~20-step horizon from the resting
+                # start hardly sees what decides a long hover (tuning seeds 100-101)
+                "learner": {"gamma": 0.99, "delta": 0.995}}
 
     def methods(self) -> List[Method]:
         c = self.config
@@ -56,12 +60,6 @@ class HelicopterExperiment(Experiment):
                 power_best_n(H, int(c["best_n"])),
                 *self.settings_methods(),
                 cma_method()]
-
-    def task_settings(self) -> Dict[str, Any]:
-        """The new defaults' objective for a 6000-step hover (docs/results.md): gamma = 0.99,
-        delta = 0.995 instead of 0.95 / 0.99, whose ~20-step horizon from the resting start hardly
-        sees what decides a long hover (measured on tuning seeds 100-101)."""
-        return {"gamma": 0.99, "delta": 0.995}
 
     def theta0(self, seed: int) -> np.ndarray:
         """The competition controller (eqs 27-30); seeds differ in noise only."""

@@ -316,7 +316,7 @@ def checkpoint_best(path: Path) -> Optional[Tuple[List[float], int]]:
 
 def write_theta(out: Path, rows: List[Dict[str, Any]]) -> None:
     """theta.yaml: the last theta as a parameter file; theta_best.yaml: the theta the checkpoint
-    names as the best by its importance-weighted value estimate (what a run deploys)."""
+    names as the best by its importance-weighted value estimate."""
     from mcem_ros.bag.offline import theta_yaml
     if rows:
         atomic_write(out / "theta.yaml", theta_yaml(rows[-1]["theta"]))
@@ -327,9 +327,9 @@ def write_theta(out: Path, rows: List[Dict[str, Any]]) -> None:
 
 def deploy_line(best: Tuple[List[float], int], rows: List[Dict[str, Any]],
                 theta0_value: Optional[float]) -> str:
-    """The line `mcem run` ends with: theta_best.yaml (the theta of iteration k that the
-    checkpoint names) and its value next to the last theta's, from the rows' value column (row k
-    holds the value of the theta update k produced)."""
+    """The line `mcem run` ends with: the value of the last theta (theta.yaml) and of the theta
+    of iteration k that the checkpoint names as the best estimated (theta_best.yaml), from the
+    rows' value column (row k holds the value of the theta update k produced)."""
     theta, k = best
     values = {int(r["iteration"]) + 1: r.get("value") for r in rows}
     values[0] = theta0_value
@@ -337,8 +337,8 @@ def deploy_line(best: Tuple[List[float], int], rows: List[Dict[str, Any]],
 
     def fmt(v: Any) -> str:
         return "" if v is None else f", value {v:.4g}"
-    return (f"deploy: theta_best.yaml = theta of iteration {k}{fmt(v_best)} "
-            f"{[round(float(x), 4) for x in theta]}; theta.yaml = the last theta{fmt(v_last)}")
+    return (f"theta.yaml: the last theta{fmt(v_last)}; theta_best.yaml: the best estimated, of "
+            f"iteration {k}{fmt(v_best)} {[round(float(x), 4) for x in theta]}")
 
 
 def plot_curve(path: Path, rows: List[Dict[str, Any]], theta0_value: Optional[float],

@@ -7,15 +7,38 @@ import os
 import sys
 from typing import List, Optional
 
-import yaml
-
-#: errors that are the user's (bad config, arguments or files): one line and exit code 2
-#: (MCEM_DEBUG=1 shows the traceback instead)
-USER_ERRORS = (ValueError, OSError, KeyError, yaml.YAMLError)
+#: exit code of a command interrupted by Ctrl-C (SIGINT) before it could stop in order
+EXIT_INTERRUPTED = 130
 
 
 def main(argv: Optional[List[str]] = None) -> int:
-    """The `mcem` command: dispatch to a subcommand; returns the exit status."""
+    """The `mcem` command: dispatch to a subcommand; returns the exit status. Ctrl-C at any
+    moment (before `mcem run` installs its own handler too) ends it with one line and 130."""
+    command = "mcem"
+    try:
+        import yaml
+        #: errors that are the user's (bad config, arguments or files): one line and exit code 2
+        #: (MCEM_DEBUG=1 shows the traceback instead)
+        user_errors = (ValueError, OSError, KeyError, yaml.YAMLError)
+        parser = _parser()
+        args = parser.parse_args(argv)
+        command = f"mcem {args.command}"
+        try:
+            return int(args.func(args) or 0)
+        except user_errors as exc:
+            if os.environ.get("MCEM_DEBUG"):
+                raise
+            print(f"{command}: error: {' '.join(str(exc).split())}", file=sys.stderr)
+            return 2
+    except KeyboardInterrupt:
+        if os.environ.get("MCEM_DEBUG"):
+            raise
+        print(f"{command}: interrupted (Ctrl-C)", file=sys.stderr)
+        return EXIT_INTERRUPTED
+
+
+def _parser() -> argparse.ArgumentParser:
+    """The argument parser of `mcem` and its subcommands."""
     parser = argparse.ArgumentParser(prog="mcem", description=__doc__)
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     sub.required = True
@@ -83,14 +106,7 @@ def main(argv: Optional[List[str]] = None) -> int:
     except ImportError:
         pass
 
-    args = parser.parse_args(argv)
-    try:
-        return int(args.func(args) or 0)
-    except USER_ERRORS as exc:
-        if os.environ.get("MCEM_DEBUG"):
-            raise
-        print(f"mcem {args.command}: error: {' '.join(str(exc).split())}", file=sys.stderr)
-        return 2
+    return parser
 
 
 def _run(args: argparse.Namespace) -> int:

@@ -252,6 +252,25 @@ def test_sigkill_around_an_iteration_never_loses_or_repeats_a_row(tmp_path, proc
     assert info["episodes"] == total * n == len(reconstruct([out / "bag"]).episodes)
 
 
+def test_a_sigterm_as_the_last_iteration_finishes_reports_the_run_complete(tmp_path, processes):
+    """SIGTERM to `mcem run --processes` right after the learner wrote the last checkpoint (before
+    its stats arrive): the run is complete, so it says 'finished', exits 0, suggests no resume,
+    and its folder has every row and the last theta."""
+    from mcem_ros.nodes.learner import KILL_AFTER_CHECKPOINT
+
+    out, total = tmp_path / "run", 3
+    proc = processes.python("-m", "mcem_ros.cli", "run", CONFIG, "--iterations", str(total), "--out",
+                            str(out), "--processes", "--no-bag", "--quiet", "--set",
+                            "learner.episodes_per_iteration=5", "--set", "mcem_run.evaluation={runs: 0}",
+                            env={KILL_AFTER_CHECKPOINT: f"{total - 1}:SIGTERM"})
+    text = proc.communicate(timeout=240)[0]
+    assert proc.returncode == 0, text
+    assert f"finished: {total} iteration(s)" in text and "--resume" not in text, text
+    rows = json.loads((out / "stats.json").read_text())["iterations"]
+    assert [r["iteration"] for r in rows] == list(range(total))
+    assert f"theta: {rows[-1]['theta']}" in (out / "theta.yaml").read_text()
+
+
 def test_an_update_uses_only_episodes_that_are_in_the_bag(tmp_path, processes, rclpy_context):
     """kill -9 a node of worker /w1 at a random moment, in 5 runs with two workers and one process
     per node: each run finishes, and every episode an update used (the ids in the checkpoint's

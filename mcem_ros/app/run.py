@@ -22,7 +22,8 @@ import numpy as np
 
 from mcem_ros.app import runfolder
 from mcem_ros.core.checks import check_float, check_int, check_theta
-from mcem_ros.core.config import RUN_SECTION, ConfigError, coerce, load_config, node_params, set_param
+from mcem_ros.core.config import (EXTRA_NODES, RUN_SECTION, ConfigError, coerce, load_config, node_params,
+                                  set_param)
 from mcem_ros.app.launch import StartError, Stopper, params_file, run_composed, run_processes  # noqa: F401
 from mcem_ros.control.preflight import Need
 from mcem_ros.core.names import check_remap, driver_name, namespace, namespaces, remap_rules
@@ -39,6 +40,14 @@ BOUND_KEYS = ("theta_bounds", "max_theta_step")
 THETA_PARAMETERS = ("theta0", "theta")
 #: exit codes of an interrupted run: 128 + the signal
 EXIT_SIGNAL = {2: 130, 15: 143}
+#: node parameters `mcem run` sets itself (every node also gets the run's run_id and task), and
+#: where the user chooses them instead
+RUN_SETS = {"learner": {"iterations": "use --iterations", "workers": "use --workers or mcem_run.workers",
+                        "checkpoint": "OUT/checkpoint.npz: use --out", "live": "use --live",
+                        "policy_subscribers": "one per run"},
+            "recorder": {"bag_dir": "use --bags", "namespaces": "the workers': use --workers"}}
+#: list settings whose empty value means "the default" (ROS cannot type an empty list: left out)
+EMPTY_IS_DEFAULT = ("theta0", "sigma", "theta_bounds", "max_theta_step")
 
 
 @dataclass
@@ -120,6 +129,7 @@ class RunOptions:
                    run_id=new_run_id(), bags=bags, sets=list(args.set),
                    live=getattr(args, "live", None) or "")
         opts.check()
+        opts.check_sections()
         return opts
 
     @classmethod
@@ -143,7 +153,7 @@ class RunOptions:
         check_total(out, iterations, done)
         ns = getattr(args, "ns", None)
         workers = (_workers(args.workers, ns, None) if args.workers is not None or ns is not None
-                   else list(doc["workers"]))
+                   else namespaces(f"--resume {out}: {runfolder.RUN_FILE} workers", doc.get("workers")))
         opts = cls(Path(doc["config"]), doc["task"], iterations, workers, args.processes, out, cfg,
                    record=not args.no_bag, executor=args.executor, quiet=args.quiet, run=run,
                    run_id=doc["run_id"], bags=Path(doc.get("bags", bags)) if not getattr(args, "bags", None)
@@ -188,6 +198,42 @@ class RunOptions:
             for key in THETA_PARAMETERS:
                 if isinstance(n.params.get(key), list) and n.params[key]:
                     check_theta(f"{n.name}.{key}", n.params[key])
+
+    def started(self) -> List[str]:
+        """The names of the nodes this run starts (in each worker, and once)."""
+        sim = [str(self.run.get("sim", get_task(self.task).sim))] if self.driver == "sim" else []
+        return (["learner", *sim, *(self.run.get("extra_nodes") or []), "controller"]
+                + (["reward"] if self.run.get("reward_node") else [])
+                + (["recorder"] if self.record else []))
+
+    def check_sections(self) -> None:
+        """ConfigError for a --set of a node the run does not start, a section of a node it could
+        not start, or a parameter that `mcem run` sets itself (a new run's; a resume keeps its own)."""
+        started = self.started()
+        set_nodes = {i.partition("=")[0].partition(".")[0]: i for i in self.sets}
+        set_keys = {i.partition("=")[0]: i for i in self.sets}
+        for node, item in set_nodes.items():
+            if node != RUN_SECTION and node not in started:
+                raise ConfigError(f"--set {item!r}: this run does not start {node} (it starts "
+                                  f"{', '.join(started)})")
+        optional = {"recorder", "reward", *EXTRA_NODES, str(self.run.get("sim", get_task(self.task).sim))}
+        common = self.cfg.get("_common", {})
+        for node, params in self.cfg.items():
+            if node in ("_common", RUN_SECTION):
+                continue
+            if node not in started and node not in optional:
+                raise ConfigError(f"config {self.config}: section '{node}' is for a node this run "
+                                  f"does not start (it starts {', '.join(started)})")
+            own = {k for k, v in params.items() if k not in common or common[k] != v}
+            owned = dict(RUN_SETS.get(node, {}), run_id="each run has its own")
+            for k in sorted(own | ({"run_id"} & set(common))):
+                where = set_keys.get(f"{node}.{k}")
+                where = f"--set {where!r}" if where else f"config {self.config}: {node}.{k} = {params[k]!r}"
+                if k in owned:
+                    raise ConfigError(f"{where}: `mcem run` sets {node}.{k} itself ({owned[k]})")
+                if k == "task" and params[k] != self.task and node != "learner":
+                    raise ConfigError(f"{where}: `mcem run` gives every node the run's task "
+                                      f"({self.task!r}); set the task under '/**' or learner.task")
 
     def theta_bounds(self) -> ThetaBounds:
         """The run's theta_bounds / max_theta_step, which the learner and every controller get:
@@ -264,7 +310,8 @@ class RunOptions:
             nodes.append(NodePlan("recorder", "", rec))
         rules = remap_rules(self.remap, self.workers)
         for n in nodes:
-            n.params = coerce(n.params)
+            n.params = {k: v for k, v in coerce(n.params).items()
+                        if not (k in EMPTY_IS_DEFAULT and v == [])}
             n.remaps = list(rules)
         return nodes
 
@@ -325,8 +372,18 @@ class Evaluator:
         task = task_of(opts.task, sim)
         self.model: Any = None
         if task.has_model:  # without a model (a robot of your own) there is no value
-            kw = {k: sim[k] for k in opts.run.get("model_params", []) if k in sim}
-            self.model = task.make_model(**kw)
+            names = opts.run.get("model_params") or []
+            where = f"{RUN_SECTION}.model_params"
+            for k in names:
+                if k not in sim:
+                    raise ConfigError(f"{where} entry {k!r} is not a parameter of section "
+                                      f"{opts.run.get('sim', base.sim) or 'learner'} (allowed: "
+                                      f"{', '.join(sorted(sim))})")
+            try:
+                self.model = task.make_model(**{k: sim[k] for k in names})
+            except TypeError as exc:
+                raise ConfigError(f"{where} = {names}: the model of task '{task.name}' does not take "
+                                  f"them ({exc})") from None
         self.policy = make_policy(opts.robot.blocks, opts.robot.obs_dim)
         self.theta0 = opts.robot.theta0
         ev = opts.run.get("evaluation", {}) or {}
@@ -529,6 +586,12 @@ def _run_locked(opts: RunOptions, evaluator: Evaluator, value0: Optional[float],
     finally:
         if progress.bar is not None:
             progress.bar.close()
+    if status == "interrupted":  # a signal as the last iteration finished: the run is complete
+        done, results = runfolder.checkpoint_results(opts.out)
+        if done >= opts.iterations:
+            rows[:] = runfolder.resumed_rows(rows, done, results, evaluator)
+            runfolder.write_theta(opts.out, rows)
+            status = "finished"
     runfolder.write_stats(opts.out, meta, rows)
     if len(rows) > n_before:
         progress.plot()

@@ -3,7 +3,10 @@
 Sections name nodes (``learner:``, ``controller:``, a simulator, ...), ``/**`` holds parameters
 of every node, and ``mcem_run:`` the settings of `mcem run` itself. A section or key that nothing
 reads is an error (with a "did you mean"), never silently ignored; the nodes reject unknown
-parameters of their own sections when they start.
+parameters of their own sections when they start. `mcem run` refuses a --set for a node the run
+does not start, and a section for a node it could not start (a section of an optional node, such
+as the tilt_estimator or the task's simulator with an external driver, is the node's parameter
+file for `ros2 run`).
 """
 from __future__ import annotations
 
@@ -12,6 +15,8 @@ from pathlib import Path
 from typing import Any, Dict, Iterable, Optional
 
 import yaml
+
+from mcem_ros.core.checks import check_int
 
 #: settings of `mcem run` itself live under this pseudo node, ignored by the nodes
 RUN_SECTION = "mcem_run"
@@ -24,6 +29,8 @@ NODE_NAMES = ("learner", "controller", "reward", "recorder", "tilt_estimator", "
 RUN_KEYS = ("iterations", "evaluation", "model_params", "reward_node", "sim", "extra_nodes", "driver",
             "remap", "workers", "driver_timeout")
 EVALUATION_KEYS = ("runs", "horizon", "gamma")
+#: the nodes mcem_run.extra_nodes may add to each worker (the others `mcem run` starts itself)
+EXTRA_NODES = ("tilt_estimator",)
 
 
 class ConfigError(ValueError):
@@ -51,7 +58,10 @@ def load_config(path: str | Path) -> Dict[str, Dict[str, Any]]:
     if not path.is_file():
         raise FileNotFoundError(f"config {path}: no such file")
     try:
-        doc = yaml.safe_load(path.read_text())
+        doc = yaml.safe_load(path.read_text("utf8"))
+    except UnicodeDecodeError as exc:
+        raise ConfigError(f"config {path}: not a text file (UTF-8 YAML expected; byte {exc.start} "
+                          f"is not UTF-8)") from None
     except yaml.YAMLError as exc:
         raise ConfigError(f"config {path}: not valid YAML: {' '.join(str(exc).split())}") from None
     if doc is None:
@@ -84,6 +94,8 @@ def load_config(path: str | Path) -> Dict[str, Dict[str, Any]]:
 def check_run_section(where: str, run: Dict[str, Any]) -> None:
     """The mcem_run section's keys and values."""
     check_keys(where, [k for k in run if k != "task"], RUN_KEYS)
+    if "iterations" in run:
+        check_int(f"{where}: 'iterations'", run["iterations"], 1)
     ev = run.get("evaluation")
     if ev is not None:
         if not isinstance(ev, dict):
@@ -95,7 +107,14 @@ def check_run_section(where: str, run: Dict[str, Any]) -> None:
     for n in extra:
         if n not in NODE_NAMES:
             raise ConfigError(f"{where}: 'extra_nodes' entry '{n}' is not a node"
-                              f"{did_you_mean(n, NODE_NAMES)} (allowed: {', '.join(NODE_NAMES)})")
+                              f"{did_you_mean(n, NODE_NAMES)} (allowed: {', '.join(EXTRA_NODES)})")
+        if n not in EXTRA_NODES:
+            raise ConfigError(f"{where}: 'extra_nodes' entry '{n}': `mcem run` starts it itself "
+                              f"(allowed: {', '.join(EXTRA_NODES)})")
+    params = run.get("model_params") or []
+    if not isinstance(params, list) or not all(isinstance(p, str) for p in params):
+        raise ConfigError(f"{where}: 'model_params' must be a list of the simulator's parameter "
+                          f"names, got {params!r}")
     sim = run.get("sim")
     if sim is not None and sim not in NODE_NAMES:
         raise ConfigError(f"{where}: 'sim' = '{sim}' is not a node{did_you_mean(sim, NODE_NAMES)}")

@@ -78,9 +78,15 @@ class ThetaBounds:
                              f"(flattened; the default box needs a theta0 of {n} values)")
         if not pairs:
             th = _vector("theta0", theta0, n)
-            half = scale * np.maximum(np.abs(th), _vector("sigma0", sigma0, n))
-            half = np.where(half > 0, half, scale)  # theta0_k = sigma0_k = 0
-            low, high = th - half, th + half
+            with np.errstate(over="ignore"):
+                half = scale * np.maximum(np.abs(th), _vector("sigma0", sigma0, n))
+                half = np.where(half > 0, half, scale)  # theta0_k = sigma0_k = 0
+                low, high = th - half, th + half
+            if not (np.all(np.isfinite(low)) and np.all(np.isfinite(high))):
+                top = np.finfo(float).max / (2 * scale + 1)
+                raise ValueError(f"theta0 = {th.tolist()}: the default theta_bounds (theta0 ± {scale:g} "
+                                 f"max(|theta0|, sigma0)) are not finite; allowed |theta0_k| < {top:.3g}, "
+                                 f"or set theta_bounds")
         elif len(pairs) != 2 * n:
             raise ValueError(f"theta_bounds has {len(pairs)} values: allowed {2 * n} ([lo, hi] for "
                              f"each of the {n} parameters, flattened) or none (theta0 ± "

@@ -33,7 +33,7 @@ def relative_sigma(theta0: np.ndarray, c: float) -> np.ndarray:
     if not (np.isfinite(c) and c > 0):
         raise ValueError(f"sigma_relative must be a finite number > 0, got {c}")
     a = np.abs(np.asarray(theta0, dtype=float))
-    floor = float(c) * max(float(np.mean(a)) if a.size else 0.0, 1e-3)
+    floor = float(c) * max(float(np.sum(a / a.size)) if a.size else 0.0, 1e-3)  # mean, no overflow
     return np.where(a > 0, float(c) * a, floor)
 
 

@@ -32,8 +32,9 @@ from mcem_ros.nodes.common import (QOS_HISTORY, QOS_LATCHED, QOS_STEPS, QOS_STEP
                                    settings_values, subscription, warn_once)
 
 
-#: environment variable of the tests: SIGKILL this process right after the checkpoint of the
-#: iteration it names (before its stats are published)
+#: environment variable of the tests: "N" SIGKILLs this process right after the checkpoint of
+#: iteration N (before its stats are published); "N:SIGTERM" (any signal name) sends that signal
+#: to `mcem run` instead (this process when composed, its parent with --processes)
 KILL_AFTER_CHECKPOINT = "MCEM_TEST_KILL_AFTER_CHECKPOINT"
 
 #: the node's own parameters (name, default, description, lo, hi); those of the dispatcher and
@@ -55,6 +56,7 @@ class LearnerNode(Node):
 
     def __init__(self, **kwargs) -> None:
         super().__init__("learner", **kwargs)
+        self.run_pid = os.getpid()  #: where KILL_AFTER_CHECKPOINT's signal goes (composed: mcem run)
         task = declare_task(self, "task whose defaults apply")
         obs_dim = declare(self, "obs_dim", int(task.make_model().obs_dim) if task.has_model else 0,
                           "length of state.x", lo=1, hi=10000)
@@ -206,8 +208,9 @@ class LearnerNode(Node):
         self.dispatch.new_iteration()
         if self.checkpoint:
             self.core.save_checkpoint(self.checkpoint)
-            if os.environ.get(KILL_AFTER_CHECKPOINT) == str(res.iteration):
-                os.kill(os.getpid(), signal.SIGKILL)  # tests: a kill at the most delicate moment
+            it, _, name = os.environ.get(KILL_AFTER_CHECKPOINT, "").partition(":")
+            if it == str(res.iteration):  # tests: a signal at the most delicate moment
+                os.kill(self.run_pid if name else os.getpid(), getattr(signal, name or "SIGKILL"))
         self.stats_pub.publish(stats_to_msg(res, run_id=self.run_id,
                                             stamp=self.get_clock().now().nanoseconds))
         if self.live is not None:
@@ -243,7 +246,11 @@ class LearnerNode(Node):
 
 def main(args=None) -> int:
     from mcem_ros.nodes.common import run_node
-    return run_node(lambda: LearnerNode(), "learner", __doc__, args)
+    def make() -> LearnerNode:
+        node = LearnerNode()
+        node.run_pid = os.getppid()  # the test hook's `mcem run` (KILL_AFTER_CHECKPOINT)
+        return node
+    return run_node(make, "learner", __doc__, args)
 
 
 if __name__ == "__main__":

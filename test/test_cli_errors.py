@@ -34,6 +34,11 @@ def scratch(tmp_path_factory) -> Path:
     (d / "runkey.yaml").write_text(text.replace("    iterations: 15", "    iteratons: 15"))
     (d / "afile").write_text("not a folder\n")
     (d / "bad_theta.yaml").write_text("learner: {ros__parameters: {theta0: [1, 2\n")
+    (d / "theta_map.yaml").write_text(text.replace("theta0: [5.0, -1.0]", "theta0: {a: 1}"))
+    (d / "iterations_x.yaml").write_text(text.replace("    iterations: 15", "    iterations: 'x'"))
+    (d / "binary.yaml").write_bytes(text.encode()[:200] + b"\xff\xfe\x00\x9c binary")
+    (d / "other_sim.yaml").write_text(text + "robba_sim:\n  ros__parameters:\n    mode: lockstep\n")
+    (d / "owned.yaml").write_text(text.replace("    run_seed: 1", "    run_seed: 1\n    iterations: 3"))
     from bag_helpers import synthetic_episodes
     from mcem_ros.bag.export import records_for
     from mcem_ros.bag.writer import BagWriter
@@ -43,13 +48,33 @@ def scratch(tmp_path_factory) -> Path:
                                                            run_id=rid, start_ns=t0):
                 w.write(topic, msgtype, data, stamp)
     _unsafe_bags(d)
+    _bad_metadata(d)
     import json
     from mcem_ros.core.config import load_config
+    (d / "badworkers").mkdir()  # a run folder whose run.json names its workers with a string
+    (d / "badworkers" / "run.json").write_text(json.dumps({
+        "run_id": "0123456789ab", "task": "mdp2d", "config": str(MDP2D), "cfg": load_config(MDP2D),
+        "sets": [], "iterations": 3, "workers": "abc", "bags": "bags"}))
     (d / "badid").mkdir()  # a run folder whose run.json names a run id that is a path
     (d / "badid" / "run.json").write_text(json.dumps({
         "run_id": "../../etc/x; rm -rf /", "task": "mdp2d", "config": str(MDP2D),
         "cfg": load_config(MDP2D), "sets": [], "iterations": 3, "workers": [""], "bags": "bags"}))
     return d
+
+
+def _bad_metadata(d: Path) -> None:
+    """Bag folders whose metadata.yaml is a list, has a string for its information, a number
+    for its file list, or is not text."""
+    import shutil
+    import yaml
+    meta = yaml.safe_load((d / "mixed" / "metadata.yaml").read_text())
+    meta["rosbag2_bagfile_information"]["relative_file_paths"] = 5
+    for name, text in (("meta_list", b"- 1\n- 2\n"),
+                       ("meta_info", b"rosbag2_bagfile_information: hello\n"),
+                       ("meta_paths", yaml.safe_dump(meta).encode()),
+                       ("meta_binary", b"\xff\xfe\x00\x01 binary")):
+        shutil.copytree(d / "mixed", d / name)
+        (d / name / "metadata.yaml").write_bytes(text)
 
 
 def _unsafe_bags(d: Path) -> None:
@@ -73,6 +98,7 @@ def _unsafe_bags(d: Path) -> None:
 
 
 RUN = ["-m", "mcem_ros.cli", "run"]
+EXPERIMENT = ["-m", "mcem_ros.cli", "experiment", "mdp2d", "--seeds", "1", "--iterations", "1"]
 BAG_INFO = ["-m", "mcem_ros.cli", "bag", "info"]
 #: (case, argv after the interpreter, text the one line must contain)
 CASES: List[Tuple[str, List[str], str]] = [
@@ -162,6 +188,60 @@ CASES: List[Tuple[str, List[str], str]] = [
     ("--run of offline that is not a run id", ["-m", "mcem_ros.cli", "offline", "mixed", "--config",
                                                str(MDP2D), "--run", "a b", "--out", "t.yaml"],
      "--run = 'a b': allowed"),
+    # tracebacks for user mistakes, messages that name the field or file
+    ("theta0 a mapping via --set", RUN + [str(MDP2D), "--set", "learner.theta0={a: 1}"],
+     "learner.theta0: expected 2 finite values (one per feature of ['0 1']), got {'a': 1}"),
+    ("theta0 a mapping in the config", RUN + ["theta_map.yaml"], "learner.theta0: expected 2 finite values"),
+    ("theta0 a string", RUN + [str(MDP2D), "--set", "learner.theta0=abc"],
+     "learner.theta0: expected 2 finite values (one per feature of ['0 1']), got 'abc'"),
+    ("theta0 too large for the default box", RUN + [str(MDP2D), "--set", "learner.theta0=[1e308, 1e308]"],
+     "theta0 = [1e+308, 1e+308]: the default theta_bounds (theta0 ± 10 max(|theta0|, sigma0)) are "
+     "not finite; allowed |theta0_k| < 8.56e+306"),
+    ("mcem_run.iterations a string", RUN + ["iterations_x.yaml"],
+     "section 'mcem_run': 'iterations' must be an integer >= 1, got x"),
+    ("mcem_run.iterations a string via --set", RUN + [str(MDP2D), "--set", "mcem_run.iterations=x"],
+     "'iterations' must be an integer >= 1, got x"),
+    ("a binary config", RUN + ["binary.yaml"], "config binary.yaml: not a text file (UTF-8 YAML expected"),
+    ("metadata.yaml a list", BAG_INFO + ["meta_list"], "meta_list/metadata.yaml: expected a mapping"),
+    ("metadata.yaml information a string", BAG_INFO + ["meta_info"], "meta_info/metadata.yaml: expected a mapping"),
+    ("metadata.yaml relative_file_paths a number", BAG_INFO + ["meta_paths"],
+     "bag meta_paths: metadata.yaml 'relative_file_paths' must be a list of file names, got 5"),
+    ("a binary metadata.yaml", BAG_INFO + ["meta_binary"], "meta_binary/metadata.yaml: not a readable YAML file"),
+    *[(f"experiment --set {kv}", EXPERIMENT + ["--set", kv], f"--set '{kv}': {expect}") for kv, expect in (
+        ("eval_runs=[1,2]", "eval_runs = [1, 2]: must be a number in [1, inf]"),
+        ("theta1_range=null", "theta1_range = None: must be a list of finite numbers"),
+        ("delta=abc", "delta = 'abc': must be a number in (0.0, 1.0)"),
+        ("theta1_range=[5]", "theta1_range = [5]: must be [lo, hi] with lo < hi, e.g. [0.0, 60.0]"),
+        ("power_horizons=hello", "power_horizons = 'hello': must be a list of finite numbers"),
+        ("power_horizons=[20, 0.5]", "power_horizons = [20, 0.5]: must be a list of integers >= 1"),
+        ("goal_terminates=maybe", "goal_terminates = 'maybe': must be true or false"),
+        ("eval_horizn=30", "unknown setting of experiment mdp2d; did you mean 'eval_horizon'?"))],
+    # accepted or ignored silently before: refused
+    *[(f"--set {kv}, which mcem run sets itself", RUN + [str(MDP2D), "--set", kv], expect) for kv, expect in (
+        ("learner.run_id=abc", "`mcem run` sets learner.run_id itself (each run has its own)"),
+        ("learner.checkpoint=c.npz", "`mcem run` sets learner.checkpoint itself (OUT/checkpoint.npz: use --out)"),
+        ("learner.iterations=3", "`mcem run` sets learner.iterations itself (use --iterations)"),
+        ("controller.task=robba", "`mcem run` gives every node the run's task ('mdp2d')"),
+        ("recorder.bag_dir=b", "`mcem run` sets recorder.bag_dir itself (use --bags)"))],
+    ("a config key mcem run sets itself", RUN + ["owned.yaml"],
+     "owned.yaml: learner.iterations = 3: `mcem run` sets learner.iterations itself (use --iterations)"),
+    ("--set for a node the run does not start", RUN + [str(MDP2D), "--set", "robba_sim.mode=lockstep"],
+     "this run does not start robba_sim (it starts learner, mdp2d_sim, controller, recorder)"),
+    ("--set for the recorder with --no-bag", RUN + [str(MDP2D), "--no-bag", "--set", "recorder.chunk_kib=64"],
+     "this run does not start recorder"),
+    ("--set for the reward node without reward_node", RUN + [str(MDP2D), "--set", "reward.gamma=0.9"],
+     "this run does not start reward"),
+    ("a config section for a node the run cannot start", RUN + ["other_sim.yaml"],
+     "section 'robba_sim' is for a node this run does not start"),
+    ("model_params naming no simulator parameter", RUN + [str(MDP2D), "--set", "mcem_run.model_params=[nonexistent]"],
+     "mcem_run.model_params entry 'nonexistent' is not a parameter of section mdp2d_sim (allowed: "
+     "goal_terminates, mode, sigma_kappa, task)"),
+    ("model_params not a list of names", RUN + [str(MDP2D), "--set", "mcem_run.model_params=5"],
+     "'model_params' must be a list of the simulator's parameter names, got 5"),
+    ("extra_nodes naming the learner", RUN + [str(MDP2D), "--set", "mcem_run.extra_nodes=[learner]"],
+     "'extra_nodes' entry 'learner': `mcem run` starts it itself (allowed: tilt_estimator)"),
+    ("run.json workers a string", RUN + ["--resume", "badworkers"],
+     "run.json workers = 'abc': expected a list of 1..64 namespaces"),
     # 7: smaller traps
     ("standalone sim with a negative noise", ["-m", "sim_nodes.mdp2d_sim", "--ros-args", "-p",
                                               "sigma_kappa:=-1.0"], "parameter 'sigma_kappa'"),
@@ -213,6 +293,48 @@ def test_integers_where_floats_are_declared_and_inline_theta_lists_are_taken(scr
                          timeout=120)
     assert off.returncode == 0, off.stderr
     assert (tmp_path / "t.yaml").exists()
+
+
+@pytest.mark.parametrize("where", ["mcem_ros.cli._parser", "mcem_ros.app.run.check_writable"])
+def test_ctrl_c_during_start_up_is_one_line_and_130(tmp_path, monkeypatch, capsys, where):
+    """Ctrl-C before `mcem run` installs its signal handler (while the arguments are parsed, or
+    the config is checked): one line, exit code 130, no traceback, nothing created."""
+    import importlib
+    from mcem_ros import cli
+
+    def interrupt(*_a, **_k):
+        raise KeyboardInterrupt
+    module, name = where.rsplit(".", 1)
+    monkeypatch.setattr(importlib.import_module(module), name, interrupt)
+    monkeypatch.delenv("MCEM_DEBUG", raising=False)
+    monkeypatch.chdir(tmp_path)
+    code = cli.main(["run", str(MDP2D), "--out", "run", "--quiet", "--set", "mcem_run.evaluation={runs: 0}"])
+    err = capsys.readouterr().err
+    assert code == 130, err
+    assert err.splitlines() == [f"{'mcem' if 'cli' in module else 'mcem run'}: interrupted (Ctrl-C)"]
+    assert list(tmp_path.iterdir()) == []
+
+
+@pytest.mark.parametrize("config,sets,driver", [
+    ("robba.yaml", [], None),  # its tilt_estimator section: the node is an option of the task
+    ("robba.yaml", ["mcem_run.extra_nodes=[tilt_estimator]", "tilt_estimator.dt=0.02",
+                    "robba_sim.publish_state=false"], None),
+    ("mdp2d.yaml", ["mcem_run.reward_node=true", "reward.state_qos=reliable"], None),
+    ("mdp2d.yaml", ["learner.theta0=[]"], "external"),  # its sim section feeds the model
+    ("gym_inverted_pendulum.yaml", ["gym_sim.max_steps=500"], None),
+    ("robot_template.yaml", [], "external"),
+])
+def test_the_sections_and_sets_a_run_uses_are_taken(tmp_path, config, sets, driver):
+    """What the refusals above must not refuse: the shipped configs' sections, a --set of an
+    extra node, of the reward node when it runs, of the task's simulator; an empty theta0 (the
+    task's)."""
+    from mcem_ros.app.run import RunOptions
+    from test_stack import _args
+    opts = RunOptions.from_args(_args(tmp_path / "run", config=str(REPO / "config" / config), set=sets,
+                                      driver=driver, ns=None, live=None))
+    names = {n.name for n in opts.plan()}
+    assert {s.partition(".")[0] for s in sets} - {"mcem_run"} <= names
+    assert all("theta0" not in n.params or n.params["theta0"] for n in opts.plan())
 
 
 @pytest.mark.parametrize("run_id", ["95201016e33", "123456789012"])

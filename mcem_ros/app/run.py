@@ -153,7 +153,7 @@ class RunOptions:
         check_total(out, iterations, done)
         ns = getattr(args, "ns", None)
         workers = (_workers(args.workers, ns, None) if args.workers is not None or ns is not None
-                   else namespaces(f"--resume {out}: {runfolder.RUN_FILE} workers", doc.get("workers")))
+                   else namespaces(f"--resume {out}: {runfolder.RUN_FILE} workers", doc.get("workers", [])))
         opts = cls(Path(doc["config"]), doc["task"], iterations, workers, args.processes, out, cfg,
                    record=not args.no_bag, executor=args.executor, quiet=args.quiet, run=run,
                    run_id=doc["run_id"], bags=Path(doc.get("bags", bags)) if not getattr(args, "bags", None)
@@ -587,9 +587,9 @@ def _run_locked(opts: RunOptions, evaluator: Evaluator, value0: Optional[float],
         if progress.bar is not None:
             progress.bar.close()
     if status == "interrupted":  # a signal as the last iteration finished: the run is complete
-        done, results = runfolder.checkpoint_results(opts.out)
-        if done >= opts.iterations:
-            rows[:] = runfolder.resumed_rows(rows, done, results, evaluator)
+        held, results = runfolder.checkpoint_results(opts.out)
+        if held >= opts.iterations:
+            rows[:] = runfolder.resumed_rows(rows, held, results, evaluator)
             runfolder.write_theta(opts.out, rows)
             status = "finished"
     runfolder.write_stats(opts.out, meta, rows)

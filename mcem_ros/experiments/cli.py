@@ -34,14 +34,73 @@ def add_commands(subparsers: "argparse._SubParsersAction[Any]") -> None:
     p.set_defaults(func=run_experiment)
 
 
-def _settings(pairs: List[str]) -> Dict[str, Any]:
+#: the range of an experiment setting that is not a learner setting, by the kind of its default
+#: (integers are counts, horizons and periods)
+KIND_LIMITS: Dict[str, Dict[str, Any]] = {"int": {"lo": 1}}
+#: ... and by name where the kind alone says too little
+NAME_LIMITS: Dict[str, Dict[str, Any]] = {"sigma": {"lo": 0.0, "lo_open": True}}
+
+
+def setting_fields(config: Dict[str, Any]) -> Dict[str, Any]:
+    """A :class:`~mcem_ros.learning.settings.Field` per setting of an experiment's ``config``
+    (its defaults): the learner setting of that name and kind, else one of its default's kind."""
+    from mcem_ros.learning.settings import FIELDS, Field
+    learner = {f.name: f for f in FIELDS}
+    out = {}
+    for k, d in config.items():
+        kind = ("bool" if isinstance(d, bool) else "int" if isinstance(d, int) else "float"
+                if isinstance(d, float) else "str" if isinstance(d, str) else "float_list"
+                if isinstance(d, list) else None)
+        f = learner.get(k)
+        if f is None or kind not in (None, f.type):
+            kind = kind or "int"
+            f = Field(k, kind, d, "", **NAME_LIMITS.get(k, KIND_LIMITS.get(kind, {})))
+        out[k] = f
+    return out
+
+
+def typed_setting(f: Any, value: Any) -> Any:
+    """``value`` of setting ``f`` (a Field whose default is the experiment's), or ValueError
+    naming it and what is allowed."""
+    if value is None and f.default is None:
+        return None
+    v = f.check(value)
+    d = f.default
+    if isinstance(d, list) and d and all(isinstance(x, int) for x in d):
+        if not v or not all(float(x).is_integer() and x >= 1 for x in v):
+            raise ValueError(f"{f.name} = {value!r}: must be a list of integers >= 1, e.g. {d}")
+        return [int(x) for x in v]
+    if isinstance(d, list) and len(d) == 2 and not (len(v) == 2 and v[0] < v[1]):
+        raise ValueError(f"{f.name} = {value!r}: must be [lo, hi] with lo < hi, e.g. {d}")
+    return v
+
+
+def _settings(name: str, pairs: List[str]) -> Dict[str, Any]:
+    """The ``--set KEY=VALUE`` pairs as typed settings of experiment ``name``; ValueError with
+    one line per bad pair, naming the key and what is allowed."""
     import yaml
+    from mcem_ros.core.config import did_you_mean
+    fields = setting_fields(get_experiment(name).config)
     out: Dict[str, Any] = {}
+    bad: List[str] = []
     for item in pairs:
-        if "=" not in item:
-            raise ValueError(f"--set {item!r}: expected KEY=VALUE")
-        k, v = item.split("=", 1)
-        out[k.strip()] = yaml.safe_load(v)
+        key, sep, text = item.partition("=")
+        key = key.strip()
+        try:
+            if not sep:
+                raise ValueError("expected KEY=VALUE")
+            if key not in fields:
+                raise ValueError(f"unknown setting of experiment {name}{did_you_mean(key, fields)} "
+                                 f"(allowed: {', '.join(fields)})")
+            try:
+                value = yaml.safe_load(text)
+            except yaml.YAMLError:
+                raise ValueError(f"{key}: the value {text!r} is not valid YAML") from None
+            out[key] = typed_setting(fields[key], value)
+        except ValueError as exc:
+            bad.append(f"--set {item!r}: {exc}")
+    if bad:
+        raise ValueError("\n".join(bad))
     return out
 
 
@@ -57,7 +116,7 @@ def run_experiment(args: argparse.Namespace) -> int:
             print(final_value_table(json.load(fh), args.report or None))
         return 0
     try:
-        exp = get_experiment(args.name, **_settings(args.set))
+        exp = get_experiment(args.name, **_settings(args.name, args.set))
         seeds = exp.default_seeds if args.seeds is None else args.seeds
         iterations = exp.default_iterations if args.iterations is None else args.iterations
         check_int("--seeds", seeds, 1)
@@ -73,7 +132,8 @@ def run_experiment(args: argparse.Namespace) -> int:
         if os.path.exists(out) and not os.path.isdir(out):
             raise ValueError(f"--out {out} is a file, not a folder")
     except ValueError as exc:
-        print(f"mcem experiment: error: {exc}", file=sys.stderr)
+        for line in str(exc).splitlines():  # one line per bad setting
+            print(f"mcem experiment: error: {line}", file=sys.stderr)
         return 2
     t0 = time.perf_counter()
     summary = run_and_write(exp, list(range(args.first_seed, args.first_seed + seeds)), iterations, out,

@@ -38,6 +38,10 @@ class Field:
         hb = ")" if self.hi_open else "]"
         return f"in {lb}{'-inf' if self.lo is None else self.lo}, {'inf' if self.hi is None else self.hi}{hb}"
 
+    def check(self, value: Any, where: str = "") -> Any:
+        """``value`` as this field's type, in its range; else ValueError naming the field."""
+        return _check(self, value, where)
+
     def as_row(self) -> Dict[str, Any]:
         rng = list(self.choices) if self.choices else [self.lo, self.hi]
         return {"name": self.name, "type": self.type, "default": self.default, "range": rng,

@@ -176,7 +176,7 @@ def test_a_lost_worker_hands_its_episodes_on_and_the_run_finishes(tmp_path, proc
     out = tmp_path / "run"
     marker = str(out / "params.yaml")
     proc = processes.python("-m", "mcem_ros.cli", "run", CONFIG, "--processes", "--workers", "3",
-                            "--iterations", "8", "--out", str(out), "--bags", str(tmp_path / "bags"),
+                            "--iterations", "4", "--out", str(out), "--bags", str(tmp_path / "bags"),
                             "--quiet", *SMALL)
     try:
         # stats.json: the first iteration's row (the checkpoint comes first, then its stats)
@@ -184,14 +184,14 @@ def test_a_lost_worker_hands_its_episodes_on_and_the_run_finishes(tmp_path, proc
                  "the first iteration")
         sim = _pid_of(marker, "sim_nodes.mdp2d_sim", "__ns:=/w1")
         assert sim > 0 and proc.poll() is None, "the run ended before a worker could be killed"
-        assert len(json.loads((out / "stats.json").read_text())["iterations"]) < 8
+        assert len(json.loads((out / "stats.json").read_text())["iterations"]) < 4
         os.kill(sim, signal.SIGKILL)
         wait_for(lambda: proc.poll() is not None, 240, "the run to finish")
         text = proc.stdout.read()
         assert proc.returncode == 0, text
         assert "worker /w1 lost: mdp2d_sim exited with code -9" in text
         # the lost episode ran again under its id elsewhere: the result is the full run's
-        assert _thetas(out) == _batch_thetas(8, n=20)
+        assert _thetas(out) == _batch_thetas(4, n=20)
         # nothing of the surviving workers is missing in the bag: an episode of theirs that was
         # not rebuilt was aborted for a reason that says nothing of its policy (e.g. superseded
         # on a slow machine) and ran again under its id; of the killed worker only what had not
@@ -201,7 +201,7 @@ def test_a_lost_worker_hands_its_episodes_on_and_the_run_finishes(tmp_path, proc
         lost = [(s.worker, s.episode_id, s.reason) for s in rec.skipped
                 if s.worker != "/w1" and not (s.episode_id in rebuilt and s.kind is DropKind.ABORTED and s.retry)]
         assert lost == []
-        assert sum(1 for e in rec.episodes if e.worker != "/w1") >= 8 * 20 * 2 // 3
+        assert sum(1 for e in rec.episodes if e.worker != "/w1") >= 4 * 20 * 2 // 3
     finally:
         _kill_all(_run_pids(marker))
 

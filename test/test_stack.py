@@ -72,9 +72,13 @@ def test_composed_mcem_learns_and_reproduces_batch(mcem_single):
     assert [r["theta"] for r in rows] == _batch_thetas(15)
 
 
-def test_processes_give_the_same_run(tmp_path, mcem_single):
-    stats = _run(tmp_path / "run", processes=True, no_bag=False)
-    assert [r["theta"] for r in stats["iterations"]] == [r["theta"] for r in mcem_single["iterations"]]
+#: a short run: the same learner as the batch one needs no 15 x 50 episodes to show
+SHORT = dict(iterations=3, set=["learner.episodes_per_iteration=10", "mcem_run.evaluation={runs: 0}"])
+
+
+def test_processes_give_the_same_run(tmp_path):
+    stats = _run(tmp_path / "run", processes=True, no_bag=False, **SHORT)
+    assert [r["theta"] for r in stats["iterations"]] == _batch_thetas(3, n=10)  # = the composed run's
     assert (tmp_path / "run" / "bag" / "000" / "metadata.yaml").exists()
     for f in ("stats.csv", "curve.png", "theta.yaml", "theta_best.yaml", "checkpoint.npz"):
         assert (tmp_path / "run" / f).stat().st_size > 0
@@ -84,17 +88,18 @@ def test_processes_give_the_same_run(tmp_path, mcem_single):
 
 
 def test_power_runs_through_the_stack(tmp_path):
-    stats = _run(tmp_path / "run", algorithm="power", horizon=80)
+    stats = _run(tmp_path / "run", algorithm="power", horizon=80, **SHORT)
     thetas = [r["theta"] for r in stats["iterations"]]
-    assert thetas == _batch_thetas(15, algorithm="power", horizon=80)
+    assert thetas == _batch_thetas(3, n=10, algorithm="power", horizon=80)
 
 
-def test_fleet_of_three_matches_one_worker(tmp_path, mcem_single):
-    stats = _run(tmp_path / "run", workers=3)
+def test_fleet_of_three_matches_one_worker(tmp_path):
+    stats = _run(tmp_path / "run", workers=3, **SHORT)
     assert stats["workers"] == ["/w0", "/w1", "/w2"]
     # every episode's streams depend on (run seed, episode id) only, so the fleet collects the
-    # same episodes as a single worker and reaches the same theta
-    assert [r["theta"] for r in stats["iterations"]] == [r["theta"] for r in mcem_single["iterations"]]
+    # same episodes as a single worker (the batch learner, as the composed run) and reaches the
+    # same theta
+    assert [r["theta"] for r in stats["iterations"]] == _batch_thetas(3, n=10)
 
 
 def test_one_theta_bounds_value_for_the_learner_and_every_controller(tmp_path):

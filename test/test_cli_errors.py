@@ -234,8 +234,11 @@ CASES: List[Tuple[str, List[str], str]] = [
     ("a config section for a node the run cannot start", RUN + ["other_sim.yaml"],
      "section 'robba_sim' is for a node this run does not start"),
     ("model_params naming no simulator parameter", RUN + [str(MDP2D), "--set", "mcem_run.model_params=[nonexistent]"],
-     "mcem_run.model_params entry 'nonexistent' is not a parameter of section mdp2d_sim (allowed: "
-     "goal_terminates, mode, sigma_kappa, task)"),
+     "mcem_run.model_params entry 'nonexistent' is not a parameter of the model of task 'mdp2d' "
+     "(allowed: goal_terminates, sigma_kappa"),
+    ("model_params naming a simulator parameter the model does not take",
+     RUN + [str(MDP2D), "--set", "mcem_run.model_params=[mode]"],
+     "mcem_run.model_params = ['mode']: the model of task 'mdp2d' does not take them"),
     ("model_params not a list of names", RUN + [str(MDP2D), "--set", "mcem_run.model_params=5"],
      "'model_params' must be a list of the simulator's parameter names, got 5"),
     ("extra_nodes naming the learner", RUN + [str(MDP2D), "--set", "mcem_run.extra_nodes=[learner]"],

@@ -10,6 +10,7 @@ in each worker's namespace), and the run waits for it before it begins.
 """
 from __future__ import annotations
 
+import inspect
 import math
 import os
 import sys
@@ -374,16 +375,16 @@ class Evaluator:
         if task.has_model:  # without a model (a robot of your own) there is no value
             names = opts.run.get("model_params") or []
             where = f"{RUN_SECTION}.model_params"
-            for k in names:
-                if k not in sim:
-                    raise ConfigError(f"{where} entry {k!r} is not a parameter of section "
-                                      f"{opts.run.get('sim', base.sim) or 'learner'} (allowed: "
-                                      f"{', '.join(sorted(sim))})")
-            try:
-                self.model = task.make_model(**{k: sim[k] for k in names})
+            try:  # the simulator section's values of them (the others keep the model's defaults)
+                self.model = task.make_model(**{k: sim[k] for k in names if k in sim})
             except TypeError as exc:
                 raise ConfigError(f"{where} = {names}: the model of task '{task.name}' does not take "
                                   f"them ({exc})") from None
+            takes = [p for p in inspect.signature(type(self.model).__init__).parameters if p != "self"]
+            for k in names:  # one the section does not set must at least be the model's
+                if k not in sim and k not in takes:
+                    raise ConfigError(f"{where} entry {k!r} is not a parameter of the model of task "
+                                      f"'{task.name}' (allowed: {', '.join(takes)})")
         self.policy = make_policy(opts.robot.blocks, opts.robot.obs_dim)
         self.theta0 = opts.robot.theta0
         ev = opts.run.get("evaluation", {}) or {}

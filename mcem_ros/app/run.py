@@ -119,6 +119,8 @@ class RunOptions:
         out = Path(args.out) if args.out else Path("runs") / f"{task}-{time.strftime('%Y%m%d-%H%M%S')}"
         if out.exists() and not out.is_dir():
             raise ConfigError(f"--out {out} is a file, not a run folder")
+        if (out / runfolder.LOCK_FILE).exists():  # another start holds it: say so, not "not empty"
+            runfolder.RunLock.take(out, "--out").release()
         if out.exists() and runfolder.is_run_folder(out):
             raise ConfigError(f"--out {out} holds a run already; continue it with "
                               f"`mcem run --resume {out}`, or choose another --out")

@@ -255,3 +255,28 @@ def test_an_episode_waiting_only_for_the_recorder_holds_nothing_up():
     for k in range(6):  # every episode arrives whole, its acknowledgment comes later
         d.complete(_ended(d, float(k)).episode_id)
     assert d.unjudged == set() and not d.stopped
+
+
+def test_episodes_of_which_no_step_arrived_count_only_once_that_lasts_the_steps_link_window():
+    # a learner restarted while the controllers run: their steps reach it only a moment later
+    lr = learner(n=50)
+    d = Dispatcher(["a"], lr, startup_grace=0.0, max_unusable=3, steps_link_window=10.0)
+    nothing = lambda s: Dropped("a", s.episode_id, DropKind.MISSING_STEPS,  # noqa: E731
+                                "missing 4 of 4 steps (first t=0)", 0, True)
+    for k in range(30):  # within the window: the run goes on, handing out as usual
+        _drive(d, nothing, now=0.3 * k)
+    assert not d.stopped and d.streak == []
+    assert d.tell(episode(_ended(d, 9.5))) is None  # the link came up: the count starts afresh
+    assert d.no_steps_since is None
+    for k in range(6):  # a link that never comes up stops the run once the window has passed:
+        _drive(d, nothing, now=10.0 + 2.0 * k)  # the window from 10 s, the first count at 20 s
+    assert not d.stopped and len(d.streak) == 1
+    for k in range(2):
+        _drive(d, nothing, now=22.0 + k)
+    assert d.stopped.startswith("3 episodes in a row unusable: missing steps")
+    # an episode of which some steps arrived counts at once
+    d2 = Dispatcher(["a"], learner(n=50), startup_grace=0.0, max_unusable=3)
+    some = lambda s: Dropped("a", s.episode_id, DropKind.MISSING_STEPS, "missing 1 of 4 steps (first t=0)", 0)  # noqa: E731
+    for _ in range(3):
+        _drive(d2, some)
+    assert d2.stopped

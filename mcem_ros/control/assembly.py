@@ -68,6 +68,7 @@ class Dropped:
     kind: DropKind
     detail: str = ""  #: the rest of the reason (for ABORTED: the controller's reason)
     first_t: int = -1  #: MISSING_STEPS / MISSING_REWARDS: the first step concerned
+    none_arrived: bool = False  #: MISSING_STEPS: not one of its steps reached the learner
 
     @property
     def reason(self) -> str:
@@ -152,7 +153,7 @@ class EpisodeAssembler:
         missing = [t for t in range(n) if t not in p.steps]
         if missing:
             return (False, DropKind.MISSING_STEPS, f"missing {len(missing)} of {n} steps (first t={missing[0]})",
-                    missing[0])
+                    missing[0], len(missing) == n)
         rewards = self._rewards.get(worker, {})
         lost = [t for t in range(n) if p.steps[t].stamp_ns not in rewards]
         if lost:

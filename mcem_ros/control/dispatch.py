@@ -23,6 +23,10 @@ MAX_RETRIES = 3
 AVOID_S = 10.0
 #: the run stops after this many episodes in a row aborted or unusable
 MAX_UNUSABLE = 20
+#: episodes of which no step reached the learner count toward the stop only once that has
+#: lasted this long [s]: its steps link may still be coming up (a learner that restarted while
+#: the controllers run sees their publishers before their publishers see it)
+STEPS_LINK_WINDOW = 10.0
 
 
 class Asker(Protocol):
@@ -135,6 +139,8 @@ PARAMETERS = (
      "taken back and handed to another worker [s]", 0.5, 86400.0),
     ("max_unusable", MAX_UNUSABLE, "stop the run after this many episodes in a row aborted or not "
      "usable (0 = never)", 0, 10**6),
+    ("steps_link_window", STEPS_LINK_WINDOW, "episodes of which no step arrived count toward "
+     "max_unusable only once that has lasted this long (a steps link still coming up) [s]", 0.0, 3600.0),
 )
 
 
@@ -157,7 +163,8 @@ class Dispatcher:
     def __init__(self, names: Sequence[str], learner: Asker, *, start_timeout: float = 15.0,
                  resend_after: float = 2.0, startup_grace: float = 1.0,
                  policy_subscribers: int = 1, iterations: int = 0, max_retries: int = MAX_RETRIES,
-                 avoid_s: float = AVOID_S, max_unusable: int = MAX_UNUSABLE) -> None:
+                 avoid_s: float = AVOID_S, max_unusable: int = MAX_UNUSABLE,
+                 steps_link_window: float = STEPS_LINK_WINDOW) -> None:
         if not names:
             raise ValueError("Dispatcher: at least one worker")
         self.workers: Dict[str, Worker] = {n: Worker(n) for n in names}
@@ -171,6 +178,9 @@ class Dispatcher:
         self.streak: List[Dropped] = []  #: the episodes unusable since the last usable one
         self.unjudged: Set[int] = set()  #: episodes that ended, not yet told or given back
         self.stopped = ""  #: why the run stopped without making progress ('' = it did not)
+        self.steps_link_window = float(steps_link_window)
+        self.no_steps_since: Optional[float] = None  #: first episode without a step since the last usable one
+        self._now = 0.0  #: the latest time an event or a call brought [s]
 
     @classmethod
     def from_params(cls, learner: Asker, p: Mapping[str, Any], iterations: int = 0) -> "Dispatcher":
@@ -178,7 +188,7 @@ class Dispatcher:
         return cls(list(p["workers"] or [""]), learner, start_timeout=float(p["start_timeout"]),
                    resend_after=float(p["assignment_resend"]), startup_grace=float(p["startup_grace"]),
                    policy_subscribers=int(p["policy_subscribers"]), iterations=iterations,
-                   max_unusable=int(p["max_unusable"]))
+                   max_unusable=int(p["max_unusable"]), steps_link_window=float(p["steps_link_window"]))
 
     @property
     def done(self) -> bool:
@@ -187,7 +197,13 @@ class Dispatcher:
         return bool(self.stopped) or (bool(self.iterations) and self.learner.iteration >= self.iterations)
 
     def _unusable(self, d: Dropped) -> None:
-        """One more episode in a row that brought nothing; the stop once there are enough."""
+        """One more episode in a row that brought nothing; the stop once there are enough (an
+        episode without a single step only once that has lasted ``steps_link_window``)."""
+        if d.none_arrived:
+            if self.no_steps_since is None:
+                self.no_steps_since = self._now
+            if self._now - self.no_steps_since < self.steps_link_window:
+                return
         self.streak.append(d)
         if self.max_unusable and len(self.streak) >= self.max_unusable and not self.stopped:
             self.stopped = no_progress_line(self.streak)
@@ -216,6 +232,7 @@ class Dispatcher:
     def ended(self, worker: str, episode_id: int, aborted: bool, now: float) -> bool:
         """An END or ABORT event: True if it ends the assignment in flight (the worker is free;
         after an abort, with several workers, the others get the work first for a while)."""
+        self._now = max(self._now, now)
         w = self.in_flight(worker, episode_id)
         if w is None or not w.started:
             return False  # the end of a run this assignment superseded
@@ -242,6 +259,7 @@ class Dispatcher:
             self._unusable(Dropped(episode.worker, episode.episode_id, DropKind.REJECTED, str(exc)))
             return str(exc)
         self.streak.clear()
+        self.no_steps_since = None
         return None
 
     def give_back(self, d: Dropped) -> bool:
@@ -265,6 +283,7 @@ class Dispatcher:
         """Assignments not started in time go to the other workers (several workers) or are
         published again; a worker whose publishers are gone mid-episode is lost and its
         episode given back. Returns what the node carries out."""
+        self._now = max(self._now, now)
         out: List[Action] = []
         for w in self.workers.values():
             if w.spec is None:
@@ -292,6 +311,7 @@ class Dispatcher:
     def assign(self, now: float, links: Callable[[str], Links]) -> List[Action]:
         """Hand the learner's next specs to the free workers whose nodes are connected; a
         worker that just failed an episode gets work only when nobody else is free."""
+        self._now = max(self._now, now)
         out: List[Action] = []
         if self.done:
             return out

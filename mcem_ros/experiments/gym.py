@@ -40,7 +40,12 @@ class GymExperiment(Experiment):
                 "reward_transform": "none", "reward_shift": 0.0, "reward_scale": 1.0,
                 "exploration": "episode", "sigma_adaptation": "power", "reuse_iterations": 2,
                 "shared_horizon": True,
-                "sigma_bounds": [0.1, 3.0], "sigma_pool": 0, "best_n": 0}
+                "sigma_bounds": [0.1, 3.0], "sigma_pool": 0, "best_n": 0,
+                # the new defaults' step and horizon on these envs (docs/results.md, tuning
+                # seeds 0-3 of InvertedPendulum-v5): the unbounded M-step, and delta so close
+                # to 1 that the shared T is the episode length (its returns compare over the
+                # whole episode, as CMA-ES's fitness)
+                "learner": {"trust_region": "none", "delta": 0.99999}}
 
     def __init__(self, **overrides: Any) -> None:
         super().__init__(**overrides)

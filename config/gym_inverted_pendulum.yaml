@@ -14,7 +14,7 @@ learner:
   ros__parameters:
     # New defaults with the settings measured for this env (docs/results.md, gymnasium):
     # exploration held per episode with sigma 2 from the zero start (theta0 = 0 gives
-    # sigma_relative no scale), adapted by PoWER's variance update within [0.1, 3] sigma0, one
+    # sigma_relative no scale), adapted by PoWER's variance update within [0.5, 3] sigma0, one
     # horizon T per iteration for all its episodes (their returns compare on equal terms), the
     # last 2 iterations reused, the unbounded M-step (trust_region: none) and delta so close to
     # 1 that T is the episode's 1000 steps. The paper's method instead: exploration: step,
@@ -23,6 +23,7 @@ learner:
     exploration: episode
     sigma: [2.0]
     sigma_adaptation: power
+    sigma_bounds: [0.5, 3.0]
     shared_horizon: true
     reuse_iterations: 2
     algorithm: mcem

@@ -17,13 +17,15 @@ learner:
     exploration: episode
     sigma: [1.0]
     sigma_adaptation: power
+    sigma_bounds: [0.5, 3.0]
     shared_horizon: true
     reuse_iterations: 2
     reward_transform: clip
     algorithm: mcem
     gamma: 0.998
-    delta: 0.999
+    delta: 0.99999                 # T = the episode's 1000 steps (99 %)
     max_horizon: 1000
+    trust_region: none
     episodes_per_iteration: 10
     run_seed: 1
 controller:

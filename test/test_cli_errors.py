@@ -215,7 +215,10 @@ CASES: List[Tuple[str, List[str], str]] = [
         ("power_horizons=hello", "power_horizons = 'hello': must be a list of finite numbers"),
         ("power_horizons=[20, 0.5]", "power_horizons = [20, 0.5]: must be a list of integers >= 1"),
         ("goal_terminates=maybe", "goal_terminates = 'maybe': must be true or false"),
-        ("eval_horizn=30", "unknown setting of experiment mdp2d; did you mean 'eval_horizon'?"))],
+        ("eval_horizn=30", "unknown setting of experiment mdp2d; did you mean 'eval_horizon'?"),
+        ("learner=5", "learner = 5: must be a mapping of learner settings"),
+        ("learner={sigma_adaption: none}", "learner: unknown setting 'sigma_adaption'; did you mean "
+                                           "'sigma_adaptation'?"))],
     # accepted or ignored silently before: refused
     *[(f"--set {kv}, which mcem run sets itself", RUN + [str(MDP2D), "--set", kv], expect) for kv, expect in (
         ("learner.run_id=abc", "`mcem run` sets learner.run_id itself (each run has its own)"),

@@ -179,3 +179,17 @@ def test_gym_pendulum_config_learns_with_the_experiments_new_defaults():
     differ = {k: (row.values[k], run.values[k]) for k in row.values
               if k not in ("run_seed", "sigma_relative", "theta0") and row.values[k] != run.values[k]}
     assert differ == {}
+
+
+def test_set_learner_overrides_the_new_defaults_row():
+    from mcem_ros.experiments.cli import _settings
+    assert _settings("gym", ["learner={sigma_adaptation: none, elite_fraction: 0.2}"]) == {
+        "learner": {"sigma_adaptation": "none", "elite_fraction": 0.2}}
+
+
+def test_report_of_a_metric_the_summary_lacks_is_one_line_and_2(capsys):
+    from conftest import REPO
+    from mcem_ros.experiments.report import main
+    assert main([str(REPO / "docs" / "results" / "mdp2d" / "summary.json"), "nope"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "metric 'nope' is not in this summary" in err[0]

@@ -64,6 +64,13 @@ def typed_setting(f: Any, value: Any) -> Any:
     naming it and what is allowed."""
     if value is None and f.default is None:
         return None
+    if isinstance(f.default, dict):  # `learner`: settings of the table (the new defaults' row)
+        from mcem_ros.learning.settings import LearnerSettings
+        if not isinstance(value, dict):
+            raise ValueError(f"{f.name} = {value!r}: must be a mapping of learner settings, e.g. "
+                             f"{{sigma_adaptation: none}}")
+        LearnerSettings.from_params(value, section=f.name)
+        return dict(value)
     v = f.check(value)
     d = f.default
     if isinstance(d, list) and d and all(isinstance(x, int) for x in d):

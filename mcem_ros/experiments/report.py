@@ -8,7 +8,10 @@ from typing import Any, Dict, List, Optional
 
 def final_value_table(summary: Dict[str, Any], metric: Optional[str] = None, digits: int = 3) -> str:
     """Method | start | final mean ± sd (min..max) | final - MCEM (mean ± se, wins) per method."""
-    table = summary["final"] if metric is None else summary["final_by_metric"][metric]
+    by_metric = summary.get("final_by_metric", {})
+    if metric is not None and metric not in by_metric:
+        raise ValueError(f"metric {metric!r} is not in this summary (allowed: {', '.join(by_metric) or 'none'})")
+    table = summary["final"] if metric is None else by_metric[metric]
     labels = {m["key"]: m["label"] for m in summary.get("methods", [])}
     f = f"{{:.{digits}f}}"
     lines = ["| method | start | final (mean ± sd, min..max) | final − MCEM (mean ± se) | seeds better than MCEM |",
@@ -30,9 +33,13 @@ def main(argv: Optional[List[str]] = None) -> int:
     if not argv:
         print("usage: python -m mcem_ros.experiments.report SUMMARY_JSON [METRIC]", file=sys.stderr)
         return 2
-    with open(argv[0]) as fh:
-        summary = json.load(fh)
-    print(final_value_table(summary, argv[1] if len(argv) > 1 else None))
+    try:
+        with open(argv[0]) as fh:
+            summary = json.load(fh)
+        print(final_value_table(summary, argv[1] if len(argv) > 1 else None))
+    except (OSError, ValueError, KeyError, TypeError) as exc:
+        print(f"error: {argv[0]}: {exc}", file=sys.stderr)
+        return 2
     return 0
 
 

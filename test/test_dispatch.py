@@ -274,7 +274,13 @@ def test_episodes_of_which_no_step_arrived_count_only_once_that_lasts_the_steps_
     for k in range(2):
         _drive(d, nothing, now=22.0 + k)
     assert d.stopped.startswith("3 episodes in a row unusable: missing steps")
-    # an episode of which some steps arrived counts at once
+    # ... and so does one without a single reward; one of which some steps arrived counts at once
+    d3 = Dispatcher(["a"], learner(n=50), startup_grace=0.0, max_unusable=3)
+    no_rewards = lambda s: Dropped("a", s.episode_id, DropKind.MISSING_REWARDS,  # noqa: E731
+                                   "missing rewards for 4 of 4 steps (first t=0)", 0, True)
+    for k in range(10):
+        _drive(d3, no_rewards, now=0.5 * k)
+    assert not d3.stopped
     d2 = Dispatcher(["a"], learner(n=50), startup_grace=0.0, max_unusable=3)
     some = lambda s: Dropped("a", s.episode_id, DropKind.MISSING_STEPS, "missing 1 of 4 steps (first t=0)", 0)  # noqa: E731
     for _ in range(3):

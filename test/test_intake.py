@@ -23,7 +23,8 @@ def setup(recorded_timeout=None, n: int = 4, max_unusable: int = 20):
     return lr, d, EpisodeIntake(d, reward_timeout=1.0, recorded_timeout=recorded_timeout)
 
 
-def run_one(intake: EpisodeIntake, now: float, rewards: bool = True, aborted: bool = False) -> int:
+def run_one(intake: EpisodeIntake, now: float, rewards: bool = True, aborted: bool = False,
+            first_reward: bool = True) -> int:
     """Hand out the next episode and feed all of its messages as a controller would; its id."""
     (a,) = [a for a in intake.dispatch.assign(now, up) if isinstance(a, Assign)]
     eid, L = a.spec.episode_id, a.spec.horizon + 1
@@ -31,7 +32,7 @@ def run_one(intake: EpisodeIntake, now: float, rewards: bool = True, aborted: bo
     for t in range(L):
         stamp = 10**9 * (eid + 1) + t
         intake.step("/a", eid, StepRecord(t, stamp, np.ones(2), np.ones(2), np.zeros(2), np.ones(1), np.ones(1)))
-        if rewards:
+        if rewards and (t > 0 or first_reward):
             intake.reward("/a", stamp, 1.0, float("nan"))
     assert intake.ended("/a", eid, L, False, aborted, "estop" if aborted else "horizon", now)
     return eid
@@ -73,10 +74,10 @@ def test_missing_rewards_are_reported_once_per_kind_with_counts_and_stop_the_run
     lr, d, intake = setup(max_unusable=3)
     lines = []
     for k in range(3):
-        run_one(intake, float(k), rewards=False)
+        run_one(intake, float(k), first_reward=False)
         intake.collect(float(k))  # rewards may still come
         lines += intake.collect(float(k) + 1.5).warnings
-    assert len(lines) == 1 and "not usable: missing rewards for 4 of 4 steps (first t=0)" in lines[0]
+    assert len(lines) == 1 and "not usable: missing rewards for 1 of 4 steps (first t=0)" in lines[0]
     assert d.stopped.startswith("3 episodes in a row unusable: missing reward for t = 0")
     assert lr.n_collected == 0
 
@@ -99,3 +100,14 @@ def test_a_lost_episode_is_forgotten():
     assert intake.assembler.pending == 1
     intake.lost("/a", eid)
     assert intake.assembler.pending == 0
+
+
+def test_an_episode_of_which_nothing_arrived_is_marked_so():
+    lr, d, intake = setup()
+    run_one(intake, 0.0, rewards=False)
+    (dropped,) = intake.collect(1.5).dropped
+    assert dropped.kind is DropKind.MISSING_REWARDS and dropped.none_arrived
+    eid = run_one(intake, 2.0, rewards=False)
+    intake.reward("/a", 10**9 * (eid + 1), 1.0, float("nan"))  # the reset state's reward came
+    (dropped,) = intake.collect(3.5).dropped
+    assert dropped.kind is DropKind.MISSING_REWARDS and not dropped.none_arrived

@@ -68,7 +68,7 @@ class Dropped:
     kind: DropKind
     detail: str = ""  #: the rest of the reason (for ABORTED: the controller's reason)
     first_t: int = -1  #: MISSING_STEPS / MISSING_REWARDS: the first step concerned
-    none_arrived: bool = False  #: MISSING_STEPS: not one of its steps reached the learner
+    none_arrived: bool = False  #: MISSING_STEPS / MISSING_REWARDS: not one of them reached the learner
 
     @property
     def reason(self) -> str:
@@ -158,7 +158,7 @@ class EpisodeAssembler:
         lost = [t for t in range(n) if p.steps[t].stamp_ns not in rewards]
         if lost:
             return (False, DropKind.MISSING_REWARDS,
-                    f"missing rewards for {len(lost)} of {n} steps (first t={lost[0]})", lost[0])
+                    f"missing rewards for {len(lost)} of {n} steps (first t={lost[0]})", lost[0], len(lost) == n)
         k = len(p.info.theta)
         bad = [t for t in range(n) if len(p.steps[t].phi) != k or len(p.steps[t].eps) != k]
         if bad:

@@ -23,9 +23,9 @@ MAX_RETRIES = 3
 AVOID_S = 10.0
 #: the run stops after this many episodes in a row aborted or unusable
 MAX_UNUSABLE = 20
-#: episodes of which no step reached the learner count toward the stop only once that has
-#: lasted this long [s]: its steps link may still be coming up (a learner that restarted while
-#: the controllers run sees their publishers before their publishers see it)
+#: episodes of which no step (or no reward) reached the learner count toward the stop only once
+#: that has lasted this long [s]: the link may still be coming up (a learner that restarted
+#: while the controllers and the driver run sees their publishers before their publishers see it)
 STEPS_LINK_WINDOW = 10.0
 
 
@@ -139,8 +139,8 @@ PARAMETERS = (
      "taken back and handed to another worker [s]", 0.5, 86400.0),
     ("max_unusable", MAX_UNUSABLE, "stop the run after this many episodes in a row aborted or not "
      "usable (0 = never)", 0, 10**6),
-    ("steps_link_window", STEPS_LINK_WINDOW, "episodes of which no step arrived count toward "
-     "max_unusable only once that has lasted this long (a steps link still coming up) [s]", 0.0, 3600.0),
+    ("steps_link_window", STEPS_LINK_WINDOW, "episodes of which no step (or no reward) arrived count "
+     "toward max_unusable only once that has lasted this long (a link still coming up) [s]", 0.0, 3600.0),
 )
 
 
@@ -179,7 +179,7 @@ class Dispatcher:
         self.unjudged: Set[int] = set()  #: episodes that ended, not yet told or given back
         self.stopped = ""  #: why the run stopped without making progress ('' = it did not)
         self.steps_link_window = float(steps_link_window)
-        self.no_steps_since: Optional[float] = None  #: first episode without a step since the last usable one
+        self.no_steps_since: Optional[float] = None  #: first episode without a step or reward since the last usable one
         self._now = 0.0  #: the latest time an event or a call brought [s]
 
     @classmethod
@@ -198,7 +198,7 @@ class Dispatcher:
 
     def _unusable(self, d: Dropped) -> None:
         """One more episode in a row that brought nothing; the stop once there are enough (an
-        episode without a single step only once that has lasted ``steps_link_window``)."""
+        episode without a single step or reward only once that has lasted ``steps_link_window``)."""
         if d.none_arrived:
             if self.no_steps_since is None:
                 self.no_steps_since = self._now

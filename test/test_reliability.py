@@ -272,9 +272,10 @@ def test_a_sigterm_as_the_last_iteration_finishes_reports_the_run_complete(tmp_p
 
 
 def test_an_update_uses_only_episodes_that_are_in_the_bag(tmp_path, processes, rclpy_context):
-    """kill -9 a node of worker /w1 at a random moment, in 5 runs with two workers and one process
-    per node: each run finishes, and every episode an update used (the ids in the checkpoint's
-    results) is complete in the bag."""
+    """kill -9 a node of a worker at a random moment (the worker of the run's k-th step, k random;
+    the steps the run needs are fixed by its seed, whichever worker runs them), in 5 runs with two
+    workers and one process per node: each run finishes, and every episode an update used (the
+    ids in the checkpoint's results) is complete in the bag."""
     import random
 
     import rclpy
@@ -283,8 +284,9 @@ def test_an_update_uses_only_episodes_that_are_in_the_bag(tmp_path, processes, r
     from mcem_ros.nodes.common import QOS_STEPS
 
     node = rclpy.create_node("kill_moment_probe", context=rclpy_context)
-    steps: List[int] = []
-    node.create_subscription(Step, "/w1/steps", lambda m: steps.append(m.t), QOS_STEPS)
+    steps: List[str] = []  #: the worker of each step, in arrival order
+    for ns in ("/w0", "/w1"):
+        node.create_subscription(Step, f"{ns}/steps", lambda m, n=ns: steps.append(n), QOS_STEPS)
     ex = rclpy.executors.SingleThreadedExecutor(context=rclpy_context)
     ex.add_node(node)
     spin = lambda: ex.spin_once(timeout_sec=0.02)  # noqa: E731
@@ -299,8 +301,8 @@ def test_an_update_uses_only_episodes_that_are_in_the_bag(tmp_path, processes, r
                                 "--quiet", *SMALL, env={"FASTDDS_DEFAULT_PROFILES_FILE": SHORT_LEASE})
         try:
             wait_for(lambda: len(steps) >= moment or proc.poll() is not None, 120,
-                     f"{moment} steps of /w1", spin)
-            pid = _pid_of(marker, victim, "__ns:=/w1")
+                     f"{moment} steps of the run", spin)
+            pid = _pid_of(marker, victim, f"__ns:={steps[moment - 1]}") if len(steps) >= moment else -1
             assert pid > 0 and proc.poll() is None, "the run ended before a worker could be killed"
             os.kill(pid, signal.SIGKILL)
             wait_for(lambda: proc.poll() is not None, 240, "the run to finish", spin)

@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import math
 import subprocess
+import time
 from dataclasses import dataclass, field
 from typing import Dict, List
 
@@ -116,9 +117,19 @@ def test_lockstep_reset_step_and_bad_commands(processes, ros):
     for name, peer in peers.items():
         model, a = _model(name), SIMS[name]
         dt_ns = int(round(model.dt * 1e9))
-        resp = _call_reset(peer, spin)
-        assert resp.success, resp.message
-        t0 = stamp_ns(resp.state.header.stamp)
+        # the sim's /clock writer may match this peer a moment after the peer sees it, and a
+        # /clock of a reset before that match is lost: reset again (the same episode) until the
+        # peer gets the reset's /clock
+        for attempt in range(30):
+            resp = _call_reset(peer, spin)
+            assert resp.success, resp.message
+            t0 = stamp_ns(resp.state.header.stamp)
+            got = lambda: bool(peer.clocks) and peer.clocks[-1] == t0  # noqa: E731
+            deadline = time.monotonic() + 1.0
+            while not got() and time.monotonic() < deadline:
+                spin()
+            if got():
+                break
         dyn = episode_streams(RUN_SEED, EPISODE).dynamics
         s = model.reset(dyn.standard_normal((1, model.reset_noise_dim)))
         trajectory[name] = [(s, np.zeros(a))]

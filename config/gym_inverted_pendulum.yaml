@@ -13,24 +13,23 @@
 learner:
   ros__parameters:
     # New defaults with the settings measured for this env (docs/results.md, gymnasium):
-    # exploration held per episode with sigma 2 from the zero start (theta0 = 0 gives
-    # sigma_relative no scale), adapted by PoWER's variance update within [0.5, 3] sigma0, one
-    # horizon T per iteration for all its episodes (their returns compare on equal terms), the
-    # last 2 iterations reused, the unbounded M-step (trust_region: none) and delta so close to
+    # exploration held per episode in mirrored pairs (episode 2k + 1 runs -eps of 2k) with
+    # sigma 2 from the zero start (theta0 = 0 gives sigma_relative no scale), adapted by PoWER's
+    # variance update within [0.5, 3] sigma0, one horizon T per iteration for all its episodes
+    # (their returns compare on equal terms), the last iteration reused, and delta so close to
     # 1 that T is the episode's 1000 steps. The paper's method instead: exploration: step,
     # sigma_adaptation: none, reuse_iterations: 0, shared_horizon: false, metric: phi,
-    # absorbing_terminal: false, importance: standard
-    exploration: episode
+    # absorbing_terminal: false, importance: standard, weighting: return, trust_region: none
+    exploration: mirrored
     sigma: [2.0]
     sigma_adaptation: power
     sigma_bounds: [0.5, 3.0]
     shared_horizon: true
-    reuse_iterations: 2
+    reuse_iterations: 1
     algorithm: mcem
     gamma: 0.998                   # gamma^1000 = 0.14: 500 and 1000 steps survived differ
     delta: 0.99999                 # T ~ (1 - delta) delta^T, mean 1e5 ...
     max_horizon: 1000              # ... capped at the env's 1000 steps: T = 1000 (99 %)
-    trust_region: none
     episodes_per_iteration: 10
     run_seed: 1
 controller:

@@ -25,17 +25,17 @@ def ask_all(lr):
     return specs
 
 
-def held_episode(eid, theta, sigma, L, seed=0, it=0):
+def held_episode(eid, theta, sigma, L, seed=0, it=0, mode="episode"):
     """An episode with one eps held, x ~ N(0,1), r = exp(-(u - (2x - 1))^2)."""
     st = episode_streams(seed, eid)
-    explore = P.exploration(st.policy, sigma, "episode")
+    explore = P.episode_exploration(seed, eid, sigma, mode)
     x = st.dynamics.standard_normal((L, 1))
     eps = np.stack([explore.next() for _ in range(L)])
     phi = P.features(x)
     u = P.action(theta, eps, phi)
     r = np.exp(-(u[:, 0] - (2 * x[:, 0] - 1)) ** 2)
     return Episode(eid, it, np.asarray(theta, float), np.asarray(sigma, float), L - 1, x, phi, eps, u, u, r,
-                   exploration="episode")
+                   exploration=mode)
 
 
 def test_parameter_ratio_matches_brute_force_density_ratio():
@@ -61,6 +61,39 @@ def test_ess_is_n_when_sampled_at_theta_old():
     for kind in ("standard", "balance"):
         iw = episode_importance(eps, P, th, sg, kind)
         assert iw.ess == pytest.approx(7.0) and np.allclose(iw.episode, 1.0)
+
+
+def test_mirrored_pairs_are_weighted_as_held_episodes_and_start_in_each_iteration():
+    """Each mirrored eps is N(0, sigma^2) on its own, so its eq-16 ratio is the held one's;
+    the pair's eps cancel; every iteration starts a pair, also after an odd one."""
+    th, sg = np.array([0.5, -0.2]), np.array([0.3, 0.4])
+    lr = Learner(P, FixedSchedule(3), th, sg, 6, run_seed=4, exploration="mirrored")
+    specs = ask_all(lr)
+    assert {s.exploration for s in specs} == {"mirrored"} and [s.episode_id for s in specs] == list(range(6))
+    mir = [held_episode(s.episode_id, s.theta, s.sigma, 4, seed=4, mode="mirrored") for s in specs]
+    for a, b in zip(mir[::2], mir[1::2]):
+        assert np.array_equal(a.eps[0], -b.eps[0]) and np.any(a.eps[0] != 0)
+    iw = episode_importance(mir, P, th, sg)
+    assert iw.ess == pytest.approx(6.0) and np.allclose(iw.episode, 1.0)
+    th_old, s_old = np.array([0.7, 0.1]), np.array([0.2, 0.5])
+    got = np.exp(parameter_log_ratios(EpisodeBatch.from_episodes(mir), th_old, s_old))
+    for e, w in zip(mir, got):
+        tp = e.theta + e.eps[0]
+        want = (multivariate_normal.pdf(tp, th_old, np.diag(s_old ** 2))
+                / multivariate_normal.pdf(tp, e.theta, np.diag(e.sigma ** 2)))
+        assert w == pytest.approx(want, rel=1e-9)
+    used = episode_importance(mir, P, th_old, s_old, "standard").episode  # the held ratios, scaled
+    np.testing.assert_allclose(used / used.sum(), got / got.sum(), rtol=1e-9)
+    for e in mir:
+        lr.tell(e)
+    assert lr.update().updated
+    odd = Learner(P, FixedSchedule(3), th, sg, 5, run_seed=4, exploration="mirrored")
+    for k in range(3):
+        specs = ask_all(odd)
+        assert [s.episode_id for s in specs] == list(range(6 * k, 6 * k + 5))  # id 6k + 5 unused
+        for s in specs:
+            odd.tell(held_episode(s.episode_id, s.theta, s.sigma, 4, seed=4, it=k, mode="mirrored"))
+        odd.update()
 
 
 def test_mixed_modes_are_rejected():

@@ -123,7 +123,7 @@ def test_shape_errors():
         p.action(np.zeros(12), np.zeros(12), np.zeros((3, 5)))
 
 
-@pytest.mark.parametrize("mode", ["step", "episode"])
+@pytest.mark.parametrize("mode", ["step", "episode", "mirrored"])
 def test_block_draw_equals_one_draw_per_step(mode):
     pol = LinearGaussianPolicy([FeatureBlock((0, 1), constant=True)], obs_dim=2)
     sigma = np.array([0.5, 2.0, 0.1])
@@ -134,8 +134,25 @@ def test_block_draw_equals_one_draw_per_step(mode):
     assert np.array_equal(per_step, block)
     # the stream is left in the same place: the next draws agree too
     assert np.array_equal(a.block(3), np.stack([b.next() for _ in range(3)]))
-    if mode == "episode":
+    if mode != "step":
         assert np.array_equal(block, np.repeat(block[:1], 7, axis=0))
+
+
+def test_mirrored_pairs_hold_opposite_eps_from_the_first_episodes_stream():
+    """Episode 2k holds the eps 'episode' exploration would give it; 2k + 1 holds exactly -eps;
+    the next pair draws afresh."""
+    pol = LinearGaussianPolicy([FeatureBlock((0, 1), constant=True)], obs_dim=2)
+    sigma = np.array([0.5, 2.0, 0.1])
+    for k in range(4):
+        a = pol.episode_exploration(7, 2 * k, sigma, "mirrored").block(5)
+        b = pol.episode_exploration(7, 2 * k + 1, sigma, "mirrored").block(5)
+        held = pol.episode_exploration(7, 2 * k, sigma, "episode").block(5)
+        assert np.array_equal(a, held) and np.array_equal(b, -a)
+        assert np.array_equal(a, np.repeat(a[:1], 5, axis=0))
+    first = [pol.episode_exploration(7, e, sigma, "mirrored").next() for e in (0, 2, 4)]
+    assert not np.allclose(first[0], first[1]) and not np.allclose(first[1], first[2])
+    with pytest.raises(ValueError, match="exploration must be one of"):
+        pol.episode_exploration(7, 0, sigma, "antithetic")
 
 
 def test_block_sums_are_the_left_to_right_numpy_sums_bit_for_bit():

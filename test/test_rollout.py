@@ -169,9 +169,9 @@ def test_train_on_mdp2d_if_available():
     assert np.isfinite(ev.mean_discounted_return)
 
 
-@pytest.mark.parametrize("mode", ["step", "episode"])
+@pytest.mark.parametrize("mode", ["step", "episode", "mirrored"])
 def test_runner_step_by_step_equals_batch_rollout(mode):
-    """The controller's EpisodeRunner and the batch rollout draw the same eps in both modes."""
+    """The controller's EpisodeRunner and the batch rollout draw the same eps in every mode."""
     from mcem_ros.control.runner import Assignment, EpisodeRunner
     m = LinearSystem()
     specs = [EpisodeSpec(i, 0, np.array([-2.0, -1.0, 0.5]), np.array([0.5, 0.5, 0.3]), 20 + i, 7, mode)
@@ -192,6 +192,11 @@ def test_runner_step_by_step_equals_batch_rollout(mode):
             assert np.all(e.eps == e.eps[0])
             first = episode_streams(spec.run_seed, spec.episode_id).policy.standard_normal(3) * spec.sigma
             assert np.array_equal(e.eps[0], first)
+        elif mode == "mirrored":  # held; episode 2k + 1 holds -eps of episode 2k
+            assert np.all(e.eps == e.eps[0])
+            pair = episode_streams(spec.run_seed, spec.episode_id - spec.episode_id % 2).policy
+            first = pair.standard_normal(3) * spec.sigma
+            assert np.array_equal(e.eps[0], -first if spec.episode_id % 2 else first)
         else:
             assert not np.all(e.eps == e.eps[0])
 

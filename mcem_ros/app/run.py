@@ -416,7 +416,8 @@ def learning_summary(opts: RunOptions) -> str:
     v = learner_settings(lp, task).values
     algo = "PoWER (H = %d)" % v["horizon"] if v["algorithm"] == "power" else \
         "MCEM (delta = %g)" % v["delta"]
-    eps = "held per episode" if v["exploration"] == "episode" else "fresh every step (eq 17)"
+    eps = {"episode": "held per episode", "mirrored": "held per episode, in mirrored pairs"}.get(
+        v["exploration"], "fresh every step (eq 17)")
     sigma = (f"sigma = {v['sigma']}" if v["sigma"] else
              f"sigma = {v['sigma_relative']:g} x |theta0|")
     adapt = ("fixed" if v["sigma_adaptation"] == "none" else

@@ -9,7 +9,6 @@ import numpy as np
 from mcem_ros.core.episode import EpisodeSpec
 from mcem_ros.learning.bounds import ThetaBounds
 from mcem_ros.learning.policy import EXPLORATION_MODES, Exploration, saturation
-from mcem_ros.core.seeding import episode_streams
 
 
 class Assignment(EpisodeSpec):
@@ -95,8 +94,7 @@ class EpisodeRunner:
         if problem:
             raise ValueError(f"episode {a.episode_id}: {problem}")
         self.assignment, self.t = a, 0
-        self._explore = self.policy.exploration(episode_streams(a.run_seed, a.episode_id).policy,
-                                                a.sigma, a.exploration)
+        self._explore = self.policy.episode_exploration(a.run_seed, a.episode_id, a.sigma, a.exploration)
 
     def step(self, x: np.ndarray) -> StepOut:
         """Act on observation x_t and advance t."""

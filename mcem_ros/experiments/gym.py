@@ -41,11 +41,13 @@ class GymExperiment(Experiment):
                 "exploration": "episode", "sigma_adaptation": "power", "reuse_iterations": 2,
                 "shared_horizon": True,
                 "sigma_bounds": [0.1, 3.0], "sigma_pool": 0, "best_n": 0,
-                # the new defaults' step, sigma floor and horizon on these envs (docs/results.md,
-                # tuning seeds 0-3 and 15-18 of InvertedPendulum-v5): the unbounded M-step, sigma
-                # >= 0.5 sigma0, and delta so close to 1 that the shared T is the episode length
-                # (its returns compare over the whole episode, as CMA-ES's fitness)
-                "learner": {"trust_region": "none", "delta": 0.99999, "sigma_bounds": [0.5, 3.0]}}
+                # the new defaults' exploration, reuse, sigma floor and horizon on these envs
+                # (docs/results.md, tuning seeds 20-59 of InvertedPendulum-v5): eps held in
+                # mirrored pairs, the last iteration reused, sigma >= 0.5 sigma0, and delta so
+                # close to 1 that the shared T is the episode length (its returns compare over
+                # the whole episode, as CMA-ES's fitness)
+                "learner": {"exploration": "mirrored", "reuse_iterations": 1, "delta": 0.99999,
+                            "sigma_bounds": [0.5, 3.0]}}
 
     def __init__(self, **overrides: Any) -> None:
         super().__init__(**overrides)

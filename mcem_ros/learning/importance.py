@@ -15,7 +15,7 @@ from typing import Optional, Sequence
 import numpy as np
 
 from mcem_ros.core.episode import Episode, EpisodeBatch
-from mcem_ros.learning.policy import _LOG_2PI, LinearGaussianPolicy
+from mcem_ros.learning.policy import _LOG_2PI, HELD_MODES, LinearGaussianPolicy
 
 __all__ = [
     "ImportanceWeights", "step_log_ratios", "self_normalize", "effective_sample_size", "importance_weights",
@@ -174,7 +174,7 @@ class ImportanceAt:
             raise ValueError(f"episodes mix exploration modes {sorted(modes)}: weight each mode separately")
         self.policy, self.per_decision = policy, bool(per_decision)
         self.batch = EpisodeBatch.from_episodes(list(episodes))
-        self.held = modes == {"episode"}
+        self.held = len(modes) == 1 and modes <= set(HELD_MODES)
         if self.held:
             self._tp = sampled_parameters(self.batch)
             self._lq = sampling_log_density(self.batch, mixture=(kind == "balance"))

@@ -281,6 +281,8 @@ class Learner(EpisodeLedger):
         self.theta, self.sigma = theta_new, sigma_new
         self.iteration = k + 1
         self._quota, self._issued = self.episodes_per_iteration, 0
+        if self.exploration == "mirrored":  # an iteration starts a pair (2k, 2k + 1)
+            self._next_id += self._next_id % 2
         self._first_id = self._next_id
         self._current = {}
         self._dropped = self._aborted = 0

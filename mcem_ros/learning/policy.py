@@ -13,12 +13,16 @@ from typing import Any, Callable, Dict, List, Sequence, Tuple
 import numpy as np
 import numpy.typing as npt
 from mcem_ros.core.checks import check_int
+from mcem_ros.core.seeding import episode_streams
 from mcem_ros.models.jit import ensure_compiled, kernel
 
 _LOG_2PI = float(np.log(2.0 * np.pi))
 
-#: 'step' = eps_t fresh every step (eq 17, the paper); 'episode' = one eps per episode, held
-EXPLORATION_MODES = ("step", "episode")
+#: 'step' = eps_t fresh every step (eq 17, the paper); 'episode' = one eps per episode, held;
+#: 'mirrored' = held, in antithetic pairs: episode 2k + 1 runs -eps of episode 2k
+EXPLORATION_MODES = ("step", "episode", "mirrored")
+#: the modes that hold one eps for the whole episode (parameter-space exploration)
+HELD_MODES = ("episode", "mirrored")
 
 
 def check_exploration(mode: str, field: str = "exploration") -> str:
@@ -43,18 +47,21 @@ NEXT_AHEAD = 64
 class Exploration:
     """The eps sequence of one episode, from its own policy stream (reproducible from
     (run_seed, episode_id)): a fresh :func:`draw_eps` per step ('step'), or one draw held for
-    the whole episode ('episode'). Batch rollouts and the step-by-step controller both use it."""
+    the whole episode ('episode'; 'mirrored' times ``sign``). Batch rollouts and the
+    step-by-step controller both use it (through :meth:`LinearGaussianPolicy.episode_exploration`)."""
 
-    def __init__(self, rng: np.random.Generator, sigma: np.ndarray, mode: str = "step") -> None:
+    def __init__(self, rng: np.random.Generator, sigma: np.ndarray, mode: str = "step",
+                 sign: float = 1.0) -> None:
         self.rng, self.sigma = rng, np.asarray(sigma, dtype=float)
         self.mode = check_exploration(mode)
+        self.sign = float(sign)
         self._held: np.ndarray | None = None
         self._ahead = np.zeros((0, self.sigma.shape[-1]))  #: 'step': drawn, not yet handed out
         self._pos = 0
 
     def next(self) -> np.ndarray:
         """eps_t of the next step ('step': drawn NEXT_AHEAD steps at a time, the same values)."""
-        if self.mode == "episode":
+        if self.mode in HELD_MODES:
             return self.block(1)[0]
         if self._pos == len(self._ahead):
             self._ahead, self._pos = draw_eps(self.rng, self.sigma, NEXT_AHEAD), 0
@@ -71,7 +78,7 @@ class Exploration:
             fresh = draw_eps(self.rng, self.sigma, n - len(have))
             return np.concatenate([have, fresh]) if len(have) else fresh
         if self._held is None:
-            self._held = draw_eps(self.rng, self.sigma)
+            self._held = self.sign * draw_eps(self.rng, self.sigma)
         return np.repeat(self._held[None, :], int(n_steps), axis=0)
 
 
@@ -212,9 +219,22 @@ class LinearGaussianPolicy:
         """One step of exploration eps (n_theta,) = N(0, 1) * sigma from ``rng`` (:func:`draw_eps`)."""
         return draw_eps(rng, np.broadcast_to(np.asarray(sigma, dtype=float), (self.n_theta,)))
 
-    def exploration(self, rng: np.random.Generator, sigma: np.ndarray, mode: str = "step") -> Exploration:
-        """The eps sequence of one episode (see :class:`Exploration`)."""
-        return Exploration(rng, np.broadcast_to(np.asarray(sigma, dtype=float), (self.n_theta,)), mode)
+    def exploration(self, rng: np.random.Generator, sigma: np.ndarray, mode: str = "step",
+                    sign: float = 1.0) -> Exploration:
+        """The eps sequence of one episode drawn from ``rng`` (see :class:`Exploration`)."""
+        return Exploration(rng, np.broadcast_to(np.asarray(sigma, dtype=float), (self.n_theta,)), mode,
+                           sign)
+
+    def episode_exploration(self, run_seed: int, episode_id: int, sigma: np.ndarray,
+                            mode: str = "step") -> Exploration:
+        """THE eps sequence of episode ``episode_id`` of run ``run_seed``: from the episode's
+        policy stream; 'mirrored': from the policy stream of its pair's first episode 2k, negated
+        for episode 2k + 1 (each eps is still N(0, sigma^2), so importance weights hold)."""
+        if check_exploration(mode) == "mirrored":
+            first = int(episode_id) - int(episode_id) % 2
+            return self.exploration(episode_streams(run_seed, first).policy, sigma, mode,
+                                    -1.0 if int(episode_id) % 2 else 1.0)
+        return self.exploration(episode_streams(run_seed, episode_id).policy, sigma, mode)
 
     def _block_dot(self, w: np.ndarray, phi: np.ndarray) -> np.ndarray:
         """Per block sum_k w_k phi_k, summed left to right (N, action_dim); ``w`` is (n_theta,)

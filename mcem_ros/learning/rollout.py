@@ -52,7 +52,7 @@ def rollout(model: BatchModel, policy: LinearGaussianPolicy, specs: Sequence[Epi
     for i, sp in enumerate(specs):
         st = episode_streams(sp.run_seed, sp.episode_id)
         L = int(sp.horizon) + 1
-        EPS[i, :L] = policy.exploration(st.policy, sp.sigma, sp.exploration).block(L)
+        EPS[i, :L] = policy.episode_exploration(sp.run_seed, sp.episode_id, sp.sigma, sp.exploration).block(L)
         w0[i] = st.dynamics.standard_normal(model.reset_noise_dim)
         W[i, :L - 1] = st.dynamics.standard_normal((L - 1, model.noise_dim))
     ended_terminal = np.zeros(N, dtype=bool)

@@ -60,8 +60,9 @@ FIELDS: Tuple[Field, ...] = (
        lo_open=True, hi_open=True),
     _F("horizon", "int", 80, "PoWER's fixed horizon H (algorithm power)", 0, None),
     _F("max_horizon", "int", 0, "cap on the sampled T (0 = none)", 0, None),
-    _F("exploration", "str", "episode", "step: eps_t fresh each step (eq 17); episode: eps held per episode",
-       choices=("step", "episode")),
+    _F("exploration", "str", "episode", "step: eps_t fresh each step (eq 17); episode: eps held per "
+       "episode; mirrored: held, in antithetic pairs (episode 2k + 1 runs -eps of 2k)",
+       choices=("step", "episode", "mirrored")),
     _F("sigma", "float_list", [], "exploration std per parameter (one value = all; empty = sigma_relative)"),
     _F("sigma_relative", "float", 0.5,
        "sigma_k = c |theta0_k| (floor c max(mean |theta0|, 1e-3)) when sigma is empty",

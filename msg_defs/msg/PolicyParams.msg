@@ -35,6 +35,7 @@ uint32[] block_sizes
 # algorithm: "mcem" or "power" (informational).
 string algorithm
 
-# exploration: how the controller draws eps: "step" (fresh every step, eq 17) or "episode"
-# (drawn once at the episode start and held; parameter-space exploration).
+# exploration: how the controller draws eps: "step" (fresh every step, eq 17), "episode"
+# (drawn once at the episode start and held; parameter-space exploration) or "mirrored" (held,
+# in antithetic pairs: episode 2k + 1 runs -eps of episode 2k, drawn from episode 2k's stream).
 string exploration

@@ -14,18 +14,17 @@ learner:
     # New defaults with the gym settings of config/gym_inverted_pendulum.yaml; sigma 1 for
     # torques in [-1, 1]; the rewards are made >= 0 by clipping (max(r, 0): forward progress
     # counts, going backwards counts as standing still)
-    exploration: episode
+    exploration: mirrored
     sigma: [1.0]
     sigma_adaptation: power
     sigma_bounds: [0.5, 3.0]
     shared_horizon: true
-    reuse_iterations: 2
+    reuse_iterations: 1
     reward_transform: clip
     algorithm: mcem
     gamma: 0.998
     delta: 0.99999                 # T = the episode's 1000 steps (99 %)
     max_horizon: 1000
-    trust_region: none
     episodes_per_iteration: 10
     run_seed: 1
 controller:

@@ -6,20 +6,23 @@
     task: helicopter
 learner:
   ros__parameters:
-    # New defaults (mcem_ros/settings.py, measured in docs/results.md): exploration held per
-    # episode, sigma_k = sigma_relative * |theta0_k| adapted by PoWER's variance update within
-    # [0.1, 3] sigma0, episodes of the last 2 iterations reused with parameter-space weights.
-    # The paper's method instead: exploration: step, sigma: [0.01], sigma_adaptation: none,
-    # reuse_iterations: 0, metric: phi, absorbing_terminal: false, importance: standard
-    exploration: episode
+    # New defaults with the helicopter's settings (docs/results.md, the experiment's "MCEM
+    # (new defaults)" row): eps fresh every step (eq 17) with the paper's W = phi phi^T /
+    # phi^T phi and no reuse, sigma_k = sigma_relative * |theta0_k| adapted by PoWER's variance
+    # update within [0.1, 3] sigma0, rank utilities and the ESS-bounded step (the package
+    # defaults), gamma 0.99 / delta 0.995 for a 6000-step hover. The paper's method instead:
+    # sigma: [0.01], sigma_adaptation: none, absorbing_terminal: false, weighting: return,
+    # trust_region: none, gamma: 0.95, delta: 0.99
+    exploration: step
+    metric: phi
     # sigma_relative 0.01 for this task (by measurement: larger steps make the tuned
     # competition controller worse; 0.01 x |theta0| flew every learning episode crash-free)
     sigma_relative: 0.01
     sigma_adaptation: power
-    reuse_iterations: 2
+    reuse_iterations: 0
     algorithm: mcem          # mcem | power
-    gamma: 0.95
-    delta: 0.99              # MCEM: T ~ (1 - delta) delta^T
+    gamma: 0.99
+    delta: 0.995             # MCEM: T ~ (1 - delta) delta^T
     horizon: 50              # PoWER: fixed H (the paper's tuned value)
     max_horizon: 6000        # the competition's episode length caps a sampled T
     # theta0 = mcem_ros.models.helicopter.competition_theta(): the hand-tuned competition

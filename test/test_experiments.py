@@ -160,24 +160,28 @@ def test_gym_experiment_on_a_tiny_budget(tmp_path, capsys):
     assert err[-1].startswith("mcem experiment: error: env 'CartPole-v1': action space Discrete(2)")
 
 
-def test_gym_pendulum_config_learns_with_the_experiments_new_defaults():
-    """`mcem run config/gym_inverted_pendulum.yaml` and the gym experiment's "MCEM (new
-    defaults)" row use the same learner settings (docs/results.md quotes one for the other)."""
+@pytest.mark.parametrize("name, config", [("gym", "gym_inverted_pendulum.yaml"),
+                                          ("helicopter", "helicopter.yaml")])
+def test_a_tasks_config_learns_with_the_experiments_new_defaults(name, config):
+    """`mcem run config/<config>` and the experiment's "MCEM (new defaults)" row use the same
+    learner settings (docs/results.md quotes one for the other)."""
     from conftest import REPO
     from mcem_ros.core.config import load_config
     from mcem_ros.learning.settings import LearnerSettings, learner_settings
     from mcem_ros.learning.tasks import task_of
-    exp = get_experiment("gym")
+    exp = get_experiment(name)
     c = exp.config
     method = exp.method("mcem_new")
     row = LearnerSettings.from_params({"gamma": c["gamma"], "delta": c["delta"],
                                        "episodes_per_iteration": c["episodes_per_iteration"],
                                        "max_horizon": c["max_horizon"], **method.settings}, section=None)
-    params = dict(load_config(REPO / "config" / "gym_inverted_pendulum.yaml")["learner"])
-    params.pop("run_seed")
-    run = learner_settings(params, task_of("gym", params))
+    params = dict(load_config(REPO / "config" / config)["learner"])
+    params.pop("run_seed", None)
+    run = learner_settings(params, task_of(exp.task, params))
     differ = {k: (row.values[k], run.values[k]) for k in row.values
               if k not in ("run_seed", "sigma_relative", "theta0") and row.values[k] != run.values[k]}
+    assert row.values["algorithm"] == "mcem"
+    differ.pop("horizon", None)  # PoWER's H: the config's, for `mcem run --algorithm power`
     assert differ == {}
 
 

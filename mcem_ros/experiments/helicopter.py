@@ -49,8 +49,11 @@ class HelicopterExperiment(Experiment):
                 "cma_horizon": 100,  # cma_horizon = 1/(1-delta), the mean MCEM length
                 # the new defaults' objective for a 6000-step hover (docs/results.md): gamma 0.99,
                 # delta 0.995 instead of 0.95 / 0.99, whose ~20-step horizon from the resting
-                # start hardly sees what decides a long hover (tuning seeds 100-101)
-                "learner": {"gamma": 0.99, "delta": 0.995}}
+                # start hardly sees what decides a long hover; and eps fresh every step (eq 17,
+                # W = phi phi^T / phi^T phi, no reuse): with sigma = 0.01 |theta0| a held eps
+                # changes an episode's return less than the dynamics' noise (tuning seeds 100-101)
+                "learner": {"gamma": 0.99, "delta": 0.995, "exploration": "step", "metric": "phi",
+                            "reuse_iterations": 0}}
 
     def methods(self) -> List[Method]:
         c = self.config

@@ -26,7 +26,11 @@ class RobbaEstimatedExperiment(Experiment):
         return {"gamma": 0.99, "delta": 0.992, "sigma": float(get_task("robba").sigma),
                 "episodes_per_iteration": 20, "max_horizon": None, "eval_runs": 5,
                 "eval_horizon": 1000, "eval_every": 5, "start_scale": 1.0,
-                "cma_popsize": 4, "cma_horizon": 125}
+                "cma_popsize": 4, "cma_horizon": 125,
+                # the new defaults' objective with the estimate in the loop (docs/results.md):
+                # gamma 0.995, delta 0.998 (T ~ 500 steps) instead of 0.99 / 0.992 (~125), so
+                # that the learning episodes see the gyro bias drift that a 20-s run meets
+                "learner": {"gamma": 0.995, "delta": 0.998}}
 
     def make_model(self):
         from mcem_ros.models.robba_estimated import EstimatedRobba

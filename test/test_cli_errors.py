@@ -218,7 +218,9 @@ CASES: List[Tuple[str, List[str], str]] = [
         ("eval_horizn=30", "unknown setting of experiment mdp2d; did you mean 'eval_horizon'?"),
         ("learner=5", "learner = 5: must be a mapping of learner settings"),
         ("learner={sigma_adaption: none}", "learner: unknown setting 'sigma_adaption'; did you mean "
-                                           "'sigma_adaptation'?"))],
+                                           "'sigma_adaptation'?"),
+        # every run of a sweep would share one seed: refused
+        ("learner={run_seed: 3}", "learner.run_seed: the sweep seeds each run itself"))],
     # accepted or ignored silently before: refused
     *[(f"--set {kv}, which mcem run sets itself", RUN + [str(MDP2D), "--set", kv], expect) for kv, expect in (
         ("learner.run_id=abc", "`mcem run` sets learner.run_id itself (each run has its own)"),

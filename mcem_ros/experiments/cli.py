@@ -70,6 +70,9 @@ def typed_setting(f: Any, value: Any) -> Any:
             raise ValueError(f"{f.name} = {value!r}: must be a mapping of learner settings, e.g. "
                              f"{{sigma_adaptation: none}}")
         LearnerSettings.from_params(value, section=f.name)
+        if "run_seed" in value:  # each run's seed is the sweep's seed
+            raise ValueError(f"{f.name}.run_seed: the sweep seeds each run itself (--seeds, "
+                             "--first-seed); remove it")
         return dict(value)
     v = f.check(value)
     d = f.default

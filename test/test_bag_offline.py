@@ -158,3 +158,26 @@ def test_settings_of_a_gym_config_fit_its_env():
     assert car.reward_transform.name == "clip"
     pend = settings_from_config(REPO / "config" / "gym_inverted_pendulum.yaml", 4)
     assert pend.policy.n_theta == 5 and pend.sigma.tolist() == [2.0] * 5
+
+
+def test_offline_keeps_theta_in_the_box_the_controllers_accept(config, tmp_path, capsys):
+    """The controller's theta_bounds (or the learner's; they may not differ) bound the offline
+    update as they bound the learner's: the theta written is one the controller accepts."""
+    cfg = yaml.safe_load(config.read_text())
+    cfg["controller"] = {"ros__parameters": {"theta_bounds": [-1.0, 1.0]}}
+    boxed = tmp_path / "boxed.yaml"
+    boxed.write_text(yaml.safe_dump(cfg))
+    bag = write_episodes(tmp_path / "b", bandit(500, 0.5, 1.0, seed=4))
+    free = offline_updates(reconstruct(bag).episodes, settings_from_config(config, 1), 3)
+    assert free[-1].theta[0] > 1.0 and not any(it.clipped for it in free)  # towards u* = 3
+    its = offline_updates(reconstruct(bag).episodes, settings_from_config(boxed, 1), 3)
+    assert its[-1].theta[0] == 1.0 and its[-1].clipped
+    out = tmp_path / "theta.yaml"
+    assert _cli(["offline", str(bag), "--config", str(boxed), "--iterations", "3", "--out", str(out)]) == 0
+    assert "clipped to theta_bounds" in capsys.readouterr().out
+    assert load_theta(out) == [1.0]
+    cfg["learner"]["ros__parameters"]["theta_bounds"] = [-2.0, 2.0]
+    boxed.write_text(yaml.safe_dump(cfg))
+    assert _cli(["offline", str(bag), "--config", str(boxed), "--out", str(out), "--force"]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "controller.theta_bounds = [-1.0, 1.0] and learner.theta_bounds" in err

@@ -36,7 +36,6 @@ from mcem_ros.learning.tasks import CUSTOM, format_blocks, get_task, make_policy
 #: what a resumed run may change; everything else is the run's own
 RESUME_FLAGS = ("iterations", "workers", "ns", "processes", "executor", "quiet", "no_bag", "bags", "live")
 #: the settings `mcem run` resolves once and gives the learner and every controller
-BOUND_KEYS = ("theta_bounds", "max_theta_step")
 #: node parameters that hold a theta (the learner's start, the controller's deployed one)
 THETA_PARAMETERS = ("theta0", "theta")
 #: exit codes of an interrupted run: 128 + the signal
@@ -242,17 +241,13 @@ class RunOptions:
         """The run's theta_bounds / max_theta_step, which the learner and every controller get:
         the config's value (the controller's or the learner's section; they may not differ),
         else the default box from the learner's theta0 and sigma0. ConfigError naming the field."""
-        from mcem_ros.learning.settings import box_settings
+        from mcem_ros.learning.settings import BOUND_KEYS, box_settings, shared_box
         lp, cp = node_params(self.cfg, "learner"), node_params(self.cfg, "controller")
         task = task_of(self.task, lp)
-        given = {}
-        for k in BOUND_KEYS:
-            a, b = cp.get(k), lp.get(k)
-            if a is not None and b is not None and coerce({k: a}) != coerce({k: b}):
-                raise ConfigError(f"controller.{k} = {a} and learner.{k} = {b} differ: set it in one of "
-                                  f"them, `mcem run` gives the learner and the controllers the same value")
-            if a is not None or b is not None:
-                given[k] = a if a is not None else b
+        try:
+            given = shared_box(lp, cp)
+        except ValueError as exc:
+            raise ConfigError(str(exc)) from None
         where = "controller" if any(cp.get(k) is not None for k in BOUND_KEYS) else "learner"
         try:  # only the settings the box depends on (the nodes report any other themselves)
             st = box_settings({**lp, **given}, task)

@@ -86,6 +86,7 @@ def run_offline(args: argparse.Namespace) -> int:
         its = offline_updates(rec.episodes, settings, args.iterations)
         for it in its:
             note = "" if it.updated else f"  (kept theta: {it.reason})"
+            note += "  (clipped to theta_bounds / max_theta_step)" if it.clipped else ""
             print(f"iteration {it.iteration}: ESS {it.ess:.2f} of {it.episodes}, weights "
                   f"[{it.w_min:.3g}, {it.w_max:.3g}] (mean 1), log-ratio range {it.log_w_range:.3g}, "
                   f"theta {[round(float(v), 6) for v in it.theta]}{note}")

@@ -16,7 +16,7 @@ from mcem_ros.core.episode import Episode, EpisodeBatch
 from mcem_ros.learning.importance import episode_importance, self_normalize
 from mcem_ros.learning.mstep import mstep
 from mcem_ros.learning.policy import LinearGaussianPolicy
-from mcem_ros.learning.settings import build_learner, learner_settings
+from mcem_ros.learning.settings import build_learner, learner_settings, shared_box
 
 
 @dataclass
@@ -52,6 +52,7 @@ class OfflineIteration:
     reason: str
     value_estimate: float = float("nan")  #: importance-weighted estimate of theta_old's value
     theta_best: Optional[np.ndarray] = None  #: the best theta so far by that estimate
+    clipped: bool = False  #: theta was clipped to the run's theta_bounds / max_theta_step
 
 
 def _section(doc: Any, node: str) -> Dict[str, Any]:
@@ -77,6 +78,8 @@ def settings_from_config(config: Path | str | Mapping[str, Any], obs_dim: int,
 
     cfg = load_config(config) if isinstance(config, (str, Path)) else dict(config)
     p = node_params(cfg, "learner")
+    # the box of the run's controllers (or the learner's): the theta written is one they accept
+    p = {**p, **shared_box(p, node_params(cfg, "controller"))}
     task = task_of(str(p.get("task", "mdp2d")), p)
     policy = make_policy(parse_blocks(p.get("features", format_blocks(task.blocks))), obs_dim)
     settings = learner_settings(p, task)
@@ -154,6 +157,13 @@ def offline_updates(episodes: Sequence[Episode], settings: OfflineSettings,
             lr.track_value(usable, iw.episode, theta, k)
             res, _ = lr.em_step(batch, usable, usable, theta, settings.sigma, iw.episode, iw.reward,
                                 adapt_sigma=False)
+        clipped = False
+        if lr is not None and lr.bounds is not None:  # as the learner: never outside the box
+            b = lr.bounds
+            inside = bool(np.all((theta >= b.low) & (theta <= b.high)))  # max_theta_step from it
+            th, _, _ = b.clip(res.theta, settings.sigma, last=theta if inside else None)
+            clipped = bool(np.any(th != res.theta))
+            res = dataclasses.replace(res, theta=th)
         w = self_normalize(iw.log_w)  # trajectory weights, mean 1
         lw = iw.log_w[np.isfinite(iw.log_w)]
         out.append(OfflineIteration(
@@ -162,7 +172,7 @@ def offline_updates(episodes: Sequence[Episode], settings: OfflineSettings,
             log_w_range=float(lw.max() - lw.min()) if lw.size else float("nan"),
             updated=res.updated, reason=res.reason,
             value_estimate=float("nan") if lr is None else lr.value_estimate,
-            theta_best=None if lr is None else lr.theta_best.copy()))
+            theta_best=None if lr is None else lr.theta_best.copy(), clipped=clipped))
         theta = res.theta
         if not res.updated:
             break

@@ -350,6 +350,30 @@ def box_settings(params: Mapping[str, Any], task: Any, where: str = "") -> Learn
     return LearnerSettings(vals)
 
 
+#: the settings of the box every theta of a run lies in (the learner's and each controller's)
+BOUND_KEYS = ("theta_bounds", "max_theta_step")
+
+
+def _as_floats(v: Any) -> Any:
+    if isinstance(v, list) and all(isinstance(e, (int, float)) and not isinstance(e, bool) for e in v):
+        return [float(e) for e in v]
+    return v
+
+
+def shared_box(learner: Mapping[str, Any], controller: Mapping[str, Any]) -> Dict[str, Any]:
+    """The run's ``theta_bounds`` / ``max_theta_step`` as a config gives them: the controller's or
+    the learner's section (one run, one box: ValueError when both set one and they differ)."""
+    given: Dict[str, Any] = {}
+    for k in BOUND_KEYS:
+        a, b = controller.get(k), learner.get(k)
+        if a is not None and b is not None and _as_floats(a) != _as_floats(b):
+            raise ValueError(f"controller.{k} = {a} and learner.{k} = {b} differ: set it in one of "
+                             "them, the learner and the controllers of a run share one value")
+        if a is not None or b is not None:
+            given[k] = a if a is not None else b
+    return given
+
+
 def learner_settings(params: Mapping[str, Any], task: Any) -> LearnerSettings:
     """LearnerSettings of a learner's parameters (a config section or the node's parameter
     values; keys that are not settings, e.g. `features` or `workers`, are the node's own)."""
@@ -358,4 +382,5 @@ def learner_settings(params: Mapping[str, Any], task: Any) -> LearnerSettings:
 
 
 __all__ = ["Field", "FIELDS", "PAPER", "field_table", "LearnerSettings", "box_settings", "build_learner",
+           "BOUND_KEYS", "shared_box",
            "learner_settings", "open_learner", "task_defaults"]

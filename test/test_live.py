@@ -281,7 +281,7 @@ def test_live_run_advertises_the_channels(live_run):
         assert name.replace("<ns>", "") in adv, name
     props = json.loads(adv["/stats"]["schema"])["properties"]
     for k in ("mean_return", "mean_discounted_return", "ess", "episodes", "reused", "dropped",
-              "theta", "sigma", "theta_u_x1", "theta_u_x2", "sigma_u_x1"):
+              "theta", "sigma", "theta_u_x1", "theta_u_x2", "sigma_u_x1", "clipped"):
         assert k in props, k
 
 
@@ -295,6 +295,7 @@ def test_live_stats_equal_stats_json(live_run):
         assert [m["theta_u_x1"], m["theta_u_x2"]] == row["theta"]
         assert m["sigma"] == row["sigma"] and m["ess"] == row["ess"]
         assert m["episodes"] == row["episodes"]
+        assert m["clipped"] is row["clipped"]  # clipped to theta_bounds, as stats.json says
     assert live_run["msgs"].get("/state") and live_run["msgs"].get("/command")
     s = live_run["msgs"]["/state"][0]
     assert len(s["x"]) == 2 and s["x1"] == s["x"][0]

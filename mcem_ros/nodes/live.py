@@ -186,6 +186,7 @@ class LiveView:
                  "reused": _INT, "dropped": _INT, "aborted": _INT, "mean_return": _NUM,
                  "mean_discounted_return": _NUM, "mean_native_return": _NUM, "ess": _NUM,
                  "updated": {"type": "boolean"}, "reason": {"type": "string"},
+                 "clipped": {"type": "boolean"},  # the update was clipped to theta_bounds
                  "theta_old": _ARR, "theta": _ARR, "sigma": _ARR}
         for n in self.names:
             stats[f"theta_{n}"] = _NUM

@@ -183,6 +183,22 @@ def test_settings_validation_and_table():
     assert isinstance(lp.schedule, GeometricSchedule)
 
 
+def test_the_settings_tables_choices_are_the_modules_own():
+    """Each choice setting of the table allows exactly what the module that uses it accepts."""
+    from mcem_ros.learning.importance import IMPORTANCE_KINDS
+    from mcem_ros.learning.mstep import METRICS
+    from mcem_ros.learning.policy import EXPLORATION_MODES
+    from mcem_ros.learning.rewards import TRANSFORMS
+    from mcem_ros.learning.shaping import WEIGHTINGS
+    from mcem_ros.learning.sigma import ADAPTATIONS
+    from mcem_ros.learning.trust import TRUST_REGIONS
+    choices = {f.name: tuple(f.choices) for f in FIELDS if f.choices}
+    assert choices == {"algorithm": ("mcem", "power", "cma"), "exploration": EXPLORATION_MODES,
+                       "sigma_adaptation": ADAPTATIONS, "importance": IMPORTANCE_KINDS,
+                       "metric": METRICS, "weighting": WEIGHTINGS, "trust_region": TRUST_REGIONS,
+                       "reward_transform": TRANSFORMS}
+
+
 def test_checkpoint_keeps_exploration_and_sigma_state(tmp_path):
     lr = Learner(P, FixedSchedule(3), np.zeros(2), np.ones(2), 10, run_seed=1, exploration="episode",
                  sigma_adaptation="csa", reuse_iterations=2, importance="balance")

@@ -44,13 +44,19 @@ def test_rows_follow_the_checkpoint():
     assert resumed_rows([_row(0), _row(1)], 1, None, value) == [_row(0)]
 
 
-def test_the_checkpoint_keeps_every_result(tmp_path):
+def _checkpointed(folder, episodes_per_iteration: int, iterations: int):
+    """The results of a learner of the 2-D MDP run for ``iterations``, checkpointed in ``folder``."""
     task = get_task("mdp2d")
     model, policy = task.make_model(), make_policy(task.blocks, 2)
-    learner = build_learner(learner_settings({"episodes_per_iteration": 5}, task), policy,
-                            theta0=list(task.theta0))
-    results = train(model, policy, learner, 3)
-    learner.save_checkpoint(tmp_path / "checkpoint.npz")
+    learner = build_learner(learner_settings({"episodes_per_iteration": episodes_per_iteration}, task),
+                            policy, theta0=list(task.theta0))
+    results = train(model, policy, learner, iterations)
+    learner.save_checkpoint(folder / "checkpoint.npz")
+    return results
+
+
+def test_the_checkpoint_keeps_every_result(tmp_path):
+    results = _checkpointed(tmp_path, 5, 3)
     done, kept = checkpoint_results(tmp_path)
     assert done == 3 and [result_row(r) for r in kept] == [result_row(r) for r in results]
     assert [r.episode_ids for r in kept] == [r.episode_ids for r in results]
@@ -66,12 +72,7 @@ def test_the_deployed_theta_is_the_one_the_checkpoint_names(tmp_path):
     value estimate), theta.yaml the last theta; the closing line names its iteration and value."""
     import yaml
     from mcem_ros.learning.learner import Learner
-    task = get_task("mdp2d")
-    model, policy = task.make_model(), make_policy(task.blocks, 2)
-    learner = build_learner(learner_settings({"episodes_per_iteration": 10}, task), policy,
-                            theta0=list(task.theta0))
-    results = train(model, policy, learner, 6)
-    learner.save_checkpoint(tmp_path / "checkpoint.npz")
+    results = _checkpointed(tmp_path, 10, 6)
     rows = [dict(result_row(r), value=float(i)) for i, r in enumerate(results)]
     write_theta(tmp_path, rows)
     back = Learner.load_checkpoint(tmp_path / "checkpoint.npz")

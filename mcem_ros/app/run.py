@@ -35,7 +35,6 @@ from mcem_ros.learning.tasks import CUSTOM, format_blocks, get_task, make_policy
 
 #: what a resumed run may change; everything else is the run's own
 RESUME_FLAGS = ("iterations", "workers", "ns", "processes", "executor", "quiet", "no_bag", "bags", "live")
-#: the settings `mcem run` resolves once and gives the learner and every controller
 #: node parameters that hold a theta (the learner's start, the controller's deployed one)
 THETA_PARAMETERS = ("theta0", "theta")
 #: exit codes of an interrupted run: 128 + the signal

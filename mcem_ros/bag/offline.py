@@ -158,10 +158,8 @@ def offline_updates(episodes: Sequence[Episode], settings: OfflineSettings,
             res, _ = lr.em_step(batch, usable, usable, theta, settings.sigma, iw.episode, iw.reward,
                                 adapt_sigma=False)
         clipped = False
-        if lr is not None and lr.bounds is not None:  # as the learner: never outside the box
-            b = lr.bounds
-            inside = bool(np.all((theta >= b.low) & (theta <= b.high)))  # max_theta_step from it
-            th, _, _ = b.clip(res.theta, settings.sigma, last=theta if inside else None)
+        if lr is not None:  # as the learner: never outside the box (sigma is kept)
+            th = lr.within_bounds(res.theta, settings.sigma, theta)[0]
             clipped = bool(np.any(th != res.theta))
             res = dataclasses.replace(res, theta=th)
         w = self_normalize(iw.log_w)  # trajectory weights, mean 1

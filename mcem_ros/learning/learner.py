@@ -272,9 +272,7 @@ class Learner(EpisodeLedger):
                               ew if self.selector.weighted else None, theta_old, k)
             res, sigma_new = self.em_step(batch, chosen, fresh, theta_old, sigma_old, ew, rw)
             theta_new, updated, reason = res.theta, res.updated, res.reason
-        clipped = False
-        if self.bounds is not None:  # the update never leaves theta_bounds / max_theta_step
-            theta_new, sigma_new, clipped = self.bounds.clip(theta_new, sigma_new, last=theta_old)
+        theta_new, sigma_new, clipped = self.within_bounds(theta_new, sigma_new, theta_old)
         result = self._result(k, theta_old, theta_new, sigma_new, fresh, chosen, reused, ess,
                               updated, reason, clipped)
         # advance to the next iteration
@@ -291,6 +289,17 @@ class Learner(EpisodeLedger):
         horizon_it = self.iteration - self.reuse_iterations - 1
         self._outstanding = {i: v for i, v in self._outstanding.items() if v[0] >= horizon_it}
         return result
+
+    def within_bounds(self, theta: np.ndarray, sigma: np.ndarray,
+                      last: np.ndarray) -> Tuple[np.ndarray, np.ndarray, bool]:
+        """(theta, sigma, clipped): an update never leaves theta_bounds, nor moves more than
+        max_theta_step from ``last`` when ``last`` lies in them (the learner's theta always does;
+        `mcem offline` may start from one that does not)."""
+        if self.bounds is None:
+            return theta, sigma, False
+        b = self.bounds
+        inside = bool(np.all((last >= b.low) & (last <= b.high)))
+        return b.clip(theta, sigma, last=last if inside else None)
 
     def em_step(self, batch: EpisodeBatch, chosen: List[Episode], fresh: Sequence[Episode],
                 theta_old: np.ndarray, sigma_old: np.ndarray, ew: Optional[np.ndarray],

@@ -354,19 +354,14 @@ def box_settings(params: Mapping[str, Any], task: Any, where: str = "") -> Learn
 BOUND_KEYS = ("theta_bounds", "max_theta_step")
 
 
-def _as_floats(v: Any) -> Any:
-    if isinstance(v, list) and all(isinstance(e, (int, float)) and not isinstance(e, bool) for e in v):
-        return [float(e) for e in v]
-    return v
-
-
 def shared_box(learner: Mapping[str, Any], controller: Mapping[str, Any]) -> Dict[str, Any]:
     """The run's ``theta_bounds`` / ``max_theta_step`` as a config gives them: the controller's or
     the learner's section (one run, one box: ValueError when both set one and they differ)."""
+    from mcem_ros.core.config import coerce
     given: Dict[str, Any] = {}
     for k in BOUND_KEYS:
         a, b = controller.get(k), learner.get(k)
-        if a is not None and b is not None and _as_floats(a) != _as_floats(b):
+        if a is not None and b is not None and coerce({k: a}) != coerce({k: b}):
             raise ValueError(f"controller.{k} = {a} and learner.{k} = {b} differ: set it in one of "
                              "them, the learner and the controllers of a run share one value")
         if a is not None or b is not None:

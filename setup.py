@@ -16,6 +16,7 @@ NODES = {
     "helicopter_sim": "sim_nodes.helicopter_sim:main",
     "robba_sim": "sim_nodes.robba_sim:main",
     "gym_sim": "sim_nodes.gym_sim:main",
+    "topics_driver": "mcem_ros.driver.topics:main",
     "mcem": "mcem_ros.cli:main",
 }
 

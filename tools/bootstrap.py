@@ -155,6 +155,7 @@ def verify(venv: Path) -> None:
             "from mcem_msgs.msg import StateVector, CommandVector, Reward, Step, EpisodeEvent, PolicyParams,"
             " IterationStats;"
             "from mcem_msgs.srv import ResetEpisode;"
+            "from nav_msgs.msg import Odometry; from trajectory_msgs.msg import JointTrajectory;"
             "import mcem_ros")
     env = dict(os.environ)
     env.pop("PYTHONPATH", None)

@@ -32,6 +32,7 @@ NODE_CLASSES = {
     "helicopter_sim": ("sim_nodes.helicopter_sim", "HelicopterSim"),
     "robba_sim": ("sim_nodes.robba_sim", "RobbaSim"),
     "gym_sim": ("sim_nodes.gym_sim", "GymSim"),
+    "topics_driver": ("mcem_ros.driver.topics", "TopicsDriver"),
 }
 
 Progress = Callable[[Dict[str, Any]], None]

@@ -23,10 +23,11 @@ import numpy as np
 
 from mcem_ros.app import runfolder
 from mcem_ros.core.checks import check_float, check_int, check_theta
-from mcem_ros.core.config import (EXTRA_NODES, RUN_SECTION, ConfigError, coerce, load_config, node_params,
-                                  set_param)
+from mcem_ros.core.config import (EXTRA_NODES, RUN_SECTION, ConfigError, coerce, flatten, load_config,
+                                  node_params, set_param)
 from mcem_ros.app.launch import StartError, Stopper, params_file, run_composed, run_processes  # noqa: F401
 from mcem_ros.control.preflight import Need
+from mcem_ros.control.topics import controller_reset_timeout, topics_needs
 from mcem_ros.core.names import check_remap, driver_name, namespace, namespaces, remap_rules
 from mcem_ros.core.runscope import new_run_id
 from mcem_ros.learning.bounds import ThetaBounds
@@ -35,6 +36,9 @@ from mcem_ros.learning.tasks import CUSTOM, format_blocks, get_task, make_policy
 
 #: what a resumed run may change; everything else is the run's own
 RESUME_FLAGS = ("iterations", "workers", "ns", "processes", "executor", "quiet", "no_bag", "bags", "live")
+#: what mcem_run.driver may be, and the config-only driver's node
+TOPICS, TOPICS_NODE = "topics", "topics_driver"
+DRIVERS = ("sim", "external", TOPICS)
 #: node parameters that hold a theta (the learner's start, the controller's deployed one)
 THETA_PARAMETERS = ("theta0", "theta")
 #: exit codes of an interrupted run: 128 + the signal
@@ -82,7 +86,8 @@ class RunOptions:
     results: Optional[List[Any]] = None  #: their results, as the checkpoint keeps them
     segment: Optional[Path] = None  #: the bag segment this start records into
     live: str = ""  #: [HOST:]PORT of the learner's live view ('' = off)
-    driver: str = "sim"  #: 'sim' (start the task's simulator) or 'external' (the robot's driver)
+    driver: str = "sim"  #: 'sim' (the task's simulator), 'external' (the robot's driver) or 'topics
+    #: (the robot's standard topics through the config-only driver, section topics_driver)
     remap: Dict[str, str] = field(default_factory=dict)  #: contract name -> the driver's name
     driver_timeout: float = 60.0  #: external: how long to wait for the driver [s]
     robot: Optional[RobotSpec] = None  #: the validated robot fields of the config
@@ -181,8 +186,10 @@ class RunOptions:
         task = task_of(self.task, node_params(self.cfg, "learner"))
         self.robot = robot_spec({s: node_params(self.cfg, s) for s in ("learner", "controller")}, task)
         self.driver = str(self.run.get("driver", "sim"))
-        if self.driver not in ("sim", "external"):
-            raise ConfigError(f"mcem_run.driver = {self.driver!r}: allowed 'sim', 'external'")
+        if self.driver not in DRIVERS:
+            raise ConfigError(f"mcem_run.driver = {self.driver!r}: allowed {', '.join(map(repr, DRIVERS))}")
+        if self.driver == TOPICS:
+            self._check_topics_driver()
         if self.driver == "sim" and not task.sim:
             raise ConfigError(f"task '{task.name}' has no simulator: start your robot's driver and run "
                               f"`mcem run CONFIG --driver external` (or set mcem_run.driver: external)")
@@ -200,9 +207,21 @@ class RunOptions:
                 if isinstance(n.params.get(key), list) and n.params[key]:
                     check_theta(f"{n.name}.{key}", n.params[key])
 
+    def _check_topics_driver(self) -> None:
+        """The config-only driver's section is there, and the controller acts on a wall timer."""
+        if TOPICS_NODE not in self.cfg:
+            raise ConfigError(f"config {self.config}: mcem_run.driver is 'topics', but there is no "
+                              f"'{TOPICS_NODE}' section (the robot's topics; see "
+                              f"config/ros2_control_cartpole.yaml)")
+        mode = node_params(self.cfg, "controller").get("mode", "lockstep")
+        if mode != "realtime":
+            raise ConfigError(f"controller.mode = {mode!r}: with mcem_run.driver 'topics' the robot runs "
+                              f"on its own clock: set controller.mode: realtime (and rate_hz)")
+
     def started(self) -> List[str]:
         """The names of the nodes this run starts (in each worker, and once)."""
-        sim = [str(self.run.get("sim", get_task(self.task).sim))] if self.driver == "sim" else []
+        sim = ([str(self.run.get("sim", get_task(self.task).sim))] if self.driver == "sim" else
+               [TOPICS_NODE] if self.driver == TOPICS else [])
         return (["learner", *sim, *(self.run.get("extra_nodes") or []), "controller"]
                 + (["reward"] if self.run.get("reward_node") else [])
                 + (["recorder"] if self.record else []))
@@ -217,7 +236,8 @@ class RunOptions:
             if node != RUN_SECTION and node not in started:
                 raise ConfigError(f"--set {item!r}: this run does not start {node} (it starts "
                                   f"{', '.join(started)})")
-        optional = {"recorder", "reward", *EXTRA_NODES, str(self.run.get("sim", get_task(self.task).sim))}
+        optional = {"recorder", "reward", TOPICS_NODE, *EXTRA_NODES,
+                    str(self.run.get("sim", get_task(self.task).sim))}
         common = self.cfg.get("_common", {})
         for node, params in self.cfg.items():
             if node in ("_common", RUN_SECTION):
@@ -294,10 +314,11 @@ class RunOptions:
                 if use_reward_node:
                     sim["publish_reward"] = False
                 nodes.append(NodePlan(sim_name, ns, sim))
+            elif self.driver == TOPICS:
+                nodes.append(NodePlan(TOPICS_NODE, ns, self._topics_params(common)))
             for extra in self.run.get("extra_nodes", []) or []:
                 nodes.append(NodePlan(extra, ns, dict(self._params(extra), **common)))
-            nodes.append(NodePlan("controller", ns, {**node_params(self.cfg, "controller"), **common, **box,
-                                                     **shape}))
+            nodes.append(NodePlan("controller", ns, {**self._controller_params(), **common, **box, **shape}))
             if use_reward_node:
                 nodes.append(NodePlan("reward", ns, dict(self._params("reward"), **common)))
         if self.record:
@@ -312,6 +333,28 @@ class RunOptions:
             n.remaps = list(rules)
         return nodes
 
+    def _controller_params(self) -> Dict[str, Any]:
+        """The controller's section; with the config-only driver, a reset deadline that covers the
+        driver's own reset (an operator's: an hour) unless the section sets one."""
+        params = node_params(self.cfg, "controller")
+        if self.driver == TOPICS and "reset_timeout" not in params:
+            params["reset_timeout"] = controller_reset_timeout(flatten(node_params(self.cfg, TOPICS_NODE)))
+        return params
+
+    def _topics_params(self, common: Dict[str, Any]) -> Dict[str, Any]:
+        """The config-only driver's parameters: its section (nested keys as dotted names), the
+        number of outputs and the command limits of the controller."""
+        assert self.robot is not None, "check() validates the robot first"
+        params = flatten(self._params(TOPICS_NODE))
+        params.setdefault("command.size", len(self.robot.blocks))
+        cp = node_params(self.cfg, "controller")
+        for key in ("u_low", "u_high", "safe_command"):
+            if key in cp:
+                params.setdefault(key, cp[key])
+        if "rate_hz" in cp:
+            params.setdefault("rate_hz", cp["rate_hz"])
+        return dict(params, **common)
+
     def _params(self, node: str) -> Dict[str, Any]:
         """A node's section without the state's shape (obs_dim, features under '/**'), which
         only the learner and the controller take."""
@@ -324,6 +367,8 @@ class RunOptions:
         extra = self.run.get("extra_nodes", []) or []
         states = ("imu", "joint_states") if "tilt_estimator" in extra else ("state",)
         needs: List[Need] = []
+        if self.driver == TOPICS:
+            return [need for ns in self.workers for need in topics_needs(flatten(self._params(TOPICS_NODE)), ns)]
         for ns in self.workers:
             name = lambda key: driver_name(key, ns, self.remap)  # noqa: E731
             needs += [Need("publisher", name(k)) for k in states]

@@ -23,7 +23,7 @@ RUN_SECTION = "mcem_run"
 
 #: every node `mcem run` can start (the sections a config may have besides /** and mcem_run)
 NODE_NAMES = ("learner", "controller", "reward", "recorder", "tilt_estimator", "mdp2d_sim",
-              "helicopter_sim", "robba_sim", "gym_sim")
+              "helicopter_sim", "robba_sim", "gym_sim", "topics_driver")
 
 #: keys of the mcem_run section, and of its evaluation entry
 RUN_KEYS = ("iterations", "evaluation", "model_params", "reward_node", "sim", "extra_nodes", "driver",
@@ -142,6 +142,18 @@ def set_param(cfg: Dict[str, Dict[str, Any]], item: str) -> None:
     if node == RUN_SECTION:  # its own keys (the '/**' ones merged into every section are the nodes')
         common = cfg.get("_common", {})
         check_run_section(f"--set {item!r}", {k: v for k, v in cfg[node].items() if k == param or k not in common})
+
+
+def flatten(params: Dict[str, Any], prefix: str = "") -> Dict[str, Any]:
+    """Nested mappings as ROS parameter names with dots ({reward: {kind: alive}} ->
+    {'reward.kind': 'alive'}), as a ROS 2 parameter file nests them."""
+    out: Dict[str, Any] = {}
+    for k, v in params.items():
+        if isinstance(v, dict):
+            out.update(flatten(v, f"{prefix}{k}."))
+        else:
+            out[f"{prefix}{k}"] = v
+    return out
 
 
 def coerce(params: Dict[str, Any]) -> Dict[str, Any]:

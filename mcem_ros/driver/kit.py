@@ -66,6 +66,9 @@ class Driver(Node):
     parameters to know these declares them in :meth:`setup` and sets the attributes there.
     """
 
+    #: the default of the `mode` parameter
+    default_mode = "lockstep"
+
     def __init__(self, node_name: str = "driver", *, obs_dim: int = 0, action_dim: int = 0,
                  u_low: Optional[Sequence[float]] = None, u_high: Optional[Sequence[float]] = None,
                  dt: float = 0.01, max_steps: int = 0, task: str = "",
@@ -83,7 +86,7 @@ class Driver(Node):
         self.serving = self.scope.own  #: run of the current episode
         self.setup()
         self.u_low, self.u_high = self._check_system()
-        self.mode = declare(self, "mode", "lockstep", "lockstep: one step per command, /clock "
+        self.mode = declare(self, "mode", self.default_mode, "lockstep: one step per command, /clock "
                             "published; realtime: steps on a wall timer", choices=("lockstep", "realtime"))
         self.rate_hz = declare(self, "rate_hz", float(1.0 / self.dt), "realtime step rate [Hz]",
                                lo=0.1, hi=2000.0)
@@ -134,9 +137,10 @@ class Driver(Node):
             raise NotImplementedError("a driver implements reset(seed) -> x0 (or passes reset=)")
         return self._reset_fn(seed)
 
-    def step(self, u: np.ndarray) -> Result:
+    def step(self, u: np.ndarray) -> Optional[Result]:
         """Apply the (clipped) command u for one step: (x, reward, terminal, reason), the reward
-        of this transition; optionally a fifth value, the native reward."""
+        of this transition; optionally a fifth value, the native reward. In realtime, None:
+        the system has no new observation yet at this tick (nothing is published)."""
         if self._step_fn is None:
             raise NotImplementedError("a driver implements step(u) -> (x, reward, terminal, reason) "
                                       "(or passes step=)")
@@ -249,6 +253,8 @@ class Driver(Node):
         except Exception as exc:  # the driver's own code: the episode ends (the controller's
             self.x = None         # watchdog aborts it as stale)
             self.get_logger().error(f"step failed: {type(exc).__name__}: {exc}; the episode stops")
+            return
+        if result is None:  # realtime: no new observation at this tick
             return
         self.t += 1
         self.set_state(result)

@@ -141,11 +141,15 @@ class _Compiler:
             return lambda env: value
         if n.id in self.names:
             raise self.fail(n, f"'{n.id}' is a vector: index it, e.g. {n.id}[0]")
+        if n.id in VARIABLES:
+            raise self.fail(n, f"unknown name '{n.id}' (this expression is of x alone)")
         allowed = ", ".join([*(f"{v}[i]" for v in self.names), *CONSTANTS])
         raise self.fail(n, f"unknown name '{n.id}' (allowed: {allowed})")
 
     def subscript(self, n: ast.Subscript) -> _Fn:
-        if not (isinstance(n.value, ast.Name) and n.value.id in self.names):
+        if isinstance(n.value, ast.Name) and n.value.id not in self.names:
+            return self.name(n.value)  # the unknown name, said as such
+        if not isinstance(n.value, ast.Name):
             raise self.fail(n, f"only {' and '.join(self.names)} can be indexed")
         idx = n.slice
         if not (isinstance(idx, ast.Constant) and isinstance(idx.value, int)

@@ -18,6 +18,7 @@ from typing import Any, Callable, Dict, List, Optional, Set, Tuple
 
 import yaml
 
+from mcem_ros.app.operator import NODE as OPERATOR_NODE, operator_console
 from mcem_ros.core.checks import check_theta
 from mcem_ros.interfaces.msgs import result_row
 
@@ -34,6 +35,9 @@ NODE_CLASSES = {
     "gym_sim": ("sim_nodes.gym_sim", "GymSim"),
     "topics_driver": ("mcem_ros.driver.topics", "TopicsDriver"),
 }
+
+#: the drivers a run waits for before it begins (the robot's own, or its topics)
+WAITS_FOR_DRIVER = ("external", "topics")
 
 Progress = Callable[[Dict[str, Any]], None]
 
@@ -236,6 +240,15 @@ def wait_for_driver(opts: Any, plans: List[Any], node: Any, spin: Callable[[], N
     return status
 
 
+def _console_node(ctx: Any, executor: Any, nodes: List[Any]) -> Any:
+    """The operator console's node, spun with the run's nodes (and destroyed with them)."""
+    import rclpy
+    node = rclpy.create_node(OPERATOR_NODE, context=ctx)
+    executor.add_node(node)
+    nodes.append(node)
+    return node
+
+
 def run_composed(opts: Any, progress: Progress, stopper: Stopper) -> str:
     """All nodes on one executor, but a realtime controller in its own process (or thread, see
     :func:`realtime_isolation`); returns 'finished', 'interrupted' or what went wrong."""
@@ -267,6 +280,7 @@ def run_composed(opts: Any, progress: Progress, stopper: Stopper) -> str:
             else:
                 executor.add_node(n)
         learner.on_result = lambda res: progress(result_row(res))
+        operator_console(opts, lambda: _console_node(ctx, executor, nodes))
 
         def gone_status() -> str:
             """What went wrong when a node process of the run exited ('' when none did)."""
@@ -278,7 +292,7 @@ def run_composed(opts: Any, progress: Progress, stopper: Stopper) -> str:
             if pr.returncode == 2:
                 raise StartError(_last_error(log))
             return f"{p.name} exited with code {pr.returncode}; see {log}"
-        if opts.driver == "external":
+        if opts.driver in WAITS_FOR_DRIVER:
             import rclpy
             monitor = rclpy.create_node(MONITOR, context=ctx)
             try:
@@ -454,7 +468,8 @@ def run_processes(opts: Any, progress: Progress, stopper: Stopper,
                         raise StartError(_last_error(logs / f"{_tag(p)}.log"))
                     return f"{p.name} exited with code {pr.returncode}; see {logs}/{_tag(p)}.log"
             return ""
-        if opts.driver == "external":
+        operator_console(opts, lambda: node)
+        if opts.driver in WAITS_FOR_DRIVER:
             status = wait_for_driver(opts, plans, node, lambda: executor.spin_once(timeout_sec=0.1),
                                      stopper, gone_status) or status
         while status == "finished" and learner.poll() is None and not stopper.stopped:

@@ -342,18 +342,8 @@ class RunOptions:
         return params
 
     def _topics_params(self, common: Dict[str, Any]) -> Dict[str, Any]:
-        """The config-only driver's parameters: its section (nested keys as dotted names), the
-        number of outputs and the command limits of the controller."""
         assert self.robot is not None, "check() validates the robot first"
-        params = flatten(self._params(TOPICS_NODE))
-        params.setdefault("command.size", len(self.robot.blocks))
-        cp = node_params(self.cfg, "controller")
-        for key in ("u_low", "u_high", "safe_command"):
-            if key in cp:
-                params.setdefault(key, cp[key])
-        if "rate_hz" in cp:
-            params.setdefault("rate_hz", cp["rate_hz"])
-        return dict(params, **common)
+        return dict(topics_params(self.cfg, len(self.robot.blocks)), **common)
 
     def _params(self, node: str) -> Dict[str, Any]:
         """A node's section without the state's shape (obs_dim, features under '/**'), which
@@ -376,6 +366,18 @@ class RunOptions:
             if not self.run.get("reward_node"):
                 needs.append(Need("publisher", name("reward")))
         return needs
+
+
+def topics_params(cfg: Dict[str, Dict[str, Any]], outputs: int) -> Dict[str, Any]:
+    """The config-only driver's parameters: its section (nested keys as dotted names, without the
+    state's shape), the number of outputs, and the controller's command limits and rate."""
+    params = {k: v for k, v in flatten(node_params(cfg, TOPICS_NODE)).items() if k not in ("obs_dim", "features")}
+    params.setdefault("command.size", outputs)
+    cp = node_params(cfg, "controller")
+    for key in ("u_low", "u_high", "safe_command", "rate_hz"):
+        if key in cp:
+            params.setdefault(key, cp[key])
+    return coerce(params)
 
 
 def _workers(value: Any, ns: Optional[str], configured: Any) -> List[str]:

@@ -188,12 +188,10 @@ def wait_for_driver(opts: Any, plans: List[Any], node: Any, spin: Callable[[], N
     place on a terminal). Returns '' when it is there, 'interrupted' on a signal, what
     ``alive()`` says when a node of the run died, or the error line after
     ``mcem_run.driver_timeout``."""
-    from mcem_msgs.srv import ResetEpisode
     from mcem_ros.control.preflight import DriverWait
     out = out or sys.stderr
     needs = opts.driver_needs()
     ours = _ours(plans, node)
-    clients = {n.name: node.create_client(ResetEpisode, n.name) for n in needs if n.kind == "service"}
     wait = DriverWait(needs, opts.driver_timeout, time.monotonic(), "mcem_run.driver_timeout")
     tty = hasattr(out, "isatty") and out.isatty()
     shown: Tuple[Any, ...] = ()
@@ -202,9 +200,11 @@ def wait_for_driver(opts: Any, plans: List[Any], node: Any, spin: Callable[[], N
     try:
         while True:
             present = {}
+            # a service of any type (a robot's std_srvs reset too): on the graph, no client made
+            services = dict(node.get_service_names_and_types()) if any(n.kind == "service" for n in needs) else {}
             for n in needs:
                 if n.kind == "service":
-                    present[n] = clients[n.name].service_is_ready()
+                    present[n] = n.name in services
                     continue
                 infos = (node.get_publishers_info_by_topic(n.name) if n.kind == "publisher" else
                          node.get_subscriptions_info_by_topic(n.name))
@@ -233,8 +233,6 @@ def wait_for_driver(opts: Any, plans: List[Any], node: Any, spin: Callable[[], N
     finally:
         if tty and shown:
             out.write("\n")
-        for c in clients.values():
-            node.destroy_client(c)
     if not status and shown:
         print(f"driver found: {', '.join(sorted({n.name for n in needs}))}", file=out, flush=True)
     return status

@@ -61,8 +61,14 @@ class Expression:
         return float(v)
 
     def check(self, obs_dim: int, action_dim: int) -> None:
-        """ExprError when the expression indexes past the state's or the command's length."""
-        self([0.5] * obs_dim, [0.5] * action_dim)
+        """ExprError when the expression indexes past the state's or the command's length (a
+        math error on these made-up values is no fault: real states decide)."""
+        try:
+            self.fn({"x": [0.5] * obs_dim, "u": [0.5] * action_dim})
+        except IndexError as exc:
+            raise ExprError(f"{self.field} = {self.text!r}: {exc}") from None
+        except (ValueError, OverflowError, ZeroDivisionError):
+            pass
 
 
 def compile_expression(field: str, text: Any, *, allow_u: bool = True) -> Expression:

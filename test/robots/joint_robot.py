@@ -4,7 +4,9 @@ publishes `/joint_states` (sensor_msgs/JointState, joints 'slider' and 'hinge'),
 `/reset_simulation` (std_srvs/Empty), as joint_state_broadcaster, a forward effort controller and a
 simulator would. It steps on a wall timer at `rate_hz` with the newest effort, like hardware.
 
-    python test/robots/joint_robot.py [--rate-hz 50] [--env InvertedPendulum-v5] [--seed 0]
+    python test/robots/joint_robot.py [--rate-hz 50] [--env InvertedPendulum-v5] [--seed 0] [--ros-args -r __ns:=/robot1]
+
+(names relative, so a namespace moves them: /robot1/joint_states ...)
 
 Imports neither mcem_ros nor mcem_msgs: a robot as the stack finds it.
 """
@@ -35,9 +37,9 @@ class JointRobot(Node):
         self.seed = seed
         self.frozen = False  # the pole fell: the sim holds still until a reset
         self.env.reset(seed=self.seed)
-        self.pub = self.create_publisher(JointState, "/joint_states", 10)
-        self.create_subscription(Float64MultiArray, "/effort_controller/commands", self.on_command, 10)
-        self.create_service(Empty, "/reset_simulation", self.on_reset)
+        self.pub = self.create_publisher(JointState, "joint_states", 10)
+        self.create_subscription(Float64MultiArray, "effort_controller/commands", self.on_command, 10)
+        self.create_service(Empty, "reset_simulation", self.on_reset)
         self.create_timer(1.0 / rate_hz, self.on_timer)
         self.resets = 0
 

@@ -166,3 +166,36 @@ def test_an_operator_reset_is_answered_by_true_on_ready(processes, tmp_path, ros
             answered += 1
     assert proc.returncode == 0, proc.stdout.read()[-3000:]
     assert answered >= 2 and len(_returns(run)) == 1
+
+
+@pytest.mark.parametrize("change, line", [
+    ({"end.condition": "abs(x[1] > 0.2"}, "topics_driver: end.condition = 'abs(x[1] > 0.2': not an expression "
+                                          "('(' was never closed), at column 4"),
+    ({"joints.type": "sensor_msgs/msg/LaserScan"}, "topics_driver: parameter 'joints.type' = "
+                                                   "'sensor_msgs/msg/LaserScan' (allowed: sensor_msgs/msg/JointState"),
+    ({"state": ["joints.position.slider"]}, "topics_driver: state[0] = 'joints.position.slider': 'position' is an "
+                                            "array: give an index"),
+    ({"state": ["arm.position[0]"]}, "topics_driver: state[0] = 'arm.position[0]': no source 'arm' (sources: joints)"),
+    ({"reset.kind": "teleport"}, "parameter 'reset.kind' = 'teleport' (allowed: service, home, operator, none)"),
+    ({"joints.max_age": -1.0}, "parameter 'joints.max_age' = -1.0 is outside the allowed range"),
+    ({"command.type": "geometry_msgs/msg/Twist"}, "topics_driver: command.fields = []: geometry_msgs/msg/Twist needs "
+                                                  "one field per output (1)"),
+    ({"reward.kind": "goal", "reward.goal": [1.0]}, "topics_driver: reward.goal = [1.0]: expected 4 values"),
+    ({"reward.expression": "x[4]", "reward.kind": "expression"}, "x[4] is out of range (x has 4 values)"),
+    ({"reset.service": ""}, "topics_driver: reset.service is not set (reset.kind service)"),
+    ({"reset.kind": "home"}, "topics_driver: reset.kind home needs reset.box"),
+    ({"reset.settle": "box"}, "topics_driver: reset.settle is box, but reset.box is empty"),
+    ({"mode": "lockstep"}, "topics_driver: parameter 'mode' = 'lockstep': a robot's topics run on their own clock"),
+])
+def test_every_field_of_the_driver_is_checked_in_one_line(rclpy_context, change, line):
+    from rclpy.parameter import Parameter
+    from mcem_ros.app.run import topics_params
+    from mcem_ros.core.config import coerce, load_config
+    from mcem_ros.driver.topics import TopicsDriver
+    from mcem_ros.nodes.common import ParameterError
+    params = dict(topics_params(load_config(CONFIG), 1), **coerce(change))
+    with pytest.raises(ParameterError) as err:
+        node = TopicsDriver(context=rclpy_context, parameter_overrides=[Parameter(k, value=v)
+                                                                        for k, v in params.items() if v != ""])
+        node.destroy_node()
+    assert line in str(err.value) and "\n" not in str(err.value)

@@ -371,7 +371,9 @@ class RunOptions:
 def topics_params(cfg: Dict[str, Dict[str, Any]], outputs: int) -> Dict[str, Any]:
     """The config-only driver's parameters: its section (nested keys as dotted names, without the
     state's shape), the number of outputs, and the controller's command limits and rate."""
-    params = {k: v for k, v in flatten(node_params(cfg, TOPICS_NODE)).items() if k not in ("obs_dim", "features")}
+    # an empty list is left out (ROS cannot type it): the driver's default, or its own line
+    params = {k: v for k, v in flatten(node_params(cfg, TOPICS_NODE)).items()
+              if k not in ("obs_dim", "features") and v != []}
     params.setdefault("command.size", outputs)
     cp = node_params(cfg, "controller")
     for key in ("u_low", "u_high", "safe_command", "rate_hz"):

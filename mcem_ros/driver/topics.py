@@ -165,6 +165,8 @@ class TopicsDriver(Driver):
         self.p = p
         try:
             self._configure(p)
+        except ParameterError:
+            raise  # declare's own line, already naming the node
         except (ValueError, ExprError) as exc:
             raise ParameterError(f"topics_driver: {exc}") from None
 
@@ -189,7 +191,10 @@ class TopicsDriver(Driver):
         elements = []
         for i, text in enumerate(p["state"]):
             source, path = parse_element(f"state[{i}]", text, classes)
-            elements.append(Element(source, field_path(f"state[{i}]", path, classes[source])))
+            try:
+                elements.append(Element(source, field_path(f"state[{i}]", path, classes[source])))
+            except ValueError as exc:  # said of the whole element, source included
+                raise ValueError(str(exc).replace(f"state[{i}] = {path!r}", f"state[{i}] = {text!r}", 1)) from None
         self.assembler = StateAssembler(specs, elements)
         self.obs_dim = len(elements)
         self.action_dim = int(p["command.size"]) or len(p["command.fields"]) or len(p["command.joints"])

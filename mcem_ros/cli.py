@@ -118,7 +118,7 @@ def _check_driver(args: argparse.Namespace) -> int:
     from mcem_ros.app.checkdriver import check_driver
     from mcem_ros.app.checktopics import check_topics, uses_topics
     if uses_topics(args.config):  # the robot's own topics first, then the contract through the driver
-        return check_topics(args.config, ns=args.ns, timeout=args.timeout)
+        return check_topics(args.config, ns=args.ns, timeout=args.timeout, steps=args.steps)
     return check_driver(args.config, ns=args.ns, steps=args.steps, timeout=args.timeout)
 
 

@@ -32,10 +32,12 @@ def uses_topics(config: str) -> bool:
     return node_params(load_config(config), RUN_SECTION).get("driver") == "topics"
 
 
-def check_topics(config: str, ns: Optional[str] = None, timeout: float = 10.0,
+def check_topics(config: str, ns: Optional[str] = None, timeout: float = 10.0, steps: int = 10,
                  out: TextIO = sys.stdout) -> int:
-    """One line per item of the robot's topics; 0 when all pass, 1 otherwise."""
-    from mcem_ros.app.launch import StartError, _make_node
+    """One line per item of the robot's topics, then (when they all pass) the contract through
+    the driver, as `mcem check-driver` checks any driver; 0 when all pass, 1 otherwise."""
+    from mcem_ros.app.checkdriver import check_driver
+    from mcem_ros.app.launch import ExecutorThread, StartError, _make_node
     from mcem_ros.app.run import NodePlan, TOPICS_NODE, topics_params
     from mcem_ros.learning.robot import robot_spec
     from mcem_ros.learning.tasks import CUSTOM, task_of
@@ -66,16 +68,25 @@ def check_topics(config: str, ns: Optional[str] = None, timeout: float = 10.0,
             executor.spin_once(timeout_sec=0.05)
         lines = _lines(driver, worker, wait)
         executor.shutdown()
-        driver.destroy_node()
+        print(f"checking the robot's topics at {worker or '/'} (config-only driver)", file=out)
+        for ln in lines:
+            print(ln.text(), file=out)
+        failed = [ln.item for ln in lines if ln.ok is False]
+        if failed:
+            print(f"{len(failed)} of {len(lines)} items FAIL ({', '.join(failed)}): fix them as the lines "
+                  f"say (docs/robot.md); the contract is checked once they pass", file=out, flush=True)
+            driver.destroy_node()
+            return 1
+        print("the robot's topics give every configured field; now the contract, through the driver:",
+              file=out, flush=True)
+        spinning = ExecutorThread(driver, "events", ctx, "topics_driver executor")
+        try:
+            return check_driver(config, ns=ns, steps=steps, timeout=timeout, out=out)
+        finally:
+            spinning.stop()
+            driver.destroy_node()
     finally:
         ctx.try_shutdown()
-    print(f"checking the robot's topics at {worker or '/'} (config-only driver)", file=out)
-    for ln in lines:
-        print(ln.text(), file=out)
-    failed = [ln.item for ln in lines if ln.ok is False]
-    print(f"{len(failed)} of {len(lines)} items FAIL ({', '.join(failed)})" if failed else
-          "the robot's topics give every configured field", file=out, flush=True)
-    return 1 if failed else 0
 
 
 def _types(infos: List[Any]) -> List[str]:
@@ -102,14 +113,14 @@ def _lines(driver: Any, worker: str, wait: float) -> List[Line]:
                               f"arrived within {wait:g} s", f"check its QoS ({name}.qos) and that it publishes"))
         else:
             lines.append(Line(f"source {name}", True, f"{topic} ({want}): {a.latest[name].count} message(s)"))
-    x = _first_state(a, lines)
+    x = _first_state(a, lines, driver.get_clock().now().nanoseconds)
     _expressions(driver, x, lines)
     _command(driver, lines)
     _reset(driver, lines)
     return lines
 
 
-def _first_state(a: Any, lines: List[Line]) -> Optional[np.ndarray]:
+def _first_state(a: Any, lines: List[Line], now_ns: int) -> Optional[np.ndarray]:
     if a.missing():
         lines.append(Line("state", None, "not checked: a source sent nothing"))
         return None
@@ -123,6 +134,10 @@ def _first_state(a: Any, lines: List[Line]) -> Optional[np.ndarray]:
         lines.append(Line("state", False, "; ".join(problems), "fix the field paths of topics_driver.state"))
         return None
     x = np.array([e.path.read(a.latest[e.source].msg) for e in a.elements])
+    take = a.take(now_ns)  # the driver's own rule: ages (max_age), clocks
+    if take.problem:
+        lines.append(Line("state", False, take.problem, "see docs/robot.md, timing of the sources"))
+        return x
     lines.append(Line("state", True, f"x = {np.round(x, 4).tolist()} from the first messages"))
     return x
 

@@ -275,6 +275,10 @@ def run_composed(opts: Any, progress: Progress, stopper: Stopper) -> str:
         for p, n in zip([p for p in plans if realtime_isolation(p) != "process"], nodes):
             if realtime_isolation(p) == "thread":
                 threads.append(ExecutorThread(n, opts.executor, ctx, f"{_tag(p)} executor"))
+            elif p.name == "topics_driver" and opts.executor != "events":
+                # the config-only driver's resets are coroutines, which it runs on the events
+                # executor: under --executor single, on a thread of its own
+                threads.append(ExecutorThread(n, "events", ctx, f"{_tag(p)} executor"))
             else:
                 executor.add_node(n)
         learner.on_result = lambda res: progress(result_row(res))

@@ -32,6 +32,8 @@ SOURCE_TYPES = ("sensor_msgs/msg/JointState", "sensor_msgs/msg/Imu", "nav_msgs/m
 #: the message types a command may have
 COMMAND_TYPES = ("std_msgs/msg/Float64MultiArray", "geometry_msgs/msg/Twist",
                  "geometry_msgs/msg/TwistStamped", "trajectory_msgs/msg/JointTrajectory")
+#: the service types a reset may call
+RESET_TYPES = ("std_srvs/srv/Empty", "std_srvs/srv/Trigger", "mcem_msgs/srv/ResetEpisode")
 #: the fields of a one-point JointTrajectory that a command may fill
 TRAJECTORY_FIELDS = ("positions", "velocities", "accelerations", "effort")
 #: angles a quaternion field offers besides x, y, z, w
@@ -46,16 +48,16 @@ class FieldMissing(ValueError):
     """A field path that a received message does not have (a joint not in name[], a short array)."""
 
 
-def message_class(where: str, name: Any, allowed: Sequence[str]) -> Any:
-    """The message class of ``pkg/msg/Type`` (``pkg/Type`` too), one of ``allowed``; ValueError
-    naming ``where`` otherwise."""
+def message_class(where: str, name: Any, allowed: Sequence[str], kind: str = "msg") -> Any:
+    """The class of ``pkg/msg/Type`` (``pkg/Type`` too; ``kind`` 'srv' for a service), one of
+    ``allowed``; ValueError naming ``where`` otherwise."""
     text = str(name).strip()
     parts = text.split("/")
-    full = f"{parts[0]}/msg/{parts[1]}" if len(parts) == 2 else text
+    full = f"{parts[0]}/{kind}/{parts[1]}" if len(parts) == 2 else text
     if full not in allowed:
         raise ValueError(f"{where} = {name!r}: allowed: {', '.join(allowed)}")
     pkg, _, cls = full.split("/")
-    return getattr(importlib.import_module(f"{pkg}.msg"), cls)
+    return getattr(importlib.import_module(f"{pkg}.{kind}"), cls)
 
 
 def type_name(cls: Any) -> str:
@@ -226,15 +228,8 @@ def _trajectory_out(where: str, cls: Any, action_dim: int, joints: Sequence[str]
 def reset_service_class(where: str, name: Any) -> Tuple[Any, Optional[Callable[[Any], Tuple[bool, str]]]]:
     """The service class of a reset (std_srvs/srv/Empty or Trigger, mcem_msgs/srv/ResetEpisode)
     and how its answer reads as (success, message) (None: Empty, which always succeeds)."""
-    allowed = ("std_srvs/srv/Empty", "std_srvs/srv/Trigger", "mcem_msgs/srv/ResetEpisode")
-    text = str(name).strip()
-    parts = text.split("/")
-    full = f"{parts[0]}/srv/{parts[1]}" if len(parts) == 2 else text
-    if full not in allowed:
-        raise ValueError(f"{where} = {name!r}: allowed: {', '.join(allowed)}")
-    pkg, _, cls_name = full.split("/")
-    cls = getattr(importlib.import_module(f"{pkg}.srv"), cls_name)
-    if cls_name == "Empty":
+    cls = message_class(where, name, RESET_TYPES, kind="srv")
+    if cls.__name__ == "Empty":
         return cls, None
     return cls, lambda resp: (bool(resp.success), str(resp.message))
 

@@ -25,8 +25,10 @@ topics_driver:
     # or more): each tick uses the newest message of each; a slower source's value is held
     # while it is younger than its max_age, and a tick with no message that it has not used
     # yet gives no new state (the controller never sees one observation twice). A source
-    # older than its max_age is a stale state, named: the controller sends the safe command
-    # and the episode is aborted, not learned from.
+    # older than its max_age is a stale state, named in the log: no state goes out, so after
+    # controller.state_timeout the controller sends the safe command and aborts the episode
+    # (not learned from). test/robots/unicycle_base.py --odom-every 2 has odometry at half
+    # the IMU's rate.
     sources: [odom, imu]
     odom:
       topic: /odom

@@ -14,7 +14,8 @@ funnel the drive-home reset of config/diff_drive_base.yaml (back up, keep the he
 
 It steps on a wall timer at `--rate-hz` with the newest command, `--dt` seconds of its own time
 per tick (0.05 s: at 50 Hz it runs 2.5 times faster than the wall clock), like hardware would
-at its control rate.
+at its control rate. `--odom-every N` publishes the odometry on every N-th tick only (the IMU on
+every tick), as a base whose odometry is slower than its IMU.
 
     python test/robots/unicycle_base.py [--rate-hz 50] [--dt 0.05] [--seed 0] [--stamped]
         [--home-assist]
@@ -53,7 +54,7 @@ class UnicycleBase(Node):
         self.v = self.w = 0.0  # the speeds it moves at
         self.cmd = (0.0, 0.0)  # the newest command, clipped
         self.last_cmd = -math.inf  # when it came (monotonic) [s]
-        self.resets = 0
+        self.resets = self.ticks = 0
         self.place(args.seed)
         self.odom = self.create_publisher(Odometry, "/odom", 10)
         self.imu = self.create_publisher(Imu, "/imu", 10)
@@ -112,7 +113,9 @@ class UnicycleBase(Node):
         o = odom.pose.pose.orientation
         o.x, o.y, o.z, o.w = q
         odom.twist.twist.linear.x, odom.twist.twist.angular.z = self.v, self.w
-        self.odom.publish(odom)
+        if self.ticks % self.args.odom_every == 0:
+            self.odom.publish(odom)
+        self.ticks += 1
         imu = Imu()
         imu.header.stamp, imu.header.frame_id = stamp, "imu_link"
         o = imu.orientation
@@ -135,6 +138,7 @@ def main(argv=None) -> int:
     parser.add_argument("--cmd-timeout", type=float, default=0.5, help="stop after this long without a command [s]")
     parser.add_argument("--y-range", type=float, default=0.2, help="start y in [-y_range, y_range] [m]")
     parser.add_argument("--yaw-range", type=float, default=0.3, help="start yaw in [-yaw_range, yaw_range] [rad]")
+    parser.add_argument("--odom-every", type=int, default=1, help="publish /odom on every N-th tick only")
     parser.add_argument("--home-assist", action="store_true",
                         help="a docking funnel at the start: behind x = dock_x, y and yaw are pulled toward 0")
     parser.add_argument("--dock-x", type=float, default=0.25, help="the dock's mouth [m]")

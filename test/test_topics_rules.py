@@ -9,7 +9,7 @@ from sensor_msgs.msg import Imu, JointState
 
 from mcem_ros.control.preflight import Need
 from mcem_ros.control.topics import (Element, Settle, SourceSpec, StateAssembler, controller_reset_timeout,
-                                     home_law, topics_needs)
+                                     home_command, home_law, topics_needs)
 from mcem_ros.interfaces.standard import field_path
 
 S = 1_000_000_000
@@ -116,6 +116,20 @@ def test_the_home_law_drives_toward_home_within_the_limits():
         home_law("reset", [0.0, 0.0], [2.0], [], 2, np.array([-1.0]), np.array([1.0]))
     with pytest.raises(ValueError, match=r"reset.home = \[0.0\]: expected 2 values"):
         home_law("reset", [0.0], [], [], 2, np.array([-1.0]), np.array([1.0]))
+
+
+def test_driving_home_stops_on_a_stale_source():
+    law = home_law("reset", [0.0, 0.0], [2.0, 0.0], [], 2, np.array([-1.0]), np.array([1.0]))
+    safe = np.array([0.0])
+    a = _assembler(max_age=0.1)
+    a.on_message("joints", _js(0.4), 10 * S, 10 * S)
+    a.on_message("imu", _imu(0.0), 10 * S, 10 * S)
+    assert home_command(law, a.take(10 * S), a.newest(), safe).tolist() == [-0.8]
+    # no new message yet: the newest pose, still fresh, is driven on
+    assert home_command(law, a.take(10 * S + S // 20), a.newest(), safe).tolist() == [-0.8]
+    # the odometry stopped: never a drive on the frozen pose
+    stale = a.take(11 * S)
+    assert stale.problem.startswith("stale state") and home_command(law, stale, a.newest(), safe).tolist() == [0.0]
 
 
 def test_what_the_robot_must_offer_before_a_run():

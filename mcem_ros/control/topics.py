@@ -189,6 +189,16 @@ class HomeLaw:
         return np.clip(self.u0 + self.gain @ (self.home - x), self.lo, self.hi)
 
 
+def home_command(law: HomeLaw, take: Take, newest: Optional[np.ndarray], safe: np.ndarray) -> np.ndarray:
+    """A drive-home tick's command: the home law on the newest state (``take``'s new one, else
+    the ``newest`` one held), but the safe command while a source is stale or missing — never a
+    drive on a frozen pose."""
+    if take.problem:
+        return safe
+    x = take.x if take.x is not None else newest
+    return safe if x is None else law(x)
+
+
 def home_law(where: str, home: Sequence[float], gain: Sequence[float], u0: Sequence[float],
              obs_dim: int, lo: np.ndarray, hi: np.ndarray) -> HomeLaw:
     """The home law of the config's lists; ValueError naming the field."""
@@ -244,5 +254,5 @@ def topics_needs(params: Dict[str, Any], ns: str) -> List[Need]:
 
 
 __all__ = ["CLOCK_MISMATCH", "Element", "HomeLaw", "OPERATOR_RESET_TIMEOUT", "RESET_MARGIN", "SETTLE_KINDS",
-           "STAMP_KINDS", "Settle", "SourceSpec", "StateAssembler", "Take", "controller_reset_timeout",
+           "STAMP_KINDS", "Settle", "SourceSpec", "StateAssembler", "Take", "controller_reset_timeout", "home_command",
            "home_law", "parse_element", "topics_needs"]

@@ -35,7 +35,7 @@ from std_msgs.msg import Bool, String
 
 from mcem_msgs.srv import ResetEpisode
 from mcem_ros.control.topics import (SETTLE_KINDS, STAMP_KINDS, Element, HomeLaw, Settle, SourceSpec,
-                                     StateAssembler, home_law, parse_element)
+                                     StateAssembler, home_command, home_law, parse_element)
 from mcem_ros.core.expr import ExprError, Expression, compile_expression
 from mcem_ros.driver.kit import Driver, Result
 from mcem_ros.interfaces.standard import (COMMAND_TYPES, SOURCE_TYPES, command_out, field_path, header_stamp,
@@ -337,7 +337,7 @@ class TopicsDriver(Driver):
             self.operator_pub.publish(String(data=""))
         if self.x0 is None:
             resp.run_id, resp.success = self.scope.own, False
-            resp.message = f"reset failed: {self.reset_problem}"
+            resp.message = self.reset_problem  # the controller says "reset failed: ..." itself
             self.get_logger().error(f"episode {req.episode_id}: {resp.message}")
             return resp
         return super().on_reset(req, resp)
@@ -355,8 +355,7 @@ class TopicsDriver(Driver):
             return
         take = self.assembler.take(self.get_clock().now().nanoseconds)
         if self.home is not None:
-            x = take.x if take.x is not None else self.assembler.newest()
-            self.send(self.home(x) if x is not None else self.safe_u)
+            self.send(home_command(self.home, take, self.assembler.newest(), self.safe_u))
         elif self.reset_kind != "service" or self._service_done:
             self.send(self.safe_u)
         if take.x is not None and (self.reset_kind != "service" or self._service_done) \

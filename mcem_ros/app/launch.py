@@ -390,17 +390,22 @@ def _last_error(log: Path) -> str:
     return (errors[-1][len("error:"):].strip() if errors else (lines[-1] if lines else ""))
 
 
-def _spawn(p: Any, pfile: Path, logs: Path) -> subprocess.Popen:
-    """Start the node of plan ``p`` as its own process, its output in ``logs``."""
+def node_command(p: Any, pfile: Path) -> List[str]:
+    """The command line of the node of plan ``p`` in a process of its own, its parameters from
+    ``pfile`` (what --processes starts; on another computer, the same with that file)."""
     module = NODE_CLASSES[p.name][0]
     args = [sys.executable, "-m", module, "--ros-args", "--params-file", str(pfile),
             "--enclave", enclave_of(p.name, p.namespace)]  # its SROS2 identity (docs/security.md)
     if p.namespace:
         args += ["-r", f"__ns:={p.namespace}"]
-    args += [a for r in p.remaps for a in ("-r", r)]
+    return args + [a for r in p.remaps for a in ("-r", r)]
+
+
+def _spawn(p: Any, pfile: Path, logs: Path) -> subprocess.Popen:
+    """Start the node of plan ``p`` as its own process, its output in ``logs``."""
     with open(logs / f"{_tag(p)}.log", "w") as log:
-        return subprocess.Popen(args, stdout=log, stderr=subprocess.STDOUT, start_new_session=True,
-                                preexec_fn=_die_with_parent)
+        return subprocess.Popen(node_command(p, pfile), stdout=log, stderr=subprocess.STDOUT,
+                                start_new_session=True, preexec_fn=_die_with_parent)
 
 
 def run_processes(opts: Any, progress: Progress, stopper: Stopper,

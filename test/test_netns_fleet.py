@@ -18,6 +18,7 @@ import json
 import os
 import shutil
 import subprocess
+import sys
 from pathlib import Path
 from typing import Dict, Iterator, List
 
@@ -75,9 +76,8 @@ class Net:
         r = _ip(*args)
         assert r.returncode == 0, f"ip {' '.join(args)}: {r.stderr.strip()}"
 
-    def start(self, role: str, args: List[str], log: Path) -> subprocess.Popen:
-        """``args`` run in the namespace of ``role``, output to ``log``."""
-        env = {"ROS_AUTOMATIC_DISCOVERY_RANGE": "SUBNET", "FASTDDS_BUILTIN_TRANSPORTS": "UDPv4"}
+    def start(self, role: str, args: List[str], log: Path, env: Dict[str, str]) -> subprocess.Popen:
+        """``args`` run in the namespace of ``role`` with ``env`` added, output to ``log``."""
         with open(log, "w") as out:
             return self.procs.start(["ip", "netns", "exec", self.ns[role], *args], env=env,
                                     stdout=out, stderr=subprocess.STDOUT)
@@ -111,7 +111,21 @@ def net() -> Iterator[Net]:
         n.down()
 
 
-def test_fleet_across_network_namespaces_equals_the_one_host_run(tmp_path, net):
+def _discovery_server(net: Net, log: Path) -> Dict[str, str]:
+    """The wheels' Fast DDS discovery server on the learner's computer (docs/robot.md); the
+    environment that makes the nodes its clients."""
+    venv = Path(sys.executable).parent.parent
+    libs = [str(venv / "lib"), *map(str, venv.glob("lib/python3*/site-packages/ros_fastdds.libs"))]
+    server = venv / "bin" / "fast-discovery-server"
+    if not server.exists():
+        pytest.skip(f"no {server} in this environment")
+    net.start("learner", [str(server), "42", "-l", HOSTS["learner"], "-p", "11811"], log,
+              {"LD_LIBRARY_PATH": ":".join(libs)})
+    return {"ROS_DISCOVERY_SERVER": f"{HOSTS['learner']}:11811"}
+
+
+@pytest.mark.parametrize("discovery", ["subnet", "server"])
+def test_fleet_across_network_namespaces_equals_the_one_host_run(tmp_path, net, discovery):
     opts = RunOptions.from_args(_args(tmp_path / "run", workers=2, iterations=ITERATIONS, set=[
         f"learner.episodes_per_iteration={EPISODES}", "mcem_run.evaluation={runs: 0}"]))
     opts.out.mkdir(parents=True)
@@ -120,11 +134,14 @@ def test_fleet_across_network_namespaces_equals_the_one_host_run(tmp_path, net):
         ("", "learner"), ("/w0", "mdp2d_sim"), ("/w0", "controller"),
         ("/w1", "mdp2d_sim"), ("/w1", "controller")]
     pfile = params_file(plans, opts.out / "params.yaml")  # what `mcem run --processes` writes
+    env = {"ROS_AUTOMATIC_DISCOVERY_RANGE": "SUBNET", "FASTDDS_BUILTIN_TRANSPORTS": "UDPv4"}
+    if discovery == "server":
+        env.update(_discovery_server(net, tmp_path / "discovery_server.log"))
     procs = {}
     for p in plans:  # each worker's driver and controller on its own computer
         role = p.namespace.strip("/") or "learner"
         tag = f"{role}_{p.name}"
-        procs[tag] = net.start(role, node_command(p, pfile), tmp_path / f"{tag}.log")
+        procs[tag] = net.start(role, node_command(p, pfile), tmp_path / f"{tag}.log", env)
     learner = procs["learner_learner"]
 
     def alive() -> bool:

@@ -124,7 +124,7 @@ def _discovery_server(net: Net, log: Path) -> Dict[str, str]:
     return {"ROS_DISCOVERY_SERVER": f"{HOSTS['learner']}:11811"}
 
 
-@pytest.mark.parametrize("discovery", ["subnet", "server"])
+@pytest.mark.parametrize("discovery", ["subnet", "static", "server"])
 def test_fleet_across_network_namespaces_equals_the_one_host_run(tmp_path, net, discovery):
     opts = RunOptions.from_args(_args(tmp_path / "run", workers=2, iterations=ITERATIONS, set=[
         f"learner.episodes_per_iteration={EPISODES}", "mcem_run.evaluation={runs: 0}"]))
@@ -135,6 +135,8 @@ def test_fleet_across_network_namespaces_equals_the_one_host_run(tmp_path, net, 
         ("/w1", "mdp2d_sim"), ("/w1", "controller")]
     pfile = params_file(plans, opts.out / "params.yaml")  # what `mcem run --processes` writes
     env = {"ROS_AUTOMATIC_DISCOVERY_RANGE": "SUBNET", "FASTDDS_BUILTIN_TRANSPORTS": "UDPv4"}
+    if discovery == "static":  # no multicast: this computer and the peers named by address
+        env.update(ROS_AUTOMATIC_DISCOVERY_RANGE="LOCALHOST", ROS_STATIC_PEERS=";".join(HOSTS.values()))
     if discovery == "server":
         env.update(_discovery_server(net, tmp_path / "discovery_server.log"))
     procs = {}

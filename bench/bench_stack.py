@@ -49,12 +49,13 @@ def steps_per_iteration() -> list:
     """Steps of each iteration: the batch learner built from the same config settings (and
     seeds) runs the same episodes as the stack."""
     from mcem_ros.core.config import load_config
-    from mcem_ros.learning.settings import build_learner, learner_settings
+    from mcem_ros.learning.learner import Learner
+    from mcem_ros.learning.settings import learner_settings
     task = get_task("mdp2d")
     model, policy = task.make_model(), make_policy(task.blocks, 2)
     settings = learner_settings(load_config(REPO / "config/mdp2d.yaml")["learner"], task)
     assert settings.values["episodes_per_iteration"] == EPISODES
-    learner = build_learner(settings, policy, theta0=list(task.theta0))
+    learner = Learner.from_settings(policy, settings, list(task.theta0))
     import mcem_ros.learning.rollout as ro
     orig, counts = ro.rollout, []
 
@@ -233,7 +234,7 @@ def realtime_stack(seconds: float, processes: bool, gc_mode: str = "episodes", r
                                   workers=1, processes=processes, out=f"{d}/run", algorithm=None,
                                   horizon=None, seed=None, set=sets, no_bag=False, bags=f"{d}/bags",
                                   executor="events", quiet=True)
-        made = []
+        made: list = []
         make = launch._make_node
 
         def keep(plan, ctx):

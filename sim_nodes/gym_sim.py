@@ -15,7 +15,7 @@ import numpy as np
 from mcem_ros.driver import Driver
 from mcem_ros.learning.tasks import TASK_PARAMETERS
 from mcem_ros.models.gym import GymEnv
-from mcem_ros.nodes.common import ParameterError, declare
+from mcem_ros.nodes.common import ParameterError, declare_fields
 
 
 class GymSim(Driver):
@@ -28,8 +28,7 @@ class GymSim(Driver):
 
     def setup(self) -> None:
         """The env of the `env` and `env_kwargs` parameters, and its spaces."""
-        values = {name: declare(self, name, default, description)
-                  for name, default, description in TASK_PARAMETERS["gym"]}
+        values = declare_fields(self, TASK_PARAMETERS["gym"])
         try:
             self.env = GymEnv(values["env"], values["env_kwargs"], max_steps=0)  # the kit's max_steps
         except ValueError as exc:

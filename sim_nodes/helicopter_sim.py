@@ -6,11 +6,18 @@ from typing import List, Optional
 import numpy as np
 
 from mcem_ros.models.helicopter import Helicopter
-from mcem_ros.nodes.common import declare, run_node
+from mcem_ros.core.params import Field, Table
+from mcem_ros.nodes.common import declare_fields, run_node
 from sim_nodes.base import SimNode
 
 #: largest wind component accepted [m/s]
 MAX_WIND = 10.0
+#: the simulator's own parameters
+PARAMETERS: Table = (
+    Field("noise", "bool", True, "AR(1) process noise on forces and rates"),
+    Field("wind_n", "float", 0.0, "wind towards north [m/s]", -MAX_WIND, MAX_WIND),
+    Field("wind_e", "float", 0.0, "wind towards east [m/s]", -MAX_WIND, MAX_WIND),
+)
 
 
 class HelicopterSim(SimNode):
@@ -23,10 +30,8 @@ class HelicopterSim(SimNode):
 
     def make_model(self) -> Helicopter:
         """The helicopter with the declared noise and wind."""
-        noise = declare(self, "noise", True, "AR(1) process noise on forces and rates")
-        wind_n = declare(self, "wind_n", 0.0, "wind towards north [m/s]", lo=-MAX_WIND, hi=MAX_WIND)
-        wind_e = declare(self, "wind_e", 0.0, "wind towards east [m/s]", lo=-MAX_WIND, hi=MAX_WIND)
-        return Helicopter(noise=noise, wind=(wind_n, wind_e))
+        p = declare_fields(self, PARAMETERS)
+        return Helicopter(noise=p.noise, wind=(p.wind_n, p.wind_e))
 
     def native_reward(self, s: np.ndarray, x: np.ndarray, reason: str, t: int) -> float:
         """The competition's per-step reward of this state, the crash penalty on a crash."""

@@ -4,8 +4,16 @@ from __future__ import annotations
 from typing import List, Optional
 
 from mcem_ros.models.mdp2d import MDP2D
-from mcem_ros.nodes.common import declare, run_node
+from mcem_ros.core.params import Field, Table
+from mcem_ros.nodes.common import declare_fields, run_node
 from sim_nodes.base import SimNode
+
+#: the simulator's own parameters (MDP2D's arguments)
+PARAMETERS: Table = (
+    Field("goal_terminates", "bool", False, "reaching the goal ends the episode"),
+    Field("sigma_kappa", "float", 0.02, "process noise std", 0.0, 1.0),
+    Field("goal_radius", "float", 0.1, "reward 1 inside this radius", 1e-6, 10.0),
+)
 
 
 class MDP2DSim(SimNode):
@@ -18,11 +26,7 @@ class MDP2DSim(SimNode):
 
     def make_model(self) -> MDP2D:
         """The 2-D MDP with the declared goal and noise parameters."""
-        return MDP2D(
-            goal_terminates=declare(self, "goal_terminates", False, "reaching the goal ends the episode"),
-            sigma_kappa=declare(self, "sigma_kappa", 0.02, "process noise std", lo=0.0, hi=1.0),
-            goal_radius=declare(self, "goal_radius", 0.1, "reward 1 inside this radius", lo=1e-6, hi=10.0),
-        )
+        return MDP2D(**declare_fields(self, PARAMETERS))
 
 
 def main(args: Optional[List[str]] = None) -> int:

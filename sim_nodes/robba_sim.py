@@ -16,7 +16,8 @@ from mcem_ros.models.robba import Robba, RobbaParams
 from mcem_ros.models.robba_sensors import RobbaSensors
 from mcem_ros.learning.tasks import default_params_file
 from mcem_ros.interfaces.msgs import set_stamp
-from mcem_ros.nodes.common import QOS_STATE, ParameterError, declare, publisher, run_node
+from mcem_ros.core.params import Field, Table
+from mcem_ros.nodes.common import QOS_STATE, ParameterError, declare_fields, publisher, run_node
 from sim_nodes.base import SimNode
 
 #: a fallen robot comes to rest lying at this tilt (body on the floor) [deg]
@@ -46,6 +47,30 @@ def fallen_step(model: Robba, s: np.ndarray, u: np.ndarray, w: np.ndarray) -> np
     return out
 
 
+#: the parameters of the sensor model (mcem_ros.models.robba_sensors.RobbaSensors's arguments)
+SENSOR_PARAMETERS = ("accel_height", "accel_noise_std", "gyro_noise_density_deg", "gyro_bias_std_deg",
+                     "gyro_bias_walk_deg", "encoder_ppr")
+#: the physical model's parameter, declared first (the kit needs the model's spaces)
+MODEL_PARAMETERS: Table = (
+    Field("params_file", "str", lambda c: default_params_file(), "YAML file of the physical "
+          "parameters (RobbaParams); '' = built-in values", doc_default="config/robba_model.yaml"),
+)
+#: the simulator's sensor parameters
+PARAMETERS: Table = (
+    Field("publish_sensors", "bool", True, "publish sensor_msgs/Imu on `imu` and the wheel encoders "
+          "as sensor_msgs/JointState on `joint_states`"),
+    Field("wheel_joints", "str_list", ["left_wheel_joint", "right_wheel_joint"],
+          "JointState names of the left and right wheel"),
+    Field("imu_frame", "str", "imu_link", "frame_id of the Imu messages"),
+    Field("accel_height", "float", 0.05, "IMU height above the axle [m]", 0.0, 1.0),
+    Field("accel_noise_std", "float", 0.05, "accelerometer noise per sample [m/s^2]", 0.0, 10.0),
+    Field("gyro_noise_density_deg", "float", 0.1, "gyro white noise [deg/s/sqrt(Hz)]", 0.0, 100.0),
+    Field("gyro_bias_std_deg", "float", 1.0, "std of the initial gyro bias [deg/s]", 0.0, 100.0),
+    Field("gyro_bias_walk_deg", "float", 0.02, "gyro bias random walk [deg/s/sqrt(s)]", 0.0, 100.0),
+    Field("encoder_ppr", "int", 64, "encoder pulses per wheel revolution", 1, 1_000_000),
+)
+
+
 class RobbaSim(SimNode):
     """Robba: state [tilt deg, tilt rate deg/s, velocity m/s, position m], u = motor voltage (V)."""
 
@@ -57,29 +82,13 @@ class RobbaSim(SimNode):
         self._z: Optional[np.ndarray] = None  #: sensor state (gyro bias, previous counts)
         self._u_now = np.zeros(1)  #: voltage command held right now
         super().__init__("robba_sim", **kwargs)
-        self.publish_sensors = declare(self, "publish_sensors", True,
-                                       "publish sensor_msgs/Imu on `imu` and the wheel encoders "
-                                       "as sensor_msgs/JointState on `joint_states`")
-        self.wheel_joints = declare(self, "wheel_joints", ["left_wheel_joint", "right_wheel_joint"],
-                                    "JointState names of the left and right wheel")
+        p = declare_fields(self, PARAMETERS)
+        self.publish_sensors, self.wheel_joints = p.publish_sensors, p.wheel_joints
         if len(self.wheel_joints) != 2 or not all(self.wheel_joints):
             raise ParameterError(f"robba_sim: parameter 'wheel_joints' = {list(self.wheel_joints)}: "
                                  f"expected two non-empty names (left, right)")
-        self.imu_frame = declare(self, "imu_frame", "imu_link", "frame_id of the Imu messages")
-        sp = dict(
-            accel_height=declare(self, "accel_height", 0.05, "IMU height above the axle [m]",
-                                 lo=0.0, hi=1.0),
-            accel_noise_std=declare(self, "accel_noise_std", 0.05,
-                                    "accelerometer noise per sample [m/s^2]", lo=0.0, hi=10.0),
-            gyro_noise_density_deg=declare(self, "gyro_noise_density_deg", 0.1,
-                                           "gyro white noise [deg/s/sqrt(Hz)]", lo=0.0, hi=100.0),
-            gyro_bias_std_deg=declare(self, "gyro_bias_std_deg", 1.0,
-                                      "std of the initial gyro bias [deg/s]", lo=0.0, hi=100.0),
-            gyro_bias_walk_deg=declare(self, "gyro_bias_walk_deg", 0.02,
-                                       "gyro bias random walk [deg/s/sqrt(s)]", lo=0.0, hi=100.0),
-            encoder_ppr=declare(self, "encoder_ppr", 64, "encoder pulses per wheel revolution",
-                                lo=1, hi=1_000_000),
-        )
+        self.imu_frame = p.imu_frame
+        sp = {k: p[k] for k in SENSOR_PARAMETERS}
         self.sensors = RobbaSensors(self.model, **sp)
         qos = QOS_STATE  # reliable: matches reliable and best-effort (sensor data) subscribers
         self.imu_pub = publisher(self, Imu, "imu", qos)
@@ -89,8 +98,7 @@ class RobbaSim(SimNode):
 
     def make_model(self) -> Robba:
         """Robba with the physical parameters of ``params_file`` (built-in values if empty)."""
-        path = declare(self, "params_file", default_params_file(),
-                       "YAML file of the physical parameters (RobbaParams); '' = built-in values")
+        path = declare_fields(self, MODEL_PARAMETERS).params_file
         try:
             params = RobbaParams.from_yaml(path) if path else RobbaParams()
         except (OSError, ValueError, TypeError) as exc:

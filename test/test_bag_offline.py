@@ -127,8 +127,8 @@ def test_recorded_run_gives_the_live_update_bit_for_bit(tmp_path):
     model = task.make_model()
     policy = make_policy(task.blocks, model.obs_dim)
     theta0 = np.array(task.theta0)
-    learner = Learner(policy=policy, schedule=GeometricSchedule(0.95, 0.99), theta0=theta0,
-                      sigma=0.5, episodes_per_iteration=30, run_seed=7)
+    learner = Learner.paper(policy=policy, schedule=GeometricSchedule(0.95, 0.99), theta0=theta0,
+                      sigma0=0.5, episodes_per_iteration=30, run_seed=7)
     specs = []
     while (spec := learner.ask()) is not None:
         specs.append(spec)

@@ -302,7 +302,8 @@ def test_flips_in_several_chunks_lose_only_those_chunks(recorded_bag, tmp_path):
 def test_bag_info_offline_and_reuse_report_the_skipped_chunk(recorded_bag, tmp_path, capsys):
     from mcem_ros.bag.reconstruct import reconstruct, seed_from_bags
     from mcem_ros.cli import main
-    from mcem_ros.learning.settings import build_learner, learner_settings
+    from mcem_ros.learning.opening import new_learner
+    from mcem_ros.learning.settings import learner_settings
     from mcem_ros.learning.tasks import get_task, make_policy
 
     bag, _, chunks = recorded_bag
@@ -319,7 +320,7 @@ def test_bag_info_offline_and_reuse_report_the_skipped_chunk(recorded_bag, tmp_p
     rec = reconstruct(damaged)
     assert 0 < len(rec.episodes) < 10 and len(rec.damaged) == 1
     task = get_task("mdp2d")
-    learner = build_learner(learner_settings({"reuse_iterations": 1}, task), make_policy(task.blocks, 2),
+    learner = new_learner(learner_settings({"reuse_iterations": 1}, task), make_policy(task.blocks, 2),
                             theta0=list(task.theta0))
     added, lines = seed_from_bags(learner, [damaged])
     assert added == len(rec.episodes) and lines == rec.damaged

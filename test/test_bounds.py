@@ -8,7 +8,8 @@ from mcem_ros.learning.cmaes import CmaLearner
 from mcem_ros.learning.learner import Learner
 from mcem_ros.learning.rollout import rollout
 from mcem_ros.learning.schedules import FixedSchedule
-from mcem_ros.learning.settings import LearnerSettings, box_settings, build_learner
+from mcem_ros.learning.opening import new_learner
+from mcem_ros.learning.settings import LearnerSettings, box_settings
 from mcem_ros.learning.tasks import get_task, make_policy
 
 TASK = get_task("mdp2d")
@@ -73,9 +74,9 @@ def test_learner_clips_its_update_and_says_so_in_its_result():
     """From theta0 (55, -1) at the edge of the box the update wants to go further: it is
     clipped to theta_bounds and to max_theta_step from the last theta, and reported."""
     box = ThetaBounds(np.array([0.0, -8.0]), np.array([55.5, 0.0]), np.array([0.25, 0.25]))
-    lr = Learner(POLICY, FixedSchedule(80), np.array([55.0, -1.0]), 4.0, 20, run_seed=3,
+    lr = Learner.paper(POLICY, FixedSchedule(80), np.array([55.0, -1.0]), 4.0, 20, run_seed=3,
                  exploration="episode", bounds=box)
-    free = Learner(POLICY, FixedSchedule(80), np.array([55.0, -1.0]), 4.0, 20, run_seed=3,
+    free = Learner.paper(POLICY, FixedSchedule(80), np.array([55.0, -1.0]), 4.0, 20, run_seed=3,
                    exploration="episode")
     res, want = _iteration(lr), _iteration(free)
     assert res.updated and not np.array_equal(want.theta, res.theta)
@@ -93,9 +94,9 @@ def test_learner_clips_its_update_and_says_so_in_its_result():
 def test_learner_refuses_a_start_outside_its_bounds():
     box = ThetaBounds(np.array([0.0, -8.0]), np.array([60.0, 0.0]))
     with pytest.raises(ValueError, match=r"theta0\[1\] = 1 is outside theta_bounds\[1\] = \[-8, 0\]"):
-        Learner(POLICY, FixedSchedule(5), np.array([5.0, 1.0]), 0.5, 5, bounds=box)
+        Learner.paper(POLICY, FixedSchedule(5), np.array([5.0, 1.0]), 0.5, 5, bounds=box)
     with pytest.raises(ValueError, match=r"sigma0\[0\] = 31 exceeds half the width"):
-        Learner(POLICY, FixedSchedule(5), np.array([5.0, -1.0]), 31.0, 5, bounds=box)
+        Learner.paper(POLICY, FixedSchedule(5), np.array([5.0, -1.0]), 31.0, 5, bounds=box)
 
 
 def test_cma_candidates_and_mean_stay_in_the_box():
@@ -118,15 +119,15 @@ def test_cma_candidates_and_mean_stay_in_the_box():
 def test_settings_rows_build_the_bounds_of_both_learners():
     st = LearnerSettings.from_params({"theta0": [5.0, -1.0], "sigma": [0.5], "theta_bounds": [],
                                       "max_theta_step": [1.0]}, section=None)
-    lr = build_learner(st, POLICY)
+    lr = new_learner(st, POLICY)
     assert lr.bounds.pairs() == [-45.0, 55.0, -11.0, 9.0] and lr.bounds.steps() == [1.0, 1.0]
-    cma = build_learner(st.replace(algorithm="cma", max_theta_step=[], episodes_per_iteration=10,
+    cma = new_learner(st.replace(algorithm="cma", max_theta_step=[], episodes_per_iteration=10,
                                    episodes_per_candidate=2, theta_bounds=[0.0, 10.0, -2.0, 0.0]), POLICY)
     assert cma.bounds.pairs() == [0.0, 10.0, -2.0, 0.0]
     with pytest.raises(ValueError, match=r"max_theta_step = \[1.0\]: not with algorithm cma"):
         st.replace(algorithm="cma")
     with pytest.raises(ValueError, match="theta_bounds has 3 values"):
-        build_learner(st.replace(theta_bounds=[1.0, 2.0, 3.0]), POLICY)
+        new_learner(st.replace(theta_bounds=[1.0, 2.0, 3.0]), POLICY)
 
 
 def test_the_box_alone_needs_no_other_learner_setting():

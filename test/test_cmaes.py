@@ -170,7 +170,7 @@ def test_checkpoint_rejects_a_state_the_replay_does_not_reproduce(tmp_path):
     np.savez(bad, **arrays)
     with pytest.raises(ValueError, match="does not reproduce"):
         CmaLearner.load_checkpoint(bad)
-    mcem = Learner(POLICY, FixedSchedule(5), THETA0, 0.5, episodes_per_iteration=2)
+    mcem = Learner.paper(POLICY, FixedSchedule(5), THETA0, 0.5, episodes_per_iteration=2)
     mpath = tmp_path / "m.npz"
     mcem.save_checkpoint(mpath)
     assert checkpoint_kind(mpath) == "mcem" and type(load_learner_checkpoint(mpath)) is Learner

@@ -129,12 +129,12 @@ def test_nan_theta_rejected_keeps_last_good(rig_factory):
     good = rig.assign([5.0, -1.0])
     wait_for(lambda: len(rig.steps) > 5, 20, "steps to flow", rig.spin)
     rig.assign([math.nan, -1.0])
-    wait_for(lambda: rig.ctrl.rejected_policies == 1, 5, "the NaN policy to be rejected", rig.spin)
+    wait_for(lambda: rig.ctrl.sup.rejected_policies == 1, 5, "the NaN policy to be rejected", rig.spin)
     before = len(rig.steps)
     rig.spin(0.3)
     assert len(rig.steps) > before  # the good episode goes on
     assert {m.episode_id for m in rig.steps} == {good}
-    assert rig.ctrl.last_theta.tolist() == [5.0, -1.0]
+    assert rig.ctrl.sup.last_theta.tolist() == [5.0, -1.0]
     assert not rig.events_of(EpisodeEvent.ABORT)
 
 
@@ -167,7 +167,7 @@ def test_realtime_collects_garbage_only_at_episode_boundaries(rig_factory):
     assert rig.ctrl.gc_mode == "episodes" and not gc.isenabled()  # no collection mid-episode
     rig.estop_pub.publish(Bool(data=True))
     wait_for(lambda: rig.events_of(EpisodeEvent.ABORT), 5, "the estop abort", rig.spin)
-    assert rig.ctrl.phase == "idle" and gc.isenabled()  # idle: automatic collection again
+    assert rig.ctrl.sup.phase == "idle" and gc.isenabled()  # idle: automatic collection again
     assert len(rig.ctrl.tick_times()) > 0
 
 

@@ -16,7 +16,7 @@ UP = Links((), 1)  #: every link of a worker up
 
 
 def learner(n: int = 4) -> Learner:
-    return Learner(POLICY, FixedSchedule(3), np.array([1.0, -1.0]), 0.5, n, run_seed=1)
+    return Learner.paper(POLICY, FixedSchedule(3), np.array([1.0, -1.0]), 0.5, n, run_seed=1)
 
 
 def episode(spec, r: float = 1.0) -> Episode:

@@ -11,7 +11,8 @@ from mcem_ros.learning.mstep import mstep
 from mcem_ros.learning.policy import FeatureBlock, LinearGaussianPolicy
 from mcem_ros.learning.schedules import FixedSchedule, GeometricSchedule
 from mcem_ros.core.seeding import episode_streams
-from mcem_ros.learning.settings import FIELDS, LearnerSettings, build_learner, field_table
+from mcem_ros.learning.opening import new_learner
+from mcem_ros.learning.settings import FIELDS, LearnerSettings, field_table
 from mcem_ros.learning.sigma import relative_sigma
 
 P = LinearGaussianPolicy([FeatureBlock((0,), constant=True)], obs_dim=1)  # u = th0 x + th1
@@ -67,7 +68,7 @@ def test_mirrored_pairs_are_weighted_as_held_episodes_and_start_in_each_iteratio
     """Each mirrored eps is N(0, sigma^2) on its own, so its eq-16 ratio is the held one's;
     the pair's eps cancel; every iteration starts a pair, also after an odd one."""
     th, sg = np.array([0.5, -0.2]), np.array([0.3, 0.4])
-    lr = Learner(P, FixedSchedule(3), th, sg, 6, run_seed=4, exploration="mirrored")
+    lr = Learner.paper(P, FixedSchedule(3), th, sg, 6, run_seed=4, exploration="mirrored")
     specs = ask_all(lr)
     assert {s.exploration for s in specs} == {"mirrored"} and [s.episode_id for s in specs] == list(range(6))
     mir = [held_episode(s.episode_id, s.theta, s.sigma, 4, seed=4, mode="mirrored") for s in specs]
@@ -87,7 +88,7 @@ def test_mirrored_pairs_are_weighted_as_held_episodes_and_start_in_each_iteratio
     for e in mir:
         lr.tell(e)
     assert lr.update().updated
-    odd = Learner(P, FixedSchedule(3), th, sg, 5, run_seed=4, exploration="mirrored")
+    odd = Learner.paper(P, FixedSchedule(3), th, sg, 5, run_seed=4, exploration="mirrored")
     for k in range(3):
         specs = ask_all(odd)
         assert [s.episode_id for s in specs] == list(range(6 * k, 6 * k + 5))  # id 6k + 5 unused
@@ -126,7 +127,7 @@ def test_episode_mode_with_fixed_schedule_is_kobers_power():
     res = mstep(EpisodeBatch.from_episodes(eps), th, FixedSchedule(H), P)
     np.testing.assert_allclose(res.theta, kober_power_update(th, eps, H), rtol=1e-10)
     # and the learner produces the same update from the same data
-    lr = Learner(P, FixedSchedule(H), th, sg, 30, run_seed=0, exploration="episode")
+    lr = Learner.paper(P, FixedSchedule(H), th, sg, 30, run_seed=0, exploration="episode")
     specs = ask_all(lr)
     told = [held_episode(s.episode_id, s.theta, s.sigma, H + 1) for s in specs]
     for e in told:
@@ -138,7 +139,7 @@ def test_episode_mode_with_fixed_schedule_is_kobers_power():
 def test_sigma_adaptation_stays_in_bounds_and_converges_on_a_bandit(scheme):
     """Bandit with optimum theta* = (2, -1): theta converges, sigma never leaves [lo, hi] sigma0."""
     s0 = np.array([1.0, 1.0])
-    lr = Learner(P, FixedSchedule(7), np.zeros(2), s0, 30, run_seed=3, exploration="episode",
+    lr = Learner.paper(P, FixedSchedule(7), np.zeros(2), s0, 30, run_seed=3, exploration="episode",
                  sigma_adaptation=scheme, sigma_bounds=(0.05, 2.0), reuse_iterations=1)
     late = []
     for k in range(60):
@@ -174,11 +175,11 @@ def test_settings_validation_and_table():
     assert [r["name"] for r in rows] == [f.name for f in FIELDS]
     assert all(set(r) == {"name", "type", "default", "range", "description"} for r in rows)
     st = LearnerSettings.from_params({"learner": {"episodes_per_iteration": 12, "run_seed": 4}})
-    lr = build_learner(st, P, [1.0, 0.0])
+    lr = new_learner(st, P, [1.0, 0.0])
     assert lr.exploration == "episode" and lr.episodes_per_iteration == 12
     np.testing.assert_allclose(lr.sigma, [0.5, 0.25])  # floor 0.5 * mean|theta0|
     paper = LearnerSettings.paper(sigma=[0.1])
-    lp = build_learner(paper, P, [1.0, 0.0])
+    lp = new_learner(paper, P, [1.0, 0.0])
     assert lp.exploration == "step" and lp.sigma_rule.scheme == "none" and lp.reuse_iterations == 0
     assert isinstance(lp.schedule, GeometricSchedule)
 
@@ -200,7 +201,7 @@ def test_the_settings_tables_choices_are_the_modules_own():
 
 
 def test_checkpoint_keeps_exploration_and_sigma_state(tmp_path):
-    lr = Learner(P, FixedSchedule(3), np.zeros(2), np.ones(2), 10, run_seed=1, exploration="episode",
+    lr = Learner.paper(P, FixedSchedule(3), np.zeros(2), np.ones(2), 10, run_seed=1, exploration="episode",
                  sigma_adaptation="csa", reuse_iterations=2, importance="balance")
     for _ in range(2):
         specs = ask_all(lr)
@@ -228,7 +229,7 @@ def test_identity_metric_is_kobers_weighted_mean():
 
 
 def test_shared_horizon_gives_one_T_per_iteration():
-    lr = Learner(P, GeometricSchedule(0.9, 0.97), np.zeros(2), 0.3, 6, run_seed=2, shared_horizon=True)
+    lr = Learner.paper(P, GeometricSchedule(0.9, 0.97), np.zeros(2), 0.3, 6, run_seed=2, shared_horizon=True)
     for _ in range(2):
         specs = ask_all(lr)
         first = specs[0].episode_id
@@ -244,7 +245,7 @@ def test_new_defaults_keep_last_iteration_worth_reusing():
     ratios, the new defaults), keep an ESS of at least 0.3 of their number."""
     st = LearnerSettings.from_params({"episodes_per_iteration": 40, "run_seed": 1,
                                       "algorithm": "power", "horizon": 7}, section=None)
-    lr = build_learner(st, P, [0.5, 0.5])
+    lr = new_learner(st, P, [0.5, 0.5])
     for k in range(6):
         specs = ask_all(lr)
         batch = [held_episode(s.episode_id, s.theta, s.sigma, 8, seed=1, it=s.iteration) for s in specs]

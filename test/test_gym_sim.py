@@ -15,7 +15,8 @@ from conftest import REPO
 from mcem_ros.app.run import RunOptions, run_stack
 from mcem_ros.core.config import load_config
 from mcem_ros.learning.rollout import evaluate, train
-from mcem_ros.learning.settings import build_learner, learner_settings
+from mcem_ros.learning.opening import new_learner
+from mcem_ros.learning.settings import learner_settings
 from mcem_ros.learning.tasks import make_policy, task_of
 
 PENDULUM = REPO / "config" / "gym_inverted_pendulum.yaml"
@@ -40,7 +41,7 @@ def _batch(config: Path, iterations: int, **overrides):
     task = task_of(params["task"], params)
     model = task.make_model()
     policy = make_policy(task.blocks, model.obs_dim)
-    learner = build_learner(learner_settings(params, task), policy, theta0=list(task.theta0))
+    learner = new_learner(learner_settings(params, task), policy, theta0=list(task.theta0))
     return [r.theta.tolist() for r in train(model, policy, learner, iterations)], model, policy
 
 
@@ -131,7 +132,7 @@ def test_every_gym_config_builds_its_env_and_learner(config, tmp_path):
     _, model, policy = _batch(config, 0)
     params = load_config(config)["learner"]
     task = task_of("gym", params)
-    learner = build_learner(learner_settings(params, task), policy, theta0=list(task.theta0))
+    learner = new_learner(learner_settings(params, task), policy, theta0=list(task.theta0))
     assert learner.sigma.min() >= 1.0 and policy.n_theta == (model.obs_dim + 1) * model.action_dim
 
 

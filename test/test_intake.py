@@ -18,7 +18,7 @@ def up(_: str) -> Links:
 
 
 def setup(recorded_timeout=None, n: int = 4, max_unusable: int = 20):
-    lr = Learner(POLICY, FixedSchedule(3), np.array([1.0, -1.0]), 0.5, n, run_seed=1)
+    lr = Learner.paper(POLICY, FixedSchedule(3), np.array([1.0, -1.0]), 0.5, n, run_seed=1)
     d = Dispatcher(["/a"], lr, startup_grace=0.0, max_unusable=max_unusable)
     return lr, d, EpisodeIntake(d, reward_timeout=1.0, recorded_timeout=recorded_timeout)
 

@@ -27,10 +27,10 @@ def run(spec, a=2.0, c=-1.0, reward_offset=0.0, aborted=False):
 
 
 def make(**kw):
-    args = dict(policy=P, schedule=FixedSchedule(0), theta0=np.zeros(2), sigma=0.4,
+    args = dict(policy=P, schedule=FixedSchedule(0), theta0=np.zeros(2), sigma0=0.4,
                 episodes_per_iteration=10, run_seed=5)
     args.update(kw)
-    return Learner(**args)
+    return Learner.paper(**args)
 
 
 def ask_all(lr):
@@ -107,15 +107,15 @@ def test_constructor_validation():
     with pytest.raises(ValueError, match="theta0"):
         make(theta0=np.zeros(3))
     with pytest.raises(ValueError, match="sigma"):
-        make(sigma=-1.0)
+        make(sigma0=-1.0)
     with pytest.raises(ValueError, match="exclusive"):
         make(best_n=5, reuse_iterations=1)
     with pytest.raises(ValueError, match="reward_transform"):
-        make(reward_transform={"name": "exp", "bias": 1})
+        make(reward_transform="log")
 
 
 def test_reward_transform_keeps_native():
-    lr = make(reward_transform={"name": "shift", "shift": 2.0})
+    lr = make(reward_transform="shift", reward_shift=2.0)
     for s in ask_all(lr):
         lr.tell(run(s, reward_offset=-1.5))
     res = lr.update()
@@ -136,7 +136,7 @@ def test_order_of_tells_does_not_matter():
 
 
 def test_contextual_bandit_converges():
-    lr = make(episodes_per_iteration=100, sigma=0.3)
+    lr = make(episodes_per_iteration=100, sigma0=0.3)
     thetas = []
     for _ in range(50):
         for s in ask_all(lr):
@@ -205,7 +205,7 @@ def test_best_n_keeps_the_best_rollouts():
 
 
 def test_adapt_sigma():
-    lr = make(adapt_sigma=True)
+    lr = make(sigma_adaptation="em")
     for s in ask_all(lr):
         lr.tell(run(s))
     res = lr.update()
@@ -240,7 +240,34 @@ def test_checkpoint_round_trip(tmp_path):
         drive(lr, 2)
     np.testing.assert_array_equal(a.theta, b.theta)
     np.testing.assert_array_equal(a.sigma, b.sigma)
-    assert a.config() == b.config()
+    assert a.settings == b.settings and a.schedule.to_spec() == b.schedule.to_spec()
+
+
+#: a checkpoint written before the learner kept its settings (the constructor's arguments in
+#: its config): GeometricSchedule(0.9, 0.95), theta0 [0.5, -0.2], sigma0 [0.4, 0.3], 6 episodes,
+#: run seed 5, reuse 1, episode exploration, power sigma, balance, identity, rank, ess, shift
+#: 0.5 scale 2, theta_bounds [-5, 5, -5, 5], max_theta_step 1; two iterations done, 3 of the
+#: third's episodes told (run_id 'old-run')
+OLD_CHECKPOINT = os.path.join(os.path.dirname(__file__), "fixtures", "learner_before_settings.npz")
+
+
+def test_a_checkpoint_from_before_the_settings_resumes_where_it_stopped():
+    lr = Learner.load_checkpoint(OLD_CHECKPOINT)
+    st = lr.settings
+    assert (lr.iteration, lr.buffer_size, lr.n_collected, lr.run_id) == (2, 6, 3, "old-run")
+    assert (st.algorithm, st.gamma, st.delta, st.episodes_per_iteration, st.run_seed) == ("mcem", 0.9, 0.95, 6, 5)
+    assert (st.exploration, st.sigma_adaptation, st.importance, st.metric, st.weighting, st.trust_region,
+            st.reuse_iterations, st.reward_transform, st.reward_shift, st.reward_scale) == (
+        "episode", "power", "balance", "identity", "rank", "ess", 1, "shift", 0.5, 2.0)
+    assert lr.bounds.max_step.tolist() == [1.0, 1.0]
+    rest = ask_all(lr)
+    assert [s.episode_id for s in rest] == [15, 16, 17]
+    for s in rest:
+        lr.tell(run(s))
+    lr.update()
+    # what the learner that wrote it computes for the same episodes
+    np.testing.assert_allclose(lr.theta, [0.4258704722547147, -0.2323023989899795], rtol=1e-12)
+    np.testing.assert_allclose(lr.sigma, [0.3194184443563273, 0.24711880541399744], rtol=1e-12)
 
 
 def test_stale_theta_in_current_iteration_is_weighted():

@@ -211,8 +211,8 @@ def test_sigkill_around_an_iteration_never_loses_or_repeats_a_row(tmp_path, proc
     --processes, and right after a new row (in the next iteration's first episodes); each time
     resumed: at the end one row per iteration, the uninterrupted run's theta bit for bit, and
     every iteration's episodes counted once by `bag info`."""
+    from fault_injection import fault_env
     from mcem_ros.learning.learner import Learner
-    from mcem_ros.nodes.learner import KILL_AFTER_CHECKPOINT
 
     out, n, total = tmp_path / "run", 10, 6
     small = ["--set", f"learner.episodes_per_iteration={n}", "--set", "mcem_run.evaluation={runs: 0}"]
@@ -227,7 +227,7 @@ def test_sigkill_around_an_iteration_never_loses_or_repeats_a_row(tmp_path, proc
             return []
 
     def start(argv: List[str], kill_after: int = -1):
-        env = {KILL_AFTER_CHECKPOINT: str(kill_after)} if kill_after >= 0 else {}
+        env = fault_env(kill_after_checkpoint=str(kill_after)) if kill_after >= 0 else {}
         return processes.python(*argv, env=env)
 
     for argv, k, code in ((first, 0, -9), (resume + ["--processes"], 2, 1)):
@@ -256,13 +256,13 @@ def test_a_sigterm_as_the_last_iteration_finishes_reports_the_run_complete(tmp_p
     """SIGTERM to `mcem run --processes` right after the learner wrote the last checkpoint (before
     its stats arrive): the run is complete, so it says 'finished', exits 0, suggests no resume,
     and its folder has every row and the last theta."""
-    from mcem_ros.nodes.learner import KILL_AFTER_CHECKPOINT
+    from fault_injection import fault_env
 
     out, total = tmp_path / "run", 3
     proc = processes.python("-m", "mcem_ros.cli", "run", CONFIG, "--iterations", str(total), "--out",
                             str(out), "--processes", "--no-bag", "--quiet", "--set",
                             "learner.episodes_per_iteration=5", "--set", "mcem_run.evaluation={runs: 0}",
-                            env={KILL_AFTER_CHECKPOINT: f"{total - 1}:SIGTERM"})
+                            env=fault_env(kill_after_checkpoint=f"{total - 1}:SIGTERM"))
     text = proc.communicate(timeout=240)[0]
     assert proc.returncode == 0, text
     assert f"finished: {total} iteration(s)" in text and "--resume" not in text, text

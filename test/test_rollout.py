@@ -149,7 +149,7 @@ def test_evaluate_is_deterministic_and_noise_free_in_policy():
 def test_train_bandit_converges():
     """PoWER with H = 1 on a one-step bandit (the reward is that of the state after the step)."""
     p = LinearGaussianPolicy([FeatureBlock((0,), constant=True)], obs_dim=2)
-    lr = Learner(p, FixedSchedule(1), np.zeros(2), 0.3, 100, run_seed=2)
+    lr = Learner.paper(p, FixedSchedule(1), np.zeros(2), 0.3, 100, run_seed=2)
     res = train(Bandit(), p, lr, 50)
     assert len(res) == 50 and all(r.updated for r in res)
     np.testing.assert_allclose(np.mean([r.theta for r in res[-20:]], axis=0), [2.0, -1.0], atol=0.12)
@@ -160,7 +160,7 @@ def test_train_on_mdp2d_if_available():
     mdp = pytest.importorskip("mcem_ros.models.mdp2d")
     m = mdp.MDP2D()
     p = LinearGaussianPolicy([FeatureBlock((0, 1))], obs_dim=2)
-    lr = Learner(p, GeometricSchedule(0.95, 0.99, max_horizon=400), np.array([20.0, -4.0]), 0.5, 20,
+    lr = Learner.paper(p, GeometricSchedule(0.95, 0.99, max_horizon=400), np.array([20.0, -4.0]), 0.5, 20,
                  run_seed=1)
     res = train(m, p, lr, 3)
     assert [r.iteration for r in res] == [0, 1, 2]
@@ -205,4 +205,4 @@ def test_bad_exploration_mode_is_rejected():
     with pytest.raises(ValueError, match="exploration"):
         rollout(LinearSystem(), P, [EpisodeSpec(0, 0, np.zeros(3), np.ones(3), 3, 0, "sometimes")])
     with pytest.raises(ValueError, match="exploration"):
-        Learner(P, FixedSchedule(1), np.zeros(3), 0.3, 5, exploration="held")
+        Learner.paper(P, FixedSchedule(1), np.zeros(3), 0.3, 5, exploration="held")

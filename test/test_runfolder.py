@@ -8,7 +8,8 @@ from mcem_ros.app.runfolder import checkpoint_best, checkpoint_results, deploy_l
 from mcem_ros.core.episode import IterationResult
 from mcem_ros.interfaces.msgs import result_row
 from mcem_ros.learning.rollout import train
-from mcem_ros.learning.settings import build_learner, learner_settings
+from mcem_ros.learning.opening import new_learner
+from mcem_ros.learning.settings import learner_settings
 from mcem_ros.learning.tasks import get_task, make_policy
 
 
@@ -48,7 +49,7 @@ def _checkpointed(folder, episodes_per_iteration: int, iterations: int):
     """The results of a learner of the 2-D MDP run for ``iterations``, checkpointed in ``folder``."""
     task = get_task("mdp2d")
     model, policy = task.make_model(), make_policy(task.blocks, 2)
-    learner = build_learner(learner_settings({"episodes_per_iteration": episodes_per_iteration}, task),
+    learner = new_learner(learner_settings({"episodes_per_iteration": episodes_per_iteration}, task),
                             policy, theta0=list(task.theta0))
     results = train(model, policy, learner, iterations)
     learner.save_checkpoint(folder / "checkpoint.npz")
@@ -130,7 +131,7 @@ def test_theta_that_is_not_finite_is_never_written(tmp_path):
         with pytest.raises(ValueError, match="theta must be finite"):
             write_theta(tmp_path / "t.yaml", bad)
     task = get_task("mdp2d")
-    learner = build_learner(learner_settings({"episodes_per_iteration": 5}, task),
+    learner = new_learner(learner_settings({"episodes_per_iteration": 5}, task),
                             make_policy(task.blocks, 2), theta0=list(task.theta0))
     state = learner.state_dict()
     state["arrays"]["theta"] = np.array([np.nan, 1.0])
@@ -147,7 +148,7 @@ def test_run_ids_are_checked_where_they_enter(tmp_path):
     from mcem_ros.learning.learner import Learner
 
     task = get_task("mdp2d")
-    learner = build_learner(learner_settings({"episodes_per_iteration": 5}, task),
+    learner = new_learner(learner_settings({"episodes_per_iteration": 5}, task),
                             make_policy(task.blocks, 2), theta0=list(task.theta0))
     state = learner.state_dict()
     state["meta"]["run_id"] = "../../etc/x"

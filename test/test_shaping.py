@@ -10,7 +10,8 @@ from mcem_ros.learning.importance import episode_importance
 from mcem_ros.learning.learner import Learner
 from mcem_ros.learning.mstep import episode_coverage, episode_returns
 from mcem_ros.learning.schedules import FixedSchedule, GeometricSchedule
-from mcem_ros.learning.settings import LearnerSettings, build_learner
+from mcem_ros.learning.opening import new_learner
+from mcem_ros.learning.settings import LearnerSettings
 from mcem_ros.learning.shaping import elite_share, exp_utilities, rank_utilities, upper_fractions, utilities
 
 from test_exploration import P, ask_all, held_episode
@@ -29,11 +30,11 @@ def _batch(lr, seed=3, L=1, transform=None):
 
 
 def _learner(weighting, **kw):
-    args = dict(policy=P, schedule=FixedSchedule(0), theta0=np.array([0.3, 0.2]), sigma=np.array([0.6, 0.6]),
+    args = dict(policy=P, schedule=FixedSchedule(0), theta0=np.array([0.3, 0.2]), sigma0=np.array([0.6, 0.6]),
                 episodes_per_iteration=30, run_seed=3, exploration="episode", metric="identity",
                 weighting=weighting)
     args.update(kw)
-    return Learner(**args)
+    return Learner.paper(**args)
 
 
 # -- rank ----------------------------------------------------------------------------------------
@@ -175,7 +176,7 @@ def test_theta_best_is_the_theta_of_the_best_estimate_and_is_checkpointed(tmp_pa
 def test_settings_rows_reach_the_learner_and_reject_bad_combinations():
     st = LearnerSettings.from_params({"weighting": "elite", "elite_fraction": 0.2, "trust_region": "kl",
                                       "trust_kl": 0.5}, section=None)
-    lr = build_learner(st, P, [0.1, 0.2])
+    lr = new_learner(st, P, [0.1, 0.2])
     assert (lr.weighting, lr.elite_fraction, lr.trust_region, lr.trust_kl) == ("elite", 0.2, "kl", 0.5)
     with pytest.raises(ValueError, match="per_decision"):
         LearnerSettings.from_params({"weighting": "rank", "per_decision": True}, section=None)

@@ -43,11 +43,11 @@ def _settings(config=CONFIG, **overrides):
 
 def _batch_thetas(iterations: int, seed: int = 1, n: int = 50, config=CONFIG, **overrides):
     """The same learner without ROS: the θ sequence a run must reproduce exactly."""
-    from mcem_ros.learning.settings import build_learner
+    from mcem_ros.learning.opening import new_learner
     settings, task = _settings(config, run_seed=seed, episodes_per_iteration=n, **overrides)
     model = task.make_model()
     policy = make_policy(task.blocks, model.obs_dim)
-    learner = build_learner(settings, policy, theta0=list(task.theta0))
+    learner = new_learner(settings, policy, theta0=list(task.theta0))
     return [r.theta.tolist() for r in train(model, policy, learner, iterations)]
 
 

@@ -3,7 +3,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from mcem_ros.learning.settings import build_learner, learner_settings
+from mcem_ros.learning.opening import new_learner
+from mcem_ros.learning.settings import learner_settings
 
 from conftest import wait_for
 from mcem_ros.learning.learner import Learner
@@ -30,7 +31,7 @@ def test_learns_from_a_driver_without_reward(tmp_path, processes):
     task = get_task("mdp2d")
     model, policy = task.make_model(), make_policy(task.blocks, 2)
     # the learner node's defaults (the settings table) with the parameters given above
-    ref = build_learner(learner_settings({"episodes_per_iteration": 20, "run_seed": 4,
+    ref = new_learner(learner_settings({"episodes_per_iteration": 20, "run_seed": 4,
                                           "theta0": [5.0, -1.0]}, task), policy)
     thetas = [r.theta for r in train(model, policy, ref, 3)]
     log = learner.stdout.read()

@@ -14,12 +14,15 @@ import subprocess
 import sys
 import time
 from pathlib import Path
-from typing import Any, Callable, Dict, List, Optional, Set, Tuple
+from typing import TYPE_CHECKING, Any, Callable, Dict, List, Optional, Set, Tuple
 
 import yaml
 
 from mcem_ros.core.checks import check_theta
 from mcem_ros.interfaces.msgs import result_row
+
+if TYPE_CHECKING:  # the nodes import rclpy: only where a launcher starts them
+    from mcem_ros.nodes.common import BaseNode
 
 #: node name -> (python module, class) of every node `mcem run` can start
 NODE_CLASSES = {
@@ -84,7 +87,7 @@ class Stopper:
 
 
 # -- composed: every node on one executor in this process --------------------------------------
-def _make_node(plan: Any, context: Any) -> Any:
+def _make_node(plan: Any, context: Any) -> "BaseNode":
     import importlib
     from rclpy.parameter import Parameter
     from mcem_ros.nodes.common import ParameterError, check_overrides
@@ -143,7 +146,7 @@ class ExecutorThread:
     The thread takes the node's realtime priority first (``use_rt_priority``), so that the
     executor's own threads, created in it, inherit it."""
 
-    def __init__(self, node: Any, kind: str, context: Any, name: str) -> None:
+    def __init__(self, node: "BaseNode", kind: str, context: Any, name: str) -> None:
         import threading
         self.node, self.kind, self.context = node, kind, context
         self.executor: Any = None
@@ -155,7 +158,7 @@ class ExecutorThread:
 
     def _spin(self) -> None:
         from mcem_ros.nodes.common import make_executor
-        getattr(self.node, "use_rt_priority", lambda: None)()
+        self.node.use_rt_priority()
         self.executor = make_executor(self.kind, self.context)
         self.executor.add_node(self.node)
         self._ready.set()
@@ -245,7 +248,7 @@ def run_composed(opts: Any, progress: Progress, stopper: Stopper) -> str:
     # signals are handled here (between spin slices), so the run folder is always written
     # the progress display says what INFO logs would; warnings and errors still show
     _init(ctx, ["--ros-args", "--log-level", "warn", "--enclave", RUN_ENCLAVE])
-    nodes: List[Any] = []
+    nodes: List["BaseNode"] = []
     threads: List[ExecutorThread] = []
     procs: List[Tuple[Any, subprocess.Popen]] = []
     status = "finished"
@@ -258,7 +261,7 @@ def run_composed(opts: Any, progress: Progress, stopper: Stopper) -> str:
                 procs.append((p, _spawn(p, params_file([p], logs / f"{_tag(p)}.params.yaml"), logs)))
             else:
                 nodes.append(_make_node(p, ctx))
-        learner = nodes[0]
+        learner: Any = nodes[0]  # the LearnerNode
         executor = make_executor(opts.executor, ctx)
         for p, n in zip([p for p in plans if realtime_isolation(p) != "process"], nodes):
             if realtime_isolation(p) == "thread":
@@ -318,9 +321,7 @@ def run_composed(opts: Any, progress: Progress, stopper: Stopper) -> str:
             t.stop()
         _stop([pr for _, pr in procs])
         for n in reversed(nodes):
-            close = getattr(n, "close", None)
-            if close:
-                close()
+            n.close()
             n.destroy_node()
         ctx.try_shutdown()
     return status

@@ -16,7 +16,8 @@ from mcem_ros.core.episode import Episode, EpisodeBatch
 from mcem_ros.learning.importance import episode_importance, self_normalize
 from mcem_ros.learning.mstep import mstep
 from mcem_ros.learning.policy import LinearGaussianPolicy
-from mcem_ros.learning.settings import build_learner, learner_settings, shared_box
+from mcem_ros.learning.learner import Learner
+from mcem_ros.learning.settings import learner_settings, shared_box
 
 
 @dataclass
@@ -86,7 +87,7 @@ def settings_from_config(config: Path | str | Mapping[str, Any], obs_dim: int,
     if settings.values["algorithm"] == "cma":
         raise ValueError("learner: algorithm = 'cma': CMA-ES ranks its own candidates, recorded "
                          "episodes can only be reweighted by algorithm mcem or power")
-    learner = build_learner(settings, policy, theta0=list(task.theta0))
+    learner = Learner.from_settings(policy, settings, list(task.theta0))
     t0 = np.asarray(theta, dtype=float) if theta is not None else learner.theta
     if t0.shape != (policy.n_theta,):
         raise ValueError(f"theta: expected {policy.n_theta} values, got {t0.size}")

@@ -16,6 +16,7 @@ from typing import Any, Callable, Dict, List, Mapping, Optional, Protocol, Seque
 from mcem_ros.control.assembly import Dropped, DropKind
 from mcem_ros.control.contract import problem_hint
 from mcem_ros.core.episode import AbortCause, Episode, EpisodeSpec
+from mcem_ros.core.params import Field, Table
 
 #: times one episode id is run again before it is given up for a fresh one
 MAX_RETRIES = 3
@@ -127,22 +128,22 @@ def no_progress_line(streak: Sequence[Dropped]) -> str:
 
 #: the dispatcher's settings, as the learner node declares them: (name, default, description,
 #: lo, hi); :meth:`Dispatcher.from_params` takes their values
-PARAMETERS = (
-    ("workers", [""], "worker namespaces ('' = this node's)", None, None),
-    ("policy_subscribers", 1, "hand out episodes to a worker only when this many nodes subscribe "
-     "its policy (e.g. 2 = controller + recorder)", 0, 1000),
-    ("startup_grace", 1.0, "wait this long after a worker's publishers are matched before its "
-     "first episode, so that no early reward is lost [s]", 0.0, 60.0),
-    ("assignment_resend", 2.0, "publish an assignment again when its episode has not started "
-     "after this long [s]", 0.1, 3600.0),
-    ("start_timeout", 15.0, "with several workers, an assignment not started after this long is "
-     "taken back and handed to another worker [s]", 0.5, 86400.0),
-    ("max_unusable", MAX_UNUSABLE, "stop the run after this many episodes in a row aborted or not "
-     "usable (0 = never)", 0, 10**6),
-    ("steps_link_window", STEPS_LINK_WINDOW, "episodes of which no step (or no reward) arrived count "
-     "toward max_unusable only once that has lasted this long (a link still coming up) [s]", 0.0, 3600.0),
+PARAMETERS: Table = (
+    Field("workers", "str_list", [""], "worker namespaces ('' = this node's)"),
+    Field("policy_subscribers", "int", 1, "hand out episodes to a worker only when this many nodes "
+          "subscribe its policy (e.g. 2 = controller + recorder)", 0, 1000),
+    Field("startup_grace", "float", 1.0, "wait this long after a worker's publishers are matched "
+          "before its first episode, so that no early reward is lost [s]", 0.0, 60.0),
+    Field("assignment_resend", "float", 2.0, "publish an assignment again when its episode has not "
+          "started after this long [s]", 0.1, 3600.0),
+    Field("start_timeout", "float", 15.0, "with several workers, an assignment not started after "
+          "this long is taken back and handed to another worker [s]", 0.5, 86400.0),
+    Field("max_unusable", "int", MAX_UNUSABLE, "stop the run after this many episodes in a row "
+          "aborted or not usable (0 = never)", 0, 10**6),
+    Field("steps_link_window", "float", STEPS_LINK_WINDOW, "episodes of which no step (or no reward) "
+          "arrived count toward max_unusable only once that has lasted this long (a link still "
+          "coming up) [s]", 0.0, 3600.0),
 )
-
 
 class Dispatcher:
     """Hands the learner's episodes to workers and takes back what they lose.

@@ -16,18 +16,19 @@ from mcem_ros.control.dispatch import Dispatcher, category
 from mcem_ros.control.recorded import RecordedGate
 from mcem_ros.control.repeats import Repeats
 from mcem_ros.core.episode import Episode, EpisodeSpec
+from mcem_ros.core.params import Field, Table
 
 
 #: the intake's settings, as the learner node declares them: (name, default, description, lo,
 #: hi); :meth:`EpisodeIntake.from_params` takes their values
-PARAMETERS = (
-    ("reward_timeout", 5.0, "wait this long after an episode ends for its last rewards [s]", 0.01, 3600.0),
-    ("wait_recorded", False, "use an episode only once the recorder acknowledges it on "
-     "`recorded` (it is in the bag); `mcem run` turns this on when it records", None, None),
-    ("recorded_timeout", 10.0, "with wait_recorded, an episode not acknowledged this long after "
-     "it finished runs again under its id [s]", 0.1, 3600.0),
+PARAMETERS: Table = (
+    Field("reward_timeout", "float", 5.0, "wait this long after an episode ends for its last rewards "
+          "[s]", 0.01, 3600.0),
+    Field("wait_recorded", "bool", False, "use an episode only once the recorder acknowledges it on "
+          "`recorded` (it is in the bag); `mcem run` turns this on when it records"),
+    Field("recorded_timeout", "float", 10.0, "with wait_recorded, an episode not acknowledged this "
+          "long after it finished runs again under its id [s]", 0.1, 3600.0),
 )
-
 
 @dataclass
 class Collected:

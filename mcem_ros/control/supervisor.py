@@ -49,6 +49,10 @@ IDLE, RESETTING, RUNNING = "idle", "resetting", "running"
 #: the count since the last line
 
 
+#: the timing modes: lockstep (one command per state, as it arrives) or realtime (a wall timer)
+MODES = ("lockstep", "realtime")
+
+
 class EpisodeSupervisor:
     """Decides, per input, what the controller does (see the module docstring).
 
@@ -66,7 +70,7 @@ class EpisodeSupervisor:
                  deploy_theta: Optional[np.ndarray] = None, deploy_horizon: int = 2**31 - 1,
                  bounds: Optional[ThetaBounds] = None, reset_backoff: float = 0.1,
                  reset_backoff_max: float = 2.0) -> None:
-        if mode not in ("lockstep", "realtime"):
+        if mode not in MODES:
             raise ValueError(f"mode = {mode!r}, allowed: 'lockstep', 'realtime'")
         for name, v in (("state_timeout", state_timeout), ("reset_timeout", reset_timeout),
                         ("reset_backoff", reset_backoff)):

@@ -25,12 +25,12 @@ influences (those of tau >= t + 1).
 """
 from __future__ import annotations
 
+import dataclasses
 import math
 import time
 from typing import Any, Callable, List, Optional, Sequence, Tuple
 
 import numpy as np
-from rclpy.node import Node
 from rclpy.qos import QoSProfile
 from rosgraph_msgs.msg import Clock
 
@@ -42,8 +42,10 @@ from mcem_ros.interfaces.msgs import (CommandFields, command_from_bytes, reward_
 from mcem_ros.learning.policy import saturation
 from mcem_ros.models.base import TIME_LIMIT
 from mcem_ros.control.repeats import shown
-from mcem_ros.nodes.common import (QOS_RELIABLE, QOS_STATE, QOS_STEPS_OUT, ParameterError, declare,
-                                   declare_run_scope, publisher, run_node, subscription)
+from mcem_ros.control.supervisor import MODES
+from mcem_ros.core.params import Field, Table
+from mcem_ros.nodes.common import (QOS_RELIABLE, QOS_STATE, QOS_STEPS_OUT, BaseNode, ParameterError,
+                                   declare_fields, publisher, run_node, run_scope, subscription)
 
 #: seconds between counts of /clock subscribers (a node that subscribes later gets /clock after
 #: at most this long)
@@ -55,7 +57,30 @@ FIRST_STAMP = 1_000_000_000
 Result = Sequence[Any]
 
 
-class Driver(Node):
+#: the run a driver serves: declared before :meth:`Driver.setup` (`task`'s default and choice
+#: are the driver's own task)
+SCOPE_PARAMETERS: Table = (
+    Field("task", "str", "", "task of the run"),
+    Field("run_id", "str", "", "serve only this run's resets and commands ('' = any run: whoever "
+          "resets the system owns it)"),
+)
+#: the kit's parameters, declared after :meth:`Driver.setup` (the defaults from its attributes)
+PARAMETERS: Table = (
+    Field("mode", "str", "lockstep", "lockstep: one step per command, /clock published; realtime: "
+          "steps on a wall timer", choices=MODES),
+    Field("rate_hz", "float", lambda c: float(1.0 / c["driver"].dt), "realtime step rate [Hz]",
+          0.1, 2000.0, doc_default="1 / the driver's dt"),
+    Field("publish_reward", "bool", True, "publish the reward of each state on `reward`"),
+    Field("publish_state", "bool", True, "publish the observation on `state` (false when an "
+          "estimator builds it from sensor topics)"),
+    Field("max_steps", "int", lambda c: int(c["driver"].max_steps), "terminal after this many steps "
+          "(0 = none)", 0, 10**9, doc_default="the driver's"),
+    Field("safe_command", "float_list", lambda c: [0.0] * c["driver"].action_dim,
+          "command held in realtime before an episode's first command", doc_default="0 per output"),
+)
+
+
+class Driver(BaseNode):
     """A driver of the stack: subclass it and implement :meth:`reset` and :meth:`step` (or pass
     them as the callables ``reset`` and ``step``), then ``raise SystemExit(MyDriver.main())``.
 
@@ -76,26 +101,16 @@ class Driver(Node):
         self.obs_dim, self.action_dim, self.dt, self.max_steps = obs_dim, action_dim, dt, max_steps
         self.u_low: Any = u_low
         self.u_high: Any = u_high
-        declare(self, "task", task, "task of the run" + (" (must be this driver's)" if task else ""),
-                choices=(task,) if task else None)
-        self.scope = declare_run_scope(self, "serve only this run's resets and commands ('' = "
-                                             "any run: whoever resets the system owns it)")
+        row = SCOPE_PARAMETERS[0]
+        ours = dataclasses.replace(row, default=task, choices=(task,) if task else (),
+                                   description=row.description + (" (must be this driver's)" if task else ""))
+        self.scope = run_scope(self, declare_fields(self, (ours,) + SCOPE_PARAMETERS[1:]).run_id)
         self.serving = self.scope.own  #: run of the current episode
         self.setup()
         self.u_low, self.u_high = self._check_system()
-        self.mode = declare(self, "mode", "lockstep", "lockstep: one step per command, /clock "
-                            "published; realtime: steps on a wall timer", choices=("lockstep", "realtime"))
-        self.rate_hz = declare(self, "rate_hz", float(1.0 / self.dt), "realtime step rate [Hz]",
-                               lo=0.1, hi=2000.0)
-        self.publish_reward = declare(self, "publish_reward", True,
-                                      "publish the reward of each state on `reward`")
-        self.publish_state = declare(self, "publish_state", True,
-                                     "publish the observation on `state` (false when an estimator "
-                                     "builds it from sensor topics)")
-        self.max_steps = declare(self, "max_steps", int(self.max_steps),
-                                 "terminal after this many steps (0 = none)", lo=0, hi=10**9)
-        safe = declare(self, "safe_command", [0.0] * self.action_dim,
-                       "command held in realtime before an episode's first command")
+        p = declare_fields(self, PARAMETERS, context={"driver": self})
+        self.mode, self.rate_hz, self.max_steps = p.mode, p.rate_hz, p.max_steps
+        self.publish_reward, self.publish_state, safe = p.publish_reward, p.publish_state, p.safe_command
         if len(safe) != self.action_dim or not all(math.isfinite(v) for v in safe):
             raise ParameterError(f"{self.get_name()}: parameter 'safe_command' = {list(safe)}: "
                                  f"expected {self.action_dim} finite values")

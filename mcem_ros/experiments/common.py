@@ -151,22 +151,24 @@ class Experiment:
                 return m
         raise ValueError(f"{self.name}: unknown method {key!r}; allowed: {[m.key for m in self.methods()]}")
 
-    def make_learner(self, method: Method, seed: int) -> Learner:
+    def make_learner(self, method: Method, seed: int) -> Any:
+        """The learner of ``method`` and ``seed``: a Learner, or a CmaLearner for algorithm cma."""
         c = self.config
         if method.settings is not None:
-            from mcem_ros.learning.settings import LearnerSettings, build_learner
+            from mcem_ros.learning.opening import new_learner
+            from mcem_ros.learning.settings import LearnerSettings
             from mcem_ros.learning.tasks import get_task
             base = {"sigma_relative": get_task(self.task).sigma_relative, "gamma": c["gamma"],
                     "delta": c.get("delta", 0.99), "run_seed": int(seed),
                     "episodes_per_iteration": c["episodes_per_iteration"],
                     "max_horizon": int(c.get("max_horizon") or 0)}
             st = LearnerSettings.from_params({**base, **method.settings}, section=None)
-            return build_learner(st, self.policy, self.theta0(seed))
+            return new_learner(st, self.policy, self.theta0(seed))
         assert method.schedule is not None  # Method: kind 'em' has a schedule or settings
-        return Learner(self.policy, schedule_from_spec(dict(method.schedule)), self.theta0(seed),
-                       c["sigma"], c["episodes_per_iteration"], run_seed=seed, gamma=c["gamma"],
-                       reuse_iterations=method.reuse_iterations, per_decision=method.per_decision,
-                       best_n=method.best_n)
+        return Learner.paper(self.policy, schedule_from_spec(dict(method.schedule)), self.theta0(seed),
+                             c["sigma"], c["episodes_per_iteration"], run_seed=seed, gamma=c["gamma"],
+                             reuse_iterations=method.reuse_iterations, per_decision=method.per_decision,
+                             best_n=method.best_n)
 
     def _row(self, method: Method, seed: int, k: int, theta: np.ndarray) -> Dict[str, Any]:
         row: Dict[str, Any] = {"experiment": self.name, "method": method.key, "seed": seed,

@@ -33,7 +33,7 @@ class GymExperiment(Experiment):
 
     def defaults(self) -> Dict[str, Any]:
         from mcem_ros.learning.tasks import GYM_GAMMA, GYM_SIGMA, TASK_PARAMETERS
-        env = {name: default for name, default, _ in TASK_PARAMETERS["gym"]}
+        env = {f.name: f.default for f in TASK_PARAMETERS["gym"]}
         return {**env, "max_steps": None, "gamma": GYM_GAMMA, "delta": 0.999, "sigma": GYM_SIGMA,
                 "episodes_per_iteration": 10, "max_horizon": 1000, "eval_runs": 5,
                 "eval_horizon": 1000, "threshold": 1000.0, "cma_popsize": 10, "cma_horizon": 1000,

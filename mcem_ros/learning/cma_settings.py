@@ -8,11 +8,25 @@ from typing import Any, Dict, Mapping
 import numpy as np
 
 from mcem_ros.core.checks import check_int
+from mcem_ros.core.params import Field, Table
 from mcem_ros.learning.policy import LinearGaussianPolicy
 
-#: settings of :func:`mcem_ros.learning.cmaes.build_cma_learner` (all optional)
-SETTINGS = ("popsize", "episodes_per_candidate", "episodes_per_iteration", "horizon", "delta",
-            "sigma0", "theta0", "run_seed", "gamma")
+#: settings of :func:`mcem_ros.learning.cmaes.build_cma_learner` (all optional: None = the default
+#: :func:`cma_arguments` derives)
+SETTINGS: Table = (
+    Field("popsize", "int", None, "candidates per generation (None: episodes_per_iteration / "
+          "episodes_per_candidate when that is given, else pycma's 4 + floor(3 ln n))", 2, None),
+    Field("episodes_per_candidate", "int", None, "episodes each candidate runs (None: 1)", 1, None),
+    Field("episodes_per_iteration", "int", None, "popsize x episodes_per_candidate (None: that)", 2, None),
+    Field("horizon", "int", None, "horizon of every episode (None: round(delta / (1 - delta)))", 0, None),
+    Field("delta", "float", None, "the MCEM horizon parameter the horizon derives from (None: 0.99)",
+          0.0, 1.0, lo_open=True, hi_open=True),
+    Field("sigma0", "float_list", None, "initial step size, one or one per parameter, the largest is "
+          "used (None: the task's sigma)", 0.0, None, lo_open=True),
+    Field("theta0", "float_list", None, "initial mean (None: the task's theta0)"),
+    Field("run_seed", "int", None, "seed of the episode streams (None: 0)", 0, None),
+    Field("gamma", "float", None, "discount factor (None: the task's)", 0.0, 1.0),
+)
 
 
 def default_popsize(n_theta: int) -> int:
@@ -66,10 +80,11 @@ def cma_arguments(settings: Mapping[str, Any], policy: LinearGaussianPolicy, tas
     with delta 0.99); sigma0 (number or list, the largest is used; task.sigma); theta0
     (task.theta0); run_seed (0); gamma (task.gamma).
     """
-    unknown = sorted(set(settings) - set(SETTINGS))
+    names = [f.name for f in SETTINGS]
+    unknown = sorted(set(settings) - set(names))
     if unknown:
-        raise ValueError(f"build_cma_learner: unknown settings {unknown}; allowed {list(SETTINGS)}")
-    s = {k: settings.get(k) for k in SETTINGS}
+        raise ValueError(f"build_cma_learner: unknown settings {unknown}; allowed {names}")
+    s = {k: settings.get(k) for k in names}
     m = 1 if s["episodes_per_candidate"] is None else check_int(
         "setting 'episodes_per_candidate'", s["episodes_per_candidate"], 1)
     popsize = _popsize(s, m)

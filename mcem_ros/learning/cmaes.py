@@ -33,6 +33,7 @@ import os
 from typing import Any, Dict, List, Mapping, Optional, Protocol, Sequence, Tuple, Union
 
 import numpy as np
+import numpy.typing as npt
 from numpy.typing import ArrayLike
 
 from mcem_ros.core.checks import check_int
@@ -44,6 +45,7 @@ from mcem_ros.core.episode import Episode, EpisodeSpec, IterationResult, Told, c
 from mcem_ros.learning.learner import Learner
 from mcem_ros.learning.ledger import EpisodeLedger
 from mcem_ros.learning.policy import LinearGaussianPolicy
+from mcem_ros.learning.settings import LearnerSettings
 
 #: pycma options of every generation (besides popsize and randn): never stop on its own criteria
 CMA_OPTIONS: Dict[str, Any] = {"verbose": -9, "tolfun": 0, "tolx": 0, "tolfunhist": 0,
@@ -125,6 +127,19 @@ class CmaLearner(EpisodeLedger):
         self._reset_generation()
         self._outstanding: Dict[int, Tuple[int, int]] = {}  # id -> (iteration, slot)
         self._dropped = self._aborted = 0
+
+    @classmethod
+    def from_settings(cls, policy: LinearGaussianPolicy, settings: LearnerSettings,
+                      theta0: Optional[npt.ArrayLike] = None) -> "CmaLearner":
+        """The CMA-ES learner of ``settings`` (algorithm cma) for ``policy``, from settings.theta0
+        (else ``theta0``), its sigma0 and its box of theta."""
+        v = settings.values
+        th = settings.start_theta(policy.n_theta, theta0)
+        return cls(policy, **cma_arguments({
+            "popsize": v["popsize"] or None, "episodes_per_candidate": v["episodes_per_candidate"],
+            "episodes_per_iteration": v["episodes_per_iteration"], "horizon": v["cma_horizon"] or None,
+            "delta": v["delta"], "sigma0": settings.initial_sigma(th).tolist(), "theta0": th.tolist(),
+            "run_seed": v["run_seed"], "gamma": v["gamma"]}, policy, None), bounds=settings.bounds(th.size, th))
 
     # -- pycma -----------------------------------------------------------------------------
     def cma_options(self) -> Dict[str, Any]:

@@ -8,29 +8,27 @@ import os
 from typing import Any, Dict, List, Optional, Sequence, Tuple, Union
 
 import numpy as np
+import numpy.typing as npt
 
 from mcem_ros.learning import checkpoint
-from mcem_ros.core.checks import check_int, check_theta
+from mcem_ros.core.checks import check_theta
 from mcem_ros.learning.checkpoint import CHECKPOINT_VERSION  # noqa: F401 (re-export)
 from mcem_ros.core.episode import (Episode, EpisodeBatch, EpisodeSpec, IterationResult, Told,  # noqa: F401 (re-export)
                       check_episode)
 from mcem_ros.learning.bounds import ThetaBounds, bounds_from_spec
-from mcem_ros.learning.importance import IMPORTANCE_KINDS, episode_importance
+from mcem_ros.learning.importance import episode_importance
 from mcem_ros.learning.ledger import EpisodeLedger
-from mcem_ros.learning.mstep import (METRICS, MStepResult, episode_coverage, episode_returns,
+from mcem_ros.learning.mstep import (MStepResult, episode_coverage, episode_returns,
                                       episode_scores, exploration_update, mstep, weighted_q)
-from mcem_ros.learning.policy import LinearGaussianPolicy, check_exploration
-from mcem_ros.learning.rewards import RewardTransform, make_transform
+from mcem_ros.learning.policy import LinearGaussianPolicy
+from mcem_ros.learning.rewards import make_transform
+from mcem_ros.learning.settings import SETTING_NAMES, LearnerSettings, checkpoint_settings, schedule_settings
 from mcem_ros.learning.schedules import Schedule, schedule_from_spec
 from mcem_ros.core.seeding import episode_streams
 from mcem_ros.learning.selection import BestNSelector, ReuseSelector
-from mcem_ros.learning.shaping import WEIGHTINGS, utilities
+from mcem_ros.learning.shaping import utilities
 from mcem_ros.learning.sigma import SigmaAdaptation
-from mcem_ros.learning.trust import TRUST_REGIONS, bounded_step
-
-
-def _check_int(name: str, v: Any, lo: int, note: str = "") -> None:
-    check_int(f"Learner.{name}", v, lo, note)
+from mcem_ros.learning.trust import bounded_step
 
 
 class Learner(EpisodeLedger):
@@ -56,87 +54,32 @@ class Learner(EpisodeLedger):
     """
 
     def __init__(self, policy: LinearGaussianPolicy, schedule: Schedule, theta0: np.ndarray,
-                 sigma: Union[float, np.ndarray], episodes_per_iteration: int, run_seed: int = 0,
-                 gamma: Optional[float] = None, reuse_iterations: int = 0, per_decision: bool = False,
-                 best_n: int = 0, adapt_sigma: bool = False,
-                 reward_transform: Union[None, str, Dict[str, Any], RewardTransform] = None,
-                 sigma_min: float = 1e-6, buffer_capacity: Optional[int] = None,
-                 rcond: float = 1e-10, exploration: str = "step", sigma_adaptation: str = "none",
-                 sigma_bounds: Sequence[float] = (0.1, 3.0), sigma_pool: int = 0,
-                 importance: str = "standard", absorbing_terminal: bool = False,
-                 metric: str = "phi", shared_horizon: bool = False,
-                 bounds: Union[None, ThetaBounds, Dict[str, Any]] = None, weighting: str = "return",
-                 elite_fraction: float = 0.5, weight_ess: float = 0.5, trust_region: str = "none",
-                 trust_ess: float = 0.3, trust_kl: float = 1.0) -> None:
-        self.policy, self.schedule = policy, schedule
+                 sigma0: Union[float, np.ndarray], settings: LearnerSettings, *,
+                 bounds: Union[None, ThetaBounds, Dict[str, Any]] = None, sigma_min: float = 1e-6,
+                 buffer_capacity: Optional[int] = None, rcond: float = 1e-10) -> None:
         n = policy.n_theta
         theta0 = np.asarray(theta0, dtype=float)
         if theta0.shape != (n,) or not np.all(np.isfinite(theta0)):
             raise ValueError(f"Learner.theta0 must be {n} finite numbers, got shape {theta0.shape}")
-        sig = np.broadcast_to(np.asarray(sigma, dtype=float), (n,)).copy() if np.ndim(sigma) == 0 \
-            else np.array(sigma, dtype=float)
+        sig = np.array(np.broadcast_to(np.asarray(sigma0, dtype=float), (n,)) if np.ndim(sigma0) == 0
+                       else sigma0, dtype=float)
         if sig.shape != (n,) or not np.all(np.isfinite(sig)) or np.any(sig < 0):
-            raise ValueError(f"Learner.sigma must be a number or {n} numbers, finite and >= 0, got {sigma!r}")
-        _check_int("episodes_per_iteration", episodes_per_iteration, 1)
-        _check_int("run_seed", run_seed, 0)
-        if gamma is None:
-            gamma = float(getattr(schedule, "gamma", 1.0))
-        if not (np.isfinite(gamma) and 0.0 <= gamma <= 1.0):
-            raise ValueError(f"Learner.gamma must be in [0, 1], got {gamma}")
-        _check_int("reuse_iterations", reuse_iterations, 0)
-        _check_int("best_n", best_n, 0, " (0 = off)")
-        if best_n > 0 and reuse_iterations > 0:
-            raise ValueError("Learner.best_n and Learner.reuse_iterations are exclusive: set one to 0")
+            raise ValueError(f"Learner.sigma0 must be a number or {n} numbers, finite and >= 0, got {sigma0!r}")
         if not (np.isfinite(sigma_min) and sigma_min >= 0):
             raise ValueError(f"Learner.sigma_min must be >= 0, got {sigma_min}")
         if buffer_capacity is not None and (int(buffer_capacity) != buffer_capacity or buffer_capacity < 0):
-            raise ValueError(
-                f"Learner.buffer_capacity must be an integer >= 0 or None, got {buffer_capacity}")
-        self.exploration = check_exploration(exploration, "Learner.exploration")
-        if importance not in IMPORTANCE_KINDS:
-            raise ValueError(
-                f"Learner.importance must be one of {list(IMPORTANCE_KINDS)}, got {importance!r}")
-        self.importance = str(importance)
-        self.absorbing_terminal = bool(absorbing_terminal)
-        if metric not in METRICS:
-            raise ValueError(f"Learner.metric must be one of {list(METRICS)}, got {metric!r}")
-        self.metric, self.shared_horizon = str(metric), bool(shared_horizon)
-        if weighting not in WEIGHTINGS:
-            raise ValueError(f"Learner.weighting must be one of {list(WEIGHTINGS)}, got {weighting!r}")
-        if weighting != "return" and per_decision:
-            raise ValueError(f"Learner.weighting = {weighting!r} shapes whole episodes: it needs "
-                             "per_decision = False")
-        for name, v in (("elite_fraction", elite_fraction), ("weight_ess", weight_ess),
-                        ("trust_ess", trust_ess)):
-            if not (np.isfinite(v) and 0.0 < v <= 1.0):
-                raise ValueError(f"Learner.{name} must be in (0, 1], got {v}")
-        if trust_region not in TRUST_REGIONS:
-            raise ValueError(f"Learner.trust_region must be one of {list(TRUST_REGIONS)}, got {trust_region!r}")
-        if not (np.isfinite(trust_kl) and trust_kl > 0.0):
-            raise ValueError(f"Learner.trust_kl must be > 0, got {trust_kl}")
-        self.weighting, self.elite_fraction = str(weighting), float(elite_fraction)
-        self.weight_ess = float(weight_ess)
-        self.trust_region, self.trust_ess, self.trust_kl = str(trust_region), float(trust_ess), float(trust_kl)
+            raise ValueError(f"Learner.buffer_capacity must be an integer >= 0 or None, got {buffer_capacity}")
         #: theta_bounds / max_theta_step (None: unbounded): every update is clipped to them
         self.bounds = bounds_from_spec(bounds)
-        if self.bounds is not None:
-            bad = self.bounds.check_start(theta0, sig)
-            if bad:
-                raise ValueError(f"Learner: {bad}")
-        if adapt_sigma and sigma_adaptation == "none":
-            sigma_adaptation = "em"
-        self.sigma_rule = SigmaAdaptation(sigma_adaptation, sig, sigma_bounds, sigma_pool, sigma_min)
-        self.episodes_per_iteration = int(episodes_per_iteration)
-        self.run_seed = int(run_seed)
-        self.gamma = float(gamma)
-        self.reuse_iterations = int(reuse_iterations)
-        self.per_decision = bool(per_decision)
-        self.best_n = int(best_n)
-        self.reward_transform = make_transform(reward_transform)
-        self.sigma_min = float(sigma_min)
+        if self.bounds is not None and (bad := self.bounds.check_start(theta0, sig)):
+            raise ValueError(f"Learner: {bad}")
+        self.policy, self.schedule, self.settings = policy, schedule, settings
+        self.sigma_rule = SigmaAdaptation(settings.sigma_adaptation, sig, settings.sigma_bounds,
+                                          settings.sigma_pool, sigma_min)
+        self.reward_transform = make_transform(settings.reward_transform_spec())
+        self.sigma_min, self.rcond = float(sigma_min), float(rcond)
         self.buffer_capacity = (int(buffer_capacity) if buffer_capacity is not None
                                 else self.reuse_iterations * self.episodes_per_iteration)
-        self.rcond = float(rcond)
         self.run_id = ""  #: identity of the run (set by the caller; kept in the checkpoint)
         self.results = []
         self.selector = (BestNSelector(self.best_n, self.sigma_rule.pool) if self.best_n > 0
@@ -148,16 +91,43 @@ class Learner(EpisodeLedger):
         self.iteration_best = -1  #: its k (-1: none yet)
         self.step_fraction = 1.0  #: the fraction of the last M-step taken (the bounded step)
         self.value_estimate = float("nan")  #: the last update's estimate of theta_old's value
-        self._next_id = 0
-        self._first_id = 0  #: id of the first episode of the current iteration
-        self._quota = self.episodes_per_iteration
-        self._issued = 0
+        self._next_id = self._first_id = 0  #: _first_id: the first episode of the current iteration
+        self._quota, self._issued = self.episodes_per_iteration, 0
         self._outstanding: Dict[int, Tuple[int, int]] = {}  # id -> (iteration, horizon)
         self._reissue: List[int] = []
         self._current: Dict[int, Episode] = {}
         self._buffer: List[Episode] = []
-        self._dropped = 0
-        self._aborted = 0
+        self._dropped = self._aborted = 0
+
+    def __getattr__(self, name: str) -> Any:
+        """The settings as attributes (``episodes_per_iteration``, ``exploration``, ...)."""
+        if name != "settings" and name in SETTING_NAMES and "settings" in self.__dict__:
+            return getattr(self.settings, name)
+        raise AttributeError(name)
+
+    @classmethod
+    def from_settings(cls, policy: LinearGaussianPolicy, settings: LearnerSettings,
+                      theta0: Optional[npt.ArrayLike] = None) -> "Learner":
+        """The learner of ``settings`` (MCEM or PoWER by its algorithm) for ``policy``, from
+        settings.theta0 (else ``theta0``), its sigma0 and its box of theta."""
+        th = settings.start_theta(policy.n_theta, theta0)
+        return cls(policy, settings.schedule(), th, settings.initial_sigma(th), settings,
+                   bounds=settings.bounds(th.size, th))
+
+    @classmethod
+    def paper(cls, policy: LinearGaussianPolicy, schedule: Schedule, theta0: np.ndarray,
+              sigma0: Union[float, np.ndarray], episodes_per_iteration: int = 20, *,
+              bounds: Union[None, ThetaBounds, Dict[str, Any]] = None, sigma_min: float = 1e-6,
+              buffer_capacity: Optional[int] = None, rcond: float = 1e-10, **settings: Any) -> "Learner":
+        """The paper's learner on ``schedule`` (:meth:`LearnerSettings.paper`: eps fresh each
+        step, fixed sigma, no reuse; the schedule's algorithm, gamma and delta) with
+        ``settings`` changed (``sigma0`` is the start; the setting ``sigma`` is not taken here)."""
+        if "sigma" in settings:
+            raise TypeError("Learner.paper: give the start sigma as sigma0")
+        st = LearnerSettings.paper(**{**schedule_settings(schedule.to_spec()),
+                                      "episodes_per_iteration": episodes_per_iteration, **settings})
+        return cls(policy, schedule, theta0, sigma0, st, bounds=bounds, sigma_min=sigma_min,
+                   buffer_capacity=buffer_capacity, rcond=rcond)
 
     # -- ask / tell ----------------------------------------------------------------------------
     def ask(self) -> Optional[EpisodeSpec]:
@@ -374,29 +344,18 @@ class Learner(EpisodeLedger):
         return sig if rule.scheme == "em" else rule.clip(sig)
 
     # -- state and checkpoints ---------------------------------------------------------------
-    def config(self) -> Dict[str, Any]:
-        """Constructor arguments (JSON-able) except theta0/sigma."""
-        return {
-            "policy": self.policy.to_spec(), "schedule": self.schedule.to_spec(),
-            "episodes_per_iteration": self.episodes_per_iteration, "run_seed": self.run_seed,
-            "gamma": self.gamma, "reuse_iterations": self.reuse_iterations,
-            "per_decision": self.per_decision, "best_n": self.best_n,
-            "reward_transform": self.reward_transform.to_spec(),
-            "sigma_min": self.sigma_min, "buffer_capacity": self.buffer_capacity, "rcond": self.rcond,
-            "exploration": self.exploration, "sigma_adaptation": self.sigma_rule.scheme,
-            "sigma_bounds": list(self.sigma_rule.bounds), "sigma_pool": self.sigma_rule.pool,
-            "importance": self.importance, "absorbing_terminal": self.absorbing_terminal,
-            "metric": self.metric, "shared_horizon": self.shared_horizon,
-            "bounds": None if self.bounds is None else self.bounds.to_spec(),
-            "weighting": self.weighting, "elite_fraction": self.elite_fraction,
-            "weight_ess": self.weight_ess, "trust_region": self.trust_region,
-            "trust_ess": self.trust_ess, "trust_kl": self.trust_kl,
-        }
+    def _config(self) -> Dict[str, Any]:
+        """What rebuilds this learner (JSON-able) except theta0/sigma0: the policy, schedule,
+        settings, box and the constructor's numerical options."""
+        return {"policy": self.policy.to_spec(), "schedule": self.schedule.to_spec(),
+                "settings": dict(self.settings.values),
+                "bounds": None if self.bounds is None else self.bounds.to_spec(),
+                "sigma_min": self.sigma_min, "buffer_capacity": self.buffer_capacity, "rcond": self.rcond}
 
     def state_dict(self) -> Dict[str, Any]:
         """{'meta': JSON-able dict, 'arrays': dict of numpy arrays}: everything to resume."""
         meta = {
-            "version": checkpoint.CHECKPOINT_VERSION, "config": self.config(), "iteration": self.iteration,
+            "version": checkpoint.CHECKPOINT_VERSION, "config": self._config(), "iteration": self.iteration,
             "next_id": self._next_id, "quota": self._quota, "issued": self._issued,
             "outstanding": [[i, it, T] for i, (it, T) in sorted(self._outstanding.items())],
             "dropped": self._dropped, "aborted": self._aborted, "sigma_state": self.sigma_rule.state(),
@@ -451,7 +410,9 @@ class Learner(EpisodeLedger):
         policy = policy or LinearGaussianPolicy.from_spec(spec_policy)
         schedule = schedule or schedule_from_spec(spec_schedule)
         arrays = state["arrays"]
-        learner = cls(policy, schedule, arrays["theta"], arrays.get("sigma0", arrays["sigma"]), **cfg)
+        settings, options = checkpoint_settings(cfg, spec_schedule)
+        learner = cls(policy, schedule, arrays["theta"], arrays.get("sigma0", arrays["sigma"]), settings,
+                      **options)
         learner.load_state_dict(state)
         return learner
 

@@ -9,6 +9,8 @@ from pathlib import Path
 
 import numpy as np
 
+from mcem_ros.core.params import Field, Table
+
 #: a feature block: (observation indices, whether a constant 1 feature is appended)
 BlockSpec = Tuple[Tuple[int, ...], bool]
 
@@ -90,10 +92,11 @@ GYM_SIGMA, GYM_GAMMA = 2.0, 0.998
 #: per task, the model parameters that decide its spaces, and so its features and theta0:
 #: (name, default, description); every node of the task declares them (a `/**` section of a
 #: parameter file gives them to all)
-TASK_PARAMETERS: Dict[str, Tuple[Tuple[str, Any, str], ...]] = {
-    "gym": (("env", "InvertedPendulum-v5", "gymnasium env id (Box observation and action spaces)"),
-            ("env_kwargs", "", "keyword arguments of gymnasium.make, a YAML mapping, e.g. "
-                               "'{reset_noise_scale: 0.05}' ('' = none)")),
+TASK_PARAMETERS: Dict[str, Table] = {
+    "gym": (Field("env", "str", "InvertedPendulum-v5", "gymnasium env id (Box observation and action "
+                  "spaces)"),
+            Field("env_kwargs", "str", "", "keyword arguments of gymnasium.make, a YAML mapping, e.g. "
+                  "'{reset_noise_scale: 0.05}' ('' = none)")),
 }
 
 
@@ -114,13 +117,13 @@ def _gym_task(env: str, env_kwargs: str) -> Task:
 def get_task(name: str, **params: Any) -> Task:
     """The task called ``name`` (mdp2d, helicopter, robba, gym) with its model parameters
     (:data:`TASK_PARAMETERS`; for gym the env, default InvertedPendulum-v5)."""
-    allowed = [p[0] for p in TASK_PARAMETERS.get(name, ())]
+    allowed = [f.name for f in TASK_PARAMETERS.get(name, ())]
     unknown = sorted(set(params) - set(allowed))
     if unknown:
         raise ValueError(f"task {name!r}: unknown model parameter {unknown[0]!r}"
                          f" (allowed: {', '.join(allowed) or 'none'})")
     if name == "gym":
-        defaults = {p: d for p, d, _ in TASK_PARAMETERS["gym"]}
+        defaults = {f.name: f.default for f in TASK_PARAMETERS["gym"]}
         kw = {**defaults, **params}
         return _gym_task(str(kw["env"]), str(kw["env_kwargs"] or ""))
     if name == "mdp2d":
@@ -140,12 +143,14 @@ def get_task(name: str, **params: Any) -> Task:
 #: the task of a robot of your own (mcem_ros.learning.robot validates its config)
 CUSTOM = "custom"
 TASKS = ("mdp2d", "helicopter", "robba", "gym", CUSTOM)
+#: the `task` parameter of the nodes that build the task (its description is the node's)
+TASK_FIELD = Field("task", "str", "mdp2d", "task whose defaults apply", choices=TASKS)
 
 
 def task_of(name: str, params: Dict[str, Any]) -> Task:
     """The task ``name`` with the model parameters found in ``params`` (a node's or a config
     section's parameters; others are ignored)."""
-    return get_task(name, **{p: params[p] for p, _, _ in TASK_PARAMETERS.get(name, ()) if p in params})
+    return get_task(name, **{f.name: params[f.name] for f in TASK_PARAMETERS.get(name, ()) if f.name in params})
 
 
 def parse_blocks(specs: Sequence[str]) -> Tuple[BlockSpec, ...]:
@@ -191,3 +196,13 @@ def as_vector(name: str, values, n: int) -> np.ndarray:
     if v.shape != (n,) or not np.all(np.isfinite(v)):
         raise ValueError(f"{name}: expected {n} finite values (or one), got {values!r}")
     return v
+
+
+#: the policy's parameters of the controller and the learner (the defaults from the context's
+#: task and its model, None for a task without one)
+POLICY_PARAMETERS: Table = (
+    Field("obs_dim", "int", lambda c: int(c["model"].obs_dim) if c["model"] else 0, "length of state.x",
+          1, 10000, doc_default="the task's"),
+    Field("features", "str_list", lambda c: format_blocks(c["task"].blocks), "one string per output: "
+          "observation indices, 'const' appends a constant feature", doc_default="the task's"),
+)

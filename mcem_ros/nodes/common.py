@@ -7,7 +7,7 @@ import math
 import os
 import signal
 import sys
-from typing import Any, Callable, Iterable, List, Optional, Sequence
+from typing import Any, Callable, Dict, Iterable, Iterator, List, Mapping, Optional, Protocol, Sequence
 
 import rclpy
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
@@ -16,6 +16,8 @@ from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import (QoSDurabilityPolicy, QoSHistoryPolicy, QoSLivelinessPolicy, QoSProfile,
                        QoSReliabilityPolicy, qos_profile_sensor_data)
+
+from mcem_ros.core.params import LIST_TYPES, Field
 
 #: commands, rewards, events: reliable, modest depth
 QOS_RELIABLE = QoSProfile(depth=50, reliability=QoSReliabilityPolicy.RELIABLE,
@@ -48,6 +50,10 @@ QOS_HISTORY = QoSProfile(depth=1000, reliability=QoSReliabilityPolicy.RELIABLE,
 #: are off the control loop's critical path and must not lose states when they lag)
 QOS_STATE = QoSProfile(depth=1000, reliability=QoSReliabilityPolicy.RELIABLE,
                        history=QoSHistoryPolicy.KEEP_LAST)
+
+
+#: the QoS kinds of a `state` subscription (:func:`state_qos`)
+STATE_QOS = ("reliable", "sensor_data")
 
 
 def state_qos(kind: str) -> QoSProfile:
@@ -108,50 +114,104 @@ def _widen_override(node: Node, name: str, default: Any) -> None:
         node._parameter_overrides[name] = Parameter(name, value=[float(v) for v in over.value])
 
 
+#: the typed ROS array of an empty default of each list type
+_EMPTY_ARRAY = {"float_list": Parameter.Type.DOUBLE_ARRAY, "int_list": Parameter.Type.INTEGER_ARRAY,
+                "str_list": Parameter.Type.STRING_ARRAY}
+
+
+class Params(Mapping[str, Any]):
+    """The checked values of a :data:`mcem_ros.core.params.Table`, frozen: ``p.rate_hz``,
+    ``p["reward.expression"]`` (a dotted name, as ROS YAML nesting makes it), ``p.as_dict()``."""
+
+    __slots__ = ("_values",)
+
+    def __init__(self, values: Mapping[str, Any]) -> None:
+        object.__setattr__(self, "_values", dict(values))
+
+    def __getattr__(self, name: str) -> Any:
+        try:
+            return self._values[name]
+        except KeyError:
+            raise AttributeError(name) from None
+
+    def __setattr__(self, name: str, value: Any) -> None:
+        raise AttributeError(f"Params are frozen: {name}")
+
+    def __getitem__(self, name: str) -> Any:
+        return self._values[name]
+
+    def __iter__(self) -> Iterator[str]:
+        return iter(self._values)
+
+    def __len__(self) -> int:
+        return len(self._values)
+
+    def __repr__(self) -> str:
+        return f"Params({self._values!r})"
+
+    def as_dict(self) -> Dict[str, Any]:
+        return dict(self._values)
+
+
+def declare_fields(node: Node, table: Iterable[Field], defaults: Optional[Mapping[str, Any]] = None,
+                   read_only: bool = False, context: Optional[Mapping[str, Any]] = None) -> Params:
+    """Declare every row of ``table`` as a parameter of ``node`` (descriptor with its range or
+    choices; ``defaults`` replace the rows' defaults; ``read_only`` makes them all read-only),
+    check each value with its row (one line naming the parameter and its allowed range) and
+    return them as :class:`Params`. A callable default gets ``context`` and the values of the
+    rows before it."""
+    over = dict(defaults or {})
+    seen: Dict[str, Any] = dict(context or {})
+    out: Dict[str, Any] = {}
+    for f in table:
+        default = over[f.name] if f.name in over else f.default_for(seen)
+        value = declare(node, f.name, _ros_default(f, default), f.description, lo=f.lo, hi=f.hi,
+                        choices=f.choices or None, read_only=read_only or f.read_only)
+        value = [] if value is None else value
+        try:
+            value = f.check(list(value) if f.type in LIST_TYPES else value,
+                            f"{node.get_name()}: parameter ")
+        except ValueError as exc:
+            raise ParameterError(str(exc)) from None
+        out[f.name] = seen[f.name] = value
+    return Params(out)
+
+
+def _ros_default(f: Field, default: Any) -> Any:
+    """The default as rclpy declares it: typed (an empty list is its array type, a float row's
+    integer a float)."""
+    if f.type in LIST_TYPES:
+        if not default:
+            return _EMPTY_ARRAY[f.type]
+        return [float(v) for v in default] if f.type == "float_list" else list(default)
+    if f.type == "float":
+        return float(default)
+    return default
+
+
 #: declared by rclpy itself, or meaningful to every node
 _BUILTIN_PARAMETERS = {"use_sim_time", "start_type_description_service"}
 
 
 def declare_settings(node: Node, task: Any, only: Optional[Sequence[str]] = None,
-                     read_only: bool = False) -> None:
+                     read_only: bool = False) -> Params:
     """The learner's settings (mcem_ros.learning.settings.FIELDS: one table for the node,
     `mcem run`, `mcem offline` and the experiments) as parameters, with the task's defaults
     (``only``: just these rows, e.g. the controller's theta_bounds; ``read_only``: refused by
     set_parameters at run time)."""
-    from rclpy.parameter import Parameter
     from mcem_ros.learning.settings import FIELDS, task_defaults
-
-    over = task_defaults(task)
-    for f in FIELDS:
-        if only is not None and f.name not in only:
-            continue
-        default = over.get(f.name, f.default)
-        if f.type == "float_list" and not default:
-            default = Parameter.Type.DOUBLE_ARRAY  # typed, no default value: empty
-        elif f.type == "float":
-            default = float(default)
-        declare(node, f.name, default, f.description, lo=f.lo, hi=f.hi, choices=f.choices or None,
-                read_only=read_only)
-
-
-def settings_values(node: Node, names: Iterable[str]) -> dict:
-    """{name: value} of declared settings parameters (a typed list left empty is [])."""
-    from rclpy.exceptions import ParameterUninitializedException
-    out = {}
-    for name in names:
-        try:
-            out[name] = node.get_parameter(name).value
-        except ParameterUninitializedException:
-            out[name] = []
-    return out
+    rows = [f for f in FIELDS if only is None or f.name in only]
+    return declare_fields(node, rows, task_defaults(task), read_only=read_only)
 
 
 def declare_task(node: Node, description: str, default: str = "mdp2d") -> Any:
     """The `task` parameter and the task's model parameters (a gym env), declared; the task
     (mcem_ros.learning.tasks.Task) they make."""
-    from mcem_ros.learning.tasks import TASK_PARAMETERS, TASKS, get_task
-    name = declare(node, "task", default, description, choices=TASKS)
-    params = {p: declare(node, p, d, desc) for p, d, desc in TASK_PARAMETERS.get(name, ())}
+    import dataclasses
+    from mcem_ros.learning.tasks import TASK_FIELD, TASK_PARAMETERS, get_task
+    row = dataclasses.replace(TASK_FIELD, default=default, description=description)
+    name = declare_fields(node, (row,)).task
+    params = declare_fields(node, TASK_PARAMETERS.get(name, ()))
     try:
         return get_task(name, **params)
     except ValueError as exc:
@@ -161,7 +221,7 @@ def declare_task(node: Node, description: str, default: str = "mdp2d") -> Any:
 def _task_parameters() -> set:
     """Names of every task's model parameters: a `/**` section gives them to every node."""
     from mcem_ros.learning.tasks import TASK_PARAMETERS
-    return {p for params in TASK_PARAMETERS.values() for p, _, _ in params}
+    return {f.name for table in TASK_PARAMETERS.values() for f in table}
 
 
 def check_overrides(node: Node) -> None:
@@ -286,7 +346,53 @@ def spin_nodes(nodes: Iterable[Node], until: Callable[[], bool] = lambda: False,
         executor.shutdown()
 
 
-def run_node(factory: Callable[[], Node], prog: str, description: Optional[str],
+class StackNode(Protocol):
+    """What :func:`run_node` and `mcem run`'s launchers use of a node besides rclpy's Node: every
+    node of the stack implements it (:class:`BaseNode` has the defaults)."""
+
+    @property
+    def done(self) -> bool:
+        """True once the node has finished its work: spinning stops."""
+
+    @property
+    def failure(self) -> str:
+        """Why the node stopped without finishing ('' = it did not): one line, exit code 1."""
+
+    @property
+    def executor_kind(self) -> str:
+        """The executor of a process of its own: 'events' or 'single' (:func:`make_executor`)."""
+
+    def close(self) -> None:
+        """Finish what is in flight (e.g. the recorder's bag) before the node is destroyed."""
+
+    def use_rt_priority(self, whole_process: bool = False) -> None:
+        """Give the thread that spins the node (``whole_process``: every thread) its realtime
+        priority, if it has one."""
+
+
+class BaseNode(Node):
+    """The stack's rclpy Node with :class:`StackNode`'s defaults: never done by itself, no
+    failure, the events executor, nothing to close, no realtime priority."""
+
+    failure = ""
+    executor_kind = "events"
+
+    @property
+    def done(self) -> bool:
+        return False
+
+    def close(self) -> None:
+        pass
+
+    def use_rt_priority(self, whole_process: bool = False) -> None:
+        pass
+
+
+def _implements(node: BaseNode) -> StackNode:
+    return node  # mypy checks here that BaseNode implements StackNode
+
+
+def run_node(factory: Callable[[], BaseNode], prog: str, description: Optional[str],
              argv: Optional[List[str]] = None) -> int:
     """main() of a node: parse --help, init, spin until done or Ctrl-C, shut down cleanly.
     Exit code 2 for a bad parameter, 1 when the node stopped on its ``failure`` (printed as one
@@ -321,11 +427,10 @@ def run_node(factory: Callable[[], Node], prog: str, description: Optional[str],
     try:
         node = factory()
         check_overrides(node)
-        spin_nodes([node], until=lambda: bool(stop) or getattr(node, "done", False),
-                   executor_kind=getattr(node, "executor_kind", "events"))
-        failure = getattr(node, "failure", "")
-        if failure:  # e.g. the learner's no-progress stop: one line, code 1
-            print(f"error: {failure}", file=sys.stderr)
+        running = node
+        spin_nodes([running], until=lambda: bool(stop) or running.done, executor_kind=running.executor_kind)
+        if running.failure:  # e.g. the learner's no-progress stop: one line, code 1
+            print(f"error: {running.failure}", file=sys.stderr)
             code = 1
     except (ParameterError, ValueError) as exc:
         print(f"error: {exc}", file=sys.stderr)
@@ -345,9 +450,7 @@ def run_node(factory: Callable[[], Node], prog: str, description: Optional[str],
             # then everything ends at once)
             all_acked([node], timeout=1.0)
         if node is not None:
-            close = getattr(node, "close", None)
-            if close is not None:
-                close()
+            node.close()
             node.destroy_node()
         rclpy.try_shutdown()
     return code
@@ -374,10 +477,9 @@ def warn_once(node: Node) -> Callable[[str], None]:
     return warn
 
 
-def declare_run_scope(node: Node, description: str, adopt: bool = False) -> Any:
-    """The `run_id` parameter and the node's :class:`mcem_ros.core.runscope.RunScope`."""
+def run_scope(node: Node, run_id: str, adopt: bool = False) -> Any:
+    """The node's :class:`mcem_ros.core.runscope.RunScope` of its `run_id` parameter."""
     from mcem_ros.core.runscope import RunScope
-    run_id = declare(node, "run_id", "", description)
     try:
         return RunScope(run_id, adopt=adopt, warn=warn_once(node))
     except ValueError as exc:

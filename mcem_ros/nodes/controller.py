@@ -11,15 +11,14 @@ errors is logged at shutdown.
 """
 from __future__ import annotations
 
+import dataclasses
 import gc
 import os
 import time
-from typing import Any, Callable, Dict, List, Optional
+from typing import Any, Callable, Dict, List, Mapping, Optional
 
 import numpy as np
 from rclpy.client import Client
-from rclpy.node import Node
-from rclpy.parameter import Parameter
 from rclpy.timer import Timer
 from std_msgs.msg import Bool
 
@@ -28,22 +27,84 @@ from mcem_msgs.srv import ResetEpisode
 from mcem_ros.control.runner import EpisodeRunner
 from mcem_ros.interfaces.msgs import (command_to_bytes, event_to_msg, policy_from_msg, reset_answer_from_msg,
                                       stamp_ns, state_from_bytes, step_to_bytes)
-from mcem_ros.nodes.common import (QOS_ASSIGNMENTS, QOS_LATCHED, QOS_RELIABLE, QOS_STEPS_OUT, ParameterError,
-                                   declare, declare_settings, declare_task, publisher, settings_values,
-                                   state_qos, subscription)
+from mcem_ros.nodes.common import (QOS_ASSIGNMENTS, QOS_LATCHED, QOS_RELIABLE, QOS_STEPS_OUT, STATE_QOS,
+                                   BaseNode, ParameterError, Params, declare_fields, declare_task,
+                                   publisher, state_qos, subscription)
+from mcem_ros.core.params import Field, Table
 from mcem_ros.core.runscope import check_run_id
-from mcem_ros.control.supervisor import (IDLE, Command, EpisodeSupervisor, Event, Later, Log, PublishStep,
-                                         SafeCommand, SendReset)
-from mcem_ros.learning.settings import box_settings
-from mcem_ros.learning.tasks import as_vector, format_blocks, make_policy, parse_blocks
+from mcem_ros.control.supervisor import (IDLE, MODES, Command, EpisodeSupervisor, Event, Later, Log,
+                                         PublishStep, SafeCommand, SendReset)
+from mcem_ros.learning.settings import BOUND_KEYS, FIELDS, box_settings
+from mcem_ros.learning.tasks import POLICY_PARAMETERS, as_vector, make_policy, parse_blocks
 
 #: timer ticks kept for timing measurements
 TICKS_KEPT = 1 << 16
 #: with gc 'episodes': a full collection at every this many episode boundaries
 GC_FULL_EVERY = 10
+#: garbage collection modes (parameter `gc`)
+GC_MODES = ("default", "freeze", "episodes")
+#: how `mcem run` hosts a realtime controller when it composes the nodes (parameter `isolation`)
+ISOLATIONS = ("process", "thread")
 
 
-class Controller(Node):
+def _realtime(c: Mapping[str, Any]) -> bool:
+    return c["mode"] == "realtime"
+
+
+def _zero_theta(c: Mapping[str, Any]) -> List[float]:
+    """theta = 0 of the declared features (none when they are not valid: the policy says why)."""
+    try:
+        return [0.0] * make_policy(parse_blocks(c["features"]), c["obs_dim"]).n_theta
+    except ValueError:
+        return []
+
+
+_F = Field
+#: the controller's parameters (the callable defaults get the task and its model, if it has one)
+PARAMETERS: Table = (
+    *POLICY_PARAMETERS,
+    _F("u_low", "float_list", lambda c: _finite_list(c["model"].u_low) if c["model"] else [],
+       "lower saturation per output", doc_default="the task's"),
+    _F("u_high", "float_list", lambda c: _finite_list(c["model"].u_high) if c["model"] else [],
+       "upper saturation per output", doc_default="the task's"),
+    _F("safe_command", "float_list", lambda c: [0.0] * len(c["features"]),
+       "command held while stale/estopped/idle", doc_default="0 per output"),
+    _F("mode", "str", "lockstep", "lockstep: one command per state; realtime: wall timer at rate_hz",
+       choices=MODES),
+    _F("rate_hz", "float", lambda c: float(1.0 / c["model"].dt) if c["model"] else 0.0,
+       "realtime control rate [Hz]", 0.1, 2000.0, doc_default="1 / the task's dt"),
+    _F("state_timeout", "float", 1.0, "no new state for this long [s] -> safe command and episode "
+       "aborted", 0.001, 3600.0),
+    _F("reset_timeout", "float", 10.0, "reset service deadline [s]", 0.01, 3600.0),
+    _F("reset_backoff", "float", 0.1, "wait before the reset after a failed or unanswered one, "
+       "doubled per further failure [s]", 0.001, 3600.0),
+    _F("reset_backoff_max", "float", 2.0, "longest wait between failed resets [s]", 0.001, 3600.0),
+    _F("state_qos", "str", "reliable", "QoS of the state subscription", choices=STATE_QOS),
+    _F("run_id", "str", "", "act only on this run's policy and states ('' = follow the first "
+       "learner heard)"),
+    _F("deploy", "bool", False, "run the fixed `theta` (sigma 0) without a learner; false = wait "
+       "for `policy` assignments"),
+    _F("theta", "float_list", _zero_theta, "theta for deploy mode", doc_default="0"),
+    _F("deploy_horizon", "int", 2**31 - 1, "horizon of each deployment episode (steps)", 0, 2**31 - 1),
+    _F("gc", "str", lambda c: "episodes" if _realtime(c) else "default", "garbage collection: "
+       "default (Python's automatic), freeze (start-up objects frozen at the first episode, "
+       "automatic otherwise), episodes (frozen, and no automatic collection during an episode: "
+       "young generations collected at its end)", choices=GC_MODES,
+       doc_default="episodes in realtime, else default"),
+    _F("rt_priority", "int", lambda c: 20 if _realtime(c) else 0, "SCHED_FIFO priority of the "
+       "thread spinning this controller (realtime timer; 0 = normal scheduling)", 0, 99,
+       doc_default="20 in realtime, else 0"),
+    _F("isolation", "str", "process", "how `mcem run` hosts a realtime controller when it composes "
+       "the nodes: process (its own; no interpreter lock shared with the learner, recorder and "
+       "sim) or thread (an executor and thread of its own)", choices=ISOLATIONS),
+    # the box of theta: the learner's settings rows, the default box from the task's theta0 and
+    # sigma0 (`mcem run` gives both nodes the same explicit value; other features than the
+    # task's need an explicit box)
+    *(dataclasses.replace(f, read_only=True) for f in FIELDS if f.name in BOUND_KEYS),
+)
+
+
+class Controller(BaseNode):
     """ROS wiring of :class:`mcem_ros.control.supervisor.EpisodeSupervisor`: parameters, topics, timer."""
 
     def __init__(self, **kwargs) -> None:
@@ -51,99 +112,29 @@ class Controller(Node):
         task = declare_task(self, "task whose defaults apply")
         # a task without a model (custom: a robot of your own) takes all of these from parameters
         model = task.make_model() if task.has_model else None
-        obs_dim = declare(self, "obs_dim", int(model.obs_dim) if model else 0, "length of state.x",
-                          lo=1, hi=10000)
-        blocks = parse_blocks(declare(self, "features", format_blocks(task.blocks) or Parameter.Type.STRING_ARRAY,
-                                      "one string per output: observation indices, 'const' "
-                                      "appends a constant feature") or [])
-        self.policy = make_policy(blocks, obs_dim)
-        a = self.policy.action_dim
-        try:
-            u_low = as_vector("u_low", declare(self, "u_low", _finite_list(model.u_low) if model else
-                                               Parameter.Type.DOUBLE_ARRAY, "lower saturation per output"), a)
-            u_high = as_vector("u_high", declare(self, "u_high", _finite_list(model.u_high) if model else
-                                                 Parameter.Type.DOUBLE_ARRAY, "upper saturation per output"), a)
-            self.safe_u = as_vector("safe_command", declare(
-                self, "safe_command", [0.0] * a, "command held while stale/estopped/idle"), a)
-            self.runner = EpisodeRunner(self.policy, u_low, u_high)
-        except ValueError as exc:
-            raise ParameterError(f"controller: {exc}") from exc
-        self.safe_u = np.clip(self.safe_u, u_low, u_high)
-        self.mode = declare(self, "mode", "lockstep", "lockstep: one command per state; realtime: "
-                            "wall timer at rate_hz", choices=("lockstep", "realtime"))
-        self.rate_hz = declare(self, "rate_hz", float(1.0 / model.dt) if model else 0.0,
-                               "realtime control rate [Hz]", lo=0.1, hi=2000.0)
-        self.state_timeout = declare(self, "state_timeout", 1.0, "no new state for this long [s] "
-                                     "-> safe command and episode aborted", lo=0.001, hi=3600.0)
-        self.reset_timeout = declare(self, "reset_timeout", 10.0, "reset service deadline [s]",
-                                     lo=0.01, hi=3600.0)
-        backoff = declare(self, "reset_backoff", 0.1, "wait before the reset after a failed or "
-                          "unanswered one, doubled per further failure [s]", lo=0.001, hi=3600.0)
-        backoff_max = declare(self, "reset_backoff_max", 2.0, "longest wait between failed "
-                              "resets [s]", lo=0.001, hi=3600.0)
-        qos = declare(self, "state_qos", "reliable", "QoS of the state subscription",
-                      choices=("reliable", "sensor_data"))
-        self.worker = self.get_namespace()
-        run_id = declare(self, "run_id", "", "act only on this run's policy and states ('' = "
-                         "follow the first learner heard)")
-        try:
-            check_run_id(run_id)
-        except ValueError as exc:
-            raise ParameterError(f"controller: parameter {exc}") from exc
-        deploy = declare(self, "deploy", False, "run the fixed `theta` (sigma 0) without a "
-                         "learner; false = wait for `policy` assignments")
-        theta = declare(self, "theta", [0.0] * self.policy.n_theta, "theta for deploy mode")
-        self.deploy_horizon = declare(self, "deploy_horizon", 2**31 - 1, "horizon of each "
-                                      "deployment episode (steps)", lo=0, hi=2**31 - 1)
-
-        realtime = self.mode == "realtime"
-        self.gc_mode = declare(self, "gc", "episodes" if realtime else "default",
-                               "garbage collection: default (Python's automatic), freeze (start-up "
-                               "objects frozen at the first episode, automatic otherwise), "
-                               "episodes (frozen, and no automatic collection during an episode: "
-                               "young generations collected at its end)",
-                               choices=("default", "freeze", "episodes"))
+        self.p = p = declare_fields(self, PARAMETERS, context={"task": task, "model": model})
+        self.policy = make_policy(parse_blocks(p.features), p.obs_dim)
+        self.mode, self.rate_hz, self.state_timeout, self.gc_mode = p.mode, p.rate_hz, p.state_timeout, p.gc
+        self.rt_priority, self.worker = p.rt_priority, self.get_namespace()
         #: the executor of its own process: in realtime the single-threaded one, which runs the
         #: timer in the spinning thread (measured at 100 Hz beside a learning run: p99 period
         #: error 0.58-0.68 ms vs 0.60-2.09 ms with the events executor, whose timers pass through
         #: a queue)
-        self.executor_kind = "single" if realtime else "events"
-        self.rt_priority = declare(self, "rt_priority", 20 if realtime else 0,
-                                   "SCHED_FIFO priority of the thread spinning this controller "
-                                   "(realtime timer; 0 = normal scheduling)", lo=0, hi=99)
-        declare(self, "isolation", "process", "how `mcem run` hosts a realtime controller when "
-                "it composes the nodes: process (its own; no interpreter lock shared with the "
-                "learner, recorder and sim) or thread (an executor and thread of its own)",
-                choices=("process", "thread"))
-        self._gc_frozen = False
-        self._gc_boundaries = 0
+        self.executor_kind = "single" if self.mode == "realtime" else "events"
+        self._gc_frozen, self._gc_boundaries = False, 0
         self.gc_seconds = 0.0  #: longest collection at an episode boundary [s]
-        # theta_bounds / max_theta_step: the learner's settings rows, the default box from the
-        # task's theta0 and sigma0 (`mcem run` gives both nodes the same explicit value; other
-        # features than the task's need an explicit box)
-        declare_settings(self, task, only=("theta_bounds", "max_theta_step"), read_only=True)
-        n = self.policy.n_theta
         try:
-            self.bounds = box_settings(settings_values(self, ("theta_bounds", "max_theta_step")),
-                                       task).bounds(n, task.theta0 if len(task.theta0) == n else None)
-            self.sup = EpisodeSupervisor(
-                self.runner, mode=self.mode, state_timeout=self.state_timeout,
-                reset_timeout=self.reset_timeout, run_id=run_id,
-                deploy_theta=np.asarray(theta, dtype=float) if deploy else None,
-                deploy_horizon=self.deploy_horizon, bounds=self.bounds,
-                reset_ready=lambda: self.reset_client.service_is_ready(),
-                reset_backoff=backoff, reset_backoff_max=backoff_max)
+            self.sup = self._supervisor(task, p)
         except ValueError as exc:
             raise ParameterError(f"controller: {exc}") from exc
         self.get_logger().info(self.bounds.describe())
         self.scope = self.sup.scope
-
         self.cmd_pub = publisher(self, CommandVector, "command", QOS_RELIABLE)
         self.step_pub = publisher(self, Step, "steps", QOS_STEPS_OUT)
         self.event_pub = publisher(self, EpisodeEvent, "episode", QOS_STEPS_OUT)
         subscription(self, PolicyParams, "policy", self.on_policy, QOS_ASSIGNMENTS)
         # states arrive as bytes, read by the fast CDR path of mcem_ros.interfaces.msgs
-        subscription(self, StateVector, "state", self.on_state, state_qos(qos), raw=True)
+        subscription(self, StateVector, "state", self.on_state, state_qos(p.state_qos), raw=True)
         subscription(self, Bool, "estop", self.on_estop, QOS_LATCHED)
         self.reset_client: Client[Any, Any] = self.create_client(ResetEpisode, "reset")
         self._do: Dict[type, Callable[[Any], None]] = {
@@ -157,18 +148,20 @@ class Controller(Node):
         self.create_timer(period, self.on_timer)
         self.apply(self.sup.on_start(time.monotonic()))
 
-    # -- what tests and tools read ------------------------------------------------------------
-    @property
-    def phase(self) -> str:
-        return self.sup.phase
-
-    @property
-    def rejected_policies(self) -> int:
-        return self.sup.rejected_policies
-
-    @property
-    def last_theta(self) -> Optional[np.ndarray]:
-        return self.sup.last_theta
+    def _supervisor(self, task: Any, p: Params) -> EpisodeSupervisor:
+        """The runner (saturation, safe command), the box of theta and the supervisor of ``p``."""
+        a, n = self.policy.action_dim, self.policy.n_theta
+        u_low, u_high = as_vector("u_low", p.u_low, a), as_vector("u_high", p.u_high, a)
+        self.runner = EpisodeRunner(self.policy, u_low, u_high)
+        self.safe_u = np.clip(as_vector("safe_command", p.safe_command, a), u_low, u_high)
+        check_run_id(p.run_id, "parameter run_id")
+        self.bounds = box_settings(p, task).bounds(n, task.theta0 if len(task.theta0) == n else None)
+        return EpisodeSupervisor(
+            self.runner, mode=p.mode, state_timeout=p.state_timeout, reset_timeout=p.reset_timeout,
+            run_id=p.run_id, deploy_theta=np.asarray(p.theta, dtype=float) if p.deploy else None,
+            deploy_horizon=p.deploy_horizon, bounds=self.bounds,
+            reset_ready=lambda: self.reset_client.service_is_ready(),
+            reset_backoff=p.reset_backoff, reset_backoff_max=p.reset_backoff_max)
 
     # -- inputs -----------------------------------------------------------------------------
     def on_policy(self, msg: PolicyParams) -> None:

@@ -10,12 +10,9 @@ code 1) with one line naming the most frequent problem.
 from __future__ import annotations
 
 import os
-import signal
 import time
 from typing import Any, Dict, List
 
-from rclpy.node import Node
-from rclpy.parameter import Parameter
 
 from mcem_msgs.msg import EpisodeEvent, IterationStats, PolicyParams, Reward, Step
 
@@ -25,53 +22,45 @@ from mcem_ros.control.dispatch import Assign, Dispatcher, Links, Lost, Resend, W
 from mcem_ros.control.intake import EpisodeIntake
 from mcem_ros.core.runscope import RunScope
 from mcem_ros.interfaces.msgs import policy_to_msg, reward_from_bytes, stats_to_msg, step_from_bytes
-from mcem_ros.learning.tasks import format_blocks, make_policy, parse_blocks
+from mcem_ros.core.params import Field, Table
+from mcem_ros.learning.tasks import POLICY_PARAMETERS, make_policy, parse_blocks
 from mcem_ros.nodes.live import declare_live
-from mcem_ros.nodes.common import (QOS_HISTORY, QOS_LATCHED, QOS_STEPS, QOS_STEPS_OUT, ParameterError,
-                                   check_overrides, declare, declare_settings, declare_task, publisher,
-                                   settings_values, subscription, warn_once)
+from mcem_ros.nodes.common import (QOS_HISTORY, QOS_LATCHED, QOS_STEPS, QOS_STEPS_OUT, BaseNode,
+                                   ParameterError, Params, check_overrides, declare_fields, declare_settings,
+                                   declare_task, publisher, subscription, warn_once)
 
 
-#: environment variable of the tests: "N" SIGKILLs this process right after the checkpoint of
-#: iteration N (before its stats are published); "N:SIGTERM" (any signal name) sends that signal
-#: to `mcem run` instead (this process when composed, its parent with --processes)
-KILL_AFTER_CHECKPOINT = "MCEM_TEST_KILL_AFTER_CHECKPOINT"
-
-#: the node's own parameters (name, default, description, lo, hi); those of the dispatcher and
-#: the intake are theirs, the learner's settings are mcem_ros.learning.settings.FIELDS
-NODE_PARAMETERS = (
-    ("iterations", 0, "stop after this many iterations (0 = run on)", 0, 10**7),
-    ("checkpoint", "", "checkpoint file, written after every iteration ('' = none)", None, None),
-    ("resume", True, "resume from the checkpoint when it exists", None, None),
-    ("reuse_bags", [""], "bags whose episodes seed the reuse buffer", None, None),
-    ("run_id", "", "identity of the run on every message ('' = the checkpoint's, else a new "
-     "random one)", None, None),
+#: the node's own parameters; those of the dispatcher and the intake are theirs, the learner's
+#: settings are mcem_ros.learning.settings.FIELDS
+NODE_PARAMETERS: Table = (
+    Field("iterations", "int", 0, "stop after this many iterations (0 = run on)", 0, 10**7),
+    Field("checkpoint", "str", "", "checkpoint file, written after every iteration ('' = none)"),
+    Field("resume", "bool", True, "resume from the checkpoint when it exists"),
+    Field("reuse_bags", "str_list", [""], "bags whose episodes seed the reuse buffer"),
+    Field("run_id", "str", "", "identity of the run on every message ('' = the checkpoint's, else "
+          "a new random one)"),
 ) + dispatch.PARAMETERS + intake.PARAMETERS
 
-
-class LearnerNode(Node):
+class LearnerNode(BaseNode):
     """Thin wiring around the learner (:mod:`mcem_ros.learning`), the worker bookkeeping
     (:class:`mcem_ros.control.dispatch.Dispatcher`) and the episodes' way to the learner
     (:class:`mcem_ros.control.intake.EpisodeIntake`)."""
 
     def __init__(self, **kwargs) -> None:
         super().__init__("learner", **kwargs)
-        self.run_pid = os.getpid()  #: where KILL_AFTER_CHECKPOINT's signal goes (composed: mcem run)
         task = declare_task(self, "task whose defaults apply")
-        obs_dim = declare(self, "obs_dim", int(task.make_model().obs_dim) if task.has_model else 0,
-                          "length of state.x", lo=1, hi=10000)
-        blocks = parse_blocks(declare(self, "features", format_blocks(task.blocks) or Parameter.Type.STRING_ARRAY,
-                                      "feature blocks, as on the controller") or [])
+        pp = declare_fields(self, POLICY_PARAMETERS,
+                            context={"task": task, "model": task.make_model() if task.has_model else None})
+        obs_dim, blocks = pp.obs_dim, parse_blocks(pp.features)
         self.policy = make_policy(blocks, obs_dim)
-        declare_settings(self, task)
-        p = {name: declare(self, name, default, desc, lo=lo, hi=hi)
-             for name, default, desc, lo, hi in NODE_PARAMETERS}
+        settings = declare_settings(self, task)
+        p = declare_fields(self, NODE_PARAMETERS)
         self.iterations, self.checkpoint = p["iterations"], p["checkpoint"]
         live = declare_live(self)
-        self.core = self.open(task, p)
+        self.core = self.open(task, settings, p)
         self.run_id = self.core.run_id
         self.scope = RunScope(self.run_id, warn=warn_once(self))
-        self.algorithm = str(self.get_parameter("algorithm").value)
+        self.algorithm = settings.algorithm
         self.dispatch = Dispatcher.from_params(self.core, p, self.iterations)
         self.intake = EpisodeIntake.from_params(self.dispatch, p)
         self.failure = ""  #: why the run stopped without finishing ('' = it did not)
@@ -108,14 +97,14 @@ class LearnerNode(Node):
         self.create_timer(0.2, self.on_timer)
         self.assign_idle()
 
-    def open(self, task, p: Dict[str, Any]):
-        """The learner resumed from the checkpoint or built from the parameters, its run id
-        set, its reuse buffer seeded from ``reuse_bags``."""
-        from mcem_ros.learning.settings import FIELDS, open_learner
+    def open(self, task, settings: Params, p: Params):
+        """The learner resumed from the checkpoint or built from the settings, its run id set,
+        its reuse buffer seeded from ``reuse_bags``."""
+        from mcem_ros.learning.opening import open_learner
 
         resumed = p["resume"] and self.checkpoint and os.path.exists(self.checkpoint)
         try:
-            core = open_learner(settings_values(self, [f.name for f in FIELDS]), task, self.policy,
+            core = open_learner(settings, task, self.policy,
                                 self.checkpoint if p["resume"] else "", p["run_id"])
         except ValueError as exc:
             raise ParameterError(f"learner: {exc}") from exc
@@ -208,9 +197,6 @@ class LearnerNode(Node):
         self.dispatch.new_iteration()
         if self.checkpoint:
             self.core.save_checkpoint(self.checkpoint)
-            it, _, name = os.environ.get(KILL_AFTER_CHECKPOINT, "").partition(":")
-            if it == str(res.iteration):  # tests: a signal at the most delicate moment
-                os.kill(self.run_pid if name else os.getpid(), getattr(signal, name or "SIGKILL"))
         self.stats_pub.publish(stats_to_msg(res, run_id=self.run_id,
                                             stamp=self.get_clock().now().nanoseconds))
         if self.live is not None:
@@ -246,11 +232,7 @@ class LearnerNode(Node):
 
 def main(args=None) -> int:
     from mcem_ros.nodes.common import run_node
-    def make() -> LearnerNode:
-        node = LearnerNode()
-        node.run_pid = os.getppid()  # the test hook's `mcem run` (KILL_AFTER_CHECKPOINT)
-        return node
-    return run_node(make, "learner", __doc__, args)
+    return run_node(LearnerNode, "learner", __doc__, args)
 
 
 if __name__ == "__main__":

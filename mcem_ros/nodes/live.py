@@ -29,6 +29,7 @@ from typing import TYPE_CHECKING, Any, Dict, List, Optional, Sequence, Tuple
 import numpy as np
 
 from mcem_ros.control.assembly import Dropped, DropKind
+from mcem_ros.core.params import Field, Table
 
 if TYPE_CHECKING:  # the SDK is imported at run time only with the live view on
     from foxglove import WebSocketServer
@@ -83,12 +84,18 @@ def port_as_string(node: Any, name: str = "live") -> None:
         node._parameter_overrides[name] = Parameter(name, value=str(over.value))
 
 
+#: the live view's parameter of the node that serves it
+PARAMETERS: Table = (
+    Field("live", "str", "", "serve the live view (foxglove-sdk WebSocket) on PORT (127.0.0.1) or "
+          "HOST:PORT ('' = off)"),
+)
+
+
 def declare_live(node: Any) -> str:
     """The node's `live` parameter: the address to serve the live view on ('' = off)."""
-    from mcem_ros.nodes.common import declare
+    from mcem_ros.nodes.common import declare_fields
     port_as_string(node)  # -p live:=8765 is an integer
-    return str(declare(node, "live", "", "serve the live view (foxglove-sdk WebSocket) on PORT "
-                       "(127.0.0.1) or HOST:PORT ('' = off)"))
+    return str(declare_fields(node, PARAMETERS).live)
 
 
 def obs_names(task: str, obs_dim: int) -> List[str]:

@@ -29,8 +29,6 @@ import time
 from pathlib import Path
 from typing import Any, Callable, Dict, List, Optional, Tuple
 
-from rcl_interfaces.msg import ParameterDescriptor, ParameterType
-from rclpy.node import Node
 from rclpy.subscription import Subscription
 from rclpy.qos import (QoSDurabilityPolicy, QoSHistoryPolicy, QoSProfile,
                        QoSReliabilityPolicy)
@@ -44,8 +42,9 @@ from mcem_ros.control.assembly import StepRecord
 from mcem_ros.control.recorded import RecordedEpisodes
 from mcem_ros.interfaces.cdr import peek_run_id
 from mcem_ros.interfaces.msgs import message_from_bytes, policy_from_msg, reward_from_bytes, step_from_bytes
-from mcem_ros.nodes.common import (QOS_STEPS, QOS_STEPS_OUT, ParameterError, declare, declare_run_scope,
-                                   publisher, qos_events, run_node)
+from mcem_ros.core.params import Field, Table
+from mcem_ros.nodes.common import (QOS_STEPS, QOS_STEPS_OUT, BaseNode, ParameterError, declare_fields,
+                                   publisher, qos_events, run_node, run_scope)
 
 DEFAULT_TOPICS = ("state", "command", "steps", "reward", "episode", "policy", "assignments", "stats",
                   "imu", "joint_states")
@@ -112,26 +111,29 @@ def _join(ns: str, name: str) -> str:
     return f"{ns}/{name}"
 
 
-class Recorder(Node):
+#: the recorder's parameters
+PARAMETERS: Table = (
+    Field("topics", "str_list", list(DEFAULT_TOPICS), "relative topic names (or name:pkg/msg/Type)"),
+    Field("namespaces", "str_list", [""], "worker namespaces; empty: this node's namespace"),
+    Field("bag_dir", "str", "", "new bag folder; empty: bags/<timestamp>"),
+    Field("task", "str", "", "task of the run (informational)"),
+    Field("run_id", "str", "", "record only this run's mcem_msgs messages ('' = every run; bags keep "
+          "runs apart by the run id of each message)"),
+    Field("chunk_kib", "int", 128, "MCAP chunk size in KiB", 4, 1024),
+    Field("flush_period", "float", 1.0, "seconds before a pending chunk is written", 0.05, 60.0),
+    Field("compression", "str", "zstd", "MCAP chunk compression", choices=tuple(COMPRESSIONS)),
+)
+
+
+class Recorder(BaseNode):
     """Records serialized messages of the configured topics into one MCAP bag."""
 
     def __init__(self, **kw) -> None:
         super().__init__("recorder", **kw)
-        arr = ParameterDescriptor(type=ParameterType.PARAMETER_STRING_ARRAY,
-                                  description="relative topic names (or name:pkg/msg/Type)")
-        topics: List[str] = self.declare_parameter("topics", list(DEFAULT_TOPICS), arr).value
-        nsd = ParameterDescriptor(type=ParameterType.PARAMETER_STRING_ARRAY,
-                                  description="worker namespaces; empty: this node's namespace")
-        namespaces: List[str] = self.declare_parameter("namespaces", [""], nsd).value or [""]
-        bag_dir = declare(self, "bag_dir", "", "new bag folder; empty: bags/<timestamp>")
-        declare(self, "task", "", "task of the run (informational)")
-        self.scope = declare_run_scope(self, "record only this run's mcem_msgs messages ('' = "
-                         "every run; bags keep runs apart by the run id of each message)")
-        chunk_kib = declare(self, "chunk_kib", 128, "MCAP chunk size in KiB", lo=4, hi=1024)
-        period = declare(self, "flush_period", 1.0, "seconds before a pending chunk is written",
-                         lo=0.05, hi=60.0)
-        compression = declare(self, "compression", "zstd", "MCAP chunk compression",
-                              choices=list(COMPRESSIONS))
+        p = declare_fields(self, PARAMETERS)
+        topics, namespaces, bag_dir = p.topics, p.namespaces or [""], p.bag_dir
+        self.scope = run_scope(self, p.run_id)
+        chunk_kib, period, compression = p.chunk_kib, p.flush_period, p.compression
         entries = [parse_topic(t) for t in topics]
         for _, msgtype in entries:
             try:
@@ -147,7 +149,6 @@ class Recorder(Node):
         except BagExistsError as err:
             raise ParameterError(f"recorder: parameter 'bag_dir' = {str(path)!r}: {err}") from None
         self.bag_dir = path
-        self.done = False
         self.drained = 0
         self._lock = threading.RLock()
         self._busy = 0

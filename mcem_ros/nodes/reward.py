@@ -8,16 +8,24 @@ from __future__ import annotations
 from typing import List, Optional
 
 import numpy as np
-from rclpy.node import Node
 
 from mcem_msgs.msg import Reward, StateVector
 from mcem_ros.control.repeats import shown
 from mcem_ros.interfaces.msgs import reward_to_bytes, stamp_ns
-from mcem_ros.nodes.common import (QOS_STEPS_OUT, ParameterError, declare, declare_run_scope, declare_task,
-                                   finite, run_node, publisher, state_qos, subscription)
+from mcem_ros.core.params import Field, Table
+from mcem_ros.nodes.common import (QOS_STEPS_OUT, STATE_QOS, BaseNode, ParameterError, declare_fields,
+                                   declare_task, finite, publisher, run_node, run_scope, state_qos,
+                                   subscription)
 
 
-class RewardNode(Node):
+#: the reward node's parameters (and `task`, whose reward applies)
+PARAMETERS: Table = (
+    Field("state_qos", "str", "reliable", "QoS of the state subscription", choices=STATE_QOS),
+    Field("run_id", "str", "", "reward only this run's states ('' = every state)"),
+)
+
+
+class RewardNode(BaseNode):
     """`state` in, `reward` out (same header)."""
 
     def __init__(self, **kwargs) -> None:
@@ -31,11 +39,10 @@ class RewardNode(Node):
             raise ParameterError(f"reward: task '{task.name}' has no reward of a state (a gymnasium "
                                  f"env rewards each transition): its driver publishes `reward` "
                                  f"(gym_sim: publish_reward true)")
-        qos = declare(self, "state_qos", "reliable", "QoS of the state subscription",
-                      choices=("reliable", "sensor_data"))
-        self.scope = declare_run_scope(self, "reward only this run's states ('' = every state)")
+        p = declare_fields(self, PARAMETERS)
+        self.scope = run_scope(self, p.run_id)
         self.pub = publisher(self, Reward, "reward", QOS_STEPS_OUT)
-        subscription(self, StateVector, "state", self.on_state, state_qos(qos))
+        subscription(self, StateVector, "state", self.on_state, state_qos(p.state_qos))
         self.published = 0
 
     def on_state(self, msg: StateVector) -> None:

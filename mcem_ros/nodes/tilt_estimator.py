@@ -14,56 +14,61 @@ from collections import deque
 from typing import Deque, Dict, List, Optional, Tuple
 
 import numpy as np
-from rclpy.node import Node
 from rclpy.qos import qos_profile_sensor_data
 from sensor_msgs.msg import Imu, JointState
 
 from mcem_msgs.msg import EpisodeEvent, StateVector
 from mcem_ros.models.estimation import TiltEstimator
 from mcem_ros.interfaces.msgs import stamp_ns
-from mcem_ros.nodes.common import (QOS_RELIABLE, QOS_STATE, ParameterError, declare,
-                                   declare_run_scope, publisher, run_node, subscription)
+from mcem_ros.core.params import Field, Table
+from mcem_ros.nodes.common import (QOS_RELIABLE, QOS_STATE, BaseNode, ParameterError, declare_fields,
+                                   publisher, run_node, run_scope, subscription)
 
 
-class TiltEstimatorNode(Node):
+#: the QoS kinds of the imu / joint_states subscriptions
+SENSOR_QOS = ("sensor_data", "reliable")
+#: the parameters of the filter (mcem_ros.models.estimation.TiltEstimator's arguments)
+KALMAN = ("q_angle", "q_bias", "r_angle", "wheel_radius", "encoder_ppr", "q_wheel_accel")
+#: the estimator's parameters
+PARAMETERS: Table = (
+    Field("wheel_joints", "str_list", ["left_wheel_joint", "right_wheel_joint"],
+          "JointState names of the wheels (their mean is used)"),
+    Field("fall_angle", "float", 40.0, "|tilt| beyond this [deg] is terminal ('fallen')", 1.0, 90.0),
+    Field("dt", "float", 0.02, "nominal imu period [s] (used when stamps do not give a plausible one)",
+          1e-5, 1.0),
+    Field("joint_wait", "float", 0.05, "hold an imu sample this long [s] for the joint_states of its "
+          "stamp (0 = use the newest at once)", 0.0, 10.0),
+    Field("sensor_qos", "str", "sensor_data", "QoS of the imu / joint_states subscriptions",
+          choices=SENSOR_QOS),
+    Field("reset_on_episode_start", "bool", True, "restart the filter at each START event on `episode`"),
+    Field("task", "str", "robba", "task of the run (informational)"),
+    Field("run_id", "str", "", "follow only this run's episode events ('' = the first run heard); "
+          "the state carries the run id of the current episode"),
+    Field("frame_id", "str", "", "frame_id of the state ('' = the namespace, else base_link)"),
+    Field("q_angle", "float", 0.001, "Kalman process noise of the angle [deg^2/s]", 1e-12, 1e6),
+    Field("q_bias", "float", 0.003, "Kalman process noise of the gyro bias [(deg/s)^2/s]", 1e-12, 1e6),
+    Field("r_angle", "float", 0.03, "variance of the accelerometer angle [deg^2]", 1e-12, 1e6),
+    Field("wheel_radius", "float", 0.06, "wheel radius [m]", 1e-4, 10.0),
+    Field("encoder_ppr", "int", 64, "encoder pulses per revolution", 1, 1_000_000),
+    Field("q_wheel_accel", "float", 400.0, "wheel acceleration noise density [rad^2/s^3]", 1e-9, 1e9),
+)
+
+
+class TiltEstimatorNode(BaseNode):
     """Thin wiring around :class:`mcem_ros.models.estimation.TiltEstimator`."""
 
     def __init__(self, **kwargs) -> None:
         super().__init__("tilt_estimator", **kwargs)
-        self.wheel_joints = list(declare(self, "wheel_joints", ["left_wheel_joint", "right_wheel_joint"],
-                                         "JointState names of the wheels (their mean is used)"))
+        p = declare_fields(self, PARAMETERS)
+        self.wheel_joints = list(p.wheel_joints)
         if not self.wheel_joints or not all(self.wheel_joints):
             raise ParameterError(f"tilt_estimator: parameter 'wheel_joints' = {self.wheel_joints}: "
                                  f"expected one or more non-empty names")
-        self.fall_angle = declare(self, "fall_angle", 40.0, "|tilt| beyond this [deg] is terminal "
-                                  "('fallen')", lo=1.0, hi=90.0)
-        self.dt = declare(self, "dt", 0.02, "nominal imu period [s] (used when stamps do not give "
-                          "a plausible one)", lo=1e-5, hi=1.0)
-        self.joint_wait = declare(self, "joint_wait", 0.05, "hold an imu sample this long [s] for "
-                                  "the joint_states of its stamp (0 = use the newest at once)",
-                                  lo=0.0, hi=10.0)
-        qos_kind = declare(self, "sensor_qos", "sensor_data", "QoS of the imu / joint_states "
-                           "subscriptions", choices=("sensor_data", "reliable"))
-        self.reset_on_start = declare(self, "reset_on_episode_start", True,
-                                      "restart the filter at each START event on `episode`")
-        declare(self, "task", "robba", "task of the run (informational)")
-        self.scope = declare_run_scope(self, "follow only this run's episode events ('' = the "
-                         "first run heard); the state carries the run id of the current episode", adopt=True)
-        self.frame_id = declare(self, "frame_id", "", "frame_id of the state ('' = the namespace, "
-                                "else base_link)")
-        kf = dict(
-            q_angle=declare(self, "q_angle", 0.001, "Kalman process noise of the angle [deg^2/s]",
-                            lo=1e-12, hi=1e6),
-            q_bias=declare(self, "q_bias", 0.003, "Kalman process noise of the gyro bias "
-                           "[(deg/s)^2/s]", lo=1e-12, hi=1e6),
-            r_angle=declare(self, "r_angle", 0.03, "variance of the accelerometer angle [deg^2]",
-                            lo=1e-12, hi=1e6),
-            wheel_radius=declare(self, "wheel_radius", 0.06, "wheel radius [m]", lo=1e-4, hi=10.0),
-            encoder_ppr=declare(self, "encoder_ppr", 64, "encoder pulses per revolution",
-                                lo=1, hi=1_000_000),
-            q_wheel_accel=declare(self, "q_wheel_accel", 400.0, "wheel acceleration noise density "
-                                  "[rad^2/s^3]", lo=1e-9, hi=1e9),
-        )
+        self.fall_angle, self.dt, self.joint_wait = p.fall_angle, p.dt, p.joint_wait
+        qos_kind, self.reset_on_start = p.sensor_qos, p.reset_on_episode_start
+        self.scope = run_scope(self, p.run_id, adopt=True)
+        self.frame_id = p.frame_id
+        kf = {k: p[k] for k in KALMAN}
         try:
             self.estimator = TiltEstimator(dt=self.dt, **kf)
         except ValueError as exc:

@@ -242,7 +242,7 @@ def run_composed(opts: Any, progress: Progress, stopper: Stopper) -> str:
     """All nodes on one executor, but a realtime controller in its own process (or thread, see
     :func:`realtime_isolation`); returns 'finished', 'interrupted' or what went wrong."""
     from rclpy.context import Context
-    from mcem_ros.nodes.common import all_acked, make_executor
+    from mcem_ros.nodes.common import make_executor
 
     ctx = Context()
     # signals are handled here (between spin slices), so the run folder is always written
@@ -271,15 +271,7 @@ def run_composed(opts: Any, progress: Progress, stopper: Stopper) -> str:
         learner.on_result = lambda res: progress(result_row(res))
 
         def gone_status() -> str:
-            """What went wrong when a node process of the run exited ('' when none did)."""
-            gone = [(p, pr) for p, pr in procs if pr.poll() is not None]
-            if not gone:
-                return ""
-            p, pr = gone[0]
-            log = opts.out / "logs" / f"{_tag(p)}.log"
-            if pr.returncode == 2:
-                raise StartError(_last_error(log))
-            return f"{p.name} exited with code {pr.returncode}; see {log}"
+            return _gone_status(procs, opts.out / "logs")
         if opts.driver == "external":
             import rclpy
             monitor = rclpy.create_node(MONITOR, context=ctx)
@@ -304,13 +296,7 @@ def run_composed(opts: Any, progress: Progress, stopper: Stopper) -> str:
         elif not learner.done and status == "finished":
             status = "interrupted"
         _stop([pr for _, pr in procs])  # its last messages still reach the recorder below
-        # let the last events and steps in flight reach the recorder before it closes: spin
-        # until every publisher's data is acknowledged (at most 10 s)
-        quiet_until = time.monotonic() + 0.5
-        deadline = time.monotonic() + 10.0
-        while ctx.ok() and (time.monotonic() < quiet_until or
-                            (time.monotonic() < deadline and not all_acked(nodes))):
-            executor.spin_once(timeout_sec=0.05)
+        _drain(executor, nodes, ctx)
         for t in threads:
             t.stop()
         threads = []
@@ -404,22 +390,35 @@ def _spawn(p: Any, pfile: Path, logs: Path) -> subprocess.Popen:
                                 preexec_fn=_die_with_parent)
 
 
-def run_processes(opts: Any, progress: Progress, stopper: Stopper,
-                  say: Callable[[str], None] = lambda s: print(s, file=sys.stderr)) -> str:
-    """Every node its own process; the monitor relays `stats`. Returns the run's status."""
-    import rclpy
-    from rclpy.context import Context
-    from mcem_msgs.msg import IterationStats, PolicyParams
-    from mcem_ros.nodes.common import QOS_ASSIGNMENTS, QOS_HISTORY, make_executor
-    from mcem_ros.core.runscope import RunScope
+def _gone_status(procs: List[Tuple[Any, subprocess.Popen]], logs: Path) -> str:
+    """What went wrong when a node process of the run exited ('' when none did); StartError
+    with its last error line when it refused its parameters (exit code 2)."""
+    for p, pr in procs:
+        if pr.poll() is not None:
+            if pr.returncode == 2:
+                raise StartError(_last_error(logs / f"{_tag(p)}.log"))
+            return f"{p.name} exited with code {pr.returncode}; see {logs}/{_tag(p)}.log"
+    return ""
 
-    plans = opts.plan()
-    pfile = params_file(plans, opts.out / "params.yaml")
-    procs: List[Tuple[Any, subprocess.Popen]] = []
-    logs = opts.out / "logs"
-    logs.mkdir(exist_ok=True)
-    ctx = Context()
-    _init(ctx, ["--ros-args", "--enclave", RUN_ENCLAVE])
+
+def _drain(executor: Any, nodes: List[Any], ctx: Any) -> None:
+    """Let the last events and steps in flight reach the recorder before it closes: spin until
+    every publisher's data is acknowledged (at least 0.5 s, at most 10 s)."""
+    from mcem_ros.nodes.common import all_acked
+    quiet_until = time.monotonic() + 0.5
+    deadline = time.monotonic() + 10.0
+    while ctx.ok() and (time.monotonic() < quiet_until or
+                        (time.monotonic() < deadline and not all_acked(nodes))):
+        executor.spin_once(timeout_sec=0.05)
+
+
+def _monitor(ctx: Any, opts: Any, progress: Progress, stopper: Stopper) -> Tuple[Any, set]:
+    """The monitor node of --processes: it relays the run's `stats` to ``progress`` (the
+    iterations seen, returned with it) and tells ``stopper`` when the first policy is out."""
+    import rclpy
+    from mcem_msgs.msg import IterationStats, PolicyParams
+    from mcem_ros.core.runscope import RunScope
+    from mcem_ros.nodes.common import QOS_ASSIGNMENTS, QOS_HISTORY
     node = rclpy.create_node(MONITOR, context=ctx)
     scope = RunScope(opts.run_id)
     seen: set = set()
@@ -437,6 +436,46 @@ def run_processes(opts: Any, progress: Progress, stopper: Stopper,
             stopper.on_started()
     node.create_subscription(PolicyParams, f"{first}/policy" if first else "policy", on_policy,
                              QOS_ASSIGNMENTS)
+    return node, seen
+
+
+def _lost_workers(procs: List[Tuple[Any, subprocess.Popen]], lost: Set[str], workers: Set[str],
+                  logs: Path, say: Callable[[str], None]) -> str:
+    """The worker nodes of --processes that exited since the last call (their tags added to
+    ``lost``, their namespaces taken from ``workers``, each said): the run's status when it
+    cannot go on (the recorder exited, or every worker is lost), else ''."""
+    for p, pr in procs:
+        code = pr.poll()
+        if code is None or _tag(p) in lost:
+            continue
+        lost.add(_tag(p))
+        if code == 2:
+            raise StartError(_last_error(logs / f"{_tag(p)}.log"))
+        if p.name == "recorder":
+            return (f"the recorder exited with code {code}; stopped so that nothing goes "
+                    f"unrecorded; see {logs}/{_tag(p)}.log")
+        workers.discard(p.namespace)
+        say(f"worker {p.namespace or '/'} lost: {p.name} exited with code {code} (see "
+            f"{logs}/{_tag(p)}.log); the learner hands its episodes to the other workers")
+        if not workers:
+            return "every worker is lost; see the logs in " + str(logs)
+    return ""
+
+
+def run_processes(opts: Any, progress: Progress, stopper: Stopper,
+                  say: Callable[[str], None] = lambda s: print(s, file=sys.stderr)) -> str:
+    """Every node its own process; the monitor relays `stats`. Returns the run's status."""
+    from rclpy.context import Context
+    from mcem_ros.nodes.common import make_executor
+
+    plans = opts.plan()
+    pfile = params_file(plans, opts.out / "params.yaml")
+    procs: List[Tuple[Any, subprocess.Popen]] = []
+    logs = opts.out / "logs"
+    logs.mkdir(exist_ok=True)
+    ctx = Context()
+    _init(ctx, ["--ros-args", "--enclave", RUN_ENCLAVE])
+    node, seen = _monitor(ctx, opts, progress, stopper)
     executor = make_executor(opts.executor, ctx)
     executor.add_node(node)
     status = "finished"
@@ -448,36 +487,13 @@ def run_processes(opts: Any, progress: Progress, stopper: Stopper,
         workers = set(opts.workers)
 
         def gone_status() -> str:
-            for p, pr in procs:
-                if pr.poll() is not None:
-                    if pr.returncode == 2:
-                        raise StartError(_last_error(logs / f"{_tag(p)}.log"))
-                    return f"{p.name} exited with code {pr.returncode}; see {logs}/{_tag(p)}.log"
-            return ""
+            return _gone_status(procs, logs)
         if opts.driver == "external":
             status = wait_for_driver(opts, plans, node, lambda: executor.spin_once(timeout_sec=0.1),
                                      stopper, gone_status) or status
         while status == "finished" and learner.poll() is None and not stopper.stopped:
             executor.spin_once(timeout_sec=0.1)
-            for p, pr in procs[1:]:
-                code = pr.poll()
-                if code is None or _tag(p) in lost:
-                    continue
-                lost.add(_tag(p))
-                if code == 2:
-                    raise StartError(_last_error(logs / f"{_tag(p)}.log"))
-                if p.name == "recorder":
-                    status = (f"the recorder exited with code {code}; stopped so that nothing goes "
-                              f"unrecorded; see {logs}/{_tag(p)}.log")
-                    break
-                workers.discard(p.namespace)
-                say(f"worker {p.namespace or '/'} lost: {p.name} exited with code {code} (see "
-                    f"{logs}/{_tag(p)}.log); the learner hands its episodes to the other workers")
-                if not workers:
-                    status = "every worker is lost; see the logs in " + str(logs)
-                    break
-            if status != "finished":
-                break
+            status = _lost_workers(procs[1:], lost, workers, logs, say) or status
         if learner.poll() is not None and learner.returncode == 2:
             raise StartError(_last_error(logs / "learner.log"))
         if stopper.stopped:

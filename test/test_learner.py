@@ -212,6 +212,17 @@ def test_adapt_sigma():
     assert not np.array_equal(res.sigma, np.full(2, 0.4)) and np.all(res.sigma > 0)
 
 
+def test_sigma_min_is_a_setting_the_adaptation_keeps():
+    from mcem_ros.learning.settings import LearnerSettings
+    free, floored = make(sigma_adaptation="em"), make(sigma_adaptation="em", sigma_min=1.0)
+    for lr in (free, floored):
+        for s in ask_all(lr):
+            lr.tell(run(s))
+    assert np.all(free.update().sigma < 1.0) and np.all(floored.update().sigma >= 1.0)
+    with pytest.raises(ValueError, match=r"sigma_min = -1: must be in \[0.0, inf\]"):
+        LearnerSettings.from_params({"sigma_min": -1}, section=None)
+
+
 def drive(lr, n_iter):
     for _ in range(n_iter):
         for s in ask_all(lr):

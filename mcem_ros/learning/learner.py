@@ -55,7 +55,7 @@ class Learner(EpisodeLedger):
 
     def __init__(self, policy: LinearGaussianPolicy, schedule: Schedule, theta0: np.ndarray,
                  sigma0: Union[float, np.ndarray], settings: LearnerSettings, *,
-                 bounds: Union[None, ThetaBounds, Dict[str, Any]] = None, sigma_min: float = 1e-6,
+                 bounds: Union[None, ThetaBounds, Dict[str, Any]] = None,
                  buffer_capacity: Optional[int] = None, rcond: float = 1e-10) -> None:
         n = policy.n_theta
         theta0 = np.asarray(theta0, dtype=float)
@@ -65,8 +65,6 @@ class Learner(EpisodeLedger):
                        else sigma0, dtype=float)
         if sig.shape != (n,) or not np.all(np.isfinite(sig)) or np.any(sig < 0):
             raise ValueError(f"Learner.sigma0 must be a number or {n} numbers, finite and >= 0, got {sigma0!r}")
-        if not (np.isfinite(sigma_min) and sigma_min >= 0):
-            raise ValueError(f"Learner.sigma_min must be >= 0, got {sigma_min}")
         if buffer_capacity is not None and (int(buffer_capacity) != buffer_capacity or buffer_capacity < 0):
             raise ValueError(f"Learner.buffer_capacity must be an integer >= 0 or None, got {buffer_capacity}")
         #: theta_bounds / max_theta_step (None: unbounded): every update is clipped to them
@@ -75,9 +73,9 @@ class Learner(EpisodeLedger):
             raise ValueError(f"Learner: {bad}")
         self.policy, self.schedule, self.settings = policy, schedule, settings
         self.sigma_rule = SigmaAdaptation(settings.sigma_adaptation, sig, settings.sigma_bounds,
-                                          settings.sigma_pool, sigma_min)
+                                          settings.sigma_pool, settings.sigma_min)
         self.reward_transform = make_transform(settings.reward_transform_spec())
-        self.sigma_min, self.rcond = float(sigma_min), float(rcond)
+        self.rcond = float(rcond)
         self.buffer_capacity = (int(buffer_capacity) if buffer_capacity is not None
                                 else self.reuse_iterations * self.episodes_per_iteration)
         self.run_id = ""  #: identity of the run (set by the caller; kept in the checkpoint)
@@ -117,7 +115,7 @@ class Learner(EpisodeLedger):
     @classmethod
     def paper(cls, policy: LinearGaussianPolicy, schedule: Schedule, theta0: np.ndarray,
               sigma0: Union[float, np.ndarray], episodes_per_iteration: int = 20, *,
-              bounds: Union[None, ThetaBounds, Dict[str, Any]] = None, sigma_min: float = 1e-6,
+              bounds: Union[None, ThetaBounds, Dict[str, Any]] = None,
               buffer_capacity: Optional[int] = None, rcond: float = 1e-10, **settings: Any) -> "Learner":
         """The paper's learner on ``schedule`` (:meth:`LearnerSettings.paper`: eps fresh each
         step, fixed sigma, no reuse; the schedule's algorithm, gamma and delta) with
@@ -126,7 +124,7 @@ class Learner(EpisodeLedger):
             raise TypeError("Learner.paper: give the start sigma as sigma0")
         st = LearnerSettings.paper(**{**schedule_settings(schedule.to_spec()),
                                       "episodes_per_iteration": episodes_per_iteration, **settings})
-        return cls(policy, schedule, theta0, sigma0, st, bounds=bounds, sigma_min=sigma_min,
+        return cls(policy, schedule, theta0, sigma0, st, bounds=bounds,
                    buffer_capacity=buffer_capacity, rcond=rcond)
 
     # -- ask / tell ----------------------------------------------------------------------------
@@ -350,7 +348,7 @@ class Learner(EpisodeLedger):
         return {"policy": self.policy.to_spec(), "schedule": self.schedule.to_spec(),
                 "settings": dict(self.settings.values),
                 "bounds": None if self.bounds is None else self.bounds.to_spec(),
-                "sigma_min": self.sigma_min, "buffer_capacity": self.buffer_capacity, "rcond": self.rcond}
+                "buffer_capacity": self.buffer_capacity, "rcond": self.rcond}
 
     def state_dict(self) -> Dict[str, Any]:
         """{'meta': JSON-able dict, 'arrays': dict of numpy arrays}: everything to resume."""

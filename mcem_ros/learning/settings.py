@@ -49,6 +49,7 @@ FIELDS: Table = (
        "over sigma_pool episodes, clipped to sigma_bounds), csa (path-length step size)",
        choices=ADAPTATIONS),
     _F("sigma_bounds", "float_list", [0.1, 3.0], "[lo, hi]: sigma stays in [lo, hi] * sigma0 (power, csa)"),
+    _F("sigma_min", "float", 1e-6, "floor of every sigma_k the em and power adaptations give", 0.0, None),
     _F("sigma_pool", "int", 0,
        "episodes for power's variance, best by weighted return (0 = those of the update)", 0, None),
     _F("episodes_per_iteration", "int", 20, "episodes per update", 1, None),
@@ -285,7 +286,7 @@ def schedule_settings(schedule: Mapping[str, Any]) -> Dict[str, Any]:
 
 
 #: the constructor's options of a Learner that are not settings (kept in its checkpoint)
-OPTIONS = ("bounds", "sigma_min", "buffer_capacity", "rcond")
+OPTIONS = ("bounds", "buffer_capacity", "rcond")
 
 
 def checkpoint_settings(config: Mapping[str, Any], schedule: Mapping[str, Any]

@@ -57,7 +57,7 @@ def check_topics(config: str, ns: Optional[str] = None, timeout: float = 10.0, s
     rclpy.init(context=ctx, args=["--ros-args", "--log-level", "fatal"])
     try:
         try:
-            driver = _make_node(plan, ctx)
+            driver: Any = _make_node(plan, ctx)
         except StartError as exc:
             raise ConfigError(str(exc)) from None
         executor = make_executor("events", ctx)

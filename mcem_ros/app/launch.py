@@ -14,13 +14,16 @@ import subprocess
 import sys
 import time
 from pathlib import Path
-from typing import Any, Callable, Dict, List, Optional, Set, Tuple
+from typing import TYPE_CHECKING, Any, Callable, Dict, List, Optional, Set, Tuple
 
 import yaml
 
 from mcem_ros.app.operator import NODE as OPERATOR_NODE, operator_console
 from mcem_ros.core.checks import check_theta
 from mcem_ros.interfaces.msgs import result_row
+
+if TYPE_CHECKING:  # the nodes import rclpy: only where a launcher starts them
+    from mcem_ros.nodes.common import BaseNode
 
 #: node name -> (python module, class) of every node `mcem run` can start
 NODE_CLASSES = {
@@ -89,7 +92,7 @@ class Stopper:
 
 
 # -- composed: every node on one executor in this process --------------------------------------
-def _make_node(plan: Any, context: Any) -> Any:
+def _make_node(plan: Any, context: Any) -> "BaseNode":
     import importlib
     from rclpy.parameter import Parameter
     from mcem_ros.nodes.common import ParameterError, check_overrides
@@ -148,7 +151,7 @@ class ExecutorThread:
     The thread takes the node's realtime priority first (``use_rt_priority``), so that the
     executor's own threads, created in it, inherit it."""
 
-    def __init__(self, node: Any, kind: str, context: Any, name: str) -> None:
+    def __init__(self, node: "BaseNode", kind: str, context: Any, name: str) -> None:
         import threading
         self.node, self.kind, self.context = node, kind, context
         self.executor: Any = None
@@ -160,7 +163,7 @@ class ExecutorThread:
 
     def _spin(self) -> None:
         from mcem_ros.nodes.common import make_executor
-        getattr(self.node, "use_rt_priority", lambda: None)()
+        self.node.use_rt_priority()
         self.executor = make_executor(self.kind, self.context)
         self.executor.add_node(self.node)
         self._ready.set()
@@ -251,13 +254,13 @@ def run_composed(opts: Any, progress: Progress, stopper: Stopper) -> str:
     """All nodes on one executor, but a realtime controller in its own process (or thread, see
     :func:`realtime_isolation`); returns 'finished', 'interrupted' or what went wrong."""
     from rclpy.context import Context
-    from mcem_ros.nodes.common import all_acked, make_executor
+    from mcem_ros.nodes.common import make_executor
 
     ctx = Context()
     # signals are handled here (between spin slices), so the run folder is always written
     # the progress display says what INFO logs would; warnings and errors still show
     _init(ctx, ["--ros-args", "--log-level", "warn", "--enclave", RUN_ENCLAVE])
-    nodes: List[Any] = []
+    nodes: List["BaseNode"] = []
     threads: List[ExecutorThread] = []
     procs: List[Tuple[Any, subprocess.Popen]] = []
     status = "finished"
@@ -270,7 +273,7 @@ def run_composed(opts: Any, progress: Progress, stopper: Stopper) -> str:
                 procs.append((p, _spawn(p, params_file([p], logs / f"{_tag(p)}.params.yaml"), logs)))
             else:
                 nodes.append(_make_node(p, ctx))
-        learner = nodes[0]
+        learner: Any = nodes[0]  # the LearnerNode
         executor = make_executor(opts.executor, ctx)
         for p, n in zip([p for p in plans if realtime_isolation(p) != "process"], nodes):
             if realtime_isolation(p) == "thread":
@@ -285,15 +288,7 @@ def run_composed(opts: Any, progress: Progress, stopper: Stopper) -> str:
         operator_console(opts, lambda: _console_node(ctx, executor, nodes))
 
         def gone_status() -> str:
-            """What went wrong when a node process of the run exited ('' when none did)."""
-            gone = [(p, pr) for p, pr in procs if pr.poll() is not None]
-            if not gone:
-                return ""
-            p, pr = gone[0]
-            log = opts.out / "logs" / f"{_tag(p)}.log"
-            if pr.returncode == 2:
-                raise StartError(_last_error(log))
-            return f"{p.name} exited with code {pr.returncode}; see {log}"
+            return _gone_status(procs, opts.out / "logs")
         if opts.driver in WAITS_FOR_DRIVER:
             import rclpy
             monitor = rclpy.create_node(MONITOR, context=ctx)
@@ -318,13 +313,7 @@ def run_composed(opts: Any, progress: Progress, stopper: Stopper) -> str:
         elif not learner.done and status == "finished":
             status = "interrupted"
         _stop([pr for _, pr in procs])  # its last messages still reach the recorder below
-        # let the last events and steps in flight reach the recorder before it closes: spin
-        # until every publisher's data is acknowledged (at most 10 s)
-        quiet_until = time.monotonic() + 0.5
-        deadline = time.monotonic() + 10.0
-        while ctx.ok() and (time.monotonic() < quiet_until or
-                            (time.monotonic() < deadline and not all_acked(nodes))):
-            executor.spin_once(timeout_sec=0.05)
+        _drain(executor, nodes, ctx)
         for t in threads:
             t.stop()
         threads = []
@@ -335,9 +324,7 @@ def run_composed(opts: Any, progress: Progress, stopper: Stopper) -> str:
             t.stop()
         _stop([pr for _, pr in procs])
         for n in reversed(nodes):
-            close = getattr(n, "close", None)
-            if close:
-                close()
+            n.close()
             n.destroy_node()
         ctx.try_shutdown()
     return status
@@ -425,22 +412,35 @@ def _spawn(p: Any, pfile: Path, logs: Path) -> subprocess.Popen:
                                 start_new_session=True, preexec_fn=_die_with_parent)
 
 
-def run_processes(opts: Any, progress: Progress, stopper: Stopper,
-                  say: Callable[[str], None] = lambda s: print(s, file=sys.stderr)) -> str:
-    """Every node its own process; the monitor relays `stats`. Returns the run's status."""
-    import rclpy
-    from rclpy.context import Context
-    from mcem_msgs.msg import IterationStats, PolicyParams
-    from mcem_ros.nodes.common import QOS_ASSIGNMENTS, QOS_HISTORY, make_executor
-    from mcem_ros.core.runscope import RunScope
+def _gone_status(procs: List[Tuple[Any, subprocess.Popen]], logs: Path) -> str:
+    """What went wrong when a node process of the run exited ('' when none did); StartError
+    with its last error line when it refused its parameters (exit code 2)."""
+    for p, pr in procs:
+        if pr.poll() is not None:
+            if pr.returncode == 2:
+                raise StartError(_last_error(logs / f"{_tag(p)}.log"))
+            return f"{p.name} exited with code {pr.returncode}; see {logs}/{_tag(p)}.log"
+    return ""
 
-    plans = opts.plan()
-    pfile = params_file(plans, opts.out / "params.yaml")
-    procs: List[Tuple[Any, subprocess.Popen]] = []
-    logs = opts.out / "logs"
-    logs.mkdir(exist_ok=True)
-    ctx = Context()
-    _init(ctx, ["--ros-args", "--enclave", RUN_ENCLAVE])
+
+def _drain(executor: Any, nodes: List[Any], ctx: Any) -> None:
+    """Let the last events and steps in flight reach the recorder before it closes: spin until
+    every publisher's data is acknowledged (at least 0.5 s, at most 10 s)."""
+    from mcem_ros.nodes.common import all_acked
+    quiet_until = time.monotonic() + 0.5
+    deadline = time.monotonic() + 10.0
+    while ctx.ok() and (time.monotonic() < quiet_until or
+                        (time.monotonic() < deadline and not all_acked(nodes))):
+        executor.spin_once(timeout_sec=0.05)
+
+
+def _monitor(ctx: Any, opts: Any, progress: Progress, stopper: Stopper) -> Tuple[Any, set]:
+    """The monitor node of --processes: it relays the run's `stats` to ``progress`` (the
+    iterations seen, returned with it) and tells ``stopper`` when the first policy is out."""
+    import rclpy
+    from mcem_msgs.msg import IterationStats, PolicyParams
+    from mcem_ros.core.runscope import RunScope
+    from mcem_ros.nodes.common import QOS_ASSIGNMENTS, QOS_HISTORY
     node = rclpy.create_node(MONITOR, context=ctx)
     scope = RunScope(opts.run_id)
     seen: set = set()
@@ -458,6 +458,46 @@ def run_processes(opts: Any, progress: Progress, stopper: Stopper,
             stopper.on_started()
     node.create_subscription(PolicyParams, f"{first}/policy" if first else "policy", on_policy,
                              QOS_ASSIGNMENTS)
+    return node, seen
+
+
+def _lost_workers(procs: List[Tuple[Any, subprocess.Popen]], lost: Set[str], workers: Set[str],
+                  logs: Path, say: Callable[[str], None]) -> str:
+    """The worker nodes of --processes that exited since the last call (their tags added to
+    ``lost``, their namespaces taken from ``workers``, each said): the run's status when it
+    cannot go on (the recorder exited, or every worker is lost), else ''."""
+    for p, pr in procs:
+        code = pr.poll()
+        if code is None or _tag(p) in lost:
+            continue
+        lost.add(_tag(p))
+        if code == 2:
+            raise StartError(_last_error(logs / f"{_tag(p)}.log"))
+        if p.name == "recorder":
+            return (f"the recorder exited with code {code}; stopped so that nothing goes "
+                    f"unrecorded; see {logs}/{_tag(p)}.log")
+        workers.discard(p.namespace)
+        say(f"worker {p.namespace or '/'} lost: {p.name} exited with code {code} (see "
+            f"{logs}/{_tag(p)}.log); the learner hands its episodes to the other workers")
+        if not workers:
+            return "every worker is lost; see the logs in " + str(logs)
+    return ""
+
+
+def run_processes(opts: Any, progress: Progress, stopper: Stopper,
+                  say: Callable[[str], None] = lambda s: print(s, file=sys.stderr)) -> str:
+    """Every node its own process; the monitor relays `stats`. Returns the run's status."""
+    from rclpy.context import Context
+    from mcem_ros.nodes.common import make_executor
+
+    plans = opts.plan()
+    pfile = params_file(plans, opts.out / "params.yaml")
+    procs: List[Tuple[Any, subprocess.Popen]] = []
+    logs = opts.out / "logs"
+    logs.mkdir(exist_ok=True)
+    ctx = Context()
+    _init(ctx, ["--ros-args", "--enclave", RUN_ENCLAVE])
+    node, seen = _monitor(ctx, opts, progress, stopper)
     executor = make_executor(opts.executor, ctx)
     executor.add_node(node)
     status = "finished"
@@ -469,37 +509,14 @@ def run_processes(opts: Any, progress: Progress, stopper: Stopper,
         workers = set(opts.workers)
 
         def gone_status() -> str:
-            for p, pr in procs:
-                if pr.poll() is not None:
-                    if pr.returncode == 2:
-                        raise StartError(_last_error(logs / f"{_tag(p)}.log"))
-                    return f"{p.name} exited with code {pr.returncode}; see {logs}/{_tag(p)}.log"
-            return ""
+            return _gone_status(procs, logs)
         operator_console(opts, lambda: node)
         if opts.driver in WAITS_FOR_DRIVER:
             status = wait_for_driver(opts, plans, node, lambda: executor.spin_once(timeout_sec=0.1),
                                      stopper, gone_status) or status
         while status == "finished" and learner.poll() is None and not stopper.stopped:
             executor.spin_once(timeout_sec=0.1)
-            for p, pr in procs[1:]:
-                code = pr.poll()
-                if code is None or _tag(p) in lost:
-                    continue
-                lost.add(_tag(p))
-                if code == 2:
-                    raise StartError(_last_error(logs / f"{_tag(p)}.log"))
-                if p.name == "recorder":
-                    status = (f"the recorder exited with code {code}; stopped so that nothing goes "
-                              f"unrecorded; see {logs}/{_tag(p)}.log")
-                    break
-                workers.discard(p.namespace)
-                say(f"worker {p.namespace or '/'} lost: {p.name} exited with code {code} (see "
-                    f"{logs}/{_tag(p)}.log); the learner hands its episodes to the other workers")
-                if not workers:
-                    status = "every worker is lost; see the logs in " + str(logs)
-                    break
-            if status != "finished":
-                break
+            status = _lost_workers(procs[1:], lost, workers, logs, say) or status
         if learner.poll() is not None and learner.returncode == 2:
             raise StartError(_last_error(logs / "learner.log"))
         if stopper.stopped:

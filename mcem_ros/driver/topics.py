@@ -23,12 +23,12 @@ run folder, live view, resume and fleets see a driver like any other:
 """
 from __future__ import annotations
 
+import dataclasses
 import math
 import time
-from typing import Any, Dict, List, Optional, Sequence, Tuple
+from typing import Any, List, Mapping, Optional, Sequence
 
 import numpy as np
-from rclpy.parameter import Parameter
 from rclpy.qos import QoSProfile, QoSReliabilityPolicy, qos_profile_sensor_data
 from rclpy.task import Future
 from std_msgs.msg import Bool, String
@@ -40,8 +40,8 @@ from mcem_ros.core.expr import ExprError, Expression, compile_expression
 from mcem_ros.driver.kit import Driver, Result
 from mcem_ros.interfaces.standard import (COMMAND_TYPES, SOURCE_TYPES, command_out, field_path, header_stamp,
                                           message_class, reset_service_class)
-from mcem_ros.learning.settings import Field
-from mcem_ros.nodes.common import QOS_LATCHED, QOS_RELIABLE, ParameterError, declare
+from mcem_ros.core.params import Field, Table
+from mcem_ros.nodes.common import QOS_LATCHED, QOS_RELIABLE, ParameterError, declare_fields
 
 #: how an episode's start is brought about
 RESET_KINDS = ("service", "home", "operator", "none")
@@ -54,7 +54,7 @@ READY_TOPIC, OPERATOR_TOPIC = "ready", "operator_request"
 
 _F = Field
 #: the driver's parameters (besides the kit's: mode, rate_hz, max_steps, safe_command, ...)
-PARAMETERS: Tuple[Field, ...] = (
+PARAMETERS: Table = (
     _F("sources", "str_list", [], "names of the state sources; each has NAME.topic, NAME.type, "
        "NAME.max_age, NAME.stamp and NAME.qos"),
     _F("state", "str_list", [], "the state x, element by element: 'SOURCE.FIELD' (e.g. "
@@ -105,7 +105,7 @@ PARAMETERS: Tuple[Field, ...] = (
        "operator: what the person is asked"),
 )
 #: the parameters of each source NAME (NAME.<row>)
-SOURCE_PARAMETERS: Tuple[Field, ...] = (
+SOURCE_PARAMETERS: Table = (
     _F("topic", "str", "", "the topic (relative names are in the worker's namespace)"),
     _F("type", "str", "sensor_msgs/msg/JointState", "its message type", choices=SOURCE_TYPES),
     _F("max_age", "float", 0.5, "a newest message older than this [s] is a stale state", 1e-4, 3600.0),
@@ -115,20 +115,12 @@ SOURCE_PARAMETERS: Tuple[Field, ...] = (
        choices=SOURCE_QOS),
 )
 
-_TYPED_EMPTY = {"str_list": Parameter.Type.STRING_ARRAY, "float_list": Parameter.Type.DOUBLE_ARRAY}
 
 
-def declare_rows(node: Any, rows: Sequence[Field], prefix: str = "") -> Dict[str, Any]:
-    """Each row declared as parameter ``prefix + name`` (checked as `declare` does): {name: value}."""
-    out = {}
-    for f in rows:
-        default = f.default
-        if f.type in _TYPED_EMPTY and not default:
-            default = _TYPED_EMPTY[f.type]
-        value = declare(node, prefix + f.name, default, f.description, lo=f.lo, hi=f.hi,
-                        choices=f.choices or None)
-        out[f.name] = [] if value is None else value
-    return out
+def source_table(name: str) -> Table:
+    """The rows of source ``name``: NAME.topic, NAME.type, ... (a table per configured source, as
+    ros2_controllers map their per-joint parameters)."""
+    return tuple(dataclasses.replace(f, name=f"{name}.{f.name}") for f in SOURCE_PARAMETERS)
 
 
 class TopicsDriver(Driver):
@@ -161,7 +153,7 @@ class TopicsDriver(Driver):
     # -- configuration -------------------------------------------------------------------------
     def setup(self) -> None:
         """The table's parameters, checked: the sources, state, command, reward, end and reset."""
-        p = declare_rows(self, PARAMETERS)
+        p = declare_fields(self, PARAMETERS)
         self.p = p
         try:
             self._configure(p)
@@ -170,7 +162,7 @@ class TopicsDriver(Driver):
         except (ValueError, ExprError) as exc:
             raise ParameterError(f"topics_driver: {exc}") from None
 
-    def _configure(self, p: Dict[str, Any]) -> None:
+    def _configure(self, p: Mapping[str, Any]) -> None:
         names = list(p["sources"])
         if not names:
             raise ValueError("sources is empty: name at least one source (e.g. sources: [joints])")
@@ -178,12 +170,12 @@ class TopicsDriver(Driver):
             raise ValueError(f"sources = {names}: names must be distinct identifiers")
         specs, self._qos = [], {}
         for n in names:
-            s = declare_rows(self, SOURCE_PARAMETERS, prefix=f"{n}.")
-            if not s["topic"]:
+            s = declare_fields(self, source_table(n))
+            if not s[f"{n}.topic"]:
                 raise ValueError(f"{n}.topic is not set (the topic of source '{n}')")
-            cls = message_class(f"{n}.type", s["type"], SOURCE_TYPES)
-            specs.append(SourceSpec(n, s["topic"], cls, float(s["max_age"]), s["stamp"]))
-            self._qos[n] = qos_profile_sensor_data if s["qos"] == "sensor_data" else QoSProfile(
+            cls = message_class(f"{n}.type", s[f"{n}.type"], SOURCE_TYPES)
+            specs.append(SourceSpec(n, s[f"{n}.topic"], cls, float(s[f"{n}.max_age"]), s[f"{n}.stamp"]))
+            self._qos[n] = qos_profile_sensor_data if s[f"{n}.qos"] == "sensor_data" else QoSProfile(
                 depth=10, reliability=QoSReliabilityPolicy.RELIABLE)
         classes = {s.name: s.cls for s in specs}
         if not p["state"]:
@@ -218,7 +210,7 @@ class TopicsDriver(Driver):
         self.reset_kind = p["reset.kind"]
         self._configure_reset(p)
 
-    def _reward(self, p: Dict[str, Any]) -> Any:
+    def _reward(self, p: Mapping[str, Any]) -> Any:
         kind, n, a = p["reward.kind"], self.obs_dim, self.action_dim
         if kind == "alive":
             bonus = float(p["reward.alive"])
@@ -238,7 +230,7 @@ class TopicsDriver(Driver):
         expr.check(n, a)
         return expr
 
-    def _configure_reset(self, p: Dict[str, Any]) -> None:
+    def _configure_reset(self, p: Mapping[str, Any]) -> None:
         n = self.obs_dim
         box = list(p["reset.box"])
         if box and len(box) != 2 * n:

@@ -41,6 +41,7 @@ from mcem_ros.interfaces.msgs import (CommandFields, command_from_bytes, reward_
                                       state_to_msg)
 from mcem_ros.learning.policy import saturation
 from mcem_ros.models.base import TIME_LIMIT
+from mcem_ros.control.hold import CommandHold
 from mcem_ros.control.repeats import shown
 from mcem_ros.control.supervisor import MODES
 from mcem_ros.core.params import Field, Table
@@ -77,6 +78,9 @@ PARAMETERS: Table = (
           "(0 = none)", 0, 10**9, doc_default="the driver's"),
     Field("safe_command", "float_list", lambda c: [0.0] * c["driver"].action_dim,
           "command held in realtime before an episode's first command", doc_default="0 per output"),
+    Field("command_timeout", "float", 1.0, "realtime: no command for this long [s] -> the safe "
+          "command (a controller that stopped, a link that went down; 0 = hold the last for ever)",
+          0.0, 3600.0),
 )
 
 
@@ -126,6 +130,7 @@ class Driver(BaseNode):
         self.t = 0
         self.terminal = False
         self.reason = ""
+        self.hold = CommandHold(self.safe_u, float(p.command_timeout))  #: realtime: what is applied
         self.u = self.safe_u.copy()  #: the command held (realtime)
         self.rejected = 0  #: commands refused
         self.frame_id = self.get_namespace().strip("/") or "base_link"
@@ -216,6 +221,7 @@ class Driver(BaseNode):
             return resp
         self.serving = req.run_id
         self.t = 0
+        self.hold.reset()
         self.u = self.safe_u.copy()
         try:
             first = self.start(req.run_seed, req.episode_id)
@@ -247,12 +253,18 @@ class Driver(BaseNode):
         if self.mode == "lockstep":
             self.advance(u)
         else:
+            self.hold.take(u, time.monotonic())
             self.u = u
 
     def on_timer(self) -> None:
         """Realtime: advance with the held command (or publish the terminal state again)."""
         self._tick_clock()
         if self.x is not None and not self.terminal:
+            was = self.hold.expired
+            self.u = self.hold.current(time.monotonic())
+            if self.hold.expired and not was:
+                self.get_logger().warning(f"no command for {self.hold.timeout:g} s (command_timeout): "
+                                          f"the safe command is applied")
             self.advance(self.u, tick=False)
         elif self.x is not None:
             self.publish()

@@ -13,7 +13,7 @@ PYTEST_ARGS ?=
 # test worker processes (pytest-xdist); 0 runs every test in this process
 TEST_WORKERS ?= 2
 
-.PHONY: all venv test lint run bench clean clean-venv
+.PHONY: all venv test test-unit lint run bench clean clean-venv
 
 all: test
 
@@ -23,6 +23,10 @@ venv:
 test: venv lint
 	@echo "ROS_DOMAIN_ID=$(ROS_DOMAIN_ID) ROS_AUTOMATIC_DISCOVERY_RANGE=$(ROS_AUTOMATIC_DISCOVERY_RANGE)"
 	$(PY) -m pytest -q -p no:cacheprovider -n $(TEST_WORKERS) --dist worksteal $(PYTEST_ARGS) test
+
+# the fast inner loop: the tests that start neither DDS nor processes (conftest marks the others `ros`)
+test-unit: venv
+	MCEM_UNIT_TESTS=1 $(PY) -m pytest -q -p no:cacheprovider -n $(TEST_WORKERS) --dist worksteal -m "not ros" $(PYTEST_ARGS) test
 
 # ruff (ruff.toml) and mypy (setup.cfg [mypy]) on the package, the sims, bench and tools
 lint: venv

@@ -23,6 +23,43 @@ if _WORKER.startswith("gw"):
     os.environ["ROS_DOMAIN_ID"] = str((int(os.environ["ROS_DOMAIN_ID"]) - 1 + int(_WORKER[2:])) % 100 + 1)
 
 
+#: fixtures that start DDS participants or processes: a test using one is marked `ros`
+ROS_FIXTURES = {"processes", "rclpy_context", "ros"}
+#: modules whose tests start DDS participants or processes through helpers of their own (marked
+#: `ros` as a whole); `make test-unit` runs the rest, and fails a test there that starts either
+ROS_MODULES = {
+    "test_bag_offline", "test_bag_validate", "test_bag_without_ros", "test_bootstrap",
+    "test_cli_errors", "test_colcon", "test_experiments", "test_external_driver", "test_gym_sim",
+    "test_live", "test_model_gym", "test_model_kernels", "test_netns_fleet", "test_package",
+    "test_params", "test_reliability", "test_robot", "test_security", "test_stack",
+}
+
+
+def pytest_collection_modifyitems(config, items):
+    for item in items:
+        if ROS_FIXTURES & set(getattr(item, "fixturenames", ())) or item.module.__name__ in ROS_MODULES:
+            item.add_marker(pytest.mark.ros)
+
+
+@pytest.fixture(autouse=True)
+def _unit_guard(request, monkeypatch):
+    """With MCEM_UNIT_TESTS=1 (`make test-unit`): a test not marked `ros` that starts a process
+    or DDS fails, naming what to mark."""
+    if os.environ.get("MCEM_UNIT_TESTS") != "1" or request.node.get_closest_marker("ros"):
+        yield
+        return
+    import rclpy
+
+    def refuse(what):
+        def refused(*_a, **_k):
+            raise AssertionError(f"a unit test started {what}: add {request.module.__name__} to "
+                                 f"conftest.ROS_MODULES (or use the processes / rclpy_context fixture)")
+        return refused
+    monkeypatch.setattr(subprocess.Popen, "__init__", refuse("a process"))
+    monkeypatch.setattr(rclpy, "init", refuse("DDS (rclpy.init)"))
+    yield
+
+
 class Processes:
     """Starts child processes in their own process groups and ends them (and their children)."""
 

@@ -12,7 +12,7 @@ from test_shaping import _batch, _learner
 
 def _far_learner(**kw):
     """A bandit whose optimum (2, -1) is many sigma from theta0: the plain M-step jumps."""
-    return _learner("rank", theta0=np.array([-1.0, 1.5]), sigma=np.array([1.5, 1.5]), sigma_adaptation="power",
+    return _learner("rank", theta0=np.array([-1.0, 1.5]), sigma0=np.array([1.5, 1.5]), sigma_adaptation="power",
                     sigma_bounds=(0.1, 3.0), schedule=FixedSchedule(3), **kw)
 
 

@@ -125,7 +125,7 @@ def test_recorder_bag_passes_doctor(processes, rclpy_context, tmp_path):
     import rclpy
 
     recs = list(records_for(synthetic_episodes(20, seed=8, worker="/w0"), namespace="/w0"))
-    node = rclpy.create_node("doctor_test_publisher", context=rclpy_context)
+    node = rclpy.create_node("learner", context=rclpy_context)
     pubs = record_publishers(node, recs)
     bag = tmp_path / "run_bag"
     proc = processes.python("-m", "mcem_ros.nodes.recorder", "--ros-args",
@@ -169,7 +169,7 @@ def test_sigkill_mid_recording_keeps_every_complete_chunk(processes, rclpy_conte
     """SIGKILL while messages stream in: every chunk on disk reads back, nothing else is lost."""
     import rclpy
 
-    node = rclpy.create_node("kill_test_publisher", context=rclpy_context)
+    node = rclpy.create_node("learner", context=rclpy_context)
     pub = node.create_publisher(Step, "/steps",
                                 QoSProfile(depth=5000, reliability=QoSReliabilityPolicy.RELIABLE))
     bag = tmp_path / "killed"

@@ -25,7 +25,7 @@ class Rig:
         p = [Parameter("mode", value=mode), Parameter("rate_hz", value=rate)]
         self.sim = MDP2DSim(context=ctx, parameter_overrides=p)
         self.ctrl = Controller(context=ctx, parameter_overrides=p + [
-            Parameter("state_timeout", value=0.3), *ctrl_params])
+            Parameter("state_timeout", value=0.3), Parameter("learner", value="/probe"), *ctrl_params])
         self.probe = rclpy.create_node("probe", context=ctx)
         self.policy_pub = self.probe.create_publisher(PolicyParams, "policy", QOS_LATCHED)
         self.estop_pub = self.probe.create_publisher(Bool, "estop", QOS_LATCHED)

@@ -111,3 +111,20 @@ def test_an_episode_of_which_nothing_arrived_is_marked_so():
     intake.reward("/a", 10**9 * (eid + 1), 1.0, float("nan"))  # the reset state's reward came
     (dropped,) = intake.collect(3.5).dropped
     assert dropped.kind is DropKind.MISSING_REWARDS and not dropped.none_arrived
+
+
+def test_events_and_steps_of_an_episode_this_learner_did_not_assign_are_ignored_and_named():
+    lr, d, intake = setup()
+    rec = StepRecord(0, 1, np.ones(2), np.ones(2), np.zeros(2), np.ones(1), np.ones(1))
+    assert intake.started("/a", 900, 5000) is None
+    intake.step("/a", 900, rec)
+    assert not intake.ended("/a", 900, 1, False, False, "horizon", 1.0)
+    c = intake.collect(1.0)
+    assert c.warnings == ["/a START of episode 900 (horizon 5000) ignored: this learner did not assign it",
+                          "/a steps of episode 900 ignored: this learner did not assign it",
+                          "/a end event of episode 900 ignored: this learner did not assign it"]
+    assert c.dropped == [] and not d.streak  # it does not count towards max_unusable
+    # an assigned episode id run with another horizon than the one assigned is not the run's
+    (a,) = [a for a in d.assign(2.0, up) if isinstance(a, Assign)]
+    assert intake.started("/a", a.spec.episode_id, a.spec.horizon + 7) is None
+    assert intake.started("/a", a.spec.episode_id, a.spec.horizon) is not None

@@ -25,7 +25,7 @@ from conftest import wait_for
 def test_records_fleet_topics_and_closes_on_sigint(processes, rclpy_context, tmp_path):
     eps = synthetic_episodes(5, seed=11, worker="/w0")
     recs = list(records_for(eps, namespace="/w0"))
-    node = rclpy.create_node("bag_test_publisher", context=rclpy_context)
+    node = rclpy.create_node("learner", context=rclpy_context)
     pubs = record_publishers(node, recs)
     state_pub = node.create_publisher(StateVector, "/w0/state", qos_profile_sensor_data)
     # every policy is published before the recorder exists: it must get them as a late joiner
@@ -189,7 +189,7 @@ def test_acknowledges_each_episode_once_the_bag_holds_all_of_it(processes, rclpy
     eps = synthetic_episodes(4, seed=12, worker="/w0")
     recs = list(records_for(eps, namespace="/w0"))
     held = [r for r in recs if r[0] == "/w0/reward"][-1]  # the last reward of the last episode
-    node = rclpy.create_node("ack_test_peer", context=rclpy_context)
+    node = rclpy.create_node("learner", context=rclpy_context)
     pubs = record_publishers(node, recs)
     acks = []
     node.create_subscription(EpisodeEvent, "/w0/recorded", acks.append, QOS_STEPS)
@@ -218,3 +218,52 @@ def test_acknowledges_each_episode_once_the_bag_holds_all_of_it(processes, rclpy
     assert_episodes_equal(reconstruct(bag).episodes, eps)
     ex.shutdown()
     node.destroy_node()
+
+
+def test_records_assignments_only_from_the_runs_learner(rclpy_context, tmp_path):
+    """`policy` and `assignments` of another node (the run id copied, theta inside the bounds)
+    are not written to the bag; the learner's are, those it published before the recorder
+    started too."""
+    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.parameter import Parameter
+
+    from mcem_msgs.msg import PolicyParams
+    from mcem_ros.bag.reader import decode
+    from mcem_ros.nodes.common import QOS_LATCHED
+    from mcem_ros.nodes.recorder import Recorder
+
+    learner = rclpy.create_node("learner", context=rclpy_context)
+    intruder = rclpy.create_node("intruder", context=rclpy_context)
+    pubs = {n: (n.create_publisher(PolicyParams, "/policy", QOS_LATCHED),
+                n.create_publisher(PolicyParams, "/assignments", QOS_STEPS_OUT)) for n in (learner, intruder)}
+    sent = {learner: 0, intruder: 0}
+
+    def publish(n, eid: int) -> None:
+        m = PolicyParams(run_id="runa1", episode_id=eid, horizon=10, theta=[5.0, -1.0], sigma=[0.5, 0.5],
+                         block_sizes=[2])
+        for p in pubs[n]:
+            p.publish(m)
+        sent[n] += 1
+    publish(learner, 0)  # before the recorder exists: the publishers' backlog
+    rec = Recorder(context=rclpy_context, parameter_overrides=[
+        Parameter("bag_dir", value=str(tmp_path / "b")), Parameter("topics", value=["policy", "assignments"]),
+        Parameter("run_id", value="runa1")])
+    ex = SingleThreadedExecutor(context=rclpy_context)
+    for n in (rec, learner, intruder):
+        ex.add_node(n)
+    spin = lambda: ex.spin_once(timeout_sec=0.05)  # noqa: E731
+    wait_for(lambda: all(p.get_subscription_count() > 0 for ps in pubs.values() for p in ps), 30,
+             "the recorder's subscriptions", spin)
+    for eid in (1, 2):
+        publish(intruder, 900 + eid)
+        publish(learner, eid)
+    wait_for(lambda: rec.counts["/assignments"] == 3 and rec.counts["/policy"] >= 1
+             and rec.sources["/assignments"].refused >= 2, 30, "the learner's assignments", spin)
+    ex.remove_node(rec)
+    rec.close()
+    got = [(m.topic, decode(m).episode_id) for m in open_bag(tmp_path / "b").messages()]
+    assert sorted(e for t, e in got if t == "/assignments") == [0, 1, 2]
+    assert {e for t, e in got if t == "/policy"} <= {0, 1, 2}
+    rec.destroy_node()
+    learner.destroy_node()
+    intruder.destroy_node()

@@ -2,6 +2,7 @@
 each node's endpoints exactly; security switched on without DDS Security is one clear line."""
 from __future__ import annotations
 
+import json
 import os
 import subprocess
 import sys
@@ -19,15 +20,17 @@ from mcem_ros.nodes.common import QOS_LATCHED, QOS_STEPS
 RUN_ID = "runa1"
 
 
+@pytest.mark.parametrize("theta", [("500", "500"), ("55", "9")], ids=["outside", "inside"])
 @pytest.mark.parametrize("run_id", ["copy", "empty"])
-def test_a_second_process_cannot_make_the_controller_run_its_theta(processes, ros, run_id):
-    """The learner's assignment runs; a second process that publishes `policy` with theta =
-    [500, 500] (the run id copied from the learner's message, or none) is rejected by the
-    controller's theta_bounds: the assigned episode goes on and the injected one never starts."""
+def test_a_second_process_cannot_make_the_controller_run_its_theta(processes, ros, run_id, theta):
+    """The learner's assignment runs; a second process that publishes `policy` (the run id
+    copied from the learner's message, or none; theta outside theta_bounds or inside them) is
+    refused by the controller, which follows only the run's learner node: the assigned episode
+    goes on and the injected one never starts."""
     node, spin = ros
     processes.python("-m", "sim_nodes.mdp2d_sim")
     processes.python("-m", "mcem_ros.nodes.controller", "--ros-args", "-p", f"run_id:={RUN_ID}",
-                     "-p", "state_timeout:=30.0")
+                     "-p", "state_timeout:=30.0", "-p", "learner:=/test_peer")
     steps, events, logs = [], [], []
     node.create_subscription(Step, "steps", steps.append, QOS_STEPS)
     node.create_subscription(EpisodeEvent, "episode", events.append, QOS_STEPS)
@@ -40,11 +43,11 @@ def test_a_second_process_cannot_make_the_controller_run_its_theta(processes, ro
     m.header.stamp = node.get_clock().now().to_msg()
     learner.publish(m)
     wait_for(lambda: len(steps) > 20, 60, "steps of the assigned episode", spin)
-    injector = processes.python("test/policy_injector.py", run_id, "500", "500")
-    rejected = "policy for episode 900 rejected (theta[0] = 500 is outside theta_bounds[0] = [-45, 55])"
-    wait_for(lambda: any(lg.name == "controller" and rejected in lg.msg for lg in logs)
+    injector = processes.python("test/policy_injector.py", run_id, *theta)
+    refused = "policy refused: published by /policy_injector, not by the run's learner /test_peer"
+    wait_for(lambda: any(lg.name == "controller" and refused in lg.msg for lg in logs)
              or any(e.episode_id == 900 for e in events) or injector.poll() is not None, 60,
-             "the controller to reject the injected policy", spin)
+             "the controller to refuse the injected policy", spin)
     assert injector.poll() is None, injector.stdout.read()
     assert not any(e.episode_id == 900 for e in events), "the injected policy was run"
     n = len(steps)
@@ -217,3 +220,30 @@ def test_the_shipped_policies_are_those_of_the_shipped_configs(monkeypatch, tmp_
                 assert len(group.attrib) == 1 and set(group.attrib) <= allowed
                 assert set(group.attrib.values()) == {"ALLOW"} and len(group)
                 assert {e.tag for e in group} == {group.tag[:-1]}
+
+
+@pytest.mark.parametrize("run_id", ["copy", "empty"])
+def test_an_injected_assignment_inside_the_bounds_is_in_no_bag_and_no_update(tmp_path, processes, run_id):
+    """`mcem run` with a bag while a second process publishes `policy` (theta [55, 9], inside
+    the default theta_bounds; the run id copied or empty): the controller never runs it, the
+    bag holds none of its assignments, and the run learns what the batch learner learns."""
+    from mcem_ros.bag.reader import decode, open_bag
+    from test_stack import _batch_thetas
+    injector = processes.python("test/policy_injector.py", run_id, "55", "9")
+    out = tmp_path / "run"
+    run = processes.python("-m", "mcem_ros.cli", "run", str(REPO / "config" / "mdp2d.yaml"), "--iterations", "3",
+                           "--out", str(out), "--bags", str(tmp_path / "bags"), "--quiet",
+                           "--set", "learner.episodes_per_iteration=10", "--set", "mcem_run.evaluation={runs: 0}")
+    wait_for(lambda: run.poll() is not None, 240, "the run to finish")
+    log = run.stdout.read()
+    assert run.returncode == 0, log
+    processes.stop(injector)
+    assert "injected theta [55.0, 9.0]" in injector.stdout.read(), "the injector never saw the learner"
+    assert "policy refused: published by /policy_injector" in log, log
+    bag = open_bag(out / "bag" / "000")
+    assigned = [decode(m) for m in bag.messages([t for t in bag.topics if t.endswith(("policy", "assignments"))])]
+    assert assigned and all(m.episode_id != 900 for m in assigned)
+    events = [decode(m) for m in bag.messages(["/episode"])]
+    assert events and all(e.episode_id != 900 for e in events)
+    stats = json.loads((out / "stats.json").read_text())
+    assert [r["theta"] for r in stats["iterations"]] == _batch_thetas(3, n=10)

@@ -50,6 +50,11 @@ def enclave_of(name: str, namespace: str) -> str:
     return "/" + "/".join(["mcem_ros", *parts, name])
 
 
+def fq_name(plan: Any) -> str:
+    """The fully qualified node name of a node plan: '/learner', '/w0/controller'."""
+    return f"{plan.namespace.rstrip('/')}/{plan.name}" if plan.namespace else f"/{plan.name}"
+
+
 class StartError(ValueError):
     """A node refused its parameters at start; the message is the node's one line."""
 
@@ -358,8 +363,7 @@ def params_file(plans: List[Any], path: Path) -> Path:
         for key in ("theta0", "theta"):  # never a non-finite theta in a parameter file
             if isinstance(p.params.get(key), list) and p.params[key]:
                 check_theta(f"{p.name}.{key}", p.params[key])
-        fq = f"{p.namespace.rstrip('/')}/{p.name}" if p.namespace else f"/{p.name}"
-        doc[fq] = {"ros__parameters": _quote_strings(dict(p.params))}
+        doc[fq_name(p)] = {"ros__parameters": _quote_strings(dict(p.params))}
     path.write_text(yaml.dump(doc, Dumper=_ParamsDumper, sort_keys=False))
     return path
 

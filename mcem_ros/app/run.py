@@ -25,7 +25,7 @@ from mcem_ros.app import runfolder
 from mcem_ros.core.checks import check_float, check_int, check_theta
 from mcem_ros.core.config import (EXTRA_NODES, RUN_SECTION, ConfigError, coerce, load_config, node_params,
                                   set_param)
-from mcem_ros.app.launch import StartError, Stopper, params_file, run_composed, run_processes  # noqa: F401
+from mcem_ros.app.launch import StartError, Stopper, fq_name, params_file, run_composed, run_processes  # noqa: F401
 from mcem_ros.control.preflight import Need
 from mcem_ros.core.names import check_remap, driver_name, namespace, namespaces, remap_rules
 from mcem_ros.core.runscope import new_run_id
@@ -44,7 +44,9 @@ EXIT_SIGNAL = {2: 130, 15: 143}
 RUN_SETS = {"learner": {"iterations": "use --iterations", "workers": "use --workers or mcem_run.workers",
                         "checkpoint": "OUT/checkpoint.npz: use --out", "live": "use --live",
                         "policy_subscribers": "one per run"},
-            "recorder": {"bag_dir": "use --bags", "namespaces": "the workers': use --workers"}}
+            "recorder": {"bag_dir": "use --bags", "namespaces": "the workers': use --workers",
+                         "learner": "the run's learner node"},
+            "controller": {"learner": "the run's learner node"}}
 #: list settings whose empty value means "the default" (ROS cannot type an empty list: left out)
 EMPTY_IS_DEFAULT = ("theta0", "sigma", "theta_bounds", "max_theta_step")
 
@@ -288,6 +290,8 @@ class RunOptions:
         if self.live:
             learner["live"] = self.live
         nodes = [NodePlan("learner", "", learner)]
+        # controllers and the recorder follow only this node's assignments (control.source)
+        ours = {"learner": fq_name(nodes[0])}
         for ns in self.workers:
             if self.driver == "sim":
                 sim = dict(self._params(sim_name), **common)
@@ -297,11 +301,11 @@ class RunOptions:
             for extra in self.run.get("extra_nodes", []) or []:
                 nodes.append(NodePlan(extra, ns, dict(self._params(extra), **common)))
             nodes.append(NodePlan("controller", ns, {**node_params(self.cfg, "controller"), **common, **box,
-                                                     **shape}))
+                                                     **shape, **ours}))
             if use_reward_node:
                 nodes.append(NodePlan("reward", ns, dict(self._params("reward"), **common)))
         if self.record:
-            rec = dict(self._params("recorder"), **common)
+            rec = dict(self._params("recorder"), **common, **ours)
             segment = self.segment or runfolder.next_segment(self.bag_root)
             rec.update(bag_dir=str(segment), namespaces=[w for w in self.workers if w] or [""])
             nodes.append(NodePlan("recorder", "", rec))

@@ -11,7 +11,7 @@ from __future__ import annotations
 
 from collections import Counter
 from dataclasses import dataclass
-from typing import Any, Callable, Dict, List, Mapping, Optional, Protocol, Sequence, Set, Union
+from typing import Any, Callable, Dict, List, Mapping, Optional, Protocol, Sequence, Set, Tuple, Union
 
 from mcem_ros.control.assembly import Dropped, DropKind
 from mcem_ros.control.contract import problem_hint
@@ -181,6 +181,8 @@ class Dispatcher:
         self.steps_link_window = float(steps_link_window)
         self.no_steps_since: Optional[float] = None  #: first episode without a step or reward since the last usable one
         self._now = 0.0  #: the latest time an event or a call brought [s]
+        #: (worker, episode id) -> the horizons of the assignments handed out since this start
+        self.handed: Dict[Tuple[str, int], Set[int]] = {}
 
     @classmethod
     def from_params(cls, learner: Asker, p: Mapping[str, Any], iterations: int = 0) -> "Dispatcher":
@@ -220,6 +222,11 @@ class Dispatcher:
         if w is None or w.spec is None or w.spec.episode_id != episode_id:
             return None
         return w
+
+    def assigned(self, worker: str, episode_id: int, horizon: Optional[int] = None) -> bool:
+        """True if this learner handed ``episode_id`` (with ``horizon``, when given) to ``worker``."""
+        horizons = self.handed.get((worker, int(episode_id)))
+        return horizons is not None and (horizon is None or int(horizon) in horizons)
 
     def started(self, worker: str, episode_id: int) -> Optional[EpisodeSpec]:
         """A START event: the spec it runs, or None when it is not the assignment in flight."""
@@ -335,6 +342,7 @@ class Dispatcher:
             if spec is None:
                 break
             w.spec, w.started, w.sent, w.assigned = spec, False, now, now
+            self.handed.setdefault((w.name, int(spec.episode_id)), set()).add(int(spec.horizon))
             out.append(Assign(w.name, spec))
         return out
 

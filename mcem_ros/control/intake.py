@@ -52,6 +52,8 @@ class EpisodeIntake:
         self.assembler = EpisodeAssembler(reward_timeout)
         self.gate = RecordedGate(recorded_timeout) if recorded_timeout is not None else None
         self.repeats = Repeats()
+        self.notes: List[str] = []  #: lines for the log: events of episodes this learner did not assign
+        self._now = 0.0  #: the latest time a call brought [s] (rate-limits those lines)
 
     @classmethod
     def from_params(cls, dispatch: Dispatcher, p: Mapping[str, Any]) -> "EpisodeIntake":
@@ -60,14 +62,31 @@ class EpisodeIntake:
 
     # -- messages ------------------------------------------------------------------------------
     def step(self, worker: str, episode_id: int, record: StepRecord) -> None:
+        """A step; one of an episode this learner did not assign to ``worker`` is ignored."""
+        if self._foreign(worker, episode_id, "steps"):
+            return
         self.assembler.add_step(worker, episode_id, record)
+
+    def _foreign(self, worker: str, episode_id: int, what: str, horizon: Optional[int] = None) -> bool:
+        """True (and a line, rate-limited) when this learner never assigned ``episode_id`` (of
+        ``horizon``, when given) to ``worker``: its messages are not the run's."""
+        if self.dispatch.assigned(worker, episode_id, horizon):
+            return False
+        of = "" if horizon is None else f" (horizon {horizon})"
+        if line := self.repeats.line("foreign " + what, f"{worker or '/'} {what} of episode {episode_id}{of} "
+                                     "ignored: this learner did not assign it", self._now):
+            self.notes.append(line)
+        return True
 
     def reward(self, worker: str, stamp_ns: int, reward: float, native: float) -> None:
         self.assembler.add_reward(worker, stamp_ns, reward, native)
 
-    def started(self, worker: str, episode_id: int) -> Optional[EpisodeSpec]:
+    def started(self, worker: str, episode_id: int, horizon: Optional[int] = None) -> Optional[EpisodeSpec]:
         """A START event: the spec of the assignment it starts (what came of an earlier run of
-        it is forgotten), or None for an event of a superseded run."""
+        it is forgotten), or None for an event of a superseded run, or of an episode (of
+        ``horizon``, when given) that this learner did not assign."""
+        if self._foreign(worker, episode_id, "START", horizon):
+            return None
         spec = self.dispatch.started(worker, episode_id)
         if spec is not None:
             self.assembler.forget(worker, episode_id)
@@ -79,6 +98,9 @@ class EpisodeIntake:
     def ended(self, worker: str, episode_id: int, steps: int, terminal: bool, aborted: bool,
               reason: str, now: float) -> bool:
         """An END or ABORT event; True if it ended the worker's assignment in flight."""
+        self._now = max(self._now, now)
+        if self._foreign(worker, episode_id, "end event"):
+            return False
         if not self.dispatch.ended(worker, episode_id, aborted, now):
             return False
         self.assembler.end(worker, episode_id, steps, terminal, aborted, reason, now)
@@ -98,6 +120,9 @@ class EpisodeIntake:
         """Every episode that is complete (and acknowledged) to the learner; every one that
         cannot be used back to the dispatcher."""
         out = Collected()
+        self._now = max(self._now, now)
+        out.warnings.extend(self.notes)
+        self.notes.clear()
         for worker, ep in self.assembler.poll(now):
             out.assembled.append((worker, ep))
             self.dispatch.complete(ep.episode_id)

@@ -7,7 +7,7 @@ import math
 import os
 import signal
 import sys
-from typing import Any, Callable, Iterable, List, Optional, Sequence
+from typing import Any, Callable, Iterable, List, Optional, Sequence, Tuple
 
 import rclpy
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
@@ -16,6 +16,8 @@ from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import (QoSDurabilityPolicy, QoSHistoryPolicy, QoSLivelinessPolicy, QoSProfile,
                        QoSReliabilityPolicy, qos_profile_sensor_data)
+
+from mcem_ros.control.source import UNKNOWN, gid_bytes
 
 #: commands, rewards, events: reliable, modest depth
 QOS_RELIABLE = QoSProfile(depth=50, reliability=QoSReliabilityPolicy.RELIABLE,
@@ -242,6 +244,54 @@ def qos_events(node: Node, topic: str, qos: QoSProfile, publisher: bool,
     if publisher:
         return PublisherEventCallbacks(incompatible_qos=report)
     return SubscriptionEventCallbacks(incompatible_qos=report)
+
+
+class TakenSubscription:
+    """A subscription whose messages :meth:`take` returns with their message info (the
+    publisher's GID), called from a timer of the node: rclpy's events executor cannot give a
+    callback the message info, so no executor serves this subscription.
+
+    ``restore()`` before the node is destroyed, so that ``destroy_node`` destroys it too."""
+
+    def __init__(self, node: Node, sub: Any) -> None:
+        self.node, self.sub = node, sub
+        node._subscriptions.remove(sub)  # served by take(), not by the executor
+        self.topic: str = sub.topic_name
+
+    @classmethod
+    def create(cls, node: Node, msg_type: Any, topic: str, qos: QoSProfile, raw: bool = False) -> "TakenSubscription":
+        """A new subscription (:func:`subscription`) served by :meth:`take`."""
+        return cls(node, subscription(node, msg_type, topic, lambda _m: None, qos, raw=raw))
+
+    def take(self, limit: int = 1000) -> List[Tuple[Any, Any]]:
+        """Up to ``limit`` (message, message info) waiting in the subscription, oldest first."""
+        out: List[Tuple[Any, Any]] = []
+        sub = self.sub
+        for _ in range(limit):
+            try:
+                with sub.handle:
+                    taken = sub.handle.take_message(sub.msg_type, sub.raw)
+            except Exception:  # destroyed, or the context shut down
+                break
+            if taken is None:
+                break
+            out.append((taken[0], taken[1] if isinstance(taken[1], dict) else {}))
+        return out
+
+    def restore(self) -> None:
+        if self.sub not in self.node._subscriptions:
+            self.node._subscriptions.append(self.sub)
+
+
+def topic_publishers(node: Node, topic: str) -> List[Tuple[str, bytes]]:
+    """(fully qualified node name, endpoint GID) of each publisher of ``topic`` on the graph
+    (:data:`mcem_ros.control.source.UNKNOWN` for a node whose name is not known yet)."""
+    out = []
+    for i in node.get_publishers_info_by_topic(topic):
+        name = i.node_name
+        fq = UNKNOWN if not name or name == UNKNOWN else f"{i.node_namespace.rstrip('/')}/{name}"
+        out.append((fq, gid_bytes(i.endpoint_gid)))
+    return out
 
 
 def publisher(node: Node, msg_type: Any, topic: str, qos: QoSProfile) -> Any:

@@ -26,17 +26,20 @@ from std_msgs.msg import Bool
 from mcem_msgs.msg import CommandVector, EpisodeEvent, PolicyParams, StateVector, Step
 from mcem_msgs.srv import ResetEpisode
 from mcem_ros.control.runner import EpisodeRunner
+from mcem_ros.control.source import LearnerSource, Publisher
 from mcem_ros.interfaces.msgs import (command_to_bytes, event_to_msg, policy_from_msg, reset_answer_from_msg,
                                       stamp_ns, state_from_bytes, step_to_bytes)
 from mcem_ros.nodes.common import (QOS_ASSIGNMENTS, QOS_LATCHED, QOS_RELIABLE, QOS_STEPS_OUT, ParameterError,
                                    declare, declare_settings, declare_task, publisher, settings_values,
-                                   state_qos, subscription)
+                                   TakenSubscription, state_qos, subscription, topic_publishers)
 from mcem_ros.core.runscope import check_run_id
 from mcem_ros.control.supervisor import (IDLE, Command, EpisodeSupervisor, Event, Later, Log, PublishStep,
                                          SafeCommand, SendReset)
 from mcem_ros.learning.settings import box_settings
 from mcem_ros.learning.tasks import as_vector, format_blocks, make_policy, parse_blocks
 
+#: assignments are taken this often [s]
+POLICY_POLL = 0.02
 #: timer ticks kept for timing measurements
 TICKS_KEPT = 1 << 16
 #: with gc 'episodes': a full collection at every this many episode boundaries
@@ -90,6 +93,13 @@ class Controller(Node):
             check_run_id(run_id)
         except ValueError as exc:
             raise ParameterError(f"controller: parameter {exc}") from exc
+        learner = declare(self, "learner", "/learner", "fully qualified name of the node whose "
+                          "`policy` assignments this controller runs (mcem run: its learner); "
+                          "'' = any publisher's (no check)")
+        try:
+            self.source: LearnerSource[PolicyParams] = LearnerSource(learner, "policy")
+        except ValueError as exc:
+            raise ParameterError(f"controller: parameter {exc}") from exc
         deploy = declare(self, "deploy", False, "run the fixed `theta` (sigma 0) without a "
                          "learner; false = wait for `policy` assignments")
         theta = declare(self, "theta", [0.0] * self.policy.n_theta, "theta for deploy mode")
@@ -141,7 +151,9 @@ class Controller(Node):
         self.cmd_pub = publisher(self, CommandVector, "command", QOS_RELIABLE)
         self.step_pub = publisher(self, Step, "steps", QOS_STEPS_OUT)
         self.event_pub = publisher(self, EpisodeEvent, "episode", QOS_STEPS_OUT)
-        subscription(self, PolicyParams, "policy", self.on_policy, QOS_ASSIGNMENTS)
+        #: assignments are taken with their publisher's GID (LearnerSource) by a timer of their own
+        self.policy_sub = TakenSubscription.create(self, PolicyParams, "policy", QOS_ASSIGNMENTS)
+        self.create_timer(POLICY_POLL, self.poll_policy)
         # states arrive as bytes, read by the fast CDR path of mcem_ros.interfaces.msgs
         subscription(self, StateVector, "state", self.on_state, state_qos(qos), raw=True)
         subscription(self, Bool, "estop", self.on_estop, QOS_LATCHED)
@@ -171,10 +183,24 @@ class Controller(Node):
         return self.sup.last_theta
 
     # -- inputs -----------------------------------------------------------------------------
-    def on_policy(self, msg: PolicyParams) -> None:
-        self.apply(self.sup.on_assignment(policy_from_msg(msg), stamp_ns(msg.header.stamp),
-                                          time.monotonic(), run_id=msg.run_id,
-                                          block_sizes=msg.block_sizes))
+    def poll_policy(self) -> None:
+        """Assignments, run only when the run's learner published them (LearnerSource)."""
+        for msg, info in self.policy_sub.take(100):
+            self._assign(*self.source.offer(info.get("publisher_gid"), msg, time.monotonic(),
+                                            self._policy_publishers))
+        if self.source.held:
+            self._assign(*self.source.poll(time.monotonic(), self._policy_publishers))
+
+    def _policy_publishers(self) -> List[Publisher]:
+        return topic_publishers(self, self.policy_sub.topic)
+
+    def _assign(self, taken: List[PolicyParams], lines: List[str]) -> None:
+        for line in lines:
+            self.get_logger().warning(line)
+        for msg in taken:
+            self.apply(self.sup.on_assignment(policy_from_msg(msg), stamp_ns(msg.header.stamp),
+                                              time.monotonic(), run_id=msg.run_id,
+                                              block_sizes=msg.block_sizes))
 
     def on_state(self, data: bytes) -> None:
         self.apply(self.sup.on_state(state_from_bytes(data), time.monotonic()))
@@ -299,11 +325,16 @@ class Controller(Node):
         return self.ticks[idx]
 
     def destroy_node(self) -> None:
+        if hasattr(self, "policy_sub"):
+            self.policy_sub.restore()
         if not hasattr(self, "sup"):  # construction failed (e.g. a bad parameter)
             super().destroy_node()
             return
         if self.gc_mode == "episodes":
             gc.enable()
+        if self.source.refused:
+            self.get_logger().warning(f"policies refused: {self.source.refused} not published by "
+                                      f"the run's learner {self.source.learner}")
         if self.sup.rejections:
             self.get_logger().warning("policies rejected: " + ", ".join(
                 f"{n} {kind}" for kind, n in sorted(self.sup.rejections.items())))

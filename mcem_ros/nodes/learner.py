@@ -153,7 +153,7 @@ class LearnerNode(Node):
         if not self.scope.accepts(m.run_id, "episode event"):
             return
         if m.event == EpisodeEvent.START:
-            self.intake.started(worker, m.episode_id)
+            self.intake.started(worker, m.episode_id, m.horizon)
         elif self.intake.ended(worker, m.episode_id, m.steps, m.terminal, m.event == EpisodeEvent.ABORT,
                                m.reason, time.monotonic()):
             self.collect()

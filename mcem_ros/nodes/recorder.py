@@ -25,6 +25,7 @@ handler interrupted the write), it closes the bag as soon as that write has fini
 from __future__ import annotations
 
 import threading
+from functools import partial
 import time
 from pathlib import Path
 from typing import Any, Callable, Dict, List, Optional, Tuple
@@ -42,10 +43,11 @@ from mcem_ros.bag.errors import BagExistsError
 from mcem_ros.bag.writer import COMPRESSIONS, BagWriter
 from mcem_ros.control.assembly import StepRecord
 from mcem_ros.control.recorded import RecordedEpisodes
+from mcem_ros.control.source import LearnerSource, check_learner_name
 from mcem_ros.interfaces.cdr import peek_run_id
 from mcem_ros.interfaces.msgs import message_from_bytes, policy_from_msg, reward_from_bytes, step_from_bytes
 from mcem_ros.nodes.common import (QOS_STEPS, QOS_STEPS_OUT, ParameterError, declare, declare_run_scope,
-                                   publisher, qos_events, run_node)
+                                   publisher, qos_events, run_node, topic_publishers, TakenSubscription)
 
 DEFAULT_TOPICS = ("state", "command", "steps", "reward", "episode", "policy", "assignments", "stats",
                   "imu", "joint_states")
@@ -53,6 +55,12 @@ DEFAULT_TOPICS = ("state", "command", "steps", "reward", "episode", "policy", "a
 _BEST_EFFORT = {"state", "imu", "joint_states"}
 #: transient_local: the latest policy of a publisher that started earlier is recorded too
 _LATCHED = {"policy"}
+#: the learner's assignments: recorded only from the run's learner (parameter ``learner``)
+ASSIGNMENT_TOPICS = {"policy", "assignments"}
+#: assignments held at most while the graph does not know their publisher yet
+HELD_ASSIGNMENTS = 10000
+#: assignments are taken from their subscriptions this often [s]
+TAKE_PERIOD = 0.05
 #: published by the learner in its own namespace, not per worker: recorded once, unprefixed
 LEARNER_TOPICS = {"stats"}
 
@@ -125,6 +133,17 @@ class Recorder(Node):
         namespaces: List[str] = self.declare_parameter("namespaces", [""], nsd).value or [""]
         bag_dir = declare(self, "bag_dir", "", "new bag folder; empty: bags/<timestamp>")
         declare(self, "task", "", "task of the run (informational)")
+        learner = declare(self, "learner", "/learner", "fully qualified name of the run's learner: "
+                          "`policy` and `assignments` are recorded only from its endpoints "
+                          "('' = from any publisher)")
+        try:
+            check_learner_name(learner)
+        except ValueError as exc:
+            raise ParameterError(f"recorder: parameter {exc}") from None
+        self.learner = learner
+        #: topic -> who may publish it (policy, assignments: only the run's learner)
+        self.sources: Dict[str, LearnerSource[bytes]] = {}
+        self.taken: Dict[str, TakenSubscription] = {}  #: assignment topic -> its subscription
         self.scope = declare_run_scope(self, "record only this run's mcem_msgs messages ('' = "
                          "every run; bags keep runs apart by the run id of each message)")
         chunk_kib = declare(self, "chunk_kib", 128, "MCAP chunk size in KiB", lo=4, hi=1024)
@@ -170,6 +189,8 @@ class Recorder(Node):
             if _join(worker, "episode") in self.topics and worker not in self._acks:
                 self._acks[worker] = publisher(self, EpisodeEvent, _join(worker, "recorded"), QOS_STEPS_OUT)
         self._timer = self.create_timer(min(float(period), 0.5), self._flush_if_due)
+        if self.taken:
+            self.create_timer(TAKE_PERIOD, self._take_assignments)
         self.get_logger().info(f"recording {len(self.topics)} topics to {path} "
                                f"({compression} chunks of {chunk_kib} KiB)")
 
@@ -182,8 +203,10 @@ class Recorder(Node):
                 self._volatile.append(topic)
                 return True
             return False
-        return self.create_subscription(python_class(msgtype), topic, self._callback(topic, msgtype), qos,
-                                        raw=True, event_callbacks=qos_events(self, topic, qos, False, volatile))
+        sub = self.create_subscription(python_class(msgtype), topic, self._callback(topic, msgtype), qos,
+                                       raw=True, event_callbacks=qos_events(self, topic, qos, False, volatile))
+        self._judged(sub, topic)
+        return sub
 
     def _without_backlog(self) -> None:
         """Subscribe again, volatile, each backlog topic that a volatile publisher could not match
@@ -194,6 +217,8 @@ class Recorder(Node):
                 if name == topic and sub.qos_profile.durability == QoSDurabilityPolicy.TRANSIENT_LOCAL:
                     self.get_logger().warning(f"{topic}: a publisher is volatile; recording it without "
                                               "the publishers' backlog")
+                    if topic in self.taken:
+                        self.taken.pop(topic).restore()
                     self._subs[k] = (self._subscribe(topic, msgtype, QOS_STEPS), topic, msgtype)
                     self.destroy_subscription(sub)
 
@@ -202,6 +227,31 @@ class Recorder(Node):
         def cb(data: bytes) -> None:
             self._write(topic, msgtype, data)
         return cb
+
+    def _judged(self, sub: Subscription, topic: str) -> None:
+        """``sub`` (an assignment topic) is taken by :meth:`_take_assignments`, with each
+        message's publisher, which must be the run's learner (:class:`LearnerSource`)."""
+        if not self.learner or topic.rpartition("/")[2] not in ASSIGNMENT_TOPICS:
+            return
+        self.taken[topic] = TakenSubscription(self, sub)
+        self.sources.setdefault(topic, LearnerSource(self.learner, topic, keep=HELD_ASSIGNMENTS))
+
+    def _take_assignments(self) -> None:
+        """The assignments waiting in their subscriptions, and those held until the graph knows
+        their publisher: recorded when the run's learner published them."""
+        for topic, taken in list(self.taken.items()):
+            source, graph = self.sources[topic], partial(topic_publishers, self, topic)
+            for data, info in taken.take():
+                self._taken(topic, source.offer(info.get("publisher_gid"), data, time.monotonic(), graph))
+            if source.held:
+                self._taken(topic, source.poll(time.monotonic(), graph))
+
+    def _taken(self, topic: str, judged: Tuple[List[bytes], List[str]]) -> None:
+        taken, lines = judged
+        for line in lines:
+            self.get_logger().warning(line)
+        for data in taken:
+            self._write(topic, self.topics[topic], data)
 
     def _write(self, topic: str, msgtype: str, data: bytes) -> None:
         """Write one message (log time: now); a close() requested meanwhile runs right after.
@@ -291,10 +341,22 @@ class Recorder(Node):
                     break
                 if taken is None:
                     break
-                if self._of_this_run(topic, msgtype, taken[0]):
-                    self.writer.write(topic, msgtype, taken[0], time.time_ns())
-                    n += 1
+                datas = [taken[0]]
+                source = self.sources.get(topic)
+                if source is not None:  # an assignment: only the run's learner's
+                    info = taken[1] if isinstance(taken[1], dict) else {}
+                    datas, _ = source.offer(info.get("publisher_gid"), taken[0], time.monotonic(),
+                                            partial(topic_publishers, self, topic))
+                for data in datas:
+                    if self._of_this_run(topic, msgtype, data):
+                        self.writer.write(topic, msgtype, data, time.time_ns())
+                        n += 1
         return n
+
+    def destroy_node(self) -> None:
+        for taken in getattr(self, "taken", {}).values():
+            taken.restore()
+        super().destroy_node()
 
     @property
     def counts(self) -> Dict[str, int]:

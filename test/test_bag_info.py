@@ -79,3 +79,46 @@ def test_cli_bag_info(tmp_path, capsys):
     assert json.loads(capsys.readouterr().out)["episodes"] == 9
     args = parser.parse_args(["bag", "info", str(tmp_path / "missing")])
     assert args.func(args) == 2 and "does not exist" in capsys.readouterr().err
+
+
+def test_a_run_bag_folder_whose_first_segment_is_empty_gives_every_episode(tmp_path, capsys):
+    """A resumed run whose first start recorded nothing: segment 000 is skipped with a line,
+    bag info and offline read segment 001 (a bag named on its own that is empty still fails)."""
+    import pytest
+    from mcem_ros.bag.errors import EmptyBagError
+    from mcem_ros.bag.reconstruct import reconstruct
+    root = tmp_path / "run_abc"
+    with BagWriter(root / "000"):
+        pass
+    _bag(root / "001")
+    info = bag_info(root)
+    assert info["episodes"] == 9 and len(info["empty_segments"]) == 1
+    assert "000 holds no complete message: segment skipped" in format_bag_info(info)
+    assert len(reconstruct(root).episodes) == 9
+    with pytest.raises(EmptyBagError, match="holds no complete message"):
+        bag_info(root / "000")
+    with BagWriter(tmp_path / "none" / "000"):
+        pass
+    with pytest.raises(EmptyBagError, match="none of its 1 segment"):
+        reconstruct(tmp_path / "none")
+    from conftest import REPO
+    cfg = REPO / "config" / "mdp2d.yaml"
+    parser = argparse.ArgumentParser()
+    add_commands(parser.add_subparsers(dest="command"))
+    args = parser.parse_args(["offline", str(root), "--config", str(cfg), "--out", str(tmp_path / "t.yaml")])
+    assert args.func(args) == 0, capsys.readouterr().err
+    assert "9 complete" in capsys.readouterr().out
+
+
+def test_a_segment_file_that_metadata_lists_but_that_is_missing_is_no_complete_bag(tmp_path):
+    import yaml
+    _bag(tmp_path / "b")
+    meta = tmp_path / "b" / "metadata.yaml"
+    doc = yaml.safe_load(meta.read_text())
+    doc["rosbag2_bagfile_information"]["relative_file_paths"].append("b_1.mcap")
+    meta.write_text(yaml.safe_dump(doc))
+    info = bag_info(tmp_path / "b")
+    assert info["bags"][0]["missing"] == ["b_1.mcap"] and info["bags"][0]["metadata_counts_match"] is False
+    text = format_bag_info(info)
+    assert "complete, " not in text and "INCOMPLETE (1 file(s) that metadata.yaml lists are missing)" in text
+    assert "metadata.yaml lists b_1.mcap, which is missing" in text

@@ -164,3 +164,40 @@ def test_run_ids_are_checked_where_they_enter(tmp_path):
     follower = RunScope("", adopt=True)
     assert not follower.accepts("x;y") and follower.own == "" and follower.accepts("ok")
     assert len(said) == 1 and "invalid run id" in said[0]
+
+
+def test_a_moved_run_folder_resumes_into_its_own_bag_folder_and_keeps_every_segment(tmp_path):
+    """run.json names the run's bag folder (absolute) and its segments; a run folder moved
+    elsewhere resumes into that folder, run.json keeps every segment, and the relinked `bag`
+    shows every episode; with the bag folder gone too, the run folder's old link still finds it."""
+    import json
+    from bag_helpers import synthetic_episodes
+    from mcem_ros.app import runfolder
+    from mcem_ros.app.run import RunOptions
+    from mcem_ros.bag.export import write_episodes
+    from mcem_ros.bag.info import bag_info
+    from test_stack import _args
+    first = RunOptions.from_args(_args(tmp_path / "a" / "run", bags=str(tmp_path / "bags")))
+    root = first.bag_root
+    write_episodes(root / "000", synthetic_episodes(4, seed=1), run_id=first.run_id)
+    runfolder.write_run(first.out, {"run_id": first.run_id, "task": "mdp2d", "config": str(first.config),
+                                    "cfg": first.cfg, "sets": [], "iterations": 3, "workers": [""],
+                                    "bags": str(first.bags), "bag_folder": str(root.resolve()),
+                                    "segments": [str((root / "000").resolve())]})
+    runfolder.link_bags(first.out, root)
+    moved = tmp_path / "b" / "moved"
+    moved.parent.mkdir()
+    first.out.rename(moved)
+    resume = _args(None, config=None, resume=str(moved), iterations=None, no_bag=False, bags=None)
+    opts = RunOptions.from_args(resume)
+    assert opts.bag_root.resolve() == root.resolve()
+    assert runfolder.run_segments(opts.bag_root, opts.previous_segments) == [(root / "000").resolve()]
+    write_episodes(runfolder.next_segment(opts.bag_root), synthetic_episodes(3, seed=2, first_id=4),
+                   run_id=first.run_id)
+    runfolder.link_bags(moved, opts.bag_root)
+    assert bag_info(moved / "bag")["episodes"] == 7
+    # run.json that names a bag folder which is not there: the run folder's link is followed
+    doc = json.loads((moved / "run.json").read_text())
+    doc["bag_folder"] = "nowhere/else"
+    (moved / "run.json").write_text(json.dumps(doc))
+    assert RunOptions.from_args(resume).bag_root.resolve() == root.resolve()

@@ -88,6 +88,8 @@ class RunOptions:
     remap: Dict[str, str] = field(default_factory=dict)  #: contract name -> the driver's name
     driver_timeout: float = 60.0  #: external: how long to wait for the driver [s]
     robot: Optional[RobotSpec] = None  #: the validated robot fields of the config
+    bag_folder: Optional[Path] = None  #: a resumed run's bag folder (None: from bags, out, run id)
+    previous_segments: List[str] = field(default_factory=list)  #: run.json's segments (a resume)
 
     @classmethod
     def from_args(cls, args: Any) -> "RunOptions":
@@ -162,6 +164,10 @@ class RunOptions:
                    run_id=doc["run_id"], bags=Path(doc.get("bags", bags)) if not getattr(args, "bags", None)
                    else bags, resume=True, sets=list(doc.get("sets", [])), done_before=done,
                    results=results, live=getattr(args, "live", None) or "")
+        if not getattr(args, "bags", None):  # the run's own bag folder, also after a move
+            opts.bag_folder = runfolder.resumed_bag_root(out, doc)
+        segs = doc.get("segments")
+        opts.previous_segments = [s for s in segs if isinstance(s, str)] if isinstance(segs, list) else []
         opts.check()
         return opts
 
@@ -268,6 +274,8 @@ class RunOptions:
 
     @property
     def bag_root(self) -> Path:
+        if self.bag_folder is not None:
+            return self.bag_folder
         return runfolder.bag_root(self.bags, self.out, self.run_id)
 
     def plan(self) -> List[NodePlan]:
@@ -542,15 +550,15 @@ def _run_locked(opts: RunOptions, evaluator: Evaluator, value0: Optional[float],
     meta: Dict[str, Any] = {"task": opts.task, "config": str(opts.config), "run_id": opts.run_id,
                             "workers": opts.workers}
     meta["value_theta0"] = old.get("value_theta0") if opts.resume else value0
-    segs = runfolder.segments(opts.bag_root) if opts.record or opts.resume else []
+    segs = runfolder.run_segments(opts.bag_root, opts.previous_segments) if opts.record or opts.resume else []
     if opts.record:
         opts.segment = runfolder.next_segment(opts.bag_root)
         segs.append(opts.segment)
     runfolder.write_run(opts.out, {
         "run_id": opts.run_id, "task": opts.task, "config": str(opts.config), "cfg": opts.cfg,
         "sets": opts.sets, "iterations": opts.iterations, "workers": opts.workers,
-        "bags": str(opts.bags), "bag_folder": str(opts.bag_root),
-        "segments": [str(s) for s in segs]})
+        "bags": str(opts.bags), "bag_folder": str(opts.bag_root.resolve()),
+        "segments": [str(s.resolve()) for s in segs]})
     if opts.record:
         start.made_folders(opts.bag_root)
         runfolder.link_bags(opts.out, opts.bag_root)

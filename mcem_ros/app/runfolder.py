@@ -269,6 +269,32 @@ def segments(root: Path) -> List[Path]:
     return sorted(p for p in root.iterdir() if p.is_dir() and p.name.isdigit())
 
 
+def resumed_bag_root(out: Path, doc: Dict[str, Any]) -> Optional[Path]:
+    """Where a resumed run's bags are: the bag folder run.json names, else the one the run
+    folder's ``bag`` link points to (a moved run folder keeps its bags there), if it exists
+    (None: neither exists; the run records into a new bag folder)."""
+    named = doc.get("bag_folder")
+    if isinstance(named, str) and named and Path(named).is_dir():
+        return Path(named)
+    link = out / "bag"
+    if link.is_symlink() and link.resolve().is_dir():
+        return link.resolve()
+    return None
+
+
+def run_segments(root: Path, previous: Any = ()) -> List[Path]:
+    """Every recorded segment of a run: those run.json listed before (``previous``) that still
+    exist, and those under ``root``, in order, each once."""
+    out: List[Path] = []
+    seen = set()
+    for p in [Path(x) for x in (previous if isinstance(previous, list) else []) if isinstance(x, str)] + segments(root):
+        key = p.resolve()
+        if p.is_dir() and key not in seen:
+            seen.add(key)
+            out.append(p)
+    return out
+
+
 def link_bags(out: Path, root: Path) -> None:
     """``out/bag`` -> the run's bag folder (relative when possible)."""
     link = out / "bag"

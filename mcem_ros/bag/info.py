@@ -6,9 +6,8 @@ from typing import Any, Dict, List, Optional, Sequence
 
 import numpy as np
 
-from mcem_ros.bag.reader import Bag, bag_metadata, check_schemas, decode, open_bag, split_topic
-from mcem_ros.bag.reconstruct import (EPISODE_TOPICS, choose_run, expand_bags, reconstruct_bags,
-                                      runs_in_bag)
+from mcem_ros.bag.reader import Bag, bag_metadata, check_schemas, decode, split_topic
+from mcem_ros.bag.reconstruct import EPISODE_TOPICS, choose_run, open_bags, reconstruct_bags, runs_in_bag
 from mcem_ros.bag.types import TOPIC_TYPES
 
 
@@ -26,10 +25,11 @@ def _bag_entry(bag: Bag) -> Dict[str, Any]:
         "path": str(bag.path),
         "files": [str(f.path) for f in bag.files],
         "truncated": bag.truncated,
+        "missing": list(bag.missing),
         "damaged": bag.damaged,
         "metadata_yaml": bool(meta),
         "metadata_counts_match": (None if not meta
-                                  else meta == {t: i.count for t, i in topics.items()}),
+                                  else not bag.missing and meta == {t: i.count for t, i in topics.items()}),
     }
 
 
@@ -43,7 +43,7 @@ def bag_info(paths: Sequence[Path | str] | Path | str, run: Optional[str] = None
         paths = [paths]
     if not paths:
         raise ValueError("paths: at least one bag is required")
-    bags = [open_bag(p) for p in expand_bags(paths)]
+    bags, empty = open_bags(paths)
     topics: Dict[str, Dict[str, Any]] = {}
     for bag in bags:
         check_schemas(bag, TOPIC_TYPES)
@@ -97,6 +97,7 @@ def bag_info(paths: Sequence[Path | str] | Path | str, run: Optional[str] = None
         counts[s.kind.value] = counts.get(s.kind.value, 0) + 1
     return {
         "bags": [_bag_entry(b) for b in bags],
+        "empty_segments": empty,
         "messages": sum(t["count"] for t in topics.values()),
         "topics": dict(sorted(topics.items())),
         "workers": sorted({e.worker for e in episodes}),
@@ -122,10 +123,13 @@ def format_bag_info(info: Dict[str, Any]) -> str:
     lines: List[str] = []
     for b in info["bags"]:
         state = "TRUNCATED (no footer; complete chunks read)" if b["truncated"] else "complete"
+        if b.get("missing"):
+            state = f"INCOMPLETE ({len(b['missing'])} file(s) that metadata.yaml lists are missing)"
         meta = {None: "no metadata.yaml", True: "metadata.yaml counts match",
                 False: "metadata.yaml counts DIFFER"}[b["metadata_counts_match"]]
         lines.append(f"bag {b['path']}: {state}, {meta}")
         lines.extend(f"  {line}" for line in b["damaged"])
+    lines.extend(info.get("empty_segments", []))
     lines.append(f"messages: {info['messages']}")
     lines.append("topics:")
     width = max((len(t) for t in info["topics"]), default=0)

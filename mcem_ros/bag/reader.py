@@ -155,6 +155,16 @@ def mcap_files(path: Path | str) -> List[Path]:
     return files
 
 
+def missing_files(path: Path | str) -> List[str]:
+    """The files a bag folder's metadata.yaml lists that are not there (a segment file lost:
+    the bag is incomplete, whatever the files that are there hold)."""
+    p = Path(path)
+    if not p.is_dir():
+        return []
+    names = bag_metadata(p).get("relative_file_paths", [])
+    return [n for n in names if isinstance(n, str) and not os.path.lexists(p / n)] if isinstance(names, list) else []
+
+
 def read_mcap(path: Path) -> McapFile:
     """Read one .mcap file (a regular file: nothing else is opened, so nothing can hang)."""
     fd = os.open(path, os.O_RDONLY | os.O_NONBLOCK)
@@ -532,6 +542,7 @@ class Bag:
 
     path: Path
     files: List[McapFile]
+    missing: List[str] = field(default_factory=list)  #: files metadata.yaml lists that are not there
 
     @property
     def truncated(self) -> bool:
@@ -540,8 +551,10 @@ class Bag:
 
     @property
     def damaged(self) -> List[str]:
-        """One line per damaged chunk or record that was skipped, over all files."""
-        return [line for f in self.files for line in f.damaged]
+        """One line per damaged chunk or record that was skipped, over all files, and per file
+        that metadata.yaml lists but that is missing."""
+        return ([f"{self.path}: metadata.yaml lists {name}, which is missing: its messages are lost"
+                 for name in self.missing] + [line for f in self.files for line in f.damaged])
 
     @property
     def topics(self) -> Dict[str, TopicInfo]:
@@ -572,7 +585,7 @@ class Bag:
 def open_bag(path: Path | str) -> Bag:
     """Read a bag folder (or a single .mcap file); EmptyBagError when it holds no message."""
     files = [read_mcap(p) for p in mcap_files(path)]
-    bag = Bag(path=Path(path), files=files)
+    bag = Bag(path=Path(path), files=files, missing=missing_files(path))
     if not any(f.messages for f in files):
         raise EmptyBagError(f"bag {path} holds no complete message")
     return bag

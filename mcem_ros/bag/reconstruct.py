@@ -24,7 +24,7 @@ from mcem_ros.core.episode import EpisodeSpec
 from mcem_ros.core.episode import Episode
 from mcem_ros.interfaces.msgs import policy_from_msg, reward_from_bytes, step_from_bytes
 from mcem_ros.interfaces.cdr import peek_run_id
-from mcem_ros.bag.errors import MixedRunsError
+from mcem_ros.bag.errors import EmptyBagError, MixedRunsError
 from mcem_ros.bag.reader import Bag, BagMessage, check_schemas, decode, open_bag, require_topics, split_topic
 from mcem_ros.bag.types import TOPIC_TYPES
 
@@ -89,17 +89,39 @@ def runs_in_bag(bag: Bag) -> Dict[str, int]:
     return dict(counts)
 
 
-def expand_bags(paths: Sequence[Path | str]) -> List[Path]:
-    """Bag paths with each run bag folder of `mcem run` (segments 000, 001, ...) expanded."""
-    out: List[Path] = []
+def _expanded(paths: Sequence[Path | str]) -> List[Tuple[Path, Optional[Path]]]:
+    """(bag path, the run bag folder it is a segment of, or None when named itself)."""
+    out: List[Tuple[Path, Optional[Path]]] = []
     for p in map(Path, paths):
         if p.is_dir() and not (p / "metadata.yaml").exists() and not any(p.glob("*.mcap")):
             segs = sorted(s for s in p.iterdir() if s.is_dir() and s.name.isdigit())
             if segs:
-                out.extend(segs)
+                out.extend((s, p) for s in segs)
                 continue
-        out.append(p)
+        out.append((p, None))
     return out
+
+
+def open_bags(paths: Sequence[Path | str]) -> Tuple[List[Bag], List[str]]:
+    """The bags of ``paths`` (run bag folders expanded to their segments), and one line per
+    segment that holds no message (a start of the run that recorded nothing), which is
+    skipped. A bag named itself that is empty, or a run bag folder whose segments all are,
+    is an EmptyBagError."""
+    bags: List[Bag] = []
+    notes: List[str] = []
+    empty: Dict[Path, int] = {}
+    for path, folder in _expanded(paths):
+        try:
+            bags.append(open_bag(path))
+        except EmptyBagError as err:
+            if folder is None:
+                raise
+            notes.append(f"{err}: segment skipped")
+            empty[folder] = empty.get(folder, 0) + 1
+    for folder, n in empty.items():
+        if not any(b.path.parent == folder for b in bags):
+            raise EmptyBagError(f"bag folder {folder}: none of its {n} segment(s) holds a complete message")
+    return bags, notes
 
 
 def choose_run(bags: Sequence[Bag], run: Optional[str]) -> str:
@@ -203,9 +225,10 @@ def reconstruct(paths: Sequence[Path | str] | Path | str, run: Optional[str] = N
         paths = [paths]
     if not paths:
         raise ValueError("paths: at least one bag is required")
-    paths = expand_bags(paths)
-    bags = [open_bag(p) for p in paths]
-    return reconstruct_bags(bags, choose_run(bags, run))
+    bags, notes = open_bags(paths)
+    rec = reconstruct_bags(bags, choose_run(bags, run))
+    rec.damaged[:0] = notes
+    return rec
 
 
 def reconstruct_bags(bags: Sequence[Bag], run: str) -> Reconstruction:

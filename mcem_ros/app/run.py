@@ -151,6 +151,7 @@ class RunOptions:
                               f"continues with its own settings (allowed: --iterations, --workers, "
                               f"--processes, --executor, --bags, --no-bag, --quiet)")
         doc = runfolder.read_run(out)
+        runfolder.check_checkpoint_kept(out)
         cfg = doc["cfg"]
         run = node_params(cfg, RUN_SECTION)
         done, results = runfolder.checkpoint_results(out)

@@ -208,6 +208,18 @@ def read_rows(path: Path) -> List[Dict[str, Any]]:
     return list(read_stats(path).get("iterations", []))
 
 
+def check_checkpoint_kept(path: Path) -> None:
+    """ValueError naming the missing file when a run folder whose run has learned (stats.json
+    rows, theta.yaml) lacks its checkpoint: a resume would start over and lose them."""
+    if (path / CHECKPOINT).exists():
+        return
+    rows = read_stats(path).get("iterations", [])
+    if rows or (path / "theta.yaml").exists():
+        what = f"{len(rows)} iteration(s) in stats.json" if rows else "a theta.yaml"
+        raise ValueError(f"--resume {path}: {path / CHECKPOINT} is missing, but the run has {what}; "
+                         f"put the checkpoint back, or start a new run (mcem run CONFIG --out NEW)")
+
+
 def checkpoint_results(path: Path) -> Tuple[int, Optional[List[IterationResult]]]:
     """The iterations a run folder's checkpoint holds (0 without one: nothing was learned) and
     their results (None from a checkpoint that keeps none); ValueError when it is damaged."""

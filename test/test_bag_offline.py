@@ -181,3 +181,24 @@ def test_offline_keeps_theta_in_the_box_the_controllers_accept(config, tmp_path,
     assert _cli(["offline", str(bag), "--config", str(boxed), "--out", str(out), "--force"]) == 2
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "controller.theta_bounds = [-1.0, 1.0] and learner.theta_bounds" in err
+
+
+@pytest.mark.parametrize("box", [None, [-1.0, 1.0]], ids=["default box", "config box"])
+def test_theta_best_of_a_start_outside_the_box_is_written_clipped(config, tmp_path, capsys, box):
+    """`--theta [500]` starts outside the box: FILE.yaml and FILE_best.yaml (which may name
+    the start itself as the best) both hold thetas inside it, with the default box and with a
+    config's tighter one."""
+    from mcem_ros.bag.offline import best_path
+    cfg = yaml.safe_load(config.read_text())
+    if box is not None:
+        cfg["controller"] = {"ros__parameters": {"theta_bounds": box}}
+    boxed = tmp_path / "boxed.yaml"
+    boxed.write_text(yaml.safe_dump(cfg))
+    bounds = settings_from_config(boxed, 1).learner.bounds
+    bag = write_episodes(tmp_path / "b", bandit(500, 0.5, 1.0, seed=4))
+    out = tmp_path / "theta.yaml"
+    assert _cli(["offline", str(bag), "--config", str(boxed), "--theta", "[500]", "--out", str(out)]) == 0
+    assert "(theta_best clipped to theta_bounds)" in capsys.readouterr().out
+    for f in (out, best_path(out)):
+        t = load_theta(f)
+        assert bounds.low[0] <= t[0] <= bounds.high[0], (f.name, t)

@@ -2,7 +2,6 @@
 changes no file. The cases of test_cli_errors.py that need no subprocess."""
 from __future__ import annotations
 
-import json
 from pathlib import Path
 from typing import Dict, List, Tuple
 

@@ -97,7 +97,8 @@ def run_offline(args: argparse.Namespace) -> int:
     except (ValueError, OSError, yaml.YAMLError) as err:
         print(f"error: {one_line(err)}", file=sys.stderr)
         return 2
-    print(f"wrote {out}" + (f" and {best_path(out)} (theta_best)" if its[-1].theta_best is not None else ""))
+    clip = " clipped to theta_bounds" if its[-1].best_clipped else ""
+    print(f"wrote {out}" + (f" and {best_path(out)} (theta_best{clip})" if its[-1].theta_best is not None else ""))
     return 0
 
 

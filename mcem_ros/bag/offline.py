@@ -53,6 +53,7 @@ class OfflineIteration:
     value_estimate: float = float("nan")  #: importance-weighted estimate of theta_old's value
     theta_best: Optional[np.ndarray] = None  #: the best theta so far by that estimate
     clipped: bool = False  #: theta was clipped to the run's theta_bounds / max_theta_step
+    best_clipped: bool = False  #: theta_best (e.g. a --theta start outside them) was clipped to theta_bounds
 
 
 def _section(doc: Any, node: str) -> Dict[str, Any]:
@@ -157,11 +158,15 @@ def offline_updates(episodes: Sequence[Episode], settings: OfflineSettings,
             lr.track_value(usable, iw.episode, theta, k)
             res, _ = lr.em_step(batch, usable, usable, theta, settings.sigma, iw.episode, iw.reward,
                                 adapt_sigma=False)
-        clipped = False
+        clipped = best_clipped = False
+        best = None
         if lr is not None:  # as the learner: never outside the box (sigma is kept)
             th = lr.within_bounds(res.theta, settings.sigma, theta)[0]
             clipped = bool(np.any(th != res.theta))
             res = dataclasses.replace(res, theta=th)
+            # the best so far may be the start: what is written is a theta the controllers accept
+            best = lr.within_bounds(lr.theta_best, settings.sigma, lr.theta_best)[0].copy()
+            best_clipped = bool(np.any(best != lr.theta_best))
         w = self_normalize(iw.log_w)  # trajectory weights, mean 1
         lw = iw.log_w[np.isfinite(iw.log_w)]
         out.append(OfflineIteration(
@@ -170,7 +175,7 @@ def offline_updates(episodes: Sequence[Episode], settings: OfflineSettings,
             log_w_range=float(lw.max() - lw.min()) if lw.size else float("nan"),
             updated=res.updated, reason=res.reason,
             value_estimate=float("nan") if lr is None else lr.value_estimate,
-            theta_best=None if lr is None else lr.theta_best.copy(), clipped=clipped))
+            theta_best=best, clipped=clipped, best_clipped=best_clipped))
         theta = res.theta
         if not res.updated:
             break

@@ -28,19 +28,53 @@ def scratch(tmp_path_factory) -> Path:
                               "cfg": load_config(MDP2D), "sets": [], "iterations": 3, "workers": [""],
                               "bags": str(d / "bags")})
     runfolder.write_stats(run, {}, [{"iteration": k, "theta": [5.0, -1.0], "sigma": [1.0, 1.0]} for k in range(3)])
+    (d / "dupkey.yaml").write_text(MDP2D.read_text().replace("    gamma: 0.95", "    gamma: 0.95\n    gamma: 0.9"))
+    (d / "dupsection.yaml").write_text(MDP2D.read_text() + "learner:\n  ros__parameters:\n    gamma: 0.9\n")
+    (d / "deep.yaml").write_text("learner:\n  ros__parameters:\n    x: " + "[" * 3000 + "]" * 3000 + "\n")
+    (d / "folder").mkdir()
+    from bag_helpers import synthetic_episodes
+    from mcem_ros.bag.export import write_episodes
+    write_episodes(d / "bag", synthetic_episodes(3, seed=1), run_id="runa")
     return d
 
 
 #: (case, argv of `mcem`, text the one line must contain)
+RUN = ["run", str(MDP2D), "--out", "new", "--quiet"]
+OFFLINE = ["offline", "bag", "--config", str(MDP2D), "--out", "t.yaml"]
 CASES: List[Tuple[str, List[str], str]] = [
     ("resume without its checkpoint", ["run", "--resume", "nockpt", "--iterations", "4"],
      "nockpt/checkpoint.npz is missing, but the run has 3 iteration(s) in stats.json"),
+    ("features with an underscore", RUN + ["--set", "learner.features=['0_1']"], "features[0] = '0_1'"),
+    ("features with a sign", RUN + ["--set", "learner.features=['+0 1']"], "features[0] = '+0 1'"),
+    ("sigma all zero, theta0 all zero", RUN + ["--set", "learner.sigma=[0.0]", "--set", "learner.theta0=[0.0, 0.0]"],
+     "learner.sigma = [0.0]: all zero explores nothing"),
+    ("sigma all zero", RUN + ["--set", "learner.sigma=[0, 0]"], "all zero explores nothing"),
+    ("sigma with sigma_relative", RUN + ["--set", "learner.sigma=[1.0]", "--set", "learner.sigma_relative=0.3"],
+     "sigma_relative applies only when sigma is empty"),
+    ("a key given twice", ["run", "dupkey.yaml", "--out", "new"], "key 'gamma' is given twice"),
+    ("a section given twice", ["run", "dupsection.yaml", "--out", "new"], "key 'learner' is given twice"),
+    ("a config nested 3000 deep", ["run", "deep.yaml", "--out", "new"], "nested more than 100 levels deep"),
+    ("a --set nested 3000 deep", RUN + ["--set", "learner.gamma=" + "[" * 3000 + "]" * 3000],
+     "nested more than 100 levels deep"),
+    ("a folder as config", ["run", "folder", "--out", "new"], "config folder: is a folder"),
+    ("/dev/null as config", ["run", "/dev/null", "--out", "new"], "config /dev/null: is not a regular file"),
+    ("offline --theta of booleans", OFFLINE + ["--theta", "[true, false]"],
+     "theta must be a list of finite numbers"),
+    ("offline --theta of strings", OFFLINE + ["--theta", "['1', '2']"], "theta must be a list of finite numbers"),
+]
+#: (case, environment, argv of `mcem`, text the one line must contain)
+ENV_CASES = [
+    (f"ROS_SECURITY_ENABLE={v}", {"ROS_SECURITY_ENABLE": v}, RUN, f"ROS_SECURITY_ENABLE='{v}': rcl turns "
+     "security on only for exactly 'true'") for v in ("TRUE", "1", "True", "yes")
 ]
 
 
-@pytest.mark.parametrize("case,argv,expected", CASES, ids=[c[0] for c in CASES])
-def test_bad_input_is_one_line_and_exit_2(scratch, monkeypatch, capsys, case, argv, expected):
+@pytest.mark.parametrize("case,env,argv,expected", [(c, {}, a, e) for c, a, e in CASES] + ENV_CASES,
+                         ids=[c[0] for c in CASES + ENV_CASES])
+def test_bad_input_is_one_line_and_exit_2(scratch, monkeypatch, capsys, case, env, argv, expected):
     from mcem_ros import cli
+    for k, v in env.items():
+        monkeypatch.setenv(k, v)
     monkeypatch.chdir(scratch)
     monkeypatch.delenv("MCEM_DEBUG", raising=False)
     before = _tree(scratch)
@@ -50,3 +84,21 @@ def test_bad_input_is_one_line_and_exit_2(scratch, monkeypatch, capsys, case, ar
     assert len(err.strip().splitlines()) == 1 and "Traceback" not in err, err
     assert expected in err, err
     assert _tree(scratch) == before, "a file was created or changed"
+
+
+@pytest.mark.parametrize("text,value", [("1e-3", 0.001), ("1e300", 1e300), ("5e0", 5.0), ("-2E+2", -200.0),
+                                        ("1.5e-3", 0.0015), ("3", 3), ("abc1e3", "abc1e3"), ("1e", "1e")])
+def test_numbers_as_people_write_them(text, value):
+    """YAML 1.1 reads an exponent without a dot as a string; every config, --set, --theta and
+    metadata reader takes it as the number it is."""
+    from mcem_ros.core.config import read_yaml
+    got = read_yaml(f"x: [{text}]")["x"][0]
+    assert got == value and type(got) is type(value)
+
+
+def test_sigma_written_with_an_exponent_is_a_number(tmp_path):
+    from mcem_ros.app.run import RunOptions
+    from test_stack import _args
+    opts = RunOptions.from_args(_args(tmp_path / "run", set=["learner.sigma=[1e-3]"]))
+    learner = next(p for p in opts.plan() if p.name == "learner")
+    assert learner.params["sigma"] == [0.001]

@@ -12,6 +12,7 @@ import numpy as np
 import yaml
 
 from mcem_ros.core.checks import check_theta
+from mcem_ros.core.config import read_yaml
 from mcem_ros.core.episode import Episode, EpisodeBatch
 from mcem_ros.learning.importance import episode_importance, self_normalize
 from mcem_ros.learning.mstep import mstep
@@ -112,7 +113,7 @@ def load_theta(source: Path | str) -> List[float]:
     else:
         raise ValueError(f"--theta {source}: no such file (and not a YAML list such as '[1, 2]')")
     try:
-        doc = yaml.safe_load(text)
+        doc = read_yaml(text)
     except yaml.YAMLError as exc:
         raise ValueError(f"--theta {source}: not valid YAML ({' '.join(str(exc).split())})") from None
     if isinstance(doc, list):

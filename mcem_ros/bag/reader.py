@@ -23,6 +23,7 @@ from typing import Any, Dict, Iterable, Iterator, List, Mapping, Optional, Seque
 from functools import lru_cache
 
 from mcem_ros.bag.errors import BagError, EmptyBagError, ForeignSchemaError, MissingTopicError
+from mcem_ros.core.config import read_yaml
 from mcem_ros.bag.types import installed_msgdef, normalize_msgdef, schema_main_part, typestore
 
 MAGIC = b"\x89MCAP0\r\n"
@@ -115,7 +116,7 @@ def bag_metadata(folder: Path | str) -> Dict[str, Any]:
         return {}
     path = _inside(folder, "metadata.yaml", "file")
     try:
-        doc = yaml.safe_load(path.read_text("utf8"))
+        doc = read_yaml(path.read_text("utf8"))
     except (UnicodeDecodeError, yaml.YAMLError) as err:
         raise BagError(f"{path}: not a readable YAML file ({' '.join(str(err).split())})") from None
     info = doc.get("rosbag2_bagfile_information", {}) if isinstance(doc, dict) else None

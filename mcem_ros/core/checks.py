@@ -30,6 +30,8 @@ def check_theta(name: str, values: Any) -> List[float]:
     """``values`` as a list of finite floats, or a ValueError naming ``name``: nothing
     non-finite is ever written as theta (deploy files, theta.yaml, checkpoints, parameter files)."""
     try:
+        if isinstance(values, (str, bytes)) or any(isinstance(v, (bool, str, bytes)) for v in values):
+            raise TypeError("not numbers")  # float() would take True as 1.0 and '1' as 1.0
         out = [float(v) for v in values]
     except (TypeError, ValueError):
         raise ValueError(f"{name} = {values!r}: theta must be a list of finite numbers") from None

@@ -11,6 +11,7 @@ file for `ros2 run`).
 from __future__ import annotations
 
 import difflib
+import re
 from pathlib import Path
 from typing import Any, Dict, Iterable, Optional
 
@@ -37,6 +38,73 @@ class ConfigError(ValueError):
     """A config file (or --set) that cannot be used; the message names the file, section and key."""
 
 
+class StrictLoader(yaml.SafeLoader):
+    """YAML as people write it, without surprises: ``1e-3``, ``1e300`` and ``5e0`` are numbers
+    (YAML 1.1 reads an exponent without a dot as a string), and a key given twice in one
+    mapping (a parameter, or a whole section) is an error, not "the last one wins"."""
+
+
+_FLOAT = re.compile(r"^[-+]?(?:[0-9][0-9_]*)(?:\.[0-9_]*)?[eE][-+]?[0-9]+$")
+StrictLoader.add_implicit_resolver("tag:yaml.org,2002:float", _FLOAT, list("-+0123456789"))
+
+
+def _mapping(loader: StrictLoader, node: yaml.MappingNode) -> Any:
+    seen: Dict[Any, int] = {}
+    for key_node, _ in node.value:
+        if key_node.tag == "tag:yaml.org,2002:merge":
+            continue
+        key = loader.construct_object(key_node, deep=True)
+        try:
+            first = seen.get(key)
+        except TypeError:  # an unhashable key: the constructor names it
+            continue
+        if first is not None:
+            raise yaml.constructor.ConstructorError(
+                None, None, f"key {key!r} is given twice (lines {first + 1} and {key_node.start_mark.line + 1}); "
+                f"keep one", None)
+        seen[key] = key_node.start_mark.line
+    return loader.construct_yaml_map(node)
+
+
+StrictLoader.add_constructor("tag:yaml.org,2002:map", _mapping)
+
+#: how deep a YAML document may nest (deeper is refused, not a RecursionError)
+MAX_DEPTH = 100
+
+
+def read_yaml(text: str) -> Any:
+    """``text`` read with :class:`StrictLoader`; yaml.YAMLError for what it refuses, a document
+    nested deeper than MAX_DEPTH included."""
+    loader = StrictLoader(text)
+    try:
+        node = loader.get_single_node()
+        if node is not None and _depth(node) > MAX_DEPTH:
+            raise yaml.YAMLError(f"nested more than {MAX_DEPTH} levels deep")
+        return None if node is None else loader.construct_document(node)
+    except RecursionError:
+        raise yaml.YAMLError(f"nested more than {MAX_DEPTH} levels deep") from None
+    finally:
+        loader.dispose()
+
+
+def _depth(node: Any) -> int:
+    """Nesting depth of a composed YAML node (iterative; aliases counted once)."""
+    deepest, stack, seen = 0, [(node, 1)], set()
+    while stack:
+        n, d = stack.pop()
+        if id(n) in seen:
+            continue
+        seen.add(id(n))
+        deepest = max(deepest, d)
+        if deepest > MAX_DEPTH:
+            return deepest
+        if isinstance(n, yaml.SequenceNode):
+            stack.extend((c, d + 1) for c in n.value)
+        elif isinstance(n, yaml.MappingNode):
+            stack.extend((c, d + 1) for kv in n.value for c in kv)
+    return deepest
+
+
 def did_you_mean(name: str, choices: Iterable[str]) -> str:
     """'; did you mean 'x'?' when a choice is close to ``name``, else ''."""
     close = difflib.get_close_matches(str(name), list(choices), n=1)
@@ -55,10 +123,15 @@ def check_keys(where: str, keys: Iterable[str], allowed: Iterable[str]) -> None:
 def load_config(path: str | Path) -> Dict[str, Dict[str, Any]]:
     """{node name: parameters}; the `/**` section is merged into every node's."""
     path = Path(path)
+    if path.is_dir():
+        raise ConfigError(f"config {path}: is a folder (expected a YAML file such as config/mdp2d.yaml)")
+    if path.exists() and not path.is_file():
+        raise ConfigError(f"config {path}: is not a regular file (a device, FIFO or socket); expected "
+                          "a YAML file")
     if not path.is_file():
         raise FileNotFoundError(f"config {path}: no such file")
     try:
-        doc = yaml.safe_load(path.read_text("utf8"))
+        doc = read_yaml(path.read_text("utf8"))
     except UnicodeDecodeError as exc:
         raise ConfigError(f"config {path}: not a text file (UTF-8 YAML expected; byte {exc.start} "
                           f"is not UTF-8)") from None
@@ -135,7 +208,7 @@ def set_param(cfg: Dict[str, Dict[str, Any]], item: str) -> None:
     if node not in sections:
         raise ConfigError(f"--set {item!r}: unknown node '{node}'{did_you_mean(node, sections)}")
     try:
-        parsed: Optional[Any] = yaml.safe_load(value)
+        parsed: Optional[Any] = read_yaml(value)
     except yaml.YAMLError as exc:
         raise ConfigError(f"--set {item!r}: value is not valid YAML ({' '.join(str(exc).split())})") from None
     cfg.setdefault(node, dict(cfg.get("_common", {})))[param] = parsed

@@ -10,6 +10,7 @@ from typing import Any, Dict, List
 
 from mcem_ros.experiments import EXPERIMENTS, get_experiment
 from mcem_ros.core.checks import check_int
+from mcem_ros.core.config import read_yaml
 
 
 def add_commands(subparsers: "argparse._SubParsersAction[Any]") -> None:
@@ -103,7 +104,7 @@ def _settings(name: str, pairs: List[str]) -> Dict[str, Any]:
                 raise ValueError(f"unknown setting of experiment {name}{did_you_mean(key, fields)} "
                                  f"(allowed: {', '.join(fields)})")
             try:
-                value = yaml.safe_load(text)
+                value = read_yaml(text)
             except yaml.YAMLError:
                 raise ValueError(f"{key}: the value {text!r} is not valid YAML") from None
             out[key] = typed_setting(fields[key], value)

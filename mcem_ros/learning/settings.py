@@ -241,6 +241,9 @@ class LearnerSettings:
                 s = np.full(n, s[0])
             if s.shape != (n,) or np.any(s < 0):
                 raise ValueError(f"sigma: expected {n} values >= 0 (or one), got {self.values['sigma']}")
+            if not np.any(s):
+                raise ValueError(f"sigma = {self.values['sigma']}: all zero explores nothing, so the "
+                                 "learner never moves theta; allowed: values >= 0, at least one > 0")
             return s
         theta0 = np.asarray(theta0, dtype=float)
         if theta0.size and not np.any(theta0):
@@ -373,7 +376,12 @@ def learner_settings(params: Mapping[str, Any], task: Any) -> LearnerSettings:
     """LearnerSettings of a learner's parameters (a config section or the node's parameter
     values; keys that are not settings, e.g. `features` or `workers`, are the node's own)."""
     given = {k: v for k, v in params.items() if k in _BY_NAME}
-    return LearnerSettings.from_params(given, section=None, defaults=task_defaults(task))
+    defaults = task_defaults(task)
+    rel = given.get("sigma_relative", defaults.get("sigma_relative"))
+    if given.get("sigma") and rel != defaults.get("sigma_relative", _BY_NAME["sigma_relative"].default):
+        raise ValueError(f"sigma = {given['sigma']} and sigma_relative = {rel!r}: sigma_relative "
+                         "applies only when sigma is empty; give one of them")
+    return LearnerSettings.from_params(given, section=None, defaults=defaults)
 
 
 __all__ = ["Field", "FIELDS", "PAPER", "field_table", "LearnerSettings", "box_settings", "build_learner",

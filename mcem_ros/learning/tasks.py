@@ -155,7 +155,8 @@ def parse_blocks(specs: Sequence[str]) -> Tuple[BlockSpec, ...]:
         words = spec.replace(",", " ").split()
         const = "const" in words
         try:
-            idx = tuple(int(w) for w in words if w != "const")
+            # digits only: int() would also take '0_1' (as 1), '+1' or '٣'
+            idx = tuple(int(w) if w.isascii() and w.isdigit() else int("x") for w in words if w != "const")
         except ValueError:
             raise ValueError(f"features[{j}] = {spec!r}: expected observation indices and "
                              f"optionally 'const', e.g. '0 1 const'") from None

@@ -35,8 +35,9 @@ def parse_env_kwargs(value: Any) -> Dict[str, Any]:
     if not text.strip():
         return {}
     import yaml
+    from mcem_ros.core.config import read_yaml
     try:
-        out = yaml.safe_load(text)
+        out = read_yaml(text)
     except yaml.YAMLError:
         out = None
     if not isinstance(out, dict):

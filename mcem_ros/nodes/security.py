@@ -84,9 +84,22 @@ def _probe_refuses() -> bool:
                     os.environ[k] = v
 
 
+def check_security_value(environ: Mapping[str, str] = os.environ) -> None:
+    """SecurityError for a ROS_SECURITY_ENABLE that rcl does not take as 'true' but a person
+    means as on ('TRUE', '1', 'yes', ...): rcl would run unsecured without a word."""
+    value = environ.get("ROS_SECURITY_ENABLE")
+    if value is None or value in ("true", "false", ""):
+        return
+    raise SecurityError(f"ROS_SECURITY_ENABLE={value!r}: rcl turns security on only for exactly 'true' "
+                        f"(this value would run unsecured without a word); allowed: true, false, or "
+                        f"unset; {SEE}")
+
+
 def check_security() -> None:
-    """SecurityError when ROS_SECURITY_ENABLE=true and the middleware has no DDS Security (the
-    check runs only then, once per process, before the node or run starts ROS)."""
+    """SecurityError when ROS_SECURITY_ENABLE is not 'true', 'false' or unset, or is 'true' and
+    the middleware has no DDS Security (probed only then, once per process, before the node or
+    run starts ROS)."""
+    check_security_value()
     if security_enabled() and _probe_refuses():
         raise SecurityError(no_plugins_message())
 

@@ -62,6 +62,17 @@ CASES: List[Tuple[str, List[str], str]] = [
      "theta must be a list of finite numbers"),
     ("offline --theta of strings", OFFLINE + ["--theta", "['1', '2']"], "theta must be a list of finite numbers"),
 ]
+EXPERIMENT = ["experiment", "gym", "--seeds", "1", "--iterations", "1", "--out", "ex", "--quiet", "--set"]
+CASES += [
+    ("experiment frame_skip -1", EXPERIMENT + ["env_kwargs={frame_skip: -1}"], "env_kwargs.frame_skip = -1: allowed"),
+    ("experiment render_mode human", EXPERIMENT + ["env_kwargs={render_mode: human}"], "render_mode = 'human'"),
+    ("experiment env of another package", EXPERIMENT + ["env=Ant-v2"], "env 'Ant-v2' with env_kwargs {}: cannot be made"),
+    ("experiment env a number", EXPERIMENT + ["env=123"], "env = 123: must be a non-empty string"),
+    ("experiment env empty", EXPERIMENT + ["env="], "env = None: must be a non-empty string"),
+    ("experiment env a list", EXPERIMENT + ["env=[a]"], "env = ['a']: must be a non-empty string"),
+    ("run frame_skip 0", ["run", str(REPO / "config" / "gym_inverted_pendulum.yaml"), "--out", "new", "--set",
+                          "gym_sim.env_kwargs={frame_skip: 0}"], "env_kwargs.frame_skip = 0: allowed"),
+]
 #: (case, environment, argv of `mcem`, text the one line must contain)
 ENV_CASES = [
     (f"ROS_SECURITY_ENABLE={v}", {"ROS_SECURITY_ENABLE": v}, RUN, f"ROS_SECURITY_ENABLE='{v}': rcl turns "
@@ -102,3 +113,37 @@ def test_sigma_written_with_an_exponent_is_a_number(tmp_path):
     opts = RunOptions.from_args(_args(tmp_path / "run", set=["learner.sigma=[1e-3]"]))
     learner = next(p for p in opts.plan() if p.name == "learner")
     assert learner.params["sigma"] == [0.001]
+
+
+@pytest.mark.parametrize("env,kwargs,expected", [
+    ("Ant-v2", "", "cannot be made (ImportError"),
+    ("GymV26Environment-v0", "", "cannot be made (ImportError"),
+    ("phys2d/Pendulum-v0", "", "cannot be made (ModuleNotFoundError"),
+    ("InvertedPendulum-v5", "{frame_skip: 0}", "env_kwargs.frame_skip = 0: allowed: an integer >= 1"),
+    ("InvertedPendulum-v5", "{frame_skip: -1}", "env_kwargs.frame_skip = -1"),
+    ("InvertedPendulum-v5", "{frame_skip: 2.5}", "env_kwargs.frame_skip = 2.5"),
+    ("InvertedPendulum-v5", "{reset_noise_scale: abc}", "its reset fails (TypeError"),
+    ("InvertedPendulum-v5", "{render_mode: human}", "render_mode = 'human': the stack renders nothing"),
+    ("", "", "env = '': expected a gymnasium env id"),
+    (123, "", "env = 123: expected a gymnasium env id"),
+])
+def test_gym_envs_the_stack_cannot_run_are_one_value_error(env, kwargs, expected):
+    """What gymnasium or the env's own code would raise (or abort with) is a ValueError naming
+    the env and its arguments."""
+    from mcem_ros.models.gym import GymEnv
+    with pytest.raises(ValueError) as err:
+        GymEnv(env, kwargs)
+    assert expected in str(err.value) and "\n" not in str(err.value)
+
+
+def test_env_kwargs_given_as_a_mapping_reach_gym_sim_as_its_yaml_text(tmp_path):
+    """`--set gym_sim.env_kwargs={...}` (a mapping, as the help shows) is the string parameter
+    gym_sim takes, not a mapping ROS cannot type."""
+    from mcem_ros.app.run import RunOptions
+    from mcem_ros.models.gym import parse_env_kwargs
+    from test_stack import _args
+    opts = RunOptions.from_args(_args(tmp_path / "run", config=str(REPO / "config" / "gym_inverted_pendulum.yaml"),
+                                      set=["gym_sim.env_kwargs={reset_noise_scale: 0.05}"]))
+    sim = next(p for p in opts.plan() if p.name == "gym_sim")
+    assert isinstance(sim.params["env_kwargs"], str)
+    assert parse_env_kwargs(sim.params["env_kwargs"]) == {"reset_noise_scale": 0.05}

@@ -217,10 +217,17 @@ def set_param(cfg: Dict[str, Dict[str, Any]], item: str) -> None:
         check_run_section(f"--set {item!r}", {k: v for k, v in cfg[node].items() if k == param or k not in common})
 
 
+#: string parameters that hold a YAML mapping (a config may give the mapping itself)
+MAPPING_TEXT = ("env_kwargs",)
+
+
 def coerce(params: Dict[str, Any]) -> Dict[str, Any]:
-    """Lists of numbers become lists of floats (ROS parameters are typed)."""
+    """Lists of numbers become lists of floats (ROS parameters are typed); a mapping given for
+    a parameter of :data:`MAPPING_TEXT` becomes its YAML text."""
     out = {}
     for k, v in params.items():
+        if k in MAPPING_TEXT and isinstance(v, dict):
+            v = yaml.safe_dump(v, default_flow_style=True, width=10**6).strip()
         if isinstance(v, list) and v and all(isinstance(e, (int, float)) and not isinstance(e, bool)
                                              for e in v):
             v = [float(e) for e in v]

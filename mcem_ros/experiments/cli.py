@@ -75,6 +75,15 @@ def typed_setting(f: Any, value: Any) -> Any:
             raise ValueError(f"{f.name}.run_seed: the sweep seeds each run itself (--seeds, "
                              "--first-seed); remove it")
         return dict(value)
+    if isinstance(f.default, str):
+        if f.name == "env_kwargs":  # a mapping of gymnasium.make arguments, or its YAML text
+            from mcem_ros.models.gym import parse_env_kwargs
+            parse_env_kwargs(value)  # ValueError naming the argument
+            return dict(value) if isinstance(value, dict) else value
+        if not isinstance(value, str) or (f.default and not value.strip()):
+            raise ValueError(f"{f.name} = {value!r}: must be a{' non-empty' if f.default else ''} string, "
+                             f"e.g. {f.default!r}")
+        return value
     v = f.check(value)
     d = f.default
     if isinstance(d, list) and d and all(isinstance(x, int) for x in d):

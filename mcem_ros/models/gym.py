@@ -43,7 +43,22 @@ def parse_env_kwargs(value: Any) -> Dict[str, Any]:
     if not isinstance(out, dict):
         raise ValueError(f"env_kwargs = {text!r}: expected a YAML mapping of gymnasium.make "
                          f"arguments, e.g. '{{reset_noise_scale: 0.05}}'")
-    return out
+    return check_env_kwargs(out)
+
+
+def check_env_kwargs(kwargs: Dict[str, Any]) -> Dict[str, Any]:
+    """``kwargs``, or the ValueError naming the argument the stack cannot run an env with:
+    ``render_mode`` (nothing is rendered: 'human' needs a display and aborts without one) and a
+    ``frame_skip`` that is not an integer >= 1 (0 divides by zero, -1 never moves the physics)."""
+    mode = kwargs.get("render_mode")
+    if mode is not None:
+        raise ValueError(f"env_kwargs.render_mode = {mode!r}: the stack renders nothing (watch a run "
+                         f"with --live); leave render_mode out")
+    if "frame_skip" in kwargs:
+        fs = kwargs["frame_skip"]
+        if isinstance(fs, bool) or not isinstance(fs, int) or fs < 1:
+            raise ValueError(f"env_kwargs.frame_skip = {fs!r}: allowed: an integer >= 1")
+    return kwargs
 
 
 def _box(space: Any, what: str, env_id: str) -> Tuple[np.ndarray, np.ndarray]:
@@ -62,6 +77,8 @@ class GymEnv:
     def __init__(self, env: str = DEFAULT_ENV, env_kwargs: Any = "", max_steps: Any = None) -> None:
         import gymnasium
         kwargs = parse_env_kwargs(env_kwargs)
+        if not isinstance(env, str) or not env.strip():
+            raise ValueError(f"env = {env!r}: expected a gymnasium env id, e.g. {DEFAULT_ENV!r}")
         try:
             spec = gymnasium.spec(str(env))
             self.env = gymnasium.make(spec, max_episode_steps=-1, disable_env_checker=True, **kwargs)
@@ -69,6 +86,15 @@ class GymEnv:
             raise ValueError(f"env {env!r}: {' '.join(str(exc).split())}") from None
         except TypeError as exc:
             raise ValueError(f"env_kwargs {kwargs} of env {env!r}: {exc}") from None
+        except Exception as exc:  # the env's own code: a package it needs, a value it cannot use
+            raise ValueError(f"env {env!r} with env_kwargs {kwargs}: cannot be made "
+                             f"({type(exc).__name__}: {' '.join(str(exc).split())})") from None
+        try:  # a value the env takes at make but not at reset (e.g. reset_noise_scale: abc)
+            self.env.reset(seed=0)
+        except Exception as exc:
+            self.env.close()
+            raise ValueError(f"env {env!r} with env_kwargs {kwargs}: its reset fails "
+                             f"({type(exc).__name__}: {' '.join(str(exc).split())})") from None
         self.env_id = str(env)
         self.kwargs = kwargs
         try:

@@ -147,3 +147,17 @@ def test_env_kwargs_given_as_a_mapping_reach_gym_sim_as_its_yaml_text(tmp_path):
     sim = next(p for p in opts.plan() if p.name == "gym_sim")
     assert isinstance(sim.params["env_kwargs"], str)
     assert parse_env_kwargs(sim.params["env_kwargs"]) == {"reset_noise_scale": 0.05}
+
+
+@pytest.mark.parametrize("default,kind", [
+    ("PT.DOUBLE_ARRAY", "a list of numbers"), ("PT.STRING_ARRAY", "a list of strings"), ([0.5], "a list of numbers"),
+    (["a"], "a list of strings"), ([1], "a list of integers"), (5, "an integer"), (0.5, "a number"),
+    (True, "true or false"), ("x", "a string")])
+def test_a_parameter_of_the_wrong_type_says_what_it_takes(default, kind):
+    """`theta0: 5` or `sigma: 2.0` on a list parameter declared by type: 'expected a list of
+    numbers', not 'expected Type' or 'expected list'."""
+    from rclpy.parameter import Parameter
+    from mcem_ros.nodes.common import kind_of
+    if isinstance(default, str) and default.startswith("PT."):
+        default = getattr(Parameter.Type, default[3:])
+    assert kind_of(default) == kind

@@ -89,12 +89,27 @@ def declare(node: Node, name: str, default: Any, description: str, *, lo: Option
         if given is not None and (lo is not None or hi is not None) and \
                 type(given.value) is type(default):
             check(node.get_name(), name, given.value, lo=lo, hi=hi)  # the range, in one line
-        what = (f" = {given.value!r}: expected {type(default).__name__}"
+        what = (f" = {given.value!r}: expected {kind_of(default)}"
                 if given is not None else f": {' '.join(str(exc).split())}")
         raise ParameterError(f"{node.get_name()}: parameter '{name}'{what}"
                              f"{_range_text(lo, hi, choices)}") from exc
     check(node.get_name(), name, value, lo=lo, hi=hi, choices=choices)
     return value
+
+
+def kind_of(default: Any) -> str:
+    """What a parameter of this default (or declared type) takes, for a person: 'a number',
+    'a list of numbers', ..."""
+    T = Parameter.Type
+    if isinstance(default, T):
+        return {T.DOUBLE_ARRAY: "a list of numbers", T.INTEGER_ARRAY: "a list of integers",
+                T.STRING_ARRAY: "a list of strings", T.BOOL_ARRAY: "a list of true/false",
+                T.DOUBLE: "a number", T.INTEGER: "an integer", T.STRING: "a string",
+                T.BOOL: "true or false"}.get(default, "a value of its type")
+    if isinstance(default, list):
+        inner = default[0] if default else ""
+        return "a list of " + {bool: "true/false", int: "integers", float: "numbers"}.get(type(inner), "strings")
+    return {bool: "true or false", int: "an integer", float: "a number"}.get(type(default), "a string")
 
 
 def _widen_override(node: Node, name: str, default: Any) -> None:

@@ -28,7 +28,8 @@ def main(argv: Optional[List[str]] = None) -> int:
         except user_errors as exc:
             if os.environ.get("MCEM_DEBUG"):
                 raise
-            print(f"{command}: error: {' '.join(str(exc).split())}", file=sys.stderr)
+            from mcem_ros.bag.cli import one_line
+            print(f"{command}: error: {one_line(exc)}", file=sys.stderr)
             return 2
     except KeyboardInterrupt:
         if os.environ.get("MCEM_DEBUG"):

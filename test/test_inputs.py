@@ -60,6 +60,8 @@ CASES: List[Tuple[str, List[str], str]] = [
     ("/dev/null as config", ["run", "/dev/null", "--out", "new"], "config /dev/null: is not a regular file"),
     ("offline --theta of booleans", OFFLINE + ["--theta", "[true, false]"],
      "theta must be a list of finite numbers"),
+    ("a YAML alias bomb", RUN + ["--set", "learner.theta0=" + "[" + ",".join(["&a0 [x, x]"] + [
+        f"&a{k} [*a{k - 1}, *a{k - 1}]" for k in range(1, 18)]) + "]"], "characters left out) ... "),
     ("offline --theta of strings", OFFLINE + ["--theta", "['1', '2']"], "theta must be a list of finite numbers"),
 ]
 EXPERIMENT = ["experiment", "gym", "--seeds", "1", "--iterations", "1", "--out", "ex", "--quiet", "--set"]
@@ -92,7 +94,7 @@ def test_bad_input_is_one_line_and_exit_2(scratch, monkeypatch, capsys, case, en
     code = cli.main(argv)
     err = capsys.readouterr().err
     assert code == 2, err
-    assert len(err.strip().splitlines()) == 1 and "Traceback" not in err, err
+    assert len(err.strip().splitlines()) == 1 and "Traceback" not in err and len(err) < 1200, err[:2000]
     assert expected in err, err
     assert _tree(scratch) == before, "a file was created or changed"
 

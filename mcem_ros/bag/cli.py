@@ -12,9 +12,17 @@ import yaml
 from mcem_ros.core.runscope import check_run_id
 
 
+#: an error line longer than this is cut in its middle (a value of a YAML alias bomb can be megabytes long)
+MAX_LINE = 1000
+
+
 def one_line(err: BaseException) -> str:
-    """An error's message on one line (YAML errors span several)."""
-    return " ".join(str(err).split())
+    """An error's message on one line (YAML errors span several), at most MAX_LINE characters."""
+    text = " ".join(str(err).split())
+    if len(text) > MAX_LINE:
+        keep = MAX_LINE // 2  # the start names the field, the end the reason
+        text = f"{text[:keep]} ... ({len(text) - 2 * keep} characters left out) ... {text[-keep:]}"
+    return text
 
 
 def add_commands(subparsers: "argparse._SubParsersAction[Any]") -> None:

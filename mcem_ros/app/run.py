@@ -25,7 +25,7 @@ from mcem_ros.app import runfolder
 from mcem_ros.core.checks import check_float, check_int, check_theta
 from mcem_ros.core.config import (EXTRA_NODES, RUN_SECTION, ConfigError, coerce, flatten, load_config,
                                   node_params, set_param)
-from mcem_ros.app.launch import StartError, Stopper, params_file, run_composed, run_processes  # noqa: F401
+from mcem_ros.app.launch import StartError, Stopper, fq_name, params_file, run_composed, run_processes  # noqa: F401
 from mcem_ros.control.preflight import Need
 from mcem_ros.control.topics import controller_reset_timeout, topics_needs
 from mcem_ros.core.names import check_remap, driver_name, namespace, namespaces, remap_rules
@@ -48,7 +48,9 @@ EXIT_SIGNAL = {2: 130, 15: 143}
 RUN_SETS = {"learner": {"iterations": "use --iterations", "workers": "use --workers or mcem_run.workers",
                         "checkpoint": "OUT/checkpoint.npz: use --out", "live": "use --live",
                         "policy_subscribers": "one per run"},
-            "recorder": {"bag_dir": "use --bags", "namespaces": "the workers': use --workers"}}
+            "recorder": {"bag_dir": "use --bags", "namespaces": "the workers': use --workers",
+                         "learner": "the run's learner node"},
+            "controller": {"learner": "the run's learner node"}}
 #: list settings whose empty value means "the default" (ROS cannot type an empty list: left out)
 EMPTY_IS_DEFAULT = ("theta0", "sigma", "theta_bounds", "max_theta_step")
 
@@ -91,6 +93,8 @@ class RunOptions:
     remap: Dict[str, str] = field(default_factory=dict)  #: contract name -> the driver's name
     driver_timeout: float = 60.0  #: external: how long to wait for the driver [s]
     robot: Optional[RobotSpec] = None  #: the validated robot fields of the config
+    bag_folder: Optional[Path] = None  #: a resumed run's bag folder (None: from bags, out, run id)
+    previous_segments: List[str] = field(default_factory=list)  #: run.json's segments (a resume)
 
     @classmethod
     def from_args(cls, args: Any) -> "RunOptions":
@@ -152,6 +156,7 @@ class RunOptions:
                               f"continues with its own settings (allowed: --iterations, --workers, "
                               f"--processes, --executor, --bags, --no-bag, --quiet)")
         doc = runfolder.read_run(out)
+        runfolder.check_checkpoint_kept(out)
         cfg = doc["cfg"]
         run = node_params(cfg, RUN_SECTION)
         done, results = runfolder.checkpoint_results(out)
@@ -165,6 +170,10 @@ class RunOptions:
                    run_id=doc["run_id"], bags=Path(doc.get("bags", bags)) if not getattr(args, "bags", None)
                    else bags, resume=True, sets=list(doc.get("sets", [])), done_before=done,
                    results=results, live=getattr(args, "live", None) or "")
+        if not getattr(args, "bags", None):  # the run's own bag folder, also after a move
+            opts.bag_folder = runfolder.resumed_bag_root(out, doc)
+        segs = doc.get("segments")
+        opts.previous_segments = [s for s in segs if isinstance(s, str)] if isinstance(segs, list) else []
         opts.check()
         return opts
 
@@ -286,6 +295,8 @@ class RunOptions:
 
     @property
     def bag_root(self) -> Path:
+        if self.bag_folder is not None:
+            return self.bag_folder
         return runfolder.bag_root(self.bags, self.out, self.run_id)
 
     def plan(self) -> List[NodePlan]:
@@ -308,6 +319,8 @@ class RunOptions:
         if self.live:
             learner["live"] = self.live
         nodes = [NodePlan("learner", "", learner)]
+        # controllers and the recorder follow only this node's assignments (control.source)
+        ours = {"learner": fq_name(nodes[0])}
         for ns in self.workers:
             if self.driver == "sim":
                 sim = dict(self._params(sim_name), **common)
@@ -318,11 +331,12 @@ class RunOptions:
                 nodes.append(NodePlan(TOPICS_NODE, ns, self._topics_params(common)))
             for extra in self.run.get("extra_nodes", []) or []:
                 nodes.append(NodePlan(extra, ns, dict(self._params(extra), **common)))
-            nodes.append(NodePlan("controller", ns, {**self._controller_params(), **common, **box, **shape}))
+            nodes.append(NodePlan("controller", ns, {**self._controller_params(), **common, **box, **shape,
+                                                     **ours}))
             if use_reward_node:
                 nodes.append(NodePlan("reward", ns, dict(self._params("reward"), **common)))
         if self.record:
-            rec = dict(self._params("recorder"), **common)
+            rec = dict(self._params("recorder"), **common, **ours)
             segment = self.segment or runfolder.next_segment(self.bag_root)
             rec.update(bag_dir=str(segment), namespaces=[w for w in self.workers if w] or [""])
             nodes.append(NodePlan("recorder", "", rec))
@@ -587,15 +601,15 @@ def _run_locked(opts: RunOptions, evaluator: Evaluator, value0: Optional[float],
     meta: Dict[str, Any] = {"task": opts.task, "config": str(opts.config), "run_id": opts.run_id,
                             "workers": opts.workers}
     meta["value_theta0"] = old.get("value_theta0") if opts.resume else value0
-    segs = runfolder.segments(opts.bag_root) if opts.record or opts.resume else []
+    segs = runfolder.run_segments(opts.bag_root, opts.previous_segments) if opts.record or opts.resume else []
     if opts.record:
         opts.segment = runfolder.next_segment(opts.bag_root)
         segs.append(opts.segment)
     runfolder.write_run(opts.out, {
         "run_id": opts.run_id, "task": opts.task, "config": str(opts.config), "cfg": opts.cfg,
         "sets": opts.sets, "iterations": opts.iterations, "workers": opts.workers,
-        "bags": str(opts.bags), "bag_folder": str(opts.bag_root),
-        "segments": [str(s) for s in segs]})
+        "bags": str(opts.bags), "bag_folder": str(opts.bag_root.resolve()),
+        "segments": [str(s.resolve()) for s in segs]})
     if opts.record:
         start.made_folders(opts.bag_root)
         runfolder.link_bags(opts.out, opts.bag_root)

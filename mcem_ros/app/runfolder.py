@@ -208,6 +208,18 @@ def read_rows(path: Path) -> List[Dict[str, Any]]:
     return list(read_stats(path).get("iterations", []))
 
 
+def check_checkpoint_kept(path: Path) -> None:
+    """ValueError naming the missing file when a run folder whose run has learned (stats.json
+    rows, theta.yaml) lacks its checkpoint: a resume would start over and lose them."""
+    if (path / CHECKPOINT).exists():
+        return
+    rows = read_stats(path).get("iterations", [])
+    if rows or (path / "theta.yaml").exists():
+        what = f"{len(rows)} iteration(s) in stats.json" if rows else "a theta.yaml"
+        raise ValueError(f"--resume {path}: {path / CHECKPOINT} is missing, but the run has {what}; "
+                         f"put the checkpoint back, or start a new run (mcem run CONFIG --out NEW)")
+
+
 def checkpoint_results(path: Path) -> Tuple[int, Optional[List[IterationResult]]]:
     """The iterations a run folder's checkpoint holds (0 without one: nothing was learned) and
     their results (None from a checkpoint that keeps none); ValueError when it is damaged."""
@@ -267,6 +279,32 @@ def segments(root: Path) -> List[Path]:
     if not root.is_dir():
         return []
     return sorted(p for p in root.iterdir() if p.is_dir() and p.name.isdigit())
+
+
+def resumed_bag_root(out: Path, doc: Dict[str, Any]) -> Optional[Path]:
+    """Where a resumed run's bags are: the bag folder run.json names, else the one the run
+    folder's ``bag`` link points to (a moved run folder keeps its bags there), if it exists
+    (None: neither exists; the run records into a new bag folder)."""
+    named = doc.get("bag_folder")
+    if isinstance(named, str) and named and Path(named).is_dir():
+        return Path(named)
+    link = out / "bag"
+    if link.is_symlink() and link.resolve().is_dir():
+        return link.resolve()
+    return None
+
+
+def run_segments(root: Path, previous: Any = ()) -> List[Path]:
+    """Every recorded segment of a run: those run.json listed before (``previous``) that still
+    exist, and those under ``root``, in order, each once."""
+    out: List[Path] = []
+    seen = set()
+    for p in [Path(x) for x in (previous if isinstance(previous, list) else []) if isinstance(x, str)] + segments(root):
+        key = p.resolve()
+        if p.is_dir() and key not in seen:
+            seen.add(key)
+            out.append(p)
+    return out
 
 
 def link_bags(out: Path, root: Path) -> None:

@@ -10,6 +10,7 @@ from typing import Any, Dict, List
 
 from mcem_ros.experiments import EXPERIMENTS, get_experiment
 from mcem_ros.core.checks import check_int
+from mcem_ros.core.config import read_yaml
 
 
 def add_commands(subparsers: "argparse._SubParsersAction[Any]") -> None:
@@ -74,6 +75,15 @@ def typed_setting(f: Any, value: Any) -> Any:
             raise ValueError(f"{f.name}.run_seed: the sweep seeds each run itself (--seeds, "
                              "--first-seed); remove it")
         return dict(value)
+    if isinstance(f.default, str):
+        if f.name == "env_kwargs":  # a mapping of gymnasium.make arguments, or its YAML text
+            from mcem_ros.models.gym import parse_env_kwargs
+            parse_env_kwargs(value)  # ValueError naming the argument
+            return dict(value) if isinstance(value, dict) else value
+        if not isinstance(value, str) or (f.default and not value.strip()):
+            raise ValueError(f"{f.name} = {value!r}: must be a{' non-empty' if f.default else ''} string, "
+                             f"e.g. {f.default!r}")
+        return value
     v = f.check(value)
     d = f.default
     if isinstance(d, list) and d and all(isinstance(x, int) for x in d):
@@ -103,7 +113,7 @@ def _settings(name: str, pairs: List[str]) -> Dict[str, Any]:
                 raise ValueError(f"unknown setting of experiment {name}{did_you_mean(key, fields)} "
                                  f"(allowed: {', '.join(fields)})")
             try:
-                value = yaml.safe_load(text)
+                value = read_yaml(text)
             except yaml.YAMLError:
                 raise ValueError(f"{key}: the value {text!r} is not valid YAML") from None
             out[key] = typed_setting(fields[key], value)

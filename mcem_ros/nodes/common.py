@@ -7,7 +7,7 @@ import math
 import os
 import signal
 import sys
-from typing import Any, Callable, Dict, Iterable, Iterator, List, Mapping, Optional, Protocol, Sequence
+from typing import Any, Callable, Dict, Iterable, Iterator, List, Mapping, Optional, Protocol, Sequence, Tuple
 
 import rclpy
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
@@ -17,6 +17,7 @@ from rclpy.parameter import Parameter
 from rclpy.qos import (QoSDurabilityPolicy, QoSHistoryPolicy, QoSLivelinessPolicy, QoSProfile,
                        QoSReliabilityPolicy, qos_profile_sensor_data)
 
+from mcem_ros.control.source import UNKNOWN, gid_bytes
 from mcem_ros.core.params import LIST_TYPES, Field
 
 #: commands, rewards, events: reliable, modest depth
@@ -93,12 +94,27 @@ def declare(node: Node, name: str, default: Any, description: str, *, lo: Option
         if given is not None and (lo is not None or hi is not None) and \
                 type(given.value) is type(default):
             check(node.get_name(), name, given.value, lo=lo, hi=hi)  # the range, in one line
-        what = (f" = {given.value!r}: expected {type(default).__name__}"
+        what = (f" = {given.value!r}: expected {kind_of(default)}"
                 if given is not None else f": {' '.join(str(exc).split())}")
         raise ParameterError(f"{node.get_name()}: parameter '{name}'{what}"
                              f"{_range_text(lo, hi, choices)}") from exc
     check(node.get_name(), name, value, lo=lo, hi=hi, choices=choices)
     return value
+
+
+def kind_of(default: Any) -> str:
+    """What a parameter of this default (or declared type) takes, for a person: 'a number',
+    'a list of numbers', ..."""
+    T = Parameter.Type
+    if isinstance(default, T):
+        return {T.DOUBLE_ARRAY: "a list of numbers", T.INTEGER_ARRAY: "a list of integers",
+                T.STRING_ARRAY: "a list of strings", T.BOOL_ARRAY: "a list of true/false",
+                T.DOUBLE: "a number", T.INTEGER: "an integer", T.STRING: "a string",
+                T.BOOL: "true or false"}.get(default, "a value of its type")
+    if isinstance(default, list):
+        inner = default[0] if default else ""
+        return "a list of " + {bool: "true/false", int: "integers", float: "numbers"}.get(type(inner), "strings")
+    return {bool: "true or false", int: "an integer", float: "a number"}.get(type(default), "a string")
 
 
 def _widen_override(node: Node, name: str, default: Any) -> None:
@@ -302,6 +318,54 @@ def qos_events(node: Node, topic: str, qos: QoSProfile, publisher: bool,
     if publisher:
         return PublisherEventCallbacks(incompatible_qos=report)
     return SubscriptionEventCallbacks(incompatible_qos=report)
+
+
+class TakenSubscription:
+    """A subscription whose messages :meth:`take` returns with their message info (the
+    publisher's GID), called from a timer of the node: rclpy's events executor cannot give a
+    callback the message info, so no executor serves this subscription.
+
+    ``restore()`` before the node is destroyed, so that ``destroy_node`` destroys it too."""
+
+    def __init__(self, node: Node, sub: Any) -> None:
+        self.node, self.sub = node, sub
+        node._subscriptions.remove(sub)  # served by take(), not by the executor
+        self.topic: str = sub.topic_name
+
+    @classmethod
+    def create(cls, node: Node, msg_type: Any, topic: str, qos: QoSProfile, raw: bool = False) -> "TakenSubscription":
+        """A new subscription (:func:`subscription`) served by :meth:`take`."""
+        return cls(node, subscription(node, msg_type, topic, lambda _m: None, qos, raw=raw))
+
+    def take(self, limit: int = 1000) -> List[Tuple[Any, Any]]:
+        """Up to ``limit`` (message, message info) waiting in the subscription, oldest first."""
+        out: List[Tuple[Any, Any]] = []
+        sub = self.sub
+        for _ in range(limit):
+            try:
+                with sub.handle:
+                    taken = sub.handle.take_message(sub.msg_type, sub.raw)
+            except Exception:  # destroyed, or the context shut down
+                break
+            if taken is None:
+                break
+            out.append((taken[0], taken[1] if isinstance(taken[1], dict) else {}))
+        return out
+
+    def restore(self) -> None:
+        if self.sub not in self.node._subscriptions:
+            self.node._subscriptions.append(self.sub)
+
+
+def topic_publishers(node: Node, topic: str) -> List[Tuple[str, bytes]]:
+    """(fully qualified node name, endpoint GID) of each publisher of ``topic`` on the graph
+    (:data:`mcem_ros.control.source.UNKNOWN` for a node whose name is not known yet)."""
+    out = []
+    for i in node.get_publishers_info_by_topic(topic):
+        name = i.node_name
+        fq = UNKNOWN if not name or name == UNKNOWN else f"{i.node_namespace.rstrip('/')}/{name}"
+        out.append((fq, gid_bytes(i.endpoint_gid)))
+    return out
 
 
 def publisher(node: Node, msg_type: Any, topic: str, qos: QoSProfile) -> Any:

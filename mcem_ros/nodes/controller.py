@@ -25,11 +25,12 @@ from std_msgs.msg import Bool
 from mcem_msgs.msg import CommandVector, EpisodeEvent, PolicyParams, StateVector, Step
 from mcem_msgs.srv import ResetEpisode
 from mcem_ros.control.runner import EpisodeRunner
+from mcem_ros.control.source import LearnerSource, Publisher
 from mcem_ros.interfaces.msgs import (command_to_bytes, event_to_msg, policy_from_msg, reset_answer_from_msg,
                                       stamp_ns, state_from_bytes, step_to_bytes)
 from mcem_ros.nodes.common import (QOS_ASSIGNMENTS, QOS_LATCHED, QOS_RELIABLE, QOS_STEPS_OUT, STATE_QOS,
-                                   BaseNode, ParameterError, Params, declare_fields, declare_task,
-                                   publisher, state_qos, subscription)
+                                   BaseNode, ParameterError, Params, TakenSubscription, declare_fields,
+                                   declare_task, publisher, state_qos, subscription, topic_publishers)
 from mcem_ros.core.params import Field, Table
 from mcem_ros.core.runscope import check_run_id
 from mcem_ros.control.supervisor import (IDLE, MODES, Command, EpisodeSupervisor, Event, Later, Log,
@@ -37,6 +38,8 @@ from mcem_ros.control.supervisor import (IDLE, MODES, Command, EpisodeSupervisor
 from mcem_ros.learning.settings import BOUND_KEYS, FIELDS, box_settings
 from mcem_ros.learning.tasks import POLICY_PARAMETERS, as_vector, make_policy, parse_blocks
 
+#: assignments are taken this often [s]
+POLICY_POLL = 0.02
 #: timer ticks kept for timing measurements
 TICKS_KEPT = 1 << 16
 #: with gc 'episodes': a full collection at every this many episode boundaries
@@ -82,6 +85,8 @@ PARAMETERS: Table = (
     _F("state_qos", "str", "reliable", "QoS of the state subscription", choices=STATE_QOS),
     _F("run_id", "str", "", "act only on this run's policy and states ('' = follow the first "
        "learner heard)"),
+    _F("learner", "str", "/learner", "fully qualified name of the node whose `policy` assignments this "
+       "controller runs (mcem run: its learner); '' = any publisher's (no check)"),
     _F("deploy", "bool", False, "run the fixed `theta` (sigma 0) without a learner; false = wait "
        "for `policy` assignments"),
     _F("theta", "float_list", _zero_theta, "theta for deploy mode", doc_default="0"),
@@ -116,6 +121,10 @@ class Controller(BaseNode):
         self.policy = make_policy(parse_blocks(p.features), p.obs_dim)
         self.mode, self.rate_hz, self.state_timeout, self.gc_mode = p.mode, p.rate_hz, p.state_timeout, p.gc
         self.rt_priority, self.worker = p.rt_priority, self.get_namespace()
+        try:
+            self.source: LearnerSource[PolicyParams] = LearnerSource(p.learner, "policy")
+        except ValueError as exc:
+            raise ParameterError(f"controller: parameter {exc}") from exc
         #: the executor of its own process: in realtime the single-threaded one, which runs the
         #: timer in the spinning thread (measured at 100 Hz beside a learning run: p99 period
         #: error 0.58-0.68 ms vs 0.60-2.09 ms with the events executor, whose timers pass through
@@ -132,7 +141,9 @@ class Controller(BaseNode):
         self.cmd_pub = publisher(self, CommandVector, "command", QOS_RELIABLE)
         self.step_pub = publisher(self, Step, "steps", QOS_STEPS_OUT)
         self.event_pub = publisher(self, EpisodeEvent, "episode", QOS_STEPS_OUT)
-        subscription(self, PolicyParams, "policy", self.on_policy, QOS_ASSIGNMENTS)
+        #: assignments are taken with their publisher's GID (LearnerSource) by a timer of their own
+        self.policy_sub = TakenSubscription.create(self, PolicyParams, "policy", QOS_ASSIGNMENTS)
+        self.create_timer(POLICY_POLL, self.poll_policy)
         # states arrive as bytes, read by the fast CDR path of mcem_ros.interfaces.msgs
         subscription(self, StateVector, "state", self.on_state, state_qos(p.state_qos), raw=True)
         subscription(self, Bool, "estop", self.on_estop, QOS_LATCHED)
@@ -164,10 +175,24 @@ class Controller(BaseNode):
             reset_backoff=p.reset_backoff, reset_backoff_max=p.reset_backoff_max)
 
     # -- inputs -----------------------------------------------------------------------------
-    def on_policy(self, msg: PolicyParams) -> None:
-        self.apply(self.sup.on_assignment(policy_from_msg(msg), stamp_ns(msg.header.stamp),
-                                          time.monotonic(), run_id=msg.run_id,
-                                          block_sizes=msg.block_sizes))
+    def poll_policy(self) -> None:
+        """Assignments, run only when the run's learner published them (LearnerSource)."""
+        for msg, info in self.policy_sub.take(100):
+            self._assign(*self.source.offer(info.get("publisher_gid"), msg, time.monotonic(),
+                                            self._policy_publishers))
+        if self.source.held:
+            self._assign(*self.source.poll(time.monotonic(), self._policy_publishers))
+
+    def _policy_publishers(self) -> List[Publisher]:
+        return topic_publishers(self, self.policy_sub.topic)
+
+    def _assign(self, taken: List[PolicyParams], lines: List[str]) -> None:
+        for line in lines:
+            self.get_logger().warning(line)
+        for msg in taken:
+            self.apply(self.sup.on_assignment(policy_from_msg(msg), stamp_ns(msg.header.stamp),
+                                              time.monotonic(), run_id=msg.run_id,
+                                              block_sizes=msg.block_sizes))
 
     def on_state(self, data: bytes) -> None:
         self.apply(self.sup.on_state(state_from_bytes(data), time.monotonic()))
@@ -292,11 +317,16 @@ class Controller(BaseNode):
         return self.ticks[idx]
 
     def destroy_node(self) -> None:
+        if hasattr(self, "policy_sub"):
+            self.policy_sub.restore()
         if not hasattr(self, "sup"):  # construction failed (e.g. a bad parameter)
             super().destroy_node()
             return
         if self.gc_mode == "episodes":
             gc.enable()
+        if self.source.refused:
+            self.get_logger().warning(f"policies refused: {self.source.refused} not published by "
+                                      f"the run's learner {self.source.learner}")
         if self.sup.rejections:
             self.get_logger().warning("policies rejected: " + ", ".join(
                 f"{n} {kind}" for kind, n in sorted(self.sup.rejections.items())))

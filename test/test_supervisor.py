@@ -580,3 +580,65 @@ def test_wrong_length_huge_or_non_finite_states_log_a_few_short_lines(x):
     assert len(lines) == 2, lines  # rejected (the first at once, the rest counted) and the one abort
     assert all(len(t) < 200 for t in lines), max(lines, key=len)
     assert s.sup.rejected_states == 1000 and s.sup.phase == IDLE
+
+
+# -- causes a run names instead of a plain stale state (and learning from nothing) ----------------
+def test_a_terminal_start_state_aborts_naming_it_not_an_episode_of_one_step():
+    s = Stack()
+    s.assign(assignment(0))
+    eid = s.sup.current.episode_id
+    out = s.state(terminal=True)
+    out += s.feed(s.sup.on_reset_answer(eid, ResetAnswer(True, "", "", s.stamp), s.clock()))
+    abort = events(out, ABORT)
+    assert abort and abort[0].reason.startswith("terminal at the reset: the state the reset started from is "
+                                                "terminal (crash); no command was applied"), out
+    assert not events(out, END) and not of(out, Command)
+
+
+def test_states_of_another_run_abort_naming_that_run():
+    s = Stack(run_id="ours")
+    s.assign(assignment(0), run_id="ours")
+    eid = s.sup.current.episode_id
+    s.state(run_id="theirs")
+    s.feed(s.sup.on_reset_answer(eid, ResetAnswer(True, "", "theirs", s.stamp), s.clock()))
+    out = []
+    while not events(out, ABORT):
+        out = s.tick(0.1)
+    assert events(out, ABORT)[0].reason.startswith("state of another run: 1 states of run 'theirs', none of "
+                                                   "this run ('ours')")
+
+
+@pytest.mark.parametrize("x,cause", [((math.inf, math.inf), "non-finite state: x = [inf, inf]"),
+                                     ((1.0, 2.0, 3.0), "state has 3 values, expected obs_dim = 2")])
+def test_a_refused_start_state_aborts_with_its_cause(x, cause):
+    s = Stack()
+    s.assign(assignment(0))
+    eid = s.sup.current.episode_id
+    s.state(x=x)
+    out = s.feed(s.sup.on_reset_answer(eid, ResetAnswer(True, "", "", s.stamp), s.clock()))
+    assert events(out, ABORT)[0].reason == cause
+
+
+def test_realtime_commands_on_a_reused_state_abort_once_they_are_most():
+    s = Stack("realtime", rate_hz=20.0)
+    s.run(assignment(0))
+    out = []
+    for k in range(40):  # a new state every fourth tick: 5 Hz states at 20 Hz
+        if k % 4 == 0:
+            out += s.state()
+        out += s.tick(0.05)
+        if events(out, ABORT):
+            break
+    reason = events(out, ABORT)[0].reason
+    assert reason.startswith("state reused: ") and "slower than rate_hz = 20 Hz" in reason, reason
+    assert any(isinstance(a, Log) and "used for another command" in a.text for a in s.log)
+
+
+def test_realtime_at_its_rate_does_not_abort():
+    s = Stack("realtime", rate_hz=20.0)
+    s.run(assignment(0, horizon=30))
+    out = []
+    for k in range(30):
+        out += s.state()
+        out += s.tick(0.05)
+    assert not events(out, ABORT)

@@ -73,6 +73,12 @@ PROBLEMS: Dict[str, str] = {
     "state has": "state.x does not have obs_dim values: set obs_dim and features to what the "
                  "driver publishes",
     "state stamp not increasing": "every state needs a new, increasing header.stamp",
+    "state of another run": "the driver's states carry another run's run_id: put the run_id of "
+                            "the reset request on the states (or leave it empty)",
+    "terminal at the reset": "the state a reset starts from must not be terminal: the reset must "
+                             "bring the system to a start state from which commands apply",
+    "state reused": "states arrive slower than the controller's rate_hz: publish state at rate_hz, "
+                    "or set controller.rate_hz to the rate the driver publishes",
     "rejected": "the learner refused the episode (see the reason)",
     "worker lost": "a worker's nodes went away mid-episode",
     "not recorded": "the recorder did not acknowledge the episodes within learner.recorded_timeout: "

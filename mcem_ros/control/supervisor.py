@@ -44,6 +44,9 @@ __all__ = ["REJECTION_LOG_EVERY", "ABORT", "END", "START", "IDLE", "RESETTING", 
            "StateIn"]
 
 IDLE, RESETTING, RUNNING = "idle", "resetting", "running"
+#: realtime: an episode is aborted once more than half of at least this many of its commands
+#: were computed on a state already used (the driver publishes slower than rate_hz)
+REUSE_MIN = 8
 
 #: a rejected assignment of a kind already logged is logged again at most this often [s], with
 #: the count since the last line
@@ -65,7 +68,7 @@ class EpisodeSupervisor:
                  reset_ready: Callable[[], bool] = lambda: True,
                  deploy_theta: Optional[np.ndarray] = None, deploy_horizon: int = 2**31 - 1,
                  bounds: Optional[ThetaBounds] = None, reset_backoff: float = 0.1,
-                 reset_backoff_max: float = 2.0) -> None:
+                 reset_backoff_max: float = 2.0, rate_hz: float = 0.0) -> None:
         if mode not in ("lockstep", "realtime"):
             raise ValueError(f"mode = {mode!r}, allowed: 'lockstep', 'realtime'")
         for name, v in (("state_timeout", state_timeout), ("reset_timeout", reset_timeout),
@@ -84,6 +87,7 @@ class EpisodeSupervisor:
         self.reset_timeout = float(reset_timeout)
         self.reset_backoff, self.reset_backoff_max = float(reset_backoff), float(reset_backoff_max)
         self.reset_ready = reset_ready
+        self.rate_hz = float(rate_hz)
         self.repeats = Repeats()  #: problems (and rejected assignments) reported per kind, with counts
         self._out: List[Action] = []
         self.scope = RunScope(run_id, adopt=True, warn=lambda text: self._log("warning", text))
@@ -123,6 +127,12 @@ class EpisodeSupervisor:
         #: states since the last accepted one whose stamp was not after it, and the last such
         self.bad_stamps = 0
         self.bad_stamp_text = ""
+        #: the last state rejected since the last accepted one: (cause, detail, stamp)
+        self.refused: Optional[Tuple[AbortCause, str, int]] = None
+        #: states of another run since the last accepted one, and that run's id
+        self.foreign_states, self.foreign_run = 0, ""
+        #: realtime: this episode's commands, and those computed on a state already used
+        self.ep_commands = self.ep_reused = 0
         self.failed_resets = 0  #: resets in a row that failed or were not answered
         self.start_after = 0.0  #: no episode starts before this time (reset back-off)
         self._start_later = False  #: a Later(('start',)) is on its way
@@ -160,11 +170,13 @@ class EpisodeSupervisor:
     def on_state(self, s: StateIn, now: float) -> List[Action]:
         """A state of the system."""
         if s.run_id and not self.scope.accepts(s.run_id, "state"):
+            self.foreign_states, self.foreign_run = self.foreign_states + 1, s.run_id
             return self._flush()
         bad = self._state_problem(s)
         if bad is not None:
             cause, detail = bad
             self.rejected_states += 1
+            self.refused = (cause, detail, int(s.stamp))
             self._report("error", cause.value, f"state rejected: {cause.value}{detail}", now)
             # a state of the running episode (or the start state of the one resetting) ends it
             if self.phase == RUNNING or (self.phase == RESETTING and 0 < self.reset_stamp <= s.stamp):
@@ -175,6 +187,7 @@ class EpisodeSupervisor:
             return self._flush()
         self.latest, self.latest_time = s, now
         self.bad_stamps = 0
+        self.refused, self.foreign_states = None, 0
         if self.phase == RESETTING and s.stamp >= self.reset_stamp > 0:
             self._begin_running(now)
         if self.phase == RUNNING and self.lockstep:
@@ -202,6 +215,8 @@ class EpisodeSupervisor:
         if self.phase == RESETTING and now - self.reset_sent > self.reset_timeout:
             if self.bad_stamps:
                 self._abort(AbortCause.STAMPS, self._bad_stamp_detail(), now)
+            elif self._why_no_state(now):
+                pass
             elif self.reset_stamp:
                 self._abort(AbortCause.STALE_STATE, f": reset answered, but no state stamped "
                             f"{stamp_text(self.reset_stamp)} or later within {self.reset_timeout} s", now)
@@ -212,7 +227,7 @@ class EpisodeSupervisor:
                 self._out.append(SafeCommand())
                 if self.bad_stamps:
                     self._abort(AbortCause.STAMPS, self._bad_stamp_detail(), now)
-                else:
+                elif not self._why_no_state(now):
                     self._abort(AbortCause.STALE_STATE, f": none for {self.state_timeout} s", now)
             elif not self.lockstep:
                 self._act(now)
@@ -234,6 +249,9 @@ class EpisodeSupervisor:
                         f": {answer.message if answer is not None else 'no response'}", now)
             return self._flush()
         self.reset_stamp = max(1, int(answer.stamp))
+        if self.refused is not None and self.refused[2] >= self.reset_stamp:
+            self._abort(self.refused[0], self.refused[1], now)  # the start state itself is unusable
+            return self._flush()
         if self.latest is not None and self.latest.stamp >= self.reset_stamp:
             self._begin_running(now)
             if self.lockstep:
@@ -289,6 +307,7 @@ class EpisodeSupervisor:
         self.runner.start(self.current)
         self.last_theta = self.current.theta
         self.phase, self.used_stamp = RUNNING, -1
+        self.ep_commands = self.ep_reused = 0
         self.latest_time = now
         self.failed_resets, self.start_after = 0, 0.0
 
@@ -298,14 +317,52 @@ class EpisodeSupervisor:
         assert s is not None  # RUNNING is entered only after a state arrived
         if self.lockstep and s.stamp <= self.used_stamp:
             return  # each state is used once in lockstep
+        if not self.lockstep and self._reused(s, now):
+            return
         self.used_stamp = s.stamp
         out = self.runner.step(np.asarray(s.x, dtype=float))
         self._out.append(PublishStep(out, s, self.current, self.scope.own))
+        if s.terminal and self.runner.t == 1:
+            # the start state ends the episode: not one command applied, nothing to learn from
+            self._abort(AbortCause.TERMINAL_AT_RESET, f": the state the reset started from is terminal "
+                        f"({s.reason or 'no reason'}); no command was applied", now)
+            return
         if s.terminal or out.last:
             self._event(END, self.runner.t, s.terminal, s.reason if s.terminal else "")
             self._end_episode(now)
             return
         self._out.append(Command(out.u_applied, s.stamp))
+
+    def _reused(self, s: StateIn, now: float) -> bool:
+        """Realtime: count this tick's command, and whether its state was used before; True
+        (the episode is aborted) once more than half of at least REUSE_MIN commands were."""
+        self.ep_commands += 1
+        if s.stamp > self.used_stamp:
+            return False
+        self.ep_reused += 1
+        n, k = self.ep_commands, self.ep_reused
+        rate = f" = {self.rate_hz:g} Hz" if self.rate_hz else ""
+        self._report("warning", "state reused", f"state {stamp_text(s.stamp)} used for another command: no "
+                     f"new state within the control period (rate_hz{rate})", now)
+        if n >= REUSE_MIN and 2 * k > n:
+            self._abort(AbortCause.STATE_REUSED, f": {k} of {n} commands on a state already used (the driver "
+                        f"publishes state slower than rate_hz{rate}: publish at rate_hz, or set "
+                        f"controller.rate_hz to the driver's rate)", now)
+            return True
+        return False
+
+    def _why_no_state(self, now: float) -> bool:
+        """No usable state came: abort naming why when states did arrive but were refused (of
+        another run, wrong length, not finite); False when none arrived at all."""
+        if self.foreign_states:
+            self._abort(AbortCause.FOREIGN_RUN, f": {self.foreign_states} states of run '{self.foreign_run}', "
+                        f"none of this run ('{self.scope.own}') — a driver must put the run_id of the "
+                        f"reset request on its states, or leave it empty", now)
+        elif self.refused is not None:
+            self._abort(self.refused[0], self.refused[1], now)
+        else:
+            return False
+        return True
 
     def _abort(self, cause: AbortCause, detail: str, now: float) -> None:
         reason = cause.value + detail

@@ -31,6 +31,9 @@ class AbortCause(str, Enum):
     STATE_SIZE = "state has"  #: a state with the wrong number of values
     STAMPS = "state stamp not increasing"  #: only states with stamps not after the last one
     ESTOP = "estop"  #: the emergency stop was raised
+    FOREIGN_RUN = "state of another run"  #: only states carrying another run's id arrived
+    TERMINAL_AT_RESET = "terminal at the reset"  #: the start state is terminal: no command applied
+    STATE_REUSED = "state reused"  #: realtime: most commands were computed on a state already used
     OTHER = ""  #: anything else (e.g. a driver's own reason)
 
     @property
@@ -38,7 +41,8 @@ class AbortCause(str, Enum):
         """True if the cause says nothing about the episode's policy, so that running the same
         episode again (same exploration and noise) cannot change what a run learns."""
         return self in (AbortCause.SUPERSEDED, AbortCause.STALE_STATE, AbortCause.RESET_TIMEOUT,
-                        AbortCause.RESET_FAILED, AbortCause.STAMPS)
+                        AbortCause.RESET_FAILED, AbortCause.STAMPS, AbortCause.FOREIGN_RUN,
+                        AbortCause.TERMINAL_AT_RESET, AbortCause.STATE_REUSED)
 
     @classmethod
     def of(cls, reason: str) -> "AbortCause":

@@ -132,7 +132,8 @@ class Controller(Node):
                 deploy_theta=np.asarray(theta, dtype=float) if deploy else None,
                 deploy_horizon=self.deploy_horizon, bounds=self.bounds,
                 reset_ready=lambda: self.reset_client.service_is_ready(),
-                reset_backoff=backoff, reset_backoff_max=backoff_max)
+                reset_backoff=backoff, reset_backoff_max=backoff_max,
+                rate_hz=self.rate_hz if self.mode == "realtime" else 0.0)
         except ValueError as exc:
             raise ParameterError(f"controller: {exc}") from exc
         self.get_logger().info(self.bounds.describe())
@@ -291,7 +292,7 @@ class Controller(Node):
     def tick_times(self) -> np.ndarray:
         """Wall times [s] of the timer ticks since the first episode started (start-up and
         discovery excluded; the last TICKS_KEPT at most), oldest first."""
-        n, first = self.n_ticks, self.first_episode_tick
+        n, first = getattr(self, "n_ticks", 0), getattr(self, "first_episode_tick", None)
         if first is None:
             return np.zeros(0)
         first = max(first, n - TICKS_KEPT)

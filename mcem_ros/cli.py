@@ -84,14 +84,18 @@ def _parser() -> argparse.ArgumentParser:
 
     check = sub.add_parser("check-driver", help="check a running driver against the contract of "
                                                  "docs/robot.md",
-                           description="Talk to a running driver exactly as the controller would "
-                                       "(reset, then the safe command for a few steps) and print one "
-                                       "line per contract item with pass/FAIL and the fix. Exit 0 "
-                                       "when every item passes, 1 otherwise.")
+                           description="Run a few whole episodes with a running driver as a run "
+                                       "of CONFIG would (the same names, QoS, commands, timeouts, and "
+                                       "the learner's judgment of each episode) and print one line per "
+                                       "contract item: pass, WARN (odd, but a run works) or FAIL (a run "
+                                       "would not work), with the fix. Exit 0 when none FAILs, 1 otherwise.")
     check.add_argument("config", help="the run's config (obs_dim, features, controller settings, "
                                       "mcem_run.remap)")
     check.add_argument("--ns", default=None, metavar="NS", help="the driver's namespace, e.g. /robot1")
-    check.add_argument("--steps", type=int, default=10, help="commands to send (default 10)")
+    check.add_argument("--episodes", type=int, default=2, help="whole episodes to run (default 2, at "
+                                                                "least 2)")
+    check.add_argument("--steps", type=int, default=None, help="cap each episode at this many steps "
+                                                               "(default: the run's longest horizon)")
     check.add_argument("--timeout", type=float, default=10.0,
                        help="seconds to wait for the driver to appear (default 10)")
     check.set_defaults(func=_check_driver)
@@ -116,7 +120,7 @@ def _run(args: argparse.Namespace) -> int:
 
 def _check_driver(args: argparse.Namespace) -> int:
     from mcem_ros.app.checkdriver import check_driver
-    return check_driver(args.config, ns=args.ns, steps=args.steps, timeout=args.timeout)
+    return check_driver(args.config, ns=args.ns, steps=args.steps, timeout=args.timeout, episodes=args.episodes)
 
 
 if __name__ == "__main__":

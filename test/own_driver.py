@@ -13,6 +13,19 @@ breaks one contract item the way a first driver often does:
   wrong_dim         one value too many in x
   reset_hangs       `reset` never answers
   reset_fails       `reset` answers success: false
+
+and the variants a preflight must judge as the run does (test_driver_variants.py):
+
+  ignores_safe      lockstep, but a command with safe: true does not step the cart
+  no_reason         a terminal state without a reason
+  late_reward       each reward 50 ms after its state
+  reset_stamp       the reset answer's state stamp is not on any state: the first state
+                    published carries a later one
+  slow_reset        `reset` takes 0.7 s (the variants' reset_timeout is 1 s)
+  negative_terminal the terminal state's reward is -1
+  foreign_run       answers resets (and stamps its states and rewards) with another run id
+  terminal_reset    every state is terminal, the reset state too
+  reward_best_effort `reward` published best effort
 """
 from __future__ import annotations
 
@@ -30,7 +43,10 @@ from mcem_msgs.srv import ResetEpisode
 from ros_peer import spin_until_stopped
 
 BROKEN = ("", "no_reset_reward", "command_latched", "repeated_stamps", "nan", "wrong_dim",
-          "reset_hangs", "reset_fails")
+          "reset_hangs", "reset_fails", "ignores_safe", "no_reason", "late_reward", "reset_stamp",
+          "slow_reset", "negative_terminal", "foreign_run", "terminal_reset", "reward_best_effort")
+#: the run id a foreign_run driver answers with
+FOREIGN = "someotherrun"
 
 
 def main() -> None:
@@ -39,6 +55,7 @@ def main() -> None:
     ap.add_argument("--ns", default="")
     ap.add_argument("--realtime", type=float, default=0.0, help="publish at this rate [Hz] (0: lockstep)")
     ap.add_argument("--horizon", type=int, default=200, help="terminal after this many steps")
+    ap.add_argument("--name", default="my_robot_driver", help="the node's name")
     args, ros_args = ap.parse_known_args()
     rclpy.init(args=ros_args, signal_handler_options=SignalHandlerOptions.NO)
 
@@ -46,10 +63,13 @@ def main() -> None:
         raise KeyboardInterrupt  # also out of a reset that hangs
     for s in (signal.SIGINT, signal.SIGTERM):
         signal.signal(s, stop)
-    node = rclpy.create_node("my_robot_driver", namespace=args.ns or "/")
+    node = rclpy.create_node(args.name, namespace=args.ns or "/")
     reliable = QoSProfile(depth=10, reliability=QoSReliabilityPolicy.RELIABLE)
     state_pub = node.create_publisher(StateVector, "state", reliable)
-    reward_pub = node.create_publisher(Reward, "reward", reliable)
+    reward_pub = node.create_publisher(Reward, "reward", QoSProfile(
+        depth=10, reliability=QoSReliabilityPolicy.BEST_EFFORT) if args.broken == "reward_best_effort" else reliable)
+    run_id = FOREIGN if args.broken == "foreign_run" else ""
+    late: list = []  # late_reward: (due, message)
     cmd_qos = reliable
     if args.broken == "command_latched":
         cmd_qos = QoSProfile(depth=10, reliability=QoSReliabilityPolicy.RELIABLE,
@@ -64,16 +84,20 @@ def main() -> None:
 
     def publish() -> StateVector:
         x, t = robot["x"], robot["t"]
-        terminal = bool(abs(x[0]) > 5.0 or t >= args.horizon)
+        terminal = bool(abs(x[0]) > 5.0 or t >= args.horizon) or args.broken == "terminal_reset"
         m = StateVector(terminal=terminal, reason=("diverged" if abs(x[0]) > 5.0 else "time limit")
-                        if terminal else "")
+                        if terminal and args.broken != "no_reason" else "", run_id=run_id)
         values = list(x) + ([0.0] if args.broken == "wrong_dim" else [])
         m.x = [float("nan")] * len(values) if args.broken == "nan" else [float(v) for v in values]
         m.header.stamp.sec, m.header.stamp.nanosec = divmod(stamp(), 1_000_000_000)
         m.header.frame_id = "cart"
         state_pub.publish(m)
-        if not (t == 0 and args.broken == "no_reset_reward"):
-            reward_pub.publish(Reward(header=m.header, reward=float(np.exp(-x[0] ** 2)), native=float("nan")))
+        r = -1.0 if terminal and args.broken == "negative_terminal" else float(np.exp(-x[0] ** 2))
+        reward = Reward(header=m.header, reward=r, native=float("nan"), run_id=run_id)
+        if args.broken == "late_reward":
+            late.append((time.monotonic() + 0.05, reward))
+        elif not (t == 0 and args.broken == "no_reset_reward"):
+            reward_pub.publish(reward)
         return m
 
     def step(u: float) -> None:
@@ -93,6 +117,8 @@ def main() -> None:
         if args.broken == "reset_hangs":
             while True:
                 time.sleep(0.1)
+        if args.broken == "slow_reset":
+            time.sleep(0.7)
         if args.broken == "reset_fails":
             resp.success, resp.message = False, "the cart is not on its rails"
             return resp
@@ -100,9 +126,14 @@ def main() -> None:
         robot["x"] = np.array([1.0 + robot["rng"].normal(0.0, 0.05), 0.0])
         robot["t"], robot["u"] = 0, 0.0
         resp.state, resp.success, resp.message = publish(), True, "started"
+        resp.run_id = run_id
+        if args.broken == "reset_stamp":  # the answer names a stamp no published state has
+            resp.state.header.stamp.sec, resp.state.header.stamp.nanosec = divmod(robot["last"] - 1, 1_000_000_000)
         return resp
 
     def on_command(m: CommandVector) -> None:
+        if m.safe and args.broken == "ignores_safe":
+            return
         if args.realtime:
             robot["u"] = float(m.u[0])
         else:
@@ -112,6 +143,11 @@ def main() -> None:
     node.create_subscription(CommandVector, "command", on_command, cmd_qos)
     if args.realtime:
         node.create_timer(1.0 / args.realtime, lambda: robot["x"] is not None and step(robot["u"]))
+    if args.broken == "late_reward":
+        def send_late() -> None:
+            while late and late[0][0] <= time.monotonic():
+                reward_pub.publish(late.pop(0)[1])
+        node.create_timer(0.01, send_late)
     print("driver ready", flush=True)
     spin_until_stopped(node)
 

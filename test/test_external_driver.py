@@ -61,17 +61,18 @@ def test_check_driver_passes_a_driver_that_keeps_the_contract(processes):
     _driver(processes, ns)
     proc = _check(OWN, ns)
     assert proc.returncode == 0, proc.stdout + proc.stderr
-    assert set(_lines(proc, "pass")) == {"reset", "lockstep", "stamps", "state", "reward", "qos"}
-    assert proc.stdout.splitlines()[-1] == "the driver keeps every item checked"
+    assert set(_lines(proc, "pass")) == {"types", "drivers", "qos", "reset", "lockstep", "stamps", "state", "reward",
+                                         "terminal", "episodes"}
+    assert proc.stdout.splitlines()[-1] == "the driver keeps every item checked: a run with it works"
 
 
 @pytest.mark.parametrize("broken,item,text", [
-    ("no_reset_reward", "reward", "no reward for the reset state (t = 0)"),
+    ("no_reset_reward", "reward", "2 of 2 episodes unusable: missing rewards for 1 of 41 steps (first t=0)"),
     ("command_latched", "qos", "durability: the subscription requests transient local, the publisher offers volatile"),
-    ("repeated_stamps", "stamps", "repeated stamp"),
-    ("nan", "state", "11 of 11 states have NaN or inf in x"),
-    ("wrong_dim", "state", "11 of 11 states have 3 values, obs_dim is 2"),
-    ("reset_hangs", "reset", "did not answer within reset_timeout = 1 s"),
+    ("repeated_stamps", "stamps", "2 of 2 episodes unusable: aborted: state stamp not increasing: got "),
+    ("nan", "state", "2 of 2 episodes unusable: aborted: non-finite state: x = [nan, nan]"),
+    ("wrong_dim", "state", "2 of 2 episodes unusable: aborted: state has 3 values, expected obs_dim = 2"),
+    ("reset_hangs", "reset", "2 of 2 episodes unusable: aborted: reset not answered within 1.0 s"),
 ])
 def test_check_driver_flags_each_broken_driver(processes, tmp_path, broken, item, text):
     ns = _ns(broken)
@@ -154,7 +155,7 @@ def _starts(bag: Path) -> int:
     ("reset_fails", "reset failed: the cart is not on its rails — the driver's `reset` answered success: false",
      "--processes"),
     ("repeated_stamps", "state stamp not increasing: got ", "composed"),
-    ("command_latched", "stale state: none for 0.3 s — no new state arrived", "composed"),
+    ("command_latched", "", "composed"),
 ])
 def test_a_driver_that_never_gives_a_usable_episode_stops_the_run_and_resume_works_after_the_fix(
         processes, tmp_path, broken, reason, launch):
@@ -167,14 +168,21 @@ def test_a_driver_that_never_gives_a_usable_episode_stops_the_run_and_resume_wor
                  *([launch] if launch != "composed" else []))
     lines = [ln for ln in proc.stderr.splitlines() if ln.strip()]
     assert proc.returncode == 1, proc.stderr
-    assert lines[-1].startswith(f"{limit} episodes in a row unusable: {reason}"), lines[-1]
+    if broken == "command_latched":  # refused at the start, naming the topic, the driver and the policy
+        reason = (f"incompatible QoS on {ns}/command with the subscription of {ns}/my_robot_driver: durability: "
+                  f"the subscription requests transient local, the publisher offers volatile")
+        limit = 0
+        assert lines[-1].startswith(reason), lines[-1]
+    else:
+        assert lines[-1].startswith(f"{limit} episodes in a row unusable: {reason}"), lines[-1]
     assert lines[-1].endswith(f"0 iteration(s) (0 in this start) kept in {out}; after the fix, continue "
                               f"with `mcem run --resume {out}`")
     assert "Traceback" not in proc.stderr
-    assert _starts(out / "bag" / "000") <= limit  # it stopped within max_unusable episodes
-    if broken == "command_latched":  # the controller named the mismatch, once
+    if limit:
+        assert _starts(out / "bag" / "000") <= limit  # it stopped within max_unusable episodes
+    if broken == "command_latched":  # named once (the run's line; the controller's own warning at most)
         named = [ln for ln in lines if f"incompatible QoS on {ns}/command with " in ln and "durability" in ln]
-        assert len(named) == 1, lines
+        assert 1 <= len(named) <= 2, lines
     if broken == "reset_fails":  # once per kind, with a count: not a line per attempt
         log = (out / "logs" / f"{ns.strip('/')}_controller.log").read_text().splitlines()
         assert sum("aborted: reset failed" in ln for ln in log) == 1, log

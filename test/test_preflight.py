@@ -1,145 +1,95 @@
-"""DriverCheck and DriverWait without DDS: each contract item on what was observed of a driver."""
+"""The preflight without DDS: what the graph must show of a driver (graph_problems), the verdict
+of check-driver on what it observed (DriverCheck), the probe that runs episodes with the run's own
+objects (Probe) and DriverWait."""
 from __future__ import annotations
 
-import dataclasses
 import math
 
+import numpy as np
 import pytest
 
 from mcem_ros.control.contract import Qos, incompatible_qos_line, qos_mismatch
-from mcem_ros.control.preflight import CheckSpec, DriverCheck, DriverWait, Endpoint, Need, Observed, StateSeen
+from mcem_ros.control.preflight import (CheckSpec, DriverCheck, DriverGraph, DriverWait, Endpoint, EpisodeSeen,
+                                        Need, Observed, graph_problems)
 
 NAMES = {"state": "/state", "command": "/command", "reset": "/reset", "reward": "/reward"}
 SPEC = CheckSpec(mode="lockstep", obs_dim=2, rate_hz=50.0, reset_timeout=2.0, state_timeout=1.0,
                  reward_from_driver=True)
-T0 = 1_000_000_000
-DT = 10_000_000
+TYPES = {"state": ["mcem_msgs/msg/StateVector"], "command": ["mcem_msgs/msg/CommandVector"],
+         "reward": ["mcem_msgs/msg/Reward"], "reset": ["mcem_msgs/srv/ResetEpisode"]}
 
 
-def good(steps: int = 5, **changes) -> Observed:
-    """What a driver that keeps the contract shows: a reset, then a state per command."""
-    states = [StateSeen(T0 + k * DT, 2, True, at=0.01 * k, after=k) for k in range(steps + 1)]
-    obs = Observed(dict(NAMES), reset_time=0.004, reset_success=True, reset_stamp=T0, states=states,
-                   commands=[0.01 * k for k in range(1, steps + 1)],
-                   rewards={s.stamp: 0.5 for s in states},
-                   endpoints={k: [Endpoint("/driver", Qos())] for k in ("state", "command", "reward")})
-    return dataclasses.replace(obs, **changes)
+def graph(**changes) -> DriverGraph:
+    g = DriverGraph(dict(NAMES), {k: [Endpoint("/driver", Qos())] for k in ("state", "command", "reward")},
+                    dict(TYPES), ["/driver"])
+    for k, v in changes.items():
+        setattr(g, k, v)
+    return g
 
 
-def result(obs: Observed, spec: CheckSpec = SPEC):
+def verdict(episodes, spec: CheckSpec = SPEC, **changes):
+    obs = Observed(graph(), episodes=list(episodes), reset_times=[0.01] * len(episodes))
+    for k, v in changes.items():
+        setattr(obs, k, v)
     lines = DriverCheck(spec).lines(obs)
     return {ln.item: ln for ln in lines}, DriverCheck.passed(lines)
 
 
-def failed(obs: Observed, spec: CheckSpec = SPEC):
-    by, ok = result(obs, spec)
-    assert not ok
-    return {k: v for k, v in by.items() if v.ok is False}
-
-
-def test_a_driver_that_keeps_the_contract_passes_every_item():
-    by, ok = result(good())
+def test_a_driver_whose_episodes_are_usable_passes():
+    by, ok = verdict([EpisodeSeen(0, steps=41), EpisodeSeen(1, steps=8, terminal=True, reason="fell")])
     assert ok, [ln.text() for ln in by.values()]
-    assert [k for k, v in by.items() if v.ok is True] == ["reset", "lockstep", "stamps", "state", "reward", "qos"]
-    assert by["terminal"].ok is None and "--steps" in by["terminal"].detail
-    assert by["lockstep"].text() == "pass  lockstep  a new state after each of 5 commands"
+    assert all(ln.mark == "pass" for ln in by.values()), [ln.text() for ln in by.values()]
+    assert by["terminal"].detail == "terminal after 7 commands: fell"
+    assert by["episodes"].detail.startswith("2 of 2 probed episodes usable")
 
 
-def test_no_reward_on_the_reset_state():
-    obs = good()
-    obs.rewards.pop(T0)
-    bad = failed(obs)
-    assert list(bad) == ["reward"]
-    assert bad["reward"].detail.startswith("no reward for the reset state (t = 0); 1 of 6 states")
-    assert "the reset state included" in bad["reward"].text()
+def test_an_item_fails_only_when_no_probed_episode_is_usable():
+    stale = EpisodeSeen(0, "stale state", "aborted: stale state: none for 1.0 s")
+    by, ok = verdict([stale, EpisodeSeen(1, "stale state", "aborted: stale state: none for 1.0 s")])
+    assert not ok and by["lockstep"].mark == "FAIL" and by["episodes"].mark == "FAIL"
+    assert by["lockstep"].detail.startswith("2 of 2 episodes unusable: aborted: stale state")
+    by, ok = verdict([stale, EpisodeSeen(1, steps=41)])  # one in two: the run works
+    assert ok and by["lockstep"].mark == "WARN" and "the run works" in by["lockstep"].detail
 
 
-def test_transient_local_command_subscription():
-    obs = good(endpoints={"state": [Endpoint("/driver", Qos())], "reward": [Endpoint("/driver", Qos())],
-                          "command": [Endpoint("/driver", Qos(durability="transient_local"))]},
-               states=[StateSeen(T0, 2, True)], commands=[0.01])  # the command never arrives
-    bad = failed(obs, SPEC)
-    assert set(bad) == {"lockstep", "qos"}
-    assert bad["qos"].detail == ("/command of /driver: durability: the subscription requests transient "
-                                 "local, the publisher offers volatile")
-    assert "volatile" in bad["qos"].fix
-    assert bad["lockstep"].detail.startswith("no new state after command 1 of 1")
+@pytest.mark.parametrize("cause,item", [
+    ("rejected", "reward"), ("missing reward for t = 0", "reward"), ("reset failed", "reset"),
+    ("non-finite state", "state"), ("state of another run", "state"), ("terminal at the reset", "terminal"),
+    ("state stamp not increasing", "stamps"), ("reset not answered", "reset")])
+def test_each_cause_of_the_run_fails_its_item(cause, item):
+    by, ok = verdict([EpisodeSeen(k, cause, f"{cause}: detail") for k in range(2)])
+    assert not ok and by[item].mark == "FAIL" and by[item].detail.endswith(f"{cause}: detail"), by[item].text()
+    assert "— fix: " in by[item].text()
 
 
-def test_repeated_stamps():
-    obs = good()
-    obs.states[3] = dataclasses.replace(obs.states[3], stamp=obs.states[2].stamp)
-    bad = failed(obs)
-    assert "stamps" in bad and bad["stamps"].detail.startswith("repeated stamp 1.020000000 s (1 of 6")
-    backwards = good()
-    backwards.states[3] = dataclasses.replace(backwards.states[3], stamp=T0 + DT // 2)
-    assert failed(backwards)["stamps"].detail == "stamp went back: 1.005000000 s after 1.020000000 s"
-    unset = good(states=[dataclasses.replace(s, stamp=0) for s in good().states], reset_stamp=0)
-    assert "stamp 0 (header.stamp not set)" in failed(unset)["stamps"].detail
+def test_odd_but_working_drivers_warn():
+    eps = [EpisodeSeen(0, steps=9, terminal=True, reason=""), EpisodeSeen(1, steps=41)]
+    by, ok = verdict(eps, reset_times=[1.5, 0.1], logs=["state stamp not increasing: got 1 s (repeated)"])
+    assert ok
+    assert {k for k, v in by.items() if v.mark == "WARN"} == {"reset", "stamps", "terminal"}
+    rt = CheckSpec(mode="realtime", obs_dim=2, rate_hz=20.0, reset_timeout=2.0, state_timeout=1.0,
+                   reward_from_driver=True)
+    by, ok = verdict([EpisodeSeen(0, steps=20)] * 2, rt, state_times=[list(np.arange(10) * 0.07)])
+    assert ok and by["rate"].mark == "WARN" and by["rate"].detail.startswith("states at 14.3 Hz")
 
 
-def test_nan_states():
-    obs = good()
-    obs.states[2] = dataclasses.replace(obs.states[2], finite=False)
-    assert failed(obs)["state"].detail == "1 of 6 states have NaN or inf in x"
-
-
-def test_wrong_dimension():
-    obs = good(states=[dataclasses.replace(s, size=3) for s in good().states])
-    assert failed(obs)["state"].detail == "6 of 6 states have 3 values, obs_dim is 2"
-
-
-def test_a_reset_that_never_answers_or_refuses_or_is_missing():
-    bad = failed(good(reset_time=None, states=[], commands=[], rewards={}))
-    assert bad["reset"].detail == "/reset did not answer within reset_timeout = 2 s"
-    by, _ = result(good(reset_time=None, states=[], commands=[], rewards={}))
-    assert by["lockstep"].ok is None and by["reward"].ok is None  # nothing to judge without an episode
-    refused = failed(good(reset_success=False, reset_message="arm not homed"))
-    assert refused["reset"].detail == "/reset answered success: false (arm not homed)"
-    assert failed(good(reset_found=False))["reset"].detail == "no service /reset"
-
-
-def test_no_state_after_the_reset_answer():
-    obs = good(reset_stamp=T0 + 100 * DT)
-    assert "no state stamped 2.000000000 s (the answer's) or later followed" in failed(obs)["reset"].detail
-
-
-def test_nothing_publishes_the_state_is_named():
-    obs = good()
-    obs.endpoints["state"] = []
-    assert failed(obs)["qos"].detail.startswith("no publisher of /state (is the driver running")
-
-
-def test_negative_and_missing_terminal_rewards_and_the_reward_node():
-    neg = good(rewards={s.stamp: -1.0 for s in good().states})
-    assert "< 0" in failed(neg)["reward"].detail
-    assert result(neg, dataclasses.replace(SPEC, negative_rewards_ok=True))[1]
-    states = good().states
-    states[-1] = dataclasses.replace(states[-1], terminal=True, reason="fallen")
-    obs = good(states=states)
-    obs.rewards.pop(states[-1].stamp)
-    assert failed(obs)["reward"].detail.startswith("no reward for the terminal state")
-    by, ok = result(good(rewards={}), dataclasses.replace(SPEC, reward_from_driver=False))
-    assert ok and by["reward"].ok is None
-
-
-def test_terminal_flags_need_a_reason():
-    states = good().states
-    states[-1] = dataclasses.replace(states[-1], terminal=True)
-    assert failed(good(states=states))["terminal"].detail == "a terminal state has no reason"
-    states[-1] = dataclasses.replace(states[-1], reason="time limit")
-    by, ok = result(good(states=states))
-    assert ok and by["terminal"].detail == "terminal after 5 commands: time limit"
-
-
-def test_realtime_rate():
-    spec = dataclasses.replace(SPEC, mode="realtime", rate_hz=50.0)
-    on_time = [StateSeen(T0 + k * 20_000_000, 2, True, at=0.02 * k) for k in range(50)]
-    by, ok = result(good(states=on_time, rewards={s.stamp: 0.0 for s in on_time}), spec)
-    assert ok and by["rate"].detail.startswith("states at 50.0 Hz (rate_hz 50)")
-    slow = [StateSeen(T0 + k * 100_000_000, 2, True, at=0.1 * k) for k in range(10)]
-    bad = failed(good(states=slow, rewards={s.stamp: 0.0 for s in slow}), spec)
-    assert bad["rate"].detail.startswith("states at 10.0 Hz (rate_hz 50)")
+def test_the_graph_refuses_another_type_two_drivers_and_an_incompatible_qos():
+    assert graph_problems(graph(), SPEC.qos()) == {}
+    bad = graph_problems(graph(types=dict(TYPES, state=["sensor_msgs/msg/JointState", "mcem_msgs/msg/StateVector"]),
+                               remap={"state": "/joint_states"}), SPEC.qos())
+    assert bad["types"].startswith("/state has type sensor_msgs/msg/JointState, but the run's state is "
+                                   "mcem_msgs/msg/StateVector (mcem_run.remap.state: /joint_states)")
+    two = graph_problems(graph(endpoints={"state": [Endpoint("/a", Qos()), Endpoint("/b", Qos())],
+                                          "command": [Endpoint("/a", Qos())], "reward": [Endpoint("/a", Qos())]}),
+                         SPEC.qos())
+    assert two["drivers"].startswith("/state has 2 publishers: /a and /b — one driver per worker: stop /b")
+    servers = graph_problems(graph(servers=["/a", "/b"]), SPEC.qos())
+    assert servers["drivers"].startswith("/reset has 2 servers: /a and /b")
+    qos = graph_problems(graph(endpoints={"state": [Endpoint("/d", Qos())], "command": [Endpoint("/d", Qos())],
+                                          "reward": [Endpoint("/d", Qos(reliability="best_effort"))]}), SPEC.qos())
+    assert qos["qos"].startswith("incompatible QoS on /reward with the publisher of /d: reliability")
+    by, ok = verdict([], reset_found=True)
+    assert ok is True
 
 
 def test_qos_rules():

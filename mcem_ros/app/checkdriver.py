@@ -1,82 +1,152 @@
 """`mcem check-driver CONFIG [--ns NS]`: a preflight of a running driver.
 
-It talks to the driver exactly as the controller of a run of CONFIG would: the same names
-(``mcem_run.remap`` in namespace NS), the same QoS, the same reset request, then the safe
-command for a few steps (lockstep: one per state; realtime: at ``rate_hz``). What it sees goes
-to :class:`mcem_ros.control.preflight.DriverCheck`, which decides; this module only gathers.
+It acts as a run of CONFIG would: the same names (``mcem_run.remap`` in namespace NS), the same
+QoS, the node parameters `mcem run` would give the learner and the controller, and with them
+the run's own objects (:class:`mcem_ros.control.probe.Probe`): whole episodes (to terminal or
+the horizon; ``--episodes``, at least 2) with the controller's episode commands (``safe:
+false``), the same timeouts, each episode judged by the learner's intake. What the ROS graph
+shows of the driver is judged by :func:`mcem_ros.control.preflight.graph_problems`, which
+`mcem run` refuses a driver by. The verdict is
+:class:`mcem_ros.control.preflight.DriverCheck`'s; this module only gathers.
 """
 from __future__ import annotations
 
+import heapq
 import math
 import sys
 import time
-from typing import Any, Callable, Dict, List, Optional, TextIO
+from pathlib import Path
+from typing import Any, List, Optional, TextIO, Tuple
 
-from mcem_ros.control.preflight import CheckSpec, DriverCheck, Endpoint, Observed, StateSeen
-from mcem_ros.core.config import RUN_SECTION, ConfigError, load_config, node_params
-from mcem_ros.core.names import check_remap, driver_name, namespace
-from mcem_ros.core.runscope import new_run_id
-from mcem_ros.learning.robot import RobotSpec, robot_spec
-from mcem_ros.learning.tasks import CUSTOM, task_of
+from mcem_ros.control.preflight import CheckSpec, DriverCheck, DriverGraph, Observed
+from mcem_ros.core.config import ConfigError, load_config, node_params
+from mcem_ros.core.names import namespace
 
-#: after the last command, how long rewards may still come in [s]
-REWARD_WAIT = 2.0
 #: once the driver's endpoints are on the graph, how long they get to match ours [s]
 MATCH_WAIT = 2.0
+#: the probe's episodes: how many at the least
+MIN_EPISODES = 2
+#: the horizon of a probed episode when the config caps none (MCEM's geometric T) [steps]
+LONGEST = 10000
 
 
-def check_driver(config: str, ns: Optional[str] = None, steps: int = 10, timeout: float = 10.0,
-                 out: TextIO = sys.stdout) -> int:
-    """Check the driver of a run of ``config`` in namespace ``ns``; print one line per contract
-    item; 0 when all pass, 1 otherwise (ValueError for a bad config or argument)."""
-    if isinstance(steps, bool) or not 1 <= steps <= 10000:
-        raise ConfigError(f"--steps must be in 1..10000, got {steps}")
+def check_driver(config: str, ns: Optional[str] = None, steps: Optional[int] = None, timeout: float = 10.0,
+                 episodes: int = MIN_EPISODES, out: TextIO = sys.stdout) -> int:
+    """Check the driver of a run of ``config`` in namespace ``ns``: ``episodes`` whole episodes
+    (``steps`` caps their horizon); print one line per contract item; 0 when none FAILs (the
+    run would work), 1 otherwise (ConfigError for a bad config or argument)."""
+    if steps is not None and (isinstance(steps, bool) or not 1 <= steps <= 100000):
+        raise ConfigError(f"--steps must be in 1..100000, got {steps}")
+    if isinstance(episodes, bool) or not MIN_EPISODES <= episodes <= 1000:
+        raise ConfigError(f"--episodes must be in {MIN_EPISODES}..1000, got {episodes}")
     if not (math.isfinite(timeout) and 0 < timeout <= 3600):
         raise ConfigError(f"--timeout must be in (0, 3600] s, got {timeout}")
-    cfg = load_config(config)
-    learner, ctrl, run = (node_params(cfg, s) for s in ("learner", "controller", RUN_SECTION))
-    task = task_of(str(learner.get("task", cfg.get("_common", {}).get("task", CUSTOM))), learner)
-    robot = robot_spec({"learner": learner, "controller": ctrl}, task)
-    worker = namespace("--ns", ns or "")
-    remap = check_remap("mcem_run.remap", run.get("remap") or {}, 1)
-    names = {k: driver_name(k, worker, remap) for k in ("state", "command", "reset", "reward")}
-    kind = ctrl.get("state_qos", "reliable")
-    if kind not in ("reliable", "sensor_data"):
-        raise ConfigError(f"controller.state_qos = {kind!r}: allowed 'reliable', 'sensor_data'")
-    timeouts = {}
-    for name, default in (("reset_timeout", 10.0), ("state_timeout", 1.0)):
-        v = ctrl.get(name, default)
-        if isinstance(v, bool) or not isinstance(v, (int, float)) or not 0 < v <= 3600:
-            raise ConfigError(f"controller.{name} = {v!r}: must be in (0, 3600] s")
-        timeouts[name] = float(v)
-    from mcem_ros.nodes.common import QOS_RELIABLE, QOS_STEPS, qos_values, state_qos
-    reward_from_driver = not run.get("reward_node")
-    spec = CheckSpec(mode=robot.mode, obs_dim=robot.obs_dim, rate_hz=robot.rate_hz,
-                     reset_timeout=timeouts["reset_timeout"], state_timeout=timeouts["state_timeout"],
-                     reward_from_driver=reward_from_driver,
-                     negative_rewards_ok=learner.get("reward_transform", "none") != "none",
-                     state_qos=qos_values(state_qos(kind)), command_qos=qos_values(QOS_RELIABLE),
-                     reward_qos=qos_values(QOS_STEPS))
-    print(f"checking the driver at {worker or '/'} ({spec.mode}, obs_dim {spec.obs_dim}, state "
+    setup = _Setup(config, namespace("--ns", ns or ""), steps, episodes)
+    spec, names = setup.spec, setup.names
+    print(f"checking the driver at {setup.worker or '/'} ({spec.mode}, obs_dim {spec.obs_dim}, state "
           f"{names['state']}, command {names['command']}, reset {names['reset']}"
-          + (f", reward {names['reward']})" if reward_from_driver else ", reward from the reward node)"),
+          + (f", reward {names['reward']})" if spec.reward_from_driver else ", reward from the reward node)")
+          + f": {episodes} episodes of up to {setup.horizon} steps, as the run would run them",
           file=out, flush=True)
     try:
-        obs = _observe(names, spec, robot, kind, steps, timeout, int(learner.get("run_seed", 0) or 0))
+        obs = _observe(setup, timeout)
     except KeyboardInterrupt:
         return 130
     lines = DriverCheck(spec).lines(obs)
     for ln in lines:
         print(ln.text(), file=out)
-    failed = [ln.item for ln in lines if ln.ok is False]
-    print(f"{len(failed)} of {len(lines)} items FAIL ({', '.join(failed)}): fix them as the lines say "
-          f"(docs/robot.md)" if failed else "the driver keeps every item checked", file=out, flush=True)
+    failed = [ln.item for ln in lines if ln.mark == "FAIL"]
+    warned = [ln.item for ln in lines if ln.mark == "WARN"]
+    if failed:
+        print(f"{len(failed)} of {len(lines)} items FAIL ({', '.join(failed)}): a run with this driver would "
+              f"not work; fix them as the lines say (docs/robot.md)", file=out, flush=True)
+    else:
+        print("the driver keeps every item checked: a run with it works"
+              + (f" (WARN: {', '.join(warned)})" if warned else ""), file=out, flush=True)
     return 1 if failed else 0
 
 
-def _observe(names: Dict[str, str], spec: CheckSpec, robot: RobotSpec, kind: str, steps: int,
-             timeout: float, run_seed: int) -> Observed:
-    """Reset the driver and command it as the controller would; everything seen."""
+class _Setup:
+    """The run's view of the config: its options, the nodes' parameters, names and QoS."""
+
+    def __init__(self, config: str, worker: str, steps: Optional[int], episodes: int) -> None:
+        from mcem_ros.app.run import RunOptions
+        from mcem_ros.core.config import RUN_SECTION
+        from mcem_ros.core.names import driver_name
+        from mcem_ros.core.runscope import new_run_id
+        from mcem_ros.learning.tasks import task_of
+        cfg = load_config(config)
+        cfg.setdefault("learner", dict(cfg.get("_common", {})))
+        run = node_params(cfg, RUN_SECTION)
+        task = str(cfg["learner"].get("task", cfg.get("_common", {}).get("task", "custom")))
+        self.opts = RunOptions(Path(config), task, 1, [worker], False, Path("."), cfg, record=False,
+                               run=dict(run, driver="external"), run_id=new_run_id())
+        try:
+            self.opts.check()
+        except ValueError as exc:
+            raise ConfigError(str(exc)) from None
+        plans = {p.name: p for p in self.opts.plan()}
+        self.learner, self.ctrl = plans["learner"].params, plans["controller"].params
+        self.task = task_of(task, self.learner)
+        self.worker, self.episodes = worker, episodes
+        self.names = {k: driver_name(k, worker, self.opts.remap) for k in ("state", "command", "reset", "reward")}
+        self.kind = str(self.ctrl.get("state_qos", "reliable"))
+        from mcem_ros.nodes.common import QOS_RELIABLE, QOS_STEPS, qos_values, state_qos
+        robot = self.opts.robot
+        assert robot is not None  # RunOptions.check validated it
+        self.robot = robot
+        self.spec = CheckSpec(mode=robot.mode, obs_dim=robot.obs_dim, rate_hz=robot.rate_hz,
+                              reset_timeout=float(self.ctrl.get("reset_timeout", 10.0)),
+                              state_timeout=float(self.ctrl.get("state_timeout", 1.0)),
+                              reward_from_driver=not run.get("reward_node"),
+                              state_qos=qos_values(state_qos(self.kind)), command_qos=qos_values(QOS_RELIABLE),
+                              reward_qos=qos_values(QOS_STEPS))
+        self.settings = self._settings(steps)
+        self.horizon = int(self.settings.values["horizon"])
+
+    def _settings(self, steps: Optional[int]) -> Any:
+        """The run's learner settings, its episodes at their full horizon (the longest the run
+        gives: to terminal or max_horizon), at least ``episodes`` per iteration."""
+        from mcem_ros.learning.settings import learner_settings
+        st = learner_settings(self.learner, self.task)
+        v = st.values
+        if v["algorithm"] == "power":
+            h = int(v["horizon"])
+        elif v["algorithm"] == "cma" and v["cma_horizon"]:
+            h = int(v["cma_horizon"])
+        else:
+            h = int(v["max_horizon"]) or min(LONGEST, int(round(3 * v["delta"] / (1.0 - v["delta"]))))
+        h = min(h, steps) if steps else h
+        return st.replace(algorithm="power", horizon=max(1, h), reuse_iterations=0, best_n=0,
+                          episodes_per_iteration=max(int(v["episodes_per_iteration"]), self.episodes))
+
+    def probe(self, reset_ready: Any) -> Any:
+        """The probe: the controller's supervisor and the learner's intake, with the run's
+        parameters."""
+        from mcem_ros.control import intake
+        from mcem_ros.control.probe import Probe
+        from mcem_ros.control.runner import EpisodeRunner
+        from mcem_ros.control.supervisor import EpisodeSupervisor
+        from mcem_ros.learning.settings import build_learner
+        from mcem_ros.learning.tasks import make_policy
+        r = self.robot
+        policy = make_policy(r.blocks, r.obs_dim)
+        learner = build_learner(self.settings, policy, theta0=r.theta0)
+        learner.run_id = self.opts.run_id
+        c = self.ctrl
+        sup = EpisodeSupervisor(
+            EpisodeRunner(policy, r.u_low, r.u_high), mode=r.mode, state_timeout=self.spec.state_timeout,
+            reset_timeout=self.spec.reset_timeout, run_id=self.opts.run_id, reset_ready=reset_ready,
+            bounds=self.opts.theta_bounds(), reset_backoff=float(c.get("reset_backoff", 0.1)),
+            reset_backoff_max=float(c.get("reset_backoff_max", 2.0)),
+            rate_hz=r.rate_hz if r.mode == "realtime" else 0.0)
+        timeout = float(self.learner.get("reward_timeout", dict((p[0], p[1]) for p in intake.PARAMETERS)
+                                         ["reward_timeout"]))
+        return Probe(sup, learner, self.episodes, timeout, policy.block_sizes), timeout
+
+
+def _observe(setup: _Setup, timeout: float) -> Observed:
+    """The graph, then the probe's episodes: everything seen."""
     import rclpy
     from rclpy.context import Context
     from rclpy.event_handler import PublisherEventCallbacks, SubscriptionEventCallbacks
@@ -84,98 +154,102 @@ def _observe(names: Dict[str, str], spec: CheckSpec, robot: RobotSpec, kind: str
     from rclpy.signals import SignalHandlerOptions
     from mcem_msgs.msg import CommandVector, Reward, StateVector
     from mcem_msgs.srv import ResetEpisode
+    from mcem_ros.control.preflight import graph_problems
+    from mcem_ros.control.supervisor import Command, Later, SafeCommand, SendReset
     from mcem_ros.interfaces.msgs import command_to_bytes, reset_answer_from_msg, reward_from_bytes, state_from_bytes
-    from mcem_ros.nodes.common import QOS_RELIABLE, QOS_STEPS, qos_values, state_qos
+    from mcem_ros.nodes.common import QOS_RELIABLE, QOS_STEPS, driver_graph, state_qos
 
+    names, spec = setup.names, setup.spec
     ctx = Context()
     rclpy.init(context=ctx, args=[], signal_handler_options=SignalHandlerOptions.NO)
     node = rclpy.create_node("mcem_check_driver", context=ctx)
     executor = SingleThreadedExecutor(context=ctx)
     executor.add_node(node)
-    obs = Observed(dict(names))
-    commands: List[float] = obs.commands
-    recording = [False]
+    me = {(node.get_namespace().rstrip("/"), node.get_name())}
+    probe: Any = None
+    later: List[Tuple[float, int, Any]] = []
+    answers: List[Tuple[int, Any]] = []
 
-    def on_state(data: bytes) -> None:
-        if not recording[0]:
-            return
-        s = state_from_bytes(data)
-        obs.states.append(StateSeen(int(s.stamp), len(s.x), all(math.isfinite(v) for v in s.x),
-                                    bool(s.terminal), s.reason, time.monotonic(), len(commands)))
-
-    def on_reward(data: bytes) -> None:
-        r = reward_from_bytes(data)
-        obs.rewards[int(r.stamp_ns)] = float(r.reward)
-
-    def spin_until(done: Callable[[], bool], seconds: float) -> bool:
+    def spin_until(done: Any, seconds: float) -> bool:
         end = time.monotonic() + seconds
         while not done() and time.monotonic() < end:
             executor.spin_once(timeout_sec=0.01)
-        return done()
+        return bool(done())
 
     try:
         # an incompatible QoS is the checks' to report (not rclpy's default warning's)
         quiet = PublisherEventCallbacks(incompatible_qos=lambda _info: None)
         heard = SubscriptionEventCallbacks(incompatible_qos=lambda _info: None)
+        client: Any = node.create_client(ResetEpisode, names["reset"])
+
+        def graph() -> DriverGraph:
+            return driver_graph(node, {k: v for k, v in names.items()
+                                       if k != "reward" or spec.reward_from_driver}, me, setup.opts.remap)
+
+        def present() -> bool:
+            g = graph()
+            return client.service_is_ready() and all(g.endpoints.values()) and not g.undiscovered
+        spin_until(present, timeout)
+        obs = Observed(graph(), reset_found=client.service_is_ready())
+        if not obs.reset_found or graph_problems(obs.graph, spec.qos()):
+            return obs  # the run would refuse to start: nothing to probe
         cmd = node.create_publisher(CommandVector, names["command"], QOS_RELIABLE, event_callbacks=quiet)
-        sub = node.create_subscription(StateVector, names["state"], on_state, state_qos(kind), raw=True,
+
+        def carry(actions: List[Any]) -> None:
+            for a in actions:
+                if isinstance(a, Command):
+                    cmd.publish(command_to_bytes(run_id=setup.opts.run_id, u=a.u, safe=False, stamp=a.stamp))
+                elif isinstance(a, SafeCommand):
+                    cmd.publish(command_to_bytes(run_id=setup.opts.run_id, u=setup.robot.safe_command,
+                                                 safe=True, stamp=node.get_clock().now().nanoseconds))
+                elif isinstance(a, SendReset):
+                    req = ResetEpisode.Request(episode_id=a.episode_id, run_seed=a.run_seed, run_id=a.run_id)
+                    client.call_async(req).add_done_callback(
+                        lambda fut, eid=a.episode_id: answers.append((eid, fut.result())))
+                elif isinstance(a, Later):
+                    heapq.heappush(later, (time.monotonic() + a.delay, id(a), a.what))
+
+        def on_state(data: bytes) -> None:
+            if probe is not None:
+                carry(probe.state(state_from_bytes(data), time.monotonic()))
+
+        def on_reward(data: bytes) -> None:
+            if probe is not None:
+                r = reward_from_bytes(data)
+                probe.reward(int(r.stamp_ns), float(r.reward), float(r.native), r.run_id)
+
+        sub = node.create_subscription(StateVector, names["state"], on_state, state_qos(setup.kind), raw=True,
                                        event_callbacks=heard)
         rew = (node.create_subscription(Reward, names["reward"], on_reward, QOS_STEPS, raw=True,
                                         event_callbacks=heard) if spec.reward_from_driver else None)
-        client: Any = node.create_client(ResetEpisode, names["reset"])
-        me = (node.get_namespace().rstrip("/"), node.get_name())
-
-        def theirs(infos: Any) -> List[Endpoint]:
-            return [Endpoint(f"{i.node_namespace.rstrip('/')}/{i.node_name}", qos_values(i.qos_profile))
-                    for i in infos if (i.node_namespace.rstrip("/"), i.node_name) != me]
-
-        def endpoints() -> Dict[str, List[Endpoint]]:
-            out = {"state": theirs(node.get_publishers_info_by_topic(names["state"])),
-                   "command": theirs(node.get_subscriptions_info_by_topic(names["command"]))}
-            if spec.reward_from_driver:
-                out["reward"] = theirs(node.get_publishers_info_by_topic(names["reward"]))
-            return out
-        # the driver on the graph, then matched with ours (an incompatible QoS never matches)
-        spin_until(lambda: client.service_is_ready() and all(endpoints().values()), timeout)
-        spin_until(lambda: cmd.get_subscription_count() >= len(endpoints()["command"]) and
-                   sub.get_publisher_count() >= len(endpoints()["state"]) and
-                   (rew is None or rew.get_publisher_count() >= len(endpoints()["reward"])), MATCH_WAIT)
-        obs.endpoints = endpoints()
-        obs.reset_found = client.service_is_ready()
-        if not obs.reset_found:
-            return obs
-        recording[0] = True
-        t0 = time.monotonic()
-        future = client.call_async(ResetEpisode.Request(episode_id=0, run_seed=run_seed, run_id=new_run_id()))
-        if not spin_until(future.done, spec.reset_timeout):
-            return obs
-        answer = reset_answer_from_msg(future.result())
-        obs.reset_time = time.monotonic() - t0
-        obs.reset_success, obs.reset_message = bool(answer and answer.success), answer.message if answer else ""
-        obs.reset_stamp = max(1, answer.stamp) if answer else 0
-        if not obs.reset_success:
-            return obs
-        started = spin_until(lambda: any(s.stamp >= obs.reset_stamp for s in obs.states), spec.state_timeout)
-        if spec.mode == "lockstep":
-            while started and len(commands) < steps and not obs.states[-1].terminal:
-                seen = len(obs.states)
-                cmd.publish(command_to_bytes(run_id="", u=robot.safe_command, safe=True,
-                                             stamp=obs.states[-1].stamp))
-                commands.append(time.monotonic())
-                if not spin_until(lambda: len(obs.states) > seen, spec.state_timeout):
-                    break
-        elif started:
-            period = 1.0 / spec.rate_hz
-            end = time.monotonic() + max(steps, 10) * period
-            while time.monotonic() < end and not obs.states[-1].terminal:
-                cmd.publish(command_to_bytes(run_id="", u=robot.safe_command, safe=True,
-                                             stamp=node.get_clock().now().nanoseconds))
-                commands.append(time.monotonic())
-                spin_until(lambda: False, period)
-        recording[0] = False
-        if spec.reward_from_driver:
-            spin_until(lambda: all(s.stamp in obs.rewards for s in obs.states if s.stamp >= obs.reset_stamp),
-                       REWARD_WAIT)
+        spin_until(lambda: cmd.get_subscription_count() >= len(obs.graph.endpoints.get("command", [])) and
+                   sub.get_publisher_count() >= len(obs.graph.endpoints.get("state", [])) and
+                   (rew is None or rew.get_publisher_count() >= len(obs.graph.endpoints.get("reward", []))),
+                   MATCH_WAIT)
+        probe, reward_timeout = setup.probe(client.service_is_ready)
+        period = 1.0 / spec.rate_hz if spec.mode == "realtime" else min(0.05, spec.state_timeout / 4)
+        per_episode = (spec.reset_timeout + float(setup.ctrl.get("reset_backoff_max", 2.0)) + reward_timeout
+                       + setup.horizon * (period if spec.mode == "realtime" else spec.state_timeout))
+        deadline = time.monotonic() + 3 * setup.episodes * per_episode + 10.0
+        now = time.monotonic()
+        carry(probe.start(now))
+        next_tick = now + period
+        while not probe.done and time.monotonic() < deadline:
+            executor.spin_once(timeout_sec=min(0.01, max(0.0, next_tick - time.monotonic())))
+            now = time.monotonic()
+            while answers:
+                eid, resp = answers.pop(0)
+                carry(probe.reset_answer(eid, reset_answer_from_msg(resp), now))
+            while later and later[0][0] <= now:
+                carry(probe.retry(heapq.heappop(later)[2], now))
+            if now >= next_tick:
+                next_tick = max(next_tick + period, now)
+                carry(probe.tick(now))
+        obs.episodes, obs.finished = list(probe.seen), probe.done
+        obs.reset_times, obs.state_times, obs.logs = probe.reset_times, probe.state_times, probe.logs
+        # what the graph shows now (a second driver may have come meanwhile), every node named
+        spin_until(lambda: not graph().undiscovered, MATCH_WAIT)
+        obs.graph = graph()
         return obs
     finally:
         executor.shutdown()

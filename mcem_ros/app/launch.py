@@ -99,6 +99,8 @@ def _make_node(plan: Any, context: Any) -> Any:
         raise StartError(str(exc)) from None
     except RuntimeError as exc:  # rcl refused the node: with security on, one line
         _raise_security_error(exc)
+        if (line := type_clash(str(exc), plan)):
+            raise StartError(line) from None
         raise
     try:
         check_overrides(node)
@@ -106,6 +108,20 @@ def _make_node(plan: Any, context: Any) -> Any:
         node.destroy_node()
         raise StartError(str(exc)) from None
     return node
+
+
+def type_clash(error: str, plan: Any) -> str:
+    """One line for rcl's refusal of a topic that another node of this process uses with
+    another type (e.g. a remap onto it), '' for any other error."""
+    import re
+    m = re.search(r"existing topic name rt(/\S+) with incompatible type (\w+)::msg::dds_::(\w+?)_?,", error)
+    if not m:
+        return ""
+    topic, ours = m.group(1), f"{m.group(2)}/msg/{m.group(3)}"
+    rules = [r for r in plan.remaps if r.endswith(f":={topic}")]
+    how = f" (remapped: {rules[0]})" if rules else ""
+    return (f"{plan.name}: {topic} carries another type in this run than the {ours} of {plan.name}"
+            f"{how}: map it to a name of its own (mcem_run.remap)")
 
 
 def _raise_security_error(exc: BaseException) -> None:
@@ -206,6 +222,7 @@ def wait_for_driver(opts: Any, plans: List[Any], node: Any, spin: Callable[[], N
                 present[n] = any((i.node_namespace.rstrip("/"), i.node_name) not in ours for i in infos)
             now = time.monotonic()
             if wait.update(present):
+                status = _graph_refusal(opts, node, ours)
                 break
             if wait.expired(now):
                 status = wait.error()
@@ -233,6 +250,43 @@ def wait_for_driver(opts: Any, plans: List[Any], node: Any, spin: Callable[[], N
     if not status and shown:
         print(f"driver found: {', '.join(sorted({n.name for n in needs}))}", file=out, flush=True)
     return status
+
+
+def _graph_refusal(opts: Any, node: Any, ours: Set[Tuple[str, str]]) -> str:
+    """The line that refuses to start the run when the graph shows a driver it cannot work
+    with (:func:`mcem_ros.control.preflight.graph_problems`: another type on a name, two
+    drivers on a worker's names, an incompatible QoS), '' when there is none."""
+    if not hasattr(opts, "driver_names"):
+        return ""
+    from mcem_ros.control.preflight import graph_problems
+    from mcem_ros.nodes.common import driver_graph
+    extra = opts.run.get("extra_nodes", []) or []
+    for ns in opts.workers:
+        names = opts.driver_names(ns)
+        if "tilt_estimator" in extra:
+            names.pop("state", None)  # the estimator publishes it
+        problems = graph_problems(driver_graph(node, names, ours, opts.remap), opts.stack_qos())
+        for item in ("types", "drivers", "qos"):
+            if item in problems:
+                return problems[item]
+    return ""
+
+
+class DriverWatch:
+    """During a run, the graph checked again about every ``every`` seconds: a second driver
+    that appears on a worker's names (or an endpoint with an incompatible QoS) stops the run
+    with :func:`_graph_refusal`'s line instead of mixing two robots' data."""
+
+    def __init__(self, opts: Any, node: Any, ours: Set[Tuple[str, str]], every: float = 1.0) -> None:
+        self.opts, self.node, self.ours, self.every = opts, node, ours, float(every)
+        self.next = time.monotonic() + self.every
+
+    def __call__(self) -> str:
+        now = time.monotonic()
+        if now < self.next:
+            return ""
+        self.next = now + self.every
+        return _graph_refusal(self.opts, self.node, self.ours)
 
 
 def run_composed(opts: Any, progress: Progress, stopper: Stopper) -> str:
@@ -277,14 +331,14 @@ def run_composed(opts: Any, progress: Progress, stopper: Stopper) -> str:
             if pr.returncode == 2:
                 raise StartError(_last_error(log))
             return f"{p.name} exited with code {pr.returncode}; see {log}"
+        watch = lambda: ""  # noqa: E731
         if opts.driver == "external":
             import rclpy
             monitor = rclpy.create_node(MONITOR, context=ctx)
-            try:
-                status = wait_for_driver(opts, plans, monitor, lambda: executor.spin_once(timeout_sec=0.1),
-                                         stopper, gone_status) or status
-            finally:
-                monitor.destroy_node()
+            status = wait_for_driver(opts, plans, monitor, lambda: executor.spin_once(timeout_sec=0.1),
+                                     stopper, gone_status) or status
+            nodes.append(monitor)  # destroyed with the others
+            watch = DriverWatch(opts, monitor, _ours(plans, monitor))
         if status == "finished" and stopper.on_started is not None:
             stopper.on_started()
 
@@ -295,7 +349,7 @@ def run_composed(opts: Any, progress: Progress, stopper: Stopper) -> str:
         # short slices, so that a signal is seen between them
         while status == "finished" and ctx.ok() and not learner.done and not stopper.stopped:
             executor.spin_until_future_complete(learner.finished, timeout_sec=0.25)
-            status = gone_status() or status
+            status = gone_status() or watch() or status
         if learner.failure:
             status = learner.failure  # the run could not make progress
         elif not learner.done and status == "finished":
@@ -453,11 +507,15 @@ def run_processes(opts: Any, progress: Progress, stopper: Stopper,
                         raise StartError(_last_error(logs / f"{_tag(p)}.log"))
                     return f"{p.name} exited with code {pr.returncode}; see {logs}/{_tag(p)}.log"
             return ""
+        watch: Callable[[], str] = lambda: ""  # noqa: E731
         if opts.driver == "external":
             status = wait_for_driver(opts, plans, node, lambda: executor.spin_once(timeout_sec=0.1),
                                      stopper, gone_status) or status
+            watch = DriverWatch(opts, node, _ours(plans, node))
         while status == "finished" and learner.poll() is None and not stopper.stopped:
             executor.spin_once(timeout_sec=0.1)
+            if (status := watch() or status) != "finished":
+                break
             for p, pr in procs[1:]:
                 code = pr.poll()
                 if code is None or _tag(p) in lost:

@@ -27,7 +27,7 @@ from mcem_ros.core.config import (EXTRA_NODES, RUN_SECTION, ConfigError, coerce,
                                   set_param)
 from mcem_ros.app.launch import StartError, Stopper, params_file, run_composed, run_processes  # noqa: F401
 from mcem_ros.control.preflight import Need
-from mcem_ros.core.names import check_remap, driver_name, namespace, namespaces, remap_rules
+from mcem_ros.core.names import check_remap, driver_name, namespace, namespaces, remap_rules, remap_type_clash
 from mcem_ros.core.runscope import new_run_id
 from mcem_ros.learning.bounds import ThetaBounds
 from mcem_ros.learning.robot import RobotSpec, robot_spec
@@ -190,6 +190,9 @@ class RunOptions:
             raise ConfigError(f"mcem_run.reward_node: task '{task.name}' has no reward function; the "
                               f"driver publishes `reward` (docs/robot.md)")
         self.remap = check_remap("mcem_run.remap", self.run.get("remap") or {}, len(self.workers))
+        clash = remap_type_clash("mcem_run.remap", self.remap, self.workers)
+        if clash:
+            raise ConfigError(clash)
         t = self.run.get("driver_timeout", 60.0)
         if isinstance(t, bool) or not isinstance(t, (int, float)) or not 0 < t <= 86400:
             raise ConfigError(f"mcem_run.driver_timeout = {t!r}: must be a number of seconds in (0, 86400]")
@@ -316,6 +319,21 @@ class RunOptions:
         """A node's section without the state's shape (obs_dim, features under '/**'), which
         only the learner and the controller take."""
         return {k: v for k, v in node_params(self.cfg, node).items() if k not in ("obs_dim", "features")}
+
+    def driver_names(self, ns: str) -> Dict[str, str]:
+        """The absolute names the driver of worker ``ns`` uses: contract key -> name (reward
+        only when the driver publishes it)."""
+        keys = ("state", "command", "reset") + (() if self.run.get("reward_node") else ("reward",))
+        return {k: driver_name(k, ns, self.remap) for k in keys}
+
+    def stack_qos(self) -> Dict[str, Any]:
+        """The QoS the run's nodes use on each topic of the driver (contract key -> Qos)."""
+        from mcem_ros.nodes.common import QOS_RELIABLE, QOS_STEPS, qos_values, state_qos
+        kind = str(node_params(self.cfg, "controller").get("state_qos", "reliable"))
+        out = {"state": qos_values(state_qos(kind)), "command": qos_values(QOS_RELIABLE)}
+        if not self.run.get("reward_node"):
+            out["reward"] = qos_values(QOS_STEPS)
+        return out
 
     def driver_needs(self) -> List[Need]:
         """What the external driver of each worker must provide before the run can begin: its

@@ -64,6 +64,40 @@ def check_remap(where: str, remap: Mapping[str, str], workers: int) -> Dict[str,
     return out
 
 
+#: the type of each name a driver provides (a service's type for reset)
+DRIVER_TYPES = {"state": "mcem_msgs/msg/StateVector", "command": "mcem_msgs/msg/CommandVector",
+                "reset": "mcem_msgs/srv/ResetEpisode", "reward": "mcem_msgs/msg/Reward",
+                "estop": "std_msgs/msg/Bool", "imu": "sensor_msgs/msg/Imu",
+                "joint_states": "sensor_msgs/msg/JointState"}
+#: the run's own topics: in each worker's namespace, and at the root (absolute)
+RUN_TOPICS = {"policy": "mcem_msgs/msg/PolicyParams", "assignments": "mcem_msgs/msg/PolicyParams",
+              "steps": "mcem_msgs/msg/Step", "episode": "mcem_msgs/msg/EpisodeEvent",
+              "recorded": "mcem_msgs/msg/EpisodeEvent"}
+ROOT_TOPICS = {"/stats": "mcem_msgs/msg/IterationStats", "/rosout": "rcl_interfaces/msg/Log",
+               "/parameter_events": "rcl_interfaces/msg/ParameterEvent"}
+
+
+def remap_type_clash(where: str, remap: Mapping[str, str], workers: Sequence[str]) -> str:
+    """The one line for a remap that maps a driver's name onto a name that has another type in
+    the run (one of the run's own topics, or another driver name mapped there), '' when none
+    does: such a name could never carry the contract's messages."""
+    for ns in workers or [""]:
+        taken = dict(ROOT_TOPICS)
+        taken.update({resolve(ns, k): t for k, t in RUN_TOPICS.items()})
+        for key in DRIVER_NAMES:
+            if key not in remap:
+                taken.setdefault(resolve(ns, key), DRIVER_TYPES[key])
+        for key in DRIVER_NAMES:
+            if key not in remap:
+                continue
+            name = resolve(ns, remap[key])
+            if name in taken and taken[name] != DRIVER_TYPES[key]:
+                return (f"{where}.{key}: {remap[key]} maps {key} ({DRIVER_TYPES[key]}) onto {name}, which "
+                        f"carries {taken[name]}: map {key} to a name of its own")
+            taken.setdefault(name, DRIVER_TYPES[key])
+    return ""
+
+
 def remap_rules(remap: Mapping[str, str], workers: Sequence[str]) -> List[str]:
     """ROS remap rules ('from:=to', both absolute) of ``remap`` for every worker namespace, so
     that a node in any namespace (the learner at the root, a controller in /robot1) maps the

@@ -7,7 +7,7 @@ import math
 import os
 import signal
 import sys
-from typing import Any, Callable, Iterable, List, Optional, Sequence
+from typing import Any, Callable, Dict, Iterable, List, Mapping, Optional, Sequence, Set, Tuple
 
 import rclpy
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
@@ -211,6 +211,44 @@ def qos_values(profile: QoSProfile) -> Any:
                QoSDurabilityPolicy(int(profile.durability)).name.lower(), seconds(profile.deadline),
                "manual_by_topic" if liveliness == "manual_by_topic" else "automatic",
                seconds(profile.liveliness_lease_duration))
+
+
+#: the node name the graph gives an endpoint whose node is not discovered yet
+UNKNOWN_NODE = "_NODE_NAME_UNKNOWN_"
+
+
+def driver_graph(node: Node, names: Dict[str, str], ours: Set[Tuple[str, str]], remap: Mapping[str, str]) -> Any:
+    """What the ROS graph shows of the driver on ``names`` (contract key -> absolute name), the
+    nodes ``ours`` ((namespace, name) of the run's own) left out
+    (:class:`mcem_ros.control.preflight.DriverGraph`)."""
+    from mcem_ros.control.preflight import DriverGraph, Endpoint
+
+    def theirs(infos: Any) -> List[Endpoint]:
+        return [Endpoint(f"{i.node_namespace.rstrip('/')}/{i.node_name}", qos_values(i.qos_profile))
+                for i in infos if (i.node_namespace.rstrip("/"), i.node_name) not in ours
+                and i.node_name != UNKNOWN_NODE]  # not discovered yet: seen again on the next look
+    g = DriverGraph(dict(names), remap=dict(remap))
+    for key, pub in (("state", True), ("reward", True), ("command", False)):
+        if key in names:
+            n = names[key]
+            infos = node.get_publishers_info_by_topic(n) if pub else node.get_subscriptions_info_by_topic(n)
+            g.endpoints[key] = theirs(infos)
+            g.undiscovered += sum(1 for i in infos if i.node_name == UNKNOWN_NODE)
+    topics = dict(node.get_topic_names_and_types())
+    for key in ("state", "reward", "command"):
+        if key in names:
+            g.types[key] = list(topics.get(names[key], []))
+    if "reset" in names:
+        services = dict(node.get_service_names_and_types())
+        g.types["reset"] = list(services.get(names["reset"], []))
+        if node.count_services(names["reset"]) > 1:
+            for name, ns in node.get_node_names_and_namespaces():
+                if (ns.rstrip("/"), name) in ours:
+                    continue
+                served = node.get_service_names_and_types_by_node(name, ns)
+                if any(s == names["reset"] for s, _ in served):
+                    g.servers.append(f"{ns.rstrip('/')}/{name}")
+    return g
 
 
 def qos_events(node: Node, topic: str, qos: QoSProfile, publisher: bool,

@@ -26,10 +26,12 @@ and the variants a preflight must judge as the run does (test_driver_variants.py
   foreign_run       answers resets (and stamps its states and rewards) with another run id
   terminal_reset    every state is terminal, the reset state too
   reward_best_effort `reward` published best effort
+  dies              the process ends after 30 commands, mid-episode
 """
 from __future__ import annotations
 
 import argparse
+import os
 import signal
 import time
 
@@ -44,7 +46,7 @@ from ros_peer import spin_until_stopped
 
 BROKEN = ("", "no_reset_reward", "command_latched", "repeated_stamps", "nan", "wrong_dim",
           "reset_hangs", "reset_fails", "ignores_safe", "no_reason", "late_reward", "reset_stamp",
-          "slow_reset", "negative_terminal", "foreign_run", "terminal_reset", "reward_best_effort")
+          "slow_reset", "negative_terminal", "foreign_run", "terminal_reset", "reward_best_effort", "dies")
 #: the run id a foreign_run driver answers with
 FOREIGN = "someotherrun"
 
@@ -134,6 +136,9 @@ def main() -> None:
     def on_command(m: CommandVector) -> None:
         if m.safe and args.broken == "ignores_safe":
             return
+        robot["commands"] = robot.get("commands", 0) + 1
+        if args.broken == "dies" and robot["commands"] >= 30:
+            os._exit(1)
         if args.realtime:
             robot["u"] = float(m.u[0])
         else:

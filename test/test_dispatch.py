@@ -286,3 +286,21 @@ def test_episodes_of_which_no_step_arrived_count_only_once_that_lasts_the_steps_
     for _ in range(3):
         _drive(d2, some)
     assert d2.stopped
+
+
+def test_a_run_whose_only_worker_stays_disconnected_stops_after_link_timeout():
+    from mcem_ros.control.dispatch import Dispatcher, Links, Waiting
+    from mcem_ros.learning.learner import Learner
+    from mcem_ros.learning.policy import FeatureBlock, LinearGaussianPolicy
+    from mcem_ros.learning.schedules import FixedSchedule
+    lr = Learner(LinearGaussianPolicy([FeatureBlock((0, 1))], obs_dim=2), FixedSchedule(3),
+                 np.array([1.0, -1.0]), 0.5, 4, run_seed=1)
+    d = Dispatcher(["/a"], lr, startup_grace=0.0, link_timeout=5.0)
+    down = lambda _w: Links(("/a/reward",), 1)  # noqa: E731
+    assert any(isinstance(a, Waiting) for a in d.assign(0.0, down))
+    d.assign(4.9, down)
+    assert not d.stopped
+    d.assign(5.0, down)
+    assert d.stopped.startswith("no worker connected for 5 s (learner.link_timeout): worker /a has no publisher "
+                                "on /a/reward that reaches the learner")
+    assert Dispatcher(["/a"], lr, startup_grace=0.0).link_timeout == 0.0  # by default it waits

@@ -112,3 +112,27 @@ def test_a_remap_onto_a_name_of_another_type_is_one_line_in_both_tools(tmp_path,
         assert len(lines) == 1 and "maps " in lines[0] and "which carries " in lines[0], proc.stderr
         assert "Traceback" not in proc.stderr
     assert not (tmp_path / "run").exists()
+
+
+def test_a_stop_of_a_config_cause_says_start_a_new_run_and_a_driver_cause_resume():
+    from mcem_ros.control.assembly import DropKind, Dropped
+    from mcem_ros.control.contract import resume_advice
+    from mcem_ros.control.dispatch import no_progress_line
+    config = no_progress_line([Dropped("", 1, DropKind.REJECTED, "reward of episode 1 step 8 is -1.0")] * 3)
+    assert resume_advice(config, "runs/r").endswith("after a fix of the config, start a new run (the resume "
+                                                    "keeps the run's config)")
+    driver = no_progress_line([Dropped("", 1, DropKind.ABORTED, "reset failed: no")] * 3)
+    assert resume_advice(driver, "runs/r") == "after the fix, continue with `mcem run --resume runs/r`"
+
+
+def test_a_run_whose_only_driver_dies_mid_episode_stops_with_one_line(processes, tmp_path):
+    ns = f"/v_dies_{uuid.uuid4().hex[:6]}"
+    _start(processes, ns, ["--broken", "dies"])
+    config = _config(tmp_path, "dies", {"mcem_run": {"driver_timeout": 2.0, "iterations": 50},
+                                        "learner": {"max_unusable": 0}})  # only the lost worker can stop it
+    run = _mcem("run", str(config), "--ns", ns, "--out", str(tmp_path / "run"), "--no-bag", "--quiet", timeout=120)
+    stop = [ln for ln in run.stderr.splitlines() if " kept in " in ln]
+    assert run.returncode == 1, run.stderr
+    assert stop and stop[-1].startswith(f"no worker connected for 12 s (learner.link_timeout): worker {ns} has "
+                                        f"no publisher on {ns}/"), run.stderr
+    assert "Traceback" not in run.stderr

@@ -111,3 +111,17 @@ def test_an_episode_of_which_nothing_arrived_is_marked_so():
     intake.reward("/a", 10**9 * (eid + 1), 1.0, float("nan"))  # the reset state's reward came
     (dropped,) = intake.collect(3.5).dropped
     assert dropped.kind is DropKind.MISSING_REWARDS and not dropped.none_arrived
+
+
+def test_refused_episodes_are_reported_once_per_kind_with_counts():
+    lr, d, intake = setup(max_unusable=50)
+    lines = []
+    for k in range(5):
+        eid = run_one(intake, float(k))
+        intake.reward("/a", 10**9 * (eid + 1), -1.0, float("nan"))
+        lines += intake.collect(float(k)).errors
+    assert len(lines) == 1 and " rejected: " in lines[0], lines
+    eid = run_one(intake, 20.0)
+    intake.reward("/a", 10**9 * (eid + 1), -1.0, float("nan"))
+    (line,) = intake.collect(20.0).errors  # ten seconds on: again, with the counts
+    assert line.endswith("(5 since the last line, 6 in all)"), line

@@ -288,6 +288,8 @@ class RunOptions:
                        checkpoint=str(self.out / "checkpoint.npz"),
                        policy_subscribers=1)
         learner.setdefault("wait_recorded", self.record)  # an update uses only what the bag holds
+        if self.driver == "external":  # a driver that goes away mid-run: the run stops, it does not hang
+            learner.setdefault("link_timeout", self.driver_timeout + 10.0)
         if self.live:
             learner["live"] = self.live
         nodes = [NodePlan("learner", "", learner)]
@@ -616,8 +618,8 @@ def _run_locked(opts: RunOptions, evaluator: Evaluator, value0: Optional[float],
         print(f"{status}: {done}; run folder {opts.out}" + (f"; continue with `mcem run --resume {opts.out}`"
                                                              if status == "interrupted" else ""), file=sys.stderr)
     else:  # one line: what went wrong, what is kept, how to go on
-        print(f"{status}; {done} kept in {opts.out}; after the fix, continue with `mcem run --resume "
-              f"{opts.out}`", file=sys.stderr)
+        from mcem_ros.control.contract import resume_advice
+        print(f"{status}; {done} kept in {opts.out}; {resume_advice(status, str(opts.out))}", file=sys.stderr)
     best = runfolder.checkpoint_best(opts.out)
     if best is not None and rows:
         print(runfolder.deploy_line(best, rows, meta["value_theta0"]), file=sys.stderr)

@@ -45,7 +45,8 @@ ITEMS: Dict[str, Item] = {i.key: i for i in (
                    "state included",
          "publish a reward for every state with that state's header.stamp, the reset state "
          "included (a step's reward goes on the state it arrives at, 0 on the reset state), "
-         "finite and >= 0 (or set learner.reward_transform); or run the reward node"),
+         "finite and >= 0 (or set learner.reward_transform: exp, shift or clip, docs/robot.md); "
+         "with a shipped task's model, the reward node (mcem_run.reward_node) can compute them"),
     Item("qos", "QoS of `state`, `command` and `reward` compatible with the stack's",
          "publish state and reward reliable (or state best effort, with controller.state_qos: "
          "sensor_data) and subscribe command reliable and volatile, not transient local"),
@@ -86,10 +87,28 @@ PROBLEMS: Dict[str, str] = {
 }
 
 
+#: the causes that a change of the config may fix (learner.reward_transform, obs_dim, rate_hz):
+#: `mcem run --resume` keeps the run's config, so that fix needs a new run
+CONFIG_CAUSES = ("rejected", "state has", "state reused")
+#: what a stop line of such a cause says (and `mcem run` looks for)
+CONFIG_FIX = "a fix in the config needs a new run"
+
+
 def problem_hint(category: str) -> str:
     """What to check for an unusable episode of ``category`` (a key of :data:`PROBLEMS`)."""
     base = PROBLEMS.get(category, "see the learner's and the controller's log")
-    return f"{base} ({DOC}); {CHECK}"
+    tail = f"; {CONFIG_FIX}" if category in CONFIG_CAUSES else ""
+    return f"{base} ({DOC}); {CHECK}{tail}"
+
+
+def resume_advice(status: str, out: str) -> str:
+    """How to go on after a run stopped with ``status``: resume it after a fix of the driver;
+    start a new run after a fix of the config (the resume keeps the run's config)."""
+    resume = f"`mcem run --resume {out}`"
+    if CONFIG_FIX in status:
+        return (f"after a fix of the driver, continue with {resume}; after a fix of the config, start a "
+                f"new run (the resume keeps the run's config)")
+    return f"after the fix, continue with {resume}"
 
 
 # -- QoS ----------------------------------------------------------------------------------------

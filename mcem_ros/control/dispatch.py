@@ -63,6 +63,8 @@ class Worker:
     avoid_until: float = 0.0  #: after a failed episode, others get the work first until then
     sent: float = 0.0  #: when the assignment was (last) published
     assigned: float = 0.0  #: when it was first published
+    waiting_since: float = -1.0  #: since when its links are down (-1 = they are up)
+    missing: Sequence[str] = ()  #: its topics without a publisher, when last looked at
 
     @property
     def label(self) -> str:
@@ -139,6 +141,8 @@ PARAMETERS = (
      "taken back and handed to another worker [s]", 0.5, 86400.0),
     ("max_unusable", MAX_UNUSABLE, "stop the run after this many episodes in a row aborted or not "
      "usable (0 = never)", 0, 10**6),
+    ("link_timeout", 0.0, "stop the run when no worker's nodes have been connected for this long, "
+     "e.g. the only driver stopped mid-run (0 = wait for ever) [s]", 0.0, 86400.0),
     ("steps_link_window", STEPS_LINK_WINDOW, "episodes of which no step (or no reward) arrived count "
      "toward max_unusable only once that has lasted this long (a link still coming up) [s]", 0.0, 3600.0),
 )
@@ -164,7 +168,7 @@ class Dispatcher:
                  resend_after: float = 2.0, startup_grace: float = 1.0,
                  policy_subscribers: int = 1, iterations: int = 0, max_retries: int = MAX_RETRIES,
                  avoid_s: float = AVOID_S, max_unusable: int = MAX_UNUSABLE,
-                 steps_link_window: float = STEPS_LINK_WINDOW) -> None:
+                 steps_link_window: float = STEPS_LINK_WINDOW, link_timeout: float = 0.0) -> None:
         if not names:
             raise ValueError("Dispatcher: at least one worker")
         self.workers: Dict[str, Worker] = {n: Worker(n) for n in names}
@@ -179,6 +183,7 @@ class Dispatcher:
         self.unjudged: Set[int] = set()  #: episodes that ended, not yet told or given back
         self.stopped = ""  #: why the run stopped without making progress ('' = it did not)
         self.steps_link_window = float(steps_link_window)
+        self.link_timeout = float(link_timeout)
         self.no_steps_since: Optional[float] = None  #: first episode without a step or reward since the last usable one
         self._now = 0.0  #: the latest time an event or a call brought [s]
 
@@ -188,7 +193,8 @@ class Dispatcher:
         return cls(list(p["workers"] or [""]), learner, start_timeout=float(p["start_timeout"]),
                    resend_after=float(p["assignment_resend"]), startup_grace=float(p["startup_grace"]),
                    policy_subscribers=int(p["policy_subscribers"]), iterations=iterations,
-                   max_unusable=int(p["max_unusable"]), steps_link_window=float(p["steps_link_window"]))
+                   max_unusable=int(p["max_unusable"]), steps_link_window=float(p["steps_link_window"]),
+                   link_timeout=float(p.get("link_timeout", 0.0)))
 
     @property
     def done(self) -> bool:
@@ -323,8 +329,13 @@ class Dispatcher:
             link = links(w.name)
             if link.publishers_missing or link.policy_subscribers < self.policy_subscribers:
                 w.ready_since = -1.0
+                if w.waiting_since < 0:
+                    w.waiting_since = now
+                w.missing = list(link.publishers_missing) or ["policy (its subscribers)"]
                 out.append(Waiting(w.name))
+                self._no_links(now)
                 continue
+            w.waiting_since = -1.0
             if w.ready_since < 0:
                 w.ready_since = now
             if now - w.ready_since < self.startup_grace:
@@ -337,6 +348,18 @@ class Dispatcher:
             w.spec, w.started, w.sent, w.assigned = spec, False, now, now
             out.append(Assign(w.name, spec))
         return out
+
+    def _no_links(self, now: float) -> None:
+        """The stop once no worker has been connected for ``link_timeout`` seconds: a run whose
+        only driver went away (or whose links never match) waits no longer."""
+        if not self.link_timeout or self.stopped or any(w.spec is not None for w in self.workers.values()):
+            return
+        if all(0 <= w.waiting_since <= now - self.link_timeout for w in self.workers.values()):
+            w = next(iter(self.workers.values()))
+            self.stopped = (f"no worker connected for {self.link_timeout:g} s (learner.link_timeout): worker "
+                            f"{w.label} has no publisher on {', '.join(w.missing)} that reaches the learner — "
+                            f"the driver or a node of the worker stopped, or its QoS never matches (see the "
+                            f"'incompatible QoS' line)")
 
     def busy(self) -> Mapping[str, int]:
         """{worker: episode id in flight}."""

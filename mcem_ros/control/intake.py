@@ -102,14 +102,14 @@ class EpisodeIntake:
             out.assembled.append((worker, ep))
             self.dispatch.complete(ep.episode_id)
             if self.gate is None:
-                self._tell(worker, ep, out)
+                self._tell(worker, ep, out, now)
             else:
                 self.gate.hold(worker, ep, now)
         late: List[Dropped] = []
         if self.gate is not None:
             ready, late = self.gate.release(now)
             for worker, ep in ready:
-                self._tell(worker, ep, out)
+                self._tell(worker, ep, out, now)
         for d in late + self.assembler.dropped:
             what = d.reason if d.kind in (DropKind.ABORTED, DropKind.NOT_RECORDED) else f"not usable: {d.reason}"
             if line := self.repeats.line(category(d), f"{d.worker or '/'} episode {d.episode_id} {what}", now):
@@ -119,10 +119,13 @@ class EpisodeIntake:
         self.assembler.dropped.clear()
         return out
 
-    def _tell(self, worker: str, ep: Episode, out: Collected) -> None:
-        """A finished episode to the learner (a refused one is replaced by a fresh episode)."""
+    def _tell(self, worker: str, ep: Episode, out: Collected, now: float) -> None:
+        """A finished episode to the learner (a refused one is replaced by a fresh episode);
+        refusals are reported like every repeated problem: the first at once, then at most
+        every few seconds with the count."""
         if (why := self.dispatch.tell(ep)) is not None:
-            out.errors.append(f"{worker or '/'} episode {ep.episode_id} rejected: {why}")
+            if line := self.repeats.line("rejected", f"{worker or '/'} episode {ep.episode_id} rejected: {why}", now):
+                out.errors.append(line)
 
 
 __all__ = ["Collected", "EpisodeIntake", "PARAMETERS"]

@@ -128,11 +128,11 @@ def test_a_stop_of_a_config_cause_says_start_a_new_run_and_a_driver_cause_resume
 def test_a_run_whose_only_driver_dies_mid_episode_stops_with_one_line(processes, tmp_path):
     ns = f"/v_dies_{uuid.uuid4().hex[:6]}"
     _start(processes, ns, ["--broken", "dies"])
-    config = _config(tmp_path, "dies", {"mcem_run": {"driver_timeout": 2.0, "iterations": 50},
+    config = _config(tmp_path, "dies", {"mcem_run": {"driver_timeout": 6.0, "iterations": 50},
                                         "learner": {"max_unusable": 0}})  # only the lost worker can stop it
     run = _mcem("run", str(config), "--ns", ns, "--out", str(tmp_path / "run"), "--no-bag", "--quiet", timeout=120)
     stop = [ln for ln in run.stderr.splitlines() if " kept in " in ln]
     assert run.returncode == 1, run.stderr
-    assert stop and stop[-1].startswith(f"no worker connected for 12 s (learner.link_timeout): worker {ns} has "
+    assert stop and stop[-1].startswith(f"no worker connected for 16 s (learner.link_timeout): worker {ns} has "
                                         f"no publisher on {ns}/"), run.stderr
     assert "Traceback" not in run.stderr

@@ -122,6 +122,7 @@ def test_mcem_run_drives_an_external_driver_with_stats_bag_live_view_and_resume(
     text = log.read_text()
     assert run.returncode == 0, text
     assert f"driver found: {ns}/command, {ns}/reset, {ns}/reward, {ns}/state" in text
+    assert f"live view on ws://127.0.0.1:{port} (Foxglove: docs/foxglove.md)" in text  # on the terminal
     rows = _rows(out)
     # the live view showed the run: its stats as in stats.json, the driver's states
     assert [m["theta"] for m in msgs.get("/stats", [])] == [r["theta"] for r in rows], sorted(msgs)

@@ -85,7 +85,9 @@ def test_the_deployed_theta_is_the_one_the_checkpoint_names(tmp_path):
     last = yaml.safe_load((tmp_path / "theta.yaml").read_text())
     assert last["controller"]["ros__parameters"]["theta"] == rows[-1]["theta"]
     line = deploy_line(checkpoint_best(tmp_path), rows, -1.0)
-    assert f"iteration {k}, value {(-1.0 if k == 0 else float(k - 1)):.4g}" in line
+    # named as the iteration line that printed it: theta k is the theta of line "iteration k - 1"
+    which = "theta0 (before iteration 0)" if k == 0 else f"the theta of iteration {k - 1}"
+    assert f"best estimated, {which}, value {(-1.0 if k == 0 else float(k - 1)):.4g}" in line
     assert checkpoint_best(tmp_path / "none") is None
 
 
@@ -164,3 +166,37 @@ def test_run_ids_are_checked_where_they_enter(tmp_path):
     follower = RunScope("", adopt=True)
     assert not follower.accepts("x;y") and follower.own == "" and follower.accepts("ok")
     assert len(said) == 1 and "invalid run id" in said[0]
+
+
+def test_messages_kept_from_ended_runs_are_ignored_without_blaming_a_run_that_shares_the_domain():
+    from mcem_ros.core.runscope import RunScope
+    said = []
+    scope = RunScope("ours", warn=said.append, since_ns=5_000)
+    assert not scope.accepts("older", "reward", 4_000)  # a transient-local message of an ended run
+    assert said == [] and scope.earlier == 1
+    assert not scope.accepts("other", "reward", 6_000)  # a live one: another run shares the domain
+    assert len(said) == 1 and "another run shares this ROS domain" in said[0]
+    assert scope.accepts("ours", "reward", 1)
+
+
+def test_stats_csv_has_the_native_return_when_the_rows_have_it(tmp_path):
+    from mcem_ros.app.runfolder import write_stats
+    from mcem_ros.core.episode import IterationResult
+    from mcem_ros.interfaces.msgs import result_row
+    import dataclasses
+    fields = {f.name: f for f in dataclasses.fields(IterationResult)}
+    assert "mean_native_return" in fields
+    row = {"iteration": 0, "episodes": 1, "reused": 0, "dropped": 0, "mean_return": 0.5,
+           "mean_discounted_return": 0.4, "ess": 1.0, "updated": True, "clipped": False, "reason": "",
+           "theta": [0.0], "sigma": [1.0]}
+    write_stats(tmp_path, {}, [row])
+    assert "mean_native_return" not in (tmp_path / "stats.csv").read_text().splitlines()[0]
+    write_stats(tmp_path, {}, [dict(row, mean_native_return=-3.0)])
+    header, line = (tmp_path / "stats.csv").read_text().splitlines()
+    assert header.split(",")[6] == "mean_native_return" and line.split(",")[6] == "-3.0"
+
+    class Res:  # an IterationResult's fields as result_row reads them
+        def __getattr__(self, k):
+            return {"theta_old": [0.0], "theta": [0.0], "sigma": [1.0], "reason": "",
+                    "mean_native_return": -3.0}.get(k, 1)
+    assert result_row(Res())["mean_native_return"] == -3.0

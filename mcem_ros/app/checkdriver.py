@@ -24,6 +24,8 @@ from mcem_ros.core.names import namespace
 
 #: once the driver's endpoints are on the graph, how long they get to match ours [s]
 MATCH_WAIT = 2.0
+#: once the driver is found, the graph gets this long to show every other participant [s]
+DISCOVERY = 3.0
 #: the probe's episodes: how many at the least
 MIN_EPISODES = 2
 #: the horizon of a probed episode when the config caps none (MCEM's geometric T) [steps]
@@ -190,6 +192,7 @@ def _observe(setup: _Setup, timeout: float) -> Observed:
             g = graph()
             return client.service_is_ready() and all(g.endpoints.values()) and not g.undiscovered
         spin_until(present, timeout)
+        found = time.monotonic()
         obs = Observed(graph(), reset_found=client.service_is_ready())
         if not obs.reset_found or graph_problems(obs.graph, spec.qos()):
             return obs  # the run would refuse to start: nothing to probe
@@ -247,7 +250,9 @@ def _observe(setup: _Setup, timeout: float) -> Observed:
                 carry(probe.tick(now))
         obs.episodes, obs.finished = list(probe.seen), probe.done
         obs.reset_times, obs.state_times, obs.logs = probe.reset_times, probe.state_times, probe.logs
-        # what the graph shows now (a second driver may have come meanwhile), every node named
+        # what the graph shows now (a second driver may have come meanwhile; discovery of every
+        # participant may take a moment longer than the first driver's), every node named
+        spin_until(lambda: False, max(0.0, found + DISCOVERY - time.monotonic()))
         spin_until(lambda: not graph().undiscovered, MATCH_WAIT)
         obs.graph = graph()
         return obs

@@ -320,6 +320,9 @@ def run_composed(opts: Any, progress: Progress, stopper: Stopper) -> str:
             else:
                 executor.add_node(n)
         learner.on_result = lambda res: progress(result_row(res))
+        if getattr(learner, "live", None) is not None:  # its address, on the terminal (port 0: the one it got)
+            print(f"live view on ws://{learner.live.host}:{learner.live.port} (Foxglove: docs/foxglove.md)",
+                  file=sys.stderr, flush=True)
 
         def gone_status() -> str:
             """What went wrong when a node process of the run exited ('' when none did)."""
@@ -457,6 +460,28 @@ def _spawn(p: Any, pfile: Path, logs: Path) -> subprocess.Popen:
                                 preexec_fn=_die_with_parent)
 
 
+class LiveAddress:
+    """--processes: the live view's address, printed on the terminal once the learner's log
+    names it."""
+
+    def __init__(self, log: Path) -> None:
+        self.log, self.shown = log, False
+
+    def show(self) -> None:
+        if self.shown:
+            return
+        try:
+            text = self.log.read_text(errors="replace")
+        except OSError:
+            return
+        for line in text.splitlines():
+            if "live view on ws://" in line:
+                self.shown = True
+                addr = line[line.index("ws://"):].split()[0]
+                print(f"live view on {addr} (Foxglove: docs/foxglove.md)", file=sys.stderr, flush=True)
+                return
+
+
 def run_processes(opts: Any, progress: Progress, stopper: Stopper,
                   say: Callable[[str], None] = lambda s: print(s, file=sys.stderr)) -> str:
     """Every node its own process; the monitor relays `stats`. Returns the run's status."""
@@ -508,12 +533,17 @@ def run_processes(opts: Any, progress: Progress, stopper: Stopper,
                     return f"{p.name} exited with code {pr.returncode}; see {logs}/{_tag(p)}.log"
             return ""
         watch: Callable[[], str] = lambda: ""  # noqa: E731
+        live = LiveAddress(logs / "learner.log") if opts.live else None
+
+        def spin() -> None:
+            executor.spin_once(timeout_sec=0.1)
+            if live is not None:
+                live.show()
         if opts.driver == "external":
-            status = wait_for_driver(opts, plans, node, lambda: executor.spin_once(timeout_sec=0.1),
-                                     stopper, gone_status) or status
+            status = wait_for_driver(opts, plans, node, spin, stopper, gone_status) or status
             watch = DriverWatch(opts, node, _ours(plans, node))
         while status == "finished" and learner.poll() is None and not stopper.stopped:
-            executor.spin_once(timeout_sec=0.1)
+            spin()
             if (status := watch() or status) != "finished":
                 break
             for p, pr in procs[1:]:

@@ -479,7 +479,9 @@ class _Progress:
         if self.bar is not None:
             self.bar.update(1)
             val = f" value {row['value']:.4f}" if row.get("value") is not None else ""
-            self.bar.write(f"iteration {row['iteration']}: return {row['mean_return']:.4g} discounted "
+            nat = row.get("mean_native_return")  # the task's own return, when reward_transform maps it
+            native = f" (native {nat:.4g})" if nat is not None and abs(nat - row["mean_return"]) > 1e-9 else ""
+            self.bar.write(f"iteration {row['iteration']}: return {row['mean_return']:.4g}{native} discounted "
                            f"{row['mean_discounted_return']:.4g} ESS {row['ess']:.1f}{val} theta "
                            f"{np.round(row['theta'], 4).tolist()}"
                            + (" (clipped to theta_bounds / max_theta_step)" if row.get("clipped") else ""))

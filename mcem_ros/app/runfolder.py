@@ -28,8 +28,8 @@ LOCK_FILE = "run.lock"  #: held (flock) by the `mcem run` that runs the folder
 _UMASK = os.umask(0)
 os.umask(_UMASK)
 STATS_COLUMNS = ("iteration", "episodes", "reused", "dropped", "mean_return",
-                 "mean_discounted_return", "ess", "value", "updated", "clipped", "reason", "theta",
-                 "sigma")
+                 "mean_discounted_return", "mean_native_return", "ess", "value", "updated", "clipped",
+                 "reason", "theta", "sigma")
 
 
 def atomic_write(path: Path, text: str) -> None:
@@ -291,7 +291,8 @@ def write_stats(out: Path, meta: Dict[str, Any], rows: List[Dict[str, Any]]) -> 
     buf = io.StringIO()
     w = csv.writer(buf)
     # a run without a batch model (or without evaluation) has no value of theta: no such column
-    columns = [c for c in STATS_COLUMNS if c != "value" or any("value" in r for r in rows)]
+    # the task's own (untransformed) return, when the learner maps the rewards (reward_transform)
+    columns = [c for c in STATS_COLUMNS if c not in ("value", "mean_native_return") or any(c in r for r in rows)]
     w.writerow(columns)
     for r in rows:
         w.writerow([" ".join(f"{v:.6g}" for v in r[c]) if c in ("theta", "sigma") and c in r
@@ -337,8 +338,10 @@ def deploy_line(best: Tuple[List[float], int], rows: List[Dict[str, Any]],
 
     def fmt(v: Any) -> str:
         return "" if v is None else f", value {v:.4g}"
-    return (f"theta.yaml: the last theta{fmt(v_last)}; theta_best.yaml: the best estimated, of "
-            f"iteration {k}{fmt(v_best)} {[round(float(x), 4) for x in theta]}")
+    # theta k is the one update k - 1 produced: the "iteration k - 1" line printed it
+    which = f"the theta of iteration {k - 1}" if k >= 1 else "theta0 (before iteration 0)"
+    return (f"theta.yaml: the last theta{fmt(v_last)}; theta_best.yaml: the best estimated, "
+            f"{which}{fmt(v_best)} {[round(float(x), 4) for x in theta]}")
 
 
 def plot_curve(path: Path, rows: List[Dict[str, Any]], theta0_value: Optional[float],

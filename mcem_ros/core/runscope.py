@@ -35,17 +35,23 @@ class RunScope:
     """
 
     def __init__(self, own: str = "", adopt: bool = False,
-                 warn: Optional[Callable[[str], None]] = None) -> None:
+                 warn: Optional[Callable[[str], None]] = None, since_ns: int = 0) -> None:
         self.own = check_run_id(own)
+        #: messages of another run stamped before this [ns, wall clock] are what a transient-local
+        #: publisher (e.g. a driver's `reward`) keeps of runs that have ended: ignored without a
+        #: warning that another run shares the domain
+        self.since_ns = int(since_ns)
+        self.earlier = 0  #: such messages ignored
         self.adopt = bool(adopt)
         self.warn = warn
         self.foreign: Set[str] = set()  #: run ids seen and ignored
         self.ignored = 0  #: messages ignored
         self.invalid = False  #: a message with an invalid run id was seen (and ignored)
 
-    def accepts(self, run_id: str, what: str = "message") -> bool:
+    def accepts(self, run_id: str, what: str = "message", stamp_ns: int = 0) -> bool:
         """True when a message of ``run_id`` belongs to this node's run (never one whose run id
-        is not a valid one: it is ignored, with one warning)."""
+        is not a valid one: it is ignored, with one warning). ``stamp_ns``: the message's stamp,
+        for telling a kept message of an ended run (before ``since_ns``) from a live one."""
         if not run_id or run_id == self.own:
             return True
         if not _RUN_ID.match(run_id):
@@ -61,6 +67,9 @@ class RunScope:
                 self.own = run_id
             return True
         self.ignored += 1
+        if 0 < stamp_ns < self.since_ns:
+            self.earlier += 1
+            return False
         if run_id not in self.foreign:
             self.foreign.add(run_id)
             if self.warn is not None:

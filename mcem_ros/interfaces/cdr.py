@@ -116,6 +116,11 @@ def peek_run_id(data: bytes) -> Optional[str]:
     return _decode(data, lambda body: _header(body)[1])
 
 
+def peek_stamp(data: bytes) -> Optional[int]:
+    """header.stamp [ns] of any serialized mcem_msgs message, or None when it cannot be read."""
+    return _decode(data, lambda body: _header(body)[0])
+
+
 def _read_step(body: memoryview) -> StepFields:
     stamp, run_id, pos = _header(body)
     pos = (pos + 7) & ~7

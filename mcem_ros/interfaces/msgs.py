@@ -8,6 +8,8 @@ bytes its encoders write (``*_to_bytes``; a publisher sends bytes as they are).
 """
 from __future__ import annotations
 
+import math
+
 import array
 from typing import Any, Callable, Dict, Optional, Sequence, TypeVar
 
@@ -189,6 +191,9 @@ def result_row(res: Any) -> Dict[str, Any]:
                                                                  "dropped") else float(v)))
     for k in ("theta_old", "theta", "sigma"):
         row[k] = _floats(getattr(res, k))
+    native = getattr(res, "mean_native_return", None)  # an IterationResult's (the message has none)
+    if native is not None and math.isfinite(float(native)):
+        row["mean_native_return"] = float(native)
     return row
 
 

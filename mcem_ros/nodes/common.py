@@ -417,7 +417,7 @@ def declare_run_scope(node: Node, description: str, adopt: bool = False) -> Any:
     from mcem_ros.core.runscope import RunScope
     run_id = declare(node, "run_id", "", description)
     try:
-        return RunScope(run_id, adopt=adopt, warn=warn_once(node))
+        return RunScope(run_id, adopt=adopt, warn=warn_once(node), since_ns=node.get_clock().now().nanoseconds)
     except ValueError as exc:
         raise ParameterError(f"{node.get_name()}: parameter {exc}") from exc
 

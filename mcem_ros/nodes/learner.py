@@ -70,7 +70,7 @@ class LearnerNode(Node):
         live = declare_live(self)
         self.core = self.open(task, p)
         self.run_id = self.core.run_id
-        self.scope = RunScope(self.run_id, warn=warn_once(self))
+        self.scope = RunScope(self.run_id, warn=warn_once(self), since_ns=self.get_clock().now().nanoseconds)
         self.algorithm = str(self.get_parameter("algorithm").value)
         self.dispatch = Dispatcher.from_params(self.core, p, self.iterations)
         self.intake = EpisodeIntake.from_params(self.dispatch, p)
@@ -145,7 +145,7 @@ class LearnerNode(Node):
 
     def on_reward(self, worker: str, data: bytes) -> None:
         f = reward_from_bytes(data)
-        if not self.scope.accepts(f.run_id, "reward"):
+        if not self.scope.accepts(f.run_id, "reward", f.stamp_ns):
             return
         self.intake.reward(worker, f.stamp_ns, f.reward, f.native)
 
@@ -195,11 +195,11 @@ class LearnerNode(Node):
                 self.live.on_dropped(d)
         if self.core.ready and not self.dispatch.done:
             self.iterate()
+        self.assign_idle()  # (it may find that no worker stays connected: a stop too)
         # done, or the run cannot make progress (the checkpoint holds every finished iteration)
         self.failure = self.dispatch.stopped
         if self.dispatch.done and not self.finished.done():
             self.finished.set_result(not self.failure)
-        self.assign_idle()
 
     def iterate(self) -> None:
         """The update, its checkpoint, then its stats (the checkpoint is the truth: what a

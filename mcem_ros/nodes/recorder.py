@@ -42,7 +42,7 @@ from mcem_ros.bag.errors import BagExistsError
 from mcem_ros.bag.writer import COMPRESSIONS, BagWriter
 from mcem_ros.control.assembly import StepRecord
 from mcem_ros.control.recorded import RecordedEpisodes
-from mcem_ros.interfaces.cdr import peek_run_id
+from mcem_ros.interfaces.cdr import peek_run_id, peek_stamp
 from mcem_ros.interfaces.msgs import message_from_bytes, policy_from_msg, reward_from_bytes, step_from_bytes
 from mcem_ros.nodes.common import (QOS_STEPS, QOS_STEPS_OUT, ParameterError, declare, declare_run_scope,
                                    publisher, qos_events, run_node)
@@ -273,7 +273,8 @@ class Recorder(Node):
 
     def _of_this_run(self, topic: str, msgtype: str, data: bytes) -> bool:
         """False for an mcem_msgs message of another learning run (when ``run_id`` is set)."""
-        return not msgtype.startswith("mcem_msgs/") or self.scope.accepts(peek_run_id(data) or "", topic)
+        return not msgtype.startswith("mcem_msgs/") or self.scope.accepts(peek_run_id(data) or "", topic,
+                                                                          peek_stamp(data) or 0)
 
     def drain(self) -> int:
         """Take and write every message still queued in the subscriptions; returns the count.

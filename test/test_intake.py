@@ -128,3 +128,17 @@ def test_events_and_steps_of_an_episode_this_learner_did_not_assign_are_ignored_
     (a,) = [a for a in d.assign(2.0, up) if isinstance(a, Assign)]
     assert intake.started("/a", a.spec.episode_id, a.spec.horizon + 7) is None
     assert intake.started("/a", a.spec.episode_id, a.spec.horizon) is not None
+
+
+def test_refused_episodes_are_reported_once_per_kind_with_counts():
+    lr, d, intake = setup(max_unusable=50)
+    lines = []
+    for k in range(5):
+        eid = run_one(intake, float(k))
+        intake.reward("/a", 10**9 * (eid + 1), -1.0, float("nan"))
+        lines += intake.collect(float(k)).errors
+    assert len(lines) == 1 and " rejected: " in lines[0], lines
+    eid = run_one(intake, 20.0)
+    intake.reward("/a", 10**9 * (eid + 1), -1.0, float("nan"))
+    (line,) = intake.collect(20.0).errors  # ten seconds on: again, with the counts
+    assert line.endswith("(5 since the last line, 6 in all)"), line

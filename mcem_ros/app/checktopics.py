@@ -16,7 +16,8 @@ from typing import Any, Dict, List, Optional, TextIO
 
 import numpy as np
 
-from mcem_ros.control.preflight import Line
+from mcem_ros.app.checkdriver import MIN_EPISODES
+from mcem_ros.control.preflight import FAIL, PASS, SKIP, WARN, Line
 from mcem_ros.core.config import ConfigError, load_config
 from mcem_ros.core.expr import ExprError
 from mcem_ros.core.names import namespace, resolve
@@ -32,8 +33,8 @@ def uses_topics(config: str) -> bool:
     return node_params(load_config(config), RUN_SECTION).get("driver") == "topics"
 
 
-def check_topics(config: str, ns: Optional[str] = None, timeout: float = 10.0, steps: int = 10,
-                 out: TextIO = sys.stdout) -> int:
+def check_topics(config: str, ns: Optional[str] = None, timeout: float = 10.0, steps: Optional[int] = None,
+                 episodes: int = MIN_EPISODES, out: TextIO = sys.stdout) -> int:
     """One line per item of the robot's topics, then (when they all pass) the contract through
     the driver, as `mcem check-driver` checks any driver; 0 when all pass, 1 otherwise."""
     from mcem_ros.app.checkdriver import check_driver
@@ -81,7 +82,7 @@ def check_topics(config: str, ns: Optional[str] = None, timeout: float = 10.0, s
               file=out, flush=True)
         spinning = ExecutorThread(driver, "events", ctx, "topics_driver executor")
         try:
-            return check_driver(config, ns=ns, steps=steps, timeout=timeout, out=out)
+            return check_driver(config, ns=ns, steps=steps, timeout=timeout, episodes=episodes, out=out)
         finally:
             spinning.stop()
             driver.destroy_node()
@@ -103,16 +104,16 @@ def _lines(driver: Any, worker: str, wait: float) -> List[Line]:
         pubs = driver.get_publishers_info_by_topic(topic)
         other = [t for t in _types(pubs) if t != want]
         if other:
-            lines.append(Line(f"source {name}", False, f"{topic} carries {', '.join(other)}; the config says "
+            lines.append(Line(f"source {name}", FAIL, f"{topic} carries {', '.join(other)}; the config says "
                               f"{want}", f"set {name}.type (or {name}.topic)"))
         elif not pubs:
-            lines.append(Line(f"source {name}", False, f"nothing publishes {topic}",
+            lines.append(Line(f"source {name}", FAIL, f"nothing publishes {topic}",
                               f"start the robot, or set {name}.topic"))
         elif a.latest[name].count == 0:
-            lines.append(Line(f"source {name}", False, f"{topic} has {len(pubs)} publisher(s), but no message "
+            lines.append(Line(f"source {name}", FAIL, f"{topic} has {len(pubs)} publisher(s), but no message "
                               f"arrived within {wait:g} s", f"check its QoS ({name}.qos) and that it publishes"))
         else:
-            lines.append(Line(f"source {name}", True, f"{topic} ({want}): {a.latest[name].count} message(s)"))
+            lines.append(Line(f"source {name}", PASS, f"{topic} ({want}): {a.latest[name].count} message(s)"))
     x = _first_state(a, lines, driver.get_clock().now().nanoseconds)
     _expressions(driver, x, lines)
     _command(driver, lines)
@@ -122,7 +123,7 @@ def _lines(driver: Any, worker: str, wait: float) -> List[Line]:
 
 def _first_state(a: Any, lines: List[Line], now_ns: int) -> Optional[np.ndarray]:
     if a.missing():
-        lines.append(Line("state", None, "not checked: a source sent nothing"))
+        lines.append(Line("state", SKIP, "not checked: a source sent nothing"))
         return None
     problems = []
     for e in a.elements:
@@ -131,20 +132,20 @@ def _first_state(a: Any, lines: List[Line], now_ns: int) -> Optional[np.ndarray]
         except ValueError as exc:
             problems.append(f"{e.text}: {exc}")
     if problems:
-        lines.append(Line("state", False, "; ".join(problems), "fix the field paths of topics_driver.state"))
+        lines.append(Line("state", FAIL, "; ".join(problems), "fix the field paths of topics_driver.state"))
         return None
     x = np.array([e.path.read(a.latest[e.source].msg) for e in a.elements])
     take = a.take(now_ns)  # the driver's own rule: ages (max_age), clocks
     if take.problem:
-        lines.append(Line("state", False, take.problem, "see docs/robot.md, timing of the sources"))
+        lines.append(Line("state", FAIL, take.problem, "see docs/robot.md, timing of the sources"))
         return x
-    lines.append(Line("state", True, f"x = {np.round(x, 4).tolist()} from the first messages"))
+    lines.append(Line("state", PASS, f"x = {np.round(x, 4).tolist()} from the first messages"))
     return x
 
 
 def _expressions(driver: Any, x: Optional[np.ndarray], lines: List[Line]) -> None:
     if x is None:
-        lines.append(Line("reward", None, "not checked: no state"))
+        lines.append(Line("reward", SKIP, "not checked: no state"))
         return
     u = driver.safe_u
     for item, fn in (("reward", lambda: driver.reward_fn(x, u)),
@@ -152,14 +153,14 @@ def _expressions(driver: Any, x: Optional[np.ndarray], lines: List[Line]) -> Non
         try:
             v = fn()
         except (ExprError, ValueError, OverflowError) as exc:
-            lines.append(Line(item, False, f"on the first state: {exc}", f"fix topics_driver.{item}"))
+            lines.append(Line(item, FAIL, f"on the first state: {exc}", f"fix topics_driver.{item}"))
             continue
         if item == "reward":
             ok = v is not None and (v >= 0 or driver.p["reward.kind"] != "expression")
-            lines.append(Line(item, True if ok else None, f"r = {v:.6g} on the first state"
+            lines.append(Line(item, PASS if ok else WARN, f"r = {v:.6g} on the first state"
                               + ("" if ok else " (< 0: set learner.reward_transform)")))
         else:
-            lines.append(Line(item, True, "no end condition" if v is None else
+            lines.append(Line(item, PASS, "no end condition" if v is None else
                               f"the end condition is {'true' if v else 'false'} on the first state"))
 
 
@@ -169,30 +170,30 @@ def _command(driver: Any, lines: List[Line]) -> None:
     subs = [i for i in driver.get_subscriptions_info_by_topic(topic)]
     other = [t for t in _types(subs) if t != want]
     if other:
-        lines.append(Line("command", False, f"{topic} is subscribed as {', '.join(other)}; the config sends {want}",
+        lines.append(Line("command", FAIL, f"{topic} is subscribed as {', '.join(other)}; the config sends {want}",
                           "set command.type (or command.topic)"))
     elif not subs:
-        lines.append(Line("command", False, f"nothing subscribes {topic}", "start the robot's controller, or set "
+        lines.append(Line("command", FAIL, f"nothing subscribes {topic}", "start the robot's controller, or set "
                           "command.topic"))
     else:
-        lines.append(Line("command", True, f"{topic} ({want}): {len(subs)} subscriber(s)"))
+        lines.append(Line("command", PASS, f"{topic} ({want}): {len(subs)} subscriber(s)"))
 
 
 def _reset(driver: Any, lines: List[Line]) -> None:
     if driver.reset_kind != "service":
-        lines.append(Line("reset", True, f"reset by {driver.reset_kind}"))
+        lines.append(Line("reset", PASS, f"reset by {driver.reset_kind}"))
         return
     name = driver.resolve_service_name(driver.p["reset.service"]) if hasattr(driver, "resolve_service_name") \
         else resolve(driver.get_namespace(), driver.p["reset.service"])
     want = f"{driver.reset_srv[0].__module__.split('.')[0]}/srv/{driver.reset_srv[0].__name__}"
     offered: Dict[str, List[str]] = dict(driver.get_service_names_and_types())
     if name not in offered:
-        lines.append(Line("reset", False, f"nothing serves {name}", "start the robot, or set reset.service"))
+        lines.append(Line("reset", FAIL, f"nothing serves {name}", "start the robot, or set reset.service"))
     elif want not in offered[name]:
-        lines.append(Line("reset", False, f"{name} is a {', '.join(offered[name])}; the config says {want}",
+        lines.append(Line("reset", FAIL, f"{name} is a {', '.join(offered[name])}; the config says {want}",
                           "set reset.type"))
     else:
-        lines.append(Line("reset", True, f"{name} ({want})"))
+        lines.append(Line("reset", PASS, f"{name} ({want})"))
 
 
 __all__ = ["check_topics"]

@@ -28,7 +28,7 @@ from mcem_ros.core.config import (EXTRA_NODES, RUN_SECTION, ConfigError, coerce,
 from mcem_ros.app.launch import StartError, Stopper, fq_name, params_file, run_composed, run_processes  # noqa: F401
 from mcem_ros.control.preflight import Need
 from mcem_ros.control.topics import controller_reset_timeout, topics_needs
-from mcem_ros.core.names import check_remap, driver_name, namespace, namespaces, remap_rules
+from mcem_ros.core.names import check_remap, driver_name, namespace, namespaces, remap_rules, remap_type_clash
 from mcem_ros.core.runscope import new_run_id
 from mcem_ros.learning.bounds import ThetaBounds
 from mcem_ros.learning.robot import RobotSpec, robot_spec
@@ -206,6 +206,9 @@ class RunOptions:
             raise ConfigError(f"mcem_run.reward_node: task '{task.name}' has no reward function; the "
                               f"driver publishes `reward` (docs/robot.md)")
         self.remap = check_remap("mcem_run.remap", self.run.get("remap") or {}, len(self.workers))
+        clash = remap_type_clash("mcem_run.remap", self.remap, self.workers)
+        if clash:
+            raise ConfigError(clash)
         t = self.run.get("driver_timeout", 60.0)
         if isinstance(t, bool) or not isinstance(t, (int, float)) or not 0 < t <= 86400:
             raise ConfigError(f"mcem_run.driver_timeout = {t!r}: must be a number of seconds in (0, 86400]")
@@ -316,6 +319,8 @@ class RunOptions:
                        checkpoint=str(self.out / "checkpoint.npz"),
                        policy_subscribers=1)
         learner.setdefault("wait_recorded", self.record)  # an update uses only what the bag holds
+        if self.driver == "external":  # a driver that goes away mid-run: the run stops, it does not hang
+            learner.setdefault("link_timeout", self.driver_timeout + 10.0)
         if self.live:
             learner["live"] = self.live
         nodes = [NodePlan("learner", "", learner)]
@@ -363,6 +368,21 @@ class RunOptions:
         """A node's section without the state's shape (obs_dim, features under '/**'), which
         only the learner and the controller take."""
         return {k: v for k, v in node_params(self.cfg, node).items() if k not in ("obs_dim", "features")}
+
+    def driver_names(self, ns: str) -> Dict[str, str]:
+        """The absolute names the driver of worker ``ns`` uses: contract key -> name (reward
+        only when the driver publishes it)."""
+        keys = ("state", "command", "reset") + (() if self.run.get("reward_node") else ("reward",))
+        return {k: driver_name(k, ns, self.remap) for k in keys}
+
+    def stack_qos(self) -> Dict[str, Any]:
+        """The QoS the run's nodes use on each topic of the driver (contract key -> Qos)."""
+        from mcem_ros.nodes.common import QOS_RELIABLE, QOS_STEPS, qos_values, state_qos
+        kind = str(node_params(self.cfg, "controller").get("state_qos", "reliable"))
+        out = {"state": qos_values(state_qos(kind)), "command": qos_values(QOS_RELIABLE)}
+        if not self.run.get("reward_node"):
+            out["reward"] = qos_values(QOS_STEPS)
+        return out
 
     def driver_needs(self) -> List[Need]:
         """What the external driver of each worker must provide before the run can begin: its
@@ -522,7 +542,9 @@ class _Progress:
         if self.bar is not None:
             self.bar.update(1)
             val = f" value {row['value']:.4f}" if row.get("value") is not None else ""
-            self.bar.write(f"iteration {row['iteration']}: return {row['mean_return']:.4g} discounted "
+            nat = row.get("mean_native_return")  # the task's own return, when reward_transform maps it
+            native = f" (native {nat:.4g})" if nat is not None and abs(nat - row["mean_return"]) > 1e-9 else ""
+            self.bar.write(f"iteration {row['iteration']}: return {row['mean_return']:.4g}{native} discounted "
                            f"{row['mean_discounted_return']:.4g} ESS {row['ess']:.1f}{val} theta "
                            f"{np.round(row['theta'], 4).tolist()}"
                            + (" (clipped to theta_bounds / max_theta_step)" if row.get("clipped") else ""))
@@ -661,8 +683,8 @@ def _run_locked(opts: RunOptions, evaluator: Evaluator, value0: Optional[float],
         print(f"{status}: {done}; run folder {opts.out}" + (f"; continue with `mcem run --resume {opts.out}`"
                                                              if status == "interrupted" else ""), file=sys.stderr)
     else:  # one line: what went wrong, what is kept, how to go on
-        print(f"{status}; {done} kept in {opts.out}; after the fix, continue with `mcem run --resume "
-              f"{opts.out}`", file=sys.stderr)
+        from mcem_ros.control.contract import resume_advice
+        print(f"{status}; {done} kept in {opts.out}; {resume_advice(status, str(opts.out))}", file=sys.stderr)
     best = runfolder.checkpoint_best(opts.out)
     if best is not None and rows:
         print(runfolder.deploy_line(best, rows, meta["value_theta0"]), file=sys.stderr)

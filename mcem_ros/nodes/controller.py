@@ -172,7 +172,8 @@ class Controller(BaseNode):
             run_id=p.run_id, deploy_theta=np.asarray(p.theta, dtype=float) if p.deploy else None,
             deploy_horizon=p.deploy_horizon, bounds=self.bounds,
             reset_ready=lambda: self.reset_client.service_is_ready(),
-            reset_backoff=p.reset_backoff, reset_backoff_max=p.reset_backoff_max)
+            reset_backoff=p.reset_backoff, reset_backoff_max=p.reset_backoff_max,
+            rate_hz=p.rate_hz if p.mode == "realtime" else 0.0)
 
     # -- inputs -----------------------------------------------------------------------------
     def poll_policy(self) -> None:
@@ -309,7 +310,7 @@ class Controller(BaseNode):
     def tick_times(self) -> np.ndarray:
         """Wall times [s] of the timer ticks since the first episode started (start-up and
         discovery excluded; the last TICKS_KEPT at most), oldest first."""
-        n, first = self.n_ticks, self.first_episode_tick
+        n, first = getattr(self, "n_ticks", 0), getattr(self, "first_episode_tick", None)
         if first is None:
             return np.zeros(0)
         first = max(first, n - TICKS_KEPT)

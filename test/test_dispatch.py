@@ -293,8 +293,8 @@ def test_a_run_whose_only_worker_stays_disconnected_stops_after_link_timeout():
     from mcem_ros.learning.learner import Learner
     from mcem_ros.learning.policy import FeatureBlock, LinearGaussianPolicy
     from mcem_ros.learning.schedules import FixedSchedule
-    lr = Learner(LinearGaussianPolicy([FeatureBlock((0, 1))], obs_dim=2), FixedSchedule(3),
-                 np.array([1.0, -1.0]), 0.5, 4, run_seed=1)
+    lr = Learner.paper(LinearGaussianPolicy([FeatureBlock((0, 1))], obs_dim=2), FixedSchedule(3),
+                       np.array([1.0, -1.0]), 0.5, 4, run_seed=1)
     d = Dispatcher(["/a"], lr, startup_grace=0.0, link_timeout=5.0)
     down = lambda _w: Links(("/a/reward",), 1)  # noqa: E731
     assert any(isinstance(a, Waiting) for a in d.assign(0.0, down))

@@ -80,12 +80,21 @@ def test_the_restarted_learner_is_followed_once_the_old_endpoint_is_gone():
     assert s.offer(L1, "old", 6.0, graph(("/learner", L2)))[0] == []  # never again
 
 
-def test_two_endpoints_claiming_the_name_from_the_start_are_both_refused():
+def test_of_two_endpoints_claiming_the_name_the_one_sending_this_runs_messages_is_followed():
+    """Two endpoints named /learner from the start (two runs on one domain: the other run's
+    messages never reach judging, see ``ours``): the first to send this run's messages is
+    followed; a second that sends them too (a copied run id) is held, then refused."""
     s = LearnerSource("/learner", wait=1.0)
     both = graph(("/learner", L1), ("/learner", L2))
-    assert s.offer(L1, "a", 0.0, both) == ([], []) and s.pinned is None
+    assert s.offer(L1, "a", 0.0, both) == (["a"], []) and s.pinned == L1
+    assert s.offer(L2, "b", 0.5, both) == ([], [])
     taken, lines = s.poll(2.0, both)
-    assert taken == [] and "2 endpoints claim to be /learner" in lines[0]
+    assert taken == [] and "refused" in lines[0]
+    ambiguous = LearnerSource("/learner", wait=1.0)
+    ambiguous.senders.add(L2.rstrip(b"\0"))  # L2 sent this run's messages before its name was known
+    assert ambiguous.offer(L1, "a", 0.0, both) == ([], [])
+    taken, lines = ambiguous.poll(2.0, both)
+    assert taken == [] and "2 endpoints claim to be /learner and send this run's messages" in lines[0]
 
 
 def test_fleets_and_namespaced_learners():
@@ -109,3 +118,21 @@ def test_a_learner_name_that_is_no_fully_qualified_node_name_is_refused(bad):
 def test_gids_as_rclpy_gives_them():
     assert gid_bytes({"implementation_identifier": "rmw_fastrtps_cpp", "data": b"\x01\x02"}) == b"\x01\x02"
     assert gid_bytes([1, 2]) == b"\x01\x02" and gid_bytes(None) == b""
+
+
+def test_two_runs_on_one_domain_each_follow_their_own_learner():
+    """Two runs share a domain: both learners are named /learner. A controller drops the other
+    run's messages before judging (``ours``), so that learner's claim does not hold its own."""
+    from mcem_ros.control.source import LearnerSource
+    graph = lambda: [("/learner", b"A"), ("/learner", b"B")]  # noqa: E731
+    src = LearnerSource("/learner", "policy", ours=lambda m: m[0] == "run-a")
+    assert src.offer(b"B", ("run-b", 1), 0.0, graph) == ([], [])  # the other run's: dropped
+    taken, _ = src.offer(b"A", ("run-a", 2), 0.0, graph)
+    assert taken == [("run-a", 2)] and src.pinned == b"A"
+    # a third endpoint of the same name that sends this run's messages (a copied run id) is held
+    impostor = LearnerSource("/learner", "policy", ours=lambda m: m[0] == "run-a")
+    assert impostor.offer(b"A", ("run-a", 1), 0.0, graph)[0] == [("run-a", 1)]
+    assert impostor.offer(b"B", ("run-a", 9), 0.0, graph)[0] == []  # held: the pinned A is on the graph
+    fresh = LearnerSource("/learner", "policy", ours=lambda m: m[0] == "run-a")
+    fresh.senders.add(b"A")  # A sent this run's messages, not yet pinned
+    assert fresh.offer(b"B", ("run-a", 9), 0.0, graph)[0] == []  # ambiguous: held

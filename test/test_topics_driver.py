@@ -89,7 +89,7 @@ def test_check_driver_names_each_fault_of_the_robots_topics(processes, tmp_path)
     assert good.returncode == 0, good.stdout + good.stderr
     assert "pass  state" in good.stdout and "pass  command" in good.stdout
     # then the contract, through the driver, as for any driver
-    assert "now the contract, through the driver" in good.stdout and "pass  reset     answered" in good.stdout
+    assert "now the contract, through the driver" in good.stdout and "pass  episodes  2 of 2 probed episodes usable" in good.stdout
     cases = [  # (config changes, the line's item, what it says)
         ({"topics_driver.joints.topic": "joint_states_nobody"}, "source joints",
          f"nothing publishes {ns}/joint_states_nobody"),

@@ -18,7 +18,6 @@ from typing import TYPE_CHECKING, Any, Callable, Dict, List, Optional, Set, Tupl
 
 import yaml
 
-from mcem_ros.app.operator import NODE as OPERATOR_NODE, operator_console
 from mcem_ros.core.checks import check_theta
 from mcem_ros.interfaces.msgs import result_row
 
@@ -224,11 +223,9 @@ def wait_for_driver(opts: Any, plans: List[Any], node: Any, spin: Callable[[], N
     try:
         while True:
             present = {}
-            # a service of any type (a robot's std_srvs reset too): on the graph, no client made
-            services = dict(node.get_service_names_and_types()) if any(n.kind == "service" for n in needs) else {}
             for n in needs:
-                if n.kind == "service":
-                    present[n] = n.name in services
+                if n.kind == "service":  # a server of any type (a robot's std_srvs reset too), no client made
+                    present[n] = node.count_services(n.name) > 0
                     continue
                 infos = (node.get_publishers_info_by_topic(n.name) if n.kind == "publisher" else
                          node.get_subscriptions_info_by_topic(n.name))
@@ -265,6 +262,7 @@ def wait_for_driver(opts: Any, plans: List[Any], node: Any, spin: Callable[[], N
 
 def _console_node(ctx: Any, executor: Any, nodes: List[Any]) -> Any:
     """The operator console's node, spun with the run's nodes (and destroyed with them)."""
+    from mcem_ros.app.operator import NODE as OPERATOR_NODE
     from mcem_ros.nodes.common import BaseNode
     node = BaseNode(OPERATOR_NODE, context=ctx)
     executor.add_node(node)
@@ -344,6 +342,7 @@ def run_composed(opts: Any, progress: Progress, stopper: Stopper) -> str:
             else:
                 executor.add_node(n)
         learner.on_result = lambda res: progress(result_row(res))
+        from mcem_ros.app.operator import operator_console  # rclpy's: launching only
         operator_console(opts, lambda: _console_node(ctx, executor, nodes))
         if getattr(learner, "live", None) is not None:  # its address, on the terminal (port 0: the one it got)
             print(f"live view on ws://{learner.live.host}:{learner.live.port} (Foxglove: docs/foxglove.md)",
@@ -601,6 +600,7 @@ def run_processes(opts: Any, progress: Progress, stopper: Stopper,
             executor.spin_once(timeout_sec=0.1)
             if live is not None:
                 live.show()
+        from mcem_ros.app.operator import operator_console  # rclpy's: launching only
         operator_console(opts, lambda: node)
         if opts.driver in WAITS_FOR_DRIVER:
             status = wait_for_driver(opts, plans, node, spin, stopper, gone_status) or status

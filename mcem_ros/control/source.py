@@ -11,8 +11,12 @@ the rule is, per message from endpoint ``gid``:
 - ``gid`` is not on the graph yet, or its node's name is not known yet (discovery lags behind
   the data): held, judged again on every :meth:`LearnerSource.poll`, refused after ``wait`` s;
 - ``gid`` belongs to another node: refused, naming that node;
-- ``gid`` claims the learner's name while the pinned endpoint is still on the graph, or while
-  several endpoints claim it and none is pinned: held (a learner that died without closing, e.g.
+- a message that is another run's (``ours``: another run id, two runs share the domain)
+  is dropped before any of this, so that another run's learner, also named ``learner``, makes
+  no claim;
+- ``gid`` claims the learner's name while several endpoints claim it, none is pinned, and
+  another of them has sent this run's messages too; or while the pinned endpoint is still on
+  the graph: held (a learner that died without closing, e.g.
   SIGKILL, stays on the graph until the middleware's lease runs out) and refused after ``wait``;
 - otherwise (the one endpoint with the learner's name; the pinned one is gone: the run's learner
   restarted) it is pinned and taken.
@@ -74,7 +78,7 @@ class LearnerSource(Generic[T]):
     first; a controller needs only the latest assignment, a recorder every one)."""
 
     def __init__(self, learner: str, topic: str = "policy", *, wait: float = WAIT, keep: int = 1,
-                 repeats: Optional[Repeats] = None) -> None:
+                 repeats: Optional[Repeats] = None, ours: Optional[Callable[[T], bool]] = None) -> None:
         self.learner = check_learner_name(learner)
         self.topic = topic
         self.wait = float(wait)
@@ -82,6 +86,8 @@ class LearnerSource(Generic[T]):
         self.held: Deque[Tuple[bytes, T, float]] = deque(maxlen=max(1, int(keep)))
         self.repeats = repeats or Repeats()
         self.refused = 0  #: messages refused so far
+        self.ours = ours  #: whether a message is of this run (None: every message)
+        self.senders: set = set()  #: endpoints that sent this run's messages
 
     def judge(self, gid: bytes, publishers: Sequence[Publisher]) -> Tuple[str, str]:
         """(TAKE | HOLD | REFUSE, why) for a message of endpoint ``gid``; a TAKE may pin it."""
@@ -99,8 +105,9 @@ class LearnerSource(Generic[T]):
         if pinned_on_graph:
             return HOLD, (f"a second endpoint claims to be {self.learner} while the one followed so "
                           "far is still on the ROS graph")
-        if len({g.rstrip(b'\0') for g in claims}) > 1:
-            return HOLD, f"{len(claims)} endpoints claim to be {self.learner}"
+        others = {g.rstrip(b'\0') for g in claims} - {gid.rstrip(b'\0')}
+        if others & self.senders:
+            return HOLD, f"{len(claims)} endpoints claim to be {self.learner} and send this run's messages"
         restarted = self.pinned is not None
         self.pinned = gid
         return TAKE, (f"following a new {self.learner} endpoint (the run's learner restarted)"
@@ -110,8 +117,11 @@ class LearnerSource(Generic[T]):
         """A message ``item`` of endpoint ``gid`` at ``now`` [s]: (the items to take now, in
         order, log lines). Held items that are taken now come first."""
         gid = gid_bytes(gid)
+        if self.ours is not None and not self.ours(item):
+            return [], []  # another run's (its learner's claim is no concern of this run)
         if not self.learner or (self.pinned is not None and same_gid(gid, self.pinned)):
             return [item], []  # the fast path: no graph query
+        self.senders.add(gid.rstrip(b"\0"))
         self.held.append((gid, item, now))
         return self.poll(now, graph)
 

@@ -122,7 +122,8 @@ class Controller(BaseNode):
         self.mode, self.rate_hz, self.state_timeout, self.gc_mode = p.mode, p.rate_hz, p.state_timeout, p.gc
         self.rt_priority, self.worker = p.rt_priority, self.get_namespace()
         try:
-            self.source: LearnerSource[PolicyParams] = LearnerSource(p.learner, "policy")
+            self.source: LearnerSource[PolicyParams] = LearnerSource(
+                p.learner, "policy", ours=(lambda m: m.run_id in ("", p.run_id)) if p.run_id else None)
         except ValueError as exc:
             raise ParameterError(f"controller: parameter {exc}") from exc
         #: the executor of its own process: in realtime the single-threaded one, which runs the

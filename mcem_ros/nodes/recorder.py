@@ -234,7 +234,8 @@ class Recorder(BaseNode):
         if not self.learner or topic.rpartition("/")[2] not in ASSIGNMENT_TOPICS:
             return
         self.taken[topic] = TakenSubscription(self, sub)
-        self.sources.setdefault(topic, LearnerSource(self.learner, topic, keep=HELD_ASSIGNMENTS))
+        self.sources.setdefault(topic, LearnerSource(self.learner, topic, keep=HELD_ASSIGNMENTS,
+                                                     ours=self._run_ids_match if self.scope.own else None))
 
     def _take_assignments(self) -> None:
         """The assignments waiting in their subscriptions, and those held until the graph knows
@@ -320,6 +321,11 @@ class Recorder(BaseNode):
                 self._busy -= 1
                 if self._close_requested and not self._busy:
                     self.close()
+
+    def _run_ids_match(self, data: bytes) -> bool:
+        """Whether an assignment (CDR bytes) may be of this run: its run id or none (judged by
+        its publisher); another run's is not."""
+        return (peek_run_id(data) or "") in ("", self.scope.own)
 
     def _of_this_run(self, topic: str, msgtype: str, data: bytes) -> bool:
         """False for an mcem_msgs message of another learning run (when ``run_id`` is set)."""

@@ -4,7 +4,8 @@ publishes `/joint_states` (sensor_msgs/JointState, joints 'slider' and 'hinge'),
 `/reset_simulation` (std_srvs/Empty), as joint_state_broadcaster, a forward effort controller and a
 simulator would. It steps on a wall timer at `rate_hz` with the newest effort, like hardware.
 
-    python test/robots/joint_robot.py [--rate-hz 50] [--env InvertedPendulum-v5] [--seed 0] [--ros-args -r __ns:=/robot1]
+    python test/robots/joint_robot.py [--rate-hz 50] [--env InvertedPendulum-v5] [--seed 0] \
+        [--ros-args -r __ns:=/robot1]
 
 (names relative, so a namespace moves them: /robot1/joint_states ...)
 
@@ -13,16 +14,14 @@ Imports neither mcem_ros nor mcem_msgs: a robot as the stack finds it.
 from __future__ import annotations
 
 import argparse
-import sys
 
 import gymnasium
 import numpy as np
-import rclpy
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
 from std_srvs.srv import Empty
+from spin import spin  # test/robots/spin.py: init, spin, shut down
 
 
 class JointRobot(Node):
@@ -74,16 +73,7 @@ def main(argv=None) -> int:
     parser.add_argument("--rate-hz", type=float, default=50.0)
     parser.add_argument("--seed", type=int, default=0)
     args, ros_args = parser.parse_known_args(argv)
-    rclpy.init(args=[sys.argv[0], *ros_args])
-    node = JointRobot(args.env, args.rate_hz, args.seed)
-    try:
-        rclpy.spin(node)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        node.destroy_node()
-        rclpy.try_shutdown()
-    return 0
+    return spin(lambda: JointRobot(args.env, args.rate_hz, args.seed), ros_args)
 
 
 if __name__ == "__main__":

@@ -26,17 +26,15 @@ from __future__ import annotations
 
 import argparse
 import math
-import sys
 import time
 
 import numpy as np
-import rclpy
 from geometry_msgs.msg import Twist, TwistStamped
 from nav_msgs.msg import Odometry
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from sensor_msgs.msg import Imu
 from std_srvs.srv import Trigger
+from spin import spin  # test/robots/spin.py: init, spin, shut down
 
 GRAVITY = 9.80665
 
@@ -144,16 +142,7 @@ def main(argv=None) -> int:
     parser.add_argument("--dock-x", type=float, default=0.25, help="the dock's mouth [m]")
     parser.add_argument("--dock-rate", type=float, default=5.0, help="how fast the funnel pulls [1/s]")
     args, ros_args = parser.parse_known_args(argv)
-    rclpy.init(args=[sys.argv[0], *ros_args])
-    node = UnicycleBase(args)
-    try:
-        rclpy.spin(node)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        node.destroy_node()
-        rclpy.try_shutdown()
-    return 0
+    return spin(lambda: UnicycleBase(args), ros_args)
 
 
 if __name__ == "__main__":

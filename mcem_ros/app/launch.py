@@ -307,6 +307,21 @@ class DriverWatch:
         return _graph_refusal(self.opts, self.node, self.ours)
 
 
+def _host(opts: Any, plans: List[Any], nodes: List[Any], executor: Any, ctx: Any) -> List[ExecutorThread]:
+    """Each composed node on the run's executor, or on a thread of its own (a realtime
+    controller with isolation 'thread'; the config-only driver under --executor single, whose
+    resets are coroutines that it runs on the events executor): those threads."""
+    threads = []
+    for p, n in zip([p for p in plans if realtime_isolation(p) != "process"], nodes):
+        if realtime_isolation(p) == "thread":
+            threads.append(ExecutorThread(n, opts.executor, ctx, f"{_tag(p)} executor"))
+        elif p.name == "topics_driver" and opts.executor != "events":
+            threads.append(ExecutorThread(n, "events", ctx, f"{_tag(p)} executor"))
+        else:
+            executor.add_node(n)
+    return threads
+
+
 def run_composed(opts: Any, progress: Progress, stopper: Stopper) -> str:
     """All nodes on one executor, but a realtime controller in its own process (or thread, see
     :func:`realtime_isolation`); returns 'finished', 'interrupted' or what went wrong."""
@@ -332,15 +347,7 @@ def run_composed(opts: Any, progress: Progress, stopper: Stopper) -> str:
                 nodes.append(_make_node(p, ctx))
         learner: Any = nodes[0]  # the LearnerNode
         executor = make_executor(opts.executor, ctx)
-        for p, n in zip([p for p in plans if realtime_isolation(p) != "process"], nodes):
-            if realtime_isolation(p) == "thread":
-                threads.append(ExecutorThread(n, opts.executor, ctx, f"{_tag(p)} executor"))
-            elif p.name == "topics_driver" and opts.executor != "events":
-                # the config-only driver's resets are coroutines, which it runs on the events
-                # executor: under --executor single, on a thread of its own
-                threads.append(ExecutorThread(n, "events", ctx, f"{_tag(p)} executor"))
-            else:
-                executor.add_node(n)
+        threads = _host(opts, plans, nodes, executor, ctx)
         learner.on_result = lambda res: progress(result_row(res))
         from mcem_ros.app.operator import operator_console  # rclpy's: launching only
         operator_console(opts, lambda: _console_node(ctx, executor, nodes))

@@ -31,7 +31,8 @@ ROS_MODULES = {
     "test_bag_offline", "test_bag_validate", "test_bag_without_ros", "test_bootstrap",
     "test_cli_errors", "test_colcon", "test_experiments", "test_external_driver", "test_gym_sim",
     "test_live", "test_model_gym", "test_model_kernels", "test_netns_fleet", "test_package",
-    "test_params", "test_reliability", "test_robot", "test_security", "test_stack",
+    "test_params", "test_reliability", "test_robot", "test_security", "test_stack", "test_driver_variants",
+    "test_inputs",
 }
 
 

@@ -38,6 +38,9 @@ NODE_CLASSES = {
     "topics_driver": ("mcem_ros.driver.topics", "TopicsDriver"),
 }
 
+#: a run that went through judges the graph a last time no sooner than this after the driver was
+#: found [s] (participants already up are discovered by then; check-driver waits as long)
+GRAPH_SETTLE = 3.0
 #: the drivers a run waits for before it begins (the robot's own, or its topics)
 WAITS_FOR_DRIVER = ("external", "topics")
 
@@ -297,7 +300,15 @@ class DriverWatch:
 
     def __init__(self, opts: Any, node: Any, ours: Set[Tuple[str, str]], every: float = 1.0) -> None:
         self.opts, self.node, self.ours, self.every = opts, node, ours, float(every)
-        self.next = time.monotonic() + self.every
+        self.began = time.monotonic()
+        self.next = self.began + self.every
+
+    def last(self, spin: Callable[[], None]) -> str:
+        """The check once more at the end of a run that went through (after discovery has had
+        :data:`GRAPH_SETTLE` s): a second driver seen only late still fails the run, its data kept."""
+        while time.monotonic() - self.began < GRAPH_SETTLE:
+            spin()
+        return _graph_refusal(self.opts, self.node, self.ours)
 
     def __call__(self) -> str:
         now = time.monotonic()
@@ -377,6 +388,8 @@ def run_composed(opts: Any, progress: Progress, stopper: Stopper) -> str:
         while status == "finished" and ctx.ok() and not learner.done and not stopper.stopped:
             executor.spin_until_future_complete(learner.finished, timeout_sec=0.25)
             status = gone_status() or watch() or status
+        if status == "finished" and learner.done and isinstance(watch, DriverWatch):
+            status = watch.last(lambda: executor.spin_once(timeout_sec=0.05)) or status
         if learner.failure:
             status = learner.failure  # the run could not make progress
         elif not learner.done and status == "finished":
@@ -616,6 +629,8 @@ def run_processes(opts: Any, progress: Progress, stopper: Stopper,
         while status == "finished" and learner.poll() is None and not stopper.stopped:
             spin()
             status = watch() or _lost_workers(procs[1:], lost, workers, logs, say) or status
+        if status == "finished" and learner.poll() == 0 and isinstance(watch, DriverWatch):
+            status = watch.last(spin) or status
         if learner.poll() is not None and learner.returncode == 2:
             raise StartError(_last_error(logs / "learner.log"))
         if stopper.stopped:

@@ -146,7 +146,6 @@ class TopicsDriver(Driver):
         self.reset_problem = ""
         self.operator_ready = False
         self.problem, self._problem_logged = "", 0.0
-        self.held = self.safe_u.copy()  #: the command the robot was last sent
         self.x0: Optional[np.ndarray] = None  #: the settled start state of the next episode
         self._began_service = self._service_done = False
 
@@ -274,8 +273,7 @@ class TopicsDriver(Driver):
 
     def send(self, u: np.ndarray) -> None:
         """u to the robot, as its command message."""
-        self.held = np.asarray(u, dtype=float)
-        self.out.publish(self.command.make(self.held, self.get_clock().now().nanoseconds))
+        self.out.publish(self.command.make(np.asarray(u, dtype=float), self.get_clock().now().nanoseconds))
 
     # -- the kit's hooks -----------------------------------------------------------------------
     def on_command(self, msg: Any) -> None:

@@ -9,16 +9,15 @@ import sys
 import tempfile
 import time
 from pathlib import Path
-from typing import List
 
 import numpy as np
 
 os.environ.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
 os.environ.setdefault("ROS_DOMAIN_ID", str(random.SystemRandom().randint(1, 100)))
 
+from mcem_msgs.msg import Step  # noqa: E402
 from rclpy.serialization import serialize_message  # noqa: E402
 
-from mcem_msgs.msg import Step  # noqa: E402
 from mcem_ros.bag.export import write_episodes  # noqa: E402
 from mcem_ros.bag.offline import OfflineSettings, offline_updates  # noqa: E402
 from mcem_ros.bag.reconstruct import reconstruct  # noqa: E402
@@ -141,11 +140,11 @@ def bench_recorder(root: Path, n: int = 30_000) -> None:
         rclpy.try_shutdown()
 
 
-def synthetic_mdp2d_episodes(n: int, seed: int = 0) -> List[Episode]:
+def synthetic_mdp2d_episodes(n: int, seed: int = 0) -> list[Episode]:
     """n episodes shaped like the 2-D MDP with delta = 0.99 (mean length ~100), eps ~ N(0, 0.5)."""
     rng = np.random.default_rng(seed)
     theta, sigma = np.array([5.0, -1.0]), np.full(2, 0.5)
-    out: List[Episode] = []
+    out: list[Episode] = []
     for i in range(n):
         L = int(rng.geometric(0.01))
         x = rng.normal(size=(L, 2))

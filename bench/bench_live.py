@@ -103,8 +103,8 @@ def stack_rate(counts: list, live: bool, with_client: bool = True) -> tuple:
 def on_step_cost(n: int = 200_000) -> float:
     """Seconds per LiveView.on_step call, a client subscribed to everything (in this process)."""
     from mcem_ros.interfaces.cdr import StepFields
-    from mcem_ros.nodes.live import LiveView
     from mcem_ros.learning.tasks import get_task
+    from mcem_ros.nodes.live import LiveView
     live = LiveView("0", task="mdp2d", blocks=get_task("mdp2d").blocks, obs_dim=2)
     client = subprocess.Popen([sys.executable, __file__, "--client", str(live.port)],
                               stdout=subprocess.PIPE, text=True, start_new_session=True)

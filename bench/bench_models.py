@@ -18,11 +18,12 @@ _ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 sys.path.insert(0, _ROOT)
 sys.path.insert(0, os.path.join(_ROOT, "test"))
 
+from numpy_reference_models import NumpyHelicopter, NumpyMDP2D, NumpyRobba  # noqa: E402
+
 from mcem_ros.models.helicopter import Helicopter, competition_action  # noqa: E402
 from mcem_ros.models.jit import compile_seconds  # noqa: E402
 from mcem_ros.models.mdp2d import MDP2D  # noqa: E402
 from mcem_ros.models.robba import Robba  # noqa: E402
-from numpy_reference_models import NumpyHelicopter, NumpyMDP2D, NumpyRobba  # noqa: E402
 
 
 def steps_per_second(model, n: int, min_time: float = 0.3) -> float:
@@ -108,9 +109,9 @@ def profile_rollout(n_episodes: int = 100, horizon: int = 200) -> None:
     import pstats
 
     from mcem_ros.learning.learner import EpisodeSpec
+    from mcem_ros.learning.rollout import rollout
     from mcem_ros.learning.tasks import make_policy
     from mcem_ros.models.helicopter import HELI_BLOCKS, competition_theta
-    from mcem_ros.learning.rollout import rollout
 
     m = Helicopter()
     pol = make_policy(HELI_BLOCKS, 12)

@@ -7,7 +7,7 @@ from __future__ import annotations
 import os
 import sys
 import time
-from typing import Callable, List, Sequence
+from collections.abc import Callable, Sequence
 
 import numpy as np
 
@@ -21,10 +21,10 @@ from mcem_ros.learning.schedules import GeometricSchedule  # noqa: E402
 N_EPISODES, N_STEPS = 100, 200
 
 
-def make_batch(policy: LinearGaussianPolicy, theta: np.ndarray, seed: int = 0) -> List[Episode]:
+def make_batch(policy: LinearGaussianPolicy, theta: np.ndarray, seed: int = 0) -> list[Episode]:
     """N_EPISODES synthetic episodes of N_STEPS steps sampled under theta with eps ~ N(0, 0.05)."""
     rng = np.random.default_rng(seed)
-    eps_list: List[Episode] = []
+    eps_list: list[Episode] = []
     for i in range(N_EPISODES):
         x = rng.normal(size=(N_STEPS, policy.obs_dim))
         phi = policy.features(x)

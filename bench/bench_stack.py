@@ -32,13 +32,13 @@ REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
 import rclpy  # noqa: E402
+from mcem_msgs.msg import CommandVector, StateVector  # noqa: E402
 from rclpy.context import Context  # noqa: E402
 
-from mcem_msgs.msg import CommandVector, StateVector  # noqa: E402
-from mcem_ros.nodes.common import QOS_RELIABLE, QOS_STATE, make_executor  # noqa: E402
-from mcem_ros.learning.rollout import train  # noqa: E402
 from mcem_ros.app.run import RunOptions  # noqa: E402
+from mcem_ros.learning.rollout import train  # noqa: E402
 from mcem_ros.learning.tasks import get_task, make_policy  # noqa: E402
+from mcem_ros.nodes.common import QOS_RELIABLE, QOS_STATE, make_executor  # noqa: E402
 
 ITER, EPISODES = 4, 50
 #: steps (round trips) per CPU second of this process: composed stack (False), ping-pong ("pp")
@@ -185,8 +185,9 @@ def pingpong(ctx, n: int, separate: bool) -> float:
 
 def realtime(seconds: float) -> dict:
     """Controller + sim in realtime mode at 100 Hz: command publication periods."""
-    from rclpy.parameter import Parameter
     from mcem_msgs.msg import PolicyParams
+    from rclpy.parameter import Parameter
+
     from mcem_ros.nodes.common import QOS_LATCHED
     from mcem_ros.nodes.controller import Controller
     from sim_nodes.mdp2d_sim import MDP2DSim

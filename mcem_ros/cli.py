@@ -5,13 +5,12 @@ from __future__ import annotations
 import argparse
 import os
 import sys
-from typing import List, Optional
 
 #: exit code of a command interrupted by Ctrl-C (SIGINT) before it could stop in order
 EXIT_INTERRUPTED = 130
 
 
-def main(argv: Optional[List[str]] = None) -> int:
+def main(argv: list[str] | None = None) -> int:
     """The `mcem` command: dispatch to a subcommand; returns the exit status. Ctrl-C at any
     moment (before `mcem run` installs its own handler too) ends it with one line and 130."""
     command = "mcem"

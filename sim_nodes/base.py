@@ -9,7 +9,6 @@ reset state's included) and, where the task has one, its native reward.
 from __future__ import annotations
 
 import math
-from typing import Optional, Tuple
 
 import numpy as np
 
@@ -25,8 +24,8 @@ class SimNode(Driver):
     TASK = ""
 
     def __init__(self, node_name: str, **kwargs) -> None:
-        self.s: Optional[np.ndarray] = None  #: the model's internal state (one row)
-        self._dyn: Optional[np.random.Generator] = None  #: dynamics stream of the episode
+        self.s: np.ndarray | None = None  #: the model's internal state (one row)
+        self._dyn: np.random.Generator | None = None  #: dynamics stream of the episode
         super().__init__(node_name, task=self.TASK, **kwargs)
 
     # -- hooks for subclasses ---------------------------------------------------------------
@@ -50,14 +49,14 @@ class SimNode(Driver):
         self.obs_dim, self.action_dim, self.dt, self.max_steps = m.obs_dim, m.action_dim, m.dt, m.max_steps
         self.u_low, self.u_high = m.u_low, m.u_high
 
-    def start(self, run_seed: int, episode_id: int) -> Tuple:
+    def start(self, run_seed: int, episode_id: int) -> tuple:
         """Episode ``episode_id`` from the reset noise of its dynamics stream."""
         streams = episode_streams(run_seed, episode_id)
         self._dyn = streams.dynamics
         self.s = self.model.reset(streams.dynamics.standard_normal((1, self.model.reset_noise_dim)))
         return self.observed(False, "", 0)
 
-    def step(self, u: np.ndarray) -> Tuple:
+    def step(self, u: np.ndarray) -> tuple:
         """One model step with the next process noise of the episode."""
         assert self._dyn is not None and self.s is not None, "a running episode has its streams (set by reset)"
         w = self._dyn.standard_normal((1, self.model.noise_dim))
@@ -65,7 +64,7 @@ class SimNode(Driver):
         terminal = bool(term[0])
         return self.observed(terminal, self.model.terminal_reason if terminal else "", self.t + 1)
 
-    def observed(self, terminal: bool, reason: str, t: int) -> Tuple:
+    def observed(self, terminal: bool, reason: str, t: int) -> tuple:
         """(x, r(x), terminal, reason, native) of the current model state at step t."""
         assert self.s is not None, "observed() needs a model state"
         x = self.model.observe(self.s)

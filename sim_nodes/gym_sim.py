@@ -8,8 +8,6 @@ arrives with the state it leads to, 0 on the reset state (docs/robot.md).
 """
 from __future__ import annotations
 
-from typing import List, Optional
-
 import numpy as np
 
 from mcem_ros.driver import Driver
@@ -48,7 +46,7 @@ class GymSim(Driver):
         self.env.close()
 
 
-def main(args: Optional[List[str]] = None) -> int:
+def main(args: list[str] | None = None) -> int:
     """Run the gymnasium simulator until shutdown; returns the exit status."""
     return GymSim.main(args)
 

@@ -1,12 +1,10 @@
 """RL-Competition helicopter hover as a ROS 2 node (`ros2 run mcem_ros helicopter_sim`)."""
 from __future__ import annotations
 
-from typing import List, Optional
-
 import numpy as np
 
-from mcem_ros.models.helicopter import Helicopter
 from mcem_ros.core.params import Field, Table
+from mcem_ros.models.helicopter import Helicopter
 from mcem_ros.nodes.common import declare_fields, run_node
 from sim_nodes.base import SimNode
 
@@ -38,7 +36,7 @@ class HelicopterSim(SimNode):
         return float(Helicopter.native_reward(s, np.array([reason == "crash"]), t)[0])
 
 
-def main(args: Optional[List[str]] = None) -> int:
+def main(args: list[str] | None = None) -> int:
     """Run the helicopter simulator until shutdown; returns the exit status."""
     return run_node(lambda: HelicopterSim(), "helicopter_sim", HelicopterSim.__doc__, args)
 

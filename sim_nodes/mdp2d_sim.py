@@ -1,10 +1,8 @@
 """The paper's 2-D MDP as a ROS 2 node (`ros2 run mcem_ros mdp2d_sim`)."""
 from __future__ import annotations
 
-from typing import List, Optional
-
-from mcem_ros.models.mdp2d import MDP2D
 from mcem_ros.core.params import Field, Table
+from mcem_ros.models.mdp2d import MDP2D
 from mcem_ros.nodes.common import declare_fields, run_node
 from sim_nodes.base import SimNode
 
@@ -29,7 +27,7 @@ class MDP2DSim(SimNode):
         return MDP2D(**declare_fields(self, PARAMETERS))
 
 
-def main(args: Optional[List[str]] = None) -> int:
+def main(args: list[str] | None = None) -> int:
     """Run the 2-D MDP simulator until shutdown; returns the exit status."""
     return run_node(lambda: MDP2DSim(), "mdp2d_sim", MDP2DSim.__doc__, args)
 

@@ -6,17 +6,15 @@ does: sensor_msgs/Imu on `imu` and the wheel encoders as sensor_msgs/JointState 
 """
 from __future__ import annotations
 
-from typing import List, Optional
-
 import numpy as np
+from mcem_msgs.srv import ResetEpisode
 from sensor_msgs.msg import Imu, JointState
 
-from mcem_msgs.srv import ResetEpisode
+from mcem_ros.core.params import Field, Table
+from mcem_ros.interfaces.msgs import set_stamp
+from mcem_ros.learning.tasks import default_params_file
 from mcem_ros.models.robba import Robba, RobbaParams
 from mcem_ros.models.robba_sensors import RobbaSensors
-from mcem_ros.learning.tasks import default_params_file
-from mcem_ros.interfaces.msgs import set_stamp
-from mcem_ros.core.params import Field, Table
 from mcem_ros.nodes.common import QOS_STATE, ParameterError, declare_fields, publisher, run_node
 from sim_nodes.base import SimNode
 
@@ -78,8 +76,8 @@ class RobbaSim(SimNode):
     model: Robba  #: built by make_model
 
     def __init__(self, **kwargs) -> None:
-        self._sensor_rng: Optional[np.random.Generator] = None
-        self._z: Optional[np.ndarray] = None  #: sensor state (gyro bias, previous counts)
+        self._sensor_rng: np.random.Generator | None = None
+        self._z: np.ndarray | None = None  #: sensor state (gyro bias, previous counts)
         self._u_now = np.zeros(1)  #: voltage command held right now
         super().__init__("robba_sim", **kwargs)
         p = declare_fields(self, PARAMETERS)
@@ -174,7 +172,7 @@ class RobbaSim(SimNode):
         self.imu_pub.publish(imu)
 
 
-def main(args: Optional[List[str]] = None) -> int:
+def main(args: list[str] | None = None) -> int:
     """Run the Robba simulator until shutdown; returns the exit status."""
     return run_node(lambda: RobbaSim(), "robba_sim", RobbaSim.__doc__, args)
 

@@ -5,18 +5,18 @@ from __future__ import annotations
 import argparse
 import ast
 import sys
+from collections.abc import Iterator
 from pathlib import Path
-from typing import Iterator, List, Optional, Tuple
 
 REPO = Path(__file__).resolve().parents[1]
 FOLDERS = ("mcem_ros", "sim_nodes", "bench", "tools")
 
 
-def functions(path: Path) -> Iterator[Tuple[str, int, int]]:
+def functions(path: Path) -> Iterator[tuple[str, int, int]]:
     """(qualified name, first line, length in lines) of every function in ``path``."""
     tree = ast.parse(path.read_text())
 
-    def walk(node: ast.AST, prefix: str) -> Iterator[Tuple[str, int, int]]:
+    def walk(node: ast.AST, prefix: str) -> Iterator[tuple[str, int, int]]:
         for child in ast.iter_child_nodes(node):
             if isinstance(child, (ast.FunctionDef, ast.AsyncFunctionDef)):
                 first = min([child.lineno] + [d.lineno for d in child.decorator_list])
@@ -28,7 +28,7 @@ def functions(path: Path) -> Iterator[Tuple[str, int, int]]:
     yield from walk(tree, "")
 
 
-def long_functions(limit: int) -> List[Tuple[int, str]]:
+def long_functions(limit: int) -> list[tuple[int, str]]:
     """(length, 'path:line name') of the functions over ``limit`` lines, longest first."""
     out = []
     for folder in FOLDERS:
@@ -39,7 +39,7 @@ def long_functions(limit: int) -> List[Tuple[int, str]]:
     return sorted(out, reverse=True)
 
 
-def main(argv: Optional[List[str]] = None) -> int:
+def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__)
     ap.add_argument("--limit", type=int, default=80)
     ap.add_argument("--top", type=int, default=0, help="also list the N longest functions")

@@ -16,7 +16,7 @@ import math
 import sys
 import time
 from pathlib import Path
-from typing import Any, List, Optional, TextIO, Tuple
+from typing import Any, TextIO
 
 from mcem_ros.control.preflight import CheckSpec, DriverCheck, DriverGraph, Observed
 from mcem_ros.core.config import ConfigError, load_config, node_params
@@ -32,7 +32,7 @@ MIN_EPISODES = 2
 LONGEST = 10000
 
 
-def check_driver(config: str, ns: Optional[str] = None, steps: Optional[int] = None, timeout: float = 10.0,
+def check_driver(config: str, ns: str | None = None, steps: int | None = None, timeout: float = 10.0,
                  episodes: int = MIN_EPISODES, out: TextIO = sys.stdout) -> int:
     """Check the driver of a run of ``config`` in namespace ``ns``: ``episodes`` whole episodes
     (``steps`` caps their horizon); print one line per contract item; 0 when none FAILs (the
@@ -71,7 +71,7 @@ def check_driver(config: str, ns: Optional[str] = None, steps: Optional[int] = N
 class _Setup:
     """The run's view of the config: its options, the nodes' parameters, names and QoS."""
 
-    def __init__(self, config: str, worker: str, steps: Optional[int], episodes: int) -> None:
+    def __init__(self, config: str, worker: str, steps: int | None, episodes: int) -> None:
         from mcem_ros.app.run import RunOptions
         from mcem_ros.core.config import RUN_SECTION
         from mcem_ros.core.names import driver_name
@@ -106,7 +106,7 @@ class _Setup:
         self.settings = self._settings(steps)
         self.horizon = int(self.settings.values["horizon"])
 
-    def _settings(self, steps: Optional[int]) -> Any:
+    def _settings(self, steps: int | None) -> Any:
         """The run's learner settings, its episodes at their full horizon (the longest the run
         gives: to terminal or max_horizon), at least ``episodes`` per iteration."""
         from mcem_ros.learning.settings import learner_settings
@@ -150,12 +150,13 @@ class _Setup:
 def _observe(setup: _Setup, timeout: float) -> Observed:
     """The graph, then the probe's episodes: everything seen."""
     import rclpy
+    from mcem_msgs.msg import CommandVector, Reward, StateVector
+    from mcem_msgs.srv import ResetEpisode
     from rclpy.context import Context
     from rclpy.event_handler import PublisherEventCallbacks, SubscriptionEventCallbacks
     from rclpy.executors import SingleThreadedExecutor
     from rclpy.signals import SignalHandlerOptions
-    from mcem_msgs.msg import CommandVector, Reward, StateVector
-    from mcem_msgs.srv import ResetEpisode
+
     from mcem_ros.control.preflight import graph_problems
     from mcem_ros.control.supervisor import Command, Later, SafeCommand, SendReset
     from mcem_ros.interfaces.msgs import command_to_bytes, reset_answer_from_msg, reward_from_bytes, state_from_bytes
@@ -169,8 +170,8 @@ def _observe(setup: _Setup, timeout: float) -> Observed:
     executor.add_node(node)
     me = {(node.get_namespace().rstrip("/"), node.get_name())}
     probe: Any = None
-    later: List[Tuple[float, int, Any]] = []
-    answers: List[Tuple[int, Any]] = []
+    later: list[tuple[float, int, Any]] = []
+    answers: list[tuple[int, Any]] = []
 
     def spin_until(done: Any, seconds: float) -> bool:
         end = time.monotonic() + seconds
@@ -198,7 +199,7 @@ def _observe(setup: _Setup, timeout: float) -> Observed:
             return obs  # the run would refuse to start: nothing to probe
         cmd = node.create_publisher(CommandVector, names["command"], QOS_RELIABLE, event_callbacks=quiet)
 
-        def carry(actions: List[Any]) -> None:
+        def carry(actions: list[Any]) -> None:
             for a in actions:
                 if isinstance(a, Command):
                     cmd.publish(command_to_bytes(run_id=setup.opts.run_id, u=a.u, safe=False, stamp=a.stamp))

@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import sys
 import time
-from typing import Any, Dict, List, Optional, TextIO
+from typing import Any, TextIO
 
 import numpy as np
 
@@ -33,17 +33,18 @@ def uses_topics(config: str) -> bool:
     return node_params(load_config(config), RUN_SECTION).get("driver") == "topics"
 
 
-def check_topics(config: str, ns: Optional[str] = None, timeout: float = 10.0, steps: Optional[int] = None,
+def check_topics(config: str, ns: str | None = None, timeout: float = 10.0, steps: int | None = None,
                  episodes: int = MIN_EPISODES, out: TextIO = sys.stdout) -> int:
     """One line per item of the robot's topics, then (when they all pass) the contract through
     the driver, as `mcem check-driver` checks any driver; 0 when all pass, 1 otherwise."""
-    from mcem_ros.app.checkdriver import check_driver
-    from mcem_ros.app.launch import ExecutorThread, StartError, _make_node
-    from mcem_ros.app.run import NodePlan, TOPICS_NODE, topics_params
-    from mcem_ros.learning.robot import robot_spec
-    from mcem_ros.learning.tasks import CUSTOM, task_of
     import rclpy
     from rclpy.context import Context
+
+    from mcem_ros.app.checkdriver import check_driver
+    from mcem_ros.app.launch import ExecutorThread, StartError, _make_node
+    from mcem_ros.app.run import TOPICS_NODE, NodePlan, topics_params
+    from mcem_ros.learning.robot import robot_spec
+    from mcem_ros.learning.tasks import CUSTOM, task_of
     from mcem_ros.nodes.common import make_executor
 
     cfg = load_config(config)
@@ -90,13 +91,13 @@ def check_topics(config: str, ns: Optional[str] = None, timeout: float = 10.0, s
         ctx.try_shutdown()
 
 
-def _types(infos: List[Any]) -> List[str]:
+def _types(infos: list[Any]) -> list[str]:
     return sorted({str(i.topic_type) for i in infos})
 
 
-def _lines(driver: Any, worker: str, wait: float) -> List[Line]:
+def _lines(driver: Any, worker: str, wait: float) -> list[Line]:
     """The items of the robot's topics, from what ``driver`` received and the graph."""
-    lines: List[Line] = []
+    lines: list[Line] = []
     a = driver.assembler
     for name, spec in a.sources.items():
         topic = driver.resolve_topic_name(spec.topic)
@@ -121,7 +122,7 @@ def _lines(driver: Any, worker: str, wait: float) -> List[Line]:
     return lines
 
 
-def _first_state(a: Any, lines: List[Line], now_ns: int) -> Optional[np.ndarray]:
+def _first_state(a: Any, lines: list[Line], now_ns: int) -> np.ndarray | None:
     if a.missing():
         lines.append(Line("state", SKIP, "not checked: a source sent nothing"))
         return None
@@ -143,7 +144,7 @@ def _first_state(a: Any, lines: List[Line], now_ns: int) -> Optional[np.ndarray]
     return x
 
 
-def _expressions(driver: Any, x: Optional[np.ndarray], lines: List[Line]) -> None:
+def _expressions(driver: Any, x: np.ndarray | None, lines: list[Line]) -> None:
     if x is None:
         lines.append(Line("reward", SKIP, "not checked: no state"))
         return
@@ -164,7 +165,7 @@ def _expressions(driver: Any, x: Optional[np.ndarray], lines: List[Line]) -> Non
                               f"the end condition is {'true' if v else 'false'} on the first state"))
 
 
-def _command(driver: Any, lines: List[Line]) -> None:
+def _command(driver: Any, lines: list[Line]) -> None:
     topic = driver.resolve_topic_name(driver.command_topic)
     want = type_name(driver.command.cls)
     subs = [i for i in driver.get_subscriptions_info_by_topic(topic)]
@@ -179,14 +180,14 @@ def _command(driver: Any, lines: List[Line]) -> None:
         lines.append(Line("command", PASS, f"{topic} ({want}): {len(subs)} subscriber(s)"))
 
 
-def _reset(driver: Any, lines: List[Line]) -> None:
+def _reset(driver: Any, lines: list[Line]) -> None:
     if driver.reset_kind != "service":
         lines.append(Line("reset", PASS, f"reset by {driver.reset_kind}"))
         return
     name = driver.resolve_service_name(driver.p["reset.service"]) if hasattr(driver, "resolve_service_name") \
         else resolve(driver.get_namespace(), driver.p["reset.service"])
     want = f"{driver.reset_srv[0].__module__.split('.')[0]}/srv/{driver.reset_srv[0].__name__}"
-    offered: Dict[str, List[str]] = dict(driver.get_service_names_and_types())  # clients' names too
+    offered: dict[str, list[str]] = dict(driver.get_service_names_and_types())  # clients' names too
     if driver.count_services(name) == 0:
         lines.append(Line("reset", FAIL, f"nothing serves {name}", "start the robot, or set reset.service"))
     elif want not in offered[name]:

@@ -13,8 +13,9 @@ import signal
 import subprocess
 import sys
 import time
+from collections.abc import Callable
 from pathlib import Path
-from typing import TYPE_CHECKING, Any, Callable, Dict, List, Optional, Set, Tuple
+from typing import TYPE_CHECKING, Any
 
 import yaml
 
@@ -44,7 +45,7 @@ GRAPH_SETTLE = 3.0
 #: the drivers a run waits for before it begins (the robot's own, or its topics)
 WAITS_FOR_DRIVER = ("external", "topics")
 
-Progress = Callable[[Dict[str, Any]], None]
+Progress = Callable[[dict[str, Any]], None]
 
 #: the SROS2 enclave of the `mcem run` process (its composed nodes, or the monitor of a
 #: --processes run); a node in a process of its own has :func:`enclave_of` (docs/security.md)
@@ -73,12 +74,12 @@ class Stopper:
     """SIGINT / SIGTERM handlers that record the signal instead of raising (restored on exit)."""
 
     def __init__(self) -> None:
-        self.signum: Optional[int] = None
-        self.on_stop: Optional[Callable[[], None]] = None
-        self.on_started: Optional[Callable[[], None]] = None  #: called once all nodes are up
-        self._previous: Dict[int, Any] = {}
+        self.signum: int | None = None
+        self.on_stop: Callable[[], None] | None = None
+        self.on_started: Callable[[], None] | None = None  #: called once all nodes are up
+        self._previous: dict[int, Any] = {}
 
-    def __enter__(self) -> "Stopper":
+    def __enter__(self) -> Stopper:
         for s in (signal.SIGINT, signal.SIGTERM):
             self._previous[s] = signal.signal(s, self._handle)
         return self
@@ -99,9 +100,11 @@ class Stopper:
 
 
 # -- composed: every node on one executor in this process --------------------------------------
-def _make_node(plan: Any, context: Any) -> "BaseNode":
+def _make_node(plan: Any, context: Any) -> BaseNode:
     import importlib
+
     from rclpy.parameter import Parameter
+
     from mcem_ros.nodes.common import ParameterError, check_overrides
     module, cls = NODE_CLASSES[plan.name]
     klass = getattr(importlib.import_module(module), cls)
@@ -146,7 +149,7 @@ def _raise_security_error(exc: BaseException) -> None:
         raise StartError(str(err)) from None
 
 
-def _init(context: Any, args: List[str]) -> None:
+def _init(context: Any, args: list[str]) -> None:
     """rclpy.init of this process's context (signals are handled here; its SROS2 enclave is
     RUN_ENCLAVE); an rcl refusal while security is on is one line (StartError)."""
     import rclpy
@@ -174,7 +177,7 @@ class ExecutorThread:
     The thread takes the node's realtime priority first (``use_rt_priority``), so that the
     executor's own threads, created in it, inherit it."""
 
-    def __init__(self, node: "BaseNode", kind: str, context: Any, name: str) -> None:
+    def __init__(self, node: BaseNode, kind: str, context: Any, name: str) -> None:
         import threading
         self.node, self.kind, self.context = node, kind, context
         self.executor: Any = None
@@ -200,14 +203,14 @@ class ExecutorThread:
             self.executor.shutdown()
 
 
-def _ours(plans: List[Any], node: Any) -> Set[Tuple[str, str]]:
+def _ours(plans: list[Any], node: Any) -> set[tuple[str, str]]:
     """(namespace, name) of the run's own nodes and of ``node``."""
     out = {(p.namespace.rstrip("/"), p.name) for p in plans}
     out.add((node.get_namespace().rstrip("/"), node.get_name()))
     return out
 
 
-def wait_for_driver(opts: Any, plans: List[Any], node: Any, spin: Callable[[], None], stopper: Stopper,
+def wait_for_driver(opts: Any, plans: list[Any], node: Any, spin: Callable[[], None], stopper: Stopper,
                     alive: Callable[[], str] = lambda: "", out: Any = None) -> str:
     """Spin until the external driver of every worker is on the ROS graph (its publishers,
     subscription and service, not the run's own nodes'), showing one status line (refreshed in
@@ -220,7 +223,7 @@ def wait_for_driver(opts: Any, plans: List[Any], node: Any, spin: Callable[[], N
     ours = _ours(plans, node)
     wait = DriverWait(needs, opts.driver_timeout, time.monotonic(), "mcem_run.driver_timeout")
     tty = hasattr(out, "isatty") and out.isatty()
-    shown: Tuple[Any, ...] = ()
+    shown: tuple[Any, ...] = ()
     shown_at = -1e9
     status = ""
     try:
@@ -263,7 +266,7 @@ def wait_for_driver(opts: Any, plans: List[Any], node: Any, spin: Callable[[], N
     return status
 
 
-def _console_node(ctx: Any, executor: Any, nodes: List[Any]) -> Any:
+def _console_node(ctx: Any, executor: Any, nodes: list[Any]) -> Any:
     """The operator console's node, spun with the run's nodes (and destroyed with them)."""
     from mcem_ros.app.operator import NODE as OPERATOR_NODE
     from mcem_ros.nodes.common import BaseNode
@@ -273,7 +276,7 @@ def _console_node(ctx: Any, executor: Any, nodes: List[Any]) -> Any:
     return node
 
 
-def _graph_refusal(opts: Any, node: Any, ours: Set[Tuple[str, str]]) -> str:
+def _graph_refusal(opts: Any, node: Any, ours: set[tuple[str, str]]) -> str:
     """The line that refuses to start the run when the graph shows a driver it cannot work
     with (:func:`mcem_ros.control.preflight.graph_problems`: another type on a name, two
     drivers on a worker's names, an incompatible QoS), '' when there is none."""
@@ -298,7 +301,7 @@ class DriverWatch:
     that appears on a worker's names (or an endpoint with an incompatible QoS) stops the run
     with :func:`_graph_refusal`'s line instead of mixing two robots' data."""
 
-    def __init__(self, opts: Any, node: Any, ours: Set[Tuple[str, str]], every: float = 1.0) -> None:
+    def __init__(self, opts: Any, node: Any, ours: set[tuple[str, str]], every: float = 1.0) -> None:
         self.opts, self.node, self.ours, self.every = opts, node, ours, float(every)
         self.began = time.monotonic()
         self.next = self.began + self.every
@@ -318,7 +321,7 @@ class DriverWatch:
         return _graph_refusal(self.opts, self.node, self.ours)
 
 
-def _host(opts: Any, plans: List[Any], nodes: List[Any], executor: Any, ctx: Any) -> List[ExecutorThread]:
+def _host(opts: Any, plans: list[Any], nodes: list[Any], executor: Any, ctx: Any) -> list[ExecutorThread]:
     """Each composed node on the run's executor, or on a thread of its own (a realtime
     controller with isolation 'thread'; the config-only driver under --executor single, whose
     resets are coroutines that it runs on the events executor): those threads."""
@@ -337,15 +340,16 @@ def run_composed(opts: Any, progress: Progress, stopper: Stopper) -> str:
     """All nodes on one executor, but a realtime controller in its own process (or thread, see
     :func:`realtime_isolation`); returns 'finished', 'interrupted' or what went wrong."""
     from rclpy.context import Context
+
     from mcem_ros.nodes.common import make_executor
 
     ctx = Context()
     # signals are handled here (between spin slices), so the run folder is always written
     # the progress display says what INFO logs would; warnings and errors still show
     _init(ctx, ["--ros-args", "--log-level", "warn", "--enclave", RUN_ENCLAVE])
-    nodes: List["BaseNode"] = []
-    threads: List[ExecutorThread] = []
-    procs: List[Tuple[Any, subprocess.Popen]] = []
+    nodes: list[BaseNode] = []
+    threads: list[ExecutorThread] = []
+    procs: list[tuple[Any, subprocess.Popen]] = []
     status = "finished"
     try:
         plans = opts.plan()
@@ -437,7 +441,7 @@ def _quote_strings(value: Any) -> Any:
     return value
 
 
-def params_file(plans: List[Any], path: Path) -> Path:
+def params_file(plans: list[Any], path: Path) -> Path:
     """A ROS 2 parameter file with each node under its fully qualified name."""
     doc = {}
     for p in plans:
@@ -475,7 +479,7 @@ def _last_error(log: Path) -> str:
     return (errors[-1][len("error:"):].strip() if errors else (lines[-1] if lines else ""))
 
 
-def node_command(p: Any, pfile: Path) -> List[str]:
+def node_command(p: Any, pfile: Path) -> list[str]:
     """The command line of the node of plan ``p`` in a process of its own, its parameters from
     ``pfile`` (what --processes starts; on another computer, the same with that file)."""
     module = NODE_CLASSES[p.name][0]
@@ -493,7 +497,7 @@ def _spawn(p: Any, pfile: Path, logs: Path) -> subprocess.Popen:
                                 start_new_session=True, preexec_fn=_die_with_parent)
 
 
-def _gone_status(procs: List[Tuple[Any, subprocess.Popen]], logs: Path) -> str:
+def _gone_status(procs: list[tuple[Any, subprocess.Popen]], logs: Path) -> str:
     """What went wrong when a node process of the run exited ('' when none did); StartError
     with its last error line when it refused its parameters (exit code 2)."""
     for p, pr in procs:
@@ -504,7 +508,7 @@ def _gone_status(procs: List[Tuple[Any, subprocess.Popen]], logs: Path) -> str:
     return ""
 
 
-def _drain(executor: Any, nodes: List[Any], ctx: Any) -> None:
+def _drain(executor: Any, nodes: list[Any], ctx: Any) -> None:
     """Let the last events and steps in flight reach the recorder before it closes: spin until
     every publisher's data is acknowledged (at least 0.5 s, at most 10 s)."""
     from mcem_ros.nodes.common import all_acked
@@ -537,11 +541,12 @@ class LiveAddress:
                 return
 
 
-def _monitor(ctx: Any, opts: Any, progress: Progress, stopper: Stopper) -> Tuple[Any, set]:
+def _monitor(ctx: Any, opts: Any, progress: Progress, stopper: Stopper) -> tuple[Any, set]:
     """The monitor node of --processes: it relays the run's `stats` to ``progress`` (the
     iterations seen, returned with it) and tells ``stopper`` when the first policy is out."""
     import rclpy
     from mcem_msgs.msg import IterationStats, PolicyParams
+
     from mcem_ros.core.runscope import RunScope
     from mcem_ros.nodes.common import QOS_ASSIGNMENTS, QOS_HISTORY
     node = rclpy.create_node(MONITOR, context=ctx)
@@ -564,7 +569,7 @@ def _monitor(ctx: Any, opts: Any, progress: Progress, stopper: Stopper) -> Tuple
     return node, seen
 
 
-def _lost_workers(procs: List[Tuple[Any, subprocess.Popen]], lost: Set[str], workers: Set[str],
+def _lost_workers(procs: list[tuple[Any, subprocess.Popen]], lost: set[str], workers: set[str],
                   logs: Path, say: Callable[[str], None]) -> str:
     """The worker nodes of --processes that exited since the last call (their tags added to
     ``lost``, their namespaces taken from ``workers``, each said): the run's status when it
@@ -591,11 +596,12 @@ def run_processes(opts: Any, progress: Progress, stopper: Stopper,
                   say: Callable[[str], None] = lambda s: print(s, file=sys.stderr)) -> str:
     """Every node its own process; the monitor relays `stats`. Returns the run's status."""
     from rclpy.context import Context
+
     from mcem_ros.nodes.common import make_executor
 
     plans = opts.plan()
     pfile = params_file(plans, opts.out / "params.yaml")
-    procs: List[Tuple[Any, subprocess.Popen]] = []
+    procs: list[tuple[Any, subprocess.Popen]] = []
     logs = opts.out / "logs"
     logs.mkdir(exist_ok=True)
     ctx = Context()
@@ -654,7 +660,7 @@ def run_processes(opts: Any, progress: Progress, stopper: Stopper,
     return status
 
 
-def _stop(procs: List[subprocess.Popen], timeout: float = 10.0) -> None:
+def _stop(procs: list[subprocess.Popen], timeout: float = 10.0) -> None:
     """SIGTERM the process groups (clean shutdown), SIGKILL those not gone in time."""
     for pr in procs:
         if pr.poll() is None:

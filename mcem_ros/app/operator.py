@@ -8,7 +8,8 @@ from __future__ import annotations
 
 import sys
 import threading
-from typing import Any, Callable, List, Optional, TextIO
+from collections.abc import Callable
+from typing import Any, TextIO
 
 from std_msgs.msg import Bool, String
 
@@ -31,10 +32,10 @@ def needs_operator(opts: Any) -> bool:
 class OperatorConsole:
     """Requests of the workers' drivers shown on ``out``; lines of ``stdin`` answer them."""
 
-    def __init__(self, node: Any, workers: List[str], stdin: Optional[TextIO] = None,
+    def __init__(self, node: Any, workers: list[str], stdin: TextIO | None = None,
                  out: Callable[[str], None] = lambda s: print(s, file=sys.stderr, flush=True)) -> None:
         self.node, self.out = node, out
-        self.pending: List[str] = []  #: workers waiting for a person, oldest first
+        self.pending: list[str] = []  #: workers waiting for a person, oldest first
         self.lock = threading.Lock()
         self.ready = {ns: node.create_publisher(Bool, resolve(ns, READY_TOPIC), QOS_RELIABLE) for ns in workers}
         for ns in workers:
@@ -63,7 +64,7 @@ class OperatorConsole:
             pass
 
 
-def operator_console(opts: Any, node_factory: Callable[[], Any]) -> Optional[OperatorConsole]:
+def operator_console(opts: Any, node_factory: Callable[[], Any]) -> OperatorConsole | None:
     """The console of a run whose driver needs a person (None otherwise), on the node made by
     ``node_factory``."""
     if not needs_operator(opts):

@@ -6,7 +6,6 @@ from __future__ import annotations
 import argparse
 import sys
 from pathlib import Path
-from typing import List, Optional, Tuple
 
 from mcem_ros.core.params import Table, table_markdown
 from mcem_ros.driver import kit, topics
@@ -27,7 +26,7 @@ what it allows (exit code 2).
 """
 
 
-def sections() -> List[Tuple[str, str, Table]]:
+def sections() -> list[tuple[str, str, Table]]:
     """(title, where it is declared, table) of every table."""
     return [
         ("learner: settings", "mcem_ros.learning.settings.FIELDS (also `mcem run` / `mcem offline`'s "
@@ -62,7 +61,7 @@ def render() -> str:
     return "".join(parts)
 
 
-def main(argv: Optional[List[str]] = None) -> int:
+def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m mcem_ros.app.params_doc", description=__doc__)
     ap.add_argument("--write", action="store_true", help=f"write {DOC} (else print it)")
     args = ap.parse_args(argv)

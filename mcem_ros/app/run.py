@@ -15,19 +15,28 @@ import math
 import os
 import sys
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Callable, Dict, List, Optional
+from typing import Any
 
 import numpy as np
 
 from mcem_ros.app import runfolder
-from mcem_ros.core.checks import check_float, check_int, check_theta
-from mcem_ros.core.config import (EXTRA_NODES, RUN_SECTION, ConfigError, coerce, flatten, load_config,
-                                  node_params, set_param)
 from mcem_ros.app.launch import StartError, Stopper, fq_name, params_file, run_composed, run_processes  # noqa: F401
 from mcem_ros.control.preflight import Need
 from mcem_ros.control.topics import controller_reset_timeout, topics_needs
+from mcem_ros.core.checks import check_float, check_int, check_theta
+from mcem_ros.core.config import (
+    EXTRA_NODES,
+    RUN_SECTION,
+    ConfigError,
+    coerce,
+    flatten,
+    load_config,
+    node_params,
+    set_param,
+)
 from mcem_ros.core.names import check_remap, driver_name, namespace, namespaces, remap_rules, remap_type_clash
 from mcem_ros.core.runscope import new_run_id
 from mcem_ros.learning.bounds import ThetaBounds
@@ -61,8 +70,8 @@ class NodePlan:
 
     name: str
     namespace: str
-    params: Dict[str, Any]
-    remaps: List[str] = field(default_factory=list)  #: ROS remap rules 'from:=to'
+    params: dict[str, Any]
+    remaps: list[str] = field(default_factory=list)  #: ROS remap rules 'from:=to'
 
 
 @dataclass
@@ -72,32 +81,32 @@ class RunOptions:
     config: Path
     task: str
     iterations: int
-    workers: List[str]
+    workers: list[str]
     processes: bool
     out: Path
-    cfg: Dict[str, Dict[str, Any]]
+    cfg: dict[str, dict[str, Any]]
     record: bool = True
     executor: str = "events"
     quiet: bool = False
-    run: Dict[str, Any] = field(default_factory=dict)
+    run: dict[str, Any] = field(default_factory=dict)
     run_id: str = ""
     bags: Path = Path("bags")
     resume: bool = False
-    sets: List[str] = field(default_factory=list)
+    sets: list[str] = field(default_factory=list)
     done_before: int = 0  #: iterations the run's checkpoint holds (a resume goes on from there)
-    results: Optional[List[Any]] = None  #: their results, as the checkpoint keeps them
-    segment: Optional[Path] = None  #: the bag segment this start records into
+    results: list[Any] | None = None  #: their results, as the checkpoint keeps them
+    segment: Path | None = None  #: the bag segment this start records into
     live: str = ""  #: [HOST:]PORT of the learner's live view ('' = off)
     driver: str = "sim"  #: 'sim' (the task's simulator), 'external' (the robot's driver) or 'topics
     #: (the robot's standard topics through the config-only driver, section topics_driver)
-    remap: Dict[str, str] = field(default_factory=dict)  #: contract name -> the driver's name
+    remap: dict[str, str] = field(default_factory=dict)  #: contract name -> the driver's name
     driver_timeout: float = 60.0  #: external: how long to wait for the driver [s]
-    robot: Optional[RobotSpec] = None  #: the validated robot fields of the config
-    bag_folder: Optional[Path] = None  #: a resumed run's bag folder (None: from bags, out, run id)
-    previous_segments: List[str] = field(default_factory=list)  #: run.json's segments (a resume)
+    robot: RobotSpec | None = None  #: the validated robot fields of the config
+    bag_folder: Path | None = None  #: a resumed run's bag folder (None: from bags, out, run id)
+    previous_segments: list[str] = field(default_factory=list)  #: run.json's segments (a resume)
 
     @classmethod
-    def from_args(cls, args: Any) -> "RunOptions":
+    def from_args(cls, args: Any) -> RunOptions:
         resume = getattr(args, "resume", None)
         bags = Path(getattr(args, "bags", None) or "bags")
         if resume:
@@ -143,7 +152,7 @@ class RunOptions:
         return opts
 
     @classmethod
-    def _resumed(cls, args: Any, out: Path, bags: Path) -> "RunOptions":
+    def _resumed(cls, args: Any, out: Path, bags: Path) -> RunOptions:
         changed = [f"--{k}" for k in ("algorithm", "horizon", "seed", "driver") if getattr(args, k, None) is not None]
         if args.set:
             changed.append("--set")
@@ -230,7 +239,7 @@ class RunOptions:
             raise ConfigError(f"controller.mode = {mode!r}: with mcem_run.driver 'topics' the robot runs "
                               f"on its own clock: set controller.mode: realtime (and rate_hz)")
 
-    def started(self) -> List[str]:
+    def started(self) -> list[str]:
         """The names of the nodes this run starts (in each worker, and once)."""
         sim = ([str(self.run.get("sim", get_task(self.task).sim))] if self.driver == "sim" else
                [TOPICS_NODE] if self.driver == TOPICS else [])
@@ -302,7 +311,7 @@ class RunOptions:
             return self.bag_folder
         return runfolder.bag_root(self.bags, self.out, self.run_id)
 
-    def plan(self) -> List[NodePlan]:
+    def plan(self) -> list[NodePlan]:
         """The nodes of this run with their final parameters."""
         task = get_task(self.task)
         assert self.robot is not None, "check() validates the robot first"
@@ -352,7 +361,7 @@ class RunOptions:
             n.remaps = list(rules)
         return nodes
 
-    def _controller_params(self) -> Dict[str, Any]:
+    def _controller_params(self) -> dict[str, Any]:
         """The controller's section; with the config-only driver, a reset deadline that covers the
         driver's own reset (an operator's: an hour) unless the section sets one."""
         params = node_params(self.cfg, "controller")
@@ -360,22 +369,22 @@ class RunOptions:
             params["reset_timeout"] = controller_reset_timeout(flatten(node_params(self.cfg, TOPICS_NODE)))
         return params
 
-    def _topics_params(self, common: Dict[str, Any]) -> Dict[str, Any]:
+    def _topics_params(self, common: dict[str, Any]) -> dict[str, Any]:
         assert self.robot is not None, "check() validates the robot first"
         return dict(topics_params(self.cfg, len(self.robot.blocks)), **common)
 
-    def _params(self, node: str) -> Dict[str, Any]:
+    def _params(self, node: str) -> dict[str, Any]:
         """A node's section without the state's shape (obs_dim, features under '/**'), which
         only the learner and the controller take."""
         return {k: v for k, v in node_params(self.cfg, node).items() if k not in ("obs_dim", "features")}
 
-    def driver_names(self, ns: str) -> Dict[str, str]:
+    def driver_names(self, ns: str) -> dict[str, str]:
         """The absolute names the driver of worker ``ns`` uses: contract key -> name (reward
         only when the driver publishes it)."""
         keys = ("state", "command", "reset") + (() if self.run.get("reward_node") else ("reward",))
         return {k: driver_name(k, ns, self.remap) for k in keys}
 
-    def stack_qos(self) -> Dict[str, Any]:
+    def stack_qos(self) -> dict[str, Any]:
         """The QoS the run's nodes use on each topic of the driver (contract key -> Qos)."""
         from mcem_ros.nodes.common import QOS_RELIABLE, QOS_STEPS, qos_values, state_qos
         kind = str(node_params(self.cfg, "controller").get("state_qos", "reliable"))
@@ -384,13 +393,13 @@ class RunOptions:
             out["reward"] = qos_values(QOS_STEPS)
         return out
 
-    def driver_needs(self) -> List[Need]:
+    def driver_needs(self) -> list[Need]:
         """What the external driver of each worker must provide before the run can begin: its
         `state` (or the estimator's sensor topics), `reset`, its subscription of `command`, and
         `reward` unless the reward node runs."""
         extra = self.run.get("extra_nodes", []) or []
         states = ("imu", "joint_states") if "tilt_estimator" in extra else ("state",)
-        needs: List[Need] = []
+        needs: list[Need] = []
         if self.driver == TOPICS:
             return [need for ns in self.workers for need in topics_needs(flatten(self._params(TOPICS_NODE)), ns)]
         for ns in self.workers:
@@ -402,7 +411,7 @@ class RunOptions:
         return needs
 
 
-def topics_params(cfg: Dict[str, Dict[str, Any]], outputs: int) -> Dict[str, Any]:
+def topics_params(cfg: dict[str, dict[str, Any]], outputs: int) -> dict[str, Any]:
     """The config-only driver's parameters: its section (nested keys as dotted names, without the
     state's shape), the number of outputs, and the controller's command limits and rate."""
     # an empty list is left out (ROS cannot type it): the driver's default, or its own line
@@ -416,7 +425,7 @@ def topics_params(cfg: Dict[str, Dict[str, Any]], outputs: int) -> Dict[str, Any
     return coerce(params)
 
 
-def _workers(value: Any, ns: Optional[str], configured: Any) -> List[str]:
+def _workers(value: Any, ns: str | None, configured: Any) -> list[str]:
     """The worker namespaces: ``--workers`` (a count K: /w0../wK-1, or a comma-separated list),
     ``--ns`` (one worker's namespace), else ``mcem_run.workers`` (a list), else one worker."""
     if ns is not None:
@@ -474,7 +483,7 @@ class Evaluator:
         self.gamma = check_float(f"{where}.gamma", ev.get("gamma", lp.get("gamma", task.gamma)), 0.0, 1.0)
         self._evaluate = evaluate
 
-    def __call__(self, theta: Any) -> Optional[float]:
+    def __call__(self, theta: Any) -> float | None:
         if self.runs <= 0 or self.model is None:
             return None
         res = self._evaluate(self.model, self.policy, np.asarray(theta, float), self.runs,
@@ -491,8 +500,7 @@ def learning_summary(opts: RunOptions) -> str:
         return ("algorithm cma: CMA-ES over theta with deterministic episodes; its bags are "
                 "recorded, but cannot be reweighted for MCEM or `mcem offline`")
     v = learner_settings(lp, task).values
-    algo = "PoWER (H = %d)" % v["horizon"] if v["algorithm"] == "power" else \
-        "MCEM (delta = %g)" % v["delta"]
+    algo = f"PoWER (H = {v['horizon']})" if v["algorithm"] == "power" else f"MCEM (delta = {v['delta']:g})"
     eps = {"episode": "held per episode", "mirrored": "held per episode, in mirrored pairs"}.get(
         v["exploration"], "fresh every step (eq 17)")
     sigma = (f"sigma = {v['sigma']}" if v["sigma"] else
@@ -513,10 +521,10 @@ class _Progress:
     """Per iteration: the value of theta, one line of output, and the run folder rewritten
     (curve.png at most every PLOT_EVERY seconds, and by :meth:`plot` at the end)."""
 
-    def __init__(self, opts: RunOptions, evaluator: Evaluator, rows: List[Dict[str, Any]],
-                 meta: Dict[str, Any], bar: Any) -> None:
+    def __init__(self, opts: RunOptions, evaluator: Evaluator, rows: list[dict[str, Any]],
+                 meta: dict[str, Any], bar: Any) -> None:
         self.opts, self.evaluator, self.rows, self.meta, self.bar = opts, evaluator, rows, meta, bar
-        self.on_first: Optional[Callable[[], None]] = None
+        self.on_first: Callable[[], None] | None = None
         self.plotted_at = -math.inf
         self.seen = {r["iteration"] for r in rows}  #: iterations with a row (never one twice)
 
@@ -526,7 +534,7 @@ class _Progress:
                              self.opts.task)
         self.plotted_at = time.monotonic()
 
-    def __call__(self, row: Dict[str, Any]) -> None:
+    def __call__(self, row: dict[str, Any]) -> None:
         if self.on_first is not None:
             self.on_first()
         if row["iteration"] in self.seen:
@@ -601,7 +609,7 @@ def check_total(out: Path, iterations: int, done: int) -> None:
                           f"--iterations N with N > {done} (the total to reach)")
 
 
-def _holds_episodes(segment: Optional[Path]) -> bool:
+def _holds_episodes(segment: Path | None) -> bool:
     """True when the bag segment recorded any step of an episode (that is data to keep)."""
     from mcem_ros.bag.reader import open_bag, split_topic
     if segment is None or not segment.exists():
@@ -613,14 +621,14 @@ def _holds_episodes(segment: Optional[Path]) -> bool:
     return any(split_topic(t)[1] == "steps" and i.count for t, i in bag.topics.items())
 
 
-def _run_locked(opts: RunOptions, evaluator: Evaluator, value0: Optional[float],
-                start: "runfolder.StartRecord") -> int:
+def _run_locked(opts: RunOptions, evaluator: Evaluator, value0: float | None,
+                start: runfolder.StartRecord) -> int:
     os.environ.setdefault("RCUTILS_COLORIZED_OUTPUT", "0")
     old = runfolder.read_stats(opts.out)
     rows = list(old.get("iterations", []))
     if opts.resume:  # the checkpoint is the truth: one row per iteration it holds
         rows = runfolder.resumed_rows(rows, opts.done_before, opts.results, evaluator)
-    meta: Dict[str, Any] = {"task": opts.task, "config": str(opts.config), "run_id": opts.run_id,
+    meta: dict[str, Any] = {"task": opts.task, "config": str(opts.config), "run_id": opts.run_id,
                             "workers": opts.workers}
     meta["value_theta0"] = old.get("value_theta0") if opts.resume else value0
     segs = runfolder.run_segments(opts.bag_root, opts.previous_segments) if opts.record or opts.resume else []

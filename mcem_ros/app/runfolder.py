@@ -13,8 +13,9 @@ import io
 import json
 import os
 import tempfile
+from collections.abc import Callable
 from pathlib import Path
-from typing import Any, Callable, Dict, List, Optional, Tuple
+from typing import Any
 
 import numpy as np
 
@@ -49,7 +50,7 @@ def atomic_write(path: Path, text: str) -> None:
         raise
 
 
-def make_folders(path: Path) -> Optional[Path]:
+def make_folders(path: Path) -> Path | None:
     """mkdir -p ``path``; the outermost folder this call created (None: all of them existed,
     or another process created them meanwhile)."""
     missing, p = [], path.absolute()
@@ -71,7 +72,7 @@ class RunLock:
     run.lock, so that a second start with the same --out, or a second --resume of a run that
     goes on, is refused with one line."""
 
-    def __init__(self, path: Path, fd: int, made: Optional[Path], made_file: bool,
+    def __init__(self, path: Path, fd: int, made: Path | None, made_file: bool,
                  previous: bytes = b"") -> None:
         self.path, self.fd = path, fd
         self.made = made  #: the outermost folder the lock created for the run folder
@@ -79,9 +80,10 @@ class RunLock:
         self.previous = previous  #: what the lock file held before (the pid of the last start)
 
     @classmethod
-    def take(cls, out: Path, flag: str) -> "RunLock":
+    def take(cls, out: Path, flag: str) -> RunLock:
         """Create ``out`` if needed and hold it; ConfigError naming ``flag`` when it is held."""
         import fcntl
+
         from mcem_ros.core.config import ConfigError
         path, made = out / LOCK_FILE, None
         for _ in range(20):  # a start that failed may remove the folder while we open the lock
@@ -141,7 +143,7 @@ class StartRecord:
         if made is not None:
             self.created.append(made)
 
-    def undo(self, also: List[Path]) -> None:
+    def undo(self, also: list[Path]) -> None:
         """Remove what this start created (and the folders in ``also``); restore run.json."""
         import shutil
         self.undone = True
@@ -169,7 +171,7 @@ def is_run_folder(path: Path) -> bool:
     return (path / RUN_FILE).is_file() or (path / CHECKPOINT).is_file()
 
 
-def read_run(path: Path) -> Dict[str, Any]:
+def read_run(path: Path) -> dict[str, Any]:
     """run.json of a run folder; ValueError naming the folder when it is not one."""
     f = path / RUN_FILE
     if not f.is_file():
@@ -184,12 +186,12 @@ def read_run(path: Path) -> Dict[str, Any]:
     return doc
 
 
-def write_run(path: Path, doc: Dict[str, Any]) -> None:
+def write_run(path: Path, doc: dict[str, Any]) -> None:
     """Write the run description ``doc`` into run folder ``path`` atomically."""
     atomic_write(path / RUN_FILE, json.dumps(doc, indent=1, sort_keys=True))
 
 
-def read_stats(path: Path) -> Dict[str, Any]:
+def read_stats(path: Path) -> dict[str, Any]:
     """A run folder's stats.json ({} when there is none); ValueError when it is damaged."""
     f = path / "stats.json"
     if not f.is_file():
@@ -203,7 +205,7 @@ def read_stats(path: Path) -> Dict[str, Any]:
         raise ValueError(f"{f} is damaged ({exc}); it is left as it is") from None
 
 
-def read_rows(path: Path) -> List[Dict[str, Any]]:
+def read_rows(path: Path) -> list[dict[str, Any]]:
     """The iteration rows already in a run folder's stats.json ([] when there are none)."""
     return list(read_stats(path).get("iterations", []))
 
@@ -220,7 +222,7 @@ def check_checkpoint_kept(path: Path) -> None:
                          f"put the checkpoint back, or start a new run (mcem run CONFIG --out NEW)")
 
 
-def checkpoint_results(path: Path) -> Tuple[int, Optional[List[IterationResult]]]:
+def checkpoint_results(path: Path) -> tuple[int, list[IterationResult] | None]:
     """The iterations a run folder's checkpoint holds (0 without one: nothing was learned) and
     their results (None from a checkpoint that keeps none); ValueError when it is damaged."""
     from mcem_ros.learning.checkpoint import read_meta
@@ -236,14 +238,14 @@ def checkpoint_results(path: Path) -> Tuple[int, Optional[List[IterationResult]]
         raise ValueError(f"{f} is damaged ({' '.join(str(exc).split())}); it is left as it is") from None
 
 
-def resumed_rows(rows: List[Dict[str, Any]], done: int, results: Optional[List[IterationResult]],
-                 value: Callable[[Any], Optional[float]]) -> List[Dict[str, Any]]:
+def resumed_rows(rows: list[dict[str, Any]], done: int, results: list[IterationResult] | None,
+                 value: Callable[[Any], float | None]) -> list[dict[str, Any]]:
     """The stats rows of a run whose checkpoint holds ``done`` iterations: the checkpoint is the
     truth. One row per iteration 0..done-1 and none beyond (a kill after the checkpoint and
     before its row, or a row counted twice): a row already in the folder stays when its theta is
     the checkpoint's, a missing or different one is rebuilt from the checkpoint's result
     (``value``: the value of a theta)."""
-    have: Dict[int, Dict[str, Any]] = {}
+    have: dict[int, dict[str, Any]] = {}
     for r in rows:
         if isinstance(r.get("iteration"), int) and 0 <= r["iteration"] < done:
             have.setdefault(r["iteration"], r)
@@ -274,14 +276,14 @@ def next_segment(root: Path) -> Path:
     return root / f"{k:03d}"
 
 
-def segments(root: Path) -> List[Path]:
+def segments(root: Path) -> list[Path]:
     """The recorded segments of a run's bag folder, in order."""
     if not root.is_dir():
         return []
     return sorted(p for p in root.iterdir() if p.is_dir() and p.name.isdigit())
 
 
-def resumed_bag_root(out: Path, doc: Dict[str, Any]) -> Optional[Path]:
+def resumed_bag_root(out: Path, doc: dict[str, Any]) -> Path | None:
     """Where a resumed run's bags are: the bag folder run.json names, else the one the run
     folder's ``bag`` link points to (a moved run folder keeps its bags there), if it exists
     (None: neither exists; the run records into a new bag folder)."""
@@ -294,10 +296,10 @@ def resumed_bag_root(out: Path, doc: Dict[str, Any]) -> Optional[Path]:
     return None
 
 
-def run_segments(root: Path, previous: Any = ()) -> List[Path]:
+def run_segments(root: Path, previous: Any = ()) -> list[Path]:
     """Every recorded segment of a run: those run.json listed before (``previous``) that still
     exist, and those under ``root``, in order, each once."""
-    out: List[Path] = []
+    out: list[Path] = []
     seen = set()
     for p in [Path(x) for x in (previous if isinstance(previous, list) else []) if isinstance(x, str)] + segments(root):
         key = p.resolve()
@@ -323,7 +325,7 @@ def link_bags(out: Path, root: Path) -> None:
     os.symlink(target, link, target_is_directory=True)
 
 
-def write_stats(out: Path, meta: Dict[str, Any], rows: List[Dict[str, Any]]) -> None:
+def write_stats(out: Path, meta: dict[str, Any], rows: list[dict[str, Any]]) -> None:
     """stats.json and stats.csv with all rows (atomically)."""
     atomic_write(out / "stats.json", json.dumps(dict(meta, iterations=rows), indent=1))
     buf = io.StringIO()
@@ -338,7 +340,7 @@ def write_stats(out: Path, meta: Dict[str, Any], rows: List[Dict[str, Any]]) -> 
     atomic_write(out / "stats.csv", buf.getvalue())
 
 
-def checkpoint_best(path: Path) -> Optional[Tuple[List[float], int]]:
+def checkpoint_best(path: Path) -> tuple[list[float], int] | None:
     """(theta_best, its iteration) that a run folder's checkpoint names (None: no checkpoint, or
     one of a learner that keeps none, e.g. CMA-ES, or none chosen yet)."""
     f = path / CHECKPOINT
@@ -353,7 +355,7 @@ def checkpoint_best(path: Path) -> Optional[Tuple[List[float], int]]:
     return None if k < 0 else (best, k)
 
 
-def write_theta(out: Path, rows: List[Dict[str, Any]]) -> None:
+def write_theta(out: Path, rows: list[dict[str, Any]]) -> None:
     """theta.yaml: the last theta as a parameter file; theta_best.yaml: the theta the checkpoint
     names as the best by its importance-weighted value estimate."""
     from mcem_ros.bag.offline import theta_yaml
@@ -364,8 +366,8 @@ def write_theta(out: Path, rows: List[Dict[str, Any]]) -> None:
         atomic_write(out / "theta_best.yaml", theta_yaml(best[0]))
 
 
-def deploy_line(best: Tuple[List[float], int], rows: List[Dict[str, Any]],
-                theta0_value: Optional[float]) -> str:
+def deploy_line(best: tuple[list[float], int], rows: list[dict[str, Any]],
+                theta0_value: float | None) -> str:
     """The line `mcem run` ends with: the value of the last theta (theta.yaml) and of the theta
     of iteration k that the checkpoint names as the best estimated (theta_best.yaml), from the
     rows' value column (row k holds the value of the theta update k produced)."""
@@ -382,7 +384,7 @@ def deploy_line(best: Tuple[List[float], int], rows: List[Dict[str, Any]],
             f"{which}{fmt(v_best)} {[round(float(x), 4) for x in theta]}")
 
 
-def plot_curve(path: Path, rows: List[Dict[str, Any]], theta0_value: Optional[float],
+def plot_curve(path: Path, rows: list[dict[str, Any]], theta0_value: float | None,
                task: str) -> None:
     """curve.png: mean discounted return per iteration (and the value of each theta)."""
     if not rows:

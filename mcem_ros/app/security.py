@@ -17,7 +17,7 @@ import sys
 import xml.etree.ElementTree as ET
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Dict, List, Set
+from typing import Any
 
 from mcem_ros.app.launch import MONITOR, RUN_ENCLAVE, enclave_of, realtime_isolation
 
@@ -39,7 +39,7 @@ class Profile:
     namespace: str
     node: str
     enclave: str
-    names: Dict[str, Set[str]] = field(default_factory=lambda: {k: set() for k, _, _ in KINDS})
+    names: dict[str, set[str]] = field(default_factory=lambda: {k: set() for k, _, _ in KINDS})
 
 
 def resolve(namespace: str, name: str) -> str:
@@ -50,11 +50,11 @@ def resolve(namespace: str, name: str) -> str:
     return f"{ns}/{name}"
 
 
-def node_endpoints(plan: Any, workers: List[str]) -> Dict[str, Set[str]]:
+def node_endpoints(plan: Any, workers: list[str]) -> dict[str, set[str]]:
     """The topics and services the node of ``plan`` (a NodePlan of `mcem run`) uses, resolved in
     its namespace; ``workers``: the run's worker namespaces. Built-in endpoints not included."""
     ns, p = plan.namespace, plan.params
-    out: Dict[str, Set[str]] = {k: set() for k, _, _ in KINDS}
+    out: dict[str, set[str]] = {k: set() for k, _, _ in KINDS}
 
     def add(kind: str, *names: str, where: str = ns) -> None:
         out[kind].update(resolve(where, n) for n in names)
@@ -101,7 +101,7 @@ def node_endpoints(plan: Any, workers: List[str]) -> Dict[str, Set[str]]:
     return {k: {rules.get(n, n) for n in names} for k, names in out.items()}
 
 
-def run_profiles(opts: Any) -> List[Profile]:
+def run_profiles(opts: Any) -> list[Profile]:
     """The profile of every node `mcem run` starts with ``opts`` (RunOptions), in its enclave."""
     profiles = []
     for plan in opts.plan():
@@ -122,11 +122,11 @@ def run_profiles(opts: Any) -> List[Profile]:
     return profiles
 
 
-def policy_xml(profiles: List[Profile], command: str = "") -> str:
+def policy_xml(profiles: list[Profile], command: str = "") -> str:
     """The SROS2 policy document of ``profiles`` (enclaves in order of first use)."""
     root = ET.Element("policy", version="0.2.0")
     enclaves = ET.SubElement(root, "enclaves")
-    by_enclave: Dict[str, ET.Element] = {}
+    by_enclave: dict[str, ET.Element] = {}
     for prof in profiles:
         if prof.enclave not in by_enclave:
             enc = ET.SubElement(enclaves, "enclave", path=prof.enclave)
@@ -154,7 +154,7 @@ def policy_xml(profiles: List[Profile], command: str = "") -> str:
     return head + ET.tostring(root, encoding="unicode") + "\n"
 
 
-def read_policy(text: str) -> List[Profile]:
+def read_policy(text: str) -> list[Profile]:
     """The profiles of an SROS2 policy document, names resolved as sros2 does (relative to the
     profile's namespace, ``~`` to the node's private namespace)."""
     root = ET.fromstring(text)

@@ -5,12 +5,11 @@ import argparse
 import json
 import sys
 from pathlib import Path
-from typing import Any, List, Optional
+from typing import Any
 
 import yaml
 
 from mcem_ros.core.runscope import check_run_id
-
 
 #: an error line longer than this is cut in its middle (a value of a YAML alias bomb can be megabytes long)
 MAX_LINE = 1000
@@ -25,7 +24,7 @@ def one_line(err: BaseException) -> str:
     return text
 
 
-def add_commands(subparsers: "argparse._SubParsersAction[Any]") -> None:
+def add_commands(subparsers: argparse._SubParsersAction[Any]) -> None:
     """Register `offline` and `bag info`; each sets ``func(args) -> int`` as its default."""
     off = subparsers.add_parser(
         "offline", help="importance-weighted updates (eq 16, 23) from recorded episodes only",
@@ -68,8 +67,7 @@ def run_bag_info(args: argparse.Namespace) -> int:
 
 def run_offline(args: argparse.Namespace) -> int:
     """`mcem offline BAG... --config FILE [--theta FILE] [--iterations N] --out FILE [--force]`."""
-    from mcem_ros.bag.offline import (best_path, load_theta, offline_updates, settings_from_config,
-                                      write_theta)
+    from mcem_ros.bag.offline import best_path, load_theta, offline_updates, settings_from_config, write_theta
     from mcem_ros.bag.reconstruct import reconstruct
 
     out = Path(args.out)
@@ -110,7 +108,7 @@ def run_offline(args: argparse.Namespace) -> int:
     return 0
 
 
-def main(argv: Optional[List[str]] = None) -> int:
+def main(argv: list[str] | None = None) -> int:
     """Stand-alone entry (`python -m mcem_ros.bag.cli ...`) for when the mcem CLI is absent."""
     parser = argparse.ArgumentParser(prog="mcem")
     add_commands(parser.add_subparsers(dest="command", required=True))

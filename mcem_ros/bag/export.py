@@ -6,17 +6,17 @@ same episodes, bit for bit.
 from __future__ import annotations
 
 import math
+from collections.abc import Iterable, Iterator, Sequence
 from pathlib import Path
-from typing import TYPE_CHECKING, Iterable, Iterator, List, Optional, Sequence, Tuple
+from typing import TYPE_CHECKING
 
 import numpy as np
 from mcem_msgs.msg import EpisodeEvent
 from rclpy.serialization import serialize_message
 
-from mcem_ros.core.episode import Episode
-from mcem_ros.core.episode import EpisodeSpec
-from mcem_ros.interfaces.msgs import event_to_msg, policy_to_msg, reward_to_bytes, step_to_bytes
 from mcem_ros.bag.writer import BagWriter
+from mcem_ros.core.episode import Episode, EpisodeSpec
+from mcem_ros.interfaces.msgs import event_to_msg, policy_to_msg, reward_to_bytes, step_to_bytes
 
 if TYPE_CHECKING:
     from typing_extensions import Unpack
@@ -24,7 +24,7 @@ if TYPE_CHECKING:
     from mcem_ros.bag.writer import WriterOptions
 
 #: (topic, msgtype, CDR bytes, log time ns)
-Record = Tuple[str, str, bytes, int]
+Record = tuple[str, str, bytes, int]
 
 
 def _topic(ns: str, name: str) -> str:
@@ -33,8 +33,8 @@ def _topic(ns: str, name: str) -> str:
 
 
 def episode_records(ep: Episode, *, t0_ns: int, dt_ns: int = 10_000_000, run_seed: int = 0,
-                    namespace: str = "", block_sizes: Optional[Sequence[int]] = None,
-                    algorithm: str = "mcem", run_id: str = "") -> List[Record]:
+                    namespace: str = "", block_sizes: Sequence[int] | None = None,
+                    algorithm: str = "mcem", run_id: str = "") -> list[Record]:
     """Messages of one episode: policy, START, per step `steps` + `reward`, END (or ABORT)."""
     if dt_ns <= 0:
         raise ValueError(f"dt_ns must be > 0, got {dt_ns}")
@@ -42,7 +42,7 @@ def episode_records(ep: Episode, *, t0_ns: int, dt_ns: int = 10_000_000, run_see
     spec = EpisodeSpec(episode_id=ep.episode_id, iteration=ep.iteration, theta=ep.theta,
                        sigma=ep.sigma, horizon=ep.horizon, run_seed=run_seed,
                        exploration=ep.exploration)
-    out: List[Record] = []
+    out: list[Record] = []
     p = policy_to_msg(spec, run_id=run_id, block_sizes=block_sizes or [len(ep.theta)],
                       algorithm=algorithm, stamp=t0_ns)
     out.append((_topic(namespace, "policy"), "mcem_msgs/msg/PolicyParams", serialize_message(p),

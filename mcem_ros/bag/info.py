@@ -1,8 +1,9 @@
 """Summary of bags: topics and counts, episodes and steps, theta per iteration, mean returns."""
 from __future__ import annotations
 
+from collections.abc import Sequence
 from pathlib import Path
-from typing import Any, Dict, List, Optional, Sequence
+from typing import Any
 
 import numpy as np
 
@@ -11,14 +12,14 @@ from mcem_ros.bag.reconstruct import EPISODE_TOPICS, choose_run, open_bags, reco
 from mcem_ros.bag.types import TOPIC_TYPES
 
 
-def metadata_counts(path: Path | str) -> Dict[str, int]:
+def metadata_counts(path: Path | str) -> dict[str, int]:
     """Per-topic message counts claimed by a bag folder's metadata.yaml ({} when absent)."""
     info = bag_metadata(path)
     return {t["topic_metadata"]["name"]: int(t["message_count"])
             for t in info.get("topics_with_message_count", [])}
 
 
-def _bag_entry(bag: Bag) -> Dict[str, Any]:
+def _bag_entry(bag: Bag) -> dict[str, Any]:
     topics = bag.topics
     meta = metadata_counts(bag.path) if bag.path.is_dir() else {}
     return {
@@ -33,7 +34,7 @@ def _bag_entry(bag: Bag) -> Dict[str, Any]:
     }
 
 
-def bag_info(paths: Sequence[Path | str] | Path | str, run: Optional[str] = None) -> Dict[str, Any]:
+def bag_info(paths: Sequence[Path | str] | Path | str, run: str | None = None) -> dict[str, Any]:
     """Everything `mcem bag info` prints, as a dict (JSON-serializable).
 
     Episodes and updates are those of run ``run`` (None: the bags' only run; with several runs
@@ -44,7 +45,7 @@ def bag_info(paths: Sequence[Path | str] | Path | str, run: Optional[str] = None
     if not paths:
         raise ValueError("paths: at least one bag is required")
     bags, empty = open_bags(paths)
-    topics: Dict[str, Dict[str, Any]] = {}
+    topics: dict[str, dict[str, Any]] = {}
     for bag in bags:
         check_schemas(bag, TOPIC_TYPES)
         for name, info in bag.topics.items():
@@ -53,7 +54,7 @@ def bag_info(paths: Sequence[Path | str] | Path | str, run: Optional[str] = None
     episodes, skipped = [], []
     can_rebuild = all(any(split_topic(t)[1] == n for b in bags for t in b.topics)
                       for n in EPISODE_TOPICS)
-    runs: Dict[str, int] = {}
+    runs: dict[str, int] = {}
     for bag in bags:
         for r, c in (runs_in_bag(bag) if can_rebuild else {}).items():
             runs[r] = runs.get(r, 0) + c
@@ -66,7 +67,7 @@ def bag_info(paths: Sequence[Path | str] | Path | str, run: Optional[str] = None
         # an episode recorded in several segments (run again after a resume) counts once
         rec = reconstruct_bags(bags, chosen or "")
         episodes, skipped = rec.episodes, rec.skipped
-    per_it: Dict[int, Dict[str, Any]] = {}
+    per_it: dict[int, dict[str, Any]] = {}
     for ep in episodes:
         it = per_it.setdefault(ep.iteration, {"iteration": ep.iteration, "episodes": 0, "steps": 0,
                                               "theta": ep.theta.tolist(),
@@ -74,14 +75,14 @@ def bag_info(paths: Sequence[Path | str] | Path | str, run: Optional[str] = None
         it["episodes"] += 1
         it["steps"] += ep.length
         it["_ret"].append(float(np.sum(ep.r)))
-    iterations: List[Dict[str, Any]] = []
+    iterations: list[dict[str, Any]] = []
     for k in sorted(per_it):
         it = per_it[k]
         rets = it.pop("_ret")
         it["mean_return"] = float(np.mean(rets))
         it["mean_length"] = it["steps"] / it["episodes"]
         iterations.append(it)
-    stats: Dict[int, Dict[str, Any]] = {}  #: iteration -> its last recorded stats
+    stats: dict[int, dict[str, Any]] = {}  #: iteration -> its last recorded stats
     for bag in bags:
         stat_topics = [t for t in bag.topics if split_topic(t)[1] == "stats"]
         for m in bag.messages(stat_topics):
@@ -92,7 +93,7 @@ def bag_info(paths: Sequence[Path | str] | Path | str, run: Optional[str] = None
                 "iteration": int(s.iteration), "episodes": int(s.episodes), "reused": int(s.reused),
                 "ess": float(s.ess), "mean_return": float(s.mean_return), "theta": list(s.theta),
                 "updated": bool(s.updated), "reason": s.reason}
-    counts: Dict[str, int] = {}
+    counts: dict[str, int] = {}
     for s in skipped:
         counts[s.kind.value] = counts.get(s.kind.value, 0) + 1
     return {
@@ -118,9 +119,9 @@ def _vec(v: Sequence[float], n: int = 8) -> str:
     return f"[{s}{', ...' if len(v) > n else ''}]"
 
 
-def format_bag_info(info: Dict[str, Any]) -> str:
+def format_bag_info(info: dict[str, Any]) -> str:
     """Human-readable text of :func:`bag_info`."""
-    lines: List[str] = []
+    lines: list[str] = []
     for b in info["bags"]:
         state = "TRUNCATED (no footer; complete chunks read)" if b["truncated"] else "complete"
         if b.get("missing"):

@@ -4,9 +4,10 @@ from __future__ import annotations
 import dataclasses
 import os
 import tempfile
+from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Dict, Iterable, List, Mapping, Optional, Sequence
+from typing import Any
 
 import numpy as np
 import yaml
@@ -15,9 +16,9 @@ from mcem_ros.core.checks import check_theta
 from mcem_ros.core.config import read_yaml
 from mcem_ros.core.episode import Episode, EpisodeBatch
 from mcem_ros.learning.importance import episode_importance, self_normalize
+from mcem_ros.learning.learner import Learner
 from mcem_ros.learning.mstep import mstep
 from mcem_ros.learning.policy import LinearGaussianPolicy
-from mcem_ros.learning.learner import Learner
 from mcem_ros.learning.settings import learner_settings, shared_box
 
 
@@ -53,12 +54,12 @@ class OfflineIteration:
     updated: bool
     reason: str
     value_estimate: float = float("nan")  #: importance-weighted estimate of theta_old's value
-    theta_best: Optional[np.ndarray] = None  #: the best theta so far by that estimate
+    theta_best: np.ndarray | None = None  #: the best theta so far by that estimate
     clipped: bool = False  #: theta was clipped to the run's theta_bounds / max_theta_step
     best_clipped: bool = False  #: theta_best (e.g. a --theta start outside them) was clipped to theta_bounds
 
 
-def _section(doc: Any, node: str) -> Dict[str, Any]:
+def _section(doc: Any, node: str) -> dict[str, Any]:
     """ros__parameters of ``node`` in a parameter-file document (or {})."""
     if not isinstance(doc, dict):
         return {}
@@ -70,7 +71,7 @@ def _section(doc: Any, node: str) -> Dict[str, Any]:
 
 
 def settings_from_config(config: Path | str | Mapping[str, Any], obs_dim: int,
-                         theta: Optional[Sequence[float]] = None) -> OfflineSettings:
+                         theta: Sequence[float] | None = None) -> OfflineSettings:
     """Settings from a task config (path, or the dict of :func:`mcem_ros.core.config.load_config`).
 
     The learner section is read through the same LearnerSettings table as the learner node
@@ -103,7 +104,7 @@ def settings_from_config(config: Path | str | Mapping[str, Any], obs_dim: int,
                            learner=learner)
 
 
-def load_theta(source: Path | str) -> List[float]:
+def load_theta(source: Path | str) -> list[float]:
     """theta from a parameter YAML file (learner/controller ``theta`` or ``theta0``), a file
     holding a plain list, or a YAML list given inline ("[1.5, -2]")."""
     path = Path(source)
@@ -129,7 +130,7 @@ def load_theta(source: Path | str) -> List[float]:
 
 
 def offline_updates(episodes: Sequence[Episode], settings: OfflineSettings,
-                    iterations: int = 1) -> List[OfflineIteration]:
+                    iterations: int = 1) -> list[OfflineIteration]:
     """``iterations`` importance-weighted M-steps from theta0, all on the same recorded episodes."""
     if iterations < 1:
         raise ValueError(f"iterations must be >= 1, got {iterations}")
@@ -145,7 +146,7 @@ def offline_updates(episodes: Sequence[Episode], settings: OfflineSettings,
     usable = [dataclasses.replace(e, r=tr.apply(e.r, e.episode_id)) for e in usable]
     batch = EpisodeBatch.from_episodes(usable, settings.absorbing_terminal)
     theta = settings.theta0.copy()
-    out: List[OfflineIteration] = []
+    out: list[OfflineIteration] = []
     for k in range(iterations):
         # eq 16: one parameter-space ratio per episode for episode exploration, per-step
         # ratios for step exploration (the same function as the learner's reuse buffer)

@@ -16,15 +16,15 @@ import os
 import stat
 import struct
 import zlib
+from collections.abc import Iterable, Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
+from functools import cache
 from pathlib import Path
-from typing import Any, Dict, Iterable, Iterator, List, Mapping, Optional, Sequence, Tuple
-
-from functools import lru_cache
+from typing import Any
 
 from mcem_ros.bag.errors import BagError, EmptyBagError, ForeignSchemaError, MissingTopicError
-from mcem_ros.core.config import read_yaml
 from mcem_ros.bag.types import installed_msgdef, normalize_msgdef, schema_main_part, typestore
+from mcem_ros.core.config import read_yaml
 
 MAGIC = b"\x89MCAP0\r\n"
 (_OP_HEADER, _OP_FOOTER, _OP_SCHEMA, _OP_CHANNEL, _OP_MESSAGE, _OP_CHUNK, _OP_MESSAGE_INDEX,
@@ -66,12 +66,12 @@ class McapFile:
 
     path: Path
     truncated: bool
-    topics: Dict[str, TopicInfo] = field(default_factory=dict)
-    messages: List[BagMessage] = field(default_factory=list)
-    damaged: List[str] = field(default_factory=list)
+    topics: dict[str, TopicInfo] = field(default_factory=dict)
+    messages: list[BagMessage] = field(default_factory=list)
+    damaged: list[str] = field(default_factory=list)
 
 
-def split_topic(topic: str) -> Tuple[str, str]:
+def split_topic(topic: str) -> tuple[str, str]:
     """'/w0/steps' -> ('/w0', 'steps'); '/steps' -> ('', 'steps')."""
     ns, _, name = topic.rpartition("/")
     return ns, name
@@ -105,7 +105,7 @@ def _inside(folder: Path, name: str, what: str) -> Path:
     return _regular(real, f"bag {folder}: {what} {name!r}")
 
 
-def bag_metadata(folder: Path | str) -> Dict[str, Any]:
+def bag_metadata(folder: Path | str) -> dict[str, Any]:
     """The ``rosbag2_bagfile_information`` of a bag folder's metadata.yaml ({} when absent);
     BagError naming the file when it is not a regular file inside the folder or not a mapping."""
     import yaml
@@ -125,7 +125,7 @@ def bag_metadata(folder: Path | str) -> Dict[str, Any]:
     return info
 
 
-def mcap_files(path: Path | str) -> List[Path]:
+def mcap_files(path: Path | str) -> list[Path]:
     """The .mcap files of a bag folder (metadata.yaml order when present), or [path] for a file.
 
     Only regular files inside the folder are returned; anything else is a BagError naming it.
@@ -138,7 +138,7 @@ def mcap_files(path: Path | str) -> List[Path]:
             raise BagError(f"bag file {p}: expected a .mcap file (or a bag folder)")
         return [_regular(p, f"bag file {p}")]
     folder = p.resolve()
-    files: List[Path] = []
+    files: list[Path] = []
     info = bag_metadata(folder)
     if info:
         if info.get("storage_identifier", "mcap") != "mcap":
@@ -156,7 +156,7 @@ def mcap_files(path: Path | str) -> List[Path]:
     return files
 
 
-def missing_files(path: Path | str) -> List[str]:
+def missing_files(path: Path | str) -> list[str]:
     """The files a bag folder's metadata.yaml lists that are not there (a segment file lost:
     the bag is incomplete, whatever the files that are there hold)."""
     p = Path(path)
@@ -184,7 +184,7 @@ class _Bad(Exception):
     """A record or chunk that does not parse; the message says why."""
 
 
-def _string(buf: bytes, pos: int, end: int) -> Tuple[str, int]:
+def _string(buf: bytes, pos: int, end: int) -> tuple[str, int]:
     if pos + 4 > end:
         raise _Bad("a string runs past its record")
     (n,) = struct.unpack_from("<I", buf, pos)
@@ -244,11 +244,11 @@ class _Scanner:
     def __init__(self, path: Path, data: bytes) -> None:
         self.path, self.data = path, data
         self.out = McapFile(path=path, truncated=True)
-        self.schemas: Dict[int, Tuple[str, str, str]] = {}  #: id -> (name, encoding, text)
-        self.channels: Dict[int, Tuple[str, str]] = {}  #: id -> (topic, type)
+        self.schemas: dict[int, tuple[str, str, str]] = {}  #: id -> (name, encoding, text)
+        self.channels: dict[int, tuple[str, str]] = {}  #: id -> (topic, type)
         self.loose: set = set()  #: channels defined outside chunks (messages outside chunks need one)
         self.limit, self.footer = len(data), False
-        self.report: Optional[List[Any]] = None  #: [offset, what, why, lost messages or None]
+        self.report: list[Any] | None = None  #: [offset, what, why, lost messages or None]
         # an intact footer says where the data section ends
         n = len(data)
         if n >= len(MAGIC) * 2 + _FOOTER_SIZE and data[-len(MAGIC):] == MAGIC:
@@ -283,7 +283,7 @@ class _Scanner:
 
     # -- the pass -------------------------------------------------------------------------------
     def run(self) -> McapFile:
-        pos: Optional[int] = len(MAGIC)
+        pos: int | None = len(MAGIC)
         while pos is not None and pos < self.limit:
             pos = self._record(pos)
         if pos is not None and self.footer:
@@ -291,7 +291,7 @@ class _Scanner:
         self._close_report()
         return self.out
 
-    def _head(self, pos: int) -> Tuple[int, int]:
+    def _head(self, pos: int) -> tuple[int, int]:
         return self.data[pos], struct.unpack_from("<Q", self.data, pos + 1)[0]
 
     def _plausible(self, pos: int) -> bool:
@@ -306,14 +306,14 @@ class _Scanner:
             return length == 4
         return op in _DATA_OPS and (end <= self.limit or (op == _OP_CHUNK and not self.footer))
 
-    def _cut(self, pos: int, what: str) -> Optional[int]:
+    def _cut(self, pos: int, what: str) -> int | None:
         """The data runs out inside the record at ``pos``: the end of a file cut off by a crash
         (None), unless a chunk follows (then the record's length is damaged: skip it)."""
         if not self.footer and self._resync(pos + 1) is None:
             return None
         return self._damaged(pos, None, what, "its length runs past the data")
 
-    def _record(self, pos: int) -> Optional[int]:
+    def _record(self, pos: int) -> int | None:
         """Read the record at ``pos``; the position of the next one (None: stop)."""
         if pos + 9 > self.limit:
             return self._cut(pos, "record")
@@ -353,7 +353,7 @@ class _Scanner:
             return self._damaged(end, None, "record", "no record starts there")
         return end
 
-    def _chunk(self, pos: int, length: int) -> Optional[int]:
+    def _chunk(self, pos: int, length: int) -> int | None:
         d = self.data
         outer = pos + 9 + length
         compression, size, crc, start, inner = "", 0, 0, -1, -1
@@ -385,7 +385,7 @@ class _Scanner:
         ends = [e for e in (outer, inner) if pos < e <= self.limit and self._plausible(e)]
         return self._damaged(pos, ends[0] if ends else None, "chunk", why)
 
-    def _unpack(self, region: bytes, compression: str, size: int, crc: int) -> List[Tuple[Any, ...]]:
+    def _unpack(self, region: bytes, compression: str, size: int, crc: int) -> list[tuple[Any, ...]]:
         """The records of one chunk: decompressed, CRC checked, parsed; _Bad if any step fails."""
         records = _decompress(compression, region, size) if compression else region
         if crc and zlib.crc32(records) != crc:
@@ -395,12 +395,12 @@ class _Scanner:
         return self._records_of(0, len(records), buf=records)
 
     # -- records --------------------------------------------------------------------------------
-    def _records_of(self, pos: int, end: int, buf: Optional[bytes] = None, loose: bool = False,
-                    cut: bool = False) -> List[Tuple[Any, ...]]:
+    def _records_of(self, pos: int, end: int, buf: bytes | None = None, loose: bool = False,
+                    cut: bool = False) -> list[tuple[Any, ...]]:
         """The schema, channel and message records in ``buf[pos:end]`` (the file when None);
         _Bad unless they fill it exactly (``cut``: up to the last complete one)."""
         b = self.data if buf is None else buf
-        out: List[Tuple[Any, ...]] = []
+        out: list[tuple[Any, ...]] = []
         while pos < end:
             if pos + 9 > end:
                 if cut:
@@ -442,7 +442,7 @@ class _Scanner:
                 break
         return out
 
-    def _commit(self, records: List[Tuple[Any, ...]], loose: bool) -> None:
+    def _commit(self, records: list[tuple[Any, ...]], loose: bool) -> None:
         """Take the records of one chunk (or one record outside chunks) all or none: _Bad when a
         message names a channel that is not defined."""
         schemas, channels = dict(self.schemas), dict(self.channels)
@@ -478,7 +478,7 @@ class _Scanner:
             self.report[3] = (self.report[3] or 0) + n // 16
 
     # -- damage ---------------------------------------------------------------------------------
-    def _damaged(self, pos: int, end: Optional[int], what: str, why: str) -> Optional[int]:
+    def _damaged(self, pos: int, end: int | None, what: str, why: str) -> int | None:
         """Skip a damaged chunk or record: report it, go on at ``end`` (None: at the next place
         where a chunk, a message index or the end of the data section starts)."""
         self._close_report()
@@ -487,7 +487,7 @@ class _Scanner:
             return end
         return self._resync(pos + 1)
 
-    def _resync(self, pos: int) -> Optional[int]:
+    def _resync(self, pos: int) -> int | None:
         d, best = self.data, None
         for op in (_OP_CHUNK, _OP_MESSAGE_INDEX, _OP_DATA_END):
             q = d.find(bytes([op]), pos, self.limit)
@@ -542,8 +542,8 @@ class Bag:
     """A bag (folder or .mcap file) read into memory."""
 
     path: Path
-    files: List[McapFile]
-    missing: List[str] = field(default_factory=list)  #: files metadata.yaml lists that are not there
+    files: list[McapFile]
+    missing: list[str] = field(default_factory=list)  #: files metadata.yaml lists that are not there
 
     @property
     def truncated(self) -> bool:
@@ -551,16 +551,16 @@ class Bag:
         return any(f.truncated for f in self.files)
 
     @property
-    def damaged(self) -> List[str]:
+    def damaged(self) -> list[str]:
         """One line per damaged chunk or record that was skipped, over all files, and per file
         that metadata.yaml lists but that is missing."""
         return ([f"{self.path}: metadata.yaml lists {name}, which is missing: its messages are lost"
                  for name in self.missing] + [line for f in self.files for line in f.damaged])
 
     @property
-    def topics(self) -> Dict[str, TopicInfo]:
+    def topics(self) -> dict[str, TopicInfo]:
         """Topics over all files, with summed counts."""
-        out: Dict[str, TopicInfo] = {}
+        out: dict[str, TopicInfo] = {}
         for f in self.files:
             for name, info in f.topics.items():
                 if name in out:
@@ -574,7 +574,7 @@ class Bag:
                                           info.encoding, info.count)
         return out
 
-    def messages(self, topics: Optional[Iterable[str]] = None) -> Iterator[BagMessage]:
+    def messages(self, topics: Iterable[str] | None = None) -> Iterator[BagMessage]:
         """Messages in file order, optionally only of ``topics``."""
         wanted = None if topics is None else set(topics)
         for f in self.files:
@@ -652,7 +652,7 @@ def decode(msg: BagMessage) -> Any:
         raise BagError(f"message on {msg.topic} ({msg.msgtype}) does not deserialize: {err}") from err
 
 
-@lru_cache(maxsize=None)
+@cache
 def _decoder(msgtype: str) -> Any:
     from mcap.records import Schema
     from mcap_ros2.decoder import DecoderFactory

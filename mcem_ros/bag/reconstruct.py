@@ -13,20 +13,19 @@ bags holding several runs need the run named (:class:`MixedRunsError` lists them
 from __future__ import annotations
 
 from collections import Counter
+from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Dict, Iterable, List, Optional, Sequence, Tuple
 
 import numpy as np
 
-from mcem_ros.control.assembly import Dropped, DropKind, EpisodeAssembler, StepRecord
-from mcem_ros.core.episode import EpisodeSpec
-from mcem_ros.core.episode import Episode
-from mcem_ros.interfaces.msgs import policy_from_msg, reward_from_bytes, step_from_bytes
-from mcem_ros.interfaces.cdr import peek_run_id
 from mcem_ros.bag.errors import EmptyBagError, MixedRunsError
 from mcem_ros.bag.reader import Bag, BagMessage, check_schemas, decode, open_bag, require_topics, split_topic
 from mcem_ros.bag.types import TOPIC_TYPES
+from mcem_ros.control.assembly import DropKind, Dropped, EpisodeAssembler, StepRecord
+from mcem_ros.core.episode import Episode, EpisodeSpec
+from mcem_ros.interfaces.cdr import peek_run_id
+from mcem_ros.interfaces.msgs import policy_from_msg, reward_from_bytes, step_from_bytes
 
 #: topics an episode is rebuilt from (relative names)
 EPISODE_TOPICS = ("steps", "reward", "episode", "policy")
@@ -47,14 +46,14 @@ class Skipped(Dropped):
 class Reconstruction:
     """Episodes rebuilt from bags (sorted by bag, episode id, worker) and the skipped ones."""
 
-    episodes: List[Episode] = field(default_factory=list)
-    skipped: List[Skipped] = field(default_factory=list)
-    run_seeds: Dict[Tuple[str, int], int] = field(default_factory=dict)  #: (worker, id) -> seed
+    episodes: list[Episode] = field(default_factory=list)
+    skipped: list[Skipped] = field(default_factory=list)
+    run_seeds: dict[tuple[str, int], int] = field(default_factory=dict)  #: (worker, id) -> seed
     run_id: str = ""  #: the learning run the episodes belong to ('' = unscoped recordings)
-    damaged: List[str] = field(default_factory=list)  #: one line per damaged chunk skipped
+    damaged: list[str] = field(default_factory=list)  #: one line per damaged chunk skipped
 
     @property
-    def skipped_counts(self) -> Dict[str, int]:
+    def skipped_counts(self) -> dict[str, int]:
         """Number of skipped episodes per reason category."""
         return dict(Counter(s.kind.value for s in self.skipped))
 
@@ -77,7 +76,7 @@ def _run_of(m: BagMessage) -> str:
     return rid
 
 
-def runs_in_bag(bag: Bag) -> Dict[str, int]:
+def runs_in_bag(bag: Bag) -> dict[str, int]:
     """{run id: number of episode assignments} of one bag ('' = assignments without a run id)."""
     counts: Counter = Counter()
     seen = set()
@@ -89,9 +88,9 @@ def runs_in_bag(bag: Bag) -> Dict[str, int]:
     return dict(counts)
 
 
-def _expanded(paths: Sequence[Path | str]) -> List[Tuple[Path, Optional[Path]]]:
+def _expanded(paths: Sequence[Path | str]) -> list[tuple[Path, Path | None]]:
     """(bag path, the run bag folder it is a segment of, or None when named itself)."""
-    out: List[Tuple[Path, Optional[Path]]] = []
+    out: list[tuple[Path, Path | None]] = []
     for p in map(Path, paths):
         if p.is_dir() and not (p / "metadata.yaml").exists() and not any(p.glob("*.mcap")):
             segs = sorted(s for s in p.iterdir() if s.is_dir() and s.name.isdigit())
@@ -102,14 +101,14 @@ def _expanded(paths: Sequence[Path | str]) -> List[Tuple[Path, Optional[Path]]]:
     return out
 
 
-def open_bags(paths: Sequence[Path | str]) -> Tuple[List[Bag], List[str]]:
+def open_bags(paths: Sequence[Path | str]) -> tuple[list[Bag], list[str]]:
     """The bags of ``paths`` (run bag folders expanded to their segments), and one line per
     segment that holds no message (a start of the run that recorded nothing), which is
     skipped. A bag named itself that is empty, or a run bag folder whose segments all are,
     is an EmptyBagError."""
-    bags: List[Bag] = []
-    notes: List[str] = []
-    empty: Dict[Path, int] = {}
+    bags: list[Bag] = []
+    notes: list[str] = []
+    empty: dict[Path, int] = {}
     for path, folder in _expanded(paths):
         try:
             bags.append(open_bag(path))
@@ -124,7 +123,7 @@ def open_bags(paths: Sequence[Path | str]) -> Tuple[List[Bag], List[str]]:
     return bags, notes
 
 
-def choose_run(bags: Sequence[Bag], run: Optional[str]) -> str:
+def choose_run(bags: Sequence[Bag], run: str | None) -> str:
     """The run to rebuild: ``run``, or the only one in ``bags``; MixedRunsError lists them."""
     counts: Counter = Counter()
     for b in bags:
@@ -142,7 +141,7 @@ def choose_run(bags: Sequence[Bag], run: Optional[str]) -> str:
     return ids[0] if ids else ""
 
 
-def reconstruct_bag(bag: Bag, run: Optional[str] = None) -> Reconstruction:
+def reconstruct_bag(bag: Bag, run: str | None = None) -> Reconstruction:
     """Episodes of one opened bag (of run ``run``; None = its only run); see :func:`reconstruct`.
 
     All messages are decoded first, then each episode's policy, steps, rewards (joined on the
@@ -153,11 +152,11 @@ def reconstruct_bag(bag: Bag, run: Optional[str] = None) -> Reconstruction:
     require_topics([bag], EPISODE_TOPICS)
     run = choose_run([bag], run)
     wanted = [t for t in bag.topics if split_topic(t)[1] in EPISODE_TOPICS + POLICY_TOPICS]
-    msgs: List[BagMessage] = sorted(bag.messages(wanted), key=lambda m: m.log_time_ns)
-    policies: Dict[int, List[Tuple[str, EpisodeSpec, int]]] = {}
-    steps: List[Tuple[str, int, StepRecord]] = []
-    rewards: List[Tuple[str, int, float, float]] = []
-    ends: Dict[Tuple[str, int], Tuple[int, bool, bool, str, float]] = {}
+    msgs: list[BagMessage] = sorted(bag.messages(wanted), key=lambda m: m.log_time_ns)
+    policies: dict[int, list[tuple[str, EpisodeSpec, int]]] = {}
+    steps: list[tuple[str, int, StepRecord]] = []
+    rewards: list[tuple[str, int, float, float]] = []
+    ends: dict[tuple[str, int], tuple[int, bool, bool, str, float]] = {}
     for m in msgs:
         worker, name = worker_of(m.topic), split_topic(m.topic)[1]
         rid = _run_of(m)
@@ -182,10 +181,10 @@ def reconstruct_bag(bag: Bag, run: Optional[str] = None) -> Reconstruction:
                                                    msg.event == _ABORT, msg.reason,
                                                    m.log_time_ns * 1e-9)
     out = Reconstruction(run_id=run)
-    by_episode: Dict[Tuple[str, int], List[StepRecord]] = {}
+    by_episode: dict[tuple[str, int], list[StepRecord]] = {}
     for worker, eid, rec in steps:
         by_episode.setdefault((worker, eid), []).append(rec)
-    reward_at: Dict[Tuple[str, int], Tuple[float, float]] = {
+    reward_at: dict[tuple[str, int], tuple[float, float]] = {
         (w, stamp): (r, native) for w, stamp, r, native in rewards}  # a later copy wins, as live
     asm = EpisodeAssembler()
     for worker, eid in sorted(set(by_episode) | set(ends), key=lambda k: (k[1], k[0])):
@@ -214,7 +213,7 @@ def reconstruct_bag(bag: Bag, run: Optional[str] = None) -> Reconstruction:
     return out
 
 
-def reconstruct(paths: Sequence[Path | str] | Path | str, run: Optional[str] = None) -> Reconstruction:
+def reconstruct(paths: Sequence[Path | str] | Path | str, run: str | None = None) -> Reconstruction:
     """Rebuild the episodes of learning run ``run`` (None: the bags' only run) from one or more
     bags (folders or .mcap files; e.g. the segments of a resumed run).
 
@@ -235,7 +234,7 @@ def reconstruct_bags(bags: Sequence[Bag], run: str) -> Reconstruction:
     """The episodes of run ``run`` in opened ``bags``: each bag assembled on its own, an episode
     in several bags (same run seed and id) kept once, as the last bag has it."""
     total = Reconstruction(run_id=run, damaged=[line for b in bags for line in b.damaged])
-    keep: Dict[Tuple[int, int], Tuple[int, str]] = {}  #: (seed, id) -> (index, bag)
+    keep: dict[tuple[int, int], tuple[int, str]] = {}  #: (seed, id) -> (index, bag)
     for bag in bags:
         part = reconstruct_bag(bag, run)
         total.skipped.extend(part.skipped)
@@ -258,12 +257,12 @@ def reconstruct_bags(bags: Sequence[Bag], run: str) -> Reconstruction:
     return total
 
 
-def episodes_from_bags(paths: Sequence[Path | str], run: Optional[str] = None) -> Reconstruction:
+def episodes_from_bags(paths: Sequence[Path | str], run: str | None = None) -> Reconstruction:
     """:func:`reconstruct` for the learner's reuse buffer."""
     return reconstruct(paths, run)
 
 
-def seed_from_bags(learner, paths: Sequence[Path | str]) -> Tuple[int, List[str]]:
+def seed_from_bags(learner, paths: Sequence[Path | str]) -> tuple[int, list[str]]:
     """Put the usable episodes of ``paths`` into the learner's reuse buffer (eq 16): how many,
     and one line per damaged chunk that was skipped. ValueError naming the problem (a bag, or
     a learner that cannot reuse)."""

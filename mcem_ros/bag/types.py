@@ -6,9 +6,9 @@ import sys
 from functools import lru_cache
 from importlib import import_module
 from pathlib import Path
-from typing import Any, Dict, Optional
+from typing import Any
 
-from rosbags.typesys import Stores, get_typestore, get_types_from_msg
+from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 from rosbags.typesys.store import Typestore
 
 PACKAGE = "mcem_msgs"
@@ -17,7 +17,7 @@ MCEM_TYPES = ("StateVector", "CommandVector", "Step", "Reward", "EpisodeEvent", 
               "IterationStats")
 
 #: relative topic name -> message type (the contract topics the recorder knows by default)
-TOPIC_TYPES: Dict[str, str] = {
+TOPIC_TYPES: dict[str, str] = {
     "state": "mcem_msgs/msg/StateVector",
     "command": "mcem_msgs/msg/CommandVector",
     "steps": "mcem_msgs/msg/Step",
@@ -61,7 +61,7 @@ def msg_text(name: str) -> str:
 def typestore() -> Typestore:
     """A Kilted typestore with the mcem_msgs types registered (std/sensor/builtin types built in)."""
     store = get_typestore(Stores.ROS2_KILTED)
-    types: Dict[str, Any] = {}
+    types: dict[str, Any] = {}
     for name in MCEM_TYPES:
         types.update(get_types_from_msg(msg_text(name), f"{PACKAGE}/msg/{name}"))
     store.register(types)
@@ -94,7 +94,7 @@ def python_class(msgtype: str) -> Any:
         raise ValueError(f"msgtype {msgtype!r}: no python message class installed") from err
 
 
-def installed_msgdef(msgtype: str) -> Optional[str]:
+def installed_msgdef(msgtype: str) -> str | None:
     """Normalized installed definition of an mcem_msgs type, None for other packages."""
     pkg, _, name = msgtype.partition("/msg/")
     if pkg != PACKAGE:

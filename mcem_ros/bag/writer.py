@@ -19,14 +19,15 @@ from __future__ import annotations
 
 import os
 import time
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from types import TracebackType
-from typing import TYPE_CHECKING, Dict, List, Optional, Sequence, Type, TypedDict
+from typing import TYPE_CHECKING, TypedDict
 
 import yaml
-from mcap.records import Channel, McapRecord, Schema
 from mcap.data_stream import RecordBuilder
+from mcap.records import Channel, McapRecord, Schema
 from mcap.well_known import MessageEncoding, Profile, SchemaEncoding
 from mcap.writer import LIBRARY_IDENTIFIER, CompressionType, IndexType, Writer
 from rosbags.interfaces import Qos
@@ -44,7 +45,7 @@ DEFAULT_CHUNK_BYTES = 128 * 1024
 #: default age after which a non-empty chunk is written even if small
 DEFAULT_FLUSH_PERIOD_S = 1.0
 #: chunk compressions: name -> mcap CompressionType
-COMPRESSIONS: Dict[str, CompressionType] = {
+COMPRESSIONS: dict[str, CompressionType] = {
     "zstd": CompressionType.ZSTD,
     "lz4": CompressionType.LZ4,
     "none": CompressionType.NONE,
@@ -67,7 +68,7 @@ class WriterOptions(TypedDict, total=False):
     flush_period_s: float
     compression: str
     fsync: bool
-    custom_data: Optional[Dict[str, str]]
+    custom_data: dict[str, str] | None
 
 
 @dataclass
@@ -75,8 +76,8 @@ class _Topic:
     msgtype: str
     schema_text: str
     type_hash: str
-    qos: List[QosDict]
-    channel_id: Optional[int] = None
+    qos: list[QosDict]
+    channel_id: int | None = None
     count: int = 0
 
 
@@ -98,7 +99,7 @@ class BagWriter:
         flush_period_s: float = DEFAULT_FLUSH_PERIOD_S,
         compression: str = DEFAULT_COMPRESSION,
         fsync: bool = False,
-        custom_data: Optional[Dict[str, str]] = None,
+        custom_data: dict[str, str] | None = None,
     ) -> None:
         if not 1024 <= chunk_bytes <= 2**20:
             raise ValueError(f"chunk_bytes must be in [1024, 1048576], got {chunk_bytes}")
@@ -117,15 +118,15 @@ class BagWriter:
             self.path.mkdir(parents=True, exist_ok=False)
         except FileExistsError as err:
             raise BagExistsError(f"bag folder {self.path} exists already, not overwriting") from err
-        self._topics: Dict[str, _Topic] = {}
+        self._topics: dict[str, _Topic] = {}
         self._file = open(self.mcap_path, "xb")
         self._mcap = self._start(chunked=True)
-        self._schema_ids: Dict[str, int] = {}
+        self._schema_ids: dict[str, int] = {}
         self._started = False
         self._pending = 0
         self._chunk_size = 0
         self._chunk_opened = time.monotonic()
-        self._t_min: Optional[int] = None
+        self._t_min: int | None = None
         self._t_max = 0
         self._closed = False
 
@@ -135,7 +136,7 @@ class BagWriter:
         return self.path / f"{self.path.name}.mcap"
 
     @property
-    def counts(self) -> Dict[str, int]:
+    def counts(self) -> dict[str, int]:
         """Messages written per topic."""
         return {name: t.count for name, t in self._topics.items()}
 
@@ -316,9 +317,9 @@ class BagWriter:
         if self._closed:
             raise BagError(f"bag {self.path} is closed")
 
-    def __enter__(self) -> "BagWriter":
+    def __enter__(self) -> BagWriter:
         return self
 
-    def __exit__(self, exc_type: Optional[Type[BaseException]], exc: Optional[BaseException],
-                 tb: Optional[TracebackType]) -> None:
+    def __exit__(self, exc_type: type[BaseException] | None, exc: BaseException | None,
+                 tb: TracebackType | None) -> None:
         self.close()

@@ -7,8 +7,8 @@ offline on recorded bags, so both see exactly the same episodes.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from enum import Enum
-from typing import Any, Dict, List, Optional, Tuple
+from enum import StrEnum
+from typing import Any
 
 import numpy as np
 
@@ -30,13 +30,13 @@ class StepRecord:
 
 @dataclass
 class _Pending:
-    info: Optional[EpisodeSpec] = None
-    steps: Dict[int, StepRecord] = field(default_factory=dict)
-    end: Optional[Tuple[int, bool, bool, str]] = None  # (steps, terminal, aborted, reason)
+    info: EpisodeSpec | None = None
+    steps: dict[int, StepRecord] = field(default_factory=dict)
+    end: tuple[int, bool, bool, str] | None = None  # (steps, terminal, aborted, reason)
     end_time: float = 0.0
 
 
-class DropKind(str, Enum):
+class DropKind(StrEnum):
     """Why an episode could not be rebuilt (the value is its category in counts)."""
 
     ABORTED = "aborted"  #: the controller aborted it (see :class:`AbortCause`)
@@ -90,9 +90,9 @@ class EpisodeAssembler:
         if reward_timeout <= 0:
             raise ValueError(f"reward_timeout must be > 0 s, got {reward_timeout}")
         self.reward_timeout = reward_timeout
-        self._pending: Dict[Tuple[str, int], _Pending] = {}
-        self._rewards: Dict[str, Dict[int, Tuple[float, float]]] = {}
-        self.dropped: List[Dropped] = []
+        self._pending: dict[tuple[str, int], _Pending] = {}
+        self._rewards: dict[str, dict[int, tuple[float, float]]] = {}
+        self.dropped: list[Dropped] = []
 
     def _get(self, worker: str, episode_id: int) -> _Pending:
         return self._pending.setdefault((worker, int(episode_id)), _Pending())
@@ -119,12 +119,12 @@ class EpisodeAssembler:
         """Discard anything buffered for an episode (e.g. re-issued after a restart)."""
         self._pending.pop((worker, int(episode_id)), None)
 
-    def poll(self, now: float, flush: bool = False) -> List[Tuple[str, Episode]]:
+    def poll(self, now: float, flush: bool = False) -> list[tuple[str, Episode]]:
         """Episodes that are complete; ended ones still missing data past the timeout are dropped.
 
         ``flush`` drops every ended-but-incomplete episode at once (end of a bag).
         """
-        done: List[Tuple[str, Episode]] = []
+        done: list[tuple[str, Episode]] = []
         for key in sorted(self._pending, key=lambda k: (k[1], k[0])):
             p = self._pending[key]
             if p.end is None:
@@ -141,7 +141,7 @@ class EpisodeAssembler:
         return done
 
     def _problem(self, worker: str, p: _Pending, n: int, aborted: bool,
-                 reason: str) -> Optional[Tuple[Any, ...]]:
+                 reason: str) -> tuple[Any, ...] | None:
         """(final, kind, detail[, first t]) if the episode cannot be used (yet); None if it is
         complete."""
         if aborted:
@@ -183,7 +183,7 @@ class EpisodeAssembler:
             exploration=p.info.exploration,
         )
 
-    def _finish(self, worker: str, key: Tuple[str, int], p: _Pending) -> None:
+    def _finish(self, worker: str, key: tuple[str, int], p: _Pending) -> None:
         del self._pending[key]
         rewards = self._rewards.get(worker)
         if rewards and p.steps:

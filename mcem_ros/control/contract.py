@@ -8,8 +8,8 @@ their wording from here, so that a driver author reads the same fix wherever a p
 """
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Dict, Optional, Sequence, Tuple
 
 #: where the contract is written down
 DOC = "docs/robot.md"
@@ -26,7 +26,7 @@ class Item:
     fix: str
 
 
-ITEMS: Dict[str, Item] = {i.key: i for i in (
+ITEMS: dict[str, Item] = {i.key: i for i in (
     Item("reset", "`reset` answers within reset_timeout with success: true and the first state",
          "serve `reset` (mcem_msgs/srv/ResetEpisode), bring the system to its start state and "
          "return success: true with that state; answer within the controller's reset_timeout"),
@@ -56,7 +56,7 @@ ITEMS: Dict[str, Item] = {i.key: i for i in (
 )}
 
 #: the learner's no-progress stop: an unusable episode's category -> (what it means, what to do)
-PROBLEMS: Dict[str, str] = {
+PROBLEMS: dict[str, str] = {
     "missing reward for t = 0": "every state, the reset state included, needs a reward with its "
                                 "stamp",
     "missing rewards": "every state needs a reward with its stamp; the reward of a step goes on "
@@ -132,7 +132,7 @@ class Qos:
 _LIVELINESS_ORDER = {"automatic": 0, "manual_by_topic": 1}
 
 
-def qos_mismatch(offered: Qos, requested: Qos) -> Optional[str]:
+def qos_mismatch(offered: Qos, requested: Qos) -> str | None:
     """Why a publisher offering ``offered`` never reaches a subscription requesting
     ``requested`` (the first policy that fails, e.g. 'durability: the subscription requests
     transient local, the publisher offers volatile'), or None when they match."""
@@ -155,7 +155,7 @@ def qos_mismatch(offered: Qos, requested: Qos) -> Optional[str]:
 
 
 def incompatible_qos_line(topic: str, publisher: bool, ours: Qos,
-                          others: Sequence[Tuple[str, Qos]], policy: str) -> str:
+                          others: Sequence[tuple[str, Qos]], policy: str) -> str:
     """The one line a node logs when DDS reports an incompatible QoS on its ``topic``: the
     other node, the policy that fails with both values, and what to change. ``publisher``: this
     node publishes ``topic``; ``others``: (node name, QoS) of the endpoints on the other side

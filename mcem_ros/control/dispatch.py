@@ -10,10 +10,11 @@ publish it again, forget a lost episode). Tested without DDS in ``test/test_disp
 from __future__ import annotations
 
 from collections import Counter
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
-from typing import Any, Callable, Dict, List, Mapping, Optional, Protocol, Sequence, Set, Tuple, Union
+from typing import Any, Protocol
 
-from mcem_ros.control.assembly import Dropped, DropKind
+from mcem_ros.control.assembly import DropKind, Dropped
 from mcem_ros.control.contract import problem_hint
 from mcem_ros.core.episode import AbortCause, Episode, EpisodeSpec
 from mcem_ros.core.params import Field, Table
@@ -35,7 +36,7 @@ class Asker(Protocol):
 
     iteration: int
 
-    def ask(self) -> Optional[EpisodeSpec]: ...
+    def ask(self) -> EpisodeSpec | None: ...
 
     def tell(self, episode: Episode) -> object: ...
 
@@ -58,7 +59,7 @@ class Worker:
     """One worker namespace and its assignment in flight."""
 
     name: str
-    spec: Optional[EpisodeSpec] = None  #: the assignment in flight
+    spec: EpisodeSpec | None = None  #: the assignment in flight
     started: bool = False  #: its START event was seen
     ready_since: float = -1.0  #: when all of its links were first up (-1 = not up)
     avoid_until: float = 0.0  #: after a failed episode, others get the work first until then
@@ -103,7 +104,7 @@ class Waiting:
     worker: str
 
 
-Action = Union[Assign, Resend, Lost, Waiting]
+Action = Assign | Resend | Lost | Waiting
 
 
 def category(d: Dropped) -> str:
@@ -172,26 +173,26 @@ class Dispatcher:
                  steps_link_window: float = STEPS_LINK_WINDOW, link_timeout: float = 0.0) -> None:
         if not names:
             raise ValueError("Dispatcher: at least one worker")
-        self.workers: Dict[str, Worker] = {n: Worker(n) for n in names}
+        self.workers: dict[str, Worker] = {n: Worker(n) for n in names}
         self.learner = learner
         self.start_timeout, self.resend_after = float(start_timeout), float(resend_after)
         self.startup_grace, self.policy_subscribers = float(startup_grace), int(policy_subscribers)
         self.max_retries, self.avoid_s = int(max_retries), float(avoid_s)
         self.iterations = int(iterations)
         self.max_unusable = int(max_unusable)
-        self.retries: Dict[int, int] = {}  #: episode id -> times it was run again
-        self.streak: List[Dropped] = []  #: the episodes unusable since the last usable one
-        self.unjudged: Set[int] = set()  #: episodes that ended, not yet told or given back
+        self.retries: dict[int, int] = {}  #: episode id -> times it was run again
+        self.streak: list[Dropped] = []  #: the episodes unusable since the last usable one
+        self.unjudged: set[int] = set()  #: episodes that ended, not yet told or given back
         self.stopped = ""  #: why the run stopped without making progress ('' = it did not)
         self.steps_link_window = float(steps_link_window)
         self.link_timeout = float(link_timeout)
-        self.no_steps_since: Optional[float] = None  #: first episode without a step or reward since the last usable one
+        self.no_steps_since: float | None = None  #: first episode without a step or reward since the last usable one
         self._now = 0.0  #: the latest time an event or a call brought [s]
         #: (worker, episode id) -> the horizons of the assignments handed out since this start
-        self.handed: Dict[Tuple[str, int], Set[int]] = {}
+        self.handed: dict[tuple[str, int], set[int]] = {}
 
     @classmethod
-    def from_params(cls, learner: Asker, p: Mapping[str, Any], iterations: int = 0) -> "Dispatcher":
+    def from_params(cls, learner: Asker, p: Mapping[str, Any], iterations: int = 0) -> Dispatcher:
         """The dispatcher of the values of :data:`PARAMETERS` in ``p``."""
         return cls(list(p["workers"] or [""]), learner, start_timeout=float(p["start_timeout"]),
                    resend_after=float(p["assignment_resend"]), startup_grace=float(p["startup_grace"]),
@@ -222,7 +223,7 @@ class Dispatcher:
         return len(self.workers) > 1
 
     # -- events ---------------------------------------------------------------------------------
-    def in_flight(self, worker: str, episode_id: int) -> Optional[Worker]:
+    def in_flight(self, worker: str, episode_id: int) -> Worker | None:
         """The worker if ``episode_id`` is its assignment in flight (else an event of a
         superseded or restarted run: ignored)."""
         w = self.workers.get(worker)
@@ -230,12 +231,12 @@ class Dispatcher:
             return None
         return w
 
-    def assigned(self, worker: str, episode_id: int, horizon: Optional[int] = None) -> bool:
+    def assigned(self, worker: str, episode_id: int, horizon: int | None = None) -> bool:
         """True if this learner handed ``episode_id`` (with ``horizon``, when given) to ``worker``."""
         horizons = self.handed.get((worker, int(episode_id)))
         return horizons is not None and (horizon is None or int(horizon) in horizons)
 
-    def started(self, worker: str, episode_id: int) -> Optional[EpisodeSpec]:
+    def started(self, worker: str, episode_id: int) -> EpisodeSpec | None:
         """A START event: the spec it runs, or None when it is not the assignment in flight."""
         w = self.in_flight(worker, episode_id)
         if w is None:
@@ -262,7 +263,7 @@ class Dispatcher:
         longer holds up the handing out."""
         self.unjudged.discard(int(episode_id))
 
-    def tell(self, episode: Episode) -> Optional[str]:
+    def tell(self, episode: Episode) -> str | None:
         """Hand a finished episode to the learner; an invalid one is dropped (a fresh episode
         replaces it) and the reason returned."""
         self.complete(episode.episode_id)
@@ -293,12 +294,12 @@ class Dispatcher:
         """After an update: retries count afresh."""
         self.retries.clear()
 
-    def check(self, now: float, links: Callable[[str], Links]) -> List[Action]:
+    def check(self, now: float, links: Callable[[str], Links]) -> list[Action]:
         """Assignments not started in time go to the other workers (several workers) or are
         published again; a worker whose publishers are gone mid-episode is lost and its
         episode given back. Returns what the node carries out."""
         self._now = max(self._now, now)
-        out: List[Action] = []
+        out: list[Action] = []
         for w in self.workers.values():
             if w.spec is None:
                 continue
@@ -322,11 +323,11 @@ class Dispatcher:
         return out
 
     # -- handing out ----------------------------------------------------------------------------
-    def assign(self, now: float, links: Callable[[str], Links]) -> List[Action]:
+    def assign(self, now: float, links: Callable[[str], Links]) -> list[Action]:
         """Hand the learner's next specs to the free workers whose nodes are connected; a
         worker that just failed an episode gets work only when nobody else is free."""
         self._now = max(self._now, now)
-        out: List[Action] = []
+        out: list[Action] = []
         if self.done:
             return out
         workers = sorted(self.workers.values(), key=lambda w: w.avoid_until > now)

@@ -8,8 +8,9 @@ The learner node feeds it the messages and acts on what :meth:`EpisodeIntake.col
 no DDS here."""
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass, field
-from typing import Any, List, Mapping, Optional, Tuple
+from typing import Any
 
 from mcem_ros.control.assembly import DropKind, Dropped, EpisodeAssembler, StepRecord
 from mcem_ros.control.dispatch import Dispatcher, category
@@ -17,7 +18,6 @@ from mcem_ros.control.recorded import RecordedGate
 from mcem_ros.control.repeats import Repeats
 from mcem_ros.core.episode import Episode, EpisodeSpec
 from mcem_ros.core.params import Field, Table
-
 
 #: the intake's settings, as the learner node declares them: (name, default, description, lo,
 #: hi); :meth:`EpisodeIntake.from_params` takes their values
@@ -34,10 +34,10 @@ PARAMETERS: Table = (
 class Collected:
     """What one :meth:`EpisodeIntake.collect` found."""
 
-    assembled: List[Tuple[str, Episode]] = field(default_factory=list)  #: arrived whole: (worker, episode)
-    dropped: List[Dropped] = field(default_factory=list)  #: could not be used (they run again or are replaced)
-    errors: List[str] = field(default_factory=list)  #: lines for the log: episodes the learner refused
-    warnings: List[str] = field(default_factory=list)  #: lines for the log: unusable episodes, rate-limited
+    assembled: list[tuple[str, Episode]] = field(default_factory=list)  #: arrived whole: (worker, episode)
+    dropped: list[Dropped] = field(default_factory=list)  #: could not be used (they run again or are replaced)
+    errors: list[str] = field(default_factory=list)  #: lines for the log: episodes the learner refused
+    warnings: list[str] = field(default_factory=list)  #: lines for the log: unusable episodes, rate-limited
 
 
 class EpisodeIntake:
@@ -48,16 +48,16 @@ class EpisodeIntake:
     and one not acknowledged this long runs again [s] (None: no recorder to wait for)."""
 
     def __init__(self, dispatch: Dispatcher, reward_timeout: float = 5.0,
-                 recorded_timeout: Optional[float] = None) -> None:
+                 recorded_timeout: float | None = None) -> None:
         self.dispatch = dispatch
         self.assembler = EpisodeAssembler(reward_timeout)
         self.gate = RecordedGate(recorded_timeout) if recorded_timeout is not None else None
         self.repeats = Repeats()
-        self.notes: List[str] = []  #: lines for the log: events of episodes this learner did not assign
+        self.notes: list[str] = []  #: lines for the log: events of episodes this learner did not assign
         self._now = 0.0  #: the latest time a call brought [s] (rate-limits those lines)
 
     @classmethod
-    def from_params(cls, dispatch: Dispatcher, p: Mapping[str, Any]) -> "EpisodeIntake":
+    def from_params(cls, dispatch: Dispatcher, p: Mapping[str, Any]) -> EpisodeIntake:
         """The intake of the values of :data:`PARAMETERS` in ``p``."""
         return cls(dispatch, p["reward_timeout"], p["recorded_timeout"] if p["wait_recorded"] else None)
 
@@ -68,7 +68,7 @@ class EpisodeIntake:
             return
         self.assembler.add_step(worker, episode_id, record)
 
-    def _foreign(self, worker: str, episode_id: int, what: str, horizon: Optional[int] = None) -> bool:
+    def _foreign(self, worker: str, episode_id: int, what: str, horizon: int | None = None) -> bool:
         """True (and a line, rate-limited) when this learner never assigned ``episode_id`` (of
         ``horizon``, when given) to ``worker``: its messages are not the run's."""
         if self.dispatch.assigned(worker, episode_id, horizon):
@@ -82,7 +82,7 @@ class EpisodeIntake:
     def reward(self, worker: str, stamp_ns: int, reward: float, native: float) -> None:
         self.assembler.add_reward(worker, stamp_ns, reward, native)
 
-    def started(self, worker: str, episode_id: int, horizon: Optional[int] = None) -> Optional[EpisodeSpec]:
+    def started(self, worker: str, episode_id: int, horizon: int | None = None) -> EpisodeSpec | None:
         """A START event: the spec of the assignment it starts (what came of an earlier run of
         it is forgotten), or None for an event of a superseded run, or of an episode (of
         ``horizon``, when given) that this learner did not assign."""
@@ -131,7 +131,7 @@ class EpisodeIntake:
                 self._tell(worker, ep, out, now)
             else:
                 self.gate.hold(worker, ep, now)
-        late: List[Dropped] = []
+        late: list[Dropped] = []
         if self.gate is not None:
             ready, late = self.gate.release(now)
             for worker, ep in ready:

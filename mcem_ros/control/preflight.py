@@ -15,8 +15,8 @@ DDS in ``test/test_preflight.py``.
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
-from typing import Dict, List, Mapping, Optional, Sequence
 
 import numpy as np
 
@@ -49,7 +49,7 @@ class DriverWait:
         if not (math.isfinite(timeout) and timeout > 0):
             raise ValueError(f"{setting} = {timeout!r}: must be > 0 [s]")
         self.needs, self.timeout, self.start, self.setting = list(needs), float(timeout), float(start), setting
-        self.missing: List[Need] = list(needs)
+        self.missing: list[Need] = list(needs)
 
     def update(self, present: Mapping[Need, bool]) -> bool:
         """Take what is present now; True once nothing is missing."""
@@ -95,20 +95,20 @@ class DriverGraph:
     and reward, the subscriptions of command; not the run's own nodes), the types the graph
     knows for that name, and the nodes that serve reset."""
 
-    names: Dict[str, str]
-    endpoints: Dict[str, List[Endpoint]] = field(default_factory=dict)
-    types: Dict[str, List[str]] = field(default_factory=dict)
-    servers: List[str] = field(default_factory=list)
+    names: dict[str, str]
+    endpoints: dict[str, list[Endpoint]] = field(default_factory=dict)
+    types: dict[str, list[str]] = field(default_factory=dict)
+    servers: list[str] = field(default_factory=list)
     remap: Mapping[str, str] = field(default_factory=dict)
     undiscovered: int = 0  #: endpoints on these names whose node the graph does not name yet
 
 
-def graph_problems(g: DriverGraph, ours: Mapping[str, Qos]) -> Dict[str, str]:
+def graph_problems(g: DriverGraph, ours: Mapping[str, Qos]) -> dict[str, str]:
     """What makes a run with this driver impossible, per item ('types', 'drivers', 'qos'), one
     line each: a name whose type is not the contract's, more than one driver on a worker's
     names, an endpoint whose QoS never matches the stack's (``ours``: the stack's QoS per
     topic key). `mcem run` refuses to start on any of them, and `mcem check-driver` FAILs."""
-    out: Dict[str, str] = {}
+    out: dict[str, str] = {}
     for key, want in TYPES.items():
         if key not in g.names:
             continue
@@ -175,14 +175,14 @@ class Observed:
 
     graph: DriverGraph
     reset_found: bool = True
-    episodes: List[EpisodeSeen] = field(default_factory=list)
-    reset_times: List[float] = field(default_factory=list)
-    state_times: List[List[float]] = field(default_factory=list)
-    logs: List[str] = field(default_factory=list)
+    episodes: list[EpisodeSeen] = field(default_factory=list)
+    reset_times: list[float] = field(default_factory=list)
+    state_times: list[list[float]] = field(default_factory=list)
+    logs: list[str] = field(default_factory=list)
     finished: bool = True  #: every probed episode was judged before the probe's deadline
 
     @property
-    def names(self) -> Dict[str, str]:
+    def names(self) -> dict[str, str]:
         return self.graph.names
 
 
@@ -201,7 +201,7 @@ class CheckSpec:
     command_qos: Qos = Qos()
     reward_qos: Qos = Qos()
 
-    def qos(self) -> Dict[str, Qos]:
+    def qos(self) -> dict[str, Qos]:
         """The stack's QoS per topic the driver uses."""
         out = {"state": self.state_qos, "command": self.command_qos}
         if self.reward_from_driver:
@@ -223,7 +223,7 @@ class Line:
     fix: str = ""
 
     @property
-    def ok(self) -> Optional[bool]:
+    def ok(self) -> bool | None:
         """True (pass or WARN), False (FAIL), None (skip)."""
         return None if self.mark == SKIP else self.mark != FAIL
 
@@ -257,9 +257,9 @@ class DriverCheck:
     def flow(self) -> str:
         return "lockstep" if self.spec.mode == "lockstep" else "rate"
 
-    def lines(self, obs: Observed) -> List[Line]:
+    def lines(self, obs: Observed) -> list[Line]:
         """One :class:`Line` per item, in the order of docs/robot.md, and the episodes' line."""
-        marks: Dict[str, Line] = {}
+        marks: dict[str, Line] = {}
         for item, text in graph_problems(obs.graph, self.spec.qos()).items():
             marks[item] = self._line(item, FAIL, text, fix=False)
         if not obs.reset_found:
@@ -300,11 +300,11 @@ class DriverCheck:
         key = self.flow if item == "flow" else item
         return Line(key, mark, detail, ITEMS[key].fix if fix and key in ITEMS else "")
 
-    def _episodes(self, obs: Observed, marks: Dict[str, Line]) -> None:
+    def _episodes(self, obs: Observed, marks: dict[str, Line]) -> None:
         """An item with unusable episodes FAILs when none was usable (the run stops after
         max_unusable of them in a row), and WARNs when some were."""
         n, ok = len(obs.episodes), sum(e.usable for e in obs.episodes)
-        by: Dict[str, List[EpisodeSeen]] = {}
+        by: dict[str, list[EpisodeSeen]] = {}
         for e in obs.episodes:
             if not e.usable:
                 by.setdefault(ITEM_OF.get(e.cause, "flow"), []).append(e)
@@ -317,9 +317,9 @@ class DriverCheck:
             marks[key] = self._line(item, WARN if ok else FAIL,
                                     what + ("" if not ok else " (the others were usable: the run works)"))
 
-    def _warnings(self, obs: Observed) -> Dict[str, Line]:
+    def _warnings(self, obs: Observed) -> dict[str, Line]:
         """What is odd although the episodes were usable."""
-        out: Dict[str, Line] = {}
+        out: dict[str, Line] = {}
         slow = [t for t in obs.reset_times if t > self.SLOW_RESET * self.spec.reset_timeout]
         if slow:
             out["reset"] = self._line("reset", WARN, f"answered in {max(slow):.2f} s, close to reset_timeout = "

@@ -12,7 +12,7 @@ the verdict is :class:`mcem_ros.control.preflight.DriverCheck`'s on :attr:`Probe
 """
 from __future__ import annotations
 
-from typing import Any, Dict, List, Optional
+from typing import Any
 
 import numpy as np
 
@@ -20,8 +20,7 @@ from mcem_ros.control.assembly import StepRecord
 from mcem_ros.control.dispatch import Assign, Dispatcher, Links, category
 from mcem_ros.control.intake import EpisodeIntake
 from mcem_ros.control.preflight import EpisodeSeen
-from mcem_ros.control.supervisor import (ABORT, START, EpisodeSupervisor, Event, Log, PublishStep,
-                                         SendReset)
+from mcem_ros.control.supervisor import ABORT, START, EpisodeSupervisor, Event, Log, PublishStep, SendReset
 from mcem_ros.control.supervisor_io import Action, ResetAnswer, StateIn
 from mcem_ros.core.episode import Episode
 from mcem_ros.core.runscope import RunScope
@@ -30,7 +29,7 @@ from mcem_ros.core.runscope import RunScope
 class _Judged:
     """The learner, as the dispatcher sees it, noting what became of each episode it is told."""
 
-    def __init__(self, learner: Any, out: List[EpisodeSeen], ends: Dict[int, Any]) -> None:
+    def __init__(self, learner: Any, out: list[EpisodeSeen], ends: dict[int, Any]) -> None:
         self.learner, self.out, self.ends = learner, out, ends
 
     @property
@@ -70,12 +69,12 @@ class Probe:
         if episodes < 1:
             raise ValueError(f"episodes = {episodes}: at least 1")
         self.sup, self.episodes = sup, int(episodes)
-        self.seen: List[EpisodeSeen] = []
-        self.logs: List[str] = []
-        self.reset_times: List[float] = []
-        self.state_times: List[List[float]] = []
-        self._ends: Dict[int, Any] = {}
-        self._reset_sent: Dict[int, float] = {}
+        self.seen: list[EpisodeSeen] = []
+        self.logs: list[str] = []
+        self.reset_times: list[float] = []
+        self.state_times: list[list[float]] = []
+        self._ends: dict[int, Any] = {}
+        self._reset_sent: dict[int, float] = {}
         self._stamp = 0
         self.block_sizes = tuple(block_sizes)
         self.dispatch = Dispatcher([""], _Judged(learner, self.seen, self._ends), startup_grace=0.0,
@@ -89,10 +88,10 @@ class Probe:
         return len(self.seen) >= self.episodes
 
     # -- inputs ----------------------------------------------------------------------------------
-    def start(self, now: float) -> List[Action]:
+    def start(self, now: float) -> list[Action]:
         return self._carry(self.sup.on_start(now), now) + self._assign(now)
 
-    def state(self, s: StateIn, now: float) -> List[Action]:
+    def state(self, s: StateIn, now: float) -> list[Action]:
         if self.sup.phase == "running" and self.state_times:
             self.state_times[-1].append(now)
         return self._carry(self.sup.on_state(s, now), now)
@@ -101,23 +100,23 @@ class Probe:
         if self.scope.accepts(run_id, "reward"):
             self.intake.reward("", stamp_ns, reward, native)
 
-    def tick(self, now: float) -> List[Action]:
+    def tick(self, now: float) -> list[Action]:
         out = self._carry(self.sup.on_tick(now), now)
         return out + self._collect(now)
 
-    def reset_answer(self, episode_id: int, answer: Optional[ResetAnswer], now: float) -> List[Action]:
+    def reset_answer(self, episode_id: int, answer: ResetAnswer | None, now: float) -> list[Action]:
         sent = self._reset_sent.pop(episode_id, None)
         if answer is not None and answer.success and sent is not None:
             self.reset_times.append(now - sent)
         return self._carry(self.sup.on_reset_answer(episode_id, answer, now), now)
 
-    def retry(self, what: Any, now: float) -> List[Action]:
+    def retry(self, what: Any, now: float) -> list[Action]:
         return self._carry(self.sup.on_retry(what, now), now)
 
     # -- the run's bookkeeping -----------------------------------------------------------------
-    def _carry(self, actions: List[Action], now: float) -> List[Action]:
+    def _carry(self, actions: list[Action], now: float) -> list[Action]:
         """Steps, events and logs go to the learner's side here; the rest to the command."""
-        out: List[Action] = []
+        out: list[Action] = []
         for a in actions:
             if isinstance(a, PublishStep):
                 o, s = a.out, a.state
@@ -140,7 +139,7 @@ class Probe:
                 out.append(a)
         return out
 
-    def _collect(self, now: float) -> List[Action]:
+    def _collect(self, now: float) -> list[Action]:
         c = self.intake.collect(now)
         self.logs += c.errors + c.warnings
         for d in c.dropped:
@@ -148,10 +147,10 @@ class Probe:
             self.seen.append(EpisodeSeen(d.episode_id, category(d), d.reason, steps, terminal, reason))
         return self._assign(now)
 
-    def _assign(self, now: float) -> List[Action]:
+    def _assign(self, now: float) -> list[Action]:
         if len(self.seen) + len(self.dispatch.busy()) + len(self.dispatch.unjudged) >= self.episodes:
             return []
-        out: List[Action] = []
+        out: list[Action] = []
         for a in self.dispatch.assign(now, lambda _w: Links((), 1)):
             if isinstance(a, Assign):
                 self._stamp += 1

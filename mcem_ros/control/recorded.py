@@ -12,12 +12,12 @@ whose worker was killed before the recorder had all of it.
 """
 from __future__ import annotations
 
-from typing import Any, Dict, List, Tuple
+from typing import Any
 
-from mcem_ros.control.assembly import Dropped, DropKind, EpisodeAssembler, StepRecord
+from mcem_ros.control.assembly import DropKind, Dropped, EpisodeAssembler, StepRecord
 from mcem_ros.core.episode import Episode, EpisodeSpec
 
-Key = Tuple[str, int]  #: (worker, episode id)
+Key = tuple[str, int]  #: (worker, episode id)
 
 
 class RecordedEpisodes:
@@ -31,7 +31,7 @@ class RecordedEpisodes:
 
     def __init__(self, timeout: float = 60.0) -> None:
         self.assembler = EpisodeAssembler(timeout)
-        self._ends: Dict[Key, Any] = {}  #: ended, not yet complete -> the END's payload
+        self._ends: dict[Key, Any] = {}  #: ended, not yet complete -> the END's payload
 
     @property
     def waiting(self) -> bool:
@@ -54,7 +54,7 @@ class RecordedEpisodes:
         self.assembler.end(worker, episode_id, steps, terminal, aborted, reason, now)
         self._ends[(worker, int(episode_id))] = payload
 
-    def poll(self, now: float) -> List[Tuple[str, int, Any]]:
+    def poll(self, now: float) -> list[tuple[str, int, Any]]:
         """(worker, episode id, END payload) of each episode now complete in the bag; aborted
         ones and ended ones still incomplete after the timeout are forgotten."""
         done = [(worker, ep.episode_id, self._ends.pop((worker, ep.episode_id), None))
@@ -75,8 +75,8 @@ class RecordedGate:
         if not timeout > 0:
             raise ValueError(f"recorded_timeout must be > 0 s, got {timeout}")
         self.timeout = float(timeout)
-        self._held: Dict[Key, Tuple[Episode, float]] = {}  #: finished, not yet acknowledged
-        self._acked: Dict[Key, Tuple[int, float]] = {}  #: key -> (steps, when)
+        self._held: dict[Key, tuple[Episode, float]] = {}  #: finished, not yet acknowledged
+        self._acked: dict[Key, tuple[int, float]] = {}  #: key -> (steps, when)
 
     @property
     def held(self) -> int:
@@ -96,11 +96,11 @@ class RecordedGate:
         self._acked.pop((worker, int(episode_id)), None)
         self._held.pop((worker, int(episode_id)), None)
 
-    def release(self, now: float) -> Tuple[List[Tuple[str, Episode]], List[Dropped]]:
+    def release(self, now: float) -> tuple[list[tuple[str, Episode]], list[Dropped]]:
         """(episodes acknowledged: use them, in id order; episodes not acknowledged in time:
         give them back)."""
-        ready: List[Tuple[str, Episode]] = []
-        late: List[Dropped] = []
+        ready: list[tuple[str, Episode]] = []
+        late: list[Dropped] = []
         for key in sorted(self._held, key=lambda k: (k[1], k[0])):
             ep, since = self._held[key]
             ack = self._acked.get(key)

@@ -5,7 +5,7 @@ costs a line every few seconds, not one per message; and the short forms of vect
 these lines show."""
 from __future__ import annotations
 
-from typing import Dict, Optional, Sequence, Tuple
+from collections.abc import Sequence
 
 #: after a report of a kind, the next one comes this many seconds later at the earliest
 EVERY = 10.0
@@ -16,10 +16,10 @@ class Repeats:
 
     def __init__(self, every: float = EVERY) -> None:
         self.every = float(every)
-        self.counts: Dict[str, int] = {}
-        self._reported: Dict[str, Tuple[float, int]] = {}  #: kind -> (when, count) of its last report
+        self.counts: dict[str, int] = {}
+        self._reported: dict[str, tuple[float, int]] = {}  #: kind -> (when, count) of its last report
 
-    def note(self, kind: str, now: float) -> Optional[Tuple[int, int]]:
+    def note(self, kind: str, now: float) -> tuple[int, int] | None:
         """Count one occurrence of ``kind`` at ``now`` [s]; (how many since the last report, this
         one included, how many in all) when it is to be reported, else None."""
         n = self.counts[kind] = self.counts.get(kind, 0) + 1

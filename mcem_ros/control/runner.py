@@ -2,7 +2,6 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Optional
 
 import numpy as np
 
@@ -43,8 +42,8 @@ class Rejection:
         return self.text
 
 
-def check_assignment(a: EpisodeSpec, n_theta: int, bounds: Optional[ThetaBounds] = None,
-                     last_theta: Optional[np.ndarray] = None) -> Optional[Rejection]:
+def check_assignment(a: EpisodeSpec, n_theta: int, bounds: ThetaBounds | None = None,
+                     last_theta: np.ndarray | None = None) -> Rejection | None:
     """Why an assignment must be rejected, or None when it is usable: sizes, finite values,
     exploration mode, and with ``bounds`` theta_bounds, max_theta_step from ``last_theta`` (the
     last accepted theta) and sigma within half the box (:mod:`mcem_ros.learning.bounds`)."""
@@ -84,9 +83,9 @@ class EpisodeRunner:
         if np.any(self.u_low > self.u_high):
             raise ValueError(f"u_low {self.u_low.tolist()} must be <= u_high {self.u_high.tolist()}")
         self.saturate = saturation(self.u_low, self.u_high)
-        self.assignment: Optional[EpisodeSpec] = None
+        self.assignment: EpisodeSpec | None = None
         self.t = 0
-        self._explore: Optional[Exploration] = None
+        self._explore: Exploration | None = None
 
     def start(self, a: EpisodeSpec) -> None:
         """Begin episode ``a`` at t = 0."""

@@ -30,13 +30,14 @@ that lists the topic's publishers.
 from __future__ import annotations
 
 import re
-from typing import Any, Callable, Deque, Generic, List, Optional, Sequence, Tuple, TypeVar
 from collections import deque
+from collections.abc import Callable, Sequence
+from typing import Any, Generic, TypeVar
 
 from mcem_ros.control.repeats import Repeats
 
 #: (fully qualified node name, endpoint GID) of one publisher of a topic
-Publisher = Tuple[str, bytes]
+Publisher = tuple[str, bytes]
 Graph = Callable[[], Sequence[Publisher]]
 T = TypeVar("T")
 
@@ -78,18 +79,18 @@ class LearnerSource(Generic[T]):
     first; a controller needs only the latest assignment, a recorder every one)."""
 
     def __init__(self, learner: str, topic: str = "policy", *, wait: float = WAIT, keep: int = 1,
-                 repeats: Optional[Repeats] = None, ours: Optional[Callable[[T], bool]] = None) -> None:
+                 repeats: Repeats | None = None, ours: Callable[[T], bool] | None = None) -> None:
         self.learner = check_learner_name(learner)
         self.topic = topic
         self.wait = float(wait)
-        self.pinned: Optional[bytes] = None  #: the learner endpoint taken so far
-        self.held: Deque[Tuple[bytes, T, float]] = deque(maxlen=max(1, int(keep)))
+        self.pinned: bytes | None = None  #: the learner endpoint taken so far
+        self.held: deque[tuple[bytes, T, float]] = deque(maxlen=max(1, int(keep)))
         self.repeats = repeats or Repeats()
         self.refused = 0  #: messages refused so far
         self.ours = ours  #: whether a message is of this run (None: every message)
         self.senders: set = set()  #: endpoints that sent this run's messages
 
-    def judge(self, gid: bytes, publishers: Sequence[Publisher]) -> Tuple[str, str]:
+    def judge(self, gid: bytes, publishers: Sequence[Publisher]) -> tuple[str, str]:
         """(TAKE | HOLD | REFUSE, why) for a message of endpoint ``gid``; a TAKE may pin it."""
         if not self.learner:
             return TAKE, ""
@@ -113,7 +114,7 @@ class LearnerSource(Generic[T]):
         return TAKE, (f"following a new {self.learner} endpoint (the run's learner restarted)"
                       if restarted else "")
 
-    def offer(self, gid: Any, item: T, now: float, graph: Graph) -> Tuple[List[T], List[str]]:
+    def offer(self, gid: Any, item: T, now: float, graph: Graph) -> tuple[list[T], list[str]]:
         """A message ``item`` of endpoint ``gid`` at ``now`` [s]: (the items to take now, in
         order, log lines). Held items that are taken now come first."""
         gid = gid_bytes(gid)
@@ -125,14 +126,14 @@ class LearnerSource(Generic[T]):
         self.held.append((gid, item, now))
         return self.poll(now, graph)
 
-    def poll(self, now: float, graph: Graph) -> Tuple[List[T], List[str]]:
+    def poll(self, now: float, graph: Graph) -> tuple[list[T], list[str]]:
         """Judge the held items again: (items taken, in order; log lines)."""
         if not self.held:
             return [], []
         publishers = list(graph())
-        taken: List[T] = []
-        lines: List[str] = []
-        keep: List[Tuple[bytes, T, float]] = []
+        taken: list[T] = []
+        lines: list[str] = []
+        keep: list[tuple[bytes, T, float]] = []
         for gid, item, since in self.held:
             verdict, why = self.judge(gid, publishers)
             if verdict == TAKE:

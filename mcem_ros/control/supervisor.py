@@ -27,17 +27,32 @@ with each further failure up to ``reset_backoff_max``.
 from __future__ import annotations
 
 import math
-from typing import Any, Callable, Dict, List, Optional, Sequence, Tuple
+from collections.abc import Callable, Sequence
+from typing import Any
 
 import numpy as np
 
-from mcem_ros.control.repeats import EVERY as REJECTION_LOG_EVERY, Repeats, shown, stamp_text
+from mcem_ros.control.repeats import EVERY as REJECTION_LOG_EVERY
+from mcem_ros.control.repeats import Repeats, shown, stamp_text
 from mcem_ros.control.runner import Assignment, EpisodeRunner, Rejection, check_assignment
+from mcem_ros.control.supervisor_io import (
+    ABORT,
+    END,
+    START,
+    Action,
+    Command,
+    Event,
+    Later,
+    Log,
+    PublishStep,
+    ResetAnswer,
+    SafeCommand,
+    SendReset,
+    StateIn,
+)
 from mcem_ros.core.episode import AbortCause
-from mcem_ros.learning.bounds import ThetaBounds
 from mcem_ros.core.runscope import RunScope
-from mcem_ros.control.supervisor_io import (ABORT, END, START, Action, Command, Event, Later, Log,
-                                            PublishStep, ResetAnswer, SafeCommand, SendReset, StateIn)
+from mcem_ros.learning.bounds import ThetaBounds
 
 __all__ = ["REJECTION_LOG_EVERY", "ABORT", "END", "START", "IDLE", "RESETTING", "RUNNING", "Action", "Command",
            "EpisodeSupervisor", "Event", "Later", "Log", "PublishStep", "ResetAnswer", "SafeCommand", "SendReset",
@@ -70,8 +85,8 @@ class EpisodeSupervisor:
     def __init__(self, runner: EpisodeRunner, *, mode: str = "lockstep", state_timeout: float = 1.0,
                  reset_timeout: float = 10.0, run_id: str = "",
                  reset_ready: Callable[[], bool] = lambda: True,
-                 deploy_theta: Optional[np.ndarray] = None, deploy_horizon: int = 2**31 - 1,
-                 bounds: Optional[ThetaBounds] = None, reset_backoff: float = 0.1,
+                 deploy_theta: np.ndarray | None = None, deploy_horizon: int = 2**31 - 1,
+                 bounds: ThetaBounds | None = None, reset_backoff: float = 0.1,
                  reset_backoff_max: float = 2.0, rate_hz: float = 0.0) -> None:
         if mode not in MODES:
             raise ValueError(f"mode = {mode!r}, allowed: 'lockstep', 'realtime'")
@@ -93,7 +108,7 @@ class EpisodeSupervisor:
         self.reset_ready = reset_ready
         self.rate_hz = float(rate_hz)
         self.repeats = Repeats()  #: problems (and rejected assignments) reported per kind, with counts
-        self._out: List[Action] = []
+        self._out: list[Action] = []
         self.scope = RunScope(run_id, adopt=True, warn=lambda text: self._log("warning", text))
         if bounds is not None and bounds.n != self.policy.n_theta:
             raise ValueError(f"theta_bounds are for {bounds.n} parameters, the controller's "
@@ -113,16 +128,16 @@ class EpisodeSupervisor:
         self.deploy_next = 0
         self.phase = IDLE
         self.estop = False
-        self.pending: Optional[Any] = None
+        self.pending: Any | None = None
         #: (episode id, assignment stamp) of the pending, running and last ended assignment
         self.pending_key: Any = None
         self.current_key: Any = None
         self.ended_key: Any = None
-        self.current: Optional[Any] = None
-        self.last_theta: Optional[np.ndarray] = None  #: theta of the last episode started
+        self.current: Any | None = None
+        self.last_theta: np.ndarray | None = None  #: theta of the last episode started
         #: theta of the last assignment accepted (max_theta_step is measured from it)
-        self.accepted_theta: Optional[np.ndarray] = deploy_theta
-        self.latest: Optional[StateIn] = None
+        self.accepted_theta: np.ndarray | None = deploy_theta
+        self.latest: StateIn | None = None
         self.latest_time = 0.0
         self.reset_stamp = 0
         self.reset_sent = 0.0
@@ -132,7 +147,7 @@ class EpisodeSupervisor:
         self.bad_stamps = 0
         self.bad_stamp_text = ""
         #: the last state rejected since the last accepted one: (cause, detail, stamp)
-        self.refused: Optional[Tuple[AbortCause, str, int]] = None
+        self.refused: tuple[AbortCause, str, int] | None = None
         #: states of another run since the last accepted one, and that run's id
         self.foreign_states, self.foreign_run = 0, ""
         #: realtime: this episode's commands, and those computed on a state already used
@@ -142,14 +157,14 @@ class EpisodeSupervisor:
         self._start_later = False  #: a Later(('start',)) is on its way
 
     # -- inputs -----------------------------------------------------------------------------
-    def on_start(self, now: float) -> List[Action]:
+    def on_start(self, now: float) -> list[Action]:
         """After construction: starts the first deployment episode in deploy mode."""
         if self.deploy_theta is not None:
             self._try_start(now)
         return self._flush()
 
     def on_assignment(self, a: Any, stamp: int, now: float, *, run_id: str = "",
-                      block_sizes: Sequence[int] = ()) -> List[Action]:
+                      block_sizes: Sequence[int] = ()) -> list[Action]:
         """An assignment (an Assignment / EpisodeSpec) published at ``stamp`` [ns]."""
         if not self.scope.accepts(run_id, "policy"):
             return self._flush()
@@ -171,7 +186,7 @@ class EpisodeSupervisor:
         self._try_start(now)
         return self._flush()
 
-    def on_state(self, s: StateIn, now: float) -> List[Action]:
+    def on_state(self, s: StateIn, now: float) -> list[Action]:
         """A state of the system."""
         if s.run_id and not self.scope.accepts(s.run_id, "state"):
             self.foreign_states, self.foreign_run = self.foreign_states + 1, s.run_id
@@ -198,7 +213,7 @@ class EpisodeSupervisor:
             self._act(now)
         return self._flush()
 
-    def on_estop(self, flag: bool, now: float) -> List[Action]:
+    def on_estop(self, flag: bool, now: float) -> list[Action]:
         """The latched estop flag."""
         was, self.estop = self.estop, bool(flag)
         if self.estop and not was:
@@ -211,7 +226,7 @@ class EpisodeSupervisor:
             self._try_start(now)
         return self._flush()
 
-    def on_tick(self, now: float) -> List[Action]:
+    def on_tick(self, now: float) -> list[Action]:
         """The controller's timer (realtime: one control period; lockstep: the watchdog)."""
         if self.estop:
             self._out.append(SafeCommand())
@@ -239,7 +254,7 @@ class EpisodeSupervisor:
             self._out.append(SafeCommand())
         return self._flush()
 
-    def on_reset_answer(self, episode_id: int, answer: Optional[ResetAnswer], now: float) -> List[Action]:
+    def on_reset_answer(self, episode_id: int, answer: ResetAnswer | None, now: float) -> list[Action]:
         """The reset service answered the reset of ``episode_id`` (None: no response)."""
         if self.phase != RESETTING or self.current is None or self.current.episode_id != episode_id:
             return self._flush()
@@ -262,7 +277,7 @@ class EpisodeSupervisor:
                 self._act(now)
         return self._flush()
 
-    def on_retry(self, what: Tuple[Any, ...], now: float) -> List[Action]:
+    def on_retry(self, what: tuple[Any, ...], now: float) -> list[Action]:
         """A :class:`Later` came due."""
         if what[0] == "start":
             self._start_later = False
@@ -391,7 +406,7 @@ class EpisodeSupervisor:
         self._try_start(now)
 
     @property
-    def rejections(self) -> Dict[str, int]:
+    def rejections(self) -> dict[str, int]:
         """Rejected assignments per kind."""
         return {k[len("policy "):]: n for k, n in self.repeats.counts.items() if k.startswith("policy ")}
 
@@ -413,7 +428,7 @@ class EpisodeSupervisor:
                            f"last good theta{count}")
 
     # -- what is wrong with a state ----------------------------------------------------------
-    def _state_problem(self, s: StateIn) -> Optional[Tuple[AbortCause, str]]:
+    def _state_problem(self, s: StateIn) -> tuple[AbortCause, str] | None:
         """(cause, detail) when ``s`` cannot be used: wrong length or not finite."""
         n = self.policy.obs_dim
         if len(s.x) != n:
@@ -451,6 +466,6 @@ class EpisodeSupervisor:
     def _log(self, level: str, text: str, throttle: float = 0.0) -> None:
         self._out.append(Log(level, text, throttle))
 
-    def _flush(self) -> List[Action]:
+    def _flush(self) -> list[Action]:
         out, self._out = self._out, []
         return out

@@ -2,8 +2,9 @@
 what it tells the controller to do (actions): plain records, no ROS."""
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Any, Sequence, Tuple
+from typing import Any
 
 import numpy as np
 
@@ -86,7 +87,7 @@ class Later:
     """Call :meth:`EpisodeSupervisor.on_retry` with ``what`` after ``delay`` seconds."""
 
     delay: float
-    what: Tuple[Any, ...]  #: ('start',) or ('reset', episode_id)
+    what: tuple[Any, ...]  #: ('start',) or ('reset', episode_id)
 
 
 @dataclass(frozen=True)

@@ -14,8 +14,9 @@
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass, field
-from typing import Any, Dict, List, Optional, Sequence, Tuple
+from typing import Any
 
 import numpy as np
 
@@ -71,7 +72,7 @@ class Take:
     """What a tick gives: a new state x, or None with the reason (``problem`` empty: no new
     message since the last state, which is no fault)."""
 
-    x: Optional[np.ndarray]
+    x: np.ndarray | None
     problem: str = ""
     stamp: int = 0  #: newest source stamp used [ns]
 
@@ -82,7 +83,7 @@ class StateAssembler:
     def __init__(self, sources: Sequence[SourceSpec], elements: Sequence[Element]) -> None:
         self.sources = {s.name: s for s in sources}
         self.elements = list(elements)
-        self.latest: Dict[str, _Latest] = {s.name: _Latest() for s in sources}
+        self.latest: dict[str, _Latest] = {s.name: _Latest() for s in sources}
 
     def on_message(self, source: str, msg: Any, arrival_ns: int, header_ns: int = 0) -> None:
         """A message of ``source`` arrived at ``arrival_ns`` (its header stamp, 0 = none)."""
@@ -91,7 +92,7 @@ class StateAssembler:
         slot.msg, slot.arrival, slot.count = msg, arrival_ns, slot.count + 1
         slot.stamp = header_ns if use_header else arrival_ns
 
-    def missing(self) -> List[str]:
+    def missing(self) -> list[str]:
         """The sources that never sent a message, as 'name (topic)'."""
         return [f"{n} ({self.sources[n].topic})" for n, s in self.latest.items() if s.count == 0]
 
@@ -125,7 +126,7 @@ class StateAssembler:
         for slot in self.latest.values():
             slot.used = slot.count
 
-    def newest(self) -> Optional[np.ndarray]:
+    def newest(self) -> np.ndarray | None:
         """x from the newest messages, used or not (None: a source is missing or lacks a field)."""
         if self.missing():
             return None
@@ -145,7 +146,7 @@ class Settle:
     tolerance: Sequence[float] = ()  #: largest move per element while still (one value = all)
     timeout: float = 10.0
     _began: float = field(default=math.nan, init=False)
-    _ref: Optional[np.ndarray] = field(default=None, init=False)
+    _ref: np.ndarray | None = field(default=None, init=False)
     _since: float = field(default=math.nan, init=False)
 
     def begin(self, now: float) -> None:
@@ -189,7 +190,7 @@ class HomeLaw:
         return np.clip(self.u0 + self.gain @ (self.home - x), self.lo, self.hi)
 
 
-def home_command(law: HomeLaw, take: Take, newest: Optional[np.ndarray], safe: np.ndarray) -> np.ndarray:
+def home_command(law: HomeLaw, take: Take, newest: np.ndarray | None, safe: np.ndarray) -> np.ndarray:
     """A drive-home tick's command: the home law on the newest state (``take``'s new one, else
     the ``newest`` one held), but the safe command while a source is stale or missing — never a
     drive on a frozen pose."""
@@ -218,7 +219,7 @@ def home_law(where: str, home: Sequence[float], gain: Sequence[float], u0: Seque
     return HomeLaw(h, k.reshape(a, obs_dim), c, lo, hi)
 
 
-def parse_element(where: str, text: Any, classes: Dict[str, Any]) -> Tuple[str, str]:
+def parse_element(where: str, text: Any, classes: dict[str, Any]) -> tuple[str, str]:
     """'SOURCE.FIELD_PATH' split at its first dot; ValueError naming ``where``."""
     if not isinstance(text, str) or "." not in text:
         raise ValueError(f"{where} = {text!r}: expected 'SOURCE.FIELD', e.g. 'joints.position[hinge]' "
@@ -229,7 +230,7 @@ def parse_element(where: str, text: Any, classes: Dict[str, Any]) -> Tuple[str, 
     return source, path
 
 
-def controller_reset_timeout(params: Dict[str, Any]) -> float:
+def controller_reset_timeout(params: dict[str, Any]) -> float:
     """The controller's reset deadline [s] that a config-only driver of ``params`` (dotted
     names) needs: its own reset timeout and a margin, or an hour for a person."""
     if params.get("reset.kind", "service") == "operator":
@@ -239,7 +240,7 @@ def controller_reset_timeout(params: Dict[str, Any]) -> float:
     return min(OPERATOR_RESET_TIMEOUT, (float(timeout) if ok else 10.0) + RESET_MARGIN)
 
 
-def topics_needs(params: Dict[str, Any], ns: str) -> List[Need]:
+def topics_needs(params: dict[str, Any], ns: str) -> list[Need]:
     """What the robot of worker ``ns`` must offer a config-only driver of ``params`` before a run:
     a publisher of each source topic, a subscription of the command topic, the reset service."""
     def name(key: str) -> str:

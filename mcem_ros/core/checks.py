@@ -2,7 +2,7 @@
 from __future__ import annotations
 
 import math
-from typing import Any, List, Optional
+from typing import Any
 
 
 def check_int(name: str, value: Any, lo: int = 0, note: str = "") -> int:
@@ -16,7 +16,7 @@ def check_int(name: str, value: Any, lo: int = 0, note: str = "") -> int:
     return int(value)
 
 
-def check_float(name: str, value: Any, lo: Optional[float] = None, hi: Optional[float] = None) -> float:
+def check_float(name: str, value: Any, lo: float | None = None, hi: float | None = None) -> float:
     """``value`` as a finite float in [lo, hi], or a ValueError naming ``name`` and the range."""
     ok = isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value) \
         and (lo is None or value >= lo) and (hi is None or value <= hi)
@@ -26,7 +26,7 @@ def check_float(name: str, value: Any, lo: Optional[float] = None, hi: Optional[
     return float(value)
 
 
-def check_theta(name: str, values: Any) -> List[float]:
+def check_theta(name: str, values: Any) -> list[float]:
     """``values`` as a list of finite floats, or a ValueError naming ``name``: nothing
     non-finite is ever written as theta (deploy files, theta.yaml, checkpoints, parameter files)."""
     try:

@@ -12,8 +12,9 @@ from __future__ import annotations
 
 import difflib
 import re
+from collections.abc import Iterable
 from pathlib import Path
-from typing import Any, Dict, Iterable, Optional
+from typing import Any
 
 import yaml
 
@@ -49,7 +50,7 @@ StrictLoader.add_implicit_resolver("tag:yaml.org,2002:float", _FLOAT, list("-+01
 
 
 def _mapping(loader: StrictLoader, node: yaml.MappingNode) -> Any:
-    seen: Dict[Any, int] = {}
+    seen: dict[Any, int] = {}
     for key_node, _ in node.value:
         if key_node.tag == "tag:yaml.org,2002:merge":
             continue
@@ -120,7 +121,7 @@ def check_keys(where: str, keys: Iterable[str], allowed: Iterable[str]) -> None:
                               f"(allowed: {', '.join(allowed)})")
 
 
-def load_config(path: str | Path) -> Dict[str, Dict[str, Any]]:
+def load_config(path: str | Path) -> dict[str, dict[str, Any]]:
     """{node name: parameters}; the `/**` section is merged into every node's."""
     path = Path(path)
     if path.is_dir():
@@ -143,7 +144,7 @@ def load_config(path: str | Path) -> Dict[str, Dict[str, Any]]:
     if not isinstance(doc, dict):
         raise ConfigError(f"config {path}: expected a mapping of node names")
     sections = ("/**",) + NODE_NAMES + (RUN_SECTION,)
-    out: Dict[str, Dict[str, Any]] = {}
+    out: dict[str, dict[str, Any]] = {}
     for name, section in doc.items():
         key = str(name).strip("/") if name != "/**" else "/**"
         if key not in sections:
@@ -164,7 +165,7 @@ def load_config(path: str | Path) -> Dict[str, Dict[str, Any]]:
     return merged
 
 
-def check_run_section(where: str, run: Dict[str, Any]) -> None:
+def check_run_section(where: str, run: dict[str, Any]) -> None:
     """The mcem_run section's keys and values."""
     check_keys(where, [k for k in run if k != "task"], RUN_KEYS)
     if "iterations" in run:
@@ -193,12 +194,12 @@ def check_run_section(where: str, run: Dict[str, Any]) -> None:
         raise ConfigError(f"{where}: 'sim' = '{sim}' is not a node{did_you_mean(sim, NODE_NAMES)}")
 
 
-def node_params(cfg: Dict[str, Dict[str, Any]], node: str) -> Dict[str, Any]:
+def node_params(cfg: dict[str, dict[str, Any]], node: str) -> dict[str, Any]:
     """Parameters of ``node`` (with the common ones), or just the common ones."""
     return dict(cfg.get(node, cfg.get("_common", {})))
 
 
-def set_param(cfg: Dict[str, Dict[str, Any]], item: str) -> None:
+def set_param(cfg: dict[str, dict[str, Any]], item: str) -> None:
     """Apply one ``--set NODE.PARAM=VALUE`` to ``cfg``."""
     key, sep, value = item.partition("=")
     node, dot, param = key.partition(".")
@@ -208,7 +209,7 @@ def set_param(cfg: Dict[str, Dict[str, Any]], item: str) -> None:
     if node not in sections:
         raise ConfigError(f"--set {item!r}: unknown node '{node}'{did_you_mean(node, sections)}")
     try:
-        parsed: Optional[Any] = read_yaml(value)
+        parsed: Any | None = read_yaml(value)
     except yaml.YAMLError as exc:
         raise ConfigError(f"--set {item!r}: value is not valid YAML ({' '.join(str(exc).split())})") from None
     cfg.setdefault(node, dict(cfg.get("_common", {})))[param] = parsed
@@ -217,10 +218,10 @@ def set_param(cfg: Dict[str, Dict[str, Any]], item: str) -> None:
         check_run_section(f"--set {item!r}", {k: v for k, v in cfg[node].items() if k == param or k not in common})
 
 
-def flatten(params: Dict[str, Any], prefix: str = "") -> Dict[str, Any]:
+def flatten(params: dict[str, Any], prefix: str = "") -> dict[str, Any]:
     """Nested mappings as ROS parameter names with dots ({reward: {kind: alive}} ->
     {'reward.kind': 'alive'}), as a ROS 2 parameter file nests them."""
-    out: Dict[str, Any] = {}
+    out: dict[str, Any] = {}
     for k, v in params.items():
         if isinstance(v, dict):
             out.update(flatten(v, f"{prefix}{k}."))
@@ -233,7 +234,7 @@ def flatten(params: Dict[str, Any], prefix: str = "") -> Dict[str, Any]:
 MAPPING_TEXT = ("env_kwargs",)
 
 
-def coerce(params: Dict[str, Any]) -> Dict[str, Any]:
+def coerce(params: dict[str, Any]) -> dict[str, Any]:
     """Lists of numbers become lists of floats (ROS parameters are typed); a mapping given for
     a parameter of :data:`MAPPING_TEXT` becomes its YAML text."""
     out = {}

@@ -2,14 +2,15 @@
 and a padded batch of episodes for the vectorized M-step."""
 from __future__ import annotations
 
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field, fields
-from enum import Enum
-from typing import Any, Dict, Mapping, Optional, Sequence, Tuple
+from enum import StrEnum
+from typing import Any
 
 import numpy as np
 
 
-class Told(str, Enum):
+class Told(StrEnum):
     """What a learner did with a told episode (a str, so it also compares with "used")."""
 
     USED = "used"  #: an episode of the current iteration, used by the next update
@@ -19,7 +20,7 @@ class Told(str, Enum):
     DUPLICATE = "duplicate"  #: told before
 
 
-class AbortCause(str, Enum):
+class AbortCause(StrEnum):
     """Why a controller aborted an episode: the first words of its ABORT event's reason (the
     `episode` topic carries text, so that any driver can say why in its own words)."""
 
@@ -45,7 +46,7 @@ class AbortCause(str, Enum):
                         AbortCause.TERMINAL_AT_RESET, AbortCause.STATE_REUSED)
 
     @classmethod
-    def of(cls, reason: str) -> "AbortCause":
+    def of(cls, reason: str) -> AbortCause:
         """The cause an ABORT event's reason text starts with (OTHER if none)."""
         for c in cls:
             if c.value and reason.startswith(c.value):
@@ -91,7 +92,7 @@ class Episode:
     aborted: bool = False  #: stopped by safety (watchdog / estop); never used for updates
     reason: str = ""
     worker: str = ""
-    r_native: Optional[np.ndarray] = None  #: (L,) task's own reward, when it differs from r
+    r_native: np.ndarray | None = None  #: (L,) task's own reward, when it differs from r
     exploration: str = "step"  #: 'step' or 'episode' (then every row of eps is the same eps_i)
 
     def __post_init__(self) -> None:
@@ -129,10 +130,10 @@ class EpisodeBatch:
     terminal: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=bool))  #: (N,) ended terminal
     #: (N,) 1 + |xi_i| of eq 23: the executed length, or T_i + 1 for an episode that ended on an
     #: absorbing terminal state (zero reward up to T_i); None = the executed length
-    norm_lengths: Optional[np.ndarray] = None
+    norm_lengths: np.ndarray | None = None
 
     @classmethod
-    def from_episodes(cls, episodes: Sequence[Episode], absorbing_terminal: bool = False) -> "EpisodeBatch":
+    def from_episodes(cls, episodes: Sequence[Episode], absorbing_terminal: bool = False) -> EpisodeBatch:
         """Pad ``episodes`` (in the given order) into one batch.
 
         ``absorbing_terminal``: a terminal state (a fall, a crash) is absorbing with zero reward,
@@ -209,11 +210,11 @@ class IterationResult:
     updated: bool
     reason: str = ""
     aborted: int = 0  #: aborted episodes told since the last update
-    mean_native_return: Optional[float] = None  #: mean sum_t r_native when every episode has it
-    episode_ids: Tuple[int, ...] = ()  #: ids of all episodes used, ascending
+    mean_native_return: float | None = None  #: mean sum_t r_native when every episode has it
+    episode_ids: tuple[int, ...] = ()  #: ids of all episodes used, ascending
     clipped: bool = False  #: theta or sigma was clipped to theta_bounds / max_theta_step
 
-    def to_dict(self) -> Dict[str, Any]:
+    def to_dict(self) -> dict[str, Any]:
         """JSON-able form (arrays as lists; kept in checkpoints)."""
         d = {f.name: getattr(self, f.name) for f in fields(self)}
         for k in ("theta_old", "theta", "sigma"):
@@ -222,7 +223,7 @@ class IterationResult:
         return d
 
     @classmethod
-    def from_dict(cls, d: Mapping[str, Any]) -> "IterationResult":
+    def from_dict(cls, d: Mapping[str, Any]) -> IterationResult:
         """The result of :meth:`to_dict`."""
         kw = dict(d)
         for k in ("theta_old", "theta", "sigma"):

@@ -13,11 +13,12 @@ from __future__ import annotations
 import ast
 import math
 import operator
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
-from typing import Any, Callable, Dict, Sequence
+from typing import Any
 
 #: the functions an expression may call, with their arities
-FUNCTIONS: Dict[str, Callable[..., float]] = {
+FUNCTIONS: dict[str, Callable[..., float]] = {
     "abs": abs, "exp": math.exp, "log": math.log, "sqrt": math.sqrt, "sin": math.sin,
     "cos": math.cos, "tan": math.tan, "atan2": math.atan2, "tanh": math.tanh, "min": min,
     "max": max, "clip": lambda v, lo, hi: min(max(v, lo), hi),
@@ -34,7 +35,7 @@ _BINARY = {ast.Add: operator.add, ast.Sub: operator.sub, ast.Mult: operator.mul,
 _COMPARE = {ast.Lt: operator.lt, ast.LtE: operator.le, ast.Gt: operator.gt, ast.GtE: operator.ge,
             ast.Eq: operator.eq, ast.NotEq: operator.ne}
 
-Env = Dict[str, Any]  #: {'x': a sequence of numbers, 'u': another}
+Env = dict[str, Any]  #: {'x': a sequence of numbers, 'u': another}
 _Fn = Callable[[Env], Any]
 
 

@@ -3,7 +3,7 @@ and remaps of the driver's topic and service names (pure string rules, no ROS)."
 from __future__ import annotations
 
 import re
-from typing import Dict, List, Mapping, Sequence
+from collections.abc import Mapping, Sequence
 
 _TOKEN = r"[A-Za-z_][A-Za-z0-9_]*"
 _NAMESPACE = re.compile(rf"^(/{_TOKEN})+$")
@@ -28,7 +28,7 @@ def namespace(where: str, ns: str) -> str:
     return text
 
 
-def namespaces(where: str, values: Sequence[str]) -> List[str]:
+def namespaces(where: str, values: Sequence[str]) -> list[str]:
     """Distinct worker namespaces (at least one, at most 64)."""
     if isinstance(values, str) or not isinstance(values, (list, tuple)) or not 1 <= len(values) <= 64:
         raise ValueError(f"{where} = {values!r}: expected a list of 1..64 namespaces, e.g. [/robot1, /robot2]")
@@ -45,12 +45,12 @@ def resolve(ns: str, name: str) -> str:
     return name if name.startswith("/") else f"{ns.rstrip('/')}/{name}"
 
 
-def check_remap(where: str, remap: Mapping[str, str], workers: int) -> Dict[str, str]:
+def check_remap(where: str, remap: Mapping[str, str], workers: int) -> dict[str, str]:
     """``remap`` ({contract name: driver's name}) checked: known keys, valid names, and no
     absolute name shared by several workers."""
     if not isinstance(remap, Mapping):
         raise ValueError(f"{where} = {remap!r}: expected a mapping such as {{state: /my_robot/obs}}")
-    out: Dict[str, str] = {}
+    out: dict[str, str] = {}
     for key, value in remap.items():
         if key not in DRIVER_NAMES:
             raise ValueError(f"{where}: '{key}' cannot be remapped (allowed: {', '.join(DRIVER_NAMES)})")
@@ -98,7 +98,7 @@ def remap_type_clash(where: str, remap: Mapping[str, str], workers: Sequence[str
     return ""
 
 
-def remap_rules(remap: Mapping[str, str], workers: Sequence[str]) -> List[str]:
+def remap_rules(remap: Mapping[str, str], workers: Sequence[str]) -> list[str]:
     """ROS remap rules ('from:=to', both absolute) of ``remap`` for every worker namespace, so
     that a node in any namespace (the learner at the root, a controller in /robot1) maps the
     same names."""

@@ -6,8 +6,9 @@ section with the same rows, and the docs' parameter tables are generated from th
 (:func:`table_markdown`)."""
 from __future__ import annotations
 
+from collections.abc import Callable, Iterable, Mapping
 from dataclasses import dataclass
-from typing import Any, Callable, Dict, Iterable, List, Mapping, Optional, Tuple
+from typing import Any
 
 import numpy as np
 
@@ -32,9 +33,9 @@ class Field:
     type: str
     default: Any
     description: str
-    lo: Optional[float] = None
-    hi: Optional[float] = None
-    choices: Tuple[str, ...] = ()
+    lo: float | None = None
+    hi: float | None = None
+    choices: tuple[str, ...] = ()
     lo_open: bool = False
     hi_open: bool = False
     read_only: bool = False
@@ -62,17 +63,17 @@ class Field:
         """The default, a callable one evaluated on ``context``."""
         return self.default(context) if callable(self.default) else self.default
 
-    def as_row(self) -> Dict[str, Any]:
+    def as_row(self) -> dict[str, Any]:
         rng = list(self.choices) if self.choices else [self.lo, self.hi]
         return {"name": self.name, "type": self.type, "default": self.default, "range": rng,
                 "description": self.description}
 
 
 #: the rows of one node, module or config section, in declaration order
-Table = Tuple[Field, ...]
+Table = tuple[Field, ...]
 
 
-def by_name(table: Iterable[Field]) -> Dict[str, Field]:
+def by_name(table: Iterable[Field]) -> dict[str, Field]:
     """{name: row} of a table."""
     return {f.name: f for f in table}
 
@@ -92,7 +93,7 @@ def _check(f: Field, v: Any, where: str) -> Any:
     return _check_number(f, v, bad)
 
 
-def _check_list(f: Field, v: Any, bad: str) -> List[Any]:
+def _check_list(f: Field, v: Any, bad: str) -> list[Any]:
     if f.type == "str_list":
         vals = [v] if isinstance(v, str) else v
         if not isinstance(vals, (list, tuple)) or not all(isinstance(x, str) for x in vals):
@@ -113,7 +114,7 @@ def _check_list(f: Field, v: Any, bad: str) -> List[Any]:
     if f.type == "int_list":
         if any(int(x) != x for x in arr):
             raise ValueError(bad + "a list of integers")
-        out: List[Any] = [int(x) for x in arr]
+        out: list[Any] = [int(x) for x in arr]
     else:
         out = arr
     if any(_outside(f, x) for x in out):
@@ -143,10 +144,10 @@ def _outside(f: Field, v: float) -> bool:
     return bool(lo_bad or hi_bad)
 
 
-def check_values(table: Iterable[Field], values: Mapping[str, Any], where: str = "") -> Dict[str, Any]:
+def check_values(table: Iterable[Field], values: Mapping[str, Any], where: str = "") -> dict[str, Any]:
     """Every row's value from ``values`` (missing: its default, which must not be a callable),
     checked: {name: value}; ValueError naming the first bad one."""
-    out: Dict[str, Any] = {}
+    out: dict[str, Any] = {}
     for f in table:
         v = values[f.name] if f.name in values else f.default_for(out)
         out[f.name] = f.check(v, where)

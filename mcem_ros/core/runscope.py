@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import re
 import uuid
-from typing import Callable, Optional, Set
+from collections.abc import Callable
 
 _RUN_ID = re.compile(r"^[A-Za-z0-9_.-]{1,64}$")
 
@@ -35,7 +35,7 @@ class RunScope:
     """
 
     def __init__(self, own: str = "", adopt: bool = False,
-                 warn: Optional[Callable[[str], None]] = None, since_ns: int = 0) -> None:
+                 warn: Callable[[str], None] | None = None, since_ns: int = 0) -> None:
         self.own = check_run_id(own)
         #: messages of another run stamped before this [ns, wall clock] are what a transient-local
         #: publisher (e.g. a driver's `reward`) keeps of runs that have ended: ignored without a
@@ -44,7 +44,7 @@ class RunScope:
         self.earlier = 0  #: such messages ignored
         self.adopt = bool(adopt)
         self.warn = warn
-        self.foreign: Set[str] = set()  #: run ids seen and ignored
+        self.foreign: set[str] = set()  #: run ids seen and ignored
         self.ignored = 0  #: messages ignored
         self.invalid = False  #: a message with an invalid run id was seen (and ignored)
 

@@ -28,25 +28,35 @@ from __future__ import annotations
 import dataclasses
 import math
 import time
-from typing import Any, Callable, List, Optional, Sequence, Tuple
+from collections.abc import Callable, Sequence
+from typing import Any
 
 import numpy as np
+from mcem_msgs.msg import CommandVector, Reward, StateVector
+from mcem_msgs.srv import ResetEpisode
 from rclpy.qos import QoSProfile
 from rosgraph_msgs.msg import Clock
 
-from mcem_msgs.msg import CommandVector, Reward, StateVector
-from mcem_msgs.srv import ResetEpisode
-from mcem_ros.core.seeding import reset_seed
-from mcem_ros.interfaces.msgs import (CommandFields, command_from_bytes, reward_to_bytes, state_to_bytes,
-                                      state_to_msg)
-from mcem_ros.learning.policy import saturation
-from mcem_ros.models.base import TIME_LIMIT
 from mcem_ros.control.hold import CommandHold
 from mcem_ros.control.repeats import shown
 from mcem_ros.control.supervisor import MODES
 from mcem_ros.core.params import Field, Table
-from mcem_ros.nodes.common import (QOS_RELIABLE, QOS_STATE, QOS_STEPS_OUT, BaseNode, ParameterError,
-                                   declare_fields, publisher, run_node, run_scope, subscription)
+from mcem_ros.core.seeding import reset_seed
+from mcem_ros.interfaces.msgs import CommandFields, command_from_bytes, reward_to_bytes, state_to_bytes, state_to_msg
+from mcem_ros.learning.policy import saturation
+from mcem_ros.models.base import TIME_LIMIT
+from mcem_ros.nodes.common import (
+    QOS_RELIABLE,
+    QOS_STATE,
+    QOS_STEPS_OUT,
+    BaseNode,
+    ParameterError,
+    declare_fields,
+    publisher,
+    run_node,
+    run_scope,
+    subscription,
+)
 
 #: seconds between counts of /clock subscribers (a node that subscribes later gets /clock after
 #: at most this long)
@@ -99,10 +109,10 @@ class Driver(BaseNode):
     default_mode = "lockstep"
 
     def __init__(self, node_name: str = "driver", *, obs_dim: int = 0, action_dim: int = 0,
-                 u_low: Optional[Sequence[float]] = None, u_high: Optional[Sequence[float]] = None,
+                 u_low: Sequence[float] | None = None, u_high: Sequence[float] | None = None,
                  dt: float = 0.01, max_steps: int = 0, task: str = "",
-                 reset: Optional[Callable[[int], Any]] = None,
-                 step: Optional[Callable[[np.ndarray], Result]] = None, **node_kwargs: Any) -> None:
+                 reset: Callable[[int], Any] | None = None,
+                 step: Callable[[np.ndarray], Result] | None = None, **node_kwargs: Any) -> None:
         super().__init__(node_name, **node_kwargs)
         self._reset_fn, self._step_fn = reset, step
         self.obs_dim, self.action_dim, self.dt, self.max_steps = obs_dim, action_dim, dt, max_steps
@@ -125,7 +135,7 @@ class Driver(BaseNode):
         self.safe_u = self._saturate(np.asarray(safe, dtype=float))
         self.dt_ns = int(round(self.dt * 1e9))
         self.now_ns = FIRST_STAMP
-        self.x: Optional[np.ndarray] = None  #: the latest observation (None: no episode)
+        self.x: np.ndarray | None = None  #: the latest observation (None: no episode)
         self.r, self.native = 0.0, math.nan  #: the rewards that arrived with it
         self.t = 0
         self.terminal = False
@@ -157,7 +167,7 @@ class Driver(BaseNode):
             raise NotImplementedError("a driver implements reset(seed) -> x0 (or passes reset=)")
         return self._reset_fn(seed)
 
-    def step(self, u: np.ndarray) -> Optional[Result]:
+    def step(self, u: np.ndarray) -> Result | None:
         """Apply the (clipped) command u for one step: (x, reward, terminal, reason), the reward
         of this transition; optionally a fifth value, the native reward. In realtime, None:
         the system has no new observation yet at this tick (nothing is published)."""
@@ -173,12 +183,12 @@ class Driver(BaseNode):
         return self.reset(reset_seed(run_seed, episode_id)), 0.0, False, ""
 
     @classmethod
-    def main(cls, args: Optional[List[str]] = None, **kwargs: Any) -> int:
+    def main(cls, args: list[str] | None = None, **kwargs: Any) -> int:
         """Run this driver until shutdown (what ``ros2 run`` calls); the exit status."""
         return run_node(lambda: cls(**kwargs), cls.__name__, cls.__doc__, args)
 
     # -- the contract --------------------------------------------------------------------------
-    def _check_system(self) -> Tuple[np.ndarray, np.ndarray]:
+    def _check_system(self) -> tuple[np.ndarray, np.ndarray]:
         """The system's description checked (one line naming what is wrong); the limits."""
         name = self.get_name()
         for what in ("obs_dim", "action_dim"):
@@ -306,7 +316,7 @@ class Driver(BaseNode):
         else:
             self.now_ns = max(self.get_clock().now().nanoseconds, self.now_ns + 1)
 
-    def publish(self, fresh: bool = False) -> Optional[StateVector]:
+    def publish(self, fresh: bool = False) -> StateVector | None:
         """Publish the current state and its reward with one stamp; with ``fresh`` return the
         state message (the reset answer), else None."""
         assert self.x is not None, "publish() needs a running episode (set by reset)"

@@ -26,21 +26,39 @@ from __future__ import annotations
 import dataclasses
 import math
 import time
-from typing import Any, List, Mapping, Optional, Sequence
+from collections.abc import Mapping, Sequence
+from typing import Any
 
 import numpy as np
+from mcem_msgs.srv import ResetEpisode
 from rclpy.qos import QoSProfile, QoSReliabilityPolicy, qos_profile_sensor_data
 from rclpy.task import Future
 from std_msgs.msg import Bool, String
 
-from mcem_msgs.srv import ResetEpisode
-from mcem_ros.control.topics import (SETTLE_KINDS, STAMP_KINDS, Element, HomeLaw, Settle, SourceSpec,
-                                     StateAssembler, home_command, home_law, parse_element)
+from mcem_ros.control.topics import (
+    SETTLE_KINDS,
+    STAMP_KINDS,
+    Element,
+    HomeLaw,
+    Settle,
+    SourceSpec,
+    StateAssembler,
+    home_command,
+    home_law,
+    parse_element,
+)
 from mcem_ros.core.expr import ExprError, Expression, compile_expression
-from mcem_ros.driver.kit import Driver, Result
-from mcem_ros.interfaces.standard import (COMMAND_TYPES, SOURCE_TYPES, command_out, field_path, header_stamp,
-                                          message_class, reset_service_class)
 from mcem_ros.core.params import Field, Table
+from mcem_ros.driver.kit import Driver, Result
+from mcem_ros.interfaces.standard import (
+    COMMAND_TYPES,
+    SOURCE_TYPES,
+    command_out,
+    field_path,
+    header_stamp,
+    message_class,
+    reset_service_class,
+)
 from mcem_ros.nodes.common import QOS_LATCHED, QOS_RELIABLE, ParameterError, declare_fields
 
 #: how an episode's start is brought about
@@ -141,12 +159,12 @@ class TopicsDriver(Driver):
                              if self.reset_kind == "service" else None)
         self.operator_pub = self.create_publisher(String, OPERATOR_TOPIC, QOS_LATCHED)
         self.create_subscription(Bool, READY_TOPIC, self._on_ready, QOS_RELIABLE)
-        self.waiting: Optional[Future] = None  #: completed when the reset is over
-        self.settle: Optional[Settle] = None
+        self.waiting: Future | None = None  #: completed when the reset is over
+        self.settle: Settle | None = None
         self.reset_problem = ""
         self.operator_ready = False
         self.problem, self._problem_logged = "", 0.0
-        self.x0: Optional[np.ndarray] = None  #: the settled start state of the next episode
+        self.x0: np.ndarray | None = None  #: the settled start state of the next episode
         self._began_service = self._service_done = False
 
     # -- configuration -------------------------------------------------------------------------
@@ -200,7 +218,7 @@ class TopicsDriver(Driver):
                                    p["command.joints"], p["command.trajectory_field"],
                                    float(p["command.time_from_start"]))
         self.reward_fn = self._reward(p)
-        self.end_fn: Optional[Expression] = (compile_expression("end.condition", p["end.condition"],
+        self.end_fn: Expression | None = (compile_expression("end.condition", p["end.condition"],
                                                                 allow_u=False)
                                              if p["end.condition"].strip() else None)
         if self.end_fn is not None:
@@ -245,7 +263,7 @@ class TopicsDriver(Driver):
         self.reset_timeout = float(p["reset.timeout"])
         self.settle_rule = Settle(settle, box, float(p["reset.still_time"]), tol, self.reset_timeout)
         self.reset_srv: Any = None
-        self.home: Optional[HomeLaw] = None
+        self.home: HomeLaw | None = None
         if self.reset_kind == "service":
             if not p["reset.service"]:
                 raise ValueError("reset.service is not set (reset.kind service): the robot's reset "
@@ -291,7 +309,7 @@ class TopicsDriver(Driver):
             self.send(self.safe_u)
         super().on_timer()
 
-    def step(self, u: np.ndarray) -> Optional[Result]:
+    def step(self, u: np.ndarray) -> Result | None:
         """The held command again; the newest state with its reward and end (None: no new state)."""
         self.send(u)
         take = self.assembler.take(self.get_clock().now().nanoseconds)
@@ -394,7 +412,7 @@ def _diagonal(where: str, values: Sequence[float], n: int, default: float) -> np
     return v
 
 
-def main(args: Optional[List[str]] = None) -> int:
+def main(args: list[str] | None = None) -> int:
     """Run the config-only driver until shutdown; returns the exit status."""
     return TopicsDriver.main(args)
 

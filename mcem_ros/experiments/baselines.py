@@ -13,9 +13,9 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from mcem_ros.learning.rollout import deterministic_episodes
-from mcem_ros.experiments.results import Method, RunResult, Timing
 from mcem_ros.core.checks import check_int
+from mcem_ros.experiments.results import Method, RunResult, Timing
+from mcem_ros.learning.rollout import deterministic_episodes
 
 if TYPE_CHECKING:
     from mcem_ros.experiments.common import Experiment
@@ -32,7 +32,7 @@ def cma_method() -> Method:
     return Method("cma", "CMA-ES", "cma")
 
 
-def run_cma(exp: "Experiment", method: Method, seed: int, iterations: int) -> RunResult:
+def run_cma(exp: Experiment, method: Method, seed: int, iterations: int) -> RunResult:
     """CMA-ES from theta0(seed) with sigma0 = the task's exploration sigma; theta_k = the CMA mean."""
     import cma
 

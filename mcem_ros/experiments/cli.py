@@ -6,14 +6,14 @@ import json
 import os
 import sys
 import time
-from typing import Any, Dict, List
+from typing import Any
 
-from mcem_ros.experiments import EXPERIMENTS, get_experiment
 from mcem_ros.core.checks import check_int
 from mcem_ros.core.config import read_yaml
+from mcem_ros.experiments import EXPERIMENTS, get_experiment
 
 
-def add_commands(subparsers: "argparse._SubParsersAction[Any]") -> None:
+def add_commands(subparsers: argparse._SubParsersAction[Any]) -> None:
     """Register `experiment`; it sets ``func(args) -> int``."""
     p = subparsers.add_parser(
         "experiment", help="reproduce a figure of the paper (batch sweeps over seeds, no ROS)",
@@ -37,12 +37,12 @@ def add_commands(subparsers: "argparse._SubParsersAction[Any]") -> None:
 
 #: the range of an experiment setting that is not a learner setting, by the kind of its default
 #: (integers are counts, horizons and periods)
-KIND_LIMITS: Dict[str, Dict[str, Any]] = {"int": {"lo": 1}}
+KIND_LIMITS: dict[str, dict[str, Any]] = {"int": {"lo": 1}}
 #: ... and by name where the kind alone says too little
-NAME_LIMITS: Dict[str, Dict[str, Any]] = {"sigma": {"lo": 0.0, "lo_open": True}}
+NAME_LIMITS: dict[str, dict[str, Any]] = {"sigma": {"lo": 0.0, "lo_open": True}}
 
 
-def setting_fields(config: Dict[str, Any]) -> Dict[str, Any]:
+def setting_fields(config: dict[str, Any]) -> dict[str, Any]:
     """A :class:`~mcem_ros.learning.settings.Field` per setting of an experiment's ``config``
     (its defaults): the learner setting of that name and kind, else one of its default's kind."""
     from mcem_ros.learning.settings import FIELDS, Field
@@ -95,14 +95,15 @@ def typed_setting(f: Any, value: Any) -> Any:
     return v
 
 
-def _settings(name: str, pairs: List[str]) -> Dict[str, Any]:
+def _settings(name: str, pairs: list[str]) -> dict[str, Any]:
     """The ``--set KEY=VALUE`` pairs as typed settings of experiment ``name``; ValueError with
     one line per bad pair, naming the key and what is allowed."""
     import yaml
+
     from mcem_ros.core.config import did_you_mean
     fields = setting_fields(get_experiment(name).config)
-    out: Dict[str, Any] = {}
-    bad: List[str] = []
+    out: dict[str, Any] = {}
+    bad: list[str] = []
     for item in pairs:
         key, sep, text = item.partition("=")
         key = key.strip()
@@ -167,8 +168,8 @@ def run_experiment(args: argparse.Namespace) -> int:
     return 0
 
 
-def run_and_write(exp, seeds: List[int], iterations: int, out: str, methods=None, workers: int = 1,
-                  progress: bool = True) -> Dict[str, Any]:
+def run_and_write(exp, seeds: list[int], iterations: int, out: str, methods=None, workers: int = 1,
+                  progress: bool = True) -> dict[str, Any]:
     """Sweep, finalize, write results.csv, summary.json and the plots; return the summary."""
     from mcem_ros.experiments.sweep import sweep
     from mcem_ros.experiments.tables import final_table, timing_table, write_results
@@ -179,7 +180,7 @@ def run_and_write(exp, seeds: List[int], iterations: int, out: str, methods=None
     extra = exp.finalize(results)
     ref = "mcem" if any(r.method == "mcem" for r in results) else None
     primary = exp.primary_metric
-    summary: Dict[str, Any] = {
+    summary: dict[str, Any] = {
         "seeds": list(seeds), "iterations": iterations, "workers": workers,
         "wall_seconds": wall, "primary": primary,
         "final": final_table(results, primary, ref),
@@ -192,7 +193,7 @@ def run_and_write(exp, seeds: List[int], iterations: int, out: str, methods=None
     return summary
 
 
-def draw_plots(exp, results, out: str, n_seeds: int) -> List[str]:
+def draw_plots(exp, results, out: str, n_seeds: int) -> list[str]:
     """Every plot the experiment declares, into ``out``; the paths written."""
     from mcem_ros.experiments.plots import plot_curves
 

@@ -5,21 +5,22 @@ tables and files in :mod:`.tables`, the result types in :mod:`.results`."""
 from __future__ import annotations
 
 import time
-from typing import Any, Dict, List, Sequence, Tuple
+from collections.abc import Sequence
+from typing import Any
 
 import numpy as np
 
 from mcem_ros.core.episode import discount_weights
+from mcem_ros.experiments.results import Method, RunResult, Timing
 from mcem_ros.learning.learner import Learner
 from mcem_ros.learning.rollout import RewardFns, collect_iteration, deterministic_episodes  # noqa: F401 (re-export)
 from mcem_ros.learning.schedules import schedule_from_spec
-from mcem_ros.experiments.results import Method, RunResult, Timing
 
 
-def episode_sums(episodes: Sequence[Any], gamma: float, reward_fns: RewardFns) -> Dict[str, np.ndarray]:
+def episode_sums(episodes: Sequence[Any], gamma: float, reward_fns: RewardFns) -> dict[str, np.ndarray]:
     """The same per-episode sums as :func:`deterministic_episodes` for recorded Episodes (a
     reward function None: the episode's own rewards)."""
-    out: Dict[str, List[float]] = {f"{k}_{a}": [] for k in reward_fns for a in ("sum", "disc")}
+    out: dict[str, list[float]] = {f"{k}_{a}": [] for k in reward_fns for a in ("sum", "disc")}
     for e in episodes:
         disc = discount_weights(e.length, gamma)
         for k, fn in reward_fns.items():
@@ -43,7 +44,7 @@ class Experiment:
     def __init__(self, **overrides: Any) -> None:
         #: 'learner': LearnerSettings overrides of the "new defaults" method only (an experiment's
         #: defaults may set it; --set learner={...} for tuning)
-        self.config: Dict[str, Any] = {"learner": {}, **self.defaults()}
+        self.config: dict[str, Any] = {"learner": {}, **self.defaults()}
         for k, v in overrides.items():
             if k not in self.config:
                 raise ValueError(f"{self.name}: unknown setting {k!r}; allowed: {sorted(self.config)}")
@@ -51,7 +52,7 @@ class Experiment:
         self._model = self._policy = None
 
     # -- hooks ---------------------------------------------------------------------------------
-    def defaults(self) -> Dict[str, Any]:
+    def defaults(self) -> dict[str, Any]:
         raise NotImplementedError
 
     def make_model(self):
@@ -63,14 +64,14 @@ class Experiment:
         t = get_task(self.task)
         return make_policy(t.blocks, self.model.obs_dim)
 
-    def methods(self) -> List[Method]:
+    def methods(self) -> list[Method]:
         raise NotImplementedError
 
-    def task_settings(self) -> Dict[str, Any]:
+    def task_settings(self) -> dict[str, Any]:
         """LearnerSettings of the new defaults that belong to this task (e.g. its sigma rule)."""
         return {}
 
-    def settings_methods(self) -> List[Method]:
+    def settings_methods(self) -> list[Method]:
         """MCEM built from LearnerSettings: the new defaults (the task's settings, then the
         experiment's ``learner`` overrides) and the previous defaults."""
         from mcem_ros.experiments.results import new_defaults_method, previous_defaults_method
@@ -86,7 +87,7 @@ class Experiment:
         model's reward of each state)."""
         return {"r": None}
 
-    def learning_metrics(self, sums: Dict[str, np.ndarray]) -> Dict[str, float]:
+    def learning_metrics(self, sums: dict[str, np.ndarray]) -> dict[str, float]:
         """Per-iteration metrics of the learning episodes (prefixed 'learn_')."""
         return {"learn_return": float(np.mean(sums["r_sum"])),
                 "learn_disc_return": float(np.mean(sums["r_disc"])),
@@ -94,41 +95,41 @@ class Experiment:
                 "learn_steps": int(np.sum(sums["length"])),
                 "learn_terminal": int(np.sum(sums["terminal"]))}
 
-    def evaluate_theta(self, theta: np.ndarray, seed: int, iteration: int) -> Dict[str, float]:
+    def evaluate_theta(self, theta: np.ndarray, seed: int, iteration: int) -> dict[str, float]:
         """Value metrics of theta_k; empty dict = not evaluated at this iteration."""
         raise NotImplementedError
 
-    def cma_setup(self) -> Tuple[int, int, int]:
+    def cma_setup(self) -> tuple[int, int, int]:
         """(popsize, episodes per candidate, candidate episode horizon) for CMA-ES: 'cma_popsize'
         candidates sharing the 'episodes_per_iteration' of the EM methods, 'cma_horizon' steps."""
         c = self.config
         pop = int(c["cma_popsize"])
         return pop, int(c["episodes_per_iteration"]) // pop, int(c["cma_horizon"])
 
-    def cma_fitness(self, sums: Dict[str, np.ndarray]) -> np.ndarray:
+    def cma_fitness(self, sums: dict[str, np.ndarray]) -> np.ndarray:
         """Per candidate episode, what CMA-ES maximizes: the discounted return."""
         return sums["r_disc"]
 
-    def mcem_schedule(self) -> Dict[str, Any]:
+    def mcem_schedule(self) -> dict[str, Any]:
         """The paper's MCEM schedule spec of this experiment (its gamma, delta, max_horizon)."""
         c = self.config
         return {"type": "mcem", "gamma": c["gamma"], "delta": c["delta"],
                 "max_horizon": c["max_horizon"]}
 
-    def finalize(self, results: List[RunResult]) -> Dict[str, Any]:
+    def finalize(self, results: list[RunResult]) -> dict[str, Any]:
         """Extra summary after all runs (e.g. a long evaluation of the final thetas)."""
         return {}
 
     #: the column of the main learning curve and of the final-value table
     primary_metric = "value"
     #: further columns summarised in summary.json
-    summary_metrics: Tuple[str, ...] = ()
+    summary_metrics: tuple[str, ...] = ()
 
-    def plots(self) -> List[Tuple[str, str, str, str]]:
+    def plots(self) -> list[tuple[str, str, str, str]]:
         """(column, file name, title, y label) of each PNG."""
         return [(self.primary_metric, f"{self.name}.png", self.name, self.primary_metric)]
 
-    def claims(self, results: List[RunResult]) -> Dict[str, Any]:
+    def claims(self, results: list[RunResult]) -> dict[str, Any]:
         """Figures the paper's claims are checked against (added to summary.json)."""
         return {}
 
@@ -170,8 +171,8 @@ class Experiment:
                              reuse_iterations=method.reuse_iterations, per_decision=method.per_decision,
                              best_n=method.best_n)
 
-    def _row(self, method: Method, seed: int, k: int, theta: np.ndarray) -> Dict[str, Any]:
-        row: Dict[str, Any] = {"experiment": self.name, "method": method.key, "seed": seed,
+    def _row(self, method: Method, seed: int, k: int, theta: np.ndarray) -> dict[str, Any]:
+        row: dict[str, Any] = {"experiment": self.name, "method": method.key, "seed": seed,
                                "iteration": k, "episodes": k * self.config["episodes_per_iteration"]}
         row.update({f"theta{i}": float(v) for i, v in enumerate(theta)})
         return row

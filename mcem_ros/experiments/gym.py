@@ -10,7 +10,8 @@ candidate by its undiscounted return over ``cma_horizon`` steps.
 """
 from __future__ import annotations
 
-from typing import Any, Dict, List, Optional, Sequence
+from collections.abc import Sequence
+from typing import Any
 
 import numpy as np
 
@@ -31,7 +32,7 @@ class GymExperiment(Experiment):
     default_iterations = 30
     summary_metrics = ("min_return",)
 
-    def defaults(self) -> Dict[str, Any]:
+    def defaults(self) -> dict[str, Any]:
         from mcem_ros.learning.tasks import GYM_GAMMA, GYM_SIGMA, TASK_PARAMETERS
         env = {f.name: f.default for f in TASK_PARAMETERS["gym"]}
         return {**env, "max_steps": None, "gamma": GYM_GAMMA, "delta": 0.999, "sigma": GYM_SIGMA,
@@ -64,20 +65,20 @@ class GymExperiment(Experiment):
         from mcem_ros.learning.tasks import make_policy
         return make_policy(self.gym_task().blocks, self.model.obs_dim)
 
-    def _learning(self) -> Dict[str, Any]:
+    def _learning(self) -> dict[str, Any]:
         """Settings every EM method shares: sigma from the zero start and the reward transform."""
         c = self.config
         return {"sigma": [float(c["sigma"])], "reward_transform": c["reward_transform"],
                 "reward_shift": float(c["reward_shift"]), "reward_scale": float(c["reward_scale"])}
 
-    def methods(self) -> List[Method]:
+    def methods(self) -> list[Method]:
         from mcem_ros.learning.settings import PAPER
         c = self.config
         return [Method("mcem", f"MCEM (paper: eps per step, sigma {c['sigma']:g} fixed)", "em",
                        settings={**PAPER, **self._learning()}),
                 *self.settings_methods(), cma_method()]
 
-    def task_settings(self) -> Dict[str, Any]:
+    def task_settings(self) -> dict[str, Any]:
         """The new defaults' settings of these envs (the experiment's exploration settings)."""
         c = self.config
         return {**self._learning(), "shared_horizon": bool(c["shared_horizon"]),
@@ -89,11 +90,11 @@ class GymExperiment(Experiment):
         """theta0 = 0 (the task's), for every seed."""
         return np.asarray(self.gym_task().theta0, dtype=float)
 
-    def cma_fitness(self, sums: Dict[str, np.ndarray]) -> np.ndarray:
+    def cma_fitness(self, sums: dict[str, np.ndarray]) -> np.ndarray:
         """A candidate's undiscounted return over cma_horizon steps."""
         return sums["r_sum"]
 
-    def evaluate_theta(self, theta: np.ndarray, seed: int, iteration: int) -> Dict[str, float]:
+    def evaluate_theta(self, theta: np.ndarray, seed: int, iteration: int) -> dict[str, float]:
         c = self.config
         runs = int(c["eval_runs"])
         s = deterministic_episodes(self.model, self.policy, np.repeat(theta[None, :], runs, axis=0),
@@ -103,15 +104,15 @@ class GymExperiment(Experiment):
         return {"value": float(np.mean(returns)), "min_return": float(np.min(returns)),
                 "reached": int(np.all(returns >= float(c["threshold"])))}
 
-    def episodes_to_threshold(self, run: RunResult) -> Optional[int]:
+    def episodes_to_threshold(self, run: RunResult) -> int | None:
         """Episodes spent before the first theta_k that reaches the threshold (None: never)."""
         for row in run.rows:
             if row.get("reached") == 1:
                 return int(row["episodes"])
         return None
 
-    def claims(self, results: Sequence[RunResult]) -> Dict[str, Any]:
-        out: Dict[str, Any] = {"threshold": float(self.config["threshold"]),
+    def claims(self, results: Sequence[RunResult]) -> dict[str, Any]:
+        out: dict[str, Any] = {"threshold": float(self.config["threshold"]),
                                "eval_runs": int(self.config["eval_runs"])}
         for key in dict.fromkeys(r.method for r in results):
             runs = [r for r in results if r.method == key]

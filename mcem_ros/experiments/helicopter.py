@@ -9,16 +9,17 @@ both. Per iteration: the eq-31 and the competition's native reward of the learni
 """
 from __future__ import annotations
 
-from typing import Any, Dict, List, Sequence
+from collections.abc import Sequence
+from typing import Any
 
 import numpy as np
 
-from mcem_ros.models import helicopter as heli
 from mcem_ros.experiments.baselines import cma_method, power_best_n
-from mcem_ros.learning.rollout import RewardFns, deterministic_episodes
 from mcem_ros.experiments.common import Experiment
 from mcem_ros.experiments.results import Method, RunResult
 from mcem_ros.experiments.tables import stats
+from mcem_ros.learning.rollout import RewardFns, deterministic_episodes
+from mcem_ros.models import helicopter as heli
 
 
 def native_step_reward(x: np.ndarray) -> np.ndarray:
@@ -40,7 +41,7 @@ class HelicopterExperiment(Experiment):
     default_seeds = 6
     default_iterations = 30
 
-    def defaults(self) -> Dict[str, Any]:
+    def defaults(self) -> dict[str, Any]:
         from mcem_ros.learning.tasks import get_task
         return {"gamma": 0.95, "delta": 0.99, "sigma": float(get_task("helicopter").sigma),
                 "episodes_per_iteration": 100, "power_horizon": 50, "best_n": 20,
@@ -55,7 +56,7 @@ class HelicopterExperiment(Experiment):
                 "learner": {"gamma": 0.99, "delta": 0.995, "exploration": "step", "metric": "phi",
                             "reuse_iterations": 0}}
 
-    def methods(self) -> List[Method]:
+    def methods(self) -> list[Method]:
         c = self.config
         H = int(c["power_horizon"])
         return [Method("mcem", f"MCEM δ={c['delta']}", "em", self.mcem_schedule()),
@@ -71,7 +72,7 @@ class HelicopterExperiment(Experiment):
     def learning_rewards(self) -> RewardFns:
         return {"r": self.model.reward, "native": native_step_reward}
 
-    def learning_metrics(self, sums: Dict[str, np.ndarray]) -> Dict[str, float]:
+    def learning_metrics(self, sums: dict[str, np.ndarray]) -> dict[str, float]:
         out = super().learning_metrics(sums)
         native = sums["native_sum"] + crash_penalty(sums["length"], sums["terminal"])
         out["learn_native_per_step"] = float(np.mean(native / sums["length"]))
@@ -79,7 +80,7 @@ class HelicopterExperiment(Experiment):
         return out
 
     def _det_eval(self, thetas: np.ndarray, runs: int, horizon: int, rng: np.random.Generator
-                  ) -> Dict[str, np.ndarray]:
+                  ) -> dict[str, np.ndarray]:
         """Per theta row: eq-31 and native reward per step, crashes, over ``runs`` runs each."""
         n = thetas.shape[0]
         s = deterministic_episodes(self.model, self.policy, np.repeat(thetas, runs, axis=0), horizon,
@@ -91,7 +92,7 @@ class HelicopterExperiment(Experiment):
                 "native_per_step": per(native / s["length"]).mean(axis=1),
                 "crashes": per(s["terminal"].astype(float)).sum(axis=1)}
 
-    def evaluate_theta(self, theta: np.ndarray, seed: int, iteration: int) -> Dict[str, float]:
+    def evaluate_theta(self, theta: np.ndarray, seed: int, iteration: int) -> dict[str, float]:
         c = self.config
         if iteration % int(c["eval_every"]):
             return {}
@@ -99,7 +100,7 @@ class HelicopterExperiment(Experiment):
         ev = self._det_eval(theta[None, :], int(c["eval_runs"]), int(c["eval_horizon"]), rng)
         return {k: float(v[0]) for k, v in ev.items()}
 
-    def finalize(self, results: Sequence[RunResult]) -> Dict[str, Any]:
+    def finalize(self, results: Sequence[RunResult]) -> dict[str, Any]:
         """Deterministic ``final_runs`` x ``final_horizon`` evaluation of theta0, every final theta
         and every EM run's theta_best (what `mcem run` deploys; table key '<method>/theta_best')."""
         c = self.config
@@ -113,7 +114,7 @@ class HelicopterExperiment(Experiment):
             r.extra["final_eval"] = {k: float(v[i]) for k, v in ev.items()}
         for i, r in enumerate(best, start=n + 1):
             r.extra["best_eval"] = {k: float(v[i]) for k, v in ev.items()}
-        table: Dict[str, Any] = {"start": {k: float(v[0]) for k, v in ev.items()},
+        table: dict[str, Any] = {"start": {k: float(v[0]) for k, v in ev.items()},
                                  "runs": int(c["final_runs"]), "horizon": int(c["final_horizon"])}
         for key in dict.fromkeys(r.method for r in results):
             idx = [i for i, r in enumerate(results, start=1) if r.method == key]

@@ -6,14 +6,14 @@ iteration; the value of each theta_k is the mean discounted return (gamma = 0.95
 """
 from __future__ import annotations
 
-from typing import Any, Dict, List
+from typing import Any
 
 import numpy as np
 
-from mcem_ros.learning.rollout import evaluate
 from mcem_ros.experiments.baselines import cma_method, power_best_n
 from mcem_ros.experiments.common import Experiment
 from mcem_ros.experiments.results import Method
+from mcem_ros.learning.rollout import evaluate
 
 
 class MDP2DExperiment(Experiment):
@@ -22,7 +22,7 @@ class MDP2DExperiment(Experiment):
     default_seeds = 10
     default_iterations = 50
 
-    def defaults(self) -> Dict[str, Any]:
+    def defaults(self) -> dict[str, Any]:
         return {"gamma": 0.95, "delta": 0.99, "sigma": 0.5, "episodes_per_iteration": 50,
                 "eval_runs": 500, "eval_horizon": 300, "power_horizons": [20, 40, 80, 160],
                 "best_n": 10, "best_n_horizon": 80, "cma_popsize": 10, "cma_horizon": 100,
@@ -33,7 +33,7 @@ class MDP2DExperiment(Experiment):
         from mcem_ros.models.mdp2d import MDP2D
         return MDP2D(goal_terminates=bool(self.config["goal_terminates"]))
 
-    def methods(self) -> List[Method]:
+    def methods(self) -> list[Method]:
         c = self.config
         out = [Method("mcem", f"MCEM δ={c['delta']}", "em", self.mcem_schedule())]
         out += self.settings_methods()
@@ -50,7 +50,7 @@ class MDP2DExperiment(Experiment):
         lo2, hi2 = self.config["theta2_range"]
         return np.array([rng.uniform(lo1, hi1), rng.uniform(lo2, hi2)])
 
-    def evaluate_theta(self, theta: np.ndarray, seed: int, iteration: int) -> Dict[str, float]:
+    def evaluate_theta(self, theta: np.ndarray, seed: int, iteration: int) -> dict[str, float]:
         c = self.config
         ev = evaluate(self.model, self.policy, theta, int(c["eval_runs"]), int(c["eval_horizon"]),
                       c["gamma"], seed=int(seed) * 100003 + int(iteration))

@@ -1,7 +1,7 @@
 """Learning curves: mean over seeds with a shaded band (+-1 sd, or +-1 standard error) (Agg)."""
 from __future__ import annotations
 
-from typing import Dict, Optional, Sequence
+from collections.abc import Sequence
 
 import numpy as np
 
@@ -9,10 +9,10 @@ from mcem_ros.experiments.results import RunResult
 from mcem_ros.experiments.tables import curves
 
 
-def plot_curves(results: Sequence[RunResult], column: str, path: str, labels: Dict[str, str],
-                title: str, ylabel: str, methods: Optional[Sequence[str]] = None,
+def plot_curves(results: Sequence[RunResult], column: str, path: str, labels: dict[str, str],
+                title: str, ylabel: str, methods: Sequence[str] | None = None,
                 xlabel: str = "EM iteration", dpi: int = 80, gain: bool = False,
-                band: str = "sd") -> Optional[str]:
+                band: str = "sd") -> str | None:
     """Write one PNG of ``column`` vs iteration per method; None if no method has the column.
 
     ``gain``: plot each seed's change from its first evaluated value (paired over methods);

@@ -3,10 +3,10 @@ from __future__ import annotations
 
 import json
 import sys
-from typing import Any, Dict, List, Optional
+from typing import Any
 
 
-def final_value_table(summary: Dict[str, Any], metric: Optional[str] = None, digits: int = 3) -> str:
+def final_value_table(summary: dict[str, Any], metric: str | None = None, digits: int = 3) -> str:
     """Method | start | final mean ± sd (min..max) | final - MCEM (mean ± se, wins) per method."""
     by_metric = summary.get("final_by_metric", {})
     if metric is not None and metric not in by_metric:
@@ -28,7 +28,7 @@ def final_value_table(summary: Dict[str, Any], metric: Optional[str] = None, dig
     return "\n".join(lines)
 
 
-def main(argv: Optional[List[str]] = None) -> int:
+def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else argv
     if not argv:
         print("usage: python -m mcem_ros.experiments.report SUMMARY_JSON [METRIC]", file=sys.stderr)

@@ -3,7 +3,7 @@ the wall time by phase (Timing) and the rows of one method x seed (RunResult).""
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Any, Dict, List, Optional
+from typing import Any
 
 
 @dataclass(frozen=True)
@@ -16,14 +16,14 @@ class Method:
     key: str  #: file-safe id, e.g. 'mcem', 'power_h80', 'power_best10_h80', 'cma'
     label: str  #: legend text
     kind: str = "em"
-    schedule: Optional[Dict[str, Any]] = None  #: schedule spec (schedule_from_spec)
+    schedule: dict[str, Any] | None = None  #: schedule spec (schedule_from_spec)
     reuse_iterations: int = 0  #: eq-16 reuse of that many past iterations
     per_decision: bool = False
     best_n: int = 0  #: Kober's best-N importance sampling (0 = off)
     #: LearnerSettings overrides: the learner is built by mcem_ros.learning.settings from the package's
     #: defaults (exploration per episode, relative sigma, ...) plus the experiment's gamma,
     #: delta, episodes per iteration and these; None = the paper's learner above
-    settings: Optional[Dict[str, Any]] = None
+    settings: dict[str, Any] | None = None
 
     def __post_init__(self) -> None:
         if self.kind not in ("em", "cma"):
@@ -32,7 +32,7 @@ class Method:
             raise ValueError(f"Method {self.key}: kind 'em' needs a schedule spec")
 
 
-def new_defaults_method(overrides: Optional[Dict[str, Any]] = None) -> Method:
+def new_defaults_method(overrides: dict[str, Any] | None = None) -> Method:
     """MCEM with the package's LearnerSettings defaults (exploration held per episode, sigma
     relative to theta0 and adapted, parameter-space importance reuse); ``overrides`` per task."""
     return Method("mcem_new", "MCEM (new defaults)", "em", settings=dict(overrides or {}))
@@ -40,10 +40,10 @@ def new_defaults_method(overrides: Optional[Dict[str, Any]] = None) -> Method:
 
 #: the settings that make the LearnerSettings defaults the previous ones (before the E-step's
 #: return shaping, the bounded step and the deployment of theta_best)
-PREVIOUS_DEFAULTS: Dict[str, Any] = {"weighting": "return", "trust_region": "none"}
+PREVIOUS_DEFAULTS: dict[str, Any] = {"weighting": "return", "trust_region": "none"}
 
 
-def previous_defaults_method(overrides: Optional[Dict[str, Any]] = None) -> Method:
+def previous_defaults_method(overrides: dict[str, Any] | None = None) -> Method:
     """MCEM with the previous LearnerSettings defaults (:data:`PREVIOUS_DEFAULTS`) and the
     task's ``overrides``."""
     return Method("mcem_prev", "MCEM (previous defaults)", "em",
@@ -58,7 +58,7 @@ class Timing:
     update: float = 0.0  #: M-step / importance weights (CMA: ask + tell)
     evaluation: float = 0.0  #: value of each theta (not part of learning)
 
-    def add(self, other: "Timing") -> None:
+    def add(self, other: Timing) -> None:
         self.simulation += other.simulation
         self.update += other.update
         self.evaluation += other.evaluation
@@ -74,7 +74,7 @@ class RunResult:
 
     method: str
     seed: int
-    rows: List[Dict[str, Any]]
-    theta_final: List[float]
+    rows: list[dict[str, Any]]
+    theta_final: list[float]
     timing: Timing
-    extra: Dict[str, Any] = field(default_factory=dict)
+    extra: dict[str, Any] = field(default_factory=dict)

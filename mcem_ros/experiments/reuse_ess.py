@@ -11,21 +11,21 @@ from __future__ import annotations
 import argparse
 import json
 import os
-from typing import Any, Dict, List, Optional, Tuple
+from typing import Any
 
 import numpy as np
 
+from mcem_ros.experiments import get_experiment
 from mcem_ros.learning.importance import episode_importance
 from mcem_ros.learning.rollout import collect_iteration
-from mcem_ros.experiments import get_experiment
 
-CASES: Tuple[Tuple[str, Dict[str, Any]], ...] = (
+CASES: tuple[tuple[str, dict[str, Any]], ...] = (
     ("mdp2d", {}), ("robba", {}), ("robba", {"start_scale": 0.5}), ("robba", {"start_scale": 0.3}))
 METHODS = (("mcem", "MCEM (paper: per-step ratios)"), ("mcem_prev", "MCEM (previous defaults)"),
            ("mcem_new", "MCEM (new defaults)"))
 
 
-def reuse_ess(name: str, overrides: Dict, method: str, seeds: int, iterations: int,
+def reuse_ess(name: str, overrides: dict, method: str, seeds: int, iterations: int,
               first_seed: int = 0) -> np.ndarray:
     """ESS / N of iteration k's episodes at (theta_{k+1}, sigma_{k+1}) (seeds, iterations)."""
     exp = get_experiment(name, **overrides)
@@ -40,7 +40,7 @@ def reuse_ess(name: str, overrides: Dict, method: str, seeds: int, iterations: i
     return out
 
 
-def main(argv: Optional[List[str]] = None) -> int:
+def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seeds", type=int, default=4)
     ap.add_argument("--first-seed", type=int, default=0)
@@ -51,7 +51,7 @@ def main(argv: Optional[List[str]] = None) -> int:
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-    summary: Dict[str, Any] = {"seeds": list(range(a.first_seed, a.first_seed + a.seeds))}
+    summary: dict[str, Any] = {"seeds": list(range(a.first_seed, a.first_seed + a.seeds))}
     fig, axes = plt.subplots(1, len(CASES), figsize=(4 * len(CASES), 3.2), sharey=True)
     for ax, (name, ov) in zip(axes, CASES):
         label = name + ("" if not ov else " " + ",".join(f"{k}={v}" for k, v in ov.items()))

@@ -7,15 +7,16 @@ CMA-ES. ``start_scale`` multiplies the hand-tuned start gain (1 = the paper's ma
 """
 from __future__ import annotations
 
-from typing import Any, Dict, List, Optional, Sequence, Tuple
+from collections.abc import Sequence
+from typing import Any
 
 import numpy as np
 
-from mcem_ros.learning.rollout import deterministic_episodes
 from mcem_ros.experiments.baselines import cma_method
 from mcem_ros.experiments.common import Experiment
 from mcem_ros.experiments.results import Method, RunResult
 from mcem_ros.experiments.tables import stats
+from mcem_ros.learning.rollout import deterministic_episodes
 
 
 def start_theta(scale: float) -> np.ndarray:
@@ -24,7 +25,7 @@ def start_theta(scale: float) -> np.ndarray:
     return np.asarray(get_task("robba").theta0, dtype=float) * float(scale)
 
 
-def evaluate_falls(exp: Experiment, theta: np.ndarray, rng: np.random.Generator) -> Tuple[float, int, int]:
+def evaluate_falls(exp: Experiment, theta: np.ndarray, rng: np.random.Generator) -> tuple[float, int, int]:
     """(mean discounted value, falls, runs) of theta over config 'eval_runs' deterministic runs
     of 'eval_horizon' steps."""
     c = exp.config
@@ -42,14 +43,14 @@ class RobbaExperiment(Experiment):
     primary_metric = "value"
     summary_metrics = ("falls",)
 
-    def defaults(self) -> Dict[str, Any]:
+    def defaults(self) -> dict[str, Any]:
         from mcem_ros.learning.tasks import get_task
         return {"gamma": 0.99, "delta": 0.992, "sigma": float(get_task("robba").sigma),
                 "episodes_per_iteration": 20, "reuse_iterations": 3, "per_decision": False,
                 "max_horizon": None, "eval_runs": 5, "eval_horizon": 200, "start_scale": 1.0,
                 "cma_popsize": 4, "cma_horizon": 125}  # cma_horizon = 1/(1-delta)
 
-    def methods(self) -> List[Method]:
+    def methods(self) -> list[Method]:
         c = self.config
         sched = self.mcem_schedule()
         R = int(c["reuse_iterations"])
@@ -62,7 +63,7 @@ class RobbaExperiment(Experiment):
     def theta0(self, seed: int) -> np.ndarray:
         return start_theta(self.config["start_scale"])
 
-    def evaluate_theta(self, theta: np.ndarray, seed: int, iteration: int) -> Dict[str, float]:
+    def evaluate_theta(self, theta: np.ndarray, seed: int, iteration: int) -> dict[str, float]:
         value, falls, _ = evaluate_falls(self, theta, np.random.default_rng([int(seed), 32, int(iteration)]))
         return {"value": value, "falls": falls, "balanced": int(falls == 0)}
 
@@ -72,15 +73,15 @@ class RobbaExperiment(Experiment):
                 ("falls", "robba_falls.png", "Robba: falls in the 5 evaluation runs", "falls of 5")]
 
     @staticmethod
-    def iterations_to_balance(run: RunResult) -> Optional[int]:
+    def iterations_to_balance(run: RunResult) -> int | None:
         """First k whose theta_k has no fall in the evaluation runs (None: never)."""
         for row in run.rows:
             if row.get("balanced") == 1:
                 return int(row["iteration"])
         return None
 
-    def claims(self, results: Sequence[RunResult]) -> Dict[str, Any]:
-        out: Dict[str, Any] = {}
+    def claims(self, results: Sequence[RunResult]) -> dict[str, Any]:
+        out: dict[str, Any] = {}
         for key in dict.fromkeys(r.method for r in results):
             runs = [r for r in results if r.method == key]
             its = [self.iterations_to_balance(r) for r in runs]

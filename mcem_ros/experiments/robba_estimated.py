@@ -4,7 +4,7 @@ state; a fall is the true tilt passing the fall angle. From the hand-tuned start
 is evaluated by ``eval_runs`` deterministic runs of ``eval_horizon`` steps (20 s)."""
 from __future__ import annotations
 
-from typing import Any, Dict, List
+from typing import Any
 
 import numpy as np
 
@@ -21,7 +21,7 @@ class RobbaEstimatedExperiment(Experiment):
     default_iterations = 20
     summary_metrics = ("falls",)
 
-    def defaults(self) -> Dict[str, Any]:
+    def defaults(self) -> dict[str, Any]:
         from mcem_ros.learning.tasks import get_task
         return {"gamma": 0.99, "delta": 0.992, "sigma": float(get_task("robba").sigma),
                 "episodes_per_iteration": 20, "max_horizon": None, "eval_runs": 5,
@@ -33,18 +33,18 @@ class RobbaEstimatedExperiment(Experiment):
                 "learner": {"gamma": 0.995, "delta": 0.998}}
 
     def make_model(self):
-        from mcem_ros.models.robba_estimated import EstimatedRobba
         from mcem_ros.learning.tasks import get_task
+        from mcem_ros.models.robba_estimated import EstimatedRobba
         return EstimatedRobba(get_task("robba").make_model())
 
-    def methods(self) -> List[Method]:
+    def methods(self) -> list[Method]:
         return [Method("mcem", "MCEM (paper)", "em", self.mcem_schedule()), *self.settings_methods(),
                 cma_method()]
 
     def theta0(self, seed: int) -> np.ndarray:
         return start_theta(self.config["start_scale"])
 
-    def evaluate_theta(self, theta: np.ndarray, seed: int, iteration: int) -> Dict[str, float]:
+    def evaluate_theta(self, theta: np.ndarray, seed: int, iteration: int) -> dict[str, float]:
         if iteration % int(self.config["eval_every"]):
             return {}
         value, falls, runs = evaluate_falls(self, theta, np.random.default_rng([int(seed), 33, int(iteration)]))

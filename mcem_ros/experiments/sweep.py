@@ -1,7 +1,8 @@
 """The multi-seed sweep of an experiment: every method x seed, in a process pool when asked."""
 from __future__ import annotations
 
-from typing import TYPE_CHECKING, Any, Dict, List, Optional, Sequence, Tuple
+from collections.abc import Sequence
+from typing import TYPE_CHECKING, Any
 
 from mcem_ros.core.checks import check_int
 from mcem_ros.experiments.results import RunResult
@@ -19,20 +20,20 @@ def run_method(exp: Experiment, key: str, seed: int, iterations: int) -> RunResu
     return exp.run(method, seed, iterations)
 
 
-def _run_job(job: Tuple[str, Dict[str, Any], str, int, int]) -> RunResult:
+def _run_job(job: tuple[str, dict[str, Any], str, int, int]) -> RunResult:
     from mcem_ros.experiments import get_experiment
     name, config, key, seed, iterations = job
     return run_method(get_experiment(name, **config), key, seed, iterations)
 
 
-def sweep(exp: Experiment, seeds: Sequence[int], iterations: int, methods: Optional[Sequence[str]] = None,
-          workers: int = 1, progress: bool = True) -> List[RunResult]:
+def sweep(exp: Experiment, seeds: Sequence[int], iterations: int, methods: Sequence[str] | None = None,
+          workers: int = 1, progress: bool = True) -> list[RunResult]:
     """Every method x seed (in a process pool when workers > 1), ordered by method then seed."""
     check_int("iterations", iterations, 1)
     check_int("workers", workers, 1)
     keys = [m.key for m in exp.methods()] if not methods else [exp.method(k).key for k in methods]
     jobs = [(exp.name, exp.config, k, int(s), int(iterations)) for s in seeds for k in keys]
-    results: List[RunResult] = []
+    results: list[RunResult] = []
     bar = None
     if progress:
         from tqdm import tqdm

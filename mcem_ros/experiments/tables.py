@@ -7,7 +7,8 @@ import dataclasses
 import json
 import math
 import os
-from typing import TYPE_CHECKING, Any, Dict, List, Optional, Sequence, Tuple
+from collections.abc import Sequence
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import numpy.typing as npt
@@ -18,10 +19,10 @@ if TYPE_CHECKING:
     from mcem_ros.experiments.common import Experiment
 
 
-def curves(results: Sequence[RunResult], column: str) -> Dict[str, Tuple[np.ndarray, np.ndarray]]:
+def curves(results: Sequence[RunResult], column: str) -> dict[str, tuple[np.ndarray, np.ndarray]]:
     """method -> (iterations (K',), values (seeds, K')) for the rows where ``column`` is set."""
-    out: Dict[str, Tuple[np.ndarray, np.ndarray]] = {}
-    by: Dict[str, List[RunResult]] = {}
+    out: dict[str, tuple[np.ndarray, np.ndarray]] = {}
+    by: dict[str, list[RunResult]] = {}
     for r in results:
         by.setdefault(r.method, []).append(r)
     for key, runs in by.items():
@@ -37,7 +38,7 @@ def _finite(v: Any) -> bool:
     return isinstance(v, (int, float, np.floating, np.integer)) and math.isfinite(float(v))
 
 
-def stats(v: npt.ArrayLike) -> Dict[str, float]:
+def stats(v: npt.ArrayLike) -> dict[str, float]:
     """mean, std (ddof 1), standard error, min, max, n."""
     a = np.asarray(v, dtype=float)
     n = a.size
@@ -46,13 +47,13 @@ def stats(v: npt.ArrayLike) -> Dict[str, float]:
             "min": float(np.min(a)), "max": float(np.max(a)), "n": int(n)}
 
 
-def final_table(results: Sequence[RunResult], column: str, reference: Optional[str] = None,
-                iteration: Optional[int] = None) -> Dict[str, Dict[str, Any]]:
+def final_table(results: Sequence[RunResult], column: str, reference: str | None = None,
+                iteration: int | None = None) -> dict[str, dict[str, Any]]:
     """Per method: stats of ``column`` at the last evaluated iteration (or ``iteration``), and the
     paired difference to ``reference`` over common seeds."""
     cur = curves(results, column)
-    table: Dict[str, Dict[str, Any]] = {}
-    finals: Dict[str, Dict[int, float]] = {}
+    table: dict[str, dict[str, Any]] = {}
+    finals: dict[str, dict[int, float]] = {}
     for key, (its, vals) in cur.items():
         j = len(its) - 1 if iteration is None else int(np.flatnonzero(its == iteration)[0])
         seeds = [r.seed for r in results if r.method == key]
@@ -69,9 +70,9 @@ def final_table(results: Sequence[RunResult], column: str, reference: Optional[s
     return table
 
 
-def timing_table(results: Sequence[RunResult]) -> Dict[str, Dict[str, float]]:
+def timing_table(results: Sequence[RunResult]) -> dict[str, dict[str, float]]:
     """Per method: summed wall seconds by phase over its runs."""
-    out: Dict[str, Timing] = {}
+    out: dict[str, Timing] = {}
     for r in results:
         out.setdefault(r.method, Timing()).add(r.timing)
     total = Timing()
@@ -83,11 +84,11 @@ def timing_table(results: Sequence[RunResult]) -> Dict[str, Dict[str, float]]:
 
 
 def write_results(out_dir: str, exp: Experiment, results: Sequence[RunResult],
-                  summary: Dict[str, Any]) -> Tuple[str, str]:
+                  summary: dict[str, Any]) -> tuple[str, str]:
     """results.csv (every row of every run) and summary.json in ``out_dir``."""
     os.makedirs(out_dir, exist_ok=True)
     rows = [row for r in results for row in r.rows]
-    cols: List[str] = []
+    cols: list[str] = []
     for row in rows:
         for c in row:
             if c not in cols:

@@ -11,7 +11,8 @@ from __future__ import annotations
 import array
 import struct
 import sys
-from typing import Callable, NamedTuple, Optional, Tuple, TypeVar
+from collections.abc import Callable
+from typing import NamedTuple, TypeVar
 
 import numpy as np
 
@@ -50,7 +51,7 @@ class RewardFields(NamedTuple):
     native: float
 
 
-def _string_at(body: memoryview, pos: int) -> Tuple[int, int]:
+def _string_at(body: memoryview, pos: int) -> tuple[int, int]:
     """(start, end incl. the NUL) of a CDR string at ``pos`` (aligned to 4 first)."""
     pos = (pos + 3) & ~3
     (k,) = _U32.unpack_from(body, pos)
@@ -60,13 +61,13 @@ def _string_at(body: memoryview, pos: int) -> Tuple[int, int]:
     return pos, pos + k
 
 
-def _string(body: memoryview, pos: int) -> Tuple[str, int]:
+def _string(body: memoryview, pos: int) -> tuple[str, int]:
     """(text, position after it) of a CDR string at ``pos``."""
     start, end = _string_at(body, pos)
     return bytes(body[start:end - 1]).decode("utf-8"), end
 
 
-def _doubles(body: memoryview, pos: int) -> Tuple[int, int]:
+def _doubles(body: memoryview, pos: int) -> tuple[int, int]:
     """(start, count) of a CDR float64 sequence at ``pos``; the sequence ends at start + 8 count."""
     pos = (pos + 3) & ~3
     (n,) = _U32.unpack_from(body, pos)
@@ -85,7 +86,7 @@ def _stamp(body: memoryview) -> int:
     return sec * 1_000_000_000 + nsec
 
 
-def _head(body: memoryview) -> Tuple[int, str, str, int]:
+def _head(body: memoryview) -> tuple[int, str, str, int]:
     """(stamp_ns, frame_id, run_id, position after them): every mcem_msgs message starts with a
     std_msgs/Header and the run_id string."""
     frame_id, pos = _string(body, 8)
@@ -100,7 +101,7 @@ def _header(body: memoryview) -> tuple[int, str, int]:
     return _stamp(body), run_id, pos
 
 
-def _decode(data: bytes, read: Callable[[memoryview], _F], host_order: bool = False) -> Optional[_F]:
+def _decode(data: bytes, read: Callable[[memoryview], _F], host_order: bool = False) -> _F | None:
     """``read(body)`` of the CDR payload, or None when the bytes are not plain little-endian CDR
     (``host_order``: or the host is big-endian) or ``read`` cannot read them."""
     if data[:2] not in _LE or (host_order and not _LE_HOST):
@@ -111,12 +112,12 @@ def _decode(data: bytes, read: Callable[[memoryview], _F], host_order: bool = Fa
         return None
 
 
-def peek_run_id(data: bytes) -> Optional[str]:
+def peek_run_id(data: bytes) -> str | None:
     """run_id of any serialized mcem_msgs message, or None when it cannot be read."""
     return _decode(data, lambda body: _header(body)[1])
 
 
-def peek_stamp(data: bytes) -> Optional[int]:
+def peek_stamp(data: bytes) -> int | None:
     """header.stamp [ns] of any serialized mcem_msgs message, or None when it cannot be read."""
     return _decode(data, lambda body: _header(body)[0])
 
@@ -134,7 +135,7 @@ def _read_step(body: memoryview) -> StepFields:
     return StepFields(stamp, run_id, eid, it, t, *arrays)
 
 
-def decode_step(data: bytes) -> Optional[StepFields]:
+def decode_step(data: bytes) -> StepFields | None:
     """Step from CDR bytes, or None when the bytes are not plain little-endian CDR."""
     return _decode(data, _read_step)
 
@@ -145,7 +146,7 @@ def _read_reward(body: memoryview) -> RewardFields:
     return RewardFields(stamp, run_id, r, native)
 
 
-def decode_reward(data: bytes) -> Optional[RewardFields]:
+def decode_reward(data: bytes) -> RewardFields | None:
     """Reward from CDR bytes, or None when the bytes are not plain little-endian CDR."""
     return _decode(data, _read_reward)
 
@@ -170,7 +171,7 @@ class CommandFields(NamedTuple):
     safe: bool
 
 
-def _vector(body: memoryview, pos: int) -> Tuple[array.array, int]:
+def _vector(body: memoryview, pos: int) -> tuple[array.array, int]:
     start, n = _doubles(body, pos)
     return array.array("d", bytes(body[start:start + 8 * n])), start + 8 * n
 
@@ -182,7 +183,7 @@ def _read_state(body: memoryview) -> StateFields:
     return StateFields(stamp, frame_id, run_id, x, bool(body[pos]), reason)
 
 
-def decode_state(data: bytes) -> Optional[StateFields]:
+def decode_state(data: bytes) -> StateFields | None:
     """StateVector from CDR bytes, or None when they are not little-endian CDR on a
     little-endian host."""
     return _decode(data, _read_state, host_order=True)
@@ -194,7 +195,7 @@ def _read_command(body: memoryview) -> CommandFields:
     return CommandFields(stamp, run_id, u, bool(body[pos]))
 
 
-def decode_command(data: bytes) -> Optional[CommandFields]:
+def decode_command(data: bytes) -> CommandFields | None:
     """CommandVector from CDR bytes, or None when they are not little-endian CDR on a
     little-endian host."""
     return _decode(data, _read_command, host_order=True)

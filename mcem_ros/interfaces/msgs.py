@@ -8,19 +8,29 @@ bytes its encoders write (``*_to_bytes``; a publisher sends bytes as they are).
 """
 from __future__ import annotations
 
-import math
-
 import array
-from typing import Any, Callable, Dict, Optional, Sequence, TypeVar
+import math
+from collections.abc import Callable, Sequence
+from typing import Any, TypeVar
 
 import numpy as np
 
-from mcem_ros.interfaces.cdr import (CommandFields, RewardFields, StepFields, decode_command, decode_reward,
-                                     decode_state, decode_step, encode_command, encode_reward, encode_state,
-                                     encode_step)
-from mcem_ros.core.episode import EpisodeSpec
-from mcem_ros.learning.learner import IterationResult
 from mcem_ros.control.supervisor_io import ResetAnswer, StateIn
+from mcem_ros.core.episode import EpisodeSpec
+from mcem_ros.interfaces.cdr import (
+    CommandFields,
+    RewardFields,
+    StepFields,
+    decode_command,
+    decode_reward,
+    decode_state,
+    decode_step,
+    encode_command,
+    encode_reward,
+    encode_state,
+    encode_step,
+)
+from mcem_ros.learning.learner import IterationResult
 
 NS = 1_000_000_000
 _F = TypeVar("_F")
@@ -76,7 +86,7 @@ def step_to_bytes(*, run_id: str, episode_id: int, iteration: int, t: int, x: An
     return encode_step(stamp, frame_id, run_id, episode_id, iteration, t, x, phi, eps, u_raw, u_applied)
 
 
-def _from_bytes(data: bytes, fast: Callable[[bytes], Optional[_F]], msg_type: str,
+def _from_bytes(data: bytes, fast: Callable[[bytes], _F | None], msg_type: str,
                 fields: Callable[[Any], _F]) -> _F:
     """``fast(data)`` (a CDR decoder of :mod:`mcem_ros.interfaces.cdr`), or when it returns None the
     mcem_msgs message ``msg_type`` deserialized by rclpy and read by ``fields``."""
@@ -119,7 +129,7 @@ def state_from_msg(m: Any) -> StateIn:
                    m.header.frame_id)
 
 
-def _state_in(data: bytes) -> Optional[StateIn]:
+def _state_in(data: bytes) -> StateIn | None:
     f = decode_state(data)
     return None if f is None else StateIn(f.stamp_ns, f.x, f.terminal, f.reason, f.run_id, f.frame_id)
 
@@ -138,7 +148,7 @@ def command_from_bytes(data: bytes) -> CommandFields:
     return _from_bytes(data, decode_command, "CommandVector", _command_fields)
 
 
-def reset_answer_from_msg(resp: Any) -> Optional[ResetAnswer]:
+def reset_answer_from_msg(resp: Any) -> ResetAnswer | None:
     """The controller's view of a ResetEpisode response (None when there was none)."""
     if resp is None:
         return None
@@ -181,9 +191,9 @@ STAT_FIELDS = ("iteration", "episodes", "reused", "dropped", "mean_return",
                "mean_discounted_return", "ess", "updated", "reason", "clipped")
 
 
-def result_row(res: Any) -> Dict[str, Any]:
+def result_row(res: Any) -> dict[str, Any]:
     """The one row form of an iteration (from an IterationResult or an IterationStats message)."""
-    row: Dict[str, Any] = {}
+    row: dict[str, Any] = {}
     for k in STAT_FIELDS:
         v = getattr(res, k)
         row[k] = v if isinstance(v, str) else (bool(v) if k in ("updated", "clipped") else
@@ -208,11 +218,11 @@ def stats_to_msg(res: IterationResult, *, run_id: str, stamp: int = 0) -> Any:
 
 def message_from_bytes(data: bytes, msg_type: str) -> Any:
     """The mcem_msgs message ``msg_type`` (e.g. 'EpisodeEvent') of its CDR bytes (rclpy)."""
-    from rclpy.serialization import deserialize_message
     import mcem_msgs.msg
+    from rclpy.serialization import deserialize_message
     return deserialize_message(data, getattr(mcem_msgs.msg, msg_type))
 
 
-def run_id_of(m: Any) -> Optional[str]:
+def run_id_of(m: Any) -> str | None:
     """The run id of a message object (None for types without one)."""
     return getattr(m, "run_id", None)

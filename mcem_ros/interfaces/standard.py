@@ -17,8 +17,9 @@ from __future__ import annotations
 import importlib
 import math
 import re
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
-from typing import Any, Callable, List, Optional, Sequence, Tuple
+from typing import Any
 
 from geometry_msgs.msg import Twist
 from trajectory_msgs.msg import JointTrajectoryPoint
@@ -65,7 +66,7 @@ def type_name(cls: Any) -> str:
     return f"{cls.__module__.split('.')[0]}/msg/{cls.__name__}"
 
 
-def euler(q: Any) -> Tuple[float, float, float]:
+def euler(q: Any) -> tuple[float, float, float]:
     """(roll, pitch, yaw) [rad] of a geometry_msgs Quaternion (ZYX convention)."""
     x, y, z, w = q.x, q.y, q.z, q.w
     roll = math.atan2(2.0 * (w * x + y * z), 1.0 - 2.0 * (x * x + y * y))
@@ -87,7 +88,7 @@ class FieldPath:
     """One number of a message, by field path; :meth:`read` gives it from a message."""
 
     text: str
-    steps: Tuple[Tuple[str, Any], ...]  #: ('attr', name) | ('index', i) | ('joint', name) | ('euler', k)
+    steps: tuple[tuple[str, Any], ...]  #: ('attr', name) | ('index', i) | ('joint', name) | ('euler', k)
 
     def read(self, msg: Any) -> float:
         obj = msg
@@ -225,7 +226,7 @@ def _trajectory_out(where: str, cls: Any, action_dim: int, joints: Sequence[str]
     return CommandOut(cls, make_trajectory)
 
 
-def reset_service_class(where: str, name: Any) -> Tuple[Any, Optional[Callable[[Any], Tuple[bool, str]]]]:
+def reset_service_class(where: str, name: Any) -> tuple[Any, Callable[[Any], tuple[bool, str]] | None]:
     """The service class of a reset (std_srvs/srv/Empty or Trigger, mcem_msgs/srv/ResetEpisode)
     and how its answer reads as (success, message) (None: Empty, which always succeeds)."""
     cls = message_class(where, name, RESET_TYPES, kind="srv")
@@ -234,7 +235,7 @@ def reset_service_class(where: str, name: Any) -> Tuple[Any, Optional[Callable[[
     return cls, lambda resp: (bool(resp.success), str(resp.message))
 
 
-def values(paths: Sequence[FieldPath], msg: Any) -> List[float]:
+def values(paths: Sequence[FieldPath], msg: Any) -> list[float]:
     """The numbers of ``paths`` in ``msg`` (FieldMissing naming the first that it lacks)."""
     return [p.read(msg) for p in paths]
 

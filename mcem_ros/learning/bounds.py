@@ -12,8 +12,9 @@ for the learner, which clips its update to them (no ROS).
 """
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Any, Dict, List, Optional, Sequence, Tuple
+from typing import Any
 
 import numpy as np
 
@@ -43,7 +44,7 @@ class ThetaBounds:
 
     low: np.ndarray
     high: np.ndarray
-    max_step: Optional[np.ndarray] = None
+    max_step: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         n = np.asarray(self.low).size
@@ -68,7 +69,7 @@ class ThetaBounds:
     # -- construction ------------------------------------------------------------------------
     @classmethod
     def resolve(cls, bounds: Sequence[float], max_step: Sequence[float], n: int,
-                theta0: Any = None, sigma0: Any = None, scale: float = DEFAULT_SCALE) -> "ThetaBounds":
+                theta0: Any = None, sigma0: Any = None, scale: float = DEFAULT_SCALE) -> ThetaBounds:
         """The bounds of the settings ``theta_bounds`` (pairs; empty = the default box from
         ``theta0`` and ``sigma0``, which are then required) and ``max_theta_step`` (one value,
         n values or empty) for ``n`` parameters; ValueError naming the setting and what is allowed."""
@@ -101,21 +102,21 @@ class ThetaBounds:
         step = None if not steps else np.broadcast_to(np.asarray(steps, dtype=float), (n,))
         return cls(low, high, step)
 
-    def to_spec(self) -> Dict[str, List[float]]:
+    def to_spec(self) -> dict[str, list[float]]:
         """JSON-able form (checkpoints): {'low', 'high', 'max_step'} ([] = no step limit)."""
         return {"low": self.low.tolist(), "high": self.high.tolist(),
                 "max_step": [] if self.max_step is None else self.max_step.tolist()}
 
     @classmethod
-    def from_spec(cls, spec: Dict[str, Sequence[float]]) -> "ThetaBounds":
+    def from_spec(cls, spec: dict[str, Sequence[float]]) -> ThetaBounds:
         return cls(np.asarray(spec["low"], float), np.asarray(spec["high"], float),
                    np.asarray(spec["max_step"], float) if len(spec.get("max_step", [])) else None)
 
-    def pairs(self) -> List[float]:
+    def pairs(self) -> list[float]:
         """The ``theta_bounds`` parameter value: [lo_0, hi_0, lo_1, hi_1, ...]."""
         return np.column_stack([self.low, self.high]).reshape(-1).tolist()
 
-    def steps(self) -> List[float]:
+    def steps(self) -> list[float]:
         """The ``max_theta_step`` parameter value ([] = no limit)."""
         return [] if self.max_step is None else self.max_step.tolist()
 
@@ -126,8 +127,8 @@ class ThetaBounds:
         return f"theta_bounds {box}; max_theta_step {step}"
 
     # -- the test of "inside" and the clip ------------------------------------------------------
-    def violation(self, theta: np.ndarray, sigma: np.ndarray, last: Optional[np.ndarray] = None,
-                  names: Tuple[str, str] = ("theta", "sigma")) -> Optional[Tuple[str, str]]:
+    def violation(self, theta: np.ndarray, sigma: np.ndarray, last: np.ndarray | None = None,
+                  names: tuple[str, str] = ("theta", "sigma")) -> tuple[str, str] | None:
         """(kind, text) of the first rule ``theta`` / ``sigma`` breaks (kind: theta_bounds,
         max_theta_step or sigma), or None. ``last``: the last accepted theta (None: none yet);
         ``names``: what the text calls theta and sigma."""
@@ -162,7 +163,7 @@ class ThetaBounds:
         return (self.high - self.low) / 2.0
 
     def clip(self, theta: np.ndarray, sigma: np.ndarray,
-             last: Optional[np.ndarray] = None) -> Tuple[np.ndarray, np.ndarray, bool]:
+             last: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray, bool]:
         """(theta, sigma, clipped): theta within the bounds and within max_theta_step of
         ``last`` (which must be inside the bounds), sigma within half the width; ``clipped``
         says whether anything changed."""
@@ -174,7 +175,7 @@ class ThetaBounds:
         return th, sig, bool(np.any(th != theta) or np.any(sig != sigma))
 
 
-def bounds_from_spec(spec: Any) -> Optional[ThetaBounds]:
+def bounds_from_spec(spec: Any) -> ThetaBounds | None:
     """A ThetaBounds, its spec dict, or None (no bounds) as a ThetaBounds or None."""
     if spec is None or isinstance(spec, ThetaBounds):
         return spec

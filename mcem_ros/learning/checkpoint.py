@@ -8,7 +8,8 @@ from __future__ import annotations
 import json
 import os
 import tempfile
-from typing import Any, Dict, List, Sequence, Tuple, Union
+from collections.abc import Sequence
+from typing import Any
 
 import numpy as np
 
@@ -20,7 +21,7 @@ CMA_KIND, CMA_VERSION = "cma-es", 1  #: the CMA-ES learner's state names its kin
 _EP_ROWS = ("x", "phi", "eps", "u_raw", "u_applied", "r")
 
 
-def write_npz(path: Union[str, os.PathLike], st: Dict[str, Any]) -> None:
+def write_npz(path: str | os.PathLike, st: dict[str, Any]) -> None:
     """{'meta', 'arrays'} as an .npz file (plain arrays only), atomically: temporary file,
     fsync, rename; a crash leaves the previous checkpoint."""
     path = os.fspath(path)
@@ -43,7 +44,7 @@ def write_npz(path: Union[str, os.PathLike], st: Dict[str, Any]) -> None:
         raise
 
 
-def read_npz(path: Union[str, os.PathLike]) -> Dict[str, Any]:
+def read_npz(path: str | os.PathLike) -> dict[str, Any]:
     """{'meta', 'arrays'} of a file :func:`write_npz` wrote."""
     with np.load(os.fspath(path), allow_pickle=False) as z:
         meta = json.loads(str(z["meta_json"]))
@@ -51,18 +52,18 @@ def read_npz(path: Union[str, os.PathLike]) -> Dict[str, Any]:
     return {"meta": meta, "arrays": arrays}
 
 
-def read_meta(path: Union[str, os.PathLike]) -> Dict[str, Any]:
+def read_meta(path: str | os.PathLike) -> dict[str, Any]:
     """The 'meta' dict of a file :func:`write_npz` wrote (without loading its arrays)."""
     with np.load(os.fspath(path), allow_pickle=False) as z:
         return json.loads(str(z["meta_json"]))
 
 
-def checkpoint_kind(path: Union[str, os.PathLike]) -> str:
+def checkpoint_kind(path: str | os.PathLike) -> str:
     """'cma-es' for a CMA-ES learner's checkpoint, 'mcem' for an MCEM / PoWER one."""
     return CMA_KIND if read_meta(path).get("kind") == CMA_KIND else "mcem"
 
 
-def check_kind(meta: Dict[str, Any], kind: str, version: int) -> None:
+def check_kind(meta: dict[str, Any], kind: str, version: int) -> None:
     """ValueError unless ``meta`` is of a checkpoint of this kind and version."""
     if meta.get("kind") != kind or meta.get("version") != version:
         label = "CMA-ES" if kind == CMA_KIND else kind
@@ -71,11 +72,11 @@ def check_kind(meta: Dict[str, Any], kind: str, version: int) -> None:
 
 
 def pack(episodes: Sequence[Episode], prefix: str,
-         policy: LinearGaussianPolicy) -> Tuple[Dict[str, np.ndarray], Dict[str, Any]]:
+         policy: LinearGaussianPolicy) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
     n, A = policy.n_theta, policy.action_dim
     obs = episodes[0].x.shape[1] if episodes else policy.obs_dim
     dims = {"x": obs, "phi": n, "eps": n, "u_raw": A, "u_applied": A}
-    a: Dict[str, np.ndarray] = {}
+    a: dict[str, np.ndarray] = {}
     for name in _EP_ROWS:
         parts = [getattr(e, name) for e in episodes]
         empty = np.zeros(0) if name == "r" else np.zeros((0, dims[name]))
@@ -93,8 +94,8 @@ def pack(episodes: Sequence[Episode], prefix: str,
     return a, meta
 
 
-def unpack(arrays: Dict[str, np.ndarray], meta: Dict[str, Any], prefix: str) -> List[Episode]:
-    out: List[Episode] = []
+def unpack(arrays: dict[str, np.ndarray], meta: dict[str, Any], prefix: str) -> list[Episode]:
+    out: list[Episode] = []
     start = 0
     for j, m in enumerate(meta[f"{prefix}_episodes"]):
         sl = slice(start, start + m["length"])

@@ -3,7 +3,8 @@ constructor arguments of :class:`mcem_ros.learning.cmaes.CmaLearner`, with the d
 from __future__ import annotations
 
 import math
-from typing import Any, Dict, Mapping
+from collections.abc import Mapping
+from typing import Any
 
 import numpy as np
 
@@ -41,7 +42,7 @@ def mean_horizon(delta: float) -> int:
     return int(round(delta / (1.0 - delta)))
 
 
-def _popsize(s: Dict[str, Any], m: int) -> Any:
+def _popsize(s: dict[str, Any], m: int) -> Any:
     """popsize from 'popsize' and / or 'episodes_per_iteration' = popsize x m (None: default)."""
     popsize = s["popsize"]
     if popsize is not None:
@@ -59,7 +60,7 @@ def _popsize(s: Dict[str, Any], m: int) -> Any:
     return popsize
 
 
-def _horizon(s: Dict[str, Any]) -> int:
+def _horizon(s: dict[str, Any]) -> int:
     """'horizon', else round(delta / (1 - delta)) with 'delta' (0.99)."""
     if s["horizon"] is not None:
         return check_int("setting 'horizon'", s["horizon"], 0)
@@ -70,7 +71,7 @@ def _horizon(s: Dict[str, Any]) -> int:
         raise ValueError(f"setting 'delta' must be in (0, 1), got {delta!r}") from None
 
 
-def cma_arguments(settings: Mapping[str, Any], policy: LinearGaussianPolicy, task) -> Dict[str, Any]:
+def cma_arguments(settings: Mapping[str, Any], policy: LinearGaussianPolicy, task) -> dict[str, Any]:
     """CmaLearner keyword arguments (theta0, sigma0, popsize, ...) from settings (see
     :data:`SETTINGS`; None or missing = default).
 

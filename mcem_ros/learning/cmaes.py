@@ -30,25 +30,26 @@ ranking): :attr:`CmaLearner.reweightable` is False and :meth:`CmaLearner.seed_bu
 from __future__ import annotations
 
 import os
-from typing import Any, Dict, List, Mapping, Optional, Protocol, Sequence, Tuple, Union
+from collections.abc import Mapping, Sequence
+from typing import Any, Protocol
 
 import numpy as np
 import numpy.typing as npt
 from numpy.typing import ArrayLike
 
 from mcem_ros.core.checks import check_int
+from mcem_ros.core.episode import Episode, EpisodeSpec, IterationResult, Told, check_episode, discounted_return
 from mcem_ros.learning import checkpoint
 from mcem_ros.learning.bounds import ThetaBounds, bounds_from_spec
 from mcem_ros.learning.checkpoint import CMA_KIND, CMA_VERSION
 from mcem_ros.learning.cma_settings import cma_arguments, default_popsize, mean_horizon  # noqa: F401 (re-export)
-from mcem_ros.core.episode import Episode, EpisodeSpec, IterationResult, Told, check_episode, discounted_return
 from mcem_ros.learning.learner import Learner
 from mcem_ros.learning.ledger import EpisodeLedger
 from mcem_ros.learning.policy import LinearGaussianPolicy
 from mcem_ros.learning.settings import LearnerSettings
 
 #: pycma options of every generation (besides popsize and randn): never stop on its own criteria
-CMA_OPTIONS: Dict[str, Any] = {"verbose": -9, "tolfun": 0, "tolx": 0, "tolfunhist": 0,
+CMA_OPTIONS: dict[str, Any] = {"verbose": -9, "tolfun": 0, "tolx": 0, "tolfunhist": 0,
                                "tolstagnation": 10 ** 9, "seed": float("nan")}
 
 
@@ -68,9 +69,9 @@ class _AskTell(Protocol):
     mean: Any  #: current mean of the search distribution
     stds: Any  #: per-parameter standard deviations
 
-    def ask(self) -> List[Any]: ...
+    def ask(self) -> list[Any]: ...
 
-    def tell(self, solutions: List[Any], function_values: Sequence[float]) -> None: ...
+    def tell(self, solutions: list[Any], function_values: Sequence[float]) -> None: ...
 
 
 class CmaLearner(EpisodeLedger):
@@ -79,9 +80,9 @@ class CmaLearner(EpisodeLedger):
     reweightable = False  #: episodes of other policies cannot be reused (no bags, no reuse)
 
     def __init__(self, policy: LinearGaussianPolicy, theta0: np.ndarray,
-                 sigma0: ArrayLike, popsize: Optional[int] = None,
+                 sigma0: ArrayLike, popsize: int | None = None,
                  episodes_per_candidate: int = 1, horizon: int = 99, run_seed: int = 0,
-                 gamma: float = 0.95, bounds: Union[None, ThetaBounds, Dict[str, Any]] = None) -> None:
+                 gamma: float = 0.95, bounds: None | ThetaBounds | dict[str, Any] = None) -> None:
         import cma
 
         self.policy = policy
@@ -123,14 +124,14 @@ class CmaLearner(EpisodeLedger):
         self._start_es()
         self.iteration = 0
         self._next_id = 0
-        self._history: List[Optional[List[float]]] = []  # per finished generation: told -fitness
+        self._history: list[list[float] | None] = []  # per finished generation: told -fitness
         self._reset_generation()
-        self._outstanding: Dict[int, Tuple[int, int]] = {}  # id -> (iteration, slot)
+        self._outstanding: dict[int, tuple[int, int]] = {}  # id -> (iteration, slot)
         self._dropped = self._aborted = 0
 
     @classmethod
     def from_settings(cls, policy: LinearGaussianPolicy, settings: LearnerSettings,
-                      theta0: Optional[npt.ArrayLike] = None) -> "CmaLearner":
+                      theta0: npt.ArrayLike | None = None) -> CmaLearner:
         """The CMA-ES learner of ``settings`` (algorithm cma) for ``policy``, from settings.theta0
         (else ``theta0``), its sigma0 and its box of theta."""
         v = settings.values
@@ -142,7 +143,7 @@ class CmaLearner(EpisodeLedger):
             "run_seed": v["run_seed"], "gamma": v["gamma"]}, policy, None), bounds=settings.bounds(th.size, th))
 
     # -- pycma -----------------------------------------------------------------------------
-    def cma_options(self) -> Dict[str, Any]:
+    def cma_options(self) -> dict[str, Any]:
         """The options the CMAEvolutionStrategy is built with."""
         opts = dict(CMA_OPTIONS)
         opts.update(popsize=self.popsize, randn=SeededRandn(self.run_seed + 1))
@@ -168,8 +169,8 @@ class CmaLearner(EpisodeLedger):
 
     def _reset_generation(self) -> None:
         self._free = list(range(self.episodes_per_iteration))  # slots not handed out, ascending
-        self._reissue: List[int] = []
-        self._current: Dict[int, Tuple[int, Episode]] = {}  # id -> (slot, episode)
+        self._reissue: list[int] = []
+        self._current: dict[int, tuple[int, Episode]] = {}  # id -> (slot, episode)
 
     @property
     def candidates(self) -> np.ndarray:
@@ -181,7 +182,7 @@ class CmaLearner(EpisodeLedger):
         return EpisodeSpec(eid, it, self._cands[slot // self.episodes_per_candidate].copy(),
                            np.zeros(self.policy.n_theta), self.horizon, self.run_seed)
 
-    def ask(self) -> Optional[EpisodeSpec]:
+    def ask(self) -> EpisodeSpec | None:
         """Next spec of the current generation (lowest open slot), or None when all are out."""
         if self._reissue:
             eid = self._reissue.pop(0)
@@ -247,7 +248,7 @@ class CmaLearner(EpisodeLedger):
     # -- update ------------------------------------------------------------------------------
     def fitness(self) -> np.ndarray:
         """(popsize,) mean discounted return of each candidate's told episodes (nan if none)."""
-        per: List[List[float]] = [[] for _ in range(self.popsize)]
+        per: list[list[float]] = [[] for _ in range(self.popsize)]
         for eid in sorted(self._current):
             slot, e = self._current[eid]
             per[slot // self.episodes_per_candidate].append(discounted_return(e.r, self.gamma))
@@ -266,7 +267,7 @@ class CmaLearner(EpisodeLedger):
         k, theta_old = self.iteration, self.theta.copy()
         fresh = [self._current[i][1] for i in sorted(self._current)]
         fit = self.fitness()
-        told: Optional[List[float]]
+        told: list[float] | None
         if np.all(np.isfinite(fit)):
             told = [float(-f) for f in fit]  # pycma minimizes
             self._es.tell(self._asked, told)
@@ -288,14 +289,14 @@ class CmaLearner(EpisodeLedger):
         return result
 
     # -- checkpoints ---------------------------------------------------------------------------
-    def config(self) -> Dict[str, Any]:
+    def config(self) -> dict[str, Any]:
         """Constructor arguments (JSON-able) except theta0/sigma0 (stored as arrays)."""
         return {"policy": self.policy.to_spec(), "popsize": self.popsize,
                 "episodes_per_candidate": self.episodes_per_candidate, "horizon": self.horizon,
                 "run_seed": self.run_seed, "gamma": self.gamma,
                 "bounds": None if self.bounds is None else self.bounds.to_spec()}
 
-    def state_dict(self) -> Dict[str, Any]:
+    def state_dict(self) -> dict[str, Any]:
         """{'meta': JSON-able dict, 'arrays': dict of numpy arrays}: everything to resume.
 
         pycma's own state is not stored: the fitness told to every finished generation is, and
@@ -325,14 +326,14 @@ class CmaLearner(EpisodeLedger):
         self._start_es()
         self._history = []
         for g in range(len(told)):
-            h: Optional[List[float]] = [float(v) for v in fit[g]] if told[g] else None
+            h: list[float] | None = [float(v) for v in fit[g]] if told[g] else None
             if h is not None:
                 self._es.tell(self._asked, h)
             self._history.append(h)
             self._asked = self._es.ask()
         self._set_generation_arrays()
 
-    def load_state_dict(self, state: Dict[str, Any]) -> None:
+    def load_state_dict(self, state: dict[str, Any]) -> None:
         """Restore :meth:`state_dict`: pycma's state by replaying the told fitness, then the
         replayed mean and candidates compared bit for bit with the stored ones (a checkpoint of
         another pycma or numpy build gives a clear error, not a silently different run; loading
@@ -364,8 +365,8 @@ class CmaLearner(EpisodeLedger):
         self._reissue = sorted(i for i, (it, _) in self._outstanding.items() if it == self.iteration)
 
     @classmethod
-    def from_state_dict(cls, state: Dict[str, Any],
-                        policy: Optional[LinearGaussianPolicy] = None) -> "CmaLearner":
+    def from_state_dict(cls, state: dict[str, Any],
+                        policy: LinearGaussianPolicy | None = None) -> CmaLearner:
         """A CmaLearner built from a state dict's config and restored from it."""
         meta, arrays = state["meta"], state["arrays"]
         checkpoint.check_kind(meta, CMA_KIND, CMA_VERSION)
@@ -376,20 +377,20 @@ class CmaLearner(EpisodeLedger):
         learner.load_state_dict(state)
         return learner
 
-    def save_checkpoint(self, path: Union[str, os.PathLike]) -> None:
+    def save_checkpoint(self, path: str | os.PathLike) -> None:
         """Write an .npz checkpoint atomically (temporary file + rename); plain arrays only."""
         checkpoint.write_npz(path, self.state_dict())
 
     @classmethod
-    def load_checkpoint(cls, path: Union[str, os.PathLike],
-                        policy: Optional[LinearGaussianPolicy] = None) -> "CmaLearner":
+    def load_checkpoint(cls, path: str | os.PathLike,
+                        policy: LinearGaussianPolicy | None = None) -> CmaLearner:
         """CmaLearner restored from :meth:`save_checkpoint`; the policy is rebuilt from the file
         if omitted."""
         return cls.from_state_dict(checkpoint.read_npz(path), policy)
 
 
-def load_learner_checkpoint(path: Union[str, os.PathLike],
-                            policy: Optional[LinearGaussianPolicy] = None) -> Union[Learner, CmaLearner]:
+def load_learner_checkpoint(path: str | os.PathLike,
+                            policy: LinearGaussianPolicy | None = None) -> Learner | CmaLearner:
     """The Learner or CmaLearner a checkpoint file was written by, restored."""
     if checkpoint.checkpoint_kind(path) == CMA_KIND:
         return CmaLearner.load_checkpoint(path, policy=policy)

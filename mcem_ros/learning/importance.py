@@ -9,8 +9,8 @@ how much the reused data is worth.
 """
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Optional, Sequence
 
 import numpy as np
 
@@ -48,7 +48,7 @@ def step_log_ratios(batch: EpisodeBatch, policy: LinearGaussianPolicy, theta_old
     return lr
 
 
-def self_normalize(log_w: np.ndarray, mask: Optional[np.ndarray] = None) -> np.ndarray:
+def self_normalize(log_w: np.ndarray, mask: np.ndarray | None = None) -> np.ndarray:
     """exp(log_w) scaled to mean 1 over episodes (per column for (N, L) prefix weights).
 
     For prefix weights an episode that has ended keeps its last ratio in the normalizer of
@@ -87,8 +87,8 @@ def effective_sample_size(w: np.ndarray) -> float:
 class ImportanceWeights:
     """Weights ready for :func:`mcem_ros.learning.mstep.mstep`."""
 
-    episode: Optional[np.ndarray]  #: (N,) trajectory weights, or None in per-decision mode
-    reward: Optional[np.ndarray]  #: (N, L) prefix weights in per-decision mode, else None
+    episode: np.ndarray | None  #: (N,) trajectory weights, or None in per-decision mode
+    reward: np.ndarray | None  #: (N, L) prefix weights in per-decision mode, else None
     log_w: np.ndarray  #: (N,) trajectory log ratios
     ess: float  #: effective sample size of the trajectory weights
 

@@ -5,27 +5,34 @@ from __future__ import annotations
 
 import dataclasses
 import os
-from typing import Any, Dict, List, Optional, Sequence, Tuple, Union
+from collections.abc import Sequence
+from typing import Any
 
 import numpy as np
 import numpy.typing as npt
 
-from mcem_ros.learning import checkpoint
 from mcem_ros.core.checks import check_theta
-from mcem_ros.learning.checkpoint import CHECKPOINT_VERSION  # noqa: F401 (re-export)
-from mcem_ros.core.episode import (Episode, EpisodeBatch, EpisodeSpec, IterationResult, Told,  # noqa: F401 (re-export)
-                      check_episode)
+from mcem_ros.core.episode import Episode, EpisodeBatch, EpisodeSpec, IterationResult, Told, check_episode  # noqa: F401 (re-export)
+from mcem_ros.core.seeding import episode_streams
+from mcem_ros.learning import checkpoint
 from mcem_ros.learning.bounds import ThetaBounds, bounds_from_spec
+from mcem_ros.learning.checkpoint import CHECKPOINT_VERSION  # noqa: F401 (re-export)
 from mcem_ros.learning.importance import episode_importance
 from mcem_ros.learning.ledger import EpisodeLedger
-from mcem_ros.learning.mstep import (MStepResult, episode_coverage, episode_returns,
-                                      episode_scores, exploration_update, mstep, weighted_q)
+from mcem_ros.learning.mstep import (
+    MStepResult,
+    episode_coverage,
+    episode_returns,
+    episode_scores,
+    exploration_update,
+    mstep,
+    weighted_q,
+)
 from mcem_ros.learning.policy import LinearGaussianPolicy
 from mcem_ros.learning.rewards import make_transform
-from mcem_ros.learning.settings import SETTING_NAMES, LearnerSettings, checkpoint_settings, schedule_settings
 from mcem_ros.learning.schedules import Schedule, schedule_from_spec
-from mcem_ros.core.seeding import episode_streams
 from mcem_ros.learning.selection import BestNSelector, ReuseSelector
+from mcem_ros.learning.settings import SETTING_NAMES, LearnerSettings, checkpoint_settings, schedule_settings
 from mcem_ros.learning.shaping import utilities
 from mcem_ros.learning.sigma import SigmaAdaptation
 from mcem_ros.learning.trust import bounded_step
@@ -54,9 +61,9 @@ class Learner(EpisodeLedger):
     """
 
     def __init__(self, policy: LinearGaussianPolicy, schedule: Schedule, theta0: np.ndarray,
-                 sigma0: Union[float, np.ndarray], settings: LearnerSettings, *,
-                 bounds: Union[None, ThetaBounds, Dict[str, Any]] = None,
-                 buffer_capacity: Optional[int] = None, rcond: float = 1e-10) -> None:
+                 sigma0: float | np.ndarray, settings: LearnerSettings, *,
+                 bounds: None | ThetaBounds | dict[str, Any] = None,
+                 buffer_capacity: int | None = None, rcond: float = 1e-10) -> None:
         n = policy.n_theta
         theta0 = np.asarray(theta0, dtype=float)
         if theta0.shape != (n,) or not np.all(np.isfinite(theta0)):
@@ -91,10 +98,10 @@ class Learner(EpisodeLedger):
         self.value_estimate = float("nan")  #: the last update's estimate of theta_old's value
         self._next_id = self._first_id = 0  #: _first_id: the first episode of the current iteration
         self._quota, self._issued = self.episodes_per_iteration, 0
-        self._outstanding: Dict[int, Tuple[int, int]] = {}  # id -> (iteration, horizon)
-        self._reissue: List[int] = []
-        self._current: Dict[int, Episode] = {}
-        self._buffer: List[Episode] = []
+        self._outstanding: dict[int, tuple[int, int]] = {}  # id -> (iteration, horizon)
+        self._reissue: list[int] = []
+        self._current: dict[int, Episode] = {}
+        self._buffer: list[Episode] = []
         self._dropped = self._aborted = 0
 
     def __getattr__(self, name: str) -> Any:
@@ -105,7 +112,7 @@ class Learner(EpisodeLedger):
 
     @classmethod
     def from_settings(cls, policy: LinearGaussianPolicy, settings: LearnerSettings,
-                      theta0: Optional[npt.ArrayLike] = None) -> "Learner":
+                      theta0: npt.ArrayLike | None = None) -> Learner:
         """The learner of ``settings`` (MCEM or PoWER by its algorithm) for ``policy``, from
         settings.theta0 (else ``theta0``), its sigma0 and its box of theta."""
         th = settings.start_theta(policy.n_theta, theta0)
@@ -114,9 +121,9 @@ class Learner(EpisodeLedger):
 
     @classmethod
     def paper(cls, policy: LinearGaussianPolicy, schedule: Schedule, theta0: np.ndarray,
-              sigma0: Union[float, np.ndarray], episodes_per_iteration: int = 20, *,
-              bounds: Union[None, ThetaBounds, Dict[str, Any]] = None,
-              buffer_capacity: Optional[int] = None, rcond: float = 1e-10, **settings: Any) -> "Learner":
+              sigma0: float | np.ndarray, episodes_per_iteration: int = 20, *,
+              bounds: None | ThetaBounds | dict[str, Any] = None,
+              buffer_capacity: int | None = None, rcond: float = 1e-10, **settings: Any) -> Learner:
         """The paper's learner on ``schedule`` (:meth:`LearnerSettings.paper`: eps fresh each
         step, fixed sigma, no reuse; the schedule's algorithm, gamma and delta) with
         ``settings`` changed (``sigma0`` is the start; the setting ``sigma`` is not taken here)."""
@@ -128,7 +135,7 @@ class Learner(EpisodeLedger):
                    buffer_capacity=buffer_capacity, rcond=rcond)
 
     # -- ask / tell ----------------------------------------------------------------------------
-    def ask(self) -> Optional[EpisodeSpec]:
+    def ask(self) -> EpisodeSpec | None:
         """Next spec of the current iteration, or None when all of them are out."""
         if self._reissue:
             eid = self._reissue.pop(0)
@@ -259,7 +266,7 @@ class Learner(EpisodeLedger):
         return result
 
     def within_bounds(self, theta: np.ndarray, sigma: np.ndarray,
-                      last: np.ndarray) -> Tuple[np.ndarray, np.ndarray, bool]:
+                      last: np.ndarray) -> tuple[np.ndarray, np.ndarray, bool]:
         """(theta, sigma, clipped): an update never leaves theta_bounds, nor moves more than
         max_theta_step from ``last`` when ``last`` lies in them (the learner's theta always does;
         `mcem offline` may start from one that does not)."""
@@ -269,9 +276,9 @@ class Learner(EpisodeLedger):
         inside = bool(np.all((last >= b.low) & (last <= b.high)))
         return b.clip(theta, sigma, last=last if inside else None)
 
-    def em_step(self, batch: EpisodeBatch, chosen: List[Episode], fresh: Sequence[Episode],
-                theta_old: np.ndarray, sigma_old: np.ndarray, ew: Optional[np.ndarray],
-                rw: Optional[np.ndarray], adapt_sigma: bool = True) -> Tuple[MStepResult, np.ndarray]:
+    def em_step(self, batch: EpisodeBatch, chosen: list[Episode], fresh: Sequence[Episode],
+                theta_old: np.ndarray, sigma_old: np.ndarray, ew: np.ndarray | None,
+                rw: np.ndarray | None, adapt_sigma: bool = True) -> tuple[MStepResult, np.ndarray]:
         """The E-step's shaping, the M-step (eq 23), sigma (``adapt_sigma``) and the bounded step
         (on ``fresh``) from importance weights ``ew`` / ``rw`` of ``chosen``: (result with the new
         theta, new sigma). The one update of the learner and of `mcem offline`."""
@@ -288,7 +295,7 @@ class Learner(EpisodeLedger):
             sigma_new, self.step_fraction = step.sigma, step.fraction
         return res, sigma_new
 
-    def shaped_weights(self, batch: EpisodeBatch, ew: Optional[np.ndarray]) -> Optional[np.ndarray]:
+    def shaped_weights(self, batch: EpisodeBatch, ew: np.ndarray | None) -> np.ndarray | None:
         """Episode weights for eq 23 that make episode i carry the utility u_i of
         :func:`mcem_ros.learning.shaping.utilities` (its importance weight ``ew`` included);
         'return' leaves ``ew`` as it is (the paper's E-step)."""
@@ -299,7 +306,7 @@ class Learner(EpisodeLedger):
                       ew, self.weighting, self.elite_fraction, self.weight_ess)
         return np.divide(u, s, out=np.zeros_like(u), where=s > 0.0)
 
-    def track_value(self, episodes: Sequence[Episode], ew: Optional[np.ndarray], theta_old: np.ndarray,
+    def track_value(self, episodes: Sequence[Episode], ew: np.ndarray | None, theta_old: np.ndarray,
                      k: int) -> None:
         """The estimate of theta_old's value, sum_i w_i R_i / sum_i w_i c_i with R_i = sum_t b(t)
         r_it and c_i the b-weight episode i's horizon covers (a ratio estimate: episodes with long
@@ -316,9 +323,9 @@ class Learner(EpisodeLedger):
         if self.value_estimate > self.value_best:
             self.theta_best, self.value_best, self.iteration_best = theta_old.copy(), self.value_estimate, k
 
-    def _next_sigma(self, batch: EpisodeBatch, chosen: List[Episode], theta_old: np.ndarray,
-                    theta_new: np.ndarray, sigma_old: np.ndarray, ew: Optional[np.ndarray],
-                    rw: Optional[np.ndarray]) -> np.ndarray:
+    def _next_sigma(self, batch: EpisodeBatch, chosen: list[Episode], theta_old: np.ndarray,
+                    theta_new: np.ndarray, sigma_old: np.ndarray, ew: np.ndarray | None,
+                    rw: np.ndarray | None) -> np.ndarray:
         """sigma for the next iteration by the configured scheme (:mod:`mcem_ros.learning.sigma`)."""
         rule = self.sigma_rule
         if rule.scheme == "csa":
@@ -342,7 +349,7 @@ class Learner(EpisodeLedger):
         return sig if rule.scheme == "em" else rule.clip(sig)
 
     # -- state and checkpoints ---------------------------------------------------------------
-    def _config(self) -> Dict[str, Any]:
+    def _config(self) -> dict[str, Any]:
         """What rebuilds this learner (JSON-able) except theta0/sigma0: the policy, schedule,
         settings, box and the constructor's numerical options."""
         return {"policy": self.policy.to_spec(), "schedule": self.schedule.to_spec(),
@@ -350,7 +357,7 @@ class Learner(EpisodeLedger):
                 "bounds": None if self.bounds is None else self.bounds.to_spec(),
                 "buffer_capacity": self.buffer_capacity, "rcond": self.rcond}
 
-    def state_dict(self) -> Dict[str, Any]:
+    def state_dict(self) -> dict[str, Any]:
         """{'meta': JSON-able dict, 'arrays': dict of numpy arrays}: everything to resume."""
         meta = {
             "version": checkpoint.CHECKPOINT_VERSION, "config": self._config(), "iteration": self.iteration,
@@ -371,7 +378,7 @@ class Learner(EpisodeLedger):
             meta.update(m)
         return {"meta": meta, "arrays": arrays}
 
-    def load_state_dict(self, state: Dict[str, Any]) -> None:
+    def load_state_dict(self, state: dict[str, Any]) -> None:
         """Restore :meth:`state_dict`; handed-out specs of the current iteration are asked again."""
         meta, arrays = state["meta"], state["arrays"]
         if meta.get("version") not in (1, checkpoint.CHECKPOINT_VERSION):
@@ -399,8 +406,8 @@ class Learner(EpisodeLedger):
         self._reissue = sorted(i for i, (it, _) in self._outstanding.items() if it == self.iteration)
 
     @classmethod
-    def from_state_dict(cls, state: Dict[str, Any], policy: Optional[LinearGaussianPolicy] = None,
-                        schedule: Optional[Schedule] = None) -> "Learner":
+    def from_state_dict(cls, state: dict[str, Any], policy: LinearGaussianPolicy | None = None,
+                        schedule: Schedule | None = None) -> Learner:
         """A learner built from a state dict's config and restored from it; policy and schedule
         rebuilt from it if omitted."""
         cfg = dict(state["meta"]["config"])
@@ -414,12 +421,12 @@ class Learner(EpisodeLedger):
         learner.load_state_dict(state)
         return learner
 
-    def save_checkpoint(self, path: Union[str, os.PathLike]) -> None:
+    def save_checkpoint(self, path: str | os.PathLike) -> None:
         """Write an .npz checkpoint atomically (temporary file + rename)."""
         checkpoint.write_npz(path, self.state_dict())
 
     @classmethod
-    def load_checkpoint(cls, path: Union[str, os.PathLike], policy: Optional[LinearGaussianPolicy] = None,
-                        schedule: Optional[Schedule] = None) -> "Learner":
+    def load_checkpoint(cls, path: str | os.PathLike, policy: LinearGaussianPolicy | None = None,
+                        schedule: Schedule | None = None) -> Learner:
         """Learner restored from :meth:`save_checkpoint`; policy/schedule rebuilt from the file if omitted."""
         return cls.from_state_dict(checkpoint.read_npz(path), policy, schedule)

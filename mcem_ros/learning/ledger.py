@@ -3,7 +3,8 @@ CMA-ES): which are outstanding, which are asked again under their id, which were
 and the figures of an update's fresh episodes."""
 from __future__ import annotations
 
-from typing import Any, Dict, List, Optional, Sequence, Tuple
+from collections.abc import Sequence
+from typing import Any
 
 import numpy as np
 
@@ -17,9 +18,9 @@ class EpisodeLedger:
     ``iteration`` and ``episodes_per_iteration``; :meth:`_replace` says what a given-up episode
     of the current iteration is replaced by."""
 
-    _outstanding: Dict[int, Tuple[int, int]]
-    _reissue: List[int]
-    _current: Dict[int, Any]
+    _outstanding: dict[int, tuple[int, int]]
+    _reissue: list[int]
+    _current: dict[int, Any]
     _next_id: int
     _dropped: int
     _aborted: int
@@ -27,14 +28,14 @@ class EpisodeLedger:
     episodes_per_iteration: int
     gamma: float
     run_id: str
-    results: List[IterationResult]  #: every update's result, kept in the checkpoint
+    results: list[IterationResult]  #: every update's result, kept in the checkpoint
 
     def _replace(self, second: int) -> None:
         """A handed-out episode of the current iteration was given up (``second``: its slot or
         horizon): make room for its replacement."""
         raise NotImplementedError
 
-    def _triage(self, episode: Episode) -> Optional[Told]:
+    def _triage(self, episode: Episode) -> Told | None:
         """The first steps of every tell(): ValueError for a non-episode, an id never handed out
         or a wrong iteration; DUPLICATE or ABORTED when that settles it; None: go on."""
         if not isinstance(episode, Episode):
@@ -107,12 +108,12 @@ class EpisodeLedger:
         self.results.append(result)
         return result
 
-    def _ledger_state(self) -> Dict[str, Any]:
+    def _ledger_state(self) -> dict[str, Any]:
         """What every checkpoint holds besides the learner's own state: the run id and every
         update's result (a run folder's rows are rebuilt from them after a kill)."""
         return {"run_id": self.run_id, "results": [r.to_dict() for r in self.results]}
 
-    def _load_ledger(self, meta: Dict[str, Any]) -> None:
+    def _load_ledger(self, meta: dict[str, Any]) -> None:
         """Restore :meth:`_ledger_state` (a checkpoint of an older version keeps no results)."""
         self.run_id = check_run_id(meta.get("run_id", ""), "checkpoint run_id")
         self.results = [IterationResult.from_dict(d) for d in meta.get("results", [])]

@@ -6,7 +6,6 @@ makes b(t) = 1/(1+H) and every episode length H+1.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import List, Optional, Tuple
 
 import numpy as np
 
@@ -23,20 +22,20 @@ class MStepResult:
     updated: bool
     reason: str = ""
     q_sum: float = 0.0  #: sum_i w_i L_i^-1 sum_t Q_it, w_i the episode weight (total weight)
-    block_cond: Tuple[float, ...] = field(default_factory=tuple)  #: condition number per block
+    block_cond: tuple[float, ...] = field(default_factory=tuple)  #: condition number per block
 
 
 @dataclass
 class BlockStats:
     """Per block j: A_j = sum_i c_i/L_i sum_t Q_it W_it, g_j = sum_i c_i/L_i sum_t Q_it W_it eps~_it."""
 
-    A: List[np.ndarray]
-    g: List[np.ndarray]
+    A: list[np.ndarray]
+    g: list[np.ndarray]
     q_sum: float
 
 
 def q_values(batch: EpisodeBatch, schedule: Schedule,
-             reward_weights: Optional[np.ndarray] = None) -> np.ndarray:
+             reward_weights: np.ndarray | None = None) -> np.ndarray:
     """Q_it = sum_{tau >= t} b(tau) rho_itau r_itau (eq 21), zero on padding (N, L).
 
     ``reward_weights`` rho (N, L) are optional per-step importance weights (per-decision).
@@ -55,7 +54,7 @@ def q_values(batch: EpisodeBatch, schedule: Schedule,
 
 
 def recentered_rows(batch: EpisodeBatch, theta_old: np.ndarray,
-                    rows: Optional[np.ndarray] = None) -> np.ndarray:
+                    rows: np.ndarray | None = None) -> np.ndarray:
     """eps~ = eps_it + (theta_i - theta_old) of the flattened steps (N L, n), or of ``rows`` only
     (a boolean mask over the N L steps): exploration relative to theta_old."""
     n, L, k = batch.eps.shape
@@ -74,7 +73,7 @@ def recentered_eps(batch: EpisodeBatch, theta_old: np.ndarray) -> np.ndarray:
     return recentered_rows(batch, theta_old).reshape(batch.eps.shape) * batch.mask[:, :, None]
 
 
-def episode_factors(batch: EpisodeBatch, episode_weights: Optional[np.ndarray] = None) -> np.ndarray:
+def episode_factors(batch: EpisodeBatch, episode_weights: np.ndarray | None = None) -> np.ndarray:
     """c_i = w_i / (1 + |xi_i|): the per-episode factor of eq 23 times its importance weight (N,)."""
     c = 1.0 / (batch.lengths if batch.norm_lengths is None else batch.norm_lengths).astype(float)
     if episode_weights is None:
@@ -88,7 +87,7 @@ def episode_factors(batch: EpisodeBatch, episode_weights: Optional[np.ndarray] =
 
 
 def episode_scores(batch: EpisodeBatch, schedule: Schedule,
-                   reward_weights: Optional[np.ndarray] = None) -> np.ndarray:
+                   reward_weights: np.ndarray | None = None) -> np.ndarray:
     """s_i = (1 + |xi_i|)^-1 sum_t Q_it: the weight episode i carries in eq 23 before its
     importance weight, the E-step's score that :mod:`mcem_ros.learning.shaping` maps to utilities (N,)."""
     return q_values(batch, schedule, reward_weights).sum(axis=1) * episode_factors(batch)
@@ -113,8 +112,8 @@ def episode_returns(batch: EpisodeBatch, schedule: Schedule) -> np.ndarray:
                   axis=1)
 
 
-def weighted_q(batch: EpisodeBatch, schedule: Schedule, episode_weights: Optional[np.ndarray] = None,
-               reward_weights: Optional[np.ndarray] = None) -> np.ndarray:
+def weighted_q(batch: EpisodeBatch, schedule: Schedule, episode_weights: np.ndarray | None = None,
+               reward_weights: np.ndarray | None = None) -> np.ndarray:
     """G_it = c_i Q_it: the weight of step t of episode i in both sums of eq 23 (N, L)."""
     return q_values(batch, schedule, reward_weights) * episode_factors(batch, episode_weights)[:, None]
 
@@ -130,8 +129,8 @@ METRICS = ("phi", "identity")
 
 
 def block_stats(batch: EpisodeBatch, theta_old: np.ndarray, schedule: Schedule,
-                policy: LinearGaussianPolicy, episode_weights: Optional[np.ndarray] = None,
-                reward_weights: Optional[np.ndarray] = None, metric: str = "phi") -> BlockStats:
+                policy: LinearGaussianPolicy, episode_weights: np.ndarray | None = None,
+                reward_weights: np.ndarray | None = None, metric: str = "phi") -> BlockStats:
     """The two sums of eq 23 for every block, and the total weight.
 
     ``metric`` 'phi' = eq 23's W_it = phi phi^T / phi^T phi; 'identity' = W_it = I, which makes
@@ -173,8 +172,8 @@ def block_stats(batch: EpisodeBatch, theta_old: np.ndarray, schedule: Schedule,
 
 
 def mstep(batch: EpisodeBatch, theta_old: np.ndarray, schedule: Schedule,
-          policy: LinearGaussianPolicy, episode_weights: Optional[np.ndarray] = None,
-          reward_weights: Optional[np.ndarray] = None, rcond: float = 1e-10,
+          policy: LinearGaussianPolicy, episode_weights: np.ndarray | None = None,
+          reward_weights: np.ndarray | None = None, rcond: float = 1e-10,
           metric: str = "phi") -> MStepResult:
     """theta* = theta_old + [sum_i L_i^-1 sum_t Q W]^-1 [sum_i L_i^-1 sum_t Q W eps~] per block (eq 23).
 
@@ -190,7 +189,7 @@ def mstep(batch: EpisodeBatch, theta_old: np.ndarray, schedule: Schedule,
     if not (np.isfinite(st.q_sum) and st.q_sum > 0.0):
         return MStepResult(keep, False, "all Q = 0: no reward in the batch", st.q_sum)
     theta = theta_old.copy()
-    conds: List[float] = []
+    conds: list[float] = []
     for j, (sl, A, g) in enumerate(zip(policy.block_slices, st.A, st.g)):
         # rescale by the total weight so the thresholds below do not depend on reward units
         A, g = A / st.q_sum, g / st.q_sum
@@ -212,8 +211,8 @@ def mstep(batch: EpisodeBatch, theta_old: np.ndarray, schedule: Schedule,
 
 
 def exploration_update(batch: EpisodeBatch, theta_old: np.ndarray, schedule: Schedule,
-                       sigma_old: np.ndarray, episode_weights: Optional[np.ndarray] = None,
-                       reward_weights: Optional[np.ndarray] = None,
+                       sigma_old: np.ndarray, episode_weights: np.ndarray | None = None,
+                       reward_weights: np.ndarray | None = None,
                        sigma_min: float = 1e-6) -> np.ndarray:
     """sigma_k^2 = sum_i L_i^-1 sum_t Q eps~_k^2 / sum_i L_i^-1 sum_t Q (PoWER's variance update).
 

@@ -3,7 +3,8 @@ MCEM and PoWER, a CmaLearner for CMA-ES)."""
 from __future__ import annotations
 
 import os
-from typing import Any, Mapping, Optional, Union
+from collections.abc import Mapping
+from typing import Any
 
 import numpy.typing as npt
 
@@ -15,14 +16,14 @@ from mcem_ros.learning.settings import LearnerSettings, learner_settings
 
 
 def new_learner(settings: LearnerSettings, policy: Any,
-                theta0: Optional[npt.ArrayLike] = None) -> Union[Learner, CmaLearner]:
+                theta0: npt.ArrayLike | None = None) -> Learner | CmaLearner:
     """The learner of ``settings`` for ``policy`` (``theta0`` when settings.theta0 is empty)."""
     cls = CmaLearner if settings.algorithm == "cma" else Learner
     return cls.from_settings(policy, settings, theta0)
 
 
 def open_learner(params: Mapping[str, Any], task: Any, policy: Any, checkpoint: str = "",
-                 run_id: str = "") -> Union[Learner, CmaLearner]:
+                 run_id: str = "") -> Learner | CmaLearner:
     """The learner of a run: restored from ``checkpoint`` when that file exists (its kind must
     match ``params['algorithm']``, its run id ``run_id`` if given), else new from ``params``
     (the learner's parameter values) with the task's defaults; its run id is the checkpoint's,

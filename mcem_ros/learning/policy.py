@@ -7,11 +7,13 @@ All operations are elementwise per row (no BLAS), so a batch of one equals a row
 """
 from __future__ import annotations
 
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
-from typing import Any, Callable, Dict, List, Sequence, Tuple
+from typing import Any
 
 import numpy as np
 import numpy.typing as npt
+
 from mcem_ros.core.checks import check_int
 from mcem_ros.core.seeding import episode_streams
 from mcem_ros.models.jit import ensure_compiled, kernel
@@ -118,7 +120,7 @@ ensure_compiled("policy", [(_block_dot_rows, "void(float64[:, ::1], float64[:, :
 class FeatureBlock:
     """phi_j(x) = [x[indices[0]], ..., x[indices[-1]]] (+ [1] if constant)."""
 
-    indices: Tuple[int, ...]
+    indices: tuple[int, ...]
     constant: bool = False
 
     def __post_init__(self) -> None:
@@ -152,18 +154,18 @@ class LinearGaussianPolicy:
                     f"LinearGaussianPolicy.blocks[{j}].indices must be in [0, {obs_dim - 1}], "
                     f"got {blk.indices}"
                 )
-        self.blocks: Tuple[FeatureBlock, ...] = blocks
+        self.blocks: tuple[FeatureBlock, ...] = blocks
         self.obs_dim = int(obs_dim)
-        self.block_sizes: Tuple[int, ...] = tuple(b.size for b in blocks)
+        self.block_sizes: tuple[int, ...] = tuple(b.size for b in blocks)
         starts = np.concatenate([[0], np.cumsum(self.block_sizes)]).astype(np.int64)
         self._starts = np.ascontiguousarray(starts)
-        self.block_slices: Tuple[slice, ...] = tuple(
+        self.block_slices: tuple[slice, ...] = tuple(
             slice(int(a), int(b)) for a, b in zip(starts[:-1], starts[1:])
         )
         self.n_theta = int(starts[-1])
         self.action_dim = len(blocks)
         # column j of phi is x[:, _src[j]], or 1 where _src[j] < 0
-        src: List[int] = []
+        src: list[int] = []
         for blk in blocks:
             src.extend(blk.indices)
             if blk.constant:
@@ -175,7 +177,7 @@ class LinearGaussianPolicy:
 
     # -- construction ------------------------------------------------------------------------
     @classmethod
-    def from_spec(cls, spec: Dict[str, Any]) -> "LinearGaussianPolicy":
+    def from_spec(cls, spec: dict[str, Any]) -> LinearGaussianPolicy:
         """{'obs_dim': n, 'blocks': [{'indices': [...], 'constant': bool}, ...]}.
 
         Without 'blocks', one block over all observation entries and no constant.
@@ -200,7 +202,7 @@ class LinearGaussianPolicy:
             blocks.append(FeatureBlock(tuple(b["indices"]), bool(b.get("constant", False))))
         return cls(blocks, int(obs_dim))
 
-    def to_spec(self) -> Dict[str, Any]:
+    def to_spec(self) -> dict[str, Any]:
         return {"obs_dim": self.obs_dim,
                 "blocks": [{"indices": list(b.indices), "constant": b.constant} for b in self.blocks]}
 

@@ -7,7 +7,7 @@ end up >= 0), ``clip`` (r' = max(r, 0)). Non-finite rewards are always rejected.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Any, Dict, Optional, Union
+from typing import Any
 
 import numpy as np
 
@@ -34,7 +34,7 @@ class RewardTransform:
     def identity(self) -> bool:
         return self.name == "none"
 
-    def apply(self, r: np.ndarray, episode_id: Optional[int] = None) -> np.ndarray:
+    def apply(self, r: np.ndarray, episode_id: int | None = None) -> np.ndarray:
         """Validated, transformed rewards; ValueError naming the episode and step otherwise."""
         r = np.asarray(r, dtype=float)
         where = "" if episode_id is None else f"episode {episode_id} "
@@ -61,11 +61,11 @@ class RewardTransform:
             )
         return out
 
-    def to_spec(self) -> Dict[str, Any]:
+    def to_spec(self) -> dict[str, Any]:
         return {"name": self.name, "shift": self.shift, "scale": self.scale}
 
 
-def make_transform(spec: Union[None, str, Dict[str, Any], RewardTransform]) -> RewardTransform:
+def make_transform(spec: None | str | dict[str, Any] | RewardTransform) -> RewardTransform:
     """RewardTransform from None, a name, a dict {'name', 'shift'?, 'scale'?} or itself."""
     if spec is None:
         return RewardTransform()

@@ -10,8 +10,9 @@ The learning settings themselves (gamma, delta, ...) are :mod:`mcem_ros.learning
 """
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass
-from typing import Any, Mapping, Optional, Tuple
+from typing import Any
 
 import numpy as np
 
@@ -38,7 +39,7 @@ class RobotSpec:
 
     task: str
     obs_dim: int
-    blocks: Tuple[BlockSpec, ...]
+    blocks: tuple[BlockSpec, ...]
     theta0: np.ndarray
     sigma0: np.ndarray
     u_low: np.ndarray
@@ -70,7 +71,7 @@ def _vector(where: str, value: Any, n: int, what: str) -> np.ndarray:
     return v
 
 
-def _same(cfg: Mapping[str, Mapping[str, Any]], name: str) -> Optional[Any]:
+def _same(cfg: Mapping[str, Mapping[str, Any]], name: str) -> Any | None:
     """The value of ``name`` in the learner and controller sections (they must agree)."""
     vals = {s: cfg.get(s, {}).get(name) for s in ("learner", "controller")}
     given = {s: v for s, v in vals.items() if v is not None}

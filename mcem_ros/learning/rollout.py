@@ -5,27 +5,27 @@ bit-identical whether it runs alone, in a batch here, or on the ROS controller a
 """
 from __future__ import annotations
 
-from dataclasses import dataclass
 import time
-from typing import Callable, Dict, List, Optional, Sequence, Tuple
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
 
 import numpy as np
 
-from mcem_ros.core.episode import Episode, EpisodeSpec, Told, discount_weights
-from mcem_ros.learning.learner import IterationResult, Learner
-from mcem_ros.models.base import BatchModel, state_reward
-from mcem_ros.learning.policy import LinearGaussianPolicy, saturation
-from mcem_ros.core.seeding import episode_streams
 from mcem_ros.core.checks import check_int
+from mcem_ros.core.episode import Episode, EpisodeSpec, Told, discount_weights
+from mcem_ros.core.seeding import episode_streams
+from mcem_ros.learning.learner import IterationResult, Learner
+from mcem_ros.learning.policy import LinearGaussianPolicy, saturation
+from mcem_ros.models.base import BatchModel, state_reward
 
 #: per-step reward functions of an observation batch (N, obs_dim) -> (N,); None = the model's own
 #: reward of each state (:func:`mcem_ros.models.base.state_reward`, which also reads the reward
 #: a gymnasium env gave the transition into it)
-RewardFns = Dict[str, Optional[Callable[[np.ndarray], np.ndarray]]]
+RewardFns = dict[str, Callable[[np.ndarray], np.ndarray] | None]
 
 
 def rollout(model: BatchModel, policy: LinearGaussianPolicy, specs: Sequence[EpisodeSpec],
-            worker: str = "batch") -> List[Episode]:
+            worker: str = "batch") -> list[Episode]:
     """Run every spec for t = 0..horizon (or until terminal) and return the episodes in order."""
     specs = list(specs)
     if not specs:
@@ -62,8 +62,8 @@ def rollout(model: BatchModel, policy: LinearGaussianPolicy, specs: Sequence[Epi
     s = model.reset(w0)
     active, th, Ta = np.arange(N), theta, T
     term = np.zeros(N, dtype=bool)
-    rows: List[np.ndarray] = []
-    cols: Tuple[List[np.ndarray], ...] = ([], [], [], [], [])  # x, phi, u_raw, u_applied, r
+    rows: list[np.ndarray] = []
+    cols: tuple[list[np.ndarray], ...] = ([], [], [], [], [])  # x, phi, u_raw, u_applied, r
     t = 0
     while True:
         x = model.observe(s)
@@ -122,7 +122,7 @@ class Evaluation:
 
 def deterministic_episodes(model: BatchModel, policy: LinearGaussianPolicy, thetas: np.ndarray,
                            horizon: int, gamma: float, rng: np.random.Generator,
-                           reward_fns: RewardFns) -> Dict[str, np.ndarray]:
+                           reward_fns: RewardFns) -> dict[str, np.ndarray]:
     """Run the mean controller (eps = 0) of each row of ``thetas`` (N, n) for t = 0..horizon.
 
     One shared ``rng`` draws the resets and, every step, the process noise of all N runs (fixed
@@ -184,7 +184,7 @@ def deterministic_episodes(model: BatchModel, policy: LinearGaussianPolicy, thet
 
 def evaluate(model: BatchModel, policy: LinearGaussianPolicy, theta: np.ndarray, n_runs: int,
              horizon: int, gamma: float, seed: int = 0,
-             reward_fn: Optional[Callable[[np.ndarray], np.ndarray]] = None) -> Evaluation:
+             reward_fn: Callable[[np.ndarray], np.ndarray] | None = None) -> Evaluation:
     """Run the mean controller (eps = 0) n_runs times for t = 0..horizon with one shared rng."""
     check_int("evaluate.n_runs", n_runs, 1)
     check_int("evaluate.horizon", horizon, 0)
@@ -199,10 +199,10 @@ def evaluate(model: BatchModel, policy: LinearGaussianPolicy, theta: np.ndarray,
 
 
 def collect_iteration(model: BatchModel, policy: LinearGaussianPolicy,
-                      learner: Learner) -> Tuple[List[Episode], float]:
+                      learner: Learner) -> tuple[list[Episode], float]:
     """Ask every spec of the current iteration, roll them out, tell them, until the learner is
     ready; returns the episodes it used and the wall seconds spent in rollouts."""
-    used: List[Episode] = []
+    used: list[Episode] = []
     sim = 0.0
     while not learner.ready:
         specs = []
@@ -220,7 +220,7 @@ def collect_iteration(model: BatchModel, policy: LinearGaussianPolicy,
 
 
 def train(model: BatchModel, policy: LinearGaussianPolicy, learner: Learner, iterations: int,
-          callback: Optional[Callable[[IterationResult], None]] = None) -> List[IterationResult]:
+          callback: Callable[[IterationResult], None] | None = None) -> list[IterationResult]:
     """Pure batch loop: ask every spec, roll out, tell, update; ``iterations`` times."""
     check_int("train.iterations", iterations, 0)
     results = []

@@ -1,9 +1,10 @@
 """Horizon and reward-weight schedules: MCEM's geometric a(T), b(t) and PoWER's fixed H."""
 from __future__ import annotations
 
-from typing import Any, Dict, Optional, Protocol, Union, runtime_checkable
+from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
+
 from mcem_ros.core.checks import check_int
 
 
@@ -19,7 +20,7 @@ class Schedule(Protocol):
     def b(self, t: np.ndarray) -> np.ndarray:
         """Reward weights b(t) for integer steps t."""
 
-    def to_spec(self) -> Dict[str, Any]:
+    def to_spec(self) -> dict[str, Any]:
         """Plain dict that :func:`schedule_from_spec` turns back into this schedule."""
 
 
@@ -33,7 +34,7 @@ class GeometricSchedule:
 
     name = "mcem"
 
-    def __init__(self, gamma: float, delta: float, max_horizon: Optional[int] = None) -> None:
+    def __init__(self, gamma: float, delta: float, max_horizon: int | None = None) -> None:
         gamma, delta = float(gamma), float(delta)
         if not (np.isfinite(delta) and 0.0 < delta < 1.0):
             raise ValueError(f"GeometricSchedule.delta must be in (0, 1), got {delta}")
@@ -70,7 +71,7 @@ class GeometricSchedule:
         ratio = self.gamma / self.delta
         return (1.0 - ratio) * ratio ** np.asarray(t, dtype=float)
 
-    def to_spec(self) -> Dict[str, Any]:
+    def to_spec(self) -> dict[str, Any]:
         return {"type": self.name, "gamma": self.gamma, "delta": self.delta,
                 "max_horizon": self.max_horizon}
 
@@ -95,7 +96,7 @@ class FixedSchedule:
         """b(t) = 1/(1+H) for every t."""
         return np.full(np.shape(t), 1.0 / (1.0 + self.H))
 
-    def to_spec(self) -> Dict[str, Any]:
+    def to_spec(self) -> dict[str, Any]:
         return {"type": self.name, "H": self.H}
 
     def __repr__(self) -> str:
@@ -103,7 +104,7 @@ class FixedSchedule:
 
 
 def make_schedule(algorithm: str, gamma: float, delta: float, horizon: int,
-                  max_horizon: int = 0) -> Union[GeometricSchedule, FixedSchedule]:
+                  max_horizon: int = 0) -> GeometricSchedule | FixedSchedule:
     """The schedule of the learner parameters: 'mcem' (gamma, delta, max_horizon; 0 = no cap)
     or 'power' (horizon H)."""
     if algorithm == "mcem":
@@ -113,7 +114,7 @@ def make_schedule(algorithm: str, gamma: float, delta: float, horizon: int,
     raise ValueError(f"algorithm = {algorithm!r}: allowed 'mcem', 'power'")
 
 
-def schedule_from_spec(spec: Dict[str, Any]) -> Union[GeometricSchedule, FixedSchedule]:
+def schedule_from_spec(spec: dict[str, Any]) -> GeometricSchedule | FixedSchedule:
     """{'type': 'mcem', 'gamma', 'delta', 'max_horizon'?} or {'type': 'power', 'H'}."""
     if not isinstance(spec, dict) or "type" not in spec:
         raise ValueError(f"schedule spec must be a dict with 'type' in ('mcem', 'power'), got {spec!r}")

@@ -5,8 +5,9 @@ validated once (:meth:`LearnerSettings.from_params`); a Learner is built from th
 from __future__ import annotations
 
 import difflib
+from collections.abc import Mapping
 from dataclasses import dataclass
-from typing import Any, Dict, List, Mapping, Optional, Tuple
+from typing import Any
 
 import numpy as np
 import numpy.typing as npt
@@ -100,12 +101,12 @@ _BY_NAME = {f.name: f for f in FIELDS}
 SETTING_NAMES = frozenset(_BY_NAME)
 #: the paper's method where the defaults differ: eps fresh each step (eq 17), fixed sigma, no
 #: reuse, the paper's W_it and episode lengths
-PAPER: Dict[str, Any] = {"exploration": "step", "sigma_adaptation": "none", "reuse_iterations": 0,
+PAPER: dict[str, Any] = {"exploration": "step", "sigma_adaptation": "none", "reuse_iterations": 0,
                          "absorbing_terminal": False, "importance": "standard", "metric": "phi",
                          "weighting": "return", "trust_region": "none"}
 
 
-def field_table() -> List[Dict[str, Any]]:
+def field_table() -> list[dict[str, Any]]:
     """[{'name', 'type', 'default', 'range', 'description'}] of every setting."""
     return [f.as_row() for f in FIELDS]
 
@@ -132,8 +133,8 @@ class LearnerSettings:
         raise AttributeError(name)
 
     @classmethod
-    def from_params(cls, d: Mapping[str, Any], section: Optional[str] = "learner",
-                    defaults: Optional[Mapping[str, Any]] = None) -> "LearnerSettings":
+    def from_params(cls, d: Mapping[str, Any], section: str | None = "learner",
+                    defaults: Mapping[str, Any] | None = None) -> LearnerSettings:
         """From a flat dict, or ``d[section]`` (also ``d[section]['ros__parameters']``).
 
         Unknown keys are rejected with a "did you mean"; bad values with one line naming the
@@ -168,11 +169,11 @@ class LearnerSettings:
         return cls(vals)
 
     @classmethod
-    def paper(cls, **overrides: Any) -> "LearnerSettings":
+    def paper(cls, **overrides: Any) -> LearnerSettings:
         """The paper's method: eps fresh each step, fixed sigma, no reuse (give sigma)."""
         return cls.from_params({**PAPER, **overrides}, section=None)
 
-    def replace(self, **changes: Any) -> "LearnerSettings":
+    def replace(self, **changes: Any) -> LearnerSettings:
         return LearnerSettings.from_params({**self.values, **changes}, section=None)
 
     def schedule(self) -> Schedule:
@@ -182,14 +183,14 @@ class LearnerSettings:
             return FixedSchedule(v["horizon"])
         return GeometricSchedule(v["gamma"], v["delta"], max_horizon=v["max_horizon"] or None)
 
-    def reward_transform_spec(self) -> Optional[Dict[str, Any]]:
+    def reward_transform_spec(self) -> dict[str, Any] | None:
         """The reward transform (mcem_ros.learning.rewards.make_transform's spec; None: none)."""
         v = self.values
         if v["reward_transform"] == "none":
             return None
         return {"name": v["reward_transform"], "shift": v["reward_shift"], "scale": v["reward_scale"]}
 
-    def start_theta(self, n: int, theta0: Optional[npt.ArrayLike] = None) -> np.ndarray:
+    def start_theta(self, n: int, theta0: npt.ArrayLike | None = None) -> np.ndarray:
         """theta0 of ``n`` parameters: the setting, else ``theta0`` (ValueError naming it)."""
         given = self.values["theta0"]
         th = np.asarray(given if len(given) else ([] if theta0 is None else theta0), dtype=float)
@@ -220,7 +221,7 @@ class LearnerSettings:
                              f"in units of command per unit of feature)")
         return relative_sigma(theta0, self.values["sigma_relative"])
 
-    def bounds(self, n: int, theta0: Optional[npt.ArrayLike]) -> ThetaBounds:
+    def bounds(self, n: int, theta0: npt.ArrayLike | None) -> ThetaBounds:
         """theta_bounds and max_theta_step of ``n`` parameters (:mod:`mcem_ros.learning.bounds`:
         the default box from ``theta0`` and :meth:`initial_sigma`; None: theta_bounds must be
         given)."""
@@ -229,11 +230,11 @@ class LearnerSettings:
                                    None if th is None else self.initial_sigma(th))
 
 
-def task_defaults(task: Any) -> Dict[str, Any]:
+def task_defaults(task: Any) -> dict[str, Any]:
     """The settings whose defaults depend on the task (mcem_ros.learning.tasks.Task); a task
     that starts from theta0 = 0 (gym) explores with its own sigma, since sigma_relative has no
     scale there."""
-    d: Dict[str, Any] = {"gamma": float(task.gamma), "theta0": [float(v) for v in task.theta0],
+    d: dict[str, Any] = {"gamma": float(task.gamma), "theta0": [float(v) for v in task.theta0],
                          "sigma_relative": float(task.sigma_relative)}
     if task.theta0 and not any(task.theta0) and task.sigma > 0:
         d["sigma"] = [float(task.sigma)]
@@ -257,11 +258,11 @@ def box_settings(params: Mapping[str, Any], task: Any, where: str = "") -> Learn
 BOUND_KEYS = ("theta_bounds", "max_theta_step")
 
 
-def shared_box(learner: Mapping[str, Any], controller: Mapping[str, Any]) -> Dict[str, Any]:
+def shared_box(learner: Mapping[str, Any], controller: Mapping[str, Any]) -> dict[str, Any]:
     """The run's ``theta_bounds`` / ``max_theta_step`` as a config gives them: the controller's or
     the learner's section (one run, one box: ValueError when both set one and they differ)."""
     from mcem_ros.core.config import coerce
-    given: Dict[str, Any] = {}
+    given: dict[str, Any] = {}
     for k in BOUND_KEYS:
         a, b = controller.get(k), learner.get(k)
         if a is not None and b is not None and coerce({k: a}) != coerce({k: b}):
@@ -284,7 +285,7 @@ def learner_settings(params: Mapping[str, Any], task: Any) -> LearnerSettings:
     return LearnerSettings.from_params(given, section=None, defaults=defaults)
 
 
-def schedule_settings(schedule: Mapping[str, Any]) -> Dict[str, Any]:
+def schedule_settings(schedule: Mapping[str, Any]) -> dict[str, Any]:
     """The settings a schedule's spec (mcem_ros.learning.schedules) stands for: PoWER's
     algorithm and horizon (gamma 1), or MCEM's with its gamma, delta and max_horizon."""
     if schedule.get("type") == "power":
@@ -298,7 +299,7 @@ OPTIONS = ("bounds", "buffer_capacity", "rcond")
 
 
 def checkpoint_settings(config: Mapping[str, Any], schedule: Mapping[str, Any]
-                        ) -> Tuple[LearnerSettings, Dict[str, Any]]:
+                        ) -> tuple[LearnerSettings, dict[str, Any]]:
     """(settings, the other constructor options) of a Learner checkpoint's ``config``: its
     settings, or those of a checkpoint written before they were stored (the constructor's
     arguments: the paper's defaults where one is missing, the algorithm and delta from

@@ -26,14 +26,12 @@ paper's does for a batch without reward.
 """
 from __future__ import annotations
 
-from typing import Optional, Tuple
-
 import numpy as np
 
 WEIGHTINGS = ("return", "rank", "elite", "exp")
 
 
-def upper_fractions(scores: np.ndarray, weights: np.ndarray) -> Tuple[np.ndarray, np.ndarray]:
+def upper_fractions(scores: np.ndarray, weights: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """(lo, hi) per episode: the weight fraction of the batch scoring strictly above it, and
     that plus the fraction of its tie group (so [lo, hi) is the group's share of the top)."""
     s = np.asarray(scores, dtype=float)
@@ -76,7 +74,7 @@ def _ess(u: np.ndarray) -> float:
 
 
 def exp_utilities(scores: np.ndarray, weights: np.ndarray, ess: float,
-                  steps: int = 60) -> Tuple[np.ndarray, float]:
+                  steps: int = 60) -> tuple[np.ndarray, float]:
     """(w_i exp((s_i - max s) / eta), eta) with eta the largest temperature (bisection in log eta,
     ``steps`` halvings) whose utilities have an ESS <= ``ess`` x ESS(w); eta = inf when even
     eta -> inf (u = w) meets it."""
@@ -107,7 +105,7 @@ def exp_utilities(scores: np.ndarray, weights: np.ndarray, ess: float,
 
 
 def utilities(returns: np.ndarray, coverage: np.ndarray, scores: np.ndarray,
-              weights: Optional[np.ndarray], weighting: str, rho: float = 0.5,
+              weights: np.ndarray | None, weighting: str, rho: float = 0.5,
               ess: float = 0.5) -> np.ndarray:
     """u_i >= 0 of every episode (N,) from its return R_i, coverage c_i > 0, eq-23 score s_i and
     importance weight w_i (None = 1)."""

@@ -19,7 +19,8 @@ Adaptation schemes (sigma is kept in [lo, hi] * sigma0, ``bounds`` = (lo, hi)):
 """
 from __future__ import annotations
 
-from typing import Any, Dict, Sequence
+from collections.abc import Sequence
+from typing import Any
 
 import numpy as np
 
@@ -87,10 +88,10 @@ class SigmaAdaptation:
         factor = float(np.exp((c / d) * (np.linalg.norm(self.path) / expected_norm(n) - 1.0)))
         return self.clip(sigma * factor)
 
-    def state(self) -> Dict[str, Any]:
+    def state(self) -> dict[str, Any]:
         return {"scheme": self.scheme, "bounds": list(self.bounds), "pool": self.pool,
                 "sigma_min": self.sigma_min, "sigma0": self.sigma0.tolist(), "path": self.path.tolist()}
 
-    def load(self, st: Dict[str, Any]) -> None:
+    def load(self, st: dict[str, Any]) -> None:
         self.sigma0 = np.asarray(st["sigma0"], dtype=float)
         self.path = np.asarray(st["path"], dtype=float)

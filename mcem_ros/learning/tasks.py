@@ -2,17 +2,17 @@
 from __future__ import annotations
 
 import functools
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
-from typing import Any, Callable, Dict, List, Sequence, Tuple
-
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
 from mcem_ros.core.params import Field, Table
 
 #: a feature block: (observation indices, whether a constant 1 feature is appended)
-BlockSpec = Tuple[Tuple[int, ...], bool]
+BlockSpec = tuple[tuple[int, ...], bool]
 
 
 @dataclass(frozen=True)
@@ -22,11 +22,11 @@ class Task:
     name: str
     sim: str  #: executable of the sim node ('' = none: an external driver)
     make_model: Callable[..., Any]  #: keyword arguments -> BatchModel
-    blocks: Tuple[BlockSpec, ...]  #: one per output
-    theta0: Tuple[float, ...]
+    blocks: tuple[BlockSpec, ...]  #: one per output
+    theta0: tuple[float, ...]
     sigma: float
     gamma: float
-    model_kwargs: Dict[str, Any] = field(default_factory=dict)
+    model_kwargs: dict[str, Any] = field(default_factory=dict)
     #: LearnerSettings.sigma_relative for this task, chosen by measurement (docs/results.md):
     #: 0.5 unless the start is an already tuned controller that larger steps make worse
     sigma_relative: float = 0.5
@@ -74,12 +74,12 @@ def default_params_file() -> str:
     return ""
 
 
-def _helicopter_blocks() -> Tuple[BlockSpec, ...]:
+def _helicopter_blocks() -> tuple[BlockSpec, ...]:
     from mcem_ros.models import helicopter
     return tuple((tuple(int(i) for i in idx), bool(c)) for idx, c in helicopter.HELI_BLOCKS)
 
 
-def _helicopter_theta0() -> Tuple[float, ...]:
+def _helicopter_theta0() -> tuple[float, ...]:
     from mcem_ros.models import helicopter
     return tuple(float(v) for v in helicopter.competition_theta())
 
@@ -92,7 +92,7 @@ GYM_SIGMA, GYM_GAMMA = 2.0, 0.998
 #: per task, the model parameters that decide its spaces, and so its features and theta0:
 #: (name, default, description); every node of the task declares them (a `/**` section of a
 #: parameter file gives them to all)
-TASK_PARAMETERS: Dict[str, Table] = {
+TASK_PARAMETERS: dict[str, Table] = {
     "gym": (Field("env", "str", "InvertedPendulum-v5", "gymnasium env id (Box observation and action "
                   "spaces)"),
             Field("env_kwargs", "str", "", "keyword arguments of gymnasium.make, a YAML mapping, e.g. "
@@ -147,15 +147,15 @@ TASKS = ("mdp2d", "helicopter", "robba", "gym", CUSTOM)
 TASK_FIELD = Field("task", "str", "mdp2d", "task whose defaults apply", choices=TASKS)
 
 
-def task_of(name: str, params: Dict[str, Any]) -> Task:
+def task_of(name: str, params: dict[str, Any]) -> Task:
     """The task ``name`` with the model parameters found in ``params`` (a node's or a config
     section's parameters; others are ignored)."""
     return get_task(name, **{f.name: params[f.name] for f in TASK_PARAMETERS.get(name, ()) if f.name in params})
 
 
-def parse_blocks(specs: Sequence[str]) -> Tuple[BlockSpec, ...]:
+def parse_blocks(specs: Sequence[str]) -> tuple[BlockSpec, ...]:
     """Feature blocks from strings like "0 1" or "4 1 9 const" (one string per output)."""
-    blocks: List[BlockSpec] = []
+    blocks: list[BlockSpec] = []
     for j, spec in enumerate(specs):
         words = spec.replace(",", " ").split()
         const = "const" in words
@@ -175,7 +175,7 @@ def parse_blocks(specs: Sequence[str]) -> Tuple[BlockSpec, ...]:
     return tuple(blocks)
 
 
-def format_blocks(blocks: Sequence[BlockSpec]) -> List[str]:
+def format_blocks(blocks: Sequence[BlockSpec]) -> list[str]:
     """Inverse of :func:`parse_blocks`."""
     return [" ".join([str(i) for i in idx] + (["const"] if c else [])) for idx, c in blocks]
 

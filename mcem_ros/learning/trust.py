@@ -15,8 +15,8 @@ a = 1 returns (theta*, sigma*) unchanged, so a step inside the bound is the plai
 """
 from __future__ import annotations
 
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
-from typing import Callable, Sequence, Tuple
 
 import numpy as np
 
@@ -40,7 +40,7 @@ def kl_diag(theta0: np.ndarray, sigma0: np.ndarray, theta1: np.ndarray, sigma1: 
 
 
 def interpolate(theta_old: np.ndarray, sigma_old: np.ndarray, theta_new: np.ndarray,
-                sigma_new: np.ndarray, a: float) -> Tuple[np.ndarray, np.ndarray]:
+                sigma_new: np.ndarray, a: float) -> tuple[np.ndarray, np.ndarray]:
     """(theta(a), sigma(a)): linear in theta, geometric in sigma (exact at a = 0 and a = 1)."""
     if a >= 1.0:
         return theta_new.copy(), sigma_new.copy()

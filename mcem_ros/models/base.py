@@ -1,7 +1,7 @@
 """The protocol every batch dynamics model implements (2-D MDP, helicopter, Robba)."""
 from __future__ import annotations
 
-from typing import Any, Protocol, Tuple, runtime_checkable
+from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
 
@@ -37,7 +37,7 @@ class BatchModel(Protocol):
     def reset(self, w0: np.ndarray) -> np.ndarray:
         """Initial internal states s (N, state_dim) from reset noise w0 (N, reset_noise_dim)."""
 
-    def step(self, s: np.ndarray, u: np.ndarray, w: np.ndarray) -> Tuple[np.ndarray, np.ndarray]:
+    def step(self, s: np.ndarray, u: np.ndarray, w: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Advance one control step with saturated actions u (N, action_dim): (s', terminal (N,))."""
 
     def observe(self, s: np.ndarray) -> np.ndarray:
@@ -64,7 +64,7 @@ def check_batch(name: str, a: np.ndarray, width: int) -> np.ndarray:
 
 
 def check_step(s: np.ndarray, u: np.ndarray, w: np.ndarray, state_dim: int, action_dim: int,
-               noise_dim: int) -> Tuple[np.ndarray, np.ndarray, np.ndarray]:
+               noise_dim: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(s, u, w) of step() as float64 (N, width) arrays sharing N, or one clear ValueError."""
     s = check_batch("s", s, state_dim)
     u = check_batch("u", u, action_dim)
@@ -75,7 +75,7 @@ def check_step(s: np.ndarray, u: np.ndarray, w: np.ndarray, state_dim: int, acti
 
 
 def run_step(step_rows: Any, consts: np.ndarray, s: np.ndarray, u: np.ndarray, w: np.ndarray,
-             state_dim: int, action_dim: int, noise_dim: int) -> Tuple[np.ndarray, np.ndarray]:
+             state_dim: int, action_dim: int, noise_dim: int) -> tuple[np.ndarray, np.ndarray]:
     """(s', terminal) of a step kernel ``step_rows(s, u, w, consts, out, terminal)``.
 
     The inputs go to the kernel as they are; those its signature does not take (other dtypes

@@ -6,11 +6,9 @@ body). Output: x = [tilt (deg), tilt rate (deg/s), linear velocity (m/s), positi
 """
 from __future__ import annotations
 
-from typing import Optional
-
 import numpy as np
-from numpy.typing import ArrayLike
 from filterpy.kalman import KalmanFilter
+from numpy.typing import ArrayLike
 
 from mcem_ros.core.checks import check_int
 
@@ -75,7 +73,7 @@ class TiltEstimator:
         self.state = np.zeros(4)
 
     def update(self, linear_acceleration: ArrayLike, angular_velocity: ArrayLike,
-               wheel_positions: ArrayLike, dt: Optional[float] = None) -> np.ndarray:
+               wheel_positions: ArrayLike, dt: float | None = None) -> np.ndarray:
         """Fuse one sample; returns x = [tilt deg, tilt rate deg/s, velocity m/s, position m]."""
         h = self.dt if dt is None else float(dt)
         if not (np.isfinite(h) and h > 0):

@@ -12,7 +12,7 @@ episode_id).
 """
 from __future__ import annotations
 
-from typing import Any, Dict, List, Tuple
+from typing import Any
 
 import numpy as np
 
@@ -27,7 +27,7 @@ TERMINATED = "terminated"
 _BATCH, _ROW, _REWARD, _OBS = 0, 1, 2, 3
 
 
-def parse_env_kwargs(value: Any) -> Dict[str, Any]:
+def parse_env_kwargs(value: Any) -> dict[str, Any]:
     """Keyword arguments of ``gymnasium.make`` from a mapping or its YAML text ('' = none)."""
     if isinstance(value, dict):
         return dict(value)
@@ -35,6 +35,7 @@ def parse_env_kwargs(value: Any) -> Dict[str, Any]:
     if not text.strip():
         return {}
     import yaml
+
     from mcem_ros.core.config import read_yaml
     try:
         out = read_yaml(text)
@@ -46,7 +47,7 @@ def parse_env_kwargs(value: Any) -> Dict[str, Any]:
     return check_env_kwargs(out)
 
 
-def check_env_kwargs(kwargs: Dict[str, Any]) -> Dict[str, Any]:
+def check_env_kwargs(kwargs: dict[str, Any]) -> dict[str, Any]:
     """``kwargs``, or the ValueError naming the argument the stack cannot run an env with:
     ``render_mode`` (nothing is rendered: 'human' needs a display and aborts without one) and a
     ``frame_skip`` that is not an integer >= 1 (0 divides by zero, -1 never moves the physics)."""
@@ -61,7 +62,7 @@ def check_env_kwargs(kwargs: Dict[str, Any]) -> Dict[str, Any]:
     return kwargs
 
 
-def _box(space: Any, what: str, env_id: str) -> Tuple[np.ndarray, np.ndarray]:
+def _box(space: Any, what: str, env_id: str) -> tuple[np.ndarray, np.ndarray]:
     """(low, high) of a 1-D Box space as float64, or the ValueError naming the space."""
     from gymnasium.spaces import Box
     if not isinstance(space, Box) or len(space.shape) != 1:
@@ -120,7 +121,7 @@ class GymEnv:
         self.t, self.done = 0, False
         return np.asarray(x, dtype=np.float64).ravel()
 
-    def step(self, u: Any) -> Tuple[np.ndarray, float, bool, str]:
+    def step(self, u: Any) -> tuple[np.ndarray, float, bool, str]:
         """Apply ``u`` clipped to the action Box: (x', r, terminal, reason)."""
         if self.done:
             raise RuntimeError(f"env {self.env_id}: step after the end of the episode; reset first")
@@ -152,7 +153,7 @@ class GymModel:
 
     def __init__(self, env: str = DEFAULT_ENV, env_kwargs: Any = "", max_steps: Any = None) -> None:
         first = GymEnv(env, env_kwargs, max_steps)
-        self.envs: List[GymEnv] = [first]
+        self.envs: list[GymEnv] = [first]
         self.env_id, self.env_kwargs, self._max_steps_arg = first.env_id, first.kwargs, max_steps
         self.obs_dim, self.action_dim = first.obs_dim, first.action_dim
         self.u_low, self.u_high = first.u_low, first.u_high
@@ -173,7 +174,7 @@ class GymModel:
             s[i, _OBS:] = self.envs[i].reset(seed_of(w0[i, 0]))
         return s
 
-    def step(self, s: np.ndarray, u: np.ndarray, w: np.ndarray) -> Tuple[np.ndarray, np.ndarray]:
+    def step(self, s: np.ndarray, u: np.ndarray, w: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Step each row's env with its (saturated) action: (s', terminal)."""
         s, u, _ = check_step(s, u, w, self.state_dim, self.action_dim, self.noise_dim)
         if s.shape[0] and not np.all(s[:, _BATCH] == self._resets):

@@ -9,17 +9,36 @@ Actions (N, 4) in [-1, 1]: a0 aileron, a1 elevator, a2 rudder, a3 collective.
 """
 from __future__ import annotations
 
-from typing import List, Tuple
-
 import numpy as np
 from numpy.typing import ArrayLike
 
 from mcem_ros.models import helicopter_kernels as K
 from mcem_ros.models.base import check_batch, exp_reward, run_step
 from mcem_ros.models.helicopter_kernels import (  # noqa: F401 (re-export: the model's constants)
-    DT, SUBSTEPS, MAX_STEPS, MAX_VEL, MAX_POS, MAX_RATE, MAX_QUAT, MIN_QW, NOISE_STD,
-    NOISE_MULT, U_DRAG, V_DRAG, W_DRAG, TAIL_SIDE_THRUST, W_U_COEFF, P_DRAG, Q_DRAG, R_DRAG,
-    P_U_COEFF, Q_U_COEFF, R_U_COEFF, GRAVITY, REWARD_INDICES)
+    DT,
+    GRAVITY,
+    MAX_POS,
+    MAX_QUAT,
+    MAX_RATE,
+    MAX_STEPS,
+    MAX_VEL,
+    MIN_QW,
+    NOISE_MULT,
+    NOISE_STD,
+    P_DRAG,
+    P_U_COEFF,
+    Q_DRAG,
+    Q_U_COEFF,
+    R_DRAG,
+    R_U_COEFF,
+    REWARD_INDICES,
+    SUBSTEPS,
+    TAIL_SIDE_THRUST,
+    U_DRAG,
+    V_DRAG,
+    W_DRAG,
+    W_U_COEFF,
+)
 from mcem_ros.models.jit import ensure_compiled
 
 #: per-step native penalty of the worst state, multiplied by the remaining steps on a crash
@@ -31,7 +50,7 @@ COMPETITION_W = np.array([0.0196, 0.7475, 0.0367, 0.0185, 0.7904, 0.0322,
 
 #: eqs 27-30 as LinearGaussianPolicy blocks, one per action in action order:
 #: (observation indices, constant feature appended last). Signs are folded into theta.
-HELI_BLOCKS: List[Tuple[Tuple[int, ...], bool]] = [
+HELI_BLOCKS: list[tuple[tuple[int, ...], bool]] = [
     ((4, 1, 9), True),   # a0 aileron    eq 28: y error, v (y-dot), qx (roll), trim
     ((3, 0, 10), True),  # a1 elevator   eq 27: x error, u (x-dot), qy (pitch), trim
     ((11,), False),      # a2 rudder     eq 30: qz (yaw)
@@ -95,7 +114,7 @@ class Helicopter:
         s[:, 12] = 1.0
         return s
 
-    def step(self, s: np.ndarray, u: np.ndarray, w: np.ndarray) -> Tuple[np.ndarray, np.ndarray]:
+    def step(self, s: np.ndarray, u: np.ndarray, w: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """One control step; terminal (N,) marks a crash at any substep."""
         return run_step(K.step_rows, self._p, s, u, w, 19, 4, 6)
 

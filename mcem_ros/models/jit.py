@@ -15,7 +15,8 @@ from __future__ import annotations
 
 import sys
 import time
-from typing import Any, Callable, Dict, Sequence, Tuple
+from collections.abc import Callable, Sequence
+from typing import Any
 
 import numba
 from numba.core import event
@@ -56,10 +57,10 @@ class _FirstCompileNotice(event.Listener):
         """Nothing to do when a compile ends."""
 
 
-_READY: Dict[str, float] = {}  #: group label -> seconds its compile or cache load took
+_READY: dict[str, float] = {}  #: group label -> seconds its compile or cache load took
 
 
-def ensure_compiled(label: str, specs: Sequence[Tuple[Callable, str]]) -> None:
+def ensure_compiled(label: str, specs: Sequence[tuple[Callable, str]]) -> None:
     """Compile (or load from the disk cache) each (kernel, signature) of group ``label`` once.
 
     Afterwards each kernel accepts only its signature: other argument types raise TypeError
@@ -82,6 +83,6 @@ def ensure_compiled(label: str, specs: Sequence[Tuple[Callable, str]]) -> None:
     _READY[label] = time.perf_counter() - t0
 
 
-def compile_seconds() -> Dict[str, float]:
+def compile_seconds() -> dict[str, float]:
     """Seconds each group took to compile or load, in this process (for benchmarks)."""
     return dict(_READY)

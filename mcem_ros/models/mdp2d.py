@@ -2,7 +2,6 @@
 from __future__ import annotations
 
 import math
-from typing import Tuple
 
 import numpy as np
 
@@ -84,7 +83,7 @@ class MDP2D:
         s[:, 0] = self.x1_start + self.sigma_start * w0[:, 0]
         return s
 
-    def step(self, s: np.ndarray, u: np.ndarray, w: np.ndarray) -> Tuple[np.ndarray, np.ndarray]:
+    def step(self, s: np.ndarray, u: np.ndarray, w: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """One transition; terminal only if goal_terminates and the new state is in the goal."""
         return run_step(_step_rows, self._p, s, u, w, 2, 1, 2)
 

@@ -16,8 +16,9 @@ would be ~1 for any tilt short of falling), metres per second so that exp(-x3^2)
 from __future__ import annotations
 
 import dataclasses
+from collections.abc import Mapping
 from dataclasses import dataclass
-from typing import Any, Mapping, Optional, Tuple
+from typing import Any
 
 import numpy as np
 
@@ -34,10 +35,10 @@ class RobbaParams:
 
     wheel_radius: float = 0.06  #: R (m)
     wheel_mass: float = 0.1  #: m, each wheel (kg)
-    wheel_inertia: Optional[float] = None  #: Jw (kg m^2); None = m R^2 / 2
+    wheel_inertia: float | None = None  #: Jw (kg m^2); None = m R^2 / 2
     body_mass: float = 1.8  #: M (kg)
     body_com_height: float = 0.09  #: L, axle to centre of mass (m)
-    body_inertia: Optional[float] = None  #: J_psi about the axle-parallel axis; None = M L^2 / 3
+    body_inertia: float | None = None  #: J_psi about the axle-parallel axis; None = M L^2 / 3
     motor_inertia: float = 1e-3  #: n^2 Jm reflected to the wheel shaft (kg m^2)
     torque_constant: float = 0.75  #: n Kt at the shaft (N m / A)
     back_emf_constant: float = 0.75  #: n Kb at the shaft (V s / rad)
@@ -94,7 +95,7 @@ class RobbaParams:
                 else self.body_mass * self.body_com_height ** 2 / 3)
 
     @classmethod
-    def from_dict(cls, d: Mapping[str, Any]) -> "RobbaParams":
+    def from_dict(cls, d: Mapping[str, Any]) -> RobbaParams:
         """From a flat mapping; unknown keys are a ValueError naming them."""
         names = {f.name for f in dataclasses.fields(cls)}
         unknown = sorted(set(d) - names)
@@ -103,7 +104,7 @@ class RobbaParams:
         return cls(**dict(d))
 
     @classmethod
-    def from_yaml(cls, path: str) -> "RobbaParams":
+    def from_yaml(cls, path: str) -> RobbaParams:
         """From a YAML file: a flat mapping, or one under a 'robba' key."""
         import yaml
         with open(path) as fh:
@@ -123,7 +124,7 @@ class Robba:
     state_dim = 5
     terminal_reason = "fallen"  #: step() is terminal when |tilt| > fall_angle_deg
 
-    def __init__(self, params: Optional[RobbaParams] = None) -> None:
+    def __init__(self, params: RobbaParams | None = None) -> None:
         self.params = params if params is not None else RobbaParams()
         p = self.params
         self.dt = float(p.dt)
@@ -149,7 +150,7 @@ class Robba:
         ensure_compiled("robba", K.KERNELS)
 
     # -- dynamics ------------------------------------------------------------------------------
-    def accelerations(self, th_d, psi, psi_d, v) -> Tuple[np.ndarray, np.ndarray]:
+    def accelerations(self, th_d, psi, psi_d, v) -> tuple[np.ndarray, np.ndarray]:
         """(theta-ddot, psi-ddot) of the two NXTway-GS equations for equal voltages v (arrays)."""
         args = np.broadcast_arrays(*(np.asarray(a, dtype=np.float64) for a in (th_d, psi, psi_d, v)))
         shape = args[0].shape
@@ -174,7 +175,7 @@ class Robba:
         s[:, 4] = p.kick_duration
         return s
 
-    def step(self, s: np.ndarray, u: np.ndarray, w: np.ndarray) -> Tuple[np.ndarray, np.ndarray]:
+    def step(self, s: np.ndarray, u: np.ndarray, w: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Hold voltage u (+ noise) for dt; terminal when |tilt| > fall_angle_deg."""
         return run_step(K.step_rows, self._c, s, u, w, 5, 1, 1)
 
@@ -190,7 +191,7 @@ class Robba:
         return exp_reward(x, 4, 2, K.reward_exponents, K.reward_combine)
 
     # -- linear design -------------------------------------------------------------------------
-    def linearize(self) -> Tuple[np.ndarray, np.ndarray]:
+    def linearize(self) -> tuple[np.ndarray, np.ndarray]:
         """Continuous (A, B) about upright rest in observation units: x' = A x + B u."""
         a, b, fw = self.alpha, self.beta, self.params.wheel_friction
         e12 = self._mlr - self._jm2
@@ -212,7 +213,7 @@ class Robba:
         B[2, 0] = R * tdd[3]
         return A, B
 
-    def discretize(self) -> Tuple[np.ndarray, np.ndarray]:
+    def discretize(self) -> tuple[np.ndarray, np.ndarray]:
         """Zero-order-hold (Ad, Bd) at dt."""
         from scipy.linalg import expm
         A, B = self.linearize()
@@ -222,7 +223,7 @@ class Robba:
         e = expm(big)
         return e[:4, :4], e[:4, 4:]
 
-    def lqr_gain(self, q: Tuple[float, float, float, float] = (1.0, 0.0, 4.0, 1.0),
+    def lqr_gain(self, q: tuple[float, float, float, float] = (1.0, 0.0, 4.0, 1.0),
                  r: float = 0.05) -> np.ndarray:
         """theta (4,) with u = theta . x: discrete LQR on the ZOH model, cost sum x'Qx + r u^2.
 

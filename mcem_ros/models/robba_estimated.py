@@ -10,8 +10,6 @@ voltage being applied; the episode ends when the true tilt passes the fall angle
 """
 from __future__ import annotations
 
-from typing import Tuple
-
 import numpy as np
 
 from mcem_ros.models.estimation import DEG, TiltEstimator
@@ -141,7 +139,7 @@ class EstimatedRobba:
                 a[idx] = b
             self._kf.last_rate[idx] = sub.last_rate
 
-    def step(self, s: np.ndarray, u: np.ndarray, w: np.ndarray) -> Tuple[np.ndarray, np.ndarray]:
+    def step(self, s: np.ndarray, u: np.ndarray, w: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         idx = np.asarray(s[:, 0], dtype=int)
         k = self.robot.noise_dim
         s_new, term = self.robot.step(self._s[idx], u, w[:, :k])

@@ -10,7 +10,6 @@ JointState ``position`` (rad, wheel relative to the body, quantized to 2 pi / pp
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Tuple
 
 import numpy as np
 
@@ -69,7 +68,7 @@ class RobbaSensors:
         return np.floor((s[:, 0] - s[:, 1]) / self.rad_per_count + 0.5)
 
     def measure(self, s: np.ndarray, u: np.ndarray, z: np.ndarray,
-                w: np.ndarray) -> Tuple[SensorReading, np.ndarray]:
+                w: np.ndarray) -> tuple[SensorReading, np.ndarray]:
         """Read the sensors of robots in state s while voltage u (N, 1) is applied: (reading, z')."""
         s = np.asarray(s, dtype=np.float64)
         u = np.asarray(u, dtype=np.float64)

@@ -7,16 +7,22 @@ import math
 import os
 import signal
 import sys
-from typing import (Any, Callable, Dict, Iterable, Iterator, List, Mapping, Optional, Protocol, Sequence, Set,
-                    Tuple)
+from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
+from typing import Any, Protocol
 
 import rclpy
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
-from rclpy.qos import (QoSDurabilityPolicy, QoSHistoryPolicy, QoSLivelinessPolicy, QoSProfile,
-                       QoSReliabilityPolicy, qos_profile_sensor_data)
+from rclpy.qos import (
+    QoSDurabilityPolicy,
+    QoSHistoryPolicy,
+    QoSLivelinessPolicy,
+    QoSProfile,
+    QoSReliabilityPolicy,
+    qos_profile_sensor_data,
+)
 
 from mcem_ros.control.source import UNKNOWN, gid_bytes
 from mcem_ros.core.params import LIST_TYPES, Field
@@ -71,8 +77,8 @@ class ParameterError(ValueError):
     """A parameter outside its allowed range; the message names both."""
 
 
-def declare(node: Node, name: str, default: Any, description: str, *, lo: Optional[float] = None,
-            hi: Optional[float] = None, choices: Optional[Sequence[str]] = None,
+def declare(node: Node, name: str, default: Any, description: str, *, lo: float | None = None,
+            hi: float | None = None, choices: Sequence[str] | None = None,
             read_only: bool = False) -> Any:
     """Declare a parameter with a descriptor (and range), validate it, return its value."""
     desc = ParameterDescriptor(description=description, read_only=read_only)
@@ -166,20 +172,20 @@ class Params(Mapping[str, Any]):
     def __repr__(self) -> str:
         return f"Params({self._values!r})"
 
-    def as_dict(self) -> Dict[str, Any]:
+    def as_dict(self) -> dict[str, Any]:
         return dict(self._values)
 
 
-def declare_fields(node: Node, table: Iterable[Field], defaults: Optional[Mapping[str, Any]] = None,
-                   read_only: bool = False, context: Optional[Mapping[str, Any]] = None) -> Params:
+def declare_fields(node: Node, table: Iterable[Field], defaults: Mapping[str, Any] | None = None,
+                   read_only: bool = False, context: Mapping[str, Any] | None = None) -> Params:
     """Declare every row of ``table`` as a parameter of ``node`` (descriptor with its range or
     choices; ``defaults`` replace the rows' defaults; ``read_only`` makes them all read-only),
     check each value with its row (one line naming the parameter and its allowed range) and
     return them as :class:`Params`. A callable default gets ``context`` and the values of the
     rows before it."""
     over = dict(defaults or {})
-    seen: Dict[str, Any] = dict(context or {})
-    out: Dict[str, Any] = {}
+    seen: dict[str, Any] = dict(context or {})
+    out: dict[str, Any] = {}
     for f in table:
         default = over[f.name] if f.name in over else f.default_for(seen)
         value = declare(node, f.name, _ros_default(f, default), f.description, lo=f.lo, hi=f.hi,
@@ -210,7 +216,7 @@ def _ros_default(f: Field, default: Any) -> Any:
 _BUILTIN_PARAMETERS = {"use_sim_time", "start_type_description_service"}
 
 
-def declare_settings(node: Node, task: Any, only: Optional[Sequence[str]] = None,
+def declare_settings(node: Node, task: Any, only: Sequence[str] | None = None,
                      read_only: bool = False) -> Params:
     """The learner's settings (mcem_ros.learning.settings.FIELDS: one table for the node,
     `mcem run`, `mcem offline` and the experiments) as parameters, with the task's defaults
@@ -225,6 +231,7 @@ def declare_task(node: Node, description: str, default: str = "mdp2d") -> Any:
     """The `task` parameter and the task's model parameters (a gym env), declared; the task
     (mcem_ros.learning.tasks.Task) they make."""
     import dataclasses
+
     from mcem_ros.learning.tasks import TASK_FIELD, TASK_PARAMETERS, get_task
     row = dataclasses.replace(TASK_FIELD, default=default, description=description)
     name = declare_fields(node, (row,)).task
@@ -294,13 +301,13 @@ def qos_values(profile: QoSProfile) -> Any:
 UNKNOWN_NODE = "_NODE_NAME_UNKNOWN_"
 
 
-def driver_graph(node: Node, names: Dict[str, str], ours: Set[Tuple[str, str]], remap: Mapping[str, str]) -> Any:
+def driver_graph(node: Node, names: dict[str, str], ours: set[tuple[str, str]], remap: Mapping[str, str]) -> Any:
     """What the ROS graph shows of the driver on ``names`` (contract key -> absolute name), the
     nodes ``ours`` ((namespace, name) of the run's own) left out
     (:class:`mcem_ros.control.preflight.DriverGraph`)."""
     from mcem_ros.control.preflight import DriverGraph, Endpoint
 
-    def theirs(infos: Any) -> List[Endpoint]:
+    def theirs(infos: Any) -> list[Endpoint]:
         return [Endpoint(f"{i.node_namespace.rstrip('/')}/{i.node_name}", qos_values(i.qos_profile))
                 for i in infos if (i.node_namespace.rstrip("/"), i.node_name) not in ours
                 and i.node_name != UNKNOWN_NODE]  # not discovered yet: seen again on the next look
@@ -329,12 +336,13 @@ def driver_graph(node: Node, names: Dict[str, str], ours: Set[Tuple[str, str]], 
 
 
 def qos_events(node: Node, topic: str, qos: QoSProfile, publisher: bool,
-               also: Optional[Callable[[Any], bool]] = None) -> Any:
+               also: Callable[[Any], bool] | None = None) -> Any:
     """Event callbacks for a publisher (or subscription) of ``node`` on ``topic`` with ``qos``
     that log an incompatible QoS once per topic and policy: the other node, the policy with both
     values and the fix (:func:`mcem_ros.control.contract.incompatible_qos_line`). ``also(info)``,
     if given, sees the event first and returns True when it handled it itself."""
     from rclpy.event_handler import PublisherEventCallbacks, SubscriptionEventCallbacks
+
     from mcem_ros.control.contract import incompatible_qos_line
     seen = node.__dict__.setdefault("_qos_reported", set())
     ours = qos_values(qos)
@@ -372,13 +380,13 @@ class TakenSubscription:
         self.topic: str = sub.topic_name
 
     @classmethod
-    def create(cls, node: Node, msg_type: Any, topic: str, qos: QoSProfile, raw: bool = False) -> "TakenSubscription":
+    def create(cls, node: Node, msg_type: Any, topic: str, qos: QoSProfile, raw: bool = False) -> TakenSubscription:
         """A new subscription (:func:`subscription`) served by :meth:`take`."""
         return cls(node, subscription(node, msg_type, topic, lambda _m: None, qos, raw=raw))
 
-    def take(self, limit: int = 1000) -> List[Tuple[Any, Any]]:
+    def take(self, limit: int = 1000) -> list[tuple[Any, Any]]:
         """Up to ``limit`` (message, message info) waiting in the subscription, oldest first."""
-        out: List[Tuple[Any, Any]] = []
+        out: list[tuple[Any, Any]] = []
         sub = self.sub
         for _ in range(limit):
             try:
@@ -396,7 +404,7 @@ class TakenSubscription:
             self.node._subscriptions.append(self.sub)
 
 
-def topic_publishers(node: Node, topic: str) -> List[Tuple[str, bytes]]:
+def topic_publishers(node: Node, topic: str) -> list[tuple[str, bytes]]:
     """(fully qualified node name, endpoint GID) of each publisher of ``topic`` on the graph
     (:data:`mcem_ros.control.source.UNKNOWN` for a node whose name is not known yet)."""
     out = []
@@ -495,8 +503,8 @@ def _implements(node: BaseNode) -> StackNode:
     return node  # mypy checks here that BaseNode implements StackNode
 
 
-def run_node(factory: Callable[[], BaseNode], prog: str, description: Optional[str],
-             argv: Optional[List[str]] = None) -> int:
+def run_node(factory: Callable[[], BaseNode], prog: str, description: str | None,
+             argv: list[str] | None = None) -> int:
     """main() of a node: parse --help, init, spin until done or Ctrl-C, shut down cleanly.
     Exit code 2 for a bad parameter, 1 when the node stopped on its ``failure`` (printed as one
     line), else 0."""
@@ -508,6 +516,7 @@ def run_node(factory: Callable[[], BaseNode], prog: str, description: Optional[s
                "-r __ns:=/robot1")
     parser.parse_args(remove_ros_args(argv)[1:])
     from rclpy.signals import SignalHandlerOptions
+
     from mcem_ros.nodes.security import check_security, security_error
     # SIGINT and SIGTERM both end the node cleanly (close() runs, e.g. the recorder drains);
     # installed explicitly, so that a node started with SIGINT ignored (a background job of a
@@ -522,7 +531,7 @@ def run_node(factory: Callable[[], BaseNode], prog: str, description: Optional[s
         print(f"error: {err}", file=sys.stderr)
         return 2
     parent = os.getppid()
-    stop: List[int] = []
+    stop: list[int] = []
     previous = {s: signal.signal(s, lambda signum, _f: stop.append(signum))
                 for s in (signal.SIGINT, signal.SIGTERM)}
     node = None

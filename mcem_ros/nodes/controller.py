@@ -15,28 +15,60 @@ import dataclasses
 import gc
 import os
 import time
-from typing import Any, Callable, Dict, List, Mapping, Optional
+from collections.abc import Callable, Mapping
+from typing import Any
 
 import numpy as np
+from mcem_msgs.msg import CommandVector, EpisodeEvent, PolicyParams, StateVector, Step
+from mcem_msgs.srv import ResetEpisode
 from rclpy.client import Client
 from rclpy.timer import Timer
 from std_msgs.msg import Bool
 
-from mcem_msgs.msg import CommandVector, EpisodeEvent, PolicyParams, StateVector, Step
-from mcem_msgs.srv import ResetEpisode
 from mcem_ros.control.runner import EpisodeRunner
 from mcem_ros.control.source import LearnerSource, Publisher
-from mcem_ros.interfaces.msgs import (command_to_bytes, event_to_msg, policy_from_msg, reset_answer_from_msg,
-                                      stamp_ns, state_from_bytes, step_to_bytes)
-from mcem_ros.nodes.common import (QOS_ASSIGNMENTS, QOS_LATCHED, QOS_RELIABLE, QOS_STEPS_OUT, STATE_QOS,
-                                   BaseNode, ParameterError, Params, TakenSubscription, declare_fields,
-                                   declare_task, publisher, state_qos, subscription, topic_publishers)
+from mcem_ros.control.supervisor import (
+    IDLE,
+    MODES,
+    Command,
+    EpisodeSupervisor,
+    Event,
+    Later,
+    Log,
+    PublishStep,
+    SafeCommand,
+    SendReset,
+)
 from mcem_ros.core.params import Field, Table
 from mcem_ros.core.runscope import check_run_id
-from mcem_ros.control.supervisor import (IDLE, MODES, Command, EpisodeSupervisor, Event, Later, Log,
-                                         PublishStep, SafeCommand, SendReset)
+from mcem_ros.interfaces.msgs import (
+    command_to_bytes,
+    event_to_msg,
+    policy_from_msg,
+    reset_answer_from_msg,
+    stamp_ns,
+    state_from_bytes,
+    step_to_bytes,
+)
 from mcem_ros.learning.settings import BOUND_KEYS, FIELDS, box_settings
 from mcem_ros.learning.tasks import POLICY_PARAMETERS, as_vector, make_policy, parse_blocks
+from mcem_ros.nodes.common import (
+    QOS_ASSIGNMENTS,
+    QOS_LATCHED,
+    QOS_RELIABLE,
+    QOS_STEPS_OUT,
+    STATE_QOS,
+    BaseNode,
+    ParameterError,
+    Params,
+    TakenSubscription,
+    declare_fields,
+    declare_task,
+    publisher,
+    state_qos,
+    subscription,
+    topic_publishers,
+)
 
 #: assignments are taken this often [s]
 POLICY_POLL = 0.02
@@ -54,7 +86,7 @@ def _realtime(c: Mapping[str, Any]) -> bool:
     return c["mode"] == "realtime"
 
 
-def _zero_theta(c: Mapping[str, Any]) -> List[float]:
+def _zero_theta(c: Mapping[str, Any]) -> list[float]:
     """theta = 0 of the declared features (none when they are not valid: the policy says why)."""
     try:
         return [0.0] * make_policy(parse_blocks(c["features"]), c["obs_dim"]).n_theta
@@ -149,14 +181,14 @@ class Controller(BaseNode):
         subscription(self, StateVector, "state", self.on_state, state_qos(p.state_qos), raw=True)
         subscription(self, Bool, "estop", self.on_estop, QOS_LATCHED)
         self.reset_client: Client[Any, Any] = self.create_client(ResetEpisode, "reset")
-        self._do: Dict[type, Callable[[Any], None]] = {
+        self._do: dict[type, Callable[[Any], None]] = {
             Command: self._command, SafeCommand: self.publish_safe, SendReset: self._send_reset,
             PublishStep: self._step, Event: self._event, Later: self._later, Log: self._log}
         period = 1.0 / self.rate_hz if self.mode == "realtime" else min(0.05, self.state_timeout / 4)
         #: wall times [s, perf_counter] of the last timer ticks (a ring of TICKS_KEPT)
         self.ticks = np.zeros(TICKS_KEPT)
         self.n_ticks = 0
-        self.first_episode_tick: Optional[int] = None
+        self.first_episode_tick: int | None = None
         self.create_timer(period, self.on_timer)
         self.apply(self.sup.on_start(time.monotonic()))
 
@@ -185,10 +217,10 @@ class Controller(BaseNode):
         if self.source.held:
             self._assign(*self.source.poll(time.monotonic(), self._policy_publishers))
 
-    def _policy_publishers(self) -> List[Publisher]:
+    def _policy_publishers(self) -> list[Publisher]:
         return topic_publishers(self, self.policy_sub.topic)
 
-    def _assign(self, taken: List[PolicyParams], lines: List[str]) -> None:
+    def _assign(self, taken: list[PolicyParams], lines: list[str]) -> None:
         for line in lines:
             self.get_logger().warning(line)
         for msg in taken:
@@ -208,7 +240,7 @@ class Controller(BaseNode):
         self.apply(self.sup.on_tick(time.monotonic()))
 
     # -- actions ----------------------------------------------------------------------------
-    def apply(self, actions: List[Any]) -> None:
+    def apply(self, actions: list[Any]) -> None:
         """Carry out the supervisor's actions in order."""
         do = self._do
         for a in actions:
@@ -248,7 +280,7 @@ class Controller(BaseNode):
         self.reset_client.call_async(req).add_done_callback(done)
 
     def _later(self, a: Later) -> None:
-        holder: Dict[str, Timer] = {}
+        holder: dict[str, Timer] = {}
 
         def fire() -> None:
             holder["t"].cancel()

@@ -11,24 +11,35 @@ from __future__ import annotations
 
 import os
 import time
-from typing import Any, Dict, List
-
+from typing import Any
 
 from mcem_msgs.msg import EpisodeEvent, IterationStats, PolicyParams, Reward, Step
 
-from mcem_ros.control.assembly import StepRecord
 from mcem_ros.control import dispatch, intake
+from mcem_ros.control.assembly import StepRecord
 from mcem_ros.control.dispatch import Assign, Dispatcher, Links, Lost, Resend, Waiting
 from mcem_ros.control.intake import EpisodeIntake
+from mcem_ros.core.params import Field, Table
 from mcem_ros.core.runscope import RunScope
 from mcem_ros.interfaces.msgs import policy_to_msg, reward_from_bytes, stats_to_msg, step_from_bytes
-from mcem_ros.core.params import Field, Table
 from mcem_ros.learning.tasks import POLICY_PARAMETERS, make_policy, parse_blocks
+from mcem_ros.nodes.common import (
+    QOS_HISTORY,
+    QOS_LATCHED,
+    QOS_STEPS,
+    QOS_STEPS_OUT,
+    BaseNode,
+    ParameterError,
+    Params,
+    check_overrides,
+    declare_fields,
+    declare_settings,
+    declare_task,
+    publisher,
+    subscription,
+    warn_once,
+)
 from mcem_ros.nodes.live import declare_live
-from mcem_ros.nodes.common import (QOS_HISTORY, QOS_LATCHED, QOS_STEPS, QOS_STEPS_OUT, BaseNode,
-                                   ParameterError, Params, check_overrides, declare_fields, declare_settings,
-                                   declare_task, publisher, subscription, warn_once)
-
 
 #: the node's own parameters; those of the dispatcher and the intake are theirs, the learner's
 #: settings are mcem_ros.learning.settings.FIELDS
@@ -65,10 +76,10 @@ class LearnerNode(BaseNode):
         self.intake = EpisodeIntake.from_params(self.dispatch, p)
         self.failure = ""  #: why the run stopped without finishing ('' = it did not)
         self.stats_pub = publisher(self, IterationStats, "stats", QOS_HISTORY)
-        self.pubs: Dict[str, Any] = {}  #: worker -> its `policy` publisher
-        self.logs: Dict[str, Any] = {}  #: worker -> its `assignments` publisher
-        self.subs: Dict[str, List[Any]] = {}  #: worker -> its steps, reward, episode subscriptions
-        self.msgs: Dict[str, Any] = {}  #: worker -> the assignment message in flight
+        self.pubs: dict[str, Any] = {}  #: worker -> its `policy` publisher
+        self.logs: dict[str, Any] = {}  #: worker -> its `assignments` publisher
+        self.subs: dict[str, list[Any]] = {}  #: worker -> its steps, reward, episode subscriptions
+        self.msgs: dict[str, Any] = {}  #: worker -> the assignment message in flight
         for ns in self.dispatch.workers:
             pre = f"{ns.rstrip('/')}/" if ns else ""
             self.pubs[ns] = publisher(self, PolicyParams, pre + "policy", QOS_LATCHED)

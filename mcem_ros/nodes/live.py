@@ -24,24 +24,25 @@ from __future__ import annotations
 
 import math
 import time
-from typing import TYPE_CHECKING, Any, Dict, List, Optional, Sequence, Tuple
+from collections.abc import Sequence
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from mcem_ros.control.assembly import Dropped, DropKind
+from mcem_ros.control.assembly import DropKind, Dropped
 from mcem_ros.core.params import Field, Table
 
 if TYPE_CHECKING:  # the SDK is imported at run time only with the live view on
     from foxglove import WebSocketServer
 
 #: observation names per task (indices of StateVector.x)
-OBS_NAMES: Dict[str, Tuple[str, ...]] = {
+OBS_NAMES: dict[str, tuple[str, ...]] = {
     "mdp2d": ("x1", "x2"),
     "helicopter": ("u", "v", "w", "x_err", "y_err", "z_err", "p", "q", "r", "qx", "qy", "qz"),
     "robba": ("tilt", "tilt_rate", "velocity", "position"),
 }
 #: action names per task (one feature block per action, in order)
-ACTION_NAMES: Dict[str, Tuple[str, ...]] = {
+ACTION_NAMES: dict[str, tuple[str, ...]] = {
     "mdp2d": ("u",),
     "helicopter": ("aileron", "elevator", "rudder", "collective"),
     "robba": ("voltage",),
@@ -58,7 +59,7 @@ COMMON_TOPICS = ("/stats", "<ns>/state", "<ns>/command", "/live/episodes")
 TASK_TOPICS = {"helicopter": ("/live/helicopter",), "robba": ("/live/robba_tilt",)}
 
 
-def parse_address(value: str) -> Tuple[str, int]:
+def parse_address(value: str) -> tuple[str, int]:
     """'PORT' -> ('127.0.0.1', PORT); 'HOST:PORT' -> (HOST, PORT); ValueError naming 'live'."""
     text = str(value).strip()
     host, sep, port_text = text.rpartition(":")
@@ -98,39 +99,39 @@ def declare_live(node: Any) -> str:
     return str(declare_fields(node, PARAMETERS).live)
 
 
-def obs_names(task: str, obs_dim: int) -> List[str]:
+def obs_names(task: str, obs_dim: int) -> list[str]:
     """Names of the observations of ``task`` (x<i> where the task has none)."""
     known = OBS_NAMES.get(task, ())
     return [known[i] if i < len(known) else f"x{i}" for i in range(obs_dim)]
 
 
-def theta_names(task: str, blocks: Sequence[Tuple[Sequence[int], bool]], obs_dim: int) -> List[str]:
+def theta_names(task: str, blocks: Sequence[tuple[Sequence[int], bool]], obs_dim: int) -> list[str]:
     """One name per parameter: ``<action>_<observation>`` (``<action>_const`` for the constant).
 
     Blocks without a task action name are ``<block index>``, e.g. ``0_x1``.
     """
     obs = obs_names(task, obs_dim)
     acts = ACTION_NAMES.get(task, ())
-    names: List[str] = []
+    names: list[str] = []
     for j, (idx, const) in enumerate(blocks):
         a = acts[j] if j < len(acts) and len(blocks) == len(acts) else str(j)
         names += [f"{a}_{obs[i]}" for i in idx] + ([f"{a}_const"] if const else [])
     return names
 
 
-def _num(v: Any) -> Optional[float]:
+def _num(v: Any) -> float | None:
     """JSON has no NaN: non-finite floats become null."""
     f = float(v)
     return f if math.isfinite(f) else None
 
 
-def _nums(a: Any) -> List[Optional[float]]:
+def _nums(a: Any) -> list[float | None]:
     """The values of ``a`` flattened, each as :func:`_num`."""
     return [_num(v) for v in np.asarray(a, dtype=float).ravel()]
 
 
-def helicopter_pose(x: Sequence[float]) -> Tuple[Tuple[float, float, float],
-                                                 Tuple[float, float, float, float]]:
+def helicopter_pose(x: Sequence[float]) -> tuple[tuple[float, float, float],
+                                                 tuple[float, float, float, float]]:
     """Position and attitude (x, y, z, w) in frame ``world`` from the 12 observations.
 
     The observation holds the position error in the body frame (target = origin) and the
@@ -147,7 +148,7 @@ def helicopter_pose(x: Sequence[float]) -> Tuple[Tuple[float, float, float],
                                                        float(-qv[2]), qw)
 
 
-def _object(title: str, props: Dict[str, Any]) -> Dict[str, Any]:
+def _object(title: str, props: dict[str, Any]) -> dict[str, Any]:
     return {"title": title, "type": "object", "properties": props}
 
 
@@ -160,7 +161,7 @@ _ARR = {"type": "array", "items": {"type": "number"}}
 class LiveView:
     """Channels and the WebSocket server of one learner; ``close()`` stops the server."""
 
-    def __init__(self, address: str, *, task: str, blocks: Sequence[Tuple[Sequence[int], bool]],
+    def __init__(self, address: str, *, task: str, blocks: Sequence[tuple[Sequence[int], bool]],
                  obs_dim: int, workers: Sequence[str] = ("",), step_rate_hz: float = STEP_RATE_HZ,
                  backlog: int = BACKLOG, name: str = "mcem_ros") -> None:
         import foxglove  # only with the live view on
@@ -182,10 +183,10 @@ class LiveView:
         except Exception as exc:  # the SDK raises its own error type for a port in use
             raise ValueError(f"parameter 'live' = {address!r}: cannot serve on {host}:{port}: "
                              f"{exc}") from exc
-        self.server: Optional[WebSocketServer] = server  #: None once closed
+        self.server: WebSocketServer | None = server  #: None once closed
         self.host, self.port = host, int(server.port)
 
-        def channel(topic: str, title: str, props: Dict[str, Any]):
+        def channel(topic: str, title: str, props: dict[str, Any]):
             return foxglove.Channel(topic, schema=_object(title, props), message_encoding="json",
                                     context=self.ctx)
 
@@ -208,8 +209,8 @@ class LiveView:
                      **{n: _NUM for _, n in self._obs_fields})
         command = dict({"episode_id": _INT, "t": _INT, "u": _ARR},
                        **{n: _NUM for _, n in self._act_fields})
-        self.state: Dict[str, Any] = {}
-        self.command: Dict[str, Any] = {}
+        self.state: dict[str, Any] = {}
+        self.command: dict[str, Any] = {}
         for ns in workers or [""]:
             pre = ns.rstrip("/") if ns else ""
             self.state[ns] = channel(f"{pre}/state", "mcem_ros.live.State", state)
@@ -222,12 +223,12 @@ class LiveView:
             self.tilt = channel("/live/robba_tilt", "mcem_ros.live.RobbaTilt", {
                 "worker": {"type": "string"}, "episode_id": _INT, "t": _INT,
                 "tilt": _NUM, "tilt_rate": _NUM, "accel_tilt": _NUM, "gyro_rate": _NUM})
-        self._due: Dict[str, float] = {}  #: next time a step of the worker is published
-        self._imu_due: Dict[str, float] = {}
-        self._last: Dict[str, Any] = {}  #: the newest step of each worker
+        self._due: dict[str, float] = {}  #: next time a step of the worker is published
+        self._imu_due: dict[str, float] = {}
+        self._last: dict[str, Any] = {}  #: the newest step of each worker
 
     # -- what the learner calls ------------------------------------------------------------
-    def topics(self) -> List[str]:
+    def topics(self) -> list[str]:
         """The topics of every channel this view advertises."""
         out = [self.stats.topic(), self.episodes.topic()]
         out += [c.topic() for c in self.state.values()] + [c.topic() for c in self.command.values()]
@@ -238,7 +239,7 @@ class LiveView:
         """One finished EM iteration (an IterationResult)."""
         from mcem_ros.interfaces.msgs import result_row
         row = result_row(res)
-        msg: Dict[str, Any] = {k: (_num(v) if isinstance(v, float) else v) for k, v in row.items()
+        msg: dict[str, Any] = {k: (_num(v) if isinstance(v, float) else v) for k, v in row.items()
                                if k not in ("theta_old", "theta", "sigma")}
         msg.update(run_id=run_id, aborted=int(getattr(res, "aborted", 0)),
                    mean_native_return=None if getattr(res, "mean_native_return", None) is None
@@ -284,13 +285,13 @@ class LiveView:
             return
         if state.has_sinks():
             x = _nums(f.x)
-            smsg: Dict[str, Any] = {"episode_id": int(f.episode_id), "iteration": int(f.iteration),
+            smsg: dict[str, Any] = {"episode_id": int(f.episode_id), "iteration": int(f.iteration),
                                     "t": int(f.t), "x": x}
             smsg.update((n, x[i]) for i, n in self._obs_fields if i < len(x))
             state.log(smsg)
         if command.has_sinks():
             u = _nums(f.u_applied)
-            cmsg: Dict[str, Any] = {"episode_id": int(f.episode_id), "t": int(f.t), "u": u}
+            cmsg: dict[str, Any] = {"episode_id": int(f.episode_id), "t": int(f.t), "u": u}
             cmsg.update((n, u[j]) for j, n in self._act_fields if j < len(u))
             command.log(cmsg)
         if self.scene is not None and self.scene.has_sinks():
@@ -318,8 +319,8 @@ class LiveView:
                        "gyro_rate": _num(m.angular_velocity.y * DEG)})
 
     @classmethod
-    def serve(cls, node: Any, address: str, *, task: str, blocks: Sequence[Tuple[Sequence[int], bool]],
-              obs_dim: int, workers: Sequence[str]) -> "LiveView":
+    def serve(cls, node: Any, address: str, *, task: str, blocks: Sequence[tuple[Sequence[int], bool]],
+              obs_dim: int, workers: Sequence[str]) -> LiveView:
         """The live view of a learner node, serving on ``address``, its extra subscriptions
         attached (ParameterError for a bad address)."""
         from mcem_ros.nodes.common import ParameterError
@@ -352,8 +353,17 @@ class LiveView:
     def _log_scene(self, f: Any) -> None:
         """The helicopter body and the hover target as a SceneUpdate (helicopter task only)."""
         assert self.scene is not None, "only the helicopter view has a scene channel"
-        from foxglove.messages import (ArrowPrimitive, Color, CubePrimitive, Pose, Quaternion,
-                                       SceneEntity, SceneUpdate, SpherePrimitive, Vector3)
+        from foxglove.messages import (
+            ArrowPrimitive,
+            Color,
+            CubePrimitive,
+            Pose,
+            Quaternion,
+            SceneEntity,
+            SceneUpdate,
+            SpherePrimitive,
+            Vector3,
+        )
         (px, py, pz), (qx, qy, qz, qw) = helicopter_pose(f.x)
         pose = Pose(position=Vector3(x=px, y=py, z=pz),
                     orientation=Quaternion(x=qx, y=qy, z=qz, w=qw))

@@ -25,28 +25,38 @@ handler interrupted the write), it closes the bag as soon as that write has fini
 from __future__ import annotations
 
 import threading
-from functools import partial
 import time
+from collections.abc import Callable
+from functools import partial
 from pathlib import Path
-from typing import Any, Callable, Dict, List, Optional, Tuple
-
-from rclpy.subscription import Subscription
-from rclpy.qos import (QoSDurabilityPolicy, QoSHistoryPolicy, QoSProfile,
-                       QoSReliabilityPolicy)
+from typing import Any
 
 from mcem_msgs.msg import EpisodeEvent
+from rclpy.qos import QoSDurabilityPolicy, QoSHistoryPolicy, QoSProfile, QoSReliabilityPolicy
+from rclpy.subscription import Subscription
 
-from mcem_ros.bag.types import TOPIC_TYPES, python_class
 from mcem_ros.bag.errors import BagExistsError
+from mcem_ros.bag.types import TOPIC_TYPES, python_class
 from mcem_ros.bag.writer import COMPRESSIONS, BagWriter
 from mcem_ros.control.assembly import StepRecord
 from mcem_ros.control.recorded import RecordedEpisodes
 from mcem_ros.control.source import LearnerSource, check_learner_name
+from mcem_ros.core.params import Field, Table
 from mcem_ros.interfaces.cdr import peek_run_id, peek_stamp
 from mcem_ros.interfaces.msgs import message_from_bytes, policy_from_msg, reward_from_bytes, step_from_bytes
-from mcem_ros.core.params import Field, Table
-from mcem_ros.nodes.common import (QOS_STEPS, QOS_STEPS_OUT, BaseNode, ParameterError, TakenSubscription,
-                                   declare_fields, publisher, qos_events, run_node, run_scope, topic_publishers)
+from mcem_ros.nodes.common import (
+    QOS_STEPS,
+    QOS_STEPS_OUT,
+    BaseNode,
+    ParameterError,
+    TakenSubscription,
+    declare_fields,
+    publisher,
+    qos_events,
+    run_node,
+    run_scope,
+    topic_publishers,
+)
 
 DEFAULT_TOPICS = ("state", "command", "steps", "reward", "episode", "policy", "assignments", "stats",
                   "imu", "joint_states")
@@ -88,7 +98,7 @@ def topic_qos(name: str) -> QoSProfile:
     return QOS_STEPS  # reliable, volatile, depth 5000
 
 
-def parse_topic(entry: str) -> Tuple[str, str]:
+def parse_topic(entry: str) -> tuple[str, str]:
     """'steps' -> ('steps', 'mcem_msgs/msg/Step'); 'x:pkg/msg/T' -> ('x', 'pkg/msg/T')."""
     name, sep, msgtype = entry.partition(":")
     name = name.strip()
@@ -148,8 +158,8 @@ class Recorder(BaseNode):
             raise ParameterError(f"recorder: parameter {exc}") from None
         self.learner = p.learner
         #: topic -> who may publish it (policy, assignments: only the run's learner)
-        self.sources: Dict[str, LearnerSource[bytes]] = {}
-        self.taken: Dict[str, TakenSubscription] = {}  #: assignment topic -> its subscription
+        self.sources: dict[str, LearnerSource[bytes]] = {}
+        self.taken: dict[str, TakenSubscription] = {}  #: assignment topic -> its subscription
         self.scope = run_scope(self, p.run_id)
         chunk_kib, period, compression = p.chunk_kib, p.flush_period, p.compression
         entries = [parse_topic(t) for t in topics]
@@ -171,11 +181,11 @@ class Recorder(BaseNode):
         self._lock = threading.RLock()
         self._busy = 0
         self._close_requested = False
-        self._subs: List[Tuple[Subscription, str, str]] = []
-        self._volatile: List[str] = []  #: backlog topics with a volatile publisher, to resubscribe
-        self.topics: Dict[str, str] = {}
+        self._subs: list[tuple[Subscription, str, str]] = []
+        self._volatile: list[str] = []  #: backlog topics with a volatile publisher, to resubscribe
+        self.topics: dict[str, str] = {}
         self.recorded = RecordedEpisodes()
-        self._acks: Dict[str, Any] = {}  #: worker (topic namespace) -> its `recorded` publisher
+        self._acks: dict[str, Any] = {}  #: worker (topic namespace) -> its `recorded` publisher
         for ns in namespaces:
             for name, msgtype in entries:
                 full = _join(own if not ns or name in LEARNER_TOPICS else ns, name)
@@ -247,7 +257,7 @@ class Recorder(BaseNode):
             if source.held:
                 self._taken(topic, source.poll(time.monotonic(), graph))
 
-    def _taken(self, topic: str, judged: Tuple[List[bytes], List[str]]) -> None:
+    def _taken(self, topic: str, judged: tuple[list[bytes], list[str]]) -> None:
         taken, lines = judged
         for line in lines:
             self.get_logger().warning(line)
@@ -366,7 +376,7 @@ class Recorder(BaseNode):
         super().destroy_node()
 
     @property
-    def counts(self) -> Dict[str, int]:
+    def counts(self) -> dict[str, int]:
         """Messages recorded per topic."""
         return self.writer.counts
 
@@ -396,7 +406,7 @@ class Recorder(BaseNode):
             f"({self.drained} taken from the queues at close)")
 
 
-def main(argv: Optional[List[str]] = None) -> int:
+def main(argv: list[str] | None = None) -> int:
     """Spin the recorder until Ctrl-C / shutdown, then close the bag cleanly."""
     return run_node(Recorder, "recorder", "record the mcem_ros topics to a rosbag2 MCAP bag", argv)
 

@@ -5,18 +5,26 @@ and in simulation optimize the same thing. The reward carries the state's stamp.
 """
 from __future__ import annotations
 
-from typing import List, Optional
-
 import numpy as np
-
 from mcem_msgs.msg import Reward, StateVector
-from mcem_ros.control.repeats import shown
-from mcem_ros.interfaces.msgs import reward_to_bytes, stamp_ns
-from mcem_ros.core.params import Field, Table
-from mcem_ros.nodes.common import (QOS_STEPS_OUT, STATE_QOS, BaseNode, ParameterError, declare_fields,
-                                   declare_task, finite, publisher, run_node, run_scope, state_qos,
-                                   subscription)
 
+from mcem_ros.control.repeats import shown
+from mcem_ros.core.params import Field, Table
+from mcem_ros.interfaces.msgs import reward_to_bytes, stamp_ns
+from mcem_ros.nodes.common import (
+    QOS_STEPS_OUT,
+    STATE_QOS,
+    BaseNode,
+    ParameterError,
+    declare_fields,
+    declare_task,
+    finite,
+    publisher,
+    run_node,
+    run_scope,
+    state_qos,
+    subscription,
+)
 
 #: the reward node's parameters (and `task`, whose reward applies)
 PARAMETERS: Table = (
@@ -59,7 +67,7 @@ class RewardNode(BaseNode):
         self.published += 1
 
 
-def main(args: Optional[List[str]] = None) -> int:
+def main(args: list[str] | None = None) -> int:
     """Run the reward node until shutdown; returns the exit status."""
     return run_node(lambda: RewardNode(), "reward", __doc__, args)
 

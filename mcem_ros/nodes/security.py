@@ -17,8 +17,8 @@ from __future__ import annotations
 
 import os
 import tempfile
+from collections.abc import Mapping
 from pathlib import Path
-from typing import Dict, Mapping, Optional
 
 #: what Fast DDS built without the security plugins says when a secured participant is asked for
 NO_PLUGINS = "doesn't have the security libraries"
@@ -55,7 +55,7 @@ def _probe_refuses() -> bool:
     from rclpy.context import Context
     from rclpy.logging import LoggingSeverity, set_logger_level
 
-    keys: Dict[str, Optional[str]] = {k: os.environ.get(k) for k in (
+    keys: dict[str, str | None] = {k: os.environ.get(k) for k in (
         "ROS_SECURITY_KEYSTORE", "ROS_SECURITY_STRATEGY", "ROS_SECURITY_ENCLAVE_OVERRIDE")}
     with tempfile.TemporaryDirectory(prefix="mcem_security_probe_") as ks:
         enclave = Path(ks) / "enclaves" / "probe"
@@ -104,7 +104,7 @@ def check_security() -> None:
         raise SecurityError(no_plugins_message())
 
 
-def security_error(exc: BaseException) -> Optional[SecurityError]:
+def security_error(exc: BaseException) -> SecurityError | None:
     """The one-line SecurityError for an rcl error of init or node creation while security is
     on (None when security is off: then it is no security matter)."""
     if not security_enabled():

@@ -11,19 +11,26 @@ from __future__ import annotations
 
 import time
 from collections import deque
-from typing import Deque, Dict, List, Optional, Tuple
 
 import numpy as np
+from mcem_msgs.msg import EpisodeEvent, StateVector
 from rclpy.qos import qos_profile_sensor_data
 from sensor_msgs.msg import Imu, JointState
 
-from mcem_msgs.msg import EpisodeEvent, StateVector
-from mcem_ros.models.estimation import TiltEstimator
-from mcem_ros.interfaces.msgs import stamp_ns
 from mcem_ros.core.params import Field, Table
-from mcem_ros.nodes.common import (QOS_RELIABLE, QOS_STATE, BaseNode, ParameterError, declare_fields,
-                                   publisher, run_node, run_scope, subscription)
-
+from mcem_ros.interfaces.msgs import stamp_ns
+from mcem_ros.models.estimation import TiltEstimator
+from mcem_ros.nodes.common import (
+    QOS_RELIABLE,
+    QOS_STATE,
+    BaseNode,
+    ParameterError,
+    declare_fields,
+    publisher,
+    run_node,
+    run_scope,
+    subscription,
+)
 
 #: the QoS kinds of the imu / joint_states subscriptions
 SENSOR_QOS = ("sensor_data", "reliable")
@@ -78,13 +85,13 @@ class TiltEstimatorNode(BaseNode):
         subscription(self, Imu, "imu", self.on_imu, qos)
         subscription(self, JointState, "joint_states", self.on_joints, qos)
         subscription(self, EpisodeEvent, "episode", self.on_episode, QOS_RELIABLE)
-        self.joints: Deque[Tuple[int, np.ndarray]] = deque(maxlen=50)  #: (stamp, wheel positions)
-        self.pending: Deque[Tuple[Imu, float]] = deque()  #: imu samples waiting for their joints
-        self.last_stamp: Optional[int] = None
+        self.joints: deque[tuple[int, np.ndarray]] = deque(maxlen=50)  #: (stamp, wheel positions)
+        self.pending: deque[tuple[Imu, float]] = deque()  #: imu samples waiting for their joints
+        self.last_stamp: int | None = None
         self.published = 0
         self.rejected = 0
-        self._index: Dict[str, int] = {}  #: joint name -> position index, for ``_names``
-        self._names: Tuple[str, ...] = ()
+        self._index: dict[str, int] = {}  #: joint name -> position index, for ``_names``
+        self._names: tuple[str, ...] = ()
         if self.joint_wait > 0:
             self.create_timer(min(self.joint_wait, 0.01), self.flush)
 
@@ -126,7 +133,7 @@ class TiltEstimatorNode(BaseNode):
         self.get_logger().info(f"filter restarted: {why}")
 
     # -- estimation ---------------------------------------------------------------------------
-    def _joints_for(self, stamp: int, waited: float) -> Optional[np.ndarray]:
+    def _joints_for(self, stamp: int, waited: float) -> np.ndarray | None:
         """Wheel positions of this stamp; the newest ones once waiting is over; None = keep waiting."""
         if not self.joints:
             return None if waited < self.joint_wait else np.zeros(0)
@@ -180,7 +187,7 @@ class TiltEstimatorNode(BaseNode):
         self.published += 1
 
 
-def main(args: Optional[List[str]] = None) -> int:
+def main(args: list[str] | None = None) -> int:
     """Run the tilt estimator node until shutdown; returns the exit status."""
     return run_node(lambda: TiltEstimatorNode(), "tilt_estimator", __doc__, args)
 

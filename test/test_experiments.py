@@ -148,13 +148,13 @@ def test_gym_experiment_on_a_tiny_budget(tmp_path, capsys):
     assert rc == 0
     rows = list(csv.DictReader(open(out / "results.csv")))
     assert {(r["method"], r["seed"]) for r in rows} == {("mcem", "3"), ("mcem_new", "3"), ("mcem_prev", "3"),
-                                                        ("cma", "3")}
+                                                        ("cma", "3"), ("ars", "3")}
     assert all(float(r["theta0"]) == 0.0 for r in rows if r["iteration"] == "0")
     assert {r["episodes"] for r in rows if r["iteration"] == "2"} == {"20"}
     summary = json.load(open(out / "summary.json"))
     claims = summary["threshold"]
     # theta0 = 0 pushes nothing: a return of 0 >= -0.5, reached before any episode
-    assert all(claims[m]["episodes_to_threshold"] == [0] for m in ("mcem", "mcem_new", "mcem_prev", "cma"))
+    assert all(claims[m]["episodes_to_threshold"] == [0] for m in ("mcem", "mcem_new", "mcem_prev", "cma", "ars"))
     assert main(["experiment", "gym", "--set", "env=CartPole-v1", "--quiet"]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert err[-1].startswith("mcem experiment: error: env 'CartPole-v1': action space Discrete(2)")

@@ -11,6 +11,7 @@ from typing import Any
 from mcem_ros.core.checks import check_int
 from mcem_ros.core.config import read_yaml
 from mcem_ros.experiments import EXPERIMENTS, get_experiment
+from mcem_ros.learning.ars import ARS_VERSIONS
 
 
 def add_commands(subparsers: argparse._SubParsersAction[Any]) -> None:
@@ -39,7 +40,10 @@ def add_commands(subparsers: argparse._SubParsersAction[Any]) -> None:
 #: (integers are counts, horizons and periods)
 KIND_LIMITS: dict[str, dict[str, Any]] = {"int": {"lo": 1}}
 #: ... and by name where the kind alone says too little
-NAME_LIMITS: dict[str, dict[str, Any]] = {"sigma": {"lo": 0.0, "lo_open": True}}
+NAME_LIMITS: dict[str, dict[str, Any]] = {"sigma": {"lo": 0.0, "lo_open": True},
+                                          "ars_step": {"lo": 0.0, "lo_open": True},
+                                          "ars_noise": {"lo": 0.0, "lo_open": True},
+                                          "ars_version": {"choices": ARS_VERSIONS}}
 
 
 def setting_fields(config: dict[str, Any]) -> dict[str, Any]:
@@ -80,6 +84,8 @@ def typed_setting(f: Any, value: Any) -> Any:
             from mcem_ros.models.gym import parse_env_kwargs
             parse_env_kwargs(value)  # ValueError naming the argument
             return dict(value) if isinstance(value, dict) else value
+        if f.choices:
+            return f.check(value)
         if not isinstance(value, str) or (f.default and not value.strip()):
             raise ValueError(f"{f.name} = {value!r}: must be a{' non-empty' if f.default else ''} string, "
                              f"e.g. {f.default!r}")
@@ -149,6 +155,9 @@ def run_experiment(args: argparse.Namespace) -> int:
         if methods:
             for m in methods:
                 exp.method(m)
+        if any(m.kind == "ars" for m in exp.methods() if not methods or m.key in methods):
+            from mcem_ros.experiments.baselines import ars_iterations
+            ars_iterations(exp, iterations)  # 2N divides the run's episodes
         out = args.out or os.path.join("docs", "results", args.name)
         if os.path.exists(out) and not os.path.isdir(out):
             raise ValueError(f"--out {out} is a file, not a folder")

@@ -106,8 +106,18 @@ class Experiment:
         pop = int(c["cma_popsize"])
         return pop, int(c["episodes_per_iteration"]) // pop, int(c["cma_horizon"])
 
+    def ars_setup(self) -> tuple[Any, int]:
+        """(ArsSettings, episode horizon) for ARS: the rows 'ars_directions' (N), 'ars_top' (b),
+        'ars_step' (alpha), 'ars_noise' (nu), 'ars_version' and the baselines' 'cma_horizon'."""
+        from mcem_ros.learning.ars import ArsSettings
+        c = self.config
+        if "ars_directions" not in c:
+            raise ValueError(f"{self.name}: this experiment has no ARS settings")
+        return (ArsSettings(int(c["ars_directions"]), int(c["ars_top"]), float(c["ars_step"]),
+                            float(c["ars_noise"]), str(c["ars_version"])), int(c["cma_horizon"]))
+
     def cma_fitness(self, sums: dict[str, np.ndarray]) -> np.ndarray:
-        """Per candidate episode, what CMA-ES maximizes: the discounted return."""
+        """Per candidate episode, what CMA-ES (and ARS) maximizes: the discounted return."""
         return sums["r_disc"]
 
     def mcem_schedule(self) -> dict[str, Any]:

@@ -15,7 +15,7 @@ from typing import Any
 
 import numpy as np
 
-from mcem_ros.experiments.baselines import cma_method
+from mcem_ros.experiments.baselines import ars_method, cma_method
 from mcem_ros.experiments.common import Experiment
 from mcem_ros.experiments.results import Method, RunResult
 from mcem_ros.experiments.tables import stats
@@ -38,6 +38,10 @@ class GymExperiment(Experiment):
         return {**env, "max_steps": None, "gamma": GYM_GAMMA, "delta": 0.999, "sigma": GYM_SIGMA,
                 "episodes_per_iteration": 10, "max_horizon": 1000, "eval_runs": 5,
                 "eval_horizon": 1000, "threshold": 1000.0, "cma_popsize": 10, "cma_horizon": 1000,
+                # ARS (V2-t): N directions (2N episodes per ARS iteration), the top b, step alpha,
+                # noise nu on the normalized state
+                "ars_directions": 5, "ars_top": 5, "ars_step": 0.02, "ars_noise": 0.03,
+                "ars_version": "v2",
                 "reward_transform": "none", "reward_shift": 0.0, "reward_scale": 1.0,
                 "exploration": "episode", "sigma_adaptation": "power", "reuse_iterations": 2,
                 "shared_horizon": True,
@@ -53,6 +57,7 @@ class GymExperiment(Experiment):
     def __init__(self, **overrides: Any) -> None:
         super().__init__(**overrides)
         self.gym_task()  # a bad env is refused here, in one line
+        self.ars_setup()  # ... and bad ARS settings (ars_top > ars_directions)
 
     def gym_task(self):
         from mcem_ros.learning.tasks import get_task
@@ -76,7 +81,7 @@ class GymExperiment(Experiment):
         c = self.config
         return [Method("mcem", f"MCEM (paper: eps per step, sigma {c['sigma']:g} fixed)", "em",
                        settings={**PAPER, **self._learning()}),
-                *self.settings_methods(), cma_method()]
+                *self.settings_methods(), cma_method(), ars_method()]
 
     def task_settings(self) -> dict[str, Any]:
         """The new defaults' settings of these envs (the experiment's exploration settings)."""

@@ -10,7 +10,8 @@ from typing import Any
 class Method:
     """One learner configuration of a sweep.
 
-    ``kind`` 'em' = the Learner with ``schedule`` (MCEM or PoWER, eq 23), 'cma' = CMA-ES over theta.
+    ``kind`` 'em' = the Learner with ``schedule`` (MCEM or PoWER, eq 23), 'cma' = CMA-ES over
+    theta, 'ars' = Augmented Random Search over theta.
     """
 
     key: str  #: file-safe id, e.g. 'mcem', 'power_h80', 'power_best10_h80', 'cma'
@@ -26,8 +27,8 @@ class Method:
     settings: dict[str, Any] | None = None
 
     def __post_init__(self) -> None:
-        if self.kind not in ("em", "cma"):
-            raise ValueError(f"Method.kind must be 'em' or 'cma', got {self.kind!r}")
+        if self.kind not in ("em", "cma", "ars"):
+            raise ValueError(f"Method.kind must be 'em', 'cma' or 'ars', got {self.kind!r}")
         if self.kind == "em" and self.schedule is None and self.settings is None:
             raise ValueError(f"Method {self.key}: kind 'em' needs a schedule spec")
 

@@ -12,11 +12,14 @@ if TYPE_CHECKING:
 
 
 def run_method(exp: Experiment, key: str, seed: int, iterations: int) -> RunResult:
-    """One method x seed: an EM method by :meth:`Experiment.run`, CMA-ES by the baseline."""
+    """One method x seed: an EM method by :meth:`Experiment.run`, CMA-ES and ARS by the baselines."""
     method = exp.method(key)
     if method.kind == "cma":
         from mcem_ros.experiments.baselines import run_cma
         return run_cma(exp, method, seed, iterations)
+    if method.kind == "ars":
+        from mcem_ros.experiments.baselines import run_ars
+        return run_ars(exp, method, seed, iterations)
     return exp.run(method, seed, iterations)
 
 

@@ -122,12 +122,15 @@ class Evaluation:
 
 def deterministic_episodes(model: BatchModel, policy: LinearGaussianPolicy, thetas: np.ndarray,
                            horizon: int, gamma: float, rng: np.random.Generator,
-                           reward_fns: RewardFns) -> dict[str, np.ndarray]:
+                           reward_fns: RewardFns,
+                           on_states: Callable[[np.ndarray], None] | None = None) -> dict[str, np.ndarray]:
     """Run the mean controller (eps = 0) of each row of ``thetas`` (N, n) for t = 0..horizon.
 
     One shared ``rng`` draws the resets and, every step, the process noise of all N runs (fixed
     consumption); the terminal state's reward counts, then the run stops. Returns '<name>_sum'
     and '<name>_disc' (sum_t gamma^t r_t) per reward function, 'length' and 'terminal' (N,).
+    ``on_states`` gets, every step, the observations the controllers act on (those of the runs
+    still going).
     """
     thetas = np.atleast_2d(np.asarray(thetas, dtype=float))
     if thetas.shape[1] != policy.n_theta:
@@ -166,6 +169,8 @@ def deterministic_episodes(model: BatchModel, policy: LinearGaussianPolicy, thet
             everyone = False
         if t == horizon or not alive.any():
             break
+        if on_states is not None:
+            on_states(x if everyone else x[alive])
         u = saturate(policy.mean_action(thetas, policy.features(x)))
         w = rng.standard_normal((n, model.noise_dim))  # drawn for all runs: fixed consumption
         if everyone:

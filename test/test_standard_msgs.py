@@ -10,8 +10,17 @@ from sensor_msgs.msg import Imu, JointState
 from std_msgs.msg import Float64MultiArray
 from trajectory_msgs.msg import JointTrajectory
 
-from mcem_ros.interfaces.standard import (FieldMissing, command_out, euler, field_path, message_class,
-                                          reset_service_class)
+from mcem_ros.interfaces.standard import (
+    RESET_TYPES,
+    SOURCE_TYPES,
+    FieldMissing,
+    command_out,
+    euler,
+    field_path,
+    message_class,
+    reset_service_class,
+    type_name,
+)
 
 
 def _joints(names, position, velocity=(), effort=()):
@@ -123,3 +132,9 @@ def test_reset_services():
     assert reset_service_class("reset.type", "std_srvs/Empty")[1] is None
     with pytest.raises(ValueError, match="reset.type = 'std_srvs/srv/SetBool': allowed"):
         reset_service_class("reset.type", "std_srvs/srv/SetBool")
+
+
+def test_type_name_is_the_full_name_of_a_message_or_a_service_class():
+    """check-driver compares the graph's types with these names: a reset service's is its srv name."""
+    assert [type_name(message_class("t", n, SOURCE_TYPES)) for n in SOURCE_TYPES] == list(SOURCE_TYPES)
+    assert [type_name(reset_service_class("t", n)[0]) for n in RESET_TYPES] == list(RESET_TYPES)

@@ -186,7 +186,7 @@ def _reset(driver: Any, lines: list[Line]) -> None:
         return
     name = driver.resolve_service_name(driver.p["reset.service"]) if hasattr(driver, "resolve_service_name") \
         else resolve(driver.get_namespace(), driver.p["reset.service"])
-    want = f"{driver.reset_srv[0].__module__.split('.')[0]}/srv/{driver.reset_srv[0].__name__}"
+    want = type_name(driver.reset_srv[0])
     offered: dict[str, list[str]] = dict(driver.get_service_names_and_types())  # clients' names too
     if driver.count_services(name) == 0:
         lines.append(Line("reset", FAIL, f"nothing serves {name}", "start the robot, or set reset.service"))

@@ -218,6 +218,7 @@ def wait_for_driver(opts: Any, plans: list[Any], node: Any, spin: Callable[[], N
     ``alive()`` says when a node of the run died, or the error line after
     ``mcem_run.driver_timeout``."""
     from mcem_ros.control.preflight import DriverWait
+    from mcem_ros.nodes.common import needs_present
     out = out or sys.stderr
     needs = opts.driver_needs()
     ours = _ours(plans, node)
@@ -228,14 +229,7 @@ def wait_for_driver(opts: Any, plans: list[Any], node: Any, spin: Callable[[], N
     status = ""
     try:
         while True:
-            present = {}
-            for n in needs:
-                if n.kind == "service":  # a server of any type (a robot's std_srvs reset too), no client made
-                    present[n] = node.count_services(n.name) > 0
-                    continue
-                infos = (node.get_publishers_info_by_topic(n.name) if n.kind == "publisher" else
-                         node.get_subscriptions_info_by_topic(n.name))
-                present[n] = any((i.node_namespace.rstrip("/"), i.node_name) not in ours for i in infos)
+            present = needs_present(node, needs, ours)
             now = time.monotonic()
             if wait.update(present):
                 status = _graph_refusal(opts, node, ours)

@@ -62,8 +62,9 @@ def message_class(where: str, name: Any, allowed: Sequence[str], kind: str = "ms
 
 
 def type_name(cls: Any) -> str:
-    """'pkg/msg/Type' of a message class."""
-    return f"{cls.__module__.split('.')[0]}/msg/{cls.__name__}"
+    """'pkg/msg/Type' of a message class, 'pkg/srv/Type' of a service class."""
+    pkg, kind = (cls.__module__.split(".") + ["msg"])[:2]
+    return f"{pkg}/{kind}/{cls.__name__}"
 
 
 def euler(q: Any) -> tuple[float, float, float]:

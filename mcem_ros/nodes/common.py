@@ -335,6 +335,21 @@ def driver_graph(node: Node, names: dict[str, str], ours: set[tuple[str, str]], 
     return g
 
 
+def needs_present(node: Node, needs: Iterable[Any], ours: set[tuple[str, str]]) -> dict[Any, bool]:
+    """Which of ``needs`` (:class:`mcem_ros.control.preflight.Need`) the ROS graph shows, the
+    endpoints of the nodes ``ours`` left out: a server of any type for a service (a robot's
+    std_srvs reset too; no client made), a publisher or subscription of another node for a topic."""
+    present = {}
+    for n in needs:
+        if n.kind == "service":
+            present[n] = node.count_services(n.name) > 0
+            continue
+        infos = (node.get_publishers_info_by_topic(n.name) if n.kind == "publisher" else
+                 node.get_subscriptions_info_by_topic(n.name))
+        present[n] = any((i.node_namespace.rstrip("/"), i.node_name) not in ours for i in infos)
+    return present
+
+
 def qos_events(node: Node, topic: str, qos: QoSProfile, publisher: bool,
                also: Callable[[Any], bool] | None = None) -> Any:
     """Event callbacks for a publisher (or subscription) of ``node`` on ``topic`` with ``qos``

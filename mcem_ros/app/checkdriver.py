@@ -15,6 +15,7 @@ import heapq
 import math
 import sys
 import time
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any, TextIO
 
@@ -147,117 +148,149 @@ class _Setup:
         return Probe(sup, learner, self.episodes, timeout, policy.block_sizes), timeout
 
 
-def _observe(setup: _Setup, timeout: float) -> Observed:
-    """The graph, then the probe's episodes: everything seen."""
-    import rclpy
-    from mcem_msgs.msg import CommandVector, Reward, StateVector
-    from mcem_msgs.srv import ResetEpisode
-    from rclpy.context import Context
-    from rclpy.event_handler import PublisherEventCallbacks, SubscriptionEventCallbacks
-    from rclpy.executors import SingleThreadedExecutor
-    from rclpy.signals import SignalHandlerOptions
+class _Session:
+    """The check's own node: the driver's graph as the run would see it, the command publisher,
+    the reset client and the state and reward subscriptions, carrying the probe's actions."""
 
-    from mcem_ros.control.preflight import graph_problems
-    from mcem_ros.control.supervisor import Command, Later, SafeCommand, SendReset
-    from mcem_ros.interfaces.msgs import command_to_bytes, reset_answer_from_msg, reward_from_bytes, state_from_bytes
-    from mcem_ros.nodes.common import QOS_RELIABLE, QOS_STEPS, driver_graph, state_qos
+    def __init__(self, setup: _Setup) -> None:
+        import rclpy  # rclpy: only when the check runs
+        from mcem_msgs.srv import ResetEpisode
+        from rclpy.context import Context
+        from rclpy.executors import SingleThreadedExecutor
+        from rclpy.signals import SignalHandlerOptions
 
-    names, spec = setup.names, setup.spec
-    ctx = Context()
-    rclpy.init(context=ctx, args=[], signal_handler_options=SignalHandlerOptions.NO)
-    node = rclpy.create_node("mcem_check_driver", context=ctx)
-    executor = SingleThreadedExecutor(context=ctx)
-    executor.add_node(node)
-    me = {(node.get_namespace().rstrip("/"), node.get_name())}
-    probe: Any = None
-    later: list[tuple[float, int, Any]] = []
-    answers: list[tuple[int, Any]] = []
+        self.setup, self.names, self.spec = setup, setup.names, setup.spec
+        self.ctx = Context()
+        rclpy.init(context=self.ctx, args=[], signal_handler_options=SignalHandlerOptions.NO)
+        self.node = rclpy.create_node("mcem_check_driver", context=self.ctx)
+        self.executor = SingleThreadedExecutor(context=self.ctx)
+        self.executor.add_node(self.node)
+        self.me = {(self.node.get_namespace().rstrip("/"), self.node.get_name())}
+        self.probe: Any = None
+        self.later: list[tuple[float, int, Any]] = []
+        self.answers: list[tuple[int, Any]] = []
+        self.client: Any = self.node.create_client(ResetEpisode, self.names["reset"])
+        self.cmd: Any = None
 
-    def spin_until(done: Any, seconds: float) -> bool:
+    def spin_until(self, done: Callable[[], bool], seconds: float) -> bool:
         end = time.monotonic() + seconds
         while not done() and time.monotonic() < end:
-            executor.spin_once(timeout_sec=0.01)
+            self.executor.spin_once(timeout_sec=0.01)
         return bool(done())
 
-    try:
+    def graph(self) -> DriverGraph:
+        from mcem_ros.nodes.common import driver_graph
+        names = {k: v for k, v in self.names.items() if k != "reward" or self.spec.reward_from_driver}
+        return driver_graph(self.node, names, self.me, self.setup.opts.remap)
+
+    def present(self) -> bool:
+        g = self.graph()
+        return self.client.service_is_ready() and all(g.endpoints.values()) and not g.undiscovered
+
+    def connect(self, graph: DriverGraph) -> None:
+        """The command publisher and the subscriptions, given time to match the driver's
+        endpoints that ``graph`` shows."""
+        from mcem_msgs.msg import CommandVector, Reward, StateVector
+        from rclpy.event_handler import PublisherEventCallbacks, SubscriptionEventCallbacks
+
+        from mcem_ros.interfaces.msgs import reward_from_bytes, state_from_bytes
+        from mcem_ros.nodes.common import QOS_RELIABLE, QOS_STEPS, state_qos
         # an incompatible QoS is the checks' to report (not rclpy's default warning's)
         quiet = PublisherEventCallbacks(incompatible_qos=lambda _info: None)
         heard = SubscriptionEventCallbacks(incompatible_qos=lambda _info: None)
-        client: Any = node.create_client(ResetEpisode, names["reset"])
-
-        def graph() -> DriverGraph:
-            return driver_graph(node, {k: v for k, v in names.items()
-                                       if k != "reward" or spec.reward_from_driver}, me, setup.opts.remap)
-
-        def present() -> bool:
-            g = graph()
-            return client.service_is_ready() and all(g.endpoints.values()) and not g.undiscovered
-        spin_until(present, timeout)
-        found = time.monotonic()
-        obs = Observed(graph(), reset_found=client.service_is_ready())
-        if not obs.reset_found or graph_problems(obs.graph, spec.qos()):
-            return obs  # the run would refuse to start: nothing to probe
-        cmd = node.create_publisher(CommandVector, names["command"], QOS_RELIABLE, event_callbacks=quiet)
-
-        def carry(actions: list[Any]) -> None:
-            for a in actions:
-                if isinstance(a, Command):
-                    cmd.publish(command_to_bytes(run_id=setup.opts.run_id, u=a.u, safe=False, stamp=a.stamp))
-                elif isinstance(a, SafeCommand):
-                    cmd.publish(command_to_bytes(run_id=setup.opts.run_id, u=setup.robot.safe_command,
-                                                 safe=True, stamp=node.get_clock().now().nanoseconds))
-                elif isinstance(a, SendReset):
-                    req = ResetEpisode.Request(episode_id=a.episode_id, run_seed=a.run_seed, run_id=a.run_id)
-                    client.call_async(req).add_done_callback(
-                        lambda fut, eid=a.episode_id: answers.append((eid, fut.result())))
-                elif isinstance(a, Later):
-                    heapq.heappush(later, (time.monotonic() + a.delay, id(a), a.what))
+        node, names = self.node, self.names
+        self.cmd = node.create_publisher(CommandVector, names["command"], QOS_RELIABLE, event_callbacks=quiet)
 
         def on_state(data: bytes) -> None:
-            if probe is not None:
-                carry(probe.state(state_from_bytes(data), time.monotonic()))
+            if self.probe is not None:
+                self.carry(self.probe.state(state_from_bytes(data), time.monotonic()))
 
         def on_reward(data: bytes) -> None:
-            if probe is not None:
+            if self.probe is not None:
                 r = reward_from_bytes(data)
-                probe.reward(int(r.stamp_ns), float(r.reward), float(r.native), r.run_id)
+                self.probe.reward(int(r.stamp_ns), float(r.reward), float(r.native), r.run_id)
 
-        sub = node.create_subscription(StateVector, names["state"], on_state, state_qos(setup.kind), raw=True,
-                                       event_callbacks=heard)
+        sub = node.create_subscription(StateVector, names["state"], on_state, state_qos(self.setup.kind),
+                                       raw=True, event_callbacks=heard)
         rew = (node.create_subscription(Reward, names["reward"], on_reward, QOS_STEPS, raw=True,
-                                        event_callbacks=heard) if spec.reward_from_driver else None)
-        spin_until(lambda: cmd.get_subscription_count() >= len(obs.graph.endpoints.get("command", [])) and
-                   sub.get_publisher_count() >= len(obs.graph.endpoints.get("state", [])) and
-                   (rew is None or rew.get_publisher_count() >= len(obs.graph.endpoints.get("reward", []))),
-                   MATCH_WAIT)
-        probe, reward_timeout = setup.probe(client.service_is_ready)
-        period = 1.0 / spec.rate_hz if spec.mode == "realtime" else min(0.05, spec.state_timeout / 4)
-        per_episode = (spec.reset_timeout + float(setup.ctrl.get("reset_backoff_max", 2.0)) + reward_timeout
-                       + setup.horizon * (period if spec.mode == "realtime" else spec.state_timeout))
-        deadline = time.monotonic() + 3 * setup.episodes * per_episode + 10.0
-        now = time.monotonic()
-        carry(probe.start(now))
-        next_tick = now + period
-        while not probe.done and time.monotonic() < deadline:
-            executor.spin_once(timeout_sec=min(0.01, max(0.0, next_tick - time.monotonic())))
-            now = time.monotonic()
-            while answers:
-                eid, resp = answers.pop(0)
-                carry(probe.reset_answer(eid, reset_answer_from_msg(resp), now))
-            while later and later[0][0] <= now:
-                carry(probe.retry(heapq.heappop(later)[2], now))
-            if now >= next_tick:
-                next_tick = max(next_tick + period, now)
-                carry(probe.tick(now))
-        obs.episodes, obs.finished = list(probe.seen), probe.done
-        obs.reset_times, obs.state_times, obs.logs = probe.reset_times, probe.state_times, probe.logs
+                                        event_callbacks=heard) if self.spec.reward_from_driver else None)
+        ends = graph.endpoints
+        self.spin_until(lambda: self.cmd.get_subscription_count() >= len(ends.get("command", [])) and
+                        sub.get_publisher_count() >= len(ends.get("state", [])) and
+                        (rew is None or rew.get_publisher_count() >= len(ends.get("reward", []))), MATCH_WAIT)
+
+    def carry(self, actions: list[Any]) -> None:
+        """The probe's actions, done: commands published, resets called, retries scheduled."""
+        from mcem_msgs.srv import ResetEpisode
+
+        from mcem_ros.control.supervisor import Command, Later, SafeCommand, SendReset
+        from mcem_ros.interfaces.msgs import command_to_bytes
+        run_id = self.setup.opts.run_id
+        for a in actions:
+            if isinstance(a, Command):
+                self.cmd.publish(command_to_bytes(run_id=run_id, u=a.u, safe=False, stamp=a.stamp))
+            elif isinstance(a, SafeCommand):
+                self.cmd.publish(command_to_bytes(run_id=run_id, u=self.setup.robot.safe_command,
+                                                  safe=True, stamp=self.node.get_clock().now().nanoseconds))
+            elif isinstance(a, SendReset):
+                req = ResetEpisode.Request(episode_id=a.episode_id, run_seed=a.run_seed, run_id=a.run_id)
+                self.client.call_async(req).add_done_callback(
+                    lambda fut, eid=a.episode_id: self.answers.append((eid, fut.result())))
+            elif isinstance(a, Later):
+                heapq.heappush(self.later, (time.monotonic() + a.delay, id(a), a.what))
+
+    def close(self) -> None:
+        self.executor.shutdown()
+        self.node.destroy_node()
+        self.ctx.try_shutdown()
+
+
+def _observe(setup: _Setup, timeout: float) -> Observed:
+    """The graph, then the probe's episodes: everything seen."""
+    from mcem_ros.control.preflight import graph_problems
+    s = _Session(setup)
+    try:
+        s.spin_until(s.present, timeout)
+        found = time.monotonic()
+        obs = Observed(s.graph(), reset_found=s.client.service_is_ready())
+        if not obs.reset_found or graph_problems(obs.graph, setup.spec.qos()):
+            return obs  # the run would refuse to start: nothing to probe
+        s.connect(obs.graph)
+        _probe(s, obs)
         # what the graph shows now (a second driver may have come meanwhile; discovery of every
         # participant may take a moment longer than the first driver's), every node named
-        spin_until(lambda: False, max(0.0, found + DISCOVERY - time.monotonic()))
-        spin_until(lambda: not graph().undiscovered, MATCH_WAIT)
-        obs.graph = graph()
+        s.spin_until(lambda: False, max(0.0, found + DISCOVERY - time.monotonic()))
+        s.spin_until(lambda: not s.graph().undiscovered, MATCH_WAIT)
+        obs.graph = s.graph()
         return obs
     finally:
-        executor.shutdown()
-        node.destroy_node()
-        ctx.try_shutdown()
+        s.close()
+
+
+def _probe(s: _Session, obs: Observed) -> None:
+    """The probe's episodes on the driver (at most three times as long as they should take),
+    what they showed kept in ``obs``."""
+    from mcem_ros.interfaces.msgs import reset_answer_from_msg
+    setup, spec = s.setup, s.spec
+    probe, reward_timeout = setup.probe(s.client.service_is_ready)
+    s.probe = probe
+    period = 1.0 / spec.rate_hz if spec.mode == "realtime" else min(0.05, spec.state_timeout / 4)
+    per_episode = (spec.reset_timeout + float(setup.ctrl.get("reset_backoff_max", 2.0)) + reward_timeout
+                   + setup.horizon * (period if spec.mode == "realtime" else spec.state_timeout))
+    deadline = time.monotonic() + 3 * setup.episodes * per_episode + 10.0
+    now = time.monotonic()
+    s.carry(probe.start(now))
+    next_tick = now + period
+    while not probe.done and time.monotonic() < deadline:
+        s.executor.spin_once(timeout_sec=min(0.01, max(0.0, next_tick - time.monotonic())))
+        now = time.monotonic()
+        while s.answers:
+            eid, resp = s.answers.pop(0)
+            s.carry(probe.reset_answer(eid, reset_answer_from_msg(resp), now))
+        while s.later and s.later[0][0] <= now:
+            s.carry(probe.retry(heapq.heappop(s.later)[2], now))
+        if now >= next_tick:
+            next_tick = max(next_tick + period, now)
+            s.carry(probe.tick(now))
+    obs.episodes, obs.finished = list(probe.seen), probe.done
+    obs.reset_times, obs.state_times, obs.logs = probe.reset_times, probe.state_times, probe.logs

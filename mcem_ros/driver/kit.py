@@ -16,6 +16,9 @@ The kit does the rest, as the shipped simulators do (they are built on it):
   the latest command, the ``safe_command`` before the first); ``max_steps`` ends an episode
   with reason 'time limit'.
 
+Those rules are :class:`mcem_ros.control.driving.DriverRules` (no ROS); this node wires them to
+the topics, the service and the timer.
+
 Reward convention (the one place it is defined): every state carries a reward with its stamp.
 The reset state x_0 carries r_0 = 0 (what :meth:`Driver.start` returns with it); the state
 x_{t+1} that a step arrives at carries that step's r, the reward of the transition
@@ -37,14 +40,12 @@ from mcem_msgs.srv import ResetEpisode
 from rclpy.qos import QoSProfile
 from rosgraph_msgs.msg import Clock
 
-from mcem_ros.control.hold import CommandHold
-from mcem_ros.control.repeats import shown
+from mcem_ros.control.driving import DriverRules, Result
 from mcem_ros.control.supervisor import MODES
 from mcem_ros.core.params import Field, Table
 from mcem_ros.core.seeding import reset_seed
 from mcem_ros.interfaces.msgs import CommandFields, command_from_bytes, reward_to_bytes, state_to_bytes, state_to_msg
 from mcem_ros.learning.policy import saturation
-from mcem_ros.models.base import TIME_LIMIT
 from mcem_ros.nodes.common import (
     QOS_RELIABLE,
     QOS_STATE,
@@ -61,12 +62,6 @@ from mcem_ros.nodes.common import (
 #: seconds between counts of /clock subscribers (a node that subscribes later gets /clock after
 #: at most this long)
 CLOCK_RECOUNT = 0.5
-#: stamp of the first state in lockstep (sim time) [ns]
-FIRST_STAMP = 1_000_000_000
-
-#: what start and step return: (x, reward, terminal, reason) or (x, reward, terminal, reason, native)
-Result = Sequence[Any]
-
 
 #: the run a driver serves: declared before :meth:`Driver.setup` (`task`'s default and choice
 #: are the driver's own task)
@@ -94,6 +89,19 @@ PARAMETERS: Table = (
 )
 
 
+class _Rule:
+    """An attribute of the driver that its rules keep (:class:`DriverRules`): read and set there."""
+
+    def __set_name__(self, owner: type, name: str) -> None:
+        self.name = name
+
+    def __get__(self, obj: Any, owner: type | None = None) -> Any:
+        return self if obj is None else getattr(obj.rules, self.name)
+
+    def __set__(self, obj: Any, value: Any) -> None:
+        setattr(obj.rules, self.name, value)
+
+
 class Driver(BaseNode):
     """A driver of the stack: subclass it and implement :meth:`reset` and :meth:`step` (or pass
     them as the callables ``reset`` and ``step``), then ``raise SystemExit(MyDriver.main())``.
@@ -107,6 +115,10 @@ class Driver(BaseNode):
 
     #: the default of the `mode` parameter
     default_mode = "lockstep"
+    #: the episode as the rules keep it: the latest observation (None: no episode), the rewards
+    #: that arrived with it, its steps, end and reason, the command held (realtime), the
+    #: commands refused, the run served and the latest stamp [ns]
+    x, r, native, t, terminal, reason, u, rejected, serving, now_ns, hold = (_Rule() for _ in range(11))
 
     def __init__(self, node_name: str = "driver", *, obs_dim: int = 0, action_dim: int = 0,
                  u_low: Sequence[float] | None = None, u_high: Sequence[float] | None = None,
@@ -122,7 +134,6 @@ class Driver(BaseNode):
         ours = dataclasses.replace(row, default=task, choices=(task,) if task else (),
                                    description=row.description + (" (must be this driver's)" if task else ""))
         self.scope = run_scope(self, declare_fields(self, (ours,) + SCOPE_PARAMETERS[1:]).run_id)
-        self.serving = self.scope.own  #: run of the current episode
         self.setup()
         self.u_low, self.u_high = self._check_system()
         p = declare_fields(self, PARAMETERS, context={"driver": self})
@@ -131,18 +142,11 @@ class Driver(BaseNode):
         if len(safe) != self.action_dim or not all(math.isfinite(v) for v in safe):
             raise ParameterError(f"{self.get_name()}: parameter 'safe_command' = {list(safe)}: "
                                  f"expected {self.action_dim} finite values")
-        self._saturate = saturation(self.u_low, self.u_high)
-        self.safe_u = self._saturate(np.asarray(safe, dtype=float))
-        self.dt_ns = int(round(self.dt * 1e9))
-        self.now_ns = FIRST_STAMP
-        self.x: np.ndarray | None = None  #: the latest observation (None: no episode)
-        self.r, self.native = 0.0, math.nan  #: the rewards that arrived with it
-        self.t = 0
-        self.terminal = False
-        self.reason = ""
-        self.hold = CommandHold(self.safe_u, float(p.command_timeout))  #: realtime: what is applied
-        self.u = self.safe_u.copy()  #: the command held (realtime)
-        self.rejected = 0  #: commands refused
+        saturate = saturation(self.u_low, self.u_high)
+        self.safe_u = saturate(np.asarray(safe, dtype=float))
+        self.rules = DriverRules(obs_dim=self.obs_dim, action_dim=self.action_dim, mode=self.mode, dt=self.dt,
+                                 max_steps=self.max_steps, safe_u=self.safe_u, saturate=saturate,
+                                 command_timeout=p.command_timeout, scope=self.scope)
         self.frame_id = self.get_namespace().strip("/") or "base_link"
         self._clock_msg = Clock()
         self._clock_subs, self._clock_checked = 0, -math.inf  #: /clock subscribers, and when counted
@@ -212,31 +216,24 @@ class Driver(BaseNode):
 
     def set_state(self, result: Result) -> None:
         """The system is now in the state of ``result`` (x, reward, terminal, reason[, native])."""
-        x, r, terminal, reason, *native = result
-        self.x = np.asarray(x, dtype=float).ravel()
-        if self.x.size != self.obs_dim:
-            self.get_logger().error(f"the driver gave a state of {self.x.size} values, obs_dim is "
-                                    f"{self.obs_dim}", throttle_duration_sec=5.0)
-        self.r = float(r)
-        self.native = float(native[0]) if native else math.nan
-        self.terminal = bool(terminal)
-        self.reason = (str(reason) or "terminal") if self.terminal else ""
+        self._state_problem(self.rules.set_state(result))
+
+    def _state_problem(self, problem: str) -> None:
+        if problem:
+            self.get_logger().error(problem, throttle_duration_sec=5.0)
 
     def on_reset(self, req: ResetEpisode.Request, resp: ResetEpisode.Response) -> ResetEpisode.Response:
         """Start episode ``req.episode_id``; the answer holds its first state."""
         resp.run_id = self.scope.own
-        if not self.scope.accepts(req.run_id, "reset"):
+        refused = self.rules.reset(req.run_id)
+        if refused:
             resp.success = False
-            resp.message = f"this system serves run '{self.scope.own}', not '{req.run_id}'"
+            resp.message = refused
             return resp
-        self.serving = req.run_id
-        self.t = 0
-        self.hold.reset()
-        self.u = self.safe_u.copy()
         try:
             first = self.start(req.run_seed, req.episode_id)
         except Exception as exc:  # the driver's own code: the controller aborts the episode
-            self.x = None
+            self.rules.failed()
             resp.success = False
             resp.message = f"reset failed: {type(exc).__name__}: {exc}"
             self.get_logger().error(f"episode {req.episode_id}: {resp.message}")
@@ -250,61 +247,47 @@ class Driver(BaseNode):
 
     def on_command(self, msg: CommandFields) -> None:
         """Clip and apply (lockstep) or hold (realtime) a command of the served run."""
-        if not self.scope.accepts(msg.run_id, "command") or (msg.run_id and self.serving
-                                                             and msg.run_id != self.serving):
-            return
-        u = np.asarray(msg.u, dtype=float)
-        if u.shape != (self.action_dim,) or not np.isfinite(u).all():
-            self.rejected += 1
-            self.get_logger().error(
-                f"command rejected: u must be {self.action_dim} finite values, got {shown(msg.u)}")
-            return
-        u = self._saturate(u)
-        if self.mode == "lockstep":
+        u, rejected = self.rules.command(msg.run_id, msg.u, time.monotonic())
+        if rejected:
+            self.get_logger().error(rejected)
+        elif u is not None:
             self.advance(u)
-        else:
-            self.hold.take(u, time.monotonic())
-            self.u = u
 
     def on_timer(self) -> None:
         """Realtime: advance with the held command (or publish the terminal state again)."""
         self._tick_clock()
-        if self.x is not None and not self.terminal:
-            was = self.hold.expired
-            self.u = self.hold.current(time.monotonic())
-            if self.hold.expired and not was:
+        if self.rules.running:
+            u, expired = self.rules.held(time.monotonic())
+            if expired:
                 self.get_logger().warning(f"no command for {self.hold.timeout:g} s (command_timeout): "
                                           f"the safe command is applied")
-            self.advance(self.u, tick=False)
+            self.advance(u, tick=False)
         elif self.x is not None:
             self.publish()
 
     def advance(self, u: np.ndarray, tick: bool = True) -> None:
         """One step with the clipped command u, then its state and reward published."""
-        if self.x is None or self.terminal:
+        if not self.rules.running:
             self.get_logger().warning("command ignored: no episode running (call reset)",
                                       throttle_duration_sec=5.0)
             return
         try:
             result = self.step(u)
         except Exception as exc:  # the driver's own code: the episode ends (the controller's
-            self.x = None         # watchdog aborts it as stale)
+            self.rules.failed()   # watchdog aborts it as stale)
             self.get_logger().error(f"step failed: {type(exc).__name__}: {exc}; the episode stops")
             return
         if result is None:  # realtime: no new observation at this tick
             return
-        self.t += 1
-        self.set_state(result)
-        if not self.terminal and self.max_steps and self.t >= self.max_steps:
-            self.terminal, self.reason = True, TIME_LIMIT
+        self._state_problem(self.rules.stepped(result))
         if tick:
             self._tick_clock()
         self.publish()
 
     def _tick_clock(self) -> None:
         """The stamp of the next state: dt later in lockstep (and /clock), now in realtime."""
+        self.rules.next_stamp(self.get_clock().now().nanoseconds if self.mode != "lockstep" else 0)
         if self.mode == "lockstep":
-            self.now_ns += self.dt_ns
             assert self.clock_pub is not None, "lockstep mode creates the /clock publisher"
             now = time.monotonic()
             if now - self._clock_checked > CLOCK_RECOUNT:  # a graph query: not on every step
@@ -313,8 +296,6 @@ class Driver(BaseNode):
                 clock = self._clock_msg
                 clock.clock.sec, clock.clock.nanosec = divmod(self.now_ns, 1_000_000_000)
                 self.clock_pub.publish(clock)
-        else:
-            self.now_ns = max(self.get_clock().now().nanoseconds, self.now_ns + 1)
 
     def publish(self, fresh: bool = False) -> StateVector | None:
         """Publish the current state and its reward with one stamp; with ``fresh`` return the

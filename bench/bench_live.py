@@ -70,7 +70,7 @@ def free_port() -> int:
 def stack_rate(counts: list, live: bool, with_client: bool = True) -> tuple:
     """(steps/s, messages the client received) of one composed run."""
     from mcem_ros.app.launch import Stopper
-    from mcem_ros.app.run import RunOptions, run_composed
+    from mcem_ros.app.run import RunPlan, run_composed
     port = free_port() if live else 0
     client = None
     if live and with_client:
@@ -83,7 +83,7 @@ def stack_rate(counts: list, live: bool, with_client: bool = True) -> tuple:
                                       horizon=None, seed=None, set=[], no_bag=True,
                                       executor="events", quiet=True,
                                       live=f"127.0.0.1:{port}" if live else None)
-            opts = RunOptions.from_args(args)
+            opts = RunPlan.from_args(args)
             opts.out.mkdir(parents=True)
             stamps = []
             with Stopper() as stopper:

@@ -35,7 +35,7 @@ import rclpy  # noqa: E402
 from mcem_msgs.msg import CommandVector, StateVector  # noqa: E402
 from rclpy.context import Context  # noqa: E402
 
-from mcem_ros.app.run import RunOptions  # noqa: E402
+from mcem_ros.app.run import RunPlan  # noqa: E402
 from mcem_ros.learning.rollout import train  # noqa: E402
 from mcem_ros.learning.tasks import get_task, make_policy  # noqa: E402
 from mcem_ros.nodes.common import QOS_RELIABLE, QOS_STATE, make_executor  # noqa: E402
@@ -83,7 +83,7 @@ def stack_rate(processes: bool, counts: list, profile: str = "", recorded: str =
                                   processes=processes, out=f"{d}/run", algorithm=None, horizon=None,
                                   seed=None, set=sets, no_bag=not recorded, bags=f"{d}/bags",
                                   executor="events", quiet=True)
-        opts = RunOptions.from_args(args)
+        opts = RunPlan.from_args(args)
         opts.out.mkdir(parents=True)
         stamps = []
         launch = run_processes if processes else run_composed
@@ -245,7 +245,7 @@ def realtime_stack(seconds: float, processes: bool, gc_mode: str = "episodes", r
         stop = threading.Timer(seconds, lambda: os.kill(os.getpid(), signal.SIGINT))
         stop.start()
         try:
-            run_stack(RunOptions.from_args(args))
+            run_stack(RunPlan.from_args(args))
         finally:
             stop.cancel()
             launch._make_node = make

@@ -114,8 +114,8 @@ def _parser() -> argparse.ArgumentParser:
 
 
 def _run(args: argparse.Namespace) -> int:
-    from mcem_ros.app.run import RunOptions, run_stack
-    return run_stack(RunOptions.from_args(args))
+    from mcem_ros.app.run import RunPlan, run_stack
+    return run_stack(RunPlan.from_args(args))
 
 
 def _check_driver(args: argparse.Namespace) -> int:

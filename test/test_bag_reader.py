@@ -197,10 +197,10 @@ def recorded_bag(tmp_path_factory):
     from mcap.records import Chunk, Message
     from mcap.stream_reader import breakup_chunk
 
-    from mcem_ros.app.run import RunOptions, run_stack
+    from mcem_ros.app.run import RunPlan, run_stack
     from test_stack import _args
     out = tmp_path_factory.mktemp("recorded") / "run"
-    assert run_stack(RunOptions.from_args(_args(out, iterations=1, no_bag=False, set=[
+    assert run_stack(RunPlan.from_args(_args(out, iterations=1, no_bag=False, set=[
         "learner.episodes_per_iteration=5", "mcem_run.evaluation={runs: 0}",
         "recorder.chunk_kib=4"]))) == 0
     bag = (out / "bag" / "000").resolve()

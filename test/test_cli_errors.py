@@ -336,13 +336,13 @@ def test_the_sections_and_sets_a_run_uses_are_taken(tmp_path, config, sets, driv
     """What the refusals above must not refuse: the shipped configs' sections, a --set of an
     extra node, of the reward node when it runs, of the task's simulator; an empty theta0 (the
     task's)."""
-    from mcem_ros.app.run import RunOptions
+    from mcem_ros.app.run import RunPlan
     from test_stack import _args
-    opts = RunOptions.from_args(_args(tmp_path / "run", config=str(REPO / "config" / config), set=sets,
+    opts = RunPlan.from_args(_args(tmp_path / "run", config=str(REPO / "config" / config), set=sets,
                                       driver=driver, ns=None, live=None))
-    names = {n.name for n in opts.plan()}
+    names = {n.name for n in opts.nodes}
     assert {s.partition(".")[0] for s in sets} - {"mcem_run"} <= names
-    assert all("theta0" not in n.params or n.params["theta0"] for n in opts.plan())
+    assert all("theta0" not in n.params or n.params["theta0"] for n in opts.nodes)
 
 
 @pytest.mark.parametrize("run_id", ["95201016e33", "123456789012"])
@@ -383,7 +383,7 @@ def _digests(root: Path) -> Dict[str, str]:
 
 def test_a_failed_start_leaves_nothing_and_a_failed_resume_leaves_the_run_as_it_was(tmp_path):
     import json
-    from mcem_ros.app.run import RunOptions, run_stack
+    from mcem_ros.app.run import RunPlan, run_stack
     from test_stack import _args
 
     env = dict(os.environ, PYTHONUNBUFFERED="1", MCEM_DEBUG="")
@@ -403,7 +403,7 @@ def test_a_failed_start_leaves_nothing_and_a_failed_resume_leaves_the_run_as_it_
     assert sorted(p.name for p in tmp_path.iterdir()) == ["ro"]  # no run folder
 
     out = tmp_path / "run"
-    assert run_stack(RunOptions.from_args(_args(out, iterations=1, no_bag=False, set=[
+    assert run_stack(RunPlan.from_args(_args(out, iterations=1, no_bag=False, set=[
         "learner.episodes_per_iteration=5", "mcem_run.evaluation={runs: 0}"]))) == 0
     doc = json.loads((out / "run.json").read_text())
     line = mcem(_on_read_only(ro, RUN + ["--resume", str(out), "--iterations", "2", "--bags",

@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 from conftest import REPO
-from mcem_ros.app.run import RunOptions, run_stack
+from mcem_ros.app.run import RunPlan, run_stack
 from mcem_ros.core.config import load_config
 from mcem_ros.learning.rollout import evaluate, train
 from mcem_ros.learning.opening import new_learner
@@ -30,7 +30,7 @@ def _run(config: Path, out: Path, iterations: int, sets, **kw) -> dict:
                               bags=str(out.parent / "bags"))
     for k, v in kw.items():
         setattr(args, k, v)
-    assert run_stack(RunOptions.from_args(args)) == 0
+    assert run_stack(RunPlan.from_args(args)) == 0
     return json.loads((out / "stats.json").read_text())
 
 
@@ -125,7 +125,7 @@ def test_every_gym_config_builds_its_env_and_learner(config, tmp_path):
     args = argparse.Namespace(config=str(config), iterations=None, workers=1, processes=False,
                               out=str(tmp_path / "run"), algorithm=None, horizon=None, seed=None, set=[],
                               no_bag=True, executor="events", quiet=True, resume=None, bags=None)
-    opts = RunOptions.from_args(args)
+    opts = RunPlan.from_args(args)
     ev = Evaluator(opts)
     assert ev.model.env_id == load_config(config)["_common"]["env"]
     assert not ev.theta0.any() and ev.runs == 5 and ev.gamma == 1.0

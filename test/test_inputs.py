@@ -110,10 +110,10 @@ def test_numbers_as_people_write_them(text, value):
 
 
 def test_sigma_written_with_an_exponent_is_a_number(tmp_path):
-    from mcem_ros.app.run import RunOptions
+    from mcem_ros.app.run import RunPlan
     from test_stack import _args
-    opts = RunOptions.from_args(_args(tmp_path / "run", set=["learner.sigma=[1e-3]"]))
-    learner = next(p for p in opts.plan() if p.name == "learner")
+    opts = RunPlan.from_args(_args(tmp_path / "run", set=["learner.sigma=[1e-3]"]))
+    learner = next(p for p in opts.nodes if p.name == "learner")
     assert learner.params["sigma"] == [0.001]
 
 
@@ -141,12 +141,12 @@ def test_gym_envs_the_stack_cannot_run_are_one_value_error(env, kwargs, expected
 def test_env_kwargs_given_as_a_mapping_reach_gym_sim_as_its_yaml_text(tmp_path):
     """`--set gym_sim.env_kwargs={...}` (a mapping, as the help shows) is the string parameter
     gym_sim takes, not a mapping ROS cannot type."""
-    from mcem_ros.app.run import RunOptions
+    from mcem_ros.app.run import RunPlan
     from mcem_ros.models.gym import parse_env_kwargs
     from test_stack import _args
-    opts = RunOptions.from_args(_args(tmp_path / "run", config=str(REPO / "config" / "gym_inverted_pendulum.yaml"),
+    opts = RunPlan.from_args(_args(tmp_path / "run", config=str(REPO / "config" / "gym_inverted_pendulum.yaml"),
                                       set=["gym_sim.env_kwargs={reset_noise_scale: 0.05}"]))
-    sim = next(p for p in opts.plan() if p.name == "gym_sim")
+    sim = next(p for p in opts.nodes if p.name == "gym_sim")
     assert isinstance(sim.params["env_kwargs"], str)
     assert parse_env_kwargs(sim.params["env_kwargs"]) == {"reset_noise_scale": 0.05}
 

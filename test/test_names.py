@@ -6,7 +6,7 @@ import argparse
 import pytest
 
 from conftest import REPO
-from mcem_ros.app.run import RunOptions
+from mcem_ros.app.run import RunPlan
 from mcem_ros.core.names import check_remap, driver_name, namespace, namespaces, remap_rules
 
 OWN = REPO / "test" / "configs" / "own_robot.yaml"
@@ -46,12 +46,12 @@ def _opts(tmp_path, **kw):
                 algorithm=None, horizon=None, seed=None, set=[], no_bag=False, executor="events", quiet=True,
                 resume=None, bags=str(tmp_path / "bags"), driver=None, ns=None, live=None)
     base.update(kw)
-    return RunOptions.from_args(argparse.Namespace(**base))
+    return RunPlan.from_args(argparse.Namespace(**base))
 
 
 def test_the_plan_of_an_external_driver_run(tmp_path):
     opts = _opts(tmp_path, workers="/r1,/r2", set=["mcem_run.remap={state: obs, reset: start_episode}"])
-    plans = opts.plan()
+    plans = opts.nodes
     assert [(p.name, p.namespace) for p in plans] == [("learner", ""), ("controller", "/r1"), ("controller", "/r2"),
                                                     ("recorder", "")]  # no simulator
     assert plans[0].params["workers"] == ["/r1", "/r2"]
@@ -76,7 +76,7 @@ def test_the_plan_of_an_external_driver_run(tmp_path):
     with pytest.raises(ValueError, match="mcem_run.reward_node: task 'custom' has no reward function"):
         _opts(tmp_path, set=["mcem_run.reward_node=true"])
     sim = _opts(tmp_path, config=str(REPO / "config" / "mdp2d.yaml"), driver="external")
-    assert [p.name for p in sim.plan()] == ["learner", "controller", "recorder"]
+    assert [p.name for p in sim.nodes] == ["learner", "controller", "recorder"]
     assert sim.cfg["mcem_run"]["driver"] == "external"  # kept in run.json for --resume
 
 

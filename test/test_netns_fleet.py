@@ -26,7 +26,7 @@ import pytest
 
 from conftest import Processes, wait_for
 from mcem_ros.app.launch import node_command
-from mcem_ros.app.run import RunOptions, params_file
+from mcem_ros.app.run import RunPlan, params_file
 from mcem_ros.app.runfolder import checkpoint_results
 from test_stack import _args, _batch_thetas
 
@@ -126,10 +126,10 @@ def _discovery_server(net: Net, log: Path) -> Dict[str, str]:
 
 @pytest.mark.parametrize("discovery", ["subnet", "static", "server"])
 def test_fleet_across_network_namespaces_equals_the_one_host_run(tmp_path, net, discovery):
-    opts = RunOptions.from_args(_args(tmp_path / "run", workers=2, iterations=ITERATIONS, set=[
+    opts = RunPlan.from_args(_args(tmp_path / "run", workers=2, iterations=ITERATIONS, set=[
         f"learner.episodes_per_iteration={EPISODES}", "mcem_run.evaluation={runs: 0}"]))
     opts.out.mkdir(parents=True)
-    plans = opts.plan()
+    plans = opts.nodes
     assert [(p.namespace, p.name) for p in plans] == [
         ("", "learner"), ("/w0", "mdp2d_sim"), ("/w0", "controller"),
         ("/w1", "mdp2d_sim"), ("/w1", "controller")]

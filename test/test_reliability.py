@@ -16,7 +16,7 @@ from mcem_ros.bag.info import bag_info
 from mcem_ros.control.assembly import DropKind
 from mcem_ros.bag.reconstruct import reconstruct
 from mcem_ros.core.config import ConfigError
-from mcem_ros.app.run import RunOptions, run_stack
+from mcem_ros.app.run import RunPlan, run_stack
 from mcem_ros.core.runscope import RunScope
 from test_stack import _args, _batch_thetas
 
@@ -143,16 +143,16 @@ def _digests(folder: Path) -> Dict[str, str]:
 def test_resume_keeps_every_row_and_bag_and_continues(tmp_path):
     out = tmp_path / "run"
     small = ["learner.episodes_per_iteration=20", "mcem_run.evaluation={runs: 0}"]
-    assert run_stack(RunOptions.from_args(_args(out, iterations=2, no_bag=False, set=small))) == 0
+    assert run_stack(RunPlan.from_args(_args(out, iterations=2, no_bag=False, set=small))) == 0
     rows_before = json.loads((out / "stats.json").read_text())["iterations"]
     bag_dir = (out / "bag").resolve()
     first_segment = _digests(bag_dir / "000")
     with pytest.raises(ConfigError, match="--resume"):  # the same --out is not a new run
-        RunOptions.from_args(_args(out, iterations=4, no_bag=False, set=small))
+        RunPlan.from_args(_args(out, iterations=4, no_bag=False, set=small))
     with pytest.raises(ConfigError, match="iterations"):
-        RunOptions.from_args(_args(None, config=None, resume=str(out), iterations=2, workers=None))
+        RunPlan.from_args(_args(None, config=None, resume=str(out), iterations=2, workers=None))
     resumed = _args(None, config=None, resume=str(out), iterations=4, no_bag=False, workers=None)
-    assert run_stack(RunOptions.from_args(resumed)) == 0
+    assert run_stack(RunPlan.from_args(resumed)) == 0
     rows = json.loads((out / "stats.json").read_text())["iterations"]
     assert rows[:2] == rows_before and [r["iteration"] for r in rows] == [0, 1, 2, 3]
     assert _digests(bag_dir / "000") == first_segment  # the first segment is untouched

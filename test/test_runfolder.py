@@ -176,11 +176,11 @@ def test_a_moved_run_folder_resumes_into_its_own_bag_folder_and_keeps_every_segm
     import json
     from bag_helpers import synthetic_episodes
     from mcem_ros.app import runfolder
-    from mcem_ros.app.run import RunOptions
+    from mcem_ros.app.run import RunPlan
     from mcem_ros.bag.export import write_episodes
     from mcem_ros.bag.info import bag_info
     from test_stack import _args
-    first = RunOptions.from_args(_args(tmp_path / "a" / "run", bags=str(tmp_path / "bags")))
+    first = RunPlan.from_args(_args(tmp_path / "a" / "run", bags=str(tmp_path / "bags")))
     root = first.bag_root
     write_episodes(root / "000", synthetic_episodes(4, seed=1), run_id=first.run_id)
     runfolder.write_run(first.out, {"run_id": first.run_id, "task": "mdp2d", "config": str(first.config),
@@ -192,7 +192,7 @@ def test_a_moved_run_folder_resumes_into_its_own_bag_folder_and_keeps_every_segm
     moved.parent.mkdir()
     first.out.rename(moved)
     resume = _args(None, config=None, resume=str(moved), iterations=None, no_bag=False, bags=None)
-    opts = RunOptions.from_args(resume)
+    opts = RunPlan.from_args(resume)
     assert opts.bag_root.resolve() == root.resolve()
     assert runfolder.run_segments(opts.bag_root, opts.previous_segments) == [(root / "000").resolve()]
     write_episodes(runfolder.next_segment(opts.bag_root), synthetic_episodes(3, seed=2, first_id=4),
@@ -203,7 +203,7 @@ def test_a_moved_run_folder_resumes_into_its_own_bag_folder_and_keeps_every_segm
     doc = json.loads((moved / "run.json").read_text())
     doc["bag_folder"] = "nowhere/else"
     (moved / "run.json").write_text(json.dumps(doc))
-    assert RunOptions.from_args(resume).bag_root.resolve() == root.resolve()
+    assert RunPlan.from_args(resume).bag_root.resolve() == root.resolve()
 
 
 def test_messages_kept_from_ended_runs_are_ignored_without_blaming_a_run_that_shares_the_domain():

@@ -13,7 +13,7 @@ from conftest import REPO, wait_for
 from mcem_ros.bag.offline import load_theta
 from mcem_ros.learning.learner import Learner
 from mcem_ros.learning.rollout import evaluate, train
-from mcem_ros.app.run import RunOptions, params_file, run_stack
+from mcem_ros.app.run import RunPlan, params_file, run_stack
 from mcem_ros.learning.tasks import get_task, make_policy
 
 CONFIG = REPO / "config" / "mdp2d.yaml"
@@ -29,7 +29,7 @@ def _args(out: Path, **kw) -> argparse.Namespace:
 
 
 def _run(out: Path, **kw):
-    assert run_stack(RunOptions.from_args(_args(out, **kw))) == 0
+    assert run_stack(RunPlan.from_args(_args(out, **kw))) == 0
     return json.loads((out / "stats.json").read_text())
 
 
@@ -105,17 +105,17 @@ def test_fleet_of_three_matches_one_worker(tmp_path):
 def test_one_theta_bounds_value_for_the_learner_and_every_controller(tmp_path):
     """The default box from the learner's theta0 and sigma0, or the config's value, reaches the
     learner and each worker's controller unchanged."""
-    opts = RunOptions.from_args(_args(tmp_path / "run", workers=3, set=["learner.theta0=[10, -2]"]))
-    plans = opts.plan()
+    opts = RunPlan.from_args(_args(tmp_path / "run", workers=3, set=["learner.theta0=[10, -2]"]))
+    plans = opts.nodes
     want = [-90.0, 110.0, -22.0, 18.0]  # (10, -2) ± 10 max(|theta0|, 0.5 |theta0|)
     got = {(p.namespace, p.name): p.params.get("theta_bounds") for p in plans}
     assert got[("", "learner")] == want
     assert [got[(f"/w{i}", "controller")] for i in range(3)] == [want] * 3
     assert all("theta_bounds" not in p.params for p in plans if p.name not in ("learner", "controller"))
     assert all("max_theta_step" not in p.params for p in plans)
-    opts = RunOptions.from_args(_args(tmp_path / "run2", set=[
+    opts = RunPlan.from_args(_args(tmp_path / "run2", set=[
         "controller.theta_bounds=[0, 60, -8, 0]", "controller.max_theta_step=[2.0, 0.5]"]))
-    for p in opts.plan():
+    for p in opts.nodes:
         if p.name in ("learner", "controller"):
             assert p.params["theta_bounds"] == [0.0, 60.0, -8.0, 0.0], p.name
             assert p.params["max_theta_step"] == [2.0, 0.5], p.name
@@ -126,10 +126,10 @@ def test_learner_killed_mid_iteration_resumes(tmp_path, processes, rclpy_context
     from mcem_msgs.msg import Step
     from mcem_ros.nodes.common import QOS_STEPS
 
-    opts = RunOptions.from_args(_args(tmp_path / "run", iterations=3, set=[
+    opts = RunPlan.from_args(_args(tmp_path / "run", iterations=3, set=[
         "learner.episodes_per_iteration=20"]))
     opts.out.mkdir(parents=True)
-    plans = opts.plan()
+    plans = opts.nodes
     pfile = params_file(plans, opts.out / "params.yaml")
     modules = {"learner": "mcem_ros.nodes.learner", "mdp2d_sim": "sim_nodes.mdp2d_sim",
                "controller": "mcem_ros.nodes.controller"}
@@ -167,7 +167,7 @@ def test_other_tasks_run_through_the_stack_like_the_batch_learner(tmp_path, task
     args = _args(out, config=str(REPO / "config" / f"{task}.yaml"), iterations=2, set=[
         "learner.episodes_per_iteration=3", "learner.max_horizon=40",
         "mcem_run.evaluation={runs: 0}"])
-    assert run_stack(RunOptions.from_args(args)) == 0
+    assert run_stack(RunPlan.from_args(args)) == 0
     rows = json.loads((out / "stats.json").read_text())["iterations"]
     want = _batch_thetas(2, seed=cfg["run_seed"], n=3, config=REPO / "config" / f"{task}.yaml",
                          max_horizon=40)

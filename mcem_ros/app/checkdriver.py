@@ -73,7 +73,7 @@ class _Setup:
     """The run's view of the config: its options, the nodes' parameters, names and QoS."""
 
     def __init__(self, config: str, worker: str, steps: int | None, episodes: int) -> None:
-        from mcem_ros.app.run import RunOptions
+        from mcem_ros.app.run import RunPlan
         from mcem_ros.core.config import RUN_SECTION
         from mcem_ros.core.names import driver_name
         from mcem_ros.core.runscope import new_run_id
@@ -82,13 +82,13 @@ class _Setup:
         cfg.setdefault("learner", dict(cfg.get("_common", {})))
         run = node_params(cfg, RUN_SECTION)
         task = str(cfg["learner"].get("task", cfg.get("_common", {}).get("task", "custom")))
-        self.opts = RunOptions(Path(config), task, 1, [worker], False, Path("."), cfg, record=False,
-                               run=dict(run, driver="external"), run_id=new_run_id())
         try:
-            self.opts.check()
+            self.opts = RunPlan.checked(config=Path(config), task=task, iterations=1, workers=[worker],
+                                        processes=False, out=Path("."), cfg=cfg, record=False,
+                                        run=dict(run, driver="external"), run_id=new_run_id())
         except ValueError as exc:
             raise ConfigError(str(exc)) from None
-        plans = {p.name: p for p in self.opts.plan()}
+        plans = {p.name: p for p in self.opts.nodes}
         self.learner, self.ctrl = plans["learner"].params, plans["controller"].params
         self.task = task_of(task, self.learner)
         self.worker, self.episodes = worker, episodes
@@ -96,7 +96,7 @@ class _Setup:
         self.kind = str(self.ctrl.get("state_qos", "reliable"))
         from mcem_ros.nodes.common import QOS_RELIABLE, QOS_STEPS, qos_values, state_qos
         robot = self.opts.robot
-        assert robot is not None  # RunOptions.check validated it
+        assert robot is not None  # RunPlan.checked validated it
         self.robot = robot
         self.spec = CheckSpec(mode=robot.mode, obs_dim=robot.obs_dim, rate_hz=robot.rate_hz,
                               reset_timeout=float(self.ctrl.get("reset_timeout", 10.0)),
@@ -141,7 +141,7 @@ class _Setup:
         sup = EpisodeSupervisor(
             EpisodeRunner(policy, r.u_low, r.u_high), mode=r.mode, state_timeout=self.spec.state_timeout,
             reset_timeout=self.spec.reset_timeout, run_id=self.opts.run_id, reset_ready=reset_ready,
-            bounds=self.opts.theta_bounds(), reset_backoff=float(c.get("reset_backoff", 0.1)),
+            bounds=self.opts.box, reset_backoff=float(c.get("reset_backoff", 0.1)),
             reset_backoff_max=float(c.get("reset_backoff_max", 2.0)),
             rate_hz=r.rate_hz if r.mode == "realtime" else 0.0)
         timeout = float(self.learner.get("reward_timeout", by_name(intake.PARAMETERS)["reward_timeout"].default))

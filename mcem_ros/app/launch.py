@@ -13,13 +13,13 @@ import signal
 import subprocess
 import sys
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 import yaml
 
-from mcem_ros.core.checks import check_theta
+from mcem_ros.app.plan import NodePlan, RunPlan, fq_name
 from mcem_ros.interfaces.msgs import result_row
 
 if TYPE_CHECKING:  # the nodes import rclpy: only where a launcher starts them
@@ -61,11 +61,6 @@ def enclave_of(name: str, namespace: str) -> str:
     return "/" + "/".join(["mcem_ros", *parts, name])
 
 
-def fq_name(plan: Any) -> str:
-    """The fully qualified node name of a node plan: '/learner', '/w0/controller'."""
-    return f"{plan.namespace.rstrip('/')}/{plan.name}" if plan.namespace else f"/{plan.name}"
-
-
 class StartError(ValueError):
     """A node refused its parameters at start; the message is the node's one line."""
 
@@ -100,7 +95,7 @@ class Stopper:
 
 
 # -- composed: every node on one executor in this process --------------------------------------
-def _make_node(plan: Any, context: Any) -> BaseNode:
+def _make_node(plan: NodePlan, context: Any) -> BaseNode:
     import importlib
 
     from rclpy.parameter import Parameter
@@ -128,7 +123,7 @@ def _make_node(plan: Any, context: Any) -> BaseNode:
     return node
 
 
-def type_clash(error: str, plan: Any) -> str:
+def type_clash(error: str, plan: NodePlan) -> str:
     """One line for rcl's refusal of a topic that another node of this process uses with
     another type (e.g. a remap onto it), '' for any other error."""
     import re
@@ -161,7 +156,7 @@ def _init(context: Any, args: list[str]) -> None:
         raise
 
 
-def realtime_isolation(plan: Any) -> str:
+def realtime_isolation(plan: NodePlan) -> str:
     """How a composed run hosts this node: '' (on the shared executor), or for a controller on
     a wall timer its `isolation` parameter: 'process' (default: an OS process of its own, its
     timer shares no interpreter lock with the other nodes) or 'thread' (an executor and a thread
@@ -203,14 +198,14 @@ class ExecutorThread:
             self.executor.shutdown()
 
 
-def _ours(plans: list[Any], node: Any) -> set[tuple[str, str]]:
+def _ours(plans: Sequence[NodePlan], node: Any) -> set[tuple[str, str]]:
     """(namespace, name) of the run's own nodes and of ``node``."""
     out = {(p.namespace.rstrip("/"), p.name) for p in plans}
     out.add((node.get_namespace().rstrip("/"), node.get_name()))
     return out
 
 
-def wait_for_driver(opts: Any, plans: list[Any], node: Any, spin: Callable[[], None], stopper: Stopper,
+def wait_for_driver(plan: RunPlan, node: Any, spin: Callable[[], None], stopper: Stopper,
                     alive: Callable[[], str] = lambda: "", out: Any = None) -> str:
     """Spin until the external driver of every worker is on the ROS graph (its publishers,
     subscription and service, not the run's own nodes'), showing one status line (refreshed in
@@ -220,9 +215,9 @@ def wait_for_driver(opts: Any, plans: list[Any], node: Any, spin: Callable[[], N
     from mcem_ros.control.preflight import DriverWait
     from mcem_ros.nodes.common import needs_present
     out = out or sys.stderr
-    needs = opts.driver_needs()
-    ours = _ours(plans, node)
-    wait = DriverWait(needs, opts.driver_timeout, time.monotonic(), "mcem_run.driver_timeout")
+    needs = plan.driver_needs()
+    ours = _ours(plan.nodes, node)
+    wait = DriverWait(needs, plan.driver_timeout, time.monotonic(), "mcem_run.driver_timeout")
     tty = hasattr(out, "isatty") and out.isatty()
     shown: tuple[Any, ...] = ()
     shown_at = -1e9
@@ -232,7 +227,7 @@ def wait_for_driver(opts: Any, plans: list[Any], node: Any, spin: Callable[[], N
             present = needs_present(node, needs, ours)
             now = time.monotonic()
             if wait.update(present):
-                status = _graph_refusal(opts, node, ours)
+                status = _graph_refusal(plan, node, ours)
                 break
             if wait.expired(now):
                 status = wait.error()
@@ -270,20 +265,18 @@ def _console_node(ctx: Any, executor: Any, nodes: list[Any]) -> Any:
     return node
 
 
-def _graph_refusal(opts: Any, node: Any, ours: set[tuple[str, str]]) -> str:
+def _graph_refusal(plan: RunPlan, node: Any, ours: set[tuple[str, str]]) -> str:
     """The line that refuses to start the run when the graph shows a driver it cannot work
     with (:func:`mcem_ros.control.preflight.graph_problems`: another type on a name, two
     drivers on a worker's names, an incompatible QoS), '' when there is none."""
-    if not hasattr(opts, "driver_names"):
-        return ""
     from mcem_ros.control.preflight import graph_problems
     from mcem_ros.nodes.common import driver_graph
-    extra = opts.run.get("extra_nodes", []) or []
-    for ns in opts.workers:
-        names = opts.driver_names(ns)
+    extra = plan.run.get("extra_nodes", []) or []
+    for ns in plan.workers:
+        names = plan.driver_names(ns)
         if "tilt_estimator" in extra:
             names.pop("state", None)  # the estimator publishes it
-        problems = graph_problems(driver_graph(node, names, ours, opts.remap), opts.stack_qos())
+        problems = graph_problems(driver_graph(node, names, ours, plan.remap), plan.stack_qos())
         for item in ("types", "drivers", "qos"):
             if item in problems:
                 return problems[item]
@@ -295,8 +288,8 @@ class DriverWatch:
     that appears on a worker's names (or an endpoint with an incompatible QoS) stops the run
     with :func:`_graph_refusal`'s line instead of mixing two robots' data."""
 
-    def __init__(self, opts: Any, node: Any, ours: set[tuple[str, str]], every: float = 1.0) -> None:
-        self.opts, self.node, self.ours, self.every = opts, node, ours, float(every)
+    def __init__(self, plan: RunPlan, node: Any, ours: set[tuple[str, str]], every: float = 1.0) -> None:
+        self.plan, self.node, self.ours, self.every = plan, node, ours, float(every)
         self.began = time.monotonic()
         self.next = self.began + self.every
 
@@ -305,37 +298,85 @@ class DriverWatch:
         :data:`GRAPH_SETTLE` s): a second driver seen only late still fails the run, its data kept."""
         while time.monotonic() - self.began < GRAPH_SETTLE:
             spin()
-        return _graph_refusal(self.opts, self.node, self.ours)
+        return _graph_refusal(self.plan, self.node, self.ours)
 
     def __call__(self) -> str:
         now = time.monotonic()
         if now < self.next:
             return ""
         self.next = now + self.every
-        return _graph_refusal(self.opts, self.node, self.ours)
+        return _graph_refusal(self.plan, self.node, self.ours)
 
 
-def _host(opts: Any, plans: list[Any], nodes: list[Any], executor: Any, ctx: Any) -> list[ExecutorThread]:
+class RunWatch:
+    """What a run is watched for while it goes on, composed and --processes alike: the driver
+    of every worker before it begins (:func:`wait_for_driver`, when it waits for one), then at
+    each look the run's own node processes (``gone``: what went wrong when one exited, '' else;
+    ``during``, when given, instead once the run has begun) and, with an external driver, the
+    graph (:class:`DriverWatch`), which is judged once more at the end of a run that went through."""
+
+    def __init__(self, plan: RunPlan, spin: Callable[[], None], stopper: Stopper,
+                 gone: Callable[[], str], during: Callable[[], str] | None = None) -> None:
+        self.plan, self.spin, self.stopper, self.gone = plan, spin, stopper, gone
+        self.during = during or gone
+        self.graph: DriverWatch | None = None
+
+    def begin(self, node: Callable[[], Any]) -> str:
+        """'' when the run can begin (its driver is there, or it waits for none), else the
+        run's status; ``node()``: the node that looks at the graph (made only when needed)."""
+        if self.plan.driver not in WAITS_FOR_DRIVER:
+            return ""
+        monitor = node()
+        status = wait_for_driver(self.plan, monitor, self.spin, self.stopper, self.gone)
+        if self.plan.driver == "external":  # (the config-only driver's robot has topics of its own)
+            self.graph = DriverWatch(self.plan, monitor, _ours(self.plan.nodes, monitor))
+        return status
+
+    def __call__(self) -> str:
+        """What went wrong since the last look ('' when nothing did)."""
+        return self.during() or (self.graph() if self.graph is not None else "")
+
+    def end(self, spin: Callable[[], None]) -> str:
+        """The graph's last judgement of a run that went through, spinning with ``spin`` while
+        discovery settles ('' when it has no driver to judge)."""
+        return self.graph.last(spin) if self.graph is not None else ""
+
+
+def _host(plan: RunPlan, nodes: list[Any], executor: Any, ctx: Any) -> list[ExecutorThread]:
     """Each composed node on the run's executor, or on a thread of its own (a realtime
     controller with isolation 'thread'; the config-only driver under --executor single, whose
     resets are coroutines that it runs on the events executor): those threads."""
     threads = []
-    for p, n in zip([p for p in plans if realtime_isolation(p) != "process"], nodes):
+    for p, n in zip([p for p in plan.nodes if realtime_isolation(p) != "process"], nodes):
         if realtime_isolation(p) == "thread":
-            threads.append(ExecutorThread(n, opts.executor, ctx, f"{_tag(p)} executor"))
-        elif p.name == "topics_driver" and opts.executor != "events":
+            threads.append(ExecutorThread(n, plan.executor, ctx, f"{_tag(p)} executor"))
+        elif p.name == "topics_driver" and plan.executor != "events":
             threads.append(ExecutorThread(n, "events", ctx, f"{_tag(p)} executor"))
         else:
             executor.add_node(n)
     return threads
 
 
-def run_composed(opts: Any, progress: Progress, stopper: Stopper) -> str:
+def _start_composed(plan: RunPlan, ctx: Any, nodes: list[Any],
+                    procs: list[tuple[NodePlan, subprocess.Popen]]) -> None:
+    """The composed nodes made (in ``nodes``), a realtime controller with isolation 'process'
+    started (in ``procs``)."""
+    for p in plan.nodes:
+        if realtime_isolation(p) == "process":
+            logs = plan.out / "logs"
+            logs.mkdir(exist_ok=True)
+            procs.append((p, _spawn(p, params_file([p], logs / f"{_tag(p)}.params.yaml"), logs)))
+        else:
+            nodes.append(_make_node(p, ctx))
+
+
+def run_composed(plan: RunPlan, progress: Progress, stopper: Stopper) -> str:
     """All nodes on one executor, but a realtime controller in its own process (or thread, see
     :func:`realtime_isolation`); returns 'finished', 'interrupted' or what went wrong."""
-    from rclpy.context import Context
+    from rclpy.context import Context  # rclpy: only when a run starts
 
-    from mcem_ros.nodes.common import make_executor
+    from mcem_ros.app.operator import operator_console  # rclpy's messages: only when a run starts
+    from mcem_ros.nodes.common import BaseNode, make_executor  # rclpy: only when a run starts
 
     ctx = Context()
     # signals are handled here (between spin slices), so the run folder is always written
@@ -343,38 +384,24 @@ def run_composed(opts: Any, progress: Progress, stopper: Stopper) -> str:
     _init(ctx, ["--ros-args", "--log-level", "warn", "--enclave", RUN_ENCLAVE])
     nodes: list[BaseNode] = []
     threads: list[ExecutorThread] = []
-    procs: list[tuple[Any, subprocess.Popen]] = []
-    status = "finished"
+    procs: list[tuple[NodePlan, subprocess.Popen]] = []
     try:
-        plans = opts.plan()
-        for p in plans:
-            if realtime_isolation(p) == "process":
-                logs = opts.out / "logs"
-                logs.mkdir(exist_ok=True)
-                procs.append((p, _spawn(p, params_file([p], logs / f"{_tag(p)}.params.yaml"), logs)))
-            else:
-                nodes.append(_make_node(p, ctx))
+        _start_composed(plan, ctx, nodes, procs)
         learner: Any = nodes[0]  # the LearnerNode
-        executor = make_executor(opts.executor, ctx)
-        threads = _host(opts, plans, nodes, executor, ctx)
+        executor = make_executor(plan.executor, ctx)
+        threads = _host(plan, nodes, executor, ctx)
         learner.on_result = lambda res: progress(result_row(res))
-        from mcem_ros.app.operator import operator_console  # rclpy's: launching only
-        operator_console(opts, lambda: _console_node(ctx, executor, nodes))
+        operator_console(plan, lambda: _console_node(ctx, executor, nodes))
         if getattr(learner, "live", None) is not None:  # its address, on the terminal (port 0: the one it got)
             print(f"live view on ws://{learner.live.host}:{learner.live.port} (Foxglove: docs/foxglove.md)",
                   file=sys.stderr, flush=True)
+        watch = RunWatch(plan, lambda: executor.spin_once(timeout_sec=0.1), stopper,
+                         lambda: _gone_status(procs, plan.out / "logs"))
 
-        def gone_status() -> str:
-            return _gone_status(procs, opts.out / "logs")
-        watch: Callable[[], str] = lambda: ""  # noqa: E731
-        if opts.driver in WAITS_FOR_DRIVER:
-            from mcem_ros.nodes.common import BaseNode
-            monitor = BaseNode(MONITOR, context=ctx)
-            status = wait_for_driver(opts, plans, monitor, lambda: executor.spin_once(timeout_sec=0.1),
-                                     stopper, gone_status) or status
-            nodes.append(monitor)  # destroyed with the others
-            if opts.driver == "external":  # (the config-only driver's robot has topics of its own)
-                watch = DriverWatch(opts, monitor, _ours(plans, monitor))
+        def monitor() -> Any:
+            nodes.append(BaseNode(MONITOR, context=ctx))  # destroyed with the others
+            return nodes[-1]
+        status = watch.begin(monitor) or "finished"
         if status == "finished" and stopper.on_started is not None:
             stopper.on_started()
 
@@ -385,9 +412,9 @@ def run_composed(opts: Any, progress: Progress, stopper: Stopper) -> str:
         # short slices, so that a signal is seen between them
         while status == "finished" and ctx.ok() and not learner.done and not stopper.stopped:
             executor.spin_until_future_complete(learner.finished, timeout_sec=0.25)
-            status = gone_status() or watch() or status
-        if status == "finished" and learner.done and isinstance(watch, DriverWatch):
-            status = watch.last(lambda: executor.spin_once(timeout_sec=0.05)) or status
+            status = watch() or status
+        if status == "finished" and learner.done:
+            status = watch.end(lambda: executor.spin_once(timeout_sec=0.05)) or status
         if learner.failure:
             status = learner.failure  # the run could not make progress
         elif not learner.done and status == "finished":
@@ -435,13 +462,10 @@ def _quote_strings(value: Any) -> Any:
     return value
 
 
-def params_file(plans: list[Any], path: Path) -> Path:
+def params_file(plans: Sequence[NodePlan], path: Path) -> Path:
     """A ROS 2 parameter file with each node under its fully qualified name."""
     doc = {}
-    for p in plans:
-        for key in ("theta0", "theta"):  # never a non-finite theta in a parameter file
-            if isinstance(p.params.get(key), list) and p.params[key]:
-                check_theta(f"{p.name}.{key}", p.params[key])
+    for p in plans:  # (RunPlan.checked refused a non-finite theta)
         doc[fq_name(p)] = {"ros__parameters": _quote_strings(dict(p.params))}
     path.write_text(yaml.dump(doc, Dumper=_ParamsDumper, sort_keys=False))
     return path
@@ -458,7 +482,7 @@ def _die_with_parent() -> None:
         pass
 
 
-def _tag(p: Any) -> str:
+def _tag(p: NodePlan) -> str:
     """A file name for a node of the plan: namespace (nested ones too) and name."""
     return (p.namespace.strip("/").replace("/", "_") + "_" if p.namespace else "") + p.name
 
@@ -473,7 +497,7 @@ def _last_error(log: Path) -> str:
     return (errors[-1][len("error:"):].strip() if errors else (lines[-1] if lines else ""))
 
 
-def node_command(p: Any, pfile: Path) -> list[str]:
+def node_command(p: NodePlan, pfile: Path) -> list[str]:
     """The command line of the node of plan ``p`` in a process of its own, its parameters from
     ``pfile`` (what --processes starts; on another computer, the same with that file)."""
     module = NODE_CLASSES[p.name][0]
@@ -484,14 +508,14 @@ def node_command(p: Any, pfile: Path) -> list[str]:
     return args + [a for r in p.remaps for a in ("-r", r)]
 
 
-def _spawn(p: Any, pfile: Path, logs: Path) -> subprocess.Popen:
+def _spawn(p: NodePlan, pfile: Path, logs: Path) -> subprocess.Popen:
     """Start the node of plan ``p`` as its own process, its output in ``logs``."""
     with open(logs / f"{_tag(p)}.log", "w") as log:
         return subprocess.Popen(node_command(p, pfile), stdout=log, stderr=subprocess.STDOUT,
                                 start_new_session=True, preexec_fn=_die_with_parent)
 
 
-def _gone_status(procs: list[tuple[Any, subprocess.Popen]], logs: Path) -> str:
+def _gone_status(procs: list[tuple[NodePlan, subprocess.Popen]], logs: Path) -> str:
     """What went wrong when a node process of the run exited ('' when none did); StartError
     with its last error line when it refused its parameters (exit code 2)."""
     for p, pr in procs:
@@ -535,7 +559,7 @@ class LiveAddress:
                 return
 
 
-def _monitor(ctx: Any, opts: Any, progress: Progress, stopper: Stopper) -> tuple[Any, set]:
+def _monitor(ctx: Any, plan: RunPlan, progress: Progress, stopper: Stopper) -> tuple[Any, set]:
     """The monitor node of --processes: it relays the run's `stats` to ``progress`` (the
     iterations seen, returned with it) and tells ``stopper`` when the first policy is out."""
     import rclpy
@@ -544,7 +568,7 @@ def _monitor(ctx: Any, opts: Any, progress: Progress, stopper: Stopper) -> tuple
     from mcem_ros.core.runscope import RunScope
     from mcem_ros.nodes.common import QOS_ASSIGNMENTS, QOS_HISTORY
     node = rclpy.create_node(MONITOR, context=ctx)
-    scope = RunScope(opts.run_id)
+    scope = RunScope(plan.run_id)
     seen: set = set()
 
     def on_stats(m: Any) -> None:
@@ -553,7 +577,7 @@ def _monitor(ctx: Any, opts: Any, progress: Progress, stopper: Stopper) -> tuple
             progress(result_row(m))
 
     node.create_subscription(IterationStats, "stats", on_stats, QOS_HISTORY)
-    first = opts.workers[0].rstrip("/")
+    first = plan.workers[0].rstrip("/")
 
     def on_policy(m: Any) -> None:
         if scope.accepts(m.run_id) and stopper.on_started is not None:
@@ -563,7 +587,7 @@ def _monitor(ctx: Any, opts: Any, progress: Progress, stopper: Stopper) -> tuple
     return node, seen
 
 
-def _lost_workers(procs: list[tuple[Any, subprocess.Popen]], lost: set[str], workers: set[str],
+def _lost_workers(procs: list[tuple[NodePlan, subprocess.Popen]], lost: set[str], workers: set[str],
                   logs: Path, say: Callable[[str], None]) -> str:
     """The worker nodes of --processes that exited since the last call (their tags added to
     ``lost``, their namespaces taken from ``workers``, each said): the run's status when it
@@ -586,51 +610,44 @@ def _lost_workers(procs: list[tuple[Any, subprocess.Popen]], lost: set[str], wor
     return ""
 
 
-def run_processes(opts: Any, progress: Progress, stopper: Stopper,
+def run_processes(plan: RunPlan, progress: Progress, stopper: Stopper,
                   say: Callable[[str], None] = lambda s: print(s, file=sys.stderr)) -> str:
     """Every node its own process; the monitor relays `stats`. Returns the run's status."""
-    from rclpy.context import Context
+    from rclpy.context import Context  # rclpy: only when a run starts
 
-    from mcem_ros.nodes.common import make_executor
+    from mcem_ros.app.operator import operator_console  # rclpy's messages: only when a run starts
+    from mcem_ros.nodes.common import make_executor  # rclpy: only when a run starts
 
-    plans = opts.plan()
-    pfile = params_file(plans, opts.out / "params.yaml")
-    procs: list[tuple[Any, subprocess.Popen]] = []
-    logs = opts.out / "logs"
+    pfile = params_file(plan.nodes, plan.out / "params.yaml")
+    procs: list[tuple[NodePlan, subprocess.Popen]] = []
+    logs = plan.out / "logs"
     logs.mkdir(exist_ok=True)
     ctx = Context()
     _init(ctx, ["--ros-args", "--enclave", RUN_ENCLAVE])
-    node, seen = _monitor(ctx, opts, progress, stopper)
-    executor = make_executor(opts.executor, ctx)
+    node, seen = _monitor(ctx, plan, progress, stopper)
+    executor = make_executor(plan.executor, ctx)
     executor.add_node(node)
-    status = "finished"
     lost: set = set()
     try:
-        for p in plans:
+        for p in plan.nodes:
             procs.append((p, _spawn(p, pfile, logs)))
         learner = procs[0][1]
-        workers = set(opts.workers)
-
-        def gone_status() -> str:
-            return _gone_status(procs, logs)
-        watch: Callable[[], str] = lambda: ""  # noqa: E731
-        live = LiveAddress(logs / "learner.log") if opts.live else None
+        workers = set(plan.workers)
+        live = LiveAddress(logs / "learner.log") if plan.live else None
 
         def spin() -> None:
             executor.spin_once(timeout_sec=0.1)
             if live is not None:
                 live.show()
-        from mcem_ros.app.operator import operator_console  # rclpy's: launching only
-        operator_console(opts, lambda: node)
-        if opts.driver in WAITS_FOR_DRIVER:
-            status = wait_for_driver(opts, plans, node, spin, stopper, gone_status) or status
-            if opts.driver == "external":  # (the config-only driver's robot has topics of its own)
-                watch = DriverWatch(opts, node, _ours(plans, node))
+        operator_console(plan, lambda: node)
+        watch = RunWatch(plan, spin, stopper, lambda: _gone_status(procs, logs),  # a lost worker, once
+                         during=lambda: _lost_workers(procs[1:], lost, workers, logs, say))  # begun: the others go on
+        status = watch.begin(lambda: node) or "finished"
         while status == "finished" and learner.poll() is None and not stopper.stopped:
             spin()
-            status = watch() or _lost_workers(procs[1:], lost, workers, logs, say) or status
-        if status == "finished" and learner.poll() == 0 and isinstance(watch, DriverWatch):
-            status = watch.last(spin) or status
+            status = watch() or status
+        if status == "finished" and learner.poll() == 0:
+            status = watch.end(spin) or status
         if learner.poll() is not None and learner.returncode == 2:
             raise StartError(_last_error(logs / "learner.log"))
         if stopper.stopped:
@@ -638,7 +655,7 @@ def run_processes(opts: Any, progress: Progress, stopper: Stopper,
         elif status == "finished":
             # the last stats may still be on their way
             end = time.monotonic() + 2.0
-            while time.monotonic() < end and len(seen) < opts.iterations - opts.done_before:
+            while time.monotonic() < end and len(seen) < plan.iterations - plan.done_before:
                 executor.spin_once(timeout_sec=0.1)
             if learner.returncode == 1 and _last_error(logs / "learner.log"):
                 status = _last_error(logs / "learner.log")  # it stopped: no progress could be made

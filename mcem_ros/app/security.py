@@ -20,6 +20,7 @@ from pathlib import Path
 from typing import Any
 
 from mcem_ros.app.launch import MONITOR, RUN_ENCLAVE, enclave_of, realtime_isolation
+from mcem_ros.app.run import RunPlan
 
 #: what every ROS 2 node publishes and serves (logging, parameter events, its parameter and
 #: type description services)
@@ -101,17 +102,17 @@ def node_endpoints(plan: Any, workers: list[str]) -> dict[str, set[str]]:
     return {k: {rules.get(n, n) for n in names} for k, names in out.items()}
 
 
-def run_profiles(opts: Any) -> list[Profile]:
-    """The profile of every node `mcem run` starts with ``opts`` (RunOptions), in its enclave."""
+def run_profiles(opts: RunPlan) -> list[Profile]:
+    """The profile of every node `mcem run` starts with ``opts``, in its enclave."""
     profiles = []
-    for plan in opts.plan():
+    for plan in opts.nodes:
         own = opts.processes or realtime_isolation(plan) == "process"
         prof = Profile(plan.namespace or "/", plan.name,
                        enclave_of(plan.name, plan.namespace) if own else RUN_ENCLAVE)
         for kind, names in node_endpoints(plan, opts.workers).items():
             prof.names[kind] |= names
         profiles.append(prof)
-    external = getattr(opts, "driver", "sim") == "external"
+    external = opts.driver == "external"
     if opts.processes or external:  # the `mcem run` process itself
         mon = Profile("/", MONITOR, RUN_ENCLAVE)
         if opts.processes:  # progress from `stats`, start from `policy`
@@ -202,12 +203,11 @@ def add_commands(sub: Any) -> None:
 
 
 def _policy(args: argparse.Namespace) -> int:
-    from mcem_ros.app.run import RunOptions
     run_args = argparse.Namespace(
         config=args.config, resume=None, bags=None, set=list(args.set), algorithm=args.algorithm,
         horizon=None, seed=None, iterations=1, workers=args.workers, processes=args.processes,
         out=None, no_bag=args.no_bag, executor="events", quiet=True, live="8765" if args.live else None)
-    opts = RunOptions.from_args(run_args)
+    opts = RunPlan.from_args(run_args)
     command = " ".join(["mcem security policy", args.config]
                        + ([f"--workers {args.workers}"] if args.workers != 1 else [])
                        + (["--processes"] if args.processes else [])

@@ -202,3 +202,24 @@ def test_theta_best_of_a_start_outside_the_box_is_written_clipped(config, tmp_pa
     for f in (out, best_path(out)):
         t = load_theta(f)
         assert bounds.low[0] <= t[0] <= bounds.high[0], (f.name, t)
+
+
+def test_offline_refuses_a_config_of_another_task_than_the_bags_run(config, tmp_path, capsys):
+    """A bag names its run's task (metadata.yaml custom_data, from the recorder): a config of
+    another task is refused in one line naming both, nothing written; a bag that names none gets
+    the config's task, and the summary line says so."""
+    eps = bandit(50, 0.0, 1.0, seed=6)
+    other = write_episodes(tmp_path / "heli", eps, custom_data={"task": "helicopter"})
+    out = tmp_path / "o.yaml"
+    assert _cli(["offline", str(other), "--config", str(config), "--out", str(out)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "Traceback" not in err, err
+    assert "holds a run of task 'helicopter'" in err and f"--config {config} is of task 'mdp2d'" in err, err
+    assert not out.exists()
+    same = write_episodes(tmp_path / "mdp", eps, custom_data={"task": "mdp2d"})
+    assert _cli(["offline", str(same), "--config", str(config), "--out", str(out)]) == 0
+    assert "complete; skipped: none; task 'mdp2d'\n" in capsys.readouterr().out
+    unnamed = write_episodes(tmp_path / "old", eps)
+    assert _cli(["offline", str(unnamed), "--config", str(config), "--out", str(out), "--force"]) == 0
+    assert "task 'mdp2d' of --config (the bags do not name the task of their run)" in capsys.readouterr().out
+

@@ -84,7 +84,7 @@ def test_close_writes_every_queued_message_and_is_idempotent(rclpy_context, tmp_
 
     rec = Recorder(context=rclpy_context, parameter_overrides=[
         Parameter("bag_dir", value=str(tmp_path / "b")), Parameter("topics", value=["steps"]),
-        Parameter("compression", value="lz4")])
+        Parameter("compression", value="lz4"), Parameter("task", value="helicopter")])
     node = rclpy.create_node("drain_test_publisher", context=rclpy_context)
     pub = node.create_publisher(Step, "/steps", QOS_STEPS_OUT)  # the controller's QoS
     wait_for(lambda: pub.get_subscription_count() > 0, 30, "recorder subscription")
@@ -99,6 +99,8 @@ def test_close_writes_every_queued_message_and_is_idempotent(rclpy_context, tmp_
     assert not b.truncated
     from mcem_ros.bag.reader import decode
     assert [decode(m).t for m in b.messages()] == list(range(300))
+    from mcem_ros.bag.reader import bag_task
+    assert bag_task(tmp_path / "b") == "helicopter"  # `mcem offline` refuses a config of another task
     rec.destroy_node()
     node.destroy_node()
 

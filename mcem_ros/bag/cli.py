@@ -67,7 +67,14 @@ def run_bag_info(args: argparse.Namespace) -> int:
 
 def run_offline(args: argparse.Namespace) -> int:
     """`mcem offline BAG... --config FILE [--theta FILE] [--iterations N] --out FILE [--force]`."""
-    from mcem_ros.bag.offline import best_path, load_theta, offline_updates, settings_from_config, write_theta
+    from mcem_ros.bag.offline import (
+        best_path,
+        check_task,
+        load_theta,
+        offline_updates,
+        settings_from_config,
+        write_theta,
+    )
     from mcem_ros.bag.reconstruct import reconstruct
 
     out = Path(args.out)
@@ -85,10 +92,12 @@ def run_offline(args: argparse.Namespace) -> int:
             print(f"warning: {line}", file=sys.stderr)
         skipped = ", ".join(f"{k}: {v}" for k, v in sorted(rec.skipped_counts.items())) or "none"
         run = f" of run {rec.run_id}" if rec.run_id else ""
-        print(f"episodes{run}: {len(rec.episodes)} complete; skipped: {skipped}")
         if not rec.episodes:
+            print(f"episodes{run}: 0 complete; skipped: {skipped}")
             raise ValueError("no complete episodes in the bags")
         settings = settings_from_config(args.config, rec.episodes[0].x.shape[1], theta)
+        task = check_task(rec.tasks, settings.task, args.config)
+        print(f"episodes{run}: {len(rec.episodes)} complete; skipped: {skipped}; {task}")
         its = offline_updates(rec.episodes, settings, args.iterations)
         for it in its:
             note = "" if it.updated else f"  (kept theta: {it.reason})"

@@ -37,6 +37,7 @@ class OfflineSettings:
     absorbing_terminal: bool = False
     #: the run's learner (its E-step shaping, bounded step and theta_best are the offline update's)
     learner: Any = None
+    task: str = ""  #: the config's task
 
 
 @dataclass
@@ -101,7 +102,23 @@ def settings_from_config(config: Path | str | Mapping[str, Any], obs_dim: int,
                            reward_transform=learner.reward_transform,
                            per_decision=v["per_decision"], importance=v["importance"],
                            metric=v["metric"], absorbing_terminal=v["absorbing_terminal"],
-                           learner=learner)
+                           learner=learner, task=task.name)
+
+
+def check_task(bag_tasks: Mapping[str, str], task: str, config: str) -> str:
+    """What the offline update uses as its task: ValueError naming both tasks when a bag's run
+    was of another task than the config's (``task``, of file ``config``); else the note for
+    its summary line (the task, and whether the bags name it)."""
+    for bag, theirs in bag_tasks.items():
+        if theirs and theirs != task:
+            raise ValueError(f"bag {bag} holds a run of task '{theirs}', but --config {config} is of "
+                             f"task '{task}': give the config of the bags' run (run.json of its run "
+                             f"folder names it)")
+    unnamed = [b for b, t in bag_tasks.items() if not t]
+    if not unnamed:
+        return f"task '{task}'"
+    which = "the bags do not" if len(unnamed) == len(bag_tasks) else f"{len(unnamed)} of the bags do not"
+    return f"task '{task}' of --config ({which} name the task of their run)"
 
 
 def load_theta(source: Path | str) -> list[float]:

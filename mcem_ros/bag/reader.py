@@ -125,6 +125,24 @@ def bag_metadata(folder: Path | str) -> dict[str, Any]:
     return info
 
 
+def bag_task(path: Path | str) -> str:
+    """The task of the run a bag recorded (its metadata.yaml's ``custom_data.task``, which the
+    recorder writes as it closes the bag); '' when the bag does not name it (a recording that
+    crashed, one of an older version, a bare .mcap file)."""
+    p = Path(path)
+    folder = p if p.is_dir() else p.parent
+    try:
+        info = bag_metadata(folder)
+    except BagError:
+        return ""
+    names = info.get("relative_file_paths")
+    if not p.is_dir() and not (isinstance(names, list) and p.name in names):
+        return ""
+    data = info.get("custom_data")
+    task = data.get("task", "") if isinstance(data, dict) else ""
+    return task if isinstance(task, str) else ""
+
+
 def mcap_files(path: Path | str) -> list[Path]:
     """The .mcap files of a bag folder (metadata.yaml order when present), or [path] for a file.
 

@@ -20,7 +20,16 @@ from pathlib import Path
 import numpy as np
 
 from mcem_ros.bag.errors import EmptyBagError, MixedRunsError
-from mcem_ros.bag.reader import Bag, BagMessage, check_schemas, decode, open_bag, require_topics, split_topic
+from mcem_ros.bag.reader import (
+    Bag,
+    BagMessage,
+    bag_task,
+    check_schemas,
+    decode,
+    open_bag,
+    require_topics,
+    split_topic,
+)
 from mcem_ros.bag.types import TOPIC_TYPES
 from mcem_ros.control.assembly import DropKind, Dropped, EpisodeAssembler, StepRecord
 from mcem_ros.core.episode import Episode, EpisodeSpec
@@ -51,6 +60,7 @@ class Reconstruction:
     run_seeds: dict[tuple[str, int], int] = field(default_factory=dict)  #: (worker, id) -> seed
     run_id: str = ""  #: the learning run the episodes belong to ('' = unscoped recordings)
     damaged: list[str] = field(default_factory=list)  #: one line per damaged chunk skipped
+    tasks: dict[str, str] = field(default_factory=dict)  #: bag -> the task its run names ('' = none)
 
     @property
     def skipped_counts(self) -> dict[str, int]:
@@ -227,6 +237,7 @@ def reconstruct(paths: Sequence[Path | str] | Path | str, run: str | None = None
     bags, notes = open_bags(paths)
     rec = reconstruct_bags(bags, choose_run(bags, run))
     rec.damaged[:0] = notes
+    rec.tasks = {str(b.path): bag_task(b.path) for b in bags}
     return rec
 
 

@@ -134,7 +134,8 @@ PARAMETERS: Table = (
     Field("topics", "str_list", list(DEFAULT_TOPICS), "relative topic names (or name:pkg/msg/Type)"),
     Field("namespaces", "str_list", [""], "worker namespaces; empty: this node's namespace"),
     Field("bag_dir", "str", "", "new bag folder; empty: bags/<timestamp>"),
-    Field("task", "str", "", "task of the run (informational)"),
+    Field("task", "str", "", "task of the run (written to the bag's metadata.yaml, custom_data.task: "
+          "`mcem offline` refuses a config of another task)"),
     Field("learner", "str", "/learner", "fully qualified name of the run's learner: `policy` and "
           "`assignments` are recorded only from its endpoints ('' = from any publisher)"),
     Field("run_id", "str", "", "record only this run's mcem_msgs messages ('' = every run; bags keep "
@@ -173,7 +174,8 @@ class Recorder(BaseNode):
         try:
             self.writer = BagWriter(path, chunk_bytes=int(chunk_kib) * 1024,
                                     flush_period_s=float(period), compression=compression,
-                                    custom_data={"recorder_namespace": own})
+                                    custom_data={"recorder_namespace": own,
+                                                 **({"task": p.task} if p.task else {})})
         except BagExistsError as err:
             raise ParameterError(f"recorder: parameter 'bag_dir' = {str(path)!r}: {err}") from None
         self.bag_dir = path

@@ -4,16 +4,30 @@ from __future__ import annotations
 
 import argparse
 import os
+import signal
 import sys
 
 #: exit code of a command interrupted by Ctrl-C (SIGINT) before it could stop in order
 EXIT_INTERRUPTED = 130
+#: and by SIGTERM (128 + 15)
+EXIT_TERMINATED = 143
+
+
+class Terminated(KeyboardInterrupt):
+    """SIGTERM before a command installs its own handler: unwinds like Ctrl-C (what a start
+    created is undone), and ends with one line and EXIT_TERMINATED."""
+
+
+def _terminated(_signum: int, _frame: object) -> None:
+    raise Terminated()
 
 
 def main(argv: list[str] | None = None) -> int:
     """The `mcem` command: dispatch to a subcommand; returns the exit status. Ctrl-C at any
-    moment (before `mcem run` installs its own handler too) ends it with one line and 130."""
+    moment (before `mcem run` installs its own handler too) ends it with one line and 130, and
+    SIGTERM with one line and 143."""
     command = "mcem"
+    previous = signal.signal(signal.SIGTERM, _terminated)
     try:
         import yaml
         #: errors that are the user's (bad config, arguments or files): one line and exit code 2
@@ -30,11 +44,14 @@ def main(argv: list[str] | None = None) -> int:
             from mcem_ros.bag.cli import one_line
             print(f"{command}: error: {one_line(exc)}", file=sys.stderr)
             return 2
-    except KeyboardInterrupt:
+    except KeyboardInterrupt as exc:
         if os.environ.get("MCEM_DEBUG"):
             raise
-        print(f"{command}: interrupted (Ctrl-C)", file=sys.stderr)
-        return EXIT_INTERRUPTED
+        term = isinstance(exc, Terminated)
+        print(f"{command}: interrupted ({'SIGTERM' if term else 'Ctrl-C'})", file=sys.stderr)
+        return EXIT_TERMINATED if term else EXIT_INTERRUPTED
+    finally:
+        signal.signal(signal.SIGTERM, previous)
 
 
 def _parser() -> argparse.ArgumentParser:

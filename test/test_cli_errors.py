@@ -323,6 +323,27 @@ def test_ctrl_c_during_start_up_is_one_line_and_130(tmp_path, monkeypatch, capsy
     assert list(tmp_path.iterdir()) == []
 
 
+@pytest.mark.parametrize("where", ["mcem_ros.cli._parser", "mcem_ros.app.run.check_writable"])
+def test_sigterm_during_start_up_is_one_line_and_143(tmp_path, where):
+    """SIGTERM before `mcem run` installs its signal handler: the same kind of line as Ctrl-C,
+    exit code 143, no traceback, nothing created (a process of its own: without the handler the
+    signal ends it at once)."""
+    module, name = where.rsplit(".", 1)
+    code = (f"import importlib, os, signal, sys\n"
+            f"def term(*_a, **_k):\n    os.kill(os.getpid(), signal.SIGTERM)\n"
+            f"setattr(importlib.import_module({module!r}), {name!r}, term)\n"
+            f"from mcem_ros import cli\n"
+            f"sys.exit(cli.main(['run', {str(MDP2D)!r}, '--out', 'run', '--quiet', '--set', "
+            f"'mcem_run.evaluation={{runs: 0}}']))\n")
+    env = {k: v for k, v in os.environ.items() if k != "MCEM_DEBUG"}
+    proc = subprocess.run([sys.executable, "-c", code], cwd=tmp_path, env=env, capture_output=True,
+                          text=True, timeout=120)
+    assert proc.returncode == 143, (proc.returncode, proc.stderr)
+    want = "mcem" if "cli" in module else "mcem run"
+    assert proc.stderr.splitlines() == [f"{want}: interrupted (SIGTERM)"], proc.stderr
+    assert list(tmp_path.iterdir()) == []
+
+
 @pytest.mark.parametrize("config,sets,driver", [
     ("robba.yaml", [], None),  # its tilt_estimator section: the node is an option of the task
     ("robba.yaml", ["mcem_run.extra_nodes=[tilt_estimator]", "tilt_estimator.dt=0.02",

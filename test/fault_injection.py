@@ -9,6 +9,8 @@ from typing import Dict
 FAULTS = Path(__file__).resolve().parent / "faults"
 #: "N" or "N:SIGNAL": the signal right after the learner's checkpoint of iteration N
 KILL_AFTER_CHECKPOINT = "MCEM_TEST_KILL_AFTER_CHECKPOINT"
+#: "N": the learner's checkpoint of iteration N (and every later one) fails with ENOSPC
+FULL_DISK = "MCEM_TEST_FULL_DISK"
 
 
 def fault_env(**faults: str) -> Dict[str, str]:

@@ -271,6 +271,32 @@ def test_a_sigterm_as_the_last_iteration_finishes_reports_the_run_complete(tmp_p
     assert f"theta: {rows[-1]['theta']}" in (out / "theta.yaml").read_text()
 
 
+@pytest.mark.parametrize("launch", ["composed", "--processes"])
+def test_a_full_disk_stops_the_run_with_one_line_naming_the_folder_and_the_resume(tmp_path, processes, launch):
+    """The disk fills up as the checkpoint of iteration 1 is written (fault_env full_disk): the run stops with one line
+    (the folder, that its disk is full, the resume command), no stack, exit code 1; iteration 0
+    is kept (checkpoint, stats) and the run goes on by a resume once there is space."""
+    from fault_injection import fault_env
+    from mcem_ros.learning.learner import Learner
+
+    out = tmp_path / "run"
+    argv = ["-m", "mcem_ros.cli", "run", CONFIG, "--iterations", "2", "--out", str(out), "--bags",
+            str(tmp_path / "bags"), "--quiet", *SMALL, *([launch] if launch != "composed" else [])]
+    proc = processes.python(*argv, env=fault_env(full_disk="1"))
+    text = proc.communicate(timeout=240)[0]
+    assert proc.returncode == 1, text
+    assert "Traceback" not in text and "FATAL" not in text and "File \"" not in text, text
+    said = [ln for ln in text.splitlines() if "is full" in ln]
+    assert len(said) == 1, text  # the run's line (then the deploy lines of iteration 0)
+    assert said[0].startswith(f"the disk of {out.resolve()} is full (No space left on device"), said[0]
+    assert said[0].endswith(f"kept in {out}; after the fix, continue with `mcem run --resume {out}`"), said[0]
+    assert Learner.load_checkpoint(out / "checkpoint.npz").iteration == 1
+    assert [r["iteration"] for r in json.loads((out / "stats.json").read_text())["iterations"]] == [0]
+    resumed = processes.python("-m", "mcem_ros.cli", "run", "--resume", str(out), "--quiet")
+    assert resumed.wait(timeout=240) == 0, resumed.stdout.read()
+    assert [r["iteration"] for r in json.loads((out / "stats.json").read_text())["iterations"]] == [0, 1]
+
+
 def test_an_update_uses_only_episodes_that_are_in_the_bag(tmp_path, processes, rclpy_context):
     """kill -9 a node of a worker at a random moment (the worker of the run's k-th step, k random;
     the steps the run needs are fixed by its seed, whichever worker runs them), in 5 runs with two

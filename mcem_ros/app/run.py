@@ -683,9 +683,13 @@ def _run_locked(opts: RunOptions, evaluator: Evaluator, value0: float | None,
             rows[:] = runfolder.resumed_rows(rows, held, results, evaluator)
             runfolder.write_theta(opts.out, rows)
             status = "finished"
-    runfolder.write_stats(opts.out, meta, rows)
-    if len(rows) > n_before:
-        progress.plot()
+    try:
+        runfolder.write_stats(opts.out, meta, rows)
+        if len(rows) > n_before:
+            progress.plot()
+    except OSError as exc:  # e.g. the disk is full: the files of every iteration before are kept
+        from mcem_ros.control.contract import write_failure_line
+        status = status if status not in ("finished", "interrupted") else write_failure_line(exc, str(opts.out))
     done = f"{len(rows)} iteration(s) ({len(rows) - n_before} in this start)"
     if status in ("finished", "interrupted"):
         print(f"{status}: {done}; run folder {opts.out}" + (f"; continue with `mcem run --resume {opts.out}`"

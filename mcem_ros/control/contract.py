@@ -8,6 +8,8 @@ their wording from here, so that a driver author reads the same fix wherever a p
 """
 from __future__ import annotations
 
+import errno
+import os
 from collections.abc import Sequence
 from dataclasses import dataclass
 
@@ -99,6 +101,22 @@ def problem_hint(category: str) -> str:
     base = PROBLEMS.get(category, "see the learner's and the controller's log")
     tail = f"; {CONFIG_FIX}" if category in CONFIG_CAUSES else ""
     return f"{base} ({DOC}); {CHECK}{tail}"
+
+
+#: what an OSError of a full disk (or of a full quota) carries
+FULL_DISK = (errno.ENOSPC, errno.EDQUOT)
+
+
+def write_failure_line(exc: OSError, what: str) -> str:
+    """The one line of a run that could not write ``what`` (a file of its run folder or bag):
+    the folder, and for a full disk that it is full, without the stack; what was written before
+    is kept (every file is replaced atomically), so the run goes on by a resume after the fix."""
+    name = str(exc.filename or what)
+    folder = os.path.dirname(os.path.abspath(name))
+    why = exc.strerror or str(exc)
+    if exc.errno in FULL_DISK:
+        return f"the disk of {folder} is full ({why}, writing {name}): free space on it"
+    return f"{name} cannot be written ({why}): make {folder} writable"
 
 
 def resume_advice(status: str, out: str) -> str:

@@ -17,6 +17,7 @@ from mcem_msgs.msg import EpisodeEvent, IterationStats, PolicyParams, Reward, St
 
 from mcem_ros.control import dispatch, intake
 from mcem_ros.control.assembly import StepRecord
+from mcem_ros.control.contract import write_failure_line
 from mcem_ros.control.dispatch import Assign, Dispatcher, Links, Lost, Resend, Waiting
 from mcem_ros.control.intake import EpisodeIntake
 from mcem_ros.core.params import Field, Table
@@ -206,14 +207,18 @@ class LearnerNode(BaseNode):
         kill leaves after it is an iteration that resume knows)."""
         res = self.core.update()
         self.dispatch.new_iteration()
-        if self.checkpoint:
-            self.core.save_checkpoint(self.checkpoint)
-        self.stats_pub.publish(stats_to_msg(res, run_id=self.run_id,
-                                            stamp=self.get_clock().now().nanoseconds))
-        if self.live is not None:
-            self.live.on_iteration(res, self.run_id)
-        if self.on_result is not None:
-            self.on_result(res)
+        try:
+            if self.checkpoint:
+                self.core.save_checkpoint(self.checkpoint)
+            self.stats_pub.publish(stats_to_msg(res, run_id=self.run_id,
+                                                stamp=self.get_clock().now().nanoseconds))
+            if self.live is not None:
+                self.live.on_iteration(res, self.run_id)
+            if self.on_result is not None:
+                self.on_result(res)  # (a composed run writes its run folder here)
+        except OSError as exc:  # e.g. a full disk: the run stops, what was written is kept
+            self.dispatch.stopped = write_failure_line(exc, self.checkpoint or "the run folder")
+            return
         self.get_logger().info(res.line())
 
     def assign_idle(self) -> None:

@@ -32,6 +32,7 @@ from mcem_ros.app.plan import (  # noqa: F401  (what callers of mcem_ros.app.run
     fq_name,
     topics_params,
 )
+from mcem_ros.control.contract import resume_advice, write_failure_line
 from mcem_ros.core.checks import check_float, check_int
 from mcem_ros.core.config import (
     RUN_SECTION,
@@ -272,15 +273,17 @@ def _run_locked(plan: RunPlan, evaluator: Evaluator, value0: float | None,
             rows[:] = runfolder.resumed_rows(rows, held, results, evaluator)
             runfolder.write_theta(plan.out, rows)
             status = "finished"
-    runfolder.write_stats(plan.out, meta, rows)
-    if len(rows) > n_before:
-        progress.plot()
+    try:
+        runfolder.write_stats(plan.out, meta, rows)
+        if len(rows) > n_before:
+            progress.plot()
+    except OSError as exc:  # e.g. the disk is full: the files of every iteration before are kept
+        status = status if status not in ("finished", "interrupted") else write_failure_line(exc, str(plan.out))
     done = f"{len(rows)} iteration(s) ({len(rows) - n_before} in this start)"
     if status in ("finished", "interrupted"):
         print(f"{status}: {done}; run folder {plan.out}" + (f"; continue with `mcem run --resume {plan.out}`"
                                                              if status == "interrupted" else ""), file=sys.stderr)
     else:  # one line: what went wrong, what is kept, how to go on
-        from mcem_ros.control.contract import resume_advice
         print(f"{status}; {done} kept in {plan.out}; {resume_advice(status, str(plan.out))}", file=sys.stderr)
     best = runfolder.checkpoint_best(plan.out)
     if best is not None and rows:

@@ -186,6 +186,7 @@ def test_settings_validation_and_table():
 
 def test_the_settings_tables_choices_are_the_modules_own():
     """Each choice setting of the table allows exactly what the module that uses it accepts."""
+    from mcem_ros.learning.covariance import COVARIANCES
     from mcem_ros.learning.importance import IMPORTANCE_KINDS
     from mcem_ros.learning.mstep import METRICS
     from mcem_ros.learning.policy import EXPLORATION_MODES
@@ -197,7 +198,7 @@ def test_the_settings_tables_choices_are_the_modules_own():
     assert choices == {"algorithm": ("mcem", "power", "cma"), "exploration": EXPLORATION_MODES,
                        "sigma_adaptation": ADAPTATIONS, "importance": IMPORTANCE_KINDS,
                        "metric": METRICS, "weighting": WEIGHTINGS, "trust_region": TRUST_REGIONS,
-                       "reward_transform": TRANSFORMS}
+                       "reward_transform": TRANSFORMS, "covariance": COVARIANCES}
 
 
 def test_checkpoint_keeps_exploration_and_sigma_state(tmp_path):

@@ -41,7 +41,7 @@ def episode_records(ep: Episode, *, t0_ns: int, dt_ns: int = 10_000_000, run_see
     worker = ep.worker or (namespace.rstrip("/") or "/")
     spec = EpisodeSpec(episode_id=ep.episode_id, iteration=ep.iteration, theta=ep.theta,
                        sigma=ep.sigma, horizon=ep.horizon, run_seed=run_seed,
-                       exploration=ep.exploration)
+                       exploration=ep.exploration, factor=ep.factor)
     out: list[Record] = []
     p = policy_to_msg(spec, run_id=run_id, block_sizes=block_sizes or [len(ep.theta)],
                       algorithm=algorithm, stamp=t0_ns)

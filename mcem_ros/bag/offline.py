@@ -37,6 +37,8 @@ class OfflineSettings:
     absorbing_terminal: bool = False
     #: the run's learner (its E-step shaping, bounded step and theta_best are the offline update's)
     learner: Any = None
+    #: the covariance factor L of the target Sigma = L L^T (covariance full; None: diag(sigma^2))
+    factor: np.ndarray | None = None
 
 
 @dataclass
@@ -101,7 +103,7 @@ def settings_from_config(config: Path | str | Mapping[str, Any], obs_dim: int,
                            reward_transform=learner.reward_transform,
                            per_decision=v["per_decision"], importance=v["importance"],
                            metric=v["metric"], absorbing_terminal=v["absorbing_terminal"],
-                           learner=learner)
+                           learner=learner, factor=learner.factor)
 
 
 def load_theta(source: Path | str) -> list[float]:
@@ -151,7 +153,7 @@ def offline_updates(episodes: Sequence[Episode], settings: OfflineSettings,
         # eq 16: one parameter-space ratio per episode for episode exploration, per-step
         # ratios for step exploration (the same function as the learner's reuse buffer)
         iw = episode_importance(usable, settings.policy, theta, settings.sigma,
-                                settings.importance, settings.per_decision)
+                                settings.importance, settings.per_decision, settings.factor)
         lr = settings.learner
         if lr is None:
             res = mstep(batch, theta, settings.schedule, settings.policy,
@@ -159,8 +161,8 @@ def offline_updates(episodes: Sequence[Episode], settings: OfflineSettings,
                         metric=settings.metric)  # eq 23 with eq 16 weights
         else:  # the learner's own update: shaping, eq 23, the bounded step; sigma kept
             lr.track_value(usable, iw.episode, theta, k)
-            res, _ = lr.em_step(batch, usable, usable, theta, settings.sigma, iw.episode, iw.reward,
-                                adapt_sigma=False)
+            res, _, _ = lr.em_step(batch, usable, usable, theta, settings.sigma, iw.episode, iw.reward,
+                                   adapt_sigma=False, factor_old=settings.factor)
         clipped = best_clipped = False
         best = None
         if lr is not None:  # as the learner: never outside the box (sigma is kept)

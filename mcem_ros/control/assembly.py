@@ -181,6 +181,7 @@ class EpisodeAssembler:
             u_applied=np.stack([s.u_applied for s in steps]), r=rn[:, 0], terminal=terminal,
             worker=worker, r_native=None if np.all(np.isnan(native)) else native,
             exploration=p.info.exploration,
+            factor=None if p.info.factor is None else np.asarray(p.info.factor, float),
         )
 
     def _finish(self, worker: str, key: tuple[str, int], p: _Pending) -> None:

@@ -7,16 +7,17 @@ import numpy as np
 
 from mcem_ros.core.episode import EpisodeSpec
 from mcem_ros.learning.bounds import ThetaBounds
-from mcem_ros.learning.policy import EXPLORATION_MODES, Exploration, saturation
+from mcem_ros.learning.policy import EXPLORATION_MODES, HELD_MODES, Exploration, saturation
 
 
 class Assignment(EpisodeSpec):
     """An :class:`~mcem_ros.core.episode.EpisodeSpec` built from the controller's positional order
-    (episode_id, iteration, horizon, run_seed, theta, sigma[, exploration])."""
+    (episode_id, iteration, horizon, run_seed, theta, sigma[, exploration, factor])."""
 
     def __init__(self, episode_id: int, iteration: int, horizon: int, run_seed: int,
-                 theta: np.ndarray, sigma: np.ndarray, exploration: str = "step") -> None:
-        super().__init__(episode_id, iteration, theta, sigma, horizon, run_seed, exploration)
+                 theta: np.ndarray, sigma: np.ndarray, exploration: str = "step",
+                 factor: np.ndarray | None = None) -> None:
+        super().__init__(episode_id, iteration, theta, sigma, horizon, run_seed, exploration, factor)
 
 
 @dataclass(frozen=True)
@@ -58,6 +59,13 @@ def check_assignment(a: EpisodeSpec, n_theta: int, bounds: ThetaBounds | None = 
     if a.exploration not in EXPLORATION_MODES:
         return Rejection("exploration", f"exploration must be one of {list(EXPLORATION_MODES)}, "
                                         f"got {a.exploration!r}")
+    if a.factor is not None:
+        f = np.asarray(a.factor)
+        if f.shape != (n_theta, n_theta) or not np.all(np.isfinite(f)):
+            return Rejection("size", f"sigma_factor must be {n_theta} x {n_theta} finite numbers")
+        if a.exploration not in HELD_MODES:
+            return Rejection("exploration", f"sigma_factor needs exploration held per episode "
+                                            f"({list(HELD_MODES)}), got {a.exploration!r}")
     if bounds is not None:
         bad = bounds.violation(a.theta, a.sigma, last_theta)
         if bad is not None:
@@ -93,7 +101,8 @@ class EpisodeRunner:
         if problem:
             raise ValueError(f"episode {a.episode_id}: {problem}")
         self.assignment, self.t = a, 0
-        self._explore = self.policy.episode_exploration(a.run_seed, a.episode_id, a.sigma, a.exploration)
+        self._explore = self.policy.episode_exploration(a.run_seed, a.episode_id, a.sigma, a.exploration,
+                                                        a.factor)
 
     def step(self, x: np.ndarray) -> StepOut:
         """Act on observation x_t and advance t."""

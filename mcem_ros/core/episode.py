@@ -67,6 +67,9 @@ class EpisodeSpec:
     horizon: int  #: run steps t = 0..horizon
     run_seed: int
     exploration: str = "step"  #: 'step' (eps_t fresh each step, eq 17) or 'episode' (eps held)
+    #: (n_theta, n_theta) lower-triangular L of a full exploration covariance Sigma = L L^T (eps
+    #: held per episode; sigma = sqrt(diag Sigma)); None: diagonal, Sigma = diag(sigma^2)
+    factor: np.ndarray | None = None
 
 
 @dataclass
@@ -94,6 +97,7 @@ class Episode:
     worker: str = ""
     r_native: np.ndarray | None = None  #: (L,) task's own reward, when it differs from r
     exploration: str = "step"  #: 'step' or 'episode' (then every row of eps is the same eps_i)
+    factor: np.ndarray | None = None  #: (n_theta, n_theta) L of Sigma = L L^T; None: diagonal
 
     def __post_init__(self) -> None:
         n = len(self.r)
@@ -128,6 +132,9 @@ class EpisodeBatch:
     episode_ids: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
     horizons: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))  #: (N,) sampled T_i
     terminal: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=bool))  #: (N,) ended terminal
+    #: (N, n_theta, n_theta) the episodes' covariance factors (diag(sigma_i) for one without);
+    #: None when no episode has one
+    factor: np.ndarray | None = None
     #: (N,) 1 + |xi_i| of eq 23: the executed length, or T_i + 1 for an episode that ended on an
     #: absorbing terminal state (zero reward up to T_i); None = the executed length
     norm_lengths: np.ndarray | None = None
@@ -162,6 +169,8 @@ class EpisodeBatch:
             terminal=np.array([bool(e.terminal) for e in episodes], dtype=bool),
             norm_lengths=(np.array([max(e.horizon + 1, e.length) if e.terminal else e.length
                                     for e in episodes]) if absorbing_terminal else None),
+            factor=(np.stack([np.diag(e.sigma) if e.factor is None else e.factor for e in episodes])
+                    if any(e.factor is not None for e in episodes) else None),
         )
 
 
@@ -182,6 +191,8 @@ def check_episode(e: Episode, n: int, A: int, T: int) -> None:
     eid = e.episode_id
     if e.phi.shape[1] != n or e.theta.shape != (n,) or e.sigma.shape != (n,):
         raise ValueError(f"episode {eid}: phi/theta/sigma must have {n} parameters")
+    if e.factor is not None and (np.shape(e.factor) != (n, n) or not np.all(np.isfinite(e.factor))):
+        raise ValueError(f"episode {eid}: factor must be {n} x {n} finite numbers")
     if e.u_raw.shape[1] != A:
         raise ValueError(f"episode {eid}: u_raw must have {A} columns, got {e.u_raw.shape[1]}")
     if e.length < 1 or e.length > T + 1:
@@ -213,10 +224,14 @@ class IterationResult:
     mean_native_return: float | None = None  #: mean sum_t r_native when every episode has it
     episode_ids: tuple[int, ...] = ()  #: ids of all episodes used, ascending
     clipped: bool = False  #: theta or sigma was clipped to theta_bounds / max_theta_step
+    #: cond(Sigma) of the next iteration's exploration covariance (diagonal: (max/min sigma)^2)
+    sigma_condition: float = float("nan")
 
     def to_dict(self) -> dict[str, Any]:
-        """JSON-able form (arrays as lists; kept in checkpoints)."""
+        """JSON-able form (arrays as lists; kept in checkpoints; a non-finite condition as None)."""
         d = {f.name: getattr(self, f.name) for f in fields(self)}
+        c = float(d["sigma_condition"])
+        d["sigma_condition"] = c if np.isfinite(c) else None
         for k in ("theta_old", "theta", "sigma"):
             d[k] = np.asarray(d[k], dtype=float).tolist()
         d["episode_ids"] = [int(i) for i in self.episode_ids]
@@ -229,6 +244,8 @@ class IterationResult:
         for k in ("theta_old", "theta", "sigma"):
             kw[k] = np.asarray(kw[k], dtype=float)
         kw["episode_ids"] = tuple(int(i) for i in kw.get("episode_ids", ()))
+        if kw.get("sigma_condition", 0.0) is None:
+            kw["sigma_condition"] = float("inf")
         return cls(**kw)
 
     def line(self) -> str:

@@ -30,6 +30,7 @@ from mcem_ros.interfaces.cdr import (
     encode_state,
     encode_step,
 )
+from mcem_ros.learning.covariance import pack_factor, unpack_factor
 from mcem_ros.learning.learner import IterationResult
 
 NS = 1_000_000_000
@@ -66,17 +67,34 @@ def policy_to_msg(spec: EpisodeSpec, *, run_id: str, block_sizes: Sequence[int],
                      horizon=int(spec.horizon), run_seed=int(spec.run_seed),
                      theta=_floats(spec.theta), sigma=_floats(spec.sigma),
                      block_sizes=[int(b) for b in block_sizes], algorithm=algorithm,
-                     exploration=spec.exploration)
+                     exploration=spec.exploration,
+                     sigma_factor=_floats([] if spec.factor is None else pack_factor(spec.factor)))
     set_stamp(m.header, stamp)
     return m
 
 
+def policy_factor(m: Any, n: int) -> np.ndarray | None:
+    """The covariance factor L (n, n) a `policy` message carries, None for a diagonal one (an
+    empty sigma_factor, or a message of a bag recorded before the field); ValueError naming the
+    field for a wrong number of values."""
+    flat = getattr(m, "sigma_factor", None)
+    if flat is None or len(flat) == 0:
+        return None
+    return unpack_factor(np.asarray(flat, dtype=float), n, "sigma_factor")
+
+
 def policy_from_msg(m: Any) -> EpisodeSpec:
-    """EpisodeSpec of a `policy` assignment (validation is the receiver's)."""
+    """EpisodeSpec of a `policy` assignment (validation is the receiver's; a sigma_factor of the
+    wrong size is passed on as a factor of the wrong shape, for the receiver to reject)."""
+    theta = np.asarray(m.theta, dtype=float)
+    try:
+        factor = policy_factor(m, theta.size)
+    except ValueError:
+        factor = np.asarray(m.sigma_factor, dtype=float)
     return EpisodeSpec(episode_id=int(m.episode_id), iteration=int(m.iteration),
-                       theta=np.asarray(m.theta, dtype=float), sigma=np.asarray(m.sigma, dtype=float),
+                       theta=theta, sigma=np.asarray(m.sigma, dtype=float),
                        horizon=int(m.horizon), run_seed=int(m.run_seed),
-                       exploration=m.exploration or "step")
+                       exploration=m.exploration or "step", factor=factor)
 
 
 # -- Step / Reward --------------------------------------------------------------------------------
@@ -204,6 +222,9 @@ def result_row(res: Any) -> dict[str, Any]:
     native = getattr(res, "mean_native_return", None)  # an IterationResult's (the message has none)
     if native is not None and math.isfinite(float(native)):
         row["mean_native_return"] = float(native)
+    cond = getattr(res, "sigma_condition", None)  # none in a bag recorded before the field
+    if cond is not None and not math.isnan(float(cond)):
+        row["sigma_condition"] = float(cond)
     return row
 
 

@@ -85,11 +85,13 @@ def pack(episodes: Sequence[Episode], prefix: str,
                                                for e in episodes]) if episodes else np.zeros(0))
     a[f"{prefix}_theta"] = np.stack([e.theta for e in episodes]) if episodes else np.zeros((0, n))
     a[f"{prefix}_sigma"] = np.stack([e.sigma for e in episodes]) if episodes else np.zeros((0, n))
+    if any(e.factor is not None for e in episodes):  # full covariance: the factor of each
+        a[f"{prefix}_factor"] = np.stack([np.diag(e.sigma) if e.factor is None else e.factor for e in episodes])
     meta = {f"{prefix}_episodes": [
         {"episode_id": int(e.episode_id), "iteration": int(e.iteration), "horizon": int(e.horizon),
          "length": e.length, "terminal": bool(e.terminal), "aborted": bool(e.aborted),
          "reason": e.reason, "worker": e.worker, "has_native": e.r_native is not None,
-         "exploration": e.exploration}
+         "exploration": e.exploration, "has_factor": e.factor is not None}
         for e in episodes]}
     return a, meta
 
@@ -106,5 +108,6 @@ def unpack(arrays: dict[str, np.ndarray], meta: dict[str, Any], prefix: str) -> 
             episode_id=m["episode_id"], iteration=m["iteration"],
             theta=np.array(arrays[f"{prefix}_theta"][j]), sigma=np.array(arrays[f"{prefix}_sigma"][j]),
             horizon=m["horizon"], terminal=m["terminal"], aborted=m["aborted"], reason=m["reason"],
-            worker=m["worker"], r_native=native, exploration=m.get("exploration", "step"), **rows))
+            worker=m["worker"], r_native=native, exploration=m.get("exploration", "step"),
+            factor=np.array(arrays[f"{prefix}_factor"][j]) if m.get("has_factor") else None, **rows))
     return out

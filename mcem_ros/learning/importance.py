@@ -15,11 +15,12 @@ from dataclasses import dataclass
 import numpy as np
 
 from mcem_ros.core.episode import Episode, EpisodeBatch
+from mcem_ros.learning.covariance import batch_log_density, log_density
 from mcem_ros.learning.policy import _LOG_2PI, HELD_MODES, LinearGaussianPolicy
 
 __all__ = [
     "ImportanceWeights", "step_log_ratios", "self_normalize", "effective_sample_size", "importance_weights",
-    "sampled_parameters", "sampling_log_density", "parameter_log_ratios", "ImportanceAt",
+    "sampled_parameters", "sampling_log_density", "parameter_log_density", "parameter_log_ratios", "ImportanceAt",
     "episode_importance", "IMPORTANCE_KINDS",
 ]
 
@@ -122,6 +123,15 @@ def _diag_log_density(x: np.ndarray, mean: np.ndarray, sigma: np.ndarray) -> np.
     return lp.sum(axis=1)
 
 
+def parameter_log_density(x: np.ndarray, mean: np.ndarray, sigma: np.ndarray,
+                          factor: np.ndarray | None = None) -> np.ndarray:
+    """log N(x; mean, Sigma) per row (N,): Sigma = diag(sigma^2), or L L^T for a ``factor`` L
+    (:func:`mcem_ros.learning.covariance.log_density`)."""
+    if factor is None:
+        return _diag_log_density(x, mean, sigma)
+    return log_density(x, mean, factor)
+
+
 def sampled_parameters(batch: EpisodeBatch) -> np.ndarray:
     """theta'_i = theta_i + eps_i of episodes with exploration held per episode (N, n)."""
     return batch.theta + batch.eps[:, 0, :]
@@ -130,16 +140,20 @@ def sampled_parameters(batch: EpisodeBatch) -> np.ndarray:
 def sampling_log_density(batch: EpisodeBatch, mixture: bool = False) -> np.ndarray:
     """log q(theta'_i) (N,): the episode's own N(theta_i, sigma_i) (standard), or with ``mixture``
     the balance heuristic over the batch's sampling distributions,
-    sum_k (n_k / N) N(theta'_i; theta_k, sigma_k) (Owen & Zhou). ValueError if impossible."""
+    sum_k (n_k / N) N(theta'_i; theta_k, sigma_k) (Owen & Zhou); episodes with a covariance
+    factor: N(theta_i, L_i L_i^T). ValueError if impossible."""
     tp = sampled_parameters(batch)
+    full = batch.factor is not None
     if not mixture:
-        lq = _diag_log_density(tp, batch.theta, batch.sigma)
+        lq = (batch_log_density(tp, batch.theta, batch.factor) if batch.factor is not None
+              else _diag_log_density(tp, batch.theta, batch.sigma))
     else:
-        dists, counts = np.unique(np.concatenate([batch.theta, batch.sigma], axis=1), axis=0,
-                                  return_counts=True)
         n = batch.theta.shape[1]
-        comps = np.stack([_diag_log_density(tp, d[:n], d[n:]) + np.log(c / tp.shape[0])
-                          for d, c in zip(dists, counts)], axis=1)
+        cols = [batch.theta, batch.sigma] + ([batch.factor.reshape(-1, n * n)] if batch.factor is not None else [])
+        dists, counts = np.unique(np.concatenate(cols, axis=1), axis=0, return_counts=True)
+        comps = np.stack([parameter_log_density(tp, d[:n], d[n:2 * n],
+                                                d[2 * n:].reshape(n, n) if full else None)
+                          + np.log(c / tp.shape[0]) for d, c in zip(dists, counts)], axis=1)
         m = comps.max(axis=1, keepdims=True)
         lq = (m + np.log(np.exp(comps - np.where(np.isfinite(m), m, 0.0)).sum(axis=1, keepdims=True)))[:, 0]
     if not np.all(np.isfinite(lq)):
@@ -150,12 +164,12 @@ def sampling_log_density(batch: EpisodeBatch, mixture: bool = False) -> np.ndarr
 
 
 def parameter_log_ratios(batch: EpisodeBatch, theta_old: np.ndarray, sigma_old: np.ndarray,
-                         mixture: bool = False) -> np.ndarray:
+                         mixture: bool = False, factor_old: np.ndarray | None = None) -> np.ndarray:
     """log N(theta'_i; theta_old, sigma_old) - log q(theta'_i) (N,), one density ratio per episode
     (q: :func:`sampling_log_density`). The trajectory given theta' does not depend on how
     theta' was sampled."""
     lq = sampling_log_density(batch, mixture)
-    return _diag_log_density(sampled_parameters(batch), theta_old, sigma_old) - lq
+    return parameter_log_density(sampled_parameters(batch), theta_old, sigma_old, factor_old) - lq
 
 
 IMPORTANCE_KINDS = ("standard", "balance")
@@ -179,11 +193,16 @@ class ImportanceAt:
             self._tp = sampled_parameters(self.batch)
             self._lq = sampling_log_density(self.batch, mixture=(kind == "balance"))
 
-    def __call__(self, theta_old: np.ndarray, sigma_old: np.ndarray) -> ImportanceWeights:
+    def __call__(self, theta_old: np.ndarray, sigma_old: np.ndarray,
+                 factor_old: np.ndarray | None = None) -> ImportanceWeights:
+        """The weights for an update at N(theta_old, diag sigma_old^2), or at N(theta_old, L L^T)
+        with the covariance factor ``factor_old`` L (exploration held per episode)."""
         theta_old = np.asarray(theta_old, dtype=float)
         sigma_old = np.broadcast_to(np.asarray(sigma_old, dtype=float), theta_old.shape)
+        if factor_old is not None and not self.held:
+            raise ValueError("a covariance factor needs episodes with exploration held per episode")
         if self.held:
-            log_w = _diag_log_density(self._tp, theta_old, sigma_old) - self._lq
+            log_w = parameter_log_density(self._tp, theta_old, sigma_old, factor_old) - self._lq
             w = self_normalize(log_w)
             return ImportanceWeights(episode=w, reward=None, log_w=log_w, ess=effective_sample_size(w))
         return importance_weights(self.batch, self.policy, theta_old, sigma_old, self.per_decision)
@@ -191,11 +210,12 @@ class ImportanceAt:
 
 def episode_importance(episodes: Sequence[Episode], policy: LinearGaussianPolicy, theta_old: np.ndarray,
                        sigma_old: np.ndarray, kind: str = "standard",
-                       per_decision: bool = False) -> ImportanceWeights:
+                       per_decision: bool = False, factor: np.ndarray | None = None) -> ImportanceWeights:
     """Self-normalized weights and ESS of ``episodes`` for an update at (theta_old, sigma_old).
 
     Exploration 'episode': one parameter-space ratio per episode (``kind`` 'standard' or the
     'balance' mixture); 'step': eq 16's product of per-step ratios (``per_decision`` prefix
-    ratios optional). Used by the learner's reuse buffer, bag reuse and ``mcem offline``.
+    ratios optional). ``factor``: the update's full covariance L (Sigma_old = L L^T) instead of
+    diag(sigma_old^2). Used by the learner's reuse buffer, bag reuse and ``mcem offline``.
     """
-    return ImportanceAt(episodes, policy, kind, per_decision)(theta_old, sigma_old)
+    return ImportanceAt(episodes, policy, kind, per_decision)(theta_old, sigma_old, factor)

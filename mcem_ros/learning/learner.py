@@ -17,6 +17,7 @@ from mcem_ros.core.seeding import episode_streams
 from mcem_ros.learning import checkpoint
 from mcem_ros.learning.bounds import ThetaBounds, bounds_from_spec
 from mcem_ros.learning.checkpoint import CHECKPOINT_VERSION  # noqa: F401 (re-export)
+from mcem_ros.learning.covariance import covariance_step, factor_sigma, pack_factor, unpack_factor
 from mcem_ros.learning.importance import episode_importance
 from mcem_ros.learning.ledger import EpisodeLedger
 from mcem_ros.learning.mstep import (
@@ -90,6 +91,7 @@ class Learner(EpisodeLedger):
         self.selector = (BestNSelector(self.best_n, self.sigma_rule.pool) if self.best_n > 0
                          else ReuseSelector(self.reuse_iterations, self.buffer_capacity))
         self.theta, self.sigma = theta0.copy(), sig
+        self.factor = np.diag(sig) if settings.covariance == "full" else None  #: L of Sigma = L L^T
         self.iteration = 0
         self.theta_best = theta0.copy()  #: theta_k with the best estimated value so far
         self.value_best = -np.inf  #: its estimate (-inf: none yet)
@@ -141,7 +143,7 @@ class Learner(EpisodeLedger):
             eid = self._reissue.pop(0)
             it, T = self._outstanding[eid]
             return EpisodeSpec(eid, it, self.theta.copy(), self.sigma.copy(), T, self.run_seed,
-                               self.exploration)
+                               self.exploration, self._factor_copy())
         if self._issued >= self._quota:
             return None
         eid = self._next_id
@@ -151,7 +153,10 @@ class Learner(EpisodeLedger):
         self._issued += 1
         self._outstanding[eid] = (self.iteration, T)
         return EpisodeSpec(eid, self.iteration, self.theta.copy(), self.sigma.copy(), T, self.run_seed,
-                           self.exploration)
+                           self.exploration, self._factor_copy())
+
+    def _factor_copy(self) -> np.ndarray | None:
+        return None if self.factor is None else self.factor.copy()
 
     def tell(self, episode: Episode) -> Told:
         """Hand in a finished episode: returns 'used', 'buffered', 'dropped', 'aborted' or 'duplicate'.
@@ -212,9 +217,12 @@ class Learner(EpisodeLedger):
         return float(np.sum(self.schedule.b(np.arange(e.length)) * e.r))
 
     @staticmethod
-    def _sampled_at(episodes: Sequence[Episode], theta: np.ndarray, sigma: np.ndarray) -> bool:
-        """All episodes were sampled under (theta, sigma): every weight is 1."""
-        return all(np.array_equal(e.theta, theta) and np.array_equal(e.sigma, sigma) for e in episodes)
+    def _sampled_at(episodes: Sequence[Episode], theta: np.ndarray, sigma: np.ndarray,
+                    factor: np.ndarray | None = None) -> bool:
+        """All episodes were sampled under (theta, sigma[, factor]): every weight is 1."""
+        return all(np.array_equal(e.theta, theta) and np.array_equal(e.sigma, sigma)
+                   and ((e.factor is None) == (factor is None))
+                   and (factor is None or np.array_equal(np.asarray(e.factor), factor)) for e in episodes)
 
     # -- update ------------------------------------------------------------------------------
     def update(self, force: bool = False) -> IterationResult:
@@ -228,30 +236,31 @@ class Learner(EpisodeLedger):
             )
         fresh = sorted(self._current.values(), key=lambda e: e.episode_id)
         fresh_ids = {e.episode_id for e in fresh}
-        k, theta_old, sigma_old = self.iteration, self.theta.copy(), self.sigma.copy()
+        k, theta_old, sigma_old, factor_old = self.iteration, self.theta.copy(), self.sigma.copy(), self.factor
         ew = rw = None
         chosen = self.selector.choose(fresh, self._buffer, k, self._weighted_return)
         reused = sum(1 for e in chosen if e.episode_id not in fresh_ids)
-        theta_new, sigma_new, updated = theta_old.copy(), sigma_old.copy(), False
+        theta_new, sigma_new, updated, factor_new = theta_old.copy(), sigma_old.copy(), False, factor_old
         ess = float(len(chosen))
         self.step_fraction, self.value_estimate = 1.0, float("nan")
         if not chosen:
             reason = "no episodes"
         else:
             batch = EpisodeBatch.from_episodes(chosen, self.absorbing_terminal)
-            if self.selector.weighted and not self._sampled_at(chosen, theta_old, sigma_old):
+            if self.selector.weighted and not self._sampled_at(chosen, theta_old, sigma_old, factor_old):
                 iw = episode_importance(chosen, self.policy, theta_old, sigma_old, self.importance,
-                                        self.per_decision)  # eq 16
+                                        self.per_decision, factor_old)  # eq 16
                 ew, rw, ess = iw.episode, iw.reward, iw.ess
             self.track_value(chosen if self.selector.weighted else fresh,
                               ew if self.selector.weighted else None, theta_old, k)
-            res, sigma_new = self.em_step(batch, chosen, fresh, theta_old, sigma_old, ew, rw)
+            res, sigma_new, factor_new = self.em_step(batch, chosen, fresh, theta_old, sigma_old, ew, rw,
+                                                      factor_old=factor_old)
             theta_new, updated, reason = res.theta, res.updated, res.reason
-        theta_new, sigma_new, clipped = self.within_bounds(theta_new, sigma_new, theta_old)
-        result = self._result(k, theta_old, theta_new, sigma_new, fresh, chosen, reused, ess,
-                              updated, reason, clipped)
+        theta_new, sigma_b, clipped = self.within_bounds(theta_new, sigma_new, theta_old)
+        result = self._result(k, theta_old, theta_new, sigma_b, fresh, chosen, reused, ess,
+                              updated, reason, clipped, factor_new)
         # advance to the next iteration
-        self.theta, self.sigma = theta_new, sigma_new
+        self.theta, self.sigma, self.factor = theta_new, sigma_b, _rescaled(factor_new, sigma_new, sigma_b)
         self.iteration = k + 1
         self._quota, self._issued = self.episodes_per_iteration, 0
         if self.exploration == "mirrored":  # an iteration starts a pair (2k, 2k + 1)
@@ -278,22 +287,29 @@ class Learner(EpisodeLedger):
 
     def em_step(self, batch: EpisodeBatch, chosen: list[Episode], fresh: Sequence[Episode],
                 theta_old: np.ndarray, sigma_old: np.ndarray, ew: np.ndarray | None,
-                rw: np.ndarray | None, adapt_sigma: bool = True) -> tuple[MStepResult, np.ndarray]:
-        """The E-step's shaping, the M-step (eq 23), sigma (``adapt_sigma``) and the bounded step
-        (on ``fresh``) from importance weights ``ew`` / ``rw`` of ``chosen``: (result with the new
-        theta, new sigma). The one update of the learner and of `mcem offline`."""
+                rw: np.ndarray | None, adapt_sigma: bool = True, factor_old: np.ndarray | None = None
+                ) -> tuple[MStepResult, np.ndarray, np.ndarray | None]:
+        """The E-step's shaping, the M-step (eq 23), sigma (``adapt_sigma``; with a covariance
+        ``factor_old`` also Sigma's shape, :func:`mcem_ros.learning.covariance.covariance_step`,
+        from the same weights) and the bounded step (on ``fresh``) from importance weights
+        ``ew`` / ``rw`` of ``chosen``: (result with the new theta, new sigma, new factor or None).
+        The one update of the learner and of `mcem offline`."""
         uw = self.shaped_weights(batch, ew)
         res = mstep(batch, theta_old, self.schedule, self.policy, uw, rw, self.rcond, self.metric)
         sigma_new = np.asarray(sigma_old, dtype=float).copy()
-        if res.updated and adapt_sigma and self.sigma_rule.scheme != "none":
+        factor_new = factor_old
+        if res.updated and adapt_sigma and factor_old is not None:
+            factor_new, sigma_new = self._next_factor(batch, theta_old, sigma_old, factor_old, uw, rw)
+        elif res.updated and adapt_sigma and self.sigma_rule.scheme != "none":
             sigma_new = self._next_sigma(batch, chosen, theta_old, res.theta, sigma_old, uw, rw)
         if res.updated and self.trust_region != "none":
             step = bounded_step(self.trust_region, self.trust_ess if self.trust_region == "ess"
                                 else self.trust_kl, fresh, self.policy, theta_old, sigma_old,
-                                res.theta, sigma_new, self.importance)
+                                res.theta, sigma_new, self.importance, factor_old,
+                                None if factor_old is None else factor_new)
             res = dataclasses.replace(res, theta=step.theta)
-            sigma_new, self.step_fraction = step.sigma, step.fraction
-        return res, sigma_new
+            sigma_new, self.step_fraction, factor_new = step.sigma, step.fraction, step.factor
+        return res, sigma_new, factor_new
 
     def shaped_weights(self, batch: EpisodeBatch, ew: np.ndarray | None) -> np.ndarray | None:
         """Episode weights for eq 23 that make episode i carry the utility u_i of
@@ -323,6 +339,24 @@ class Learner(EpisodeLedger):
         if self.value_estimate > self.value_best:
             self.theta_best, self.value_best, self.iteration_best = theta_old.copy(), self.value_estimate, k
 
+    def _next_factor(self, batch: EpisodeBatch, theta_old: np.ndarray, sigma_old: np.ndarray,
+                     factor_old: np.ndarray, ew: np.ndarray | None,
+                     rw: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
+        """(factor, sigma) of the full covariance for the next iteration: Sigma blended with the
+        weighted second moment of eps~ under the mean's episode weights
+        (:func:`mcem_ros.learning.covariance.covariance_step`), sqrt(diag Sigma) clipped to
+        sigma_bounds; sigma_adaptation 'none' keeps sigma and learns the correlations only."""
+        G = weighted_q(batch, self.schedule, ew, rw).sum(axis=1)
+        et = batch.eps[:, 0, :] + batch.theta - theta_old  # eps~ of each episode (held eps)
+        fixed = self.sigma_rule.scheme == "none"
+        L = covariance_step(factor_old, et, G, sigma_old if fixed else None, self.covariance_rate,
+                            self.covariance_condition)
+        if fixed:
+            return L, np.asarray(sigma_old, dtype=float).copy()
+        s = factor_sigma(L)
+        sigma = self.sigma_rule.clip(s)
+        return _scaled_rows(L, s, sigma), sigma
+
     def _next_sigma(self, batch: EpisodeBatch, chosen: list[Episode], theta_old: np.ndarray,
                     theta_new: np.ndarray, sigma_old: np.ndarray, ew: np.ndarray | None,
                     rw: np.ndarray | None) -> np.ndarray:
@@ -340,8 +374,9 @@ class Learner(EpisodeLedger):
         if pool is not chosen:
             pb = EpisodeBatch.from_episodes(pool, self.absorbing_terminal)
             pw = None
-            if self.selector.weighted and not self._sampled_at(pool, theta_old, sigma_old):
-                pw = episode_importance(pool, self.policy, theta_old, sigma_old, self.importance).episode
+            if self.selector.weighted and not self._sampled_at(pool, theta_old, sigma_old, self.factor):
+                pw = episode_importance(pool, self.policy, theta_old, sigma_old, self.importance,
+                                        factor=self.factor).episode
             pw = self.shaped_weights(pb, pw)  # the E-step's utilities over the pool
             sig = exploration_update(pb, theta_old, self.schedule, sigma_old, pw, None, rule.sigma_min)
         else:
@@ -371,6 +406,8 @@ class Learner(EpisodeLedger):
         }
         arrays = {"theta": self.theta.copy(), "sigma": self.sigma.copy(),
                   "sigma0": self.sigma_rule.sigma0.copy(), "theta_best": self.theta_best.copy()}
+        if self.factor is not None:
+            arrays["sigma_factor"] = pack_factor(self.factor)
         cur = sorted(self._current.values(), key=lambda e: e.episode_id)
         for prefix, eps in (("current", cur), ("buffer", self._buffer)):
             a, m = checkpoint.pack(eps, prefix, self.policy)
@@ -388,6 +425,9 @@ class Learner(EpisodeLedger):
             raise ValueError("checkpoint policy spec differs from this learner's policy")
         self.theta = np.array(check_theta("checkpoint theta", arrays["theta"]), dtype=float)
         self.sigma = np.asarray(arrays["sigma"], dtype=float).copy()
+        if self.factor is not None:  # a checkpoint without one (diagonal until then): diag(sigma)
+            self.factor = (unpack_factor(arrays["sigma_factor"], self.policy.n_theta, "checkpoint sigma_factor")
+                           if "sigma_factor" in arrays else np.diag(self.sigma))
         if "sigma_state" in meta:
             self.sigma_rule.load(meta["sigma_state"])
         self.iteration, self._next_id = int(meta["iteration"]), int(meta["next_id"])
@@ -430,3 +470,15 @@ class Learner(EpisodeLedger):
                         schedule: Schedule | None = None) -> Learner:
         """Learner restored from :meth:`save_checkpoint`; policy/schedule rebuilt from the file if omitted."""
         return cls.from_state_dict(checkpoint.read_npz(path), policy, schedule)
+
+
+def _rescaled(factor: np.ndarray | None, sigma: np.ndarray, sigma_to: np.ndarray) -> np.ndarray | None:
+    """The factor with its rows scaled from std ``sigma`` to ``sigma_to`` (after a clip)."""
+    if factor is None or np.array_equal(sigma, sigma_to):
+        return factor
+    return _scaled_rows(factor, sigma, sigma_to)
+
+
+def _scaled_rows(factor: np.ndarray, sigma: np.ndarray, sigma_to: np.ndarray) -> np.ndarray:
+    scale = np.divide(sigma_to, sigma, out=np.zeros_like(sigma_to), where=sigma > 0)
+    return factor * scale[:, None]

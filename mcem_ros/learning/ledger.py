@@ -10,6 +10,7 @@ import numpy as np
 
 from mcem_ros.core.episode import Episode, IterationResult, Told, discounted_return
 from mcem_ros.core.runscope import check_run_id
+from mcem_ros.learning.covariance import condition
 
 
 class EpisodeLedger:
@@ -88,9 +89,11 @@ class EpisodeLedger:
 
     def _result(self, k: int, theta_old: np.ndarray, theta: np.ndarray, sigma: np.ndarray,
                 fresh: Sequence[Episode], used: Sequence[Episode], reused: int, ess: float,
-                updated: bool, reason: str, clipped: bool = False) -> IterationResult:
+                updated: bool, reason: str, clipped: bool = False,
+                factor: np.ndarray | None = None) -> IterationResult:
         """The IterationResult of update() k: mean (discounted, native) returns of the ``fresh``
-        episodes, the ids of the ``used`` ones, the dropped / aborted counts since the last update."""
+        episodes, the ids of the ``used`` ones, the dropped / aborted counts since the last update,
+        cond(Sigma) of the next iteration's exploration (``factor`` L, or diag(sigma^2))."""
         if fresh:
             mean_ret = float(np.mean([np.sum(e.r) for e in fresh]))
             mean_disc = float(np.mean([discounted_return(e.r, self.gamma) for e in fresh]))
@@ -104,7 +107,8 @@ class EpisodeLedger:
             episodes=len(fresh), reused=reused, dropped=self._dropped, ess=ess,
             mean_return=mean_ret, mean_discounted_return=mean_disc, updated=updated, reason=reason,
             aborted=self._aborted, mean_native_return=native,
-            episode_ids=tuple(int(e.episode_id) for e in used), clipped=clipped)
+            episode_ids=tuple(int(e.episode_id) for e in used), clipped=clipped,
+            sigma_condition=condition(factor, sigma))
         self.results.append(result)
         return result
 

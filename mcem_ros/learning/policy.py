@@ -34,12 +34,20 @@ def check_exploration(mode: str, field: str = "exploration") -> str:
     return str(mode)
 
 
-def draw_eps(rng: np.random.Generator, sigma: np.ndarray, steps: int | None = None) -> np.ndarray:
+def draw_eps(rng: np.random.Generator, sigma: np.ndarray, steps: int | None = None,
+             factor: np.ndarray | None = None) -> np.ndarray:
     """THE exploration draw: eps = N(0, 1) * sigma, one value per parameter, from ``rng``; with
-    ``steps``, that many steps' eps (steps, n) in one call (the same values as one call each)."""
+    ``steps``, that many steps' eps (steps, n) in one call (the same values as one call each).
+    With ``factor`` L (n, n; one eps, not per step): eps = L z from the same z, summed per row
+    (L = diag(sigma) gives the diagonal draw bit for bit; :mod:`mcem_ros.learning.covariance`)."""
     sigma = np.asarray(sigma, dtype=float)
     shape = sigma.shape[-1] if steps is None else (int(steps), sigma.shape[-1])
-    return rng.standard_normal(shape) * sigma
+    if factor is None:
+        return rng.standard_normal(shape) * sigma
+    if steps is not None:
+        raise ValueError("draw_eps: a full-covariance factor is for eps held per episode, not per step")
+    z = rng.standard_normal(shape)
+    return np.sum(np.asarray(factor, dtype=float) * z[None, :], axis=1)
 
 
 #: steps of 'step' exploration drawn at a time by :meth:`Exploration.next`
@@ -49,13 +57,18 @@ NEXT_AHEAD = 64
 class Exploration:
     """The eps sequence of one episode, from its own policy stream (reproducible from
     (run_seed, episode_id)): a fresh :func:`draw_eps` per step ('step'), or one draw held for
-    the whole episode ('episode'; 'mirrored' times ``sign``). Batch rollouts and the
+    the whole episode ('episode'; 'mirrored' times ``sign``; with a covariance ``factor`` L,
+    eps = L z). Batch rollouts and the
     step-by-step controller both use it (through :meth:`LinearGaussianPolicy.episode_exploration`)."""
 
     def __init__(self, rng: np.random.Generator, sigma: np.ndarray, mode: str = "step",
-                 sign: float = 1.0) -> None:
+                 sign: float = 1.0, factor: np.ndarray | None = None) -> None:
         self.rng, self.sigma = rng, np.asarray(sigma, dtype=float)
         self.mode = check_exploration(mode)
+        if factor is not None and self.mode not in HELD_MODES:
+            raise ValueError(f"exploration {mode!r} keeps a diagonal sigma: a covariance factor "
+                             f"needs one of {list(HELD_MODES)}")
+        self.factor = factor
         self.sign = float(sign)
         self._held: np.ndarray | None = None
         self._ahead = np.zeros((0, self.sigma.shape[-1]))  #: 'step': drawn, not yet handed out
@@ -80,7 +93,7 @@ class Exploration:
             fresh = draw_eps(self.rng, self.sigma, n - len(have))
             return np.concatenate([have, fresh]) if len(have) else fresh
         if self._held is None:
-            self._held = self.sign * draw_eps(self.rng, self.sigma)
+            self._held = self.sign * draw_eps(self.rng, self.sigma, factor=self.factor)
         return np.repeat(self._held[None, :], int(n_steps), axis=0)
 
 
@@ -222,21 +235,25 @@ class LinearGaussianPolicy:
         return draw_eps(rng, np.broadcast_to(np.asarray(sigma, dtype=float), (self.n_theta,)))
 
     def exploration(self, rng: np.random.Generator, sigma: np.ndarray, mode: str = "step",
-                    sign: float = 1.0) -> Exploration:
+                    sign: float = 1.0, factor: np.ndarray | None = None) -> Exploration:
         """The eps sequence of one episode drawn from ``rng`` (see :class:`Exploration`)."""
+        if factor is not None and np.shape(factor) != (self.n_theta, self.n_theta):
+            raise ValueError(f"covariance factor must have shape ({self.n_theta}, {self.n_theta}), "
+                             f"got {np.shape(factor)}")
         return Exploration(rng, np.broadcast_to(np.asarray(sigma, dtype=float), (self.n_theta,)), mode,
-                           sign)
+                           sign, factor)
 
     def episode_exploration(self, run_seed: int, episode_id: int, sigma: np.ndarray,
-                            mode: str = "step") -> Exploration:
+                            mode: str = "step", factor: np.ndarray | None = None) -> Exploration:
         """THE eps sequence of episode ``episode_id`` of run ``run_seed``: from the episode's
         policy stream; 'mirrored': from the policy stream of its pair's first episode 2k, negated
-        for episode 2k + 1 (each eps is still N(0, sigma^2), so importance weights hold)."""
+        for episode 2k + 1 (each eps is still N(0, sigma^2), so importance weights hold); a
+        ``factor`` L: eps ~ N(0, L L^T) from the same stream."""
         if check_exploration(mode) == "mirrored":
             first = int(episode_id) - int(episode_id) % 2
             return self.exploration(episode_streams(run_seed, first).policy, sigma, mode,
-                                    -1.0 if int(episode_id) % 2 else 1.0)
-        return self.exploration(episode_streams(run_seed, episode_id).policy, sigma, mode)
+                                    -1.0 if int(episode_id) % 2 else 1.0, factor)
+        return self.exploration(episode_streams(run_seed, episode_id).policy, sigma, mode, factor=factor)
 
     def _block_dot(self, w: np.ndarray, phi: np.ndarray) -> np.ndarray:
         """Per block sum_k w_k phi_k, summed left to right (N, action_dim); ``w`` is (n_theta,)

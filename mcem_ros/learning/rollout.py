@@ -52,7 +52,8 @@ def rollout(model: BatchModel, policy: LinearGaussianPolicy, specs: Sequence[Epi
     for i, sp in enumerate(specs):
         st = episode_streams(sp.run_seed, sp.episode_id)
         L = int(sp.horizon) + 1
-        EPS[i, :L] = policy.episode_exploration(sp.run_seed, sp.episode_id, sp.sigma, sp.exploration).block(L)
+        EPS[i, :L] = policy.episode_exploration(sp.run_seed, sp.episode_id, sp.sigma, sp.exploration,
+                                                sp.factor).block(L)
         w0[i] = st.dynamics.standard_normal(model.reset_noise_dim)
         W[i, :L - 1] = st.dynamics.standard_normal((L - 1, model.noise_dim))
     ended_terminal = np.zeros(N, dtype=bool)
@@ -98,7 +99,7 @@ def rollout(model: BatchModel, policy: LinearGaussianPolicy, specs: Sequence[Epi
             sigma=sigma[i].copy(), horizon=int(sp.horizon), x=X[a:b], phi=PHI[a:b],
             eps=EPS[i, :L].copy(), u_raw=UR[a:b], u_applied=UA[a:b],
             r=R[a:b], terminal=bool(ended_terminal[i]), worker=worker,
-            exploration=sp.exploration,
+            exploration=sp.exploration, factor=None if sp.factor is None else np.array(sp.factor, dtype=float),
         ))
     return out
 

@@ -14,6 +14,7 @@ import numpy.typing as npt
 
 from mcem_ros.core.params import Field, Table
 from mcem_ros.learning.bounds import ThetaBounds
+from mcem_ros.learning.covariance import COVARIANCES
 from mcem_ros.learning.importance import IMPORTANCE_KINDS
 from mcem_ros.learning.mstep import METRICS
 from mcem_ros.learning.policy import EXPLORATION_MODES
@@ -53,6 +54,14 @@ FIELDS: Table = (
     _F("sigma_min", "float", 1e-6, "floor of every sigma_k the em and power adaptations give", 0.0, None),
     _F("sigma_pool", "int", 0,
        "episodes for power's variance, best by weighted return (0 = those of the update)", 0, None),
+    _F("covariance", "str", "diagonal", "exploration covariance of eps held per episode: diagonal "
+       "(diag sigma^2, sigma by sigma_adaptation) or full (Sigma = L L^T blended with the weighted "
+       "second moment of eps~ at covariance_rate, sqrt(diag Sigma) clipped to sigma_bounds; "
+       "sigma_adaptation none: sigma fixed, correlations learned; not with exploration step)", choices=COVARIANCES),
+    _F("covariance_rate", "float", 0.0, "full covariance: the learning rate c of Sigma <- (1 - c) "
+       "Sigma + c C* (0 = CMA-ES's rank-mu rate from mu_eff and the number of parameters)", 0.0, 1.0),
+    _F("covariance_condition", "float", 1e4, "full covariance: the largest condition number of "
+       "Sigma's correlation matrix (shrunk toward I beyond it)", 1.0, None),
     _F("episodes_per_iteration", "int", 20, "episodes per update", 1, None),
     _F("theta0", "float_list", [], "start parameters (empty = the task's)"),
     _F("theta_bounds", "float_list", [], "[lo_0, hi_0, lo_1, hi_1, ...]: the box every theta stays "
@@ -160,6 +169,9 @@ class LearnerSettings:
             raise ValueError(
                 f"{where}gamma = {vals['gamma']}, delta = {vals['delta']}: MCEM needs gamma < delta < 1")
         _check_box(vals, where)
+        if vals["covariance"] == "full" and vals["exploration"] == "step":
+            raise ValueError(f"{where}covariance = 'full' needs eps held per episode: set exploration "
+                             "to episode or mirrored (step keeps a diagonal sigma), or covariance: diagonal")
         if vals["weighting"] != "return" and vals["per_decision"]:
             raise ValueError(f"{where}weighting = {vals['weighting']!r} shapes whole episodes: "
                              "set per_decision = false")

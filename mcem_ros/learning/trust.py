@@ -11,6 +11,11 @@ takes the largest a in [0, 1] (bisection) that keeps
 - ``kl``: KL(N(theta_old, sigma_old) || N(theta(a), sigma(a))) <= ``bound`` (diagonal Gaussians
   in parameter space; the trust region of REPS / TRPO on the sampling distribution).
 
+With a full covariance (factors L_old, L_new of Sigma = L L^T) the path is the same in theta and
+sigma = sqrt(diag Sigma), with the correlation linear in a
+(:func:`mcem_ros.learning.covariance.interpolate_factor`), and both bounds use the full Gaussian:
+:func:`mcem_ros.learning.covariance.kl_full` and eq-16 weights with the full density.
+
 a = 1 returns (theta*, sigma*) unchanged, so a step inside the bound is the plain M-step.
 """
 from __future__ import annotations
@@ -21,6 +26,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from mcem_ros.core.episode import Episode
+from mcem_ros.learning.covariance import interpolate_factor, kl_full
 from mcem_ros.learning.importance import ImportanceAt
 from mcem_ros.learning.policy import LinearGaussianPolicy
 
@@ -76,36 +82,48 @@ class BoundedStep:
     sigma: np.ndarray
     fraction: float
     figure: float
+    factor: np.ndarray | None = None  #: the covariance factor at the step (None: diagonal)
 
 
 def bounded_step(kind: str, bound: float, episodes: Sequence[Episode], policy: LinearGaussianPolicy,
                  theta_old: np.ndarray, sigma_old: np.ndarray, theta_new: np.ndarray,
-                 sigma_new: np.ndarray, importance: str = "standard") -> BoundedStep:
+                 sigma_new: np.ndarray, importance: str = "standard",
+                 factor_old: np.ndarray | None = None,
+                 factor_new: np.ndarray | None = None) -> BoundedStep:
     """The step from (theta_old, sigma_old) toward (theta_new, sigma_new) within the trust region
-    ``kind`` ('none', 'ess' on ``episodes``, 'kl'); deterministic given its inputs."""
+    ``kind`` ('none', 'ess' on ``episodes``, 'kl'); with ``factor_old`` / ``factor_new`` (both or
+    neither) the full Gaussians N(theta, L L^T). Deterministic given its inputs."""
     if kind not in TRUST_REGIONS:
         raise ValueError(f"trust_region must be one of {list(TRUST_REGIONS)}, got {kind!r}")
+    if (factor_old is None) != (factor_new is None):
+        raise ValueError("bounded_step: give both covariance factors or neither")
     theta_old, sigma_old, theta_new, sigma_new = (np.asarray(a, dtype=float).copy() for a in
                                                   (theta_old, sigma_old, theta_new, sigma_new))
-    if kind == "none":
-        return BoundedStep(theta_new, sigma_new, 1.0, float("nan"))
+
+    def at(a: float) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
+        th, sg = interpolate(theta_old, sigma_old, theta_new, sigma_new, a)
+        if factor_old is None or factor_new is None:
+            return th, sg, None
+        return th, sg, interpolate_factor(factor_old, factor_new, sg, a)
+
+    if kind == "none" or (kind == "ess" and not episodes):
+        return BoundedStep(theta_new, sigma_new, 1.0, float("nan"), at(1.0)[2])
     if kind == "kl":
         def kl_at(a: float) -> float:
-            return kl_diag(theta_old, sigma_old, *interpolate(theta_old, sigma_old, theta_new, sigma_new, a))
+            th, sg, fa = at(a)
+            if factor_old is None or fa is None:
+                return kl_diag(theta_old, sigma_old, th, sg)
+            return kl_full(theta_old, factor_old, th, fa)
         a = largest_step(lambda a: kl_at(a) <= bound)
-        th, sg = interpolate(theta_old, sigma_old, theta_new, sigma_new, a)
-        return BoundedStep(th, sg, a, kl_at(a))
-    if not episodes:
-        return BoundedStep(theta_new, sigma_new, 1.0, float("nan"))
+        return BoundedStep(*at(a)[:2], a, kl_at(a), at(a)[2])
     n = len(episodes)
     weights_at = ImportanceAt(episodes, policy, importance)
 
     def ess_at(a: float) -> float:
-        return weights_at(*interpolate(theta_old, sigma_old, theta_new, sigma_new, a)).ess / n
+        return weights_at(*at(a)).ess / n
 
     a = largest_step(lambda a: ess_at(a) >= bound)
-    th, sg = interpolate(theta_old, sigma_old, theta_new, sigma_new, a)
-    return BoundedStep(th, sg, a, ess_at(a) if a > 0 else 1.0)
+    return BoundedStep(*at(a)[:2], a, ess_at(a) if a > 0 else 1.0, at(a)[2])
 
 
-__all__ = ["TRUST_REGIONS", "kl_diag", "interpolate", "largest_step", "BoundedStep", "bounded_step"]
+__all__ = ["TRUST_REGIONS", "kl_diag", "kl_full", "interpolate", "largest_step", "BoundedStep", "bounded_step"]

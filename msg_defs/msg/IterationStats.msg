@@ -47,3 +47,8 @@ string reason
 # clipped: the update's theta (or sigma) was clipped to the learner's theta_bounds /
 # max_theta_step (the box the controllers also enforce).
 bool clipped
+
+# sigma_condition: condition number of the next iteration's exploration covariance Sigma
+# (sigma above is sqrt(diag Sigma)); with a diagonal Sigma (max sigma / min sigma)^2; inf when
+# some parameter is not explored.
+float64 sigma_condition

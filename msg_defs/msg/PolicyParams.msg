@@ -39,3 +39,9 @@ string algorithm
 # (drawn once at the episode start and held; parameter-space exploration) or "mirrored" (held,
 # in antithetic pairs: episode 2k + 1 runs -eps of episode 2k, drawn from episode 2k's stream).
 string exploration
+
+# sigma_factor: with exploration held per episode, the lower-triangular Cholesky factor L of a
+# full exploration covariance Sigma = L L^T, its lower triangle row by row (n (n + 1) / 2 values,
+# n = len(theta)); the controller draws eps = L z from the episode's stream (z the values the
+# diagonal draw scales by sigma; sigma = sqrt(diag Sigma)). Empty = diagonal, Sigma = diag(sigma^2).
+float64[] sigma_factor

@@ -110,6 +110,7 @@ def test_ars_is_determined_by_the_seed_and_v2_normalizes_the_states_it_met():
     assert v1.extra["ars_state_mean"] == [0.0, 0.0] and v1.theta_final != a.theta_final
 
 
+@pytest.mark.ros  # the gym env is made (and checked) in a child process before the run starts
 @pytest.mark.parametrize("sets, message", [
     (["ars_version=v3"], "ars_version = 'v3': must be one of ['v1', 'v2']"),
     (["ars_top=6"], "ars_top = 6: must be in [1, ars_directions = 5]"),

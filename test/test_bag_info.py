@@ -13,7 +13,7 @@ from mcem_ros.bag.export import records_for
 from mcem_ros.bag.info import bag_info, format_bag_info
 from mcem_ros.bag.writer import BagWriter
 
-from bag_helpers import synthetic_episodes
+from helpers import synthetic_episodes
 
 
 def _bag(path, with_stats=True):

@@ -16,7 +16,7 @@ from mcem_ros.bag.reader import decode, open_bag, split_topic
 from mcem_ros.bag.reconstruct import reconstruct
 from mcem_ros.bag.writer import BagWriter
 
-from bag_helpers import assert_episodes_equal, synthetic_episodes
+from helpers import assert_episodes_equal, synthetic_episodes
 from conftest import REPO
 
 MDP2D = REPO / "config" / "mdp2d.yaml"
@@ -198,9 +198,9 @@ def recorded_bag(tmp_path_factory):
     from mcap.stream_reader import breakup_chunk
 
     from mcem_ros.app.run import RunOptions, run_stack
-    from test_stack import _args
+    from helpers import run_args
     out = tmp_path_factory.mktemp("recorded") / "run"
-    assert run_stack(RunOptions.from_args(_args(out, iterations=1, no_bag=False, set=[
+    assert run_stack(RunOptions.from_args(run_args(out, iterations=1, no_bag=False, set=[
         "learner.episodes_per_iteration=5", "mcem_run.evaluation={runs: 0}",
         "recorder.chunk_kib=4"]))) == 0
     bag = (out / "bag" / "000").resolve()

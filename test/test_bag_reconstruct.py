@@ -9,7 +9,7 @@ from mcem_ros.bag.reader import split_topic
 from mcem_ros.bag.reconstruct import episodes_from_bags, reconstruct, worker_of
 from mcem_ros.bag.writer import BagWriter
 
-from bag_helpers import assert_episodes_equal, by_id, synthetic_episodes
+from helpers import assert_episodes_equal, by_id, synthetic_episodes
 
 
 def _write(path, recs):

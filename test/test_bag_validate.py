@@ -27,7 +27,7 @@ from mcem_ros.bag.reader import decode, open_bag
 from mcem_ros.bag.types import python_class
 from mcem_ros.bag.writer import BagWriter
 
-from bag_helpers import record_publishers, synthetic_episodes
+from helpers import record_publishers, synthetic_episodes
 from conftest import wait_for
 
 DOCTOR = Path(sys.executable).with_name("pymcap-cli")

@@ -4,7 +4,7 @@ from __future__ import annotations
 import subprocess
 import sys
 
-from bag_helpers import synthetic_episodes
+from helpers import synthetic_episodes
 from conftest import REPO
 from mcem_ros.bag.export import write_episodes
 

@@ -14,7 +14,7 @@ from mcem_ros.bag.export import records_for, write_episodes
 from mcem_ros.bag.reader import open_bag
 from mcem_ros.bag.writer import BagWriter
 
-from bag_helpers import synthetic_episodes
+from helpers import synthetic_episodes
 
 
 def _write(path, episodes, **kw):

@@ -39,7 +39,7 @@ def scratch(tmp_path_factory) -> Path:
     (d / "binary.yaml").write_bytes(text.encode()[:200] + b"\xff\xfe\x00\x9c binary")
     (d / "other_sim.yaml").write_text(text + "robba_sim:\n  ros__parameters:\n    mode: lockstep\n")
     (d / "owned.yaml").write_text(text.replace("    run_seed: 1", "    run_seed: 1\n    iterations: 3"))
-    from bag_helpers import synthetic_episodes
+    from helpers import synthetic_episodes
     from mcem_ros.bag.export import records_for
     from mcem_ros.bag.writer import BagWriter
     with BagWriter(d / "mixed") as w:
@@ -337,8 +337,8 @@ def test_the_sections_and_sets_a_run_uses_are_taken(tmp_path, config, sets, driv
     extra node, of the reward node when it runs, of the task's simulator; an empty theta0 (the
     task's)."""
     from mcem_ros.app.run import RunOptions
-    from test_stack import _args
-    opts = RunOptions.from_args(_args(tmp_path / "run", config=str(REPO / "config" / config), set=sets,
+    from helpers import run_args
+    opts = RunOptions.from_args(run_args(tmp_path / "run", config=str(REPO / "config" / config), set=sets,
                                       driver=driver, ns=None, live=None))
     names = {n.name for n in opts.plan()}
     assert {s.partition(".")[0] for s in sets} - {"mcem_run"} <= names
@@ -384,7 +384,7 @@ def _digests(root: Path) -> Dict[str, str]:
 def test_a_failed_start_leaves_nothing_and_a_failed_resume_leaves_the_run_as_it_was(tmp_path):
     import json
     from mcem_ros.app.run import RunOptions, run_stack
-    from test_stack import _args
+    from helpers import run_args
 
     env = dict(os.environ, PYTHONUNBUFFERED="1", MCEM_DEBUG="")
 
@@ -403,7 +403,7 @@ def test_a_failed_start_leaves_nothing_and_a_failed_resume_leaves_the_run_as_it_
     assert sorted(p.name for p in tmp_path.iterdir()) == ["ro"]  # no run folder
 
     out = tmp_path / "run"
-    assert run_stack(RunOptions.from_args(_args(out, iterations=1, no_bag=False, set=[
+    assert run_stack(RunOptions.from_args(run_args(out, iterations=1, no_bag=False, set=[
         "learner.episodes_per_iteration=5", "mcem_run.evaluation={runs: 0}"]))) == 0
     doc = json.loads((out / "run.json").read_text())
     line = mcem(_on_read_only(ro, RUN + ["--resume", str(out), "--iterations", "2", "--bags",

@@ -5,7 +5,6 @@ cause, and neither tool prints a traceback. The variants run in parallel threads
 namespace of its own."""
 from __future__ import annotations
 
-import subprocess
 import uuid
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
@@ -15,7 +14,7 @@ import pytest
 import yaml
 
 from conftest import wait_for
-from test_external_driver import OWN, _mcem
+from helpers import OWN, mcem
 
 #: name -> (driver arguments, config changes {section: {key: value}}, the run works, a part of
 #: the run's last line when it does not)
@@ -71,8 +70,8 @@ def _both(processes, tmp_path: Path, name: str):
     if name == "two_drivers":
         _start(processes, ns, args, node="second_driver")
     config = _config(tmp_path, name, changes)
-    check = _mcem("check-driver", str(config), "--ns", ns, "--timeout", "30", timeout=240)
-    run = _mcem("run", str(config), "--ns", ns, "--out", str(tmp_path / f"run_{name}"), "--no-bag", "--quiet",
+    check = mcem("check-driver", str(config), "--ns", ns, "--timeout", "30", timeout=240)
+    run = mcem("run", str(config), "--ns", ns, "--out", str(tmp_path / f"run_{name}"), "--no-bag", "--quiet",
                 timeout=240)
     return name, check, run
 
@@ -101,11 +100,11 @@ def test_check_driver_exits_0_exactly_when_the_run_completes(processes, tmp_path
 @pytest.mark.parametrize("remap", ["{state: /joint_states}", "{command: /rosout}", "{command: policy}"])
 def test_a_remap_onto_a_name_of_another_type_is_one_line_in_both_tools(tmp_path, remap):
     config = _config(tmp_path, "remap", {})
-    run = _mcem("run", str(config), "--out", str(tmp_path / "run"), "--quiet", "--set", f"mcem_run.remap={remap}")
+    run = mcem("run", str(config), "--out", str(tmp_path / "run"), "--quiet", "--set", f"mcem_run.remap={remap}")
     doc = yaml.safe_load(config.read_text())
     doc["mcem_run"]["ros__parameters"]["remap"] = yaml.safe_load(remap)
     config.write_text(yaml.safe_dump(doc))
-    check = _mcem("check-driver", str(config), "--timeout", "1")
+    check = mcem("check-driver", str(config), "--timeout", "1")
     for proc in (run, check):
         lines = [ln for ln in proc.stderr.splitlines() if ln.strip()]
         assert proc.returncode == 2, proc.stdout + proc.stderr
@@ -130,7 +129,7 @@ def test_a_run_whose_only_driver_dies_mid_episode_stops_with_one_line(processes,
     _start(processes, ns, ["--broken", "dies"])
     config = _config(tmp_path, "dies", {"mcem_run": {"driver_timeout": 6.0, "iterations": 50},
                                         "learner": {"max_unusable": 0}})  # only the lost worker can stop it
-    run = _mcem("run", str(config), "--ns", ns, "--out", str(tmp_path / "run"), "--no-bag", "--quiet", timeout=120)
+    run = mcem("run", str(config), "--ns", ns, "--out", str(tmp_path / "run"), "--no-bag", "--quiet", timeout=120)
     stop = [ln for ln in run.stderr.splitlines() if " kept in " in ln]
     assert run.returncode == 1, run.stderr
     assert stop and stop[-1].startswith(f"no worker connected for 16 s (learner.link_timeout): worker {ns} has "

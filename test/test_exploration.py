@@ -4,39 +4,17 @@ import numpy as np
 import pytest
 from scipy.stats import multivariate_normal
 
-from mcem_ros.core.episode import Episode, EpisodeBatch
+from mcem_ros.core.episode import EpisodeBatch
 from mcem_ros.learning.importance import episode_importance, parameter_log_ratios
 from mcem_ros.learning.learner import Learner
 from mcem_ros.learning.mstep import mstep
-from mcem_ros.learning.policy import FeatureBlock, LinearGaussianPolicy
 from mcem_ros.learning.schedules import FixedSchedule, GeometricSchedule
 from mcem_ros.core.seeding import episode_streams
 from mcem_ros.learning.opening import new_learner
 from mcem_ros.learning.settings import FIELDS, LearnerSettings, field_table
 from mcem_ros.learning.sigma import relative_sigma
 
-P = LinearGaussianPolicy([FeatureBlock((0,), constant=True)], obs_dim=1)  # u = th0 x + th1
-
-
-def ask_all(lr):
-    """Every spec the learner hands out now."""
-    specs = []
-    while (s := lr.ask()) is not None:
-        specs.append(s)
-    return specs
-
-
-def held_episode(eid, theta, sigma, L, seed=0, it=0, mode="episode"):
-    """An episode with one eps held, x ~ N(0,1), r = exp(-(u - (2x - 1))^2)."""
-    st = episode_streams(seed, eid)
-    explore = P.episode_exploration(seed, eid, sigma, mode)
-    x = st.dynamics.standard_normal((L, 1))
-    eps = np.stack([explore.next() for _ in range(L)])
-    phi = P.features(x)
-    u = P.action(theta, eps, phi)
-    r = np.exp(-(u[:, 0] - (2 * x[:, 0] - 1)) ** 2)
-    return Episode(eid, it, np.asarray(theta, float), np.asarray(sigma, float), L - 1, x, phi, eps, u, u, r,
-                   exploration=mode)
+from helpers import LINE, ask_all, held_episode
 
 
 def test_parameter_ratio_matches_brute_force_density_ratio():
@@ -60,7 +38,7 @@ def test_ess_is_n_when_sampled_at_theta_old():
     th, sg = np.array([0.5, -0.2]), np.array([0.3, 0.4])
     eps = [held_episode(i, th, sg, 5) for i in range(7)]
     for kind in ("standard", "balance"):
-        iw = episode_importance(eps, P, th, sg, kind)
+        iw = episode_importance(eps, LINE, th, sg, kind)
         assert iw.ess == pytest.approx(7.0) and np.allclose(iw.episode, 1.0)
 
 
@@ -68,13 +46,13 @@ def test_mirrored_pairs_are_weighted_as_held_episodes_and_start_in_each_iteratio
     """Each mirrored eps is N(0, sigma^2) on its own, so its eq-16 ratio is the held one's;
     the pair's eps cancel; every iteration starts a pair, also after an odd one."""
     th, sg = np.array([0.5, -0.2]), np.array([0.3, 0.4])
-    lr = Learner.paper(P, FixedSchedule(3), th, sg, 6, run_seed=4, exploration="mirrored")
+    lr = Learner.paper(LINE, FixedSchedule(3), th, sg, 6, run_seed=4, exploration="mirrored")
     specs = ask_all(lr)
     assert {s.exploration for s in specs} == {"mirrored"} and [s.episode_id for s in specs] == list(range(6))
     mir = [held_episode(s.episode_id, s.theta, s.sigma, 4, seed=4, mode="mirrored") for s in specs]
     for a, b in zip(mir[::2], mir[1::2]):
         assert np.array_equal(a.eps[0], -b.eps[0]) and np.any(a.eps[0] != 0)
-    iw = episode_importance(mir, P, th, sg)
+    iw = episode_importance(mir, LINE, th, sg)
     assert iw.ess == pytest.approx(6.0) and np.allclose(iw.episode, 1.0)
     th_old, s_old = np.array([0.7, 0.1]), np.array([0.2, 0.5])
     got = np.exp(parameter_log_ratios(EpisodeBatch.from_episodes(mir), th_old, s_old))
@@ -83,12 +61,12 @@ def test_mirrored_pairs_are_weighted_as_held_episodes_and_start_in_each_iteratio
         want = (multivariate_normal.pdf(tp, th_old, np.diag(s_old ** 2))
                 / multivariate_normal.pdf(tp, e.theta, np.diag(e.sigma ** 2)))
         assert w == pytest.approx(want, rel=1e-9)
-    used = episode_importance(mir, P, th_old, s_old, "standard").episode  # the held ratios, scaled
+    used = episode_importance(mir, LINE, th_old, s_old, "standard").episode  # the held ratios, scaled
     np.testing.assert_allclose(used / used.sum(), got / got.sum(), rtol=1e-9)
     for e in mir:
         lr.tell(e)
     assert lr.update().updated
-    odd = Learner.paper(P, FixedSchedule(3), th, sg, 5, run_seed=4, exploration="mirrored")
+    odd = Learner.paper(LINE, FixedSchedule(3), th, sg, 5, run_seed=4, exploration="mirrored")
     for k in range(3):
         specs = ask_all(odd)
         assert [s.episode_id for s in specs] == list(range(6 * k, 6 * k + 5))  # id 6k + 5 unused
@@ -102,7 +80,7 @@ def test_mixed_modes_are_rejected():
     b = held_episode(1, [0.0, 0.0], [0.3, 0.3], 3)
     b.exploration = "step"
     with pytest.raises(ValueError, match="mix exploration"):
-        episode_importance([a, b], P, np.zeros(2), np.full(2, 0.3))
+        episode_importance([a, b], LINE, np.zeros(2), np.full(2, 0.3))
 
 
 def kober_power_update(theta, episodes, H):
@@ -124,10 +102,10 @@ def kober_power_update(theta, episodes, H):
 def test_episode_mode_with_fixed_schedule_is_kobers_power():
     H, th, sg = 7, np.array([0.4, 0.3]), np.array([0.5, 0.5])
     eps = [held_episode(i, th, sg, H + 1) for i in range(30)]
-    res = mstep(EpisodeBatch.from_episodes(eps), th, FixedSchedule(H), P)
+    res = mstep(EpisodeBatch.from_episodes(eps), th, FixedSchedule(H), LINE)
     np.testing.assert_allclose(res.theta, kober_power_update(th, eps, H), rtol=1e-10)
     # and the learner produces the same update from the same data
-    lr = Learner.paper(P, FixedSchedule(H), th, sg, 30, run_seed=0, exploration="episode")
+    lr = Learner.paper(LINE, FixedSchedule(H), th, sg, 30, run_seed=0, exploration="episode")
     specs = ask_all(lr)
     told = [held_episode(s.episode_id, s.theta, s.sigma, H + 1) for s in specs]
     for e in told:
@@ -139,7 +117,7 @@ def test_episode_mode_with_fixed_schedule_is_kobers_power():
 def test_sigma_adaptation_stays_in_bounds_and_converges_on_a_bandit(scheme):
     """Bandit with optimum theta* = (2, -1): theta converges, sigma never leaves [lo, hi] sigma0."""
     s0 = np.array([1.0, 1.0])
-    lr = Learner.paper(P, FixedSchedule(7), np.zeros(2), s0, 30, run_seed=3, exploration="episode",
+    lr = Learner.paper(LINE, FixedSchedule(7), np.zeros(2), s0, 30, run_seed=3, exploration="episode",
                  sigma_adaptation=scheme, sigma_bounds=(0.05, 2.0), reuse_iterations=1)
     late = []
     for k in range(60):
@@ -175,11 +153,11 @@ def test_settings_validation_and_table():
     assert [r["name"] for r in rows] == [f.name for f in FIELDS]
     assert all(set(r) == {"name", "type", "default", "range", "description"} for r in rows)
     st = LearnerSettings.from_params({"learner": {"episodes_per_iteration": 12, "run_seed": 4}})
-    lr = new_learner(st, P, [1.0, 0.0])
+    lr = new_learner(st, LINE, [1.0, 0.0])
     assert lr.exploration == "episode" and lr.episodes_per_iteration == 12
     np.testing.assert_allclose(lr.sigma, [0.5, 0.25])  # floor 0.5 * mean|theta0|
     paper = LearnerSettings.paper(sigma=[0.1])
-    lp = new_learner(paper, P, [1.0, 0.0])
+    lp = new_learner(paper, LINE, [1.0, 0.0])
     assert lp.exploration == "step" and lp.sigma_rule.scheme == "none" and lp.reuse_iterations == 0
     assert isinstance(lp.schedule, GeometricSchedule)
 
@@ -201,7 +179,7 @@ def test_the_settings_tables_choices_are_the_modules_own():
 
 
 def test_checkpoint_keeps_exploration_and_sigma_state(tmp_path):
-    lr = Learner.paper(P, FixedSchedule(3), np.zeros(2), np.ones(2), 10, run_seed=1, exploration="episode",
+    lr = Learner.paper(LINE, FixedSchedule(3), np.zeros(2), np.ones(2), 10, run_seed=1, exploration="episode",
                  sigma_adaptation="csa", reuse_iterations=2, importance="balance")
     for _ in range(2):
         specs = ask_all(lr)
@@ -224,12 +202,12 @@ def test_identity_metric_is_kobers_weighted_mean():
     eps = [held_episode(i, th, sg, H + 1) for i in range(25)]
     q = np.array([np.sum(np.cumsum(e.r[::-1])[::-1] / (H + 1)) for e in eps])
     want = th + (q[:, None] * np.stack([e.eps[0] for e in eps])).sum(axis=0) / q.sum()
-    res = mstep(EpisodeBatch.from_episodes(eps), th, FixedSchedule(H), P, metric="identity")
+    res = mstep(EpisodeBatch.from_episodes(eps), th, FixedSchedule(H), LINE, metric="identity")
     np.testing.assert_allclose(res.theta, want, rtol=1e-12)
 
 
 def test_shared_horizon_gives_one_T_per_iteration():
-    lr = Learner.paper(P, GeometricSchedule(0.9, 0.97), np.zeros(2), 0.3, 6, run_seed=2, shared_horizon=True)
+    lr = Learner.paper(LINE, GeometricSchedule(0.9, 0.97), np.zeros(2), 0.3, 6, run_seed=2, shared_horizon=True)
     for _ in range(2):
         specs = ask_all(lr)
         first = specs[0].episode_id
@@ -245,12 +223,12 @@ def test_new_defaults_keep_last_iteration_worth_reusing():
     ratios, the new defaults), keep an ESS of at least 0.3 of their number."""
     st = LearnerSettings.from_params({"episodes_per_iteration": 40, "run_seed": 1,
                                       "algorithm": "power", "horizon": 7}, section=None)
-    lr = new_learner(st, P, [0.5, 0.5])
+    lr = new_learner(st, LINE, [0.5, 0.5])
     for k in range(6):
         specs = ask_all(lr)
         batch = [held_episode(s.episode_id, s.theta, s.sigma, 8, seed=1, it=s.iteration) for s in specs]
         for e in batch:
             lr.tell(e)
         lr.update()
-        iw = episode_importance(batch, P, lr.theta, lr.sigma, st.importance)
+        iw = episode_importance(batch, LINE, lr.theta, lr.sigma, st.importance)
         assert iw.ess >= 0.3 * len(batch), (k, iw.ess)

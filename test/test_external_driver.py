@@ -5,9 +5,7 @@ reported by the node that sees it."""
 from __future__ import annotations
 
 import json
-import os
 import subprocess
-import sys
 import uuid
 from pathlib import Path
 
@@ -15,9 +13,7 @@ import pytest
 import yaml
 
 from conftest import REPO, wait_for
-
-OWN = REPO / "test" / "configs" / "own_robot.yaml"
-
+from helpers import OWN, LiveClient, free_port, mcem
 
 def _ns(tag: str) -> str:
     """A namespace of its own per test: a driver of an earlier test that is still leaving the
@@ -42,14 +38,8 @@ def _config(tmp_path: Path, base: Path = OWN, **controller) -> Path:
     return out
 
 
-def _mcem(*args: str, timeout: float = 300) -> subprocess.CompletedProcess:
-    env = dict(os.environ, PYTHONUNBUFFERED="1", MCEM_DEBUG="")
-    return subprocess.run([sys.executable, "-m", "mcem_ros.cli", *args], cwd=REPO, env=env, capture_output=True,
-                          text=True, timeout=timeout, stdin=subprocess.DEVNULL)
-
-
 def _check(config: Path, ns: str) -> subprocess.CompletedProcess:
-    return _mcem("check-driver", str(config), "--ns", ns, "--timeout", "30")
+    return mcem("check-driver", str(config), "--ns", ns, "--timeout", "30")
 
 
 def _lines(proc: subprocess.CompletedProcess, mark: str):
@@ -102,7 +92,6 @@ def _rows(out: Path):
 
 def test_mcem_run_drives_an_external_driver_with_stats_bag_live_view_and_resume(processes, tmp_path):
     pytest.importorskip("foxglove")
-    from test_live import Client, free_port
     from mcem_ros.bag.reconstruct import reconstruct
 
     ns, out, port = _ns("cart"), tmp_path / "run", free_port()
@@ -114,7 +103,7 @@ def test_mcem_run_drives_an_external_driver_with_stats_bag_live_view_and_resume(
         # the run says what it waits for until the driver is there
         wait_for(lambda: "waiting for the driver: a publisher of " + ns + "/state" in log.read_text()
                  or run.poll() is not None, 60, "the run to wait for the driver")
-        client = Client(port, proc=run)  # the live view is up while the run waits
+        client = LiveClient(port, proc=run)  # the live view is up while the run waits
         client.subscribe(set(client.topics))
         _driver(processes, ns)
         msgs = client.collect(run)
@@ -137,7 +126,7 @@ def test_mcem_run_drives_an_external_driver_with_stats_bag_live_view_and_resume(
     used = {e.episode_id for e in rec.episodes}
     assert len(used) >= 16 and not rec.skipped  # every episode of both iterations is in the bag
     # resume: one more iteration into a new bag segment
-    resumed = _mcem("run", "--resume", str(out), "--iterations", "3", "--quiet")
+    resumed = mcem("run", "--resume", str(out), "--iterations", "3", "--quiet")
     assert resumed.returncode == 0, resumed.stderr
     assert [r["iteration"] for r in _rows(out)] == [0, 1, 2]
     assert sorted(p.name for p in (out / "bag").iterdir() if p.is_dir()) == ["000", "001"]
@@ -163,7 +152,7 @@ def test_a_driver_that_never_gives_a_usable_episode_stops_the_run_and_resume_wor
     ns, out = _ns(broken), tmp_path / "run"
     _driver(processes, ns, broken)
     limit = 5
-    proc = _mcem("run", str(OWN), "--ns", ns, "--out", str(out), "--bags", str(tmp_path / "bags"), "--quiet",
+    proc = mcem("run", str(OWN), "--ns", ns, "--out", str(out), "--bags", str(tmp_path / "bags"), "--quiet",
                  "--set", f"learner.max_unusable={limit}", "--set", "learner.reward_timeout=0.5",
                  "--set", "controller.reset_backoff_max=0.2", "--set", "controller.state_timeout=0.3",
                  *([launch] if launch != "composed" else []))
@@ -192,7 +181,7 @@ def test_a_driver_that_never_gives_a_usable_episode_stops_the_run_and_resume_wor
     # the run folder keeps everything: after the fix the same run goes on
     processes.stop(processes.procs[0])
     _driver(processes, ns)
-    resumed = _mcem("run", "--resume", str(out), "--quiet")
+    resumed = mcem("run", "--resume", str(out), "--quiet")
     assert resumed.returncode == 0, resumed.stderr
     assert [r["iteration"] for r in _rows(out)] == [0, 1]
     assert sorted(p.name for p in (out / "bag").iterdir() if p.is_dir()) == ["000", "001"]
@@ -240,7 +229,7 @@ def test_two_realtime_robots_with_their_own_names(processes, tmp_path):
     for ns in robots:
         _driver(processes, ns, "", "--realtime", "20", "--ros-args", "-r", "state:=obs", "-r", "reset:=start_episode")
     out = tmp_path / "run"
-    proc = _mcem("run", str(OWN), "--workers", ",".join(robots), "--iterations", "1", "--out",
+    proc = mcem("run", str(OWN), "--workers", ",".join(robots), "--iterations", "1", "--out",
                  str(out), "--bags", str(tmp_path / "bags"), "--quiet",
                  "--set", "mcem_run.remap={state: obs, reset: start_episode}", "--set", "controller.mode=realtime",
                  "--set", "controller.rate_hz=20.0", "--set", "controller.state_timeout=0.5",
@@ -258,7 +247,7 @@ def test_two_realtime_robots_with_their_own_names(processes, tmp_path):
 
 def test_a_driver_that_never_appears_ends_the_wait_with_one_line(tmp_path):
     ns, out = _ns("nobody"), tmp_path / "run"
-    proc = _mcem("run", str(OWN), "--ns", ns, "--out", str(out), "--bags", str(tmp_path / "bags"), "--quiet",
+    proc = mcem("run", str(OWN), "--ns", ns, "--out", str(out), "--bags", str(tmp_path / "bags"), "--quiet",
                  "--set", "mcem_run.driver_timeout=1.0")
     lines = [ln for ln in proc.stderr.splitlines() if ln.strip()]
     assert proc.returncode == 1, proc.stderr

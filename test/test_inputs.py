@@ -32,7 +32,7 @@ def scratch(tmp_path_factory) -> Path:
     (d / "dupsection.yaml").write_text(MDP2D.read_text() + "learner:\n  ros__parameters:\n    gamma: 0.9\n")
     (d / "deep.yaml").write_text("learner:\n  ros__parameters:\n    x: " + "[" * 3000 + "]" * 3000 + "\n")
     (d / "folder").mkdir()
-    from bag_helpers import synthetic_episodes
+    from helpers import synthetic_episodes
     from mcem_ros.bag.export import write_episodes
     write_episodes(d / "bag", synthetic_episodes(3, seed=1), run_id="runa")
     return d
@@ -111,8 +111,8 @@ def test_numbers_as_people_write_them(text, value):
 
 def test_sigma_written_with_an_exponent_is_a_number(tmp_path):
     from mcem_ros.app.run import RunOptions
-    from test_stack import _args
-    opts = RunOptions.from_args(_args(tmp_path / "run", set=["learner.sigma=[1e-3]"]))
+    from helpers import run_args
+    opts = RunOptions.from_args(run_args(tmp_path / "run", set=["learner.sigma=[1e-3]"]))
     learner = next(p for p in opts.plan() if p.name == "learner")
     assert learner.params["sigma"] == [0.001]
 
@@ -143,8 +143,8 @@ def test_env_kwargs_given_as_a_mapping_reach_gym_sim_as_its_yaml_text(tmp_path):
     gym_sim takes, not a mapping ROS cannot type."""
     from mcem_ros.app.run import RunOptions
     from mcem_ros.models.gym import parse_env_kwargs
-    from test_stack import _args
-    opts = RunOptions.from_args(_args(tmp_path / "run", config=str(REPO / "config" / "gym_inverted_pendulum.yaml"),
+    from helpers import run_args
+    opts = RunOptions.from_args(run_args(tmp_path / "run", config=str(REPO / "config" / "gym_inverted_pendulum.yaml"),
                                       set=["gym_sim.env_kwargs={reset_noise_scale: 0.05}"]))
     sim = next(p for p in opts.plan() if p.name == "gym_sim")
     assert isinstance(sim.params["env_kwargs"], str)

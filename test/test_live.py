@@ -3,9 +3,6 @@ from __future__ import annotations
 
 import json
 import re
-import socket
-import struct
-import time
 from pathlib import Path
 from typing import Any, Dict, List
 
@@ -13,85 +10,19 @@ import numpy as np
 import pytest
 
 from conftest import REPO, Processes, wait_for
+from helpers import LiveClient as Client
+from helpers import free_port
 
 pytest.importorskip("foxglove")
 from websockets.exceptions import ConnectionClosed  # noqa: E402
-from websockets.sync.client import connect  # noqa: E402
 
 from mcem_ros.interfaces.cdr import StepFields  # noqa: E402
 from mcem_ros.nodes.live import (COMMON_TOPICS, TASK_TOPICS, LiveView, helicopter_pose,  # noqa: E402
                                  parse_address, theta_names)
 from mcem_ros.learning.tasks import get_task  # noqa: E402
 
-SUBPROTOCOL = "foxglove.sdk.v1"
 LAYOUT = REPO / "docs" / "foxglove" / "mcem_ros.json"
 ITERATIONS = 2
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
-class Client:
-    """A minimal Foxglove WebSocket client: channels from `advertise`, JSON messages by topic."""
-
-    def __init__(self, port: int, timeout: float = 60.0, proc=None) -> None:
-        deadline = time.monotonic() + timeout
-        while True:
-            try:
-                self.ws = connect(f"ws://127.0.0.1:{port}", subprotocols=[SUBPROTOCOL],
-                                  open_timeout=2, max_size=None).__enter__()
-                break
-            except OSError:
-                if time.monotonic() > deadline or (proc is not None and proc.poll() is not None):
-                    raise
-                time.sleep(0.05)
-        self.channels: Dict[int, Dict[str, Any]] = {}
-        self.info = json.loads(self.ws.recv(timeout=10))
-        while not self.channels:
-            self.read(timeout=10)
-
-    @property
-    def topics(self) -> Dict[str, Dict[str, Any]]:
-        return {c["topic"]: c for c in self.channels.values()}
-
-    def subscribe(self, topics) -> None:
-        subs = [{"id": cid, "channelId": cid} for cid, c in self.channels.items() if c["topic"] in topics]
-        self.ws.send(json.dumps({"op": "subscribe", "subscriptions": subs}))
-
-    def read(self, timeout: float):
-        """One frame: None for a text frame (advertise etc. are applied), else (topic, payload)."""
-        frame = self.ws.recv(timeout=timeout)
-        if isinstance(frame, str):
-            m = json.loads(frame)
-            if m.get("op") == "advertise":
-                self.channels.update({c["id"]: c for c in m["channels"]})
-            return None
-        assert frame[0] == 1, f"unexpected binary opcode {frame[0]}"
-        sub_id, _log_time = struct.unpack_from("<IQ", frame, 1)
-        ch = self.channels[sub_id]
-        data = bytes(frame[13:])
-        return ch["topic"], (json.loads(data) if ch["encoding"] == "json" else data)
-
-    def collect(self, proc, seconds: float = 300.0) -> Dict[str, List[Any]]:
-        """Every message by topic until ``proc`` ends, the server closes or ``seconds`` pass."""
-        msgs: Dict[str, List[Any]] = {}
-        deadline = time.monotonic() + seconds
-        while proc.poll() is None and time.monotonic() < deadline:
-            try:
-                m = self.read(timeout=0.5)
-            except TimeoutError:
-                continue
-            except ConnectionClosed:
-                break
-            if m is not None:
-                msgs.setdefault(m[0], []).append(m[1])
-        return msgs
-
-    def close(self) -> None:
-        self.ws.close()
 
 
 # -- pure parts -----------------------------------------------------------------------------------

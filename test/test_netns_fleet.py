@@ -28,7 +28,7 @@ from conftest import Processes, wait_for
 from mcem_ros.app.launch import node_command
 from mcem_ros.app.run import RunOptions, params_file
 from mcem_ros.app.runfolder import checkpoint_results
-from test_stack import _args, _batch_thetas
+from helpers import batch_thetas, run_args
 
 #: the learner's computer and one per worker: namespace role -> link-local address
 HOSTS = {"learner": "169.254.29.1", "w0": "169.254.29.2", "w1": "169.254.29.3"}
@@ -126,7 +126,7 @@ def _discovery_server(net: Net, log: Path) -> Dict[str, str]:
 
 @pytest.mark.parametrize("discovery", ["subnet", "static", "server"])
 def test_fleet_across_network_namespaces_equals_the_one_host_run(tmp_path, net, discovery):
-    opts = RunOptions.from_args(_args(tmp_path / "run", workers=2, iterations=ITERATIONS, set=[
+    opts = RunOptions.from_args(run_args(tmp_path / "run", workers=2, iterations=ITERATIONS, set=[
         f"learner.episodes_per_iteration={EPISODES}", "mcem_run.evaluation={runs: 0}"]))
     opts.out.mkdir(parents=True)
     plans = opts.plan()
@@ -155,7 +155,7 @@ def test_fleet_across_network_namespaces_equals_the_one_host_run(tmp_path, net, 
     done, results = checkpoint_results(opts.out)
     assert done == ITERATIONS and results is not None
     # bit for bit the run on one host
-    assert [r.theta.tolist() for r in results] == _batch_thetas(ITERATIONS, n=EPISODES)
+    assert [r.theta.tolist() for r in results] == batch_thetas(ITERATIONS, n=EPISODES)
     # the data went over the links: each worker sent its steps (10 episodes of ~100 steps
     # between them, some 300 bytes each) through the bridge, not through shared memory
     sent = net.rx_bytes()

@@ -8,7 +8,7 @@ from mcem_ros.control.assembly import DropKind, StepRecord
 from mcem_ros.control.recorded import RecordedEpisodes, RecordedGate
 from mcem_ros.core.episode import EpisodeSpec
 
-from bag_helpers import synthetic_episodes
+from helpers import synthetic_episodes
 
 
 def _feed(rec: RecordedEpisodes, ep, worker="/w0", steps=None, rewards=None, policy_last=False):

@@ -18,7 +18,7 @@ from mcem_ros.bag.types import python_class
 from mcem_ros.nodes.common import QOS_STEPS_OUT
 from mcem_ros.nodes.recorder import parse_topic, topic_qos
 
-from bag_helpers import assert_episodes_equal, record_publishers, synthetic_episodes
+from helpers import assert_episodes_equal, record_publishers, synthetic_episodes
 from conftest import wait_for
 
 

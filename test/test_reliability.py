@@ -18,7 +18,7 @@ from mcem_ros.bag.reconstruct import reconstruct
 from mcem_ros.core.config import ConfigError
 from mcem_ros.app.run import RunOptions, run_stack
 from mcem_ros.core.runscope import RunScope
-from test_stack import _args, _batch_thetas
+from helpers import batch_thetas, run_args
 
 CONFIG = str(REPO / "config" / "mdp2d.yaml")
 SMALL = ["--set", "learner.episodes_per_iteration=20", "--set", "mcem_run.evaluation={runs: 0}"]
@@ -81,7 +81,7 @@ def test_two_runs_on_one_domain_learn_what_they_learn_alone(tmp_path, processes)
     ids = set()
     for seed, (out, _) in runs.items():
         # bit for bit the batch learner of its own seed: nothing of the other run got in
-        assert _thetas(out) == _batch_thetas(3, seed=seed, n=20)
+        assert _thetas(out) == batch_thetas(3, seed=seed, n=20)
         run_id = json.loads((out / "run.json").read_text())["run_id"]
         info = bag_info([out / "bag"])
         assert set(info["runs"]) == {run_id}, info["runs"]  # the recorder kept only its run
@@ -93,7 +93,7 @@ def test_two_runs_on_one_domain_learn_what_they_learn_alone(tmp_path, processes)
 def test_offline_keeps_runs_of_one_bag_apart(tmp_path):
     from mcem_ros.bag.export import records_for
     from mcem_ros.bag.writer import BagWriter
-    from bag_helpers import synthetic_episodes
+    from helpers import synthetic_episodes
 
     a, b = synthetic_episodes(3, seed=1), synthetic_episodes(3, seed=2)
     with BagWriter(tmp_path / "mixed") as w:
@@ -143,15 +143,15 @@ def _digests(folder: Path) -> Dict[str, str]:
 def test_resume_keeps_every_row_and_bag_and_continues(tmp_path):
     out = tmp_path / "run"
     small = ["learner.episodes_per_iteration=20", "mcem_run.evaluation={runs: 0}"]
-    assert run_stack(RunOptions.from_args(_args(out, iterations=2, no_bag=False, set=small))) == 0
+    assert run_stack(RunOptions.from_args(run_args(out, iterations=2, no_bag=False, set=small))) == 0
     rows_before = json.loads((out / "stats.json").read_text())["iterations"]
     bag_dir = (out / "bag").resolve()
     first_segment = _digests(bag_dir / "000")
     with pytest.raises(ConfigError, match="--resume"):  # the same --out is not a new run
-        RunOptions.from_args(_args(out, iterations=4, no_bag=False, set=small))
+        RunOptions.from_args(run_args(out, iterations=4, no_bag=False, set=small))
     with pytest.raises(ConfigError, match="iterations"):
-        RunOptions.from_args(_args(None, config=None, resume=str(out), iterations=2, workers=None))
-    resumed = _args(None, config=None, resume=str(out), iterations=4, no_bag=False, workers=None)
+        RunOptions.from_args(run_args(None, config=None, resume=str(out), iterations=2, workers=None))
+    resumed = run_args(None, config=None, resume=str(out), iterations=4, no_bag=False, workers=None)
     assert run_stack(RunOptions.from_args(resumed)) == 0
     rows = json.loads((out / "stats.json").read_text())["iterations"]
     assert rows[:2] == rows_before and [r["iteration"] for r in rows] == [0, 1, 2, 3]
@@ -160,7 +160,7 @@ def test_resume_keeps_every_row_and_bag_and_continues(tmp_path):
     csv_lines = (out / "stats.csv").read_text().splitlines()
     assert len(csv_lines) == 5
     # the resumed run is the uninterrupted one
-    assert _thetas(out) == _batch_thetas(4, n=20)
+    assert _thetas(out) == batch_thetas(4, n=20)
     rec = reconstruct([out / "bag"])
     assert sorted({e.iteration for e in rec.episodes}) == [0, 1, 2, 3]
 
@@ -191,7 +191,7 @@ def test_a_lost_worker_hands_its_episodes_on_and_the_run_finishes(tmp_path, proc
         assert proc.returncode == 0, text
         assert "worker /w1 lost: mdp2d_sim exited with code -9" in text
         # the lost episode ran again under its id elsewhere: the result is the full run's
-        assert _thetas(out) == _batch_thetas(4, n=20)
+        assert _thetas(out) == batch_thetas(4, n=20)
         # nothing of the surviving workers is missing in the bag: an episode of theirs that was
         # not rebuilt was aborted for a reason that says nothing of its policy (e.g. superseded
         # on a slow machine) and ran again under its id; of the killed worker only what had not
@@ -246,7 +246,7 @@ def test_sigkill_around_an_iteration_never_loses_or_repeats_a_row(tmp_path, proc
 
     assert rows() == list(range(total))
     assert len((out / "stats.csv").read_text().splitlines()) == total + 1
-    assert _thetas(out) == _batch_thetas(total, n=n)
+    assert _thetas(out) == batch_thetas(total, n=n)
     info = bag_info([out / "bag"])
     assert [(it["iteration"], it["episodes"]) for it in info["iterations"]] == [(i, n) for i in range(total)]
     assert info["episodes"] == total * n == len(reconstruct([out / "bag"]).episodes)
@@ -310,7 +310,7 @@ def test_an_update_uses_only_episodes_that_are_in_the_bag(tmp_path, processes, r
             used = {i for r in Learner.load_checkpoint(out / "checkpoint.npz").results for i in r.episode_ids}
             recorded = {e.episode_id for e in reconstruct([out / "bag"]).episodes}
             assert len(used) >= 40 and used <= recorded, (run, moment, victim, sorted(used - recorded))
-            assert _thetas(out) == _batch_thetas(2, n=20)
+            assert _thetas(out) == batch_thetas(2, n=20)
         finally:
             _kill_all(_run_pids(marker))
     ex.shutdown()

@@ -174,13 +174,13 @@ def test_a_moved_run_folder_resumes_into_its_own_bag_folder_and_keeps_every_segm
     elsewhere resumes into that folder, run.json keeps every segment, and the relinked `bag`
     shows every episode; with the bag folder gone too, the run folder's old link still finds it."""
     import json
-    from bag_helpers import synthetic_episodes
+    from helpers import synthetic_episodes
     from mcem_ros.app import runfolder
     from mcem_ros.app.run import RunOptions
     from mcem_ros.bag.export import write_episodes
     from mcem_ros.bag.info import bag_info
-    from test_stack import _args
-    first = RunOptions.from_args(_args(tmp_path / "a" / "run", bags=str(tmp_path / "bags")))
+    from helpers import run_args
+    first = RunOptions.from_args(run_args(tmp_path / "a" / "run", bags=str(tmp_path / "bags")))
     root = first.bag_root
     write_episodes(root / "000", synthetic_episodes(4, seed=1), run_id=first.run_id)
     runfolder.write_run(first.out, {"run_id": first.run_id, "task": "mdp2d", "config": str(first.config),
@@ -191,7 +191,7 @@ def test_a_moved_run_folder_resumes_into_its_own_bag_folder_and_keeps_every_segm
     moved = tmp_path / "b" / "moved"
     moved.parent.mkdir()
     first.out.rename(moved)
-    resume = _args(None, config=None, resume=str(moved), iterations=None, no_bag=False, bags=None)
+    resume = run_args(None, config=None, resume=str(moved), iterations=None, no_bag=False, bags=None)
     opts = RunOptions.from_args(resume)
     assert opts.bag_root.resolve() == root.resolve()
     assert runfolder.run_segments(opts.bag_root, opts.previous_segments) == [(root / "000").resolve()]

@@ -228,7 +228,7 @@ def test_an_injected_assignment_inside_the_bounds_is_in_no_bag_and_no_update(tmp
     the default theta_bounds; the run id copied or empty): the controller never runs it, the
     bag holds none of its assignments, and the run learns what the batch learner learns."""
     from mcem_ros.bag.reader import decode, open_bag
-    from test_stack import _batch_thetas
+    from helpers import batch_thetas
     injector = processes.python("test/policy_injector.py", run_id, "55", "9")
     out = tmp_path / "run"
     run = processes.python("-m", "mcem_ros.cli", "run", str(REPO / "config" / "mdp2d.yaml"), "--iterations", "3",
@@ -246,4 +246,4 @@ def test_an_injected_assignment_inside_the_bounds_is_in_no_bag_and_no_update(tmp
     events = [decode(m) for m in bag.messages(["/episode"])]
     assert events and all(e.episode_id != 900 for e in events)
     stats = json.loads((out / "stats.json").read_text())
-    assert [r["theta"] for r in stats["iterations"]] == _batch_thetas(3, n=10)
+    assert [r["theta"] for r in stats["iterations"]] == batch_thetas(3, n=10)

@@ -1,7 +1,5 @@
 """The E-step's return shaping (mcem_ros.learning.shaping: rank, elite, exp) and theta_best:
 each option's defining property, on bandits."""
-import dataclasses
-
 import numpy as np
 import pytest
 
@@ -9,42 +7,22 @@ from mcem_ros.core.episode import EpisodeBatch
 from mcem_ros.learning.importance import episode_importance
 from mcem_ros.learning.learner import Learner
 from mcem_ros.learning.mstep import episode_coverage, episode_returns
-from mcem_ros.learning.schedules import FixedSchedule, GeometricSchedule
+from mcem_ros.learning.schedules import GeometricSchedule
 from mcem_ros.learning.opening import new_learner
 from mcem_ros.learning.settings import LearnerSettings
 from mcem_ros.learning.shaping import elite_share, exp_utilities, rank_utilities, upper_fractions, utilities
 
-from test_exploration import P, ask_all, held_episode
-
-
-def _batch(lr, seed=3, L=1, transform=None):
-    """One iteration of held-eps bandit episodes told to ``lr`` (rewards through ``transform``)."""
-    eps = []
-    for s in ask_all(lr):
-        e = held_episode(s.episode_id, s.theta, s.sigma, L if L else s.horizon + 1, seed=seed, it=s.iteration)
-        if transform is not None:
-            e = dataclasses.replace(e, r=transform(e.r))
-        lr.tell(e)
-        eps.append(e)
-    return eps
-
-
-def _learner(weighting, **kw):
-    args = dict(policy=P, schedule=FixedSchedule(0), theta0=np.array([0.3, 0.2]), sigma0=np.array([0.6, 0.6]),
-                episodes_per_iteration=30, run_seed=3, exploration="episode", metric="identity",
-                weighting=weighting)
-    args.update(kw)
-    return Learner.paper(**args)
+from helpers import LINE, bandit_learner, told_batch
 
 
 # -- rank ----------------------------------------------------------------------------------------
 @pytest.mark.parametrize("g", [lambda r: r ** 3, lambda r: np.expm1(4 * r), lambda r: np.sqrt(r) + 5 * r])
 def test_rank_update_is_invariant_to_a_monotone_transform_of_the_returns(g):
     """rank: the update depends on the returns only through their order (g increasing, g(0) = 0)."""
-    a, b = _learner("rank"), _learner("rank")
+    a, b = bandit_learner("rank"), bandit_learner("rank")
     for _ in range(3):
-        _batch(a)
-        _batch(b, transform=g)
+        told_batch(a)
+        told_batch(b, transform=g)
         ra, rb = a.update(), b.update()
         assert ra.updated and rb.updated
         np.testing.assert_allclose(ra.theta, rb.theta, rtol=1e-12, atol=1e-14)
@@ -53,9 +31,9 @@ def test_rank_update_is_invariant_to_a_monotone_transform_of_the_returns(g):
 
 def test_return_weighting_is_not_invariant_to_a_monotone_transform():
     """The same check fails for the paper's E-step (so the rank test can fail)."""
-    a, b = _learner("return"), _learner("return")
-    _batch(a)
-    _batch(b, transform=lambda r: r ** 3)
+    a, b = bandit_learner("return"), bandit_learner("return")
+    told_batch(a)
+    told_batch(b, transform=lambda r: r ** 3)
     assert not np.allclose(a.update().theta, b.update().theta)
 
 
@@ -88,8 +66,8 @@ def test_no_selection_without_differences_or_reward():
     for R in (np.full(5, 0.7), np.zeros(5)):
         for w in ("rank", "elite", "exp"):
             assert np.all(utilities(R, np.ones(5), R, None, w) == 0.0)
-    lr = _learner("rank")
-    _batch(lr, transform=lambda r: np.zeros_like(r))
+    lr = bandit_learner("rank")
+    told_batch(lr, transform=lambda r: np.zeros_like(r))
     res = lr.update()
     assert not res.updated and np.array_equal(res.theta, [0.3, 0.2])
 
@@ -98,8 +76,8 @@ def test_rank_ranks_the_horizon_free_return_under_mcem():
     """MCEM: an episode with a short T and the same per-step reward ranks as high as a long one;
     its utility is scaled by the b-weight its horizon covers."""
     sched = GeometricSchedule(0.9, 0.95)
-    lr = _learner("rank", schedule=sched, episodes_per_iteration=8)
-    _batch(lr, L=0, transform=lambda r: np.full_like(r, 0.5))
+    lr = bandit_learner("rank", schedule=sched, episodes_per_iteration=8)
+    told_batch(lr, L=0, transform=lambda r: np.full_like(r, 0.5))
     batch = EpisodeBatch.from_episodes(list(lr._current.values()))
     R, c = episode_returns(batch, sched), episode_coverage(batch, sched)
     np.testing.assert_allclose(R / c, 0.5)  # the same mean reward whatever T_i
@@ -111,8 +89,8 @@ def test_rank_ranks_the_horizon_free_return_under_mcem():
 def test_elite_is_best_n_with_importance_weights():
     """elite, rho = n / N, equal weights: the update is PoWER's best-n mean of eps~ weighted by the
     eq-23 score; with importance weights an elite counts by its weight."""
-    lr = _learner("elite", elite_fraction=0.2)
-    eps = _batch(lr)
+    lr = bandit_learner("elite", elite_fraction=0.2)
+    eps = told_batch(lr)
     res = lr.update()
     R = np.array([float(e.r[0]) for e in eps])
     best = np.argsort(-R)[:6]
@@ -128,12 +106,12 @@ def test_elite_is_best_n_with_importance_weights():
 
 def test_elite_reused_episodes_keep_their_importance_weight():
     """With reuse, the learner's elite utilities are w_i s_i m_i for the eq-16 weights w_i."""
-    lr = _learner("elite", elite_fraction=0.3, reuse_iterations=1, importance="balance")
-    _batch(lr)
+    lr = bandit_learner("elite", elite_fraction=0.3, reuse_iterations=1, importance="balance")
+    told_batch(lr)
     lr.update()
-    _batch(lr)
+    told_batch(lr)
     chosen = sorted(list(lr._current.values()) + lr._buffer, key=lambda e: e.episode_id)
-    iw = episode_importance(chosen, P, lr.theta, lr.sigma, "balance")
+    iw = episode_importance(chosen, LINE, lr.theta, lr.sigma, "balance")
     batch = EpisodeBatch.from_episodes(chosen)
     R = episode_returns(batch, lr.schedule)
     u = lr.shaped_weights(batch, iw.episode) * R  # PoWER H = 0: the eq-23 score is R
@@ -157,11 +135,11 @@ def test_exp_temperature_meets_its_ess_target(target):
 
 # -- theta_best ----------------------------------------------------------------------------------
 def test_theta_best_is_the_theta_of_the_best_estimate_and_is_checkpointed(tmp_path):
-    lr = _learner("rank", reuse_iterations=1)
+    lr = bandit_learner("rank", reuse_iterations=1)
     estimates = []
     for _ in range(5):
         th = lr.theta.copy()
-        _batch(lr)
+        told_batch(lr)
         lr.update()
         estimates.append((lr.value_estimate, th))
     k = int(np.argmax([v for v, _ in estimates]))
@@ -176,7 +154,7 @@ def test_theta_best_is_the_theta_of_the_best_estimate_and_is_checkpointed(tmp_pa
 def test_settings_rows_reach_the_learner_and_reject_bad_combinations():
     st = LearnerSettings.from_params({"weighting": "elite", "elite_fraction": 0.2, "trust_region": "kl",
                                       "trust_kl": 0.5}, section=None)
-    lr = new_learner(st, P, [0.1, 0.2])
+    lr = new_learner(st, LINE, [0.1, 0.2])
     assert (lr.weighting, lr.elite_fraction, lr.trust_region, lr.trust_kl) == ("elite", 0.2, "kl", 0.5)
     with pytest.raises(ValueError, match="per_decision"):
         LearnerSettings.from_params({"weighting": "rank", "per_decision": True}, section=None)

@@ -1,7 +1,6 @@
 """`mcem run` end to end over DDS on the 2-D MDP: learning, reproducibility, fleets, restarts."""
 from __future__ import annotations
 
-import argparse
 import json
 import signal
 from pathlib import Path
@@ -10,6 +9,7 @@ import numpy as np
 import pytest
 
 from conftest import REPO, wait_for
+from helpers import batch_thetas, run_args, run_settings
 from mcem_ros.bag.offline import load_theta
 from mcem_ros.learning.learner import Learner
 from mcem_ros.learning.rollout import evaluate, train
@@ -19,36 +19,9 @@ from mcem_ros.learning.tasks import get_task, make_policy
 CONFIG = REPO / "config" / "mdp2d.yaml"
 
 
-def _args(out: Path, **kw) -> argparse.Namespace:
-    base = dict(config=str(CONFIG), iterations=15, workers=1, processes=False,
-                out=str(out) if out else None, algorithm=None, horizon=None, seed=None, set=[],
-                no_bag=True, executor="events", quiet=True, resume=None,
-                bags=str(out.parent / "bags") if out else None)
-    base.update(kw)
-    return argparse.Namespace(**base)
-
-
 def _run(out: Path, **kw):
-    assert run_stack(RunOptions.from_args(_args(out, **kw))) == 0
+    assert run_stack(RunOptions.from_args(run_args(out, **kw))) == 0
     return json.loads((out / "stats.json").read_text())
-
-
-def _settings(config=CONFIG, **overrides):
-    """The learner settings a run of ``config`` uses (its learner section, then ``overrides``)."""
-    from mcem_ros.core.config import load_config
-    from mcem_ros.learning.settings import learner_settings
-    task = get_task(load_config(config)["learner"].get("task", "mdp2d"))
-    return learner_settings(dict(load_config(config)["learner"], **overrides), task), task
-
-
-def _batch_thetas(iterations: int, seed: int = 1, n: int = 50, config=CONFIG, **overrides):
-    """The same learner without ROS: the θ sequence a run must reproduce exactly."""
-    from mcem_ros.learning.opening import new_learner
-    settings, task = _settings(config, run_seed=seed, episodes_per_iteration=n, **overrides)
-    model = task.make_model()
-    policy = make_policy(task.blocks, model.obs_dim)
-    learner = new_learner(settings, policy, theta0=list(task.theta0))
-    return [r.theta.tolist() for r in train(model, policy, learner, iterations)]
 
 
 def _value(theta) -> float:
@@ -69,7 +42,7 @@ def test_composed_mcem_learns_and_reproduces_batch(mcem_single):
     assert mcem_single["value_theta0"] == pytest.approx(v0)
     assert v15 >= 1.15 * v0, (v0, v15)
     # same seeds, same answer: the ROS run is the batch learner, bit for bit
-    assert [r["theta"] for r in rows] == _batch_thetas(15)
+    assert [r["theta"] for r in rows] == batch_thetas(15)
 
 
 #: a short run: the same learner as the batch one needs no 15 x 50 episodes to show
@@ -78,7 +51,7 @@ SHORT = dict(iterations=3, set=["learner.episodes_per_iteration=10", "mcem_run.e
 
 def test_processes_give_the_same_run(tmp_path):
     stats = _run(tmp_path / "run", processes=True, no_bag=False, **SHORT)
-    assert [r["theta"] for r in stats["iterations"]] == _batch_thetas(3, n=10)  # = the composed run's
+    assert [r["theta"] for r in stats["iterations"]] == batch_thetas(3, n=10)  # = the composed run's
     assert (tmp_path / "run" / "bag" / "000" / "metadata.yaml").exists()
     for f in ("stats.csv", "curve.png", "theta.yaml", "theta_best.yaml", "checkpoint.npz"):
         assert (tmp_path / "run" / f).stat().st_size > 0
@@ -90,7 +63,7 @@ def test_processes_give_the_same_run(tmp_path):
 def test_power_runs_through_the_stack(tmp_path):
     stats = _run(tmp_path / "run", algorithm="power", horizon=80, **SHORT)
     thetas = [r["theta"] for r in stats["iterations"]]
-    assert thetas == _batch_thetas(3, n=10, algorithm="power", horizon=80)
+    assert thetas == batch_thetas(3, n=10, algorithm="power", horizon=80)
 
 
 def test_fleet_of_three_matches_one_worker(tmp_path):
@@ -99,13 +72,13 @@ def test_fleet_of_three_matches_one_worker(tmp_path):
     # every episode's streams depend on (run seed, episode id) only, so the fleet collects the
     # same episodes as a single worker (the batch learner, as the composed run) and reaches the
     # same theta
-    assert [r["theta"] for r in stats["iterations"]] == _batch_thetas(3, n=10)
+    assert [r["theta"] for r in stats["iterations"]] == batch_thetas(3, n=10)
 
 
 def test_one_theta_bounds_value_for_the_learner_and_every_controller(tmp_path):
     """The default box from the learner's theta0 and sigma0, or the config's value, reaches the
     learner and each worker's controller unchanged."""
-    opts = RunOptions.from_args(_args(tmp_path / "run", workers=3, set=["learner.theta0=[10, -2]"]))
+    opts = RunOptions.from_args(run_args(tmp_path / "run", workers=3, set=["learner.theta0=[10, -2]"]))
     plans = opts.plan()
     want = [-90.0, 110.0, -22.0, 18.0]  # (10, -2) ± 10 max(|theta0|, 0.5 |theta0|)
     got = {(p.namespace, p.name): p.params.get("theta_bounds") for p in plans}
@@ -113,7 +86,7 @@ def test_one_theta_bounds_value_for_the_learner_and_every_controller(tmp_path):
     assert [got[(f"/w{i}", "controller")] for i in range(3)] == [want] * 3
     assert all("theta_bounds" not in p.params for p in plans if p.name not in ("learner", "controller"))
     assert all("max_theta_step" not in p.params for p in plans)
-    opts = RunOptions.from_args(_args(tmp_path / "run2", set=[
+    opts = RunOptions.from_args(run_args(tmp_path / "run2", set=[
         "controller.theta_bounds=[0, 60, -8, 0]", "controller.max_theta_step=[2.0, 0.5]"]))
     for p in opts.plan():
         if p.name in ("learner", "controller"):
@@ -126,7 +99,7 @@ def test_learner_killed_mid_iteration_resumes(tmp_path, processes, rclpy_context
     from mcem_msgs.msg import Step
     from mcem_ros.nodes.common import QOS_STEPS
 
-    opts = RunOptions.from_args(_args(tmp_path / "run", iterations=3, set=[
+    opts = RunOptions.from_args(run_args(tmp_path / "run", iterations=3, set=[
         "learner.episodes_per_iteration=20"]))
     opts.out.mkdir(parents=True)
     plans = opts.plan()
@@ -153,7 +126,7 @@ def test_learner_killed_mid_iteration_resumes(tmp_path, processes, rclpy_context
     final = Learner.load_checkpoint(opts.out / "checkpoint.npz")
     assert final.iteration == 3
     # no episode counted twice: the result is the uninterrupted batch run's
-    assert final.theta.tolist() == _batch_thetas(3, n=20)[-1]
+    assert final.theta.tolist() == batch_thetas(3, n=20)[-1]
     for p in (sim, ctrl):
         assert p.poll() is None
     node.destroy_node()
@@ -164,12 +137,12 @@ def test_other_tasks_run_through_the_stack_like_the_batch_learner(tmp_path, task
     from mcem_ros.core.config import load_config
     cfg = load_config(REPO / "config" / f"{task}.yaml")["learner"]
     out = tmp_path / "run"
-    args = _args(out, config=str(REPO / "config" / f"{task}.yaml"), iterations=2, set=[
+    args = run_args(out, config=str(REPO / "config" / f"{task}.yaml"), iterations=2, set=[
         "learner.episodes_per_iteration=3", "learner.max_horizon=40",
         "mcem_run.evaluation={runs: 0}"])
     assert run_stack(RunOptions.from_args(args)) == 0
     rows = json.loads((out / "stats.json").read_text())["iterations"]
-    want = _batch_thetas(2, seed=cfg["run_seed"], n=3, config=REPO / "config" / f"{task}.yaml",
+    want = batch_thetas(2, seed=cfg["run_seed"], n=3, config=REPO / "config" / f"{task}.yaml",
                          max_horizon=40)
     assert [r["theta"] for r in rows] == want
 
@@ -213,7 +186,7 @@ def test_cma_through_the_stack_equals_the_batch_cma_run(tmp_path):
     from mcem_ros.learning.cmaes import build_cma_learner
     task = get_task("mdp2d")
     model, policy = task.make_model(), make_policy(task.blocks, 2)
-    settings, _ = _settings()  # sigma0 of the config: sigma_relative x |theta0|
+    settings, _ = run_settings()  # sigma0 of the config: sigma_relative x |theta0|
     sigma0 = settings.initial_sigma(np.array([5.0, -1.0])).tolist()
     batch = build_cma_learner({"episodes_per_iteration": 20, "episodes_per_candidate": 5,
                                "delta": 0.99, "sigma0": sigma0, "theta0": [5.0, -1.0],

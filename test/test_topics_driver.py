@@ -18,6 +18,7 @@ import pytest
 import yaml
 
 from conftest import REPO, wait_for
+from helpers import mcem
 
 CONFIG = REPO / "config" / "ros2_control_cartpole.yaml"
 ROBOT = REPO / "test" / "robots" / "joint_robot.py"
@@ -50,12 +51,6 @@ def _config(tmp_path: Path, **changes) -> Path:
     return out
 
 
-def _mcem(*args: str, timeout: float = 300, **kw) -> subprocess.CompletedProcess:
-    env = dict(os.environ, PYTHONUNBUFFERED="1")
-    return subprocess.run([sys.executable, "-m", "mcem_ros.cli", *args], cwd=REPO, env=env, capture_output=True,
-                          text=True, timeout=timeout, stdin=kw.pop("stdin", subprocess.DEVNULL), **kw)
-
-
 def _returns(run: Path):
     with open(run / "stats.csv") as f:
         return [float(r["mean_return"]) for r in csv.DictReader(f)]
@@ -73,7 +68,7 @@ def test_mcem_run_learns_on_a_ros2_control_robot_from_its_config_alone(processes
     ns = _ns()
     _robot(processes, ns)
     run = tmp_path / "run"
-    proc = _mcem("run", str(_config(tmp_path)), "--ns", ns, "--iterations", "3", "--out", str(run), "--no-bag",
+    proc = mcem("run", str(_config(tmp_path)), "--ns", ns, "--iterations", "3", "--out", str(run), "--no-bag",
                  "--quiet")
     assert proc.returncode == 0, proc.stderr[-3000:]
     returns = _returns(run)
@@ -85,7 +80,7 @@ def test_mcem_run_learns_on_a_ros2_control_robot_from_its_config_alone(processes
 def test_check_driver_names_each_fault_of_the_robots_topics(processes, tmp_path):
     ns = _ns()
     _robot(processes, ns)
-    good = _mcem("check-driver", str(_config(tmp_path)), "--ns", ns, "--timeout", "30")
+    good = mcem("check-driver", str(_config(tmp_path)), "--ns", ns, "--timeout", "30")
     assert good.returncode == 0, good.stdout + good.stderr
     assert "pass  state" in good.stdout and "pass  command" in good.stdout
     # then the contract, through the driver, as for any driver
@@ -105,7 +100,7 @@ def test_check_driver_names_each_fault_of_the_robots_topics(processes, tmp_path)
          f"nothing subscribes {ns}/effort_controller/nobody"),
     ]
     for changes, item, text in cases:
-        proc = _mcem("check-driver", str(_config(tmp_path, **changes)), "--ns", ns, "--timeout", "30")
+        proc = mcem("check-driver", str(_config(tmp_path, **changes)), "--ns", ns, "--timeout", "30")
         fails = [ln for ln in proc.stdout.splitlines() if ln.startswith("FAIL")]
         assert proc.returncode == 1, (changes, proc.stdout, proc.stderr)
         assert any(ln.startswith(f"FAIL  {item}") and text in ln for ln in fails), (changes, proc.stdout)

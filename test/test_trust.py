@@ -6,13 +6,12 @@ from mcem_ros.learning.importance import episode_importance
 from mcem_ros.learning.schedules import FixedSchedule
 from mcem_ros.learning.trust import interpolate, kl_diag
 
-from test_exploration import P
-from test_shaping import _batch, _learner
+from helpers import LINE, bandit_learner, told_batch
 
 
 def _far_learner(**kw):
     """A bandit whose optimum (2, -1) is many sigma from theta0: the plain M-step jumps."""
-    return _learner("rank", theta0=np.array([-1.0, 1.5]), sigma0=np.array([1.5, 1.5]), sigma_adaptation="power",
+    return bandit_learner("rank", theta0=np.array([-1.0, 1.5]), sigma0=np.array([1.5, 1.5]), sigma_adaptation="power",
                     sigma_bounds=(0.1, 3.0), schedule=FixedSchedule(3), **kw)
 
 
@@ -23,9 +22,9 @@ def test_ess_trust_region_keeps_the_batch_worth_reusing_on_a_bandit():
     for tr in ("none", "ess"):
         lr = _far_learner(trust_region=tr, trust_ess=0.5)
         for _ in range(6):
-            eps = _batch(lr, L=4)
+            eps = told_batch(lr, L=4)
             lr.update()
-            ess = episode_importance(eps, P, lr.theta, lr.sigma, "standard").ess
+            ess = episode_importance(eps, LINE, lr.theta, lr.sigma, "standard").ess
             if tr == "ess":
                 assert ess >= 0.5 * len(eps), ess
                 assert 0.0 < lr.step_fraction <= 1.0
@@ -39,7 +38,7 @@ def test_kl_trust_region_holds_its_bound_on_a_bandit():
         lr = _far_learner(trust_region=tr, trust_kl=0.2)
         for _ in range(6):
             th, sg = lr.theta.copy(), lr.sigma.copy()
-            _batch(lr, L=4)
+            told_batch(lr, L=4)
             res = lr.update()
             kl = kl_diag(th, sg, res.theta, res.sigma)
             if tr == "kl":
@@ -49,9 +48,9 @@ def test_kl_trust_region_holds_its_bound_on_a_bandit():
 
 
 def test_a_step_inside_the_region_is_the_plain_m_step():
-    a, b = _learner("rank"), _learner("rank", trust_region="kl", trust_kl=1e6)
-    _batch(a)
-    _batch(b)
+    a, b = bandit_learner("rank"), bandit_learner("rank", trust_region="kl", trust_kl=1e6)
+    told_batch(a)
+    told_batch(b)
     assert np.array_equal(a.update().theta, b.update().theta) and b.step_fraction == 1.0
 
 

@@ -30,6 +30,8 @@ from mcem_ros.learning.schedules import FixedSchedule
 MDP2D = REPO / "config" / "mdp2d.yaml"
 #: the config of a run with a driver of the user's own (test/own_driver.py)
 OWN = REPO / "test" / "configs" / "own_robot.yaml"
+#: a Fast DDS profile that notices a participant killed without a word after 2 s (not 20 s)
+SHORT_LEASE = str(REPO / "test" / "fastdds_short_lease.xml")
 
 
 # -- the CLI ---------------------------------------------------------------------------------------

@@ -14,7 +14,7 @@ import pytest
 import yaml
 
 from conftest import wait_for
-from helpers import OWN, mcem
+from helpers import OWN, SHORT_LEASE, mcem
 
 #: name -> (driver arguments, config changes {section: {key: value}}, the run works, a part of
 #: the run's last line when it does not)
@@ -55,8 +55,8 @@ def _config(tmp_path: Path, name: str, changes: dict) -> Path:
     return out
 
 
-def _start(processes, ns: str, args: List[str], node: str = "my_robot_driver"):
-    proc = processes.python("test/own_driver.py", "--ns", ns, "--name", node, *args)
+def _start(processes, ns: str, args: List[str], node: str = "my_robot_driver", env=None):
+    proc = processes.python("test/own_driver.py", "--ns", ns, "--name", node, *args, env=env or {})
     wait_for(lambda: proc.stdout.readline().startswith("driver ready") or proc.poll() is not None, 60,
              "the driver to start")
     assert proc.poll() is None
@@ -126,10 +126,14 @@ def test_a_stop_of_a_config_cause_says_start_a_new_run_and_a_driver_cause_resume
 
 def test_a_run_whose_only_driver_dies_mid_episode_stops_with_one_line(processes, tmp_path):
     ns = f"/v_dies_{uuid.uuid4().hex[:6]}"
-    _start(processes, ns, ["--broken", "dies"])
+    # the driver ends without a word (os._exit): with a short lease the run's participant notices
+    # it after 2 s, not 20 s
+    lease = {"FASTDDS_DEFAULT_PROFILES_FILE": SHORT_LEASE}
+    _start(processes, ns, ["--broken", "dies"], env=lease)
     config = _config(tmp_path, "dies", {"mcem_run": {"driver_timeout": 6.0, "iterations": 50},
                                         "learner": {"max_unusable": 0}})  # only the lost worker can stop it
-    run = mcem("run", str(config), "--ns", ns, "--out", str(tmp_path / "run"), "--no-bag", "--quiet", timeout=120)
+    run = mcem("run", str(config), "--ns", ns, "--out", str(tmp_path / "run"), "--no-bag", "--quiet", timeout=120,
+               env=lease)
     stop = [ln for ln in run.stderr.splitlines() if " kept in " in ln]
     assert run.returncode == 1, run.stderr
     assert stop and stop[-1].startswith(f"no worker connected for 16 s (learner.link_timeout): worker {ns} has "

@@ -18,12 +18,10 @@ from mcem_ros.bag.reconstruct import reconstruct
 from mcem_ros.core.config import ConfigError
 from mcem_ros.app.run import RunOptions, run_stack
 from mcem_ros.core.runscope import RunScope
-from helpers import batch_thetas, run_args
+from helpers import SHORT_LEASE, batch_thetas, run_args
 
 CONFIG = str(REPO / "config" / "mdp2d.yaml")
 SMALL = ["--set", "learner.episodes_per_iteration=20", "--set", "mcem_run.evaluation={runs: 0}"]
-#: a Fast DDS profile that notices a participant killed without a word after 2 s (not 20 s)
-SHORT_LEASE = str(REPO / "test" / "fastdds_short_lease.xml")
 
 
 def _thetas(out: Path) -> List[List[float]]:

@@ -7,11 +7,12 @@ import pytest
 from mcem_ros.control.assembly import Dropped, DropKind
 from mcem_ros.control.dispatch import Assign, Dispatcher, Links, Lost, Resend, Waiting
 from mcem_ros.core.episode import Episode
-from mcem_ros.learning.policy import FeatureBlock, LinearGaussianPolicy
 from mcem_ros.learning.schedules import FixedSchedule
 from mcem_ros.learning.learner import Learner
 
-POLICY = LinearGaussianPolicy([FeatureBlock((0, 1))], obs_dim=2)
+from helpers import linear_policy
+
+POLICY = linear_policy(0, 1)
 UP = Links((), 1)  #: every link of a worker up
 
 
@@ -291,9 +292,8 @@ def test_episodes_of_which_no_step_arrived_count_only_once_that_lasts_the_steps_
 def test_a_run_whose_only_worker_stays_disconnected_stops_after_link_timeout():
     from mcem_ros.control.dispatch import Dispatcher, Links, Waiting
     from mcem_ros.learning.learner import Learner
-    from mcem_ros.learning.policy import FeatureBlock, LinearGaussianPolicy
     from mcem_ros.learning.schedules import FixedSchedule
-    lr = Learner.paper(LinearGaussianPolicy([FeatureBlock((0, 1))], obs_dim=2), FixedSchedule(3),
+    lr = Learner.paper(linear_policy(0, 1), FixedSchedule(3),
                        np.array([1.0, -1.0]), 0.5, 4, run_seed=1)
     d = Dispatcher(["/a"], lr, startup_grace=0.0, link_timeout=5.0)
     down = lambda _w: Links(("/a/reward",), 1)  # noqa: E731

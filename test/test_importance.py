@@ -10,6 +10,8 @@ from mcem_ros.learning.mstep import block_stats, mstep, recentered_eps
 from mcem_ros.learning.policy import FeatureBlock, LinearGaussianPolicy
 from mcem_ros.learning.schedules import FixedSchedule, GeometricSchedule
 
+from helpers import linear_policy
+
 
 def log_importance_weights(batch, policy, theta_old, sigma_old, per_decision=False):
     """Trajectory log ratios (eq 16), or prefix log ratios, from the per-step ratios."""
@@ -114,7 +116,7 @@ def one_step_batch(theta, sigma, u_star, N, rng):
 def test_reuse_is_unbiased_in_expectation():
     """E_other[w * stats] = E_old[stats], and the reused update matches the fresh one and the
     closed form (theta/s^2 + 2 u*) / (1/s^2 + 2) of the one-step bandit r = exp(-(u-u*)^2)."""
-    p = LinearGaussianPolicy([FeatureBlock((), constant=True)], obs_dim=1)
+    p = linear_policy(constant=True)
     s = FixedSchedule(0)
     th_old, th_other, sigma, u_star, N = 0.0, 0.3, 0.5, 1.0, 200000
     rng = np.random.default_rng(4)

@@ -7,10 +7,11 @@ from mcem_ros.control.assembly import DropKind, StepRecord
 from mcem_ros.control.dispatch import Assign, Dispatcher, Links
 from mcem_ros.control.intake import EpisodeIntake
 from mcem_ros.learning.learner import Learner
-from mcem_ros.learning.policy import FeatureBlock, LinearGaussianPolicy
 from mcem_ros.learning.schedules import FixedSchedule
 
-POLICY = LinearGaussianPolicy([FeatureBlock((0, 1))], obs_dim=2)
+from helpers import linear_policy
+
+POLICY = linear_policy(0, 1)
 
 
 def up(_: str) -> Links:

@@ -6,11 +6,12 @@ import pytest
 
 from mcem_ros.core.episode import Episode
 from mcem_ros.learning.learner import Learner
-from mcem_ros.learning.policy import FeatureBlock, LinearGaussianPolicy
 from mcem_ros.learning.schedules import FixedSchedule, GeometricSchedule
 from mcem_ros.core.seeding import episode_streams
 
-P = LinearGaussianPolicy([FeatureBlock((0,), constant=True)], obs_dim=1)  # u = th0 x + th1
+from helpers import linear_policy
+
+P = linear_policy(0, constant=True)  # u = th0 x + th1
 
 
 def run(spec, a=2.0, c=-1.0, reward_offset=0.0, aborted=False):

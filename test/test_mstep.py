@@ -7,6 +7,8 @@ from mcem_ros.learning.mstep import exploration_update, mstep, q_values
 from mcem_ros.learning.policy import FeatureBlock, LinearGaussianPolicy
 from mcem_ros.learning.schedules import FixedSchedule, GeometricSchedule
 
+from helpers import linear_policy
+
 
 def make_episode(i, theta, phi, eps, r, policy):
     u = policy.action(theta, eps, phi)
@@ -29,7 +31,7 @@ def random_episodes(policy, theta, lengths, seed, obs=None):
 
 def test_eq22_by_hand():
     """1-D: theta* = theta + sum_i L_i^-1 sum_t Q_it eps_it / sum_i L_i^-1 sum_t Q_it."""
-    p = LinearGaussianPolicy([FeatureBlock((), constant=True)], obs_dim=1)
+    p = linear_policy(constant=True)
     s = GeometricSchedule(0.5, 0.8)  # gamma/delta = 0.625, b(t) = 0.375 * 0.625^t
     b0, b1 = 0.375, 0.375 * 0.625
     th = np.array([2.0])
@@ -45,7 +47,7 @@ def test_eq22_by_hand():
 
 
 def test_q_values_reversed_cumsum():
-    p = LinearGaussianPolicy([FeatureBlock((0, 1))], obs_dim=2)
+    p = linear_policy(0, 1)
     eps = random_episodes(p, np.zeros(2), [5, 1, 3], 0)
     s = GeometricSchedule(0.9, 0.95)
     Q = q_values(EpisodeBatch.from_episodes(eps), s)
@@ -102,7 +104,7 @@ def kober_power(episodes, theta, H):
 
 def test_power_reduction_is_kober_update():
     H = 9
-    p = LinearGaussianPolicy([FeatureBlock((0, 1, 2), constant=True)], obs_dim=3)
+    p = linear_policy(0, 1, 2, constant=True)
     th = np.array([0.1, -0.4, 0.2, 1.0])
     eps = random_episodes(p, th, [H + 1] * 6, 2)
     res = mstep(EpisodeBatch.from_episodes(eps), th, FixedSchedule(H), p)
@@ -113,7 +115,7 @@ def test_power_reduction_is_kober_update():
 def test_reused_episode_uses_recentred_eps():
     """An episode run under theta_other with eps equals one run under theta_old with
     eps' = theta_other + eps - theta_old (same u, same update)."""
-    p = LinearGaussianPolicy([FeatureBlock((0, 1))], obs_dim=2)
+    p = linear_policy(0, 1)
     th_old, th_other = np.array([1.0, -1.0]), np.array([1.5, -0.5])
     rng = np.random.default_rng(3)
     phi, eps, r = rng.normal(size=(6, 2)), rng.normal(size=(6, 2)) * 0.3, rng.uniform(0, 1, 6)
@@ -127,7 +129,7 @@ def test_reused_episode_uses_recentred_eps():
 
 
 def test_all_zero_rewards_keep_theta():
-    p = LinearGaussianPolicy([FeatureBlock((0, 1))], obs_dim=2)
+    p = linear_policy(0, 1)
     th = np.array([0.5, 0.5])
     eps = random_episodes(p, th, [4, 4], 4)
     for e in eps:
@@ -138,7 +140,7 @@ def test_all_zero_rewards_keep_theta():
 
 
 def test_singular_block_keeps_theta():
-    p = LinearGaussianPolicy([FeatureBlock((0, 1))], obs_dim=2)
+    p = linear_policy(0, 1)
     th = np.array([0.5, 0.5])
     phi = np.tile([[1.0, 2.0]], (4, 1))  # always the same direction: rank-1 sum of W
     e = make_episode(0, th, phi, np.random.default_rng(5).normal(size=(4, 2)), np.ones(4), p)
@@ -148,7 +150,7 @@ def test_singular_block_keeps_theta():
 
 
 def test_zero_features_are_ignored_not_nan():
-    p = LinearGaussianPolicy([FeatureBlock((0,))], obs_dim=1)
+    p = linear_policy(0)
     th = np.array([1.0])
     phi = np.array([[0.0], [2.0], [0.0]])
     e = make_episode(0, th, phi, np.array([[0.3], [0.4], [0.5]]), [1.0, 1.0, 1.0], p)
@@ -157,7 +159,7 @@ def test_zero_features_are_ignored_not_nan():
 
 
 def test_weights_validation_and_effect():
-    p = LinearGaussianPolicy([FeatureBlock((), constant=True)], obs_dim=1)
+    p = linear_policy(constant=True)
     th = np.array([0.0])
     e1 = make_episode(0, th, np.ones((1, 1)), np.array([[1.0]]), [1.0], p)
     e2 = make_episode(1, th, np.ones((1, 1)), np.array([[-1.0]]), [1.0], p)
@@ -173,7 +175,7 @@ def test_weights_validation_and_effect():
 
 def test_bandit_converges_to_optimum():
     """One-step bandit r = exp(-(u - u*)^2), u = theta + eps: repeated eq-22 updates -> u*."""
-    p = LinearGaussianPolicy([FeatureBlock((), constant=True)], obs_dim=1)
+    p = linear_policy(constant=True)
     u_star, sigma, N = 1.7, 0.5, 400
     th = np.array([-1.0])
     rng = np.random.default_rng(6)
@@ -188,7 +190,7 @@ def test_bandit_converges_to_optimum():
 
 
 def test_exploration_update_is_weighted_variance():
-    p = LinearGaussianPolicy([FeatureBlock((), constant=True)], obs_dim=1)
+    p = linear_policy(constant=True)
     th = np.array([0.0])
     e1 = make_episode(0, th, np.ones((1, 1)), np.array([[1.0]]), [3.0], p)
     e2 = make_episode(1, th, np.ones((1, 1)), np.array([[-2.0]]), [1.0], p)

@@ -5,6 +5,8 @@ from scipy.stats import norm
 
 from mcem_ros.learning.policy import FeatureBlock, LinearGaussianPolicy
 
+from helpers import linear_policy
+
 
 def heli_like_policy():
     # the competition controller's structure (DESIGN §3): aileron, elevator, rudder, collective
@@ -75,7 +77,7 @@ def test_log_prob_matches_gaussian_per_block():
 
 
 def test_sampled_actions_have_the_stated_variance():
-    p = LinearGaussianPolicy([FeatureBlock((0, 1), constant=True)], obs_dim=2)
+    p = linear_policy(0, 1, constant=True)
     sig = np.array([0.5, 0.2, 0.1])
     x = np.array([[1.5, -2.0]])
     phi = p.features(x)
@@ -88,7 +90,7 @@ def test_sampled_actions_have_the_stated_variance():
 
 
 def test_zero_variance_block_is_point_mass():
-    p = LinearGaussianPolicy([FeatureBlock((0,))], obs_dim=1)
+    p = linear_policy(0)
     phi = np.zeros((2, 1))
     assert np.array_equal(p.log_prob(np.ones(1), np.ones(1), phi, np.array([[0.0], [1.0]])),
                           np.array([0.0, -np.inf]))
@@ -125,7 +127,7 @@ def test_shape_errors():
 
 @pytest.mark.parametrize("mode", ["step", "episode", "mirrored"])
 def test_block_draw_equals_one_draw_per_step(mode):
-    pol = LinearGaussianPolicy([FeatureBlock((0, 1), constant=True)], obs_dim=2)
+    pol = linear_policy(0, 1, constant=True)
     sigma = np.array([0.5, 2.0, 0.1])
     a = pol.exploration(np.random.default_rng(3), sigma, mode)
     b = pol.exploration(np.random.default_rng(3), sigma, mode)
@@ -141,7 +143,7 @@ def test_block_draw_equals_one_draw_per_step(mode):
 def test_mirrored_pairs_hold_opposite_eps_from_the_first_episodes_stream():
     """Episode 2k holds the eps 'episode' exploration would give it; 2k + 1 holds exactly -eps;
     the next pair draws afresh."""
-    pol = LinearGaussianPolicy([FeatureBlock((0, 1), constant=True)], obs_dim=2)
+    pol = linear_policy(0, 1, constant=True)
     sigma = np.array([0.5, 2.0, 0.1])
     for k in range(4):
         a = pol.episode_exploration(7, 2 * k, sigma, "mirrored").block(5)
@@ -180,7 +182,7 @@ def test_block_sums_are_the_left_to_right_numpy_sums_bit_for_bit():
 
 
 def test_next_and_block_interleaved_across_draw_ahead_boundaries_give_one_stream():
-    pol = LinearGaussianPolicy([FeatureBlock((0,), constant=True)], obs_dim=1)
+    pol = linear_policy(0, constant=True)
     sigma = np.array([0.3, 1.5])
     a = pol.exploration(np.random.default_rng(9), sigma, "step")
     b = pol.exploration(np.random.default_rng(9), sigma, "step")

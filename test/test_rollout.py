@@ -4,10 +4,11 @@ import pytest
 
 from mcem_ros.learning.learner import EpisodeSpec, Learner
 from mcem_ros.models.base import BatchModel
-from mcem_ros.learning.policy import FeatureBlock, LinearGaussianPolicy
 from mcem_ros.learning.rollout import evaluate, rollout, train
 from mcem_ros.learning.schedules import FixedSchedule, GeometricSchedule
 from mcem_ros.core.seeding import episode_streams
+
+from helpers import linear_policy
 
 
 class LinearSystem:
@@ -65,7 +66,7 @@ class Bandit:
         return x[:, 1].copy()
 
 
-P = LinearGaussianPolicy([FeatureBlock((0, 1), constant=True)], obs_dim=2)
+P = linear_policy(0, 1, constant=True)
 
 
 def reference_episode(model, policy, spec):
@@ -119,7 +120,7 @@ def test_rollout_matches_reference_bit_for_bit():
 
 def test_rollout_checks_dimensions():
     with pytest.raises(ValueError, match="does not fit"):
-        rollout(LinearSystem(), LinearGaussianPolicy([FeatureBlock((0,))], obs_dim=1),
+        rollout(LinearSystem(), linear_policy(0),
                 specs_for(1, lambda i: 3, [0.0], [1.0]))
     assert rollout(LinearSystem(), P, []) == []
 
@@ -148,7 +149,7 @@ def test_evaluate_is_deterministic_and_noise_free_in_policy():
 
 def test_train_bandit_converges():
     """PoWER with H = 1 on a one-step bandit (the reward is that of the state after the step)."""
-    p = LinearGaussianPolicy([FeatureBlock((0,), constant=True)], obs_dim=2)
+    p = linear_policy(0, constant=True, obs_dim=2)
     lr = Learner.paper(p, FixedSchedule(1), np.zeros(2), 0.3, 100, run_seed=2)
     res = train(Bandit(), p, lr, 50)
     assert len(res) == 50 and all(r.updated for r in res)
@@ -159,7 +160,7 @@ def test_train_bandit_converges():
 def test_train_on_mdp2d_if_available():
     mdp = pytest.importorskip("mcem_ros.models.mdp2d")
     m = mdp.MDP2D()
-    p = LinearGaussianPolicy([FeatureBlock((0, 1))], obs_dim=2)
+    p = linear_policy(0, 1)
     lr = Learner.paper(p, GeometricSchedule(0.95, 0.99, max_horizon=400), np.array([20.0, -4.0]), 0.5, 20,
                  run_seed=1)
     res = train(m, p, lr, 3)

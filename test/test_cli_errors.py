@@ -323,6 +323,27 @@ def test_ctrl_c_during_start_up_is_one_line_and_130(tmp_path, monkeypatch, capsy
     assert list(tmp_path.iterdir()) == []
 
 
+@pytest.mark.parametrize("where", ["mcem_ros.cli._parser", "mcem_ros.app.run.check_writable"])
+def test_sigterm_during_start_up_is_one_line_and_143(tmp_path, where):
+    """SIGTERM before `mcem run` installs its signal handler: the same kind of line as Ctrl-C,
+    exit code 143, no traceback, nothing created (a process of its own: without the handler the
+    signal ends it at once)."""
+    module, name = where.rsplit(".", 1)
+    code = (f"import importlib, os, signal, sys\n"
+            f"def term(*_a, **_k):\n    os.kill(os.getpid(), signal.SIGTERM)\n"
+            f"setattr(importlib.import_module({module!r}), {name!r}, term)\n"
+            f"from mcem_ros import cli\n"
+            f"sys.exit(cli.main(['run', {str(MDP2D)!r}, '--out', 'run', '--quiet', '--set', "
+            f"'mcem_run.evaluation={{runs: 0}}']))\n")
+    env = {k: v for k, v in os.environ.items() if k != "MCEM_DEBUG"}
+    proc = subprocess.run([sys.executable, "-c", code], cwd=tmp_path, env=env, capture_output=True,
+                          text=True, timeout=120)
+    assert proc.returncode == 143, (proc.returncode, proc.stderr)
+    want = "mcem" if "cli" in module else "mcem run"
+    assert proc.stderr.splitlines() == [f"{want}: interrupted (SIGTERM)"], proc.stderr
+    assert list(tmp_path.iterdir()) == []
+
+
 @pytest.mark.parametrize("config,sets,driver", [
     ("robba.yaml", [], None),  # its tilt_estimator section: the node is an option of the task
     ("robba.yaml", ["mcem_run.extra_nodes=[tilt_estimator]", "tilt_estimator.dt=0.02",
@@ -336,13 +357,13 @@ def test_the_sections_and_sets_a_run_uses_are_taken(tmp_path, config, sets, driv
     """What the refusals above must not refuse: the shipped configs' sections, a --set of an
     extra node, of the reward node when it runs, of the task's simulator; an empty theta0 (the
     task's)."""
-    from mcem_ros.app.run import RunOptions
+    from mcem_ros.app.run import RunPlan
     from helpers import run_args
-    opts = RunOptions.from_args(run_args(tmp_path / "run", config=str(REPO / "config" / config), set=sets,
+    opts = RunPlan.from_args(run_args(tmp_path / "run", config=str(REPO / "config" / config), set=sets,
                                       driver=driver, ns=None, live=None))
-    names = {n.name for n in opts.plan()}
+    names = {n.name for n in opts.nodes}
     assert {s.partition(".")[0] for s in sets} - {"mcem_run"} <= names
-    assert all("theta0" not in n.params or n.params["theta0"] for n in opts.plan())
+    assert all("theta0" not in n.params or n.params["theta0"] for n in opts.nodes)
 
 
 @pytest.mark.parametrize("run_id", ["95201016e33", "123456789012"])
@@ -383,7 +404,7 @@ def _digests(root: Path) -> Dict[str, str]:
 
 def test_a_failed_start_leaves_nothing_and_a_failed_resume_leaves_the_run_as_it_was(tmp_path):
     import json
-    from mcem_ros.app.run import RunOptions, run_stack
+    from mcem_ros.app.run import RunPlan, run_stack
     from helpers import run_args
 
     env = dict(os.environ, PYTHONUNBUFFERED="1", MCEM_DEBUG="")
@@ -403,7 +424,7 @@ def test_a_failed_start_leaves_nothing_and_a_failed_resume_leaves_the_run_as_it_
     assert sorted(p.name for p in tmp_path.iterdir()) == ["ro"]  # no run folder
 
     out = tmp_path / "run"
-    assert run_stack(RunOptions.from_args(run_args(out, iterations=1, no_bag=False, set=[
+    assert run_stack(RunPlan.from_args(run_args(out, iterations=1, no_bag=False, set=[
         "learner.episodes_per_iteration=5", "mcem_run.evaluation={runs: 0}"]))) == 0
     doc = json.loads((out / "run.json").read_text())
     line = mcem(_on_read_only(ro, RUN + ["--resume", str(out), "--iterations", "2", "--bags",

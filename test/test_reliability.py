@@ -16,7 +16,7 @@ from mcem_ros.bag.info import bag_info
 from mcem_ros.control.assembly import DropKind
 from mcem_ros.bag.reconstruct import reconstruct
 from mcem_ros.core.config import ConfigError
-from mcem_ros.app.run import RunOptions, run_stack
+from mcem_ros.app.run import RunPlan, run_stack
 from mcem_ros.core.runscope import RunScope
 from helpers import SHORT_LEASE, batch_thetas, run_args
 
@@ -141,16 +141,16 @@ def _digests(folder: Path) -> Dict[str, str]:
 def test_resume_keeps_every_row_and_bag_and_continues(tmp_path):
     out = tmp_path / "run"
     small = ["learner.episodes_per_iteration=20", "mcem_run.evaluation={runs: 0}"]
-    assert run_stack(RunOptions.from_args(run_args(out, iterations=2, no_bag=False, set=small))) == 0
+    assert run_stack(RunPlan.from_args(run_args(out, iterations=2, no_bag=False, set=small))) == 0
     rows_before = json.loads((out / "stats.json").read_text())["iterations"]
     bag_dir = (out / "bag").resolve()
     first_segment = _digests(bag_dir / "000")
     with pytest.raises(ConfigError, match="--resume"):  # the same --out is not a new run
-        RunOptions.from_args(run_args(out, iterations=4, no_bag=False, set=small))
+        RunPlan.from_args(run_args(out, iterations=4, no_bag=False, set=small))
     with pytest.raises(ConfigError, match="iterations"):
-        RunOptions.from_args(run_args(None, config=None, resume=str(out), iterations=2, workers=None))
+        RunPlan.from_args(run_args(None, config=None, resume=str(out), iterations=2, workers=None))
     resumed = run_args(None, config=None, resume=str(out), iterations=4, no_bag=False, workers=None)
-    assert run_stack(RunOptions.from_args(resumed)) == 0
+    assert run_stack(RunPlan.from_args(resumed)) == 0
     rows = json.loads((out / "stats.json").read_text())["iterations"]
     assert rows[:2] == rows_before and [r["iteration"] for r in rows] == [0, 1, 2, 3]
     assert _digests(bag_dir / "000") == first_segment  # the first segment is untouched
@@ -267,6 +267,32 @@ def test_a_sigterm_as_the_last_iteration_finishes_reports_the_run_complete(tmp_p
     rows = json.loads((out / "stats.json").read_text())["iterations"]
     assert [r["iteration"] for r in rows] == list(range(total))
     assert f"theta: {rows[-1]['theta']}" in (out / "theta.yaml").read_text()
+
+
+@pytest.mark.parametrize("launch", ["composed", "--processes"])
+def test_a_full_disk_stops_the_run_with_one_line_naming_the_folder_and_the_resume(tmp_path, processes, launch):
+    """The disk fills up as the checkpoint of iteration 1 is written (fault_env full_disk): the run stops with one line
+    (the folder, that its disk is full, the resume command), no stack, exit code 1; iteration 0
+    is kept (checkpoint, stats) and the run goes on by a resume once there is space."""
+    from fault_injection import fault_env
+    from mcem_ros.learning.learner import Learner
+
+    out = tmp_path / "run"
+    argv = ["-m", "mcem_ros.cli", "run", CONFIG, "--iterations", "2", "--out", str(out), "--bags",
+            str(tmp_path / "bags"), "--quiet", *SMALL, *([launch] if launch != "composed" else [])]
+    proc = processes.python(*argv, env=fault_env(full_disk="1"))
+    text = proc.communicate(timeout=240)[0]
+    assert proc.returncode == 1, text
+    assert "Traceback" not in text and "FATAL" not in text and "File \"" not in text, text
+    said = [ln for ln in text.splitlines() if "is full" in ln]
+    assert len(said) == 1, text  # the run's line (then the deploy lines of iteration 0)
+    assert said[0].startswith(f"the disk of {out.resolve()} is full (No space left on device"), said[0]
+    assert said[0].endswith(f"kept in {out}; after the fix, continue with `mcem run --resume {out}`"), said[0]
+    assert Learner.load_checkpoint(out / "checkpoint.npz").iteration == 1
+    assert [r["iteration"] for r in json.loads((out / "stats.json").read_text())["iterations"]] == [0]
+    resumed = processes.python("-m", "mcem_ros.cli", "run", "--resume", str(out), "--quiet")
+    assert resumed.wait(timeout=240) == 0, resumed.stdout.read()
+    assert [r["iteration"] for r in json.loads((out / "stats.json").read_text())["iterations"]] == [0, 1]
 
 
 def test_an_update_uses_only_episodes_that_are_in_the_bag(tmp_path, processes, rclpy_context):

@@ -1,6 +1,8 @@
-"""Vectorized eq-23 M-step vs a per-step Python loop: 100 episodes x 200 steps x 12 parameters.
+"""Vectorized eq-23 M-step vs a per-step Python loop: 100 episodes x 200 steps x 12 parameters;
+and the learner's update with a full exploration covariance against the diagonal one on the same
+episodes: d = 108 (a HalfCheetah-sized policy), 50 episodes (20 fresh + 30 reused).
 
-Run: .venv/bin/python bench/bench_mstep.py   (prints ms per update and the speed ratio)
+Run: .venv/bin/python bench/bench_mstep.py   (prints ms per update and the speed ratios)
 """
 from __future__ import annotations
 
@@ -14,9 +16,13 @@ import numpy as np
 sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."))
 
 from mcem_ros.core.episode import Episode, EpisodeBatch  # noqa: E402
+from mcem_ros.learning.covariance import factor_sigma  # noqa: E402
+from mcem_ros.learning.importance import episode_importance  # noqa: E402
+from mcem_ros.learning.learner import Learner  # noqa: E402
 from mcem_ros.learning.mstep import mstep  # noqa: E402
 from mcem_ros.learning.policy import FeatureBlock, LinearGaussianPolicy  # noqa: E402
 from mcem_ros.learning.schedules import GeometricSchedule  # noqa: E402
+from mcem_ros.learning.settings import LearnerSettings  # noqa: E402
 
 N_EPISODES, N_STEPS = 100, 200
 
@@ -89,5 +95,61 @@ def main() -> None:
     print(f"  ratio loop / vectorized:  {t_loop / t_vec:8.0f}x  (incl. padding: {t_loop / t_pack:.0f}x)")
 
 
+def held_episodes(policy: LinearGaussianPolicy, rng: np.random.Generator, specs: Sequence[tuple],
+                  steps: int, full: bool) -> list[Episode]:
+    """Episodes with eps held, under (first id, iteration, theta, factor, count) per spec; the
+    diagonal ones carry only sigma = sqrt(diag Sigma)."""
+    out: list[Episode] = []
+    for first, it, theta, L, count in specs:
+        for i in range(first, first + count):
+            x = rng.normal(size=(steps, policy.obs_dim))
+            phi = policy.features(x)
+            eps = np.repeat((L @ rng.standard_normal(policy.n_theta))[None, :], steps, axis=0)
+            u = policy.action(theta, eps, phi)
+            r = np.exp(-np.sum(x ** 2, axis=1) / policy.obs_dim - 0.01 * np.sum((theta + eps[0]) ** 2))
+            out.append(Episode(i, it, theta.copy(), factor_sigma(L), steps - 1, x, phi, eps, u, u, r,
+                               exploration="episode", factor=L.copy() if full else None))
+    return out
+
+
+def update_time(covariance: str, trust: str, policy: LinearGaussianPolicy, steps: int, repeats: int) -> float:
+    """Best time of the update's math (eq-16 weights of fresh + reused, shaping, eq 23, sigma or
+    Sigma, the bounded step) at iteration 2 with 20 fresh and 30 reused episodes."""
+    n = policy.n_theta
+    rng = np.random.default_rng(5)
+    Ls = [np.linalg.cholesky(0.01 * (A @ A.T / n + np.eye(n))) for A in rng.normal(size=(3, n, n))]
+    thetas = [rng.normal(size=n) * 0.1 for _ in range(3)]
+    full = covariance == "full"
+    eps = held_episodes(policy, rng, [(0, 0, thetas[0], Ls[0], 15), (15, 1, thetas[1], Ls[1], 15),
+                                      (30, 2, thetas[2], Ls[2], 20)], steps, full)
+    st = LearnerSettings.from_params({"covariance": covariance, "trust_region": trust, "sigma": [0.1],
+                                      "theta0": thetas[2].tolist(), "episodes_per_iteration": 20},
+                                     section=None)
+    lr = Learner.from_settings(policy, st)
+    fresh = eps[30:]
+    factor = Ls[2] if full else None
+    sigma = factor_sigma(Ls[2])
+
+    def one() -> None:
+        batch = EpisodeBatch.from_episodes(eps, lr.absorbing_terminal)
+        iw = episode_importance(eps, policy, thetas[2], sigma, lr.importance, factor=factor)
+        lr.em_step(batch, eps, fresh, thetas[2], sigma, iw.episode, iw.reward, factor_old=factor)
+    return best_time(one, repeats)
+
+
+def bench_full_covariance(steps: int = 100) -> None:
+    """The update with a full Sigma against the diagonal one, d = 108, 50 episodes."""
+    policy = LinearGaussianPolicy([FeatureBlock(tuple(range(17)), True) for _ in range(6)], obs_dim=17)
+    print(f"update, {policy.n_theta} parameters, 50 episodes (20 fresh + 30 reused) x {steps} steps, "
+          f"eps held, default settings")
+    for trust in ("ess", "none"):
+        t_diag = update_time("diagonal", trust, policy, steps, 20)
+        t_full = update_time("full", trust, policy, steps, 20)
+        print(f"  trust_region {trust:>4}: diagonal {t_diag * 1e3:7.2f} ms, full {t_full * 1e3:7.2f} ms "
+              f"per update, full / diagonal = {t_full / t_diag:.2f}, full - diagonal = "
+              f"{(t_full - t_diag) * 1e3:.2f} ms")
+
+
 if __name__ == "__main__":
     main()
+    bench_full_covariance()

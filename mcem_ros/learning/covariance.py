@@ -97,12 +97,18 @@ def batch_log_density(x: np.ndarray, mean: np.ndarray, factors: np.ndarray) -> n
     triangular solve per distinct factor: the episodes of one iteration share theirs)."""
     x, mean, factors = (np.asarray(a, dtype=float) for a in (x, mean, factors))
     out = np.empty(x.shape[0])
-    flat = factors.reshape(factors.shape[0], -1)
-    uniq, inv = np.unique(flat, axis=0, return_inverse=True)
-    for j in range(uniq.shape[0]):
-        rows = np.flatnonzero(inv.reshape(-1) == j)
+    for rows in same_rows(factors.reshape(factors.shape[0], -1)):
         out[rows] = log_density(x[rows], mean[rows], factors[rows[0]])
     return out
+
+
+def same_rows(a: np.ndarray) -> list[np.ndarray]:
+    """The indices of each group of equal rows of ``a`` (by their bytes), in order of first
+    appearance: what np.unique(axis=0) finds, without sorting wide rows."""
+    groups: dict[bytes, list[int]] = {}
+    for i, row in enumerate(np.ascontiguousarray(a)):
+        groups.setdefault(row.tobytes(), []).append(i)
+    return [np.array(g) for g in groups.values()]
 
 
 def kl_full(theta0: np.ndarray, L0: np.ndarray, theta1: np.ndarray, L1: np.ndarray) -> float:
@@ -192,15 +198,16 @@ def covariance_step(L_old: np.ndarray, et: np.ndarray, w: np.ndarray, sigma_new:
     return shape_factor(sigma_new, cap_condition(R, max_condition))
 
 
-def interpolate_factor(L_old: np.ndarray, L_new: np.ndarray, sigma: np.ndarray, a: float) -> np.ndarray:
+def interpolate_factor(L_old: np.ndarray, L_new: np.ndarray, sigma: np.ndarray, a: float,
+                       correlations: tuple[np.ndarray, np.ndarray] | None = None) -> np.ndarray:
     """The factor at fraction ``a`` of a step from L_old to L_new with std ``sigma`` (the
     interpolated sqrt(diag)): correlation linear in a (a mix of correlations is one), exact at
-    a = 0 and a = 1."""
+    a = 0 and a = 1; ``correlations``: the two ends' correlation matrices, if computed already."""
     if a >= 1.0:
         return np.array(L_new, dtype=float)
     if a <= 0.0:
         return np.array(L_old, dtype=float)
-    R0, R1 = correlation(L_old @ L_old.T), correlation(L_new @ L_new.T)
+    R0, R1 = correlations or (correlation(L_old @ L_old.T), correlation(L_new @ L_new.T))
     return shape_factor(sigma, (1.0 - a) * R0 + a * R1)
 
 

@@ -15,7 +15,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from mcem_ros.core.episode import Episode, EpisodeBatch
-from mcem_ros.learning.covariance import batch_log_density, log_density
+from mcem_ros.learning.covariance import batch_log_density, log_density, same_rows
 from mcem_ros.learning.policy import _LOG_2PI, HELD_MODES, LinearGaussianPolicy
 
 __all__ = [
@@ -150,7 +150,12 @@ def sampling_log_density(batch: EpisodeBatch, mixture: bool = False) -> np.ndarr
     else:
         n = batch.theta.shape[1]
         cols = [batch.theta, batch.sigma] + ([batch.factor.reshape(-1, n * n)] if batch.factor is not None else [])
-        dists, counts = np.unique(np.concatenate(cols, axis=1), axis=0, return_counts=True)
+        dists = np.concatenate(cols, axis=1)
+        if full:  # wide rows: grouped by their bytes (np.unique sorts them)
+            groups = same_rows(dists)
+            dists, counts = dists[[int(g[0]) for g in groups]], np.array([len(g) for g in groups])
+        else:
+            dists, counts = np.unique(dists, axis=0, return_counts=True)
         comps = np.stack([parameter_log_density(tp, d[:n], d[n:2 * n],
                                                 d[2 * n:].reshape(n, n) if full else None)
                           + np.log(c / tp.shape[0]) for d, c in zip(dists, counts)], axis=1)

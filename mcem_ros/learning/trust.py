@@ -26,7 +26,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from mcem_ros.core.episode import Episode
-from mcem_ros.learning.covariance import interpolate_factor, kl_full
+from mcem_ros.learning.covariance import correlation, interpolate_factor, kl_full
 from mcem_ros.learning.importance import ImportanceAt
 from mcem_ros.learning.policy import LinearGaussianPolicy
 
@@ -99,12 +99,14 @@ def bounded_step(kind: str, bound: float, episodes: Sequence[Episode], policy: L
         raise ValueError("bounded_step: give both covariance factors or neither")
     theta_old, sigma_old, theta_new, sigma_new = (np.asarray(a, dtype=float).copy() for a in
                                                   (theta_old, sigma_old, theta_new, sigma_new))
+    ends = (None if factor_old is None or factor_new is None
+            else (correlation(factor_old @ factor_old.T), correlation(factor_new @ factor_new.T)))
 
     def at(a: float) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
         th, sg = interpolate(theta_old, sigma_old, theta_new, sigma_new, a)
         if factor_old is None or factor_new is None:
             return th, sg, None
-        return th, sg, interpolate_factor(factor_old, factor_new, sg, a)
+        return th, sg, interpolate_factor(factor_old, factor_new, sg, a, ends)
 
     if kind == "none" or (kind == "ess" and not episodes):
         return BoundedStep(theta_new, sigma_new, 1.0, float("nan"), at(1.0)[2])

@@ -195,7 +195,8 @@ class LiveView:
                  "mean_discounted_return": _NUM, "mean_native_return": _NUM, "ess": _NUM,
                  "updated": {"type": "boolean"}, "reason": {"type": "string"},
                  "clipped": {"type": "boolean"},  # the update was clipped to theta_bounds
-                 "theta_old": _ARR, "theta": _ARR, "sigma": _ARR}
+                 "theta_old": _ARR, "theta": _ARR, "sigma": _ARR,  # sigma = sqrt(diag Sigma)
+                 "sigma_condition": _NUM}  # cond(Sigma) of the exploration covariance
         for n in self.names:
             stats[f"theta_{n}"] = _NUM
             stats[f"sigma_{n}"] = _NUM

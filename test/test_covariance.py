@@ -285,3 +285,23 @@ def test_pack_factor_round_trip_and_its_error_names_the_field():
     assert np.array_equal(unpack_factor(pack_factor(L), D), L)
     with pytest.raises(ValueError, match="sigma_factor has 3 values: expected 10"):
         unpack_factor(np.ones(3), D)
+
+
+def test_controller_runner_and_policy_message_carry_the_full_covariance():
+    """The controller's runner draws the batch rollout's eps from (run_seed, episode_id) and the
+    factor; PolicyParams.sigma_factor round-trips it, and an empty one (an old bag) is diagonal."""
+    from mcem_ros.control.runner import EpisodeRunner
+    from mcem_ros.core.episode import EpisodeSpec
+    from mcem_ros.interfaces.msgs import policy_from_msg, policy_to_msg
+    L = random_factor(np.random.default_rng(8), D)
+    spec = EpisodeSpec(7, 1, np.zeros(D), factor_sigma(L), 5, 42, "mirrored", L)
+    runner = EpisodeRunner(POLICY, np.full(1, -np.inf), np.full(1, np.inf))
+    runner.start(spec)
+    got = np.stack([runner.step(np.ones(D)).eps for _ in range(6)])
+    want = POLICY.episode_exploration(42, 7, spec.sigma, "mirrored", L).block(6)
+    assert np.array_equal(got, want) and not np.allclose(want[0], np.diag(L) * 0)
+    back = policy_from_msg(policy_to_msg(spec, run_id="", block_sizes=[D], algorithm="mcem"))
+    assert np.array_equal(back.factor, L)
+    diag = policy_from_msg(policy_to_msg(EpisodeSpec(7, 1, np.zeros(D), np.ones(D), 5, 42, "episode"),
+                                         run_id="", block_sizes=[D], algorithm="mcem"))
+    assert diag.factor is None

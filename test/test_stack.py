@@ -195,3 +195,16 @@ def test_cma_through_the_stack_equals_the_batch_cma_run(tmp_path):
     stats = _run(tmp_path / "run", iterations=3, algorithm="cma", workers=2, set=[
         "learner.episodes_per_iteration=20", "learner.episodes_per_candidate=5"])
     assert [r["theta"] for r in stats["iterations"]] == want
+
+
+def test_full_covariance_through_the_stack_equals_the_batch_learner(tmp_path):
+    """eps ~ N(0, Sigma) with a learned full Sigma: the controller draws the eps the batch rollout
+    draws from (run seed, episode id) and the factor the message carries, composed, as processes
+    and in a fleet."""
+    full = ["learner.exploration=mirrored", "learner.covariance=full"]
+    want = batch_thetas(3, n=10, exploration="mirrored", covariance="full")
+    for name, kw in (("composed", {}), ("processes", {"processes": True}), ("fleet", {"workers": 2})):
+        stats = _run(tmp_path / name, iterations=3, set=SHORT["set"] + full, **kw)
+        assert [r["theta"] for r in stats["iterations"]] == want, name
+    factor = Learner.load_checkpoint(tmp_path / "composed" / "checkpoint.npz").factor
+    assert factor is not None and np.count_nonzero(np.tril(factor, -1)) > 0  # a shape was learned

@@ -13,6 +13,7 @@ from typing import Any, TextIO
 
 from std_msgs.msg import Bool, String
 
+from mcem_ros.app.plan import RunPlan
 from mcem_ros.core.config import flatten, node_params
 from mcem_ros.core.names import resolve
 from mcem_ros.driver.topics import OPERATOR_TOPIC, READY_TOPIC
@@ -22,11 +23,11 @@ from mcem_ros.nodes.common import QOS_LATCHED, QOS_RELIABLE
 NODE = "mcem_run_operator"
 
 
-def needs_operator(opts: Any) -> bool:
+def needs_operator(plan: RunPlan) -> bool:
     """Whether the run's driver asks a person to reset the robot."""
-    if getattr(opts, "driver", "") != "topics":
+    if plan.driver != "topics":
         return False
-    return flatten(node_params(opts.cfg, "topics_driver")).get("reset.kind") == "operator"
+    return flatten(node_params(plan.cfg, "topics_driver")).get("reset.kind") == "operator"
 
 
 class OperatorConsole:
@@ -64,12 +65,12 @@ class OperatorConsole:
             pass
 
 
-def operator_console(opts: Any, node_factory: Callable[[], Any]) -> OperatorConsole | None:
+def operator_console(plan: RunPlan, node_factory: Callable[[], Any]) -> OperatorConsole | None:
     """The console of a run whose driver needs a person (None otherwise), on the node made by
     ``node_factory``."""
-    if not needs_operator(opts):
+    if not needs_operator(plan):
         return None
-    return OperatorConsole(node_factory(), list(opts.workers))
+    return OperatorConsole(node_factory(), list(plan.workers))
 
 
 __all__ = ["NODE", "OperatorConsole", "needs_operator", "operator_console"]

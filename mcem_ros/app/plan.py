@@ -175,7 +175,8 @@ class RunPlan:
 
     @classmethod
     def _resumed(cls, a: RunArgs, out: Path, bags: Path) -> RunPlan:
-        changed = [f"--{k}" for k in ("algorithm", "horizon", "seed", "driver") if getattr(a, k) is not None]
+        flags = {"--algorithm": a.algorithm, "--horizon": a.horizon, "--seed": a.seed, "--driver": a.driver}
+        changed = [flag for flag, v in flags.items() if v is not None]
         if a.set:
             changed.append("--set")
         if a.config:

@@ -1,7 +1,8 @@
-"""`mcem run`: the plan of a run (which nodes, with which parameters) and its life cycle.
+"""`mcem run`: the life cycle of a run.
 
-The launch (composed or one process per node) is :mod:`mcem_ros.app.launch`; the run folder's files
-are :mod:`mcem_ros.app.runfolder`. Everything a user can get wrong is checked before anything is
+Its plan (which nodes, with which parameters) is :mod:`mcem_ros.app.plan`; the launch (composed
+or one process per node) is :mod:`mcem_ros.app.launch`; the run folder's files are
+:mod:`mcem_ros.app.runfolder`. Everything a user can get wrong is checked before anything is
 created, and a start that fails leaves no run folder behind.
 
 With ``--driver external`` (``mcem_run.driver: external``) no simulator is started: the robot's

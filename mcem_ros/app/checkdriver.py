@@ -19,9 +19,29 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any, TextIO
 
-from mcem_ros.control.preflight import CheckSpec, DriverCheck, DriverGraph, Observed
-from mcem_ros.core.config import ConfigError, load_config, node_params
-from mcem_ros.core.names import namespace
+import rclpy
+from mcem_msgs.msg import CommandVector, Reward, StateVector
+from mcem_msgs.srv import ResetEpisode
+from rclpy.context import Context
+from rclpy.event_handler import PublisherEventCallbacks, SubscriptionEventCallbacks
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.signals import SignalHandlerOptions
+
+from mcem_ros.app.run import RunPlan
+from mcem_ros.control import intake
+from mcem_ros.control.preflight import CheckSpec, DriverCheck, DriverGraph, Observed, graph_problems
+from mcem_ros.control.probe import Probe
+from mcem_ros.control.runner import EpisodeRunner
+from mcem_ros.control.supervisor import Command, EpisodeSupervisor, Later, SafeCommand, SendReset
+from mcem_ros.core.config import RUN_SECTION, ConfigError, load_config, node_params
+from mcem_ros.core.names import driver_name, namespace
+from mcem_ros.core.params import by_name
+from mcem_ros.core.runscope import new_run_id
+from mcem_ros.interfaces.msgs import command_to_bytes, reset_answer_from_msg, reward_from_bytes, state_from_bytes
+from mcem_ros.learning.opening import new_learner
+from mcem_ros.learning.settings import learner_settings
+from mcem_ros.learning.tasks import make_policy, task_of
+from mcem_ros.nodes.common import QOS_RELIABLE, QOS_STEPS, driver_graph, qos_values, state_qos
 
 #: once the driver's endpoints are on the graph, how long they get to match ours [s]
 MATCH_WAIT = 2.0
@@ -73,11 +93,6 @@ class _Setup:
     """The run's view of the config: its options, the nodes' parameters, names and QoS."""
 
     def __init__(self, config: str, worker: str, steps: int | None, episodes: int) -> None:
-        from mcem_ros.app.run import RunPlan
-        from mcem_ros.core.config import RUN_SECTION
-        from mcem_ros.core.names import driver_name
-        from mcem_ros.core.runscope import new_run_id
-        from mcem_ros.learning.tasks import task_of
         cfg = load_config(config)
         cfg.setdefault("learner", dict(cfg.get("_common", {})))
         run = node_params(cfg, RUN_SECTION)
@@ -94,7 +109,6 @@ class _Setup:
         self.worker, self.episodes = worker, episodes
         self.names = {k: driver_name(k, worker, self.opts.remap) for k in ("state", "command", "reset", "reward")}
         self.kind = str(self.ctrl.get("state_qos", "reliable"))
-        from mcem_ros.nodes.common import QOS_RELIABLE, QOS_STEPS, qos_values, state_qos
         robot = self.opts.robot
         assert robot is not None  # RunPlan.checked validated it
         self.robot = robot
@@ -110,7 +124,6 @@ class _Setup:
     def _settings(self, steps: int | None) -> Any:
         """The run's learner settings, its episodes at their full horizon (the longest the run
         gives: to terminal or max_horizon), at least ``episodes`` per iteration."""
-        from mcem_ros.learning.settings import learner_settings
         st = learner_settings(self.learner, self.task)
         v = st.values
         if v["algorithm"] == "power":
@@ -126,13 +139,6 @@ class _Setup:
     def probe(self, reset_ready: Any) -> Any:
         """The probe: the controller's supervisor and the learner's intake, with the run's
         parameters."""
-        from mcem_ros.control import intake
-        from mcem_ros.control.probe import Probe
-        from mcem_ros.control.runner import EpisodeRunner
-        from mcem_ros.control.supervisor import EpisodeSupervisor
-        from mcem_ros.core.params import by_name
-        from mcem_ros.learning.opening import new_learner
-        from mcem_ros.learning.tasks import make_policy
         r = self.robot
         policy = make_policy(r.blocks, r.obs_dim)
         learner = new_learner(self.settings, policy, theta0=r.theta0)
@@ -153,11 +159,6 @@ class _Session:
     the reset client and the state and reward subscriptions, carrying the probe's actions."""
 
     def __init__(self, setup: _Setup) -> None:
-        import rclpy  # rclpy: only when the check runs
-        from mcem_msgs.srv import ResetEpisode
-        from rclpy.context import Context
-        from rclpy.executors import SingleThreadedExecutor
-        from rclpy.signals import SignalHandlerOptions
 
         self.setup, self.names, self.spec = setup, setup.names, setup.spec
         self.ctx = Context()
@@ -179,7 +180,6 @@ class _Session:
         return bool(done())
 
     def graph(self) -> DriverGraph:
-        from mcem_ros.nodes.common import driver_graph
         names = {k: v for k, v in self.names.items() if k != "reward" or self.spec.reward_from_driver}
         return driver_graph(self.node, names, self.me, self.setup.opts.remap)
 
@@ -190,11 +190,7 @@ class _Session:
     def connect(self, graph: DriverGraph) -> None:
         """The command publisher and the subscriptions, given time to match the driver's
         endpoints that ``graph`` shows."""
-        from mcem_msgs.msg import CommandVector, Reward, StateVector
-        from rclpy.event_handler import PublisherEventCallbacks, SubscriptionEventCallbacks
 
-        from mcem_ros.interfaces.msgs import reward_from_bytes, state_from_bytes
-        from mcem_ros.nodes.common import QOS_RELIABLE, QOS_STEPS, state_qos
         # an incompatible QoS is the checks' to report (not rclpy's default warning's)
         quiet = PublisherEventCallbacks(incompatible_qos=lambda _info: None)
         heard = SubscriptionEventCallbacks(incompatible_qos=lambda _info: None)
@@ -221,10 +217,7 @@ class _Session:
 
     def carry(self, actions: list[Any]) -> None:
         """The probe's actions, done: commands published, resets called, retries scheduled."""
-        from mcem_msgs.srv import ResetEpisode
 
-        from mcem_ros.control.supervisor import Command, Later, SafeCommand, SendReset
-        from mcem_ros.interfaces.msgs import command_to_bytes
         run_id = self.setup.opts.run_id
         for a in actions:
             if isinstance(a, Command):
@@ -247,7 +240,6 @@ class _Session:
 
 def _observe(setup: _Setup, timeout: float) -> Observed:
     """The graph, then the probe's episodes: everything seen."""
-    from mcem_ros.control.preflight import graph_problems
     s = _Session(setup)
     try:
         s.spin_until(s.present, timeout)
@@ -270,7 +262,6 @@ def _observe(setup: _Setup, timeout: float) -> Observed:
 def _probe(s: _Session, obs: Observed) -> None:
     """The probe's episodes on the driver (at most three times as long as they should take),
     what they showed kept in ``obs``."""
-    from mcem_ros.interfaces.msgs import reset_answer_from_msg
     setup, spec = s.setup, s.spec
     probe, reward_timeout = setup.probe(s.client.service_is_ready)
     s.probe = probe

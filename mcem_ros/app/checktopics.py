@@ -15,13 +15,20 @@ import time
 from typing import Any, TextIO
 
 import numpy as np
+import rclpy
+from rclpy.context import Context
 
-from mcem_ros.app.checkdriver import MIN_EPISODES
+from mcem_ros.app.checkdriver import MIN_EPISODES, check_driver
+from mcem_ros.app.launch import ExecutorThread, StartError, _make_node
+from mcem_ros.app.run import TOPICS_NODE, NodePlan, topics_params
 from mcem_ros.control.preflight import FAIL, PASS, SKIP, WARN, Line
-from mcem_ros.core.config import ConfigError, load_config
+from mcem_ros.core.config import RUN_SECTION, ConfigError, load_config, node_params
 from mcem_ros.core.expr import ExprError
 from mcem_ros.core.names import namespace, resolve
 from mcem_ros.interfaces.standard import type_name
+from mcem_ros.learning.robot import robot_spec
+from mcem_ros.learning.tasks import CUSTOM, task_of
+from mcem_ros.nodes.common import make_executor
 
 #: how long each source gets to send its first message, at least [s]
 FIRST_MESSAGE_WAIT = 3.0
@@ -29,7 +36,6 @@ FIRST_MESSAGE_WAIT = 3.0
 
 def uses_topics(config: str) -> bool:
     """Whether ``config`` runs the config-only driver (mcem_run.driver: topics)."""
-    from mcem_ros.core.config import RUN_SECTION, node_params
     return node_params(load_config(config), RUN_SECTION).get("driver") == "topics"
 
 
@@ -37,15 +43,7 @@ def check_topics(config: str, ns: str | None = None, timeout: float = 10.0, step
                  episodes: int = MIN_EPISODES, out: TextIO = sys.stdout) -> int:
     """One line per item of the robot's topics, then (when they all pass) the contract through
     the driver, as `mcem check-driver` checks any driver; 0 when all pass, 1 otherwise."""
-    import rclpy
-    from rclpy.context import Context
 
-    from mcem_ros.app.checkdriver import check_driver
-    from mcem_ros.app.launch import ExecutorThread, StartError, _make_node
-    from mcem_ros.app.run import TOPICS_NODE, NodePlan, topics_params
-    from mcem_ros.learning.robot import robot_spec
-    from mcem_ros.learning.tasks import CUSTOM, task_of
-    from mcem_ros.nodes.common import make_executor
 
     cfg = load_config(config)
     if TOPICS_NODE not in cfg:

@@ -8,10 +8,13 @@ both first wait until the driver of every worker is on the ROS graph (:func:`wai
 from __future__ import annotations
 
 import ctypes
+import importlib
 import os
+import re
 import signal
 import subprocess
 import sys
+import threading
 import time
 from collections.abc import Callable, Sequence
 from pathlib import Path
@@ -20,10 +23,12 @@ from typing import TYPE_CHECKING, Any
 import yaml
 
 from mcem_ros.app.plan import NodePlan, RunPlan, fq_name
+from mcem_ros.control.preflight import DriverWait, graph_problems
+from mcem_ros.core.runscope import RunScope
 from mcem_ros.interfaces.msgs import result_row
 
 if TYPE_CHECKING:  # the nodes import rclpy: only where a launcher starts them
-    from mcem_ros.nodes.common import BaseNode
+    from mcem_ros.nodes.common import BaseNode  # type only: the nodes import rclpy
 
 #: node name -> (python module, class) of every node `mcem run` can start
 NODE_CLASSES = {
@@ -96,11 +101,10 @@ class Stopper:
 
 # -- composed: every node on one executor in this process --------------------------------------
 def _make_node(plan: NodePlan, context: Any) -> BaseNode:
-    import importlib
 
-    from rclpy.parameter import Parameter
+    from rclpy.parameter import Parameter  # rclpy: only when a run starts
 
-    from mcem_ros.nodes.common import ParameterError, check_overrides
+    from mcem_ros.nodes.common import ParameterError, check_overrides  # rclpy: only when a run starts
     module, cls = NODE_CLASSES[plan.name]
     klass = getattr(importlib.import_module(module), cls)
     overrides = [Parameter(k, value=v) for k, v in plan.params.items()]
@@ -126,7 +130,6 @@ def _make_node(plan: NodePlan, context: Any) -> BaseNode:
 def type_clash(error: str, plan: NodePlan) -> str:
     """One line for rcl's refusal of a topic that another node of this process uses with
     another type (e.g. a remap onto it), '' for any other error."""
-    import re
     m = re.search(r"existing topic name rt(/\S+) with incompatible type (\w+)::msg::dds_::(\w+?)_?,", error)
     if not m:
         return ""
@@ -139,7 +142,7 @@ def type_clash(error: str, plan: NodePlan) -> str:
 
 def _raise_security_error(exc: BaseException) -> None:
     """StartError with the one line of an rcl error while ROS_SECURITY_ENABLE=true."""
-    from mcem_ros.nodes.security import security_error
+    from mcem_ros.nodes.security import security_error  # rclpy: only when a run starts
     if (err := security_error(exc)) is not None:
         raise StartError(str(err)) from None
 
@@ -147,8 +150,8 @@ def _raise_security_error(exc: BaseException) -> None:
 def _init(context: Any, args: list[str]) -> None:
     """rclpy.init of this process's context (signals are handled here; its SROS2 enclave is
     RUN_ENCLAVE); an rcl refusal while security is on is one line (StartError)."""
-    import rclpy
-    from rclpy.signals import SignalHandlerOptions
+    import rclpy  # rclpy: only when a run starts
+    from rclpy.signals import SignalHandlerOptions  # rclpy: only when a run starts
     try:
         rclpy.init(context=context, args=args, signal_handler_options=SignalHandlerOptions.NO)
     except RuntimeError as exc:
@@ -173,7 +176,6 @@ class ExecutorThread:
     executor's own threads, created in it, inherit it."""
 
     def __init__(self, node: BaseNode, kind: str, context: Any, name: str) -> None:
-        import threading
         self.node, self.kind, self.context = node, kind, context
         self.executor: Any = None
         self._stop = threading.Event()
@@ -183,7 +185,7 @@ class ExecutorThread:
         self._ready.wait(10.0)
 
     def _spin(self) -> None:
-        from mcem_ros.nodes.common import make_executor
+        from mcem_ros.nodes.common import make_executor  # rclpy: only when a run starts
         self.node.use_rt_priority()
         self.executor = make_executor(self.kind, self.context)
         self.executor.add_node(self.node)
@@ -212,8 +214,7 @@ def wait_for_driver(plan: RunPlan, node: Any, spin: Callable[[], None], stopper:
     place on a terminal). Returns '' when it is there, 'interrupted' on a signal, what
     ``alive()`` says when a node of the run died, or the error line after
     ``mcem_run.driver_timeout``."""
-    from mcem_ros.control.preflight import DriverWait
-    from mcem_ros.nodes.common import needs_present
+    from mcem_ros.nodes.common import needs_present  # rclpy: only when a run starts
     out = out or sys.stderr
     needs = plan.driver_needs()
     ours = _ours(plan.nodes, node)
@@ -257,8 +258,8 @@ def wait_for_driver(plan: RunPlan, node: Any, spin: Callable[[], None], stopper:
 
 def _console_node(ctx: Any, executor: Any, nodes: list[Any]) -> Any:
     """The operator console's node, spun with the run's nodes (and destroyed with them)."""
-    from mcem_ros.app.operator import NODE as OPERATOR_NODE
-    from mcem_ros.nodes.common import BaseNode
+    from mcem_ros.app.operator import NODE as OPERATOR_NODE  # rclpy: only when a run starts
+    from mcem_ros.nodes.common import BaseNode  # rclpy: only when a run starts
     node = BaseNode(OPERATOR_NODE, context=ctx)
     executor.add_node(node)
     nodes.append(node)
@@ -269,8 +270,7 @@ def _graph_refusal(plan: RunPlan, node: Any, ours: set[tuple[str, str]]) -> str:
     """The line that refuses to start the run when the graph shows a driver it cannot work
     with (:func:`mcem_ros.control.preflight.graph_problems`: another type on a name, two
     drivers on a worker's names, an incompatible QoS), '' when there is none."""
-    from mcem_ros.control.preflight import graph_problems
-    from mcem_ros.nodes.common import driver_graph
+    from mcem_ros.nodes.common import driver_graph  # rclpy: only when a run starts
     extra = plan.run.get("extra_nodes", []) or []
     for ns in plan.workers:
         names = plan.driver_names(ns)
@@ -375,7 +375,7 @@ def run_composed(plan: RunPlan, progress: Progress, stopper: Stopper) -> str:
     :func:`realtime_isolation`); returns 'finished', 'interrupted' or what went wrong."""
     from rclpy.context import Context  # rclpy: only when a run starts
 
-    from mcem_ros.app.operator import operator_console  # rclpy's messages: only when a run starts
+    from mcem_ros.app.operator import operator_console  # rclpy: only when a run starts
     from mcem_ros.nodes.common import BaseNode, make_executor  # rclpy: only when a run starts
 
     ctx = Context()
@@ -529,7 +529,7 @@ def _gone_status(procs: list[tuple[NodePlan, subprocess.Popen]], logs: Path) -> 
 def _drain(executor: Any, nodes: list[Any], ctx: Any) -> None:
     """Let the last events and steps in flight reach the recorder before it closes: spin until
     every publisher's data is acknowledged (at least 0.5 s, at most 10 s)."""
-    from mcem_ros.nodes.common import all_acked
+    from mcem_ros.nodes.common import all_acked  # rclpy: only when a run starts
     quiet_until = time.monotonic() + 0.5
     deadline = time.monotonic() + 10.0
     while ctx.ok() and (time.monotonic() < quiet_until or
@@ -562,11 +562,10 @@ class LiveAddress:
 def _monitor(ctx: Any, plan: RunPlan, progress: Progress, stopper: Stopper) -> tuple[Any, set]:
     """The monitor node of --processes: it relays the run's `stats` to ``progress`` (the
     iterations seen, returned with it) and tells ``stopper`` when the first policy is out."""
-    import rclpy
-    from mcem_msgs.msg import IterationStats, PolicyParams
+    import rclpy  # rclpy: only when a run starts
+    from mcem_msgs.msg import IterationStats, PolicyParams  # rclpy: only when a run starts
 
-    from mcem_ros.core.runscope import RunScope
-    from mcem_ros.nodes.common import QOS_ASSIGNMENTS, QOS_HISTORY
+    from mcem_ros.nodes.common import QOS_ASSIGNMENTS, QOS_HISTORY  # rclpy: only when a run starts
     node = rclpy.create_node(MONITOR, context=ctx)
     scope = RunScope(plan.run_id)
     seen: set = set()

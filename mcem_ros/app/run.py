@@ -21,6 +21,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from tqdm import tqdm
 
 from mcem_ros.app import runfolder
 from mcem_ros.app.launch import StartError, Stopper, params_file, run_composed, run_processes  # noqa: F401
@@ -33,6 +34,7 @@ from mcem_ros.app.plan import (  # noqa: F401  (what callers of mcem_ros.app.run
     fq_name,
     topics_params,
 )
+from mcem_ros.bag.reader import open_bag, split_topic
 from mcem_ros.control.contract import resume_advice, write_failure_line
 from mcem_ros.core.checks import check_float, check_int
 from mcem_ros.core.config import (
@@ -40,7 +42,10 @@ from mcem_ros.core.config import (
     ConfigError,
     node_params,
 )
+from mcem_ros.learning.rollout import evaluate
+from mcem_ros.learning.settings import learner_settings
 from mcem_ros.learning.tasks import get_task, make_policy, task_of
+from mcem_ros.nodes.security import check_security
 
 #: exit codes of an interrupted run: 128 + the signal
 EXIT_SIGNAL = {2: 130, 15: 143}
@@ -50,7 +55,6 @@ class Evaluator:
     """Value of each deterministic theta on the batch model (the config's `mcem_run.evaluation`)."""
 
     def __init__(self, plan: RunPlan) -> None:
-        from mcem_ros.learning.rollout import evaluate
         assert plan.robot is not None, "RunPlan.checked validates the robot first"
         lp = node_params(plan.cfg, "learner")
         base = get_task(plan.task)
@@ -90,7 +94,6 @@ class Evaluator:
 
 def learning_summary(plan: RunPlan) -> str:
     """One line: the algorithm, how eps is drawn and how sigma is chosen and adapted."""
-    from mcem_ros.learning.settings import learner_settings
     lp = node_params(plan.cfg, "learner")
     task = task_of(plan.task, lp)
     if lp.get("algorithm") == "cma":
@@ -163,7 +166,6 @@ def run_stack(plan: RunPlan) -> int:
     (StartError: a node refused its parameters) undoes what it created: a new run leaves
     nothing, a resume leaves the run as it was.
     """
-    from mcem_ros.nodes.security import check_security
     check_security()  # ROS_SECURITY_ENABLE=true without DDS Security: one line, nothing created
     evaluator = Evaluator(plan)  # bad features, theta0 or evaluation settings
     value0 = None if plan.resume else evaluator(evaluator.theta0)
@@ -203,7 +205,6 @@ def check_writable(plan: RunPlan) -> None:
 
 def _holds_episodes(segment: Path | None) -> bool:
     """True when the bag segment recorded any step of an episode (that is data to keep)."""
-    from mcem_ros.bag.reader import open_bag, split_topic
     if segment is None or not segment.exists():
         return False
     try:
@@ -240,7 +241,6 @@ def _run_locked(plan: RunPlan, evaluator: Evaluator, value0: float | None,
         """All nodes are up: the progress display starts."""
         if plan.quiet or progress.bar is not None:
             return
-        from tqdm import tqdm
         bar = tqdm(total=plan.iterations, initial=len(rows), desc=f"mcem {plan.task}", unit="it",
                    file=sys.stderr)
         what = "resumed" if plan.resume else "started"

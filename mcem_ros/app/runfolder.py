@@ -9,9 +9,11 @@ one segment ``000``, ``001``, ... per start of the run; the run folder's ``bag``
 from __future__ import annotations
 
 import csv
+import fcntl
 import io
 import json
 import os
+import shutil
 import tempfile
 from collections.abc import Callable
 from pathlib import Path
@@ -19,9 +21,12 @@ from typing import Any
 
 import numpy as np
 
+from mcem_ros.bag.offline import theta_yaml
+from mcem_ros.core.config import ConfigError
 from mcem_ros.core.episode import IterationResult
 from mcem_ros.core.runscope import check_run_id
 from mcem_ros.interfaces.msgs import result_row
+from mcem_ros.learning.checkpoint import read_meta
 
 RUN_FILE = "run.json"
 CHECKPOINT = "checkpoint.npz"
@@ -82,9 +87,7 @@ class RunLock:
     @classmethod
     def take(cls, out: Path, flag: str) -> RunLock:
         """Create ``out`` if needed and hold it; ConfigError naming ``flag`` when it is held."""
-        import fcntl
 
-        from mcem_ros.core.config import ConfigError
         path, made = out / LOCK_FILE, None
         for _ in range(20):  # a start that failed may remove the folder while we open the lock
             made = make_folders(out) or made
@@ -145,7 +148,6 @@ class StartRecord:
 
     def undo(self, also: list[Path]) -> None:
         """Remove what this start created (and the folders in ``also``); restore run.json."""
-        import shutil
         self.undone = True
         for p in self.created + also:
             shutil.rmtree(p, ignore_errors=True)
@@ -225,7 +227,6 @@ def check_checkpoint_kept(path: Path) -> None:
 def checkpoint_results(path: Path) -> tuple[int, list[IterationResult] | None]:
     """The iterations a run folder's checkpoint holds (0 without one: nothing was learned) and
     their results (None from a checkpoint that keeps none); ValueError when it is damaged."""
-    from mcem_ros.learning.checkpoint import read_meta
     f = path / CHECKPOINT
     if not f.exists():
         return 0, []
@@ -358,7 +359,6 @@ def checkpoint_best(path: Path) -> tuple[list[float], int] | None:
 def write_theta(out: Path, rows: list[dict[str, Any]]) -> None:
     """theta.yaml: the last theta as a parameter file; theta_best.yaml: the theta the checkpoint
     names as the best by its importance-weighted value estimate."""
-    from mcem_ros.bag.offline import theta_yaml
     if rows:
         atomic_write(out / "theta.yaml", theta_yaml(rows[-1]["theta"]))
     best = checkpoint_best(out)
@@ -389,9 +389,9 @@ def plot_curve(path: Path, rows: list[dict[str, Any]], theta0_value: float | Non
     """curve.png: mean discounted return per iteration (and the value of each theta)."""
     if not rows:
         return
-    import matplotlib
+    import matplotlib  # matplotlib: only when a curve is drawn
     matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    import matplotlib.pyplot as plt  # matplotlib: only when a curve is drawn
     it = [r["iteration"] + 1 for r in rows]
     fig, ax = plt.subplots(figsize=(6, 4))
     ax.plot(it, [r["mean_discounted_return"] for r in rows], "o-",

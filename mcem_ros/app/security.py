@@ -89,7 +89,7 @@ def node_endpoints(plan: Any, workers: list[str]) -> dict[str, set[str]]:
         add("publish", "state")
         add("subscribe", "imu", "joint_states", "episode")
     elif plan.name == "recorder":
-        from mcem_ros.nodes.recorder import DEFAULT_TOPICS, LEARNER_TOPICS, parse_topic
+        from mcem_ros.nodes.recorder import DEFAULT_TOPICS, LEARNER_TOPICS, parse_topic  # rclpy: not for a policy
         for w in p.get("namespaces", [""]) or [""]:
             names = [parse_topic(entry)[0] for entry in p.get("topics", list(DEFAULT_TOPICS))]
             for name in names:

@@ -29,7 +29,7 @@ def main(argv: list[str] | None = None) -> int:
     command = "mcem"
     previous = signal.signal(signal.SIGTERM, _terminated)
     try:
-        import yaml
+        import yaml  # in main's try: Ctrl-C is one line
         #: errors that are the user's (bad config, arguments or files): one line and exit code 2
         #: (MCEM_DEBUG=1 shows the traceback instead)
         user_errors = (ValueError, OSError, KeyError, yaml.YAMLError)
@@ -41,7 +41,7 @@ def main(argv: list[str] | None = None) -> int:
         except user_errors as exc:
             if os.environ.get("MCEM_DEBUG"):
                 raise
-            from mcem_ros.bag.cli import one_line
+            from mcem_ros.bag.cli import one_line  # in main's try: Ctrl-C is one line
             print(f"{command}: error: {one_line(exc)}", file=sys.stderr)
             return 2
     except KeyboardInterrupt as exc:
@@ -117,12 +117,12 @@ def _parser() -> argparse.ArgumentParser:
                        help="seconds to wait for the driver to appear (default 10)")
     check.set_defaults(func=_check_driver)
 
-    from mcem_ros.bag.cli import add_commands
+    from mcem_ros.bag.cli import add_commands  # in main's try: Ctrl-C is one line
     add_commands(sub)
-    from mcem_ros.app.security import add_commands as add_security
+    from mcem_ros.app.security import add_commands as add_security  # in main's try: Ctrl-C is one line
     add_security(sub)
     try:
-        from mcem_ros.experiments.cli import add_commands as add_experiments
+        from mcem_ros.experiments.cli import add_commands as add_experiments  # optional: needs the experiments' extras
         add_experiments(sub)
     except ImportError:
         pass
@@ -131,13 +131,13 @@ def _parser() -> argparse.ArgumentParser:
 
 
 def _run(args: argparse.Namespace) -> int:
-    from mcem_ros.app.run import RunPlan, run_stack
+    from mcem_ros.app.run import RunPlan, run_stack  # only when the subcommand runs
     return run_stack(RunPlan.from_args(args))
 
 
 def _check_driver(args: argparse.Namespace) -> int:
-    from mcem_ros.app.checkdriver import check_driver
-    from mcem_ros.app.checktopics import check_topics, uses_topics
+    from mcem_ros.app.checkdriver import check_driver  # only when the subcommand runs
+    from mcem_ros.app.checktopics import check_topics, uses_topics  # only when the subcommand runs
     if uses_topics(args.config):  # the robot's own topics first, then the contract through the driver
         return check_topics(args.config, ns=args.ns, timeout=args.timeout, steps=args.steps,
                             episodes=args.episodes)

@@ -163,3 +163,38 @@ def test_a_parameter_of_the_wrong_type_says_what_it_takes(default, kind):
     if isinstance(default, str) and default.startswith("PT."):
         default = getattr(Parameter.Type, default[3:])
     assert kind_of(default) == kind
+
+
+def test_a_mapping_given_with_ros_args_reaches_a_node_as_its_yaml_text():
+    """`-p env_kwargs:={reset_noise_scale: 0.05}` (the parameter table's example, as a shell passes
+    it): rcl's parser refuses a mapping value; every node's main quotes it first, so that the node
+    gets the string parameter it takes."""
+    from rclpy.utilities import remove_ros_args
+
+    from mcem_ros.core.config import read_yaml
+    from mcem_ros.core.params import quote_mapping_overrides
+    from mcem_ros.models.gym import parse_env_kwargs
+    argv = ["gym_sim", "--ros-args", "-p", "task:=gym", "-p", "env_kwargs:={reset_noise_scale: 0.05, a: 'b'}",
+            "-r", "x:={y}", "--", "-p", "z:={w}"]
+    with pytest.raises(RuntimeError, match="parameter override"):
+        remove_ros_args(argv)
+    quoted = quote_mapping_overrides(argv)
+    assert quoted[5] == "env_kwargs:='{reset_noise_scale: 0.05, a: ''b''}'" and quoted[:5] == argv[:5]
+    assert quoted[6:] == argv[6:]  # a remap, and what follows `--`, are not parameter overrides
+    assert remove_ros_args(quoted[:6]) == ["gym_sim"]
+    text = read_yaml(quoted[5].partition(":=")[2])
+    assert parse_env_kwargs(text) == {"reset_noise_scale": 0.05, "a": "b"}
+
+
+@pytest.mark.parametrize("value,expected", [
+    ("{frame_skip: 0}", "env_kwargs.frame_skip = 0: allowed: an integer >= 1"),
+    ("{frame_skip: [}", "env_kwargs = '{frame_skip: [}': expected a YAML mapping"),
+])
+def test_gym_sim_takes_env_kwargs_as_a_mapping_after_ros_args(processes, value, expected):
+    """The node itself, started with the mapping: its own check of the value answers (one line,
+    exit code 2), not rcl's parser with a traceback."""
+    proc = processes.python("-m", "sim_nodes.gym_sim", "--ros-args", "-p", "task:=gym", "-p", f"env_kwargs:={value}")
+    out = proc.communicate(timeout=120)[0]
+    assert proc.returncode == 2, out
+    lines = [ln for ln in out.splitlines() if ln.strip()]
+    assert len(lines) == 1 and "Traceback" not in out and expected in lines[0], out

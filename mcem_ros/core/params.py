@@ -73,6 +73,26 @@ class Field:
 Table = tuple[Field, ...]
 
 
+def quote_mapping_overrides(argv: Iterable[str]) -> list[str]:
+    """``argv`` with each ROS parameter override whose value is a YAML flow mapping
+    (``-p env_kwargs:={reset_noise_scale: 0.05}``, as a shell passes it) turned into that
+    mapping's text, quoted (``env_kwargs:='{reset_noise_scale: 0.05}'``): rcl's parser refuses a
+    mapping value, and the parameters that take one (gym's ``env_kwargs``) are strings that hold
+    its YAML."""
+    out: list[str] = []
+    ros = override = False
+    for arg in argv:
+        if ros and override:
+            name, sep, value = arg.partition(":=")
+            if sep and value.lstrip().startswith("{"):
+                arg = f"{name}:='" + value.replace("'", "''") + "'"
+        if arg in ("--ros-args", "--"):
+            ros = arg == "--ros-args"
+        override = ros and arg in ("-p", "--param")
+        out.append(arg)
+    return out
+
+
 def by_name(table: Iterable[Field]) -> dict[str, Field]:
     """{name: row} of a table."""
     return {f.name: f for f in table}
@@ -185,5 +205,5 @@ def table_markdown(table: Iterable[Field]) -> str:
 #: a default evaluated on the node's context (see :attr:`Field.default`)
 Default = Callable[[Mapping[str, Any]], Any]
 
-__all__ = ["Field", "Table", "TYPES", "LIST_TYPES", "Default", "by_name", "check_values",
+__all__ = ["Field", "Table", "TYPES", "LIST_TYPES", "Default", "by_name", "check_values", "quote_mapping_overrides",
            "table_markdown"]

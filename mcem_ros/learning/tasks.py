@@ -95,8 +95,9 @@ GYM_SIGMA, GYM_GAMMA = 2.0, 0.998
 TASK_PARAMETERS: dict[str, Table] = {
     "gym": (Field("env", "str", "InvertedPendulum-v5", "gymnasium env id (Box observation and action "
                   "spaces)"),
-            Field("env_kwargs", "str", "", "keyword arguments of gymnasium.make, a YAML mapping, e.g. "
-                  "'{reset_noise_scale: 0.05}' ('' = none)")),
+            Field("env_kwargs", "str", "", "keyword arguments of gymnasium.make, a YAML mapping or its "
+                  "text, e.g. {reset_noise_scale: 0.05} (a config, `--set gym_sim.env_kwargs={...}`, "
+                  "`-p env_kwargs:={...}`; '' = none)")),
 }
 
 

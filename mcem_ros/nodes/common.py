@@ -508,13 +508,19 @@ def run_node(factory: Callable[[], BaseNode], prog: str, description: str | None
     """main() of a node: parse --help, init, spin until done or Ctrl-C, shut down cleanly.
     Exit code 2 for a bad parameter, 1 when the node stopped on its ``failure`` (printed as one
     line), else 0."""
-    argv = list(sys.argv if argv is None else argv)
+    from mcem_ros.core.params import quote_mapping_overrides
+    argv = quote_mapping_overrides(sys.argv if argv is None else argv)  # -p env_kwargs:={...}
     from rclpy.utilities import remove_ros_args
     parser = argparse.ArgumentParser(
         prog=prog, description=description,
         epilog="ROS arguments follow --ros-args, e.g. --ros-args --params-file config/mdp2d.yaml "
                "-r __ns:=/robot1")
-    parser.parse_args(remove_ros_args(argv)[1:])
+    try:
+        rest = remove_ros_args(argv)[1:]
+    except RuntimeError as exc:  # rcl cannot parse an argument after --ros-args: its line
+        print(f"error: {' '.join(str(exc).split(', at ')[0].split())}", file=sys.stderr)
+        return 2
+    parser.parse_args(rest)
     from rclpy.signals import SignalHandlerOptions
 
     from mcem_ros.nodes.security import check_security, security_error

@@ -63,6 +63,9 @@ CASES: List[Tuple[str, List[str], str]] = [
     ("a YAML alias bomb", RUN + ["--set", "learner.theta0=" + "[" + ",".join(["&a0 [x, x]"] + [
         f"&a{k} [*a{k - 1}, *a{k - 1}]" for k in range(1, 18)]) + "]"], "characters left out) ... "),
     ("offline --theta of strings", OFFLINE + ["--theta", "['1', '2']"], "theta must be a list of finite numbers"),
+    ("theta_bounds huge", RUN + ["--set", "learner.theta_bounds=[-1e308, 1e308, -1e308, 1e308]"],
+     "learner: theta_bounds[0] = [-1e+308, 1e+308]: allowed values in [-1e+150, 1e+150]"),
+    ("sigma huge", RUN + ["--set", "learner.sigma=[1e306]"], "go beyond ±1e+150; allowed |theta0_k| and sigma0_k <="),
 ]
 EXPERIMENT = ["experiment", "gym", "--seeds", "1", "--iterations", "1", "--out", "ex", "--quiet", "--set"]
 CASES += [
@@ -198,3 +201,18 @@ def test_gym_sim_takes_env_kwargs_as_a_mapping_after_ros_args(processes, value, 
     assert proc.returncode == 2, out
     lines = [ln for ln in out.splitlines() if ln.strip()]
     assert len(lines) == 1 and "Traceback" not in out and expected in lines[0], out
+
+
+def test_offline_from_a_huge_theta_gives_no_numpy_warnings(scratch, monkeypatch, capsys):
+    """`--theta 1e308`: the weights overflow; no numpy warning lines, what is written is finite."""
+    import warnings
+
+    from mcem_ros import cli
+    monkeypatch.chdir(scratch)
+    with warnings.catch_warnings(record=True) as seen:
+        warnings.simplefilter("always")
+        code = cli.main(["offline", "bag", "--config", str(MDP2D), "--theta", "[1e308, 1e308]", "--out",
+                         str(scratch.parent / "huge.yaml")])
+    err = capsys.readouterr().err
+    assert code in (0, 2) and "Traceback" not in err and len(err.strip().splitlines()) <= 1, err
+    assert [str(w.message) for w in seen if issubclass(w.category, RuntimeWarning)] == []

@@ -104,6 +104,10 @@ def test_qos_rules():
                                  [("/ok", Qos()), ("/driver", Qos(durability="transient_local"))], "DURABILITY")
     assert line.startswith("incompatible QoS on /command with the subscription of /driver: durability: the "
                            "subscription requests transient local, the publisher offers volatile; no messages")
+    unnamed = incompatible_qos_line("/command", True, Qos(), [("_NODE_NAMESPACE_UNKNOWN_/_NODE_NAME_UNKNOWN_",
+                                                               Qos(durability="transient_local"))], "DURABILITY")
+    assert unnamed.startswith("incompatible QoS on /command with a subscription (reliable, transient local) of a "
+                              "node the graph does not name yet: durability: the subscription requests"), unnamed
     gone = incompatible_qos_line("/steps", False, Qos(), [], "RELIABILITY")
     assert "with a publisher of another node: policy reliability" in gone and "QoS column" in gone
 

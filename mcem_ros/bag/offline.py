@@ -162,6 +162,14 @@ def offline_updates(episodes: Sequence[Episode], settings: OfflineSettings,
     tr = settings.reward_transform
     usable = [dataclasses.replace(e, r=tr.apply(e.r, e.episode_id)) for e in usable]
     batch = EpisodeBatch.from_episodes(usable, settings.absorbing_terminal)
+    # a start far outside anything recorded (--theta 1e308) overflows the weights: no numpy
+    # warnings, the update keeps theta or writes nothing non-finite (theta_yaml says so)
+    with np.errstate(over="ignore", invalid="ignore", divide="ignore", under="ignore"):
+        return _updates(usable, batch, settings, iterations)
+
+
+def _updates(usable: list[Episode], batch: EpisodeBatch, settings: OfflineSettings,
+             iterations: int) -> list[OfflineIteration]:
     theta = settings.theta0.copy()
     out: list[OfflineIteration] = []
     for k in range(iterations):

@@ -184,7 +184,9 @@ def incompatible_qos_line(topic: str, publisher: bool, ours: Qos,
     for name, q in others:
         fails = qos_mismatch(ours, q) if publisher else qos_mismatch(q, ours)
         if fails:
-            why = f"with the {side} of {name}: {fails}"
+            who = (f"the {side} of {name}" if "_UNKNOWN_" not in name else  # the graph has no name yet
+                   f"a {side} ({q.describe()}) of a node the graph does not name yet")
+            why = f"with {who}: {fails}"
             break
     if not why:
         why = f"with a {side} of another node: policy {policy.lower()}"

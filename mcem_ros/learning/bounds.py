@@ -22,6 +22,9 @@ import numpy as np
 #: = 0). In the shipped experiments (docs/results.md) the learner's default settings moved theta
 #: at most 4.7 x max(|theta0|, 0.5 |theta0|) from theta0 (2-D MDP from random starts), CMA-ES 8.2 x
 DEFAULT_SCALE = 10.0
+#: the largest |lo|, |hi| of theta_bounds: theta, the exploration the box allows (sigma at most its
+#: half width) and their squares in the M-step stay finite
+MAX_BOUND = 1e150
 
 #: the kinds of violation :meth:`ThetaBounds.violation` reports
 BOUNDS, STEP, SIGMA = "theta_bounds", "max_theta_step", "sigma"
@@ -55,6 +58,11 @@ class ThetaBounds:
             k = int(bad[0])
             raise ValueError(f"theta_bounds[{k}] = [{self.low[k]:g}, {self.high[k]:g}]: "
                              f"lo must be <= hi")
+        wide = np.flatnonzero((np.abs(self.low) > MAX_BOUND) | (np.abs(self.high) > MAX_BOUND))
+        if wide.size:  # theta and sigma within it, their squares would overflow
+            k = int(wide[0])
+            raise ValueError(f"theta_bounds[{k}] = [{self.low[k]:g}, {self.high[k]:g}]: allowed values "
+                             f"in [-{MAX_BOUND:g}, {MAX_BOUND:g}]")
         if self.max_step is not None:
             step = _vector("max_theta_step", self.max_step, n)
             if np.any(step <= 0):
@@ -83,11 +91,11 @@ class ThetaBounds:
                 half = scale * np.maximum(np.abs(th), _vector("sigma0", sigma0, n))
                 half = np.where(half > 0, half, scale)  # theta0_k = sigma0_k = 0
                 low, high = th - half, th + half
-            if not (np.all(np.isfinite(low)) and np.all(np.isfinite(high))):
-                top = np.finfo(float).max / (2 * scale + 1)
+            if not (np.all(np.abs(low) <= MAX_BOUND) and np.all(np.abs(high) <= MAX_BOUND)):
+                top = MAX_BOUND / (scale + 1)
                 raise ValueError(f"theta0 = {th.tolist()}: the default theta_bounds (theta0 ± {scale:g} "
-                                 f"max(|theta0|, sigma0)) are not finite; allowed |theta0_k| < {top:.3g}, "
-                                 f"or set theta_bounds")
+                                 f"max(|theta0|, sigma0)) go beyond ±{MAX_BOUND:g}; allowed |theta0_k| and "
+                                 f"sigma0_k <= {top:.3g}, or set theta_bounds")
         elif len(pairs) != 2 * n:
             raise ValueError(f"theta_bounds has {len(pairs)} values: allowed {2 * n} ([lo, hi] for "
                              f"each of the {n} parameters, flattened) or none (theta0 ± "

@@ -216,3 +216,14 @@ def test_offline_from_a_huge_theta_gives_no_numpy_warnings(scratch, monkeypatch,
     err = capsys.readouterr().err
     assert code in (0, 2) and "Traceback" not in err and len(err.strip().splitlines()) <= 1, err
     assert [str(w.message) for w in seen if issubclass(w.category, RuntimeWarning)] == []
+
+
+def test_security_policy_takes_the_workers_of_mcem_run(tmp_path):
+    """`mcem security policy --workers` takes what `mcem run --workers` takes: a count, or the
+    robots' namespaces."""
+    from mcem_ros import cli
+    from mcem_ros.app.security import read_policy
+    for workers, ns in (("2", {"/w0", "/w1"}), ("/robot1,/robot2", {"/robot1", "/robot2"})):
+        out = tmp_path / f"policy{len(workers)}.xml"
+        assert cli.main(["security", "policy", str(MDP2D), "--workers", workers, "--out", str(out)]) == 0
+        assert {p.namespace for p in read_policy(out.read_text()) if p.node == "controller"} == ns

@@ -190,7 +190,9 @@ def add_commands(sub: Any) -> None:
                                        "`mcem run` starts it in. Feed it to `ros2 security "
                                        "generate_artifacts -k KEYSTORE -p POLICY`.")
     pol.add_argument("config", help="config/<task>.yaml")
-    pol.add_argument("--workers", type=int, default=1, help="controller+sim pairs, as for mcem run")
+    pol.add_argument("--workers", default=None, metavar="K|NS,NS...",
+                     help="as for mcem run: K controller+sim pairs (/w0..), or the namespaces of your "
+                          "robots, e.g. /robot1,/robot2 (default: mcem_run.workers, else 1)")
     pol.add_argument("--processes", action="store_true",
                      help="one enclave per node, as `mcem run --processes` starts them")
     pol.add_argument("--set", action="append", default=[], metavar="NODE.PARAM=VALUE",
@@ -209,7 +211,7 @@ def _policy(args: argparse.Namespace) -> int:
         out=None, no_bag=args.no_bag, executor="events", quiet=True, live="8765" if args.live else None)
     opts = RunPlan.from_args(run_args)
     command = " ".join(["mcem security policy", args.config]
-                       + ([f"--workers {args.workers}"] if args.workers != 1 else [])
+                       + ([f"--workers {args.workers}"] if args.workers is not None else [])
                        + (["--processes"] if args.processes else [])
                        + [f"--set {s}" for s in args.set]
                        + ([f"--algorithm {args.algorithm}"] if args.algorithm else [])

@@ -63,6 +63,9 @@ CASES: List[Tuple[str, List[str], str]] = [
     ("a YAML alias bomb", RUN + ["--set", "learner.theta0=" + "[" + ",".join(["&a0 [x, x]"] + [
         f"&a{k} [*a{k - 1}, *a{k - 1}]" for k in range(1, 18)]) + "]"], "characters left out) ... "),
     ("offline --theta of strings", OFFLINE + ["--theta", "['1', '2']"], "theta must be a list of finite numbers"),
+    ("theta_bounds huge", RUN + ["--set", "learner.theta_bounds=[-1e308, 1e308, -1e308, 1e308]"],
+     "learner: theta_bounds[0] = [-1e+308, 1e+308]: allowed values in [-1e+150, 1e+150]"),
+    ("sigma huge", RUN + ["--set", "learner.sigma=[1e306]"], "go beyond ±1e+150; allowed |theta0_k| and sigma0_k <="),
 ]
 EXPERIMENT = ["experiment", "gym", "--seeds", "1", "--iterations", "1", "--out", "ex", "--quiet", "--set"]
 CASES += [
@@ -163,3 +166,64 @@ def test_a_parameter_of_the_wrong_type_says_what_it_takes(default, kind):
     if isinstance(default, str) and default.startswith("PT."):
         default = getattr(Parameter.Type, default[3:])
     assert kind_of(default) == kind
+
+
+def test_a_mapping_given_with_ros_args_reaches_a_node_as_its_yaml_text():
+    """`-p env_kwargs:={reset_noise_scale: 0.05}` (the parameter table's example, as a shell passes
+    it): rcl's parser refuses a mapping value; every node's main quotes it first, so that the node
+    gets the string parameter it takes."""
+    from rclpy.utilities import remove_ros_args
+
+    from mcem_ros.core.config import read_yaml
+    from mcem_ros.core.params import quote_mapping_overrides
+    from mcem_ros.models.gym import parse_env_kwargs
+    argv = ["gym_sim", "--ros-args", "-p", "task:=gym", "-p", "env_kwargs:={reset_noise_scale: 0.05, a: 'b'}",
+            "-r", "x:={y}", "--", "-p", "z:={w}"]
+    with pytest.raises(RuntimeError, match="parameter override"):
+        remove_ros_args(argv)
+    quoted = quote_mapping_overrides(argv)
+    assert quoted[5] == "env_kwargs:='{reset_noise_scale: 0.05, a: ''b''}'" and quoted[:5] == argv[:5]
+    assert quoted[6:] == argv[6:]  # a remap, and what follows `--`, are not parameter overrides
+    assert remove_ros_args(quoted[:6]) == ["gym_sim"]
+    text = read_yaml(quoted[5].partition(":=")[2])
+    assert parse_env_kwargs(text) == {"reset_noise_scale": 0.05, "a": "b"}
+
+
+@pytest.mark.parametrize("value,expected", [
+    ("{frame_skip: 0}", "env_kwargs.frame_skip = 0: allowed: an integer >= 1"),
+    ("{frame_skip: [}", "env_kwargs = '{frame_skip: [}': expected a YAML mapping"),
+])
+def test_gym_sim_takes_env_kwargs_as_a_mapping_after_ros_args(processes, value, expected):
+    """The node itself, started with the mapping: its own check of the value answers (one line,
+    exit code 2), not rcl's parser with a traceback."""
+    proc = processes.python("-m", "sim_nodes.gym_sim", "--ros-args", "-p", "task:=gym", "-p", f"env_kwargs:={value}")
+    out = proc.communicate(timeout=120)[0]
+    assert proc.returncode == 2, out
+    lines = [ln for ln in out.splitlines() if ln.strip()]
+    assert len(lines) == 1 and "Traceback" not in out and expected in lines[0], out
+
+
+def test_offline_from_a_huge_theta_gives_no_numpy_warnings(scratch, monkeypatch, capsys):
+    """`--theta 1e308`: the weights overflow; no numpy warning lines, what is written is finite."""
+    import warnings
+
+    from mcem_ros import cli
+    monkeypatch.chdir(scratch)
+    with warnings.catch_warnings(record=True) as seen:
+        warnings.simplefilter("always")
+        code = cli.main(["offline", "bag", "--config", str(MDP2D), "--theta", "[1e308, 1e308]", "--out",
+                         str(scratch.parent / "huge.yaml")])
+    err = capsys.readouterr().err
+    assert code in (0, 2) and "Traceback" not in err and len(err.strip().splitlines()) <= 1, err
+    assert [str(w.message) for w in seen if issubclass(w.category, RuntimeWarning)] == []
+
+
+def test_security_policy_takes_the_workers_of_mcem_run(tmp_path):
+    """`mcem security policy --workers` takes what `mcem run --workers` takes: a count, or the
+    robots' namespaces."""
+    from mcem_ros import cli
+    from mcem_ros.app.security import read_policy
+    for workers, ns in (("2", {"/w0", "/w1"}), ("/robot1,/robot2", {"/robot1", "/robot2"})):
+        out = tmp_path / f"policy{len(workers)}.xml"
+        assert cli.main(["security", "policy", str(MDP2D), "--workers", workers, "--out", str(out)]) == 0
+        assert {p.namespace for p in read_policy(out.read_text()) if p.node == "controller"} == ns

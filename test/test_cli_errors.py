@@ -195,8 +195,8 @@ CASES: List[Tuple[str, List[str], str]] = [
     ("theta0 a string", RUN + [str(MDP2D), "--set", "learner.theta0=abc"],
      "learner.theta0: expected 2 finite values (one per feature of ['0 1']), got 'abc'"),
     ("theta0 too large for the default box", RUN + [str(MDP2D), "--set", "learner.theta0=[1e308, 1e308]"],
-     "theta0 = [1e+308, 1e+308]: the default theta_bounds (theta0 ± 10 max(|theta0|, sigma0)) are "
-     "not finite; allowed |theta0_k| < 8.56e+306"),
+     "theta0 = [1e+308, 1e+308]: the default theta_bounds (theta0 ± 10 max(|theta0|, sigma0)) go "
+     "beyond ±1e+150; allowed |theta0_k| and sigma0_k <= 9.09e+148, or set theta_bounds"),
     ("mcem_run.iterations a string", RUN + ["iterations_x.yaml"],
      "section 'mcem_run': 'iterations' must be an integer >= 1, got x"),
     ("mcem_run.iterations a string via --set", RUN + [str(MDP2D), "--set", "mcem_run.iterations=x"],

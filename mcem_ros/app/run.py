@@ -214,6 +214,17 @@ def _holds_episodes(segment: Path | None) -> bool:
     return any(split_topic(t)[1] == "steps" and i.count for t, i in bag.topics.items())
 
 
+def _rows_of_checkpoint(plan: RunPlan, rows: list[dict[str, Any]], status: str, evaluator: Evaluator) -> str:
+    """The checkpoint is the truth: rows whose stats never reached this process (a --processes
+    run's last stats, a signal as the last iteration finished) come from it. The status: a run
+    interrupted once its checkpoint held every iteration is complete."""
+    held, results = runfolder.checkpoint_results(plan.out)
+    if held > len(rows):
+        rows[:] = runfolder.resumed_rows(rows, held, results, evaluator)
+        runfolder.write_theta(plan.out, rows)
+    return "finished" if status == "interrupted" and held >= plan.iterations else status
+
+
 def _run_locked(plan: RunPlan, evaluator: Evaluator, value0: float | None,
                 start: runfolder.StartRecord) -> int:
     os.environ.setdefault("RCUTILS_COLORIZED_OUTPUT", "0")
@@ -268,12 +279,8 @@ def _run_locked(plan: RunPlan, evaluator: Evaluator, value0: float | None,
     finally:
         if progress.bar is not None:
             progress.bar.close()
-    if status == "interrupted":  # a signal as the last iteration finished: the run is complete
-        held, results = runfolder.checkpoint_results(plan.out)
-        if held >= plan.iterations:
-            rows[:] = runfolder.resumed_rows(rows, held, results, evaluator)
-            runfolder.write_theta(plan.out, rows)
-            status = "finished"
+    if status in ("finished", "interrupted"):
+        status = _rows_of_checkpoint(plan, rows, status, evaluator)
     try:
         runfolder.write_stats(plan.out, meta, rows)
         if len(rows) > n_before:

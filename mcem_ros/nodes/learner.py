@@ -23,6 +23,7 @@ from mcem_ros.control.intake import EpisodeIntake
 from mcem_ros.core.params import Field, Table
 from mcem_ros.core.runscope import RunScope
 from mcem_ros.interfaces.msgs import policy_to_msg, reward_from_bytes, stats_to_msg, step_from_bytes
+from mcem_ros.learning.opening import open_learner
 from mcem_ros.learning.tasks import POLICY_PARAMETERS, make_policy, parse_blocks
 from mcem_ros.nodes.common import (
     QOS_HISTORY,
@@ -40,7 +41,7 @@ from mcem_ros.nodes.common import (
     subscription,
     warn_once,
 )
-from mcem_ros.nodes.live import declare_live
+from mcem_ros.nodes.live import LiveView, declare_live
 
 #: the node's own parameters; those of the dispatcher and the intake are theirs, the learner's
 #: settings are mcem_ros.learning.settings.FIELDS
@@ -97,11 +98,8 @@ class LearnerNode(BaseNode):
             if p["wait_recorded"]:  # no work for the worker until its recorder is there
                 self.subs[ns].append(subscription(
                     self, EpisodeEvent, pre + "recorded", lambda m, n=ns: self.on_recorded(n, m), QOS_STEPS))
-        self.live = None
-        if live:
-            from mcem_ros.nodes.live import LiveView
-            self.live = LiveView.serve(self, live, task=task.name, blocks=blocks, obs_dim=obs_dim,
-                                       workers=list(self.dispatch.workers))
+        self.live = LiveView.serve(self, live, task=task.name, blocks=blocks, obs_dim=obs_dim,
+                                   workers=list(self.dispatch.workers)) if live else None
         from rclpy.task import Future
         self.finished: Future[bool] = Future()  #: done once `iterations` are complete
         self.on_result = None  #: optional callback(IterationResult), e.g. progress display
@@ -110,10 +108,7 @@ class LearnerNode(BaseNode):
         self.assign_idle()
 
     def open(self, task, settings: Params, p: Params):
-        """The learner resumed from the checkpoint or built from the settings, its run id set,
-        its reuse buffer seeded from ``reuse_bags``."""
-        from mcem_ros.learning.opening import open_learner
-
+        """The learner, resumed from the checkpoint or new, its reuse buffer seeded from ``reuse_bags``."""
         resumed = p["resume"] and self.checkpoint and os.path.exists(self.checkpoint)
         try:
             core = open_learner(settings, task, self.policy,

@@ -238,3 +238,24 @@ def test_stats_csv_has_the_native_return_when_the_rows_have_it(tmp_path):
             return {"theta_old": [0.0], "theta": [0.0], "sigma": [1.0], "reason": "",
                     "mean_native_return": -3.0}.get(k, 1)
     assert result_row(Res())["mean_native_return"] == -3.0
+
+
+def test_a_run_whose_last_stats_never_arrived_gets_its_rows_from_the_checkpoint(tmp_path):
+    """A --processes run that finished before its last `stats` reached mcem run: the checkpoint
+    is the truth, so the run folder gets every iteration's row, not 0 of them."""
+    from types import SimpleNamespace
+
+    from mcem_ros.app.run import _rows_of_checkpoint
+    results = _checkpointed(tmp_path, 5, 3)
+    rows = [dict(result_row(results[0]), value=7.0)]  # only the first row arrived
+
+    def value(theta):
+        return -1.0
+    plan = SimpleNamespace(out=tmp_path, iterations=3)
+    assert _rows_of_checkpoint(plan, rows, "finished", value) == "finished"
+    assert [r["iteration"] for r in rows] == [0, 1, 2] and [r["value"] for r in rows] == [7.0, -1.0, -1.0]
+    assert rows[2]["theta"] == results[2].theta.tolist() and (tmp_path / "theta.yaml").exists()
+    # a signal once the checkpoint held every iteration: the run is complete; before, it is not
+    assert _rows_of_checkpoint(plan, rows, "interrupted", value) == "finished"
+    assert _rows_of_checkpoint(SimpleNamespace(out=tmp_path, iterations=4), rows, "interrupted",
+                               value) == "interrupted"

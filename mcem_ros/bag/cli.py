@@ -52,7 +52,7 @@ def add_commands(subparsers: argparse._SubParsersAction[Any]) -> None:
 
 def run_bag_info(args: argparse.Namespace) -> int:
     """`mcem bag info BAG...`."""
-    from mcem_ros.bag.info import bag_info, format_bag_info
+    from mcem_ros.bag.info import bag_info, format_bag_info  # only when the subcommand runs
 
     try:
         if args.run is not None:
@@ -67,7 +67,7 @@ def run_bag_info(args: argparse.Namespace) -> int:
 
 def run_offline(args: argparse.Namespace) -> int:
     """`mcem offline BAG... --config FILE [--theta FILE] [--iterations N] --out FILE [--force]`."""
-    from mcem_ros.bag.offline import (
+    from mcem_ros.bag.offline import (  # only when the subcommand runs
         best_path,
         check_task,
         load_theta,
@@ -75,7 +75,7 @@ def run_offline(args: argparse.Namespace) -> int:
         settings_from_config,
         write_theta,
     )
-    from mcem_ros.bag.reconstruct import reconstruct
+    from mcem_ros.bag.reconstruct import reconstruct  # only when the subcommand runs
 
     out = Path(args.out)
     if out.exists() and not args.force:

@@ -19,9 +19,9 @@ from mcem_ros.core.episode import Episode, EpisodeSpec
 from mcem_ros.interfaces.msgs import event_to_msg, policy_to_msg, reward_to_bytes, step_to_bytes
 
 if TYPE_CHECKING:
-    from typing_extensions import Unpack
+    from typing_extensions import Unpack  # type only
 
-    from mcem_ros.bag.writer import WriterOptions
+    from mcem_ros.bag.writer import WriterOptions  # type only
 
 #: (topic, msgtype, CDR bytes, log time ns)
 Record = tuple[str, str, bytes, int]

@@ -13,13 +13,14 @@ import numpy as np
 import yaml
 
 from mcem_ros.core.checks import check_theta
-from mcem_ros.core.config import read_yaml
+from mcem_ros.core.config import load_config, node_params, read_yaml
 from mcem_ros.core.episode import Episode, EpisodeBatch
 from mcem_ros.learning.importance import episode_importance, self_normalize
 from mcem_ros.learning.learner import Learner
 from mcem_ros.learning.mstep import mstep
 from mcem_ros.learning.policy import LinearGaussianPolicy
 from mcem_ros.learning.settings import learner_settings, shared_box
+from mcem_ros.learning.tasks import format_blocks, make_policy, parse_blocks, task_of
 
 
 @dataclass
@@ -80,8 +81,6 @@ def settings_from_config(config: Path | str | Mapping[str, Any], obs_dim: int,
     The learner section is read through the same LearnerSettings table as the learner node
     (the `/**` section merged in, the task's defaults); ``theta`` overrides theta0.
     """
-    from mcem_ros.core.config import load_config, node_params
-    from mcem_ros.learning.tasks import format_blocks, make_policy, parse_blocks, task_of
 
     cfg = load_config(config) if isinstance(config, (str, Path)) else dict(config)
     p = node_params(cfg, "learner")

@@ -22,6 +22,8 @@ from functools import cache
 from pathlib import Path
 from typing import Any
 
+import yaml
+
 from mcem_ros.bag.errors import BagError, EmptyBagError, ForeignSchemaError, MissingTopicError
 from mcem_ros.bag.types import installed_msgdef, normalize_msgdef, schema_main_part, typestore
 from mcem_ros.core.config import read_yaml
@@ -108,7 +110,6 @@ def _inside(folder: Path, name: str, what: str) -> Path:
 def bag_metadata(folder: Path | str) -> dict[str, Any]:
     """The ``rosbag2_bagfile_information`` of a bag folder's metadata.yaml ({} when absent);
     BagError naming the file when it is not a regular file inside the folder or not a mapping."""
-    import yaml
 
     folder = Path(folder).resolve()
     meta = folder / "metadata.yaml"
@@ -232,7 +233,7 @@ def _decompress(compression: str, data: bytes, size: int) -> bytes:
         raise _Bad(f"its size field says {size} bytes")
     try:
         if compression == "zstd":
-            import zstandard
+            import zstandard  # optional: only for zstd-compressed chunks
 
             framed = zstandard.frame_content_size(data)
             if framed > MAX_CHUNK_BYTES:
@@ -240,7 +241,7 @@ def _decompress(compression: str, data: bytes, size: int) -> bytes:
             return zstandard.ZstdDecompressor().decompress(data, max_output_size=size,
                                                            allow_extra_data=False)
         if compression == "lz4":
-            import lz4.frame
+            import lz4.frame  # optional: only for lz4-compressed chunks
 
             framed = int(lz4.frame.get_frame_info(data).get("content_size") or 0)
             if framed > MAX_CHUNK_BYTES:
@@ -672,8 +673,8 @@ def decode(msg: BagMessage) -> Any:
 
 @cache
 def _decoder(msgtype: str) -> Any:
-    from mcap.records import Schema
-    from mcap_ros2.decoder import DecoderFactory
+    from mcap.records import Schema  # mcap: only when a message is decoded
+    from mcap_ros2.decoder import DecoderFactory  # mcap: only when a message is decoded
     try:
         text, _ = typestore().generate_msgdef(msgtype, ros_version=2)
     except Exception as err:  # a type the typestore does not know

@@ -34,7 +34,7 @@ TOPIC_TYPES: dict[str, str] = {
 def msg_dir() -> Path:
     """Directory of the mcem_msgs .msg files: the installed share/, else the source msg_defs/."""
     try:
-        from ament_index_python.packages import get_package_share_directory
+        from ament_index_python.packages import get_package_share_directory  # optional: the installed share/
 
         share = Path(get_package_share_directory(PACKAGE)) / "msg"
         if share.is_dir():

@@ -38,7 +38,7 @@ from mcem_ros.bag.errors import BagError, BagExistsError
 from mcem_ros.bag.types import typestore
 
 if TYPE_CHECKING:  # rosbags defines its metadata TypedDicts for type checkers only
-    from rosbags.rosbag2.metadata import QosDict
+    from rosbags.rosbag2.metadata import QosDict  # type only
 
 #: default chunk size: ~150 helicopter steps; small enough to lose little, large enough to be cheap
 DEFAULT_CHUNK_BYTES = 128 * 1024

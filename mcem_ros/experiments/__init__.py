@@ -18,18 +18,18 @@ def get_experiment(name: str, **settings: Any):
     """The experiment ``name`` (mdp2d, helicopter, robba, robba_estimated, gym) with settings overriding its
     defaults."""
     if name == "mdp2d":
-        from mcem_ros.experiments.mdp2d import MDP2DExperiment
+        from mcem_ros.experiments.mdp2d import MDP2DExperiment  # only the chosen one loads
         return MDP2DExperiment(**settings)
     if name == "helicopter":
-        from mcem_ros.experiments.helicopter import HelicopterExperiment
+        from mcem_ros.experiments.helicopter import HelicopterExperiment  # only the chosen one loads
         return HelicopterExperiment(**settings)
     if name == "robba":
-        from mcem_ros.experiments.robba import RobbaExperiment
+        from mcem_ros.experiments.robba import RobbaExperiment  # only the chosen one loads
         return RobbaExperiment(**settings)
     if name == "robba_estimated":
-        from mcem_ros.experiments.robba_estimated import RobbaEstimatedExperiment
+        from mcem_ros.experiments.robba_estimated import RobbaEstimatedExperiment  # only the chosen one loads
         return RobbaEstimatedExperiment(**settings)
     if name == "gym":
-        from mcem_ros.experiments.gym import GymExperiment
+        from mcem_ros.experiments.gym import GymExperiment  # only the chosen one loads
         return GymExperiment(**settings)
     raise ValueError(f"experiment {name!r}: allowed {', '.join(EXPERIMENTS)}")

@@ -20,10 +20,11 @@ import numpy as np
 
 from mcem_ros.core.checks import check_int
 from mcem_ros.experiments.results import Method, RunResult, Timing
+from mcem_ros.learning.ars import RunningMoments, ars_step, check_foldable, fold_normalization
 from mcem_ros.learning.rollout import deterministic_episodes
 
 if TYPE_CHECKING:
-    from mcem_ros.experiments.common import Experiment
+    from mcem_ros.experiments.common import Experiment  # type only
 
 
 def power_best_n(H: int, best_n: int) -> Method:
@@ -39,7 +40,7 @@ def cma_method() -> Method:
 
 def run_cma(exp: Experiment, method: Method, seed: int, iterations: int) -> RunResult:
     """CMA-ES from theta0(seed) with sigma0 = the task's exploration sigma; theta_k = the CMA mean."""
-    import cma
+    import cma  # cma: only for the CMA-ES baseline
 
     c = exp.config
     popsize, m, horizon = exp.cma_setup()
@@ -98,7 +99,6 @@ def ars_iterations(exp: Experiment, iterations: int) -> int:
 def run_ars(exp: Experiment, method: Method, seed: int, iterations: int) -> RunResult:
     """ARS from theta0(seed); the row of EM iteration k has the theta of the ARS iterations whose
     episodes fit in k x episodes_per_iteration (its 'episodes' column: those spent)."""
-    from mcem_ros.learning.ars import RunningMoments, check_foldable, fold_normalization
 
     c = exp.config
     st, horizon = exp.ars_setup()
@@ -140,7 +140,6 @@ def _ars_iteration(exp: Experiment, st: Any, theta: np.ndarray, moments: Any, ho
                    seed: int, j: int, fns: Any, timing: Timing) -> tuple[np.ndarray, dict, dict]:
     """ARS iteration j: N directions from (seed, 98, j), the 2N episodes' env streams from
     (seed, 97, j), the states they meet added to ``moments`` (V2) after the step."""
-    from mcem_ros.learning.ars import ars_step, fold_normalization
 
     t0 = time.perf_counter()
     deltas = np.random.default_rng([int(seed), 98, j]).standard_normal((st.directions, theta.size))

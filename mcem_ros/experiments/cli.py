@@ -8,8 +8,10 @@ import sys
 import time
 from typing import Any
 
+import yaml
+
 from mcem_ros.core.checks import check_int
-from mcem_ros.core.config import read_yaml
+from mcem_ros.core.config import did_you_mean, read_yaml
 from mcem_ros.experiments import EXPERIMENTS, get_experiment
 from mcem_ros.learning.ars import ARS_VERSIONS
 
@@ -49,7 +51,7 @@ NAME_LIMITS: dict[str, dict[str, Any]] = {"sigma": {"lo": 0.0, "lo_open": True},
 def setting_fields(config: dict[str, Any]) -> dict[str, Any]:
     """A :class:`~mcem_ros.learning.settings.Field` per setting of an experiment's ``config``
     (its defaults): the learner setting of that name and kind, else one of its default's kind."""
-    from mcem_ros.learning.settings import FIELDS, Field
+    from mcem_ros.learning.settings import FIELDS, Field  # numba (via learning): only when run
     learner = {f.name: f for f in FIELDS}
     out = {}
     for k, d in config.items():
@@ -70,7 +72,7 @@ def typed_setting(f: Any, value: Any) -> Any:
     if value is None and f.default is None:
         return None
     if isinstance(f.default, dict):  # `learner`: settings of the table (the new defaults' row)
-        from mcem_ros.learning.settings import LearnerSettings
+        from mcem_ros.learning.settings import LearnerSettings  # numba (via learning): only when run
         if not isinstance(value, dict):
             raise ValueError(f"{f.name} = {value!r}: must be a mapping of learner settings, e.g. "
                              f"{{sigma_adaptation: none}}")
@@ -81,7 +83,7 @@ def typed_setting(f: Any, value: Any) -> Any:
         return dict(value)
     if isinstance(f.default, str):
         if f.name == "env_kwargs":  # a mapping of gymnasium.make arguments, or its YAML text
-            from mcem_ros.models.gym import parse_env_kwargs
+            from mcem_ros.models.gym import parse_env_kwargs  # gymnasium: only for gym experiments
             parse_env_kwargs(value)  # ValueError naming the argument
             return dict(value) if isinstance(value, dict) else value
         if f.choices:
@@ -104,9 +106,7 @@ def typed_setting(f: Any, value: Any) -> Any:
 def _settings(name: str, pairs: list[str]) -> dict[str, Any]:
     """The ``--set KEY=VALUE`` pairs as typed settings of experiment ``name``; ValueError with
     one line per bad pair, naming the key and what is allowed."""
-    import yaml
 
-    from mcem_ros.core.config import did_you_mean
     fields = setting_fields(get_experiment(name).config)
     out: dict[str, Any] = {}
     bad: list[str] = []
@@ -134,7 +134,7 @@ def _settings(name: str, pairs: list[str]) -> dict[str, Any]:
 def run_experiment(args: argparse.Namespace) -> int:
     """The `experiment` command."""
     if args.report is not None:
-        from mcem_ros.experiments.report import final_value_table
+        from mcem_ros.experiments.report import final_value_table  # only when the subcommand runs
         path = os.path.join(args.out or os.path.join("docs", "results", args.name), "summary.json")
         if not os.path.isfile(path):
             print(f"mcem experiment: error: --report: no {path} (run the sweep first)", file=sys.stderr)
@@ -156,7 +156,7 @@ def run_experiment(args: argparse.Namespace) -> int:
             for m in methods:
                 exp.method(m)
         if any(m.kind == "ars" for m in exp.methods() if not methods or m.key in methods):
-            from mcem_ros.experiments.baselines import ars_iterations
+            from mcem_ros.experiments.baselines import ars_iterations  # only when the subcommand runs
             ars_iterations(exp, iterations)  # 2N divides the run's episodes
         out = args.out or os.path.join("docs", "results", args.name)
         if os.path.exists(out) and not os.path.isdir(out):
@@ -180,8 +180,8 @@ def run_experiment(args: argparse.Namespace) -> int:
 def run_and_write(exp, seeds: list[int], iterations: int, out: str, methods=None, workers: int = 1,
                   progress: bool = True) -> dict[str, Any]:
     """Sweep, finalize, write results.csv, summary.json and the plots; return the summary."""
-    from mcem_ros.experiments.sweep import sweep
-    from mcem_ros.experiments.tables import final_table, timing_table, write_results
+    from mcem_ros.experiments.sweep import sweep  # only when the subcommand runs
+    from mcem_ros.experiments.tables import final_table, timing_table, write_results  # only when the subcommand runs
 
     t0 = time.perf_counter()
     results = sweep(exp, seeds, iterations, methods, workers, progress)
@@ -204,7 +204,7 @@ def run_and_write(exp, seeds: list[int], iterations: int, out: str, methods=None
 
 def draw_plots(exp, results, out: str, n_seeds: int) -> list[str]:
     """Every plot the experiment declares, into ``out``; the paths written."""
-    from mcem_ros.experiments.plots import plot_curves
+    from mcem_ros.experiments.plots import plot_curves  # matplotlib: only when plots are drawn
 
     labels = {m.key: m.label for m in exp.methods()}
     paths = []

@@ -11,10 +11,14 @@ from typing import Any
 import numpy as np
 
 from mcem_ros.core.episode import discount_weights
-from mcem_ros.experiments.results import Method, RunResult, Timing
+from mcem_ros.experiments.results import Method, RunResult, Timing, new_defaults_method, previous_defaults_method
+from mcem_ros.learning.ars import ArsSettings
 from mcem_ros.learning.learner import Learner
+from mcem_ros.learning.opening import new_learner
 from mcem_ros.learning.rollout import RewardFns, collect_iteration, deterministic_episodes  # noqa: F401 (re-export)
 from mcem_ros.learning.schedules import schedule_from_spec
+from mcem_ros.learning.settings import LearnerSettings
+from mcem_ros.learning.tasks import get_task, make_policy
 
 
 def episode_sums(episodes: Sequence[Any], gamma: float, reward_fns: RewardFns) -> dict[str, np.ndarray]:
@@ -56,11 +60,9 @@ class Experiment:
         raise NotImplementedError
 
     def make_model(self):
-        from mcem_ros.learning.tasks import get_task
         return get_task(self.task).make_model()
 
     def make_policy(self):
-        from mcem_ros.learning.tasks import get_task, make_policy
         t = get_task(self.task)
         return make_policy(t.blocks, self.model.obs_dim)
 
@@ -74,7 +76,6 @@ class Experiment:
     def settings_methods(self) -> list[Method]:
         """MCEM built from LearnerSettings: the new defaults (the task's settings, then the
         experiment's ``learner`` overrides) and the previous defaults."""
-        from mcem_ros.experiments.results import new_defaults_method, previous_defaults_method
         task = self.task_settings()
         return [new_defaults_method({**task, **dict(self.config["learner"] or {})}),
                 previous_defaults_method(task)]
@@ -109,7 +110,6 @@ class Experiment:
     def ars_setup(self) -> tuple[Any, int]:
         """(ArsSettings, episode horizon) for ARS: the rows 'ars_directions' (N), 'ars_top' (b),
         'ars_step' (alpha), 'ars_noise' (nu), 'ars_version' and the baselines' 'cma_horizon'."""
-        from mcem_ros.learning.ars import ArsSettings
         c = self.config
         if "ars_directions" not in c:
             raise ValueError(f"{self.name}: this experiment has no ARS settings")
@@ -166,9 +166,6 @@ class Experiment:
         """The learner of ``method`` and ``seed``: a Learner, or a CmaLearner for algorithm cma."""
         c = self.config
         if method.settings is not None:
-            from mcem_ros.learning.opening import new_learner
-            from mcem_ros.learning.settings import LearnerSettings
-            from mcem_ros.learning.tasks import get_task
             base = {"sigma_relative": get_task(self.task).sigma_relative, "gamma": c["gamma"],
                     "delta": c.get("delta", 0.99), "run_seed": int(seed),
                     "episodes_per_iteration": c["episodes_per_iteration"],

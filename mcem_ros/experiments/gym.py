@@ -20,6 +20,8 @@ from mcem_ros.experiments.common import Experiment
 from mcem_ros.experiments.results import Method, RunResult
 from mcem_ros.experiments.tables import stats
 from mcem_ros.learning.rollout import deterministic_episodes
+from mcem_ros.learning.settings import PAPER
+from mcem_ros.learning.tasks import GYM_GAMMA, GYM_SIGMA, TASK_PARAMETERS, get_task, make_policy
 
 #: the env seeds of every evaluation, as `mcem run` draws them (its Evaluator's seed)
 EVAL_SEED = 12345
@@ -33,7 +35,6 @@ class GymExperiment(Experiment):
     summary_metrics = ("min_return",)
 
     def defaults(self) -> dict[str, Any]:
-        from mcem_ros.learning.tasks import GYM_GAMMA, GYM_SIGMA, TASK_PARAMETERS
         env = {f.name: f.default for f in TASK_PARAMETERS["gym"]}
         return {**env, "max_steps": None, "gamma": GYM_GAMMA, "delta": 0.999, "sigma": GYM_SIGMA,
                 "episodes_per_iteration": 10, "max_horizon": 1000, "eval_runs": 5,
@@ -60,14 +61,12 @@ class GymExperiment(Experiment):
         self.ars_setup()  # ... and bad ARS settings (ars_top > ars_directions)
 
     def gym_task(self):
-        from mcem_ros.learning.tasks import get_task
         return get_task("gym", env=self.config["env"], env_kwargs=self.config["env_kwargs"])
 
     def make_model(self):
         return self.gym_task().make_model(max_steps=self.config["max_steps"])
 
     def make_policy(self):
-        from mcem_ros.learning.tasks import make_policy
         return make_policy(self.gym_task().blocks, self.model.obs_dim)
 
     def _learning(self) -> dict[str, Any]:
@@ -77,7 +76,6 @@ class GymExperiment(Experiment):
                 "reward_shift": float(c["reward_shift"]), "reward_scale": float(c["reward_scale"])}
 
     def methods(self) -> list[Method]:
-        from mcem_ros.learning.settings import PAPER
         c = self.config
         return [Method("mcem", f"MCEM (paper: eps per step, sigma {c['sigma']:g} fixed)", "em",
                        settings={**PAPER, **self._learning()}),

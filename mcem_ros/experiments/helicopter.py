@@ -19,6 +19,7 @@ from mcem_ros.experiments.common import Experiment
 from mcem_ros.experiments.results import Method, RunResult
 from mcem_ros.experiments.tables import stats
 from mcem_ros.learning.rollout import RewardFns, deterministic_episodes
+from mcem_ros.learning.tasks import get_task
 from mcem_ros.models import helicopter as heli
 
 
@@ -42,7 +43,6 @@ class HelicopterExperiment(Experiment):
     default_iterations = 30
 
     def defaults(self) -> dict[str, Any]:
-        from mcem_ros.learning.tasks import get_task
         return {"gamma": 0.95, "delta": 0.99, "sigma": float(get_task("helicopter").sigma),
                 "episodes_per_iteration": 100, "power_horizon": 50, "best_n": 20,
                 "max_horizon": heli.MAX_STEPS, "eval_every": 5, "eval_runs": 5, "eval_horizon": 300,

@@ -14,6 +14,7 @@ from mcem_ros.experiments.baselines import cma_method, power_best_n
 from mcem_ros.experiments.common import Experiment
 from mcem_ros.experiments.results import Method
 from mcem_ros.learning.rollout import evaluate
+from mcem_ros.models.mdp2d import MDP2D
 
 
 class MDP2DExperiment(Experiment):
@@ -30,7 +31,6 @@ class MDP2DExperiment(Experiment):
                 "theta1_range": [0.0, 60.0], "theta2_range": [-8.0, 0.0]}
 
     def make_model(self):
-        from mcem_ros.models.mdp2d import MDP2D
         return MDP2D(goal_terminates=bool(self.config["goal_terminates"]))
 
     def methods(self) -> list[Method]:

@@ -20,9 +20,9 @@ def plot_curves(results: Sequence[RunResult], column: str, path: str, labels: di
     """
     if band not in ("sd", "se"):
         raise ValueError(f"band must be 'sd' or 'se', got {band!r}")
-    import matplotlib
+    import matplotlib  # matplotlib: only when plots are drawn
     matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    import matplotlib.pyplot as plt  # matplotlib: only when plots are drawn
 
     cur = curves(results, column)
     keys = [k for k in (methods or list(cur)) if k in cur]

@@ -48,9 +48,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--out", default="docs/results/reuse_ess")
     a = ap.parse_args(argv)
     os.makedirs(a.out, exist_ok=True)
-    import matplotlib
+    import matplotlib  # matplotlib: only when plots are drawn
     matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    import matplotlib.pyplot as plt  # matplotlib: only when plots are drawn
     summary: dict[str, Any] = {"seeds": list(range(a.first_seed, a.first_seed + a.seeds))}
     fig, axes = plt.subplots(1, len(CASES), figsize=(4 * len(CASES), 3.2), sharey=True)
     for ax, (name, ov) in zip(axes, CASES):

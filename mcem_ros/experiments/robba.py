@@ -17,11 +17,11 @@ from mcem_ros.experiments.common import Experiment
 from mcem_ros.experiments.results import Method, RunResult
 from mcem_ros.experiments.tables import stats
 from mcem_ros.learning.rollout import deterministic_episodes
+from mcem_ros.learning.tasks import get_task
 
 
 def start_theta(scale: float) -> np.ndarray:
     """The task's hand-tuned start gain times ``scale``."""
-    from mcem_ros.learning.tasks import get_task
     return np.asarray(get_task("robba").theta0, dtype=float) * float(scale)
 
 
@@ -44,7 +44,6 @@ class RobbaExperiment(Experiment):
     summary_metrics = ("falls",)
 
     def defaults(self) -> dict[str, Any]:
-        from mcem_ros.learning.tasks import get_task
         return {"gamma": 0.99, "delta": 0.992, "sigma": float(get_task("robba").sigma),
                 "episodes_per_iteration": 20, "reuse_iterations": 3, "per_decision": False,
                 "max_horizon": None, "eval_runs": 5, "eval_horizon": 200, "start_scale": 1.0,

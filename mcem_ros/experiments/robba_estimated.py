@@ -12,6 +12,8 @@ from mcem_ros.experiments.baselines import cma_method
 from mcem_ros.experiments.common import Experiment
 from mcem_ros.experiments.results import Method
 from mcem_ros.experiments.robba import evaluate_falls, start_theta
+from mcem_ros.learning.tasks import get_task
+from mcem_ros.models.robba_estimated import EstimatedRobba
 
 
 class RobbaEstimatedExperiment(Experiment):
@@ -22,7 +24,6 @@ class RobbaEstimatedExperiment(Experiment):
     summary_metrics = ("falls",)
 
     def defaults(self) -> dict[str, Any]:
-        from mcem_ros.learning.tasks import get_task
         return {"gamma": 0.99, "delta": 0.992, "sigma": float(get_task("robba").sigma),
                 "episodes_per_iteration": 20, "max_horizon": None, "eval_runs": 5,
                 "eval_horizon": 1000, "eval_every": 5, "start_scale": 1.0,
@@ -33,8 +34,6 @@ class RobbaEstimatedExperiment(Experiment):
                 "learner": {"gamma": 0.995, "delta": 0.998}}
 
     def make_model(self):
-        from mcem_ros.learning.tasks import get_task
-        from mcem_ros.models.robba_estimated import EstimatedRobba
         return EstimatedRobba(get_task("robba").make_model())
 
     def methods(self) -> list[Method]:

@@ -16,7 +16,7 @@ import numpy.typing as npt
 from mcem_ros.experiments.results import RunResult, Timing
 
 if TYPE_CHECKING:
-    from mcem_ros.experiments.common import Experiment
+    from mcem_ros.experiments.common import Experiment  # type only
 
 
 def curves(results: Sequence[RunResult], column: str) -> dict[str, tuple[np.ndarray, np.ndarray]]:

@@ -62,7 +62,7 @@ def _doubles(v: Any) -> array.array:
 def policy_to_msg(spec: EpisodeSpec, *, run_id: str, block_sizes: Sequence[int], algorithm: str,
                   stamp: int = 0) -> Any:
     """The `policy` assignment of ``spec``."""
-    from mcem_msgs.msg import PolicyParams
+    from mcem_msgs.msg import PolicyParams  # mcem_msgs: mcem offline runs without ROS
     m = PolicyParams(run_id=run_id, iteration=int(spec.iteration), episode_id=int(spec.episode_id),
                      horizon=int(spec.horizon), run_seed=int(spec.run_seed),
                      theta=_floats(spec.theta), sigma=_floats(spec.sigma),
@@ -185,7 +185,7 @@ def state_to_bytes(*, run_id: str, x: Any, terminal: bool, reason: str, stamp: i
 
 def state_to_msg(*, run_id: str, x: Any, terminal: bool, reason: str, stamp: int, frame_id: str) -> Any:
     """A `state` message object (the reset service's answer carries one)."""
-    from mcem_msgs.msg import StateVector
+    from mcem_msgs.msg import StateVector  # mcem_msgs: mcem offline runs without ROS
     m = StateVector(run_id=run_id, x=_doubles(x), terminal=bool(terminal), reason=reason)
     set_stamp(m.header, stamp)
     m.header.frame_id = frame_id
@@ -196,7 +196,7 @@ def state_to_msg(*, run_id: str, x: Any, terminal: bool, reason: str, stamp: int
 def event_to_msg(kind: int, spec: EpisodeSpec, *, run_id: str, steps: int, terminal: bool,
                  worker: str, reason: str, stamp: int = 0) -> Any:
     """START / END / ABORT of the episode ``spec``."""
-    from mcem_msgs.msg import EpisodeEvent
+    from mcem_msgs.msg import EpisodeEvent  # mcem_msgs: mcem offline runs without ROS
     m = EpisodeEvent(run_id=run_id, event=int(kind), episode_id=int(spec.episode_id),
                      iteration=int(spec.iteration), horizon=int(spec.horizon), steps=int(steps),
                      terminal=bool(terminal), worker=worker, reason=reason)
@@ -230,7 +230,7 @@ def result_row(res: Any) -> dict[str, Any]:
 
 def stats_to_msg(res: IterationResult, *, run_id: str, stamp: int = 0) -> Any:
     """The `stats` message of one finished iteration."""
-    from mcem_msgs.msg import IterationStats
+    from mcem_msgs.msg import IterationStats  # mcem_msgs: mcem offline runs without ROS
     row = result_row(res)
     m = IterationStats(run_id=run_id, **row)
     set_stamp(m.header, stamp)
@@ -239,8 +239,8 @@ def stats_to_msg(res: IterationResult, *, run_id: str, stamp: int = 0) -> Any:
 
 def message_from_bytes(data: bytes, msg_type: str) -> Any:
     """The mcem_msgs message ``msg_type`` (e.g. 'EpisodeEvent') of its CDR bytes (rclpy)."""
-    import mcem_msgs.msg
-    from rclpy.serialization import deserialize_message
+    import mcem_msgs.msg  # mcem_msgs: mcem offline runs without ROS
+    from rclpy.serialization import deserialize_message  # rclpy: mcem offline runs without ROS
     return deserialize_message(data, getattr(mcem_msgs.msg, msg_type))
 
 

@@ -83,7 +83,7 @@ class CmaLearner(EpisodeLedger):
                  sigma0: ArrayLike, popsize: int | None = None,
                  episodes_per_candidate: int = 1, horizon: int = 99, run_seed: int = 0,
                  gamma: float = 0.95, bounds: None | ThetaBounds | dict[str, Any] = None) -> None:
-        import cma
+        import cma  # cma: only when a CMA-ES learner is built
 
         self.policy = policy
         n = policy.n_theta
@@ -150,7 +150,7 @@ class CmaLearner(EpisodeLedger):
         return opts
 
     def _start_es(self) -> None:
-        import cma
+        import cma  # cma: only when a CMA-ES learner is built
 
         self._es = cma.CMAEvolutionStrategy(self.theta0.tolist(), self.sigma0, self.cma_options())
         self._asked = self._es.ask()

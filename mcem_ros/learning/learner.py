@@ -290,8 +290,8 @@ class Learner(EpisodeLedger):
                 rw: np.ndarray | None, adapt_sigma: bool = True, factor_old: np.ndarray | None = None
                 ) -> tuple[MStepResult, np.ndarray, np.ndarray | None]:
         """The E-step's shaping, the M-step (eq 23), sigma (``adapt_sigma``; with a covariance
-        ``factor_old`` also Sigma's shape, :func:`mcem_ros.learning.covariance.covariance_step`,
-        from the same weights) and the bounded step (on ``fresh``) from importance weights
+        ``factor_old`` also Sigma's shape, :func:`mcem_ros.learning.covariance.covariance_step`, from
+        the same weights) and the bounded step (on ``fresh``) from importance weights
         ``ew`` / ``rw`` of ``chosen``: (result with the new theta, new sigma, new factor or None).
         The one update of the learner and of `mcem offline`."""
         uw = self.shaped_weights(batch, ew)

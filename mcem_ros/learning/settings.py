@@ -12,6 +12,7 @@ from typing import Any
 import numpy as np
 import numpy.typing as npt
 
+from mcem_ros.core.config import coerce
 from mcem_ros.core.params import Field, Table
 from mcem_ros.learning.bounds import ThetaBounds
 from mcem_ros.learning.covariance import COVARIANCES
@@ -21,7 +22,7 @@ from mcem_ros.learning.policy import EXPLORATION_MODES
 from mcem_ros.learning.rewards import TRANSFORMS
 from mcem_ros.learning.schedules import FixedSchedule, GeometricSchedule, Schedule
 from mcem_ros.learning.shaping import WEIGHTINGS
-from mcem_ros.learning.sigma import ADAPTATIONS
+from mcem_ros.learning.sigma import ADAPTATIONS, relative_sigma
 from mcem_ros.learning.trust import TRUST_REGIONS
 
 #: the learner's algorithms: MCEM, PoWER (its fixed-horizon case), CMA-ES
@@ -213,7 +214,6 @@ class LearnerSettings:
     def initial_sigma(self, theta0: np.ndarray) -> np.ndarray:
         """sigma0 per parameter: ``sigma`` if given, else ``sigma_relative`` times |theta0| (a
         theta0 of all zeros gives no scale: ValueError asking for ``sigma``)."""
-        from mcem_ros.learning.sigma import relative_sigma
         n = len(theta0)
         if self.values["sigma"]:
             s = np.asarray(self.values["sigma"], dtype=float)
@@ -273,7 +273,6 @@ BOUND_KEYS = ("theta_bounds", "max_theta_step")
 def shared_box(learner: Mapping[str, Any], controller: Mapping[str, Any]) -> dict[str, Any]:
     """The run's ``theta_bounds`` / ``max_theta_step`` as a config gives them: the controller's or
     the learner's section (one run, one box: ValueError when both set one and they differ)."""
-    from mcem_ros.core.config import coerce
     given: dict[str, Any] = {}
     for k in BOUND_KEYS:
         a, b = controller.get(k), learner.get(k)

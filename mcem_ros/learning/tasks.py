@@ -42,17 +42,17 @@ def _no_model(**kw):
 
 
 def _mdp2d(**kw):
-    from mcem_ros.models.mdp2d import MDP2D
+    from mcem_ros.models.mdp2d import MDP2D  # numba: the model compiles only when its task is built
     return MDP2D(**kw)
 
 
 def _helicopter(**kw):
-    from mcem_ros.models.helicopter import Helicopter
+    from mcem_ros.models.helicopter import Helicopter  # numba: the model compiles only when its task is built
     return Helicopter(**kw)
 
 
 def _robba(**kw):
-    from mcem_ros.models.robba import Robba, RobbaParams
+    from mcem_ros.models.robba import Robba, RobbaParams  # numba: the model compiles only when its task is built
     path = kw.pop("params_file", None)
     if path is None:
         path = default_params_file()
@@ -63,7 +63,7 @@ def default_params_file() -> str:
     """config/robba_model.yaml of the installed package, else of this source tree ('' if none)."""
     candidates = []
     try:
-        from ament_index_python.packages import get_package_share_directory
+        from ament_index_python.packages import get_package_share_directory  # optional: the installed share/
         candidates.append(Path(get_package_share_directory("mcem_ros")) / "config" / "robba_model.yaml")
     except Exception:  # not installed through ament (e.g. a plain pip install)
         pass
@@ -75,12 +75,12 @@ def default_params_file() -> str:
 
 
 def _helicopter_blocks() -> tuple[BlockSpec, ...]:
-    from mcem_ros.models import helicopter
+    from mcem_ros.models import helicopter  # numba: the model compiles only when its task is built
     return tuple((tuple(int(i) for i in idx), bool(c)) for idx, c in helicopter.HELI_BLOCKS)
 
 
 def _helicopter_theta0() -> tuple[float, ...]:
-    from mcem_ros.models import helicopter
+    from mcem_ros.models import helicopter  # numba: the model compiles only when its task is built
     return tuple(float(v) for v in helicopter.competition_theta())
 
 
@@ -104,7 +104,7 @@ TASK_PARAMETERS: dict[str, Table] = {
 @functools.lru_cache(maxsize=16)
 def _gym_task(env: str, env_kwargs: str) -> Task:
     """Task `gym` for one env: every observation and a constant per action, theta0 = 0."""
-    from mcem_ros.models.gym import GymModel
+    from mcem_ros.models.gym import GymModel  # gymnasium/mujoco: only for gym tasks
     probe = GymModel(env, env_kwargs)
     blocks = tuple((tuple(range(probe.obs_dim)), True) for _ in range(probe.action_dim))
     theta0 = (0.0,) * ((probe.obs_dim + 1) * probe.action_dim)
@@ -133,7 +133,7 @@ def get_task(name: str, **params: Any) -> Task:
         return Task("helicopter", "helicopter_sim", _helicopter, _helicopter_blocks(),
                     _helicopter_theta0(), 0.01, 0.95, sigma_relative=0.01)
     if name == "robba":
-        from mcem_ros.models import robba
+        from mcem_ros.models import robba  # numba: the model compiles only when its task is built
         return Task("robba", "robba_sim", _robba, (((0, 1, 2, 3), False),),
                     tuple(float(v) for v in robba.HAND_TUNED_THETA), 0.1, 0.99)
     if name == CUSTOM:  # your own robot: no model, no simulator; the config says everything
@@ -183,7 +183,7 @@ def format_blocks(blocks: Sequence[BlockSpec]) -> list[str]:
 
 def make_policy(blocks: Sequence[BlockSpec], obs_dim: int):
     """The linear-Gaussian controller for these feature blocks."""
-    from mcem_ros.learning.policy import FeatureBlock, LinearGaussianPolicy
+    from mcem_ros.learning.policy import FeatureBlock, LinearGaussianPolicy  # numba: only when a policy is made
     for j, (idx, _) in enumerate(blocks):
         if idx and max(idx) >= obs_dim:
             raise ValueError(f"features[{j}] uses observation index {max(idx)}, the state has {obs_dim}")

@@ -15,7 +15,9 @@ from __future__ import annotations
 from typing import Any
 
 import numpy as np
+import yaml
 
+from mcem_ros.core.config import read_yaml
 from mcem_ros.core.seeding import seed_of
 from mcem_ros.models.base import TIME_LIMIT, check_batch, check_step
 
@@ -34,9 +36,7 @@ def parse_env_kwargs(value: Any) -> dict[str, Any]:
     text = "" if value is None else str(value)
     if not text.strip():
         return {}
-    import yaml
 
-    from mcem_ros.core.config import read_yaml
     try:
         out = read_yaml(text)
     except yaml.YAMLError:
@@ -64,7 +64,7 @@ def check_env_kwargs(kwargs: dict[str, Any]) -> dict[str, Any]:
 
 def _box(space: Any, what: str, env_id: str) -> tuple[np.ndarray, np.ndarray]:
     """(low, high) of a 1-D Box space as float64, or the ValueError naming the space."""
-    from gymnasium.spaces import Box
+    from gymnasium.spaces import Box  # gymnasium: only when an env is made
     if not isinstance(space, Box) or len(space.shape) != 1:
         raise ValueError(f"env {env_id!r}: {what} space {space} is not a 1-D Box; the stack runs "
                          f"envs with Box observation and action spaces")
@@ -76,7 +76,7 @@ class GymEnv:
     (``max_steps`` is the episode limit: None = the env's registered one, 0 = none)."""
 
     def __init__(self, env: str = DEFAULT_ENV, env_kwargs: Any = "", max_steps: Any = None) -> None:
-        import gymnasium
+        import gymnasium  # gymnasium/mujoco: only when an env is made
         kwargs = parse_env_kwargs(env_kwargs)
         if not isinstance(env, str) or not env.strip():
             raise ValueError(f"env = {env!r}: expected a gymnasium env id, e.g. {DEFAULT_ENV!r}")

@@ -21,6 +21,7 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
+import yaml
 
 from mcem_ros.core.checks import check_int
 from mcem_ros.models import robba_kernels as K
@@ -106,7 +107,6 @@ class RobbaParams:
     @classmethod
     def from_yaml(cls, path: str) -> RobbaParams:
         """From a YAML file: a flat mapping, or one under a 'robba' key."""
-        import yaml
         with open(path) as fh:
             d = yaml.safe_load(fh) or {}
         if "robba" in d and isinstance(d["robba"], Mapping):
@@ -215,7 +215,7 @@ class Robba:
 
     def discretize(self) -> tuple[np.ndarray, np.ndarray]:
         """Zero-order-hold (Ad, Bd) at dt."""
-        from scipy.linalg import expm
+        from scipy.linalg import expm  # scipy: only for the linearised model
         A, B = self.linearize()
         big = np.zeros((5, 5))
         big[:4, :4] = A * self.dt
@@ -229,7 +229,7 @@ class Robba:
 
         Default weights in observation units: Q = diag(1/deg^2, 0, 4/(m/s)^2, 1/m^2), r = 0.05/V^2.
         """
-        from scipy.linalg import solve_discrete_are
+        from scipy.linalg import solve_discrete_are  # scipy: only for the linearised model
         Ad, Bd = self.discretize()
         Q = np.diag(np.asarray(q, dtype=float))
         Rm = np.array([[float(r)]])

@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import difflib
 import math
 import os
@@ -12,6 +13,8 @@ from typing import Any, Protocol
 
 import rclpy
 from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
+from rclpy.duration import Duration
+from rclpy.event_handler import PublisherEventCallbacks, SubscriptionEventCallbacks
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
@@ -23,9 +26,15 @@ from rclpy.qos import (
     QoSReliabilityPolicy,
     qos_profile_sensor_data,
 )
+from rclpy.signals import SignalHandlerOptions
+from rclpy.utilities import remove_ros_args
 
+from mcem_ros.control.contract import Qos, incompatible_qos_line
+from mcem_ros.control.preflight import DriverGraph, Endpoint
 from mcem_ros.control.source import UNKNOWN, gid_bytes
-from mcem_ros.core.params import LIST_TYPES, Field
+from mcem_ros.core.params import LIST_TYPES, Field, quote_mapping_overrides
+from mcem_ros.core.runscope import RunScope
+from mcem_ros.nodes.security import check_security, security_error
 
 #: commands, rewards, events: reliable, modest depth
 QOS_RELIABLE = QoSProfile(depth=50, reliability=QoSReliabilityPolicy.RELIABLE,
@@ -222,7 +231,10 @@ def declare_settings(node: Node, task: Any, only: Sequence[str] | None = None,
     `mcem run`, `mcem offline` and the experiments) as parameters, with the task's defaults
     (``only``: just these rows, e.g. the controller's theta_bounds; ``read_only``: refused by
     set_parameters at run time)."""
-    from mcem_ros.learning.settings import FIELDS, task_defaults
+    from mcem_ros.learning.settings import (  # numba (via learning): only for the learner's parameters
+        FIELDS,
+        task_defaults,
+    )
     rows = [f for f in FIELDS if only is None or f.name in only]
     return declare_fields(node, rows, task_defaults(task), read_only=read_only)
 
@@ -230,9 +242,12 @@ def declare_settings(node: Node, task: Any, only: Sequence[str] | None = None,
 def declare_task(node: Node, description: str, default: str = "mdp2d") -> Any:
     """The `task` parameter and the task's model parameters (a gym env), declared; the task
     (mcem_ros.learning.tasks.Task) they make."""
-    import dataclasses
 
-    from mcem_ros.learning.tasks import TASK_FIELD, TASK_PARAMETERS, get_task
+    from mcem_ros.learning.tasks import (  # numba (via learning): only for the learner's parameters
+        TASK_FIELD,
+        TASK_PARAMETERS,
+        get_task,
+    )
     row = dataclasses.replace(TASK_FIELD, default=default, description=description)
     name = declare_fields(node, (row,)).task
     params = declare_fields(node, TASK_PARAMETERS.get(name, ()))
@@ -244,7 +259,7 @@ def declare_task(node: Node, description: str, default: str = "mdp2d") -> Any:
 
 def _task_parameters() -> set:
     """Names of every task's model parameters: a `/**` section gives them to every node."""
-    from mcem_ros.learning.tasks import TASK_PARAMETERS
+    from mcem_ros.learning.tasks import TASK_PARAMETERS  # numba (via learning): only for the learner's parameters
     return {f.name for table in TASK_PARAMETERS.values() for f in table}
 
 
@@ -285,7 +300,6 @@ def check(node_name: str, name: str, value: Any, *, lo=None, hi=None, choices=No
 def qos_values(profile: QoSProfile) -> Any:
     """The policies of an rclpy QoS profile that decide a match, as plain values
     (:class:`mcem_ros.control.contract.Qos`)."""
-    from mcem_ros.control.contract import Qos
 
     def seconds(d: Any) -> float:
         ns = int(d.nanoseconds)
@@ -305,7 +319,6 @@ def driver_graph(node: Node, names: dict[str, str], ours: set[tuple[str, str]], 
     """What the ROS graph shows of the driver on ``names`` (contract key -> absolute name), the
     nodes ``ours`` ((namespace, name) of the run's own) left out
     (:class:`mcem_ros.control.preflight.DriverGraph`)."""
-    from mcem_ros.control.preflight import DriverGraph, Endpoint
 
     def theirs(infos: Any) -> list[Endpoint]:
         return [Endpoint(f"{i.node_namespace.rstrip('/')}/{i.node_name}", qos_values(i.qos_profile))
@@ -356,9 +369,7 @@ def qos_events(node: Node, topic: str, qos: QoSProfile, publisher: bool,
     that log an incompatible QoS once per topic and policy: the other node, the policy with both
     values and the fix (:func:`mcem_ros.control.contract.incompatible_qos_line`). ``also(info)``,
     if given, sees the event first and returns True when it handled it itself."""
-    from rclpy.event_handler import PublisherEventCallbacks, SubscriptionEventCallbacks
 
-    from mcem_ros.control.contract import incompatible_qos_line
     seen = node.__dict__.setdefault("_qos_reported", set())
     ours = qos_values(qos)
 
@@ -446,7 +457,7 @@ def make_executor(kind: str = "events", context=None):
     """The fastest executor that works here: the events executor, else single-threaded."""
     if kind == "events":
         try:
-            from rclpy.experimental import EventsExecutor
+            from rclpy.experimental import EventsExecutor  # optional: the experimental executor
             return EventsExecutor(context=context)
         except ImportError:  # pragma: no cover - older rclpy
             pass
@@ -523,9 +534,7 @@ def run_node(factory: Callable[[], BaseNode], prog: str, description: str | None
     """main() of a node: parse --help, init, spin until done or Ctrl-C, shut down cleanly.
     Exit code 2 for a bad parameter, 1 when the node stopped on its ``failure`` (printed as one
     line), else 0."""
-    from mcem_ros.core.params import quote_mapping_overrides
     argv = quote_mapping_overrides(sys.argv if argv is None else argv)  # -p env_kwargs:={...}
-    from rclpy.utilities import remove_ros_args
     parser = argparse.ArgumentParser(
         prog=prog, description=description,
         epilog="ROS arguments follow --ros-args, e.g. --ros-args --params-file config/mdp2d.yaml "
@@ -536,9 +545,7 @@ def run_node(factory: Callable[[], BaseNode], prog: str, description: str | None
         print(f"error: {' '.join(str(exc).split(', at ')[0].split())}", file=sys.stderr)
         return 2
     parser.parse_args(rest)
-    from rclpy.signals import SignalHandlerOptions
 
-    from mcem_ros.nodes.security import check_security, security_error
     # SIGINT and SIGTERM both end the node cleanly (close() runs, e.g. the recorder drains);
     # installed explicitly, so that a node started with SIGINT ignored (a background job of a
     # script) still stops on it
@@ -592,7 +599,6 @@ def run_node(factory: Callable[[], BaseNode], prog: str, description: str | None
 def all_acked(nodes: Iterable[Node], timeout: float = 0.0) -> bool:
     """True once every reliable publisher of ``nodes`` has its data acknowledged by every
     matched subscription (e.g. a recorder that is behind), waiting up to ``timeout`` s each."""
-    from rclpy.duration import Duration
     ok = True
     for n in nodes:
         for pub in list(n.publishers):
@@ -612,7 +618,6 @@ def warn_once(node: Node) -> Callable[[str], None]:
 
 def run_scope(node: Node, run_id: str, adopt: bool = False) -> Any:
     """The node's :class:`mcem_ros.core.runscope.RunScope` of its `run_id` parameter."""
-    from mcem_ros.core.runscope import RunScope
     try:
         return RunScope(run_id, adopt=adopt, warn=warn_once(node), since_ns=node.get_clock().now().nanoseconds)
     except ValueError as exc:

@@ -65,6 +65,7 @@ from mcem_ros.nodes.common import (
     declare_fields,
     declare_task,
     publisher,
+    run_node,
     state_qos,
     subscription,
     topic_publishers,
@@ -383,7 +384,6 @@ def _finite_list(v) -> list:
 
 
 def main(args=None) -> int:
-    from mcem_ros.nodes.common import run_node
     def make() -> Controller:
         node = Controller()
         node.use_rt_priority(whole_process=True)  # this process serves the controller only

@@ -14,6 +14,7 @@ import time
 from typing import Any
 
 from mcem_msgs.msg import EpisodeEvent, IterationStats, PolicyParams, Reward, Step
+from rclpy.task import Future
 
 from mcem_ros.control import dispatch, intake
 from mcem_ros.control.assembly import StepRecord
@@ -38,6 +39,7 @@ from mcem_ros.nodes.common import (
     declare_settings,
     declare_task,
     publisher,
+    run_node,
     subscription,
     warn_once,
 )
@@ -100,7 +102,6 @@ class LearnerNode(BaseNode):
                     self, EpisodeEvent, pre + "recorded", lambda m, n=ns: self.on_recorded(n, m), QOS_STEPS))
         self.live = LiveView.serve(self, live, task=task.name, blocks=blocks, obs_dim=obs_dim,
                                    workers=list(self.dispatch.workers)) if live else None
-        from rclpy.task import Future
         self.finished: Future[bool] = Future()  #: done once `iterations` are complete
         self.on_result = None  #: optional callback(IterationResult), e.g. progress display
         check_overrides(self)  # before anything is handed out
@@ -119,7 +120,7 @@ class LearnerNode(BaseNode):
             self.get_logger().info(f"resumed run '{core.run_id}' from {self.checkpoint} at "
                                    f"iteration {core.iteration}")
         if bags := [b for b in p["reuse_bags"] if b]:
-            from mcem_ros.bag.reconstruct import seed_from_bags
+            from mcem_ros.bag.reconstruct import seed_from_bags  # only when the run seeds from bags
             try:
                 added, damaged = seed_from_bags(core, bags)
             except ValueError as exc:
@@ -242,7 +243,6 @@ class LearnerNode(BaseNode):
 
 
 def main(args=None) -> int:
-    from mcem_ros.nodes.common import run_node
     return run_node(LearnerNode, "learner", __doc__, args)
 
 

@@ -33,7 +33,7 @@ from mcem_ros.control.assembly import DropKind, Dropped
 from mcem_ros.core.params import Field, Table
 
 if TYPE_CHECKING:  # the SDK is imported at run time only with the live view on
-    from foxglove import WebSocketServer
+    from foxglove import WebSocketServer  # foxglove: type only, the SDK loads with the live view on
 
 #: observation names per task (indices of StateVector.x)
 OBS_NAMES: dict[str, tuple[str, ...]] = {
@@ -81,7 +81,7 @@ def port_as_string(node: Any, name: str = "live") -> None:
     the string the parameter is."""
     over = node._parameter_overrides.get(name)
     if over is not None and isinstance(over.value, int) and not isinstance(over.value, bool):
-        from rclpy.parameter import Parameter
+        from rclpy.parameter import Parameter  # rclpy: only in a node; the view stays ROS-free
         node._parameter_overrides[name] = Parameter(name, value=str(over.value))
 
 
@@ -94,7 +94,7 @@ PARAMETERS: Table = (
 
 def declare_live(node: Any) -> str:
     """The node's `live` parameter: the address to serve the live view on ('' = off)."""
-    from mcem_ros.nodes.common import declare_fields
+    from mcem_ros.nodes.common import declare_fields  # rclpy: only in a node; the view stays ROS-free
     port_as_string(node)  # -p live:=8765 is an integer
     return str(declare_fields(node, PARAMETERS).live)
 
@@ -238,7 +238,7 @@ class LiveView:
 
     def on_iteration(self, res: Any, run_id: str = "") -> None:
         """One finished EM iteration (an IterationResult)."""
-        from mcem_ros.interfaces.msgs import result_row
+        from mcem_ros.interfaces.msgs import result_row  # only with the live view on
         row = result_row(res)
         msg: dict[str, Any] = {k: (_num(v) if isinstance(v, float) else v) for k, v in row.items()
                                if k not in ("theta_old", "theta", "sigma")}
@@ -306,10 +306,10 @@ class LiveView:
         if now < self._imu_due.get(worker, 0.0) or not self.tilt.has_sinks():
             return
         self._imu_due[worker] = now + self.period
-        from rclpy.serialization import deserialize_message
-        from sensor_msgs.msg import Imu
+        from rclpy.serialization import deserialize_message  # rclpy: only in a node; the view stays ROS-free
+        from sensor_msgs.msg import Imu  # rclpy: only in a node; the view stays ROS-free
 
-        from mcem_ros.models.estimation import DEG, accel_tilt_deg
+        from mcem_ros.models.estimation import DEG, accel_tilt_deg  # only with the live view on
         m = deserialize_message(data, Imu)
         a = m.linear_acceleration
         last = self._last.get(worker)
@@ -324,7 +324,7 @@ class LiveView:
               obs_dim: int, workers: Sequence[str]) -> LiveView:
         """The live view of a learner node, serving on ``address``, its extra subscriptions
         attached (ParameterError for a bad address)."""
-        from mcem_ros.nodes.common import ParameterError
+        from mcem_ros.nodes.common import ParameterError  # rclpy: only in a node; the view stays ROS-free
         try:
             view = cls(address, task=task, blocks=blocks, obs_dim=obs_dim, workers=workers)
         except ValueError as exc:
@@ -337,8 +337,8 @@ class LiveView:
         """Extra subscriptions of the learner node that only the live view needs (robba: imu)."""
         if self.tilt is None:
             return
-        from rclpy.qos import qos_profile_sensor_data
-        from sensor_msgs.msg import Imu
+        from rclpy.qos import qos_profile_sensor_data  # rclpy: only in a node; the view stays ROS-free
+        from sensor_msgs.msg import Imu  # rclpy: only in a node; the view stays ROS-free
         for ns in workers or [""]:
             pre = f"{ns.rstrip('/')}/" if ns else ""
             node.create_subscription(Imu, pre + "imu", lambda d, n=ns: self.on_imu(n, d),
@@ -354,7 +354,7 @@ class LiveView:
     def _log_scene(self, f: Any) -> None:
         """The helicopter body and the hover target as a SceneUpdate (helicopter task only)."""
         assert self.scene is not None, "only the helicopter view has a scene channel"
-        from foxglove.messages import (
+        from foxglove.messages import (  # foxglove: only with the live view on
             ArrowPrimitive,
             Color,
             CubePrimitive,

@@ -51,9 +51,9 @@ def no_plugins_message() -> str:
 
 def _probe_refuses() -> bool:
     """True when the middleware refuses a secured participant for want of the plugins."""
-    import rclpy
-    from rclpy.context import Context
-    from rclpy.logging import LoggingSeverity, set_logger_level
+    import rclpy  # rclpy: only in a node (mcem security runs without it)
+    from rclpy.context import Context  # rclpy: only in a node (mcem security runs without it)
+    from rclpy.logging import LoggingSeverity, set_logger_level  # rclpy: only in a node (mcem security runs without it)
 
     keys: dict[str, str | None] = {k: os.environ.get(k) for k in (
         "ROS_SECURITY_KEYSTORE", "ROS_SECURITY_STRATEGY", "ROS_SECURITY_ENCLAVE_OVERRIDE")}

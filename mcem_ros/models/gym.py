@@ -17,7 +17,6 @@ from typing import Any
 import numpy as np
 import yaml
 
-from mcem_ros.core.config import read_yaml
 from mcem_ros.core.seeding import seed_of
 from mcem_ros.models.base import TIME_LIMIT, check_batch, check_step
 
@@ -36,7 +35,7 @@ def parse_env_kwargs(value: Any) -> dict[str, Any]:
     text = "" if value is None else str(value)
     if not text.strip():
         return {}
-
+    from mcem_ros.core.config import read_yaml  # the models' own install copy holds only checks and seeding
     try:
         out = read_yaml(text)
     except yaml.YAMLError:

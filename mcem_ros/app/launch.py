@@ -559,9 +559,9 @@ class LiveAddress:
                 return
 
 
-def _monitor(ctx: Any, plan: RunPlan, progress: Progress, stopper: Stopper) -> tuple[Any, set]:
+def _monitor(ctx: Any, plan: RunPlan, progress: Progress, stopper: Stopper) -> Any:
     """The monitor node of --processes: it relays the run's `stats` to ``progress`` (the
-    iterations seen, returned with it) and tells ``stopper`` when the first policy is out."""
+    iterations seen once each) and tells ``stopper`` when the first policy is out."""
     import rclpy  # rclpy: only when a run starts
     from mcem_msgs.msg import IterationStats, PolicyParams  # rclpy: only when a run starts
 
@@ -583,7 +583,7 @@ def _monitor(ctx: Any, plan: RunPlan, progress: Progress, stopper: Stopper) -> t
             stopper.on_started()
     node.create_subscription(PolicyParams, f"{first}/policy" if first else "policy", on_policy,
                              QOS_ASSIGNMENTS)
-    return node, seen
+    return node
 
 
 def _lost_workers(procs: list[tuple[NodePlan, subprocess.Popen]], lost: set[str], workers: set[str],
@@ -623,7 +623,7 @@ def run_processes(plan: RunPlan, progress: Progress, stopper: Stopper,
     logs.mkdir(exist_ok=True)
     ctx = Context()
     _init(ctx, ["--ros-args", "--enclave", RUN_ENCLAVE])
-    node, seen = _monitor(ctx, plan, progress, stopper)
+    node = _monitor(ctx, plan, progress, stopper)
     executor = make_executor(plan.executor, ctx)
     executor.add_node(node)
     lost: set = set()
@@ -652,10 +652,7 @@ def run_processes(plan: RunPlan, progress: Progress, stopper: Stopper,
         if stopper.stopped:
             status = "interrupted"
         elif status == "finished":
-            # the last stats may still be on their way
-            end = time.monotonic() + 2.0
-            while time.monotonic() < end and len(seen) < plan.iterations - plan.done_before:
-                executor.spin_once(timeout_sec=0.1)
+            # stats still on their way are not waited for: mcem run takes missing rows from the checkpoint
             if learner.returncode == 1 and _last_error(logs / "learner.log"):
                 status = _last_error(logs / "learner.log")  # it stopped: no progress could be made
             elif learner.returncode != 0:
